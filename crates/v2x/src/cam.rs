@@ -1,0 +1,183 @@
+//! Cooperative Awareness Message, ETSI EN 302 637-2 V1.4.1, typed.
+//!
+//! The robot sends CAMs as StationType pedestrian(1) with the basic vehicle high-frequency
+//! container (CAM 1.4.1 has no pedestrian container; a VAM, TS 103 300-3, would be the VRU-native
+//! message). Connected cars' CAMs are decoded into the same [`Cam`].
+
+use c_its_parser::standards::cam_1_4_1::cam_pdu_descriptions as pdu;
+use c_its_parser::standards::cdd_1_3_1_1::its_container as cdd;
+use serde::Serialize;
+
+use crate::units;
+use crate::{GeoPosition, V2xError};
+
+/// ItsPduHeader.messageID of a CAM (CDD V1.3.1: cam(2)).
+pub const MESSAGE_ID_CAM: u8 = 2;
+/// protocolVersion of EN 302 637-2 V1.4.1.
+pub const PROTOCOL_VERSION_CAM: u8 = 2;
+
+/// CDD StationType values used here.
+pub mod station_type {
+    pub const UNKNOWN: u8 = 0;
+    pub const PEDESTRIAN: u8 = 1;
+    pub const PASSENGER_CAR: u8 = 5;
+    pub const ROAD_SIDE_UNIT: u8 = 15;
+}
+
+/// One CAM in our terms.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Cam {
+    pub station_id: u32,
+    pub station_type: u8,
+    /// TimestampIts mod 65536 at the time the position was taken.
+    pub generation_delta_time: u16,
+    pub position: GeoPosition,
+    /// Degrees clockwise from North; `None` = unavailable.
+    pub heading_deg: Option<f64>,
+    /// Ground speed (m/s); `None` = unavailable.
+    pub speed_mps: Option<f64>,
+    /// Vehicle length and width (m); `None` = unavailable.
+    pub length_m: Option<f64>,
+    pub width_m: Option<f64>,
+}
+
+pub(crate) fn reference_position_v1(p: &GeoPosition) -> cdd::ReferencePosition {
+    let semi = |m: f64| cdd::SemiAxisLength(units::metres_to_cm(m, 0, 4094).max(0) as u16);
+    cdd::ReferencePosition::new(
+        cdd::Latitude(units::latitude_to_etsi(p.lat_deg)),
+        cdd::Longitude(units::longitude_to_etsi(p.lon_deg)),
+        cdd::PosConfidenceEllipse::new(
+            semi(p.semi_major_m),
+            semi(p.semi_minor_m),
+            cdd::HeadingValue(units::heading_to_etsi(p.semi_major_orientation_deg)),
+        ),
+        cdd::Altitude::new(
+            cdd::AltitudeValue(p.altitude_m.map_or(800_001, |a| units::metres_to_cm(a, -100_000, 800_000))),
+            cdd::AltitudeConfidence::unavailable,
+        ),
+    )
+}
+
+pub(crate) fn geo_from_v1(p: &cdd::ReferencePosition) -> GeoPosition {
+    GeoPosition {
+        lat_deg: units::latitude_from_etsi(p.latitude.0).unwrap_or(f64::NAN),
+        lon_deg: units::longitude_from_etsi(p.longitude.0).unwrap_or(f64::NAN),
+        altitude_m: (p.altitude.altitude_value.0 != 800_001).then(|| p.altitude.altitude_value.0 as f64 / 100.0),
+        semi_major_m: p.position_confidence_ellipse.semi_major_confidence.0 as f64 / 100.0,
+        semi_minor_m: p.position_confidence_ellipse.semi_minor_confidence.0 as f64 / 100.0,
+        semi_major_orientation_deg: units::heading_from_etsi(p.position_confidence_ellipse.semi_major_orientation.0)
+            .unwrap_or(0.0),
+    }
+}
+
+/// Encodes a CAM to UPER.
+pub fn encode_cam(cam: &Cam) -> Result<Vec<u8>, V2xError> {
+    let heading = cdd::Heading::new(
+        cdd::HeadingValue(cam.heading_deg.map_or(3_601, units::heading_to_etsi)),
+        cdd::HeadingConfidence(if cam.heading_deg.is_some() { 10 } else { 127 }),
+    );
+    let speed = cdd::Speed::new(
+        cdd::SpeedValue(cam.speed_mps.map_or(16_383, units::speed_to_etsi)),
+        cdd::SpeedConfidence(if cam.speed_mps.is_some() { 10 } else { 127 }),
+    );
+    let length = cdd::VehicleLength::new(
+        cdd::VehicleLengthValue(cam.length_m.map_or(1_023, |l| ((l * 10.0).round() as i64).clamp(1, 1_022) as u16)),
+        cdd::VehicleLengthConfidenceIndication::unavailable,
+    );
+    let width = cdd::VehicleWidth(cam.width_m.map_or(62, |w| ((w * 10.0).round() as i64).clamp(1, 61) as u8));
+    let hf = pdu::BasicVehicleContainerHighFrequency::new(
+        heading,
+        speed,
+        cdd::DriveDirection::unavailable,
+        length,
+        width,
+        cdd::LongitudinalAcceleration::new(cdd::LongitudinalAccelerationValue(161), cdd::AccelerationConfidence(102)),
+        cdd::Curvature::new(cdd::CurvatureValue(1_023), cdd::CurvatureConfidence::unavailable),
+        cdd::CurvatureCalculationMode::unavailable,
+        cdd::YawRate::new(cdd::YawRateValue(32_767), cdd::YawRateConfidence::unavailable),
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+    );
+    let asn = pdu::CAM::new(
+        cdd::ItsPduHeader::new(PROTOCOL_VERSION_CAM, MESSAGE_ID_CAM, cdd::StationID(cam.station_id)),
+        pdu::CoopAwareness::new(
+            pdu::GenerationDeltaTime(cam.generation_delta_time),
+            pdu::CamParameters::new(
+                pdu::BasicContainer::new(cdd::StationType(cam.station_type), reference_position_v1(&cam.position)),
+                pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf),
+                None,
+                None,
+            ),
+        ),
+    );
+    rasn::uper::encode(&asn).map_err(|e| V2xError::Encode(format!("CAM: {e}")))
+}
+
+/// Decodes a CAM from UPER.
+pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
+    let asn: pdu::CAM = rasn::uper::decode(bytes).map_err(|e| V2xError::Decode(format!("CAM: {e}")))?;
+    if asn.header.message_id != MESSAGE_ID_CAM {
+        return Err(V2xError::Invalid(format!("header.messageID {} is not a CAM (2)", asn.header.message_id)));
+    }
+    let p = &asn.cam.cam_parameters;
+    let (heading_deg, speed_mps, length_m, width_m) = match &p.high_frequency_container {
+        pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
+            units::heading_from_etsi(hf.heading.heading_value.0),
+            units::speed_from_etsi(hf.speed.speed_value.0),
+            (hf.vehicle_length.vehicle_length_value.0 != 1_023).then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
+            (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
+        ),
+        _ => (None, None, None, None),
+    };
+    Ok(Cam {
+        station_id: asn.header.station_id.0,
+        station_type: p.basic_container.station_type.0,
+        generation_delta_time: asn.cam.generation_delta_time.0,
+        position: geo_from_v1(&p.basic_container.reference_position),
+        heading_deg,
+        speed_mps,
+        length_m,
+        width_m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn sample_cam() -> Cam {
+        Cam {
+            station_id: 77,
+            station_type: station_type::PASSENGER_CAR,
+            generation_delta_time: 4321,
+            position: GeoPosition::new(52.266_36, 10.515_71),
+            heading_deg: Some(271.3),
+            speed_mps: Some(9.35),
+            length_m: Some(4.6),
+            width_m: Some(1.8),
+        }
+    }
+
+    #[test]
+    fn round_trip_vehicle_and_robot() {
+        let cam = sample_cam();
+        let back = decode_cam(&encode_cam(&cam).unwrap()).unwrap();
+        assert_eq!(back.station_id, 77);
+        assert_eq!(back.generation_delta_time, 4321);
+        assert!((back.position.lat_deg - 52.266_36).abs() < 1e-7);
+        assert_eq!(back.heading_deg, Some(271.3));
+        assert_eq!(back.speed_mps, Some(9.35));
+        assert_eq!(back.length_m, Some(4.6));
+
+        let robot = Cam { station_type: station_type::PEDESTRIAN, heading_deg: None, speed_mps: Some(0.0), length_m: None, width_m: None, ..cam };
+        let back = decode_cam(&encode_cam(&robot).unwrap()).unwrap();
+        assert_eq!(back.station_type, 1);
+        assert_eq!(back.heading_deg, None);
+        assert_eq!(back.length_m, None);
+    }
+}

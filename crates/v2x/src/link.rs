@@ -1,0 +1,252 @@
+//! The UDP link to the On-Board Unit: a sender that frames and counts, a receiver that
+//! recognises any framing, counts what it rejects by kind, logs each kind once, and keeps going.
+
+use std::collections::{BTreeMap, HashSet};
+use std::net::{SocketAddr, ToSocketAddrs};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::SystemTime;
+
+use tokio::net::UdpSocket;
+
+use crate::framing::{frame_into, Framing, GnSource, MessageKind};
+use crate::message::{decode_datagram, Received, RejectKind, Rejected, V2xMessage};
+use crate::pcap::PcapWriter;
+use crate::units::TimestampIts;
+use crate::cpm::CpmDialect;
+
+/// Parses `udp://HOST:PORT` (or plain `HOST:PORT`) into a socket address.
+pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
+    let rest = url.strip_prefix("udp://").unwrap_or(url);
+    if rest.contains("://") {
+        return Err(format!("'{url}': only udp:// endpoints are supported"));
+    }
+    rest.to_socket_addrs()
+        .map_err(|e| format!("'{url}': not a HOST:PORT address ({e})"))?
+        .next()
+        .ok_or_else(|| format!("'{url}': host resolves to no address"))
+}
+
+/// Counters shared with health and metrics.
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    pub sent: AtomicU64,
+    pub sent_bytes: AtomicU64,
+    pub send_errors: AtomicU64,
+    pub received: AtomicU64,
+    rejected: [AtomicU64; RejectKind::ALL.len()],
+    logged: Mutex<HashSet<RejectKind>>,
+    /// CPMs accepted only in the asn1c dialect, per sending station.
+    asn1c_compat_by_station: Mutex<BTreeMap<u32, u64>>,
+    last_send_error_logged: AtomicU64,
+}
+
+impl LinkStats {
+    pub fn rejected(&self, kind: RejectKind) -> u64 {
+        self.rejected[kind as usize].load(Ordering::Relaxed)
+    }
+
+    pub fn rejected_total(&self) -> u64 {
+        RejectKind::ALL.iter().map(|&k| self.rejected(k)).sum()
+    }
+
+    pub fn asn1c_compat_by_station(&self) -> BTreeMap<u32, u64> {
+        self.asn1c_compat_by_station.lock().map(|m| m.clone()).unwrap_or_default()
+    }
+
+    fn reject(&self, from: SocketAddr, r: &Rejected) {
+        self.rejected[r.kind as usize].fetch_add(1, Ordering::Relaxed);
+        let first = self.logged.lock().map(|mut s| s.insert(r.kind)).unwrap_or(false);
+        if first {
+            tracing::warn!(from = %from, kind = r.kind.as_str(), "rejected datagram: {} (further '{}' rejections are counted, not logged)", r.detail, r.kind.as_str());
+        }
+    }
+
+    fn accept(&self, received: &Received<'_>) {
+        self.received.fetch_add(1, Ordering::Relaxed);
+        if let V2xMessage::Cpm { dialect: CpmDialect::Asn1cCompat, cpm } = &received.message {
+            if let Ok(mut m) = self.asn1c_compat_by_station.lock() {
+                let n = m.entry(cpm.station_id).or_insert(0);
+                if *n == 0 {
+                    tracing::warn!(station_id = cpm.station_id, "accepting CPMs in the asn1c dialect (container count without extension bit) from this station");
+                }
+                *n += 1;
+            }
+        }
+    }
+}
+
+/// Sends framed messages to the OBU over a connected UDP socket, so that ICMP "port
+/// unreachable" comes back as a counted send error instead of silence.
+pub struct ObuSender {
+    socket: UdpSocket,
+    target: SocketAddr,
+    framing: Framing,
+    source: GnSource,
+    buf: Vec<u8>,
+    stats: Arc<LinkStats>,
+    pcap: Option<PcapWriter>,
+}
+
+impl ObuSender {
+    pub async fn connect(
+        target: SocketAddr,
+        framing: Framing,
+        source: GnSource,
+        stats: Arc<LinkStats>,
+        pcap: Option<PcapWriter>,
+    ) -> std::io::Result<Self> {
+        let bind: SocketAddr = if target.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
+        let socket = UdpSocket::bind(bind).await?;
+        socket.connect(target).await?;
+        Ok(Self { socket, target, framing, source, buf: Vec::with_capacity(2048), stats, pcap })
+    }
+
+    pub fn target(&self) -> SocketAddr {
+        self.target
+    }
+
+    pub fn stats(&self) -> &Arc<LinkStats> {
+        &self.stats
+    }
+
+    /// Frames and sends one message. Failures are counted and logged at most once a minute;
+    /// they never stop the caller: the next cycle simply tries again.
+    pub async fn send(&mut self, kind: MessageKind, message: &[u8], at: SystemTime) -> bool {
+        let now = TimestampIts::from_system_time(at);
+        if let Err(e) = frame_into(&mut self.buf, self.framing, kind, message, &self.source, now) {
+            self.count_error(&format!("framing: {e}"));
+            return false;
+        }
+        if let Some(p) = self.pcap.as_mut() {
+            let gn = (self.framing == Framing::Gn).then_some(&self.buf[..]);
+            if let Err(e) = p.record(at, kind, message, gn, &self.source) {
+                tracing::warn!("pcap {}: {e}; pcap output stopped", p.path().display());
+                self.pcap = None;
+            }
+        }
+        match self.socket.send(&self.buf).await {
+            Ok(n) => {
+                self.stats.sent.fetch_add(1, Ordering::Relaxed);
+                self.stats.sent_bytes.fetch_add(n as u64, Ordering::Relaxed);
+                true
+            }
+            Err(e) => {
+                self.count_error(&format!("send to {}: {e}", self.target));
+                false
+            }
+        }
+    }
+
+    fn count_error(&self, what: &str) {
+        let n = self.stats.send_errors.fetch_add(1, Ordering::Relaxed);
+        let now_s = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let last = self.stats.last_send_error_logged.load(Ordering::Relaxed);
+        if n == 0 || now_s >= last + 60 {
+            self.stats.last_send_error_logged.store(now_s, Ordering::Relaxed);
+            tracing::warn!("OBU link: {what} ({} send errors so far)", n + 1);
+        }
+    }
+}
+
+/// Receives datagrams in any framing. Owns a 64 KiB buffer reused for every datagram.
+pub struct ObuReceiver {
+    socket: UdpSocket,
+    buf: Vec<u8>,
+    stats: Arc<LinkStats>,
+    pcap: Option<PcapWriter>,
+}
+
+impl ObuReceiver {
+    pub async fn bind(addr: SocketAddr, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(addr)
+            .await
+            .map_err(|e| std::io::Error::new(e.kind(), format!("bind {addr}: {e}")))?;
+        Ok(Self { socket, buf: vec![0; 65_536], stats, pcap })
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub fn stats(&self) -> &Arc<LinkStats> {
+        &self.stats
+    }
+
+    /// Waits for the next datagram and decodes it. A rejected datagram is counted and returned
+    /// as `Err`; only a socket error ends the loop of a caller.
+    pub async fn recv(&mut self) -> std::io::Result<(SocketAddr, Result<Received<'_>, Rejected>)> {
+        let (n, from) = self.socket.recv_from(&mut self.buf).await?;
+        let datagram = &self.buf[..n];
+        let result = decode_datagram(datagram);
+        match &result {
+            Ok(r) => {
+                self.stats.accept(r);
+                if let Some(p) = self.pcap.as_mut() {
+                    let kind = match &r.message {
+                        V2xMessage::Cpm { .. } => MessageKind::Cpm,
+                        V2xMessage::Cam { .. } => MessageKind::Cam,
+                        V2xMessage::Denm { .. } => MessageKind::Denm,
+                    };
+                    let src = GnSource { station_id: 0, station_type: 0, position: crate::GeoPosition::new(0.0, 0.0) };
+                    let gn = (r.framing == Framing::Gn).then_some(datagram);
+                    if let Err(e) = p.record(SystemTime::now(), kind, r.payload, gn, &src) {
+                        tracing::warn!("pcap {}: {e}; pcap output stopped", p.path().display());
+                        self.pcap = None;
+                    }
+                }
+            }
+            Err(rej) => self.stats.reject(from, rej),
+        }
+        Ok((from, result))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::GeoPosition;
+
+    #[test]
+    fn urls() {
+        assert_eq!(parse_udp_url("udp://127.0.0.1:4000").unwrap().port(), 4000);
+        assert!(parse_udp_url("tcp://127.0.0.1:4000").unwrap_err().contains("only udp"));
+        assert!(parse_udp_url("udp://nohostport").is_err());
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn loopback_send_receive_and_bad_datagrams() {
+        let stats = Arc::new(LinkStats::default());
+        let mut rx = ObuReceiver::bind("127.0.0.1:0".parse().unwrap(), stats.clone(), None).await.unwrap();
+        let addr = rx.local_addr().unwrap();
+        let src = GnSource { station_id: 3, station_type: 15, position: GeoPosition::new(1.0, 1.0) };
+        let mut tx = ObuSender::connect(addr, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
+        let cam = crate::cam::encode_cam(&crate::cam::Cam {
+            station_id: 3,
+            station_type: 15,
+            generation_delta_time: 0,
+            position: GeoPosition::new(1.0, 1.0),
+            heading_deg: None,
+            speed_mps: None,
+            length_m: None,
+            width_m: None,
+        })
+        .unwrap();
+        // Garbage first: the receiver must count it and go on.
+        let raw = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        raw.send_to(&[0xde, 0xad], addr).unwrap();
+        raw.send_to(&[0x07, 0xd1, 0, 0], addr).unwrap();
+        assert!(tx.send(MessageKind::Cam, &cam, SystemTime::now()).await);
+        let mut got_cam = false;
+        for _ in 0..3 {
+            let (_, r) = rx.recv().await.unwrap();
+            if let Ok(r) = r {
+                got_cam = matches!(r.message, V2xMessage::Cam { .. });
+            }
+        }
+        assert!(got_cam);
+        assert_eq!(stats.rejected(RejectKind::UnknownFraming), 1);
+        assert_eq!(stats.rejected(RejectKind::Truncated), 1);
+        assert_eq!(stats.received.load(Ordering::Relaxed), 1);
+    }
+}
