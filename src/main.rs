@@ -1,1 +1,250 @@
-fn main() {}
+//! The `polecam` command line: a thin shell over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{anyhow, Context};
+use clap::{Parser, Subcommand};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+
+use polecam::config::{Config, ModelConfig};
+use polecam::detect::{Decoder, Detector};
+use polecam::pipeline::{self, RunOptions};
+use polecam::roi::{Preprocessor, Rect};
+use polecam::telemetry::Stage;
+use polecam::types::class_name;
+
+#[derive(Parser)]
+#[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Detect objects in one image (letterboxed to the model's input size).
+    Detect {
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        image: PathBuf,
+        /// Print one JSON array instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Input size WxH for models with dynamic H/W (default: the model's training size).
+        #[arg(long, value_parser = parse_wxh)]
+        input: Option<(u32, u32)>,
+        #[arg(long, default_value_t = 0.25)]
+        confidence: f32,
+        #[arg(long, default_value_t = 0.45)]
+        iou: f32,
+        /// libonnxruntime.so.1.* (else ORT_DYLIB_PATH).
+        #[arg(long)]
+        onnxruntime_library: Option<PathBuf>,
+    },
+    /// Run the pipeline on the configured cameras.
+    Run {
+        #[arg(long)]
+        config: PathBuf,
+        /// Stop each camera after N frames.
+        #[arg(long)]
+        frames: Option<u64>,
+        /// Write one JSON line per object and frame to FILE (`-` = stdout).
+        #[arg(long)]
+        objects_out: Option<String>,
+        /// Write annotated frames into DIR.
+        #[arg(long)]
+        annotate: Option<PathBuf>,
+        /// Send CPMs to the OBU at udp://HOST:PORT (overrides [obu] url).
+        #[arg(long)]
+        obu: Option<String>,
+        /// uper | btp-b | gn (overrides [obu] framing).
+        #[arg(long)]
+        framing: Option<v2x::framing::Framing>,
+        /// Record every sent message into a pcap file (overrides [obu] pcap).
+        #[arg(long)]
+        pcap: Option<String>,
+        /// Play recordings as fast as possible instead of at their own rate.
+        #[arg(long)]
+        fast: bool,
+        /// Only these cameras (repeatable).
+        #[arg(long = "camera")]
+        cameras: Vec<String>,
+    },
+    /// Listen for CAM/DENM/CPM datagrams in any framing and print one JSON line each.
+    Listen {
+        #[arg(long, default_value = "udp://0.0.0.0:4400")]
+        bind: String,
+        /// Stop after N datagrams.
+        #[arg(long)]
+        count: Option<u64>,
+        #[arg(long)]
+        pcap: Option<PathBuf>,
+    },
+    /// Print the distance the pipeline assigns to a bottom-centre pixel.
+    Distance {
+        #[arg(long)]
+        calibration: PathBuf,
+        #[arg(long, value_parser = parse_pixel)]
+        pixel: (f64, f64),
+    },
+}
+
+fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s.split_once('x').ok_or_else(|| format!("'{s}' is not WxH"))?;
+    let p = |v: &str| v.trim().parse::<u32>().map_err(|_| format!("'{s}' is not WxH"));
+    let (w, h) = (p(w)?, p(h)?);
+    if w == 0 || h == 0 || w % 32 != 0 || h % 32 != 0 {
+        return Err(format!("'{s}': width and height must be positive multiples of 32"));
+    }
+    Ok((w, h))
+}
+
+fn parse_pixel(s: &str) -> Result<(f64, f64), String> {
+    let (u, v) = s.split_once(',').ok_or_else(|| format!("'{s}' is not U,V"))?;
+    let p = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("'{s}' is not U,V"));
+    Ok((p(u)?, p(v)?))
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match real_main() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Detect { model, image, json, input, confidence, iou, onnxruntime_library } => {
+            detect(model, image, json, input, confidence, iou, onnxruntime_library)
+        }
+        Command::Run { config, frames, objects_out, annotate, obu, framing, pcap, fast, cameras } => {
+            let cfg = Config::load(&config)?;
+            let progress = objects_out.as_deref() != Some("-");
+            let report = pipeline::run(
+                cfg,
+                RunOptions { frames, objects_out, annotate, obu_url: obu, framing, pcap, realtime: fast.then_some(false), cameras, progress },
+            )?;
+            for c in &report.cameras {
+                let p50 = |s: Stage| c.times.get(s).percentile(50.0).unwrap_or(f64::NAN);
+                eprintln!(
+                    "camera {}: {} frames read, {} processed, {} dropped; input {:?}; median ms: roi {:.2}, inference {:.1}, decode {:.2}, track {:.3}, project {:.3}",
+                    c.name,
+                    c.frames_read,
+                    c.frames_processed,
+                    c.frames_dropped,
+                    c.input_size,
+                    p50(Stage::Roi),
+                    p50(Stage::Inference),
+                    p50(Stage::Decode),
+                    p50(Stage::Track),
+                    p50(Stage::Project)
+                );
+            }
+            eprintln!("CPM: {} cycles, {} sent, {} send failures, {:.1} s", report.emit.cycles, report.emit.cpms_sent, report.emit.send_failures, report.wall_s);
+            Ok(())
+        }
+        Command::Listen { bind, count, pcap } => listen(&bind, count, pcap),
+        Command::Distance { calibration, pixel } => {
+            let cal = polecam::calibration::Calibration::load(&calibration)?;
+            let (s, d, extrapolated) = cal.distance_at_pixel(pixel.0, pixel.1);
+            println!("{}", serde_json::json!({"pixel": [pixel.0, pixel.1], "s": s, "distance_m": d, "extrapolated": extrapolated}));
+            Ok(())
+        }
+    }
+}
+
+fn detect(
+    model: Option<PathBuf>,
+    image: PathBuf,
+    json: bool,
+    input: Option<(u32, u32)>,
+    confidence: f32,
+    iou: f32,
+    library: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let model = model.unwrap_or_else(polecam::assets::default_model);
+    let img = imgcodecs::imread(image.as_os_str(), imgcodecs::IMREAD_COLOR).with_context(|| format!("image {}", image.display()))?;
+    if img.empty() {
+        return Err(anyhow!("image {}: not a readable image file", image.display()));
+    }
+    let mut mcfg = ModelConfig::default();
+    mcfg.execution_providers = vec!["cpu".into()];
+    let mut detector = Detector::load(&model, &mcfg, library.as_deref())?;
+    let (iw, ih) = detector.fixed_input.or(input).unwrap_or(detector.default_input);
+    let (w, h) = (img.cols() as u32, img.rows() as u32);
+    let mut pre = Preprocessor::new(w, h, Rect::full(w, h), &[], iw, ih)?;
+    let bytes = polecam::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", image.display()))?;
+    pre.run(bytes)?;
+    let mut decoder = Decoder::new(confidence, iou, &[]);
+    let mut dets = Vec::new();
+    let lb = pre.letterbox;
+    detector.infer(pre.input(), pre.input_shape(), |out, shape| decoder.decode(out, shape, &lb, &mut dets))??;
+    if json {
+        let arr: Vec<serde_json::Value> = dets
+            .iter()
+            .map(|d| {
+                serde_json::json!({
+                    "class": class_name(d.class_id),
+                    "class_id": d.class_id,
+                    "confidence": (d.confidence as f64 * 1e4).round() / 1e4,
+                    "bbox": d.bbox.as_array().map(|v| (v as f64 * 10.0).round() / 10.0),
+                })
+            })
+            .collect();
+        println!("{}", serde_json::Value::Array(arr));
+    } else {
+        println!("{} ({}x{} → input {iw}x{ih}, {})", image.display(), w, h, detector.providers.summary());
+        for d in &dets {
+            let b = d.bbox;
+            println!("{:>14} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]", class_name(d.class_id), d.confidence, b.x1, b.y1, b.x2, b.y2);
+        }
+    }
+    Ok(())
+}
+
+fn listen(bind: &str, count: Option<u64>, pcap: Option<PathBuf>) -> anyhow::Result<()> {
+    let addr = v2x::link::parse_udp_url(bind).map_err(|e| anyhow!("--bind: {e}"))?;
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(async move {
+        let pcap = match &pcap {
+            Some(p) => Some(v2x::pcap::PcapWriter::create(p)?),
+            None => None,
+        };
+        let mut rx = v2x::link::ObuReceiver::bind(addr, Default::default(), pcap).await?;
+        eprintln!("listening on udp://{}", rx.local_addr()?);
+        let mut n = 0u64;
+        let stdout = std::io::stdout();
+        loop {
+            if count.is_some_and(|c| n >= c) {
+                break;
+            }
+            let (from, result) = rx.recv().await?;
+            n += 1;
+            let line = match result {
+                Ok(r) => serde_json::json!({
+                    "from": from.to_string(),
+                    "framing": r.framing,
+                    "gn": r.gn,
+                    "bytes": r.payload.len(),
+                    "message": r.message,
+                }),
+                Err(rej) => serde_json::json!({"from": from.to_string(), "error": rej.kind.as_str(), "detail": rej.detail}),
+            };
+            use std::io::Write;
+            let mut out = stdout.lock();
+            writeln!(out, "{line}")?;
+            out.flush()?;
+        }
+        Ok::<(), anyhow::Error>(())
+    })
+}

@@ -1,0 +1,271 @@
+//! Capture: one source per camera, each on its own thread, pushing stamped frames into a
+//! bounded drop-oldest queue. Frame buffers come from a small pool and go back to it after
+//! inference, so steady-state capture allocates nothing.
+//!
+//! Sources: a video file, a V4L2 device (the D455 colour stream is UVC), a GStreamer pipeline
+//! (Jetson hardware decode), a directory of images, and, behind the `realsense` feature, the
+//! RealSense SDK. Timestamps: live sources are stamped when the frame is read; file and image
+//! sources are stamped with their own timeline (start + presentation time), so speeds stay
+//! right when a file is played faster than real time.
+
+mod opencv_source;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime};
+
+use crossbeam_channel::{Receiver, Sender};
+use opencv::core as cv_core;
+use opencv::prelude::*;
+
+pub use opencv_source::{ImageDirSource, OpenCvSource};
+
+use crate::queue::DropOldestQueue;
+use crate::types::{CaptureTime, Frame};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    #[error("{source_name}: cannot open: {why}")]
+    Open { source_name: String, why: String },
+    #[error("{source_name}: read failed: {why}")]
+    Read { source_name: String, why: String },
+}
+
+/// What the source says about the time of the frame it just read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameTime {
+    /// A live source: stamp it now.
+    Live,
+    /// Position in the source's own timeline (file PTS, image index / fps).
+    Media(Duration),
+}
+
+/// A source of BGR frames.
+pub trait FrameSource: Send {
+    /// Reads the next frame into `mat` (reusing its buffer). `Ok(None)` = end of stream.
+    fn read(&mut self, mat: &mut cv_core::Mat) -> Result<Option<FrameTime>, CaptureError>;
+    /// Opens the source again (end of a looped file, a device that came back).
+    fn reopen(&mut self) -> Result<(), CaptureError>;
+    /// Frames per second the source claims, if any.
+    fn nominal_fps(&self) -> Option<f64>;
+    /// Total frames, if known (files, image folders).
+    fn frame_count(&self) -> Option<u64>;
+    fn describe(&self) -> String;
+    /// Whether this source is live (device, network stream) rather than a recording.
+    fn is_live(&self) -> bool;
+}
+
+/// Counters of one capture thread.
+#[derive(Debug, Default)]
+pub struct CaptureStats {
+    pub frames_read: AtomicU64,
+    pub read_errors: AtomicU64,
+    pub reopen_attempts: AtomicU64,
+    /// Set while the source is failing (health: degraded).
+    pub failing: AtomicBool,
+    pub ended: AtomicBool,
+}
+
+pub struct CaptureOptions {
+    /// Pace a recording at its nominal rate (live-like).
+    pub realtime: bool,
+    pub looping: bool,
+    pub max_frames: Option<u64>,
+    /// Wait for the consumer instead of dropping the oldest frame (recordings played as fast
+    /// as possible). Live and real-time sources always drop the oldest.
+    pub lossless: bool,
+    /// Longest wait between reopen attempts of a failing live source.
+    pub max_backoff: Duration,
+}
+
+/// A pool of frame buffers shared by a capture thread and its consumer.
+#[derive(Clone)]
+pub struct FramePool {
+    tx: Sender<cv_core::Mat>,
+    rx: Receiver<cv_core::Mat>,
+}
+
+impl FramePool {
+    pub fn new(size: usize) -> Self {
+        let (tx, rx) = crossbeam_channel::bounded(size);
+        Self { tx, rx }
+    }
+    pub fn take(&self) -> cv_core::Mat {
+        self.rx.try_recv().unwrap_or_default()
+    }
+    pub fn give_back(&self, m: cv_core::Mat) {
+        let _ = self.tx.try_send(m);
+    }
+}
+
+/// Starts the capture thread of one camera.
+pub fn spawn_capture(
+    name: String,
+    mut source: Box<dyn FrameSource>,
+    opts: CaptureOptions,
+    queue: Arc<DropOldestQueue<Frame>>,
+    pool: FramePool,
+    stop: Arc<AtomicBool>,
+    stats: Arc<CaptureStats>,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new().name(format!("capture-{name}")).spawn(move || {
+        let start = CaptureTime::now();
+        // Offset added to media time after each loop of a file.
+        let mut loop_offset = Duration::ZERO;
+        let mut last_media = Duration::ZERO;
+        let mut index = 0u64;
+        let mut backoff = Duration::from_millis(100);
+        let fps = source.nominal_fps().filter(|f| *f > 0.0 && f.is_finite());
+        while !stop.load(Ordering::Relaxed) && opts.max_frames.is_none_or(|m| index < m) {
+            let mut mat = pool.take();
+            match source.read(&mut mat) {
+                Ok(Some(t)) => {
+                    stats.failing.store(false, Ordering::Relaxed);
+                    backoff = Duration::from_millis(100);
+                    let captured = match t {
+                        FrameTime::Live => CaptureTime::now(),
+                        FrameTime::Media(d) => {
+                            last_media = d;
+                            let at = loop_offset + d;
+                            // Live-like playback: hand the frame over when its time comes.
+                            if opts.realtime {
+                                let due = start.mono + at;
+                                let now = Instant::now();
+                                if due > now {
+                                    std::thread::sleep(due - now);
+                                }
+                            }
+                            CaptureTime { mono: start.mono + at, utc: start.utc + at }
+                        }
+                    };
+                    stats.frames_read.fetch_add(1, Ordering::Relaxed);
+                    let frame = Frame { index, captured, image: mat };
+                    if opts.lossless {
+                        if queue.push_wait(frame).is_err() {
+                            break;
+                        }
+                    } else if let Some(evicted) = queue.push(frame) {
+                        pool.give_back(evicted.image);
+                    }
+                    index += 1;
+                }
+                Ok(None) => {
+                    pool.give_back(mat);
+                    if opts.looping && !source.is_live() {
+                        loop_offset += last_media + Duration::from_secs_f64(1.0 / fps.unwrap_or(25.0));
+                        if let Err(e) = source.reopen() {
+                            tracing::error!("{e}; capture of camera '{name}' stops");
+                            break;
+                        }
+                        continue;
+                    }
+                    if source.is_live() {
+                        // A live stream that ends has failed: retry like a read error.
+                        stats.failing.store(true, Ordering::Relaxed);
+                        retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                        continue;
+                    }
+                    tracing::info!("camera '{name}': end of {} after {index} frames", source.describe());
+                    break;
+                }
+                Err(e) => {
+                    pool.give_back(mat);
+                    stats.read_errors.fetch_add(1, Ordering::Relaxed);
+                    stats.failing.store(true, Ordering::Relaxed);
+                    tracing::warn!("camera '{name}': {e}");
+                    retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                }
+            }
+        }
+        stats.ended.store(true, Ordering::Relaxed);
+        queue.close();
+    })
+}
+
+fn retry(name: &str, source: &mut dyn FrameSource, stats: &CaptureStats, backoff: &mut Duration, max: Duration, stop: &AtomicBool) {
+    let until = Instant::now() + *backoff;
+    while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    stats.reopen_attempts.fetch_add(1, Ordering::Relaxed);
+    match source.reopen() {
+        Ok(()) => tracing::info!("camera '{name}': {} reopened", source.describe()),
+        Err(e) => tracing::debug!("camera '{name}': {e}"),
+    }
+    *backoff = (*backoff * 2).min(max);
+}
+
+/// Opens the configured source of a camera.
+pub fn open_source(cfg: &crate::config::SourceConfig, resolve: impl Fn(&str) -> PathBuf) -> Result<Box<dyn FrameSource>, CaptureError> {
+    use crate::config::SourceConfig as S;
+    Ok(match cfg {
+        S::File { path, .. } => Box::new(OpenCvSource::file(&resolve(path))?),
+        S::V4l2 { device, width, height, fps, fourcc } => Box::new(OpenCvSource::v4l2(device, *width, *height, *fps, fourcc)?),
+        S::Gstreamer { pipeline } => Box::new(OpenCvSource::gstreamer(pipeline)?),
+        S::Images { dir, fps, .. } => Box::new(ImageDirSource::open(&resolve(dir), *fps)?),
+        #[cfg(feature = "realsense")]
+        S::Realsense { serial } => {
+            return Err(CaptureError::Open {
+                source_name: format!("realsense:{serial}"),
+                why: "the RealSense SDK source needs librealsense2, which this build does not link".into(),
+            })
+        }
+    })
+}
+
+/// `(realtime, looping)` of a source config.
+pub fn pacing(cfg: &crate::config::SourceConfig) -> (bool, bool) {
+    use crate::config::SourceConfig as S;
+    match cfg {
+        S::File { realtime, looping, .. } => (*realtime, *looping),
+        S::Images { realtime, .. } => (*realtime, false),
+        _ => (false, false),
+    }
+}
+
+/// Continuous BGR bytes of a frame.
+pub fn frame_bytes(m: &cv_core::Mat) -> Option<&[u8]> {
+    if m.empty() || m.typ() != cv_core::CV_8UC3 || !m.is_continuous() {
+        return None;
+    }
+    m.data_bytes().ok()
+}
+
+/// `SystemTime` → RFC 3339 UTC with milliseconds, e.g. `2026-12-14T05:06:43.123Z`.
+pub fn format_utc_millis(t: SystemTime) -> String {
+    let d = t.duration_since(SystemTime::UNIX_EPOCH).unwrap_or_default();
+    let secs = d.as_secs() as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (H. Hinnant, "chrono-Compatible Low-Level Date Algorithms").
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{:03}Z",
+        rem / 3600,
+        (rem % 3600) / 60,
+        rem % 60,
+        d.subsec_millis()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_format_known_instants() {
+        let t = SystemTime::UNIX_EPOCH + Duration::from_millis(1_797_206_400_123);
+        assert_eq!(format_utc_millis(t), "2026-12-14T00:00:00.123Z");
+        let t = SystemTime::UNIX_EPOCH + Duration::from_secs(951_782_400); // leap day 2000
+        assert_eq!(format_utc_millis(t), "2000-02-29T00:00:00.000Z");
+    }
+}

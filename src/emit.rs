@@ -1,0 +1,311 @@
+//! The CPM scheduler: every 1/rate seconds (200 ms at 5 Hz) it reads the object table, builds
+//! one CPM (TS 103 324 V2.1.1) from the freshest state of every live track of both cameras,
+//! splits it when it exceeds the configured size, and sends it to the OBU.
+//!
+//! Geometry (pole → CPM frame): the CPM's perceived-object frame has x East, y North, origin at
+//! the reference position (the pole). An object at along-road distance d on a camera whose
+//! road direction is heading h (clockwise from North) lies at x = d·sin h, y = d·cos h; its
+//! signed along-road speed v (positive = receding) becomes (v·sin h, v·cos h).
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
+use v2x::framing::MessageKind;
+use v2x::link::ObuSender;
+use v2x::{GeoPosition, TimestampIts};
+
+use crate::object_table::ObjectTable;
+use crate::types::{CaptureTime, RoadObject};
+
+/// One camera as the CPM describes it.
+#[derive(Debug, Clone)]
+pub struct CameraGeometry {
+    pub sensor_id: u8,
+    pub heading_deg: f64,
+    pub sensor: SensorDescription,
+}
+
+impl CameraGeometry {
+    /// The camera's perception region: a sector around its road direction, as wide as the
+    /// part of the horizontal field of view the ROI covers, as deep as the calibrated range.
+    pub fn new(sensor_id: u8, heading_deg: f64, hfov_deg: f64, roi_x: u32, roi_w: u32, frame_w: u32, range_m: f64) -> Self {
+        // Pixel column → bearing offset: linear in the column (adequate for the sector bounds).
+        let left = (roi_x as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        let right = ((roi_x + roi_w) as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        // CartesianAngle is counter-clockwise from East: 90° − compass bearing.
+        let to_cartesian = |bearing: f64| (90.0 - bearing).rem_euclid(360.0);
+        Self {
+            sensor_id,
+            heading_deg,
+            sensor: SensorDescription {
+                sensor_id,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m,
+                // Counter-clockwise order: from the right edge of the image to the left edge.
+                opening_start_deg: to_cartesian(heading_deg + right),
+                opening_end_deg: to_cartesian(heading_deg + left),
+                confidence_pct: 90,
+            },
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct EmitConfig {
+    pub station_id: u32,
+    pub pole: GeoPosition,
+    pub cameras: Vec<CameraGeometry>,
+    pub period: Duration,
+    pub max_object_age: Duration,
+    pub max_message_bytes: usize,
+    pub encoding: CpmEncoding,
+    pub include_stationary: bool,
+}
+
+/// Milliseconds between two UTC times (a − b), saturating.
+fn utc_delta_ms(a: SystemTime, b: SystemTime) -> i64 {
+    match a.duration_since(b) {
+        Ok(d) => d.as_millis() as i64,
+        Err(e) => -(e.duration().as_millis() as i64),
+    }
+}
+
+/// One perceived object for a CPM whose reference time is `reference`.
+pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: SystemTime) -> Option<PerceivedObjectReport> {
+    let class = ObjectClassKind::from_coco(o.class_id)?;
+    let h = camera.heading_deg.to_radians();
+    let (sin, cos) = (h.sin(), h.cos());
+    // Distance uncertainty grows with distance (pixel quantisation under perspective);
+    // 5 % of d, at least 0.5 m, is a stated assumption until the calibration residuals say more.
+    let pos_conf = (0.05 * o.distance_m.abs()).max(0.5) * if o.extrapolated { 2.0 } else { 1.0 };
+    Some(PerceivedObjectReport {
+        object_id: o.track_id,
+        measurement_delta_ms: utc_delta_ms(o.captured.utc, reference) as i32,
+        x_m: o.distance_m * sin,
+        y_m: o.distance_m * cos,
+        position_confidence_m: pos_conf,
+        velocity_mps: o.speed_mps.map(|v| (v * sin, v * cos)),
+        velocity_confidence_mps: 1.0,
+        age_ms: o.captured.mono.saturating_duration_since(o.first_seen.mono).as_millis().min(u32::MAX as u128) as u32,
+        class,
+        class_confidence_pct: (o.confidence * 100.0).round().clamp(1.0, 100.0) as u8,
+        sensor_ids: vec![o.camera.sensor_id],
+    })
+}
+
+/// Builds the CPM of one cycle. The reference time is the capture time of the newest frame
+/// among the objects included (or of the newest frame seen, when none is).
+pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> Cpm {
+    let included: Vec<&RoadObject> = objects
+        .iter()
+        .filter(|o| cfg.include_stationary || o.moving || o.speed_mps.is_none())
+        .filter(|o| cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id))
+        .collect();
+    let reference = included
+        .iter()
+        .map(|o| o.captured)
+        .max_by(|a, b| a.mono.cmp(&b.mono))
+        .or(newest_frame)
+        .map_or_else(SystemTime::now, |c| c.utc);
+    let reports: Vec<PerceivedObjectReport> = included
+        .iter()
+        .filter_map(|o| {
+            let cam = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
+            object_report(o, cam, reference)
+        })
+        .take(255)
+        .collect();
+    Cpm {
+        station_id: cfg.station_id,
+        reference_time: TimestampIts::from_system_time(reference),
+        reference_position: cfg.pole,
+        sensors: cfg.cameras.iter().map(|c| c.sensor.clone()).collect(),
+        total_objects: reports.len() as u8,
+        objects: reports,
+        segment: None,
+    }
+}
+
+/// What the scheduler has done, for health, metrics and the benchmark.
+#[derive(Debug, Default, Clone)]
+pub struct EmitStats {
+    pub cycles: u64,
+    pub cpms_sent: u64,
+    pub send_failures: u64,
+    pub encode_errors: u64,
+    pub objects_sent: u64,
+    /// Ages (ms) of the oldest and newest object of recent CPMs at send time (bounded).
+    pub recent_oldest_age_ms: VecDeque<f64>,
+    pub recent_newest_age_ms: VecDeque<f64>,
+    /// Every object's capture-to-send age (ms), bounded.
+    pub recent_object_age_ms: VecDeque<f64>,
+    pub encode_ms: VecDeque<f64>,
+    pub last_cycle_objects: usize,
+}
+
+const RECENT: usize = 4_096;
+
+fn push_bounded(q: &mut VecDeque<f64>, v: f64) {
+    if q.len() == RECENT {
+        q.pop_front();
+    }
+    q.push_back(v);
+}
+
+/// One cycle: snapshot, build, encode (segmenting), send. Returns the encoded segments.
+pub async fn run_cycle(
+    cfg: &EmitConfig,
+    table: &ObjectTable,
+    sender: Option<&mut ObuSender>,
+    stats: &Mutex<EmitStats>,
+    scratch: &mut Vec<RoadObject>,
+) -> Vec<Vec<u8>> {
+    let now = Instant::now();
+    let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    let t0 = Instant::now();
+    let cpm = build_cpm(cfg, scratch, newest);
+    let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
+    let encode_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let segments = {
+        let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+        st.cycles += 1;
+        match segments {
+            Ok(s) => {
+                push_bounded(&mut st.encode_ms, encode_ms);
+                s
+            }
+            Err(e) => {
+                st.encode_errors += 1;
+                tracing::warn!("CPM not sent: {e}");
+                return Vec::new();
+            }
+        }
+    };
+    let mut failures = 0;
+    if let Some(tx) = sender {
+        let at = SystemTime::now();
+        for seg in &segments {
+            if !tx.send(MessageKind::Cpm, seg, at).await {
+                failures += 1;
+            }
+        }
+    }
+    let sent_at = Instant::now();
+    let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+    st.cpms_sent += segments.len() as u64 - failures;
+    st.send_failures += failures;
+    st.objects_sent += cpm.objects.len() as u64;
+    st.last_cycle_objects = cpm.objects.len();
+    let included: Vec<f64> = scratch
+        .iter()
+        .filter(|o| cpm.objects.iter().any(|r| r.object_id == o.track_id))
+        .map(|o| sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3)
+        .collect();
+    if let (Some(oldest), Some(newest)) = (included.iter().cloned().reduce(f64::max), included.iter().cloned().reduce(f64::min)) {
+        push_bounded(&mut st.recent_oldest_age_ms, oldest);
+        push_bounded(&mut st.recent_newest_age_ms, newest);
+        tracing::debug!(objects = cpm.objects.len(), segments = segments.len(), oldest_age_ms = oldest, newest_age_ms = newest, "CPM sent");
+    }
+    for a in included {
+        push_bounded(&mut st.recent_object_age_ms, a);
+    }
+    segments
+}
+
+/// Runs cycles at the configured period until `stop` turns true.
+pub async fn run_scheduler(
+    cfg: EmitConfig,
+    table: Arc<ObjectTable>,
+    mut sender: Option<ObuSender>,
+    stats: Arc<Mutex<EmitStats>>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) {
+    let mut ticker = tokio::time::interval(cfg.period);
+    // A late cycle is not made up with a burst: the rate stays at most 1/period.
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut scratch = Vec::with_capacity(64);
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = stop.changed() => {
+                if *stop.borrow() { break; }
+            }
+        }
+        if *stop.borrow() {
+            break;
+        }
+        run_cycle(&cfg, &table, sender.as_mut(), &stats, &mut scratch).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::{BBox, CameraId};
+
+    fn cam(sensor_id: u8, heading: f64) -> CameraGeometry {
+        CameraGeometry::new(sensor_id, heading, 90.0, 0, 640, 640, 120.0)
+    }
+
+    fn obj(id: u16, sensor: u8, d: f64, v: Option<f64>, captured: CaptureTime) -> RoadObject {
+        RoadObject {
+            camera: CameraId { name: "c".into(), sensor_id: sensor },
+            track_id: id,
+            class_id: 2,
+            class_name: "car",
+            confidence: 0.8,
+            bbox: BBox::default(),
+            s: 0.0,
+            distance_m: d,
+            speed_mps: v,
+            moving: v.is_some_and(|v| v.abs() > 3.0),
+            approaching: v.is_some_and(|v| v < -3.0),
+            extrapolated: false,
+            frame: 0,
+            captured,
+            first_seen: captured,
+        }
+    }
+
+    #[test]
+    fn positions_follow_camera_heading() {
+        let east = cam(1, 90.0);
+        let c = CaptureTime::now();
+        let r = object_report(&obj(5, 1, 40.0, Some(-10.0), c), &east, c.utc).unwrap();
+        assert!((r.x_m - 40.0).abs() < 1e-9 && r.y_m.abs() < 1e-9);
+        let (vx, vy) = r.velocity_mps.unwrap();
+        assert!((vx + 10.0).abs() < 1e-9 && vy.abs() < 1e-9, "approaching from the east moves west");
+        let north = cam(2, 0.0);
+        let r = object_report(&obj(6, 2, 40.0, None, c), &north, c.utc).unwrap();
+        assert!(r.x_m.abs() < 1e-9 && (r.y_m - 40.0).abs() < 1e-9);
+        // A full-width sector of a camera looking east spans bearings 45..135, i.e. cartesian -45..45.
+        assert_eq!((east.sensor.opening_start_deg, east.sensor.opening_end_deg), (315.0, 45.0));
+    }
+
+    #[test]
+    fn reference_time_is_newest_contributing_frame() {
+        let cfg = EmitConfig {
+            station_id: 1,
+            pole: GeoPosition::new(48.0, 11.0),
+            cameras: vec![cam(1, 90.0), cam(2, 270.0)],
+            period: Duration::from_millis(200),
+            max_object_age: Duration::from_millis(500),
+            max_message_bytes: 1100,
+            encoding: CpmEncoding::Conformant,
+            include_stationary: true,
+        };
+        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(120), utc: SystemTime::now() - Duration::from_millis(120) };
+        let new = CaptureTime::now();
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
+        assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
+        let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
+        assert!((-121..=-119).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
+        assert_eq!(c.objects.iter().find(|o| o.object_id == 2).unwrap().measurement_delta_ms, 0);
+        assert_eq!(c.sensors.len(), 2);
+        // Round trip through the codec.
+        let bytes = cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap();
+        assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects.len(), 2);
+    }
+}

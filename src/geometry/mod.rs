@@ -1,0 +1,343 @@
+//! From a box in the image to a position and a speed along the road: the seed paper's method.
+//!
+//! 1. A reference line along the lane centre, in image pixels, parameterised by arc length s
+//!    from the camera end ([`ReferenceLine`]; a polyline generalises the paper's straight line).
+//! 2. s_t = projection of the box's bottom-centre pixel onto the line.
+//! 3. d = f(s) = wᵀφ(s), φ(s) = (1, s, …, s^k), k ≤ 2, coefficients from calibration
+//!    ([`DistanceModel`], basis [`DistanceBasis::Polynomial`], the default).
+//!    On a flat road seen by a pinhole camera, d = K / (v − v_horizon), so 1/d is *linear* in
+//!    the image row and hence in s along a straight reference line; a low camera looking far
+//!    along the road compresses 5..70 m into a few hundred rows, where no quadratic in s fits
+//!    (the demo's left camera: a quadratic fails beyond 9 m). [`DistanceBasis::Inverse`] fits
+//!    1/d = wᵀφ(s) instead: same order, same solver, exact for the pinhole case.
+//! 4. v = ½[(d₂−d₁)/(t₂−t₁) + (d₃−d₂)/(t₃−t₂)] over three consecutive observations
+//!    ([`SpeedEstimator`]); moving iff |v| > 3 m/s; v > 0 means receding from the camera.
+
+/// A polyline in image pixels from the camera end (nearest the camera) to the far end.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceLine {
+    points: Vec<(f64, f64)>,
+    /// Arc length at each vertex.
+    cumulative: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GeometryError {
+    #[error("reference line needs at least 2 points, got {0}")]
+    TooFewPoints(usize),
+    #[error("reference line segment {0} has zero length")]
+    ZeroLengthSegment(usize),
+    #[error("distance polynomial order {0} is above 2")]
+    OrderTooHigh(usize),
+    #[error("distance polynomial has {got} coefficients, order {order} needs {need}")]
+    CoefficientCount { order: usize, got: usize, need: usize },
+    #[error("distance polynomial has a non-finite coefficient")]
+    NonFinite,
+    #[error("valid s-range [{0}, {1}] is empty or not finite")]
+    BadRange(f64, f64),
+}
+
+impl ReferenceLine {
+    pub fn new(points: &[(f64, f64)]) -> Result<Self, GeometryError> {
+        if points.len() < 2 {
+            return Err(GeometryError::TooFewPoints(points.len()));
+        }
+        let mut cumulative = Vec::with_capacity(points.len());
+        cumulative.push(0.0);
+        for (i, w) in points.windows(2).enumerate() {
+            let len = ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt();
+            if !(len > 0.0) {
+                return Err(GeometryError::ZeroLengthSegment(i));
+            }
+            cumulative.push(cumulative[i] + len);
+        }
+        Ok(Self { points: points.to_vec(), cumulative })
+    }
+
+    pub fn points(&self) -> &[(f64, f64)] {
+        &self.points
+    }
+
+    pub fn length(&self) -> f64 {
+        *self.cumulative.last().unwrap_or(&0.0)
+    }
+
+    /// s of the point on the line closest to pixel (u, v). Beyond the ends, the end segments
+    /// are extended, so s < 0 lies behind the camera end and s > length beyond the far end.
+    ///
+    /// ```
+    /// use polecam::geometry::ReferenceLine;
+    /// let line = ReferenceLine::new(&[(0.0, 100.0), (0.0, 0.0)]).unwrap();
+    /// assert_eq!(line.project(5.0, 40.0), 60.0);
+    /// ```
+    pub fn project(&self, u: f64, v: f64) -> f64 {
+        let n = self.points.len() - 1;
+        let mut best = (f64::INFINITY, 0.0);
+        for i in 0..n {
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+            let seg_len2 = dx * dx + dy * dy;
+            let mut t = ((u - a.0) * dx + (v - a.1) * dy) / seg_len2;
+            // Clamp to the segment, except the outer ends of the first and last segments.
+            if i > 0 {
+                t = t.max(0.0);
+            }
+            if i < n - 1 {
+                t = t.min(1.0);
+            }
+            let (px, py) = (a.0 + t * dx, a.1 + t * dy);
+            let dist2 = (u - px).powi(2) + (v - py).powi(2);
+            if dist2 < best.0 {
+                best = (dist2, self.cumulative[i] + t * seg_len2.sqrt());
+            }
+        }
+        best.1
+    }
+
+    /// The pixel at arc length s (clamped to the line).
+    pub fn point_at(&self, s: f64) -> (f64, f64) {
+        let s = s.clamp(0.0, self.length());
+        for i in 0..self.points.len() - 1 {
+            if s <= self.cumulative[i + 1] {
+                let t = (s - self.cumulative[i]) / (self.cumulative[i + 1] - self.cumulative[i]);
+                let (a, b) = (self.points[i], self.points[i + 1]);
+                return (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+            }
+        }
+        *self.points.last().unwrap()
+    }
+}
+
+/// What the polynomial in s gives: the distance itself, or its inverse.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DistanceBasis {
+    /// d = Σ wᵢ sⁱ (seed paper).
+    #[default]
+    Polynomial,
+    /// 1/d = Σ wᵢ sⁱ (pinhole over a flat road).
+    Inverse,
+}
+
+/// d = Σ wᵢ sⁱ (or 1/d = Σ wᵢ sⁱ), order ≤ 2, valid on [s_min, s_max].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DistanceModel {
+    coefficients: Vec<f64>,
+    pub basis: DistanceBasis,
+    pub s_min: f64,
+    pub s_max: f64,
+}
+
+impl DistanceModel {
+    pub fn new(coefficients: Vec<f64>, order: usize, s_min: f64, s_max: f64) -> Result<Self, GeometryError> {
+        if order > 2 {
+            return Err(GeometryError::OrderTooHigh(order));
+        }
+        if coefficients.len() != order + 1 {
+            return Err(GeometryError::CoefficientCount { order, got: coefficients.len(), need: order + 1 });
+        }
+        if coefficients.iter().any(|c| !c.is_finite()) {
+            return Err(GeometryError::NonFinite);
+        }
+        if !(s_min.is_finite() && s_max.is_finite() && s_min < s_max) {
+            return Err(GeometryError::BadRange(s_min, s_max));
+        }
+        Ok(Self { coefficients, basis: DistanceBasis::Polynomial, s_min, s_max })
+    }
+
+    pub fn with_basis(mut self, basis: DistanceBasis) -> Self {
+        self.basis = basis;
+        self
+    }
+
+    /// Σ wᵢ sⁱ by Horner's rule.
+    fn poly(&self, s: f64) -> f64 {
+        self.coefficients.iter().rev().fold(0.0, |acc, w| acc * s + w)
+    }
+
+    pub fn order(&self) -> usize {
+        self.coefficients.len() - 1
+    }
+
+    pub fn coefficients(&self) -> &[f64] {
+        &self.coefficients
+    }
+
+    /// Distance for s, and whether s lay outside the calibrated range (extrapolated).
+    ///
+    /// ```
+    /// use polecam::geometry::DistanceModel;
+    /// let m = DistanceModel::new(vec![2.0, 0.1, 0.001], 2, 0.0, 300.0).unwrap();
+    /// assert_eq!(m.distance(100.0), (22.0, false));
+    /// assert!(m.distance(400.0).1);
+    /// ```
+    pub fn distance(&self, s: f64) -> (f64, bool) {
+        let outside = s < self.s_min || s > self.s_max;
+        match self.basis {
+            DistanceBasis::Polynomial => (self.poly(s), outside),
+            DistanceBasis::Inverse => {
+                let inv = self.poly(s);
+                // At or beyond the horizon there is no road distance.
+                if inv > 1e-9 {
+                    (1.0 / inv, outside)
+                } else {
+                    (f64::INFINITY, true)
+                }
+            }
+        }
+    }
+
+    /// Whether d grows with s over the calibrated range (checked at both ends and, for
+    /// order 2, at the vertex if it lies inside).
+    pub fn is_increasing(&self) -> bool {
+        let w = &self.coefficients;
+        let slope = |s: f64| w.iter().enumerate().skip(1).map(|(i, c)| i as f64 * c * s.powi(i as i32 - 1)).sum::<f64>();
+        let mut probes = vec![self.s_min, self.s_max];
+        if w.len() == 3 && w[2] != 0.0 {
+            let vertex = -w[1] / (2.0 * w[2]);
+            if vertex > self.s_min && vertex < self.s_max {
+                probes.push(vertex);
+            }
+        }
+        match self.basis {
+            // d' ≥ 0 everywhere on the range: the derivative is linear, so the ends decide.
+            DistanceBasis::Polynomial => slope(self.s_min) >= 0.0 && slope(self.s_max) >= 0.0,
+            // 1/d must stay positive and fall.
+            DistanceBasis::Inverse => {
+                probes.iter().all(|&s| self.poly(s) > 0.0) && slope(self.s_min) <= 0.0 && slope(self.s_max) <= 0.0
+            }
+        }
+    }
+}
+
+/// The three-point speed of the seed paper, over the last three kept observations of a track.
+#[derive(Debug, Clone, Default)]
+pub struct SpeedEstimator {
+    /// (monotonic seconds, distance) of up to three observations, oldest first.
+    samples: [(f64, f64); 3],
+    len: usize,
+    min_interval_s: f64,
+}
+
+impl SpeedEstimator {
+    pub fn new(min_interval_s: f64) -> Self {
+        Self { min_interval_s, ..Default::default() }
+    }
+
+    /// Adds an observation at time `t_s` (monotonic seconds) and returns the speed once three
+    /// observations exist. Observations closer than the minimum interval to the last kept one
+    /// are skipped (the interval is 0 by default: every frame counts).
+    ///
+    /// ```
+    /// use polecam::geometry::SpeedEstimator;
+    /// let mut s = SpeedEstimator::new(0.0);
+    /// assert_eq!(s.observe(0.0, 10.0), None);
+    /// assert_eq!(s.observe(0.5, 15.0), None);
+    /// assert_eq!(s.observe(1.0, 19.0), Some(9.0)); // ½(10 + 8)
+    /// ```
+    pub fn observe(&mut self, t_s: f64, d_m: f64) -> Option<f64> {
+        if self.len > 0 {
+            let last = self.samples[self.len - 1].0;
+            if t_s <= last || t_s - last < self.min_interval_s {
+                return self.speed();
+            }
+        }
+        if self.len == 3 {
+            self.samples.rotate_left(1);
+            self.len = 2;
+        }
+        self.samples[self.len] = (t_s, d_m);
+        self.len += 1;
+        self.speed()
+    }
+
+    pub fn speed(&self) -> Option<f64> {
+        if self.len < 3 {
+            return None;
+        }
+        let [(t1, d1), (t2, d2), (t3, d3)] = self.samples;
+        let v = 0.5 * ((d2 - d1) / (t2 - t1) + (d3 - d2) / (t3 - t2));
+        v.is_finite().then_some(v)
+    }
+}
+
+/// Moving iff |v| exceeds the threshold; approaching iff moving towards the camera (v < 0).
+pub fn motion_flags(speed_mps: Option<f64>, threshold_mps: f64) -> (bool, bool) {
+    match speed_mps {
+        Some(v) if v.abs() > threshold_mps => (true, v < 0.0),
+        _ => (false, false),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polyline_projection_and_extension() {
+        let line = ReferenceLine::new(&[(100.0, 300.0), (100.0, 200.0), (200.0, 100.0)]).unwrap();
+        assert!((line.length() - (100.0 + 2f64.sqrt() * 100.0)).abs() < 1e-9);
+        assert!((line.project(110.0, 250.0) - 50.0).abs() < 1e-9);
+        // Behind the camera end: negative s on the extended first segment.
+        assert!((line.project(100.0, 320.0) + 20.0).abs() < 1e-9);
+        // On the second segment.
+        let s = line.project(150.0, 150.0);
+        assert!((s - (100.0 + 2f64.sqrt() * 50.0)).abs() < 1e-9, "{s}");
+        let p = line.point_at(s);
+        assert!((p.0 - 150.0).abs() < 1e-9 && (p.1 - 150.0).abs() < 1e-9);
+        assert_eq!(ReferenceLine::new(&[(1.0, 1.0)]), Err(GeometryError::TooFewPoints(1)));
+        assert_eq!(ReferenceLine::new(&[(1.0, 1.0), (1.0, 1.0)]), Err(GeometryError::ZeroLengthSegment(0)));
+    }
+
+    #[test]
+    fn polynomial_distance_orders_and_errors() {
+        let lin = DistanceModel::new(vec![5.0, 0.2], 1, 0.0, 100.0).unwrap();
+        assert_eq!(lin.distance(50.0), (15.0, false));
+        assert_eq!(lin.distance(-1.0).1, true);
+        assert_eq!(DistanceModel::new(vec![1.0; 4], 3, 0.0, 1.0), Err(GeometryError::OrderTooHigh(3)));
+        assert!(matches!(DistanceModel::new(vec![1.0], 2, 0.0, 1.0), Err(GeometryError::CoefficientCount { .. })));
+        assert_eq!(DistanceModel::new(vec![1.0, 2.0], 1, 5.0, 5.0), Err(GeometryError::BadRange(5.0, 5.0)));
+    }
+
+    #[test]
+    fn inverse_basis_is_exact_for_a_pinhole_road() {
+        // d = 968 / (v - 92) with v = 352 - s on a vertical line: 1/d = (260 - s) / 968.
+        let m = DistanceModel::new(vec![260.0 / 968.0, -1.0 / 968.0], 1, 0.0, 234.0).unwrap().with_basis(DistanceBasis::Inverse);
+        for s in [0.0, 100.0, 200.0, 230.0] {
+            let (d, ex) = m.distance(s);
+            assert!((d - 968.0 / (260.0 - s)).abs() < 1e-9 && !ex);
+        }
+        assert!(m.is_increasing());
+        assert_eq!(m.distance(261.0), (f64::INFINITY, true));
+        let poly = DistanceModel::new(vec![1.0, -0.1, 0.001], 2, 0.0, 100.0).unwrap();
+        assert!(!poly.is_increasing());
+    }
+
+    #[test]
+    fn three_point_speed_and_threshold() {
+        let mut s = SpeedEstimator::new(0.0);
+        for (t, d) in [(0.0, 50.0), (0.1, 49.0), (0.2, 47.8)] {
+            s.observe(t, d);
+        }
+        let v = s.speed().unwrap();
+        assert!((v - (-11.0)).abs() < 1e-9, "{v}"); // ½(-10 + -12)
+        assert_eq!(motion_flags(Some(v), 3.0), (true, true));
+        assert_eq!(motion_flags(Some(2.9), 3.0), (false, false));
+        assert_eq!(motion_flags(Some(3.5), 3.0), (true, false));
+        assert_eq!(motion_flags(None, 3.0), (false, false));
+        // A repeated timestamp is ignored rather than dividing by zero.
+        assert_eq!(s.observe(0.2, 47.0), Some(v));
+        // The window slides.
+        assert!(s.observe(0.3, 46.8).is_some());
+    }
+
+    #[test]
+    fn min_interval_subsamples() {
+        let mut s = SpeedEstimator::new(0.25);
+        for i in 0..10 {
+            s.observe(i as f64 * 0.1, i as f64);
+        }
+        // Kept: t = 0.0, 0.3, 0.6, 0.9 (each ≥ 0.25 after the last kept): speed 10 m/s.
+        assert!((s.speed().unwrap() - 10.0).abs() < 1e-9);
+    }
+}

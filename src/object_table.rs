@@ -1,0 +1,108 @@
+//! The freshest state of every live track from both cameras. Camera workers write into it;
+//! the CPM scheduler reads a snapshot on its own clock. Entries older than a limit are purged,
+//! so the table cannot grow without bound.
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use crate::types::{CaptureTime, RoadObject};
+
+#[derive(Default)]
+pub struct ObjectTable {
+    inner: Mutex<Inner>,
+}
+
+#[derive(Default)]
+struct Inner {
+    objects: HashMap<u16, RoadObject>,
+    /// Capture time of the newest frame that wrote to the table.
+    newest_capture: Option<CaptureTime>,
+}
+
+impl ObjectTable {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records this frame's objects of one camera and remembers the frame's capture time.
+    pub fn update_frame(&self, captured: CaptureTime, objects: &[RoadObject]) {
+        let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        for o in objects {
+            match g.objects.get_mut(&o.track_id) {
+                Some(slot) => slot.clone_from(o),
+                None => {
+                    g.objects.insert(o.track_id, o.clone());
+                }
+            }
+        }
+        if g.newest_capture.is_none_or(|n| captured.mono > n.mono) {
+            g.newest_capture = Some(captured);
+        }
+    }
+
+    /// Copies objects observed within `max_age` of `now` into `out` (cleared first), ordered
+    /// by track id, and drops entries older than `purge_after`.
+    pub fn snapshot(&self, now: Instant, max_age: Duration, purge_after: Duration, out: &mut Vec<RoadObject>) -> Option<CaptureTime> {
+        out.clear();
+        let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        g.objects.retain(|_, o| o.captured.age(now) <= purge_after);
+        out.extend(g.objects.values().filter(|o| o.captured.age(now) <= max_age).cloned());
+        out.sort_by_key(|o| o.track_id);
+        g.newest_capture
+    }
+
+    pub fn len(&self) -> usize {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).objects.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Capture time of the newest frame written, for staleness checks.
+    pub fn newest_capture(&self) -> Option<CaptureTime> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).newest_capture
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::{BBox, CameraId};
+
+    pub(crate) fn object(id: u16, captured: CaptureTime) -> RoadObject {
+        RoadObject {
+            camera: CameraId { name: "left".into(), sensor_id: 1 },
+            track_id: id,
+            class_id: 2,
+            class_name: "car",
+            confidence: 0.9,
+            bbox: BBox::default(),
+            s: 10.0,
+            distance_m: 20.0,
+            speed_mps: Some(-10.0),
+            moving: true,
+            approaching: true,
+            extrapolated: false,
+            frame: 1,
+            captured,
+            first_seen: captured,
+        }
+    }
+
+    #[test]
+    fn keeps_freshest_and_filters_old() {
+        let t = ObjectTable::new();
+        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(900), utc: std::time::SystemTime::now() };
+        let new = CaptureTime::now();
+        t.update_frame(old, &[object(1, old), object(2, old)]);
+        t.update_frame(new, &[object(2, new)]);
+        let mut out = Vec::new();
+        let newest = t.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(5), &mut out);
+        assert_eq!(out.iter().map(|o| o.track_id).collect::<Vec<_>>(), vec![2]);
+        assert_eq!(newest.unwrap().mono, new.mono);
+        t.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_millis(100), &mut out);
+        assert_eq!(t.len(), 1, "the 900 ms old entry is purged");
+    }
+}

@@ -1,0 +1,145 @@
+//! What a person sees of the unit: one JSON line per object and frame, and annotated frames
+//! (boxes, ids, distance, speed, the reference line, the ROI).
+
+use std::io::Write;
+use std::path::Path;
+
+use opencv::core as cv_core;
+use opencv::{imgcodecs, imgproc};
+
+use crate::calibration::Calibration;
+use crate::capture::format_utc_millis;
+use crate::config::RoiConfig;
+use crate::types::RoadObject;
+
+/// The JSON line of one object (keys as the README documents them).
+pub fn object_json(o: &RoadObject) -> serde_json::Value {
+    let r = |v: f64, digits: i32| {
+        let f = 10f64.powi(digits);
+        (v * f).round() / f
+    };
+    serde_json::json!({
+        "camera": &*o.camera.name,
+        "track_id": o.track_id,
+        "class": o.class_name,
+        "class_id": o.class_id,
+        "confidence": r(o.confidence as f64, 4),
+        "bbox": [r(o.bbox.x1 as f64, 1), r(o.bbox.y1 as f64, 1), r(o.bbox.x2 as f64, 1), r(o.bbox.y2 as f64, 1)],
+        "s": r(o.s, 2),
+        "distance_m": r(o.distance_m, 3),
+        "speed_mps": o.speed_mps.map(|v| r(v, 3)),
+        "moving": o.moving,
+        "approaching": o.approaching,
+        "extrapolated": o.extrapolated,
+        "frame": o.frame,
+        "t_capture_utc": format_utc_millis(o.captured.utc),
+    })
+}
+
+/// Writes JSON lines to a file or stdout, reusing one line buffer.
+pub struct JsonLines {
+    out: Box<dyn Write + Send>,
+    line: Vec<u8>,
+}
+
+impl JsonLines {
+    /// `-` is standard output.
+    pub fn create(target: &str) -> std::io::Result<Self> {
+        let out: Box<dyn Write + Send> = if target == "-" {
+            Box::new(std::io::BufWriter::new(std::io::stdout()))
+        } else {
+            let f = std::fs::File::create(target).map_err(|e| std::io::Error::new(e.kind(), format!("objects output {target}: {e}")))?;
+            Box::new(std::io::BufWriter::new(f))
+        };
+        Ok(Self { out, line: Vec::with_capacity(512) })
+    }
+
+    pub fn write(&mut self, o: &RoadObject) -> std::io::Result<()> {
+        self.line.clear();
+        serde_json::to_writer(&mut self.line, &object_json(o)).map_err(std::io::Error::other)?;
+        self.line.push(b'\n');
+        self.out.write_all(&self.line)
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+fn colour(class_id: u32) -> cv_core::Scalar {
+    match class_id {
+        0 => cv_core::Scalar::new(60.0, 200.0, 60.0, 0.0),
+        1 | 3 => cv_core::Scalar::new(200.0, 200.0, 0.0, 0.0),
+        5 | 7 => cv_core::Scalar::new(0.0, 140.0, 255.0, 0.0),
+        _ => cv_core::Scalar::new(255.0, 80.0, 40.0, 0.0),
+    }
+}
+
+fn pt(x: f64, y: f64) -> cv_core::Point {
+    cv_core::Point::new(x.round() as i32, y.round() as i32)
+}
+
+/// Draws the ROI, the reference line and every object onto `img` and writes it as
+/// `<dir>/<camera>_<frame:06>.jpg`.
+pub fn annotate_and_write(
+    img: &mut cv_core::Mat,
+    dir: &Path,
+    camera: &str,
+    frame: u64,
+    roi: &RoiConfig,
+    calibration: &Calibration,
+    objects: &[RoadObject],
+) -> opencv::Result<()> {
+    let roi_colour = cv_core::Scalar::new(0.0, 255.0, 255.0, 0.0);
+    imgproc::rectangle(
+        img,
+        cv_core::Rect::new(roi.x as i32, roi.y as i32, roi.width as i32, roi.height as i32),
+        roi_colour,
+        1,
+        imgproc::LINE_8,
+        0,
+    )?;
+    if roi.polygon.len() >= 3 {
+        let poly: cv_core::Vector<cv_core::Point> = roi.polygon.iter().map(|p| pt(p[0] as f64, p[1] as f64)).collect();
+        let polys: cv_core::Vector<cv_core::Vector<cv_core::Point>> = std::iter::once(poly).collect();
+        imgproc::polylines(img, &polys, true, roi_colour, 1, imgproc::LINE_8, 0)?;
+    }
+    let line_colour = cv_core::Scalar::new(255.0, 0.0, 255.0, 0.0);
+    for w in calibration.line.points().windows(2) {
+        imgproc::line(img, pt(w[0].0, w[0].1), pt(w[1].0, w[1].1), line_colour, 2, imgproc::LINE_AA, 0)?;
+    }
+    // Distance ticks every 10 m along the line, within the calibrated range.
+    let mut next_tick = 10.0;
+    let steps = 200;
+    for i in 0..=steps {
+        let s = calibration.distance.s_min + (calibration.distance.s_max - calibration.distance.s_min) * i as f64 / steps as f64;
+        let (d, _) = calibration.distance.distance(s);
+        if d >= next_tick {
+            let (x, y) = calibration.line.point_at(s);
+            imgproc::circle(img, pt(x, y), 3, line_colour, -1, imgproc::LINE_AA, 0)?;
+            imgproc::put_text(img, &format!("{next_tick:.0}m"), pt(x + 5.0, y), imgproc::FONT_HERSHEY_SIMPLEX, 0.35, line_colour, 1, imgproc::LINE_AA, false)?;
+            next_tick += 10.0;
+        }
+    }
+    for o in objects {
+        let c = colour(o.class_id);
+        let b = &o.bbox;
+        imgproc::rectangle(
+            img,
+            cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32),
+            c,
+            2,
+            imgproc::LINE_8,
+            0,
+        )?;
+        let (u, v) = b.bottom_centre();
+        imgproc::circle(img, pt(u as f64, v as f64), 3, c, -1, imgproc::LINE_AA, 0)?;
+        let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{:+.1}m/s", v));
+        let label = format!("#{} {} {:.1}m{} {}", o.track_id, o.class_name, o.distance_m, if o.extrapolated { "?" } else { "" }, speed);
+        imgproc::put_text(img, &label, pt(b.x1 as f64, (b.y1 as f64 - 4.0).max(10.0)), imgproc::FONT_HERSHEY_SIMPLEX, 0.4, c, 1, imgproc::LINE_AA, false)?;
+    }
+    let path = dir.join(format!("{camera}_{frame:06}.jpg"));
+    let params: cv_core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, 85].into_iter().collect();
+    imgcodecs::imwrite(path.as_os_str(), img, &params)?;
+    Ok(())
+}
