@@ -483,3 +483,77 @@ impl Config {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A minimal valid config, as a site would write it, placed in the repo's configs/ folder.
+    fn base() -> String {
+        r#"
+[model]
+path = "${assets}/models/yolov8n-coco-fp32-dynamic.onnx"
+[pole]
+lat_deg = 52.0
+lon_deg = 10.0
+station_id = 7
+[[camera]]
+name = "left"
+sensor_id = 1
+heading_deg = 90.0
+calibration = "../calibration/left.toml"
+source = { kind = "file", path = "${assets}/data/videos/roadside-along-road-1.mp4" }
+roi = { x = 0, y = 100, width = 640, height = 252 }
+"#
+        .to_string()
+    }
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/test.toml");
+        Config::from_toml(text, &path)
+    }
+
+    #[test]
+    fn minimal_config_gets_defaults() {
+        let c = parse(&base()).unwrap();
+        assert_eq!(c.cpm.rate_hz, 5.0);
+        assert_eq!(c.model.execution_providers, vec!["tensorrt", "cuda", "cpu"]);
+        assert_eq!(c.class_filter(), vec![0, 1, 2, 3, 5, 7]);
+        assert!(c.model_path().is_file());
+        assert_eq!(c.obu.framing, v2x::framing::Framing::BtpB);
+    }
+
+    #[test]
+    fn errors_name_the_key_and_value() {
+        let cases = [
+            (base().replace("heading_deg = 90.0", "heading_deg = 90.0\nzoom = 2"), "zoom"),
+            (base().replace("yolov8n-coco-fp32-dynamic.onnx", "missing.onnx"), "model.path"),
+            (base().replace("y = 100, width = 640, height = 252", "y = 200, width = 640, height = 252"), "camera[0].roi"),
+            (base().replace("[pole]", "[cpm]\nrate_hz = 50.0\n[pole]"), "cpm.rate_hz"),
+            (base().replace("[pole]", "[obu]\nurl = \"tcp://1.2.3.4:5\"\n[pole]"), "obu.url"),
+            (base().replace("[pole]", "[obu]\nframing = \"ip\"\n[pole]"), "framing"),
+            (base().replace("[pole]", "[model]\n[pole]"), "model"),
+            (base().replace("kind = \"file\"", "kind = \"floppy\""), "floppy"),
+            (base().replace("../calibration/left.toml", "../calibration/none.toml"), "camera[0].calibration"),
+            (base().replace("lat_deg = 52.0", "lat_deg = 152.0"), "pole.lat_deg"),
+            (base().replace("fp32-dynamic.onnx\"", "fp32-dynamic.onnx\"\nclasses = [\"car\", \"spaceship\"]"), "model.classes[1]"),
+        ];
+        for (text, needle) in cases {
+            let e = parse(&text).expect_err(needle).to_string();
+            assert!(e.contains(needle), "error for {needle} does not name it: {e}");
+            assert!(e.contains("test.toml"), "error does not name the file: {e}");
+        }
+    }
+
+    #[test]
+    fn calibration_order_above_two_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let cal = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/left.toml")).unwrap();
+        let bad = cal.replace("order = 2", "order = 3");
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, bad).unwrap();
+        let text = base().replace("../calibration/left.toml", &p.to_string_lossy());
+        let e = parse(&text).unwrap_err().to_string();
+        assert!(e.contains("above 2") && e.contains("bad.toml"), "{e}");
+    }
+}

@@ -64,12 +64,12 @@ pub struct EmitConfig {
     pub include_stationary: bool,
 }
 
-/// Milliseconds between two UTC times (a − b), saturating.
+/// a − b in whole milliseconds, as the difference of the two times each truncated to the
+/// millisecond the way TimestampIts is: reference time + delta then names the object's own
+/// millisecond exactly.
 fn utc_delta_ms(a: SystemTime, b: SystemTime) -> i64 {
-    match a.duration_since(b) {
-        Ok(d) => d.as_millis() as i64,
-        Err(e) => -(e.duration().as_millis() as i64),
-    }
+    let ms = |t: SystemTime| t.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64);
+    ms(a) - ms(b)
 }
 
 /// One perceived object for a CPM whose reference time is `reference`.

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Installs what polecam needs on Debian 12 (idempotent): OpenCV 4.6 + clang for the opencv
+# crate, ffmpeg, and a Python venv (.venv) with the onnxruntime wheel (its
+# libonnxruntime.so.1.* is the runtime library on development machines and CI), numpy and
+# Pillow (golden reference) and asn1tools (independent ASN.1 decoder for the tests).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config"
+missing=""
+for p in $APT_PACKAGES; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  for attempt in 1 2 3 4 5; do
+    # Another apt may hold the dpkg lock for a while: wait and retry.
+    if $SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q $missing; then break; fi
+    echo "apt-get failed (attempt $attempt); retrying in 20 s" >&2; sleep 20
+    [ "$attempt" -eq 5 ] && { echo "could not install:$missing" >&2; exit 1; }
+  done
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  python3 -m venv .venv
+fi
+.venv/bin/python -m pip install -q --disable-pip-version-check \
+  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0"
+
+command -v cargo >/dev/null || { echo "cargo is not installed (https://rustup.rs)" >&2; exit 1; }
+echo "setup done; ONNX Runtime: $(bash scripts/ort-path.sh)"

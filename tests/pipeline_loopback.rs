@@ -1,0 +1,147 @@
+//! End to end on real footage: `polecam run` on the demo config sends CPMs over real UDP to a
+//! socket of this test. Checks: tracks keep their ids over frames, speeds are finite and
+//! plausible, CPMs arrive at 5 Hz ± 10 %, each decodes, their objects are the objects the
+//! pipeline reported for the same frames, and the independent asn1tools decoder reads them.
+
+mod common;
+
+use std::collections::HashMap;
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+use v2x::message::{decode_datagram, V2xMessage};
+
+struct Received {
+    at: Instant,
+    bytes: Vec<u8>,
+}
+
+fn heading_of(camera: &str) -> f64 {
+    // configs/demo.toml: left looks east (90°), right looks west (270°).
+    match camera {
+        "left" => 90.0,
+        "right" => 270.0,
+        other => panic!("unexpected camera {other}"),
+    }
+}
+
+#[test]
+fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
+    let tmp = tempfile::tempdir().unwrap();
+    let objects_path = tmp.path().join("objects.jsonl");
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    let port = sock.local_addr().unwrap().port();
+
+    let mut child = common::polecam()
+        .args(["run", "--config"])
+        .arg(common::repo().join("configs/demo.toml"))
+        .args(["--frames", "110", "--obu", &format!("udp://127.0.0.1:{port}"), "--framing", "btp-b", "--objects-out"])
+        .arg(&objects_path)
+        .spawn()
+        .unwrap();
+    let mut got: Vec<Received> = Vec::new();
+    let mut buf = vec![0u8; 65_536];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match sock.recv(&mut buf) {
+            Ok(n) => got.push(Received { at: Instant::now(), bytes: buf[..n].to_vec() }),
+            Err(_) => {
+                if let Some(status) = child.try_wait().unwrap() {
+                    assert!(status.success(), "polecam run failed: {status}");
+                    break;
+                }
+                assert!(Instant::now() < deadline, "polecam run did not finish");
+            }
+        }
+    }
+
+    // --- objects: ids persist, speeds plausible ---
+    let text = std::fs::read_to_string(&objects_path).unwrap();
+    let lines: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(lines.len() > 100, "only {} object lines", lines.len());
+    let mut per_track: HashMap<(String, u64), Vec<&Value>> = HashMap::new();
+    for l in &lines {
+        for key in ["camera", "track_id", "class", "class_id", "confidence", "bbox", "s", "distance_m", "speed_mps", "moving", "approaching", "extrapolated", "frame", "t_capture_utc"] {
+            assert!(l.get(key).is_some(), "key {key} missing in {l}");
+        }
+        per_track.entry((l["camera"].as_str().unwrap().to_string(), l["track_id"].as_u64().unwrap())).or_default().push(l);
+    }
+    let long_tracks: Vec<_> = per_track.iter().filter(|(_, v)| v.len() >= 20).collect();
+    assert!(long_tracks.len() >= 3, "fewer than 3 tracks persist over 20 frames");
+    for ((cam, id), obs) in &long_tracks {
+        let frames: Vec<u64> = obs.iter().map(|o| o["frame"].as_u64().unwrap()).collect();
+        assert!(frames.windows(2).all(|w| w[1] > w[0]), "track {cam}/{id} frames not increasing");
+        // A track id belongs to one camera only.
+        assert!(!per_track.contains_key(&(if cam == "left" { "right" } else { "left" }.to_string(), *id)), "id {id} on both cameras");
+    }
+    let mut plausible = 0;
+    for l in &lines {
+        if let Some(v) = l["speed_mps"].as_f64() {
+            assert!(v.is_finite());
+            if !l["extrapolated"].as_bool().unwrap() {
+                // Urban roads: nothing inside the calibrated range moves faster than 60 m/s.
+                assert!(v.abs() < 60.0, "implausible speed {v} in {l}");
+                plausible += 1;
+            }
+        }
+    }
+    assert!(plausible > 50, "only {plausible} speeds inside the calibrated range");
+    let moving = lines.iter().filter(|l| l["moving"].as_bool().unwrap() && !l["extrapolated"].as_bool().unwrap()).count();
+    assert!(moving > 10, "no moving vehicles found in the footage");
+
+    // --- CPMs: rate, decoding, content ---
+    assert!(got.len() >= 10, "only {} CPMs received", got.len());
+    let span = got.last().unwrap().at.duration_since(got[0].at).as_secs_f64();
+    let rate = (got.len() - 1) as f64 / span;
+    assert!((4.5..=5.5).contains(&rate), "CPM rate {rate:.2} Hz over {span:.1} s");
+    let by_key: HashMap<(u64, String), &Value> =
+        lines.iter().map(|l| ((l["track_id"].as_u64().unwrap(), l["t_capture_utc"].as_str().unwrap().to_string()), l)).collect();
+    let mut matched = 0;
+    let mut cases = Vec::new();
+    for r in &got {
+        let d = decode_datagram(&r.bytes).unwrap_or_else(|e| panic!("CPM does not decode: {e}"));
+        let V2xMessage::Cpm { cpm, .. } = d.message else { panic!("not a CPM") };
+        assert_eq!(cpm.station_id, 1001);
+        assert_eq!(cpm.sensors.len(), 2);
+        let mut expect_objects = Vec::new();
+        for o in &cpm.objects {
+            let t_ms = v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap()).to_unix_ms();
+            let t = polecam::capture::format_utc_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
+            let line = by_key.get(&(o.object_id as u64, t.clone())).unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
+            let h = heading_of(line["camera"].as_str().unwrap()).to_radians();
+            let dist = line["distance_m"].as_f64().unwrap();
+            assert!((o.x_m - dist * h.sin()).abs() < 0.011 && (o.y_m - dist * h.cos()).abs() < 0.011, "object {} position", o.object_id);
+            let v = line["speed_mps"].as_f64();
+            match (v, o.velocity_mps) {
+                (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 && (vy - v * h.cos()).abs() < 0.011),
+                (None, None) => {}
+                other => panic!("object {}: velocity mismatch {other:?}", o.object_id),
+            }
+            matched += 1;
+            // What the pipeline reported, in ETSI units, for the independent decoder (the JSON
+            // holds millimetres, so a centimetre may round either way: tolerance 1).
+            let class = match line["class_id"].as_u64().unwrap() {
+                0 => json!(["vruSubClass", ["pedestrian", 1]]),
+                1 => json!(["vruSubClass", ["bicyclistAndLightVruVehicle", 1]]),
+                2 => json!(["vehicleSubClass", 5]),
+                3 => json!(["vruSubClass", ["motorcyclist", 2]]),
+                5 => json!(["vehicleSubClass", 6]),
+                7 => json!(["vehicleSubClass", 8]),
+                c => panic!("class {c} should not be in a CPM"),
+            };
+            let cm = |m: f64| (m * 100.0).round() as i64;
+            expect_objects.push(json!({
+                "id": line["track_id"], "x": cm(dist * h.sin()), "y": cm(dist * h.cos()),
+                "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class,
+            }));
+        }
+        cases.push(json!({"type": "CPM", "name": "from polecam run", "hex": r.bytes[4..].iter().map(|b| format!("{b:02x}")).collect::<String>(),
+            "expect": {"station_id": 1001, "objects": expect_objects, "tolerance": 1}}));
+    }
+    assert!(matched > 20, "only {matched} CPM objects matched");
+    let n = cases.len();
+    let report = common::crosscheck(&Value::Array(cases));
+    assert!(report.contains(&format!("crosscheck: {n} passed, 0 failed")), "{report}");
+}
