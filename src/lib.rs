@@ -8,6 +8,7 @@
 //! Not here: the ETSI messages and the OBU link (crate `v2x`), the robot side (crate `moderator`).
 
 pub mod assets;
+pub mod bench;
 pub mod calibration;
 pub mod capture;
 pub mod config;

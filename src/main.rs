@@ -73,6 +73,23 @@ enum Command {
         #[arg(long = "camera")]
         cameras: Vec<String>,
     },
+    /// Measure the pipeline against its inference-only ceiling (see bench/README.md).
+    Bench {
+        #[arg(long)]
+        config: PathBuf,
+        /// Frames per stream in the throughput runs.
+        #[arg(long, default_value_t = 300)]
+        frames: u64,
+        /// Frames whose prepared inputs the inference-only run replays.
+        #[arg(long, default_value_t = 60)]
+        inference_frames: usize,
+        /// Seconds of real-time playback for the CPM object age (0 = skip).
+        #[arg(long, default_value_t = 10.0)]
+        realtime_seconds: f64,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Listen for CAM/DENM/CPM datagrams in any framing and print one JSON line each.
     Listen {
         #[arg(long, default_value = "udp://0.0.0.0:4400")]
@@ -154,6 +171,16 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Listen { bind, count, pcap } => listen(&bind, count, pcap),
+        Command::Bench { config, frames, inference_frames, realtime_seconds, json } => {
+            let cfg = Config::load(&config)?;
+            let r = polecam::bench::run(&cfg, &polecam::bench::BenchOptions { frames, inference_frames, realtime_seconds })?;
+            if json {
+                println!("{r}");
+            } else {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            }
+            Ok(())
+        }
         Command::Distance { calibration, pixel } => {
             let cal = polecam::calibration::Calibration::load(&calibration)?;
             let (s, d, extrapolated) = cal.distance_at_pixel(pixel.0, pixel.1);

@@ -441,6 +441,8 @@ fn camera_worker(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> an
         let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
         let mut times = ctx.times.lock().unwrap_or_else(|e| e.into_inner());
         times.frames += 1;
+        times.first_start.get_or_insert(t_start);
+        times.last_end = Some(t_project);
         times.record(Stage::Capture, ms(frame.captured.mono, t_start));
         times.record(Stage::Roi, ms(t_start, t_roi));
         times.record(Stage::Inference, ms(t_roi, t_infer) - decode_ms);

@@ -66,6 +66,11 @@ impl Samples {
         (self.count > 0).then(|| self.sum / self.count as f64)
     }
 
+    /// The retained samples, oldest first.
+    pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        self.ring.iter().copied()
+    }
+
     /// Nearest-rank percentile of the retained samples (p in 0..=100).
     pub fn percentile(&self, p: f64) -> Option<f64> {
         percentile(self.ring.iter().copied(), p)
@@ -88,9 +93,20 @@ pub fn percentile(values: impl Iterator<Item = f64>, p: f64) -> Option<f64> {
 pub struct StageTimes {
     pub stages: [Samples; 6],
     pub frames: u64,
+    /// When the first frame's processing started and the last one's ended: the span over
+    /// which the path's frame rate is measured (model loading excluded).
+    pub first_start: Option<std::time::Instant>,
+    pub last_end: Option<std::time::Instant>,
 }
 
 impl StageTimes {
+    /// Processed frames per second over the processing span.
+    pub fn fps(&self) -> Option<f64> {
+        let (a, b) = (self.first_start?, self.last_end?);
+        let span = b.saturating_duration_since(a).as_secs_f64();
+        (self.frames > 1 && span > 0.0).then(|| self.frames as f64 / span)
+    }
+
     pub fn record(&mut self, stage: Stage, ms: f64) {
         self.stages[stage as usize].push(ms);
     }

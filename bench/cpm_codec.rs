@@ -1,0 +1,46 @@
+//! CPM encode and decode with 2 sensors and 30 objects (TS 103 324 V2.1.1 UPER).
+//! `cargo bench --bench cpm_codec`; figures in bench/RESULTS.md.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
+use v2x::{GeoPosition, TimestampIts};
+
+fn cpm_30() -> Cpm {
+    Cpm {
+        station_id: 1001,
+        reference_time: TimestampIts::from_unix_ms(1_797_210_000_123),
+        reference_position: GeoPosition::new(52.2671, 10.521),
+        sensors: (1..=2)
+            .map(|id| SensorDescription { sensor_id: id, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 90.0, opening_start_deg: 340.0, opening_end_deg: 25.0, confidence_pct: 90 })
+            .collect(),
+        objects: (0..30)
+            .map(|i| PerceivedObjectReport {
+                object_id: 100 + i,
+                measurement_delta_ms: -(i as i32 * 9),
+                x_m: 5.0 + 3.0 * i as f64,
+                y_m: 0.2,
+                position_confidence_m: 1.5,
+                velocity_mps: Some((-12.0, 0.1)),
+                velocity_confidence_mps: 1.0,
+                age_ms: 1200,
+                class: ObjectClassKind::PASSENGER_CAR,
+                class_confidence_pct: 80,
+                sensor_ids: vec![1],
+            })
+            .collect(),
+        total_objects: 30,
+        segment: None,
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let m = cpm_30();
+    let bytes = cpm::encode_cpm(&m, CpmEncoding::Conformant).unwrap();
+    eprintln!("CPM with 2 sensors and 30 objects: {} bytes", bytes.len());
+    c.bench_function("cpm_encode_2_sensors_30_objects", |b| b.iter(|| cpm::encode_cpm(black_box(&m), CpmEncoding::Conformant).unwrap()));
+    c.bench_function("cpm_decode_2_sensors_30_objects", |b| b.iter(|| cpm::decode_cpm(black_box(&bytes)).unwrap()));
+    c.bench_function("cpm_encode_segmented_1100_bytes", |b| b.iter(|| cpm::encode_cpm_segmented(black_box(&m), 1100, CpmEncoding::Conformant).unwrap()));
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
