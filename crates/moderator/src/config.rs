@@ -1,0 +1,342 @@
+//! The robot's config (`configs/robot.toml`): one loader, `deny_unknown_fields`, and errors
+//! that name the file, the key and the value.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use crate::decision::DecisionConfig;
+use crate::geo::{LocalFrame, RoadLine};
+use crate::gesture::SinkSpec;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {path}: key `{key}` = {value}: {why}")]
+    Invalid { path: PathBuf, key: String, value: String, why: String },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub station_id: u32,
+    pub obu: ObuSection,
+    pub map: MapSection,
+    #[serde(default)]
+    pub decision: DecisionSection,
+    #[serde(default)]
+    pub fusion: FusionSection,
+    #[serde(default)]
+    pub merge: MergeSection,
+    #[serde(default)]
+    pub gesture: GestureSection,
+    #[serde(default)]
+    pub repeater: RepeaterSection,
+    #[serde(default)]
+    pub cam: CamSection,
+    #[serde(default)]
+    pub log: LogSection,
+    #[serde(skip)]
+    pub source_path: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObuSection {
+    /// Where the OBU delivers received messages to us.
+    pub listen: String,
+    /// The OBU's input for what we send (DENM repeats, own CAMs).
+    pub send: String,
+    #[serde(default)]
+    pub framing: v2x::framing::Framing,
+    #[serde(default)]
+    pub pcap: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapSection {
+    /// Robot standby position [lat, lon] (WGS84 degrees).
+    pub robot: [f64; 2],
+    /// Main road centre line, [[lat, lon], ...] in the direction the along-road x grows.
+    pub road: Vec<[f64; 2]>,
+    /// Zone of Danger: along the road × across it, centred on the robot's projection.
+    /// Default 50 m × 50 m (seed paper: an 80 km/h vehicle's reaction plus braking distance).
+    #[serde(default = "d_zod")]
+    pub zod_length_m: f64,
+    #[serde(default = "d_zod")]
+    pub zod_width_m: f64,
+}
+fn d_zod() -> f64 {
+    50.0
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DecisionSection {
+    /// τ_th: the time the robot needs to reach the lane centre and raise the STOP sign.
+    #[serde(default = "d_tau")]
+    pub tau_th_s: f64,
+    #[serde(default = "d_hold")]
+    pub hold_down_s: f64,
+    /// No CPM for longer than this while a merge is signalled = fail-safe STOP.
+    #[serde(default = "d_stale")]
+    pub stale_after_s: f64,
+    #[serde(default = "d_cycle")]
+    pub cycle_ms: u64,
+}
+fn d_tau() -> f64 {
+    5.0
+}
+fn d_hold() -> f64 {
+    0.5
+}
+fn d_stale() -> f64 {
+    1.0
+}
+fn d_cycle() -> u64 {
+    100
+}
+impl Default for DecisionSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FusionSection {
+    /// ε: minimum distance in (x, v·speed_scale) between a camera object and every V2X object.
+    #[serde(default = "d_eps")]
+    pub epsilon: f64,
+    /// Metres per m/s when mixing position and speed differences.
+    #[serde(default = "d_one")]
+    pub speed_scale_s: f64,
+    /// Objects not refreshed for this long are forgotten.
+    #[serde(default = "d_age")]
+    pub max_age_s: f64,
+}
+fn d_eps() -> f64 {
+    5.0
+}
+fn d_one() -> f64 {
+    1.0
+}
+fn d_age() -> f64 {
+    1.5
+}
+impl Default for FusionSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MergeSection {
+    /// UDP/JSON merge signal input, `udp://HOST:PORT` (datagrams `{"merge": true}`).
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// Or a replay file: JSON lines `{"t_s": 3.0, "merge": true}` relative to start.
+    #[serde(default)]
+    pub replay: Option<String>,
+    /// A merge signal lasts this long after its last `true` datagram.
+    #[serde(default = "d_hold")]
+    pub hold_s: f64,
+}
+impl Default for MergeSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GestureSection {
+    /// `log`, `udp://HOST:PORT` or `ws://HOST:PORT/TOPIC` (rosbridge v2).
+    #[serde(default = "d_log")]
+    pub sink: String,
+}
+fn d_log() -> String {
+    "log".into()
+}
+impl Default for GestureSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RepeaterSection {
+    #[serde(default = "d_true")]
+    pub enabled: bool,
+    #[serde(default = "d_min_interval")]
+    pub min_interval_ms: u64,
+    #[serde(default = "d_hops")]
+    pub hop_limit: u8,
+}
+fn d_true() -> bool {
+    true
+}
+fn d_min_interval() -> u64 {
+    100
+}
+fn d_hops() -> u8 {
+    1
+}
+impl Default for RepeaterSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CamSection {
+    #[serde(default = "d_true")]
+    pub enabled: bool,
+}
+impl Default for CamSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct LogSection {
+    /// JSON lines, one per cycle; `-` = stdout; absent = no log file.
+    #[serde(default)]
+    pub path: Option<String>,
+}
+
+fn invalid(path: &Path, key: &str, value: impl std::fmt::Display, why: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { path: path.to_owned(), key: key.into(), value: value.to_string(), why: why.into() }
+}
+
+impl RobotConfig {
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        Self::from_toml(&text, path)
+    }
+
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let mut c: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        c.source_path = path.to_owned();
+        c.validate()?;
+        Ok(c)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let p = &self.source_path;
+        for (k, v) in [("obu.listen", &self.obu.listen), ("obu.send", &self.obu.send)] {
+            v2x::link::parse_udp_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
+        }
+        let ll = |k: &str, v: [f64; 2]| -> Result<(), ConfigError> {
+            if v[0].abs() > 90.0 || v[1].abs() > 180.0 || !v[0].is_finite() || !v[1].is_finite() {
+                return Err(invalid(p, k, format!("{v:?}"), "not a [lat, lon] in degrees"));
+            }
+            Ok(())
+        };
+        ll("map.robot", self.map.robot)?;
+        for (i, q) in self.map.road.iter().enumerate() {
+            ll(&format!("map.road[{i}]"), *q)?;
+        }
+        self.road().map_err(|why| invalid(p, "map.road", format!("{} points", self.map.road.len()), why))?;
+        for (k, v) in [("map.zod_length_m", self.map.zod_length_m), ("map.zod_width_m", self.map.zod_width_m), ("decision.tau_th_s", self.decision.tau_th_s), ("decision.stale_after_s", self.decision.stale_after_s), ("fusion.max_age_s", self.fusion.max_age_s)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(invalid(p, k, v, "must be positive"));
+            }
+        }
+        if self.decision.hold_down_s < 0.0 {
+            return Err(invalid(p, "decision.hold_down_s", self.decision.hold_down_s, "must not be negative"));
+        }
+        if !(10..=1000).contains(&self.decision.cycle_ms) {
+            return Err(invalid(p, "decision.cycle_ms", self.decision.cycle_ms, "must be within 10..1000"));
+        }
+        if self.fusion.epsilon < 0.0 {
+            return Err(invalid(p, "fusion.epsilon", self.fusion.epsilon, "must not be negative"));
+        }
+        if let Some(m) = &self.merge.listen {
+            v2x::link::parse_udp_url(m).map_err(|why| invalid(p, "merge.listen", format!("\"{m}\""), why))?;
+        }
+        if let Some(r) = &self.merge.replay {
+            if !self.resolve(r).is_file() {
+                return Err(invalid(p, "merge.replay", format!("\"{r}\""), "no such file"));
+            }
+        }
+        self.gesture.sink.parse::<SinkSpec>().map_err(|why| invalid(p, "gesture.sink", format!("\"{}\"", self.gesture.sink), why))?;
+        Ok(())
+    }
+
+    pub fn resolve(&self, value: &str) -> PathBuf {
+        let v = Path::new(value);
+        if v.is_absolute() {
+            v.to_owned()
+        } else {
+            self.source_path.parent().unwrap_or(Path::new(".")).join(v)
+        }
+    }
+
+    /// The local frame: centred on the robot's standby position.
+    pub fn frame(&self) -> LocalFrame {
+        LocalFrame::new(self.map.robot[0], self.map.robot[1])
+    }
+
+    pub fn road(&self) -> Result<RoadLine, String> {
+        let f = self.frame();
+        RoadLine::new(self.map.road.iter().map(|q| f.to_local(q[0], q[1])).collect())
+    }
+
+    pub fn decision_config(&self) -> DecisionConfig {
+        DecisionConfig {
+            tau_th: Duration::from_secs_f64(self.decision.tau_th_s),
+            hold_down: Duration::from_secs_f64(self.decision.hold_down_s),
+            stale_after: Duration::from_secs_f64(self.decision.stale_after_s),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const MINIMAL: &str = r#"
+station_id = 4242
+[obu]
+listen = "udp://127.0.0.1:4401"
+send = "udp://127.0.0.1:4400"
+[map]
+robot = [52.2670, 10.5210]
+road = [[52.2672, 10.5180], [52.2672, 10.5240]]
+"#;
+
+    #[test]
+    fn defaults_follow_the_seed_paper() {
+        let c = RobotConfig::from_toml(MINIMAL, Path::new("robot.toml")).unwrap();
+        assert_eq!((c.map.zod_length_m, c.map.zod_width_m, c.decision.tau_th_s), (50.0, 50.0, 5.0));
+        let road = c.road().unwrap();
+        let on = road.project(0.0, 0.0);
+        assert!((on.lateral_m + 22.2).abs() < 0.5, "robot ~22 m south of the road: {}", on.lateral_m);
+    }
+
+    #[test]
+    fn errors_name_key_and_file() {
+        for (text, key) in [
+            (MINIMAL.replace("station_id = 4242", "station_id = 4242\nspeed = 3"), "speed"),
+            (MINIMAL.replace("udp://127.0.0.1:4400", "tcp://x:1"), "obu.send"),
+            (MINIMAL.replace("road = [[52.2672, 10.5180], [52.2672, 10.5240]]", "road = [[52.2672, 10.5180]]"), "map.road"),
+            (MINIMAL.replace("robot = [52.2670, 10.5210]", "robot = [95.0, 10.5210]"), "map.robot"),
+            (format!("{MINIMAL}[gesture]\nsink = \"mqtt://x\"\n"), "gesture.sink"),
+            (format!("{MINIMAL}[decision]\ntau_th_s = -1.0\n"), "decision.tau_th_s"),
+        ] {
+            let e = RobotConfig::from_toml(&text, Path::new("robot.toml")).unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains("robot.toml"), "{key}: {e}");
+        }
+    }
+}
