@@ -1,0 +1,374 @@
+//! `moderator simulate`: the seed paper's V2X experiment, replayed through the real UDP path on
+//! loopback. The simulator plays the world (a connected car sending CAMs, the pole sending
+//! CPMs with latency and loss, an RSU sending roadworks DENMs, a local road user signalling a
+//! merge) and a simple radio (range + loss decides who hears whom); the moderator runs its real
+//! loop on its own sockets. Nothing is tuned to reproduce the paper's numbers.
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{anyhow, Context};
+use serde::{Deserialize, Serialize};
+use tokio::net::UdpSocket;
+use v2x::cam::{self, Cam};
+use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport};
+use v2x::denm::{self, ActionId, Denm, DenmVersion};
+use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
+use v2x::message::{decode_datagram, V2xMessage};
+use v2x::{GeoPosition, TimestampIts};
+
+use crate::config::RobotConfig;
+use crate::geo::{LocalFrame, RoadLine};
+use crate::kpi::{self, Kpis};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Seconds the whole run lasts.
+    pub duration_s: f64,
+    /// The robot's standby position, WGS84 [lat, lon]; all other positions are local metres
+    /// (east, north) from it.
+    pub origin: [f64; 2],
+    /// Main road centre line, local metres, in the car's direction of travel.
+    pub road: Vec<[f64; 2]>,
+    #[serde(default = "d50")]
+    pub zod_length_m: f64,
+    #[serde(default = "d50")]
+    pub zod_width_m: f64,
+    #[serde(default = "d_tau")]
+    pub tau_th_s: f64,
+    pub car: CarSection,
+    pub pole: PoleSection,
+    pub merge: MergeSection,
+    pub rsu: RsuSection,
+    pub radio: RadioSection,
+}
+fn d50() -> f64 {
+    50.0
+}
+fn d_tau() -> f64 {
+    5.0
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CarSection {
+    pub station_id: u32,
+    /// Straight-line distance from the robot at the start (the car starts on the road, on the
+    /// side it comes from).
+    pub start_distance_m: f64,
+    /// Distance driven along the road, and in how long (seed paper: 185.5 m in 19.82 s).
+    pub distance_m: f64,
+    pub drive_s: f64,
+    /// Seconds of acceleration at the start and braking at the end (trapezoid profile).
+    pub ramp_s: f64,
+    pub start_s: f64,
+    pub cam_hz: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoleSection {
+    pub station_id: u32,
+    pub position: [f64; 2],
+    pub cpm_hz: f64,
+    pub latency_ms: u64,
+    pub loss: f64,
+    /// The cameras see the road up to this far from the pole.
+    pub camera_range_m: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MergeSection {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RsuSection {
+    pub station_id: u32,
+    pub position: [f64; 2],
+    pub denm_interval_s: f64,
+    pub cause_code: u8,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RadioSection {
+    pub range_m: f64,
+    pub loss: f64,
+    pub seed: u64,
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("scenario {}", path.display()))?;
+        let s: Scenario = toml::from_str(&text).map_err(|e| anyhow!("scenario {}: {e}", path.display()))?;
+        let bad = |k: &str, why: &str| anyhow!("scenario {}: key `{k}`: {why}", path.display());
+        if s.road.len() < 2 {
+            return Err(bad("road", "needs at least 2 points"));
+        }
+        if !(s.car.drive_s > 2.0 * s.car.ramp_s && s.car.ramp_s >= 0.0) {
+            return Err(bad("car.ramp_s", "must be at least 0 and less than half of car.drive_s"));
+        }
+        for (k, v) in [("car.cam_hz", s.car.cam_hz), ("pole.cpm_hz", s.pole.cpm_hz), ("rsu.denm_interval_s", s.rsu.denm_interval_s), ("radio.range_m", s.radio.range_m), ("duration_s", s.duration_s)] {
+            if !(v > 0.0) {
+                return Err(bad(k, "must be positive"));
+            }
+        }
+        for (k, v) in [("pole.loss", s.pole.loss), ("radio.loss", s.radio.loss)] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(bad(k, "must be within [0, 1)"));
+            }
+        }
+        Ok(s)
+    }
+}
+
+/// The car's along-road position at time t since its start: trapezoid speed profile with
+/// ramps of `ramp_s` and a cruise speed that covers `distance_m` in `drive_s`.
+pub fn car_progress(c: &CarSection, t: f64) -> (f64, f64) {
+    let (r, d) = (c.ramp_s, c.drive_s);
+    let v_max = c.distance_m / (d - r); // area of the trapezoid = v (d − r)
+    let a = if r > 0.0 { v_max / r } else { f64::INFINITY };
+    if t <= 0.0 {
+        (0.0, 0.0)
+    } else if t < r {
+        (0.5 * a * t * t, a * t)
+    } else if t <= d - r {
+        (0.5 * v_max * r + v_max * (t - r), v_max)
+    } else if t < d {
+        let tb = d - t;
+        (c.distance_m - 0.5 * a * tb * tb, a * tb)
+    } else {
+        (c.distance_m, 0.0)
+    }
+}
+
+/// A small deterministic PRNG (SplitMix64) for packet loss, so runs repeat.
+struct Rng(u64);
+impl Rng {
+    fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SimReport {
+    pub kpis: Kpis,
+    pub zod_intervals: Vec<[f64; 2]>,
+    pub stop_intervals: Vec<[f64; 2]>,
+    pub denm_heard_by_car_via: Vec<&'static str>,
+    /// What the scenario geometry gives (for the README's comparison).
+    pub car_start_distance_m: f64,
+    pub car_end_distance_m: f64,
+    pub rsu_distance_from_robot_m: f64,
+    pub rsu_distance_from_car_start_m: f64,
+}
+
+fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
+}
+
+/// Runs the scenario against a moderator on loopback and returns the KPIs and intervals.
+/// `work_dir` receives the moderator's log (`moderator.jsonl`) and the plot.
+pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
+    let frame = LocalFrame::new(s.origin[0], s.origin[1]);
+    let road = RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
+    let robot = (0.0, 0.0);
+    // Where the car starts: on the road, before the robot, at the stated straight-line distance.
+    let robot_s = road.project(0.0, 0.0).along_m;
+    let car_s0 = (0..=(robot_s * 10.0) as i64)
+        .map(|i| i as f64 / 10.0)
+        .min_by(|a, b| (dist(road.point_at(*a), robot) - s.car.start_distance_m).abs().total_cmp(&(dist(road.point_at(*b), robot) - s.car.start_distance_m).abs()))
+        .unwrap_or(0.0);
+
+    // Sockets: the moderator's OBU input, the air it sends into, its merge input.
+    let to_moderator = UdpSocket::bind("127.0.0.1:0").await?;
+    let air = UdpSocket::bind("127.0.0.1:0").await?;
+    let port = |s: &UdpSocket| -> std::io::Result<u16> { Ok(s.local_addr()?.port()) };
+    let free = || -> std::io::Result<u16> { Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()) };
+    let (mod_port, merge_port) = (free()?, free()?);
+    let work_dir = &work_dir.canonicalize().with_context(|| format!("simulate --out {}", work_dir.display()))?;
+    let log_path = work_dir.join("moderator.jsonl");
+    let to_ll = |p: [f64; 2]| frame.to_wgs84(p[0], p[1]);
+    let road_ll: Vec<String> = s.road.iter().map(|p| to_ll(*p)).map(|(a, b)| format!("[{a:.9}, {b:.9}]")).collect();
+    let robot_cfg = format!(
+        "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:{mod_port}\"\nsend = \"udp://127.0.0.1:{}\"\nframing = \"gn\"\n\
+         [map]\nrobot = [{:.9}, {:.9}]\nroad = [{}]\nzod_length_m = {}\nzod_width_m = {}\n[decision]\ntau_th_s = {}\n\
+         [merge]\nlisten = \"udp://127.0.0.1:{merge_port}\"\n[log]\npath = \"{}\"\n",
+        port(&air)?,
+        s.origin[0],
+        s.origin[1],
+        road_ll.join(", "),
+        s.zod_length_m,
+        s.zod_width_m,
+        s.tau_th_s,
+        log_path.display()
+    );
+    let cfg_path = work_dir.join("robot.toml");
+    std::fs::write(&cfg_path, &robot_cfg)?;
+    let cfg = RobotConfig::load(&cfg_path)?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let moderator = tokio::spawn(crate::runner::run(cfg, stop_rx));
+    tokio::time::sleep(Duration::from_millis(200)).await; // let it bind
+    if moderator.is_finished() {
+        moderator.await.map_err(|e| anyhow!("moderator task: {e}"))??;
+        return Err(anyhow!("moderator stopped at start"));
+    }
+    let mod_addr: SocketAddr = format!("127.0.0.1:{mod_port}").parse()?;
+    let merge_addr: SocketAddr = format!("127.0.0.1:{merge_port}").parse()?;
+
+    let mut rng = Rng(s.radio.seed);
+    let start = Instant::now();
+    let start_sys = SystemTime::now();
+    let t0_ms = crate::runner::unix_ms(start_sys);
+    let mut buf = Vec::with_capacity(2048);
+    let mut rx_buf = vec![0u8; 65_536];
+    let mut cpm_queue: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
+    let (mut next_cam, mut next_cpm, mut next_denm, mut next_merge) = (s.car.start_s, 0.0, 0.0, s.merge.start_s);
+    let mut heard_via: Vec<&'static str> = Vec::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    let car_pos = |t: f64| -> ((f64, f64), f64, f64) {
+        let (ds, v) = car_progress(&s.car, t - s.car.start_s);
+        let sp = car_s0 + ds;
+        (road.point_at(sp), v, road.heading_at(sp))
+    };
+    let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
+    let pole_pos = (s.pole.position[0], s.pole.position[1]);
+    let detection_its = TimestampIts::from_system_time(start_sys);
+    let rsu_denm = Denm {
+        version: DenmVersion::V1,
+        station_id: s.rsu.station_id,
+        action_id: ActionId { originating_station_id: s.rsu.station_id, sequence_number: 1 },
+        detection_time: detection_its,
+        reference_time: detection_its,
+        termination: None,
+        event_position: { let (a, b) = to_ll(s.rsu.position); GeoPosition::new(a, b) },
+        validity_duration_s: denm::DEFAULT_VALIDITY_S,
+        transmission_interval_ms: Some((s.rsu.denm_interval_s * 1000.0) as u16),
+        station_type: cam::station_type::ROAD_SIDE_UNIT,
+        cause: Some((s.rsu.cause_code, 0)),
+        information_quality: 3,
+    };
+    let denm_bytes = denm::encode_denm(&rsu_denm)?;
+    let gn_src = |id: u32, ty: u8, p: (f64, f64)| {
+        let (a, b) = frame.to_wgs84(p.0, p.1);
+        GnSource { station_id: id, station_type: ty, position: GeoPosition::new(a, b) }
+    };
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            r = air.recv(&mut rx_buf) => {
+                // The moderator transmitted: who hears it? (The car, if in range of the robot.)
+                let n = r?;
+                let t = start.elapsed().as_secs_f64();
+                if let Ok(msg) = decode_datagram(&rx_buf[..n]) {
+                    if let V2xMessage::Denm { .. } = msg.message {
+                        let (cp, _, _) = car_pos(t);
+                        if t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+                            heard_via.push("robot");
+                        }
+                    }
+                }
+                continue;
+            }
+        }
+        let t = start.elapsed().as_secs_f64();
+        if t >= s.duration_s {
+            break;
+        }
+        let now_sys = SystemTime::now();
+        let (cp, v, heading) = car_pos(t);
+        // Car CAMs, heard by the robot if in range.
+        if t >= next_cam {
+            next_cam += 1.0 / s.car.cam_hz;
+            if dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+                let (lat, lon) = frame.to_wgs84(cp.0, cp.1);
+                let c = Cam { station_id: s.car.station_id, station_type: cam::station_type::PASSENGER_CAR,
+                    generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
+                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), length_m: Some(4.5), width_m: Some(1.8) };
+                frame_into(&mut buf, Framing::Gn, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp), TimestampIts::from_system_time(now_sys))?;
+                to_moderator.send_to(&buf, mod_addr).await?;
+            }
+        }
+        // Pole CPMs: the car as the cameras see it, after latency and loss.
+        if t >= next_cpm {
+            next_cpm += 1.0 / s.pole.cpm_hz;
+            let mut objects = Vec::new();
+            if dist(cp, pole_pos) <= s.pole.camera_range_m {
+                let h = heading.to_radians();
+                objects.push(PerceivedObjectReport { object_id: 17, measurement_delta_ms: 0, x_m: cp.0 - pole_pos.0, y_m: cp.1 - pole_pos.1,
+                    position_confidence_m: 1.5, velocity_mps: Some((v * h.sin(), v * h.cos())), velocity_confidence_mps: 1.0,
+                    age_ms: 1000, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 85, sensor_ids: vec![1] });
+            }
+            let (plat, plon) = frame.to_wgs84(pole_pos.0, pole_pos.1);
+            let c = Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now_sys), reference_position: GeoPosition::new(plat, plon),
+                sensors: vec![], total_objects: objects.len() as u8, objects, segment: None };
+            let mut framed = Vec::new();
+            frame_into(&mut framed, Framing::Gn, MessageKind::Cpm, &cpm::encode_cpm(&c, CpmEncoding::Conformant)?, &gn_src(s.pole.station_id, 15, pole_pos), TimestampIts::from_system_time(now_sys))?;
+            if rng.next_f64() >= s.pole.loss {
+                cpm_queue.push_back((Instant::now() + Duration::from_millis(s.pole.latency_ms), framed));
+            }
+        }
+        while cpm_queue.front().is_some_and(|(due, _)| *due <= Instant::now()) {
+            let (_, b) = cpm_queue.pop_front().expect("checked");
+            to_moderator.send_to(&b, mod_addr).await?;
+        }
+        // RSU DENMs: to the robot if in range; the car hears them directly only in range.
+        if t >= next_denm {
+            next_denm += s.rsu.denm_interval_s;
+            frame_into(&mut buf, Framing::Gn, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos), TimestampIts::from_system_time(now_sys))?;
+            if dist(rsu_pos, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+                to_moderator.send_to(&buf, mod_addr).await?;
+            }
+            if t >= s.car.start_s && dist(rsu_pos, cp) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+                heard_via.push("rsu");
+            }
+        }
+        // The local road user at the gate.
+        if t >= next_merge && t <= s.merge.end_s {
+            next_merge += 0.1;
+            to_moderator.send_to(br#"{"merge": true}"#, merge_addr).await?;
+        }
+    }
+    let _ = stop_tx.send(true);
+    moderator.await.map_err(|e| anyhow!("moderator task: {e}"))??;
+    let report = kpi::compute(&log_path, Some(s.car.station_id), Some(t0_ms))?;
+    kpi::plot(&report.timeline, &work_dir.join("timeline.png"))?;
+    let car_end = car_pos(s.car.start_s + s.car.drive_s + 1.0).0;
+    Ok(SimReport {
+        kpis: report.kpis,
+        zod_intervals: report.timeline.zod_intervals,
+        stop_intervals: report.timeline.stop_intervals,
+        denm_heard_by_car_via: heard_via,
+        car_start_distance_m: dist(road.point_at(car_s0), robot),
+        car_end_distance_m: dist(car_end, robot),
+        rsu_distance_from_robot_m: dist(rsu_pos, robot),
+        rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trapezoid_profile_covers_the_distance_in_time() {
+        let c = CarSection { station_id: 1, start_distance_m: 82.8, distance_m: 185.5, drive_s: 19.82, ramp_s: 2.0, start_s: 0.0, cam_hz: 2.0 };
+        let (d_end, v_end) = car_progress(&c, 19.82);
+        assert!((d_end - 185.5).abs() < 1e-9 && v_end.abs() < 1e-9);
+        let (d_mid, _) = car_progress(&c, 9.91);
+        assert!((d_mid - 92.75).abs() < 1e-6, "symmetric profile: half way at half time ({d_mid})");
+        assert!((185.5_f64 / 19.82 - 9.359).abs() < 1e-3);
+        assert_eq!(car_progress(&c, 30.0), (185.5, 0.0));
+    }
+}

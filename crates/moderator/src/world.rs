@@ -194,7 +194,8 @@ impl World {
     }
 
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
-    /// (x, v·speed_scale). Objects older than `max_age` are forgotten first.
+    /// (x, v·speed_scale). Objects older than `max_age` are forgotten first; the others are
+    /// carried forward to `now` at their speed before gating and timing.
     pub fn fuse(&mut self, now: Instant, max_age: Duration, epsilon: f64, speed_scale_s: f64, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
         out.clear();
         self.objects.retain(|_, s| now.saturating_duration_since(s.updated) <= max_age);
@@ -202,9 +203,11 @@ impl World {
         keys.sort();
         let v2x: Vec<&RoadState> = keys.iter().filter(|k| matches!(k, ObjectKey::V2x { .. })).map(|k| &self.objects[*k]).collect();
         let push = |s: &RoadState, out: &mut Vec<FusedObject>| {
+            // Dead reckoning to now: a CAM at 2 Hz is up to 0.5 s old, at 10 m/s that is 5 m.
+            let x = s.x_m + s.v_mps * now.saturating_duration_since(s.updated).as_secs_f64();
             let on_this_road = zod.covers_lateral(s.lateral_m);
-            let t = if on_this_road { zod.timing(s.x_m, s.v_mps) } else { ZodTiming { t_enter_s: None, t_exit_s: None } };
-            out.push(FusedObject { key: s.key, x_m: s.x_m, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(s.x_m) });
+            let t = if on_this_road { zod.timing(x, s.v_mps) } else { ZodTiming { t_enter_s: None, t_exit_s: None } };
+            out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x) });
         };
         for s in &v2x {
             push(s, out);
@@ -265,8 +268,9 @@ mod tests {
         let mut out = Vec::new();
         w.fuse(Instant::now(), Duration::from_secs(2), 5.0, 1.0, &z, &mut out);
         let keys: Vec<ObjectKey> = out.iter().map(|o| o.key).collect();
+        // (Created just before `fuse`: dead reckoning moved them by microseconds only.)
         assert_eq!(keys, vec![ObjectKey::V2x { station_id: 7 }, ObjectKey::Camera { pole: 1, object_id: 4 }, ObjectKey::Camera { pole: 1, object_id: 5 }]);
-        assert_eq!(out[0].t_enter_s, Some(35.0 / 9.0));
+        assert!((out[0].t_enter_s.unwrap() - 35.0_f64 / 9.0).abs() < 1e-3);
     }
 
     #[test]

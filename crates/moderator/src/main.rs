@@ -1,0 +1,147 @@
+//! The `moderator` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::anyhow;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use moderator::config::RobotConfig;
+use moderator::{kpi, runner, simulate};
+
+#[derive(Parser)]
+#[command(name = "moderator", version, about = "Robot-side traffic moderator for a non-line-of-sight merge")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Markdown,
+    Csv,
+    Json,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run against live UDP input until interrupted.
+    Run {
+        #[arg(long)]
+        config: PathBuf,
+        /// Stop after this many seconds (default: run until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// Validate the config and say what is wrong, before anything starts.
+    Check {
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Compute the seed paper's KPIs from a moderator log.
+    Kpi {
+        #[arg(long)]
+        log: PathBuf,
+        /// CAM station id of the vehicle to follow (default: the one with most CAMs).
+        #[arg(long)]
+        vehicle: Option<u32>,
+        #[arg(long, value_enum, default_value = "markdown")]
+        format: Format,
+        /// Write the timeline plot PNG here.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
+    /// Replay the seed paper's V2X experiment over loopback UDP.
+    Simulate {
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Folder for the moderator log and the timeline plot (default: out/simulate).
+        #[arg(long, default_value = "out/simulate")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match real_main() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    match Cli::parse().command {
+        Command::Run { config, seconds } => {
+            let cfg = RobotConfig::load(&config)?;
+            rt.block_on(async move {
+                let (tx, rx) = tokio::sync::watch::channel(false);
+                tokio::spawn(async move {
+                    match seconds {
+                        Some(s) => tokio::time::sleep(std::time::Duration::from_secs_f64(s)).await,
+                        None => {
+                            let _ = tokio::signal::ctrl_c().await;
+                        }
+                    }
+                    let _ = tx.send(true);
+                });
+                let stats = runner::run(cfg, rx).await?;
+                use std::sync::atomic::Ordering::Relaxed;
+                eprintln!(
+                    "moderator: {} cycles, {} STOP, {} PASS, {} CPMs, {} CAMs, {} DENMs in; {} own CAMs, {} DENMs repeated",
+                    stats.cycles.load(Relaxed), stats.stops.load(Relaxed), stats.passes.load(Relaxed), stats.cpms.load(Relaxed),
+                    stats.cams.load(Relaxed), stats.denms.load(Relaxed), stats.cams_sent.load(Relaxed), stats.denms_repeated.load(Relaxed)
+                );
+                Ok(())
+            })
+        }
+        Command::Check { config } => {
+            let cfg = RobotConfig::load(&config)?;
+            let road = cfg.road().map_err(|e| anyhow!(e))?;
+            let on = road.project(0.0, 0.0);
+            println!("config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
+                config.display(), on.lateral_m.abs(), on.along_m, cfg.map.zod_length_m, cfg.map.zod_width_m, cfg.gesture.sink);
+            Ok(())
+        }
+        Command::Kpi { log, vehicle, format, plot } => {
+            let r = kpi::compute(&log, vehicle, None)?;
+            match format {
+                Format::Markdown => print!("{}", kpi::markdown(&r.kpis)),
+                Format::Csv => print!("{}", kpi::csv(&r.kpis)),
+                Format::Json => println!("{}", serde_json::to_string(&r)?),
+            }
+            if let Some(p) = plot {
+                kpi::plot(&r.timeline, &p)?;
+            }
+            Ok(())
+        }
+        Command::Simulate { scenario, out, json } => {
+            let s = simulate::Scenario::load(&scenario)?;
+            std::fs::create_dir_all(&out)?;
+            let r = rt.block_on(simulate::run(&s, &out))?;
+            if json {
+                println!("{}", serde_json::json!({
+                    "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,
+                    "denm_heard_by_car_via": r.denm_heard_by_car_via,
+                }));
+            } else {
+                print!("{}", kpi::markdown(&r.kpis));
+                println!("\nZoD intervals (s): {:?}\nSTOP intervals (s): {:?}", r.zod_intervals, r.stop_intervals);
+                let via_robot = r.denm_heard_by_car_via.iter().filter(|v| **v == "robot").count();
+                println!("DENMs heard by the car: {} via the robot, {} directly from the RSU", via_robot, r.denm_heard_by_car_via.len() - via_robot);
+                println!("geometry: car starts {:.1} m and ends {:.1} m from the robot; RSU {:.1} m from the robot, {:.1} m from the car's start",
+                    r.car_start_distance_m, r.car_end_distance_m, r.rsu_distance_from_robot_m, r.rsu_distance_from_car_start_m);
+                println!("log {}, plot {}", out.join("moderator.jsonl").display(), out.join("timeline.png").display());
+            }
+            Ok(())
+        }
+    }
+}
