@@ -44,6 +44,9 @@ pub struct Config {
     pub obu: ObuConfig,
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,
+    /// The robot's own unit: a gate ROI whose occupancy becomes the moderator's merge signal.
+    #[serde(default)]
+    pub merge: Option<MergeOutputConfig>,
 
     /// Filled in by [`Config::load`]: where the file was and what `${assets}` became.
     #[serde(skip)]
@@ -241,6 +244,27 @@ pub struct ObuConfig {
     pub framing: v2x::framing::Framing,
     #[serde(default)]
     pub pcap: Option<String>,
+}
+
+/// `[merge]`: when polecam runs on the robot's head camera, a vehicle or cyclist inside the
+/// gate ROI is a local road user about to merge; the moderator gets `{"merge": true}`
+/// datagrams at `rate_hz` while one is there.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MergeOutputConfig {
+    pub camera: String,
+    pub gate: RoiConfig,
+    pub url: String,
+    #[serde(default = "d_merge_rate")]
+    pub rate_hz: f64,
+    #[serde(default = "d_merge_classes")]
+    pub classes: Vec<String>,
+}
+fn d_merge_rate() -> f64 {
+    10.0
+}
+fn d_merge_classes() -> Vec<String> {
+    ["bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -478,6 +502,20 @@ impl Config {
                 }
                 #[cfg(feature = "realsense")]
                 SourceConfig::Realsense { .. } => {}
+            }
+        }
+        if let Some(m) = &self.merge {
+            if !self.cameras.iter().any(|c| c.name == m.camera) {
+                return Err(invalid(p, "merge.camera", format!("\"{}\"", m.camera), "no [[camera]] has this name"));
+            }
+            v2x::link::parse_udp_url(&m.url).map_err(|why| invalid(p, "merge.url", format!("\"{}\"", m.url), why))?;
+            if !(m.rate_hz > 0.0 && m.rate_hz <= 50.0) {
+                return Err(invalid(p, "merge.rate_hz", m.rate_hz, "must be within (0, 50]"));
+            }
+            for (i, c) in m.classes.iter().enumerate() {
+                if class_id_by_name(c).is_none() {
+                    return Err(invalid(p, format!("merge.classes[{i}]"), format!("\"{c}\""), "not a COCO class name"));
+                }
             }
         }
         Ok(())

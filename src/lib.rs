@@ -15,6 +15,7 @@ pub mod config;
 pub mod detect;
 pub mod emit;
 pub mod geometry;
+pub mod merge;
 pub mod object_table;
 pub mod output;
 pub mod pipeline;

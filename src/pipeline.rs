@@ -99,6 +99,7 @@ struct WorkerContext {
     input_size: Arc<Mutex<Option<(u32, u32)>>>,
     tracks_alive: Arc<std::sync::atomic::AtomicUsize>,
     stop: Arc<AtomicBool>,
+    merge_gate: Option<Arc<crate::merge::MergeGate>>,
 }
 
 /// Loads each camera's calibration (already validated by the config loader).
@@ -175,6 +176,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         return Err(anyhow!("no camera selected (config has {:?})", cfg.cameras.iter().map(|c| &c.name).collect::<Vec<_>>()));
     }
     let progress = opts.progress.then(indicatif::MultiProgress::new);
+    let merge_gate = cfg.merge.as_ref().map(|m| Arc::new(crate::merge::MergeGate::new(m)));
     for cam in cams {
         let calibration = Arc::new(calibration_of(&cfg, cam)?);
         let source = capture::open_source(&cam.source, |p| cfg.resolve(p)).map_err(|e| anyhow!("camera '{}': {e}", cam.name))?;
@@ -227,6 +229,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
             input_size: handle.input_size.clone(),
             tracks_alive: handle.tracks_alive.clone(),
             stop: stop.clone(),
+            merge_gate: merge_gate.clone().filter(|g| g.camera == cam.name),
         };
         let worker = std::thread::Builder::new().name(format!("infer-{}", cam.name)).spawn(move || {
             let r = camera_worker(ctx, bar.as_ref());
@@ -266,6 +269,11 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
             None
         }
     };
+    if let (Some(gate), Some(m)) = (&merge_gate, &cfg.merge) {
+        let target = v2x::link::parse_udp_url(&m.url).map_err(|e| anyhow!("merge.url: {e}"))?;
+        tracing::info!("merge output: gate on camera '{}' → {target} at {} Hz", m.camera, m.rate_hz);
+        rt.spawn(crate::merge::run_sender(gate.clone(), target, m.rate_hz, stop_rx.clone()));
+    }
     let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, emit_stats.clone(), stop_rx));
 
     let mut worker_error = None;
@@ -419,6 +427,9 @@ fn camera_worker(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> an
             speeds.retain(|_, (_, last)| frame.index.saturating_sub(*last) <= horizon);
         }
         ctx.table.update_frame(frame.captured, &objects);
+        if let Some(g) = &ctx.merge_gate {
+            g.observe(&objects);
+        }
         let t_project = Instant::now();
         ctx.tracks_alive.store(tracker.len(), Ordering::Relaxed);
 

@@ -1,0 +1,85 @@
+//! The merge signal for the moderator, when polecam runs on the robot's head camera: a vehicle
+//! or cyclist whose bottom-centre lies inside the gate ROI is a local road user about to merge.
+//! While one is there, `{"merge": true, ...}` datagrams go to the moderator at a fixed rate; the
+//! moderator holds the signal for a moment after the last one, so silence means "no merge".
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use crate::config::{MergeOutputConfig, RoiConfig};
+use crate::types::{class_id_by_name, RoadObject};
+
+pub struct MergeGate {
+    pub camera: String,
+    gate: RoiConfig,
+    classes: Vec<u32>,
+    last_seen: Mutex<Option<(Instant, u16)>>,
+}
+
+impl MergeGate {
+    pub fn new(cfg: &MergeOutputConfig) -> Self {
+        Self {
+            camera: cfg.camera.clone(),
+            gate: cfg.gate.clone(),
+            classes: cfg.classes.iter().filter_map(|c| class_id_by_name(c)).collect(),
+            last_seen: Mutex::new(None),
+        }
+    }
+
+    /// Whether an object of a merging class stands in the gate.
+    pub fn inside(&self, o: &RoadObject) -> bool {
+        let (u, v) = o.bbox.bottom_centre();
+        let g = &self.gate;
+        self.classes.contains(&o.class_id)
+            && u >= g.x as f32
+            && u <= (g.x + g.width) as f32
+            && v >= g.y as f32
+            && v <= (g.y + g.height) as f32
+            && (g.polygon.len() < 3 || crate::roi::point_in_polygon(u, v, &g.polygon))
+    }
+
+    /// Called with each frame's objects of the gate camera.
+    pub fn observe(&self, objects: &[RoadObject]) {
+        if let Some(o) = objects.iter().find(|o| self.inside(o)) {
+            *self.last_seen.lock().unwrap_or_else(|e| e.into_inner()) = Some((o.captured.mono, o.track_id));
+        }
+    }
+
+    /// The track seen in the gate within `within` of `now`, if any.
+    pub fn present(&self, now: Instant, within: Duration) -> Option<u16> {
+        let g = self.last_seen.lock().unwrap_or_else(|e| e.into_inner());
+        g.filter(|(t, _)| now.saturating_duration_since(*t) <= within).map(|(_, id)| id)
+    }
+}
+
+/// Sends the merge datagrams at `rate_hz` until `stop` turns true.
+pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, mut stop: tokio::sync::watch::Receiver<bool>) {
+    let socket = match tokio::net::UdpSocket::bind(if target.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }).await {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("merge output: {e}");
+            return;
+        }
+    };
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut ticker = tokio::time::interval(period);
+    let mut errors = 0u64;
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = stop.changed() => if *stop.borrow() { break },
+        }
+        // A detection counts for two periods, so one missed frame does not drop the signal.
+        if let Some(track) = gate.present(Instant::now(), period * 2) {
+            let t = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+            let msg = serde_json::json!({"merge": true, "camera": gate.camera, "track_id": track, "t_unix_ms": t});
+            if socket.send_to(msg.to_string().as_bytes(), target).await.is_err() {
+                errors += 1;
+                if errors == 1 {
+                    tracing::warn!("merge output to {target}: send failed (counted, retried every period)");
+                }
+            }
+        }
+    }
+}
