@@ -3,18 +3,25 @@
 
 Each camera gets a flat-road pinhole model, distance d(v) = K / (v - v_h) for image row v,
 with v_h (horizon row) and K read off visible features of the footage under the assumptions
-written below; points are then sampled along the reference line and the seed paper's
-polynomial d = w0 + w1 s + w2 s^2 is fitted to them by least squares (SVD). The calibration
-wizard (`polecam calibrate`) replaces these files at a real site.
+written below. Points at every metre of distance along the reference line become a
+`lat,lon,u,v` CSV (positions laid out from the demo pole along the camera's heading), and the
+calibration wizard itself (`polecam calibrate`) fits and writes calibration/<camera>.toml,
+choosing the model by leave-one-out cross-validation. At a real site the CSV holds measured
+GPS fixes instead.
 
-    python3 calibration/derive_demo.py        # rewrites calibration/left.toml and right.toml
+    cargo build --release && ORT_DYLIB_PATH=... python3 calibration/derive_demo.py
 """
-import datetime
+import math
 import os
+import subprocess
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ASSETS = os.path.abspath(os.environ.get("POLECAM_ASSETS", os.path.join(HERE, "..", "..", "shared")))
+POLECAM = os.path.abspath(os.path.join(HERE, "..", "target", "release", "polecam"))
+# The demo pole (configs/demo.toml [pole]); both camera origins are the pole.
+POLE = (52.2671, 10.5210)
 
 CAMERAS = {
     "left": dict(
@@ -25,8 +32,7 @@ CAMERAS = {
         v_h=92.0,
         K=968.0,
         v_far=108.0,
-        # A quadratic in s fits this low, far-looking camera only to ~9 m; 1/d is linear in s.
-        basis="inverse",
+        heading=90.0,
         assumptions=(
             "Horizon row v_h = 92: where the left kerb and the yellow centre line meet when extended "
             "(kerb through (285,300),(212,175); centre line through (555,300),(320,175)). "
@@ -34,7 +40,7 @@ CAMERAS = {
             "H = 3.3 * (300 - 92) / 270 = 2.54 m (the same from row 175: 2.54 m). "
             "Horizontal field of view assumed 80 deg (a typical security camera), so f = 320 / tan(40 deg) = 381 px "
             "and d(v) = f * H / (v - v_h) = 968 / (v - 92) m. This puts the T-junction (row ~105) at ~74 m, "
-            "inside the 50-80 m the footage's description gives. Calibrated to row 108 (~60 m). Basis inverse: 1/d is fitted, exact for a flat road."
+            "inside the 50-80 m the footage's description gives. Points to row 108 (~60 m)."
         ),
     ),
     "right": dict(
@@ -45,14 +51,14 @@ CAMERAS = {
         v_h=-45.0,
         K=14500.0,
         v_far=122.0,
-        basis="polynomial",
+        heading=270.0,
         assumptions=(
             "Lane markings follow GB 5768.3 for roads of 60 km/h and above: 6 m dash + 9 m gap, a 15 m period. "
             "The near ends of successive dashes of the lane line at x~310 lie at rows 320, 220, 163 and 128; "
             "equal 15 m steps in d = K / (v - v_h) fit these rows with v_h = -45 (horizon above the frame, "
             "camera tilted down) and K = 15 / (1/265 - 1/365) = 14500. So d(v) = 14500 / (v + 45) m: "
             "35.8 m at the bottom row, 100 m at row 100. Lane width check: 3.4 m from the car width (1.8 m "
-            "over 50 px at row 188 in a 94 px lane). Calibrated to row 122 (~87 m): beyond it the quadratic errs by more than 6 %."
+            "over 50 px at row 188 in a 94 px lane). Points to row 122 (~87 m)."
         ),
     ),
 }
@@ -84,49 +90,40 @@ def main():
         idx = [int(np.argmin(np.abs(d_all - t))) for t in targets]
         s = s_all[keep][idx]
         d = d_all[idx]
-        # Least squares with an SVD-based solver on a scaled basis (s / s_max) for conditioning.
-        scale = s.max()
-        phi = np.stack([np.ones_like(s), s / scale, (s / scale) ** 2], 1)
-        target = 1.0 / d if c["basis"] == "inverse" else d
-        w, *_ = np.linalg.lstsq(phi, target, rcond=None)
-        coeffs = [w[0], w[1] / scale, w[2] / scale ** 2]
-        fit = coeffs[0] + coeffs[1] * s + coeffs[2] * s ** 2
-        if c["basis"] == "inverse":
-            fit = 1.0 / fit
-        res = fit - d
-        now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-        text = f"""# Demo calibration of camera '{name}' ({c['video']}).
-# NO GPS EXISTS FOR THIS PUBLIC VIDEO. The distances are derived from stated assumptions,
-# not measured; treat them as good to perhaps +-20 %. Written by calibration/derive_demo.py.
-format_version = 1
-camera = "{name}"
-image_width = {c['size'][0]}
-image_height = {c['size'][1]}
+        # Synthetic GPS fixes: the stated distances, laid out from the demo pole along the
+        # camera's road heading (configs/demo.toml), each with its pixel on the reference line.
+        csv_path = os.path.abspath(os.path.join(HERE, f"{name}-points.csv"))
+        with open(csv_path, "w") as f:
+            f.write(f"# {name}: points derived from assumptions, NOT measured GPS (see derive_demo.py)\n")
+            f.write("lat,lon,u,v\n")
+            for si, di in zip(s, d):
+                lat, lon = destination(POLE[0], POLE[1], c["heading"], di)
+                u, v = point_at(c["line"], si)
+                f.write(f"{lat:.9f},{lon:.9f},{u:.2f},{v:.2f}\n")
+        line = ";".join(f"{x:.1f},{y:.1f}" for x, y in c["line"])
+        cmd = [POLECAM, "calibrate", "--video", os.path.join(ASSETS, "data", "videos", c["video"]), "--frame-index", "100",
+               "--line", line, "--origin", f"{POLE[0]},{POLE[1]}", "--points", csv_path, "--camera", name,
+               "--out", os.path.join(HERE, f"{name}.toml"), "--report", os.path.join(HERE, "..", "out", f"calibration-{name}")]
+        repo = os.path.join(HERE, "..")
+        cmd = [os.path.relpath(a, repo) if os.path.isabs(a) else a for a in cmd]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=repo)
+        # The wizard does not know the assumptions: add them to the file's provenance notes.
+        path = os.path.join(HERE, f"{name}.toml")
+        text = open(path).read().replace('method = "gps-points"', 'method = "assumptions (synthetic GPS points, no measured GPS exists for this public video)"')
+        text = "# NO GPS EXISTS FOR THIS PUBLIC VIDEO: the points are derived from stated assumptions\n" \
+               f"# (calibration/derive_demo.py): {c['assumptions']}\n" + text
+        open(path, "w").write(text)
+        print(f"{name}: {len(s)} points from {d.min():.1f} to {d.max():.1f} m -> {path}")
 
-[reference_line]
-points = [{', '.join(f'[{x:.1f}, {y:.1f}]' for x, y in c['line'])}]
 
-[distance]
-basis = "{c['basis']}"
-order = 2
-coefficients = [{coeffs[0]:.8e}, {coeffs[1]:.8e}, {coeffs[2]:.8e}]
-s_min = 0.0
-s_max = {s.max():.2f}
-
-[residuals]
-points = {len(s)}
-rmse_m = {np.sqrt((res ** 2).mean()):.3f}
-max_abs_m = {np.abs(res).max():.3f}
-
-[provenance]
-method = "assumptions"
-created_utc = "{now}"
-inputs = ["../shared/data/videos/{c['video']}"]
-notes = "{c['assumptions']}"
-"""
-        with open(os.path.join(HERE, f"{name}.toml"), "w") as f:
-            f.write(text)
-        print(f"{name}: d(s={s[0]:.0f}) = {fit[0]:.1f} m, d(s_max={s.max():.0f}) = {fit[-1]:.1f} m, rmse {np.sqrt((res**2).mean()):.2f} m")
+def destination(lat, lon, azimuth_deg, dist_m):
+    """Point dist_m from (lat, lon) along azimuth on a sphere (good to mm over 100 m)."""
+    R = 6371008.8
+    p1, l1, a = math.radians(lat), math.radians(lon), math.radians(azimuth_deg)
+    dr = dist_m / R
+    p2 = math.asin(math.sin(p1) * math.cos(dr) + math.cos(p1) * math.sin(dr) * math.cos(a))
+    l2 = l1 + math.atan2(math.sin(a) * math.sin(dr) * math.cos(p1), math.cos(dr) - math.sin(p1) * math.sin(p2))
+    return math.degrees(p2), math.degrees(l2)
 
 
 if __name__ == "__main__":

@@ -100,6 +100,55 @@ enum Command {
         #[arg(long)]
         pcap: Option<PathBuf>,
     },
+    /// Calibrate a camera from GPS points: pixels given, found automatically in a video, or
+    /// clicked on a local web page.
+    Calibrate {
+        /// The camera frame (image file).
+        #[arg(long)]
+        frame: Option<PathBuf>,
+        /// A video: its frame `--frame-index` is the frame; with `--gps`, the drive-by to track.
+        #[arg(long)]
+        video: Option<PathBuf>,
+        #[arg(long, default_value_t = 0)]
+        frame_index: u32,
+        /// Reference line in pixels, camera end first: "u1,v1;u2,v2[;...]".
+        #[arg(long)]
+        line: Option<String>,
+        /// Camera origin, WGS84 "LAT,LON".
+        #[arg(long, value_parser = parse_latlon)]
+        origin: (f64, f64),
+        /// Points CSV (`lat,lon[,timestamp][,u,v]` with a header).
+        #[arg(long)]
+        points: Option<PathBuf>,
+        /// Timestamped GPS log (NMEA or CSV) of a drive-by in `--video` (automatic mode).
+        #[arg(long)]
+        gps: Option<PathBuf>,
+        /// The test vehicle's track id (automatic mode; default: the best-fitting track).
+        #[arg(long)]
+        track: Option<u16>,
+        /// Video time minus GPS time of the first fix, seconds (default: estimated).
+        #[arg(long)]
+        clock_offset: Option<f64>,
+        #[arg(long, default_value_t = 10.0)]
+        max_clock_offset: f64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Write report.md/json, overlay.png and fit.png here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Camera name in the file (default: the --out file's stem).
+        #[arg(long)]
+        camera: Option<String>,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long, default_value_t = 40.0)]
+        max_line_offset_px: f64,
+        /// Serve the click-through page on 127.0.0.1.
+        #[arg(long)]
+        interactive: bool,
+        #[arg(long, default_value_t = 8765)]
+        port: u16,
+    },
     /// Print the distance the pipeline assigns to a bottom-centre pixel.
     Distance {
         #[arg(long)]
@@ -117,6 +166,20 @@ fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
         return Err(format!("'{s}': width and height must be positive multiples of 32"));
     }
     Ok((w, h))
+}
+
+fn parse_latlon(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("'{s}' is not LAT,LON"))?;
+    let p = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("'{s}' is not LAT,LON"));
+    let (lat, lon) = (p(a)?, p(b)?);
+    if lat.abs() > 90.0 || lon.abs() > 180.0 {
+        return Err(format!("'{s}' is not a WGS84 position in degrees"));
+    }
+    Ok((lat, lon))
+}
+
+fn parse_line(s: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+    s.split(';').map(|p| parse_pixel(p).map_err(|e| anyhow!("--line: {e}"))).collect()
 }
 
 fn parse_pixel(s: &str) -> Result<(f64, f64), String> {
@@ -178,6 +241,86 @@ fn real_main() -> anyhow::Result<()> {
                 println!("{r}");
             } else {
                 println!("{}", serde_json::to_string_pretty(&r)?);
+            }
+            Ok(())
+        }
+        Command::Calibrate {
+            frame, video, frame_index, line, origin, points, gps, track, clock_offset, max_clock_offset, out, report, camera, model, max_line_offset_px, interactive, port,
+        } => {
+            use polecam::calibration::{auto, gps as gpsio, web, wizard};
+            let camera = camera.unwrap_or_else(|| out.file_stem().map_or("camera".into(), |s| s.to_string_lossy().to_string()));
+            let mut inputs = Vec::new();
+            let frame_mat = match (&frame, &video) {
+                (Some(f), _) => {
+                    inputs.push(f.display().to_string());
+                    let m = imgcodecs::imread(f.as_os_str(), imgcodecs::IMREAD_COLOR)?;
+                    if m.empty() {
+                        return Err(anyhow!("--frame {}: not a readable image", f.display()));
+                    }
+                    m
+                }
+                (None, Some(v)) => {
+                    use polecam::capture::FrameSource;
+                    inputs.push(format!("{} frame {frame_index}", v.display()));
+                    let mut src = polecam::capture::OpenCvSource::file(v)?;
+                    let mut m = opencv::core::Mat::default();
+                    for i in 0..=frame_index {
+                        if src.read(&mut m)?.is_none() {
+                            return Err(anyhow!("--video {}: has only {i} frames, --frame-index {frame_index} is beyond", v.display()));
+                        }
+                    }
+                    m
+                }
+                (None, None) => return Err(anyhow!("give --frame IMAGE or --video VIDEO")),
+            };
+            let size = (frame_mat.cols() as u32, frame_mat.rows() as u32);
+            let mut gps_points = match (&points, &gps) {
+                (Some(p), None) => {
+                    inputs.push(p.display().to_string());
+                    gpsio::read_csv(p)?
+                }
+                (None, Some(g)) => {
+                    inputs.push(g.display().to_string());
+                    gpsio::read_any(g)?
+                }
+                (Some(_), Some(_)) => return Err(anyhow!("give either --points or --gps, not both")),
+                (None, None) => return Err(anyhow!("give --points FILE.csv (pixels known) or --gps LOG with --video (automatic)")),
+            };
+            if interactive {
+                let saved = web::serve(
+                    web::Session { camera, frame: frame_mat, image_size: size, origin, points: gps_points, out, report_dir: report, inputs, max_line_offset_px },
+                    port,
+                )?;
+                println!("saved {}", saved.display());
+                return Ok(());
+            }
+            let line = parse_line(line.as_deref().ok_or_else(|| anyhow!("--line \"u1,v1;u2,v2\" is needed (or use --interactive)"))?)?;
+            let mut method = "gps-points".to_string();
+            let mut notes = None;
+            if gps.is_some() {
+                let v = video.as_ref().ok_or_else(|| anyhow!("automatic mode (--gps) needs the drive-by --video"))?;
+                let model = model.unwrap_or_else(polecam::assets::default_model);
+                let tracks = auto::track_video(v, &model, None)?;
+                let rl = polecam::geometry::ReferenceLine::new(&line).map_err(|e| anyhow!("--line: {e}"))?;
+                let pairing = wizard::auto_pair(&tracks, &gps_points, &rl, origin, track, clock_offset, max_clock_offset, 5)?;
+                eprintln!("automatic pairing: track {} with clock offset {:+.2} s, {} pairs (fit RMSE {:.2} m)", pairing.track_id, pairing.offset_s, pairing.points.len(), pairing.rmse_m);
+                let (lo, hi) = pairing.offset_range_s;
+                if clock_offset.is_none() && hi - lo > 0.5 {
+                    eprintln!("warning: the clock offset is ambiguous over [{lo:+.2}, {hi:+.2}] s (a steady drive-by fits shifted clocks as well); measure it and pass --clock-offset");
+                }
+                method = "automatic".into();
+                notes = Some(format!("track {} of {}, clock offset {:+.2} s", pairing.track_id, v.display(), pairing.offset_s));
+                gps_points = pairing.points;
+            }
+            let input = wizard::WizardInput { camera, image_size: size, line, origin, points: gps_points, max_line_offset_px, inputs, method, notes };
+            let o = wizard::compute(&input)?;
+            for w in &o.warnings {
+                eprintln!("warning: {w}");
+            }
+            let files = wizard::write_outputs(&o, &out, report.as_deref(), Some(&frame_mat))?;
+            print!("{}", wizard::report_markdown(&o));
+            for f in files {
+                eprintln!("wrote {}", f.display());
             }
             Ok(())
         }

@@ -18,6 +18,12 @@
 //! notes = "…"
 //! ```
 
+pub mod auto;
+pub mod fit;
+pub mod gps;
+pub mod web;
+pub mod wizard;
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
