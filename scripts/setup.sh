@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core"
+APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver"
 missing=""
 for p in $APT_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -291,7 +291,9 @@ fn real_main() -> anyhow::Result<()> {
                     web::Session { camera, frame: frame_mat, image_size: size, origin, points: gps_points, out, report_dir: report, inputs, max_line_offset_px },
                     port,
                 )?;
-                println!("saved {}", saved.display());
+                // The page already said so; stdout may be gone (a test or a closed terminal).
+                use std::io::Write;
+                let _ = writeln!(std::io::stdout(), "saved {}", saved.display());
                 return Ok(());
             }
             let line = parse_line(line.as_deref().ok_or_else(|| anyhow!("--line \"u1,v1;u2,v2\" is needed (or use --interactive)"))?)?;

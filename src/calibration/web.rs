@@ -65,7 +65,11 @@ impl Session {
 pub fn serve(session: Session, port: u16) -> anyhow::Result<PathBuf> {
     let server = Server::http(("127.0.0.1", port)).map_err(|e| anyhow::anyhow!("--port {port}: {e}"))?;
     let addr = server.server_addr().to_ip().ok_or_else(|| anyhow::anyhow!("no IP address"))?;
-    println!("calibration wizard on http://{addr}/ (Ctrl-C to abort)");
+    {
+        use std::io::Write;
+        let mut out = std::io::stdout();
+        let _ = writeln!(out, "calibration wizard on http://{addr}/ (Ctrl-C to abort)").and_then(|_| out.flush());
+    }
     let mut jpeg = cv::Vector::<u8>::new();
     imgcodecs::imencode(".jpg", &session.frame, &mut jpeg, &cv::Vector::new())?;
     let jpeg = jpeg.to_vec();

@@ -1,0 +1,154 @@
+//! The interactive calibration page in a real browser: headless Chromium driven over the W3C
+//! WebDriver protocol (Debian's chromium + chromium-driver). Clicks in, calibration file out.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+struct Killed(Child);
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+struct WebDriver {
+    base: String,
+}
+
+impl WebDriver {
+    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        let url = format!("{}{}", self.base, path);
+        let r = match body {
+            Some(b) => ureq::request(method, &url).send_json(b),
+            None => ureq::request(method, &url).call(),
+        };
+        match r {
+            Ok(resp) => resp.into_json().unwrap(),
+            Err(ureq::Error::Status(code, resp)) => panic!("webdriver {method} {path}: {code} {}", resp.into_string().unwrap_or_default()),
+            Err(e) => panic!("webdriver {method} {path}: {e}"),
+        }
+    }
+}
+
+fn text_of(wd: &WebDriver, sid: &str, css: &str) -> String {
+    let el = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": css})));
+    let id = el["value"].as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
+    wd.call("GET", &format!("/session/{sid}/element/{id}/text"), None)["value"].as_str().unwrap_or("").to_string()
+}
+
+fn wait_for(wd: &WebDriver, sid: &str, css: &str, pred: impl Fn(&str) -> bool, what: &str) -> String {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let t = text_of(wd, sid, css);
+        if pred(&t) {
+            return t;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}; last {css}: {t:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn clicks_in_calibration_file_out() {
+    let tmp = tempfile::tempdir().unwrap();
+    let repo = common::repo();
+    // The demo's left camera: frame 100, and six of the derived points (their pixels are what
+    // the engineer clicks; the page only gets lat/lon).
+    let frame = tmp.path().join("frame.png");
+    common::extract_frame(&common::assets().join("data/videos/roadside-along-road-1.mp4"), 100, &frame);
+    let all = std::fs::read_to_string(repo.join("calibration/left-points.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = all.lines().filter(|l| l.starts_with(|c: char| c.is_ascii_digit())).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let pick: Vec<&Vec<f64>> = [0usize, 6, 12, 18, 24, 30].iter().map(|&i| &rows[i]).collect();
+    let csv = tmp.path().join("gps.csv");
+    std::fs::write(&csv, format!("lat,lon\n{}", pick.iter().map(|r| format!("{},{}\n", r[0], r[1])).collect::<String>())).unwrap();
+    let out = tmp.path().join("left.toml");
+
+    let mut wizard = Command::new(env!("CARGO_BIN_EXE_polecam"))
+        .args(["calibrate", "--interactive", "--port", "0", "--origin", "52.2671,10.5210", "--camera", "left", "--frame"])
+        .arg(&frame)
+        .arg("--points")
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .arg("--report")
+        .arg(tmp.path().join("report"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(wizard.stdout.take().unwrap()).read_line(&mut first).unwrap();
+    let page = first.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("no URL in {first:?}")).to_string();
+    let _wizard = Killed(wizard);
+
+    let port = free_port();
+    let driver = Command::new("chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("chromedriver (apt-get install chromium-driver)");
+    let _driver = Killed(driver);
+    let wd = WebDriver { base: format!("http://127.0.0.1:{port}") };
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while ureq::get(&format!("{}/status", wd.base)).call().is_err() {
+        assert!(Instant::now() < deadline, "chromedriver did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let profile = tmp.path().join("chrome-profile");
+    let caps = json!({"capabilities": {"alwaysMatch": {"browserName": "chrome", "goog:chromeOptions": {
+        "binary": "/usr/bin/chromium",
+        "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1400,1000",
+                 format!("--user-data-dir={}", profile.display())]}}}});
+    let sid = wd.call("POST", "/session", Some(caps))["value"]["sessionId"].as_str().unwrap().to_string();
+    wd.call("POST", &format!("/session/{sid}/url"), Some(json!({"url": page})));
+    wait_for(&wd, &sid, "#status", |t| t.starts_with("ready"), "the page to load the frame");
+
+    let canvas = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#frame"})));
+    let canvas_ref = canvas["value"].clone();
+    let canvas_id = canvas_ref.as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
+    let rect = wd.call("GET", &format!("/session/{sid}/element/{canvas_id}/rect"), None)["value"].clone();
+    let (cw, ch) = (rect["width"].as_f64().unwrap(), rect["height"].as_f64().unwrap());
+    let click = |u: f64, v: f64| {
+        // W3C actions: offsets from the element's centre; the canvas has a 1 px border.
+        let (x, y) = ((u + 1.0 - cw / 2.0).round() as i64, (v + 1.0 - ch / 2.0).round() as i64);
+        wd.call("POST", &format!("/session/{sid}/actions"), Some(json!({"actions": [{"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"},
+            "actions": [{"type": "pointerMove", "duration": 0, "origin": canvas_ref, "x": x, "y": y},
+                        {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0}]}]})));
+        wd.call("DELETE", &format!("/session/{sid}/actions"), None);
+    };
+    // The reference line of calibration/left.toml's first and last points (camera end first)…
+    click(470.0, 351.0);
+    click(232.0, 116.0);
+    wait_for(&wd, &sid, "#status", |t| t.contains("point 1"), "the prompt for point 1");
+    // …then the vehicle at each GPS point.
+    for (i, r) in pick.iter().enumerate() {
+        click(r[2], r[3]);
+        if i + 1 < pick.len() {
+            wait_for(&wd, &sid, "#status", |t| t.contains(&format!("point {}", i + 2)), "the next prompt");
+        }
+    }
+    let fit = wait_for(&wd, &sid, "#fit", |t| t.starts_with("chosen"), "a live fit");
+    assert!(fit.contains("RMSE"), "{fit}");
+    let save = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#save"})));
+    let save_id = save["value"].as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
+    wd.call("POST", &format!("/session/{sid}/element/{save_id}/click"), Some(json!({})));
+    wait_for(&wd, &sid, "#status", |t| t.starts_with("saved"), "the save");
+    wd.call("DELETE", &format!("/session/{sid}"), None);
+
+    // The file is a calibration the pipeline loads, and it puts the clicked points where the
+    // GPS says they are (two-segment line instead of the demo's four: within a few metres).
+    let cal = polecam::calibration::Calibration::load(&out).unwrap();
+    assert_eq!(cal.camera, "left");
+    for r in &pick {
+        let d_gps = polecam::calibration::gps::geodesic_distance_m(52.2671, 10.5210, r[0], r[1]);
+        let (_, d, _) = cal.distance_at_pixel(r[2], r[3]);
+        assert!((d - d_gps).abs() < 0.15 * d_gps + 1.0, "pixel ({}, {}): {d:.1} m vs GPS {d_gps:.1} m", r[2], r[3]);
+    }
+    assert!(tmp.path().join("report/overlay.png").is_file() && tmp.path().join("report/fit.png").is_file());
+}
