@@ -13,7 +13,10 @@ use serde::Serialize;
 
 use super::fit::{self, FitResult};
 use super::gps::{geodesic_distance_m, GpsPoint};
-use super::{CalibrationFile, DistanceSection, ProvenanceSection, ReferenceLineSection, ResidualSection, FORMAT_VERSION};
+use super::{
+    CalibrationFile, DistanceSection, ProvenanceSection, ReferenceLineSection, ResidualSection,
+    FORMAT_VERSION,
+};
 use crate::geometry::ReferenceLine;
 
 #[derive(Debug, thiserror::Error)]
@@ -74,7 +77,10 @@ fn perpendicular_px(line: &ReferenceLine, u: f64, v: f64) -> f64 {
         let (a, b) = (pts[pts.len() - 2], pts[pts.len() - 1]);
         let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
         let over = s - line.length();
-        (b.0 + (b.0 - a.0) * over / len, b.1 + (b.1 - a.1) * over / len)
+        (
+            b.0 + (b.0 - a.0) * over / len,
+            b.1 + (b.1 - a.1) * over / len,
+        )
     } else {
         line.point_at(s)
     };
@@ -83,11 +89,17 @@ fn perpendicular_px(line: &ReferenceLine, u: f64, v: f64) -> f64 {
 
 /// Computes the calibration, or says why not.
 pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
-    let line = ReferenceLine::new(&input.line).map_err(|e| CalibrateError::Input(format!("reference line: {e}")))?;
+    let line = ReferenceLine::new(&input.line)
+        .map_err(|e| CalibrateError::Input(format!("reference line: {e}")))?;
     let (w, h) = input.image_size;
     for (i, p) in input.line.iter().enumerate() {
         if p.0 < 0.0 || p.1 < 0.0 || p.0 > w as f64 || p.1 > h as f64 {
-            return Err(CalibrateError::Input(format!("reference line point {} ({}, {}) lies outside the {w}x{h} frame", i + 1, p.0, p.1)));
+            return Err(CalibrateError::Input(format!(
+                "reference line point {} ({}, {}) lies outside the {w}x{h} frame",
+                i + 1,
+                p.0,
+                p.1
+            )));
         }
     }
     let mut rows = Vec::new();
@@ -105,7 +117,9 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     }
     let n = rows.len();
     if n < 3 {
-        return Err(CalibrateError::Refused(format!("{n} points with pixels; at least 3 (k + 2 for k = 1) are needed, 4 for k = 2")));
+        return Err(CalibrateError::Refused(format!(
+            "{n} points with pixels; at least 3 (k + 2 for k = 1) are needed, 4 for k = 2"
+        )));
     }
     rows.sort_by(|a, b| a.3.total_cmp(&b.3));
     for wdw in rows.windows(2) {
@@ -118,7 +132,10 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     }
     let s: Vec<f64> = rows.iter().map(|r| r.3).collect();
     let d: Vec<f64> = rows.iter().map(|r| r.4).collect();
-    let candidates: Vec<FitResult> = fit::candidates(&s, &d).into_iter().filter(|c| n >= c.order + 2).collect();
+    let candidates: Vec<FitResult> = fit::candidates(&s, &d)
+        .into_iter()
+        .filter(|c| n >= c.order + 2)
+        .collect();
     let chosen = fit::choose(&candidates).cloned().ok_or_else(|| {
         let why: Vec<String> = candidates.iter().map(|c| format!("{:?} k={}: {}", c.basis, c.order, if c.monotonic { "ok" } else { "not monotonic" })).collect();
         CalibrateError::Refused(format!("no fit grows with s over the calibrated range ({}): distances must increase along the reference line; check the line's direction (camera end first) and the pixels", why.join(", ")))
@@ -128,7 +145,12 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     let span = s_range.1 - s_range.0;
     for wdw in s.windows(2) {
         if wdw[1] - wdw[0] > 0.3 * span && n > 3 {
-            warnings.push(format!("sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)", wdw[0], wdw[1], 100.0 * (wdw[1] - wdw[0]) / span));
+            warnings.push(format!(
+                "sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)",
+                wdw[0],
+                wdw[1],
+                100.0 * (wdw[1] - wdw[0]) / span
+            ));
         }
     }
     if n < 6 {
@@ -137,24 +159,56 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     let points: Vec<PointReport> = rows
         .iter()
         .zip(&chosen.residuals_m)
-        .map(|(r, res)| PointReport { line: r.0.line, lat_deg: r.0.lat_deg, lon_deg: r.0.lon_deg, u: r.1, v: r.2, s: r.3, distance_m: r.4, fitted_m: r.4 + res, residual_m: *res })
+        .map(|(r, res)| PointReport {
+            line: r.0.line,
+            lat_deg: r.0.lat_deg,
+            lon_deg: r.0.lon_deg,
+            u: r.1,
+            v: r.2,
+            s: r.3,
+            distance_m: r.4,
+            fitted_m: r.4 + res,
+            residual_m: *res,
+        })
         .collect();
     let file = CalibrationFile {
         format_version: FORMAT_VERSION,
         camera: input.camera.clone(),
         image_width: w,
         image_height: h,
-        reference_line: ReferenceLineSection { points: input.line.iter().map(|p| [p.0, p.1]).collect() },
-        distance: DistanceSection { basis: chosen.basis, order: chosen.order, coefficients: chosen.coefficients.clone(), s_min: s_range.0, s_max: s_range.1 },
-        residuals: Some(ResidualSection { points: n, rmse_m: chosen.rmse_m, max_abs_m: chosen.max_abs_m, loo_cv_rmse_m: chosen.loo_rmse_m }),
+        reference_line: ReferenceLineSection {
+            points: input.line.iter().map(|p| [p.0, p.1]).collect(),
+        },
+        distance: DistanceSection {
+            basis: chosen.basis,
+            order: chosen.order,
+            coefficients: chosen.coefficients.clone(),
+            s_min: s_range.0,
+            s_max: s_range.1,
+        },
+        residuals: Some(ResidualSection {
+            points: n,
+            rmse_m: chosen.rmse_m,
+            max_abs_m: chosen.max_abs_m,
+            loo_cv_rmse_m: chosen.loo_rmse_m,
+        }),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
-            created_utc: Some(crate::capture::format_utc_millis(std::time::SystemTime::now())),
+            created_utc: Some(crate::capture::format_utc_millis(
+                std::time::SystemTime::now(),
+            )),
             inputs: input.inputs.clone(),
             notes: input.notes.clone(),
         }),
     };
-    Ok(Outcome { file, chosen, candidates, points, s_range, warnings })
+    Ok(Outcome {
+        file,
+        chosen,
+        candidates,
+        points,
+        s_range,
+        warnings,
+    })
 }
 
 /// Markdown report: per-point residuals, RMSE, max error, LOO-CV for every candidate.
@@ -184,7 +238,10 @@ pub fn report_markdown(o: &Outcome) -> String {
     }
     s.push_str("\n| line | u | v | s | GPS distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n");
     for p in &o.points {
-        s.push_str(&format!("| {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} | {:+.2} |\n", p.line, p.u, p.v, p.s, p.distance_m, p.fitted_m, p.residual_m));
+        s.push_str(&format!(
+            "| {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} | {:+.2} |\n",
+            p.line, p.u, p.v, p.s, p.distance_m, p.fitted_m, p.residual_m
+        ));
     }
     if !o.warnings.is_empty() {
         s.push_str("\nWarnings:\n");
@@ -197,7 +254,12 @@ pub fn report_markdown(o: &Outcome) -> String {
 
 /// Writes the calibration file (with a header comment) and, with `report_dir`, the report,
 /// the overlay PNG and the fit plot PNG.
-pub fn write_outputs(o: &Outcome, out: &Path, report_dir: Option<&Path>, frame: Option<&opencv::core::Mat>) -> anyhow::Result<Vec<PathBuf>> {
+pub fn write_outputs(
+    o: &Outcome,
+    out: &Path,
+    report_dir: Option<&Path>,
+    frame: Option<&opencv::core::Mat>,
+) -> anyhow::Result<Vec<PathBuf>> {
     use anyhow::Context;
     let mut written = Vec::new();
     let body = toml::to_string(&o.file).context("serialising the calibration")?;
@@ -234,13 +296,35 @@ pub fn overlay(o: &Outcome, frame: &opencv::core::Mat, path: &Path) -> anyhow::R
     let pt = |x: f64, y: f64| cv::Point::new(x.round() as i32, y.round() as i32);
     let magenta = cv::Scalar::new(255.0, 0.0, 255.0, 0.0);
     for w in o.file.reference_line.points.windows(2) {
-        imgproc::line(&mut img, pt(w[0][0], w[0][1]), pt(w[1][0], w[1][1]), magenta, 2, imgproc::LINE_AA, 0)?;
+        imgproc::line(
+            &mut img,
+            pt(w[0][0], w[0][1]),
+            pt(w[1][0], w[1][1]),
+            magenta,
+            2,
+            imgproc::LINE_AA,
+            0,
+        )?;
     }
     for p in &o.points {
         let bad = p.residual_m.abs() > 2.0 * o.chosen.rmse_m.max(0.5);
-        let c = if bad { cv::Scalar::new(0.0, 0.0, 255.0, 0.0) } else { cv::Scalar::new(0.0, 200.0, 0.0, 0.0) };
+        let c = if bad {
+            cv::Scalar::new(0.0, 0.0, 255.0, 0.0)
+        } else {
+            cv::Scalar::new(0.0, 200.0, 0.0, 0.0)
+        };
         imgproc::circle(&mut img, pt(p.u, p.v), 4, c, -1, imgproc::LINE_AA, 0)?;
-        imgproc::put_text(&mut img, &format!("{:.1}m {:+.1}", p.distance_m, p.residual_m), pt(p.u + 6.0, p.v - 4.0), imgproc::FONT_HERSHEY_SIMPLEX, 0.4, c, 1, imgproc::LINE_AA, false)?;
+        imgproc::put_text(
+            &mut img,
+            &format!("{:.1}m {:+.1}", p.distance_m, p.residual_m),
+            pt(p.u + 6.0, p.v - 4.0),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            0.4,
+            c,
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
     }
     let _ = img.cols();
     imgcodecs::imwrite(path.as_os_str(), &img, &cv::Vector::new())?;
@@ -259,31 +343,63 @@ pub fn fit_plot(o: &Outcome, path: &Path) -> anyhow::Result<()> {
         let mut b = ChartBuilder::on(&root);
         b.margin(15);
         if labels {
-            b.caption(format!("camera {}: distance vs s (chosen {:?} k={})", o.file.camera, o.chosen.basis, o.chosen.order), ("sans-serif", 18)).x_label_area_size(35).y_label_area_size(50);
+            b.caption(
+                format!(
+                    "camera {}: distance vs s (chosen {:?} k={})",
+                    o.file.camera, o.chosen.basis, o.chosen.order
+                ),
+                ("sans-serif", 18),
+            )
+            .x_label_area_size(35)
+            .y_label_area_size(50);
         }
         let mut chart = b.build_cartesian_2d((s0 - pad)..(s1 + pad), 0.0..d_max)?;
         if labels {
-            chart.configure_mesh().x_desc("s along the reference line (px)").y_desc("distance (m)").draw()?;
+            chart
+                .configure_mesh()
+                .x_desc("s along the reference line (px)")
+                .y_desc("distance (m)")
+                .draw()?;
         }
-        let colours = [RGBColor(150, 150, 150), RGBColor(90, 160, 90), RGBColor(160, 120, 60), RGBColor(120, 90, 170)];
+        let colours = [
+            RGBColor(150, 150, 150),
+            RGBColor(90, 160, 90),
+            RGBColor(160, 120, 60),
+            RGBColor(120, 90, 170),
+        ];
         for (i, c) in o.candidates.iter().enumerate() {
-            let m = crate::geometry::DistanceModel::new(c.coefficients.clone(), c.order, s0, s1)?.with_basis(c.basis);
+            let m = crate::geometry::DistanceModel::new(c.coefficients.clone(), c.order, s0, s1)?
+                .with_basis(c.basis);
             let chosen = c.basis == o.chosen.basis && c.order == o.chosen.order;
-            let style = if chosen { BLUE.stroke_width(3) } else { colours[i % 4].stroke_width(1) };
-            let pts = (0..=200).map(|k| s0 + (s1 - s0) * k as f64 / 200.0).map(|s| (s, m.distance(s).0)).filter(|p| p.1.is_finite() && p.1 < d_max * 2.0);
+            let style = if chosen {
+                BLUE.stroke_width(3)
+            } else {
+                colours[i % 4].stroke_width(1)
+            };
+            let pts = (0..=200)
+                .map(|k| s0 + (s1 - s0) * k as f64 / 200.0)
+                .map(|s| (s, m.distance(s).0))
+                .filter(|p| p.1.is_finite() && p.1 < d_max * 2.0);
             chart.draw_series(LineSeries::new(pts, style))?;
         }
-        chart.draw_series(o.points.iter().map(|p| Circle::new((p.s, p.distance_m), 4, RED.filled())))?;
+        chart.draw_series(
+            o.points
+                .iter()
+                .map(|p| Circle::new((p.s, p.distance_m), 4, RED.filled())),
+        )?;
         root.present()?;
         Ok(())
     };
-    draw(true).or_else(|_| draw(false)).map_err(|e| anyhow::anyhow!("fit plot {}: {e}", path.display()))
+    draw(true)
+        .or_else(|_| draw(false))
+        .map_err(|e| anyhow::anyhow!("fit plot {}: {e}", path.display()))
 }
 
 /// Automatic pairing: for each candidate track and clock offset, pair every GPS fix with the
 /// track's bottom-centre at the same time (linear interpolation), and keep the (track, offset)
 /// whose pairs fit best. `tracks`: id → (video time s, u, v), sorted by time. `gps`: fixes with
-/// `t_s`. Video time of a fix = (t_fix − t_first_fix) + offset.
+/// `t_s`. The offset is the video time of the first fix: video time of a fix =
+/// (t_fix − t_first_fix) + offset.
 pub struct AutoPairing {
     pub track_id: u16,
     pub offset_s: f64,
@@ -304,9 +420,14 @@ pub fn auto_pair(
     max_offset_s: f64,
     min_pairs: usize,
 ) -> Result<AutoPairing, CalibrateError> {
-    let t_first = gps.iter().filter_map(|p| p.t_s).fold(f64::INFINITY, f64::min);
+    let t_first = gps
+        .iter()
+        .filter_map(|p| p.t_s)
+        .fold(f64::INFINITY, f64::min);
     if !t_first.is_finite() {
-        return Err(CalibrateError::Input("automatic mode needs timestamps in the GPS log".into()));
+        return Err(CalibrateError::Input(
+            "automatic mode needs timestamps in the GPS log".into(),
+        ));
     }
     let interp = |samples: &[(f64, f64, f64)], t: f64| -> Option<(f64, f64)> {
         let i = samples.partition_point(|s| s.0 < t);
@@ -320,48 +441,118 @@ pub fn auto_pair(
         let f = (t - a.0) / (b.0 - a.0);
         Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
     };
-    let offsets: Vec<f64> = match offset {
-        Some(o) => vec![o],
-        None => {
-            let steps = (max_offset_s / 0.05).round() as i64;
-            (-steps..=steps).map(|k| k as f64 * 0.05).collect()
-        }
+    // Offset = video time of the first GPS fix. Unless given, search every offset that puts
+    // the fixes inside the video (widened by `max_offset_s`), coarse first, then fine.
+    let (v0, v1) = tracks
+        .values()
+        .flat_map(|t| t.iter().map(|s| s.0))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
+            (a.min(t), b.max(t))
+        });
+    let gps_span = gps
+        .iter()
+        .filter_map(|p| p.t_s)
+        .fold(0.0f64, |m, t| m.max(t - t_first));
+    let grid = |lo: f64, hi: f64, step: f64| -> Vec<f64> {
+        let n = ((hi - lo) / step).ceil().max(0.0) as i64;
+        (0..=n).map(|k| lo + k as f64 * step).collect()
     };
-    let mut best: Option<AutoPairing> = None;
-    let mut scores: Vec<(u16, f64, f64)> = Vec::new();
-    let mut most_pairs = 0;
-    for (&id, samples) in tracks {
-        if only_track.is_some_and(|t| t != id) || samples.len() < min_pairs {
-            continue;
-        }
-        for &off in &offsets {
-            let mut pts = Vec::new();
-            for g in gps {
-                let Some(t) = g.t_s else { continue };
-                if let Some((u, v)) = interp(samples, t - t_first + off) {
-                    pts.push(GpsPoint { pixel: Some((u, v)), ..g.clone() });
+    let coarse: Vec<f64> = match offset {
+        Some(o) => vec![o],
+        None if v0.is_finite() => grid(v0 - gps_span - max_offset_s, v1 + max_offset_s, 0.25),
+        None => Vec::new(),
+    };
+    // Pairs of one (track, offset): the fixes that fall inside the track's time span.
+    let pairs = |samples: &[(f64, f64, f64)], off: f64| -> Vec<GpsPoint> {
+        gps.iter()
+            .filter_map(|g| {
+                let t = g.t_s?;
+                interp(samples, t - t_first + off).map(|(u, v)| GpsPoint {
+                    pixel: Some((u, v)),
+                    ..g.clone()
+                })
+            })
+            .collect()
+    };
+    // Score with the first-order models: they are exact for a flat road (1/d linear in s) or a
+    // short range (d linear in s), so a wrong offset shows up as curvature instead of being
+    // absorbed by a second-order term.
+    let score = |pts: &[GpsPoint]| -> Option<f64> {
+        let s: Vec<f64> = pts
+            .iter()
+            .filter_map(|p| p.pixel)
+            .map(|(u, v)| line.project(u, v))
+            .collect();
+        let d: Vec<f64> = pts
+            .iter()
+            .map(|p| geodesic_distance_m(origin.0, origin.1, p.lat_deg, p.lon_deg))
+            .collect();
+        [
+            crate::geometry::DistanceBasis::Polynomial,
+            crate::geometry::DistanceBasis::Inverse,
+        ]
+        .into_iter()
+        .filter_map(|b| fit::fit(&s, &d, b, 1))
+        .filter(|c| c.monotonic)
+        .map(|c| c.rmse_m)
+        .min_by(f64::total_cmp)
+    };
+    let mut scores: Vec<(u16, f64, usize, f64)> = Vec::new();
+    let mut most_pairs = 0usize;
+    let mut search = |ids: &[u16], offsets: &[f64], scores: &mut Vec<(u16, f64, usize, f64)>| {
+        for &id in ids {
+            let samples = &tracks[&id];
+            for &off in offsets {
+                let pts = pairs(samples, off);
+                most_pairs = most_pairs.max(pts.len());
+                if pts.len() >= min_pairs {
+                    if let Some(r) = score(&pts) {
+                        scores.push((id, off, pts.len(), r));
+                    }
                 }
             }
-            most_pairs = most_pairs.max(pts.len());
-            if pts.len() < min_pairs {
-                continue;
-            }
-            let s: Vec<f64> = pts.iter().map(|p| line.project(p.pixel.unwrap().0, p.pixel.unwrap().1)).collect();
-            let d: Vec<f64> = pts.iter().map(|p| geodesic_distance_m(origin.0, origin.1, p.lat_deg, p.lon_deg)).collect();
-            // Score with the first-order models: they are exact for a flat road (1/d linear in s)
-            // or a short range (d linear in s), so a wrong offset shows up as curvature instead
-            // of being absorbed by a second-order term.
-            let Some(f) = fit::candidates(&s, &d).into_iter().filter(|c| c.monotonic && c.order == 1).min_by(|a, b| a.rmse_m.total_cmp(&b.rmse_m)) else { continue };
-            scores.push((id, off, f.rmse_m));
-            if best.as_ref().is_none_or(|b| f.rmse_m < b.rmse_m) {
-                best = Some(AutoPairing { track_id: id, offset_s: off, points: pts, rmse_m: f.rmse_m, offset_range_s: (off, off) });
-            }
         }
+    };
+    // The test vehicle's track spans the whole drive, so it pairs with (nearly) every fix:
+    // among candidates within 80 % of the best coverage, the lowest RMSE wins.
+    let pick = |scores: &[(u16, f64, usize, f64)]| -> Option<(u16, f64, usize, f64)> {
+        let top = scores.iter().map(|s| s.2).max()?;
+        scores
+            .iter()
+            .filter(|s| s.2 as f64 >= 0.8 * top as f64)
+            .min_by(|a, b| a.3.total_cmp(&b.3))
+            .copied()
+    };
+    let mut ids: Vec<u16> = tracks
+        .iter()
+        .filter(|(id, t)| only_track.is_none_or(|o| o == **id) && t.len() >= min_pairs)
+        .map(|(id, _)| *id)
+        .collect();
+    ids.sort_unstable();
+    search(&ids, &coarse, &mut scores);
+    let mut chosen = pick(&scores);
+    if let (None, Some((id, off, _, _))) = (offset, chosen) {
+        scores.retain(|s| s.0 == id);
+        search(&[id], &grid(off - 0.25, off + 0.25, 0.05), &mut scores);
+        chosen = pick(&scores);
     }
-    if let Some(b) = best.as_mut() {
-        let near: Vec<f64> = scores.iter().filter(|(id, _, r)| *id == b.track_id && *r <= b.rmse_m * 1.1 + 0.05).map(|(_, o, _)| *o).collect();
-        b.offset_range_s = (near.iter().cloned().fold(b.offset_s, f64::min), near.iter().cloned().fold(b.offset_s, f64::max));
-    }
+    let best = chosen.map(|(id, off, _, rmse)| {
+        let near: Vec<f64> = scores
+            .iter()
+            .filter(|s| s.0 == id && s.3 <= rmse * 1.1 + 0.05)
+            .map(|s| s.1)
+            .collect();
+        AutoPairing {
+            track_id: id,
+            offset_s: off,
+            points: pairs(&tracks[&id], off),
+            rmse_m: rmse,
+            offset_range_s: (
+                near.iter().cloned().fold(off, f64::min),
+                near.iter().cloned().fold(off, f64::max),
+            ),
+        }
+    });
     best.ok_or_else(|| {
         CalibrateError::Refused(format!(
             "no track pairs with the GPS log: at most {most_pairs} fixes fell inside a track's time span (need {min_pairs}); check --clock-offset / the GPS log's time range{}",
@@ -383,14 +574,30 @@ mod tests {
                 let v = 350.0 - i as f64 * (280.0 / n as f64);
                 let d = 968.0 / (v - 42.0);
                 let (lat, lon) = geodesic_destination(origin.0, origin.1, 90.0, d);
-                GpsPoint { line: i + 2, lat_deg: lat, lon_deg: lon, t_s: None, pixel: Some((321.0, v)) }
+                GpsPoint {
+                    line: i + 2,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    t_s: None,
+                    pixel: Some((321.0, v)),
+                }
             })
             .collect();
         (line, pts)
     }
 
     fn input(line: Vec<(f64, f64)>, points: Vec<GpsPoint>) -> WizardInput {
-        WizardInput { camera: "t".into(), image_size: (640, 360), line, origin: (52.0, 10.0), points, max_line_offset_px: 40.0, inputs: vec![], method: "test".into(), notes: None }
+        WizardInput {
+            camera: "t".into(),
+            image_size: (640, 360),
+            line,
+            origin: (52.0, 10.0),
+            points,
+            max_line_offset_px: 40.0,
+            inputs: vec![],
+            method: "test".into(),
+            notes: None,
+        }
     }
 
     #[test]
@@ -399,24 +606,36 @@ mod tests {
         let o = compute(&input(line.clone(), pts.clone())).unwrap();
         assert_eq!(o.chosen.basis, crate::geometry::DistanceBasis::Inverse);
         assert!(o.chosen.rmse_m < 0.05, "{}", o.chosen.rmse_m);
-        let cal = crate::calibration::Calibration::from_file(o.file.clone(), Path::new("t.toml")).unwrap();
+        let cal = crate::calibration::Calibration::from_file(o.file.clone(), Path::new("t.toml"))
+            .unwrap();
         let (_, d, ex) = cal.distance_at_pixel(320.0, 200.0);
         assert!((d - 968.0 / 158.0).abs() < 0.1 && !ex);
         // Too few points.
-        let e = compute(&input(line.clone(), pts[..2].to_vec())).unwrap_err().to_string();
+        let e = compute(&input(line.clone(), pts[..2].to_vec()))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("at least 3"), "{e}");
         // A duplicate in s.
         let mut dup = pts.clone();
         dup[3].pixel = dup[2].pixel;
-        assert!(compute(&input(line.clone(), dup)).unwrap_err().to_string().contains("lines 4 and 5"));
+        assert!(compute(&input(line.clone(), dup))
+            .unwrap_err()
+            .to_string()
+            .contains("lines 4 and 5"));
         // A pixel far off the line.
         let mut off = pts.clone();
         off[5].pixel = Some((500.0, 300.0));
         let e = compute(&input(line.clone(), off)).unwrap_err().to_string();
-        assert!(e.contains("line 7") && e.contains("off the reference line"), "{e}");
+        assert!(
+            e.contains("line 7") && e.contains("off the reference line"),
+            "{e}"
+        );
         // Line drawn the wrong way round: distances fall with s.
         let rev: Vec<(f64, f64)> = line.iter().rev().cloned().collect();
-        assert!(compute(&input(rev, pts)).unwrap_err().to_string().contains("grows with s"));
+        assert!(compute(&input(rev, pts))
+            .unwrap_err()
+            .to_string()
+            .contains("grows with s"));
     }
 
     #[test]
@@ -429,8 +648,24 @@ mod tests {
         // A distractor track drives across the frame.
         let mut tracks = HashMap::new();
         let vrow = |t: f64| 350.0 - 8.0 * t - 1.5 * t * t;
-        tracks.insert(7u16, (0..120).map(|i| { let t = i as f64 / 10.0; (t, 322.0, vrow(t)) }).collect::<Vec<_>>());
-        tracks.insert(9u16, (0..120).map(|i| { let t = i as f64 / 10.0; (t, 100.0 + 30.0 * t, 200.0) }).collect::<Vec<_>>());
+        tracks.insert(
+            7u16,
+            (0..120)
+                .map(|i| {
+                    let t = i as f64 / 10.0;
+                    (t, 322.0, vrow(t))
+                })
+                .collect::<Vec<_>>(),
+        );
+        tracks.insert(
+            9u16,
+            (0..120)
+                .map(|i| {
+                    let t = i as f64 / 10.0;
+                    (t, 100.0 + 30.0 * t, 200.0)
+                })
+                .collect::<Vec<_>>(),
+        );
         // GPS at 1 Hz whose clock runs 2.3 s behind the video: fix k is at video time k + 2.3.
         let true_offset = 2.3;
         let gps: Vec<GpsPoint> = (0..8)
@@ -438,15 +673,29 @@ mod tests {
                 let tv = k as f64 + true_offset;
                 let d = 968.0 / (vrow(tv) - 42.0);
                 let (lat, lon) = geodesic_destination(origin.0, origin.1, 90.0, d);
-                GpsPoint { line: k + 1, lat_deg: lat, lon_deg: lon, t_s: Some(43_200.0 + k as f64), pixel: None }
+                GpsPoint {
+                    line: k + 1,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    t_s: Some(43_200.0 + k as f64),
+                    pixel: None,
+                }
             })
             .collect();
-        let p = auto_pair(&tracks, &gps, &line, origin, None, None, 5.0, 5).unwrap();
+        let p = auto_pair(&tracks, &gps, &line, origin, None, None, 2.0, 5).unwrap();
         assert_eq!(p.track_id, 7);
-        assert!((p.offset_s - true_offset).abs() < 0.11, "offset {} range {:?}", p.offset_s, p.offset_range_s);
+        assert!(
+            (p.offset_s - true_offset).abs() < 0.11,
+            "offset {} range {:?}",
+            p.offset_s,
+            p.offset_range_s
+        );
         assert!(p.points.len() >= 7);
         // A given offset far off leaves too few pairs: refused with the reason.
-        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5).err().unwrap().to_string();
+        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5)
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("no track pairs"), "{e}");
     }
 }
