@@ -44,6 +44,8 @@ pub struct Config {
     pub obu: ObuConfig,
     #[serde(rename = "camera")]
     pub cameras: Vec<CameraConfig>,
+    #[serde(default)]
+    pub telemetry: TelemetryConfig,
     /// The robot's own unit: a gate ROI whose occupancy becomes the moderator's merge signal.
     #[serde(default)]
     pub merge: Option<MergeOutputConfig>,
@@ -244,6 +246,21 @@ pub struct ObuConfig {
     pub framing: v2x::framing::Framing,
     #[serde(default)]
     pub pcap: Option<String>,
+}
+
+/// `[telemetry]`: health and Prometheus metrics over HTTP on a local address.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// e.g. "127.0.0.1:9100"; absent = no endpoint.
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// No frame for longer than this = health degraded (ms).
+    #[serde(default = "d_stale_ms")]
+    pub stale_after_ms: u64,
+}
+fn d_stale_ms() -> u64 {
+    1_000
 }
 
 /// `[merge]`: when polecam runs on the robot's head camera, a vehicle or cyclist inside the

@@ -73,6 +73,12 @@ enum Command {
         #[arg(long = "camera")]
         cameras: Vec<String>,
     },
+    /// Check config, calibrations, sources, model, runtime library and endpoints; exit 1 on
+    /// any problem.
+    Check {
+        #[arg(long)]
+        config: PathBuf,
+    },
     /// Measure the pipeline against its inference-only ceiling (see bench/README.md).
     Bench {
         #[arg(long)]
@@ -234,6 +240,17 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Listen { bind, count, pcap } => listen(&bind, count, pcap),
+        Command::Check { config } => {
+            let findings = polecam::check::run(&config);
+            for f in &findings {
+                println!("{} {}: {}", if !f.ok { "FAIL" } else if f.warning { "warn" } else { "ok  " }, f.what, f.detail);
+            }
+            let failed = findings.iter().filter(|f| !f.ok).count();
+            if failed > 0 {
+                return Err(anyhow!("{failed} problem(s) in {}", config.display()));
+            }
+            Ok(())
+        }
         Command::Bench { config, frames, inference_frames, realtime_seconds, json } => {
             let cfg = Config::load(&config)?;
             let r = polecam::bench::run(&cfg, &polecam::bench::BenchOptions { frames, inference_frames, realtime_seconds })?;

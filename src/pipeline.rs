@@ -274,7 +274,37 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         tracing::info!("merge output: gate on camera '{}' → {target} at {} Hz", m.camera, m.rate_hz);
         rt.spawn(crate::merge::run_sender(gate.clone(), target, m.rate_hz, stop_rx.clone()));
     }
+    let link_stats = sender.as_ref().map(|s| s.stats().clone());
     let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, emit_stats.clone(), stop_rx));
+    if let Some(addr) = &cfg.telemetry.listen {
+        let health = Arc::new(crate::health::Health::new(
+            handles.iter().map(crate::health::CameraView::of).collect(),
+            emit_stats.clone(),
+            link_stats.clone(),
+            table.clone(),
+            Duration::from_millis(cfg.telemetry.stale_after_ms),
+        ));
+        crate::health::serve(addr, health)?;
+    }
+    // systemd: ready now; then a keep-alive only while frames keep flowing (a hung pipeline
+    // stops the keep-alives and is restarted by WatchdogSec).
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    if let Some(interval) = sd_notify::watchdog_enabled() {
+        let progress: Vec<_> = handles.iter().map(|h| (h.times.clone(), h.capture.clone())).collect();
+        let stop_wd = stop.clone();
+        std::thread::Builder::new().name("watchdog".into()).spawn(move || {
+            let mut last = 0u64;
+            while !stop_wd.load(Ordering::Relaxed) {
+                std::thread::sleep(interval / 3);
+                let frames: u64 = progress.iter().map(|(t, _)| t.lock().unwrap_or_else(|e| e.into_inner()).frames).sum();
+                let all_ended = progress.iter().all(|(_, c)| c.ended.load(Ordering::Relaxed));
+                if frames > last || all_ended {
+                    let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                }
+                last = frames;
+            }
+        })?;
+    }
 
     let mut worker_error = None;
     for (cap, worker) in threads {

@@ -40,6 +40,8 @@ pub struct RobotConfig {
     pub cam: CamSection,
     #[serde(default)]
     pub log: LogSection,
+    #[serde(default)]
+    pub telemetry: TelemetrySection,
     #[serde(skip)]
     pub source_path: PathBuf,
 }
@@ -213,6 +215,14 @@ pub struct LogSection {
     /// JSON lines, one per cycle; `-` = stdout; absent = no log file.
     #[serde(default)]
     pub path: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetrySection {
+    /// Health and Prometheus metrics, e.g. "127.0.0.1:9101"; absent = none.
+    #[serde(default)]
+    pub listen: Option<String>,
 }
 
 fn invalid(path: &Path, key: &str, value: impl std::fmt::Display, why: impl Into<String>) -> ConfigError {

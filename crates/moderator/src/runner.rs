@@ -35,6 +35,67 @@ pub struct ModeratorStats {
     pub cpms: AtomicU64,
     pub cams: AtomicU64,
     pub denms: AtomicU64,
+    /// 0 = SAFE, 1 = DANGER.
+    pub state: AtomicU64,
+    /// Milliseconds since the last CPM (u64::MAX = never), updated every cycle.
+    pub cpm_age_ms: AtomicU64,
+    pub merge: AtomicU64,
+}
+
+/// Health and metrics of the moderator over HTTP (`[telemetry] listen`).
+pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkStats>, stale_after: Duration) -> anyhow::Result<()> {
+    use prometheus_client::metrics::{counter::Counter, family::Family, gauge::Gauge};
+    let server = tiny_http::Server::http(addr).map_err(|e| anyhow!("telemetry.listen {addr}: {e}"))?;
+    tracing::info!("health and metrics on http://{}/health and /metrics", server.server_addr());
+    std::thread::Builder::new().name("telemetry".into()).spawn(move || {
+        for req in server.incoming_requests() {
+            let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+            let resp = match req.url() {
+                "/health" => {
+                    let mut reasons = Vec::new();
+                    let age = l(&stats.cpm_age_ms);
+                    if age == u64::MAX || age > stale_after.as_millis() as u64 {
+                        reasons.push(if age == u64::MAX { "no CPM received yet".to_string() } else { format!("no CPM for {:.1} s", age as f64 / 1000.0) });
+                    }
+                    if l(&stats.gesture_errors) > 0 {
+                        reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));
+                    }
+                    let ok = reasons.is_empty();
+                    let body = json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons});
+                    tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 })
+                }
+                "/metrics" => {
+                    let mut r = prometheus_client::registry::Registry::with_prefix("moderator");
+                    let counter = |v: u64| { let c: Counter = Counter::default(); c.inc_by(v); c };
+                    let gauge = |v: i64| { let g: Gauge = Gauge::default(); g.set(v); g };
+                    r.register("cycles", "Decision cycles", counter(l(&stats.cycles)));
+                    r.register("stops", "STOP decisions", counter(l(&stats.stops)));
+                    r.register("passes", "PASS decisions", counter(l(&stats.passes)));
+                    r.register("state_danger", "1 while in DANGER (STOP shown)", gauge(l(&stats.state) as i64));
+                    r.register("merge_signal", "1 while a merge is signalled", gauge(l(&stats.merge) as i64));
+                    let rx: Family<Vec<(String, String)>, Counter> = Family::default();
+                    for (k, a) in [("cpm", &stats.cpms), ("cam", &stats.cams), ("denm", &stats.denms)] {
+                        rx.get_or_create(&vec![("type".into(), k.into())]).inc_by(l(a));
+                    }
+                    r.register("messages_received", "V2X messages received", rx);
+                    let rej: Family<Vec<(String, String)>, Counter> = Family::default();
+                    for k in v2x::message::RejectKind::ALL {
+                        rej.get_or_create(&vec![("kind".into(), k.as_str().into())]).inc_by(link.rejected(k));
+                    }
+                    r.register("decode_errors", "Rejected datagrams by kind", rej);
+                    r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
+                    r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
+                    r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));
+                    let mut out = String::new();
+                    let _ = prometheus_client::encoding::text::encode(&mut out, &r);
+                    tiny_http::Response::from_string(out)
+                }
+                _ => tiny_http::Response::from_string("not found").with_status_code(404),
+            };
+            let _ = req.respond(resp);
+        }
+    })?;
+    Ok(())
 }
 
 pub fn unix_ms(t: SystemTime) -> u64 {
@@ -100,6 +161,10 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         Some(p) => Some(v2x::pcap::PcapWriter::create(&cfg.resolve(p))?),
         None => None,
     };
+    stats.cpm_age_ms.store(u64::MAX, Ordering::Relaxed);
+    if let Some(addr) = &cfg.telemetry.listen {
+        serve_telemetry(addr, stats.clone(), link_stats.clone(), Duration::from_secs_f64(cfg.decision.stale_after_s))?;
+    }
     let mut receiver = ObuReceiver::bind(v2x::link::parse_udp_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?, link_stats.clone(), pcap).await?;
     let robot_pos = GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]);
     let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: robot_pos };
@@ -128,6 +193,10 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", receiver.local_addr()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
 
     let start = Instant::now();
+    // systemd: ready; keep-alives from the decision loop itself (a hung loop gets restarted).
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    let watchdog = sd_notify::watchdog_enabled();
+    let mut last_keepalive = Instant::now();
     let mut ticker = tokio::time::interval(Duration::from_millis(cfg.decision.cycle_ms));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut merge_buf = vec![0u8; 2048];
@@ -197,6 +266,15 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 world.fuse(now, Duration::from_secs_f64(cfg.fusion.max_age_s), cfg.fusion.epsilon, cfg.fusion.speed_scale_s, &zod, &mut fused);
                 let merging = merge.active(now, since);
                 let outcome = machine.step(now, &fused, merging, world.last_cpm);
+                stats.state.store(u64::from(outcome.state == State::Danger), Ordering::Relaxed);
+                stats.merge.store(u64::from(merging), Ordering::Relaxed);
+                stats.cpm_age_ms.store(world.last_cpm.map_or(u64::MAX, |t| now.saturating_duration_since(t).as_millis() as u64), Ordering::Relaxed);
+                if let Some(w) = watchdog {
+                    if now.saturating_duration_since(last_keepalive) >= w / 3 {
+                        let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                        last_keepalive = now;
+                    }
+                }
                 if let Some(cmd) = GestureCommand::from_decision(outcome.decision, &outcome.reason, t_ms) {
                     match outcome.decision {
                         Decision::Stop => { stats.stops.fetch_add(1, Ordering::Relaxed); }

@@ -1,0 +1,183 @@
+//! Health and metrics on a local address (`[telemetry] listen`): `GET /health` answers
+//! `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 / 503), `GET /metrics` the
+//! Prometheus text format (encoded with `prometheus-client`). Values are read from the live
+//! counters of the pipeline at scrape time.
+
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use prometheus_client::encoding::text::encode;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::registry::Registry;
+
+use crate::emit::EmitStats;
+use crate::object_table::ObjectTable;
+use crate::pipeline::CameraHandle;
+use crate::telemetry::Stage;
+
+pub struct Health {
+    pub cameras: Vec<CameraView>,
+    pub emit: Arc<Mutex<EmitStats>>,
+    pub link: Option<Arc<v2x::link::LinkStats>>,
+    pub table: Arc<ObjectTable>,
+    /// No frame for longer than this = the object table is stale.
+    pub stale_after: Duration,
+    pub started: Instant,
+    last_send_errors: Mutex<(u64, Instant)>,
+}
+
+/// The parts of a camera path health looks at.
+pub struct CameraView {
+    pub name: String,
+    pub queue: Arc<crate::queue::DropOldestQueue<crate::types::Frame>>,
+    pub capture: Arc<crate::capture::CaptureStats>,
+    pub times: Arc<Mutex<crate::telemetry::StageTimes>>,
+    pub providers: Arc<Mutex<Option<crate::detect::ProviderChoice>>>,
+    pub tracks_alive: Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl CameraView {
+    pub fn of(h: &CameraHandle) -> Self {
+        Self {
+            name: h.id.name.to_string(),
+            queue: h.queue.clone(),
+            capture: h.capture.clone(),
+            times: h.times.clone(),
+            providers: h.providers.clone(),
+            tracks_alive: h.tracks_alive.clone(),
+        }
+    }
+}
+
+impl Health {
+    pub fn new(cameras: Vec<CameraView>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
+        Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())) }
+    }
+
+    /// ok, or degraded with every reason.
+    pub fn evaluate(&self) -> (bool, Vec<String>) {
+        let mut reasons = Vec::new();
+        for c in &self.cameras {
+            if c.capture.failing.load(Ordering::Relaxed) {
+                reasons.push(format!("camera '{}': source failing, retrying", c.name));
+            } else if c.capture.ended.load(Ordering::Relaxed) {
+                reasons.push(format!("camera '{}': source ended", c.name));
+            }
+            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+                if p.fell_back() {
+                    reasons.push(format!("camera '{}': fell back to {}", c.name, p.summary()));
+                }
+            }
+        }
+        let now = Instant::now();
+        match self.table.newest_capture() {
+            Some(t) if t.age(now) > self.stale_after => reasons.push(format!("no frame for {:.1} s: CPMs carry no objects", t.age(now).as_secs_f64())),
+            None if now.duration_since(self.started) > self.stale_after => reasons.push("no frame yet".into()),
+            _ => {}
+        }
+        if let Some(l) = &self.link {
+            let errors = l.send_errors.load(Ordering::Relaxed);
+            let mut last = self.last_send_errors.lock().unwrap_or_else(|e| e.into_inner());
+            if errors > last.0 {
+                *last = (errors, now);
+            }
+            if last.0 > 0 && now.duration_since(last.1) < Duration::from_secs(5) {
+                reasons.push(format!("OBU: {} send errors, the latest {:.1} s ago", last.0, now.duration_since(last.1).as_secs_f64()));
+            }
+        }
+        (reasons.is_empty(), reasons)
+    }
+
+    /// The Prometheus exposition text.
+    pub fn metrics(&self) -> String {
+        let mut r = Registry::with_prefix("polecam");
+        type L = Vec<(String, String)>;
+        let frames: Family<L, Counter> = Family::default();
+        let dropped: Family<L, Counter> = Family::default();
+        let processed: Family<L, Counter> = Family::default();
+        let read_errors: Family<L, Counter> = Family::default();
+        let queue_depth: Family<L, Gauge> = Family::default();
+        let tracks: Family<L, Gauge> = Family::default();
+        let provider: Family<L, Gauge> = Family::default();
+        let stage: Family<L, Histogram> = Family::new_with_constructor(|| Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter()));
+        for c in &self.cameras {
+            let l = vec![("camera".to_string(), c.name.clone())];
+            frames.get_or_create(&l).inc_by(c.capture.frames_read.load(Ordering::Relaxed));
+            dropped.get_or_create(&l).inc_by(c.queue.dropped());
+            read_errors.get_or_create(&l).inc_by(c.capture.read_errors.load(Ordering::Relaxed));
+            queue_depth.get_or_create(&l).set(c.queue.len() as i64);
+            tracks.get_or_create(&l).set(c.tracks_alive.load(Ordering::Relaxed) as i64);
+            let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
+            processed.get_or_create(&l).inc_by(t.frames);
+            for s in Stage::ALL {
+                let h = stage.get_or_create(&vec![("camera".to_string(), c.name.clone()), ("stage".to_string(), s.name().to_string())]);
+                for v in t.get(s).values() {
+                    h.observe(v);
+                }
+            }
+            drop(t);
+            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+                provider.get_or_create(&vec![("camera".to_string(), c.name.clone()), ("provider".to_string(), p.active.clone())]).set(1);
+            }
+        }
+        r.register("frames_read", "Frames read from the camera source", frames);
+        r.register("frames_processed", "Frames through inference, tracking and projection", processed);
+        r.register("frames_dropped", "Frames dropped by the drop-oldest queue", dropped);
+        r.register("capture_read_errors", "Failed reads of the camera source", read_errors);
+        r.register("queue_depth", "Frames waiting between capture and inference", queue_depth);
+        r.register("tracks_alive", "Tracks held by the tracker", tracks);
+        r.register("execution_provider", "Active ONNX Runtime execution provider (1 = active)", provider);
+        r.register("stage_latency_ms", "Per-stage latency of recent frames, milliseconds", stage);
+        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let cpms: Counter = Counter::default();
+        cpms.inc_by(e.cpms_sent);
+        r.register("cpms_sent", "CPMs sent to the OBU", cpms);
+        let cpm_fail: Counter = Counter::default();
+        cpm_fail.inc_by(e.send_failures);
+        r.register("cpm_send_failures", "CPMs whose send failed", cpm_fail);
+        let age = Histogram::new([10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 500.0, 1000.0].into_iter());
+        for v in &e.recent_object_age_ms {
+            age.observe(*v);
+        }
+        r.register("cpm_object_age_ms", "Capture-to-send age of objects in recent CPMs, milliseconds", age);
+        let objects: Gauge = Gauge::default();
+        objects.set(self.table.len() as i64);
+        r.register("object_table_entries", "Entries in the object table", objects);
+        if let Some(l) = &self.link {
+            let send_errors: Counter = Counter::default();
+            send_errors.inc_by(l.send_errors.load(Ordering::Relaxed));
+            r.register("udp_send_errors", "UDP sends to the OBU that failed", send_errors);
+            let sent: Counter = Counter::default();
+            sent.inc_by(l.sent.load(Ordering::Relaxed));
+            r.register("udp_datagrams_sent", "Datagrams sent to the OBU", sent);
+        }
+        let mut out = String::new();
+        let _ = encode(&mut out, &r);
+        out
+    }
+}
+
+/// Serves /health and /metrics on `addr` from a background thread.
+pub fn serve(addr: &str, health: Arc<Health>) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let server = tiny_http::Server::http(addr).map_err(|e| anyhow::anyhow!("telemetry.listen {addr}: {e}"))?;
+    tracing::info!("health and metrics on http://{}/health and /metrics", server.server_addr());
+    Ok(std::thread::Builder::new().name("telemetry".into()).spawn(move || {
+        for req in server.incoming_requests() {
+            let resp = match req.url() {
+                "/health" => {
+                    let (ok, reasons) = health.evaluate();
+                    let body = serde_json::json!({"status": if ok { "ok" } else { "degraded" }, "reasons": reasons}).to_string();
+                    tiny_http::Response::from_string(body).with_status_code(if ok { 200 } else { 503 })
+                }
+                "/metrics" => tiny_http::Response::from_string(health.metrics())
+                    .with_header(tiny_http::Header::from_bytes(&b"Content-Type"[..], &b"text/plain; version=0.0.4"[..]).expect("static header")),
+                _ => tiny_http::Response::from_string("not found").with_status_code(404),
+            };
+            let _ = req.respond(resp);
+        }
+    })?)
+}

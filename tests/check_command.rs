@@ -1,0 +1,28 @@
+//! `polecam check` says what is wrong, line by line, before anything starts.
+
+mod common;
+
+#[test]
+fn check_reports_each_problem_and_passes_a_good_config() {
+    let repo = common::repo();
+    let demo = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()));
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.toml");
+    std::fs::write(&good, demo.replace("[obu]\n", "[obu]\nurl = \"udp://127.0.0.1:4400\"\n")).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&good).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("ok   model") && text.contains("camera 'right': source") && text.contains("ok   OBU"), "{text}");
+    // On a CPU-only ONNX Runtime the preferred TensorRT provider falls back: a warning.
+    assert!(text.contains("warn execution provider") || text.contains("ok   execution provider"), "{text}");
+
+    // A missing OBU and a broken calibration: both reported, exit 1.
+    let bad_cal = dir.path().join("bad.toml");
+    std::fs::write(&bad_cal, std::fs::read_to_string(repo.join("calibration/right.toml")).unwrap().replace("format_version = 1", "format_version = 9")).unwrap();
+    let bad = dir.path().join("bad-site.toml");
+    std::fs::write(&bad, demo.replace(&format!("{}/calibration/right.toml", repo.display()), &bad_cal.to_string_lossy())).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&bad).output().unwrap();
+    assert!(!out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("format_version") && text.contains("bad.toml"), "{text}");
+}
