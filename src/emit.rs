@@ -72,8 +72,26 @@ fn utc_delta_ms(a: SystemTime, b: SystemTime) -> i64 {
     ms(a) - ms(b)
 }
 
-/// One perceived object for a CPM whose reference time is `reference`.
-pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: SystemTime) -> Option<PerceivedObjectReport> {
+/// measurementDeltaTime of an object against the reference capture. From the UTC stamps (so
+/// that reference + delta names the object's own millisecond), unless the two disagree with the
+/// monotonic clock by more than 50 ms: then the wall clock was stepped (NTP) between the two
+/// captures and the monotonic difference is the truth.
+pub fn measurement_delta_ms(object: &CaptureTime, reference: &CaptureTime) -> i64 {
+    let by_utc = utc_delta_ms(object.utc, reference.utc);
+    let by_mono = if object.mono >= reference.mono {
+        object.mono.duration_since(reference.mono).as_millis() as i64
+    } else {
+        -(reference.mono.duration_since(object.mono).as_millis() as i64)
+    };
+    if (by_utc - by_mono).abs() > 50 {
+        by_mono
+    } else {
+        by_utc
+    }
+}
+
+/// One perceived object for a CPM whose reference capture is `reference`.
+pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &CaptureTime) -> Option<PerceivedObjectReport> {
     let class = ObjectClassKind::from_coco(o.class_id)?;
     let h = camera.heading_deg.to_radians();
     let (sin, cos) = (h.sin(), h.cos());
@@ -82,7 +100,7 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: SystemT
     let pos_conf = (0.05 * o.distance_m.abs()).max(0.5) * if o.extrapolated { 2.0 } else { 1.0 };
     Some(PerceivedObjectReport {
         object_id: o.track_id,
-        measurement_delta_ms: utc_delta_ms(o.captured.utc, reference) as i32,
+        measurement_delta_ms: measurement_delta_ms(&o.captured, reference) as i32,
         x_m: o.distance_m * sin,
         y_m: o.distance_m * cos,
         position_confidence_m: pos_conf,
@@ -103,23 +121,18 @@ pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<
         .filter(|o| cfg.include_stationary || o.moving || o.speed_mps.is_none())
         .filter(|o| cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id))
         .collect();
-    let reference = included
-        .iter()
-        .map(|o| o.captured)
-        .max_by(|a, b| a.mono.cmp(&b.mono))
-        .or(newest_frame)
-        .map_or_else(SystemTime::now, |c| c.utc);
+    let reference = included.iter().map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono)).or(newest_frame).unwrap_or_else(CaptureTime::now);
     let reports: Vec<PerceivedObjectReport> = included
         .iter()
         .filter_map(|o| {
             let cam = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
-            object_report(o, cam, reference)
+            object_report(o, cam, &reference)
         })
         .take(255)
         .collect();
     Cpm {
         station_id: cfg.station_id,
-        reference_time: TimestampIts::from_system_time(reference),
+        reference_time: TimestampIts::from_system_time(reference.utc),
         reference_position: cfg.pole,
         sensors: cfg.cameras.iter().map(|c| c.sensor.clone()).collect(),
         total_objects: reports.len() as u8,
@@ -273,15 +286,30 @@ mod tests {
     fn positions_follow_camera_heading() {
         let east = cam(1, 90.0);
         let c = CaptureTime::now();
-        let r = object_report(&obj(5, 1, 40.0, Some(-10.0), c), &east, c.utc).unwrap();
+        let r = object_report(&obj(5, 1, 40.0, Some(-10.0), c), &east, &c).unwrap();
         assert!((r.x_m - 40.0).abs() < 1e-9 && r.y_m.abs() < 1e-9);
         let (vx, vy) = r.velocity_mps.unwrap();
         assert!((vx + 10.0).abs() < 1e-9 && vy.abs() < 1e-9, "approaching from the east moves west");
         let north = cam(2, 0.0);
-        let r = object_report(&obj(6, 2, 40.0, None, c), &north, c.utc).unwrap();
+        let r = object_report(&obj(6, 2, 40.0, None, c), &north, &c).unwrap();
         assert!(r.x_m.abs() < 1e-9 && (r.y_m - 40.0).abs() < 1e-9);
         // A full-width sector of a camera looking east spans bearings 45..135, i.e. cartesian -45..45.
         assert_eq!((east.sensor.opening_start_deg, east.sensor.opening_end_deg), (315.0, 45.0));
+    }
+
+    #[test]
+    fn a_wall_clock_step_does_not_corrupt_measurement_deltas() {
+        let now = Instant::now();
+        let reference = CaptureTime { mono: now, utc: SystemTime::now() };
+        // Captured 120 ms earlier on the monotonic clock, but NTP stepped UTC back by an hour
+        // in between: the object's UTC stamp reads an hour *later* than it was.
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc + Duration::from_secs(3600) };
+        assert_eq!(measurement_delta_ms(&object, &reference), -120);
+        // Without a step, the UTC stamps decide (to the millisecond).
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc - Duration::from_millis(120) };
+        assert!((-121..=-119).contains(&measurement_delta_ms(&object, &reference)));
+        // Durations (speed, ages) come from the monotonic clock alone.
+        assert!((reference.seconds_since(&object) - 0.12).abs() < 1e-9);
     }
 
     #[test]

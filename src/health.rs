@@ -161,6 +161,31 @@ impl Health {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::{CameraId, CaptureTime, RoadObject};
+
+    #[test]
+    fn stale_object_table_degrades_health_and_empties_the_cpm() {
+        let table = Arc::new(ObjectTable::new());
+        let old = CaptureTime { mono: Instant::now() - Duration::from_secs(3), utc: std::time::SystemTime::now() - Duration::from_secs(3) };
+        let o = RoadObject {
+            camera: CameraId { name: "left".into(), sensor_id: 1 },
+            track_id: 5, class_id: 2, class_name: "car", confidence: 0.9, bbox: Default::default(), s: 1.0, distance_m: 20.0,
+            speed_mps: Some(-10.0), moving: true, approaching: true, extrapolated: false, frame: 1, captured: old, first_seen: old,
+        };
+        table.update_frame(old, &[o]);
+        let h = Health::new(vec![], Arc::new(Mutex::new(EmitStats::default())), None, table.clone(), Duration::from_secs(1));
+        let (ok, reasons) = h.evaluate();
+        assert!(!ok && reasons.iter().any(|r| r.contains("no frame for 3.0 s")), "{reasons:?}");
+        // The CPM of this cycle carries no stale object.
+        let mut out = Vec::new();
+        table.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(10), &mut out);
+        assert!(out.is_empty());
+    }
+}
+
 /// Serves /health and /metrics on `addr` from a background thread.
 pub fn serve(addr: &str, health: Arc<Health>) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let server = tiny_http::Server::http(addr).map_err(|e| anyhow::anyhow!("telemetry.listen {addr}: {e}"))?;

@@ -23,6 +23,7 @@ pub mod output;
 pub mod pipeline;
 pub mod queue;
 pub mod roi;
+pub mod soak;
 pub mod telemetry;
 pub mod track;
 pub mod types;

@@ -96,6 +96,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Loop the recordings for a long accelerated run and check that memory, file
+    /// descriptors, queues, tracker and object table stay flat.
+    Soak {
+        #[arg(long)]
+        config: PathBuf,
+        /// Frames per camera.
+        #[arg(long, default_value_t = 25_000)]
+        frames: u64,
+        #[arg(long = "camera")]
+        cameras: Vec<String>,
+    },
     /// Listen for CAM/DENM/CPM datagrams in any framing and print one JSON line each.
     Listen {
         #[arg(long, default_value = "udp://0.0.0.0:4400")]
@@ -218,7 +229,7 @@ fn real_main() -> anyhow::Result<()> {
             let progress = objects_out.as_deref() != Some("-");
             let report = pipeline::run(
                 cfg,
-                RunOptions { frames, objects_out, annotate, obu_url: obu, framing, pcap, realtime: fast.then_some(false), cameras, progress },
+                RunOptions { frames, objects_out, annotate, obu_url: obu, framing, pcap, realtime: fast.then_some(false), cameras, progress, ..Default::default() },
             )?;
             for c in &report.cameras {
                 let p50 = |s: Stage| c.times.get(s).percentile(50.0).unwrap_or(f64::NAN);
@@ -240,6 +251,15 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Listen { bind, count, pcap } => listen(&bind, count, pcap),
+        Command::Soak { config, frames, cameras } => {
+            let cfg = Config::load(&config)?;
+            let r = polecam::soak::run(&cfg, frames, cameras)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            if !r.flat {
+                return Err(anyhow!("soak: {}", r.problems.join("; ")));
+            }
+            Ok(())
+        }
         Command::Check { config } => {
             let findings = polecam::check::run(&config);
             for f in &findings {

@@ -37,7 +37,7 @@ use crate::track::{IdAllocator, Tracker};
 use crate::types::{class_name, CameraId, Frame, RoadObject};
 
 /// What `polecam run` was asked on the command line, on top of the config.
-#[derive(Debug, Clone, Default)]
+#[derive(Clone, Default)]
 pub struct RunOptions {
     /// Stop each camera after this many frames.
     pub frames: Option<u64>,
@@ -52,6 +52,10 @@ pub struct RunOptions {
     /// Only these cameras (by name); empty = all.
     pub cameras: Vec<String>,
     pub progress: bool,
+    /// Force looping of recordings (the soak test).
+    pub looping: Option<bool>,
+    /// Receives live views of the camera paths and the object table once they run.
+    pub observe: Option<crossbeam_channel::Sender<(Vec<crate::health::CameraView>, Arc<ObjectTable>)>>,
 }
 
 /// Live state of one camera path, shared with health and the benchmark.
@@ -183,6 +187,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         let total = source.frame_count();
         let (realtime, looping) = capture::pacing(&cam.source);
         let realtime = opts.realtime.unwrap_or(realtime);
+        let looping = opts.looping.unwrap_or(looping);
         let recording = !matches!(cam.source, crate::config::SourceConfig::V4l2 { .. } | crate::config::SourceConfig::Gstreamer { .. });
         let queue = DropOldestQueue::new(cam.queue_capacity);
         let pool = FramePool::new(cam.queue_capacity + 3);
@@ -273,6 +278,9 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         let target = v2x::link::parse_udp_url(&m.url).map_err(|e| anyhow!("merge.url: {e}"))?;
         tracing::info!("merge output: gate on camera '{}' → {target} at {} Hz", m.camera, m.rate_hz);
         rt.spawn(crate::merge::run_sender(gate.clone(), target, m.rate_hz, stop_rx.clone()));
+    }
+    if let Some(tx) = &opts.observe {
+        let _ = tx.send((handles.iter().map(crate::health::CameraView::of).collect(), table.clone()));
     }
     let link_stats = sender.as_ref().map(|s| s.stats().clone());
     let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, emit_stats.clone(), stop_rx));

@@ -56,4 +56,6 @@ fn metrics_count_refused_sends_and_health_degrades() {
     let h: serde_json::Value = serde_json::from_str(&health.1).unwrap();
     assert_eq!(h["status"], "degraded");
     assert!(h["reasons"].as_array().unwrap().iter().any(|r| r.as_str().unwrap().contains("OBU")), "{h}");
+    // The preferred TensorRT provider is not in the CPU wheel: the fallback is in health.
+    assert!(h["reasons"].as_array().unwrap().iter().any(|r| r.as_str().unwrap().contains("fell back to execution provider cpu (tensorrt: not built")), "{h}");
 }

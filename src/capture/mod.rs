@@ -269,3 +269,82 @@ mod tests {
         assert_eq!(format_utc_millis(t), "2000-02-29T00:00:00.000Z");
     }
 }
+
+#[cfg(test)]
+mod fault_tests {
+    //! A camera that drops out and comes back. No device can be unplugged here, so a scripted
+    //! source stands in for the V4L2 device: it behaves as OpenCV does when the cable goes
+    //! (reads fail, reopening fails) and when it is back (reopen succeeds, frames flow).
+    use super::*;
+    use std::sync::Mutex;
+
+    struct Flaky {
+        down: Arc<Mutex<bool>>,
+    }
+
+    impl FrameSource for Flaky {
+        fn read(&mut self, mat: &mut cv_core::Mat) -> Result<Option<FrameTime>, CaptureError> {
+            if *self.down.lock().unwrap() {
+                return Err(CaptureError::Read { source_name: "flaky".into(), why: "device gone".into() });
+            }
+            *mat = cv_core::Mat::new_rows_cols_with_default(4, 4, cv_core::CV_8UC3, cv_core::Scalar::all(0.0)).unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+            Ok(Some(FrameTime::Live))
+        }
+        fn reopen(&mut self) -> Result<(), CaptureError> {
+            if *self.down.lock().unwrap() {
+                Err(CaptureError::Open { source_name: "flaky".into(), why: "no such device".into() })
+            } else {
+                Ok(())
+            }
+        }
+        fn nominal_fps(&self) -> Option<f64> {
+            Some(100.0)
+        }
+        fn frame_count(&self) -> Option<u64> {
+            None
+        }
+        fn describe(&self) -> String {
+            "flaky device".into()
+        }
+        fn is_live(&self) -> bool {
+            true
+        }
+    }
+
+    #[test]
+    fn a_failed_source_is_retried_and_resumes_within_two_seconds() {
+        let down = Arc::new(Mutex::new(false));
+        let queue = DropOldestQueue::new(2);
+        let stats = Arc::new(CaptureStats::default());
+        let stop = Arc::new(AtomicBool::new(false));
+        let h = spawn_capture(
+            "test".into(),
+            Box::new(Flaky { down: down.clone() }),
+            CaptureOptions { realtime: false, looping: false, max_frames: None, lossless: false, max_backoff: Duration::from_secs(1) },
+            queue.clone(),
+            FramePool::new(4),
+            stop.clone(),
+            stats.clone(),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(stats.frames_read.load(Ordering::Relaxed) > 5);
+        // The cable goes for 3 s: reads fail, the thread backs off (100 ms … 1 s) and retries.
+        *down.lock().unwrap() = true;
+        std::thread::sleep(Duration::from_millis(3000));
+        assert!(stats.failing.load(Ordering::Relaxed), "health must see the failing source");
+        assert!(stats.reopen_attempts.load(Ordering::Relaxed) >= 3);
+        let before = stats.frames_read.load(Ordering::Relaxed);
+        // It comes back: frames flow again within 2 s, without restarting anything.
+        *down.lock().unwrap() = false;
+        let back = Instant::now();
+        while stats.frames_read.load(Ordering::Relaxed) == before {
+            assert!(back.elapsed() < Duration::from_secs(2), "not resumed within 2 s");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert!(!stats.failing.load(Ordering::Relaxed));
+        stop.store(true, Ordering::Relaxed);
+        h.join().unwrap();
+    }
+}
