@@ -1,5 +1,6 @@
 //! Health and metrics over HTTP while the demo runs, with the OBU refusing datagrams (a closed
-//! UDP port): sends fail and are counted, health says degraded and why, the pipeline goes on.
+//! UDP port): sends fail and are counted, health says degraded and why, the pipeline goes on,
+//! and CPMs arrive again as soon as the OBU is back.
 
 mod common;
 
@@ -27,7 +28,7 @@ fn metrics_count_refused_sends_and_health_degrades() {
     let path = dir.path().join("site.toml");
     std::fs::write(&path, cfg).unwrap();
     let mut child = common::polecam()
-        .args(["run", "--frames", "96", "--obu", &format!("udp://127.0.0.1:{closed_udp}"), "--config"])
+        .args(["run", "--frames", "150", "--obu", &format!("udp://127.0.0.1:{closed_udp}"), "--config"])
         .arg(&path)
         .spawn()
         .unwrap();
@@ -46,6 +47,12 @@ fn metrics_count_refused_sends_and_health_degrades() {
             break;
         }
     }
+    // The OBU comes back (its port opens): CPMs arrive again, without a restart.
+    let obu = std::net::UdpSocket::bind(("127.0.0.1", closed_udp)).expect("rebinding the OBU port");
+    obu.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut buf = [0u8; 4096];
+    let n = obu.recv(&mut buf).expect("no CPM after the OBU came back");
+    assert!(v2x::message::decode_datagram(&buf[..n]).is_ok());
     assert!(child.wait().unwrap().success(), "the pipeline must survive a refusing OBU");
     for needle in ["polecam_frames_read_total{camera=\"left\"}", "polecam_frames_processed_total{camera=\"right\"}", "polecam_stage_latency_ms_bucket", "polecam_execution_provider{camera=\"left\",provider=\"cpu\"} 1", "polecam_cpm_object_age_ms_count", "polecam_frames_dropped_total"] {
         assert!(metrics.contains(needle), "metrics lack {needle}:\n{metrics}");
