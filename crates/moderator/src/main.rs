@@ -107,6 +107,16 @@ fn real_main() -> anyhow::Result<()> {
             let cfg = RobotConfig::load(&config)?;
             let road = cfg.road().map_err(|e| anyhow!(e))?;
             let on = road.project(0.0, 0.0);
+            // The ports the moderator will listen on must be free now.
+            for (key, url) in [("obu.listen", Some(&cfg.obu.listen)), ("merge.listen", cfg.merge.listen.as_ref())] {
+                if let Some(url) = url {
+                    let addr = v2x::link::parse_udp_url(url).map_err(|e| anyhow!("{key}: {e}"))?;
+                    std::net::UdpSocket::bind(addr).map_err(|e| anyhow!("{key} = {url}: cannot bind ({e}); is another moderator running?"))?;
+                }
+            }
+            if let Some(t) = &cfg.telemetry.listen {
+                std::net::TcpListener::bind(t).map_err(|e| anyhow!("telemetry.listen = {t}: cannot bind ({e})"))?;
+            }
             println!("config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
                 config.display(), on.lateral_m.abs(), on.along_m, cfg.map.zod_length_m, cfg.map.zod_width_m, cfg.gesture.sink);
             Ok(())
