@@ -118,10 +118,12 @@ pub fn spawn_capture(
         let mut index = 0u64;
         let mut backoff = Duration::from_millis(100);
         let fps = source.nominal_fps().filter(|f| *f > 0.0 && f.is_finite());
+        let mut consecutive_errors = 0u32;
         while !stop.load(Ordering::Relaxed) && opts.max_frames.is_none_or(|m| index < m) {
             let mut mat = pool.take();
             match source.read(&mut mat) {
                 Ok(Some(t)) => {
+                    consecutive_errors = 0;
                     stats.failing.store(false, Ordering::Relaxed);
                     backoff = Duration::from_millis(100);
                     let captured = match t {
@@ -173,9 +175,20 @@ pub fn spawn_capture(
                 Err(e) => {
                     pool.give_back(mat);
                     stats.read_errors.fetch_add(1, Ordering::Relaxed);
-                    stats.failing.store(true, Ordering::Relaxed);
                     tracing::warn!("camera '{name}': {e}");
-                    retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                    if source.is_live() {
+                        stats.failing.store(true, Ordering::Relaxed);
+                        retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                    } else {
+                        // A recording: skip the bad frame (reopening would start it over), but
+                        // give up on one that keeps failing.
+                        consecutive_errors += 1;
+                        if consecutive_errors > 10 {
+                            tracing::error!("camera '{name}': {} keeps failing; capture stops", source.describe());
+                            break;
+                        }
+                        continue;
+                    }
                 }
             }
         }
@@ -346,5 +359,39 @@ mod fault_tests {
         assert!(!stats.failing.load(Ordering::Relaxed));
         stop.store(true, Ordering::Relaxed);
         h.join().unwrap();
+    }
+}
+
+#[cfg(test)]
+mod image_folder_tests {
+    use super::*;
+
+    #[test]
+    fn an_unreadable_image_is_skipped_not_retried_for_ever() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = cv_core::Mat::new_rows_cols_with_default(8, 8, cv_core::CV_8UC3, cv_core::Scalar::all(90.0)).unwrap();
+        for n in ["a.png", "c.png", "d.png"] {
+            opencv::imgcodecs::imwrite(dir.path().join(n).as_os_str(), &img, &cv_core::Vector::new()).unwrap();
+        }
+        std::fs::write(dir.path().join("b.png"), b"not a png").unwrap();
+        let src = ImageDirSource::open(dir.path(), 10.0).unwrap();
+        let queue = DropOldestQueue::new(8);
+        let stats = Arc::new(CaptureStats::default());
+        let h = spawn_capture(
+            "imgs".into(),
+            Box::new(src),
+            CaptureOptions { realtime: false, looping: false, max_frames: None, lossless: true, max_backoff: Duration::from_secs(1) },
+            queue.clone(),
+            FramePool::new(4),
+            Arc::new(AtomicBool::new(false)),
+            stats.clone(),
+        )
+        .unwrap();
+        h.join().unwrap();
+        assert_eq!(stats.frames_read.load(Ordering::Relaxed), 3);
+        assert_eq!(stats.read_errors.load(Ordering::Relaxed), 1);
+        // Timestamps follow the folder order at 10 fps, the bad image keeping its slot.
+        let t: Vec<u64> = std::iter::from_fn(|| queue.pop_timeout(Duration::from_millis(10)).ok()).map(|f| f.index).collect();
+        assert_eq!(t, vec![0, 1, 2]);
     }
 }

@@ -170,15 +170,16 @@ impl FrameSource for ImageDirSource {
     fn read(&mut self, mat: &mut cv_core::Mat) -> Result<Option<FrameTime>, CaptureError> {
         let Some(path) = self.files.get(self.next) else { return Ok(None) };
         let name = format!("image {}", path.display());
+        let index = self.next;
+        // Advance first: an unreadable image is skipped, not retried for ever.
+        self.next += 1;
         let img = imgcodecs::imread(path.as_os_str(), imgcodecs::IMREAD_COLOR)
             .map_err(|e| CaptureError::Read { source_name: name.clone(), why: e.to_string() })?;
         if img.empty() {
             return Err(CaptureError::Read { source_name: name, why: "not a readable image".into() });
         }
         *mat = img;
-        let t = Duration::from_secs_f64(self.next as f64 / self.fps);
-        self.next += 1;
-        Ok(Some(FrameTime::Media(t)))
+        Ok(Some(FrameTime::Media(Duration::from_secs_f64(index as f64 / self.fps))))
     }
 
     fn reopen(&mut self) -> Result<(), CaptureError> {
