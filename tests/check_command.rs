@@ -5,7 +5,7 @@ mod common;
 #[test]
 fn check_reports_each_problem_and_passes_a_good_config() {
     let repo = common::repo();
-    let demo = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()));
+    let demo = common::demo_config_text();
     let dir = tempfile::tempdir().unwrap();
     let good = dir.path().join("good.toml");
     std::fs::write(&good, demo.replace("[obu]\n", "[obu]\nurl = \"udp://127.0.0.1:4400\"\n")).unwrap();

@@ -18,12 +18,7 @@ fn get(url: &str) -> (u16, String) {
 fn metrics_count_refused_sends_and_health_degrades() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let closed_udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(); // closed on drop
-    let repo = common::repo();
-    let demo = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap();
-    let cfg = format!(
-        "{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n",
-        demo.replace("../calibration/", &format!("{}/calibration/", repo.display()))
-    );
+    let cfg = format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", common::demo_config_text());
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("site.toml");
     std::fs::write(&path, cfg).unwrap();

@@ -11,12 +11,10 @@ fn vehicles_in_the_gate_send_merge_datagrams() {
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
     let port = sock.local_addr().unwrap().port();
-    let repo = common::repo();
-    let demo = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap();
     // The left video's near lane, where approaching cars pass, is the gate.
     let cfg = format!(
         "{}\n[merge]\ncamera = \"left\"\ngate = {{ x = 128, y = 96, width = 512, height = 256 }}\nurl = \"udp://127.0.0.1:{port}\"\nrate_hz = 10.0\n",
-        demo.replace("../calibration/", &format!("{}/calibration/", repo.display()))
+        common::demo_config_text()
     );
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("robot-head.toml");

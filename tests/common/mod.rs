@@ -30,6 +30,13 @@ pub fn polecam() -> Command {
     c
 }
 
+/// configs/demo.toml as text, with its relative calibration paths made absolute, so that a
+/// test can append sections and write it anywhere.
+pub fn demo_config_text() -> String {
+    let repo = repo();
+    std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()))
+}
+
 /// Extracts frame `index` of a video losslessly to PNG with ffmpeg (as tests/golden/reference.py does).
 pub fn extract_frame(video: &Path, index: u32, dest: &Path) {
     let st = Command::new("ffmpeg")
