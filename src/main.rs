@@ -36,6 +36,9 @@ enum Command {
         /// Input size WxH for models with dynamic H/W (default: the model's training size).
         #[arg(long, value_parser = parse_wxh)]
         input: Option<(u32, u32)>,
+        /// Detect only inside this rectangle "X,Y,W,H" (the ROI), letterboxed into the input.
+        #[arg(long, value_parser = parse_rect)]
+        roi: Option<(u32, u32, u32, u32)>,
         #[arg(long, default_value_t = 0.25)]
         confidence: f32,
         #[arg(long, default_value_t = 0.45)]
@@ -185,6 +188,14 @@ fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+fn parse_rect(s: &str) -> Result<(u32, u32, u32, u32), String> {
+    let v: Vec<u32> = s.split(',').map(|p| p.trim().parse::<u32>()).collect::<Result<_, _>>().map_err(|_| format!("'{s}' is not X,Y,W,H"))?;
+    match v[..] {
+        [x, y, w, h] if w > 0 && h > 0 => Ok((x, y, w, h)),
+        _ => Err(format!("'{s}' is not X,Y,W,H with positive W and H")),
+    }
+}
+
 fn parse_latlon(s: &str) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("'{s}' is not LAT,LON"))?;
     let p = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("'{s}' is not LAT,LON"));
@@ -221,8 +232,8 @@ fn main() -> ExitCode {
 
 fn real_main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Detect { model, image, json, input, confidence, iou, onnxruntime_library } => {
-            detect(model, image, json, input, confidence, iou, onnxruntime_library)
+        Command::Detect { model, image, json, input, roi, confidence, iou, onnxruntime_library } => {
+            detect(model, image, json, input, roi, confidence, iou, onnxruntime_library)
         }
         Command::Run { config, frames, objects_out, annotate, obu, framing, pcap, fast, cameras } => {
             let cfg = Config::load(&config)?;
@@ -377,6 +388,7 @@ fn detect(
     image: PathBuf,
     json: bool,
     input: Option<(u32, u32)>,
+    roi: Option<(u32, u32, u32, u32)>,
     confidence: f32,
     iou: f32,
     library: Option<PathBuf>,
@@ -391,7 +403,8 @@ fn detect(
     let mut detector = Detector::load(&model, &mcfg, library.as_deref())?;
     let (iw, ih) = detector.fixed_input.or(input).unwrap_or(detector.default_input);
     let (w, h) = (img.cols() as u32, img.rows() as u32);
-    let mut pre = Preprocessor::new(w, h, Rect::full(w, h), &[], iw, ih)?;
+    let rect = roi.map_or(Rect::full(w, h), |(x, y, rw, rh)| Rect { x, y, width: rw, height: rh });
+    let mut pre = Preprocessor::new(w, h, rect, &[], iw, ih).map_err(|e| anyhow!("--roi: {e}"))?;
     let bytes = polecam::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", image.display()))?;
     pre.run(bytes)?;
     let mut decoder = Decoder::new(confidence, iou, &[]);
