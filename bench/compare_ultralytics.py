@@ -11,6 +11,8 @@ a few GB with PyTorch's CUDA libraries; only the CPU path runs here), then
 and the agreement of their detections on the same frames (share of Ultralytics boxes that a
 polecam box of the same class matches at IoU >= 0.9; for the product setting, the Ultralytics
 vehicle boxes lying inside the ROI, matched at IoU >= 0.5 since the ROI input has another scale).
+Both detect the whole frame at the same input size for the agreement: the stride-aligned
+rectangle Ultralytics letterboxes a dynamic-shape model into (640x352 for this video).
 """
 import argparse
 import json
@@ -89,6 +91,20 @@ def matched(ultra, ours, thr):
     return hit
 
 
+def png_size(path):
+    with open(path, "rb") as f:
+        head = f.read(24)
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def ultralytics_rect(w, h, size=640, stride=32):
+    """The letterbox Ultralytics uses for a dynamic-shape model: long side `size`, short side
+    rounded up to the stride (verified: it reports (352, 640) for this 640x352 video)."""
+    r = size / max(w, h)
+    up = lambda v: -(-round(v * r) // stride) * stride
+    return up(w), up(h)
+
+
 def polecam_fps(cfg_text, frames, env):
     with tempfile.NamedTemporaryFile("w", suffix=".toml", dir=os.path.join(REPO, "configs"), delete=False) as f:
         f.write(cfg_text)
@@ -139,7 +155,8 @@ def main():
         for p in frames:
             det = lambda extra: json.loads(subprocess.run([os.path.join(REPO, "target", "release", "polecam"), "detect", "--json", "--model", args.model, "--image", p] + extra,
                                                           check=True, capture_output=True, text=True, env=env).stdout)
-            full = det([])
+            iw, ih = ultralytics_rect(*png_size(p))
+            full = det(["--input", f"{iw}x{ih}"])
             roi = det(["--roi", ",".join(map(str, ROI)), "--input", "512x256"])
             u = ultra_det[p]
             tot += len(u)
