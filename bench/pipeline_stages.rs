@@ -3,12 +3,10 @@
 //! projection + distance + speed for 50 objects. `cargo bench --bench pipeline_stages`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use polecam::calibration::Calibration;
-use polecam::config::TrackerConfig;
 use polecam::detect::Decoder;
-use polecam::geometry::SpeedEstimator;
+use polecam::geometry::{Calibration, SpeedEstimator};
 use polecam::roi::{Letterbox, Preprocessor, Rect};
-use polecam::track::{IdAllocator, Tracker};
+use polecam::track::{IdAllocator, Tracker, TrackerConfig};
 use polecam::types::{BBox, CaptureTime, Detection};
 
 fn frame_1280x720() -> Vec<u8> {

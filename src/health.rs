@@ -1,9 +1,10 @@
-//! Health and metrics on a local address (`[telemetry] listen`): `GET /health` answers
-//! `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 / 503), `GET /metrics` the
-//! Prometheus text format (encoded with `prometheus-client`). Values are read from the live
-//! counters of the pipeline at scrape time.
+//! Health of the running stages: the live [`CameraHandle`] of each camera path, the systemd
+//! watchdog ([`spawn_watchdog`]), and health and metrics on a local address (`[telemetry]
+//! listen`): `GET /health` answers `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 /
+//! 503), `GET /metrics` the Prometheus text format (encoded with `prometheus-client`). Values
+//! are read from the live counters of the pipeline at scrape time.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -14,13 +15,33 @@ use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::Histogram;
 use prometheus_client::registry::Registry;
 
-use crate::emit::EmitStats;
-use crate::object_table::ObjectTable;
-use crate::pipeline::CameraHandle;
-use crate::telemetry::Stage;
+use serde::Deserialize;
+
+use crate::capture::CaptureStats;
+use crate::detect::ProviderChoice;
+use crate::emit::{EmitStats, ObjectTable};
+use crate::queue::DropOldestQueue;
+use crate::telemetry::{Stage, StageTimes};
+use crate::types::{CameraId, Frame};
+
+/// `[telemetry]`: health and Prometheus metrics over HTTP on a local address.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// e.g. "127.0.0.1:9100"; absent = no endpoint.
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// No frame for longer than this = health degraded (ms).
+    #[serde(default = "d_stale_ms")]
+    pub stale_after_ms: u64,
+}
+fn d_stale_ms() -> u64 {
+    1_000
+}
+
 
 pub struct Health {
-    pub cameras: Vec<CameraView>,
+    pub cameras: Vec<CameraHandle>,
     pub emit: Arc<Mutex<EmitStats>>,
     pub link: Option<Arc<v2x::link::LinkStats>>,
     pub table: Arc<ObjectTable>,
@@ -30,31 +51,61 @@ pub struct Health {
     last_send_errors: Mutex<(u64, Instant)>,
 }
 
-/// The parts of a camera path health looks at.
-pub struct CameraView {
-    pub name: String,
-    pub queue: Arc<crate::queue::DropOldestQueue<crate::types::Frame>>,
-    pub capture: Arc<crate::capture::CaptureStats>,
-    pub times: Arc<Mutex<crate::telemetry::StageTimes>>,
-    pub providers: Arc<Mutex<Option<crate::detect::ProviderChoice>>>,
-    pub tracks_alive: Arc<std::sync::atomic::AtomicUsize>,
+/// Live state of one camera path: written by its capture and inference threads, read by
+/// health, metrics, the benchmark and the soak test.
+#[derive(Clone)]
+pub struct CameraHandle {
+    pub id: CameraId,
+    pub queue: Arc<DropOldestQueue<Frame>>,
+    pub capture: Arc<CaptureStats>,
+    pub times: Arc<Mutex<StageTimes>>,
+    pub providers: Arc<Mutex<Option<ProviderChoice>>>,
+    pub input_size: Arc<Mutex<Option<(u32, u32)>>>,
+    pub tracks_alive: Arc<AtomicUsize>,
 }
 
-impl CameraView {
-    pub fn of(h: &CameraHandle) -> Self {
-        Self {
-            name: h.id.name.to_string(),
-            queue: h.queue.clone(),
-            capture: h.capture.clone(),
-            times: h.times.clone(),
-            providers: h.providers.clone(),
-            tracks_alive: h.tracks_alive.clone(),
-        }
+impl CameraHandle {
+    pub fn new(id: CameraId, queue: Arc<DropOldestQueue<Frame>>, capture: Arc<CaptureStats>) -> Self {
+        Self { id, queue, capture, times: Default::default(), providers: Default::default(), input_size: Default::default(), tracks_alive: Default::default() }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.id.name
+    }
+
+    /// Frames through the whole path so far.
+    pub fn frames_processed(&self) -> u64 {
+        lock(&self.times).frames
     }
 }
 
+/// A poisoned lock still holds the last counters; health reads them anyway.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// systemd: a keep-alive only while frames keep flowing (or every source has ended), so that a
+/// hung pipeline stops the keep-alives and WatchdogSec restarts it. No thread without a watchdog.
+pub fn spawn_watchdog(cameras: &[CameraHandle], stop: Arc<AtomicBool>) -> std::io::Result<()> {
+    let Some(interval) = sd_notify::watchdog_enabled() else { return Ok(()) };
+    let cameras = cameras.to_vec();
+    std::thread::Builder::new().name("watchdog".into()).spawn(move || {
+        let mut last = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            std::thread::sleep(interval / 3);
+            let frames: u64 = cameras.iter().map(CameraHandle::frames_processed).sum();
+            let all_ended = cameras.iter().all(|c| c.capture.ended.load(Ordering::Relaxed));
+            if frames > last || all_ended {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+            last = frames;
+        }
+    })?;
+    Ok(())
+}
+
 impl Health {
-    pub fn new(cameras: Vec<CameraView>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
+    pub fn new(cameras: Vec<CameraHandle>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
         Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())) }
     }
 
@@ -63,13 +114,13 @@ impl Health {
         let mut reasons = Vec::new();
         for c in &self.cameras {
             if c.capture.failing.load(Ordering::Relaxed) {
-                reasons.push(format!("camera '{}': source failing, retrying", c.name));
+                reasons.push(format!("camera '{}': source failing, retrying", c.name()));
             } else if c.capture.ended.load(Ordering::Relaxed) {
-                reasons.push(format!("camera '{}': source ended", c.name));
+                reasons.push(format!("camera '{}': source ended", c.name()));
             }
             if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
                 if p.fell_back() {
-                    reasons.push(format!("camera '{}': fell back to {}", c.name, p.summary()));
+                    reasons.push(format!("camera '{}': fell back to {}", c.name(), p.summary()));
                 }
             }
         }
@@ -105,7 +156,7 @@ impl Health {
         let provider: Family<L, Gauge> = Family::default();
         let stage: Family<L, Histogram> = Family::new_with_constructor(|| Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter()));
         for c in &self.cameras {
-            let l = vec![("camera".to_string(), c.name.clone())];
+            let l = vec![("camera".to_string(), c.name().to_string())];
             frames.get_or_create(&l).inc_by(c.capture.frames_read.load(Ordering::Relaxed));
             dropped.get_or_create(&l).inc_by(c.queue.dropped());
             read_errors.get_or_create(&l).inc_by(c.capture.read_errors.load(Ordering::Relaxed));
@@ -114,14 +165,14 @@ impl Health {
             let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
             processed.get_or_create(&l).inc_by(t.frames);
             for s in Stage::ALL {
-                let h = stage.get_or_create(&vec![("camera".to_string(), c.name.clone()), ("stage".to_string(), s.name().to_string())]);
+                let h = stage.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("stage".to_string(), s.name().to_string())]);
                 for v in t.get(s).values() {
                     h.observe(v);
                 }
             }
             drop(t);
             if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
-                provider.get_or_create(&vec![("camera".to_string(), c.name.clone()), ("provider".to_string(), p.active.clone())]).set(1);
+                provider.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("provider".to_string(), p.active.clone())]).set(1);
             }
         }
         r.register("frames_read", "Frames read from the camera source", frames);
@@ -140,8 +191,8 @@ impl Health {
         cpm_fail.inc_by(e.send_failures);
         r.register("cpm_send_failures", "CPMs whose send failed", cpm_fail);
         let age = Histogram::new([10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 500.0, 1000.0].into_iter());
-        for v in &e.recent_object_age_ms {
-            age.observe(*v);
+        for v in e.recent_object_age_ms.values() {
+            age.observe(v);
         }
         r.register("cpm_object_age_ms", "Capture-to-send age of objects in recent CPMs, milliseconds", age);
         let objects: Gauge = Gauge::default();
@@ -164,7 +215,7 @@ impl Health {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::types::{CameraId, CaptureTime, RoadObject};
+    use crate::types::{CaptureTime, RoadObject};
 
     #[test]
     fn stale_object_table_degrades_health_and_empties_the_cpm() {

@@ -3,27 +3,42 @@
 //! every track becomes a distance along the road and a speed. The object table feeds ETSI CPMs
 //! at 5 Hz to the On-Board Unit.
 //!
-//! The modules read as the pipeline, in order: [`capture`], [`roi`], [`detect`], [`track`],
-//! [`geometry`], [`emit`]; [`types`] holds what flows between them and [`pipeline`] wires them.
-//! Not here: the ETSI messages and the OBU link (crate `v2x`), the robot side (crate `moderator`).
+//! The modules are floors of one house, in the order the data flows (ARCHITECTURE.md draws
+//! it); a module imports only from floors below its own, never from a later stage or a tool:
+//!
+//! 0. ground floor — [`types`] (what flows between the stages), [`assets`], [`queue`],
+//!    [`telemetry`] (latency samples), [`validation`] (config problems);
+//! 1. [`capture`] → 2. [`roi`] → 3. [`detect`] → 4. [`track`] → 5. [`geometry`] (the
+//!    calibration file, distances, the per-track [`geometry::Projector`]) → 6. [`emit`] (object
+//!    table, CPM scheduler, OBU link), [`output`] (JSON lines, annotated frames) and [`merge`]
+//!    (the gate's merge signal);
+//! 7. [`health`] watches the running stages (health, metrics, systemd watchdog);
+//! 8. [`config`] composes every stage's section, resolves paths and loads the calibrations;
+//! 9. [`pipeline`] wires them ([`pipeline::CameraPath`] is preprocess → infer → decode → track);
+//! 10. [`commands`]: the tools that drive it (run, detect, listen, bench, soak, check, calibrate).
+//!
+//! Not here: the ETSI messages, the OBU link, time and geodesy helpers (crate `v2x`), the robot
+//! side (crate `moderator`).
 
 pub mod assets;
-pub mod bench;
-pub mod calibration;
-pub mod capture;
-pub mod check;
-pub mod config;
-pub mod detect;
-pub mod emit;
-pub mod geometry;
-pub mod health;
-pub mod merge;
-pub mod object_table;
-pub mod output;
-pub mod pipeline;
 pub mod queue;
-pub mod roi;
-pub mod soak;
 pub mod telemetry;
-pub mod track;
 pub mod types;
+pub mod validation;
+
+pub mod capture;
+pub mod roi;
+pub mod detect;
+pub mod track;
+pub mod geometry;
+pub mod emit;
+pub mod merge;
+pub mod output;
+
+pub mod health;
+
+pub mod config;
+
+pub mod pipeline;
+
+pub mod commands;

@@ -7,8 +7,48 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
-use crate::config::{MergeOutputConfig, RoiConfig};
+use serde::Deserialize;
+use v2x::merge::MergeSignal;
+
+use crate::roi::{point_in_polygon, RoiConfig};
 use crate::types::{class_id_by_name, RoadObject};
+use crate::validation::{quoted, Problems};
+
+/// `[merge]`: when polecam runs on the robot's head camera, a vehicle or cyclist inside the
+/// gate ROI is a local road user about to merge; the moderator gets `{"merge": true}`
+/// datagrams at `rate_hz` while one is there.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MergeOutputConfig {
+    pub camera: String,
+    pub gate: RoiConfig,
+    pub url: String,
+    #[serde(default = "d_merge_rate")]
+    pub rate_hz: f64,
+    #[serde(default = "d_merge_classes")]
+    pub classes: Vec<String>,
+}
+fn d_merge_rate() -> f64 {
+    10.0
+}
+fn d_merge_classes() -> Vec<String> {
+    ["bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
+}
+
+impl MergeOutputConfig {
+    /// Checks `[merge]`; `cameras` are the configured camera names.
+    pub fn validate(&self, cameras: &[&str], problems: &mut Problems) {
+        problems.require(cameras.contains(&self.camera.as_str()), "merge.camera", quoted(&self.camera), "no [[camera]] has this name");
+        if let Err(why) = v2x::link::parse_udp_url(&self.url) {
+            problems.push("merge.url", quoted(&self.url), why);
+        }
+        problems.require(self.rate_hz > 0.0 && self.rate_hz <= 50.0, "merge.rate_hz", self.rate_hz, "must be within (0, 50]");
+        for (i, c) in self.classes.iter().enumerate() {
+            problems.require(class_id_by_name(c).is_some(), format!("merge.classes[{i}]"), quoted(c), "not a COCO class name");
+        }
+        self.gate.validate("merge.gate", problems);
+    }
+}
 
 pub struct MergeGate {
     pub camera: String,
@@ -36,7 +76,7 @@ impl MergeGate {
             && u <= (g.x + g.width) as f32
             && v >= g.y as f32
             && v <= (g.y + g.height) as f32
-            && (g.polygon.len() < 3 || crate::roi::point_in_polygon(u, v, &g.polygon))
+            && (g.polygon.len() < 3 || point_in_polygon(u, v, &g.polygon))
     }
 
     /// Called with each frame's objects of the gate camera.
@@ -55,7 +95,7 @@ impl MergeGate {
 
 /// Sends the merge datagrams at `rate_hz` until `stop` turns true.
 pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, mut stop: tokio::sync::watch::Receiver<bool>) {
-    let socket = match tokio::net::UdpSocket::bind(if target.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }).await {
+    let socket = match tokio::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(target)).await {
         Ok(s) => s,
         Err(e) => {
             tracing::error!("merge output: {e}");
@@ -65,6 +105,7 @@ pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, 
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut ticker = tokio::time::interval(period);
     let mut errors = 0u64;
+    let mut datagram = Vec::with_capacity(128);
     loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -72,9 +113,9 @@ pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, 
         }
         // A detection counts for two periods, so one missed frame does not drop the signal.
         if let Some(track) = gate.present(Instant::now(), period * 2) {
-            let t = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
-            let msg = serde_json::json!({"merge": true, "camera": gate.camera, "track_id": track, "t_unix_ms": t});
-            if socket.send_to(msg.to_string().as_bytes(), target).await.is_err() {
+            let signal = MergeSignal { merge: true, camera: Some(gate.camera.clone()), track_id: Some(track), t_unix_ms: Some(v2x::units::unix_ms(SystemTime::now())) };
+            signal.write_datagram(&mut datagram);
+            if socket.send_to(&datagram, target).await.is_err() {
                 errors += 1;
                 if errors == 1 {
                     tracing::warn!("merge output to {target}: send failed (counted, retried every period)");

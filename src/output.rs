@@ -1,5 +1,6 @@
-//! What a person sees of the unit: one JSON line per object and frame, and annotated frames
-//! (boxes, ids, distance, speed, the reference line, the ROI).
+//! What a person sees of the unit: one JSON line per object and frame (written on its own
+//! thread, [`ObjectsWriter`]), and annotated frames (boxes, ids, distance, speed, the reference
+//! line, the ROI).
 
 use std::io::Write;
 use std::path::Path;
@@ -7,9 +8,11 @@ use std::path::Path;
 use opencv::core as cv_core;
 use opencv::{imgcodecs, imgproc};
 
-use crate::calibration::Calibration;
-use crate::capture::format_utc_millis;
-use crate::config::RoiConfig;
+use anyhow::anyhow;
+use crossbeam_channel::{Receiver, Sender};
+
+use crate::geometry::Calibration;
+use crate::roi::RoiConfig;
 use crate::types::RoadObject;
 
 /// The JSON line of one object (keys as the README documents them).
@@ -32,7 +35,7 @@ pub fn object_json(o: &RoadObject) -> serde_json::Value {
         "approaching": o.approaching,
         "extrapolated": o.extrapolated,
         "frame": o.frame,
-        "t_capture_utc": format_utc_millis(o.captured.utc),
+        "t_capture_utc": v2x::units::rfc3339_millis(o.captured.utc),
     })
 }
 
@@ -63,6 +66,62 @@ impl JsonLines {
 
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.out.flush()
+    }
+}
+
+/// The JSON-lines writer on its own thread, so that a slow disk never stalls a camera path.
+pub struct ObjectsWriter {
+    thread: std::thread::JoinHandle<std::io::Result<()>>,
+}
+
+/// A camera path's end of the writer: filled batches go over, emptied Vecs come back for reuse.
+#[derive(Clone)]
+pub struct ObjectsSender {
+    batches: Sender<Vec<RoadObject>>,
+    recycled: Receiver<Vec<RoadObject>>,
+}
+
+/// Batches in flight between the camera paths and the writer.
+const WRITER_QUEUE: usize = 256;
+
+impl ObjectsWriter {
+    /// Starts writing to `target` (`-` = stdout). The writer ends when every sender is dropped.
+    pub fn spawn(target: &str) -> std::io::Result<(Self, ObjectsSender)> {
+        let mut out = JsonLines::create(target)?;
+        let (batches, rx) = crossbeam_channel::bounded::<Vec<RoadObject>>(WRITER_QUEUE);
+        let (back, recycled) = crossbeam_channel::bounded::<Vec<RoadObject>>(WRITER_QUEUE);
+        let thread = std::thread::Builder::new().name("objects-out".into()).spawn(move || -> std::io::Result<()> {
+            for mut batch in rx {
+                for o in &batch {
+                    out.write(o)?;
+                }
+                batch.clear();
+                let _ = back.try_send(batch);
+            }
+            out.flush()
+        })?;
+        Ok((Self { thread }, ObjectsSender { batches, recycled }))
+    }
+
+    /// Waits for the last line to be written.
+    pub fn finish(self) -> anyhow::Result<()> {
+        match self.thread.join() {
+            Ok(r) => r.map_err(|e| anyhow!("writing objects: {e}")),
+            Err(_) => Err(anyhow!("objects writer panicked")),
+        }
+    }
+}
+
+impl ObjectsSender {
+    /// Hands a copy of this frame's objects to the writer (into a recycled Vec).
+    pub fn send(&self, objects: &[RoadObject]) -> anyhow::Result<()> {
+        if objects.is_empty() {
+            return Ok(());
+        }
+        let mut batch = self.recycled.try_recv().unwrap_or_default();
+        batch.clear();
+        batch.extend_from_slice(objects);
+        self.batches.send(batch).map_err(|_| anyhow!("objects writer stopped"))
     }
 }
 

@@ -10,8 +10,34 @@ use fast_image_resize::images::{TypedImage, TypedImageRef};
 use fast_image_resize::pixels::U8x3;
 use fast_image_resize::{FilterType, ResizeAlg, ResizeOptions, Resizer};
 
-use crate::config::RoiConfig;
+use serde::Deserialize;
+
 use crate::types::BBox;
+use crate::validation::Problems;
+
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RoiConfig {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Optional polygon (full-frame pixels); pixels of the rectangle outside it are blanked.
+    #[serde(default)]
+    pub polygon: Vec<[f32; 2]>,
+}
+
+impl RoiConfig {
+    /// Checks the ROI `key` on its own (against the frame size where that is known).
+    pub fn validate(&self, key: &str, problems: &mut Problems) {
+        problems.require(self.width >= 32 && self.height >= 32, key, format!("{}x{}", self.width, self.height), "ROI must be at least 32x32 pixels");
+        problems.require(self.polygon.is_empty() || self.polygon.len() >= 3, format!("{key}.polygon"), self.polygon.len(), "a polygon needs at least 3 points");
+    }
+
+    pub fn rect(&self) -> Rect {
+        Rect { x: self.x, y: self.y, width: self.width, height: self.height }
+    }
+}
 
 /// Padding grey of the Ultralytics letterbox.
 pub const PAD_VALUE: u8 = 114;
@@ -170,7 +196,7 @@ impl Preprocessor {
 
     /// From a configured ROI (validated against the real frame size here).
     pub fn from_config(frame_w: u32, frame_h: u32, roi: &RoiConfig, input_w: u32, input_h: u32) -> Result<Self, RoiError> {
-        Self::new(frame_w, frame_h, Rect { x: roi.x, y: roi.y, width: roi.width, height: roi.height }, &roi.polygon, input_w, input_h)
+        Self::new(frame_w, frame_h, roi.rect(), &roi.polygon, input_w, input_h)
     }
 
     pub fn input_shape(&self) -> [usize; 4] {

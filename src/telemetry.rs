@@ -1,5 +1,7 @@
 //! Per-stage latency samples and counters of the pipeline, kept in bounded rings so a long run
-//! uses constant memory. The benchmark, the logs and (later) the metrics endpoint read them.
+//! uses constant memory; the one ring buffer of the crate ([`Samples`]) also holds the CPM
+//! scheduler's ages and encode times. The benchmark, the logs and the metrics endpoint
+//! ([`crate::health`]) read them.
 
 use std::collections::VecDeque;
 
@@ -56,6 +58,15 @@ impl Samples {
         self.ring.push_back(v);
         self.count += 1;
         self.sum += v;
+    }
+
+    /// How many samples are retained (at most the capacity).
+    pub fn len(&self) -> usize {
+        self.ring.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ring.is_empty()
     }
 
     pub fn count(&self) -> u64 {

@@ -143,10 +143,10 @@ fn clicks_in_calibration_file_out() {
 
     // The file is a calibration the pipeline loads, and it puts the clicked points where the
     // GPS says they are (two-segment line instead of the demo's four: within a few metres).
-    let cal = polecam::calibration::Calibration::load(&out).unwrap();
+    let cal = polecam::geometry::Calibration::load(&out).unwrap();
     assert_eq!(cal.camera, "left");
     for r in &pick {
-        let d_gps = polecam::calibration::gps::geodesic_distance_m(52.2671, 10.5210, r[0], r[1]);
+        let d_gps = v2x::geo::geodesic_distance_m(52.2671, 10.5210, r[0], r[1]);
         let (_, d, _) = cal.distance_at_pixel(r[2], r[3]);
         assert!((d - d_gps).abs() < 0.15 * d_gps + 1.0, "pixel ({}, {}): {d:.1} m vs GPS {d_gps:.1} m", r[2], r[3]);
     }

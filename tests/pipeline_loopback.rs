@@ -108,7 +108,7 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         let mut expect_objects = Vec::new();
         for o in &cpm.objects {
             let t_ms = v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap()).to_unix_ms();
-            let t = polecam::capture::format_utc_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
+            let t = v2x::units::rfc3339_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
             let line = by_key.get(&(o.object_id as u64, t.clone())).unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
             let h = heading_of(line["camera"].as_str().unwrap()).to_radians();
             let dist = line["distance_m"].as_f64().unwrap();

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender};
 use opencv::core as cv_core;
@@ -22,8 +22,102 @@ use opencv::prelude::*;
 
 pub use opencv_source::{ImageDirSource, OpenCvSource};
 
+use serde::Deserialize;
+
 use crate::queue::DropOldestQueue;
+use crate::validation::{quoted, Problems};
 use crate::types::{CaptureTime, Frame};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "lowercase")]
+pub enum SourceConfig {
+    File {
+        path: String,
+        /// Play at the file's own frame rate (live-like); false = as fast as possible.
+        #[serde(default = "crate::validation::default_true")]
+        realtime: bool,
+        #[serde(default, rename = "loop")]
+        looping: bool,
+    },
+    V4l2 {
+        device: String,
+        #[serde(default = "d_w")]
+        width: u32,
+        #[serde(default = "d_h")]
+        height: u32,
+        #[serde(default = "d_fps")]
+        fps: f64,
+        #[serde(default = "d_fourcc")]
+        fourcc: String,
+    },
+    Gstreamer {
+        pipeline: String,
+    },
+    Images {
+        dir: String,
+        #[serde(default = "d_images_fps")]
+        fps: f64,
+        #[serde(default)]
+        realtime: bool,
+    },
+    #[cfg(feature = "realsense")]
+    Realsense {
+        serial: String,
+    },
+}
+fn d_w() -> u32 {
+    1280
+}
+fn d_h() -> u32 {
+    720
+}
+fn d_fps() -> f64 {
+    30.0
+}
+fn d_fourcc() -> String {
+    "YUYV".into()
+}
+fn d_images_fps() -> f64 {
+    10.0
+}
+
+impl SourceConfig {
+    /// Checks `<key>` (a camera's `source`); `resolve` turns a configured path into a file path.
+    pub fn validate(&self, key: &str, resolve: &dyn Fn(&str) -> PathBuf, problems: &mut Problems) {
+        match self {
+            SourceConfig::File { path, .. } => {
+                let f = resolve(path);
+                problems.require(f.is_file(), format!("{key}.path"), quoted(path), format!("no video file at {}", f.display()));
+            }
+            SourceConfig::Images { dir, fps, .. } => {
+                problems.require(resolve(dir).is_dir(), format!("{key}.dir"), quoted(dir), "not a directory");
+                problems.require(*fps > 0.0, format!("{key}.fps"), fps, "must be positive");
+            }
+            SourceConfig::V4l2 { fourcc, .. } => {
+                problems.require(fourcc.len() == 4, format!("{key}.fourcc"), quoted(fourcc), "a FOURCC has exactly 4 characters");
+            }
+            SourceConfig::Gstreamer { pipeline } => {
+                problems.require(pipeline.contains("appsink"), format!("{key}.pipeline"), quoted(pipeline), "an OpenCV GStreamer pipeline must end in appsink");
+            }
+            #[cfg(feature = "realsense")]
+            SourceConfig::Realsense { .. } => {}
+        }
+    }
+
+    /// `(realtime, looping)` of this source.
+    pub fn pacing(&self) -> (bool, bool) {
+        match self {
+            SourceConfig::File { realtime, looping, .. } => (*realtime, *looping),
+            SourceConfig::Images { realtime, .. } => (*realtime, false),
+            _ => (false, false),
+        }
+    }
+
+    /// Whether this is a live device or stream rather than a recording.
+    pub fn is_live(&self) -> bool {
+        matches!(self, SourceConfig::V4l2 { .. } | SourceConfig::Gstreamer { .. })
+    }
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum CaptureError {
@@ -211,8 +305,8 @@ fn retry(name: &str, source: &mut dyn FrameSource, stats: &CaptureStats, backoff
 }
 
 /// Opens the configured source of a camera.
-pub fn open_source(cfg: &crate::config::SourceConfig, resolve: impl Fn(&str) -> PathBuf) -> Result<Box<dyn FrameSource>, CaptureError> {
-    use crate::config::SourceConfig as S;
+pub fn open_source(cfg: &SourceConfig, resolve: impl Fn(&str) -> PathBuf) -> Result<Box<dyn FrameSource>, CaptureError> {
+    use SourceConfig as S;
     Ok(match cfg {
         S::File { path, .. } => Box::new(OpenCvSource::file(&resolve(path))?),
         S::V4l2 { device, width, height, fps, fourcc } => Box::new(OpenCvSource::v4l2(device, *width, *height, *fps, fourcc)?),
@@ -228,59 +322,12 @@ pub fn open_source(cfg: &crate::config::SourceConfig, resolve: impl Fn(&str) -> 
     })
 }
 
-/// `(realtime, looping)` of a source config.
-pub fn pacing(cfg: &crate::config::SourceConfig) -> (bool, bool) {
-    use crate::config::SourceConfig as S;
-    match cfg {
-        S::File { realtime, looping, .. } => (*realtime, *looping),
-        S::Images { realtime, .. } => (*realtime, false),
-        _ => (false, false),
-    }
-}
-
 /// Continuous BGR bytes of a frame.
 pub fn frame_bytes(m: &cv_core::Mat) -> Option<&[u8]> {
     if m.empty() || m.typ() != cv_core::CV_8UC3 || !m.is_continuous() {
         return None;
     }
     m.data_bytes().ok()
-}
-
-/// `SystemTime` → RFC 3339 UTC with milliseconds, e.g. `2026-12-14T05:06:43.123Z`.
-pub fn format_utc_millis(t: SystemTime) -> String {
-    let d = t.duration_since(SystemTime::UNIX_EPOCH).unwrap_or_default();
-    let secs = d.as_secs() as i64;
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Civil date from days since 1970-01-01 (H. Hinnant, "chrono-Compatible Low-Level Date Algorithms").
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{:03}Z",
-        rem / 3600,
-        (rem % 3600) / 60,
-        rem % 60,
-        d.subsec_millis()
-    )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn utc_format_known_instants() {
-        let t = SystemTime::UNIX_EPOCH + Duration::from_millis(1_797_206_400_123);
-        assert_eq!(format_utc_millis(t), "2026-12-14T00:00:00.123Z");
-        let t = SystemTime::UNIX_EPOCH + Duration::from_secs(951_782_400); // leap day 2000
-        assert_eq!(format_utc_millis(t), "2000-02-29T00:00:00.000Z");
-    }
 }
 
 #[cfg(test)]

@@ -14,7 +14,107 @@ use ort::value::{TensorRef, ValueType};
 
 pub use decode::Decoder;
 
-use crate::config::ModelConfig;
+use serde::Deserialize;
+
+use crate::assets;
+use crate::types::class_id_by_name;
+use crate::validation::{quoted, Problems};
+
+// ---- config: `[runtime]` and `[model]` ----
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Path of `libonnxruntime.so.*`; else `ORT_DYLIB_PATH`.
+    #[serde(default)]
+    pub onnxruntime_library: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    #[serde(default = "default_model_path")]
+    pub path: String,
+    /// Largest input width/height for models with dynamic H/W; the ROI is scaled to fit, never
+    /// up, and rounded up to the model stride.
+    #[serde(default = "default_max_input")]
+    pub max_input_width: u32,
+    #[serde(default = "default_max_input")]
+    pub max_input_height: u32,
+    /// Feed an ROI-shaped input (false: letterbox the ROI into a square max_input_width²).
+    #[serde(default = "crate::validation::default_true")]
+    pub roi_shaped_input: bool,
+    #[serde(default = "default_confidence")]
+    pub confidence: f32,
+    #[serde(default = "default_iou")]
+    pub nms_iou: f32,
+    #[serde(default = "default_classes")]
+    pub classes: Vec<String>,
+    /// In order of preference: "tensorrt", "cuda", "cpu".
+    #[serde(default = "default_providers")]
+    pub execution_providers: Vec<String>,
+    #[serde(default)]
+    pub tensorrt_engine_cache: Option<String>,
+    #[serde(default = "crate::validation::default_true")]
+    pub tensorrt_fp16: bool,
+    #[serde(default = "default_one")]
+    pub intra_threads: usize,
+}
+
+fn default_model_path() -> String {
+    format!("{}/models/yolov8n-coco-fp32-dynamic.onnx", assets::ASSETS_VAR)
+}
+fn default_max_input() -> u32 {
+    640
+}
+fn default_confidence() -> f32 {
+    0.25
+}
+fn default_iou() -> f32 {
+    0.45
+}
+fn default_classes() -> Vec<String> {
+    ["person", "bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
+}
+fn default_providers() -> Vec<String> {
+    vec!["tensorrt".into(), "cuda".into(), "cpu".into()]
+}
+fn default_one() -> usize {
+    1
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("model defaults")
+    }
+}
+
+impl RuntimeConfig {
+    pub fn validate(&self, _problems: &mut Problems) {}
+}
+
+impl ModelConfig {
+    /// Checks `[model]` (the model file's existence is checked where paths are resolved).
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require((0.0..=1.0).contains(&self.confidence), "model.confidence", self.confidence, "must be within 0..1");
+        problems.require((0.0..=1.0).contains(&self.nms_iou), "model.nms_iou", self.nms_iou, "must be within 0..1");
+        for (k, v) in [("model.max_input_width", self.max_input_width), ("model.max_input_height", self.max_input_height)] {
+            problems.require(v >= 32 && v % 32 == 0, k, v, "must be a positive multiple of 32 (the model stride)");
+        }
+        for (i, c) in self.classes.iter().enumerate() {
+            problems.require(class_id_by_name(c).is_some(), format!("model.classes[{i}]"), quoted(c), "not a COCO class name");
+        }
+        for (i, ep) in self.execution_providers.iter().enumerate() {
+            problems.require(["tensorrt", "cuda", "cpu"].contains(&ep.as_str()), format!("model.execution_providers[{i}]"), quoted(ep), "must be tensorrt, cuda or cpu");
+        }
+        problems.require(self.intra_threads > 0, "model.intra_threads", self.intra_threads, "must be at least 1");
+    }
+
+    /// The COCO class ids of `classes`.
+    pub fn class_filter(&self) -> Vec<u32> {
+        self.classes.iter().filter_map(|c| class_id_by_name(c)).collect()
+    }
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum DetectError {

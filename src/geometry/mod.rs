@@ -1,4 +1,6 @@
-//! From a box in the image to a position and a speed along the road: the seed paper's method.
+//! Geometry, the fifth stage: from a box in the image to a position and a speed along the
+//! road, the seed paper's method. The calibration file that feeds it lives here too
+//! ([`calibration`]), and so does the stage itself ([`Projector`], per-track state).
 //!
 //! 1. A reference line along the lane centre, in image pixels, parameterised by arc length s
 //!    from the camera end ([`ReferenceLine`]; a polyline generalises the paper's straight line).
@@ -12,6 +14,43 @@
 //!    1/d = wᵀφ(s) instead: same order, same solver, exact for the pinhole case.
 //! 4. v = ½[(d₂−d₁)/(t₂−t₁) + (d₃−d₂)/(t₃−t₂)] over three consecutive observations
 //!    ([`SpeedEstimator`]); moving iff |v| > 3 m/s; v > 0 means receding from the camera.
+
+pub mod calibration;
+pub mod project;
+
+pub use calibration::Calibration;
+pub use project::Projector;
+
+use serde::Deserialize;
+
+use crate::validation::Problems;
+
+/// `[geometry]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometryConfig {
+    /// |v| above this is "moving" (seed paper: 3 m/s).
+    #[serde(default = "d_moving")]
+    pub moving_threshold_mps: f64,
+    /// Minimum time between the observations the three-point speed uses. 0 = consecutive
+    /// frames, the seed paper's rule exactly.
+    #[serde(default)]
+    pub speed_sample_interval_ms: u64,
+}
+fn d_moving() -> f64 {
+    3.0
+}
+impl Default for GeometryConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("geometry defaults")
+    }
+}
+
+impl GeometryConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require(self.moving_threshold_mps >= 0.0, "geometry.moving_threshold_mps", self.moving_threshold_mps, "must not be negative");
+    }
+}
 
 /// A polyline in image pixels from the camera end (nearest the camera) to the far end.
 #[derive(Debug, Clone, PartialEq)]

@@ -12,9 +12,65 @@ pub mod kalman;
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
 
-use crate::config::TrackerConfig;
+use serde::Deserialize;
+
 use crate::types::{BBox, CaptureTime, Detection, TrackState};
+use crate::validation::Problems;
 use kalman::KalmanBox;
+
+/// `[tracker]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerConfig {
+    /// Detections at or above this score open and extend tracks (ByteTrack first stage).
+    #[serde(default = "d_high")]
+    pub high_threshold: f32,
+    /// Detections between low and high only extend existing tracks (second stage).
+    #[serde(default = "d_low")]
+    pub low_threshold: f32,
+    /// Minimum IoU between a predicted track box and a detection to associate them.
+    #[serde(default = "d_match_iou")]
+    pub match_iou: f32,
+    /// Matches needed before a track is reported (birth).
+    #[serde(default = "d_min_hits")]
+    pub min_hits: u32,
+    /// Frames a track may coast without a detection before it dies.
+    #[serde(default = "d_max_lost")]
+    pub max_lost_frames: u32,
+}
+fn d_high() -> f32 {
+    0.45
+}
+fn d_low() -> f32 {
+    0.1
+}
+fn d_match_iou() -> f32 {
+    0.2
+}
+fn d_min_hits() -> u32 {
+    3
+}
+fn d_max_lost() -> u32 {
+    30
+}
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("tracker defaults")
+    }
+}
+
+impl TrackerConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        let t = self;
+        problems.require(
+            0.0 < t.low_threshold && t.low_threshold <= t.high_threshold && t.high_threshold <= 1.0,
+            "tracker.low_threshold / tracker.high_threshold",
+            format!("{} / {}", t.low_threshold, t.high_threshold),
+            "need 0 < low <= high <= 1",
+        );
+        problems.require(t.min_hits > 0, "tracker.min_hits", t.min_hits, "must be at least 1");
+    }
+}
 
 /// Hands out track ids 1..=65535, wrapping, never one that is still alive.
 #[derive(Debug)]

@@ -1,45 +1,7 @@
-//! WGS84 ↔ a local East/North plane around the robot, and the main road's reference line in it.
-//!
-//! The moderator works within a few hundred metres of the robot, where an equirectangular
-//! projection about the robot (x East = R·cos φ₀·Δλ, y North = R·Δφ) is accurate to well under
-//! a decimetre; great-circle distances for KPIs use the haversine formula.
+//! The main road's reference line in the robot's local East/North plane. The plane itself and
+//! every geodesic computation come from [`v2x::geo`], the workspace's one geodesy.
 
-/// Mean Earth radius (IUGG), metres.
-pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LocalFrame {
-    pub lat0_deg: f64,
-    pub lon0_deg: f64,
-    cos_lat0: f64,
-}
-
-impl LocalFrame {
-    pub fn new(lat0_deg: f64, lon0_deg: f64) -> Self {
-        Self { lat0_deg, lon0_deg, cos_lat0: lat0_deg.to_radians().cos() }
-    }
-
-    /// (east, north) metres of a WGS84 point.
-    pub fn to_local(&self, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
-        let e = EARTH_RADIUS_M * self.cos_lat0 * (lon_deg - self.lon0_deg).to_radians();
-        let n = EARTH_RADIUS_M * (lat_deg - self.lat0_deg).to_radians();
-        (e, n)
-    }
-
-    /// WGS84 (lat, lon) of a local point.
-    pub fn to_wgs84(&self, e: f64, n: f64) -> (f64, f64) {
-        (self.lat0_deg + (n / EARTH_RADIUS_M).to_degrees(), self.lon0_deg + (e / (EARTH_RADIUS_M * self.cos_lat0)).to_degrees())
-    }
-}
-
-/// Great-circle distance (haversine), metres.
-pub fn haversine_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
-    let (p1, p2) = (lat1.to_radians(), lat2.to_radians());
-    let dp = p2 - p1;
-    let dl = (lon2 - lon1).to_radians();
-    let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
-    2.0 * EARTH_RADIUS_M * a.sqrt().asin()
-}
+pub use v2x::geo::LocalFrame;
 
 /// The main road's centre line as a polyline in local metres, parameterised by arc length.
 #[derive(Debug, Clone, PartialEq)]
@@ -129,23 +91,6 @@ impl RoadLine {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn local_frame_round_trips_and_matches_haversine() {
-        let f = LocalFrame::new(52.2671, 10.5210);
-        let (e, n) = f.to_local(52.2680, 10.5230);
-        let (lat, lon) = f.to_wgs84(e, n);
-        assert!((lat - 52.2680).abs() < 1e-9 && (lon - 10.5230).abs() < 1e-9);
-        let d = (e * e + n * n).sqrt();
-        let h = haversine_m(52.2671, 10.5210, 52.2680, 10.5230);
-        assert!((d - h).abs() < 0.05, "{d} vs {h}");
-    }
-
-    #[test]
-    fn haversine_known_distance() {
-        // One degree of latitude on the mean sphere: 111 195 m.
-        assert!((haversine_m(0.0, 0.0, 1.0, 0.0) - 111_195.0).abs() < 1.0);
-    }
 
     #[test]
     fn projection_along_and_lateral() {

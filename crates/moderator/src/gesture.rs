@@ -71,8 +71,7 @@ impl GestureSink {
         Ok(match spec {
             SinkSpec::Log => Self::Log,
             SinkSpec::Udp(target) => {
-                let bind: SocketAddr = if target.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
-                Self::Udp { socket: UdpSocket::bind(bind).await?, target: *target }
+                Self::Udp { socket: UdpSocket::bind(v2x::link::ephemeral_bind_for(*target)).await?, target: *target }
             }
             SinkSpec::Rosbridge { url, topic } => Self::Rosbridge { url: url.clone(), topic: topic.clone(), ws: None },
         })

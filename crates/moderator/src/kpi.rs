@@ -11,11 +11,14 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use serde::Serialize;
-use serde_json::Value;
 
-use crate::geo::haversine_m;
+use v2x::geo::geodesic_distance_m;
+
+use crate::decision::State;
+use crate::log::{read_log, LogLine, RxEvent, TxEvent};
+use crate::world::ObjectKey;
 
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct Kpis {
@@ -74,88 +77,99 @@ fn intervals(samples: &[(f64, bool)]) -> Vec<[f64; 2]> {
     out
 }
 
-/// Parses a log (JSON lines of `runner`); `vehicle` = the CAM station to follow (default: the
-/// one with most CAMs). Times are seconds from `t0_ms` (default: the first line).
+/// Reads a log (JSON lines of the live loop, see [`crate::log`]); `vehicle` = the CAM station
+/// to follow (default: the one with most CAMs). Times are seconds from `t0_ms` (default: the
+/// first line).
 pub fn compute(path: &Path, vehicle: Option<u32>, t0_ms: Option<u64>) -> anyhow::Result<Report> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("log {}", path.display()))?;
-    let mut lines = Vec::new();
-    for (i, l) in text.lines().enumerate() {
-        if l.trim().is_empty() {
-            continue;
-        }
-        let v: Value = serde_json::from_str(l).map_err(|e| anyhow!("log {}:{}: {e}", path.display(), i + 1))?;
-        if v["t_ms"].as_u64().is_none() {
-            return Err(anyhow!("log {}:{}: key `t_ms` missing", path.display(), i + 1));
-        }
-        lines.push(v);
-    }
+    let lines = read_log(path)?;
     if lines.is_empty() {
         return Err(anyhow!("log {}: no lines", path.display()));
     }
-    let t0 = t0_ms.unwrap_or_else(|| lines[0]["t_ms"].as_u64().unwrap_or(0));
-    let ts = |ms: u64| (ms as f64 - t0 as f64) / 1000.0;
-    let rx = |ty: &'static str| lines.iter().flat_map(move |l| l["rx"].as_array().into_iter().flatten().filter(move |e| e["type"] == ty));
+    Ok(from_lines(&lines, vehicle, t0_ms))
+}
 
+/// The KPIs of parsed log lines (at least one).
+pub fn from_lines(lines: &[LogLine], vehicle: Option<u32>, t0_ms: Option<u64>) -> Report {
+    let t0 = t0_ms.unwrap_or_else(|| lines.first().map_or(0, |l| l.t_ms));
+    let ts = |ms: u64| (ms as f64 - t0 as f64) / 1000.0;
+    let rx = || lines.iter().flat_map(|l| l.rx.iter());
     let vehicle = vehicle.or_else(|| {
-        let mut counts = std::collections::BTreeMap::<u64, usize>::new();
-        for e in rx("CAM") {
-            *counts.entry(e["station"].as_u64().unwrap_or(0)).or_default() += 1;
+        let mut counts = std::collections::BTreeMap::<u32, usize>::new();
+        for e in rx() {
+            if let RxEvent::Cam { station, .. } = e {
+                *counts.entry(*station).or_default() += 1;
+            }
         }
-        counts.into_iter().max_by_key(|(_, n)| *n).map(|(s, _)| s as u32)
+        counts.into_iter().max_by_key(|(_, n)| *n).map(|(s, _)| s)
     });
     let mut k = Kpis::default();
     let mut tl = Timeline::default();
     if let Some(veh) = vehicle {
-        let cams: Vec<&Value> = rx("CAM").filter(|e| e["station"].as_u64() == Some(veh as u64)).collect();
-        let times: Vec<f64> = cams.iter().filter_map(|e| e["t_rx_ms"].as_u64()).map(ts).collect();
+        // (t_rx s, lat, lon, speed) of the vehicle's CAMs as received.
+        let cams: Vec<(f64, f64, f64, Option<f64>)> = rx()
+            .filter_map(|e| match e {
+                RxEvent::Cam { station, t_rx_ms, lat, lon, speed_mps, .. } if *station == veh => {
+                    Some((ts(*t_rx_ms), lat.unwrap_or(0.0), lon.unwrap_or(0.0), *speed_mps))
+                }
+                _ => None,
+            })
+            .collect();
+        let times: Vec<f64> = cams.iter().map(|c| c.0).collect();
         k.vw_ipg_s = mean_gap(&times);
-        let moving: Vec<&&Value> = cams.iter().filter(|e| e["speed_mps"].as_f64().is_some_and(|s| s > 0.5)).collect();
-        if moving.len() >= 2 {
-            let t = |e: &Value| ts(e["t_rx_ms"].as_u64().unwrap_or(0));
-            let dur = t(moving[moving.len() - 1]) - t(moving[0]);
-            let mut dist = 0.0;
-            // Distance over the moving CAMs plus the stretch to the first stopped one.
-            let last_idx = cams.iter().position(|e| std::ptr::eq(*e, *moving[moving.len() - 1])).unwrap_or(0);
-            let first_idx = cams.iter().position(|e| std::ptr::eq(*e, *moving[0])).unwrap_or(0);
-            for w in cams[first_idx..=last_idx].windows(2) {
-                let p = |e: &Value| (e["lat"].as_f64().unwrap_or(0.0), e["lon"].as_f64().unwrap_or(0.0));
-                let (a, b) = (p(w[0]), p(w[1]));
-                dist += haversine_m(a.0, a.1, b.0, b.1);
+        let moving = |c: &(f64, f64, f64, Option<f64>)| c.3.is_some_and(|s| s > 0.5);
+        if let (Some(first), Some(last)) = (cams.iter().position(moving), cams.iter().rposition(moving)) {
+            if last > first {
+                let dur = cams[last].0 - cams[first].0;
+                // Distance over the moving CAMs.
+                let dist: f64 = cams[first..=last].windows(2).map(|w| geodesic_distance_m(w[0].1, w[0].2, w[1].1, w[1].2)).sum();
+                k.run_duration_s = Some(dur);
+                k.distance_m = Some(dist);
+                k.avg_speed_mps = (dur > 0.0).then(|| dist / dur);
             }
-            k.run_duration_s = Some(dur);
-            k.distance_m = Some(dist);
-            k.avg_speed_mps = (dur > 0.0).then(|| dist / dur);
         }
         // ZoD occupancy and the vehicle's along-road offset, from the fused objects per cycle.
+        let key = ObjectKey::V2x { station_id: veh };
         let mut inside = Vec::new();
-        for l in &lines {
-            let t = ts(l["t_ms"].as_u64().unwrap_or(0));
-            let zod = &l["zod"];
-            let centre = (zod["start_m"].as_f64().unwrap_or(0.0) + zod["end_m"].as_f64().unwrap_or(0.0)) / 2.0;
-            tl.zod_half_m = (zod["start_m"].as_f64().unwrap_or(0.0) - centre, zod["end_m"].as_f64().unwrap_or(0.0) - centre);
-            let obj = l["objects"].as_array().into_iter().flatten().find(|o| o["source"] == "v2x" && o["station_id"].as_u64() == Some(veh as u64));
-            inside.push((t, obj.is_some_and(|o| o["inside"].as_bool() == Some(true))));
+        for l in lines {
+            let t = ts(l.t_ms);
+            let centre = (l.zod.start_m + l.zod.end_m) / 2.0;
+            tl.zod_half_m = (l.zod.start_m - centre, l.zod.end_m - centre);
+            let obj = l.objects.iter().find(|o| o.key == key);
+            inside.push((t, obj.is_some_and(|o| o.inside)));
             if let Some(o) = obj {
-                tl.vehicle.push((t, o["x_m"].as_f64().unwrap_or(f64::NAN) - centre));
+                tl.vehicle.push((t, o.x_m - centre));
             }
         }
         tl.zod_intervals = intervals(&inside);
         k.vw_zod_time_s = Some(tl.zod_intervals.iter().map(|i| i[1] - i[0]).sum());
     }
-    let stop: Vec<(f64, bool)> = lines.iter().map(|l| (ts(l["t_ms"].as_u64().unwrap_or(0)), l["state"] == "DANGER")).collect();
+    let stop: Vec<(f64, bool)> = lines.iter().map(|l| (ts(l.t_ms), l.state == State::Danger)).collect();
     tl.stop_intervals = intervals(&stop);
     k.ari_stop_time_s = Some(tl.stop_intervals.iter().map(|i| i[1] - i[0]).sum());
     let own_cams: Vec<f64> = lines
         .iter()
-        .flat_map(|l| l["tx"].as_array().into_iter().flatten().filter(|e| e["type"] == "CAM").filter_map(|e| e["t_ms"].as_u64()))
-        .map(ts)
+        .flat_map(|l| l.tx.iter())
+        .filter_map(|e| match e {
+            TxEvent::Cam { t_ms, .. } => Some(ts(*t_ms)),
+            TxEvent::Denm { .. } => None,
+        })
         .collect();
     k.ari_igg_s = mean_gap(&own_cams);
-    let lat: Vec<f64> = rx("CPM").filter_map(|e| Some((e["t_rx_ms"].as_u64()? as f64 - e["ref_ms"].as_u64()? as f64) / 1000.0)).collect();
+    let lat: Vec<f64> = rx()
+        .filter_map(|e| match e {
+            RxEvent::Cpm { t_rx_ms, ref_ms, .. } => Some((*t_rx_ms as f64 - *ref_ms as f64) / 1000.0),
+            _ => None,
+        })
+        .collect();
     k.cpm_latency_s = (!lat.is_empty()).then(|| lat.iter().sum::<f64>() / lat.len() as f64);
-    let denms: Vec<f64> = rx("DENM").filter_map(|e| e["t_rx_ms"].as_u64()).map(ts).collect();
+    let denms: Vec<f64> = rx()
+        .filter_map(|e| match e {
+            RxEvent::Denm { t_rx_ms, .. } => Some(ts(*t_rx_ms)),
+            _ => None,
+        })
+        .collect();
     k.denm_ipg_s = mean_gap(&denms);
-    Ok(Report { vehicle, kpis: k, timeline: tl })
+    Report { vehicle, kpis: k, timeline: tl }
 }
 
 fn fmt(v: Option<f64>) -> String {
@@ -241,25 +255,38 @@ mod tests {
 
     #[test]
     fn kpis_from_a_small_log() {
+        use crate::decision::Decision;
+        use crate::world::{FusedObject, ZoneOfDanger};
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("log.jsonl");
         let mut text = String::new();
-        let zod = serde_json::json!({"start_m": 75.0, "end_m": 125.0, "lateral_min_m": -30.0, "lateral_max_m": 20.0});
+        let zod = ZoneOfDanger { start_m: 75.0, end_m: 125.0, lateral_min_m: -30.0, lateral_max_m: 20.0 };
         for i in 0..30u64 {
             let t = 1_000_000 + i * 100;
             let x = 40.0 + i as f64 * 2.0; // 20 m/s along the road
             let inside = (75.0..=125.0).contains(&x);
             let mut rx = vec![];
             if i % 5 == 0 {
-                rx.push(serde_json::json!({"type": "CAM", "station": 77, "t_rx_ms": t, "lat": 52.0 + i as f64 * 1e-5, "lon": 10.0, "speed_mps": 20.0}));
-                rx.push(serde_json::json!({"type": "CPM", "station": 1, "t_rx_ms": t, "ref_ms": t - 120}));
+                rx.push(RxEvent::Cam { station: 77, t_rx_ms: t, gdt: 0, lat: Some(52.0 + i as f64 * 1e-5), lon: Some(10.0), speed_mps: Some(20.0), heading_deg: None });
+                rx.push(RxEvent::Cpm { station: 1, t_rx_ms: t, ref_ms: t - 120, objects: 0 });
             }
-            let tx = if i % 10 == 0 { vec![serde_json::json!({"type": "CAM", "t_ms": t})] } else { vec![] };
-            let line = serde_json::json!({"t_ms": t, "state": if (10..20).contains(&i) { "DANGER" } else { "SAFE" }, "zod": zod,
-                "objects": [{"source": "v2x", "station_id": 77, "x_m": x, "inside": inside}], "rx": rx, "tx": tx});
-            text.push_str(&format!("{line}\n"));
+            let tx = if i % 10 == 0 { vec![TxEvent::Cam { t_ms: t, gdt: 0 }] } else { vec![] };
+            let line = LogLine {
+                t_ms: t,
+                t_s: i as f64 / 10.0,
+                state: if (10..20).contains(&i) { State::Danger } else { State::Safe },
+                decision: Decision::Hold,
+                reason: String::new(),
+                merge: false,
+                cpm_age_s: None,
+                zod,
+                objects: vec![FusedObject { key: ObjectKey::V2x { station_id: 77 }, x_m: x, v_mps: 20.0, t_enter_s: None, t_exit_s: None, inside }],
+                rx,
+                tx,
+            };
+            text.push_str(&format!("{}\n", serde_json::to_string(&line).unwrap()));
         }
-        std::fs::write(&p, text).unwrap();
+        std::fs::write(&p, &text).unwrap();
         let r = compute(&p, None, None).unwrap();
         assert_eq!(r.vehicle, Some(77));
         let k = &r.kpis;
@@ -275,7 +302,7 @@ mod tests {
         plot(&r.timeline, &dir.path().join("t.png")).unwrap();
         assert!(std::fs::metadata(dir.path().join("t.png")).unwrap().len() > 1000);
         // Bad input names the line.
-        std::fs::write(&p, "{\"t_ms\": 1}\nnot json\n").unwrap();
+        std::fs::write(&p, format!("{}\nnot json\n", text.lines().next().unwrap())).unwrap();
         assert!(compute(&p, None, None).unwrap_err().to_string().contains("log.jsonl:2"));
     }
 }

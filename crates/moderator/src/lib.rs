@@ -3,9 +3,15 @@
 //! STOP gesture while a local road user tries to merge. It also repeats DENMs and sends its
 //! own CAMs. Runs on the robot's own computer: no OpenCV, no ONNX Runtime.
 //!
-//! [`world`] projects and fuses, [`decision`] is the SAFE/DANGER machine, [`gesture`] talks to
-//! the robot, [`repeater`] and [`beacon`] are the V2X duties, [`runner`] is the live loop,
-//! [`kpi`] reads its logs, [`simulate`] replays the seed paper's experiment over loopback UDP.
+//! Layers, lowest first (a module imports only from layers below its own):
+//! 1. [`geo`] (the road line), [`config`] sections' plain types;
+//! 2. [`world`] projects and fuses, [`decision`] is the SAFE/DANGER machine, [`repeater`] and
+//!    [`beacon`] are the V2X duties, [`merge`] is the merge signal, [`gesture`] talks to the
+//!    robot, [`log`] is the log line's format, [`telemetry`] serves health and metrics;
+//! 3. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
+//! 4. [`runner`]: the live loop around it (sockets, ticker);
+//! 5. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment over
+//!    loopback UDP.
 
 pub mod beacon;
 pub mod config;
@@ -13,7 +19,11 @@ pub mod decision;
 pub mod geo;
 pub mod gesture;
 pub mod kpi;
+pub mod log;
+pub mod merge;
+pub mod moderation;
 pub mod repeater;
 pub mod runner;
 pub mod simulate;
+pub mod telemetry;
 pub mod world;

@@ -23,7 +23,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use v2x::denm::{ActionId, Denm};
 use v2x::framing::GnInfo;
 use v2x::TimestampIts;
@@ -35,7 +35,7 @@ pub struct RepeaterConfig {
     pub hop_limit: u8,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Taken {
     New,

@@ -16,6 +16,7 @@ use v2x::cam::{self, Cam};
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport};
 use v2x::denm::{self, ActionId, Denm, DenmVersion};
 use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
+use v2x::merge::MergeSignal;
 use v2x::message::{decode_datagram, V2xMessage};
 use v2x::{GeoPosition, TimestampIts};
 
@@ -230,8 +231,9 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     let mut rng = Rng(s.radio.seed);
     let start = Instant::now();
     let start_sys = SystemTime::now();
-    let t0_ms = crate::runner::unix_ms(start_sys);
+    let t0_ms = v2x::units::unix_ms(start_sys);
     let mut buf = Vec::with_capacity(2048);
+    let mut merge_datagram = Vec::with_capacity(64);
     let mut rx_buf = vec![0u8; 65_536];
     let mut cpm_queue: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
     let (mut next_cam, mut next_cpm, mut next_denm, mut next_merge) = (s.car.start_s, 0.0, 0.0, s.merge.start_s);
@@ -337,7 +339,8 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         // The local road user at the gate.
         if t >= next_merge && t <= s.merge.end_s {
             next_merge += 0.1;
-            to_moderator.send_to(br#"{"merge": true}"#, merge_addr).await?;
+            MergeSignal::bare(true).write_datagram(&mut merge_datagram);
+            to_moderator.send_to(&merge_datagram, merge_addr).await?;
         }
     }
     let _ = stop_tx.send(true);

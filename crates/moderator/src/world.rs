@@ -9,14 +9,14 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 use v2x::cam::Cam;
 use v2x::cpm::Cpm;
 
 use crate::geo::{LocalFrame, RoadLine};
 
 /// Where an object's state came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case", tag = "source")]
 pub enum ObjectKey {
     /// A connected vehicle, by its CAM station id.
@@ -41,13 +41,24 @@ pub struct RoadState {
 }
 
 /// The zone around the robot, as an interval of the road line.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ZoneOfDanger {
     pub start_m: f64,
     pub end_m: f64,
-    /// Across the road: objects whose lateral offset lies outside are on another road.
+    /// Across the road: objects whose lateral offset lies outside are on another road. An
+    /// unlimited side is ±∞, which JSON writes as null.
+    #[serde(deserialize_with = "null_is_minus_infinity")]
     pub lateral_min_m: f64,
+    #[serde(deserialize_with = "null_is_plus_infinity")]
     pub lateral_max_m: f64,
+}
+
+fn null_is_minus_infinity<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NEG_INFINITY))
+}
+
+fn null_is_plus_infinity<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
 /// Entry and exit times of an object into the ZoD under constant velocity.
@@ -149,7 +160,7 @@ impl Projector {
 }
 
 /// A fused object with its ZoD timing, as the log line carries it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FusedObject {
     #[serde(flatten)]
     pub key: ObjectKey,

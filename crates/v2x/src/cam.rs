@@ -8,6 +8,7 @@ use c_its_parser::standards::cam_1_4_1::cam_pdu_descriptions as pdu;
 use c_its_parser::standards::cdd_1_3_1_1::its_container as cdd;
 use serde::Serialize;
 
+use crate::position::{geo_from_v1, reference_position_v1};
 use crate::units;
 use crate::{GeoPosition, V2xError};
 
@@ -39,35 +40,6 @@ pub struct Cam {
     /// Vehicle length and width (m); `None` = unavailable.
     pub length_m: Option<f64>,
     pub width_m: Option<f64>,
-}
-
-pub(crate) fn reference_position_v1(p: &GeoPosition) -> cdd::ReferencePosition {
-    let semi = |m: f64| cdd::SemiAxisLength(units::metres_to_cm(m, 0, 4094).max(0) as u16);
-    cdd::ReferencePosition::new(
-        cdd::Latitude(units::latitude_to_etsi(p.lat_deg)),
-        cdd::Longitude(units::longitude_to_etsi(p.lon_deg)),
-        cdd::PosConfidenceEllipse::new(
-            semi(p.semi_major_m),
-            semi(p.semi_minor_m),
-            cdd::HeadingValue(units::heading_to_etsi(p.semi_major_orientation_deg)),
-        ),
-        cdd::Altitude::new(
-            cdd::AltitudeValue(p.altitude_m.map_or(800_001, |a| units::metres_to_cm(a, -100_000, 800_000))),
-            cdd::AltitudeConfidence::unavailable,
-        ),
-    )
-}
-
-pub(crate) fn geo_from_v1(p: &cdd::ReferencePosition) -> GeoPosition {
-    GeoPosition {
-        lat_deg: units::latitude_from_etsi(p.latitude.0).unwrap_or(f64::NAN),
-        lon_deg: units::longitude_from_etsi(p.longitude.0).unwrap_or(f64::NAN),
-        altitude_m: (p.altitude.altitude_value.0 != 800_001).then(|| p.altitude.altitude_value.0 as f64 / 100.0),
-        semi_major_m: p.position_confidence_ellipse.semi_major_confidence.0 as f64 / 100.0,
-        semi_minor_m: p.position_confidence_ellipse.semi_minor_confidence.0 as f64 / 100.0,
-        semi_major_orientation_deg: units::heading_from_etsi(p.position_confidence_ellipse.semi_major_orientation.0)
-            .unwrap_or(0.0),
-    }
 }
 
 /// Encodes a CAM to UPER.

@@ -1,8 +1,10 @@
 //! ETSI ITS-G5 messages for the pole unit and the robot: CPM, CAM and DENM in UPER, the ETSI
 //! units and time they use, the UDP link to an On-Board Unit with its framings, and pcap output.
 //!
-//! What it is for: everything that goes on air or comes off it. Both binaries (`polecam` and
-//! `moderator`) depend on it; it knows nothing about cameras, models or the robot.
+//! What it is for: everything that goes on air or comes off it, and the few things both
+//! binaries (`polecam` and `moderator`) share beside it: ETSI units and wall-clock time
+//! ([`units`]), WGS84 geodesy ([`geo`]), the UDP link ([`link`]) and the merge signal
+//! ([`merge`]). It knows nothing about cameras, models or the robot.
 //!
 //! What it is not: a UPER codec. Encoding and decoding is done by `rasn` through the types that
 //! `c-its-parser` generated from the official ASN.1 modules. This crate adds a small typed layer
@@ -17,9 +19,12 @@ pub mod cam;
 pub mod cpm;
 pub mod denm;
 pub mod framing;
+pub mod geo;
 pub mod link;
+pub mod merge;
 pub mod message;
 pub mod pcap;
+mod position;
 pub mod units;
 
 pub use units::TimestampIts;

@@ -27,6 +27,15 @@ pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
         .ok_or_else(|| format!("'{url}': host resolves to no address"))
 }
 
+/// The wildcard address with an ephemeral port, of the same family as `target`: where a socket
+/// that only sends to `target` binds.
+pub fn ephemeral_bind_for(target: SocketAddr) -> SocketAddr {
+    match target {
+        SocketAddr::V4(_) => SocketAddr::from(([0, 0, 0, 0], 0)),
+        SocketAddr::V6(_) => SocketAddr::from(([0u16; 8], 0)),
+    }
+}
+
 /// Counters shared with health and metrics.
 #[derive(Debug, Default)]
 pub struct LinkStats {
@@ -96,8 +105,7 @@ impl ObuSender {
         stats: Arc<LinkStats>,
         pcap: Option<PcapWriter>,
     ) -> std::io::Result<Self> {
-        let bind: SocketAddr = if target.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
-        let socket = UdpSocket::bind(bind).await?;
+        let socket = UdpSocket::bind(ephemeral_bind_for(target)).await?;
         socket.connect(target).await?;
         Ok(Self { socket, target, framing, source, buf: Vec::with_capacity(2048), stats, pcap })
     }
@@ -140,7 +148,7 @@ impl ObuSender {
 
     fn count_error(&self, what: &str) {
         let n = self.stats.send_errors.fetch_add(1, Ordering::Relaxed);
-        let now_s = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let now_s = crate::units::unix_duration(SystemTime::now()).as_secs();
         let last = self.stats.last_send_error_logged.load(Ordering::Relaxed);
         if n == 0 || now_s >= last + 60 {
             self.stats.last_send_error_logged.store(now_s, Ordering::Relaxed);

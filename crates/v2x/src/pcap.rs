@@ -5,7 +5,7 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::SystemTime;
 
 use crate::framing::{frame_into, Framing, GnSource, MessageKind};
 use crate::units::TimestampIts;
@@ -66,7 +66,7 @@ impl PcapWriter {
         self.frame.extend_from_slice(&[0x02, 0x00, id[0], id[1], id[2], id[3]]); // locally administered
         self.frame.extend_from_slice(&ETHERTYPE_GEONETWORKING.to_be_bytes());
         self.frame.extend_from_slice(gn);
-        let t = at.duration_since(UNIX_EPOCH).unwrap_or_default();
+        let t = crate::units::unix_duration(at);
         let len = self.frame.len() as u32;
         self.out.write_all(&(t.as_secs() as u32).to_le_bytes())?;
         self.out.write_all(&t.subsec_micros().to_le_bytes())?;

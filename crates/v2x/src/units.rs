@@ -1,11 +1,34 @@
-//! ETSI ITS units and time, in one place.
+//! ETSI ITS units and time, in one place for the whole workspace.
 //!
 //! Every conversion between SI values and the integer encodings of ETSI TS 102 894-2 (CDD)
-//! lives here, so that the CPM, CAM and DENM builders cannot disagree on a scale factor.
+//! lives here, so that the CPM, CAM and DENM builders cannot disagree on a scale factor; so do
+//! the wall-clock conversions every other module needs (Unix milliseconds, RFC 3339 text), so
+//! that no module does its own epoch arithmetic.
 //! Values outside a data element's range are clamped to the range's "out of range" value
 //! where the CDD defines one, or to the nearest valid value otherwise; never a panic.
 
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// Time since the Unix epoch of a wall-clock instant (zero before 1970: a clock that far off is
+/// a fault the callers report elsewhere, not a reason to panic).
+pub fn unix_duration(t: SystemTime) -> Duration {
+    t.duration_since(UNIX_EPOCH).unwrap_or(Duration::ZERO)
+}
+
+/// Whole Unix milliseconds of a wall-clock instant (truncated, as TimestampIts is).
+pub fn unix_ms(t: SystemTime) -> u64 {
+    unix_duration(t).as_millis() as u64
+}
+
+/// The wall-clock instant of Unix milliseconds.
+pub fn from_unix_ms(ms: u64) -> SystemTime {
+    UNIX_EPOCH + Duration::from_millis(ms)
+}
+
+/// RFC 3339 UTC with milliseconds, e.g. `2026-12-14T05:06:43.123Z` (via `humantime`).
+pub fn rfc3339_millis(t: SystemTime) -> String {
+    humantime::format_rfc3339_millis(t).to_string()
+}
 
 /// Unix time of the ITS epoch, 2004-01-01T00:00:00 UTC (TS 102 894-2, DE_TimestampIts).
 pub const ITS_EPOCH_UNIX_S: u64 = 1_072_915_200;
@@ -31,8 +54,7 @@ pub struct TimestampIts(pub u64);
 impl TimestampIts {
     /// Converts a UTC wall-clock time. Times before the ITS epoch map to 0.
     pub fn from_system_time(t: SystemTime) -> Self {
-        let unix = t.duration_since(UNIX_EPOCH).unwrap_or(Duration::ZERO);
-        Self::from_unix_ms(unix.as_millis() as u64)
+        Self::from_unix_ms(unix_ms(t))
     }
 
     /// Converts Unix milliseconds (UTC, POSIX: no leap seconds) to TimestampIts.
@@ -65,7 +87,7 @@ impl TimestampIts {
     }
 
     pub fn to_system_time(self) -> SystemTime {
-        UNIX_EPOCH + Duration::from_millis(self.to_unix_ms())
+        from_unix_ms(self.to_unix_ms())
     }
 
     /// generationDeltaTime = TimestampIts mod 65 536 (EN 302 637-2 §B.3, CAM; also DENM/CPM v1).
@@ -161,6 +183,14 @@ pub fn seconds_to_ms(s: f64, min: i64, max: i64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rfc3339_of_known_instants() {
+        assert_eq!(rfc3339_millis(from_unix_ms(1_797_206_400_123)), "2026-12-14T00:00:00.123Z");
+        assert_eq!(rfc3339_millis(UNIX_EPOCH + Duration::from_secs(951_782_400)), "2000-02-29T00:00:00.000Z"); // leap day
+        assert_eq!(unix_ms(from_unix_ms(42)), 42);
+        assert_eq!(unix_ms(UNIX_EPOCH - Duration::from_secs(1)), 0);
+    }
 
     #[test]
     fn its_epoch_is_zero() {

@@ -4,8 +4,6 @@
 
 use std::path::Path;
 
-use geographiclib_rs::{DirectGeodesic, Geodesic, InverseGeodesic};
-
 /// One GPS fix of the test vehicle, optionally with its pixel (bottom-centre) in the frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GpsPoint {
@@ -13,7 +11,8 @@ pub struct GpsPoint {
     pub line: usize,
     pub lat_deg: f64,
     pub lon_deg: f64,
-    /// Seconds since midnight UTC (NMEA) or as given in the CSV `timestamp` column.
+    /// NMEA: seconds since midnight UTC of the log's first day (the RMC dates carry it across
+    /// midnight); CSV: as given in the `timestamp` column.
     pub t_s: Option<f64>,
     pub pixel: Option<(f64, f64)>,
 }
@@ -28,16 +27,6 @@ pub struct GpsError {
 
 fn err(path: &Path, line: usize, why: impl Into<String>) -> GpsError {
     GpsError { path: path.display().to_string(), line, why: why.into() }
-}
-
-/// Geodesic distance on the WGS84 ellipsoid (Karney's algorithm), metres.
-pub fn geodesic_distance_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
-    Geodesic::wgs84().inverse(lat1, lon1, lat2, lon2)
-}
-
-/// The point `distance_m` from (lat, lon) along azimuth `azimuth_deg` (clockwise from North).
-pub fn geodesic_destination(lat: f64, lon: f64, azimuth_deg: f64, distance_m: f64) -> (f64, f64) {
-    Geodesic::wgs84().direct(lat, lon, azimuth_deg, distance_m)
 }
 
 /// Parses `HH:MM:SS(.sss)`, an ISO time `…THH:MM:SS(.sss)(Z)`, or plain seconds.
@@ -103,34 +92,62 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
     Ok(out)
 }
 
-/// NMEA 0183 `ddmm.mmmm` + hemisphere to degrees.
-fn nmea_coord(value: &str, hemi: &str, deg_digits: usize) -> Option<f64> {
-    if value.len() < deg_digits + 2 {
-        return None;
-    }
-    let d: f64 = value.get(..deg_digits)?.parse().ok()?;
-    let m: f64 = value.get(deg_digits..)?.parse().ok()?;
-    if m >= 60.0 {
-        return None;
-    }
-    let v = d + m / 60.0;
-    match hemi {
-        "N" | "E" => Some(v),
-        "S" | "W" => Some(-v),
-        _ => None,
-    }
-}
-
-/// Reads an NMEA log: RMC sentences (status A) and GGA sentences (fix quality > 0) give fixes;
-/// a sentence with a bad checksum or malformed field is an error naming its line; other
-/// sentence types are skipped. Fixes at the same time from RMC and GGA count once.
+/// Reads an NMEA log: RMC sentences (status A or D) and GGA sentences (a valid fix quality)
+/// give fixes; a sentence with a bad checksum or malformed field is an error naming its line;
+/// other sentence types are skipped. Fixes at the same time from RMC and GGA count once.
 pub fn read_nmea(path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
     let text = std::fs::read_to_string(path).map_err(|e| err(path, 0, e.to_string()))?;
     parse_nmea(&text, path)
 }
 
+/// The day a fix belongs to, counted from the log's first RMC date: RMC sentences carry the
+/// date, GGA sentences take the last one seen (and a time of day that jumps back by more than
+/// 12 h without a date means midnight was crossed), so a log across midnight UTC stays in order.
+#[derive(Default)]
+struct NmeaDays {
+    first_date: Option<chrono::NaiveDate>,
+    day: i64,
+    last_time_s: Option<f64>,
+}
+
+impl NmeaDays {
+    fn seconds(&mut self, date: Option<chrono::NaiveDate>, time_of_day_s: f64) -> f64 {
+        match (date, self.first_date) {
+            (Some(d), Some(first)) => self.day = (d - first).num_days(),
+            (Some(d), None) => self.first_date = Some(d),
+            (None, _) if self.last_time_s.is_some_and(|last| time_of_day_s < last - 43_200.0) => self.day += 1,
+            (None, _) => {}
+        }
+        self.last_time_s = Some(time_of_day_s);
+        self.day as f64 * 86_400.0 + time_of_day_s
+    }
+}
+
+/// Which field of an RMC/GGA sentence the parser would have stumbled on, for the message.
+fn malformed_field(kind: &str, f: &[&str]) -> Option<String> {
+    let (time, lat, lat_h, lon, lon_h) = match kind {
+        "RMC" => (f[1], f[3], f[4], f[5], f[6]),
+        _ => (f[1], f[2], f[3], f[4], f[5]),
+    };
+    let number = |v: &str| v.is_empty() || v.parse::<f64>().is_ok();
+    if !number(time) {
+        return Some(format!("time `{time}` is not hhmmss.ss"));
+    }
+    if !number(lat) || !["N", "S", ""].contains(&lat_h) {
+        return Some(format!("latitude `{lat},{lat_h}` is not ddmm.mmmm,N|S"));
+    }
+    if !number(lon) || !["E", "W", ""].contains(&lon_h) {
+        return Some(format!("longitude `{lon},{lon_h}` is not dddmm.mmmm,E|W"));
+    }
+    None
+}
+
+/// Parses an NMEA log with the `nmea` crate. The framing (`$`, checksum, field count) is
+/// checked here first, so that each error names what is wrong on which line.
 pub fn parse_nmea(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
+    use chrono::Timelike;
     let mut out: Vec<GpsPoint> = Vec::new();
+    let mut days = NmeaDays::default();
     for (i, raw) in text.lines().enumerate() {
         let l = raw.trim();
         if l.is_empty() {
@@ -142,43 +159,40 @@ pub fn parse_nmea(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
             Some((b, c)) => (b, Some(c)),
             None => (body, None),
         };
+        let got = body.bytes().fold(0u8, |a, b| a ^ b);
         if let Some(c) = checksum {
             let want = u8::from_str_radix(c.trim(), 16).map_err(|_| err(path, n, format!("checksum `{c}` is not hex")))?;
-            let got = body.bytes().fold(0u8, |a, b| a ^ b);
             if got != want {
                 return Err(err(path, n, format!("checksum {got:02X} ≠ {want:02X}")));
             }
         }
         let f: Vec<&str> = body.split(',').collect();
         let kind = f[0].get(2..).unwrap_or("");
-        let (time, lat, lat_h, lon, lon_h, valid) = match kind {
-            "RMC" if f.len() >= 7 => (f[1], f[3], f[4], f[5], f[6], f[2] == "A"),
-            "GGA" if f.len() >= 7 => (f[1], f[2], f[3], f[4], f[5], f[6].parse::<u8>().unwrap_or(0) > 0),
-            "RMC" | "GGA" => return Err(err(path, n, format!("{kind} sentence with {} fields", f.len()))),
+        match kind {
+            "RMC" | "GGA" if f.len() < 7 => return Err(err(path, n, format!("{kind} sentence with {} fields", f.len()))),
+            "RMC" | "GGA" => {}
             _ => continue,
-        };
-        if !valid {
-            continue;
         }
-        let t = parse_nmea_time(time).ok_or_else(|| err(path, n, format!("time `{time}` is not hhmmss.ss")))?;
-        let la = nmea_coord(lat, lat_h, 2).ok_or_else(|| err(path, n, format!("latitude `{lat},{lat_h}` is not ddmm.mmmm,N|S")))?;
-        let lo = nmea_coord(lon, lon_h, 3).ok_or_else(|| err(path, n, format!("longitude `{lon},{lon_h}` is not dddmm.mmmm,E|W")))?;
+        // The crate wants the checksum; a log without one was accepted above.
+        let sentence = format!("${body}*{got:02X}");
+        let fix = match nmea::parse_str(&sentence) {
+            Ok(nmea::ParseResult::RMC(r)) => (r.status_of_fix != nmea::sentences::rmc::RmcStatusOfFix::Invalid).then_some((r.fix_date, r.fix_time, r.lat, r.lon)),
+            Ok(nmea::ParseResult::GGA(g)) => g.fix_type.is_some_and(|t| t.is_valid()).then_some((None, g.fix_time, g.latitude, g.longitude)),
+            Ok(_) => None,
+            Err(e) => return Err(err(path, n, malformed_field(kind, &f).unwrap_or_else(|| format!("{kind} sentence: {e}")))),
+        };
+        let Some((date, time, lat, lon)) = fix else { continue };
+        let (Some(time), Some(la), Some(lo)) = (time, lat, lon) else {
+            return Err(err(path, n, format!("{kind} fix without time or position")));
+        };
+        let time_of_day_s = time.num_seconds_from_midnight() as f64 + time.nanosecond() as f64 * 1e-9;
+        let t = days.seconds(date, time_of_day_s);
         if out.last().is_some_and(|p| p.t_s == Some(t)) {
             continue;
         }
         out.push(GpsPoint { line: n, lat_deg: la, lon_deg: lo, t_s: Some(t), pixel: None });
     }
     Ok(out)
-}
-
-fn parse_nmea_time(s: &str) -> Option<f64> {
-    if s.len() < 6 {
-        return None;
-    }
-    let h: f64 = s.get(0..2)?.parse().ok()?;
-    let m: f64 = s.get(2..4)?.parse().ok()?;
-    let sec: f64 = s.get(4..)?.parse().ok()?;
-    (h < 24.0 && m < 60.0 && sec < 61.0).then_some(h * 3600.0 + m * 60.0 + sec)
 }
 
 /// Reads CSV or NMEA by content: a first non-blank line starting with `$` means NMEA.
@@ -194,17 +208,6 @@ pub fn read_any(path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn geodesy_against_known_distances() {
-        // Karney's test: JFK to LHR... here two classic pairs with published WGS84 values.
-        // 1° of latitude at the equator on WGS84: 110 574.389 m.
-        assert!((geodesic_distance_m(0.0, 0.0, 1.0, 0.0) - 110_574.389).abs() < 0.01);
-        // 1° of longitude on the equator: 111 319.491 m.
-        assert!((geodesic_distance_m(0.0, 0.0, 0.0, 1.0) - 111_319.491).abs() < 0.01);
-        let (lat, lon) = geodesic_destination(52.2671, 10.521, 90.0, 120.0);
-        assert!((geodesic_distance_m(52.2671, 10.521, lat, lon) - 120.0).abs() < 1e-6);
-    }
 
     #[test]
     fn csv_with_pixels_and_errors_naming_lines() {
@@ -248,5 +251,26 @@ mod tests {
         assert!(parse_nmea(&format!("\n{bad_lat}"), p).unwrap_err().to_string().contains("drive.nmea:2: latitude"));
         assert!(parse_nmea("GPRMC,1\n", p).unwrap_err().to_string().contains("starts with `$`"));
         assert!(parse_nmea("$GPRMC,1,A\n", p).unwrap_err().to_string().contains("fields"));
+    }
+
+    #[test]
+    fn nmea_log_across_midnight_keeps_its_order() {
+        // The date field (DDMMYY) moves from 23 to 24 March 1994; a GGA after midnight without a
+        // date follows the last RMC's day.
+        let p = Path::new("night.nmea");
+        let with_sum = |body: &str| format!("${body}*{:02X}\n", body.bytes().fold(0u8, |a, b| a ^ b));
+        let log = [
+            with_sum("GPRMC,235959,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W"),
+            with_sum("GPRMC,000001,A,4807.040,N,01131.010,E,022.4,084.4,240394,003.1,W"),
+            with_sum("GPGGA,000002,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,"),
+        ]
+        .concat();
+        let v = parse_nmea(&log, p).unwrap();
+        let t: Vec<f64> = v.iter().map(|q| q.t_s.unwrap()).collect();
+        assert_eq!(t, vec![86_399.0, 86_401.0, 86_402.0]);
+        // Without dates, a time of day that jumps back past midnight still moves forward.
+        let log = [with_sum("GPGGA,235959,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,"), with_sum("GPGGA,000001,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,")].concat();
+        let t: Vec<f64> = parse_nmea(&log, p).unwrap().iter().map(|q| q.t_s.unwrap()).collect();
+        assert_eq!(t, vec![86_399.0, 86_401.0]);
     }
 }

@@ -4,7 +4,8 @@
 
 use std::path::Path;
 
-use crate::config::{Config, SourceConfig};
+use crate::capture::SourceConfig;
+use crate::config::Config;
 
 /// One finding of the check.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -26,16 +27,17 @@ fn bad(what: &str, detail: impl Into<String>) -> Finding {
     Finding { ok: false, warning: false, what: what.into(), detail: detail.into() }
 }
 
-/// Runs every check; the config must parse first (its own error names the key).
-pub fn run(path: &Path) -> Vec<Finding> {
+/// Runs every check. The config must validate first: each of its problems is a finding of
+/// its own (naming the file, key and value).
+pub fn findings(path: &Path) -> Vec<Finding> {
     let cfg = match Config::load(path) {
         Ok(c) => c,
-        Err(e) => return vec![bad("config", e.to_string())],
+        Err(e) => return e.problems().into_iter().map(|p| bad("config", format!("{}: {p}", path.display()))).collect(),
     };
     let mut out = vec![ok("config", format!("{} parses and validates", path.display()))];
     for c in &cfg.cameras {
         let what = format!("camera '{}'", c.name);
-        match crate::calibration::Calibration::load(&cfg.resolve(&c.calibration)) {
+        match c.calibration() {
             Ok(cal) => out.push(ok(&what, format!("calibration {} ({:?}, k = {}, up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m()))),
             Err(e) => out.push(bad(&what, e.to_string())),
         }
@@ -47,8 +49,7 @@ pub fn run(path: &Path) -> Vec<Finding> {
             },
         }
     }
-    let library = cfg.runtime.onnxruntime_library.as_ref().map(|p| cfg.resolve(p));
-    match crate::detect::Detector::load(&cfg.model_path(), &cfg.model, library.as_deref()) {
+    match crate::detect::Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref()) {
         Ok(d) => {
             let f = if d.providers.fell_back() { warn } else { ok };
             out.push(ok("model", format!("{} loads; input {:?}", d.model_path.display(), d.fixed_input.map_or("dynamic H/W".to_string(), |s| format!("{}x{}", s.0, s.1)))));
@@ -57,7 +58,7 @@ pub fn run(path: &Path) -> Vec<Finding> {
         Err(e) => out.push(bad("model / runtime", e.to_string())),
     }
     if let Some(url) = &cfg.obu.url {
-        match v2x::link::parse_udp_url(url).and_then(|a| std::net::UdpSocket::bind(if a.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }).and_then(|s| s.connect(a)).map(|_| a).map_err(|e| e.to_string())) {
+        match v2x::link::parse_udp_url(url).and_then(|a| std::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(a)).and_then(|s| s.connect(a)).map(|_| a).map_err(|e| e.to_string())) {
             Ok(a) => out.push(ok("OBU", format!("{url} resolves to {a} and a socket connects (UDP cannot tell whether the OBU listens)"))),
             Err(e) => out.push(bad("OBU", format!("{url}: {e}"))),
         }
@@ -71,4 +72,23 @@ pub fn run(path: &Path) -> Vec<Finding> {
         }
     }
     out
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    config: std::path::PathBuf,
+}
+
+/// Prints one line per finding; fails when any check failed.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let findings = findings(&a.config);
+    for f in &findings {
+        println!("{} {}: {}", if !f.ok { "FAIL" } else if f.warning { "warn" } else { "ok  " }, f.what, f.detail);
+    }
+    let failed = findings.iter().filter(|f| !f.ok).count();
+    if failed > 0 {
+        return Err(anyhow::anyhow!("{failed} problem(s) in {}", a.config.display()));
+    }
+    Ok(())
 }

@@ -1,23 +1,129 @@
-//! The CPM scheduler: every 1/rate seconds (200 ms at 5 Hz) it reads the object table, builds
-//! one CPM (TS 103 324 V2.1.1) from the freshest state of every live track of both cameras,
-//! splits it when it exceeds the configured size, and sends it to the OBU.
+//! Emit, the last stage: the [`ObjectTable`] holds the freshest state of every live track of
+//! both cameras, and the CPM scheduler, every 1/rate seconds (200 ms at 5 Hz), builds one CPM
+//! (TS 103 324 V2.1.1) from it, splits it when it exceeds the configured size, and sends it to
+//! the OBU ([`connect_obu`] opens that link and its pcap).
 //!
 //! Geometry (pole → CPM frame): the CPM's perceived-object frame has x East, y North, origin at
 //! the reference position (the pole). An object at along-road distance d on a camera whose
 //! road direction is heading h (clockwise from North) lies at x = d·sin h, y = d·cos h; its
 //! signed along-road speed v (positive = receding) becomes (v·sin h, v·cos h).
 
-use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
 use v2x::framing::MessageKind;
 use v2x::link::ObuSender;
+use serde::Deserialize;
 use v2x::{GeoPosition, TimestampIts};
 
-use crate::object_table::ObjectTable;
+use crate::telemetry::Samples;
 use crate::types::{CaptureTime, RoadObject};
+use crate::validation::{quoted, Problems};
+
+pub mod object_table;
+
+pub use object_table::ObjectTable;
+
+// ---- config: `[pole]`, `[cpm]`, `[obu]` ----
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoleConfig {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    #[serde(default)]
+    pub altitude_m: Option<f64>,
+    /// 95 % horizontal position confidence of the surveyed pole position.
+    #[serde(default = "d_pos_conf")]
+    pub position_confidence_m: f64,
+    pub station_id: u32,
+}
+fn d_pos_conf() -> f64 {
+    0.5
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpmConfig {
+    #[serde(default = "d_rate")]
+    pub rate_hz: f64,
+    /// Objects whose last observation is older than this are left out of the CPM.
+    #[serde(default = "d_max_age")]
+    pub max_object_age_ms: u64,
+    /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
+    #[serde(default = "d_max_bytes")]
+    pub max_message_bytes: usize,
+    #[serde(default)]
+    pub encoding: v2x::cpm::CpmEncoding,
+    /// Only moving objects (|v| > threshold) and objects without a speed yet are sent when
+    /// false; parked cars are kept out of the CPM.
+    #[serde(default = "crate::validation::default_true")]
+    pub include_stationary: bool,
+}
+fn d_rate() -> f64 {
+    5.0
+}
+fn d_max_age() -> u64 {
+    500
+}
+fn d_max_bytes() -> usize {
+    1_100
+}
+impl Default for CpmConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("cpm defaults")
+    }
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObuConfig {
+    /// `udp://HOST:PORT` of the OBU; no CPMs are sent when absent.
+    #[serde(default)]
+    pub url: Option<String>,
+    #[serde(default)]
+    pub framing: v2x::framing::Framing,
+    #[serde(default)]
+    pub pcap: Option<String>,
+}
+
+impl PoleConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require(self.lat_deg.abs() <= 90.0, "pole.lat_deg", self.lat_deg, "must be within -90..90");
+        problems.require(self.lon_deg.abs() <= 180.0, "pole.lon_deg", self.lon_deg, "must be within -180..180");
+        problems.require(self.position_confidence_m >= 0.0, "pole.position_confidence_m", self.position_confidence_m, "must not be negative");
+    }
+
+    /// The surveyed pole position as the CPM's reference position.
+    pub fn position(&self) -> GeoPosition {
+        GeoPosition {
+            lat_deg: self.lat_deg,
+            lon_deg: self.lon_deg,
+            altitude_m: self.altitude_m,
+            semi_major_m: self.position_confidence_m,
+            semi_minor_m: self.position_confidence_m,
+            semi_major_orientation_deg: 0.0,
+        }
+    }
+}
+
+impl CpmConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require(self.rate_hz > 0.0 && self.rate_hz <= 10.0, "cpm.rate_hz", self.rate_hz, "must be within (0, 10] (TS 103 324: 1..10 Hz)");
+        problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
+    }
+}
+
+impl ObuConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        if let Some(url) = &self.url {
+            if let Err(why) = v2x::link::parse_udp_url(url) {
+                problems.push("obu.url", quoted(url), why);
+            }
+        }
+    }
+}
 
 /// One camera as the CPM describes it.
 #[derive(Debug, Clone)]
@@ -64,12 +170,55 @@ pub struct EmitConfig {
     pub include_stationary: bool,
 }
 
+impl EmitConfig {
+    /// The scheduler's view of `[pole]`, `[cpm]` and the cameras.
+    pub fn new(station_id: u32, pole: &PoleConfig, cpm: &CpmConfig, cameras: Vec<CameraGeometry>) -> Self {
+        if cpm.encoding == CpmEncoding::Asn1cCompat {
+            tracing::warn!("cpm.encoding = \"asn1c-compat\": CPMs are written WITHOUT the container-count extension bit; they are not conformant to TS 103 324 and only asn1c-based receivers (Vanetza, ROS etsi_its_messages) read them");
+        }
+        Self {
+            station_id,
+            pole: pole.position(),
+            cameras,
+            period: Duration::from_secs_f64(1.0 / cpm.rate_hz),
+            max_object_age: Duration::from_millis(cpm.max_object_age_ms),
+            max_message_bytes: cpm.max_message_bytes,
+            encoding: cpm.encoding,
+            include_stationary: cpm.include_stationary,
+        }
+    }
+}
+
+/// Where the CPMs go: `[obu]` with the command line's overrides applied.
+#[derive(Debug, Clone)]
+pub struct ObuEndpoint {
+    pub url: Option<String>,
+    pub framing: v2x::framing::Framing,
+    pub pcap: Option<String>,
+}
+
+/// Opens the OBU sender (and its pcap), or says that CPMs are built but not sent.
+pub async fn connect_obu(endpoint: &ObuEndpoint, cfg: &EmitConfig) -> anyhow::Result<Option<ObuSender>> {
+    let Some(url) = &endpoint.url else {
+        tracing::info!("no OBU configured ([obu] url / --obu): CPMs are built but not sent");
+        return Ok(None);
+    };
+    let target = v2x::link::parse_udp_url(url).map_err(|e| anyhow::anyhow!("--obu: {e}"))?;
+    let pcap = match &endpoint.pcap {
+        Some(p) => Some(v2x::pcap::PcapWriter::create(std::path::Path::new(p))?),
+        None => None,
+    };
+    let source = v2x::framing::GnSource { station_id: cfg.station_id, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: cfg.pole };
+    let sender = ObuSender::connect(target, endpoint.framing, source, Arc::new(Default::default()), pcap).await?;
+    tracing::info!("sending CPMs at {} Hz to {target} ({:?} framing)", 1.0 / cfg.period.as_secs_f64(), endpoint.framing);
+    Ok(Some(sender))
+}
+
 /// a − b in whole milliseconds, as the difference of the two times each truncated to the
 /// millisecond the way TimestampIts is: reference time + delta then names the object's own
 /// millisecond exactly.
 fn utc_delta_ms(a: SystemTime, b: SystemTime) -> i64 {
-    let ms = |t: SystemTime| t.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64);
-    ms(a) - ms(b)
+    v2x::units::unix_ms(a) as i64 - v2x::units::unix_ms(b) as i64
 }
 
 /// measurementDeltaTime of an object against the reference capture. From the UTC stamps (so
@@ -142,7 +291,7 @@ pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<
 }
 
 /// What the scheduler has done, for health, metrics and the benchmark.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub struct EmitStats {
     pub cycles: u64,
     pub cpms_sent: u64,
@@ -150,21 +299,32 @@ pub struct EmitStats {
     pub encode_errors: u64,
     pub objects_sent: u64,
     /// Ages (ms) of the oldest and newest object of recent CPMs at send time (bounded).
-    pub recent_oldest_age_ms: VecDeque<f64>,
-    pub recent_newest_age_ms: VecDeque<f64>,
+    pub recent_oldest_age_ms: Samples,
+    pub recent_newest_age_ms: Samples,
     /// Every object's capture-to-send age (ms), bounded.
-    pub recent_object_age_ms: VecDeque<f64>,
-    pub encode_ms: VecDeque<f64>,
+    pub recent_object_age_ms: Samples,
+    pub encode_ms: Samples,
     pub last_cycle_objects: usize,
 }
 
+/// How many recent samples the emit statistics keep.
 const RECENT: usize = 4_096;
 
-fn push_bounded(q: &mut VecDeque<f64>, v: f64) {
-    if q.len() == RECENT {
-        q.pop_front();
+impl Default for EmitStats {
+    fn default() -> Self {
+        Self {
+            cycles: 0,
+            cpms_sent: 0,
+            send_failures: 0,
+            encode_errors: 0,
+            objects_sent: 0,
+            recent_oldest_age_ms: Samples::new(RECENT),
+            recent_newest_age_ms: Samples::new(RECENT),
+            recent_object_age_ms: Samples::new(RECENT),
+            encode_ms: Samples::new(RECENT),
+            last_cycle_objects: 0,
+        }
     }
-    q.push_back(v);
 }
 
 /// One cycle: snapshot, build, encode (segmenting), send. Returns the encoded segments.
@@ -186,7 +346,7 @@ pub async fn run_cycle(
         st.cycles += 1;
         match segments {
             Ok(s) => {
-                push_bounded(&mut st.encode_ms, encode_ms);
+                st.encode_ms.push(encode_ms);
                 s
             }
             Err(e) => {
@@ -217,12 +377,12 @@ pub async fn run_cycle(
         .map(|o| sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3)
         .collect();
     if let (Some(oldest), Some(newest)) = (included.iter().cloned().reduce(f64::max), included.iter().cloned().reduce(f64::min)) {
-        push_bounded(&mut st.recent_oldest_age_ms, oldest);
-        push_bounded(&mut st.recent_newest_age_ms, newest);
+        st.recent_oldest_age_ms.push(oldest);
+        st.recent_newest_age_ms.push(newest);
         tracing::debug!(objects = cpm.objects.len(), segments = segments.len(), oldest_age_ms = oldest, newest_age_ms = newest, "CPM sent");
     }
     for a in included {
-        push_bounded(&mut st.recent_object_age_ms, a);
+        st.recent_object_age_ms.push(a);
     }
     segments
 }

@@ -11,7 +11,9 @@ use opencv::prelude::*;
 use serde::Deserialize;
 use tiny_http::{Header, Method, Response, Server};
 
-use super::gps::{geodesic_distance_m, GpsPoint};
+use v2x::geo::geodesic_distance_m;
+
+use super::gps::GpsPoint;
 use super::wizard::{self, WizardInput};
 
 pub struct Session {

@@ -12,8 +12,10 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::fit::{self, FitResult};
-use super::gps::{geodesic_distance_m, GpsPoint};
-use super::{
+use v2x::geo::geodesic_distance_m;
+
+use super::gps::GpsPoint;
+use crate::geometry::calibration::{
     CalibrationFile, DistanceSection, ProvenanceSection, ReferenceLineSection, ResidualSection,
     FORMAT_VERSION,
 };
@@ -194,7 +196,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         }),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
-            created_utc: Some(crate::capture::format_utc_millis(
+            created_utc: Some(v2x::units::rfc3339_millis(
                 std::time::SystemTime::now(),
             )),
             inputs: input.inputs.clone(),
@@ -564,7 +566,7 @@ pub fn auto_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibration::gps::geodesic_destination;
+    use v2x::geo::geodesic_destination;
 
     fn synthetic(origin: (f64, f64), n: usize) -> (Vec<(f64, f64)>, Vec<GpsPoint>) {
         // Straight line from (320, 350) up to (320, 50); d = 968 / (v - 42) (pinhole, horizon row 42).
@@ -606,7 +608,7 @@ mod tests {
         let o = compute(&input(line.clone(), pts.clone())).unwrap();
         assert_eq!(o.chosen.basis, crate::geometry::DistanceBasis::Inverse);
         assert!(o.chosen.rmse_m < 0.05, "{}", o.chosen.rmse_m);
-        let cal = crate::calibration::Calibration::from_file(o.file.clone(), Path::new("t.toml"))
+        let cal = crate::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml"))
             .unwrap();
         let (_, d, ex) = cal.distance_at_pixel(320.0, 200.0);
         assert!((d - 968.0 / 158.0).abs() < 0.1 && !ex);

@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::detect::Detector;
 use crate::pipeline::{self, RunOptions, RunReport};
 use crate::roi::{input_size_for_roi, Preprocessor, Rect};
-use crate::telemetry::{percentile, Stage, StageTimes};
+use crate::telemetry::{percentile, Samples, Stage, StageTimes};
 
 pub struct BenchOptions {
     /// Frames per stream in the throughput runs.
@@ -120,8 +120,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
     let per_stream_all: Vec<f64> = all.iter().flat_map(|r| r.cameras.iter().map(|c| c.times.fps().unwrap_or(f64::NAN))).collect();
 
     // 2. Ceiling: the same session on the same prepared inputs, and the full-frame letterbox.
-    let library = cfg.runtime.onnxruntime_library.as_ref().map(|p| cfg.resolve(p));
-    let mut detector = Detector::load(&cfg.model_path(), &cfg.model, library.as_deref())?;
+    let mut detector = Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref())?;
     let (roi_in, roi_shape, full_in, full_shape) = prepared_inputs(cfg, 0, opts.inference_frames, detector.fixed_input)?;
     let roi_ms = time_inference(&mut detector, &roi_in, roi_shape, 2)?;
     let full_ms = time_inference(&mut detector, &full_in, full_shape, 2)?;
@@ -137,7 +136,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
         let frames = (opts.realtime_seconds * 24.0).ceil() as u64;
         let rt = run_streams(cfg, names.clone(), frames, true, Some(url)).context("real-time run")?;
         let a = &rt.emit.recent_object_age_ms;
-        let q = |v: &std::collections::VecDeque<f64>, p: f64| percentile(v.iter().copied(), p).map(|x| (x * 10.0).round() / 10.0);
+        let q = |v: &Samples, p: f64| v.percentile(p).map(|x| (x * 10.0).round() / 10.0);
         age = json!({"p50": q(a, 50.0), "p99": q(a, 99.0), "objects": a.len(), "cpms": rt.emit.cpms_sent});
         let e = &rt.emit.encode_ms;
         encode = json!({"p50": q(e, 50.0), "p95": q(e, 95.0), "p99": q(e, 99.0)});
@@ -175,4 +174,33 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
 
 fn round3(v: f64) -> f64 {
     (v * 1000.0).round() / 1000.0
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    config: std::path::PathBuf,
+    /// Frames per stream in the throughput runs.
+    #[arg(long, default_value_t = 300)]
+    frames: u64,
+    /// Frames whose prepared inputs the inference-only run replays.
+    #[arg(long, default_value_t = 60)]
+    inference_frames: usize,
+    /// Seconds of real-time playback for the CPM object age (0 = skip).
+    #[arg(long, default_value_t = 10.0)]
+    realtime_seconds: f64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_command(a: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(&a.config)?;
+    let r = run(&cfg, &BenchOptions { frames: a.frames, inference_frames: a.inference_frames, realtime_seconds: a.realtime_seconds })?;
+    if a.json {
+        println!("{r}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    }
+    Ok(())
 }

@@ -18,17 +18,11 @@
 //! notes = "…"
 //! ```
 
-pub mod auto;
-pub mod fit;
-pub mod gps;
-pub mod web;
-pub mod wizard;
-
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{DistanceBasis, DistanceModel, ReferenceLine};
+use super::{DistanceBasis, DistanceModel, ReferenceLine};
 
 pub const FORMAT_VERSION: u32 = 1;
 

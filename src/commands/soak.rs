@@ -70,7 +70,7 @@ pub fn run(cfg: &Config, frames: u64, cameras: Vec<String>) -> anyhow::Result<So
         std::thread::sleep(Duration::from_millis(250));
         samples.push(Sample {
             t_s: start.elapsed().as_secs_f64(),
-            frames: views.iter().map(|v| v.times.lock().unwrap_or_else(|e| e.into_inner()).frames).sum(),
+            frames: views.iter().map(|v| v.frames_processed()).sum(),
             rss_mib: rss_mib(),
             fds: fds(),
             queue_depth: views.iter().map(|v| v.queue.len()).sum(),
@@ -125,4 +125,26 @@ pub fn run(cfg: &Config, frames: u64, cameras: Vec<String>) -> anyhow::Result<So
         flat: problems.is_empty(),
         problems,
     })
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    config: std::path::PathBuf,
+    /// Frames per camera.
+    #[arg(long, default_value_t = 25_000)]
+    frames: u64,
+    #[arg(long = "camera")]
+    cameras: Vec<String>,
+}
+
+/// Prints the report as JSON; fails when something did not stay flat.
+pub fn run_command(a: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(&a.config)?;
+    let r = run(&cfg, a.frames, a.cameras)?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
+    if !r.flat {
+        return Err(anyhow::anyhow!("soak: {}", r.problems.join("; ")));
+    }
+    Ok(())
 }

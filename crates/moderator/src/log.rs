@@ -1,0 +1,150 @@
+//! The moderator's log: one JSON line L(t) per decision cycle, with what was received and sent
+//! since the last one. One set of types serves the writer ([`LogWriter`], used by the live
+//! loop) and the reader ([`read_log`], used by `moderator kpi` and the simulator), so the two
+//! cannot drift apart.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{anyhow, Context};
+use serde::{Deserialize, Serialize};
+
+use crate::decision::{Decision, State};
+use crate::repeater::Taken;
+use crate::world::{FusedObject, ZoneOfDanger};
+
+/// One decision cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogLine {
+    /// Wall-clock time of the cycle, Unix ms.
+    pub t_ms: u64,
+    /// Seconds since the moderator started.
+    pub t_s: f64,
+    pub state: State,
+    pub decision: Decision,
+    pub reason: String,
+    /// Whether a merge was signalled this cycle.
+    pub merge: bool,
+    /// Seconds since the last CPM arrived (null = never).
+    pub cpm_age_s: Option<f64>,
+    pub zod: ZoneOfDanger,
+    pub objects: Vec<FusedObject>,
+    pub rx: Vec<RxEvent>,
+    pub tx: Vec<TxEvent>,
+}
+
+/// A message received since the last cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type")]
+pub enum RxEvent {
+    #[serde(rename = "CPM")]
+    Cpm { station: u32, t_rx_ms: u64, ref_ms: u64, objects: usize },
+    #[serde(rename = "CAM")]
+    Cam {
+        station: u32,
+        t_rx_ms: u64,
+        gdt: u16,
+        /// WGS84 degrees; null when the CAM said "unavailable".
+        lat: Option<f64>,
+        lon: Option<f64>,
+        speed_mps: Option<f64>,
+        heading_deg: Option<f64>,
+    },
+    #[serde(rename = "DENM")]
+    Denm {
+        station: u32,
+        t_rx_ms: u64,
+        /// actionId: (originating station, sequence number).
+        action: (u32, u16),
+        cause: Option<(u8, u8)>,
+        /// What the repeater made of it (null when repeating is off).
+        repeater: Option<Taken>,
+    },
+}
+
+/// A message sent since the last cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type")]
+pub enum TxEvent {
+    #[serde(rename = "CAM")]
+    Cam { t_ms: u64, gdt: u16 },
+    #[serde(rename = "DENM")]
+    Denm { t_ms: u64, bytes: usize },
+}
+
+/// Writes log lines to a file or stdout, flushing each, reusing one line buffer.
+pub struct LogWriter {
+    out: Box<dyn Write + Send>,
+    line: Vec<u8>,
+}
+
+impl LogWriter {
+    /// `-` is standard output.
+    pub fn create(target: &str, resolved: &Path) -> anyhow::Result<Self> {
+        let out: Box<dyn Write + Send> = if target == "-" {
+            Box::new(std::io::stdout())
+        } else {
+            Box::new(std::io::BufWriter::new(std::fs::File::create(resolved).with_context(|| format!("log.path {target}"))?))
+        };
+        Ok(Self { out, line: Vec::with_capacity(4096) })
+    }
+
+    pub fn write(&mut self, l: &LogLine) -> std::io::Result<()> {
+        self.line.clear();
+        serde_json::to_writer(&mut self.line, l).map_err(std::io::Error::other)?;
+        self.line.push(b'\n');
+        self.out.write_all(&self.line)?;
+        self.out.flush()
+    }
+}
+
+/// Reads a log; an error names the file and the line.
+pub fn read_log(path: &Path) -> anyhow::Result<Vec<LogLine>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("log {}", path.display()))?;
+    parse_log(&text, path)
+}
+
+pub fn parse_log(text: &str, path: &Path) -> anyhow::Result<Vec<LogLine>> {
+    let mut lines = Vec::new();
+    for (i, l) in text.lines().enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        lines.push(serde_json::from_str::<LogLine>(l).map_err(|e| anyhow!("log {}:{}: {e}", path.display(), i + 1))?);
+    }
+    Ok(lines)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::ObjectKey;
+
+    #[test]
+    fn a_line_round_trips_and_bad_lines_are_named() {
+        let line = LogLine {
+            t_ms: 5,
+            t_s: 0.1,
+            state: State::Danger,
+            decision: Decision::Stop,
+            reason: "r".into(),
+            merge: true,
+            cpm_age_s: None,
+            zod: ZoneOfDanger::around(0.0, 50.0),
+            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: -2.0, t_enter_s: Some(0.0), t_exit_s: None, inside: true }],
+            rx: vec![
+                RxEvent::Cpm { station: 1, t_rx_ms: 4, ref_ms: 3, objects: 1 },
+                RxEvent::Cam { station: 9, t_rx_ms: 4, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None },
+                RxEvent::Denm { station: 3, t_rx_ms: 4, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
+            ],
+            tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],
+        };
+        let text = serde_json::to_string(&line).unwrap();
+        // The unlimited ZoD width is written as null and read back as ±∞.
+        assert!(text.contains(r#""lateral_min_m":null"#) && text.contains(r#""type":"CPM""#) && text.contains(r#""source":"camera""#), "{text}");
+        let back = parse_log(&format!("{text}\n\n{text}\n"), Path::new("m.jsonl")).unwrap();
+        assert_eq!(back, vec![line.clone(), line]);
+        let e = parse_log(&format!("{text}\n{{\"t_ms\": 1}}\n"), Path::new("m.jsonl")).unwrap_err().to_string();
+        assert!(e.contains("m.jsonl:2") && e.contains("t_s"), "{e}");
+    }
+}

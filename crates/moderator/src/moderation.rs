@@ -1,0 +1,252 @@
+//! One moderator, without I/O: inputs come in as events with the time they happen, and each
+//! decision cycle is a function of (now, what arrived) → (state, what to do). The live loop
+//! ([`crate::runner`]) feeds it from sockets and a wall-clock ticker and carries out what it
+//! returns (gesture, DENM repeats, own CAM, log line); nothing in here sleeps, reads a clock
+//! or touches a socket.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime};
+
+use v2x::cam::{self, Cam};
+use v2x::merge::MergeSignal;
+use v2x::message::{Received, V2xMessage};
+use v2x::units::unix_ms;
+use v2x::{GeoPosition, TimestampIts};
+
+use crate::beacon::{CamTrigger, Kinematics};
+use crate::config::RobotConfig;
+use crate::decision::{Decision, DecisionMachine, Outcome, State};
+use crate::geo::LocalFrame;
+use crate::gesture::GestureCommand;
+use crate::log::{LogLine, RxEvent, TxEvent};
+use crate::merge::MergeState;
+use crate::repeater::{DenmRepeater, RepeaterConfig};
+use crate::telemetry::ModeratorStats;
+use crate::world::{FusedObject, Projector, RoadState, World, ZoneOfDanger};
+
+/// What one cycle decided; valid until the next call of [`Moderation::cycle`].
+pub struct Cycle {
+    pub outcome: Outcome,
+    /// A STOP or PASS to show (None = keep doing what it does).
+    pub gesture: Option<GestureCommand>,
+    /// DENM payloads due for repetition now.
+    pub denms: Vec<Vec<u8>>,
+    /// The own CAM (UPER), when one is due.
+    pub cam: Option<Vec<u8>>,
+    /// The log line L(t) of this cycle, what arrived and what is sent included.
+    pub line: LogLine,
+}
+
+pub struct Moderation {
+    station_id: u32,
+    frame: LocalFrame,
+    projector: Projector,
+    zod: ZoneOfDanger,
+    lane_centre: (f64, f64),
+    road_heading_deg: f64,
+    world: World,
+    machine: DecisionMachine,
+    repeater: Option<DenmRepeater>,
+    beacon: Option<CamTrigger>,
+    merge: MergeState,
+    fusion_max_age: Duration,
+    fusion_epsilon: f64,
+    fusion_speed_scale_s: f64,
+    start: Instant,
+    stats: Arc<ModeratorStats>,
+    cpm_states: Vec<RoadState>,
+    fused: Vec<FusedObject>,
+    cycle: Cycle,
+}
+
+impl Moderation {
+    /// A moderator for `cfg`, started at `start`; `merge` carries the replay, if any.
+    pub fn new(cfg: &RobotConfig, merge: MergeState, start: Instant, stats: Arc<ModeratorStats>) -> anyhow::Result<Self> {
+        let frame = cfg.frame();
+        let road = cfg.road().map_err(|e| anyhow::anyhow!("map.road: {e}"))?;
+        let robot_on_road = road.project(0.0, 0.0);
+        let zod = ZoneOfDanger::around(robot_on_road.along_m, cfg.map.zod_length_m).with_width(robot_on_road.lateral_m, cfg.map.zod_width_m);
+        let lane_centre = road.point_at(robot_on_road.along_m);
+        let road_heading_deg = road.heading_at(robot_on_road.along_m);
+        let repeater = cfg.repeater.enabled.then(|| {
+            DenmRepeater::new(RepeaterConfig {
+                own_station_id: cfg.station_id,
+                min_interval: Duration::from_millis(cfg.repeater.min_interval_ms),
+                hop_limit: cfg.repeater.hop_limit,
+            })
+        });
+        stats.cpm_age_ms.store(u64::MAX, Ordering::Relaxed);
+        let outcome = Outcome { state: State::Safe, decision: Decision::Hold, reason: String::new() };
+        Ok(Self {
+            station_id: cfg.station_id,
+            frame,
+            projector: Projector { frame, road },
+            zod,
+            lane_centre,
+            road_heading_deg,
+            world: World::default(),
+            machine: DecisionMachine::new(cfg.decision_config()),
+            repeater,
+            beacon: cfg.cam.enabled.then(CamTrigger::default),
+            merge,
+            fusion_max_age: Duration::from_secs_f64(cfg.fusion.max_age_s),
+            fusion_epsilon: cfg.fusion.epsilon,
+            fusion_speed_scale_s: cfg.fusion.speed_scale_s,
+            start,
+            stats,
+            cpm_states: Vec::with_capacity(64),
+            fused: Vec::with_capacity(64),
+            cycle: Cycle {
+                line: LogLine {
+                    t_ms: 0,
+                    t_s: 0.0,
+                    state: outcome.state,
+                    decision: outcome.decision,
+                    reason: String::new(),
+                    merge: false,
+                    cpm_age_s: None,
+                    zod,
+                    objects: Vec::with_capacity(64),
+                    rx: Vec::with_capacity(64),
+                    tx: Vec::with_capacity(16),
+                },
+                outcome,
+                gesture: None,
+                denms: Vec::new(),
+                cam: None,
+            },
+        })
+    }
+
+    pub fn zod(&self) -> &ZoneOfDanger {
+        &self.zod
+    }
+
+    /// A V2X message that arrived at `now` (`now_sys` on the wall clock).
+    pub fn on_message(&mut self, msg: &Received<'_>, now: Instant, now_sys: SystemTime) {
+        let t_rx_ms = unix_ms(now_sys);
+        let event = match &msg.message {
+            V2xMessage::Cpm { cpm, .. } => {
+                self.stats.cpms.fetch_add(1, Ordering::Relaxed);
+                self.cpm_states.clear();
+                self.projector.cpm(cpm, now, &mut self.cpm_states);
+                self.world.update_from_cpm(cpm.station_id, &self.cpm_states, now, cpm.segment);
+                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len() }
+            }
+            V2xMessage::Cam { cam } => {
+                if cam.station_id == self.station_id {
+                    return;
+                }
+                self.stats.cams.fetch_add(1, Ordering::Relaxed);
+                if let Some(s) = self.projector.cam(cam, now, t_rx_ms) {
+                    self.world.update(s);
+                }
+                self.world.last_cam = Some(now);
+                let finite = |v: f64| v.is_finite().then_some(v);
+                RxEvent::Cam {
+                    station: cam.station_id,
+                    t_rx_ms,
+                    gdt: cam.generation_delta_time,
+                    lat: finite(cam.position.lat_deg),
+                    lon: finite(cam.position.lon_deg),
+                    speed_mps: cam.speed_mps,
+                    heading_deg: cam.heading_deg,
+                }
+            }
+            V2xMessage::Denm { denm } => {
+                self.stats.denms.fetch_add(1, Ordering::Relaxed);
+                let taken = self.repeater.as_mut().map(|r| r.on_received(denm, msg.payload, msg.gn.as_ref(), TimestampIts::from_system_time(now_sys)));
+                RxEvent::Denm { station: denm.station_id, t_rx_ms, action: (denm.action_id.originating_station_id, denm.action_id.sequence_number), cause: denm.cause, repeater: taken }
+            }
+        };
+        self.cycle.line.rx.push(event);
+    }
+
+    /// A merge datagram that arrived at `now`.
+    pub fn on_merge_signal(&mut self, signal: &MergeSignal, now: Instant) {
+        self.merge.on_signal(signal, now);
+    }
+
+    /// One decision cycle at `now`: fuse, time the ZoD, decide, and say what to send. Clears
+    /// what the previous cycle returned.
+    pub fn cycle(&mut self, now: Instant, now_sys: SystemTime) -> &Cycle {
+        let t_ms = unix_ms(now_sys);
+        let since_s = now.saturating_duration_since(self.start).as_secs_f64();
+        self.stats.cycles.fetch_add(1, Ordering::Relaxed);
+        self.world.fuse(now, self.fusion_max_age, self.fusion_epsilon, self.fusion_speed_scale_s, &self.zod, &mut self.fused);
+        let merging = self.merge.active(now, since_s);
+        let outcome = self.machine.step(now, &self.fused, merging, self.world.last_cpm);
+        self.count(&outcome, merging, now);
+        let c = &mut self.cycle;
+        c.gesture = GestureCommand::from_decision(outcome.decision, &outcome.reason, t_ms);
+        c.line.tx.clear();
+        c.denms.clear();
+        if let Some(r) = self.repeater.as_mut() {
+            r.due(now, TimestampIts::from_system_time(now_sys), &mut c.denms);
+            c.line.tx.extend(c.denms.iter().map(|p| TxEvent::Denm { t_ms, bytes: p.len() }));
+        }
+        let cam = self.own_cam_if_due(now, now_sys);
+        let c = &mut self.cycle;
+        c.cam = match cam {
+            Some((bytes, gdt)) => {
+                c.line.tx.push(TxEvent::Cam { t_ms, gdt });
+                Some(bytes)
+            }
+            None => None,
+        };
+        let cpm_age_s = self.world.last_cpm.map(|t| (now.saturating_duration_since(t).as_secs_f64() * 1000.0).round() / 1000.0);
+        let l = &mut c.line;
+        (l.t_ms, l.t_s, l.state, l.decision, l.merge, l.cpm_age_s) = (t_ms, (since_s * 1000.0).round() / 1000.0, outcome.state, outcome.decision, merging, cpm_age_s);
+        l.reason.clone_from(&outcome.reason);
+        l.objects.clone_from(&self.fused);
+        c.outcome = outcome;
+        &self.cycle
+    }
+
+    /// Forgets what the last cycle received (call after its log line is written).
+    pub fn end_cycle(&mut self) {
+        self.cycle.line.rx.clear();
+    }
+
+    fn count(&self, outcome: &Outcome, merging: bool, now: Instant) {
+        let s = &self.stats;
+        s.state.store(u64::from(outcome.state == State::Danger), Ordering::Relaxed);
+        s.merge.store(u64::from(merging), Ordering::Relaxed);
+        s.cpm_age_ms.store(self.world.last_cpm.map_or(u64::MAX, |t| now.saturating_duration_since(t).as_millis() as u64), Ordering::Relaxed);
+        match outcome.decision {
+            Decision::Stop => s.stops.fetch_add(1, Ordering::Relaxed),
+            Decision::Pass => s.passes.fetch_add(1, Ordering::Relaxed),
+            Decision::Hold => 0,
+        };
+    }
+
+    /// The own CAM when EN 302 637-2's triggers say one is due: standby at the gate; during
+    /// STOP at the lane centre, facing the traffic.
+    fn own_cam_if_due(&mut self, now: Instant, now_sys: SystemTime) -> Option<(Vec<u8>, u16)> {
+        let beacon = self.beacon.as_mut()?;
+        let (e, n) = if self.machine.state() == State::Danger { self.lane_centre } else { (0.0, 0.0) };
+        if !beacon.due(now, Kinematics { east_m: e, north_m: n, heading_deg: self.road_heading_deg, speed_mps: 0.0 }) {
+            return None;
+        }
+        let (lat, lon) = self.frame.to_wgs84(e, n);
+        let gdt = TimestampIts::from_system_time(now_sys).generation_delta_time();
+        let c = Cam {
+            station_id: self.station_id,
+            station_type: cam::station_type::PEDESTRIAN,
+            generation_delta_time: gdt,
+            position: GeoPosition::new(lat, lon),
+            heading_deg: Some(self.road_heading_deg),
+            speed_mps: Some(0.0),
+            length_m: None,
+            width_m: None,
+        };
+        match cam::encode_cam(&c) {
+            Ok(bytes) => Some((bytes, gdt)),
+            Err(e) => {
+                tracing::warn!("own CAM: {e}");
+                None
+            }
+        }
+    }
+}

@@ -1,0 +1,73 @@
+//! `polecam run`: the pipeline on the configured cameras, CPMs to the OBU.
+
+use std::path::PathBuf;
+
+use crate::config::Config;
+use crate::pipeline::{self, RunOptions};
+use crate::telemetry::Stage;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    config: PathBuf,
+    /// Stop each camera after N frames.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Write one JSON line per object and frame to FILE (`-` = stdout).
+    #[arg(long)]
+    objects_out: Option<String>,
+    /// Write annotated frames into DIR.
+    #[arg(long)]
+    annotate: Option<PathBuf>,
+    /// Send CPMs to the OBU at udp://HOST:PORT (overrides [obu] url).
+    #[arg(long)]
+    obu: Option<String>,
+    /// uper | btp-b | gn (overrides [obu] framing).
+    #[arg(long)]
+    framing: Option<v2x::framing::Framing>,
+    /// Record every sent message into a pcap file (overrides [obu] pcap).
+    #[arg(long)]
+    pcap: Option<String>,
+    /// Play recordings as fast as possible instead of at their own rate.
+    #[arg(long)]
+    fast: bool,
+    /// Only these cameras (repeatable).
+    #[arg(long = "camera")]
+    cameras: Vec<String>,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(&a.config)?;
+    let progress = a.objects_out.as_deref() != Some("-");
+    let opts = RunOptions {
+        frames: a.frames,
+        objects_out: a.objects_out,
+        annotate: a.annotate,
+        obu_url: a.obu,
+        framing: a.framing,
+        pcap: a.pcap,
+        realtime: a.fast.then_some(false),
+        cameras: a.cameras,
+        progress,
+        ..Default::default()
+    };
+    let report = pipeline::run(cfg, opts)?;
+    for c in &report.cameras {
+        let p50 = |s: Stage| c.times.get(s).percentile(50.0).unwrap_or(f64::NAN);
+        eprintln!(
+            "camera {}: {} frames read, {} processed, {} dropped; input {:?}; median ms: roi {:.2}, inference {:.1}, decode {:.2}, track {:.3}, project {:.3}",
+            c.name,
+            c.frames_read,
+            c.frames_processed,
+            c.frames_dropped,
+            c.input_size,
+            p50(Stage::Roi),
+            p50(Stage::Inference),
+            p50(Stage::Decode),
+            p50(Stage::Track),
+            p50(Stage::Project)
+        );
+    }
+    eprintln!("CPM: {} cycles, {} sent, {} send failures, {:.1} s", report.emit.cycles, report.emit.cpms_sent, report.emit.send_failures, report.wall_s);
+    Ok(())
+}

@@ -1,0 +1,120 @@
+//! A camera's inference thread: frames from its capture queue through the [`CameraPath`] and
+//! the [`Projector`] into the object table, the JSON-lines writer, annotated frames and the
+//! merge gate; stage times into its [`CameraHandle`].
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::anyhow;
+use opencv::prelude::*;
+
+use super::camera_path::{CameraPath, PathError};
+use crate::capture::{self, FramePool};
+use crate::config::{CameraConfig, Config};
+use crate::emit::ObjectTable;
+use crate::geometry::Projector;
+use crate::health::CameraHandle;
+use crate::merge::MergeGate;
+use crate::output::{annotate_and_write, ObjectsSender};
+use crate::queue::PopError;
+use crate::telemetry::Stage;
+use crate::track::IdAllocator;
+use crate::types::{Frame, RoadObject};
+
+/// Everything a camera worker is handed when it starts.
+pub(super) struct WorkerContext {
+    pub camera: CameraConfig,
+    pub cfg: Arc<Config>,
+    pub handle: CameraHandle,
+    pub pool: FramePool,
+    pub table: Arc<ObjectTable>,
+    pub ids: Arc<Mutex<IdAllocator>>,
+    pub objects_out: Option<ObjectsSender>,
+    pub annotate: Option<PathBuf>,
+    pub stop: Arc<AtomicBool>,
+    pub merge_gate: Option<Arc<MergeGate>>,
+}
+
+struct Worker {
+    ctx: WorkerContext,
+    path: CameraPath,
+    projector: Projector,
+    objects: Vec<RoadObject>,
+}
+
+/// Loads the model and runs the camera path until its queue closes or `stop` is set.
+pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> anyhow::Result<()> {
+    let path = CameraPath::for_camera(&ctx.cfg, &ctx.camera, ctx.ids.clone())?;
+    tracing::info!("camera '{}': {} ({})", ctx.camera.name, path.providers().summary(), path.detector().model_path.display());
+    *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
+    let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
+    let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration()?.clone(), &ctx.cfg.geometry, horizon);
+    let mut w = Worker { ctx, path, projector, objects: Vec::with_capacity(64) };
+    loop {
+        let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
+            Ok(f) => f,
+            Err(PopError::Timeout) if w.ctx.stop.load(Ordering::Relaxed) => break,
+            Err(PopError::Timeout) => continue,
+            Err(PopError::Closed) => break,
+        };
+        let image = w.frame(frame)?;
+        w.ctx.pool.give_back(image);
+        if let Some(b) = bar {
+            b.inc(1);
+        }
+    }
+    Ok(())
+}
+
+impl Worker {
+    /// One frame through the path; hands its buffer back. A bad frame is skipped with a warning.
+    fn frame(&mut self, mut frame: Frame) -> anyhow::Result<opencv::core::Mat> {
+        let t_start = Instant::now();
+        let name = &self.ctx.camera.name;
+        let (w, h) = (frame.image.cols() as u32, frame.image.rows() as u32);
+        let Some(bytes) = capture::frame_bytes(&frame.image) else {
+            tracing::warn!("camera '{name}': frame {} is not continuous 8-bit BGR; skipped", frame.index);
+            return Ok(frame.image);
+        };
+        let times = match self.path.process(bytes, w, h, frame.captured) {
+            Ok(t) => t,
+            Err(PathError::Frame(e)) => {
+                tracing::warn!("camera '{name}': frame {}: {e}", frame.index);
+                return Ok(frame.image);
+            }
+            Err(PathError::Fatal(e)) => return Err(anyhow!(e)),
+        };
+        let handle = &self.ctx.handle;
+        *handle.input_size.lock().unwrap_or_else(|e| e.into_inner()) = self.path.input_size();
+        let t_project = Instant::now();
+        self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
+        self.ctx.table.update_frame(frame.captured, &self.objects);
+        if let Some(g) = &self.ctx.merge_gate {
+            g.observe(&self.objects);
+        }
+        let t_end = Instant::now();
+        handle.tracks_alive.store(self.path.tracks_alive(), Ordering::Relaxed);
+        if let Some(out) = &self.ctx.objects_out {
+            out.send(&self.objects)?;
+        }
+        if let Some(dir) = &self.ctx.annotate {
+            if let Err(e) = annotate_and_write(&mut frame.image, dir, name, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects) {
+                tracing::warn!("camera '{name}': annotate frame {}: {e}", frame.index);
+            }
+        }
+        let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
+        let mut st = handle.times.lock().unwrap_or_else(|e| e.into_inner());
+        st.frames += 1;
+        st.first_start.get_or_insert(t_start);
+        st.last_end = Some(t_end);
+        st.record(Stage::Capture, ms(frame.captured.mono, t_start));
+        st.record(Stage::Roi, times.roi_ms);
+        st.record(Stage::Inference, times.inference_ms);
+        st.record(Stage::Decode, times.decode_ms);
+        st.record(Stage::Track, times.track_ms);
+        st.record(Stage::Project, ms(t_project, t_end));
+        Ok(frame.image)
+    }
+}
