@@ -1,7 +1,8 @@
 //! What flows between the stages: frames, detections, tracks and road objects.
 //!
-//! This module sits at the bottom of the house: every stage imports it, no stage imports
-//! another stage. Only `pipeline` knows them all.
+//! This module sits on the ground floor of the house: every stage imports it, and a stage
+//! imports no later stage (ARCHITECTURE.md, checked by `tests/architecture.rs`). Only
+//! `pipeline` knows them all.
 
 use std::time::{Duration, Instant, SystemTime};
 

@@ -25,4 +25,20 @@ fn check_reports_each_problem_and_passes_a_good_config() {
     assert!(!out.status.success());
     let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
     assert!(text.contains("format_version") && text.contains("bad.toml"), "{text}");
+
+    // Three problems in one file: three lines, each naming its key.
+    let three = dir.path().join("three.toml");
+    let text3 = demo
+        .replace("confidence = 0.25", "confidence = 1.5")
+        .replace("rate_hz = 5.0", "rate_hz = 50.0")
+        .replace("sensor_id = 2", "sensor_id = 1");
+    std::fs::write(&three, text3).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&three).output().unwrap();
+    assert!(!out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let fails: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+    assert_eq!(fails.len(), 3, "{text}");
+    for key in ["model.confidence", "cpm.rate_hz", "camera[1].sensor_id"] {
+        assert!(fails.iter().any(|l| l.contains(key) && l.contains("three.toml")), "{key} not reported: {text}");
+    }
 }
