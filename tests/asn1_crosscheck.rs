@@ -103,8 +103,8 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
 
     // CAM: a connected car, and the robot (pedestrian station, standing).
     for (name, cam) in [
-        ("vehicle", Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), speed_mps: Some(9.35), length_m: Some(4.6), width_m: Some(1.8) }),
-        ("robot", Cam { station_id: 4242, station_type: 1, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, speed_mps: Some(0.0), length_m: None, width_m: None }),
+        ("vehicle", Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8) }),
+        ("robot", Cam { station_id: 4242, station_type: 1, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None }),
     ] {
         cases.push(json!({"type": "CAM", "name": name, "hex": hex(&cam::encode_cam(&cam).unwrap()), "expect": {
             "station_id": cam.station_id, "station_type": cam.station_type, "gdt": cam.generation_delta_time,

@@ -9,6 +9,7 @@ use serde::Deserialize;
 use crate::decision::DecisionConfig;
 use crate::geo::{LocalFrame, RoadLine};
 use crate::gesture::SinkSpec;
+use crate::world::{Freshness, FusionParams, ThreatModel};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -118,9 +119,30 @@ pub struct FusionSection {
     /// Metres per m/s when mixing position and speed differences.
     #[serde(default = "d_one")]
     pub speed_scale_s: f64,
-    /// Objects not refreshed for this long are forgotten.
+    /// Objects measured longer ago than this are forgotten; messages older than this on
+    /// arrival are refused (counted).
     #[serde(default = "d_age")]
     pub max_age_s: f64,
+    /// Messages measured later than the receive time by more than this are refused (clock
+    /// error; counted).
+    #[serde(default = "d_future")]
+    pub max_future_s: f64,
+    /// Worst-case ZoD timing: the speed assumed towards the zone for an object whose speed is
+    /// unknown (the fastest traffic the site expects), and the acceleration a vehicle moving
+    /// towards the zone may add.
+    #[serde(default = "d_unknown_speed")]
+    pub unknown_speed_mps: f64,
+    #[serde(default = "d_max_accel")]
+    pub max_accel_mps2: f64,
+}
+fn d_future() -> f64 {
+    0.25
+}
+fn d_unknown_speed() -> f64 {
+    30.0
+}
+fn d_max_accel() -> f64 {
+    3.0
 }
 fn d_eps() -> f64 {
     5.0
@@ -269,6 +291,11 @@ impl RobotConfig {
         if !(10..=1000).contains(&self.decision.cycle_ms) {
             return Err(invalid(p, "decision.cycle_ms", self.decision.cycle_ms, "must be within 10..1000"));
         }
+        for (k, v) in [("fusion.max_future_s", self.fusion.max_future_s), ("fusion.unknown_speed_mps", self.fusion.unknown_speed_mps), ("fusion.max_accel_mps2", self.fusion.max_accel_mps2)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(invalid(p, k, v, "must not be negative"));
+            }
+        }
         if self.fusion.epsilon < 0.0 {
             return Err(invalid(p, "fusion.epsilon", self.fusion.epsilon, "must not be negative"));
         }
@@ -301,6 +328,21 @@ impl RobotConfig {
     pub fn road(&self) -> Result<RoadLine, String> {
         let f = self.frame();
         RoadLine::new(self.map.road.iter().map(|q| f.to_local(q[0], q[1])).collect())
+    }
+
+    /// What fusion gates and times with.
+    pub fn fusion_params(&self) -> FusionParams {
+        FusionParams {
+            max_age: Duration::from_secs_f64(self.fusion.max_age_s),
+            epsilon: self.fusion.epsilon,
+            speed_scale_s: self.fusion.speed_scale_s,
+            threat: ThreatModel { unknown_speed_mps: self.fusion.unknown_speed_mps, max_accel_mps2: self.fusion.max_accel_mps2 },
+        }
+    }
+
+    /// When a received message is fresh enough to use.
+    pub fn freshness(&self) -> Freshness {
+        Freshness { max_age: Duration::from_secs_f64(self.fusion.max_age_s), max_future: Duration::from_secs_f64(self.fusion.max_future_s) }
     }
 
     pub fn decision_config(&self) -> DecisionConfig {

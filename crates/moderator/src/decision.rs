@@ -37,7 +37,8 @@ pub enum Decision {
 pub struct DecisionConfig {
     pub tau_th: Duration,
     pub hold_down: Duration,
-    /// No CPM for longer than this = perception stale.
+    /// No CPM measured within this = perception stale (its age counts from the CPM's
+    /// reference time, so network delay counts too).
     pub stale_after: Duration,
 }
 
@@ -63,7 +64,7 @@ impl DecisionMachine {
         self.state
     }
 
-    /// One cycle. `last_cpm` is when the last CPM arrived (None = never).
+    /// One cycle. `last_cpm` is the measurement instant of the freshest CPM (None = never).
     pub fn step(&mut self, now: Instant, objects: &[FusedObject], merge: bool, last_cpm: Option<Instant>) -> Outcome {
         let tau = self.cfg.tau_th.as_secs_f64();
         let threat = objects
@@ -75,9 +76,9 @@ impl DecisionMachine {
         let fail_safe = merge && stale;
         let threat_reason = |o: &FusedObject| {
             if o.inside {
-                format!("{} inside the ZoD (x {:.1} m, v {:.1} m/s, exits in {})", key_name(o), o.x_m, o.v_mps, fmt_opt(o.t_exit_s))
+                format!("{} inside the ZoD (x {:.1} m, v {}, exits in {})", key_name(o), o.x_m, fmt_speed(o.v_mps), fmt_opt(o.t_exit_s))
             } else {
-                format!("{} enters the ZoD in {:.2} s (x {:.1} m, v {:.1} m/s)", key_name(o), o.t_enter_s.unwrap_or(f64::NAN), o.x_m, o.v_mps)
+                format!("{} enters the ZoD in {:.2} s (x {:.1} m, v {})", key_name(o), o.t_enter_s.unwrap_or(f64::NAN), o.x_m, fmt_speed(o.v_mps))
             }
         };
         let limit_s = self.cfg.stale_after.as_secs_f64();
@@ -124,6 +125,10 @@ impl DecisionMachine {
     }
 }
 
+fn fmt_speed(v: Option<f64>) -> String {
+    v.map_or("unknown".into(), |v| format!("{v:.1} m/s"))
+}
+
 fn fmt_opt(t: Option<f64>) -> String {
     t.map_or("never".into(), |t| format!("{t:.2} s"))
 }
@@ -147,7 +152,7 @@ mod tests {
     fn obj(x: f64, v: f64) -> FusedObject {
         let z = ZoneOfDanger::around(0.0, 50.0);
         let t = z.timing(x, v);
-        FusedObject { key: ObjectKey::V2x { station_id: 1 }, x_m: x, v_mps: v, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: z.contains(x) }
+        FusedObject { key: ObjectKey::V2x { station_id: 1 }, x_m: x, v_mps: Some(v), t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: z.contains(x) }
     }
 
     #[test]

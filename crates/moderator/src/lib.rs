@@ -18,6 +18,7 @@ pub mod config;
 pub mod decision;
 pub mod geo;
 pub mod gesture;
+pub mod harness;
 pub mod kpi;
 pub mod log;
 pub mod merge;

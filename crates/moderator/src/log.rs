@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::decision::{Decision, State};
 use crate::repeater::Taken;
-use crate::world::{FusedObject, ZoneOfDanger};
+use crate::world::{FusedObject, Refused, ZoneOfDanger};
 
 /// One decision cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,7 +38,15 @@ pub struct LogLine {
 #[serde(tag = "type")]
 pub enum RxEvent {
     #[serde(rename = "CPM")]
-    Cpm { station: u32, t_rx_ms: u64, ref_ms: u64, objects: usize },
+    Cpm {
+        station: u32,
+        t_rx_ms: u64,
+        ref_ms: u64,
+        objects: usize,
+        /// Objects refused by their measurement time (too old or in the future).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        refused: usize,
+    },
     #[serde(rename = "CAM")]
     Cam {
         station: u32,
@@ -49,6 +57,8 @@ pub enum RxEvent {
         lon: Option<f64>,
         speed_mps: Option<f64>,
         heading_deg: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        refused: Option<Refused>,
     },
     #[serde(rename = "DENM")]
     Denm {
@@ -60,6 +70,10 @@ pub enum RxEvent {
         /// What the repeater made of it (null when repeating is off).
         repeater: Option<Taken>,
     },
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// A message sent since the last cycle.
@@ -131,10 +145,10 @@ mod tests {
             merge: true,
             cpm_age_s: None,
             zod: ZoneOfDanger::around(0.0, 50.0),
-            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: -2.0, t_enter_s: Some(0.0), t_exit_s: None, inside: true }],
+            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: Some(-2.0), t_enter_s: Some(0.0), t_exit_s: None, inside: true }],
             rx: vec![
-                RxEvent::Cpm { station: 1, t_rx_ms: 4, ref_ms: 3, objects: 1 },
-                RxEvent::Cam { station: 9, t_rx_ms: 4, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None },
+                RxEvent::Cpm { station: 1, t_rx_ms: 4, ref_ms: 3, objects: 1, refused: 0 },
+                RxEvent::Cam { station: 9, t_rx_ms: 4, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None, refused: Some(Refused::TooOld) },
                 RxEvent::Denm { station: 3, t_rx_ms: 4, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
             ],
             tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],

@@ -136,7 +136,7 @@ fn real_main() -> anyhow::Result<()> {
         Command::Simulate { scenario, out, json } => {
             let s = simulate::Scenario::load(&scenario)?;
             std::fs::create_dir_all(&out)?;
-            let r = rt.block_on(simulate::run(&s, &out))?;
+            let r = simulate::run(&s, &out)?;
             if json {
                 println!("{}", serde_json::json!({
                     "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,

@@ -23,7 +23,7 @@ use crate::log::{LogLine, RxEvent, TxEvent};
 use crate::merge::MergeState;
 use crate::repeater::{DenmRepeater, RepeaterConfig};
 use crate::telemetry::ModeratorStats;
-use crate::world::{FusedObject, Projector, RoadState, World, ZoneOfDanger};
+use crate::world::{Freshness, FusedObject, FusionParams, Projector, Refused, RoadState, World, ZoneOfDanger};
 
 /// What one cycle decided; valid until the next call of [`Moderation::cycle`].
 pub struct Cycle {
@@ -50,9 +50,8 @@ pub struct Moderation {
     repeater: Option<DenmRepeater>,
     beacon: Option<CamTrigger>,
     merge: MergeState,
-    fusion_max_age: Duration,
-    fusion_epsilon: f64,
-    fusion_speed_scale_s: f64,
+    fusion: FusionParams,
+    freshness: Freshness,
     start: Instant,
     stats: Arc<ModeratorStats>,
     cpm_states: Vec<RoadState>,
@@ -90,9 +89,8 @@ impl Moderation {
             repeater,
             beacon: cfg.cam.enabled.then(CamTrigger::default),
             merge,
-            fusion_max_age: Duration::from_secs_f64(cfg.fusion.max_age_s),
-            fusion_epsilon: cfg.fusion.epsilon,
-            fusion_speed_scale_s: cfg.fusion.speed_scale_s,
+            fusion: cfg.fusion_params(),
+            freshness: cfg.freshness(),
             start,
             stats,
             cpm_states: Vec::with_capacity(64),
@@ -130,19 +128,33 @@ impl Moderation {
             V2xMessage::Cpm { cpm, .. } => {
                 self.stats.cpms.fetch_add(1, Ordering::Relaxed);
                 self.cpm_states.clear();
-                self.projector.cpm(cpm, now, &mut self.cpm_states);
-                self.world.update_from_cpm(cpm.station_id, &self.cpm_states, now, cpm.segment);
-                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len() }
+                let (too_old, future) = self.projector.cpm(cpm, now, now_sys, &self.freshness, &mut self.cpm_states);
+                self.count_refused(too_old, future);
+                // The CPM itself counts as fresh perception only if its reference time does.
+                match self.freshness.measured_at(cpm.reference_time.to_system_time(), now, now_sys) {
+                    Ok(measured) => self.world.update_from_cpm(cpm.station_id, &self.cpm_states, measured, cpm.segment),
+                    Err(r) => self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future)),
+                }
+                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len(), refused: too_old + future }
             }
             V2xMessage::Cam { cam } => {
                 if cam.station_id == self.station_id {
                     return;
                 }
                 self.stats.cams.fetch_add(1, Ordering::Relaxed);
-                if let Some(s) = self.projector.cam(cam, now, t_rx_ms) {
-                    self.world.update(s);
-                }
-                self.world.last_cam = Some(now);
+                let refused = match self.projector.cam(cam, now, now_sys, &self.freshness) {
+                    Ok(state) => {
+                        if let Some(s) = state {
+                            self.world.update(s);
+                        }
+                        self.world.last_cam = Some(now);
+                        None
+                    }
+                    Err(r) => {
+                        self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future));
+                        Some(r)
+                    }
+                };
                 let finite = |v: f64| v.is_finite().then_some(v);
                 RxEvent::Cam {
                     station: cam.station_id,
@@ -152,6 +164,7 @@ impl Moderation {
                     lon: finite(cam.position.lon_deg),
                     speed_mps: cam.speed_mps,
                     heading_deg: cam.heading_deg,
+                    refused,
                 }
             }
             V2xMessage::Denm { denm } => {
@@ -174,7 +187,7 @@ impl Moderation {
         let t_ms = unix_ms(now_sys);
         let since_s = now.saturating_duration_since(self.start).as_secs_f64();
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
-        self.world.fuse(now, self.fusion_max_age, self.fusion_epsilon, self.fusion_speed_scale_s, &self.zod, &mut self.fused);
+        self.world.fuse(now, &self.fusion, &self.zod, &mut self.fused);
         let merging = self.merge.active(now, since_s);
         let outcome = self.machine.step(now, &self.fused, merging, self.world.last_cpm);
         self.count(&outcome, merging, now);
@@ -209,6 +222,11 @@ impl Moderation {
         self.cycle.line.rx.clear();
     }
 
+    fn count_refused(&self, too_old: usize, future: usize) {
+        self.stats.rx_too_old.fetch_add(too_old as u64, Ordering::Relaxed);
+        self.stats.rx_future.fetch_add(future as u64, Ordering::Relaxed);
+    }
+
     fn count(&self, outcome: &Outcome, merging: bool, now: Instant) {
         let s = &self.stats;
         s.state.store(u64::from(outcome.state == State::Danger), Ordering::Relaxed);
@@ -238,6 +256,7 @@ impl Moderation {
             position: GeoPosition::new(lat, lon),
             heading_deg: Some(self.road_heading_deg),
             speed_mps: Some(0.0),
+            speed_confidence_mps: Some(0.1),
             length_m: None,
             width_m: None,
         };

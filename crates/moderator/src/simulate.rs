@@ -1,27 +1,24 @@
-//! `moderator simulate`: the seed paper's V2X experiment, replayed through the real UDP path on
-//! loopback. The simulator plays the world (a connected car sending CAMs, the pole sending
-//! CPMs with latency and loss, an RSU sending roadworks DENMs, a local road user signalling a
-//! merge) and a simple radio (range + loss decides who hears whom); the moderator runs its real
-//! loop on its own sockets. Nothing is tuned to reproduce the paper's numbers.
+//! `moderator simulate`: the seed paper's V2X experiment, in virtual time. The simulator plays
+//! the world (a connected car sending CAMs, the pole sending CPMs with latency and loss, an RSU
+//! sending roadworks DENMs, a local road user signalling a merge) and a simple radio (range +
+//! loss decides who hears whom); the moderator's real decision cycle runs on a virtual clock
+//! ([`crate::harness`]), every message through the real encoder, GN framing and decoder. A run
+//! of 24 s takes milliseconds. Nothing is tuned to reproduce the paper's numbers.
 
 use std::collections::VecDeque;
-use std::net::SocketAddr;
 use std::path::Path;
-use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
-use tokio::net::UdpSocket;
 use v2x::cam::{self, Cam};
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport};
 use v2x::denm::{self, ActionId, Denm, DenmVersion};
-use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
-use v2x::merge::MergeSignal;
-use v2x::message::{decode_datagram, V2xMessage};
+use v2x::framing::{Framing, GnSource, MessageKind};
 use v2x::{GeoPosition, TimestampIts};
 
 use crate::config::RobotConfig;
 use crate::geo::{LocalFrame, RoadLine};
+use crate::harness::{VirtualRobot, VIRTUAL_EPOCH_UNIX_MS};
 use crate::kpi::{self, Kpis};
 
 #[derive(Debug, Clone, Deserialize)]
@@ -179,9 +176,29 @@ fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
     ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
 }
 
-/// Runs the scenario against a moderator on loopback and returns the KPIs and intervals.
-/// `work_dir` receives the moderator's log (`moderator.jsonl`) and the plot.
-pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
+/// The robot's config for a scenario (the map from the scenario's geometry).
+fn robot_config(s: &Scenario, frame: &LocalFrame, work_dir: &Path) -> anyhow::Result<RobotConfig> {
+    let to_ll = |p: [f64; 2]| frame.to_wgs84(p[0], p[1]);
+    let road_ll: Vec<String> = s.road.iter().map(|p| to_ll(*p)).map(|(a, b)| format!("[{a:.9}, {b:.9}]")).collect();
+    let robot_cfg = format!(
+        "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:9\"\nsend = \"udp://127.0.0.1:9\"\nframing = \"gn\"\n\
+         [map]\nrobot = [{:.9}, {:.9}]\nroad = [{}]\nzod_length_m = {}\nzod_width_m = {}\n[decision]\ntau_th_s = {}\n",
+        s.origin[0],
+        s.origin[1],
+        road_ll.join(", "),
+        s.zod_length_m,
+        s.zod_width_m,
+        s.tau_th_s,
+    );
+    let cfg_path = work_dir.join("robot.toml");
+    std::fs::write(&cfg_path, &robot_cfg).with_context(|| format!("simulate --out {}", work_dir.display()))?;
+    Ok(RobotConfig::load(&cfg_path)?)
+}
+
+/// Runs the scenario against the moderator in virtual time (10 ms steps; every message
+/// through the real encoder, GN framing and decoder) and returns the KPIs and intervals.
+/// `work_dir` receives the moderator's log (`moderator.jsonl`), its config and the plot.
+pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     let frame = LocalFrame::new(s.origin[0], s.origin[1]);
     let road = RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
     let robot = (0.0, 0.0);
@@ -191,54 +208,16 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         .map(|i| i as f64 / 10.0)
         .min_by(|a, b| (dist(road.point_at(*a), robot) - s.car.start_distance_m).abs().total_cmp(&(dist(road.point_at(*b), robot) - s.car.start_distance_m).abs()))
         .unwrap_or(0.0);
-
-    // Sockets: the moderator's OBU input, the air it sends into, its merge input.
-    let to_moderator = UdpSocket::bind("127.0.0.1:0").await?;
-    let air = UdpSocket::bind("127.0.0.1:0").await?;
-    let port = |s: &UdpSocket| -> std::io::Result<u16> { Ok(s.local_addr()?.port()) };
-    let free = || -> std::io::Result<u16> { Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()) };
-    let (mod_port, merge_port) = (free()?, free()?);
-    let work_dir = &work_dir.canonicalize().with_context(|| format!("simulate --out {}", work_dir.display()))?;
-    let log_path = work_dir.join("moderator.jsonl");
-    let to_ll = |p: [f64; 2]| frame.to_wgs84(p[0], p[1]);
-    let road_ll: Vec<String> = s.road.iter().map(|p| to_ll(*p)).map(|(a, b)| format!("[{a:.9}, {b:.9}]")).collect();
-    let robot_cfg = format!(
-        "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:{mod_port}\"\nsend = \"udp://127.0.0.1:{}\"\nframing = \"gn\"\n\
-         [map]\nrobot = [{:.9}, {:.9}]\nroad = [{}]\nzod_length_m = {}\nzod_width_m = {}\n[decision]\ntau_th_s = {}\n\
-         [merge]\nlisten = \"udp://127.0.0.1:{merge_port}\"\n[log]\npath = \"{}\"\n",
-        port(&air)?,
-        s.origin[0],
-        s.origin[1],
-        road_ll.join(", "),
-        s.zod_length_m,
-        s.zod_width_m,
-        s.tau_th_s,
-        log_path.display()
-    );
-    let cfg_path = work_dir.join("robot.toml");
-    std::fs::write(&cfg_path, &robot_cfg)?;
-    let cfg = RobotConfig::load(&cfg_path)?;
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let moderator = tokio::spawn(crate::runner::run(cfg, stop_rx));
-    tokio::time::sleep(Duration::from_millis(200)).await; // let it bind
-    if moderator.is_finished() {
-        moderator.await.map_err(|e| anyhow!("moderator task: {e}"))??;
-        return Err(anyhow!("moderator stopped at start"));
-    }
-    let mod_addr: SocketAddr = format!("127.0.0.1:{mod_port}").parse()?;
-    let merge_addr: SocketAddr = format!("127.0.0.1:{merge_port}").parse()?;
+    let cfg = robot_config(s, &frame, work_dir)?;
+    let cycle_s = cfg.decision.cycle_ms as f64 / 1000.0;
+    let mut bot = VirtualRobot::new(&cfg, Framing::Gn)?;
+    let robot_src = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(s.origin[0], s.origin[1]) };
 
     let mut rng = Rng(s.radio.seed);
-    let start = Instant::now();
-    let start_sys = SystemTime::now();
-    let t0_ms = v2x::units::unix_ms(start_sys);
-    let mut buf = Vec::with_capacity(2048);
-    let mut merge_datagram = Vec::with_capacity(64);
-    let mut rx_buf = vec![0u8; 65_536];
-    let mut cpm_queue: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
-    let (mut next_cam, mut next_cpm, mut next_denm, mut next_merge) = (s.car.start_s, 0.0, 0.0, s.merge.start_s);
+    let mut cpm_queue: VecDeque<(f64, Vec<u8>)> = VecDeque::new();
+    let (mut next_cam, mut next_cpm, mut next_denm, mut next_merge, mut next_cycle) = (s.car.start_s, 0.0, 0.0, s.merge.start_s, cycle_s);
     let mut heard_via: Vec<&'static str> = Vec::new();
-    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    let mut lines = Vec::with_capacity((s.duration_s / cycle_s) as usize + 1);
     let car_pos = |t: f64| -> ((f64, f64), f64, f64) {
         let (ds, v) = car_progress(&s.car, t - s.car.start_s);
         let sp = car_s0 + ds;
@@ -246,6 +225,7 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     };
     let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
     let pole_pos = (s.pole.position[0], s.pole.position[1]);
+    let (_, start_sys) = bot.clock(0.0);
     let detection_its = TimestampIts::from_system_time(start_sys);
     let rsu_denm = Denm {
         version: DenmVersion::V1,
@@ -254,7 +234,7 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         detection_time: detection_its,
         reference_time: detection_its,
         termination: None,
-        event_position: { let (a, b) = to_ll(s.rsu.position); GeoPosition::new(a, b) },
+        event_position: { let (a, b) = frame.to_wgs84(rsu_pos.0, rsu_pos.1); GeoPosition::new(a, b) },
         validity_duration_s: denm::DEFAULT_VALIDITY_S,
         transmission_interval_ms: Some((s.rsu.denm_interval_s * 1000.0) as u16),
         station_type: cam::station_type::ROAD_SIDE_UNIT,
@@ -266,29 +246,10 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         let (a, b) = frame.to_wgs84(p.0, p.1);
         GnSource { station_id: id, station_type: ty, position: GeoPosition::new(a, b) }
     };
-    loop {
-        tokio::select! {
-            _ = tick.tick() => {}
-            r = air.recv(&mut rx_buf) => {
-                // The moderator transmitted: who hears it? (The car, if in range of the robot.)
-                let n = r?;
-                let t = start.elapsed().as_secs_f64();
-                if let Ok(msg) = decode_datagram(&rx_buf[..n]) {
-                    if let V2xMessage::Denm { .. } = msg.message {
-                        let (cp, _, _) = car_pos(t);
-                        if t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
-                            heard_via.push("robot");
-                        }
-                    }
-                }
-                continue;
-            }
-        }
-        let t = start.elapsed().as_secs_f64();
-        if t >= s.duration_s {
-            break;
-        }
-        let now_sys = SystemTime::now();
+    let steps = (s.duration_s / 0.01).round() as u64;
+    for step in 0..steps {
+        let t = step as f64 * 0.01;
+        let (_, now_sys) = bot.clock(t);
         let (cp, v, heading) = car_pos(t);
         // Car CAMs, heard by the robot if in range.
         if t >= next_cam {
@@ -297,9 +258,8 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
                 let (lat, lon) = frame.to_wgs84(cp.0, cp.1);
                 let c = Cam { station_id: s.car.station_id, station_type: cam::station_type::PASSENGER_CAR,
                     generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
-                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), length_m: Some(4.5), width_m: Some(1.8) };
-                frame_into(&mut buf, Framing::Gn, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp), TimestampIts::from_system_time(now_sys))?;
-                to_moderator.send_to(&buf, mod_addr).await?;
+                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), speed_confidence_mps: Some(0.1), length_m: Some(4.5), width_m: Some(1.8) };
+                bot.deliver(t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
             }
         }
         // Pole CPMs: the car as the cameras see it, after latency and loss.
@@ -315,22 +275,19 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
             let (plat, plon) = frame.to_wgs84(pole_pos.0, pole_pos.1);
             let c = Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now_sys), reference_position: GeoPosition::new(plat, plon),
                 sensors: vec![], total_objects: objects.len() as u8, objects, segment: None };
-            let mut framed = Vec::new();
-            frame_into(&mut framed, Framing::Gn, MessageKind::Cpm, &cpm::encode_cpm(&c, CpmEncoding::Conformant)?, &gn_src(s.pole.station_id, 15, pole_pos), TimestampIts::from_system_time(now_sys))?;
             if rng.next_f64() >= s.pole.loss {
-                cpm_queue.push_back((Instant::now() + Duration::from_millis(s.pole.latency_ms), framed));
+                cpm_queue.push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
             }
         }
-        while cpm_queue.front().is_some_and(|(due, _)| *due <= Instant::now()) {
+        while cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
             let (_, b) = cpm_queue.pop_front().expect("checked");
-            to_moderator.send_to(&b, mod_addr).await?;
+            bot.deliver(t, MessageKind::Cpm, &b, &gn_src(s.pole.station_id, 15, pole_pos))?;
         }
         // RSU DENMs: to the robot if in range; the car hears them directly only in range.
         if t >= next_denm {
             next_denm += s.rsu.denm_interval_s;
-            frame_into(&mut buf, Framing::Gn, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos), TimestampIts::from_system_time(now_sys))?;
             if dist(rsu_pos, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
-                to_moderator.send_to(&buf, mod_addr).await?;
+                bot.deliver(t, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos))?;
             }
             if t >= s.car.start_s && dist(rsu_pos, cp) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
                 heard_via.push("rsu");
@@ -339,13 +296,24 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         // The local road user at the gate.
         if t >= next_merge && t <= s.merge.end_s {
             next_merge += 0.1;
-            MergeSignal::bare(true).write_datagram(&mut merge_datagram);
-            to_moderator.send_to(&merge_datagram, merge_addr).await?;
+            bot.merge_signal(t);
+        }
+        if t + 1e-9 >= next_cycle {
+            next_cycle += cycle_s;
+            let c = bot.cycle(t);
+            lines.push(c.line.clone());
+            let sent: Vec<Vec<u8>> = c.denms.clone();
+            bot.end_cycle();
+            // What the robot repeats: who hears it? (The car, if in range of the robot.)
+            for p in &sent {
+                if bot.on_air(t, MessageKind::Denm, p, &robot_src) && t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+                    heard_via.push("robot");
+                }
+            }
         }
     }
-    let _ = stop_tx.send(true);
-    moderator.await.map_err(|e| anyhow!("moderator task: {e}"))??;
-    let report = kpi::compute(&log_path, Some(s.car.station_id), Some(t0_ms))?;
+    write_log(&lines, &work_dir.join("moderator.jsonl"))?;
+    let report = kpi::from_lines(&lines, Some(s.car.station_id), Some(VIRTUAL_EPOCH_UNIX_MS));
     kpi::plot(&report.timeline, &work_dir.join("timeline.png"))?;
     let car_end = car_pos(s.car.start_s + s.car.drive_s + 1.0).0;
     Ok(SimReport {
@@ -358,6 +326,14 @@ pub async fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         rsu_distance_from_robot_m: dist(rsu_pos, robot),
         rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
     })
+}
+
+fn write_log(lines: &[crate::log::LogLine], path: &Path) -> anyhow::Result<()> {
+    let mut w = crate::log::LogWriter::create(&path.display().to_string(), path)?;
+    for l in lines {
+        w.write(l)?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -27,6 +27,9 @@ pub struct ModeratorStats {
     /// Milliseconds since the last CPM (u64::MAX = never), updated every cycle.
     pub cpm_age_ms: AtomicU64,
     pub merge: AtomicU64,
+    /// Received states refused: measured longer ago than the fusion age limit / in the future.
+    pub rx_too_old: AtomicU64,
+    pub rx_future: AtomicU64,
 }
 
 /// Health and metrics of the moderator over HTTP (`[telemetry] listen`).
@@ -70,6 +73,11 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
                         rej.get_or_create(&vec![("kind".into(), k.as_str().into())]).inc_by(link.rejected(k));
                     }
                     r.register("decode_errors", "Rejected datagrams by kind", rej);
+                    let refused: Family<Vec<(String, String)>, Counter> = Family::default();
+                    for (k, a) in [("too_old", &stats.rx_too_old), ("future", &stats.rx_future)] {
+                        refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));
+                    }
+                    r.register("states_refused", "Received object states refused by measurement time", refused);
                     r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
                     r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
                     r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));

@@ -4,14 +4,23 @@
 //!
 //! Fusion is the seed paper's Algorithm 1: V2X objects are taken first (a connected car knows
 //! its own state best); a camera object joins only if its distance in (x, v·scale) to every
-//! V2X object is at least ε, otherwise it is taken for the same vehicle and dropped.
+//! V2X object is at least ε, otherwise it is taken for the same vehicle and dropped — and only
+//! if the two positions' stated 95 % intervals overlap, so that a match the confidences do not
+//! support never hides a vehicle.
+//!
+//! Receive-side timing: every state is kept at its *measurement* instant (CPM referenceTime +
+//! measurementDeltaTime; a CAM's generationDeltaTime resolved against the receive time) and
+//! carried forward from there; messages from the future or older than the fusion age limit are
+//! rejected and counted. A speed the sender did not give is unknown, never zero, and ZoD timing
+//! takes the worst case inside the sender's confidence ([`ThreatModel`]).
 
 use std::collections::HashMap;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use serde::{Deserialize, Deserializer, Serialize};
 use v2x::cam::Cam;
 use v2x::cpm::Cpm;
+use v2x::TimestampIts;
 
 use crate::geo::{LocalFrame, RoadLine};
 
@@ -25,19 +34,66 @@ pub enum ObjectKey {
     Camera { pole: u32, object_id: u16 },
 }
 
-/// One object on the road line.
+/// One object on the road line, at its measurement instant.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RoadState {
     pub key: ObjectKey,
-    /// Along-road position of the object (m).
+    /// Along-road position of the object (m) when it was measured.
     pub x_m: f64,
-    /// Signed speed along the road (m/s), positive in the line's direction.
-    pub v_mps: f64,
+    /// Signed speed along the road (m/s), positive in the line's direction; `None` = unknown.
+    pub v_mps: Option<f64>,
     pub lateral_m: f64,
+    /// Half-width of the sender's 95 % interval of `x_m` and of `v_mps` (0 = none stated).
+    pub x_conf_m: f64,
+    pub v_conf_mps: f64,
+    /// The measurement instant on the receiver's monotonic clock.
     #[serde(skip)]
-    pub updated: Instant,
+    pub measured: Instant,
     /// Measurement time, Unix ms (from the message), for latency KPIs.
     pub measured_unix_ms: u64,
+}
+
+/// Why a received state was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Refused {
+    /// Measured later than the receive time plus the clock tolerance.
+    Future,
+    /// Measured longer ago than the fusion age limit.
+    TooOld,
+}
+
+/// When a message's measurement instant is acceptable.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Freshness {
+    pub max_age: Duration,
+    pub max_future: Duration,
+}
+
+impl Freshness {
+    /// The monotonic instant of a wall-clock measurement time received at (`now`, `now_sys`).
+    pub fn measured_at(&self, measured: SystemTime, now: Instant, now_sys: SystemTime) -> Result<Instant, Refused> {
+        match now_sys.duration_since(measured) {
+            Ok(age) if age > self.max_age => Err(Refused::TooOld),
+            Ok(age) => now.checked_sub(age).ok_or(Refused::TooOld),
+            Err(e) if e.duration() > self.max_future => Err(Refused::Future),
+            Err(e) => Ok(now + e.duration()),
+        }
+    }
+}
+
+/// What the worst case inside a sender's confidence may do (ZoD timing).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThreatModel {
+    /// The speed assumed for an object whose speed is unknown, towards the zone (m/s).
+    pub unknown_speed_mps: f64,
+    /// The largest acceleration a vehicle moving towards the zone may add (m/s²).
+    pub max_accel_mps2: f64,
+}
+
+impl ThreatModel {
+    /// Exactly the seed paper's constant velocity: no unknown speeds assumed, no acceleration.
+    pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel { unknown_speed_mps: 0.0, max_accel_mps2: 0.0 };
 }
 
 /// The zone around the robot, as an interval of the road line.
@@ -111,6 +167,33 @@ impl ZoneOfDanger {
         }
         ZodTiming { t_enter_s: None, t_exit_s: None }
     }
+
+    /// Entry and exit under the worst case inside the confidences: the nearest position of the
+    /// 95 % interval, the fastest speed towards the zone, and `m.max_accel_mps2` on top while
+    /// the object moves towards it. An object of unknown speed anywhere within reach may enter
+    /// at `m.unknown_speed_mps` from either side; a stopped or receding one stays out (as in
+    /// the constant-velocity rule). Exit times are the nominal constant-velocity ones.
+    pub fn worst_case_timing(&self, x: f64, x_conf: f64, v: Option<f64>, v_conf: f64, m: &ThreatModel) -> ZodTiming {
+        let nominal = v.map_or(ZodTiming { t_enter_s: None, t_exit_s: None }, |v| self.timing(x, v));
+        if x + x_conf >= self.start_m && x - x_conf <= self.end_m {
+            return ZodTiming { t_enter_s: Some(0.0), t_exit_s: nominal.t_exit_s.filter(|_| self.contains(x)) };
+        }
+        let below = x < self.start_m;
+        let gap = if below { self.start_m - (x + x_conf) } else { (x - x_conf) - self.end_m };
+        let Some(v) = v else {
+            let t = (m.unknown_speed_mps > 0.0).then(|| gap / m.unknown_speed_mps);
+            return ZodTiming { t_enter_s: t, t_exit_s: None };
+        };
+        let towards = if below { v } else { -v };
+        if towards <= STOPPED_MPS {
+            return nominal;
+        }
+        let u = towards + v_conf.max(0.0);
+        let a = m.max_accel_mps2.max(0.0);
+        // gap = u t + ½ a t²
+        let t = if a > 0.0 { (-u + (u * u + 2.0 * a * gap).sqrt()) / a } else { gap / u };
+        ZodTiming { t_enter_s: Some(t), t_exit_s: nominal.t_exit_s }
+    }
 }
 
 /// Projects CAMs and CPM objects onto the road line.
@@ -120,42 +203,74 @@ pub struct Projector {
 }
 
 impl Projector {
-    /// A CAM: position → along/lateral; speed along the heading → signed speed along the line.
-    pub fn cam(&self, cam: &Cam, now: Instant, measured_unix_ms: u64) -> Option<RoadState> {
+    /// A CAM received at (`now`, `now_sys`): position → along/lateral; speed along the
+    /// heading → signed speed along the line; measured at its generationDeltaTime. `None` when
+    /// it has no position on the map.
+    pub fn cam(&self, cam: &Cam, now: Instant, now_sys: SystemTime, fresh: &Freshness) -> Result<Option<RoadState>, Refused> {
+        let rx_its = TimestampIts::from_system_time(now_sys);
+        let measured_its = TimestampIts::resolve_generation_delta_time(cam.generation_delta_time, rx_its, fresh.max_future.as_millis() as u64);
+        let measured_sys = measured_its.to_system_time();
+        let measured = fresh.measured_at(measured_sys, now, now_sys)?;
         let (e, n) = self.frame.to_local(cam.position.lat_deg, cam.position.lon_deg);
         if !(e.is_finite() && n.is_finite()) {
-            return None;
+            return Ok(None);
         }
         let on = self.road.project(e, n);
         let v = match (cam.speed_mps, cam.heading_deg) {
             (Some(s), Some(h)) => {
                 let h = h.to_radians();
-                s * (h.sin() * on.direction.0 + h.cos() * on.direction.1)
+                Some(s * (h.sin() * on.direction.0 + h.cos() * on.direction.1))
             }
-            (Some(s), None) if s.abs() < STOPPED_MPS => 0.0,
-            _ => return None, // no usable velocity: cannot time the ZoD
+            (Some(s), None) if s.abs() < STOPPED_MPS => Some(0.0),
+            _ => None,
         };
-        Some(RoadState { key: ObjectKey::V2x { station_id: cam.station_id }, x_m: on.along_m, v_mps: v, lateral_m: on.lateral_m, updated: now, measured_unix_ms })
+        Ok(Some(RoadState {
+            key: ObjectKey::V2x { station_id: cam.station_id },
+            x_m: on.along_m,
+            v_mps: v,
+            lateral_m: on.lateral_m,
+            x_conf_m: cam.position.semi_major_m.max(0.0),
+            v_conf_mps: cam.speed_confidence_mps.unwrap_or(0.0),
+            measured,
+            measured_unix_ms: v2x::units::unix_ms(measured_sys),
+        }))
     }
 
-    /// Every perceived object of a CPM: reference position + (x East, y North) offset, velocity
-    /// (vx, vy) projected on the line direction.
-    pub fn cpm(&self, cpm: &Cpm, now: Instant, out: &mut Vec<RoadState>) {
+    /// Every perceived object of a CPM received at (`now`, `now_sys`): reference position +
+    /// (x East, y North) offset, velocity (vx, vy) projected on the line direction, measured at
+    /// referenceTime + measurementDeltaTime. Objects measured too long ago or in the future are
+    /// left out and counted in the result (too old, future).
+    pub fn cpm(&self, cpm: &Cpm, now: Instant, now_sys: SystemTime, fresh: &Freshness, out: &mut Vec<RoadState>) -> (usize, usize) {
         let (pe, pn) = self.frame.to_local(cpm.reference_position.lat_deg, cpm.reference_position.lon_deg);
         let reference_unix_ms = cpm.reference_time.to_unix_ms();
+        let mut refused = (0, 0);
         for o in &cpm.objects {
+            let measured_unix_ms = reference_unix_ms.saturating_add_signed(o.measurement_delta_ms as i64);
+            let measured = match fresh.measured_at(v2x::units::from_unix_ms(measured_unix_ms), now, now_sys) {
+                Ok(m) => m,
+                Err(Refused::TooOld) => {
+                    refused.0 += 1;
+                    continue;
+                }
+                Err(Refused::Future) => {
+                    refused.1 += 1;
+                    continue;
+                }
+            };
             let (e, n) = (pe + o.x_m, pn + o.y_m);
             let on = self.road.project(e, n);
-            let v = o.velocity_mps.map_or(0.0, |(vx, vy)| vx * on.direction.0 + vy * on.direction.1);
             out.push(RoadState {
                 key: ObjectKey::Camera { pole: cpm.station_id, object_id: o.object_id },
                 x_m: on.along_m,
-                v_mps: v,
+                v_mps: o.velocity_mps.map(|(vx, vy)| vx * on.direction.0 + vy * on.direction.1),
                 lateral_m: on.lateral_m,
-                updated: now,
-                measured_unix_ms: reference_unix_ms.saturating_add_signed(o.measurement_delta_ms as i64),
+                x_conf_m: o.position_confidence_m.max(0.0),
+                v_conf_mps: o.velocity_confidence_mps.max(0.0),
+                measured,
+                measured_unix_ms,
             });
         }
+        refused
     }
 }
 
@@ -164,8 +279,10 @@ impl Projector {
 pub struct FusedObject {
     #[serde(flatten)]
     pub key: ObjectKey,
+    /// Carried forward to the cycle's time.
     pub x_m: f64,
-    pub v_mps: f64,
+    /// `None` = unknown.
+    pub v_mps: Option<f64>,
     pub t_enter_s: Option<f64>,
     pub t_exit_s: Option<f64>,
     pub inside: bool,
@@ -175,17 +292,39 @@ pub struct FusedObject {
 #[derive(Default)]
 pub struct World {
     objects: HashMap<ObjectKey, RoadState>,
+    /// The measurement instant of the freshest CPM taken (its reference time): perception is as
+    /// fresh as this, whatever the network delay.
     pub last_cpm: Option<Instant>,
     pub last_cam: Option<Instant>,
 }
 
+/// How [`World::fuse`] gates and times.
+#[derive(Debug, Clone, Copy)]
+pub struct FusionParams {
+    pub max_age: Duration,
+    pub epsilon: f64,
+    pub speed_scale_s: f64,
+    pub threat: ThreatModel,
+}
+
 impl World {
     pub fn update(&mut self, s: RoadState) {
-        self.objects.insert(s.key, s);
+        // A late copy never replaces a newer state.
+        match self.objects.get(&s.key) {
+            Some(old) if old.measured > s.measured => {}
+            _ => {
+                self.objects.insert(s.key, s);
+            }
+        }
     }
 
     /// A CPM replaces the pole's whole picture: its objects are the pole's live tracks.
-    pub fn update_from_cpm(&mut self, pole: u32, states: &[RoadState], now: Instant, segment: Option<(u8, u8)>) {
+    /// `measured` is the CPM's reference time on the local clock.
+    pub fn update_from_cpm(&mut self, pole: u32, states: &[RoadState], measured: Instant, segment: Option<(u8, u8)>) {
+        if self.last_cpm.is_some_and(|t| t > measured) {
+            // An older CPM than one already taken (reordered): nothing in it is news.
+            return;
+        }
         // Only the first segment of a cycle clears the pole's previous objects.
         if segment.is_none_or(|(this, _)| this == 1) {
             self.objects.retain(|k, _| !matches!(k, ObjectKey::Camera { pole: p, .. } if *p == pole));
@@ -193,7 +332,7 @@ impl World {
         for s in states {
             self.objects.insert(s.key, s.clone());
         }
-        self.last_cpm = Some(now);
+        self.last_cpm = Some(measured);
     }
 
     pub fn len(&self) -> usize {
@@ -205,19 +344,22 @@ impl World {
     }
 
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
-    /// (x, v·speed_scale). Objects older than `max_age` are forgotten first; the others are
-    /// carried forward to `now` at their speed before gating and timing.
-    pub fn fuse(&mut self, now: Instant, max_age: Duration, epsilon: f64, speed_scale_s: f64, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
+    /// (x, v·speed_scale) or outside its stated interval. Objects measured longer than
+    /// `max_age` ago are forgotten first; the others are carried forward from their measurement
+    /// instant to `now` at their speed, then timed in the worst case inside their confidence.
+    pub fn fuse(&mut self, now: Instant, p: &FusionParams, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
         out.clear();
-        self.objects.retain(|_, s| now.saturating_duration_since(s.updated) <= max_age);
+        self.objects.retain(|_, s| now.saturating_duration_since(s.measured) <= p.max_age);
         let mut keys: Vec<&ObjectKey> = self.objects.keys().collect();
         keys.sort();
         let v2x: Vec<&RoadState> = keys.iter().filter(|k| matches!(k, ObjectKey::V2x { .. })).map(|k| &self.objects[*k]).collect();
         let push = |s: &RoadState, out: &mut Vec<FusedObject>| {
-            // Dead reckoning to now: a CAM at 2 Hz is up to 0.5 s old, at 10 m/s that is 5 m.
-            let x = s.x_m + s.v_mps * now.saturating_duration_since(s.updated).as_secs_f64();
+            // Dead reckoning from the measurement: a CAM at 2 Hz is up to 0.5 s old, a CPM
+            // object up to its latency plus its age at the pole.
+            let dt = now.saturating_duration_since(s.measured).as_secs_f64();
+            let x = s.x_m + s.v_mps.unwrap_or(0.0) * dt;
             let on_this_road = zod.covers_lateral(s.lateral_m);
-            let t = if on_this_road { zod.timing(x, s.v_mps) } else { ZodTiming { t_enter_s: None, t_exit_s: None } };
+            let t = if on_this_road { zod.worst_case_timing(x, s.x_conf_m, s.v_mps, s.v_conf_mps, &p.threat) } else { ZodTiming { t_enter_s: None, t_exit_s: None } };
             out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x) });
         };
         for s in &v2x {
@@ -225,12 +367,17 @@ impl World {
         }
         for k in keys.iter().filter(|k| matches!(k, ObjectKey::Camera { .. })) {
             let c = &self.objects[*k];
-            let far_from_all = v2x.iter().all(|o| {
-                let dx = c.x_m - o.x_m;
-                let dv = (c.v_mps - o.v_mps) * speed_scale_s;
-                (dx * dx + dv * dv).sqrt() >= epsilon
+            let same_as_some_v2x = v2x.iter().any(|o| {
+                let dx = c.x_m + c.v_mps.unwrap_or(0.0) * now.saturating_duration_since(c.measured).as_secs_f64()
+                    - (o.x_m + o.v_mps.unwrap_or(0.0) * now.saturating_duration_since(o.measured).as_secs_f64());
+                let dv = match (c.v_mps, o.v_mps) {
+                    (Some(a), Some(b)) => (a - b) * p.speed_scale_s,
+                    _ => 0.0,
+                };
+                let stated = c.x_conf_m + o.x_conf_m;
+                (dx * dx + dv * dv).sqrt() < p.epsilon && (stated <= 0.0 || dx.abs() <= stated)
             });
-            if far_from_all {
+            if !same_as_some_v2x {
                 push(c, out);
             }
         }
@@ -243,7 +390,11 @@ mod tests {
     use v2x::GeoPosition;
 
     fn state(key: ObjectKey, x: f64, v: f64) -> RoadState {
-        RoadState { key, x_m: x, v_mps: v, lateral_m: 0.0, updated: Instant::now(), measured_unix_ms: 0 }
+        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, measured: Instant::now(), measured_unix_ms: 0 }
+    }
+
+    fn params(max_age_s: u64) -> FusionParams {
+        FusionParams { max_age: Duration::from_secs(max_age_s), epsilon: 5.0, speed_scale_s: 1.0, threat: ThreatModel::CONSTANT_VELOCITY }
     }
 
     #[test]
@@ -266,6 +417,28 @@ mod tests {
     }
 
     #[test]
+    fn worst_case_timing_inside_the_confidence() {
+        let z = ZoneOfDanger::around(0.0, 50.0);
+        let cv = ThreatModel::CONSTANT_VELOCITY;
+        // No confidence, no acceleration: the constant-velocity answer.
+        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, &cv).t_enter_s, Some(5.0));
+        // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
+        assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
+        // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
+        let accel = ThreatModel { unknown_speed_mps: 30.0, max_accel_mps2: 2.0 };
+        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, &accel).t_enter_s.unwrap();
+        assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
+        // Unknown speed: within reach from either side at the assumed 30 m/s.
+        assert_eq!(z.worst_case_timing(85.0, 0.0, None, 0.0, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, &cv).t_enter_s, None);
+        // An interval that reaches into the zone counts as inside.
+        assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, &cv).t_enter_s, Some(0.0));
+        // Receding stays out.
+        assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, &accel).t_enter_s, None);
+    }
+
+    #[test]
     fn fusion_prefers_v2x_and_gates_by_epsilon() {
         let z = ZoneOfDanger::around(0.0, 50.0);
         let mut w = World::default();
@@ -277,23 +450,47 @@ mod tests {
         // Same place but opposite speed (scale 1 s: 18 m/s apart in v): added.
         w.update(state(ObjectKey::Camera { pole: 1, object_id: 5 }, -60.0, -9.0));
         let mut out = Vec::new();
-        w.fuse(Instant::now(), Duration::from_secs(2), 5.0, 1.0, &z, &mut out);
+        w.fuse(Instant::now(), &params(2), &z, &mut out);
         let keys: Vec<ObjectKey> = out.iter().map(|o| o.key).collect();
         // (Created just before `fuse`: dead reckoning moved them by microseconds only.)
         assert_eq!(keys, vec![ObjectKey::V2x { station_id: 7 }, ObjectKey::Camera { pole: 1, object_id: 4 }, ObjectKey::Camera { pole: 1, object_id: 5 }]);
         assert!((out[0].t_enter_s.unwrap() - 35.0_f64 / 9.0).abs() < 1e-3);
+        // With stated confidences that do not reach each other (0.5 + 0.5 m < 2 m), the camera
+        // object is not taken for the V2X car: it stays in.
+        let mut w = World::default();
+        w.update(RoadState { x_conf_m: 0.5, ..state(ObjectKey::V2x { station_id: 7 }, -60.0, 9.0) });
+        w.update(RoadState { x_conf_m: 0.5, ..state(ObjectKey::Camera { pole: 1, object_id: 3 }, -58.0, 8.5) });
+        w.fuse(Instant::now(), &params(2), &z, &mut out);
+        assert_eq!(out.len(), 2);
     }
 
     #[test]
-    fn stale_objects_are_forgotten() {
+    fn stale_objects_are_forgotten_and_states_carried_from_their_measurement() {
         let z = ZoneOfDanger::around(0.0, 50.0);
         let mut w = World::default();
         let mut old = state(ObjectKey::V2x { station_id: 1 }, 0.0, 0.0);
-        old.updated = Instant::now() - Duration::from_secs(5);
+        old.measured = Instant::now() - Duration::from_secs(5);
         w.update(old);
         let mut out = Vec::new();
-        w.fuse(Instant::now(), Duration::from_secs(2), 5.0, 1.0, &z, &mut out);
+        w.fuse(Instant::now(), &params(2), &z, &mut out);
         assert!(out.is_empty() && w.is_empty());
+        // Measured 0.5 s ago at 10 m/s: 5 m further on now.
+        let now = Instant::now();
+        w.update(RoadState { measured: now - Duration::from_millis(500), ..state(ObjectKey::V2x { station_id: 2 }, -100.0, 10.0) });
+        // A late copy of an older measurement does not replace it.
+        w.update(RoadState { measured: now - Duration::from_millis(900), ..state(ObjectKey::V2x { station_id: 2 }, -200.0, 10.0) });
+        w.fuse(now, &params(2), &z, &mut out);
+        assert!((out[0].x_m + 95.0).abs() < 1e-9, "{}", out[0].x_m);
+    }
+
+    #[test]
+    fn freshness_rejects_future_and_old_measurements() {
+        let f = Freshness { max_age: Duration::from_millis(1500), max_future: Duration::from_millis(250) };
+        let (now, now_sys) = (Instant::now(), SystemTime::now());
+        assert_eq!(f.measured_at(now_sys - Duration::from_millis(400), now, now_sys), Ok(now - Duration::from_millis(400)));
+        assert_eq!(f.measured_at(now_sys + Duration::from_millis(100), now, now_sys), Ok(now + Duration::from_millis(100)));
+        assert_eq!(f.measured_at(now_sys + Duration::from_millis(400), now, now_sys), Err(Refused::Future));
+        assert_eq!(f.measured_at(now_sys - Duration::from_secs(2), now, now_sys), Err(Refused::TooOld));
     }
 
     #[test]
@@ -301,38 +498,53 @@ mod tests {
         let frame = LocalFrame::new(52.0, 10.0);
         let road = RoadLine::new(vec![(-200.0, 0.0), (200.0, 0.0)]).unwrap(); // west → east
         let p = Projector { frame, road };
+        let fresh = Freshness { max_age: Duration::from_millis(1500), max_future: Duration::from_millis(250) };
+        let (now, now_sys) = (Instant::now(), v2x::units::from_unix_ms(1_797_210_000_000));
+        let gdt_300ms_ago = TimestampIts::from_system_time(now_sys - Duration::from_millis(300)).generation_delta_time();
         let (lat, lon) = frame.to_wgs84(-50.0, 3.0);
-        let cam = Cam { station_id: 9, station_type: 5, generation_delta_time: 0, position: GeoPosition::new(lat, lon), heading_deg: Some(90.0), speed_mps: Some(10.0), length_m: None, width_m: None };
-        let s = p.cam(&cam, Instant::now(), 0).unwrap();
-        assert!((s.x_m - 150.0).abs() < 1e-6 && (s.v_mps - 10.0).abs() < 1e-9 && (s.lateral_m - 3.0).abs() < 1e-6);
+        let cam = Cam { station_id: 9, station_type: 5, generation_delta_time: gdt_300ms_ago, position: GeoPosition::new(lat, lon), heading_deg: Some(90.0), speed_mps: Some(10.0), speed_confidence_mps: Some(0.3), length_m: None, width_m: None };
+        let s = p.cam(&cam, now, now_sys, &fresh).unwrap().unwrap();
+        assert!((s.x_m - 150.0).abs() < 1e-6 && (s.v_mps.unwrap() - 10.0).abs() < 1e-9 && (s.lateral_m - 3.0).abs() < 1e-6);
+        assert_eq!((s.measured, s.v_conf_mps), (now - Duration::from_millis(300), 0.3));
         let west = Cam { heading_deg: Some(270.0), ..cam.clone() };
-        assert!((p.cam(&west, Instant::now(), 0).unwrap().v_mps + 10.0).abs() < 1e-9);
+        assert!((p.cam(&west, now, now_sys, &fresh).unwrap().unwrap().v_mps.unwrap() + 10.0).abs() < 1e-9);
+        // No speed: unknown, not zero.
+        let still = Cam { speed_mps: None, ..cam.clone() };
+        assert_eq!(p.cam(&still, now, now_sys, &fresh).unwrap().unwrap().v_mps, None);
         // A CPM from a pole 10 m east of the origin: object 30 m further east, moving west.
         let (plat, plon) = frame.to_wgs84(10.0, 0.0);
+        let report = v2x::cpm::PerceivedObjectReport {
+            object_id: 4,
+            measurement_delta_ms: -40,
+            x_m: 30.0,
+            y_m: 0.0,
+            position_confidence_m: 1.0,
+            velocity_mps: Some((-12.0, 0.0)),
+            velocity_confidence_mps: 1.0,
+            age_ms: 0,
+            class: v2x::cpm::ObjectClassKind::PASSENGER_CAR,
+            class_confidence_pct: 90,
+            sensor_ids: vec![1],
+        };
         let cpm = Cpm {
             station_id: 1001,
-            reference_time: v2x::TimestampIts::from_unix_ms(1_797_210_000_000),
+            reference_time: v2x::TimestampIts::from_unix_ms(1_797_209_999_900),
             reference_position: GeoPosition::new(plat, plon),
             sensors: vec![],
-            objects: vec![v2x::cpm::PerceivedObjectReport {
-                object_id: 4,
-                measurement_delta_ms: -40,
-                x_m: 30.0,
-                y_m: 0.0,
-                position_confidence_m: 1.0,
-                velocity_mps: Some((-12.0, 0.0)),
-                velocity_confidence_mps: 1.0,
-                age_ms: 0,
-                class: v2x::cpm::ObjectClassKind::PASSENGER_CAR,
-                class_confidence_pct: 90,
-                sensor_ids: vec![1],
-            }],
-            total_objects: 1,
+            objects: vec![report.clone(), v2x::cpm::PerceivedObjectReport { object_id: 5, velocity_mps: None, measurement_delta_ms: 0, ..report.clone() }],
+            total_objects: 2,
             segment: None,
         };
         let mut out = Vec::new();
-        p.cpm(&cpm, Instant::now(), &mut out);
-        assert!((out[0].x_m - 240.0).abs() < 1e-6 && (out[0].v_mps + 12.0).abs() < 1e-9);
-        assert_eq!(out[0].measured_unix_ms, 1_797_209_999_960);
+        assert_eq!(p.cpm(&cpm, now, now_sys, &fresh, &mut out), (0, 0));
+        assert!((out[0].x_m - 240.0).abs() < 1e-6 && (out[0].v_mps.unwrap() + 12.0).abs() < 1e-9);
+        assert_eq!(out[0].measured_unix_ms, 1_797_209_999_860);
+        assert_eq!(out[0].measured, now - Duration::from_millis(140));
+        assert_eq!(out[1].v_mps, None, "a CPM object without velocity has an unknown speed");
+        // Too old: refused and counted.
+        let old = Cpm { reference_time: v2x::TimestampIts::from_unix_ms(1_797_209_990_000), ..cpm };
+        out.clear();
+        assert_eq!(p.cpm(&old, now, now_sys, &fresh, &mut out), (2, 0));
+        assert!(out.is_empty());
     }
 }

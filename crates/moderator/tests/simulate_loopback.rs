@@ -1,14 +1,15 @@
-//! The simulator drives the real moderator over loopback UDP (seed paper's V2X run): the STOP
+//! The simulator drives the real moderator in virtual time (seed paper's V2X run): the STOP
 //! interval must start before the car enters the Zone of Danger and end after it leaves, and
-//! at the start the car hears the RSU's DENMs only through the robot's repeater.
+//! at the start the car hears the RSU's DENMs only through the robot's repeater. (The live loop
+//! over real UDP sockets in real time is tested in `failsafe_telemetry.rs`.)
 
 use std::path::Path;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn stop_covers_the_cars_passage_and_the_repeater_reaches_the_car() {
+#[test]
+fn stop_covers_the_cars_passage_and_the_repeater_reaches_the_car() {
     let scenario = moderator::simulate::Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios/fmp-v2x-run.toml")).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let r = moderator::simulate::run(&scenario, dir.path()).await.unwrap();
+    let r = moderator::simulate::run(&scenario, dir.path()).unwrap();
     assert_eq!(r.zod_intervals.len(), 1, "the car crosses the ZoD once: {:?}", r.zod_intervals);
     let (enter, leave) = (r.zod_intervals[0][0], r.zod_intervals[0][1]);
     assert!(leave - enter > 3.0, "ZoD crossing too short: {enter}..{leave}");

@@ -37,6 +37,9 @@ pub struct Cam {
     pub heading_deg: Option<f64>,
     /// Ground speed (m/s); `None` = unavailable.
     pub speed_mps: Option<f64>,
+    /// 95 % confidence of the speed (m/s, CDD SpeedConfidence); `None` = unavailable.
+    #[serde(default)]
+    pub speed_confidence_mps: Option<f64>,
     /// Vehicle length and width (m); `None` = unavailable.
     pub length_m: Option<f64>,
     pub width_m: Option<f64>,
@@ -50,7 +53,11 @@ pub fn encode_cam(cam: &Cam) -> Result<Vec<u8>, V2xError> {
     );
     let speed = cdd::Speed::new(
         cdd::SpeedValue(cam.speed_mps.map_or(16_383, units::speed_to_etsi)),
-        cdd::SpeedConfidence(if cam.speed_mps.is_some() { 10 } else { 127 }),
+        // 1..125 cm/s; 126 = out of range; 127 = unavailable (TS 102 894-2 SpeedConfidence).
+        cdd::SpeedConfidence(match (cam.speed_mps, cam.speed_confidence_mps) {
+            (None, _) | (Some(_), None) => 127,
+            (Some(_), Some(c)) => ((c * 100.0).round() as i64).clamp(1, 126) as u8,
+        }),
     );
     let length = cdd::VehicleLength::new(
         cdd::VehicleLengthValue(cam.length_m.map_or(1_023, |l| ((l * 10.0).round() as i64).clamp(1, 1_022) as u16)),
@@ -97,14 +104,16 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         return Err(V2xError::Invalid(format!("header.messageID {} is not a CAM (2)", asn.header.message_id)));
     }
     let p = &asn.cam.cam_parameters;
-    let (heading_deg, speed_mps, length_m, width_m) = match &p.high_frequency_container {
+    let (heading_deg, speed_mps, speed_confidence_mps, length_m, width_m) = match &p.high_frequency_container {
         pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
             units::heading_from_etsi(hf.heading.heading_value.0),
             units::speed_from_etsi(hf.speed.speed_value.0),
+            // outOfRange (126) is "more than 1.25 m/s": taken as 1.26, the least it says.
+            (hf.speed.speed_confidence.0 < 127).then(|| hf.speed.speed_confidence.0 as f64 / 100.0),
             (hf.vehicle_length.vehicle_length_value.0 != 1_023).then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
             (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
         ),
-        _ => (None, None, None, None),
+        _ => (None, None, None, None, None),
     };
     Ok(Cam {
         station_id: asn.header.station_id.0,
@@ -113,6 +122,7 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         position: geo_from_v1(&p.basic_container.reference_position),
         heading_deg,
         speed_mps,
+        speed_confidence_mps,
         length_m,
         width_m,
     })
@@ -130,6 +140,7 @@ mod tests {
             position: GeoPosition::new(52.266_36, 10.515_71),
             heading_deg: Some(271.3),
             speed_mps: Some(9.35),
+            speed_confidence_mps: Some(0.1),
             length_m: Some(4.6),
             width_m: Some(1.8),
         }

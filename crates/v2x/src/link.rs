@@ -236,6 +236,7 @@ mod tests {
             position: GeoPosition::new(1.0, 1.0),
             heading_deg: None,
             speed_mps: None,
+            speed_confidence_mps: None,
             length_m: None,
             width_m: None,
         })

@@ -156,6 +156,7 @@ mod tests {
             position: GeoPosition::new(1.0, 2.0),
             heading_deg: Some(10.0),
             speed_mps: Some(3.0),
+            speed_confidence_mps: None,
             length_m: None,
             width_m: None,
         })

@@ -95,6 +95,15 @@ impl TimestampIts {
         (self.0 % 65_536) as u16
     }
 
+    /// The full timestamp of a generationDeltaTime (TimestampIts mod 65 536) seen at `reference`
+    /// (EN 302 637-2 §B.3): the latest time at most `future_ms` after `reference` whose remainder
+    /// is `gdt`. A message can be at most ~65 s old before the remainder wraps.
+    pub fn resolve_generation_delta_time(gdt: u16, reference: TimestampIts, future_ms: u64) -> TimestampIts {
+        let limit = reference.0 + future_ms;
+        let candidate = limit - limit % 65_536 + gdt as u64;
+        TimestampIts(if candidate > limit { candidate.saturating_sub(65_536) } else { candidate })
+    }
+
     /// Signed difference `self - other` in milliseconds.
     pub fn delta_ms(self, other: TimestampIts) -> i64 {
         self.0 as i64 - other.0 as i64
@@ -183,6 +192,19 @@ pub fn seconds_to_ms(s: f64, min: i64, max: i64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn generation_delta_time_resolves_against_the_receive_time() {
+        let rx = TimestampIts(10 * 65_536 + 1_000);
+        // Sent 400 ms before the receive time.
+        assert_eq!(TimestampIts::resolve_generation_delta_time(600, rx, 100).0, 10 * 65_536 + 600);
+        // Sent just before the remainder wrapped.
+        assert_eq!(TimestampIts::resolve_generation_delta_time(65_000, rx, 100).0, 9 * 65_536 + 65_000);
+        // 50 ms "in the future" (clock offset) stays in the future, within the tolerance.
+        assert_eq!(TimestampIts::resolve_generation_delta_time(1_050, rx, 100).0, 10 * 65_536 + 1_050);
+        // Beyond the tolerance it is taken as 65.5 s old.
+        assert_eq!(TimestampIts::resolve_generation_delta_time(1_200, rx, 100).0, 9 * 65_536 + 1_200);
+    }
 
     #[test]
     fn rfc3339_of_known_instants() {
