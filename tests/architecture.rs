@@ -58,8 +58,10 @@ const MODERATOR: &[(&str, u32)] = &[
     ("config", 4),
     ("moderation", 5),
     ("runner", 6),
+    ("harness", 6),
     ("kpi", 7),
     ("simulate", 8),
+    ("campaign", 8),
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

@@ -134,6 +134,12 @@ pub struct FusionSection {
     pub unknown_speed_mps: f64,
     #[serde(default = "d_max_accel")]
     pub max_accel_mps2: f64,
+    /// The same for pedestrians and cyclists (CPM class / CAM station type).
+    #[serde(default = "d_max_accel_vru")]
+    pub max_accel_vru_mps2: f64,
+}
+fn d_max_accel_vru() -> f64 {
+    1.0
 }
 fn d_future() -> f64 {
     0.25
@@ -291,7 +297,7 @@ impl RobotConfig {
         if !(10..=1000).contains(&self.decision.cycle_ms) {
             return Err(invalid(p, "decision.cycle_ms", self.decision.cycle_ms, "must be within 10..1000"));
         }
-        for (k, v) in [("fusion.max_future_s", self.fusion.max_future_s), ("fusion.unknown_speed_mps", self.fusion.unknown_speed_mps), ("fusion.max_accel_mps2", self.fusion.max_accel_mps2)] {
+        for (k, v) in [("fusion.max_future_s", self.fusion.max_future_s), ("fusion.unknown_speed_mps", self.fusion.unknown_speed_mps), ("fusion.max_accel_mps2", self.fusion.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.fusion.max_accel_vru_mps2)] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(invalid(p, k, v, "must not be negative"));
             }
@@ -336,7 +342,7 @@ impl RobotConfig {
             max_age: Duration::from_secs_f64(self.fusion.max_age_s),
             epsilon: self.fusion.epsilon,
             speed_scale_s: self.fusion.speed_scale_s,
-            threat: ThreatModel { unknown_speed_mps: self.fusion.unknown_speed_mps, max_accel_mps2: self.fusion.max_accel_mps2 },
+            threat: ThreatModel { unknown_speed_mps: self.fusion.unknown_speed_mps, max_accel_mps2: self.fusion.max_accel_mps2, max_accel_vru_mps2: self.fusion.max_accel_vru_mps2 },
         }
     }
 

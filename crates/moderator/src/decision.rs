@@ -6,7 +6,9 @@
 //!   cannot see is not).
 //! - DANGER holds STOP while any object is inside or about to enter (t_enter ≤ τ_th), re-
 //!   evaluated every cycle, and while the fail-safe condition lasts.
-//! - DANGER → SAFE (PASS) only after the danger has been gone for `hold_down` (no flapping).
+//! - DANGER → SAFE (PASS) after the danger has been gone for `hold_down` (no flapping), or at
+//!   once when every object that made the danger is still seen and now never enters (it has
+//!   passed the zone or turned away: nothing flickers there).
 
 use std::time::{Duration, Instant};
 
@@ -53,11 +55,13 @@ pub struct DecisionMachine {
     cfg: DecisionConfig,
     state: State,
     danger_cleared_at: Option<Instant>,
+    /// The objects that made the danger in the last cycle that had one.
+    last_threats: Vec<crate::world::ObjectKey>,
 }
 
 impl DecisionMachine {
     pub fn new(cfg: DecisionConfig) -> Self {
-        Self { cfg, state: State::Safe, danger_cleared_at: None }
+        Self { cfg, state: State::Safe, danger_cleared_at: None, last_threats: Vec::new() }
     }
 
     pub fn state(&self) -> State {
@@ -91,10 +95,12 @@ impl DecisionMachine {
                 if merge {
                     if let Some(o) = threat {
                         self.enter_danger();
+                        self.note_threats(objects, tau, false);
                         return Outcome { state: State::Danger, decision: Decision::Stop, reason: threat_reason(o) };
                     }
                     if fail_safe {
                         self.enter_danger();
+                        self.last_threats.clear();
                         return Outcome { state: State::Danger, decision: Decision::Stop, reason: stale_reason() };
                     }
                 }
@@ -105,8 +111,17 @@ impl DecisionMachine {
                 let danger = threat.is_some() || fail_safe;
                 if danger {
                     self.danger_cleared_at = None;
+                    self.note_threats(objects, tau, fail_safe);
                     let reason = threat.map_or_else(stale_reason, threat_reason);
                     return Outcome { state: State::Danger, decision: Decision::Hold, reason };
+                }
+                // The hold-down is against flicker (a threat that vanishes or whose entry time
+                // jitters around τ_th). When every object that made the danger is still seen and
+                // now never enters — it has passed, or turned away — the zone is clear at once.
+                if self.danger_cleared_at.is_none() && self.threats_have_passed(objects) {
+                    self.state = State::Safe;
+                    self.last_threats.clear();
+                    return Outcome { state: State::Safe, decision: Decision::Pass, reason: "ZoD clear: every threat has passed".into() };
                 }
                 let cleared = *self.danger_cleared_at.get_or_insert(now);
                 if now.saturating_duration_since(cleared) >= self.cfg.hold_down {
@@ -122,6 +137,18 @@ impl DecisionMachine {
     fn enter_danger(&mut self) {
         self.state = State::Danger;
         self.danger_cleared_at = None;
+    }
+
+    /// Remembers which objects make this cycle's danger (none when the fail-safe does).
+    fn note_threats(&mut self, objects: &[FusedObject], tau: f64, fail_safe: bool) {
+        self.last_threats.clear();
+        if !fail_safe {
+            self.last_threats.extend(objects.iter().filter(|o| o.t_enter_s.is_some_and(|t| t <= tau)).map(|o| o.key));
+        }
+    }
+
+    fn threats_have_passed(&self, objects: &[FusedObject]) -> bool {
+        !self.last_threats.is_empty() && self.last_threats.iter().all(|k| objects.iter().any(|o| o.key == *k && o.t_enter_s.is_none() && !o.inside))
     }
 }
 
@@ -173,12 +200,27 @@ mod tests {
         let o = m.step(t0 + Duration::from_secs(4), &[obj(0.0, 10.0)], false, Some(t0 + Duration::from_secs(4)));
         assert_eq!((o.state, o.decision), (State::Danger, Decision::Hold));
         assert!(o.reason.contains("inside"));
-        // Object left: hold-down first, then PASS.
+        // The object is no longer seen: hold-down first, then PASS.
         let t1 = t0 + Duration::from_secs(7);
-        let o = m.step(t1, &[obj(40.0, 10.0)], false, Some(t1));
+        let o = m.step(t1, &[], false, Some(t1));
         assert_eq!((o.state, o.decision), (State::Danger, Decision::Hold));
         let o = m.step(t1 + Duration::from_millis(600), &[obj(46.0, 10.0)], false, Some(t1));
         assert_eq!((o.state, o.decision), (State::Safe, Decision::Pass));
+    }
+
+    #[test]
+    fn a_threat_that_has_passed_clears_at_once() {
+        let mut m = DecisionMachine::new(cfg());
+        let t0 = Instant::now();
+        assert_eq!(m.step(t0, &[obj(-40.0, 10.0)], true, Some(t0)).decision, Decision::Stop);
+        let t = t0 + Duration::from_secs(7);
+        // Still seen, beyond the far edge and receding: nothing left to flicker.
+        let o = m.step(t, &[obj(30.0, 10.0)], true, Some(t));
+        assert_eq!((o.state, o.decision), (State::Safe, Decision::Pass), "{}", o.reason);
+        // A fail-safe STOP always holds down.
+        let mut m = DecisionMachine::new(cfg());
+        m.step(t0, &[], true, None);
+        assert_eq!(m.step(t0 + Duration::from_millis(100), &[obj(30.0, 10.0)], true, Some(t0 + Duration::from_millis(100))).decision, Decision::Hold);
     }
 
     #[test]

@@ -10,10 +10,12 @@
 //!    robot, [`log`] is the log line's format, [`telemetry`] serves health and metrics;
 //! 3. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
 //! 4. [`runner`]: the live loop around it (sockets, ticker);
-//! 5. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment over
-//!    loopback UDP.
+//! 5. [`harness`]: the same cycle on a virtual clock, messages through the real codec;
+//! 6. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment and
+//!    [`campaign`] runs the Monte-Carlo safety campaign, both in virtual time.
 
 pub mod beacon;
+pub mod campaign;
 pub mod config;
 pub mod decision;
 pub mod geo;

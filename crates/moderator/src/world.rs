@@ -34,6 +34,35 @@ pub enum ObjectKey {
     Camera { pole: u32, object_id: u16 },
 }
 
+/// How hard a road user can speed up: vehicles (cars, trucks, motorcycles, unknown) or
+/// pedestrians and cyclists (vulnerable road users on their own power).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mobility {
+    #[default]
+    Vehicle,
+    Vru,
+}
+
+impl Mobility {
+    /// From a CPM object class (a motorcyclist is a VRU in the CDD but accelerates like a vehicle).
+    pub fn of_cpm_class(c: &v2x::cpm::ObjectClassKind) -> Self {
+        match c {
+            v2x::cpm::ObjectClassKind::Pedestrian(_) | v2x::cpm::ObjectClassKind::Bicyclist(_) => Mobility::Vru,
+            _ => Mobility::Vehicle,
+        }
+    }
+
+    /// From a CAM's StationType (CDD: 1 pedestrian, 2 cyclist, 3 moped, 4 motorcycle, 5.. vehicles).
+    pub fn of_station_type(t: u8) -> Self {
+        if matches!(t, 1 | 2) {
+            Mobility::Vru
+        } else {
+            Mobility::Vehicle
+        }
+    }
+}
+
 /// One object on the road line, at its measurement instant.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RoadState {
@@ -46,6 +75,7 @@ pub struct RoadState {
     /// Half-width of the sender's 95 % interval of `x_m` and of `v_mps` (0 = none stated).
     pub x_conf_m: f64,
     pub v_conf_mps: f64,
+    pub mobility: Mobility,
     /// The measurement instant on the receiver's monotonic clock.
     #[serde(skip)]
     pub measured: Instant,
@@ -89,11 +119,20 @@ pub struct ThreatModel {
     pub unknown_speed_mps: f64,
     /// The largest acceleration a vehicle moving towards the zone may add (m/s²).
     pub max_accel_mps2: f64,
+    /// The same for pedestrians and cyclists.
+    pub max_accel_vru_mps2: f64,
 }
 
 impl ThreatModel {
     /// Exactly the seed paper's constant velocity: no unknown speeds assumed, no acceleration.
-    pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel { unknown_speed_mps: 0.0, max_accel_mps2: 0.0 };
+    pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel { unknown_speed_mps: 0.0, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0 };
+
+    fn max_accel(&self, m: Mobility) -> f64 {
+        match m {
+            Mobility::Vehicle => self.max_accel_mps2,
+            Mobility::Vru => self.max_accel_vru_mps2,
+        }
+    }
 }
 
 /// The zone around the robot, as an interval of the road line.
@@ -173,7 +212,7 @@ impl ZoneOfDanger {
     /// the object moves towards it. An object of unknown speed anywhere within reach may enter
     /// at `m.unknown_speed_mps` from either side; a stopped or receding one stays out (as in
     /// the constant-velocity rule). Exit times are the nominal constant-velocity ones.
-    pub fn worst_case_timing(&self, x: f64, x_conf: f64, v: Option<f64>, v_conf: f64, m: &ThreatModel) -> ZodTiming {
+    pub fn worst_case_timing(&self, x: f64, x_conf: f64, v: Option<f64>, v_conf: f64, mobility: Mobility, m: &ThreatModel) -> ZodTiming {
         let nominal = v.map_or(ZodTiming { t_enter_s: None, t_exit_s: None }, |v| self.timing(x, v));
         if x + x_conf >= self.start_m && x - x_conf <= self.end_m {
             return ZodTiming { t_enter_s: Some(0.0), t_exit_s: nominal.t_exit_s.filter(|_| self.contains(x)) };
@@ -189,7 +228,7 @@ impl ZoneOfDanger {
             return nominal;
         }
         let u = towards + v_conf.max(0.0);
-        let a = m.max_accel_mps2.max(0.0);
+        let a = m.max_accel(mobility).max(0.0);
         // gap = u t + ½ a t²
         let t = if a > 0.0 { (-u + (u * u + 2.0 * a * gap).sqrt()) / a } else { gap / u };
         ZodTiming { t_enter_s: Some(t), t_exit_s: nominal.t_exit_s }
@@ -231,6 +270,7 @@ impl Projector {
             lateral_m: on.lateral_m,
             x_conf_m: cam.position.semi_major_m.max(0.0),
             v_conf_mps: cam.speed_confidence_mps.unwrap_or(0.0),
+            mobility: Mobility::of_station_type(cam.station_type),
             measured,
             measured_unix_ms: v2x::units::unix_ms(measured_sys),
         }))
@@ -266,6 +306,7 @@ impl Projector {
                 lateral_m: on.lateral_m,
                 x_conf_m: o.position_confidence_m.max(0.0),
                 v_conf_mps: o.velocity_confidence_mps.max(0.0),
+                mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
             });
@@ -318,21 +359,17 @@ impl World {
         }
     }
 
-    /// A CPM replaces the pole's whole picture: its objects are the pole's live tracks.
-    /// `measured` is the CPM's reference time on the local clock.
-    pub fn update_from_cpm(&mut self, pole: u32, states: &[RoadState], measured: Instant, segment: Option<(u8, u8)>) {
-        if self.last_cpm.is_some_and(|t| t > measured) {
-            // An older CPM than one already taken (reordered): nothing in it is news.
-            return;
-        }
-        // Only the first segment of a cycle clears the pole's previous objects.
-        if segment.is_none_or(|(this, _)| this == 1) {
-            self.objects.retain(|k, _| !matches!(k, ObjectKey::Camera { pole: p, .. } if *p == pole));
-        }
+    /// A CPM's objects update the pole's picture. A CPM need not list every object the pole
+    /// tracks (TS 103 324 object inclusion rules; a camera may miss a frame), so an object
+    /// missing from one CPM is not taken as gone: it stays, carried forward, until it ages out
+    /// of fusion. `measured` is the CPM's reference time on the local clock.
+    pub fn update_from_cpm(&mut self, states: &[RoadState], measured: Instant) {
         for s in states {
-            self.objects.insert(s.key, s.clone());
+            self.update(s.clone());
         }
-        self.last_cpm = Some(measured);
+        if self.last_cpm.is_none_or(|t| measured > t) {
+            self.last_cpm = Some(measured);
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -359,7 +396,14 @@ impl World {
             let dt = now.saturating_duration_since(s.measured).as_secs_f64();
             let x = s.x_m + s.v_mps.unwrap_or(0.0) * dt;
             let on_this_road = zod.covers_lateral(s.lateral_m);
-            let t = if on_this_road { zod.worst_case_timing(x, s.x_conf_m, s.v_mps, s.v_conf_mps, &p.threat) } else { ZodTiming { t_enter_s: None, t_exit_s: None } };
+            // The worst case runs from the measurement, not from the nominal position now: an
+            // object of unknown speed, or one that may accelerate, may have come closer since.
+            let t = if on_this_road {
+                let w = zod.worst_case_timing(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, s.mobility, &p.threat);
+                ZodTiming { t_enter_s: w.t_enter_s.map(|t| (t - dt).max(0.0)), t_exit_s: zod.timing(x, s.v_mps.unwrap_or(0.0)).t_exit_s.filter(|_| s.v_mps.is_some()) }
+            } else {
+                ZodTiming { t_enter_s: None, t_exit_s: None }
+            };
             out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x) });
         };
         for s in &v2x {
@@ -390,7 +434,7 @@ mod tests {
     use v2x::GeoPosition;
 
     fn state(key: ObjectKey, x: f64, v: f64) -> RoadState {
-        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, measured: Instant::now(), measured_unix_ms: 0 }
+        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, mobility: Mobility::Vehicle, measured: Instant::now(), measured_unix_ms: 0 }
     }
 
     fn params(max_age_s: u64) -> FusionParams {
@@ -418,24 +462,27 @@ mod tests {
 
     #[test]
     fn worst_case_timing_inside_the_confidence() {
+        const V: Mobility = Mobility::Vehicle;
         let z = ZoneOfDanger::around(0.0, 50.0);
         let cv = ThreatModel::CONSTANT_VELOCITY;
         // No confidence, no acceleration: the constant-velocity answer.
-        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, &cv).t_enter_s, Some(5.0));
+        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &cv).t_enter_s, Some(5.0));
         // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
-        assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
+        assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
         // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
-        let accel = ThreatModel { unknown_speed_mps: 30.0, max_accel_mps2: 2.0 };
-        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, &accel).t_enter_s.unwrap();
+        let accel = ThreatModel { unknown_speed_mps: 30.0, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0 };
+        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &accel).t_enter_s.unwrap();
         assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
+        // A cyclist at the same place and speed cannot add a car's acceleration.
+        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, Mobility::Vru, &accel).t_enter_s, Some(5.0));
         // Unknown speed: within reach from either side at the assumed 30 m/s.
-        assert_eq!(z.worst_case_timing(85.0, 0.0, None, 0.0, &accel).t_enter_s, Some(2.0));
-        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, &accel).t_enter_s, Some(2.0));
-        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, &cv).t_enter_s, None);
+        assert_eq!(z.worst_case_timing(85.0, 0.0, None, 0.0, V, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, V, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, V, &cv).t_enter_s, None);
         // An interval that reaches into the zone counts as inside.
-        assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, &cv).t_enter_s, Some(0.0));
+        assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, V, &cv).t_enter_s, Some(0.0));
         // Receding stays out.
-        assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, &accel).t_enter_s, None);
+        assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, V, &accel).t_enter_s, None);
     }
 
     #[test]
