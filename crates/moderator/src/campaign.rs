@@ -1047,7 +1047,10 @@ pub fn plot(r: &CampaignReport, path: &Path) -> anyhow::Result<()> {
             }
             let mut chart = b.build_cartesian_2d(0.0..3.0f64, 0.0..1.0f64)?;
             if labels {
-                chart.configure_mesh().x_labels(3).x_label_formatter(&|x| rows.get(*x as usize).map_or(String::new(), |c| c.bin.clone())).draw()?;
+                chart.configure_mesh().disable_x_mesh().x_labels(0).draw()?;
+                for (i, c) in rows.iter().enumerate() {
+                    chart.draw_series(std::iter::once(Text::new(c.bin.clone(), (i as f64 + 0.3, 0.97), ("sans-serif", 13))))?;
+                }
             }
             for (i, c) in rows.iter().enumerate() {
                 let x = i as f64;

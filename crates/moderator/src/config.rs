@@ -209,6 +209,18 @@ pub struct RepeaterSection {
     pub min_interval_ms: u64,
     #[serde(default = "d_hops")]
     pub hop_limit: u8,
+    /// A DENM without a GeoBroadcast area is repeated only while its event is this close.
+    #[serde(default = "d_relevance")]
+    pub relevance_m: f64,
+    /// A GeoBroadcast is repeated while the robot is inside its area or this close to it.
+    #[serde(default = "d_near_area")]
+    pub near_area_m: f64,
+}
+fn d_relevance() -> f64 {
+    2_000.0
+}
+fn d_near_area() -> f64 {
+    200.0
 }
 fn d_true() -> bool {
     true

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
-use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
+use v2x::framing::{frame_into, frame_to_area_into, Framing, GeoArea, GnSource, MessageKind};
 use v2x::merge::MergeSignal;
 use v2x::message::decode_datagram;
 use v2x::TimestampIts;
@@ -81,8 +81,8 @@ impl VirtualRobot {
 
     /// What the robot transmitted in `payload` of `kind`, through the framing and the decoder
     /// again, as a receiver on the air would see it; false if it does not decode.
-    pub fn on_air(&mut self, t_s: f64, kind: MessageKind, payload: &[u8], source: &GnSource) -> bool {
+    pub fn on_air(&mut self, t_s: f64, kind: MessageKind, payload: &[u8], area: Option<&GeoArea>, source: &GnSource) -> bool {
         let (_, now_sys) = self.clock(t_s);
-        frame_into(&mut self.buf, self.framing, kind, payload, source, TimestampIts::from_system_time(now_sys)).is_ok() && decode_datagram(&self.buf).is_ok()
+        frame_to_area_into(&mut self.buf, self.framing, kind, payload, source, TimestampIts::from_system_time(now_sys), area).is_ok() && decode_datagram(&self.buf).is_ok()
     }
 }

@@ -30,8 +30,8 @@ pub struct Cycle {
     pub outcome: Outcome,
     /// A STOP or PASS to show (None = keep doing what it does).
     pub gesture: Option<GestureCommand>,
-    /// DENM payloads due for repetition now.
-    pub denms: Vec<Vec<u8>>,
+    /// DENM payloads due for repetition now, with the GeoBroadcast area they came with.
+    pub denms: Vec<(Vec<u8>, Option<v2x::framing::GeoArea>)>,
     /// The own CAM (UPER), when one is due.
     pub cam: Option<Vec<u8>>,
     /// The log line L(t) of this cycle, what arrived and what is sent included.
@@ -40,6 +40,8 @@ pub struct Cycle {
 
 pub struct Moderation {
     station_id: u32,
+    /// Where the robot stands (WGS84), for GeoBroadcast areas.
+    robot_lat_lon: (f64, f64),
     frame: LocalFrame,
     projector: Projector,
     zod: ZoneOfDanger,
@@ -73,12 +75,17 @@ impl Moderation {
                 own_station_id: cfg.station_id,
                 min_interval: Duration::from_millis(cfg.repeater.min_interval_ms),
                 hop_limit: cfg.repeater.hop_limit,
+                robot_lat_deg: cfg.map.robot[0],
+                robot_lon_deg: cfg.map.robot[1],
+                relevance_m: cfg.repeater.relevance_m,
+                near_area_m: cfg.repeater.near_area_m,
             })
         });
         stats.cpm_age_ms.store(u64::MAX, Ordering::Relaxed);
         let outcome = Outcome { state: State::Safe, decision: Decision::Hold, reason: String::new() };
         Ok(Self {
             station_id: cfg.station_id,
+            robot_lat_lon: (cfg.map.robot[0], cfg.map.robot[1]),
             frame,
             projector: Projector { frame, road },
             zod,
@@ -124,6 +131,14 @@ impl Moderation {
     /// A V2X message that arrived at `now` (`now_sys` on the wall clock).
     pub fn on_message(&mut self, msg: &Received<'_>, now: Instant, now_sys: SystemTime) {
         let t_rx_ms = unix_ms(now_sys);
+        // A GeoBroadcast for an area the robot is not in is not for it (EN 302 636-4-1
+        // §10.3.11.3: outside the area a station forwards, it does not deliver). DENMs go to the
+        // repeater, whose relevance rule allows a margin around the area.
+        let area = msg.gn.as_ref().and_then(|g| g.destination_area);
+        if !matches!(msg.message, V2xMessage::Denm { .. }) && area.is_some_and(|a| !a.contains(self.robot_lat_lon.0, self.robot_lat_lon.1)) {
+            self.stats.rx_outside_area.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
         let event = match &msg.message {
             V2xMessage::Cpm { cpm, .. } => {
                 self.stats.cpms.fetch_add(1, Ordering::Relaxed);
@@ -197,7 +212,7 @@ impl Moderation {
         c.denms.clear();
         if let Some(r) = self.repeater.as_mut() {
             r.due(now, TimestampIts::from_system_time(now_sys), &mut c.denms);
-            c.line.tx.extend(c.denms.iter().map(|p| TxEvent::Denm { t_ms, bytes: p.len() }));
+            c.line.tx.extend(c.denms.iter().map(|(p, _)| TxEvent::Denm { t_ms, bytes: p.len() }));
         }
         let cam = self.own_cam_if_due(now, now_sys);
         let c = &mut self.cycle;

@@ -67,8 +67,8 @@ impl Io {
                 tracing::warn!("gesture: {e}");
             }
         }
-        for p in &c.denms {
-            if self.sender.send(MessageKind::Denm, p, now_sys).await {
+        for (p, area) in &c.denms {
+            if self.sender.send_to_area(MessageKind::Denm, p, now_sys, area.as_ref()).await {
                 self.stats.denms_repeated.fetch_add(1, Ordering::Relaxed);
             }
         }

@@ -302,11 +302,11 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
             next_cycle += cycle_s;
             let c = bot.cycle(t);
             lines.push(c.line.clone());
-            let sent: Vec<Vec<u8>> = c.denms.clone();
+            let sent = c.denms.clone();
             bot.end_cycle();
             // What the robot repeats: who hears it? (The car, if in range of the robot.)
-            for p in &sent {
-                if bot.on_air(t, MessageKind::Denm, p, &robot_src) && t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
+            for (p, area) in &sent {
+                if bot.on_air(t, MessageKind::Denm, p, area.as_ref(), &robot_src) && t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
                     heard_via.push("robot");
                 }
             }

@@ -30,6 +30,8 @@ pub struct ModeratorStats {
     /// Received states refused: measured longer ago than the fusion age limit / in the future.
     pub rx_too_old: AtomicU64,
     pub rx_future: AtomicU64,
+    /// GeoBroadcasts (CAM/CPM) for an area the robot is not in.
+    pub rx_outside_area: AtomicU64,
 }
 
 /// Health and metrics of the moderator over HTTP (`[telemetry] listen`).
@@ -78,6 +80,7 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
                         refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));
                     }
                     r.register("states_refused", "Received object states refused by measurement time", refused);
+                    r.register("outside_destination_area", "GeoBroadcast CAMs/CPMs for an area the robot is not in", counter(l(&stats.rx_outside_area)));
                     r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
                     r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
                     r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));

@@ -9,7 +9,7 @@ use std::time::SystemTime;
 
 use tokio::net::UdpSocket;
 
-use crate::framing::{frame_into, Framing, GnSource, MessageKind};
+use crate::framing::{frame_to_area_into, Framing, GeoArea, GnSource, MessageKind};
 use crate::message::{decode_datagram, Received, RejectKind, Rejected, V2xMessage};
 use crate::pcap::PcapWriter;
 use crate::units::TimestampIts;
@@ -121,8 +121,14 @@ impl ObuSender {
     /// Frames and sends one message. Failures are counted and logged at most once a minute;
     /// they never stop the caller: the next cycle simply tries again.
     pub async fn send(&mut self, kind: MessageKind, message: &[u8], at: SystemTime) -> bool {
+        self.send_to_area(kind, message, at, None).await
+    }
+
+    /// [`Self::send`] as a GeoBroadcast to `area` (with the GN framing; other framings leave the
+    /// area to the OBU).
+    pub async fn send_to_area(&mut self, kind: MessageKind, message: &[u8], at: SystemTime, area: Option<&GeoArea>) -> bool {
         let now = TimestampIts::from_system_time(at);
-        if let Err(e) = frame_into(&mut self.buf, self.framing, kind, message, &self.source, now) {
+        if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, area) {
             self.count_error(&format!("framing: {e}"));
             return false;
         }
