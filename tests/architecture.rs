@@ -51,6 +51,7 @@ const MODERATOR: &[(&str, u32)] = &[
     ("repeater", 0),
     ("merge", 0),
     ("telemetry", 0),
+    ("pose", 0),
     ("world", 1),
     ("decision", 2),
     ("gesture", 3),

@@ -101,15 +101,26 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
     let empty = Cpm { objects: vec![], total_objects: 0, ..c.clone() };
     cases.push(json!({"type": "CPM", "name": "no objects", "hex": hex(&cpm::encode_cpm(&empty, CpmEncoding::Conformant).unwrap()), "expect": cpm_expectation(&empty)}));
 
-    // CAM: a connected car, and the robot (pedestrian station, standing).
-    for (name, cam) in [
-        ("vehicle", Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8) }),
-        ("robot", Cam { station_id: 4242, station_type: 1, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None }),
+    // CAM: a connected car, and the robot (pedestrian station, standing), with and without
+    // the low-frequency container and its path history.
+    let vehicle = Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8), path_history: None };
+    let robot = Cam { station_id: 4242, station_type: 1, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None, path_history: None };
+    let path = vec![
+        cam::PathPoint { lat_deg: 52.26695, lon_deg: 10.52085, age_s: Some(0.8) },
+        cam::PathPoint { lat_deg: 52.26690, lon_deg: 10.52080, age_s: None },
+    ];
+    let robot_lf = Cam { path_history: Some(path), ..robot.clone() };
+    for (name, cam, want_path) in [
+        ("vehicle", vehicle, json!(null)),
+        ("robot", robot, json!(null)),
+        // Deltas in 0.1 µdeg from the reference position, then from the point before; 80 × 10 ms.
+        ("robot with path history", robot_lf, json!([[-500, -500, 80], [-500, -500, null]])),
     ] {
         cases.push(json!({"type": "CAM", "name": name, "hex": hex(&cam::encode_cam(&cam).unwrap()), "expect": {
             "station_id": cam.station_id, "station_type": cam.station_type, "gdt": cam.generation_delta_time,
             "lat": units::latitude_to_etsi(cam.position.lat_deg), "lon": units::longitude_to_etsi(cam.position.lon_deg),
             "heading": cam.heading_deg.map_or(3601, units::heading_to_etsi), "speed": cam.speed_mps.map_or(16383, units::speed_to_etsi),
+            "path": want_path,
         }}));
     }
 

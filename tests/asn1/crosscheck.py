@@ -141,6 +141,20 @@ def check_cam(db, data, e):
     eq("high frequency container", kind, "basicVehicleContainerHighFrequency")
     eq("heading", hf["heading"]["headingValue"], e["heading"])
     eq("speed", hf["speed"]["speedValue"], e["speed"])
+    # The low-frequency container: present or not as sent, with the path history as successive
+    # [deltaLatitude, deltaLongitude, pathDeltaTime or null] (EN 302 637-2 §6.1.3).
+    want_path = e.get("path", SKIP)
+    if want_path is not SKIP:
+        lf = p.get("lowFrequencyContainer")
+        if want_path is None:
+            eq("low frequency container", lf, None)
+        else:
+            if lf is None:
+                raise Mismatch("low frequency container: absent, sent one")
+            kind, lfc = lf
+            eq("low frequency container", kind, "basicVehicleContainerLowFrequency")
+            got = [[pp["pathPosition"]["deltaLatitude"], pp["pathPosition"]["deltaLongitude"], pp.get("pathDeltaTime")] for pp in lfc["pathHistory"]]
+            eq("path history", got, want_path)
 
 
 def check_denm(db, data, e, v2):

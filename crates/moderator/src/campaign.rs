@@ -625,7 +625,7 @@ impl<'a> World<'a> {
             speed_mps: Some(speed),
             speed_confidence_mps: Some(cfg.v2x.speed_confidence_mps),
             length_m: None,
-            width_m: None,
+            width_m: None, path_history: None
         };
         Ok(Some((cam::encode_cam(&c)?, GnSource { station_id: c.station_id, station_type: c.station_type, position })))
     }

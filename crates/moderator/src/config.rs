@@ -43,6 +43,8 @@ pub struct RobotConfig {
     pub log: LogSection,
     #[serde(default)]
     pub telemetry: TelemetrySection,
+    #[serde(default)]
+    pub pose: PoseSection,
     #[serde(skip)]
     pub source_path: PathBuf,
 }
@@ -257,6 +259,23 @@ pub struct LogSection {
     pub path: Option<String>,
 }
 
+/// `[pose]`: the robot's localisation as UDP/JSON datagrams (see `pose.rs`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSection {
+    /// `udp://HOST:PORT`; absent = the standby point `map.robot` is where the robot is.
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// A pose older than this is not used (the standby point is, and health says so).
+    #[serde(default = "d_stale")]
+    pub stale_after_s: f64,
+}
+impl Default for PoseSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
 #[derive(Debug, Clone, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct TelemetrySection {
@@ -316,6 +335,12 @@ impl RobotConfig {
         }
         if self.fusion.epsilon < 0.0 {
             return Err(invalid(p, "fusion.epsilon", self.fusion.epsilon, "must not be negative"));
+        }
+        if let Some(u) = &self.pose.listen {
+            v2x::link::parse_udp_url(u).map_err(|why| invalid(p, "pose.listen", format!("\"{u}\""), why))?;
+        }
+        if !(self.pose.stale_after_s > 0.0) {
+            return Err(invalid(p, "pose.stale_after_s", self.pose.stale_after_s, "must be positive"));
         }
         if let Some(m) = &self.merge.listen {
             v2x::link::parse_udp_url(m).map_err(|why| invalid(p, "merge.listen", format!("\"{m}\""), why))?;

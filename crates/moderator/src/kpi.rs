@@ -283,6 +283,7 @@ mod tests {
                 objects: vec![FusedObject { key: ObjectKey::V2x { station_id: 77 }, x_m: x, v_mps: Some(20.0), t_enter_s: None, t_exit_s: None, inside }],
                 rx,
                 tx,
+                pose_fallback: None,
             };
             text.push_str(&format!("{}\n", serde_json::to_string(&line).unwrap()));
         }

@@ -25,6 +25,7 @@ pub mod kpi;
 pub mod log;
 pub mod merge;
 pub mod moderation;
+pub mod pose;
 pub mod repeater;
 pub mod runner;
 pub mod simulate;

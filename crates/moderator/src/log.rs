@@ -31,6 +31,10 @@ pub struct LogLine {
     pub objects: Vec<FusedObject>,
     pub rx: Vec<RxEvent>,
     pub tx: Vec<TxEvent>,
+    /// Why the robot's own pose is the standby point this cycle (absent = a live pose, or no
+    /// pose feed configured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_fallback: Option<String>,
 }
 
 /// A message received since the last cycle.
@@ -152,6 +156,7 @@ mod tests {
                 RxEvent::Denm { station: 3, t_rx_ms: 4, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
             ],
             tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],
+            pose_fallback: None,
         };
         let text = serde_json::to_string(&line).unwrap();
         // The unlimited ZoD width is written as null and read back as ±∞.

@@ -17,10 +17,10 @@ use v2x::{GeoPosition, TimestampIts};
 use crate::beacon::{CamTrigger, Kinematics};
 use crate::config::RobotConfig;
 use crate::decision::{Decision, DecisionMachine, Outcome, State};
-use crate::geo::LocalFrame;
 use crate::gesture::GestureCommand;
 use crate::log::{LogLine, RxEvent, TxEvent};
 use crate::merge::MergeState;
+use crate::pose::{PoseSignal, PoseState};
 use crate::repeater::{DenmRepeater, RepeaterConfig};
 use crate::telemetry::ModeratorStats;
 use crate::world::{Freshness, FusedObject, FusionParams, Projector, Refused, RoadState, World, ZoneOfDanger};
@@ -42,16 +42,16 @@ pub struct Moderation {
     station_id: u32,
     /// Where the robot stands (WGS84), for GeoBroadcast areas.
     robot_lat_lon: (f64, f64),
-    frame: LocalFrame,
     projector: Projector,
     zod: ZoneOfDanger,
-    lane_centre: (f64, f64),
     road_heading_deg: f64,
     world: World,
     machine: DecisionMachine,
     repeater: Option<DenmRepeater>,
     beacon: Option<CamTrigger>,
     merge: MergeState,
+    pose: PoseState,
+    path: Vec<v2x::cam::PathPoint>,
     fusion: FusionParams,
     freshness: Freshness,
     start: Instant,
@@ -68,7 +68,6 @@ impl Moderation {
         let road = cfg.road().map_err(|e| anyhow::anyhow!("map.road: {e}"))?;
         let robot_on_road = road.project(0.0, 0.0);
         let zod = ZoneOfDanger::around(robot_on_road.along_m, cfg.map.zod_length_m).with_width(robot_on_road.lateral_m, cfg.map.zod_width_m);
-        let lane_centre = road.point_at(robot_on_road.along_m);
         let road_heading_deg = road.heading_at(robot_on_road.along_m);
         let repeater = cfg.repeater.enabled.then(|| {
             DenmRepeater::new(RepeaterConfig {
@@ -86,16 +85,16 @@ impl Moderation {
         Ok(Self {
             station_id: cfg.station_id,
             robot_lat_lon: (cfg.map.robot[0], cfg.map.robot[1]),
-            frame,
             projector: Projector { frame, road },
             zod,
-            lane_centre,
             road_heading_deg,
             world: World::default(),
             machine: DecisionMachine::new(cfg.decision_config()),
             repeater,
             beacon: cfg.cam.enabled.then(CamTrigger::default),
             merge,
+            pose: PoseState::new(frame, Duration::from_secs_f64(cfg.pose.stale_after_s), cfg.pose.listen.is_some()),
+            path: Vec::with_capacity(40),
             fusion: cfg.fusion_params(),
             freshness: cfg.freshness(),
             start,
@@ -115,6 +114,7 @@ impl Moderation {
                     objects: Vec::with_capacity(64),
                     rx: Vec::with_capacity(64),
                     tx: Vec::with_capacity(16),
+                    pose_fallback: None,
                 },
                 outcome,
                 gesture: None,
@@ -191,6 +191,11 @@ impl Moderation {
         self.cycle.line.rx.push(event);
     }
 
+    /// A pose datagram that arrived at `now`.
+    pub fn on_pose(&mut self, pose: &PoseSignal, now: Instant) {
+        self.pose.on_signal(pose, now);
+    }
+
     /// A merge datagram that arrived at `now`.
     pub fn on_merge_signal(&mut self, signal: &MergeSignal, now: Instant) {
         self.merge.on_signal(signal, now);
@@ -204,6 +209,12 @@ impl Moderation {
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
         self.world.fuse(now, &self.fusion, &self.zod, &mut self.fused);
         let merging = self.merge.active(now, since_s);
+        let (pose, pose_fallback) = self.pose.current(now, self.road_heading_deg);
+        self.robot_lat_lon = (pose.lat_deg, pose.lon_deg);
+        if let Some(r) = self.repeater.as_mut() {
+            r.set_robot_position(pose.lat_deg, pose.lon_deg);
+        }
+        self.stats.pose_fallback.store(u64::from(pose_fallback.is_some()), Ordering::Relaxed);
         let outcome = self.machine.step(now, &self.fused, merging, self.world.last_cpm);
         self.count(&outcome, merging, now);
         let c = &mut self.cycle;
@@ -214,7 +225,8 @@ impl Moderation {
             r.due(now, TimestampIts::from_system_time(now_sys), &mut c.denms);
             c.line.tx.extend(c.denms.iter().map(|(p, _)| TxEvent::Denm { t_ms, bytes: p.len() }));
         }
-        let cam = self.own_cam_if_due(now, now_sys);
+        let cam = self.own_cam_if_due(now, now_sys, &pose);
+        self.cycle.line.pose_fallback = pose_fallback;
         let c = &mut self.cycle;
         c.cam = match cam {
             Some((bytes, gdt)) => {
@@ -254,26 +266,32 @@ impl Moderation {
         };
     }
 
-    /// The own CAM when EN 302 637-2's triggers say one is due: standby at the gate; during
-    /// STOP at the lane centre, facing the traffic.
-    fn own_cam_if_due(&mut self, now: Instant, now_sys: SystemTime) -> Option<(Vec<u8>, u16)> {
+    /// The own CAM when EN 302 637-2's triggers say one is due, from the robot's pose (live,
+    /// or the standby point as the fallback) — never from where it is about to go.
+    fn own_cam_if_due(&mut self, now: Instant, now_sys: SystemTime, pose: &crate::pose::Pose) -> Option<(Vec<u8>, u16)> {
         let beacon = self.beacon.as_mut()?;
-        let (e, n) = if self.machine.state() == State::Danger { self.lane_centre } else { (0.0, 0.0) };
-        if !beacon.due(now, Kinematics { east_m: e, north_m: n, heading_deg: self.road_heading_deg, speed_mps: 0.0 }) {
+        let heading = pose.heading_deg.unwrap_or(self.road_heading_deg);
+        if !beacon.due(now, Kinematics { east_m: pose.east_m, north_m: pose.north_m, heading_deg: heading, speed_mps: pose.speed_mps }) {
             return None;
         }
-        let (lat, lon) = self.frame.to_wgs84(e, n);
+        let path_history = if beacon.low_frequency_due(now) {
+            self.pose.path_history(now, &mut self.path);
+            Some(self.path.clone())
+        } else {
+            None
+        };
         let gdt = TimestampIts::from_system_time(now_sys).generation_delta_time();
         let c = Cam {
             station_id: self.station_id,
             station_type: cam::station_type::PEDESTRIAN,
             generation_delta_time: gdt,
-            position: GeoPosition::new(lat, lon),
-            heading_deg: Some(self.road_heading_deg),
-            speed_mps: Some(0.0),
+            position: GeoPosition::new(pose.lat_deg, pose.lon_deg),
+            heading_deg: pose.heading_deg.or(Some(self.road_heading_deg)),
+            speed_mps: Some(pose.speed_mps),
             speed_confidence_mps: Some(0.1),
             length_m: None,
             width_m: None,
+            path_history,
         };
         match cam::encode_cam(&c) {
             Ok(bytes) => Some((bytes, gdt)),

@@ -19,6 +19,7 @@ use crate::gesture::{GestureSink, SinkSpec};
 use crate::log::LogWriter;
 use crate::merge::{read_merge_replay, MergeState};
 use crate::moderation::{Cycle, Moderation};
+use crate::pose::PoseSignal;
 use crate::telemetry::{serve_telemetry, ModeratorStats};
 
 /// The I/O ends of a running moderator.
@@ -27,6 +28,7 @@ struct Io {
     sender: ObuSender,
     gesture: GestureSink,
     merge_socket: Option<UdpSocket>,
+    pose_socket: Option<UdpSocket>,
     log: Option<LogWriter>,
     stats: Arc<ModeratorStats>,
 }
@@ -51,11 +53,15 @@ impl Io {
             Some(u) => Some(UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("merge.listen: {e}"))?).await.with_context(|| format!("merge.listen {u}"))?),
             None => None,
         };
+        let pose_socket = match &cfg.pose.listen {
+            Some(u) => Some(UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("pose.listen: {e}"))?).await.with_context(|| format!("pose.listen {u}"))?),
+            None => None,
+        };
         let log = match cfg.log.path.as_deref() {
             None => None,
             Some(p) => Some(LogWriter::create(p, &cfg.resolve(p))?),
         };
-        Ok(Self { receiver, sender, gesture, merge_socket, log, stats })
+        Ok(Self { receiver, sender, gesture, merge_socket, pose_socket, log, stats })
     }
 
     /// Carries out one cycle's decisions.
@@ -86,8 +92,8 @@ impl Io {
     }
 }
 
-/// Waits for the next merge datagram, or for ever without a merge socket.
-async fn recv_merge(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::Result<usize> {
+/// Waits for the next datagram on an optional socket, or for ever without one.
+async fn recv_optional(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::Result<usize> {
     match socket {
         Some(s) => s.recv(buf).await,
         None => std::future::pending().await,
@@ -115,6 +121,7 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     let mut ticker = tokio::time::interval(Duration::from_millis(cfg.decision.cycle_ms));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut merge_buf = vec![0u8; 2048];
+    let mut pose_buf = vec![0u8; 2048];
     loop {
         tokio::select! {
             _ = shutdown.changed() => {
@@ -127,7 +134,15 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                     moderation.on_message(&msg, Instant::now(), SystemTime::now());
                 }
             }
-            m = recv_merge(&io.merge_socket, &mut merge_buf) => {
+            p = recv_optional(&io.pose_socket, &mut pose_buf) => {
+                if let Ok(n) = p {
+                    match PoseSignal::parse(&pose_buf[..n]) {
+                        Ok(pose) => moderation.on_pose(&pose, Instant::now()),
+                        Err(e) => tracing::debug!("pose input: {e}"),
+                    }
+                }
+            }
+            m = recv_optional(&io.merge_socket, &mut merge_buf) => {
                 if let Ok(n) = m {
                     match MergeSignal::parse(&merge_buf[..n]) {
                         Ok(signal) => moderation.on_merge_signal(&signal, Instant::now()),

@@ -258,7 +258,7 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
                 let (lat, lon) = frame.to_wgs84(cp.0, cp.1);
                 let c = Cam { station_id: s.car.station_id, station_type: cam::station_type::PASSENGER_CAR,
                     generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
-                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), speed_confidence_mps: Some(0.1), length_m: Some(4.5), width_m: Some(1.8) };
+                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), speed_confidence_mps: Some(0.1), length_m: Some(4.5), width_m: Some(1.8), path_history: None };
                 bot.deliver(t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
             }
         }

@@ -32,6 +32,8 @@ pub struct ModeratorStats {
     pub rx_future: AtomicU64,
     /// GeoBroadcasts (CAM/CPM) for an area the robot is not in.
     pub rx_outside_area: AtomicU64,
+    /// 1 while a configured pose feed is stale and CAMs carry the standby point.
+    pub pose_fallback: AtomicU64,
 }
 
 /// Health and metrics of the moderator over HTTP (`[telemetry] listen`).
@@ -48,6 +50,9 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
                     let age = l(&stats.cpm_age_ms);
                     if age == u64::MAX || age > stale_after.as_millis() as u64 {
                         reasons.push(if age == u64::MAX { "no CPM received yet".to_string() } else { format!("no CPM for {:.1} s", age as f64 / 1000.0) });
+                    }
+                    if l(&stats.pose_fallback) == 1 {
+                        reasons.push("robot pose: no fresh pose, CAMs carry the standby point".to_string());
                     }
                     if l(&stats.gesture_errors) > 0 {
                         reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));

@@ -43,6 +43,67 @@ pub struct Cam {
     /// Vehicle length and width (m); `None` = unavailable.
     pub length_m: Option<f64>,
     pub width_m: Option<f64>,
+    /// The low-frequency container with the path history (EN 302 637-2 §6.1.3: in the first
+    /// CAM, then whenever 500 ms have passed since the last one); `None` = no LF container.
+    #[serde(default)]
+    pub path_history: Option<Vec<PathPoint>>,
+}
+
+/// A point of the path the station came along, newest first. Absolute here; the CAM carries
+/// each as the offset from the one before it (the first from the reference position) and the
+/// time travelled since (CDD PathPoint, TS 102 894-2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct PathPoint {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Seconds before the CAM's reference position was taken; `None` = unavailable.
+    pub age_s: Option<f64>,
+}
+
+/// CDD DeltaLatitude/DeltaLongitude: 0.1 µdeg within ±131071; 131072 = unavailable.
+const DELTA_UNAVAILABLE: i32 = 131_072;
+
+fn delta_0_1_microdeg(d_deg: f64) -> i32 {
+    let v = (d_deg * 1e7).round();
+    if v.is_finite() && v.abs() <= 131_071.0 {
+        v as i32
+    } else {
+        DELTA_UNAVAILABLE
+    }
+}
+
+fn path_history_to_asn(reference: &GeoPosition, points: &[PathPoint]) -> cdd::PathHistory {
+    let mut prev = (reference.lat_deg, reference.lon_deg, 0.0f64);
+    let mut out = Vec::with_capacity(points.len().min(40));
+    for p in points.iter().take(40) {
+        let dt = p.age_s.map(|a| ((a - prev.2) * 100.0).round().clamp(1.0, 65_535.0) as i64);
+        out.push(cdd::PathPoint::new(
+            cdd::DeltaReferencePosition::new(
+                cdd::DeltaLatitude(delta_0_1_microdeg(p.lat_deg - prev.0)),
+                cdd::DeltaLongitude(delta_0_1_microdeg(p.lon_deg - prev.1)),
+                cdd::DeltaAltitude(12_800), // unavailable
+            ),
+            dt.map(|t| cdd::PathDeltaTime(t.into())),
+        ));
+        prev = (p.lat_deg, p.lon_deg, p.age_s.unwrap_or(prev.2));
+    }
+    cdd::PathHistory(out)
+}
+
+fn path_history_from_asn(reference: &GeoPosition, h: &cdd::PathHistory) -> Vec<PathPoint> {
+    let (mut lat, mut lon, mut age) = (reference.lat_deg, reference.lon_deg, Some(0.0));
+    h.0.iter()
+        .map(|p| {
+            let d = &p.path_position;
+            lat = if d.delta_latitude.0 == DELTA_UNAVAILABLE { f64::NAN } else { lat + d.delta_latitude.0 as f64 * 1e-7 };
+            lon = if d.delta_longitude.0 == DELTA_UNAVAILABLE { f64::NAN } else { lon + d.delta_longitude.0 as f64 * 1e-7 };
+            age = match (&p.path_delta_time, age) {
+                (Some(t), Some(a)) => i64::try_from(&t.0).ok().map(|t| a + t as f64 / 100.0),
+                _ => None,
+            };
+            PathPoint { lat_deg: lat, lon_deg: lon, age_s: age }
+        })
+        .collect()
 }
 
 /// Encodes a CAM to UPER.
@@ -89,7 +150,13 @@ pub fn encode_cam(cam: &Cam) -> Result<Vec<u8>, V2xError> {
             pdu::CamParameters::new(
                 pdu::BasicContainer::new(cdd::StationType(cam.station_type), reference_position_v1(&cam.position)),
                 pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf),
-                None,
+                cam.path_history.as_ref().map(|points| {
+                    pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(pdu::BasicVehicleContainerLowFrequency::new(
+                        cdd::VehicleRole::default,
+                        cdd::ExteriorLights(Default::default()),
+                        path_history_to_asn(&cam.position, points),
+                    ))
+                }),
                 None,
             ),
         ),
@@ -115,11 +182,19 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         ),
         _ => (None, None, None, None, None),
     };
+    let position = geo_from_v1(&p.basic_container.reference_position);
+    // (The container is extensible: a later alternative carries no path history we know of.)
+    let path_history = p.low_frequency_container.as_ref().map(|lf| match lf {
+        pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(b) => path_history_from_asn(&position, &b.path_history),
+        #[allow(unreachable_patterns)]
+        _ => Vec::new(),
+    });
     Ok(Cam {
         station_id: asn.header.station_id.0,
         station_type: p.basic_container.station_type.0,
         generation_delta_time: asn.cam.generation_delta_time.0,
-        position: geo_from_v1(&p.basic_container.reference_position),
+        position,
+        path_history,
         heading_deg,
         speed_mps,
         speed_confidence_mps,
@@ -143,6 +218,7 @@ mod tests {
             speed_confidence_mps: Some(0.1),
             length_m: Some(4.6),
             width_m: Some(1.8),
+            path_history: None,
         }
     }
 
@@ -162,5 +238,27 @@ mod tests {
         assert_eq!(back.station_type, 1);
         assert_eq!(back.heading_deg, None);
         assert_eq!(back.length_m, None);
+        assert_eq!(back.path_history, None, "no LF container unless asked");
+    }
+
+    #[test]
+    fn low_frequency_container_carries_the_path_history_as_deltas() {
+        let path = vec![
+            PathPoint { lat_deg: 52.266_35, lon_deg: 10.515_70, age_s: Some(0.5) },
+            PathPoint { lat_deg: 52.266_33, lon_deg: 10.515_68, age_s: Some(1.2) },
+            PathPoint { lat_deg: 52.266_30, lon_deg: 10.515_65, age_s: None },
+        ];
+        let cam = Cam { path_history: Some(path.clone()), ..sample_cam() };
+        let bytes = encode_cam(&cam).unwrap();
+        let back = decode_cam(&bytes).unwrap().path_history.unwrap();
+        assert_eq!(back.len(), 3);
+        for (a, b) in back.iter().zip(&path) {
+            assert!((a.lat_deg - b.lat_deg).abs() < 2e-7 && (a.lon_deg - b.lon_deg).abs() < 2e-7, "{a:?} vs {b:?}");
+        }
+        assert_eq!((back[0].age_s, back[1].age_s, back[2].age_s), (Some(0.5), Some(1.2), None));
+        // An empty history is still a LF container.
+        let empty = Cam { path_history: Some(vec![]), ..sample_cam() };
+        assert_eq!(decode_cam(&encode_cam(&empty).unwrap()).unwrap().path_history, Some(vec![]));
+        assert!(encode_cam(&empty).unwrap().len() > encode_cam(&sample_cam()).unwrap().len());
     }
 }

@@ -244,7 +244,7 @@ mod tests {
             speed_mps: None,
             speed_confidence_mps: None,
             length_m: None,
-            width_m: None,
+            width_m: None, path_history: None
         })
         .unwrap();
         // Garbage first: the receiver must count it and go on.

@@ -158,7 +158,7 @@ mod tests {
             speed_mps: Some(3.0),
             speed_confidence_mps: None,
             length_m: None,
-            width_m: None,
+            width_m: None, path_history: None
         })
         .unwrap();
         let src = GnSource { station_id: 5, station_type: 5, position: GeoPosition::new(1.0, 2.0) };
