@@ -195,8 +195,14 @@ def check_denm(db, data, e, v2):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--asn1", required=True)
+    ap.add_argument("--encode", choices=["CAM", "DENM1", "DENM2", "CPM"],
+                    help="instead of checking: encode the JSON value on stdin (asn1tools' dict form) and print its hex")
     args = ap.parse_args()
     dbs = compile_sets(args.asn1)
+    if args.encode:
+        top = {"CAM": "CAM", "DENM1": "DENM", "DENM2": "DENM", "CPM": "CollectivePerceptionMessage"}[args.encode]
+        print(dbs[args.encode].encode(top, json.load(sys.stdin)).hex())
+        return
     cases = json.load(sys.stdin)
     failures = 0
     for i, case in enumerate(cases):
