@@ -11,6 +11,7 @@ mkdir -p out
 ./target/release/polecam listen --bind udp://127.0.0.1:4400 > out/received.jsonl &
 listener=$!
 trap 'kill $listener 2>/dev/null || true' EXIT
+echo "live view: http://127.0.0.1:9180/live (while the demo runs)"
 ./target/release/polecam run --config configs/demo.toml --obu udp://127.0.0.1:4400 --framing btp-b \
   --pcap out/cpm.pcap --objects-out out/objects.jsonl --annotate out/annotated "$@"
 sleep 0.3

@@ -1,8 +1,8 @@
 //! Health of the running stages: the live [`CameraHandle`] of each camera path, the systemd
-//! watchdog ([`spawn_watchdog`]), and health and metrics on a local address (`[telemetry]
-//! listen`): `GET /health` answers `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 /
-//! 503), `GET /metrics` the Prometheus text format (encoded with `prometheus-client`). Values
-//! are read from the live counters of the pipeline at scrape time.
+//! watchdog ([`spawn_watchdog`]), and what `/health` and `/metrics` answer on the telemetry
+//! server ([`crate::live::serve`]): `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 /
+//! 503) and the Prometheus text format (encoded with `prometheus-client`). Values are read from
+//! the live counters of the pipeline at scrape time.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -235,25 +235,4 @@ mod tests {
         table.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(10), &mut out);
         assert!(out.is_empty());
     }
-}
-
-/// Serves /health and /metrics on `addr` from a background thread.
-pub fn serve(addr: &str, health: Arc<Health>) -> anyhow::Result<std::thread::JoinHandle<()>> {
-    let server = tiny_http::Server::http(addr).map_err(|e| anyhow::anyhow!("telemetry.listen {addr}: {e}"))?;
-    tracing::info!("health and metrics on http://{}/health and /metrics", server.server_addr());
-    Ok(std::thread::Builder::new().name("telemetry".into()).spawn(move || {
-        for req in server.incoming_requests() {
-            let resp = match req.url() {
-                "/health" => {
-                    let (ok, reasons) = health.evaluate();
-                    let body = serde_json::json!({"status": if ok { "ok" } else { "degraded" }, "reasons": reasons}).to_string();
-                    tiny_http::Response::from_string(body).with_status_code(if ok { 200 } else { 503 })
-                }
-                "/metrics" => tiny_http::Response::from_string(health.metrics())
-                    .with_header(tiny_http::Header::from_bytes(&b"Content-Type"[..], &b"text/plain; version=0.0.4"[..]).expect("static header")),
-                _ => tiny_http::Response::from_string("not found").with_status_code(404),
-            };
-            let _ = req.respond(resp);
-        }
-    })?)
 }

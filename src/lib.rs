@@ -14,6 +14,7 @@
 //!    (the gate's merge signal);
 //! 7. [`health`] watches the running stages (health, metrics, systemd watchdog);
 //! 8. [`config`] composes every stage's section, resolves paths and loads the calibrations;
+//!    [`live`] serves health, metrics and the live view in the browser;
 //! 9. [`pipeline`] wires them ([`pipeline::CameraPath`] is preprocess → infer → decode → track);
 //! 10. [`commands`]: the tools that drive it (run, detect, listen, bench, soak, check, calibrate).
 //!
@@ -38,6 +39,7 @@ pub mod output;
 pub mod health;
 
 pub mod config;
+pub mod live;
 
 pub mod pipeline;
 

@@ -6,6 +6,7 @@ use std::io::Write;
 use std::path::Path;
 
 use opencv::core as cv_core;
+use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
 
 use anyhow::anyhow;
@@ -13,7 +14,7 @@ use crossbeam_channel::{Receiver, Sender};
 
 use crate::geometry::Calibration;
 use crate::roi::RoiConfig;
-use crate::types::RoadObject;
+use crate::types::{BBox, RoadObject};
 
 /// The JSON line of one object (keys as the README documents them).
 pub fn object_json(o: &RoadObject) -> serde_json::Value {
@@ -138,26 +139,61 @@ fn pt(x: f64, y: f64) -> cv_core::Point {
     cv_core::Point::new(x.round() as i32, y.round() as i32)
 }
 
-/// Draws the ROI, the reference line and every object onto `img` and writes it as
-/// `<dir>/<camera>_<frame:06>.jpg`.
-pub fn annotate_and_write(
-    img: &mut cv_core::Mat,
-    dir: &Path,
-    camera: &str,
-    frame: u64,
-    roi: &RoiConfig,
-    calibration: &Calibration,
-    objects: &[RoadObject],
-) -> opencv::Result<()> {
+/// A label's box in frame pixels: top-left corner, width, height.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LabelRect {
+    pub x: i32,
+    pub y: i32,
+    pub w: i32,
+    pub h: i32,
+}
+
+impl LabelRect {
+    fn overlaps(&self, o: &LabelRect) -> bool {
+        self.x < o.x + o.w && o.x < self.x + self.w && self.y < o.y + o.h && o.y < self.y + self.h
+    }
+}
+
+/// Places one label per box so that no two labels overlap (greedy, widest-known first come
+/// first served in the given order): just above the box, just below it, then stacked further
+/// above and below in rows, shifted sideways when needed; always inside the frame. `sizes`
+/// are the labels' (width, height). A label that did not land next to its box is drawn with a
+/// leader line (see [`draw_overlay`]).
+pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h: i32, out: &mut Vec<LabelRect>) {
+    out.clear();
+    for (b, &(w, h)) in boxes.iter().zip(sizes) {
+        let (bx, top, bottom) = (b.x1.round() as i32, b.y1.round() as i32, b.y2.round() as i32);
+        let clamp = |x: i32, y: i32| LabelRect { x: x.clamp(0, (frame_w - w).max(0)), y: y.clamp(0, (frame_h - h).max(0)), w, h };
+        let mut best = clamp(bx, top - h - 2);
+        'search: for row in 0..24 {
+            for shift in [0, w / 2, -(w / 2), w, -w] {
+                let candidates = [clamp(bx + shift, top - h - 2 - row * (h + 2)), clamp(bx + shift, bottom + 2 + row * (h + 2))];
+                for c in candidates {
+                    if !out.iter().any(|o| o.overlaps(&c)) {
+                        best = c;
+                        break 'search;
+                    }
+                }
+            }
+        }
+        out.push(best);
+    }
+}
+
+/// The text of an object's label.
+pub fn label_of(o: &RoadObject) -> String {
+    let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{v:+.1}m/s"));
+    format!("#{} {} {:.1}m{} {}", o.track_id, o.class_name, o.distance_m, if o.extrapolated { "?" } else { "" }, speed)
+}
+
+const LABEL_FONT: i32 = imgproc::FONT_HERSHEY_SIMPLEX;
+const LABEL_SCALE: f64 = 0.4;
+
+/// Draws the ROI, the reference line with distance ticks and every object (box, contact point,
+/// a readable label placed by [`place_labels`]) onto `img`. `labels` is scratch space.
+pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>) -> opencv::Result<()> {
     let roi_colour = cv_core::Scalar::new(0.0, 255.0, 255.0, 0.0);
-    imgproc::rectangle(
-        img,
-        cv_core::Rect::new(roi.x as i32, roi.y as i32, roi.width as i32, roi.height as i32),
-        roi_colour,
-        1,
-        imgproc::LINE_8,
-        0,
-    )?;
+    imgproc::rectangle(img, cv_core::Rect::new(roi.x as i32, roi.y as i32, roi.width as i32, roi.height as i32), roi_colour, 1, imgproc::LINE_8, 0)?;
     if roi.polygon.len() >= 3 {
         let poly: cv_core::Vector<cv_core::Point> = roi.polygon.iter().map(|p| pt(p[0] as f64, p[1] as f64)).collect();
         let polys: cv_core::Vector<cv_core::Vector<cv_core::Point>> = std::iter::once(poly).collect();
@@ -176,29 +212,76 @@ pub fn annotate_and_write(
         if d >= next_tick {
             let (x, y) = calibration.line.point_at(s);
             imgproc::circle(img, pt(x, y), 3, line_colour, -1, imgproc::LINE_AA, 0)?;
-            imgproc::put_text(img, &format!("{next_tick:.0}m"), pt(x + 5.0, y), imgproc::FONT_HERSHEY_SIMPLEX, 0.35, line_colour, 1, imgproc::LINE_AA, false)?;
+            imgproc::put_text(img, &format!("{next_tick:.0}m"), pt(x + 5.0, y), LABEL_FONT, 0.35, line_colour, 1, imgproc::LINE_AA, false)?;
             next_tick += 10.0;
         }
     }
-    for o in objects {
+    let texts: Vec<String> = objects.iter().map(label_of).collect();
+    let mut sizes = Vec::with_capacity(texts.len());
+    for t in &texts {
+        let mut base = 0;
+        let sz = imgproc::get_text_size(t, LABEL_FONT, LABEL_SCALE, 1, &mut base)?;
+        sizes.push((sz.width + 4, sz.height + base + 3));
+    }
+    let boxes: Vec<BBox> = objects.iter().map(|o| o.bbox).collect();
+    place_labels(&boxes, &sizes, img.cols(), img.rows(), labels);
+    for ((o, text), l) in objects.iter().zip(&texts).zip(labels.iter()) {
         let c = colour(o.class_id);
         let b = &o.bbox;
-        imgproc::rectangle(
-            img,
-            cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32),
-            c,
-            2,
-            imgproc::LINE_8,
-            0,
-        )?;
+        imgproc::rectangle(img, cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32), c, 2, imgproc::LINE_8, 0)?;
         let (u, v) = b.bottom_centre();
         imgproc::circle(img, pt(u as f64, v as f64), 3, c, -1, imgproc::LINE_AA, 0)?;
-        let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{:+.1}m/s", v));
-        let label = format!("#{} {} {:.1}m{} {}", o.track_id, o.class_name, o.distance_m, if o.extrapolated { "?" } else { "" }, speed);
-        imgproc::put_text(img, &label, pt(b.x1 as f64, (b.y1 as f64 - 4.0).max(10.0)), imgproc::FONT_HERSHEY_SIMPLEX, 0.4, c, 1, imgproc::LINE_AA, false)?;
+        // Next to its box (touching the top or bottom edge)? Otherwise a leader line.
+        let adjacent = (l.y + l.h + 2 >= b.y1 as i32 - 1 && l.y + l.h <= b.y1 as i32 + 1) || (l.y >= b.y2 as i32 && l.y <= b.y2 as i32 + 3);
+        if !adjacent {
+            let anchor = if (l.y as f32) < b.y1 { pt(((b.x1 + b.x2) / 2.0) as f64, b.y1 as f64) } else { pt(((b.x1 + b.x2) / 2.0) as f64, b.y2 as f64) };
+            imgproc::line(img, cv_core::Point::new(l.x + l.w / 2, if (l.y as f32) < b.y1 { l.y + l.h } else { l.y }), anchor, c, 1, imgproc::LINE_AA, 0)?;
+        }
+        imgproc::rectangle(img, cv_core::Rect::new(l.x, l.y, l.w, l.h), cv_core::Scalar::new(20.0, 20.0, 20.0, 0.0), -1, imgproc::LINE_8, 0)?;
+        imgproc::put_text(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), LABEL_FONT, LABEL_SCALE, c, 1, imgproc::LINE_AA, false)?;
     }
+    Ok(())
+}
+
+/// Draws the overlay onto `img` and writes it as `<dir>/<camera>_<frame:06>.jpg`.
+#[allow(clippy::too_many_arguments)]
+pub fn annotate_and_write(
+    img: &mut cv_core::Mat,
+    dir: &Path,
+    camera: &str,
+    frame: u64,
+    roi: &RoiConfig,
+    calibration: &Calibration,
+    objects: &[RoadObject],
+    labels: &mut Vec<LabelRect>,
+) -> opencv::Result<()> {
+    draw_overlay(img, roi, calibration, objects, labels)?;
     let path = dir.join(format!("{camera}_{frame:06}.jpg"));
     let params: cv_core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, 85].into_iter().collect();
     imgcodecs::imwrite(path.as_os_str(), img, &params)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_of_a_dense_queue_never_overlap_and_stay_in_the_frame() {
+        // Twelve cars queued on top of each other, each label 90 x 14 px, on a 640 x 352 frame.
+        let boxes: Vec<BBox> = (0..12).map(|i| BBox { x1: 200.0 + i as f32 * 6.0, y1: 150.0 + i as f32 * 3.0, x2: 260.0 + i as f32 * 6.0, y2: 190.0 + i as f32 * 3.0 }).collect();
+        let sizes = vec![(90, 14); boxes.len()];
+        let mut out = Vec::new();
+        place_labels(&boxes, &sizes, 640, 352, &mut out);
+        assert_eq!(out.len(), 12);
+        for (i, a) in out.iter().enumerate() {
+            assert!(a.x >= 0 && a.y >= 0 && a.x + a.w <= 640 && a.y + a.h <= 352, "{a:?} leaves the frame");
+            for b in &out[i + 1..] {
+                assert!(!a.overlaps(b), "{a:?} overlaps {b:?}");
+            }
+        }
+        // A lone box gets its label right above it.
+        place_labels(&boxes[..1], &sizes[..1], 640, 352, &mut out);
+        assert_eq!((out[0].x, out[0].y), (200, 150 - 14 - 2));
+    }
 }

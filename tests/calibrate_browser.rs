@@ -4,59 +4,10 @@
 mod common;
 
 use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
 
-use serde_json::{json, Value};
-
-struct Killed(Child);
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-struct WebDriver {
-    base: String,
-}
-
-impl WebDriver {
-    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
-        let url = format!("{}{}", self.base, path);
-        let r = match body {
-            Some(b) => ureq::request(method, &url).send_json(b),
-            None => ureq::request(method, &url).call(),
-        };
-        match r {
-            Ok(resp) => resp.into_json().unwrap(),
-            Err(ureq::Error::Status(code, resp)) => panic!("webdriver {method} {path}: {code} {}", resp.into_string().unwrap_or_default()),
-            Err(e) => panic!("webdriver {method} {path}: {e}"),
-        }
-    }
-}
-
-fn text_of(wd: &WebDriver, sid: &str, css: &str) -> String {
-    let el = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": css})));
-    let id = el["value"].as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
-    wd.call("GET", &format!("/session/{sid}/element/{id}/text"), None)["value"].as_str().unwrap_or("").to_string()
-}
-
-fn wait_for(wd: &WebDriver, sid: &str, css: &str, pred: impl Fn(&str) -> bool, what: &str) -> String {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let t = text_of(wd, sid, css);
-        if pred(&t) {
-            return t;
-        }
-        assert!(Instant::now() < deadline, "timed out waiting for {what}; last {css}: {t:?}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
+use common::browser::{Killed, WebDriver};
+use serde_json::json;
 
 #[test]
 fn clicks_in_calibration_file_out() {
@@ -90,24 +41,10 @@ fn clicks_in_calibration_file_out() {
     let page = first.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("no URL in {first:?}")).to_string();
     let _wizard = Killed(wizard);
 
-    let port = free_port();
-    let driver = Command::new("chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("chromedriver (apt-get install chromium-driver)");
-    let _driver = Killed(driver);
-    let wd = WebDriver { base: format!("http://127.0.0.1:{port}") };
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while ureq::get(&format!("{}/status", wd.base)).call().is_err() {
-        assert!(Instant::now() < deadline, "chromedriver did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let profile = tmp.path().join("chrome-profile");
-    let caps = json!({"capabilities": {"alwaysMatch": {"browserName": "chrome", "goog:chromeOptions": {
-        "binary": "/usr/bin/chromium",
-        "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1400,1000",
-                 format!("--user-data-dir={}", profile.display())]}}}});
-    let sid = wd.call("POST", "/session", Some(caps))["value"]["sessionId"].as_str().unwrap().to_string();
-    wd.call("POST", &format!("/session/{sid}/url"), Some(json!({"url": page})));
-    wait_for(&wd, &sid, "#status", |t| t.starts_with("ready"), "the page to load the frame");
+    let wd = WebDriver::start(&tmp.path().join("chrome-profile"));
+    let sid = wd.sid.clone();
+    wd.open(&page);
+    wd.wait_for("#status", |t| t.starts_with("ready"), "the page to load the frame");
 
     let canvas = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#frame"})));
     let canvas_ref = canvas["value"].clone();
@@ -125,21 +62,20 @@ fn clicks_in_calibration_file_out() {
     // The reference line of calibration/left.toml's first and last points (camera end first)…
     click(470.0, 351.0);
     click(232.0, 116.0);
-    wait_for(&wd, &sid, "#status", |t| t.contains("point 1"), "the prompt for point 1");
+    wd.wait_for("#status", |t| t.contains("point 1"), "the prompt for point 1");
     // …then the vehicle at each GPS point.
     for (i, r) in pick.iter().enumerate() {
         click(r[2], r[3]);
         if i + 1 < pick.len() {
-            wait_for(&wd, &sid, "#status", |t| t.contains(&format!("point {}", i + 2)), "the next prompt");
+            wd.wait_for("#status", |t| t.contains(&format!("point {}", i + 2)), "the next prompt");
         }
     }
-    let fit = wait_for(&wd, &sid, "#fit", |t| t.starts_with("chosen"), "a live fit");
+    let fit = wd.wait_for("#fit", |t| t.starts_with("chosen"), "a live fit");
     assert!(fit.contains("RMSE"), "{fit}");
     let save = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#save"})));
     let save_id = save["value"].as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
     wd.call("POST", &format!("/session/{sid}/element/{save_id}/click"), Some(json!({})));
-    wait_for(&wd, &sid, "#status", |t| t.starts_with("saved"), "the save");
-    wd.call("DELETE", &format!("/session/{sid}"), None);
+    wd.wait_for("#status", |t| t.starts_with("saved"), "the save");
 
     // The file is a calibration the pipeline loads, and it puts the clicked points where the
     // GPS says they are (two-segment line instead of the demo's four: within a few metres).

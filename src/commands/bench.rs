@@ -102,8 +102,11 @@ fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>
 }
 
 fn run_streams(cfg: &Config, cameras: Vec<String>, frames: u64, realtime: bool, obu: Option<String>) -> anyhow::Result<RunReport> {
+    // Several runs in one process: no telemetry server (it would hold its port after the first).
+    let mut cfg = cfg.clone();
+    cfg.telemetry.listen = None;
     pipeline::run(
-        cfg.clone(),
+        cfg,
         RunOptions { frames: Some(frames), realtime: Some(realtime), cameras, obu_url: obu, progress: false, ..Default::default() },
     )
 }

@@ -29,6 +29,7 @@ use crate::config::{CameraConfig, Config};
 use crate::detect::ProviderChoice;
 use crate::emit::{self, EmitStats, ObjectTable, ObuEndpoint};
 use crate::health::{self, CameraHandle, Health};
+use crate::live::{self, Live, LiveCamera};
 use crate::merge::MergeGate;
 use crate::output::{ObjectsSender, ObjectsWriter};
 use crate::queue::DropOldestQueue;
@@ -92,6 +93,8 @@ struct Shared {
     objects_out: Option<ObjectsSender>,
     merge_gate: Option<Arc<MergeGate>>,
     progress: Option<indicatif::MultiProgress>,
+    /// The live view's streams (with a telemetry server only).
+    live: Vec<Arc<LiveCamera>>,
 }
 
 /// Runs the pipeline until the sources end (or `frames` per camera), emitting CPMs meanwhile.
@@ -117,6 +120,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         objects_out,
         merge_gate: cfg.merge.as_ref().map(|m| Arc::new(MergeGate::new(m))),
         progress: opts.progress.then(indicatif::MultiProgress::new),
+        live: if cfg.telemetry.listen.is_some() { cams.iter().map(|c| Arc::new(LiveCamera::new(&c.name))).collect() } else { Vec::new() },
     };
     let mut handles = Vec::new();
     let mut threads = Vec::new();
@@ -126,12 +130,13 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         threads.push(t);
     }
     // The workers hold the writer's senders now: it ends when they do.
-    let Shared { table, stop, merge_gate, objects_out, .. } = shared;
+    let Shared { table, stop, merge_gate, objects_out, live, .. } = shared;
     drop(objects_out);
 
     // CPM emission on tokio, until every camera path has finished. One worker thread: the
     // scheduler must run while this thread waits for the cameras.
     let emit_cfg = cfg.emit_config()?;
+    let emit_sensors = emit_cfg.cameras.clone();
     let emit_stats = Arc::new(Mutex::new(EmitStats::default()));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("cpm").enable_all().build()?;
     let endpoint = ObuEndpoint { url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()), framing: opts.framing.unwrap_or(cfg.obu.framing), pcap: opts.pcap.clone().or_else(|| cfg.obu.pcap.clone()) };
@@ -149,7 +154,9 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, emit_stats.clone(), stop_rx));
     if let Some(addr) = &cfg.telemetry.listen {
         let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
-        health::serve(addr, Arc::new(Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale)))?;
+        let health = Arc::new(Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale));
+        let sensors = cfg.cameras.iter().zip(&emit_sensors).map(|(c, g)| (c.name.clone(), g.clone())).collect();
+        live::serve(addr, health, Some(Arc::new(Live { cameras: live, sensors })))?;
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     health::spawn_watchdog(&handles, stop.clone())?;
@@ -205,6 +212,7 @@ fn start_camera(shared: &Shared, cam: &CameraConfig, opts: &RunOptions) -> anyho
         annotate: opts.annotate.clone(),
         stop: shared.stop.clone(),
         merge_gate: shared.merge_gate.clone().filter(|g| g.camera == cam.name),
+        live: shared.live.iter().find(|l| l.name == cam.name).cloned(),
     };
     let worker = std::thread::Builder::new().name(format!("infer-{}", cam.name)).spawn(move || {
         let r = worker::run(ctx, bar.as_ref());

@@ -17,7 +17,8 @@ use crate::emit::ObjectTable;
 use crate::geometry::Projector;
 use crate::health::CameraHandle;
 use crate::merge::MergeGate;
-use crate::output::{annotate_and_write, ObjectsSender};
+use crate::live::{LiveCamera, LIVE_MAX_WIDTH};
+use crate::output::{annotate_and_write, draw_overlay, LabelRect, ObjectsSender};
 use crate::queue::PopError;
 use crate::telemetry::Stage;
 use crate::track::IdAllocator;
@@ -35,6 +36,7 @@ pub(super) struct WorkerContext {
     pub annotate: Option<PathBuf>,
     pub stop: Arc<AtomicBool>,
     pub merge_gate: Option<Arc<MergeGate>>,
+    pub live: Option<Arc<LiveCamera>>,
 }
 
 struct Worker {
@@ -42,6 +44,8 @@ struct Worker {
     path: CameraPath,
     projector: Projector,
     objects: Vec<RoadObject>,
+    labels: Vec<LabelRect>,
+    live_buffers: LiveBuffers,
 }
 
 /// Loads the model and runs the camera path until its queue closes or `stop` is set.
@@ -51,7 +55,14 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
     *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
     let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
     let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration()?.clone(), &ctx.cfg.geometry, horizon);
-    let mut w = Worker { ctx, path, projector, objects: Vec::with_capacity(64) };
+    let mut w = Worker {
+        ctx,
+        path,
+        projector,
+        objects: Vec::with_capacity(64),
+        labels: Vec::with_capacity(64),
+        live_buffers: LiveBuffers::default(),
+    };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
             Ok(f) => f,
@@ -99,8 +110,13 @@ impl Worker {
         if let Some(out) = &self.ctx.objects_out {
             out.send(&self.objects)?;
         }
+        if let Some(live) = self.ctx.live.as_ref().filter(|l| l.wants_frame(t_end)) {
+            if let Err(e) = self.live_buffers.render(&frame.image, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels, live) {
+                tracing::warn!("camera '{name}': live view frame {}: {e}", frame.index);
+            }
+        }
         if let Some(dir) = &self.ctx.annotate {
-            if let Err(e) = annotate_and_write(&mut frame.image, dir, name, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects) {
+            if let Err(e) = annotate_and_write(&mut frame.image, dir, name, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels) {
                 tracing::warn!("camera '{name}': annotate frame {}: {e}", frame.index);
             }
         }
@@ -116,5 +132,35 @@ impl Worker {
         st.record(Stage::Track, times.track_ms);
         st.record(Stage::Project, ms(t_project, t_end));
         Ok(frame.image)
+    }
+}
+
+/// Buffers of the live view, reused frame after frame: the overlay copy, its downscaled
+/// version, the JPEG.
+#[derive(Default)]
+struct LiveBuffers {
+    overlay: opencv::core::Mat,
+    small: opencv::core::Mat,
+    jpeg: opencv::core::Vector<u8>,
+}
+
+impl LiveBuffers {
+    /// Renders a frame's overlay into the live view (downscaled, JPEG).
+    fn render(&mut self, image: &opencv::core::Mat, roi: &crate::roi::RoiConfig, calibration: &crate::geometry::Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>, live: &LiveCamera) -> opencv::Result<()> {
+        use opencv::{imgcodecs, imgproc};
+        let t0 = Instant::now();
+        image.copy_to(&mut self.overlay)?;
+        draw_overlay(&mut self.overlay, roi, calibration, objects, labels)?;
+        let src = if self.overlay.cols() > LIVE_MAX_WIDTH {
+            let scale = LIVE_MAX_WIDTH as f64 / self.overlay.cols() as f64;
+            imgproc::resize(&self.overlay, &mut self.small, opencv::core::Size::new(0, 0), scale, scale, imgproc::INTER_AREA)?;
+            &self.small
+        } else {
+            &self.overlay
+        };
+        let params: opencv::core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, 70].into_iter().collect();
+        imgcodecs::imencode(".jpg", src, &mut self.jpeg, &params)?;
+        live.publish(self.jpeg.to_vec(), t0.elapsed().as_secs_f64() * 1e3);
+        Ok(())
     }
 }

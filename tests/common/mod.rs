@@ -2,6 +2,8 @@
 //! library are, and how to run the binary and the independent ASN.1 checker.
 #![allow(dead_code)]
 
+pub mod browser;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
@@ -30,11 +32,15 @@ pub fn polecam() -> Command {
     c
 }
 
-/// configs/demo.toml as text, with its relative calibration paths made absolute, so that a
-/// test can append sections and write it anywhere.
+/// configs/demo.toml as text, with its relative calibration paths made absolute and without its
+/// `[telemetry]` section (a test that wants one adds it on a free port), so that a test can
+/// append sections and write it anywhere.
 pub fn demo_config_text() -> String {
     let repo = repo();
-    std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()))
+    let text = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()));
+    let start = text.find("[telemetry]\n").expect("demo.toml has a [telemetry] section");
+    let end = start + text[start..].find("\n\n").expect("a blank line after [telemetry]");
+    format!("{}{}", &text[..start], &text[end + 2..])
 }
 
 /// Extracts frame `index` of a video losslessly to PNG with ffmpeg (as tests/golden/reference.py does).

@@ -1,14 +1,20 @@
-//! Health and Prometheus metrics of the moderator over HTTP (`[telemetry] listen`): `GET
-//! /health` answers `{"status": "ok"|"degraded", "state", "reasons"}` (HTTP 200 / 503), `GET
-//! /metrics` the text format. Values are read from the live counters at scrape time.
+//! Health, Prometheus metrics and the live view of the moderator over HTTP (`[telemetry]
+//! listen`): `GET /health` answers `{"status": "ok"|"degraded", "state", "reasons"}` (HTTP 200 /
+//! 503), `GET /metrics` the text format, `GET /live` the page (the road and the Zone of Danger
+//! with the fused objects, the state and gesture, a timeline of STOP/PASS and merge requests,
+//! message rates) and `GET /live/state.json` its data. Values are read at request time.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::anyhow;
 use serde_json::json;
 use v2x::link::LinkStats;
+
+use crate::decision::State;
+use crate::log::{LogLine, RxEvent};
 
 /// Counters for health, metrics and the end-of-run summary.
 #[derive(Debug, Default)]
@@ -36,62 +42,137 @@ pub struct ModeratorStats {
     pub pose_fallback: AtomicU64,
 }
 
-/// Health and metrics of the moderator over HTTP (`[telemetry] listen`).
-pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkStats>, stale_after: Duration) -> anyhow::Result<()> {
+/// What the live page shows: the last cycle's log line, a timeline of recent cycles, and the
+/// messages received in the last seconds. Updated once per cycle by the loop.
+#[derive(Default)]
+pub struct LiveBoard {
+    inner: Mutex<Board>,
+}
+
+#[derive(Default)]
+struct Board {
+    line: Option<LogLine>,
+    /// (t_s, DANGER?, merge?) of the last TIMELINE_S seconds of cycles.
+    timeline: VecDeque<(f64, bool, bool)>,
+    /// (t_s, cpm, cam, denm) received per cycle, same window.
+    received: VecDeque<(f64, u32, u32, u32)>,
+}
+
+const TIMELINE_S: f64 = 60.0;
+
+impl LiveBoard {
+    pub fn update(&self, l: &LogLine) {
+        let mut b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let count = |k: &str| l.rx.iter().filter(|e| matches!((k, e), ("cpm", RxEvent::Cpm { .. }) | ("cam", RxEvent::Cam { .. }) | ("denm", RxEvent::Denm { .. }))).count() as u32;
+        b.timeline.push_back((l.t_s, l.state == State::Danger, l.merge));
+        b.received.push_back((l.t_s, count("cpm"), count("cam"), count("denm")));
+        while b.timeline.front().is_some_and(|f| l.t_s - f.0 > TIMELINE_S) {
+            b.timeline.pop_front();
+        }
+        while b.received.front().is_some_and(|f| l.t_s - f.0 > 5.0) {
+            b.received.pop_front();
+        }
+        match &mut b.line {
+            Some(old) => old.clone_from(l),
+            None => b.line = Some(l.clone()),
+        }
+    }
+
+    fn state(&self) -> serde_json::Value {
+        let b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let span = match (b.received.front(), b.received.back()) {
+            (Some(a), Some(z)) if z.0 > a.0 => z.0 - a.0,
+            _ => 1.0,
+        };
+        let rate = |f: fn(&(f64, u32, u32, u32)) -> u32| (b.received.iter().map(f).sum::<u32>() as f64 / span * 10.0).round() / 10.0;
+        json!({
+            "now": b.line,
+            "timeline": b.timeline.iter().map(|&(t, d, m)| json!([t, if d { "DANGER" } else { "SAFE" }, m])).collect::<Vec<_>>(),
+            "rates_per_s": {"cpm": rate(|r| r.1), "cam": rate(|r| r.2), "denm": rate(|r| r.3)},
+        })
+    }
+}
+
+const PAGE: &str = include_str!("live_page.html");
+
+fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::Value) {
+    let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    let mut reasons = Vec::new();
+    let age = l(&stats.cpm_age_ms);
+    if age == u64::MAX || age > stale_after.as_millis() as u64 {
+        reasons.push(if age == u64::MAX { "no CPM received yet".to_string() } else { format!("no CPM for {:.1} s", age as f64 / 1000.0) });
+    }
+    if l(&stats.pose_fallback) == 1 {
+        reasons.push("robot pose: no fresh pose, CAMs carry the standby point".to_string());
+    }
+    if l(&stats.gesture_errors) > 0 {
+        reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));
+    }
+    let ok = reasons.is_empty();
+    (ok, json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons}))
+}
+
+fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
     use prometheus_client::metrics::{counter::Counter, family::Family, gauge::Gauge};
+    let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    let mut r = prometheus_client::registry::Registry::with_prefix("moderator");
+    let counter = |v: u64| {
+        let c: Counter = Counter::default();
+        c.inc_by(v);
+        c
+    };
+    let gauge = |v: i64| {
+        let g: Gauge = Gauge::default();
+        g.set(v);
+        g
+    };
+    r.register("cycles", "Decision cycles", counter(l(&stats.cycles)));
+    r.register("stops", "STOP decisions", counter(l(&stats.stops)));
+    r.register("passes", "PASS decisions", counter(l(&stats.passes)));
+    r.register("state_danger", "1 while in DANGER (STOP shown)", gauge(l(&stats.state) as i64));
+    r.register("merge_signal", "1 while a merge is signalled", gauge(l(&stats.merge) as i64));
+    let rx: Family<Vec<(String, String)>, Counter> = Family::default();
+    for (k, a) in [("cpm", &stats.cpms), ("cam", &stats.cams), ("denm", &stats.denms)] {
+        rx.get_or_create(&vec![("type".into(), k.into())]).inc_by(l(a));
+    }
+    r.register("messages_received", "V2X messages received", rx);
+    let rej: Family<Vec<(String, String)>, Counter> = Family::default();
+    for k in v2x::message::RejectKind::ALL {
+        rej.get_or_create(&vec![("kind".into(), k.as_str().into())]).inc_by(link.rejected(k));
+    }
+    r.register("decode_errors", "Rejected datagrams by kind", rej);
+    let refused: Family<Vec<(String, String)>, Counter> = Family::default();
+    for (k, a) in [("too_old", &stats.rx_too_old), ("future", &stats.rx_future)] {
+        refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));
+    }
+    r.register("states_refused", "Received object states refused by measurement time", refused);
+    r.register("outside_destination_area", "GeoBroadcast CAMs/CPMs for an area the robot is not in", counter(l(&stats.rx_outside_area)));
+    r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
+    r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
+    r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));
+    let mut out = String::new();
+    let _ = prometheus_client::encoding::text::encode(&mut out, &r);
+    out
+}
+
+/// Health, metrics and the live view of the moderator over HTTP (`[telemetry] listen`).
+pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkStats>, board: Arc<LiveBoard>, stale_after: Duration) -> anyhow::Result<()> {
     let server = tiny_http::Server::http(addr).map_err(|e| anyhow!("telemetry.listen {addr}: {e}"))?;
-    tracing::info!("health and metrics on http://{}/health and /metrics", server.server_addr());
+    tracing::info!("health, metrics and the live view on http://{}/live", server.server_addr());
+    let content_type = |v: &str| tiny_http::Header::from_bytes(&b"Content-Type"[..], v.as_bytes()).expect("static header");
     std::thread::Builder::new().name("telemetry".into()).spawn(move || {
         for req in server.incoming_requests() {
-            let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
-            let resp = match req.url() {
+            let resp = match req.url().split('?').next().unwrap_or("") {
                 "/health" => {
-                    let mut reasons = Vec::new();
-                    let age = l(&stats.cpm_age_ms);
-                    if age == u64::MAX || age > stale_after.as_millis() as u64 {
-                        reasons.push(if age == u64::MAX { "no CPM received yet".to_string() } else { format!("no CPM for {:.1} s", age as f64 / 1000.0) });
-                    }
-                    if l(&stats.pose_fallback) == 1 {
-                        reasons.push("robot pose: no fresh pose, CAMs carry the standby point".to_string());
-                    }
-                    if l(&stats.gesture_errors) > 0 {
-                        reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));
-                    }
-                    let ok = reasons.is_empty();
-                    let body = json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons});
+                    let (ok, body) = health(&stats, stale_after);
                     tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 })
                 }
-                "/metrics" => {
-                    let mut r = prometheus_client::registry::Registry::with_prefix("moderator");
-                    let counter = |v: u64| { let c: Counter = Counter::default(); c.inc_by(v); c };
-                    let gauge = |v: i64| { let g: Gauge = Gauge::default(); g.set(v); g };
-                    r.register("cycles", "Decision cycles", counter(l(&stats.cycles)));
-                    r.register("stops", "STOP decisions", counter(l(&stats.stops)));
-                    r.register("passes", "PASS decisions", counter(l(&stats.passes)));
-                    r.register("state_danger", "1 while in DANGER (STOP shown)", gauge(l(&stats.state) as i64));
-                    r.register("merge_signal", "1 while a merge is signalled", gauge(l(&stats.merge) as i64));
-                    let rx: Family<Vec<(String, String)>, Counter> = Family::default();
-                    for (k, a) in [("cpm", &stats.cpms), ("cam", &stats.cams), ("denm", &stats.denms)] {
-                        rx.get_or_create(&vec![("type".into(), k.into())]).inc_by(l(a));
-                    }
-                    r.register("messages_received", "V2X messages received", rx);
-                    let rej: Family<Vec<(String, String)>, Counter> = Family::default();
-                    for k in v2x::message::RejectKind::ALL {
-                        rej.get_or_create(&vec![("kind".into(), k.as_str().into())]).inc_by(link.rejected(k));
-                    }
-                    r.register("decode_errors", "Rejected datagrams by kind", rej);
-                    let refused: Family<Vec<(String, String)>, Counter> = Family::default();
-                    for (k, a) in [("too_old", &stats.rx_too_old), ("future", &stats.rx_future)] {
-                        refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));
-                    }
-                    r.register("states_refused", "Received object states refused by measurement time", refused);
-                    r.register("outside_destination_area", "GeoBroadcast CAMs/CPMs for an area the robot is not in", counter(l(&stats.rx_outside_area)));
-                    r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
-                    r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
-                    r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));
-                    let mut out = String::new();
-                    let _ = prometheus_client::encoding::text::encode(&mut out, &r);
-                    tiny_http::Response::from_string(out)
+                "/metrics" => tiny_http::Response::from_string(metrics(&stats, &link)),
+                "/live" => tiny_http::Response::from_string(PAGE).with_header(content_type("text/html; charset=utf-8")),
+                "/live/state.json" => {
+                    let mut s = board.state();
+                    s["health"] = health(&stats, stale_after).1;
+                    tiny_http::Response::from_string(s.to_string()).with_header(content_type("application/json"))
                 }
                 _ => tiny_http::Response::from_string("not found").with_status_code(404),
             };
@@ -100,4 +181,3 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
     })?;
     Ok(())
 }
-
