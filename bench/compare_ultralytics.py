@@ -17,6 +17,7 @@ rectangle Ultralytics letterboxes a dynamic-shape model into (640x352 for this v
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -123,9 +124,16 @@ def main():
     ap.add_argument("--video", default=os.path.join(ASSETS, "data", "videos", "roadside-along-road-1.mp4"))
     ap.add_argument("--model", default=os.path.join(ASSETS, "models", "yolov8n-coco-fp32-dynamic.onnx"))
     args = ap.parse_args()
+    # The ONNX Runtime library and the build come from the project's own set-up: say so in one
+    # line instead of a traceback when it has not run.
+    if not os.path.exists(os.path.join(REPO, ".venv", "bin", "python")) or shutil.which("cargo") is None:
+        sys.exit("compare_ultralytics: run `bash scripts/setup.sh` first (it installs the ONNX Runtime wheel into .venv; cargo is needed too)")
+    ort = subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True)
+    if ort.returncode != 0 or not ort.stdout.strip():
+        sys.exit("compare_ultralytics: no ONNX Runtime library in .venv: run `bash scripts/setup.sh` first")
     ensure_venv()
     env = dict(os.environ, ORT_DISABLE_TELEMETRY="1", YOLO_OFFLINE="1")
-    env["ORT_DYLIB_PATH"] = subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True, check=True).stdout.strip()
+    env["ORT_DYLIB_PATH"] = ort.stdout.strip()
     sh(["cargo", "build", "--release", "--bin", "polecam"], cwd=REPO, stdout=subprocess.DEVNULL)
 
     ultra = json.loads(subprocess.run([PY, "-c", ULTRA, args.model, args.video, str(args.frames)], check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1])

@@ -16,6 +16,13 @@ fn check_reports_each_problem_and_passes_a_good_config() {
     // On a CPU-only ONNX Runtime the preferred TensorRT provider falls back: a warning.
     assert!(text.contains("warn execution provider") || text.contains("ok   execution provider"), "{text}");
 
+    // The shipped demo config passes out of the box: its OBU is named on the command line by
+    // scripts/demo.sh, so the missing [obu] url is a warning.
+    let out = common::polecam().args(["check", "--config"]).arg(repo.join("configs/demo.toml")).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("warn OBU: no [obu] url") && !text.contains("FAIL"), "{text}");
+
     // A missing OBU and a broken calibration: both reported, exit 1.
     let bad_cal = dir.path().join("bad.toml");
     std::fs::write(&bad_cal, std::fs::read_to_string(repo.join("calibration/right.toml")).unwrap().replace("format_version = 1", "format_version = 9")).unwrap();

@@ -63,7 +63,9 @@ pub fn findings(path: &Path) -> Vec<Finding> {
             Err(e) => out.push(bad("OBU", format!("{url}: {e}"))),
         }
     } else {
-        out.push(bad("OBU", "no [obu] url: CPMs would be built but not sent"));
+        // The demo (and a bench set-up) give the OBU on the command line (`polecam run --obu`);
+        // a unit in the field sets [obu] url. Worth a warning, not a failure.
+        out.push(warn("OBU", "no [obu] url: CPMs are built but not sent unless `polecam run --obu udp://HOST:PORT` names the OBU"));
     }
     if let Some(m) = &cfg.merge {
         match v2x::link::parse_udp_url(&m.url) {
