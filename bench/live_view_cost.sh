@@ -10,7 +10,9 @@ cd "$(dirname "$0")/.."
 export ORT_DYLIB_PATH="$(bash scripts/ort-path.sh)" ORT_DISABLE_TELEMETRY=1
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 cfg=$(mktemp --suffix=.toml)
-sed "s|^\[obu\]|[telemetry]\nlisten = \"127.0.0.1:$port\"\n\n[obu]|; s|\.\./calibration/|$PWD/calibration/|" configs/demo.toml > "$cfg"
+# The demo's [telemetry] listen moves to a free port so that a running demo does not clash.
+sed "s|^listen = \"127.0.0.1:9180\"|listen = \"127.0.0.1:$port\"|; s|\.\./calibration/|$PWD/calibration/|" configs/demo.toml > "$cfg"
+grep -q "127.0.0.1:$port" "$cfg" || { echo "live_view_cost: configs/demo.toml has no [telemetry] listen = \"127.0.0.1:9180\" line to move" >&2; exit 1; }
 # Loop the recordings so that 50 s of real time never run out of video.
 sed -i 's|realtime = true }|realtime = true, loop = true }|' "$cfg"
 RUST_LOG=warn ./target/release/polecam run --config "$cfg" > /dev/null 2>&1 &

@@ -103,11 +103,14 @@ impl Live {
             .map(|o| {
                 let mut j = object_json(o);
                 let heading = self.sensors.iter().find(|(_, g)| g.sensor_id == o.camera.sensor_id).map(|(_, g)| g.heading_deg);
-                if let (Some(h), Some(m)) = (heading, j.as_object_mut()) {
-                    let h = h.to_radians();
-                    m.insert("east_m".into(), json!((o.distance_m * h.sin() * 100.0).round() / 100.0));
-                    m.insert("north_m".into(), json!((o.distance_m * h.cos() * 100.0).round() / 100.0));
+                if let Some(m) = j.as_object_mut() {
                     m.insert("age_ms".into(), json!(o.captured.age(now).as_millis() as u64));
+                    m.insert("position_confidence_m".into(), json!((o.position_confidence_m() * 100.0).round() / 100.0));
+                    if let Some(h) = heading {
+                        let h = h.to_radians();
+                        m.insert("east_m".into(), json!((o.distance_m * h.sin() * 100.0).round() / 100.0));
+                        m.insert("north_m".into(), json!((o.distance_m * h.cos() * 100.0).round() / 100.0));
+                    }
                 }
                 j
             })

@@ -183,7 +183,7 @@ pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h:
 /// The text of an object's label.
 pub fn label_of(o: &RoadObject) -> String {
     let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{v:+.1}m/s"));
-    format!("#{} {} {:.1}m{} {}", o.track_id, o.class_name, o.distance_m, if o.extrapolated { "?" } else { "" }, speed)
+    format!("#{} {} {:.1}+-{:.1}m{} {}", o.track_id, o.class_name, o.distance_m, o.position_confidence_m(), if o.extrapolated { "?" } else { "" }, speed)
 }
 
 const LABEL_FONT: i32 = imgproc::FONT_HERSHEY_SIMPLEX;
@@ -225,7 +225,7 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
     }
     let boxes: Vec<BBox> = objects.iter().map(|o| o.bbox).collect();
     place_labels(&boxes, &sizes, img.cols(), img.rows(), labels);
-    for ((o, text), l) in objects.iter().zip(&texts).zip(labels.iter()) {
+    for (o, l) in objects.iter().zip(labels.iter()) {
         let c = colour(o.class_id);
         let b = &o.bbox;
         imgproc::rectangle(img, cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32), c, 2, imgproc::LINE_8, 0)?;
@@ -237,8 +237,11 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
             let anchor = if (l.y as f32) < b.y1 { pt(((b.x1 + b.x2) / 2.0) as f64, b.y1 as f64) } else { pt(((b.x1 + b.x2) / 2.0) as f64, b.y2 as f64) };
             imgproc::line(img, cv_core::Point::new(l.x + l.w / 2, if (l.y as f32) < b.y1 { l.y + l.h } else { l.y }), anchor, c, 1, imgproc::LINE_AA, 0)?;
         }
+    }
+    // Labels last, over every box and leader line, so none is crossed out by a neighbour's box.
+    for ((o, text), l) in objects.iter().zip(&texts).zip(labels.iter()) {
         imgproc::rectangle(img, cv_core::Rect::new(l.x, l.y, l.w, l.h), cv_core::Scalar::new(20.0, 20.0, 20.0, 0.0), -1, imgproc::LINE_8, 0)?;
-        imgproc::put_text(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), LABEL_FONT, LABEL_SCALE, c, 1, imgproc::LINE_AA, false)?;
+        imgproc::put_text(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), LABEL_FONT, LABEL_SCALE, colour(o.class_id), 1, imgproc::LINE_AA, false)?;
     }
     Ok(())
 }

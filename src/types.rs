@@ -131,6 +131,16 @@ pub struct RoadObject {
     pub first_seen: CaptureTime,
 }
 
+impl RoadObject {
+    /// Radius (m) of the 95 % position confidence reported in the CPM and drawn in the live view.
+    /// Distance uncertainty grows with distance (pixel quantisation under perspective); 5 % of d,
+    /// at least 0.5 m, doubled outside the calibrated range, is a stated assumption until the
+    /// calibration residuals say more.
+    pub fn position_confidence_m(&self) -> f64 {
+        (0.05 * self.distance_m.abs()).max(0.5) * if self.extrapolated { 2.0 } else { 1.0 }
+    }
+}
+
 /// COCO class names, index = class id (the Ultralytics export order).
 pub const COCO_NAMES: [&str; 80] = [
     "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",

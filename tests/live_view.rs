@@ -36,7 +36,16 @@ fn polecam_live_page_streams_both_cameras_and_updates_objects() {
     let run = common::polecam().args(["run", "--frames", "1500", "--config"]).arg(&cfg).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let _run = Killed(run);
     let base = format!("http://127.0.0.1:{port}");
-    wait_until("the telemetry server", || ureq::get(&format!("{base}/live/state.json")).call().is_ok());
+    let state = || -> serde_json::Value { ureq::get(&format!("{base}/live/state.json")).call().ok().and_then(|r| r.into_json().ok()).unwrap_or_default() };
+    let cameras = |s: &serde_json::Value| s["cameras"].as_array().cloned().unwrap_or_default();
+    // No viewer, no cost: frames are processed while no live frame is rendered.
+    wait_until("frames processed on both cameras", || {
+        let c = cameras(&state());
+        c.len() == 2 && c.iter().all(|c| c["frames_processed"].as_u64().unwrap_or(0) > 10)
+    });
+    for c in cameras(&state()) {
+        assert_eq!((c["viewers"].as_u64(), c["live_frames"].as_u64()), (Some(0), Some(0)), "rendered without a viewer: {c}");
+    }
 
     let wd = WebDriver::start(&tmp.path().join("chrome-profile"));
     wd.open(&format!("{base}/live"));
@@ -53,6 +62,10 @@ fn polecam_live_page_streams_both_cameras_and_updates_objects() {
             let now = wd.eval(&script);
             !now.is_null() && now[2] != first[2]
         });
+    }
+    // Now watched, both cameras render.
+    for c in cameras(&state()) {
+        assert!(c["viewers"].as_u64() >= Some(1) && c["live_frames"].as_u64() > Some(0), "watched but not rendered: {c}");
     }
     // The object list fills and changes; health and the CPM line are shown.
     let list = wd.wait_for("#objects", |t| !t.trim().is_empty(), "objects in the list");

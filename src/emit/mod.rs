@@ -244,9 +244,7 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
     let class = ObjectClassKind::from_coco(o.class_id)?;
     let h = camera.heading_deg.to_radians();
     let (sin, cos) = (h.sin(), h.cos());
-    // Distance uncertainty grows with distance (pixel quantisation under perspective);
-    // 5 % of d, at least 0.5 m, is a stated assumption until the calibration residuals say more.
-    let pos_conf = (0.05 * o.distance_m.abs()).max(0.5) * if o.extrapolated { 2.0 } else { 1.0 };
+    let pos_conf = o.position_confidence_m();
     Some(PerceivedObjectReport {
         object_id: o.track_id,
         measurement_delta_ms: measurement_delta_ms(&o.captured, reference) as i32,
