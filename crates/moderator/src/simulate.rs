@@ -7,6 +7,7 @@
 
 use std::collections::VecDeque;
 use std::path::Path;
+use std::time::SystemTime;
 
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
@@ -202,12 +203,7 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     let frame = LocalFrame::new(s.origin[0], s.origin[1]);
     let road = RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
     let robot = (0.0, 0.0);
-    // Where the car starts: on the road, before the robot, at the stated straight-line distance.
-    let robot_s = road.project(0.0, 0.0).along_m;
-    let car_s0 = (0..=(robot_s * 10.0) as i64)
-        .map(|i| i as f64 / 10.0)
-        .min_by(|a, b| (dist(road.point_at(*a), robot) - s.car.start_distance_m).abs().total_cmp(&(dist(road.point_at(*b), robot) - s.car.start_distance_m).abs()))
-        .unwrap_or(0.0);
+    let car_s0 = start_along_m(&road, robot, s.car.start_distance_m);
     let cfg = robot_config(s, &frame, work_dir)?;
     let cycle_s = cfg.decision.cycle_ms as f64 / 1000.0;
     let mut bot = VirtualRobot::new(&cfg, Framing::Gn)?;
@@ -226,21 +222,7 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
     let pole_pos = (s.pole.position[0], s.pole.position[1]);
     let (_, start_sys) = bot.clock(0.0);
-    let detection_its = TimestampIts::from_system_time(start_sys);
-    let rsu_denm = Denm {
-        version: DenmVersion::V1,
-        station_id: s.rsu.station_id,
-        action_id: ActionId { originating_station_id: s.rsu.station_id, sequence_number: 1 },
-        detection_time: detection_its,
-        reference_time: detection_its,
-        termination: None,
-        event_position: { let (a, b) = frame.to_wgs84(rsu_pos.0, rsu_pos.1); GeoPosition::new(a, b) },
-        validity_duration_s: denm::DEFAULT_VALIDITY_S,
-        transmission_interval_ms: Some((s.rsu.denm_interval_s * 1000.0) as u16),
-        station_type: cam::station_type::ROAD_SIDE_UNIT,
-        cause: Some((s.rsu.cause_code, 0)),
-        information_quality: 3,
-    };
+    let rsu_denm = rsu_denm(s, &frame, TimestampIts::from_system_time(start_sys));
     let denm_bytes = denm::encode_denm(&rsu_denm)?;
     let gn_src = |id: u32, ty: u8, p: (f64, f64)| {
         let (a, b) = frame.to_wgs84(p.0, p.1);
@@ -255,26 +237,14 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         if t >= next_cam {
             next_cam += 1.0 / s.car.cam_hz;
             if dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
-                let (lat, lon) = frame.to_wgs84(cp.0, cp.1);
-                let c = Cam { station_id: s.car.station_id, station_type: cam::station_type::PASSENGER_CAR,
-                    generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
-                    position: GeoPosition::new(lat, lon), heading_deg: Some(heading), speed_mps: Some(v), speed_confidence_mps: Some(0.1), length_m: Some(4.5), width_m: Some(1.8), path_history: None };
+                let c = car_cam(s, &frame, cp, v, heading, now_sys);
                 bot.deliver(t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
             }
         }
         // Pole CPMs: the car as the cameras see it, after latency and loss.
         if t >= next_cpm {
             next_cpm += 1.0 / s.pole.cpm_hz;
-            let mut objects = Vec::new();
-            if dist(cp, pole_pos) <= s.pole.camera_range_m {
-                let h = heading.to_radians();
-                objects.push(PerceivedObjectReport { object_id: 17, measurement_delta_ms: 0, x_m: cp.0 - pole_pos.0, y_m: cp.1 - pole_pos.1,
-                    position_confidence_m: 1.5, velocity_mps: Some((v * h.sin(), v * h.cos())), velocity_confidence_mps: 1.0,
-                    age_ms: 1000, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 85, sensor_ids: vec![1] });
-            }
-            let (plat, plon) = frame.to_wgs84(pole_pos.0, pole_pos.1);
-            let c = Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now_sys), reference_position: GeoPosition::new(plat, plon),
-                sensors: vec![], total_objects: objects.len() as u8, objects, segment: None };
+            let c = pole_cpm(s, &frame, cp, v, heading, now_sys);
             if rng.next_f64() >= s.pole.loss {
                 cpm_queue.push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
             }
@@ -326,6 +296,74 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         rsu_distance_from_robot_m: dist(rsu_pos, robot),
         rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
     })
+}
+
+/// Where the car starts: on the road, before the robot, at `distance_m` straight-line from it
+/// (to 0.1 m along the road).
+fn start_along_m(road: &RoadLine, robot: (f64, f64), distance_m: f64) -> f64 {
+    let robot_s = road.project(robot.0, robot.1).along_m;
+    let off = |s: f64| (dist(road.point_at(s), robot) - distance_m).abs();
+    (0..=(robot_s * 10.0) as i64).map(|i| i as f64 / 10.0).min_by(|a, b| off(*a).total_cmp(&off(*b))).unwrap_or(0.0)
+}
+
+/// The RSU's DENM (one event, repeated every `denm_interval_s`).
+fn rsu_denm(s: &Scenario, frame: &LocalFrame, detection: TimestampIts) -> Denm {
+    let (lat, lon) = frame.to_wgs84(s.rsu.position[0], s.rsu.position[1]);
+    Denm {
+        version: DenmVersion::V1,
+        station_id: s.rsu.station_id,
+        action_id: ActionId { originating_station_id: s.rsu.station_id, sequence_number: 1 },
+        detection_time: detection,
+        reference_time: detection,
+        termination: None,
+        event_position: GeoPosition::new(lat, lon),
+        validity_duration_s: denm::DEFAULT_VALIDITY_S,
+        transmission_interval_ms: Some((s.rsu.denm_interval_s * 1000.0) as u16),
+        station_type: cam::station_type::ROAD_SIDE_UNIT,
+        cause: Some((s.rsu.cause_code, 0)),
+        information_quality: 3,
+    }
+}
+
+/// The connected car's CAM at local position `car` (m), speed `v` and heading (deg).
+fn car_cam(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_deg: f64, now: SystemTime) -> Cam {
+    let (lat, lon) = frame.to_wgs84(car.0, car.1);
+    Cam {
+        station_id: s.car.station_id,
+        station_type: cam::station_type::PASSENGER_CAR,
+        generation_delta_time: TimestampIts::from_system_time(now).generation_delta_time(),
+        position: GeoPosition::new(lat, lon),
+        heading_deg: Some(heading_deg),
+        speed_mps: Some(v),
+        speed_confidence_mps: Some(0.1),
+        length_m: Some(4.5),
+        width_m: Some(1.8),
+        path_history: None,
+    }
+}
+
+/// The pole's CPM: the car as its cameras see it, when within their range.
+fn pole_cpm(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_deg: f64, now: SystemTime) -> Cpm {
+    let pole = (s.pole.position[0], s.pole.position[1]);
+    let mut objects = Vec::new();
+    if dist(car, pole) <= s.pole.camera_range_m {
+        let h = heading_deg.to_radians();
+        objects.push(PerceivedObjectReport {
+            object_id: 17,
+            measurement_delta_ms: 0,
+            x_m: car.0 - pole.0,
+            y_m: car.1 - pole.1,
+            position_confidence_m: 1.5,
+            velocity_mps: Some((v * h.sin(), v * h.cos())),
+            velocity_confidence_mps: 1.0,
+            age_ms: 1000,
+            class: ObjectClassKind::PASSENGER_CAR,
+            class_confidence_pct: 85,
+            sensor_ids: vec![1],
+        });
+    }
+    let (lat, lon) = frame.to_wgs84(pole.0, pole.1);
+    Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now), reference_position: GeoPosition::new(lat, lon), sensors: vec![], total_objects: objects.len() as u8, objects, segment: None }
 }
 
 fn write_log(lines: &[crate::log::LogLine], path: &Path) -> anyhow::Result<()> {
