@@ -773,18 +773,21 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
     if let Some(a) = stop_since {
         stop_starts.push([a, f64::INFINITY]);
     }
-    // Warning margins: each true entry while a merge is requested.
-    for iv in intervals.iter().flatten() {
-        let a = iv[0];
-        if a > d || s.merge_active(a).is_none() {
-            continue;
-        }
-        if let Some(st) = stop_starts.iter().find(|st| st[0] <= a && a <= st[1]) {
-            r.warning_margins_s.push(a - st[0]);
-        }
-    }
+    r.warning_margins_s = warning_margins_s(s, &intervals, &stop_starts, d);
     beyond_reasons(&mut r, s, &w, &intervals, cfg, stale_s, max_age);
     Ok(r)
+}
+
+/// How long before each true zone entry (while a merge is requested, within the run) the STOP
+/// that covers it began.
+fn warning_margins_s(s: &Scenario, intervals: &[Vec<[f64; 2]>], stop_spans: &[[f64; 2]], duration_s: f64) -> Vec<f64> {
+    intervals
+        .iter()
+        .flatten()
+        .map(|iv| iv[0])
+        .filter(|a| *a <= duration_s && s.merge_active(*a).is_some())
+        .filter_map(|a| stop_spans.iter().find(|st| st[0] <= a && a <= st[1]).map(|st| a - st[0]))
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)]
