@@ -31,19 +31,25 @@ struct Io {
     pose_socket: Option<UdpSocket>,
     log: Option<LogWriter>,
     stats: Arc<ModeratorStats>,
-    board: Arc<LiveBoard>,
+    /// The live page's data; kept only while the telemetry server serves it.
+    board: Option<Arc<LiveBoard>>,
 }
 
 impl Io {
-    async fn open(cfg: &RobotConfig, stats: Arc<ModeratorStats>, board: Arc<LiveBoard>) -> anyhow::Result<Self> {
+    async fn open(cfg: &RobotConfig, stats: Arc<ModeratorStats>) -> anyhow::Result<Self> {
         let link_stats = Arc::new(LinkStats::default());
         let pcap = match &cfg.obu.pcap {
             Some(p) => Some(v2x::pcap::PcapWriter::create(&cfg.resolve(p))?),
             None => None,
         };
-        if let Some(addr) = &cfg.telemetry.listen {
-            serve_telemetry(addr, stats.clone(), link_stats.clone(), board.clone(), Duration::from_secs_f64(cfg.decision.stale_after_s))?;
-        }
+        let board = match &cfg.telemetry.listen {
+            Some(addr) => {
+                let board = Arc::new(LiveBoard::default());
+                serve_telemetry(addr, stats.clone(), link_stats.clone(), board.clone(), Duration::from_secs_f64(cfg.decision.stale_after_s))?;
+                Some(board)
+            }
+            None => None,
+        };
         let receiver = ObuReceiver::bind(parse_udp_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?, link_stats, pcap).await?;
         let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]) };
         let target = parse_udp_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
@@ -84,7 +90,9 @@ impl Io {
                 self.stats.cams_sent.fetch_add(1, Ordering::Relaxed);
             }
         }
-        self.board.update(&c.line);
+        if let Some(b) = &self.board {
+            b.update(&c.line);
+        }
         if let Some(w) = self.log.as_mut() {
             if w.write(&c.line).is_err() {
                 tracing::warn!("log: write failed; logging stops");
@@ -112,7 +120,7 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), replay);
     let start = Instant::now();
     let mut moderation = Moderation::new(&cfg, merge, start, stats.clone())?;
-    let mut io = Io::open(&cfg, stats.clone(), Arc::new(LiveBoard::default())).await?;
+    let mut io = Io::open(&cfg, stats.clone()).await?;
     let zod = moderation.zod();
     tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_addr()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
 
