@@ -26,10 +26,13 @@ fn cpm_30() -> Cpm {
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,
                 sensor_ids: vec![1],
+                dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                heading_deg: None,
             })
             .collect(),
         total_objects: 30,
         segment: None,
+            originating_rsu: true,
     }
 }
 

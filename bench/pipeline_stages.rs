@@ -4,10 +4,10 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use polecam::detect::Decoder;
-use polecam::geometry::{Calibration, SpeedEstimator};
+use polecam::geometry::Calibration;
 use polecam::roi::{Letterbox, Preprocessor, Rect};
 use polecam::track::{IdAllocator, Tracker, TrackerConfig};
-use polecam::types::{BBox, CaptureTime, Detection};
+use polecam::types::{BBox, CameraId, CaptureTime, Detection, TrackState};
 
 fn frame_1280x720() -> Vec<u8> {
     // A deterministic, textured BGR frame (gradients), so the resize does real work.
@@ -79,16 +79,27 @@ fn bench(c: &mut Criterion) {
 
     let cal = Calibration::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/left.toml")).unwrap();
     let boxes: Vec<BBox> = dets(0).iter().map(|d| BBox { x1: d.bbox.x1 * 0.4 + 150.0, y1: d.bbox.y1 * 0.3 + 110.0, x2: d.bbox.x2 * 0.4 + 150.0, y2: d.bbox.y2 * 0.3 + 110.0 }).collect();
-    let mut speeds: Vec<SpeedEstimator> = (0..50).map(|_| SpeedEstimator::new(0.0)).collect();
-    let mut t = 0.0;
+    // The project stage as the pipeline runs it: ground model, Kalman filter and gates per track.
+    let cal = std::sync::Arc::new(cal);
+    let geometry = polecam::geometry::GeometryConfig::default();
+    let mut projector = polecam::geometry::Projector::new(CameraId { name: "left".into(), sensor_id: 1 }, cal, 90.0, &geometry, 32);
+    let start = CaptureTime::now();
+    let mut tracks: Vec<TrackState> = boxes
+        .iter()
+        .enumerate()
+        .map(|(i, b)| TrackState { track_id: i as u16, bbox: *b, confidence: 0.8, class_id: 2, first_seen: start, matched: true })
+        .collect();
+    let mut objects = Vec::with_capacity(64);
+    let mut frame = 0u64;
     c.bench_function("project_distance_speed_50_objects", |b| {
         b.iter(|| {
-            t += 0.04;
-            for (bx, sp) in boxes.iter().zip(speeds.iter_mut()) {
-                let (u, v) = bx.bottom_centre();
-                let (_, d, _) = cal.distance_at_pixel(u as f64, v as f64);
-                black_box(sp.observe(t, d));
+            frame += 1;
+            for t in tracks.iter_mut() {
+                t.bbox.y2 += 0.01;
             }
+            let at = CaptureTime::after(&start, std::time::Duration::from_micros(frame * 40_000));
+            projector.project(frame, at, black_box(&tracks), &mut objects);
+            black_box(&objects);
         })
     });
 }

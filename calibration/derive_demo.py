@@ -33,6 +33,10 @@ CAMERAS = {
         K=968.0,
         v_far=108.0,
         heading=90.0,
+        f=381.0,
+        lane_width=3.3,
+        # The opposite lane, right of the yellow centre line (image right).
+        lanes=[-1],
         assumptions=(
             "Horizon row v_h = 92: where the left kerb and the yellow centre line meet when extended "
             "(kerb through (285,300),(212,175); centre line through (555,300),(320,175)). "
@@ -40,7 +44,9 @@ CAMERAS = {
             "H = 3.3 * (300 - 92) / 270 = 2.54 m (the same from row 175: 2.54 m). "
             "Horizontal field of view assumed 80 deg (a typical security camera), so f = 320 / tan(40 deg) = 381 px "
             "and d(v) = f * H / (v - v_h) = 968 / (v - 92) m. This puts the T-junction (row ~105) at ~74 m, "
-            "inside the 50-80 m the footage's description gives. Points to row 108 (~60 m)."
+            "inside the 50-80 m the footage's description gives. Points to row 108 (~60 m). "
+            "The opposite lane (3.3 m to the right) from the same pinhole: u = u_centre + f * 3.3 / Z, Z the depth "
+            "along the optical axis (pitch atan((176 - 92) / 381) = 12.4 deg)."
         ),
     ),
     "right": dict(
@@ -52,13 +58,18 @@ CAMERAS = {
         K=14500.0,
         v_far=122.0,
         heading=270.0,
+        f=554.0,
+        lane_width=3.4,
+        # The lanes either side of the silver car's (main carriageway).
+        lanes=[-1, 1],
         assumptions=(
             "Lane markings follow GB 5768.3 for roads of 60 km/h and above: 6 m dash + 9 m gap, a 15 m period. "
             "The near ends of successive dashes of the lane line at x~310 lie at rows 320, 220, 163 and 128; "
             "equal 15 m steps in d = K / (v - v_h) fit these rows with v_h = -45 (horizon above the frame, "
             "camera tilted down) and K = 15 / (1/265 - 1/365) = 14500. So d(v) = 14500 / (v + 45) m: "
             "35.8 m at the bottom row, 100 m at row 100. Lane width check: 3.4 m from the car width (1.8 m "
-            "over 50 px at row 188 in a 94 px lane). Points to row 122 (~87 m)."
+            "over 50 px at row 188 in a 94 px lane). Points to row 122 (~87 m). Horizontal field of view "
+            "assumed 60 deg (f = 554 px); the lanes either side (3.4 m) from the same pinhole: u = u_centre -+ f * 3.4 / Z."
         ),
     ),
 }
@@ -95,11 +106,24 @@ def main():
         csv_path = os.path.abspath(os.path.join(HERE, f"{name}-points.csv"))
         with open(csv_path, "w") as f:
             f.write(f"# {name}: points derived from assumptions, NOT measured GPS (see derive_demo.py)\n")
-            f.write("lat,lon,u,v\n")
-            for si, di in zip(s, d):
+            f.write("lat,lon,u,v,lane\n")
+            w, h = c["size"]
+            pitch = math.atan((h / 2 - c["v_h"]) / c["f"])
+            height = c["K"] / c["f"]
+            for i, (si, di) in enumerate(zip(s, d)):
                 lat, lon = destination(POLE[0], POLE[1], c["heading"], di)
                 u, v = point_at(c["line"], si)
-                f.write(f"{lat:.9f},{lon:.9f},{u:.2f},{v:.2f}\n")
+                f.write(f"{lat:.9f},{lon:.9f},{u:.2f},{v:.2f},0\n")
+                if i % 3:
+                    continue
+                # The same row in the lanes beside: lateral offset over depth, at focal length f.
+                depth = di * math.cos(pitch) + height * math.sin(pitch)
+                for lane in c["lanes"]:
+                    lu = u - lane * c["lane_width"] * c["f"] / depth
+                    if not 0 <= lu <= w:
+                        continue
+                    la, lo = destination(lat, lon, c["heading"] - 90.0 * (1 if lane > 0 else -1), abs(lane) * c["lane_width"])
+                    f.write(f"{la:.9f},{lo:.9f},{lu:.2f},{v:.2f},{lane}\n")
         line = ";".join(f"{x:.1f},{y:.1f}" for x, y in c["line"])
         cmd = [POLECAM, "calibrate", "--video", os.path.join(ASSETS, "data", "videos", c["video"]), "--frame-index", "100",
                "--line", line, "--origin", f"{POLE[0]},{POLE[1]}", "--points", csv_path, "--camera", name,

@@ -167,7 +167,17 @@ impl Config {
         let mut cameras = Vec::new();
         for c in &self.cameras {
             let cal = c.calibration()?;
-            cameras.push(CameraGeometry::new(c.sensor_id, c.heading_deg, c.hfov_deg, c.roi.x, c.roi.width, cal.image_width, cal.max_distance_m()));
+            // The sector is as deep as what is reported, so that no sent object lies outside it.
+            let range_m = crate::geometry::project::report_range_m(cal, &self.geometry);
+            let mut geometry = CameraGeometry::new(c.sensor_id, c.heading_deg, c.hfov_deg, c.roi.x, c.roi.width, cal.image_width, range_m);
+            if let Some((lat, lon)) = cal.origin_deg() {
+                let offset = v2x::geo::LocalFrame::new(self.pole.lat_deg, self.pole.lon_deg).to_local(lat, lon);
+                geometry.origin_offset_m = offset;
+                // Objects are reported within the range of the calibration origin; seen from
+                // the pole that reaches as far again as the two stand apart.
+                geometry.sensor.range_m = range_m + offset.0.hypot(offset.1);
+            }
+            cameras.push(geometry);
         }
         Ok(EmitConfig::new(self.pole.station_id, &self.pole, &self.cpm, cameras))
     }
@@ -301,7 +311,11 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         let c = parse(&base()).unwrap();
         let cal = c.cameras[0].calibration().unwrap();
         assert_eq!(cal.camera, "left");
-        assert_eq!(c.emit_config().unwrap().cameras[0].sensor.range_m, cal.max_distance_m());
+        // The sector reaches as far as the reporting range from the calibration origin, seen
+        // from the pole (this test's pole stands elsewhere than the calibration's origin).
+        let cam = &c.emit_config().unwrap().cameras[0];
+        let (e, n) = cam.origin_offset_m;
+        assert!((cam.sensor.range_m - crate::geometry::project::report_range_m(&cal, &c.geometry) - e.hypot(n)).abs() < 1e-6);
     }
 
     #[test]

@@ -220,12 +220,8 @@ mod tests {
     #[test]
     fn stale_object_table_degrades_health_and_empties_the_cpm() {
         let table = Arc::new(ObjectTable::new());
-        let old = CaptureTime { mono: Instant::now() - Duration::from_secs(3), utc: std::time::SystemTime::now() - Duration::from_secs(3) };
-        let o = RoadObject {
-            camera: CameraId { name: "left".into(), sensor_id: 1 },
-            track_id: 5, class_id: 2, class_name: "car", confidence: 0.9, bbox: Default::default(), s: 1.0, distance_m: 20.0,
-            speed_mps: Some(-10.0), moving: true, approaching: true, extrapolated: false, frame: 1, captured: old, first_seen: old,
-        };
+        let old = CaptureTime::now().earlier(Duration::from_secs(3));
+        let o = RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, 5, 20.0, Some(-10.0), 90.0, old);
         table.update_frame(old, &[o]);
         let h = Health::new(vec![], Arc::new(Mutex::new(EmitStats::default())), None, table.clone(), Duration::from_secs(1));
         let (ok, reasons) = h.evaluate();

@@ -102,15 +102,12 @@ impl Live {
             .iter()
             .map(|o| {
                 let mut j = object_json(o);
-                let heading = self.sensors.iter().find(|(_, g)| g.sensor_id == o.camera.sensor_id).map(|(_, g)| g.heading_deg);
+                // East/North from the pole, as in the CPM.
+                let offset = self.sensors.iter().find(|(_, g)| g.sensor_id == o.camera.sensor_id).map_or((0.0, 0.0), |(_, g)| g.origin_offset_m);
                 if let Some(m) = j.as_object_mut() {
                     m.insert("age_ms".into(), json!(o.captured.age(now).as_millis() as u64));
-                    m.insert("position_confidence_m".into(), json!((o.position_confidence_m() * 100.0).round() / 100.0));
-                    if let Some(h) = heading {
-                        let h = h.to_radians();
-                        m.insert("east_m".into(), json!((o.distance_m * h.sin() * 100.0).round() / 100.0));
-                        m.insert("north_m".into(), json!((o.distance_m * h.cos() * 100.0).round() / 100.0));
-                    }
+                    m.insert("east_m".into(), json!(((o.east_m + offset.0) * 100.0).round() / 100.0));
+                    m.insert("north_m".into(), json!(((o.north_m + offset.1) * 100.0).round() / 100.0));
                 }
                 j
             })

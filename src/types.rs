@@ -22,11 +22,30 @@ pub struct CameraId {
 pub struct CaptureTime {
     pub mono: Instant,
     pub utc: SystemTime,
+    /// The frame's time on its source's own timeline, in whole microseconds: the presentation
+    /// time for a recording (plus the loop offset), the time since the source opened for a live
+    /// camera. Estimators difference this, never the wall or process clock, so that a
+    /// recording gives the same numbers on every run (integer-exact intervals).
+    pub stream_us: i64,
 }
+
+/// Origin of the stream time of [`CaptureTime::now`] (captures outside a source).
+static PROCESS_ORIGIN: std::sync::LazyLock<Instant> = std::sync::LazyLock::new(Instant::now);
 
 impl CaptureTime {
     pub fn now() -> Self {
-        Self { mono: Instant::now(), utc: SystemTime::now() }
+        let mono = Instant::now();
+        Self { mono, utc: SystemTime::now(), stream_us: mono.saturating_duration_since(*PROCESS_ORIGIN).as_micros() as i64 }
+    }
+
+    /// A capture `at` after `start` on the source's timeline.
+    pub fn after(start: &CaptureTime, at: Duration) -> Self {
+        Self { mono: start.mono + at, utc: start.utc + at, stream_us: at.as_micros() as i64 }
+    }
+
+    /// The same capture, `by` earlier on every clock (tests and replays).
+    pub fn earlier(&self, by: Duration) -> Self {
+        Self { mono: self.mono - by, utc: self.utc - by, stream_us: self.stream_us - by.as_micros() as i64 }
     }
 
     /// Seconds between two captures, on the monotonic clock.
@@ -108,7 +127,7 @@ pub struct TrackState {
     pub matched: bool,
 }
 
-/// A track turned into a position and speed along the road.
+/// A track turned into a position and speed on the road.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoadObject {
     pub camera: CameraId,
@@ -119,26 +138,114 @@ pub struct RoadObject {
     pub bbox: BBox,
     /// Position of the bottom-centre along the reference line (pixels from the camera end).
     pub s: f64,
+    /// Distance along the road (m) of the object's centre (its ETSI reference point): the
+    /// estimated near-face distance plus half the class-typical length.
     pub distance_m: f64,
-    /// Signed speed along the road, positive when receding; `None` until three observations.
+    /// Its standard deviation (m): the estimator's, with the length's share.
+    pub distance_sd_m: f64,
+    /// The measured distance of the box's ground contact point (its near face), this frame.
+    pub contact_distance_m: f64,
+    /// Signed speed along the road, positive when receding; `None` until the estimate has
+    /// converged (three observations for the three-point estimator).
     pub speed_mps: Option<f64>,
+    /// Its standard deviation; `None` where the estimator has none (three-point).
+    pub speed_sd_mps: Option<f64>,
     pub moving: bool,
     pub approaching: bool,
-    /// The distance came from outside the calibrated s-range.
+    /// The distance came from outside the calibrated range.
     pub extrapolated: bool,
+    /// Within the reporting range: only such objects go into CPMs.
+    pub reportable: bool,
+    /// Centre on the ground, East/North metres from the calibration origin.
+    pub east_m: f64,
+    pub north_m: f64,
+    /// Offset from the calibrated lane's centre (m, left of the road direction positive), and
+    /// the lane it makes (0 = calibrated lane), where the calibration knows the lane width.
+    pub lateral_m: f64,
+    pub lane: Option<i32>,
+    /// Unit vector (East, North) of the road direction (increasing distance) at the object.
+    pub direction: (f64, f64),
+    /// Class-typical length and width (m) with their standard deviations.
+    pub dimensions: ClassDimensions,
     pub frame: u64,
     pub captured: CaptureTime,
     pub first_seen: CaptureTime,
 }
 
+/// Two standard deviations, rounded up a little: the 95 % level the CDD confidences use
+/// (1.96 σ for a normal error).
+pub const Z95: f64 = 1.96;
+
 impl RoadObject {
-    /// Radius (m) of the 95 % position confidence reported in the CPM and drawn in the live view.
-    /// Distance uncertainty grows with distance (pixel quantisation under perspective); 5 % of d,
-    /// at least 0.5 m, doubled outside the calibrated range, is a stated assumption until the
-    /// calibration residuals say more.
-    pub fn position_confidence_m(&self) -> f64 {
-        (0.05 * self.distance_m.abs()).max(0.5) * if self.extrapolated { 2.0 } else { 1.0 }
+    /// A car at `distance_m` on the ray from the pole along `heading_deg`, with a 0.5 m distance
+    /// and 0.5 m/s speed standard deviation: what tests and tools build objects from.
+    pub fn on_ray(camera: CameraId, track_id: u16, distance_m: f64, speed_mps: Option<f64>, heading_deg: f64, captured: CaptureTime) -> Self {
+        let h = heading_deg.to_radians();
+        let direction = (h.sin(), h.cos());
+        Self {
+            camera,
+            track_id,
+            class_id: 2,
+            class_name: "car",
+            confidence: 0.8,
+            bbox: BBox::default(),
+            s: 0.0,
+            distance_m,
+            distance_sd_m: 0.5,
+            contact_distance_m: distance_m - 2.25,
+            speed_mps,
+            speed_sd_mps: speed_mps.map(|_| 0.5),
+            moving: speed_mps.is_some_and(|v| v.abs() > 3.0),
+            approaching: speed_mps.is_some_and(|v| v < -3.0),
+            extrapolated: false,
+            reportable: true,
+            east_m: distance_m * direction.0,
+            north_m: distance_m * direction.1,
+            lateral_m: 0.0,
+            lane: None,
+            direction,
+            dimensions: class_dimensions(2),
+            frame: 0,
+            captured,
+            first_seen: captured,
+        }
     }
+
+    /// Radius (m) of the 95 % position confidence, from the estimator's covariance: reported in
+    /// the CPM and drawn in the live view.
+    pub fn position_confidence_m(&self) -> f64 {
+        Z95 * self.distance_sd_m.max(self.dimensions.width_sd_m)
+    }
+
+    /// 95 % confidence of the speed (m/s), where the estimator has one.
+    pub fn speed_confidence_mps(&self) -> Option<f64> {
+        self.speed_sd_mps.map(|sd| Z95 * sd)
+    }
+}
+
+/// Class-typical size of a road user: a camera box gives no length, so the CPM's
+/// objectDimensionX/Y and the half-length shift to the centre use these (with honest spreads).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ClassDimensions {
+    pub length_m: f64,
+    pub width_m: f64,
+    pub length_sd_m: f64,
+    pub width_sd_m: f64,
+}
+
+/// Typical dimensions per COCO class: EU passenger cars 3.6–5.2 m × 1.6–2.0 m (a 4.5 m mean),
+/// city buses 12 m, rigid trucks 7–12 m, motorcycles 2.1 m, bicycles 1.8 m, people 0.5 m.
+pub fn class_dimensions(class_id: u32) -> ClassDimensions {
+    let (length_m, width_m, length_sd_m, width_sd_m) = match class_id {
+        0 => (0.5, 0.5, 0.2, 0.2),
+        1 => (1.8, 0.6, 0.2, 0.1),
+        2 => (4.5, 1.8, 0.4, 0.1),
+        3 => (2.1, 0.8, 0.2, 0.1),
+        5 => (12.0, 2.55, 1.0, 0.05),
+        7 => (9.0, 2.5, 2.0, 0.1),
+        _ => (4.5, 1.8, 1.0, 0.3),
+    };
+    ClassDimensions { length_m, width_m, length_sd_m, width_sd_m }
 }
 
 /// COCO class names, index = class id (the Ultralytics export order).

@@ -61,8 +61,8 @@ fn sample_cpm() -> Cpm {
         reference_time: TimestampIts::from_unix_ms(1_797_210_000_123),
         reference_position: GeoPosition::new(52.2671, 10.521),
         sensors: vec![
-            SensorDescription { sensor_id: 1, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 60.0, opening_start_deg: 340.0, opening_end_deg: 25.0, confidence_pct: 90 },
-            SensorDescription { sensor_id: 2, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 87.5, opening_start_deg: 160.0, opening_end_deg: 200.0, confidence_pct: 90 },
+            SensorDescription { sensor_id: 1, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 160.0, opening_start_deg: 340.0, opening_end_deg: 25.0, confidence_pct: 90 },
+            SensorDescription { sensor_id: 2, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 187.5, opening_start_deg: 160.0, opening_end_deg: 200.0, confidence_pct: 90 },
         ],
         objects: (0..30)
             .map(|i| PerceivedObjectReport {
@@ -77,10 +77,13 @@ fn sample_cpm() -> Cpm {
                 class: classes[i % classes.len()],
                 class_confidence_pct: 50 + i as u8,
                 sensor_ids: vec![1 + (i % 2) as u8],
+                dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                heading_deg: None,
             })
             .collect(),
         total_objects: 30,
         segment: None,
+            originating_rsu: true,
     }
 }
 

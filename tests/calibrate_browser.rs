@@ -18,7 +18,13 @@ fn clicks_in_calibration_file_out() {
     let frame = tmp.path().join("frame.png");
     common::extract_frame(&common::assets().join("data/videos/roadside-along-road-1.mp4"), 100, &frame);
     let all = std::fs::read_to_string(repo.join("calibration/left-points.csv")).unwrap();
-    let rows: Vec<Vec<f64>> = all.lines().filter(|l| l.starts_with(|c: char| c.is_ascii_digit())).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    // The calibrated lane's points (lane 0): the page calibrates one lane.
+    let rows: Vec<Vec<f64>> = all
+        .lines()
+        .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect::<Vec<f64>>())
+        .filter(|r| r[4] == 0.0)
+        .collect();
     let pick: Vec<&Vec<f64>> = [0usize, 6, 12, 18, 24, 30].iter().map(|&i| &rows[i]).collect();
     let csv = tmp.path().join("gps.csv");
     std::fs::write(&csv, format!("lat,lon\n{}", pick.iter().map(|r| format!("{},{}\n", r[0], r[1])).collect::<String>())).unwrap();

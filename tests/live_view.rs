@@ -112,7 +112,7 @@ fn moderator_live_page_follows_a_merge_signal_and_the_fail_safe() {
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(60) && f.load(Ordering::Relaxed) > 0 {
             if f.load(Ordering::Relaxed) == 2 {
-                let c = v2x::cpm::Cpm { station_id: 1001, reference_time: v2x::TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: src.position, sensors: vec![], objects: vec![], total_objects: 0, segment: None };
+                let c = v2x::cpm::Cpm { station_id: 1001, reference_time: v2x::TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: src.position, sensors: vec![], objects: vec![], total_objects: 0, segment: None, originating_rsu: false };
                 let bytes = v2x::cpm::encode_cpm(&c, v2x::cpm::CpmEncoding::Conformant).unwrap();
                 v2x::framing::frame_into(&mut buf, v2x::framing::Framing::BtpB, v2x::framing::MessageKind::Cpm, &bytes, &src, v2x::TimestampIts(0)).unwrap();
                 let _ = tx.send_to(&buf, ("127.0.0.1", obu_in));

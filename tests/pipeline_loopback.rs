@@ -17,15 +17,6 @@ struct Received {
     bytes: Vec<u8>,
 }
 
-fn heading_of(camera: &str) -> f64 {
-    // configs/demo.toml: left looks east (90°), right looks west (270°).
-    match camera {
-        "left" => 90.0,
-        "right" => 270.0,
-        other => panic!("unexpected camera {other}"),
-    }
-}
-
 #[test]
 fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     let tmp = tempfile::tempdir().unwrap();
@@ -110,9 +101,12 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             let t_ms = v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap()).to_unix_ms();
             let t = v2x::units::rfc3339_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
             let line = by_key.get(&(o.object_id as u64, t.clone())).unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
-            let h = heading_of(line["camera"].as_str().unwrap()).to_radians();
-            let dist = line["distance_m"].as_f64().unwrap();
-            assert!((o.x_m - dist * h.sin()).abs() < 0.011 && (o.y_m - dist * h.cos()).abs() < 0.011, "object {} position", o.object_id);
+            // The object's centre from the ground model, East/North of the pole (the demo's
+            // calibration origin is the pole), and its velocity along the road's heading there.
+            let (east, north) = (line["east_m"].as_f64().unwrap(), line["north_m"].as_f64().unwrap());
+            let h = line["heading_deg"].as_f64().unwrap().to_radians();
+            assert!((o.x_m - east).abs() < 0.011 && (o.y_m - north).abs() < 0.011, "object {} position", o.object_id);
+            assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
             let v = line["speed_mps"].as_f64();
             match (v, o.velocity_mps) {
                 (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 && (vy - v * h.cos()).abs() < 0.011),
@@ -132,13 +126,28 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 c => panic!("class {c} should not be in a CPM"),
             };
             let cm = |m: f64| (m * 100.0).round() as i64;
-            expect_objects.push(json!({
-                "id": line["track_id"], "x": cm(dist * h.sin()), "y": cm(dist * h.cos()),
-                "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class,
-            }));
+            // Confidences at 95 % (1.96 σ), rounded up to the CDD unit; speed confidence 126 =
+            // out of range (above 1.25 m/s), 127 = unavailable.
+            let pos_conf = (line["position_confidence_m"].as_f64().unwrap() * 100.0 - 1e-7).ceil() as i64;
+            let v_conf = line["speed_sd_mps"].as_f64().map(|sd| {
+                // Above 125 (1.25 m/s) is "out of range", 126.
+                ((1.96 * sd * 100.0 - 1e-7).ceil() as i64).clamp(1, 126)
+            });
+            let dims = [(line["length_m"].as_f64().unwrap() * 10.0).round() as i64, (line["width_m"].as_f64().unwrap() * 10.0).round() as i64];
+            let mut want = json!({
+                "id": line["track_id"], "x": cm(east), "y": cm(north),
+                "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class, "dims": dims,
+                "pos_conf": pos_conf,
+                // CartesianAngle: counter-clockwise from East, 0.1°.
+                "heading": ((90.0 - line["heading_deg"].as_f64().unwrap()).rem_euclid(360.0) * 10.0).round() as i64 % 3600,
+            });
+            if let Some(c) = v_conf {
+                want["v_conf"] = json!(c);
+            }
+            expect_objects.push(want);
         }
         cases.push(json!({"type": "CPM", "name": "from polecam run", "hex": r.bytes[4..].iter().map(|b| format!("{b:02x}")).collect::<String>(),
-            "expect": {"station_id": 1001, "objects": expect_objects, "tolerance": 1}}));
+            "expect": {"station_id": 1001, "objects": expect_objects, "tolerance": 1, "rsu": true}}));
     }
     assert!(matched > 20, "only {matched} CPM objects matched");
     let n = cases.len();

@@ -221,7 +221,10 @@ pub fn spawn_capture(
                     stats.failing.store(false, Ordering::Relaxed);
                     backoff = Duration::from_millis(100);
                     let captured = match t {
-                        FrameTime::Live => CaptureTime::now(),
+                        FrameTime::Live => {
+                            let now = CaptureTime::now();
+                            CaptureTime { stream_us: now.mono.saturating_duration_since(start.mono).as_micros() as i64, ..now }
+                        }
                         FrameTime::Media(d) => {
                             last_media = d;
                             let at = loop_offset + d;
@@ -233,7 +236,7 @@ pub fn spawn_capture(
                                     std::thread::sleep(due - now);
                                 }
                             }
-                            CaptureTime { mono: start.mono + at, utc: start.utc + at }
+                            CaptureTime::after(&start, at)
                         }
                     };
                     stats.frames_read.fetch_add(1, Ordering::Relaxed);

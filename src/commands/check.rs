@@ -38,7 +38,13 @@ pub fn findings(path: &Path) -> Vec<Finding> {
     for c in &cfg.cameras {
         let what = format!("camera '{}'", c.name);
         match c.calibration() {
-            Ok(cal) => out.push(ok(&what, format!("calibration {} ({:?}, k = {}, up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m()))),
+            Ok(cal) => {
+                let model = if cal.homography.is_some() { "ground plane" } else { "1-D line" };
+                out.push(ok(&what, format!("calibration {} ({model}; 1-D fit {:?}, k = {}; calibrated up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m())));
+                if let Some(w) = cal.ground_warning() {
+                    out.push(warn(&what, w));
+                }
+            }
             Err(e) => out.push(bad(&what, e.to_string())),
         }
         match &c.source {

@@ -4,9 +4,12 @@
 //! the OBU ([`connect_obu`] opens that link and its pcap).
 //!
 //! Geometry (pole → CPM frame): the CPM's perceived-object frame has x East, y North, origin at
-//! the reference position (the pole). An object at along-road distance d on a camera whose
-//! road direction is heading h (clockwise from North) lies at x = d·sin h, y = d·cos h; its
-//! signed along-road speed v (positive = receding) becomes (v·sin h, v·cos h).
+//! the reference position (the pole). An object's position is its centre on the ground from the
+//! calibration's ground model (East/North from the calibration origin, shifted by that origin's
+//! offset from the pole); its signed along-road speed v (positive = receding) becomes v times
+//! the road direction there. Confidences are the estimator's standard deviations at the 95 %
+//! level (TS 103 324 / CDD: CoordinateConfidence, SpeedConfidence), with the CDD's "out of
+//! range" and "unavailable" codes where they apply; the dimensions are class-typical.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
@@ -131,6 +134,8 @@ pub struct CameraGeometry {
     pub sensor_id: u8,
     pub heading_deg: f64,
     pub sensor: SensorDescription,
+    /// The camera's calibration origin, East/North metres from the pole (0 when they coincide).
+    pub origin_offset_m: (f64, f64),
 }
 
 impl CameraGeometry {
@@ -154,6 +159,7 @@ impl CameraGeometry {
                 opening_end_deg: to_cartesian(heading_deg + left),
                 confidence_pct: 90,
             },
+            origin_offset_m: (0.0, 0.0),
         }
     }
 }
@@ -242,21 +248,29 @@ pub fn measurement_delta_ms(object: &CaptureTime, reference: &CaptureTime) -> i6
 /// One perceived object for a CPM whose reference capture is `reference`.
 pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &CaptureTime) -> Option<PerceivedObjectReport> {
     let class = ObjectClassKind::from_coco(o.class_id)?;
-    let h = camera.heading_deg.to_radians();
-    let (sin, cos) = (h.sin(), h.cos());
-    let pos_conf = o.position_confidence_m();
+    let (de, dn) = o.direction;
+    let speed_confidence_mps = o.speed_confidence_mps();
     Some(PerceivedObjectReport {
         object_id: o.track_id,
         measurement_delta_ms: measurement_delta_ms(&o.captured, reference) as i32,
-        x_m: o.distance_m * sin,
-        y_m: o.distance_m * cos,
-        position_confidence_m: pos_conf,
-        velocity_mps: o.speed_mps.map(|v| (v * sin, v * cos)),
-        velocity_confidence_mps: 1.0,
-        age_ms: o.captured.mono.saturating_duration_since(o.first_seen.mono).as_millis().min(u32::MAX as u128) as u32,
+        x_m: o.east_m + camera.origin_offset_m.0,
+        y_m: o.north_m + camera.origin_offset_m.1,
+        position_confidence_m: o.position_confidence_m(),
+        velocity_mps: o.speed_mps.map(|v| (v * de, v * dn)),
+        // NaN = unavailable (the three-point estimator has no variance).
+        velocity_confidence_mps: speed_confidence_mps.unwrap_or(f64::NAN),
+        // CDD objectAge: from the first detection to the CPM's reference time.
+        age_ms: measurement_delta_ms(reference, &o.first_seen).clamp(0, u32::MAX as i64) as u32,
         class,
         class_confidence_pct: (o.confidence * 100.0).round().clamp(1.0, 100.0) as u8,
         sensor_ids: vec![o.camera.sensor_id],
+        dimensions: Some(v2x::cpm::ObjectDimensions {
+            length_m: o.dimensions.length_m,
+            width_m: o.dimensions.width_m,
+            length_confidence_m: v2x::cpm::Z95 * o.dimensions.length_sd_m,
+            width_confidence_m: v2x::cpm::Z95 * o.dimensions.width_sd_m,
+        }),
+        heading_deg: Some(v2x::units::cartesian_from_vector(de, dn)),
     })
 }
 
@@ -265,6 +279,7 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
 pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> Cpm {
     let included: Vec<&RoadObject> = objects
         .iter()
+        .filter(|o| o.reportable)
         .filter(|o| cfg.include_stationary || o.moving || o.speed_mps.is_none())
         .filter(|o| cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id))
         .collect();
@@ -285,6 +300,7 @@ pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<
         total_objects: reports.len() as u8,
         objects: reports,
         segment: None,
+        originating_rsu: true,
     }
 }
 
@@ -414,30 +430,15 @@ pub async fn run_scheduler(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::types::{BBox, CameraId};
+    use crate::types::CameraId;
 
     fn cam(sensor_id: u8, heading: f64) -> CameraGeometry {
         CameraGeometry::new(sensor_id, heading, 90.0, 0, 640, 640, 120.0)
     }
 
     fn obj(id: u16, sensor: u8, d: f64, v: Option<f64>, captured: CaptureTime) -> RoadObject {
-        RoadObject {
-            camera: CameraId { name: "c".into(), sensor_id: sensor },
-            track_id: id,
-            class_id: 2,
-            class_name: "car",
-            confidence: 0.8,
-            bbox: BBox::default(),
-            s: 0.0,
-            distance_m: d,
-            speed_mps: v,
-            moving: v.is_some_and(|v| v.abs() > 3.0),
-            approaching: v.is_some_and(|v| v < -3.0),
-            extrapolated: false,
-            frame: 0,
-            captured,
-            first_seen: captured,
-        }
+        let heading = if sensor == 2 { 0.0 } else { 90.0 };
+        RoadObject::on_ray(CameraId { name: "c".into(), sensor_id: sensor }, id, d, v, heading, captured)
     }
 
     #[test]
@@ -458,13 +459,13 @@ mod tests {
     #[test]
     fn a_wall_clock_step_does_not_corrupt_measurement_deltas() {
         let now = Instant::now();
-        let reference = CaptureTime { mono: now, utc: SystemTime::now() };
+        let reference = CaptureTime { mono: now, utc: SystemTime::now(), stream_us: 0 };
         // Captured 120 ms earlier on the monotonic clock, but NTP stepped UTC back by an hour
         // in between: the object's UTC stamp reads an hour *later* than it was.
-        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc + Duration::from_secs(3600) };
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc + Duration::from_secs(3600), stream_us: 0 };
         assert_eq!(measurement_delta_ms(&object, &reference), -120);
         // Without a step, the UTC stamps decide (to the millisecond).
-        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc - Duration::from_millis(120) };
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc - Duration::from_millis(120), stream_us: 0 };
         assert!((-121..=-119).contains(&measurement_delta_ms(&object, &reference)));
         // Durations (speed, ages) come from the monotonic clock alone.
         assert!((reference.seconds_since(&object) - 0.12).abs() < 1e-9);
@@ -482,7 +483,7 @@ mod tests {
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
         };
-        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(120), utc: SystemTime::now() - Duration::from_millis(120) };
+        let old = CaptureTime::now().earlier(Duration::from_millis(120));
         let new = CaptureTime::now();
         let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
         assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));

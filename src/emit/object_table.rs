@@ -69,32 +69,16 @@ impl ObjectTable {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::types::{BBox, CameraId};
+    use crate::types::CameraId;
 
     pub(crate) fn object(id: u16, captured: CaptureTime) -> RoadObject {
-        RoadObject {
-            camera: CameraId { name: "left".into(), sensor_id: 1 },
-            track_id: id,
-            class_id: 2,
-            class_name: "car",
-            confidence: 0.9,
-            bbox: BBox::default(),
-            s: 10.0,
-            distance_m: 20.0,
-            speed_mps: Some(-10.0),
-            moving: true,
-            approaching: true,
-            extrapolated: false,
-            frame: 1,
-            captured,
-            first_seen: captured,
-        }
+        RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, id, 20.0, Some(-10.0), 90.0, captured)
     }
 
     #[test]
     fn keeps_freshest_and_filters_old() {
         let t = ObjectTable::new();
-        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(900), utc: std::time::SystemTime::now() };
+        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(900), utc: std::time::SystemTime::now(), stream_us: 0 };
         let new = CaptureTime::now();
         t.update_frame(old, &[object(1, old), object(2, old)]);
         t.update_frame(new, &[object(2, new)]);

@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::ground::{GroundModel, Homography, RoadLine};
 use super::{DistanceBasis, DistanceModel, ReferenceLine};
 
 pub const FORMAT_VERSION: u32 = 1;
@@ -47,8 +48,46 @@ pub struct CalibrationFile {
     pub distance: DistanceSection,
     #[serde(default)]
     pub residuals: Option<ResidualSection>,
+    /// The lane-centre line on the ground; absent in files of the 1-D wizard (before the ground
+    /// model), where objects fall back to the ray along the camera heading.
+    #[serde(default)]
+    pub road: Option<RoadSection>,
+    /// The image → ground-plane homography, where the points spanned more than one lane.
+    #[serde(default)]
+    pub ground: Option<GroundSection>,
     #[serde(default)]
     pub provenance: Option<ProvenanceSection>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoadSection {
+    /// The calibration origin (WGS84 degrees) the ground coordinates are relative to.
+    pub origin_deg: [f64; 2],
+    /// Lane-centre polyline, [East, North] metres from the origin, in the direction of
+    /// increasing distance along the road.
+    pub centre_line_m: Vec<[f64; 2]>,
+    #[serde(default)]
+    pub lane_width_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroundSection {
+    /// Image (u, v, 1) → (East, North, w) metres from the origin.
+    pub homography: [[f64; 3]; 3],
+    /// Sign of w below the horizon.
+    pub w_sign: f64,
+    /// Calibrated range of distance along the road.
+    pub along_min_m: f64,
+    pub along_max_m: f64,
+    pub points: usize,
+    pub lanes: usize,
+    /// Ground-position residuals (m): in-sample RMSE and leave-one-out RMSE, and the LOO RMSE
+    /// of the along-road component alone (the one the distance suffers).
+    pub rmse_m: f64,
+    pub loo_cv_rmse_m: f64,
+    pub loo_cv_along_rmse_m: f64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -100,6 +139,9 @@ pub struct Calibration {
     pub image_height: u32,
     pub line: ReferenceLine,
     pub distance: DistanceModel,
+    /// The lane centre on the ground, when the file has one.
+    pub road: Option<RoadLine>,
+    pub homography: Option<Homography>,
     pub file: CalibrationFile,
 }
 
@@ -141,6 +183,34 @@ impl Calibration {
         if !distance.is_increasing() {
             return Err(bad("distance.coefficients", format!("d(s) is not increasing over [{}, {}]", d.s_min, d.s_max)));
         }
+        let road = match &file.road {
+            Some(r) => {
+                let pts: Vec<(f64, f64)> = r.centre_line_m.iter().map(|p| (p[0], p[1])).collect();
+                if pts.iter().any(|p| !(p.0.is_finite() && p.1.is_finite())) {
+                    return Err(bad("road.centre_line_m", "has a non-finite coordinate".into()));
+                }
+                if r.origin_deg[0].abs() > 90.0 || r.origin_deg[1].abs() > 180.0 {
+                    return Err(bad("road.origin_deg", format!("{:?} is not a WGS84 position in degrees", r.origin_deg)));
+                }
+                Some(RoadLine::new(&pts).map_err(|e| bad("road.centre_line_m", e))?)
+            }
+            None => None,
+        };
+        let homography = match &file.ground {
+            Some(g) => {
+                if road.is_none() {
+                    return Err(bad("ground", "needs the [road] section (the lane centre the distance is measured along)".into()));
+                }
+                if g.homography.iter().flatten().any(|x| !x.is_finite()) || !(g.w_sign == 1.0 || g.w_sign == -1.0) {
+                    return Err(bad("ground.homography", "must be finite with w_sign = 1 or -1".into()));
+                }
+                if !(g.along_min_m < g.along_max_m) {
+                    return Err(bad("ground.along_min_m", format!("{} is not below along_max_m {}", g.along_min_m, g.along_max_m)));
+                }
+                Some(Homography { h: g.homography, w_sign: g.w_sign })
+            }
+            None => None,
+        };
         Ok(Self {
             path: path.to_owned(),
             camera: file.camera.clone(),
@@ -148,6 +218,8 @@ impl Calibration {
             image_height: file.image_height,
             line,
             distance,
+            road,
+            homography,
             file,
         })
     }
@@ -159,9 +231,57 @@ impl Calibration {
         (s, d, extrapolated)
     }
 
-    /// The farthest calibrated distance: the range of the camera's perception region.
+    /// The farthest calibrated distance along the road.
     pub fn max_distance_m(&self) -> f64 {
-        self.distance.distance(self.distance.s_max).0
+        match &self.file.ground {
+            Some(g) if self.homography.is_some() => g.along_max_m,
+            _ => self.distance.distance(self.distance.s_max).0,
+        }
+    }
+
+    /// The ground model: the plane where the file has one (unless `prefer_line`), else the 1-D
+    /// model on the lane centre — or, for a file without a road line, on the ray from the origin
+    /// along the camera heading (the old behaviour; [`Calibration::ground_warning`] says so).
+    pub fn ground_model(&self, heading_deg: f64, prefer_line: bool) -> GroundModel {
+        let road = self.road.clone().unwrap_or_else(|| {
+            let h = heading_deg.to_radians();
+            RoadLine::new(&[(0.0, 0.0), (1000.0 * h.sin(), 1000.0 * h.cos())]).expect("a ray of 1 km has length")
+        });
+        match (&self.homography, &self.file.ground, prefer_line) {
+            (Some(homography), Some(g), false) => {
+                GroundModel::Plane { homography: *homography, road, along_range_m: (g.along_min_m, g.along_max_m) }
+            }
+            _ => GroundModel::Line { line: self.line.clone(), distance: self.distance.clone(), road },
+        }
+    }
+
+    /// Why this file's objects are placed less truthfully than they could be, if they are.
+    pub fn ground_warning(&self) -> Option<String> {
+        match (&self.road, &self.homography) {
+            (None, _) => Some(format!(
+                "calibration {}: no [road] section (a file of the 1-D wizard): objects are placed on the ray from the pole along the camera heading; re-run `polecam calibrate` (with points in two lanes for the ground model)",
+                self.path.display()
+            )),
+            (Some(_), None) => Some(format!(
+                "calibration {}: no [ground] homography (points from one lane): every object is put on the calibrated lane; calibrate with points in two lanes so vehicles in other lanes are ranged in their own",
+                self.path.display()
+            )),
+            _ => None,
+        }
+    }
+
+    /// The calibration's own error along the road (m): the LOO-CV RMSE of the model in use.
+    pub fn residual_rmse_m(&self, model: &GroundModel) -> f64 {
+        match (model, &self.file.ground, &self.file.residuals) {
+            (GroundModel::Plane { .. }, Some(g), _) => g.loo_cv_along_rmse_m,
+            (_, _, Some(r)) => r.loo_cv_rmse_m.unwrap_or(r.rmse_m),
+            _ => 0.0,
+        }
+    }
+
+    /// The calibration origin (WGS84 degrees) the ground coordinates are relative to.
+    pub fn origin_deg(&self) -> Option<(f64, f64)> {
+        self.file.road.as_ref().map(|r| (r.origin_deg[0], r.origin_deg[1]))
     }
 }
 

@@ -14,11 +14,20 @@
 //!    1/d = wᵀφ(s) instead: same order, same solver, exact for the pinhole case.
 //! 4. v = ½[(d₂−d₁)/(t₂−t₁) + (d₃−d₂)/(t₃−t₂)] over three consecutive observations
 //!    ([`SpeedEstimator`]); moving iff |v| > 3 m/s; v > 0 means receding from the camera.
+//!
+//! This product goes further where the calibration allows ([`ground`]): a homography from the
+//! image to the ground plane puts each box in its own lane and measures the distance along the
+//! lane-centre line, and a Kalman filter per track ([`estimator`]) replaces the three-point
+//! difference by default, with measurement noise from the calibration and plausibility gates.
 
 pub mod calibration;
+pub mod estimator;
+pub mod ground;
 pub mod project;
 
 pub use calibration::Calibration;
+pub use estimator::{Estimate, KalmanSettings, RoadKalman, SpeedEstimator, SpeedEstimatorKind, TrackEstimator};
+pub use ground::{GroundModel, GroundPoint, Homography, RoadLine};
 pub use project::Projector;
 
 use serde::Deserialize;
@@ -36,9 +45,72 @@ pub struct GeometryConfig {
     /// frames, the seed paper's rule exactly.
     #[serde(default)]
     pub speed_sample_interval_ms: u64,
+    /// `kalman` (default) or `three-point` (the seed paper's estimator).
+    #[serde(default)]
+    pub speed_estimator: SpeedEstimatorKind,
+    /// `plane` (the calibration's homography where it has one, default) or `line` (the seed
+    /// paper's 1-D model along the reference line, even where a homography exists).
+    #[serde(default)]
+    pub ground_model: GroundModelChoice,
+    /// Standard deviation of the box's bottom edge (px): with the ground model's slope at the
+    /// box it makes the distance measurement's noise.
+    #[serde(default = "d_edge_noise")]
+    pub bottom_edge_noise_px: f64,
+    /// Speed gate (m/s): no estimate beyond it is accepted or sent.
+    #[serde(default = "d_max_speed")]
+    pub max_speed_mps: f64,
+    /// Acceleration gate (m/s²).
+    #[serde(default = "d_max_accel")]
+    pub max_accel_mps2: f64,
+    /// Innovation gate (standard deviations).
+    #[serde(default = "d_gate")]
+    pub innovation_gate_sigma: f64,
+    /// White acceleration of the constant-velocity model (m/s², 1σ).
+    #[serde(default = "d_accel_noise")]
+    pub accel_noise_mps2: f64,
+    /// A speed is reported (`speed_mps` not null) once its standard deviation is at most this.
+    #[serde(default = "d_converged")]
+    pub converged_speed_sd_mps: f64,
+    /// Objects farther than this from the calibration origin are tracked but not reported (not sent, not in
+    /// the CPM's sensor range). Default: the calibrated range plus `report_margin_pct`.
+    #[serde(default)]
+    pub max_report_range_m: Option<f64>,
+    /// Margin beyond the calibrated range within which objects are still reported (percent).
+    #[serde(default = "d_margin")]
+    pub report_margin_pct: f64,
 }
 fn d_moving() -> f64 {
     3.0
+}
+fn d_edge_noise() -> f64 {
+    1.5
+}
+fn d_max_speed() -> f64 {
+    70.0
+}
+fn d_max_accel() -> f64 {
+    8.0
+}
+fn d_gate() -> f64 {
+    3.5
+}
+fn d_accel_noise() -> f64 {
+    3.0
+}
+fn d_converged() -> f64 {
+    2.5
+}
+fn d_margin() -> f64 {
+    10.0
+}
+
+/// `geometry.ground_model`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GroundModelChoice {
+    #[default]
+    Plane,
+    Line,
 }
 impl Default for GeometryConfig {
     fn default() -> Self {
@@ -49,6 +121,16 @@ impl Default for GeometryConfig {
 impl GeometryConfig {
     pub fn validate(&self, problems: &mut Problems) {
         problems.require(self.moving_threshold_mps >= 0.0, "geometry.moving_threshold_mps", self.moving_threshold_mps, "must not be negative");
+        problems.require(self.bottom_edge_noise_px > 0.0, "geometry.bottom_edge_noise_px", self.bottom_edge_noise_px, "must be positive");
+        problems.require(self.max_speed_mps > 0.0, "geometry.max_speed_mps", self.max_speed_mps, "must be positive");
+        problems.require(self.max_accel_mps2 > 0.0, "geometry.max_accel_mps2", self.max_accel_mps2, "must be positive");
+        problems.require(self.innovation_gate_sigma >= 1.0, "geometry.innovation_gate_sigma", self.innovation_gate_sigma, "must be at least 1");
+        problems.require(self.accel_noise_mps2 > 0.0, "geometry.accel_noise_mps2", self.accel_noise_mps2, "must be positive");
+        problems.require(self.converged_speed_sd_mps > 0.0, "geometry.converged_speed_sd_mps", self.converged_speed_sd_mps, "must be positive");
+        problems.require(self.report_margin_pct >= 0.0, "geometry.report_margin_pct", self.report_margin_pct, "must not be negative");
+        if let Some(r) = self.max_report_range_m {
+            problems.require(r > 0.0, "geometry.max_report_range_m", r, "must be positive");
+        }
     }
 }
 
@@ -249,57 +331,6 @@ impl DistanceModel {
     }
 }
 
-/// The three-point speed of the seed paper, over the last three kept observations of a track.
-#[derive(Debug, Clone, Default)]
-pub struct SpeedEstimator {
-    /// (monotonic seconds, distance) of up to three observations, oldest first.
-    samples: [(f64, f64); 3],
-    len: usize,
-    min_interval_s: f64,
-}
-
-impl SpeedEstimator {
-    pub fn new(min_interval_s: f64) -> Self {
-        Self { min_interval_s, ..Default::default() }
-    }
-
-    /// Adds an observation at time `t_s` (monotonic seconds) and returns the speed once three
-    /// observations exist. Observations closer than the minimum interval to the last kept one
-    /// are skipped (the interval is 0 by default: every frame counts).
-    ///
-    /// ```
-    /// use polecam::geometry::SpeedEstimator;
-    /// let mut s = SpeedEstimator::new(0.0);
-    /// assert_eq!(s.observe(0.0, 10.0), None);
-    /// assert_eq!(s.observe(0.5, 15.0), None);
-    /// assert_eq!(s.observe(1.0, 19.0), Some(9.0)); // ½(10 + 8)
-    /// ```
-    pub fn observe(&mut self, t_s: f64, d_m: f64) -> Option<f64> {
-        if self.len > 0 {
-            let last = self.samples[self.len - 1].0;
-            if t_s <= last || t_s - last < self.min_interval_s {
-                return self.speed();
-            }
-        }
-        if self.len == 3 {
-            self.samples.rotate_left(1);
-            self.len = 2;
-        }
-        self.samples[self.len] = (t_s, d_m);
-        self.len += 1;
-        self.speed()
-    }
-
-    pub fn speed(&self) -> Option<f64> {
-        if self.len < 3 {
-            return None;
-        }
-        let [(t1, d1), (t2, d2), (t3, d3)] = self.samples;
-        let v = 0.5 * ((d2 - d1) / (t2 - t1) + (d3 - d2) / (t3 - t2));
-        v.is_finite().then_some(v)
-    }
-}
-
 /// Moving iff |v| exceeds the threshold; approaching iff moving towards the camera (v < 0).
 pub fn motion_flags(speed_mps: Option<f64>, threshold_mps: f64) -> (bool, bool) {
     match speed_mps {
@@ -353,30 +384,10 @@ mod tests {
     }
 
     #[test]
-    fn three_point_speed_and_threshold() {
-        let mut s = SpeedEstimator::new(0.0);
-        for (t, d) in [(0.0, 50.0), (0.1, 49.0), (0.2, 47.8)] {
-            s.observe(t, d);
-        }
-        let v = s.speed().unwrap();
-        assert!((v - (-11.0)).abs() < 1e-9, "{v}"); // ½(-10 + -12)
-        assert_eq!(motion_flags(Some(v), 3.0), (true, true));
+    fn motion_threshold() {
+        assert_eq!(motion_flags(Some(-11.0), 3.0), (true, true));
         assert_eq!(motion_flags(Some(2.9), 3.0), (false, false));
         assert_eq!(motion_flags(Some(3.5), 3.0), (true, false));
         assert_eq!(motion_flags(None, 3.0), (false, false));
-        // A repeated timestamp is ignored rather than dividing by zero.
-        assert_eq!(s.observe(0.2, 47.0), Some(v));
-        // The window slides.
-        assert!(s.observe(0.3, 46.8).is_some());
-    }
-
-    #[test]
-    fn min_interval_subsamples() {
-        let mut s = SpeedEstimator::new(0.25);
-        for i in 0..10 {
-            s.observe(i as f64 * 0.1, i as f64);
-        }
-        // Kept: t = 0.0, 0.3, 0.6, 0.9 (each ≥ 0.25 after the last kept): speed 10 m/s.
-        assert!((s.speed().unwrap() - 10.0).abs() < 1e-9);
     }
 }

@@ -54,7 +54,11 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
     tracing::info!("camera '{}': {} ({})", ctx.camera.name, path.providers().summary(), path.detector().model_path.display());
     *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
     let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
-    let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration()?.clone(), &ctx.cfg.geometry, horizon);
+    let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration()?.clone(), ctx.camera.heading_deg, &ctx.cfg.geometry, horizon);
+    if let Some(w) = projector.calibration().ground_warning() {
+        tracing::warn!("camera '{}': {w}", ctx.camera.name);
+    }
+    tracing::info!("camera '{}': {} ground model, {:?} estimator, objects reported up to {:.0} m", ctx.camera.name, projector.ground().name(), ctx.cfg.geometry.speed_estimator, projector.max_report_range_m());
     let mut w = Worker {
         ctx,
         path,

@@ -12,6 +12,7 @@ asn1tools does not check `WITH COMPONENTS` rules, so the ones that matter are as
 import argparse
 import glob
 import json
+import math
 import os
 import sys
 
@@ -84,10 +85,15 @@ def check_cpm(db, data, e):
         seg = mc.get("segmentationInfo")
         eq("segmentationInfo", [seg["thisMsgNo"], seg["totalMsgNo"]] if seg else None, e["segment"])
     containers = top["payload"]["cpmContainers"]
-    sensors, objects = [], []
+    sensors, objects, rsu = [], [], False
     for c in containers:
         raw = c["containerData"]
-        if c["containerId"] == 3:
+        if c["containerId"] == 2:
+            # originatingRsuContainer (TS 103 324 V2.1.1 clause 6.1.3.3).
+            rsu_c = db.decode("OriginatingRsuContainer", raw)
+            eq("re-encoded originating RSU container", db.encode("OriginatingRsuContainer", rsu_c).hex(), raw.hex())
+            rsu = True
+        elif c["containerId"] == 3:
             sensors = db.decode("SensorInformationContainer", raw)
             eq("re-encoded sensor container", db.encode("SensorInformationContainer", sensors).hex(), raw.hex())
         elif c["containerId"] == 5:
@@ -102,6 +108,19 @@ def check_cpm(db, data, e):
         eq(f"sensor {want['id']} shape", kind, "radial")
         eq(f"sensor {want['id']} range", shape["range"], want["range"])
         eq(f"sensor {want['id']} opening", [shape["horizontalOpeningAngleStart"], shape["horizontalOpeningAngleEnd"]], want["opening"])
+    eq("originatingRsuContainer present", rsu, e.get("rsu", SKIP))
+    # Consistency the standard implies: an object perceived by a sensor of this message lies
+    # inside that sensor's declared radial range (range in 0.1 m, positions in 0.01 m).
+    ranges = {s["sensorId"]: s["perceptionRegionShape"][1]["range"] * 10 for s in sensors if s["perceptionRegionShape"][0] == "radial"}
+    for o in objects:
+        r_cm = math.hypot(o["position"]["xCoordinate"]["value"], o["position"]["yCoordinate"]["value"])
+        for sid in o.get("sensorIdList", []):
+            if sid in ranges and r_cm > ranges[sid] + 1:
+                raise Mismatch(f"object {o.get('objectId')}: {r_cm / 100:.2f} m from the reference position, beyond sensor {sid}'s range {ranges[sid] / 100:.1f} m")
+        # objectAge counts from the first detection to the reference time, so it is at least
+        # the age of this measurement (-measurementDeltaTime), unless capped at 2047.
+        if "objectAge" in o and o["objectAge"] < min(2047, -o["measurementDeltaTime"]):
+            raise Mismatch(f"object {o.get('objectId')}: objectAge {o['objectAge']} ms is younger than its own measurement ({o['measurementDeltaTime']} ms)")
     eq("object count", len(objects), len(e["objects"]))
     for o, want in zip(objects, e["objects"]):
         oid = want["id"]
@@ -119,6 +138,16 @@ def check_cpm(db, data, e):
             kind, v = o["velocity"]
             eq(f"object {oid}: velocity kind", kind, "cartesianVelocity")
             near(f"object {oid}: velocity", [v["xVelocity"]["value"], v["yVelocity"]["value"]], want["v"], tol)
+        near(f"object {oid}: position confidence", [o["position"]["xCoordinate"]["confidence"], o["position"]["yCoordinate"]["confidence"]],
+             [want["pos_conf"]] * 2 if "pos_conf" in want else SKIP, tol)
+        if "v_conf" in want and o.get("velocity"):
+            v = o["velocity"][1]
+            near(f"object {oid}: velocity confidence", [v["xVelocity"]["confidence"], v["yVelocity"]["confidence"]], [want["v_conf"]] * 2, tol)
+        if "dims" in want:
+            got = [o["objectDimensionX"]["value"], o["objectDimensionY"]["value"]] if "objectDimensionX" in o else None
+            eq(f"object {oid}: objectDimensionX/Y", got, want["dims"])
+        if "heading" in want:
+            near(f"object {oid}: angles.zAngle", o["angles"]["zAngle"]["value"] if "angles" in o else None, want["heading"], tol)
         (cls, conf), = [(c["objectClass"], c["confidence"]) for c in o["classification"]]
         eq(f"object {oid}: class", [cls[0], cls[1] if cls[0] == "vehicleSubClass" else list(cls[1])], want.get("class", SKIP))
         if cls[0] == "vehicleSubClass" and cls[1] not in VEHICLE_SUBCLASSES:

@@ -656,6 +656,8 @@ impl<'a> World<'a> {
                 class: u.kind.class(),
                 class_confidence_pct: 80,
                 sensor_ids: vec![1],
+                dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                heading_deg: None,
             });
         }
         let c = Cpm {
@@ -666,6 +668,7 @@ impl<'a> World<'a> {
             total_objects: objects.len() as u8,
             objects,
             segment: None,
+            originating_rsu: true,
         };
         Ok(cpm::encode_cpm(&c, CpmEncoding::Conformant)?)
     }

@@ -360,10 +360,12 @@ fn pole_cpm(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_d
             class: ObjectClassKind::PASSENGER_CAR,
             class_confidence_pct: 85,
             sensor_ids: vec![1],
+            dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+            heading_deg: None,
         });
     }
     let (lat, lon) = frame.to_wgs84(pole.0, pole.1);
-    Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now), reference_position: GeoPosition::new(lat, lon), sensors: vec![], total_objects: objects.len() as u8, objects, segment: None }
+    Cpm { station_id: s.pole.station_id, reference_time: TimestampIts::from_system_time(now), reference_position: GeoPosition::new(lat, lon), sensors: vec![], total_objects: objects.len() as u8, objects, segment: None, originating_rsu: true }
 }
 
 fn write_log(lines: &[crate::log::LogLine], path: &Path) -> anyhow::Result<()> {

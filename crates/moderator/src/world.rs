@@ -305,7 +305,8 @@ impl Projector {
                 v_mps: o.velocity_mps.map(|(vx, vy)| vx * on.direction.0 + vy * on.direction.1),
                 lateral_m: on.lateral_m,
                 x_conf_m: o.position_confidence_m.max(0.0),
-                v_conf_mps: o.velocity_confidence_mps.max(0.0),
+                // Unavailable (NaN) is read as the out-of-range bound, never as 0 (certain).
+                v_conf_mps: if o.velocity_confidence_mps.is_nan() { 1.26 } else { o.velocity_confidence_mps.max(0.0) },
                 mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
@@ -572,6 +573,8 @@ mod tests {
             class: v2x::cpm::ObjectClassKind::PASSENGER_CAR,
             class_confidence_pct: 90,
             sensor_ids: vec![1],
+            dimensions: None,
+            heading_deg: None,
         };
         let cpm = Cpm {
             station_id: 1001,
@@ -581,6 +584,7 @@ mod tests {
             objects: vec![report.clone(), v2x::cpm::PerceivedObjectReport { object_id: 5, velocity_mps: None, measurement_delta_ms: 0, ..report.clone() }],
             total_objects: 2,
             segment: None,
+            originating_rsu: false,
         };
         let mut out = Vec::new();
         assert_eq!(p.cpm(&cpm, now, now_sys, &fresh, &mut out), (0, 0));

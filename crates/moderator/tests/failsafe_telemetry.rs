@@ -41,7 +41,7 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
     let src = GnSource { station_id: 1001, station_type: 15, position: GeoPosition::new(52.2671, 10.5210) };
     let empty_cpm = || {
         let c = Cpm { station_id: 1001, reference_time: TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: GeoPosition::new(52.2671, 10.5210),
-            sensors: vec![], objects: vec![], total_objects: 0, segment: None };
+            sensors: vec![], objects: vec![], total_objects: 0, segment: None, originating_rsu: false };
         let mut b = Vec::new();
         frame_into(&mut b, Framing::BtpB, MessageKind::Cpm, &cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap(), &src, TimestampIts(0)).unwrap();
         b

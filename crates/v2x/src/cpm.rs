@@ -29,6 +29,11 @@ pub const MESSAGE_ID_CPM: u8 = 14;
 pub const PROTOCOL_VERSION_CPM: u8 = 2;
 /// CDD SensorType monovideo(3).
 pub const SENSOR_TYPE_MONOVIDEO: u8 = 3;
+/// The CDD's confidences are at the 95 % level: 1.96 standard deviations of a normal error.
+pub const Z95: f64 = 1.96;
+/// The heading confidence sent with a lane-following heading (degrees, 95 %): a stated
+/// assumption — vehicles follow the lane within ±5° outside lane changes.
+pub const LANE_HEADING_CONFIDENCE_DEG: f64 = 5.0;
 
 /// The CDD `TrafficParticipantType` values that `ObjectClass.vehicleSubClass` admits.
 pub const VEHICLE_SUBCLASSES_ALLOWED: [u8; 9] = [0, 5, 6, 7, 8, 9, 10, 11, 14];
@@ -111,12 +116,27 @@ pub struct PerceivedObjectReport {
     pub position_confidence_m: f64,
     /// Velocity East/North (m/s), with its confidence; `None` until speed is known.
     pub velocity_mps: Option<(f64, f64)>,
+    /// 95 % confidence of each velocity component (m/s); NaN = unavailable.
     pub velocity_confidence_mps: f64,
     /// Time since the object was first seen (ms, capped at 2047 by the CDD).
     pub age_ms: u32,
     pub class: ObjectClassKind,
     pub class_confidence_pct: u8,
     pub sensor_ids: Vec<u8>,
+    /// objectDimensionX (length) and objectDimensionY (width) with their 95 % confidences.
+    pub dimensions: Option<ObjectDimensions>,
+    /// The object's heading as a CartesianAngle (degrees counter-clockwise from East, the
+    /// CPM's x axis): `angles.zAngle`.
+    pub heading_deg: Option<f64>,
+}
+
+/// An object's planar size (m) and its 95 % confidences (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ObjectDimensions {
+    pub length_m: f64,
+    pub width_m: f64,
+    pub length_confidence_m: f64,
+    pub width_confidence_m: f64,
 }
 
 /// A whole CPM in our terms.
@@ -131,6 +151,9 @@ pub struct Cpm {
     pub total_objects: u8,
     /// (this message number, total messages) when a cycle is split, each 1..8.
     pub segment: Option<(u8, u8)>,
+    /// Whether the message carries the originatingRsuContainer (it comes from a roadside
+    /// station, TS 103 324 V2.1.1 clause 6.1.3.3).
+    pub originating_rsu: bool,
 }
 
 /// Encodes a [`Cpm`] to UPER bytes.
@@ -276,9 +299,16 @@ fn enc<T: rasn::Encode>(what: &str, v: &T) -> Result<Any, V2xError> {
 fn coordinate(m: f64, conf_m: f64) -> cdd::CartesianCoordinateWithConfidence {
     cdd::CartesianCoordinateWithConfidence::new(
         cdd::CartesianCoordinateLarge(units::metres_to_cm(m, -131_072, 131_071)),
-        // 1..4094 cm; 4095 = out of range.
-        cdd::CoordinateConfidence(units::metres_to_cm(conf_m, 1, 4095) as u16),
+        // 1..4094 cm; 4095 = out of range; 4096 = unavailable.
+        cdd::CoordinateConfidence(units::confidence_to_etsi(conf_m, 0.01, 4094, 4095, 4096)),
     )
+}
+
+fn dimension(m: f64, conf_m: f64) -> cdd::ObjectDimension {
+    // Value 0.1 m, 1..255 (255 = out of range, 256 = unavailable); confidence 0.1 m,
+    // 1..30 (31 = out of range, 32 = unavailable).
+    let value = if m.is_finite() && m > 0.0 { ((m * 10.0).round() as u16).clamp(1, 255) } else { 256 };
+    cdd::ObjectDimension::new(cdd::ObjectDimensionValue(value), cdd::ObjectDimensionConfidence(units::confidence_to_etsi(conf_m, 0.1, 30, 31, 32) as u8))
 }
 
 fn confidence_level(pct: u8) -> cdd::ConfidenceLevel {
@@ -332,7 +362,14 @@ fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
         None,
     );
 
-    let mut containers = Vec::with_capacity(2);
+    let mut containers = Vec::with_capacity(3);
+    if cpm.originating_rsu {
+        // No MAPEM reference: the pole's objects are positioned in the CPM's own frame.
+        containers.push(pdu::WrappedCpmContainer::new(
+            pdu::ORIGINATING_RSU_CONTAINER,
+            enc("originating RSU container", &c_its_parser::standards::cpm_2_1_1::cpm_originating_station_containers::OriginatingRsuContainer::new(None))?,
+        ));
+    }
     if !cpm.sensors.is_empty() {
         if cpm.sensors.len() > 128 {
             return Err(V2xError::Invalid(format!("sensors: {} entries, at most 128", cpm.sensors.len())));
@@ -371,7 +408,8 @@ fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
         for (i, o) in cpm.objects.iter().enumerate() {
             let field = format!("objects[{i}] (objectId {})", o.object_id);
             let velocity = o.velocity_mps.map(|(vx, vy)| {
-                let conf = cdd::SpeedConfidence(units::metres_to_cm(o.velocity_confidence_mps, 1, 126) as u8);
+                // 0.01 m/s, 1..125; 126 = out of range (> 1.25 m/s); 127 = unavailable.
+                let conf = cdd::SpeedConfidence(units::confidence_to_etsi(o.velocity_confidence_mps, 0.01, 125, 126, 127) as u8);
                 cdd::Velocity3dWithConfidence::cartesianVelocity(cdd::VelocityCartesian::new(
                     cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vx)), conf.clone()),
                     cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vy)), conf),
@@ -394,12 +432,21 @@ fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
                 ),
                 velocity,
                 None,
+                o.heading_deg.map(|h| {
+                    cdd::EulerAnglesWithConfidence::new(
+                        cdd::CartesianAngle::new(
+                            cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(h)),
+                            cdd::AngleConfidence(units::confidence_to_etsi(LANE_HEADING_CONFIDENCE_DEG, 0.1, 125, 126, 127) as u8),
+                        ),
+                        None,
+                        None,
+                    )
+                }),
                 None,
                 None,
                 None,
-                None,
-                None,
-                None,
+                o.dimensions.map(|d| dimension(d.width_m, d.width_confidence_m)),
+                o.dimensions.map(|d| dimension(d.length_m, d.length_confidence_m)),
                 Some(cdd::DeltaTimeMilliSecondSigned(o.age_ms.min(2047) as i16)),
                 None,
                 sensor_ids,
@@ -449,6 +496,7 @@ fn from_asn(asn: &pdu::CollectivePerceptionMessage) -> Result<Cpm, V2xError> {
         objects: Vec::new(),
         total_objects: 0,
         segment: mc.segmentation_info.as_ref().map(|s| (s.this_msg_no.0, s.total_msg_no.0)),
+        originating_rsu: false,
     };
     for (ci, c) in asn.payload.cpm_containers.0 .0.iter().enumerate() {
         let data = c.container_data.as_bytes();
@@ -483,6 +531,7 @@ fn from_asn(asn: &pdu::CollectivePerceptionMessage) -> Result<Cpm, V2xError> {
                     cpm.objects.push(object_from_asn(o, &format!("perceivedObjects[{oi}]"))?);
                 }
             }
+            id if id == pdu::ORIGINATING_RSU_CONTAINER.0 => cpm.originating_rsu = true,
             _ => {} // Containers this station does not interpret (originating vehicle, regions).
         }
     }
@@ -521,7 +570,12 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
     let (velocity_mps, velocity_confidence_mps) = match &o.velocity {
         Some(cdd::Velocity3dWithConfidence::cartesianVelocity(v)) => (
             Some((v.x_velocity.value.0 as f64 / 100.0, v.y_velocity.value.0 as f64 / 100.0)),
-            v.x_velocity.confidence.0 as f64 / 100.0,
+            // 127 (unavailable) reads as NaN; 126 (out of range, "more than 1.25 m/s") as
+            // 1.26, its lower bound — a receiver that needs more must treat it as unbounded.
+            match v.x_velocity.confidence.0 {
+                127 => f64::NAN,
+                c => c as f64 / 100.0,
+            },
         ),
         Some(cdd::Velocity3dWithConfidence::polarVelocity(p)) => {
             let s = p.velocity_magnitude.speed_value.0 as f64 / 100.0;
@@ -542,6 +596,16 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         class,
         class_confidence_pct,
         sensor_ids: o.sensor_id_list.as_ref().map_or_else(Vec::new, |l| l.0.iter().map(|s| s.0).collect()),
+        dimensions: match (&o.object_dimension_x, &o.object_dimension_y) {
+            (Some(x), Some(y)) => Some(ObjectDimensions {
+                length_m: x.value.0 as f64 / 10.0,
+                width_m: y.value.0 as f64 / 10.0,
+                length_confidence_m: x.confidence.0 as f64 / 10.0,
+                width_confidence_m: y.confidence.0 as f64 / 10.0,
+            }),
+            _ => None,
+        },
+        heading_deg: o.angles.as_ref().and_then(|a| (a.z_angle.value.0 < 3600).then(|| a.z_angle.value.0 as f64 / 10.0)),
     })
 }
 
@@ -634,10 +698,13 @@ mod tests {
                     class: [ObjectClassKind::PASSENGER_CAR, ObjectClassKind::BUS, ObjectClassKind::HEAVY_TRUCK, ObjectClassKind::MOTORCYCLE, ObjectClassKind::PEDESTRIAN, ObjectClassKind::BICYCLIST][i % 6],
                     class_confidence_pct: 80,
                     sensor_ids: vec![1 + (i % 2) as u8],
+                    dimensions: (i % 2 == 0).then_some(ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                    heading_deg: (i % 2 == 0).then_some(180.0),
                 })
                 .collect(),
             total_objects: n_objects as u8,
             segment: None,
+            originating_rsu: true,
         }
     }
 

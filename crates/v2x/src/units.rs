@@ -181,6 +181,30 @@ pub fn cartesian_angle_to_etsi(angle_deg: f64) -> u16 {
     heading_to_etsi(angle_deg)
 }
 
+/// A 95 % confidence in metres to a CDD confidence in `unit_m` steps: the smallest n with
+/// confidence ≤ n·unit (the CDD's "equal to or less than n × unit"), `out_of_range` above
+/// `max_n`, `unavailable` for a value that is not known (NaN or negative).
+pub fn confidence_to_etsi(conf: f64, unit: f64, max_n: u16, out_of_range: u16, unavailable: u16) -> u16 {
+    if !(conf >= 0.0) {
+        return unavailable;
+    }
+    if !conf.is_finite() {
+        return out_of_range;
+    }
+    // A hair of tolerance so that 0.5 m in 0.01 m steps is 50, not 51.
+    let n = (conf / unit - 1e-9).ceil().max(1.0);
+    if n > max_n as f64 {
+        out_of_range
+    } else {
+        n as u16
+    }
+}
+
+/// The CartesianAngle (degrees, counter-clockwise from East) of a direction (East, North).
+pub fn cartesian_from_vector(east: f64, north: f64) -> f64 {
+    north.atan2(east).to_degrees().rem_euclid(360.0)
+}
+
 /// Seconds to whole milliseconds, clamped to `[min, max]`.
 pub fn seconds_to_ms(s: f64, min: i64, max: i64) -> i64 {
     if !s.is_finite() {
@@ -192,6 +216,20 @@ pub fn seconds_to_ms(s: f64, min: i64, max: i64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn confidences_round_up_and_use_the_special_codes() {
+        // CoordinateConfidence: 0.01 m steps, 1..4094, 4095 out of range, 4096 unavailable.
+        assert_eq!(confidence_to_etsi(0.5, 0.01, 4094, 4095, 4096), 50);
+        assert_eq!(confidence_to_etsi(0.501, 0.01, 4094, 4095, 4096), 51);
+        assert_eq!(confidence_to_etsi(0.0, 0.01, 4094, 4095, 4096), 1);
+        assert_eq!(confidence_to_etsi(41.0, 0.01, 4094, 4095, 4096), 4095);
+        assert_eq!(confidence_to_etsi(f64::NAN, 0.01, 4094, 4095, 4096), 4096);
+        // SpeedConfidence: 0.01 m/s steps, 1..125, 126 out of range, 127 unavailable.
+        assert_eq!(confidence_to_etsi(1.3, 0.01, 125, 126, 127), 126);
+        assert_eq!(cartesian_from_vector(0.0, 1.0), 90.0);
+        assert_eq!(cartesian_from_vector(-1.0, 0.0), 180.0);
+    }
 
     #[test]
     fn generation_delta_time_resolves_against_the_receive_time() {

@@ -52,7 +52,7 @@ pub fn track_video(video: &Path, s: &TrackingSettings) -> anyhow::Result<HashMap
         let FrameTime::Media(t) = t else { continue };
         let (w, h) = (mat.cols() as u32, mat.rows() as u32);
         let bytes = capture::frame_bytes(&mat).ok_or_else(|| anyhow!("{}: frame is not 8-bit BGR", video.display()))?;
-        let captured = CaptureTime { mono: start.mono + t, utc: start.utc + t };
+        let captured = CaptureTime::after(&start, t);
         path.process(bytes, w, h, captured).map_err(|e| anyhow!("{}: {e}", video.display()))?;
         for st in path.tracks() {
             let (u, v) = st.bbox.bottom_centre();

@@ -15,6 +15,10 @@ pub struct GpsPoint {
     /// midnight); CSV: as given in the `timestamp` column.
     pub t_s: Option<f64>,
     pub pixel: Option<(f64, f64)>,
+    /// CSV `lane`: 0 (or absent) = the calibrated lane the reference line follows; other
+    /// integers = lanes beside it (positive to the left of the direction of travel away from
+    /// the camera). Points in other lanes feed the ground-plane homography only.
+    pub lane: Option<i32>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +67,7 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
         _ => return Err(err(path, hline + 1, format!("header {header:?} must name `lat` and `lon` columns"))),
     };
     let (u, v, t) = (col(&["u"]), col(&["v"]), col(&["timestamp", "t", "time"]));
+    let lane_col = col(&["lane"]);
     if u.is_some() != v.is_some() {
         return Err(err(path, hline + 1, "header names only one of `u` and `v`"));
     }
@@ -87,7 +92,11 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
             Some(ti) => Some(parse_time(f[ti]).ok_or_else(|| err(path, i + 1, format!("`timestamp` = {:?} is neither seconds nor HH:MM:SS", f[ti])))?),
             None => None,
         };
-        out.push(GpsPoint { line: i + 1, lat_deg: la, lon_deg: lo, t_s, pixel });
+        let lane = match lane_col {
+            Some(li) => Some(f[li].parse::<i32>().map_err(|_| err(path, i + 1, format!("`lane` = {:?} is not an integer", f[li])))?),
+            None => None,
+        };
+        out.push(GpsPoint { line: i + 1, lat_deg: la, lon_deg: lo, t_s, pixel, lane });
     }
     Ok(out)
 }
@@ -190,7 +199,7 @@ pub fn parse_nmea(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
         if out.last().is_some_and(|p| p.t_s == Some(t)) {
             continue;
         }
-        out.push(GpsPoint { line: n, lat_deg: la, lon_deg: lo, t_s: Some(t), pixel: None });
+        out.push(GpsPoint { line: n, lat_deg: la, lon_deg: lo, t_s: Some(t), pixel: None, lane: None });
     }
     Ok(out)
 }

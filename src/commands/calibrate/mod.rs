@@ -65,6 +65,9 @@ pub struct Args {
     config: Option<PathBuf>,
     #[arg(long, default_value_t = 40.0)]
     max_line_offset_px: f64,
+    /// Lane width (m), for numbering lanes; estimated from points in other lanes when absent.
+    #[arg(long)]
+    lane_width: Option<f64>,
     /// Serve the click-through page on 127.0.0.1.
     #[arg(long)]
     interactive: bool,
@@ -170,7 +173,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let (paired, n) = pair_automatically(&a, &line, &points)?;
         (points, method, notes) = (paired, "automatic".into(), Some(n));
     }
-    let input = wizard::WizardInput { camera, image_size, line, origin: a.origin, points, max_line_offset_px: a.max_line_offset_px, inputs, method, notes };
+    let input = wizard::WizardInput { camera, image_size, line, origin: a.origin, points, max_line_offset_px: a.max_line_offset_px, inputs, method, notes, lane_width_m: a.lane_width };
     let o = wizard::compute(&input)?;
     for w in &o.warnings {
         eprintln!("warning: {w}");

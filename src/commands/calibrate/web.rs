@@ -58,6 +58,7 @@ impl Session {
             max_line_offset_px: self.max_line_offset_px,
             inputs: self.inputs.clone(),
             method: "interactive".into(),
+            lane_width_m: None,
             notes: None,
         })
     }

@@ -1,25 +1,30 @@
 //! The calibration wizard's computation: from GPS points paired with pixels to a checked
 //! calibration file, its report, an overlay of the frame and a fit plot.
 //!
-//! Steps: true distance d_i = geodesic distance (WGS84, Karney) from the camera origin;
-//! s_i = projection of the pixel onto the reference line; fit polynomial and inverse models of
-//! order 1 and 2 (SVD least squares); choose by leave-one-out CV; refuse what would make a bad
-//! calibration (too few points, duplicate s, pixels far off the line, no monotonic fit).
+//! Steps: every GPS point into the local East/North plane of the camera origin (WGS84, Karney);
+//! the calibrated lane's centre line by total least squares through its points (lane 0); its
+//! d_i = distance *along that line* from the origin's foot (the one meaning of distance the
+//! product uses); s_i = projection of the pixel onto the reference line; fit polynomial and
+//! inverse models of order 1 and 2 (SVD least squares); choose by leave-one-out CV. Where the
+//! points span more than one lane, also the image → ground homography (normalised DLT) with
+//! its own leave-one-out error, compared with the 1-D model's along the road. Refuse what would
+//! make a bad calibration (too few points, duplicate s, pixels far off the line, no monotonic
+//! fit).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::fit::{self, FitResult};
-use v2x::geo::geodesic_distance_m;
+use super::fit::{self, FitResult, HomographyFit};
+use v2x::geo::{geodesic_distance_m, LocalFrame};
 
 use super::gps::GpsPoint;
 use crate::geometry::calibration::{
-    CalibrationFile, DistanceSection, ProvenanceSection, ReferenceLineSection, ResidualSection,
-    FORMAT_VERSION,
+    CalibrationFile, DistanceSection, GroundSection, ProvenanceSection, ReferenceLineSection, ResidualSection,
+    RoadSection, FORMAT_VERSION,
 };
-use crate::geometry::ReferenceLine;
+use crate::geometry::{ReferenceLine, RoadLine};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
@@ -41,6 +46,8 @@ pub struct WizardInput {
     pub inputs: Vec<String>,
     pub method: String,
     pub notes: Option<String>,
+    /// The lane width (m), where known; else estimated from points in other lanes.
+    pub lane_width_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -64,6 +71,8 @@ pub struct Outcome {
     pub candidates: Vec<FitResult>,
     pub points: Vec<PointReport>,
     pub s_range: (f64, f64),
+    /// The ground-plane homography, where the points spanned more than one lane.
+    pub homography: Option<HomographyFit>,
     pub warnings: Vec<String>,
 }
 
@@ -104,19 +113,47 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             )));
         }
     }
+    let frame = LocalFrame::new(input.origin.0, input.origin.1);
+    // (point, u, v, s, East/North) of the calibrated lane; (pixel, East/North, lane) of all.
     let mut rows = Vec::new();
+    let mut all: Vec<((f64, f64), (f64, f64), i32)> = Vec::new();
     for p in &input.points {
         let Some((u, v)) = p.pixel else { continue };
+        let en = frame.to_local(p.lat_deg, p.lon_deg);
+        let lane = p.lane.unwrap_or(0);
+        all.push(((u, v), en, lane));
+        if lane != 0 {
+            continue;
+        }
         let off = perpendicular_px(&line, u, v);
         if off > input.max_line_offset_px {
             return Err(CalibrateError::Refused(format!(
-                "point on line {} (pixel {u:.0},{v:.0}) is {off:.0} px off the reference line (limit {:.0} px): the vehicle was not on the calibrated lane, or its pixel is wrong",
+                "point on line {} (pixel {u:.0},{v:.0}) is {off:.0} px off the reference line (limit {:.0} px): the vehicle was not on the calibrated lane (give it a `lane` column), or its pixel is wrong",
                 p.line, input.max_line_offset_px
             )));
         }
-        let d = geodesic_distance_m(input.origin.0, input.origin.1, p.lat_deg, p.lon_deg);
-        rows.push((p.clone(), u, v, line.project(u, v), d));
+        rows.push((p.clone(), u, v, line.project(u, v), en));
     }
+    // The calibrated lane's centre line on the ground, oriented so that distance grows with s.
+    let road = {
+        let en: Vec<(f64, f64)> = rows.iter().map(|r| r.4).collect();
+        let (c, mut dir) = fit::road_line_tls(&en).ok_or_else(|| {
+            CalibrateError::Refused(format!("{} points in the calibrated lane, all at one place: the lane's direction is unknown", en.len()))
+        })?;
+        // Away from the camera: along the line, the points farther from the origin come later.
+        let range = |p: (f64, f64)| p.0.hypot(p.1);
+        let mean_r = en.iter().map(|p| range(*p)).sum::<f64>() / en.len() as f64;
+        let corr: f64 = en.iter().map(|p| (range(*p) - mean_r) * ((p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1)).sum();
+        if corr < 0.0 {
+            dir = (-dir.0, -dir.1);
+        }
+        let along = |p: (f64, f64)| (p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1;
+        let t0 = along((0.0, 0.0));
+        let t_max = en.iter().map(|p| along(*p)).fold(t0, f64::max);
+        let at = |t: f64| (c.0 + t * dir.0, c.1 + t * dir.1);
+        RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)]).map_err(|e| CalibrateError::Refused(format!("road line: {e}")))?
+    };
+    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
     let n = rows.len();
     if n < 3 {
         return Err(CalibrateError::Refused(format!(
@@ -134,6 +171,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     }
     let s: Vec<f64> = rows.iter().map(|r| r.3).collect();
     let d: Vec<f64> = rows.iter().map(|r| r.4).collect();
+    let straight: Vec<f64> = rows.iter().map(|r| geodesic_distance_m(input.origin.0, input.origin.1, r.0.lat_deg, r.0.lon_deg)).collect();
     let candidates: Vec<FitResult> = fit::candidates(&s, &d)
         .into_iter()
         .filter(|c| n >= c.order + 2)
@@ -157,6 +195,41 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     }
     if n < 6 {
         warnings.push(format!("only {n} points: the LOO-CV estimate is rough"));
+    }
+    let (_, _, dir0) = road.locate(0.0, 0.0);
+    let located: Vec<(f64, f64)> = all.iter().map(|a| {
+        let (along, lateral, _) = road.locate(a.1 .0, a.1 .1);
+        (along, lateral)
+    }).collect();
+    let lateral_span = located.iter().map(|l| l.1).fold(f64::NEG_INFINITY, f64::max) - located.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
+    let lanes: std::collections::BTreeSet<i32> = all.iter().map(|a| a.2).collect();
+    let homography = if all.len() >= 6 && lateral_span >= 1.5 {
+        let px: Vec<(f64, f64)> = all.iter().map(|a| a.0).collect();
+        let en: Vec<(f64, f64)> = all.iter().map(|a| a.1).collect();
+        let h = fit::fit_homography(&px, &en, dir0);
+        if h.is_none() {
+            warnings.push(format!("the points span {lateral_span:.1} m across the road but give no ground-plane homography (degenerate pixels?): the 1-D model is used"));
+        }
+        h
+    } else {
+        if lanes.len() < 2 {
+            warnings.push("all points lie in the calibrated lane: no ground-plane homography, so every vehicle is ranged as if in that lane; add points in a second lane (CSV column `lane`)".into());
+        }
+        None
+    };
+    if let (Some(h), Some(line_loo)) = (&homography, chosen.loo_rmse_m) {
+        if h.loo_along_rmse_m > 2.0 * line_loo.max(0.1) {
+            warnings.push(format!("the ground-plane homography's along-road LOO error ({:.2} m) is more than twice the 1-D model's ({line_loo:.2} m): check the points of the other lanes, or set geometry.ground_model = \"line\"", h.loo_along_rmse_m));
+        }
+    }
+    let lane_width_m = input.lane_width_m.or_else(|| {
+        let mut w: Vec<f64> = all.iter().zip(&located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
+        w.sort_by(f64::total_cmp);
+        (!w.is_empty()).then(|| w[w.len() / 2])
+    });
+    let max_straight_gap = rows.iter().zip(&straight).map(|(r, st)| (st - r.4).abs()).fold(0.0, f64::max);
+    if max_straight_gap > 0.5 {
+        warnings.push(format!("the calibrated lane passes the pole off-centre: straight-line and along-road distances differ by up to {max_straight_gap:.2} m; distances here are along the road"));
     }
     let points: Vec<PointReport> = rows
         .iter()
@@ -194,6 +267,26 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             max_abs_m: chosen.max_abs_m,
             loo_cv_rmse_m: chosen.loo_rmse_m,
         }),
+        road: Some(RoadSection {
+            origin_deg: [input.origin.0, input.origin.1],
+            centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
+            lane_width_m,
+        }),
+        ground: homography.as_ref().map(|h| {
+            let along_min = located.iter().map(|l| l.0).fold(f64::INFINITY, f64::min);
+            let along_max = located.iter().map(|l| l.0).fold(f64::NEG_INFINITY, f64::max);
+            GroundSection {
+                homography: h.h,
+                w_sign: h.w_sign,
+                along_min_m: along_min,
+                along_max_m: along_max,
+                points: all.len(),
+                lanes: lanes.len(),
+                rmse_m: h.rmse_m,
+                loo_cv_rmse_m: h.loo_rmse_m,
+                loo_cv_along_rmse_m: h.loo_along_rmse_m,
+            }
+        }),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
             created_utc: Some(v2x::units::rfc3339_millis(
@@ -209,6 +302,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         candidates,
         points,
         s_range,
+        homography,
         warnings,
     })
 }
@@ -226,6 +320,14 @@ pub fn report_markdown(o: &Outcome) -> String {
         o.s_range.0,
         o.s_range.1
     );
+    match (&o.homography, &o.file.ground) {
+        (Some(h), Some(g)) => s.push_str(&format!(
+            "Ground plane: homography from {} points in {} lane(s), distance {:.1}..{:.1} m along the road; position RMSE {:.2} m, LOO-CV {:.2} m, of which along the road {:.2} m (1-D model: {} m). The pipeline uses the plane (geometry.ground_model = \"line\" selects the 1-D model).\n\n",
+            g.points, g.lanes, g.along_min_m, g.along_max_m, h.rmse_m, h.loo_rmse_m, h.loo_along_rmse_m,
+            o.chosen.loo_rmse_m.map_or("-".into(), |v| format!("{v:.2}"))
+        )),
+        _ => s.push_str("Ground plane: none (points in one lane only); the 1-D model places every vehicle in the calibrated lane.\n\n"),
+    }
     s.push_str("| model | RMSE (m) | max (m) | LOO-CV (m) | monotonic |\n|---|---|---|---|---|\n");
     for c in &o.candidates {
         s.push_str(&format!(
@@ -238,7 +340,7 @@ pub fn report_markdown(o: &Outcome) -> String {
             c.monotonic
         ));
     }
-    s.push_str("\n| line | u | v | s | GPS distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n");
+    s.push_str("\n| line | u | v | s | along-road distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n");
     for p in &o.points {
         s.push_str(&format!(
             "| {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} | {:+.2} |\n",
@@ -582,6 +684,7 @@ mod tests {
                     lon_deg: lon,
                     t_s: None,
                     pixel: Some((321.0, v)),
+                    lane: None,
                 }
             })
             .collect();
@@ -598,6 +701,7 @@ mod tests {
             max_line_offset_px: 40.0,
             inputs: vec![],
             method: "test".into(),
+            lane_width_m: None,
             notes: None,
         }
     }
@@ -681,6 +785,7 @@ mod tests {
                     lon_deg: lon,
                     t_s: Some(43_200.0 + k as f64),
                     pixel: None,
+                    lane: None,
                 }
             })
             .collect();
