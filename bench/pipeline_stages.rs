@@ -87,7 +87,7 @@ fn bench(c: &mut Criterion) {
     let mut tracks: Vec<TrackState> = boxes
         .iter()
         .enumerate()
-        .map(|(i, b)| TrackState { track_id: i as u16, bbox: *b, confidence: 0.8, class_id: 2, first_seen: start, matched: true })
+        .map(|(i, b)| TrackState { track_id: i as u16, bbox: *b, detection_bbox: *b, confidence: 0.8, class_id: 2, first_seen: start, matched: true })
         .collect();
     let mut objects = Vec::with_capacity(64);
     let mut frame = 0u64;
@@ -96,6 +96,7 @@ fn bench(c: &mut Criterion) {
             frame += 1;
             for t in tracks.iter_mut() {
                 t.bbox.y2 += 0.01;
+                t.detection_bbox.y2 += 0.01;
             }
             let at = CaptureTime::after(&start, std::time::Duration::from_micros(frame * 40_000));
             projector.project(frame, at, black_box(&tracks), &mut objects);

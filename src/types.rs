@@ -119,6 +119,9 @@ pub struct TrackState {
     pub track_id: u16,
     /// Kalman-filtered box.
     pub bbox: BBox,
+    /// The detection the track matched this frame: what the road-space estimator measures
+    /// (the filtered box would bring the image filter's lag and correlation into it).
+    pub detection_bbox: BBox,
     pub confidence: f32,
     pub class_id: u32,
     /// When the track was born (first detection), for the CPM objectAge.

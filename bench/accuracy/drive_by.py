@@ -186,7 +186,7 @@ def cut_sprites(cache_dir):
         return [(Image.open(os.path.join(cache_dir, s["file"])), s["class"]) for s in json.load(open(index))]
     import onnxruntime as ort
     session = ort.InferenceSession(os.path.join(ASSETS, "models", "yolov8n-coco-fp32-dynamic.onnx"), providers=["CPUExecutionProvider"])
-    found = []
+    found, seen = [], []
     for video, times in [("roadside-along-road-2.mp4", [0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5]), ("roadside-along-road-1.mp4", [1.0 + 1.5 * i for i in range(24)]),
                          ("elevated-along-road-1.mp4", [0.5 + 1.0 * i for i in range(9)])]:
         path = os.path.join(ASSETS, "data", "videos", video)
@@ -201,6 +201,9 @@ def cut_sprites(cache_dir):
                     continue
                 if any(iou(b, o) > 0.05 for o in dets if o is not b):
                     continue  # touching another vehicle: not a clean cut
+                if any(v == video and iou(b, o) > 0.5 for v, o in seen):
+                    continue  # the same (parked) vehicle again
+                seen.append((video, b))
                 found.append((Image.fromarray(rgb[int(y1):int(y2), int(x1):int(x2)].copy()), cls))
     # The largest first (the sharpest when pasted near the camera), one per place in a video.
     found.sort(key=lambda f: -f[0].size[1])
@@ -292,6 +295,14 @@ def render_scene(scene, out_dir, sprites, frames=None):
     bg = np.clip((bg - 128) * scene["contrast"] + 128 + scene["brightness"], 0, 255)
     Image.fromarray(bg.astype(np.uint8)).save(os.path.join(out_dir, "frame0.png"))
     vehicles = trajectories(scene, rng)
+    # The size follows what the sprite shows (COCO class of its cut): vans and lorries are
+    # longer and taller than cars.
+    for veh in vehicles:
+        cls = sprites[veh["sprite"] % len(sprites)][1]
+        if cls == 7:
+            veh.update(length=rng.uniform(6.0, 10.0), width=rng.uniform(2.2, 2.5), height=rng.uniform(2.6, 3.4))
+        elif cls == 5:
+            veh.update(length=rng.uniform(10.5, 12.5), width=2.55, height=3.1)
     n_frames = frames or int(DURATION_S * FPS)
     enc = subprocess.Popen(["ffmpeg", "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{WIDTH}x{HEIGHT}", "-r", str(FPS), "-i", "-",
                             "-c:v", "libx264", "-preset", "veryfast", "-crf", "23", "-pix_fmt", "yuv420p", os.path.join(out_dir, "drive-by.mp4")],

@@ -65,7 +65,9 @@ pub struct GeometryConfig {
     /// Innovation gate (standard deviations).
     #[serde(default = "d_gate")]
     pub innovation_gate_sigma: f64,
-    /// White acceleration of the constant-velocity model (m/s², 1σ).
+    /// White acceleration of the constant-velocity model (m/s², 1σ). 5 m/s² lets the filter
+    /// follow braking up to the gate without lagging (tuned on bench/accuracy: 3 m/s² lagged,
+    /// 3.4 km/h speed MAE and 87 % coverage; 5 m/s²: 2.8 km/h and 95 %).
     #[serde(default = "d_accel_noise")]
     pub accel_noise_mps2: f64,
     /// A speed is reported (`speed_mps` not null) once its standard deviation is at most this.
@@ -95,7 +97,7 @@ fn d_gate() -> f64 {
     3.5
 }
 fn d_accel_noise() -> f64 {
-    3.0
+    5.0
 }
 fn d_converged() -> f64 {
     2.5

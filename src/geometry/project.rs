@@ -10,6 +10,18 @@ use std::sync::Arc;
 use super::{motion_flags, Calibration, GeometryConfig, GroundModel, GroundModelChoice, KalmanSettings, SpeedEstimatorKind, TrackEstimator};
 use crate::types::{class_dimensions, class_name, CameraId, CaptureTime, RoadObject, TrackState};
 
+/// What the project stage keeps per track between frames.
+struct TrackGeometry {
+    estimator: TrackEstimator,
+    /// Frame index of the last observation.
+    last_frame: u64,
+    /// Lateral offset, smoothed over about half a second, and the stream time it is for.
+    lateral_m: f64,
+    lateral_us: i64,
+    /// The track's birth (stream µs): ids are recycled, a new birth is a new vehicle.
+    born_us: i64,
+}
+
 /// Per-camera projection with the per-track estimator state.
 pub struct Projector {
     camera: CameraId,
@@ -26,10 +38,13 @@ pub struct Projector {
     /// Frames after its last observation when a track's estimator is forgotten (the tracker
     /// cannot bring the track back later than this).
     forget_after_frames: u64,
-    /// Track id → (estimator, frame index of the last observation).
-    estimators: HashMap<u16, (TrackEstimator, u64)>,
+    /// Track id → its estimator state.
+    estimators: HashMap<u16, TrackGeometry>,
+    /// A lateral jump larger than this between frames is another vehicle (m).
+    lateral_gate_m: f64,
     /// Measurements the gates kept off the estimates, over the projector's life.
     rejected: u64,
+    restarts: u64,
 }
 
 impl Projector {
@@ -51,7 +66,11 @@ impl Projector {
             lane_width_m,
             forget_after_frames,
             estimators: HashMap::with_capacity(64),
+            // Half a lane, at least 1.5 m: a vehicle changing lanes moves ~1 m/s sideways, a
+            // tracker that hands an id to an overtaking vehicle makes it jump a whole lane.
+            lateral_gate_m: lane_width_m.map_or(1.5, |w| (0.5 * w).max(1.5)),
             rejected: 0,
+            restarts: 0,
             calibration,
         }
     }
@@ -69,6 +88,11 @@ impl Projector {
         self.max_report_range_m
     }
 
+    /// Estimators restarted because the track's box jumped to another lane (an id handed over).
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
     /// Measurements rejected by the plausibility gates so far.
     pub fn rejected_measurements(&self) -> u64 {
         self.rejected
@@ -79,18 +103,17 @@ impl Projector {
     pub fn project(&mut self, frame: u64, captured: CaptureTime, tracks: &[TrackState], out: &mut Vec<RoadObject>) {
         out.clear();
         let t_us = captured.stream_us;
-        // The tracker's box is smoothed: a detection cut by the frame may come out a few rows
-        // above the edge, hence the margin (1.5 % of the height).
-        let bottom_row = self.calibration.image_height as f32 * 0.985 - 1.0;
+        let bottom_row = self.calibration.image_height as f32 - 2.0;
         for st in tracks {
             // A box cut by the bottom of the frame does not show where the vehicle meets the
             // road: it is no measurement (the estimate coasts), and a track known only so is
             // not reported.
-            let truncated = st.bbox.y2 >= bottom_row;
+            let truncated = st.detection_bbox.y2 >= bottom_row;
             if truncated && !self.estimators.contains_key(&st.track_id) {
                 continue;
             }
-            let (u, v) = st.bbox.bottom_centre();
+            // The measurement: this frame's detection (the tracker's filtered box lags).
+            let (u, v) = st.detection_bbox.bottom_centre();
             let (u, v) = (u as f64, v as f64);
             let Some(contact) = self.ground.locate(u, v) else { continue };
             let slope = self.ground.along_slope_m_per_px(u, v).unwrap_or(f64::INFINITY);
@@ -99,20 +122,39 @@ impl Projector {
                 continue;
             }
             // A coasting track (no detection this frame) has nothing new to measure.
-            let (estimator, last) = match self.estimators.entry(st.track_id) {
-                std::collections::hash_map::Entry::Occupied(e) => {
-                    let slot = e.into_mut();
-                    if st.matched && !truncated && slot.0.observe(t_us, contact.along_m, sd_m, &self.settings).is_err() {
-                        self.rejected += 1;
-                    }
-                    slot
-                }
-                std::collections::hash_map::Entry::Vacant(e) => e.insert((
-                    TrackEstimator::start(self.kind, self.min_interval_us, t_us, contact.along_m, sd_m, &self.settings),
-                    frame,
-                )),
+            let measured = st.matched && !truncated;
+            let (kind, min_interval_us) = (self.kind, self.min_interval_us);
+            let start = |settings: &KalmanSettings| TrackGeometry {
+                estimator: TrackEstimator::start(kind, min_interval_us, t_us, contact.along_m, sd_m, settings),
+                last_frame: frame,
+                lateral_m: contact.lateral_m,
+                lateral_us: t_us,
+                born_us: st.first_seen.stream_us,
             };
-            *last = frame;
+            let track = match self.estimators.entry(st.track_id) {
+                std::collections::hash_map::Entry::Occupied(e) => {
+                    let track = e.into_mut();
+                    if track.born_us != st.first_seen.stream_us {
+                        // A recycled id: another vehicle than the one this state was for.
+                        *track = start(&self.settings);
+                    } else if measured && (contact.lateral_m - track.lateral_m).abs() > self.lateral_gate_m {
+                        // The box is now on another vehicle: its history says nothing about this one.
+                        *track = start(&self.settings);
+                        self.restarts += 1;
+                    } else if measured {
+                        if track.estimator.observe(t_us, contact.along_m, sd_m, &self.settings).is_err() {
+                            self.rejected += 1;
+                        }
+                        let k = 1.0 - (-((t_us - track.lateral_us).max(0) as f64) / LATERAL_SMOOTHING_US).exp();
+                        track.lateral_m += k * (contact.lateral_m - track.lateral_m);
+                        track.lateral_us = t_us;
+                    }
+                    track
+                }
+                std::collections::hash_map::Entry::Vacant(e) => e.insert(start(&self.settings)),
+            };
+            track.last_frame = frame;
+            let estimator = &track.estimator;
             let est = estimator.estimate_at(t_us, &self.settings);
             let dimensions = class_dimensions(st.class_id);
             let half = dimensions.length_m / 2.0;
@@ -152,7 +194,7 @@ impl Projector {
         // Forget estimators of tracks that cannot come back.
         if frame % 64 == 0 {
             let horizon = self.forget_after_frames;
-            self.estimators.retain(|_, (_, last)| frame.saturating_sub(*last) <= horizon);
+            self.estimators.retain(|_, t| frame.saturating_sub(t.last_frame) <= horizon);
         }
     }
 
@@ -166,7 +208,113 @@ impl Projector {
     }
 }
 
+/// Time constant of the lateral smoothing (µs).
+const LATERAL_SMOOTHING_US: f64 = 500_000.0;
+
 /// The reporting range: `geometry.max_report_range_m`, or the calibrated range plus the margin.
 pub fn report_range_m(calibration: &Calibration, cfg: &GeometryConfig) -> f64 {
     cfg.max_report_range_m.unwrap_or_else(|| calibration.max_distance_m() * (1.0 + cfg.report_margin_pct / 100.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::calibration::{CalibrationFile, DistanceSection, GroundSection, ReferenceLineSection, RoadSection};
+    use crate::types::BBox;
+
+    /// A camera over a flat road running north along east = 0: north = 1000 / (v − 100),
+    /// east = 2 (u − 320) / (v − 100) — a homography written down, not fitted.
+    fn calibration() -> Arc<Calibration> {
+        let file = CalibrationFile {
+            format_version: 1,
+            camera: "t".into(),
+            image_width: 640,
+            image_height: 360,
+            reference_line: ReferenceLineSection { points: vec![[320.0, 360.0], [320.0, 110.0]] },
+            distance: DistanceSection { basis: crate::geometry::DistanceBasis::Inverse, order: 1, coefficients: vec![0.26, -0.001], s_min: 0.0, s_max: 250.0 },
+            residuals: None,
+            road: Some(RoadSection { origin_deg: [52.0, 10.0], centre_line_m: vec![[0.0, -50.0], [0.0, 500.0]], lane_width_m: Some(3.5) }),
+            ground: Some(GroundSection {
+                homography: [[2.0, 0.0, -640.0], [0.0, 0.0, 1000.0], [0.0, 1.0, -100.0]],
+                w_sign: 1.0,
+                along_min_m: 5.0,
+                along_max_m: 100.0,
+                points: 20,
+                lanes: 2,
+                rmse_m: 0.1,
+                loo_cv_rmse_m: 0.1,
+                loo_cv_along_rmse_m: 0.1,
+            }),
+            provenance: None,
+        };
+        Arc::new(Calibration::from_file(file, std::path::Path::new("t.toml")).unwrap())
+    }
+
+    /// A car box whose bottom-centre sees the ground at (east, north).
+    fn car_at(east: f64, north: f64) -> BBox {
+        let v = 100.0 + 1000.0 / north;
+        let u = 320.0 + east * (v - 100.0) / 2.0;
+        let h = 1500.0 / north;
+        BBox { x1: (u - h) as f32, y1: (v - h) as f32, x2: (u + h) as f32, y2: v as f32 }
+    }
+
+    fn track(id: u16, bbox: BBox, born: CaptureTime) -> TrackState {
+        TrackState { track_id: id, bbox, detection_bbox: bbox, confidence: 0.9, class_id: 2, first_seen: born, matched: true }
+    }
+
+    fn projector() -> Projector {
+        Projector::new(CameraId { name: "t".into(), sensor_id: 1 }, calibration(), 0.0, &GeometryConfig::default(), 32)
+    }
+
+    #[test]
+    fn ground_plane_places_the_centre_in_its_lane_and_estimates_speed() {
+        let mut p = projector();
+        let start = CaptureTime::now();
+        let mut out = Vec::new();
+        // A car 3.5 m east of the calibrated lane approaching at 20 m/s from 60 m.
+        for f in 0..50u64 {
+            let at = CaptureTime::after(&start, std::time::Duration::from_millis(40 * f));
+            p.project(f, at, &[track(1, car_at(3.5, 60.0 - 0.8 * f as f64), start)], &mut out);
+        }
+        let o = &out[0];
+        // The contact point is the near face: the centre lies half a car length (4.5 m) beyond.
+        assert!((o.contact_distance_m - 20.8).abs() < 0.05, "{}", o.contact_distance_m);
+        assert!((o.distance_m - (20.8 + 2.25)).abs() < 0.3, "{}", o.distance_m);
+        assert!((o.lateral_m + 3.5).abs() < 0.05 && o.lane == Some(-1), "{} {:?}", o.lateral_m, o.lane);
+        assert!((o.east_m - 3.5).abs() < 0.05 && (o.north_m - o.distance_m).abs() < 1e-9);
+        let v = o.speed_mps.unwrap();
+        assert!((v + 20.0).abs() < 0.5 && o.approaching, "{v}");
+        assert!(o.speed_sd_mps.unwrap() > 0.0 && o.distance_sd_m > 0.0 && o.reportable);
+    }
+
+    #[test]
+    fn recycled_ids_lane_jumps_truncated_boxes_and_range() {
+        let mut p = projector();
+        let start = CaptureTime::now();
+        let at = |f: u64| CaptureTime::after(&start, std::time::Duration::from_millis(40 * f));
+        let mut out = Vec::new();
+        for f in 0..20u64 {
+            p.project(f, at(f), &[track(3, car_at(0.0, 30.0 + 0.6 * f as f64), start)], &mut out);
+        }
+        assert!(out[0].speed_mps.is_some());
+        // The id comes back for another vehicle (a new birth): no speed inherited.
+        let reborn = at(20);
+        p.project(20, at(20), &[track(3, car_at(0.0, 40.0), reborn)], &mut out);
+        assert_eq!(out[0].speed_mps, None);
+        assert!((out[0].contact_distance_m - 40.0).abs() < 0.1 && (out[0].distance_m - 42.25).abs() < 0.1);
+        for f in 21..45u64 {
+            p.project(f, at(f), &[track(3, car_at(0.0, 40.0 - 0.4 * (f - 20) as f64), reborn)], &mut out);
+        }
+        assert!(out[0].speed_mps.is_some());
+        // The tracker hands the id to a vehicle one lane over: the estimate restarts.
+        p.project(45, at(45), &[track(3, car_at(3.5, 30.0), reborn)], &mut out);
+        assert_eq!((out[0].speed_mps, p.restarts()), (None, 1));
+        // A new track whose box is cut by the bottom of the frame is not reported.
+        let cut = BBox { x1: 300.0, y1: 300.0, x2: 400.0, y2: 360.0 };
+        p.project(41, at(41), &[track(9, cut, at(41))], &mut out);
+        assert!(out.is_empty());
+        // Beyond the calibrated range plus the 10 % margin: tracked, not reportable.
+        p.project(42, at(42), &[track(10, car_at(0.0, 120.0), at(42))], &mut out);
+        assert!(!out[0].reportable && out[0].extrapolated);
+    }
 }

@@ -119,6 +119,8 @@ impl IdAllocator {
 #[derive(Debug, Clone)]
 struct Track {
     id: Option<u16>,
+    /// The detection matched this frame (the measurement, not the filtered box).
+    detection: BBox,
     kf: KalmanBox,
     class_scores: [f32; 8],
     class_ids: [u32; 8],
@@ -229,6 +231,7 @@ impl Tracker {
                 lost_frames: 0,
                 first_seen: captured,
                 matched_now: true,
+                detection: d.bbox,
             };
             t.vote(d.class_id, d.confidence);
             self.tracks.push(t);
@@ -241,6 +244,7 @@ impl Tracker {
                 out.push(TrackState {
                     track_id: id,
                     bbox: t.bbox(),
+                    detection_bbox: t.detection,
                     confidence: t.confidence,
                     class_id: t.class_id(),
                     first_seen: t.first_seen,
@@ -282,6 +286,7 @@ impl Tracker {
             t.hits += 1;
             t.lost_frames = 0;
             t.matched_now = true;
+            t.detection = d.bbox;
         }
     }
 }
