@@ -237,7 +237,8 @@ pub struct ClassDimensions {
 }
 
 /// Typical dimensions per COCO class: EU passenger cars 3.6–5.2 m × 1.6–2.0 m (a 4.5 m mean),
-/// city buses 12 m, rigid trucks 7–12 m, motorcycles 2.1 m, bicycles 1.8 m, people 0.5 m.
+/// city buses 12 m; COCO's "truck" spans pickups and vans (5–6 m) to rigid lorries (7–12 m),
+/// hence 6.5 m with a wide spread; motorcycles 2.1 m, bicycles 1.8 m, people 0.5 m.
 pub fn class_dimensions(class_id: u32) -> ClassDimensions {
     let (length_m, width_m, length_sd_m, width_sd_m) = match class_id {
         0 => (0.5, 0.5, 0.2, 0.2),
@@ -245,7 +246,7 @@ pub fn class_dimensions(class_id: u32) -> ClassDimensions {
         2 => (4.5, 1.8, 0.4, 0.1),
         3 => (2.1, 0.8, 0.2, 0.1),
         5 => (12.0, 2.55, 1.0, 0.05),
-        7 => (9.0, 2.5, 2.0, 0.1),
+        7 => (6.5, 2.2, 2.0, 0.3),
         _ => (4.5, 1.8, 1.0, 0.3),
     };
     ClassDimensions { length_m, width_m, length_sd_m, width_sd_m }

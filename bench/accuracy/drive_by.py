@@ -251,14 +251,33 @@ def trajectories(scene, rng):
             # Receding vehicles start behind the camera's view; approaching ones at 160 m.
             y0 = -8.0 if receding else 160.0
             brake_start = rng.uniform(0.5, 3.0)
-            vehicles.append(dict(id=vid, lane=lane, receding=receding, kind=kind, t0=t0, y0=y0, v0=v0, accel=accel,
-                                 brake_start_s=brake_start, length=length, width=width, height=height,
-                                 x=scene["lane_offset_m"] + lane * LANE_WIDTH_M + rng.uniform(-0.25, 0.25),
-                                 sprite=int(rng.integers(0, 1 << 30))))
-            vid += 1
-            # The next one keeps a gap of 2-4 s.
-            t0 += rng.uniform(2.0, 4.0) + (3.0 if kind == "brake" else 0.0)
+            veh = dict(id=vid, lane=lane, receding=receding, kind=kind, t0=t0, y0=y0, v0=v0, accel=accel,
+                       brake_start_s=brake_start, length=length, width=width, height=height,
+                       x=scene["lane_offset_m"] + lane * LANE_WIDTH_M + rng.uniform(-0.25, 0.25),
+                       sprite=int(rng.integers(0, 1 << 30)))
+            # No vehicle drives through the one ahead in its lane: start it later until it
+            # keeps at least a 1 s gap plus the two half-lengths and 3 m the whole time.
+            leaders = [v for v in vehicles if v["lane"] == lane]
+            while veh["t0"] < DURATION_S - 3.0 and any(conflict(veh, lead) for lead in leaders):
+                veh["t0"] += 0.5
+            if veh["t0"] < DURATION_S - 3.0:
+                vehicles.append(veh)
+                vid += 1
+            t0 = veh["t0"] + rng.uniform(2.0, 4.0) + (3.0 if kind == "brake" else 0.0)
     return vehicles
+
+
+def conflict(veh, lead):
+    """Whether `veh` comes closer than a safe gap to `lead` (same lane) during the scene."""
+    for k in range(int(DURATION_S * FPS) + 1):
+        t = k / FPS
+        a, b = state(veh, t), state(lead, t)
+        if a is None or b is None:
+            continue
+        gap = (veh["length"] + lead["length"]) / 2 + 3.0 + abs(a[1])
+        if abs(a[0] - b[0]) < gap:
+            return True
+    return False
 
 
 def state(veh, t):

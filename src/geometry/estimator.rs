@@ -1,15 +1,17 @@
-//! Per-track state estimation along the road: the default constant-velocity Kalman filter
+//! Per-track state estimation along the road: the default constant-acceleration Kalman filter
 //! ([`RoadKalman`]) and the seed paper's three-point difference ([`SpeedEstimator`]), behind one
 //! face ([`TrackEstimator`]) chosen by `geometry.speed_estimator`.
 //!
-//! The filter's state is (d, v): the along-road distance of the vehicle's ground contact point
-//! and its signed speed (positive when receding). Its measurement noise is not a constant: it
+//! The filter's state is (d, v, a): the along-road distance of the vehicle's ground contact
+//! point, its signed speed (positive when receding) and its acceleration. Its measurement noise is not a constant: it
 //! comes from the calibration at the box's own pixel — the slope ∂d/∂v of the ground model at the
 //! box's bottom row times the pixel noise of the bottom edge, plus the calibration's residual
 //! RMSE — so the uncertainty grows with range the way perspective makes it grow (at 40 m on a
 //! 2.5 m high camera one pixel is already 1.6 m). Physical plausibility is enforced three ways:
 //! a Mahalanobis gate on the innovation, a speed gate and an acceleration gate; a rejected
 //! measurement is counted and never reaches the estimate that goes on the air.
+
+use nalgebra::{Matrix3, Vector3};
 
 use super::GeometryConfig;
 
@@ -19,7 +21,7 @@ use super::GeometryConfig;
 pub enum SpeedEstimatorKind {
     /// The seed paper's v = ½[(d₂−d₁)/(t₂−t₁) + (d₃−d₂)/(t₃−t₂)] on raw distances.
     ThreePoint,
-    /// Constant-velocity Kalman filter with gates (the default).
+    /// Constant-acceleration Kalman filter with gates (the default).
     #[default]
     Kalman,
 }
@@ -31,8 +33,9 @@ pub struct KalmanSettings {
     pub max_accel_mps2: f64,
     /// Innovation gate in standard deviations (1 degree of freedom).
     pub gate_sigma: f64,
-    /// Standard deviation of the white acceleration the constant-velocity model allows.
-    pub accel_noise_mps2: f64,
+    /// Spectral density's square root of the white jerk the constant-acceleration model
+    /// allows (m/s³·√s).
+    pub jerk_noise: f64,
     /// A speed is reported once its standard deviation is at or below this.
     pub converged_speed_sd_mps: f64,
     /// After this many rejections in a row the filter restarts from the measurement (the box
@@ -46,7 +49,7 @@ impl KalmanSettings {
             max_speed_mps: cfg.max_speed_mps,
             max_accel_mps2: cfg.max_accel_mps2,
             gate_sigma: cfg.innovation_gate_sigma,
-            accel_noise_mps2: cfg.accel_noise_mps2,
+            jerk_noise: cfg.jerk_noise_mps3,
             converged_speed_sd_mps: cfg.converged_speed_sd_mps,
             restart_after_rejections: 3,
         }
@@ -76,38 +79,47 @@ pub enum Rejection {
     Acceleration,
 }
 
-/// Constant-velocity Kalman filter on (d, v), time in integer microseconds of the stream.
+/// Kalman filter on (d, v, a) — distance, speed and acceleration along the road — with a
+/// white-jerk process (the constant-acceleration model), time in integer microseconds of the
+/// stream. Braking and accelerating are followed without the lag a constant-velocity model has
+/// (which read a car braking at 3.4 m/s² up to 3 m/s fast in bench/accuracy).
 #[derive(Debug, Clone)]
 pub struct RoadKalman {
-    x: [f64; 2],
-    p: [[f64; 2]; 2],
+    x: Vector3<f64>,
+    p: Matrix3<f64>,
     last_us: i64,
     updates: u32,
     rejections_in_row: u32,
-    /// (time, speed, speed variance) kept about every 0.5 s, for the acceleration gate: the
-    /// older of the two is 0.5–1 s old.
-    speed_refs: [(i64, f64, f64); 2],
     pub rejected: u64,
     pub restarts: u64,
 }
 
-const SPEED_REF_INTERVAL_US: i64 = 500_000;
-
 impl RoadKalman {
-    /// A filter started at one measurement: speed unknown, with a prior as wide as the speed
-    /// gate allows (any plausible speed).
+    /// A filter started at one measurement: speed and acceleration unknown, with priors as wide
+    /// as the gates allow (any plausible speed, any plausible acceleration).
     pub fn start(t_us: i64, z_m: f64, sd_m: f64, s: &KalmanSettings) -> Self {
-        let prior_v_sd = s.max_speed_mps / 2.0;
+        let (v_sd, a_sd) = (s.max_speed_mps / 2.0, s.max_accel_mps2 / 2.0);
         Self {
-            x: [z_m, 0.0],
-            p: [[sd_m * sd_m, 0.0], [0.0, prior_v_sd * prior_v_sd]],
+            x: Vector3::new(z_m, 0.0, 0.0),
+            p: Matrix3::from_diagonal(&Vector3::new(sd_m * sd_m, v_sd * v_sd, a_sd * a_sd)),
             last_us: t_us,
             updates: 1,
             rejections_in_row: 0,
-            speed_refs: [(t_us, 0.0, prior_v_sd * prior_v_sd); 2],
             rejected: 0,
             restarts: 0,
         }
+    }
+
+    /// State and covariance predicted `dt` seconds on: F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]],
+    /// Q = q [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]] for white jerk of
+    /// spectral density q (Bar-Shalom, Li & Kirubarajan, Estimation with Applications to
+    /// Tracking and Navigation, §6.2.3).
+    fn predicted(&self, dt: f64, s: &KalmanSettings) -> (Vector3<f64>, Matrix3<f64>) {
+        let f = Matrix3::new(1.0, dt, dt * dt / 2.0, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
+        let q = s.jerk_noise * s.jerk_noise;
+        let (d2, d3, d4, d5) = (dt * dt, dt.powi(3), dt.powi(4), dt.powi(5));
+        let qm = Matrix3::new(d5 / 20.0, d4 / 8.0, d3 / 6.0, d4 / 8.0, d3 / 3.0, d2 / 2.0, d3 / 6.0, d2 / 2.0, dt) * q;
+        (f * self.x, f * self.p * f.transpose() + qm)
     }
 
     /// One measurement z (m) with standard deviation `sd_m` at stream time `t_us`. A time at or
@@ -117,37 +129,25 @@ impl RoadKalman {
             return Ok(());
         }
         let dt = (t_us - self.last_us) as f64 * 1e-6;
-        // Predict: F = [[1, dt], [0, 1]], Q = σa² [[dt⁴/4, dt³/2], [dt³/2, dt²]] (white
-        // acceleration, Bar-Shalom et al., Estimation with Applications to Tracking, §6.3.2).
-        let [d, v] = self.x;
-        let xp = [d + v * dt, v];
-        let q = s.accel_noise_mps2 * s.accel_noise_mps2;
-        let p = self.p;
-        let p00 = p[0][0] + dt * (p[1][0] + p[0][1]) + dt * dt * p[1][1] + q * dt.powi(4) / 4.0;
-        let p01 = p[0][1] + dt * p[1][1] + q * dt.powi(3) / 2.0;
-        let p11 = p[1][1] + q * dt * dt;
-        // Update with H = [1, 0].
-        let r = sd_m * sd_m;
+        let (xp, pp) = self.predicted(dt, s);
+        // Update with H = [1, 0, 0].
         let innovation = z_m - xp[0];
-        let s_var = p00 + r;
+        let s_var = pp[(0, 0)] + sd_m * sd_m;
         let verdict = if innovation * innovation > s.gate_sigma * s.gate_sigma * s_var {
             Err(Rejection::Innovation)
         } else {
-            let (k0, k1) = (p00 / s_var, p01 / s_var);
-            let x_new = [xp[0] + k0 * innovation, xp[1] + k1 * innovation];
-            let p_new = [[(1.0 - k0) * p00, (1.0 - k0) * p01], [(1.0 - k0) * p01, p11 - k1 * p01]];
-            let (t_ref, v_ref, var_ref) = self.speed_refs[0];
-            let ref_dt = (t_us - t_ref) as f64 * 1e-6;
+            let k = pp.column(0) / s_var;
+            let x_new = xp + k * innovation;
+            let p_new = pp - k * pp.row(0);
+            let a_sd = p_new[(2, 2)].max(0.0).sqrt();
             if x_new[1].abs() > s.max_speed_mps {
                 Err(Rejection::Speed)
-            } else if self.converged(s)
-                && ref_dt > 0.0
-                && (x_new[1] - v_ref).abs() > s.max_accel_mps2 * ref_dt + s.gate_sigma * (p_new[1][1] + var_ref).sqrt()
-            {
+            } else if self.converged(s) && x_new[2].abs() > s.max_accel_mps2 + s.gate_sigma * a_sd {
+                // More than the acceleration gate, even allowing for the estimate's own spread.
                 Err(Rejection::Acceleration)
             } else {
                 self.x = x_new;
-                self.p = p_new;
+                self.p = (p_new + p_new.transpose()) * 0.5;
                 Ok(())
             }
         };
@@ -156,14 +156,11 @@ impl RoadKalman {
             Ok(()) => {
                 self.updates += 1;
                 self.rejections_in_row = 0;
-                if t_us - self.speed_refs[1].0 >= SPEED_REF_INTERVAL_US {
-                    self.speed_refs = [self.speed_refs[1], (t_us, self.x[1], self.p[1][1])];
-                }
             }
             Err(_) => {
-                // The prediction stands: the state moves on at its speed, its covariance grows.
+                // The prediction stands: the state moves on, its covariance grows.
                 self.x = xp;
-                self.p = [[p00, p01], [p01, p11]];
+                self.p = pp;
                 self.rejected += 1;
                 self.rejections_in_row += 1;
                 if self.rejections_in_row >= s.restart_after_rejections {
@@ -177,34 +174,30 @@ impl RoadKalman {
     }
 
     fn converged(&self, s: &KalmanSettings) -> bool {
-        self.updates >= 3 && self.p[1][1].sqrt() <= s.converged_speed_sd_mps
+        self.updates >= 3 && self.p[(1, 1)].sqrt() <= s.converged_speed_sd_mps
     }
 
     /// The estimate predicted to stream time `t_us` (a frame without a measurement: the box was
     /// cut by the frame, or the track coasts), without changing the filter.
     pub fn estimate_at(&self, t_us: i64, s: &KalmanSettings) -> Estimate {
         let dt = (t_us - self.last_us).max(0) as f64 * 1e-6;
-        let q = s.accel_noise_mps2 * s.accel_noise_mps2;
-        let p = self.p;
-        let p00 = p[0][0] + 2.0 * dt * p[0][1] + dt * dt * p[1][1] + q * dt.powi(4) / 4.0;
-        let p11 = p[1][1] + q * dt * dt;
+        let (x, p) = if dt > 0.0 { self.predicted(dt, s) } else { (self.x, self.p) };
         let converged = self.converged(s);
         Estimate {
-            distance_m: self.x[0] + self.x[1] * dt,
-            distance_sd_m: p00.max(0.0).sqrt(),
-            speed_mps: converged.then_some(self.x[1]),
-            speed_sd_mps: converged.then(|| p11.max(0.0).sqrt()),
+            distance_m: x[0],
+            distance_sd_m: p[(0, 0)].max(0.0).sqrt(),
+            speed_mps: converged.then_some(x[1]),
+            speed_sd_mps: converged.then(|| p[(1, 1)].max(0.0).sqrt()),
         }
     }
 
     pub fn estimate(&self, s: &KalmanSettings) -> Estimate {
-        let converged = self.converged(s);
-        Estimate {
-            distance_m: self.x[0],
-            distance_sd_m: self.p[0][0].max(0.0).sqrt(),
-            speed_mps: converged.then_some(self.x[1]),
-            speed_sd_mps: converged.then(|| self.p[1][1].max(0.0).sqrt()),
-        }
+        self.estimate_at(self.last_us, s)
+    }
+
+    /// The estimated acceleration (m/s²), once the speed has converged.
+    pub fn acceleration_mps2(&self, s: &KalmanSettings) -> Option<f64> {
+        self.converged(s).then_some(self.x[2])
     }
 }
 

@@ -65,11 +65,11 @@ pub struct GeometryConfig {
     /// Innovation gate (standard deviations).
     #[serde(default = "d_gate")]
     pub innovation_gate_sigma: f64,
-    /// White acceleration of the constant-velocity model (m/s², 1σ). 5 m/s² lets the filter
-    /// follow braking up to the gate without lagging (tuned on bench/accuracy: 3 m/s² lagged,
-    /// 3.4 km/h speed MAE and 87 % coverage; 5 m/s²: 2.8 km/h and 95 %).
-    #[serde(default = "d_accel_noise")]
-    pub accel_noise_mps2: f64,
+    /// White jerk of the constant-acceleration model (square root of its spectral density,
+    /// m/s³·√s): how fast the filter lets a vehicle start or stop braking. 2 from
+    /// bench/accuracy (3 gave the same speed error but parked demo cars read 1.05 m/s at p95).
+    #[serde(default = "d_jerk_noise")]
+    pub jerk_noise_mps3: f64,
     /// A speed is reported (`speed_mps` not null) once its standard deviation is at most this.
     #[serde(default = "d_converged")]
     pub converged_speed_sd_mps: f64,
@@ -96,8 +96,8 @@ fn d_max_accel() -> f64 {
 fn d_gate() -> f64 {
     3.5
 }
-fn d_accel_noise() -> f64 {
-    5.0
+fn d_jerk_noise() -> f64 {
+    2.0
 }
 fn d_converged() -> f64 {
     2.5
@@ -127,7 +127,7 @@ impl GeometryConfig {
         problems.require(self.max_speed_mps > 0.0, "geometry.max_speed_mps", self.max_speed_mps, "must be positive");
         problems.require(self.max_accel_mps2 > 0.0, "geometry.max_accel_mps2", self.max_accel_mps2, "must be positive");
         problems.require(self.innovation_gate_sigma >= 1.0, "geometry.innovation_gate_sigma", self.innovation_gate_sigma, "must be at least 1");
-        problems.require(self.accel_noise_mps2 > 0.0, "geometry.accel_noise_mps2", self.accel_noise_mps2, "must be positive");
+        problems.require(self.jerk_noise_mps3 > 0.0, "geometry.jerk_noise_mps3", self.jerk_noise_mps3, "must be positive");
         problems.require(self.converged_speed_sd_mps > 0.0, "geometry.converged_speed_sd_mps", self.converged_speed_sd_mps, "must be positive");
         problems.require(self.report_margin_pct >= 0.0, "geometry.report_margin_pct", self.report_margin_pct, "must not be negative");
         if let Some(r) = self.max_report_range_m {

@@ -222,8 +222,8 @@ mod tests {
     use crate::geometry::calibration::{CalibrationFile, DistanceSection, GroundSection, ReferenceLineSection, RoadSection};
     use crate::types::BBox;
 
-    /// A camera over a flat road running north along east = 0: north = 1000 / (v − 100),
-    /// east = 2 (u − 320) / (v − 100) — a homography written down, not fitted.
+    /// A camera over a flat road running north along east = 0: north = 4000 / (v − 100),
+    /// east = 8 (u − 320) / (v − 100) — a homography written down, not fitted.
     fn calibration() -> Arc<Calibration> {
         let file = CalibrationFile {
             format_version: 1,
@@ -235,7 +235,7 @@ mod tests {
             residuals: None,
             road: Some(RoadSection { origin_deg: [52.0, 10.0], centre_line_m: vec![[0.0, -50.0], [0.0, 500.0]], lane_width_m: Some(3.5) }),
             ground: Some(GroundSection {
-                homography: [[2.0, 0.0, -640.0], [0.0, 0.0, 1000.0], [0.0, 1.0, -100.0]],
+                homography: [[8.0, 0.0, -2560.0], [0.0, 0.0, 4000.0], [0.0, 1.0, -100.0]],
                 w_sign: 1.0,
                 along_min_m: 5.0,
                 along_max_m: 100.0,
@@ -252,9 +252,9 @@ mod tests {
 
     /// A car box whose bottom-centre sees the ground at (east, north).
     fn car_at(east: f64, north: f64) -> BBox {
-        let v = 100.0 + 1000.0 / north;
-        let u = 320.0 + east * (v - 100.0) / 2.0;
-        let h = 1500.0 / north;
+        let v = 100.0 + 4000.0 / north;
+        let u = 320.0 + east * (v - 100.0) / 8.0;
+        let h = 6000.0 / north;
         BBox { x1: (u - h) as f32, y1: (v - h) as f32, x2: (u + h) as f32, y2: v as f32 }
     }
 
@@ -293,28 +293,28 @@ mod tests {
         let start = CaptureTime::now();
         let at = |f: u64| CaptureTime::after(&start, std::time::Duration::from_millis(40 * f));
         let mut out = Vec::new();
-        for f in 0..20u64 {
+        for f in 0..30u64 {
             p.project(f, at(f), &[track(3, car_at(0.0, 30.0 + 0.6 * f as f64), start)], &mut out);
         }
         assert!(out[0].speed_mps.is_some());
         // The id comes back for another vehicle (a new birth): no speed inherited.
-        let reborn = at(20);
-        p.project(20, at(20), &[track(3, car_at(0.0, 40.0), reborn)], &mut out);
+        let reborn = at(30);
+        p.project(30, at(30), &[track(3, car_at(0.0, 40.0), reborn)], &mut out);
         assert_eq!(out[0].speed_mps, None);
         assert!((out[0].contact_distance_m - 40.0).abs() < 0.1 && (out[0].distance_m - 42.25).abs() < 0.1);
-        for f in 21..45u64 {
-            p.project(f, at(f), &[track(3, car_at(0.0, 40.0 - 0.4 * (f - 20) as f64), reborn)], &mut out);
+        for f in 31..70u64 {
+            p.project(f, at(f), &[track(3, car_at(0.0, 40.0 - 0.4 * (f - 30) as f64), reborn)], &mut out);
         }
         assert!(out[0].speed_mps.is_some());
         // The tracker hands the id to a vehicle one lane over: the estimate restarts.
-        p.project(45, at(45), &[track(3, car_at(3.5, 30.0), reborn)], &mut out);
+        p.project(70, at(70), &[track(3, car_at(3.5, 24.0), reborn)], &mut out);
         assert_eq!((out[0].speed_mps, p.restarts()), (None, 1));
         // A new track whose box is cut by the bottom of the frame is not reported.
         let cut = BBox { x1: 300.0, y1: 300.0, x2: 400.0, y2: 360.0 };
-        p.project(41, at(41), &[track(9, cut, at(41))], &mut out);
+        p.project(71, at(71), &[track(9, cut, at(71))], &mut out);
         assert!(out.is_empty());
         // Beyond the calibrated range plus the 10 % margin: tracked, not reportable.
-        p.project(42, at(42), &[track(10, car_at(0.0, 120.0), at(42))], &mut out);
+        p.project(72, at(72), &[track(10, car_at(0.0, 120.0), at(72))], &mut out);
         assert!(!out[0].reportable && out[0].extrapolated);
     }
 }
