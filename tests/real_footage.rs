@@ -99,3 +99,41 @@ fn demo_footage_speeds_are_plausible_and_parked_cars_stand_still() {
     eprintln!("parked cars: {parked}, {} speeds, |v| p95 {p95:.3} m/s; {speeds} speeds in all, {sent} CPM objects", parked_speeds.len());
     assert!(p95 < 1.0, "parked cars read {p95:.2} m/s at p95 ({parked} cars, {} speeds)", parked_speeds.len());
 }
+
+/// Recordings give the same numbers on every run: the estimators work on the frame's own
+/// stream time in integer microseconds (two runs of the same recording once differed in 500 of
+/// 620 speeds because a 200 ms interval compared floating-point seconds from a start-time
+/// dependent origin).
+#[test]
+fn the_same_recording_gives_the_same_objects_twice() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &str| -> Vec<Value> {
+        let cfg = tmp.path().join(format!("{name}.toml"));
+        let text = common::demo_config_text().replace("[geometry]", &format!("[geometry]\n{extra}"));
+        std::fs::write(&cfg, text).unwrap();
+        let out = tmp.path().join(format!("{name}.jsonl"));
+        let status = common::polecam()
+            .args(["run", "--fast", "--camera", "left", "--frames", "150", "--config"])
+            .arg(&cfg)
+            .arg("--objects-out")
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(status.success());
+        std::fs::read_to_string(&out)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut v: Value = serde_json::from_str(l).unwrap();
+                // The UTC stamp is the wall clock of the run, the one thing that must differ.
+                v.as_object_mut().unwrap().remove("t_capture_utc");
+                v
+            })
+            .collect()
+    };
+    for (name, extra) in [("kalman", ""), ("three-point", "speed_estimator = \"three-point\"")] {
+        let (a, b) = (run(&format!("{name}-1"), extra), run(&format!("{name}-2"), extra));
+        assert!(a.len() > 100, "{name}: only {} rows", a.len());
+        assert_eq!(a, b, "{name}: two runs of the same recording differ");
+    }
+}

@@ -113,7 +113,8 @@ impl PoleConfig {
 
 impl CpmConfig {
     pub fn validate(&self, problems: &mut Problems) {
-        problems.require(self.rate_hz > 0.0 && self.rate_hz <= 10.0, "cpm.rate_hz", self.rate_hz, "must be within (0, 10] (TS 103 324: 1..10 Hz)");
+        // TS 103 324 V2.1.1 clause 6.1.2: the generation interval lies between 100 ms and 1 s.
+        problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
         problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
     }
 }

@@ -691,6 +691,45 @@ mod tests {
         (line, pts)
     }
 
+    #[test]
+    fn two_lanes_give_the_ground_plane_and_distances_along_the_road() {
+        // An independent pinhole 6 m up, pitched 8° down, f = 800 px, looking north from a pole
+        // standing 4 m west of the calibrated lane; points in that lane and the next.
+        let origin = (52.0, 10.0);
+        let (f, pitch, h) = (800.0, 8f64.to_radians(), 6.0);
+        let project = |e: f64, n: f64| {
+            let y = h * pitch.cos() - n * pitch.sin();
+            let z = h * pitch.sin() + n * pitch.cos();
+            (640.0 + f * e / z, 360.0 + f * y / z)
+        };
+        let frame = LocalFrame::new(origin.0, origin.1);
+        let mut points = Vec::new();
+        for (i, n) in [14.0, 18.0, 24.0, 30.0, 40.0, 55.0, 70.0, 90.0].iter().enumerate() {
+            for (lane, e) in [(0, 4.0), (-1, 7.5)] {
+                let (lat, lon) = frame.to_wgs84(e, *n);
+                points.push(GpsPoint { line: 2 + 2 * i + (lane == -1) as usize, lat_deg: lat, lon_deg: lon, t_s: None, pixel: Some(project(e, *n)), lane: Some(lane) });
+            }
+        }
+        let line = vec![project(4.0, 13.0), project(4.0, 120.0)];
+        let mut inp = input(line, points);
+        inp.image_size = (1280, 720);
+        let o = compute(&inp).unwrap();
+        let g = o.file.ground.as_ref().expect("a homography from two lanes");
+        assert_eq!((g.points, g.lanes), (16, 2));
+        assert!(g.loo_cv_along_rmse_m < 0.05, "{g:?}");
+        assert!((o.file.road.as_ref().unwrap().lane_width_m.unwrap() - 3.5).abs() < 0.01);
+        // Distances are along the lane: the point 14 m up the road reads 14 m, not the 14.56 m
+        // straight line from the pole 4 m beside the lane (and the wizard says so).
+        let first = o.points.iter().find(|p| p.line == 2).unwrap();
+        assert!((first.distance_m - 14.0).abs() < 0.01, "{}", first.distance_m);
+        assert!(o.warnings.iter().any(|w| w.contains("off-centre")), "{:?}", o.warnings);
+        // The loaded calibration places a car of the other lane in it, at its own distance.
+        let cal = crate::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml")).unwrap();
+        let (u, v) = project(7.5, 50.0);
+        let p = cal.ground_model(0.0, false).locate(u, v).unwrap();
+        assert!((p.along_m - 50.0).abs() < 0.05 && (p.lateral_m + 3.5).abs() < 0.05, "{p:?}");
+    }
+
     fn input(line: Vec<(f64, f64)>, points: Vec<GpsPoint>) -> WizardInput {
         WizardInput {
             camera: "t".into(),
