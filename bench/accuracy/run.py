@@ -36,13 +36,16 @@ VARIANTS = {
     "kalman-plane-full": dict(estimator="kalman", ground="plane", roi=False),
 }
 DEFAULT = "kalman-plane-roi"
+# Rows kept above the horizon: small far vehicles right at the crop edge lose the context the
+# detector needs (16 px: recall 40-80 m 0.78 vs 0.90 full frame).
+ROI_MARGIN_PX = int(os.environ.get("ROI_MARGIN_PX", "64"))
 BANDS = [(0, 40), (40, 80), (80, 120), (120, 160)]
 
 
 def config_text(scene_dir, meta, variant, extra_geometry=""):
     w, h = meta["width"], meta["height"]
     # ROI-shaped input: the rows from just above the horizon to the bottom, all columns.
-    roi_y = max(0, int(meta["horizon_v"]) - 16) // 2 * 2 if variant["roi"] else 0
+    roi_y = max(0, int(meta["horizon_v"]) - ROI_MARGIN_PX) // 2 * 2 if variant["roi"] else 0
     interval = 200 if variant["estimator"] == "three-point" else 0
     return f"""# accuracy benchmark: {variant}
 [model]
