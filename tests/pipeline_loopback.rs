@@ -6,7 +6,6 @@
 mod common;
 
 use std::collections::HashMap;
-use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
@@ -21,32 +20,13 @@ struct Received {
 fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     let tmp = tempfile::tempdir().unwrap();
     let objects_path = tmp.path().join("objects.jsonl");
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
-    let port = sock.local_addr().unwrap().port();
-
-    let mut child = common::polecam()
-        .args(["run", "--config"])
-        .arg(common::repo().join("configs/demo.toml"))
-        .args(["--frames", "110", "--obu", &format!("udp://127.0.0.1:{port}"), "--framing", "btp-b", "--objects-out"])
-        .arg(&objects_path)
-        .spawn()
-        .unwrap();
-    let mut got: Vec<Received> = Vec::new();
-    let mut buf = vec![0u8; 65_536];
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        match sock.recv(&mut buf) {
-            Ok(n) => got.push(Received { at: Instant::now(), bytes: buf[..n].to_vec() }),
-            Err(_) => {
-                if let Some(status) = child.try_wait().unwrap() {
-                    assert!(status.success(), "polecam run failed: {status}");
-                    break;
-                }
-                assert!(Instant::now() < deadline, "polecam run did not finish");
-            }
-        }
-    }
+    let config = common::repo().join("configs/demo.toml");
+    let args: Vec<&std::ffi::OsStr> = ["run", "--frames", "110", "--framing", "btp-b", "--config"]
+        .iter()
+        .map(std::ffi::OsStr::new)
+        .chain([config.as_os_str(), "--objects-out".as_ref(), objects_path.as_os_str()])
+        .collect();
+    let got: Vec<Received> = common::run_and_receive(&args, Duration::from_secs(60)).into_iter().map(|(at, bytes)| Received { at, bytes }).collect();
 
     // --- objects: ids persist, speeds plausible ---
     let text = std::fs::read_to_string(&objects_path).unwrap();
@@ -108,6 +88,9 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             assert!((o.x_m - east).abs() < 0.011 && (o.y_m - north).abs() < 0.011, "object {} position", o.object_id);
             assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
             let v = line["speed_mps"].as_f64();
+            if let Some((vx, vy)) = o.velocity_mps {
+                assert!(vx.hypot(vy) <= 70.0, "object {}: {:.1} m/s on the air, above the speed gate", o.object_id, vx.hypot(vy));
+            }
             match (v, o.velocity_mps) {
                 (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 && (vy - v * h.cos()).abs() < 0.011),
                 (None, None) => {}

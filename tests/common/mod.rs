@@ -73,3 +73,29 @@ pub fn crosscheck(cases: &serde_json::Value) -> String {
     assert!(out.status.success(), "asn1tools crosscheck failed:\n{text}");
     text
 }
+
+/// Runs `polecam` with `args` plus `--obu udp://127.0.0.1:PORT` on a socket of the test, and
+/// returns every datagram it sent, with its arrival time, once the process has exited
+/// successfully (panics on failure or after `limit`).
+pub fn run_and_receive(args: &[&std::ffi::OsStr], limit: std::time::Duration) -> Vec<(std::time::Instant, Vec<u8>)> {
+    use std::time::{Duration, Instant};
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    let port = sock.local_addr().unwrap().port();
+    let mut child = polecam().args(args).args(["--obu", &format!("udp://127.0.0.1:{port}")]).spawn().unwrap();
+    let mut got = Vec::new();
+    let mut buf = vec![0u8; 65_536];
+    let deadline = Instant::now() + limit;
+    loop {
+        match sock.recv(&mut buf) {
+            Ok(n) => got.push((Instant::now(), buf[..n].to_vec())),
+            Err(_) => {
+                if let Some(status) = child.try_wait().unwrap() {
+                    assert!(status.success(), "polecam failed: {status}");
+                    return got;
+                }
+                assert!(Instant::now() < deadline, "polecam did not finish within {limit:?}");
+            }
+        }
+    }
+}
