@@ -44,7 +44,7 @@ pub fn object_json(o: &RoadObject) -> serde_json::Value {
         "north_m": r(o.north_m, 2),
         "lateral_m": r(o.lateral_m, 2),
         "lane": o.lane,
-        "heading_deg": r(o.direction.0.atan2(o.direction.1).to_degrees().rem_euclid(360.0), 2),
+        "road_heading_deg": r(o.direction.0.atan2(o.direction.1).to_degrees().rem_euclid(360.0), 2),
         "length_m": o.dimensions.length_m,
         "width_m": o.dimensions.width_m,
         "frame": o.frame,

@@ -84,7 +84,7 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             // The object's centre from the ground model, East/North of the pole (the demo's
             // calibration origin is the pole), and its velocity along the road's heading there.
             let (east, north) = (line["east_m"].as_f64().unwrap(), line["north_m"].as_f64().unwrap());
-            let h = line["heading_deg"].as_f64().unwrap().to_radians();
+            let h = line["road_heading_deg"].as_f64().unwrap().to_radians();
             assert!((o.x_m - east).abs() < 0.011 && (o.y_m - north).abs() < 0.011, "object {} position", o.object_id);
             assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
             let v = line["speed_mps"].as_f64();
@@ -121,9 +121,13 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 "id": line["track_id"], "x": cm(east), "y": cm(north),
                 "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class, "dims": dims,
                 "pos_conf": pos_conf,
-                // CartesianAngle: counter-clockwise from East, 0.1°.
-                "heading": ((90.0 - line["heading_deg"].as_f64().unwrap()).rem_euclid(360.0) * 10.0).round() as i64 % 3600,
             });
+            // A moving object's heading is its direction of travel: the road's, or the opposite
+            // when it approaches (CartesianAngle: counter-clockwise from East, 0.1°).
+            if line["moving"].as_bool().unwrap() {
+                let travel = line["road_heading_deg"].as_f64().unwrap() + if line["approaching"].as_bool().unwrap() { 180.0 } else { 0.0 };
+                want["heading"] = json!(((90.0 - travel).rem_euclid(360.0) * 10.0).round() as i64 % 3600);
+            }
             if let Some(c) = v_conf {
                 want["v_conf"] = json!(c);
             }

@@ -271,7 +271,8 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
             length_confidence_m: v2x::cpm::Z95 * o.dimensions.length_sd_m,
             width_confidence_m: v2x::cpm::Z95 * o.dimensions.width_sd_m,
         }),
-        heading_deg: Some(v2x::units::cartesian_from_vector(de, dn)),
+        // The vehicle's heading is its direction of travel along the lane: known once it moves.
+        heading_deg: o.moving.then(|| if o.approaching { v2x::units::cartesian_from_vector(-de, -dn) } else { v2x::units::cartesian_from_vector(de, dn) }),
     })
 }
 
