@@ -194,11 +194,6 @@ impl RoadKalman {
     pub fn estimate(&self, s: &KalmanSettings) -> Estimate {
         self.estimate_at(self.last_us, s)
     }
-
-    /// The estimated acceleration (m/s²), once the speed has converged.
-    pub fn acceleration_mps2(&self, s: &KalmanSettings) -> Option<f64> {
-        self.converged(s).then_some(self.x[2])
-    }
 }
 
 /// The three-point speed of the seed paper, over the last three kept observations of a track.
