@@ -50,10 +50,11 @@ impl Io {
             }
             None => None,
         };
-        let receiver = ObuReceiver::bind(parse_udp_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?, link_stats, pcap).await?;
+        // One capture of both directions: what the robot heard and what it sent.
+        let receiver = ObuReceiver::bind(parse_udp_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?, link_stats, pcap.clone()).await?;
         let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]) };
         let target = parse_udp_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
-        let sender = ObuSender::connect(target, cfg.obu.framing, source, Arc::new(LinkStats::default()), None).await?;
+        let sender = ObuSender::connect(target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await?;
         let spec: SinkSpec = cfg.gesture.sink.parse().map_err(|e: String| anyhow!("gesture.sink: {e}"))?;
         let gesture = GestureSink::open(&spec).await?;
         let merge_socket = match &cfg.merge.listen {

@@ -268,8 +268,8 @@ impl Projector {
             x_m: on.along_m,
             v_mps: v,
             lateral_m: on.lateral_m,
-            x_conf_m: cam.position.semi_major_m.max(0.0),
-            v_conf_mps: cam.speed_confidence_mps.unwrap_or(0.0),
+            x_conf_m: stated_or_bound(cam.position.semi_major_m, UNAVAILABLE_POSITION_CONFIDENCE_M),
+            v_conf_mps: stated_or_bound(cam.speed_confidence_mps.unwrap_or(f64::NAN), UNAVAILABLE_SPEED_CONFIDENCE_MPS),
             mobility: Mobility::of_station_type(cam.station_type),
             measured,
             measured_unix_ms: v2x::units::unix_ms(measured_sys),
@@ -304,15 +304,28 @@ impl Projector {
                 x_m: on.along_m,
                 v_mps: o.velocity_mps.map(|(vx, vy)| vx * on.direction.0 + vy * on.direction.1),
                 lateral_m: on.lateral_m,
-                x_conf_m: o.position_confidence_m.max(0.0),
-                // Unavailable (NaN) is read as the out-of-range bound, never as 0 (certain).
-                v_conf_mps: if o.velocity_confidence_mps.is_nan() { 1.26 } else { o.velocity_confidence_mps.max(0.0) },
+                x_conf_m: stated_or_bound(o.position_confidence_m, UNAVAILABLE_POSITION_CONFIDENCE_M),
+                v_conf_mps: stated_or_bound(o.velocity_confidence_mps, UNAVAILABLE_SPEED_CONFIDENCE_MPS),
                 mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
             });
         }
         refused
+    }
+}
+
+/// What a sender's "unavailable" confidence (NaN after decoding) is taken as: the largest the
+/// CDD can state (SemiAxisLength / CoordinateConfidence out of range ≈ 40.94 m; SpeedConfidence
+/// out of range 1.26 m/s) — never 0, which would read as certainty.
+const UNAVAILABLE_POSITION_CONFIDENCE_M: f64 = 40.94;
+const UNAVAILABLE_SPEED_CONFIDENCE_MPS: f64 = 1.26;
+
+fn stated_or_bound(conf: f64, bound: f64) -> f64 {
+    if conf.is_nan() {
+        bound
+    } else {
+        conf.max(0.0)
     }
 }
 

@@ -572,15 +572,12 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
             Some((v.x_velocity.value.0 as f64 / 100.0, v.y_velocity.value.0 as f64 / 100.0)),
             // 127 (unavailable) reads as NaN; 126 (out of range, "more than 1.25 m/s") as
             // 1.26, its lower bound — a receiver that needs more must treat it as unbounded.
-            match v.x_velocity.confidence.0 {
-                127 => f64::NAN,
-                c => c as f64 / 100.0,
-            },
+            units::confidence_from_etsi(v.x_velocity.confidence.0 as u16, 0.01, 127),
         ),
         Some(cdd::Velocity3dWithConfidence::polarVelocity(p)) => {
             let s = p.velocity_magnitude.speed_value.0 as f64 / 100.0;
             let a = (p.velocity_direction.value.0 as f64 / 10.0).to_radians();
-            (Some((s * a.cos(), s * a.sin())), p.velocity_magnitude.speed_confidence.0 as f64 / 100.0)
+            (Some((s * a.cos(), s * a.sin())), units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 127))
         }
         _ => (None, f64::NAN),
     };
@@ -589,7 +586,8 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         measurement_delta_ms: o.measurement_delta_time.0 as i32,
         x_m: o.position.x_coordinate.value.0 as f64 / 100.0,
         y_m: o.position.y_coordinate.value.0 as f64 / 100.0,
-        position_confidence_m: o.position.x_coordinate.confidence.0 as f64 / 100.0,
+        // CoordinateConfidence 0.01 m: 4095 = out of range, 4096 = unavailable.
+        position_confidence_m: units::confidence_from_etsi(o.position.x_coordinate.confidence.0, 0.01, 4096),
         velocity_mps,
         velocity_confidence_mps,
         age_ms: o.object_age.as_ref().map_or(0, |a| a.0.max(0) as u32),
@@ -598,10 +596,11 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         sensor_ids: o.sensor_id_list.as_ref().map_or_else(Vec::new, |l| l.0.iter().map(|s| s.0).collect()),
         dimensions: match (&o.object_dimension_x, &o.object_dimension_y) {
             (Some(x), Some(y)) => Some(ObjectDimensions {
-                length_m: x.value.0 as f64 / 10.0,
-                width_m: y.value.0 as f64 / 10.0,
-                length_confidence_m: x.confidence.0 as f64 / 10.0,
-                width_confidence_m: y.confidence.0 as f64 / 10.0,
+                // ObjectDimensionValue 0.1 m (256 = unavailable); confidence 0.1 m (32 = unavailable).
+                length_m: units::confidence_from_etsi(x.value.0, 0.1, 256),
+                width_m: units::confidence_from_etsi(y.value.0, 0.1, 256),
+                length_confidence_m: units::confidence_from_etsi(x.confidence.0 as u16, 0.1, 32),
+                width_confidence_m: units::confidence_from_etsi(y.confidence.0 as u16, 0.1, 32),
             }),
             _ => None,
         },
@@ -669,48 +668,9 @@ fn segment_message(whole: &Cpm, start: usize, end: usize, with_sensors: bool, se
 mod tests {
     use super::*;
 
-    pub(crate) fn sample_cpm(n_objects: usize) -> Cpm {
-        Cpm {
-            station_id: 4242,
-            reference_time: TimestampIts(657_000_000_123),
-            reference_position: GeoPosition {
-                lat_deg: 48.137_154,
-                lon_deg: 11.576_124,
-                altitude_m: Some(519.5),
-                semi_major_m: 0.5,
-                semi_minor_m: 0.5,
-                semi_major_orientation_deg: 0.0,
-            },
-            sensors: vec![
-                SensorDescription { sensor_id: 1, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 120.0, opening_start_deg: 10.0, opening_end_deg: 50.0, confidence_pct: 90 },
-                SensorDescription { sensor_id: 2, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 110.0, opening_start_deg: 190.0, opening_end_deg: 230.0, confidence_pct: 90 },
-            ],
-            objects: (0..n_objects)
-                .map(|i| PerceivedObjectReport {
-                    object_id: 100 + i as u16,
-                    measurement_delta_ms: -(i as i32 * 7),
-                    x_m: 3.25 * i as f64 - 40.0,
-                    y_m: 61.5 - 2.0 * i as f64,
-                    position_confidence_m: 1.5,
-                    velocity_mps: (i % 3 != 0).then(|| (-8.5 + i as f64 * 0.1, 2.25)),
-                    velocity_confidence_mps: 0.5,
-                    age_ms: 200 * i as u32,
-                    class: [ObjectClassKind::PASSENGER_CAR, ObjectClassKind::BUS, ObjectClassKind::HEAVY_TRUCK, ObjectClassKind::MOTORCYCLE, ObjectClassKind::PEDESTRIAN, ObjectClassKind::BICYCLIST][i % 6],
-                    class_confidence_pct: 80,
-                    sensor_ids: vec![1 + (i % 2) as u8],
-                    dimensions: (i % 2 == 0).then_some(ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
-                    heading_deg: (i % 2 == 0).then_some(180.0),
-                })
-                .collect(),
-            total_objects: n_objects as u8,
-            segment: None,
-            originating_rsu: true,
-        }
-    }
-
     #[test]
     fn round_trip_two_sensors_thirty_objects() {
-        let cpm = sample_cpm(30);
+        let cpm = crate::samples::sample_cpm(30);
         let bytes = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let back = decode_cpm(&bytes).unwrap();
         assert_eq!(back.station_id, 4242);
@@ -732,7 +692,7 @@ mod tests {
 
     #[test]
     fn empty_road_still_encodes_one_container() {
-        let mut cpm = sample_cpm(0);
+        let mut cpm = crate::samples::sample_cpm(0);
         cpm.sensors.clear();
         let back = decode_cpm(&encode_cpm(&cpm, CpmEncoding::Conformant).unwrap()).unwrap();
         assert!(back.objects.is_empty());
@@ -740,7 +700,7 @@ mod tests {
 
     #[test]
     fn vehicle_subclass_rule_is_enforced() {
-        let mut cpm = sample_cpm(1);
+        let mut cpm = crate::samples::sample_cpm(1);
         cpm.objects[0].class = ObjectClassKind::Vehicle(4); // motorcycle(4) is not allowed here
         let err = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap_err().to_string();
         assert!(err.contains("vehicleSubClass 4"), "{err}");
@@ -752,7 +712,7 @@ mod tests {
 
     #[test]
     fn asn1c_dialect_differs_in_exactly_one_bit_and_is_accepted() {
-        let cpm = sample_cpm(5);
+        let cpm = crate::samples::sample_cpm(5);
         let conformant = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let compat = encode_cpm(&cpm, CpmEncoding::Asn1cCompat).unwrap();
         // Same bits once the extension bit is put back.
@@ -770,7 +730,7 @@ mod tests {
 
     #[test]
     fn segmentation_keeps_every_object() {
-        let cpm = sample_cpm(40);
+        let cpm = crate::samples::sample_cpm(40);
         let whole = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let parts = encode_cpm_segmented(&cpm, whole.len() / 3, CpmEncoding::Conformant).unwrap();
         assert!(parts.len() >= 3, "{}", parts.len());

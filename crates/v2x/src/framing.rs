@@ -5,11 +5,12 @@
 //! (the ROS `etsi_its_messages` UDP bridge) expect a BTP-B header, some want the whole GN
 //! packet. [`Framing`] names the three; [`unframe`] recognises them by their first byte.
 //!
-//! GN headers are built with the `geonetworking` crate (EN 302 636-4-1). On receive, only
-//! unsecured GN packets whose basic and common headers we have checked ourselves are handed
-//! to that crate, because its secured-packet paths reach `todo!()`.
+//! GN headers are built with the `geonetworking` crate (EN 302 636-4-1). On receive they are
+//! parsed here from their fixed layouts and validated field by field, because that crate's
+//! decoder panics on some malformed input (integer overflow in `arbitrary-int`, `todo!()` on
+//! secured paths).
 
-use c_its_parser::gn::{self, en302636_4_1 as gnh, Decode as _, Encode as _};
+use c_its_parser::gn::{self, en302636_4_1 as gnh, Encode as _};
 use serde::Serialize;
 
 use crate::units::TimestampIts;
@@ -346,65 +347,105 @@ pub fn kind_from_pdu_header(msg: &[u8]) -> Option<MessageKind> {
     }
 }
 
+/// Big-endian readers over a slice whose length the caller has checked.
+fn be_u16(b: &[u8], at: usize) -> u16 {
+    u16::from_be_bytes([b[at], b[at + 1]])
+}
+fn be_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_be_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+fn be_i32(b: &[u8], at: usize) -> i32 {
+    be_u32(b, at) as i32
+}
+
+/// Basic (4) + common (8) header bytes (EN 302 636-4-1 V1.4.1 §9.6, §9.7).
+const GN_BASIC_COMMON_LEN: usize = 12;
+/// Long position vector (§9.5.2): GN_ADDR 8, TST 4, latitude 4, longitude 4, PAI+speed 2, heading 2.
+const GN_LONG_PV_LEN: usize = 24;
+
+/// A long position vector at `at`, its latitude and longitude checked against the ranges of
+/// §9.5.2 (1/10 µdeg, ±90° / ±180°).
+fn long_position_vector(b: &[u8], at: usize, what: &str) -> Result<([u8; 6], f64, f64), FrameError> {
+    let mut mid = [0u8; 6];
+    mid.copy_from_slice(&b[at + 2..at + 8]);
+    let (lat, lon) = (be_i32(b, at + 12), be_i32(b, at + 16));
+    if !(-900_000_000..=900_000_000).contains(&lat) || !(-1_800_000_000..=1_800_000_000).contains(&lon) {
+        return Err(FrameError::BadHeader(format!("{what}: latitude {lat} / longitude {lon} (1/10 µdeg) out of range")));
+    }
+    Ok((mid, lat as f64 * 1e-7, lon as f64 * 1e-7))
+}
+
+/// Takes the GN headers off an unsecured packet. The layouts are fixed, so they are parsed
+/// and validated here field by field; no other code sees the bytes first (the
+/// `geonetworking` crate panics on some malformed packets — 349 in 100,000 mutated frames).
 fn unframe_gn(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
-    // Basic (4) + common (8) headers; check what we can before the library sees the bytes.
-    if datagram.len() < 12 {
+    if datagram.len() < GN_BASIC_COMMON_LEN {
         return Err(FrameError::Truncated(format!("GN: {} bytes, shorter than basic + common header", datagram.len())));
     }
-    let next_after_common = datagram[4] >> 4;
+    // Basic header §9.6: version (4 bits) = 1, next header = common (checked by the caller's
+    // first-byte match), reserved, lifetime, remaining hop limit.
+    let rhl = datagram[3];
+    // Common header §9.7: NH (4) + reserved (4), HT (4) + HST (4), TC, flags, PL (16), MHL, reserved.
+    let common = &datagram[4..GN_BASIC_COMMON_LEN];
+    let next_after_common = common[0] >> 4;
     if next_after_common != 2 {
         return Err(FrameError::BadHeader(format!("next header {next_after_common} is not BTP-B (2)")));
     }
-    // Header type and subtype (EN 302 636-4-1 §9.7.4 Table 9): GeoBroadcast (4) with a circle,
-    // rectangle or ellipse (0..2), or a topologically-scoped broadcast (5) single- or multi-hop.
-    let (header_type, subtype) = (datagram[5] >> 4, datagram[5] & 0x0f);
-    match (header_type, subtype) {
-        (4, 0..=2) | (5, 0..=1) => {}
+    let (header_type, subtype) = (common[1] >> 4, common[1] & 0x0f);
+    let payload_len = be_u16(common, 4) as usize;
+    let mhl = common[6];
+    if rhl > mhl {
+        return Err(FrameError::BadHeader(format!("remaining hop limit {rhl} exceeds the maximum hop limit {mhl}")));
+    }
+    // Header type and subtype (§9.7.4 Table 9): GeoBroadcast (4) with a circle, rectangle or
+    // ellipse (0..2), or a topologically-scoped broadcast (5) single- (0) or multi-hop (1).
+    let extended_len = match (header_type, subtype) {
+        (4, 0..=2) => 44,
+        (5, 0) => GN_LONG_PV_LEN + 4,
+        (5, 1) => 4 + GN_LONG_PV_LEN,
         (4, _) => return Err(FrameError::BadHeader(format!("GeoBroadcast area subtype {subtype} is not circle, rectangle or ellipse"))),
         _ => return Err(FrameError::BadHeader(format!("header type {header_type} is neither a GeoBroadcast (4) nor a topologically-scoped broadcast (5)"))),
-    }
-    let decoded = std::panic::catch_unwind(|| gn::Packet::decode(datagram))
-        .map_err(|_| FrameError::BadHeader("decoder panicked".into()))?
-        .map_err(|e| FrameError::Truncated(format!("GN: {e:?}")))?;
-    let (basic, common, extended, payload) = match decoded.decoded {
-        gn::Packet::Unsecured { basic, common, extended, payload } => (basic, common, extended, payload),
-        gn::Packet::Secured { .. } => return Err(FrameError::Secured),
     };
-    let declared = common.payload_length as usize;
-    if declared > payload.len() {
-        return Err(FrameError::Truncated(format!("GN: payload length {declared} but {} bytes follow", payload.len())));
+    let ext = &datagram[GN_BASIC_COMMON_LEN..];
+    if ext.len() < extended_len {
+        return Err(FrameError::Truncated(format!("GN: extended header needs {extended_len} bytes, {} follow", ext.len())));
     }
-    let (lpv, destination_area) = match &extended {
-        Some(gnh::ExtendedHeader::SHB(s)) => (Some(&s.source_position_vector), None),
-        Some(gnh::ExtendedHeader::TSB(t)) => (Some(&t.source_position_vector), None),
-        Some(gnh::ExtendedHeader::GBC(g)) => {
-            let shape = match subtype {
-                0 => AreaShape::Circle,
-                1 => AreaShape::Rectangle,
-                _ => AreaShape::Ellipse,
-            };
-            let area = GeoArea {
-                shape,
-                lat_deg: g.geo_area_position_latitude as f64 * 1e-7,
-                lon_deg: g.geo_area_position_longitude as f64 * 1e-7,
-                a_m: g.distance_a as f64,
-                b_m: if shape == AreaShape::Circle { g.distance_a as f64 } else { g.distance_b as f64 },
-                angle_deg: g.angle as f64,
-            };
-            (Some(&g.source_position_vector), Some(area))
+    let rest = &ext[extended_len..];
+    if payload_len > rest.len() {
+        return Err(FrameError::Truncated(format!("GN: payload length {payload_len} but {} bytes follow", rest.len())));
+    }
+    // SHB (§9.8.4): SO PV first; TSB (§9.8.3) and GBC (§9.8.5): SN (2) + reserved (2), then SO PV.
+    let pv_at = if (header_type, subtype) == (5, 0) { 0 } else { 4 };
+    let (source_address, lat_deg, lon_deg) = long_position_vector(ext, pv_at, "source position vector")?;
+    let destination_area = if header_type == 4 {
+        let at = 4 + GN_LONG_PV_LEN;
+        let (lat, lon) = (be_i32(ext, at), be_i32(ext, at + 4));
+        if !(-900_000_000..=900_000_000).contains(&lat) || !(-1_800_000_000..=1_800_000_000).contains(&lon) {
+            return Err(FrameError::BadHeader(format!("GeoBroadcast area centre {lat} / {lon} (1/10 µdeg) out of range")));
         }
-        _ => (None, None),
+        let shape = match subtype {
+            0 => AreaShape::Circle,
+            1 => AreaShape::Rectangle,
+            _ => AreaShape::Ellipse,
+        };
+        let (a, b, angle) = (be_u16(ext, at + 8) as f64, be_u16(ext, at + 10) as f64, be_u16(ext, at + 12));
+        if angle >= 360 {
+            return Err(FrameError::BadHeader(format!("GeoBroadcast area angle {angle}° is not 0..359")));
+        }
+        Some(GeoArea {
+            shape,
+            lat_deg: lat as f64 * 1e-7,
+            lon_deg: lon as f64 * 1e-7,
+            a_m: a,
+            b_m: if shape == AreaShape::Circle { a } else { b },
+            angle_deg: angle as f64,
+        })
+    } else {
+        None
     };
-    let gn = lpv.map(|p| GnInfo {
-        source_address: p.gn_address.address,
-        lat_deg: p.latitude as f64 * 1e-7,
-        lon_deg: p.longitude as f64 * 1e-7,
-        remaining_hop_limit: basic.remaining_hop_limit,
-        max_hop_limit: common.maximum_hop_limit,
-        destination_area,
-    });
-    let (port, msg) = split_btp(&payload[..declared])?;
-    Ok(Unframed { framing: Framing::Gn, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn, message: msg })
+    let gn = GnInfo { source_address, lat_deg, lon_deg, remaining_hop_limit: rhl, max_hop_limit: mhl, destination_area };
+    let (port, msg) = split_btp(&rest[..payload_len])?;
+    Ok(Unframed { framing: Framing::Gn, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: Some(gn), message: msg })
 }
 
 #[cfg(test)]
@@ -500,6 +541,48 @@ mod tests {
         assert!(r.f(90.0, 0.0) > 0.0 && r.f(0.0, 20.0) < 0.0 && r.f(0.0, 9.0) > 0.0);
         let e = GeoArea { shape: AreaShape::Ellipse, ..r };
         assert!(e.f(90.0, 5.0) < 0.0 && e.f(90.0, 4.0) > 0.0);
+    }
+
+    /// Our field-by-field parser reads valid packets exactly as the `geonetworking` crate's
+    /// decoder does (which we no longer run on received bytes because it panics on bad ones).
+    #[test]
+    fn the_own_parser_agrees_with_the_geonetworking_crate_on_valid_packets() {
+        use c_its_parser::gn::Decode as _;
+        let area = GeoArea { shape: AreaShape::Rectangle, lat_deg: -33.9, lon_deg: 151.2, a_m: 300.0, b_m: 20.0, angle_deg: 45.0 };
+        for (i, area) in [None, Some(area), Some(GeoArea { shape: AreaShape::Circle, b_m: 300.0, angle_deg: 0.0, ..area })].into_iter().enumerate() {
+            let src = GnSource { station_id: 0xdead_0000 + i as u32, station_type: 5, position: GeoPosition::new(-33.85 - i as f64, 151.21) };
+            let mut buf = Vec::new();
+            frame_to_area_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &src, TimestampIts(99), area.as_ref()).unwrap();
+            let ours = unframe(&buf).unwrap();
+            let theirs = gn::Packet::decode(&buf[..]).unwrap().decoded;
+            let gn::Packet::Unsecured { basic, common, extended, payload } = theirs else { panic!("unsecured") };
+            let g = ours.gn.unwrap();
+            assert_eq!((g.remaining_hop_limit, g.max_hop_limit), (basic.remaining_hop_limit, common.maximum_hop_limit));
+            let (pv, their_area) = match extended.unwrap() {
+                gnh::ExtendedHeader::SHB(s) => (s.source_position_vector, None),
+                gnh::ExtendedHeader::GBC(b) => (b.source_position_vector, Some((b.geo_area_position_latitude, b.geo_area_position_longitude, b.distance_a, b.angle))),
+                other => panic!("{other:?}"),
+            };
+            assert_eq!(g.source_address, pv.gn_address.address);
+            assert_eq!((g.lat_deg, g.lon_deg), (pv.latitude as f64 * 1e-7, pv.longitude as f64 * 1e-7));
+            assert_eq!(g.destination_area.map(|a| ((a.lat_deg * 1e7).round() as i32, (a.lon_deg * 1e7).round() as i32, a.a_m as u16, a.angle_deg as u16)), their_area);
+            assert_eq!(&payload[4..], ours.message);
+        }
+    }
+
+    #[test]
+    fn malformed_headers_are_refused_with_the_field_named() {
+        let mut buf = Vec::new();
+        frame_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &source(), TimestampIts(1)).unwrap();
+        let mut b = buf.clone();
+        b[3] = 9; // RHL 9 > MHL 1
+        assert!(unframe(&b).unwrap_err().to_string().contains("remaining hop limit 9"));
+        let mut b = buf.clone();
+        b[12 + 12..12 + 16].copy_from_slice(&950_000_000i32.to_be_bytes()); // SO latitude 95°
+        assert!(unframe(&b).unwrap_err().to_string().contains("latitude"));
+        let mut b = buf.clone();
+        b[8..10].copy_from_slice(&0xffffu16.to_be_bytes()); // payload length beyond the datagram
+        assert!(unframe(&b).unwrap_err().to_string().contains("payload length 65535"));
     }
 
     #[test]

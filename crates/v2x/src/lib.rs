@@ -12,18 +12,22 @@
 //! leave open, and hides their long positional constructors.
 //!
 //! Untrusted input (anything received over UDP) goes through [`message::decode_datagram`], which
-//! never panics: header parsing is guarded against the `todo!()` paths of the `geonetworking`
-//! crate, and every decode runs under `catch_unwind` as a last line of defence.
+//! never panics: GeoNetworking headers are parsed here from their fixed layouts (EN 302 636-4-1)
+//! and validated before anything else sees them (the `geonetworking` crate only writes ours), and
+//! the UPER decoders run under [`guard::quietly`] as a last line of defence that counts a panic
+//! as a rejection without printing a backtrace.
 
 pub mod cam;
 pub mod cpm;
 pub mod denm;
 pub mod framing;
 pub mod geo;
+pub mod guard;
 pub mod link;
 pub mod merge;
 pub mod message;
 pub mod pcap;
+pub mod samples;
 mod position;
 pub mod units;
 

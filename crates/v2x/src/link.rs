@@ -1,7 +1,7 @@
 //! The UDP link to the On-Board Unit: a sender that frames and counts, a receiver that
 //! recognises any framing, counts what it rejects by kind, logs each kind once, and keeps going.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -36,6 +36,9 @@ pub fn ephemeral_bind_for(target: SocketAddr) -> SocketAddr {
     }
 }
 
+/// Seconds between two log lines about rejections of the same kind.
+const REJECT_LOG_INTERVAL_S: u64 = 60;
+
 /// Counters shared with health and metrics.
 #[derive(Debug, Default)]
 pub struct LinkStats {
@@ -44,7 +47,8 @@ pub struct LinkStats {
     pub send_errors: AtomicU64,
     pub received: AtomicU64,
     rejected: [AtomicU64; RejectKind::ALL.len()],
-    logged: Mutex<HashSet<RejectKind>>,
+    /// Unix second after which the next rejection of each kind may be logged.
+    next_log_s: [AtomicU64; RejectKind::ALL.len()],
     /// CPMs accepted only in the asn1c dialect, per sending station.
     asn1c_compat_by_station: Mutex<BTreeMap<u32, u64>>,
     last_send_error_logged: AtomicU64,
@@ -63,11 +67,15 @@ impl LinkStats {
         self.asn1c_compat_by_station.lock().map(|m| m.clone()).unwrap_or_default()
     }
 
-    fn reject(&self, from: SocketAddr, r: &Rejected) {
-        self.rejected[r.kind as usize].fetch_add(1, Ordering::Relaxed);
-        let first = self.logged.lock().map(|mut s| s.insert(r.kind)).unwrap_or(false);
-        if first {
-            tracing::warn!(from = %from, kind = r.kind.as_str(), "rejected datagram: {} (further '{}' rejections are counted, not logged)", r.detail, r.kind.as_str());
+    /// Counts a rejection; logs one line per kind at most once a minute (with the count so
+    /// far), so that hostile traffic at line rate cannot fill the journal.
+    fn reject(&self, from: &str, r: &Rejected) {
+        let n = self.rejected[r.kind as usize].fetch_add(1, Ordering::Relaxed) + 1;
+        let now_s = crate::units::unix_duration(SystemTime::now()).as_secs();
+        let slot = &self.next_log_s[r.kind as usize];
+        let due = slot.load(Ordering::Relaxed);
+        if now_s >= due && slot.compare_exchange(due, now_s + REJECT_LOG_INTERVAL_S, Ordering::Relaxed, Ordering::Relaxed).is_ok() {
+            tracing::warn!(from = %from, kind = r.kind.as_str(), count = n, "rejected datagram: {} ('{}' rejections are counted, logged at most once a minute)", r.detail, r.kind.as_str());
         }
     }
 
@@ -210,7 +218,7 @@ impl ObuReceiver {
                     }
                 }
             }
-            Err(rej) => self.stats.reject(from, rej),
+            Err(rej) => self.stats.reject(&from.to_string(), rej),
         }
         Ok((from, result))
     }

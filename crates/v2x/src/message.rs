@@ -44,10 +44,12 @@ pub enum RejectKind {
     UnknownMessage,
     Undecodable,
     Invalid,
+    /// A decoder panicked on this input (a bug in generated code, caught by [`crate::guard`]).
+    DecoderPanic,
 }
 
 impl RejectKind {
-    pub const ALL: [RejectKind; 9] = [
+    pub const ALL: [RejectKind; 10] = [
         Self::Empty,
         Self::Truncated,
         Self::WrongPort,
@@ -57,6 +59,7 @@ impl RejectKind {
         Self::UnknownMessage,
         Self::Undecodable,
         Self::Invalid,
+        Self::DecoderPanic,
     ];
     pub fn as_str(self) -> &'static str {
         match self {
@@ -69,6 +72,7 @@ impl RejectKind {
             Self::UnknownMessage => "unknown_message",
             Self::Undecodable => "undecodable",
             Self::Invalid => "invalid",
+            Self::DecoderPanic => "decoder_panic",
         }
     }
 }
@@ -98,8 +102,9 @@ fn rejected(kind: RejectKind, e: impl std::fmt::Display) -> Rejected {
     Rejected { kind, detail: e.to_string() }
 }
 
-/// Decodes a datagram in any of the three framings. Never panics: the decoders run under
-/// `catch_unwind`, so a bug in generated code on some odd input becomes a rejection.
+/// Decodes a datagram in any of the three framings. Never panics: the UPER decoders run under
+/// [`crate::guard::quietly`], so a bug in generated code on some odd input becomes a counted
+/// `decoder_panic` rejection, without a backtrace in the log.
 pub fn decode_datagram(datagram: &[u8]) -> Result<Received<'_>, Rejected> {
     let u = framing::unframe(datagram)?;
     let kind = u
@@ -114,8 +119,8 @@ pub fn decode_datagram(datagram: &[u8]) -> Result<Received<'_>, Rejected> {
         ));
     }
     let payload = u.message;
-    let message = std::panic::catch_unwind(|| decode_message(kind, payload))
-        .map_err(|_| rejected(RejectKind::Undecodable, format!("{kind:?} decoder panicked")))??;
+    let message = crate::guard::quietly(|| decode_message(kind, payload))
+        .map_err(|()| rejected(RejectKind::DecoderPanic, format!("{kind:?} decoder panicked")))??;
     Ok(Received { framing: u.framing, gn: u.gn, payload, message })
 }
 

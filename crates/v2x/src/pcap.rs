@@ -5,6 +5,7 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
 use crate::framing::{frame_into, Framing, GnSource, MessageKind};
@@ -14,8 +15,16 @@ use crate::units::TimestampIts;
 pub const ETHERTYPE_GEONETWORKING: u16 = 0x8947;
 const LINKTYPE_ETHERNET: u32 = 1;
 
+/// A pcap file being written. Clones write to the same file (records stay whole and in the
+/// order they were written), so that a receiver and a sender can share one capture — what a
+/// station sent, interleaved with what it heard, as a sniffer on the air would see it.
+#[derive(Clone)]
 pub struct PcapWriter {
     path: PathBuf,
+    inner: Arc<Mutex<Inner>>,
+}
+
+struct Inner {
     out: BufWriter<File>,
     frame: Vec<u8>,
     gn: Vec<u8>,
@@ -35,7 +44,8 @@ impl PcapWriter {
         out.write_all(&65_535u32.to_le_bytes())?; // snaplen
         out.write_all(&LINKTYPE_ETHERNET.to_le_bytes())?;
         out.flush()?;
-        Ok(Self { path: path.to_owned(), out, frame: Vec::with_capacity(2048), gn: Vec::with_capacity(2048) })
+        let inner = Inner { out, frame: Vec::with_capacity(2048), gn: Vec::with_capacity(2048) };
+        Ok(Self { path: path.to_owned(), inner: Arc::new(Mutex::new(inner)) })
     }
 
     pub fn path(&self) -> &Path {
@@ -52,28 +62,30 @@ impl PcapWriter {
         gn_packet: Option<&[u8]>,
         source: &GnSource,
     ) -> std::io::Result<()> {
+        let mut guard = self.inner.lock().map_err(|_| std::io::Error::other("pcap writer poisoned"))?;
+        let inner = &mut *guard;
         let gn: &[u8] = match gn_packet {
             Some(p) => p,
             None => {
-                frame_into(&mut self.gn, Framing::Gn, kind, message, source, TimestampIts::from_system_time(at))
+                frame_into(&mut inner.gn, Framing::Gn, kind, message, source, TimestampIts::from_system_time(at))
                     .map_err(|e| std::io::Error::other(e.to_string()))?;
-                &self.gn
+                &inner.gn
             }
         };
-        self.frame.clear();
-        self.frame.extend_from_slice(&[0xff; 6]); // broadcast destination
+        inner.frame.clear();
+        inner.frame.extend_from_slice(&[0xff; 6]); // broadcast destination
         let id = source.station_id.to_be_bytes();
-        self.frame.extend_from_slice(&[0x02, 0x00, id[0], id[1], id[2], id[3]]); // locally administered
-        self.frame.extend_from_slice(&ETHERTYPE_GEONETWORKING.to_be_bytes());
-        self.frame.extend_from_slice(gn);
+        inner.frame.extend_from_slice(&[0x02, 0x00, id[0], id[1], id[2], id[3]]); // locally administered
+        inner.frame.extend_from_slice(&ETHERTYPE_GEONETWORKING.to_be_bytes());
+        inner.frame.extend_from_slice(gn);
         let t = crate::units::unix_duration(at);
-        let len = self.frame.len() as u32;
-        self.out.write_all(&(t.as_secs() as u32).to_le_bytes())?;
-        self.out.write_all(&t.subsec_micros().to_le_bytes())?;
-        self.out.write_all(&len.to_le_bytes())?;
-        self.out.write_all(&len.to_le_bytes())?;
-        self.out.write_all(&self.frame)?;
-        self.out.flush()
+        let len = inner.frame.len() as u32;
+        inner.out.write_all(&(t.as_secs() as u32).to_le_bytes())?;
+        inner.out.write_all(&t.subsec_micros().to_le_bytes())?;
+        inner.out.write_all(&len.to_le_bytes())?;
+        inner.out.write_all(&len.to_le_bytes())?;
+        inner.out.write_all(&inner.frame)?;
+        inner.out.flush()
     }
 }
 

@@ -10,13 +10,16 @@ use crate::{units, GeoPosition};
 
 /// DE_AltitudeValue "unavailable" (800001, TS 102 894-2).
 const ALTITUDE_UNAVAILABLE: i32 = 800_001;
+/// DE_SemiAxisLength "unavailable".
+const SEMI_AXIS_UNAVAILABLE: u16 = 4095;
 
 /// Writes `$to` and `$from` against the CDD module imported as `cdd` where it is expanded.
 macro_rules! reference_position_conversions {
     ($to:ident, $from:ident) => {
         /// A [`GeoPosition`] as this CDD release's `ReferencePosition`.
         pub(crate) fn $to(p: &GeoPosition) -> cdd::ReferencePosition {
-            let semi = |m: f64| cdd::SemiAxisLength(units::metres_to_cm(m, 0, 4094).max(0) as u16);
+            // SemiAxisLength: 0.01 m rounded up, 1..4093; 4094 = out of range; 4095 = unavailable.
+            let semi = |m: f64| cdd::SemiAxisLength(units::confidence_to_etsi(m, 0.01, 4093, 4094, SEMI_AXIS_UNAVAILABLE));
             cdd::ReferencePosition::new(
                 cdd::Latitude(units::latitude_to_etsi(p.lat_deg)),
                 cdd::Longitude(units::longitude_to_etsi(p.lon_deg)),
@@ -39,8 +42,8 @@ macro_rules! reference_position_conversions {
                 lat_deg: units::latitude_from_etsi(p.latitude.0).unwrap_or(f64::NAN),
                 lon_deg: units::longitude_from_etsi(p.longitude.0).unwrap_or(f64::NAN),
                 altitude_m: (p.altitude.altitude_value.0 != ALTITUDE_UNAVAILABLE).then(|| p.altitude.altitude_value.0 as f64 / 100.0),
-                semi_major_m: ellipse.semi_major_confidence.0 as f64 / 100.0,
-                semi_minor_m: ellipse.semi_minor_confidence.0 as f64 / 100.0,
+                semi_major_m: units::semi_axis_from_etsi(ellipse.semi_major_confidence.0),
+                semi_minor_m: units::semi_axis_from_etsi(ellipse.semi_minor_confidence.0),
                 semi_major_orientation_deg: units::heading_from_etsi(ellipse.semi_major_orientation.0).unwrap_or(0.0),
             }
         }
@@ -48,13 +51,13 @@ macro_rules! reference_position_conversions {
 }
 
 mod release1 {
-    use super::{units, GeoPosition, ALTITUDE_UNAVAILABLE};
+    use super::{units, GeoPosition, ALTITUDE_UNAVAILABLE, SEMI_AXIS_UNAVAILABLE};
     use c_its_parser::standards::cdd_1_3_1_1::its_container as cdd;
     reference_position_conversions!(reference_position_v1, geo_from_v1);
 }
 
 mod release2 {
-    use super::{units, GeoPosition, ALTITUDE_UNAVAILABLE};
+    use super::{units, GeoPosition, ALTITUDE_UNAVAILABLE, SEMI_AXIS_UNAVAILABLE};
     use c_its_parser::standards::cdd_2_2_1::etsi_its_cdd as cdd;
     reference_position_conversions!(reference_position_v2, geo_from_v2);
 }

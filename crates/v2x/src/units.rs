@@ -184,6 +184,22 @@ pub fn cartesian_angle_to_etsi(angle_deg: f64) -> u16 {
 /// A 95 % confidence in metres to a CDD confidence in `unit_m` steps: the smallest n with
 /// confidence ≤ n·unit (the CDD's "equal to or less than n × unit"), `out_of_range` above
 /// `max_n`, `unavailable` for a value that is not known (NaN or negative).
+/// A received confidence code in `unit` steps: `unavailable` reads as NaN (JSON `null`), so that
+/// no receiver mistakes it for a number; `out_of_range` reads as its lower bound (the largest
+/// representable value), which a receiver must treat as "at least".
+pub fn confidence_from_etsi(code: u16, unit: f64, unavailable: u16) -> f64 {
+    if code == unavailable {
+        f64::NAN
+    } else {
+        code as f64 * unit
+    }
+}
+
+/// DE_SemiAxisLength (0.01 m; 4094 = out of range, 4095 = unavailable) in metres.
+pub fn semi_axis_from_etsi(code: u16) -> f64 {
+    confidence_from_etsi(code, 0.01, 4095)
+}
+
 pub fn confidence_to_etsi(conf: f64, unit: f64, max_n: u16, out_of_range: u16, unavailable: u16) -> u16 {
     if !(conf >= 0.0) {
         return unavailable;
