@@ -64,8 +64,21 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         Err(e) => out.push(bad("model / runtime", e.to_string())),
     }
     if let Some(url) = &cfg.obu.url {
-        match v2x::link::parse_udp_url(url).and_then(|a| std::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(a)).and_then(|s| s.connect(a)).map(|_| a).map_err(|e| e.to_string())) {
-            Ok(a) => out.push(ok("OBU", format!("{url} resolves to {a} and a socket connects (UDP cannot tell whether the OBU listens)"))),
+        match v2x::link::parse_obu_url(url) {
+            Ok(v2x::link::ObuUrl::Udp(a)) => match std::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(a)).and_then(|s| s.connect(a)) {
+                Ok(()) => out.push(ok("OBU", format!("{url} resolves to {a} and a socket connects (UDP cannot tell whether the OBU listens)"))),
+                Err(e) => out.push(bad("OBU", format!("{url}: {e}"))),
+            },
+            Ok(v2x::link::ObuUrl::Ethernet(iface)) => {
+                // Opening the packet socket needs a runtime for its reactor registration.
+                let opened = tokio::runtime::Builder::new_current_thread().enable_io().build().map_err(|e| e.to_string()).and_then(|rt| {
+                    rt.block_on(async { v2x::ethernet::PacketSocket::open(&iface).map(|s| s.mac()).map_err(|e| e.to_string()) })
+                });
+                match opened {
+                    Ok(m) => out.push(ok("OBU", format!("{url}: raw GN frames from MAC {}", v2x::link::Peer::Ethernet(m)))),
+                    Err(e) => out.push(bad("OBU", e)),
+                }
+            }
             Err(e) => out.push(bad("OBU", format!("{url}: {e}"))),
         }
     } else {

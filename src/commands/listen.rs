@@ -7,6 +7,7 @@ use anyhow::anyhow;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// `udp://HOST:PORT`, or `eth://IFACE` for GN in raw Ethernet frames (needs CAP_NET_RAW).
     #[arg(long, default_value = "udp://0.0.0.0:4400")]
     bind: String,
     /// Stop after N datagrams.
@@ -17,15 +18,15 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let addr = v2x::link::parse_udp_url(&a.bind).map_err(|e| anyhow!("--bind: {e}"))?;
+    let url = v2x::link::parse_obu_url(&a.bind).map_err(|e| anyhow!("--bind: {e}"))?;
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     rt.block_on(async move {
         let pcap = match &a.pcap {
             Some(p) => Some(v2x::pcap::PcapWriter::create(p)?),
             None => None,
         };
-        let mut rx = v2x::link::ObuReceiver::bind(addr, Default::default(), pcap).await?;
-        eprintln!("listening on udp://{}", rx.local_addr()?);
+        let mut rx = v2x::link::ObuReceiver::open(&url, Default::default(), pcap).await?;
+        eprintln!("listening on {}", rx.local_url()?);
         let mut n = 0u64;
         let stdout = std::io::stdout();
         while a.count.is_none_or(|c| n < c) {

@@ -82,7 +82,8 @@ impl Default for CpmConfig {
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObuConfig {
-    /// `udp://HOST:PORT` of the OBU; no CPMs are sent when absent.
+    /// `udp://HOST:PORT` of the OBU, or `eth://IFACE` for GN in raw Ethernet frames (needs
+    /// `framing = "gn"` and CAP_NET_RAW); no CPMs are sent when absent.
     #[serde(default)]
     pub url: Option<String>,
     #[serde(default)]
@@ -122,8 +123,13 @@ impl CpmConfig {
 impl ObuConfig {
     pub fn validate(&self, problems: &mut Problems) {
         if let Some(url) = &self.url {
-            if let Err(why) = v2x::link::parse_udp_url(url) {
-                problems.push("obu.url", quoted(url), why);
+            match v2x::link::parse_obu_url(url) {
+                Err(why) => problems.push("obu.url", quoted(url), why),
+                Ok(u) => {
+                    if let Err(why) = v2x::link::check_framing(&u, self.framing) {
+                        problems.push("obu.framing", format!("{:?}", self.framing), why);
+                    }
+                }
             }
         }
     }
@@ -210,13 +216,13 @@ pub async fn connect_obu(endpoint: &ObuEndpoint, cfg: &EmitConfig) -> anyhow::Re
         tracing::info!("no OBU configured ([obu] url / --obu): CPMs are built but not sent");
         return Ok(None);
     };
-    let target = v2x::link::parse_udp_url(url).map_err(|e| anyhow::anyhow!("--obu: {e}"))?;
+    let target = v2x::link::parse_obu_url(url).map_err(|e| anyhow::anyhow!("--obu: {e}"))?;
     let pcap = match &endpoint.pcap {
         Some(p) => Some(v2x::pcap::PcapWriter::create(std::path::Path::new(p))?),
         None => None,
     };
     let source = v2x::framing::GnSource { station_id: cfg.station_id, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: cfg.pole };
-    let sender = ObuSender::connect(target, endpoint.framing, source, Arc::new(Default::default()), pcap).await?;
+    let sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
     tracing::info!("sending CPMs at {} Hz to {target} ({:?} framing)", 1.0 / cfg.period.as_secs_f64(), endpoint.framing);
     Ok(Some(sender))
 }

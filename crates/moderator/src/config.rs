@@ -304,7 +304,10 @@ impl RobotConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         let p = &self.source_path;
         for (k, v) in [("obu.listen", &self.obu.listen), ("obu.send", &self.obu.send)] {
-            v2x::link::parse_udp_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
+            v2x::link::parse_obu_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
+        }
+        if let Ok(send) = v2x::link::parse_obu_url(&self.obu.send) {
+            v2x::link::check_framing(&send, self.obu.framing).map_err(|why| invalid(p, "obu.framing", format!("{:?}", self.obu.framing), why))?;
         }
         let ll = |k: &str, v: [f64; 2]| -> Result<(), ConfigError> {
             if v[0].abs() > 90.0 || v[1].abs() > 180.0 || !v[0].is_finite() || !v[1].is_finite() {

@@ -171,7 +171,7 @@ fn real_main() -> anyhow::Result<()> {
             let on = road.project(0.0, 0.0);
             // The ports the moderator will listen on must be free now.
             for (key, url) in [("obu.listen", Some(&cfg.obu.listen)), ("merge.listen", cfg.merge.listen.as_ref())] {
-                if let Some(url) = url {
+                if let Some(url) = url.filter(|u| !u.starts_with("eth://")) {
                     let addr = v2x::link::parse_udp_url(url).map_err(|e| anyhow!("{key}: {e}"))?;
                     std::net::UdpSocket::bind(addr).map_err(|e| anyhow!("{key} = {url}: cannot bind ({e}); is another moderator running?"))?;
                 }

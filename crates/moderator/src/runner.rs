@@ -10,7 +10,7 @@ use anyhow::{anyhow, Context};
 use tokio::net::UdpSocket;
 use v2x::cam;
 use v2x::framing::{GnSource, MessageKind};
-use v2x::link::{parse_udp_url, LinkStats, ObuReceiver, ObuSender};
+use v2x::link::{parse_obu_url, parse_udp_url, LinkStats, ObuReceiver, ObuSender};
 use v2x::merge::MergeSignal;
 use v2x::GeoPosition;
 
@@ -51,10 +51,11 @@ impl Io {
             None => None,
         };
         // One capture of both directions: what the robot heard and what it sent.
-        let receiver = ObuReceiver::bind(parse_udp_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?, link_stats, pcap.clone()).await?;
+        let listen = parse_obu_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?;
+        let receiver = ObuReceiver::open(&listen, link_stats, pcap.clone()).await.map_err(|e| anyhow!("obu.listen {listen}: {e}"))?;
         let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]) };
-        let target = parse_udp_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
-        let sender = ObuSender::connect(target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await?;
+        let target = parse_obu_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
+        let sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await.map_err(|e| anyhow!("obu.send {target}: {e}"))?;
         let spec: SinkSpec = cfg.gesture.sink.parse().map_err(|e: String| anyhow!("gesture.sink: {e}"))?;
         let gesture = GestureSink::open(&spec).await?;
         let merge_socket = match &cfg.merge.listen {

@@ -20,6 +20,7 @@
 pub mod cam;
 pub mod cpm;
 pub mod denm;
+pub mod ethernet;
 pub mod framing;
 pub mod geo;
 pub mod guard;

@@ -1,5 +1,7 @@
-//! The UDP link to the On-Board Unit: a sender that frames and counts, a receiver that
-//! recognises any framing, counts what it rejects by kind, logs each kind once, and keeps going.
+//! The link to the On-Board Unit: a sender that frames and counts, a receiver that recognises
+//! any framing, counts what it rejects by kind, logs each kind at most once a minute, and keeps
+//! going. Two transports: UDP (`udp://HOST:PORT`, any framing) and raw Ethernet
+//! (`eth://IFACE`, GN framing; [`crate::ethernet`]).
 
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, ToSocketAddrs};
@@ -25,6 +27,66 @@ pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
         .map_err(|e| format!("'{url}': not a HOST:PORT address ({e})"))?
         .next()
         .ok_or_else(|| format!("'{url}': host resolves to no address"))
+}
+
+/// An OBU endpoint: a UDP address, or a network interface for raw Ethernet frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ObuUrl {
+    Udp(SocketAddr),
+    Ethernet(String),
+}
+
+impl std::fmt::Display for ObuUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Udp(a) => write!(f, "udp://{a}"),
+            Self::Ethernet(i) => write!(f, "eth://{i}"),
+        }
+    }
+}
+
+/// Parses `udp://HOST:PORT` (or plain `HOST:PORT`) or `eth://IFACE`.
+pub fn parse_obu_url(url: &str) -> Result<ObuUrl, String> {
+    if let Some(iface) = url.strip_prefix("eth://") {
+        if iface.is_empty() || iface.len() > 15 || !iface.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.@".contains(&b)) {
+            return Err(format!("'{url}': eth:// needs a network interface name (1..15 of A-Z a-z 0-9 - _ . @)"));
+        }
+        return Ok(ObuUrl::Ethernet(iface.to_owned()));
+    }
+    if url.contains("://") && !url.starts_with("udp://") {
+        return Err(format!("'{url}': only udp://HOST:PORT and eth://IFACE OBU endpoints are supported"));
+    }
+    parse_udp_url(url).map(ObuUrl::Udp)
+}
+
+/// Checks that `framing` can travel over `url`: raw Ethernet frames carry whole GN packets.
+pub fn check_framing(url: &ObuUrl, framing: Framing) -> Result<(), String> {
+    match (url, framing) {
+        (ObuUrl::Ethernet(_), f) if f != Framing::Gn => Err(format!("{url} carries GeoNetworking packets: framing must be \"gn\", not {f:?}")),
+        _ => Ok(()),
+    }
+}
+
+/// Where a received datagram or frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peer {
+    Udp(SocketAddr),
+    /// Source MAC of an Ethernet frame.
+    Ethernet([u8; 6]),
+}
+
+impl std::fmt::Display for Peer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Udp(a) => write!(f, "{a}"),
+            Self::Ethernet(m) => write!(f, "{:02x}:{:02x}:{:02x}:{:02x}:{:02x}:{:02x}", m[0], m[1], m[2], m[3], m[4], m[5]),
+        }
+    }
+}
+
+enum Transport {
+    Udp(UdpSocket),
+    Ethernet(crate::ethernet::PacketSocket),
 }
 
 /// The wildcard address with an ephemeral port, of the same family as `target`: where a socket
@@ -93,11 +155,11 @@ impl LinkStats {
     }
 }
 
-/// Sends framed messages to the OBU over a connected UDP socket, so that ICMP "port
-/// unreachable" comes back as a counted send error instead of silence.
+/// Sends framed messages to the OBU: over a connected UDP socket, so that ICMP "port
+/// unreachable" comes back as a counted send error instead of silence, or as Ethernet frames.
 pub struct ObuSender {
-    socket: UdpSocket,
-    target: SocketAddr,
+    transport: Transport,
+    target: ObuUrl,
     framing: Framing,
     source: GnSource,
     buf: Vec<u8>,
@@ -113,13 +175,25 @@ impl ObuSender {
         stats: Arc<LinkStats>,
         pcap: Option<PcapWriter>,
     ) -> std::io::Result<Self> {
-        let socket = UdpSocket::bind(ephemeral_bind_for(target)).await?;
-        socket.connect(target).await?;
-        Ok(Self { socket, target, framing, source, buf: Vec::with_capacity(2048), stats, pcap })
+        Self::open(&ObuUrl::Udp(target), framing, source, stats, pcap).await
     }
 
-    pub fn target(&self) -> SocketAddr {
-        self.target
+    /// Opens a sender to any [`ObuUrl`]; `eth://` needs `framing = gn`.
+    pub async fn open(target: &ObuUrl, framing: Framing, source: GnSource, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
+        check_framing(target, framing).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+        let transport = match target {
+            ObuUrl::Udp(a) => {
+                let socket = UdpSocket::bind(ephemeral_bind_for(*a)).await?;
+                socket.connect(a).await?;
+                Transport::Udp(socket)
+            }
+            ObuUrl::Ethernet(iface) => Transport::Ethernet(crate::ethernet::PacketSocket::open(iface)?),
+        };
+        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap })
+    }
+
+    pub fn target(&self) -> &ObuUrl {
+        &self.target
     }
 
     pub fn stats(&self) -> &Arc<LinkStats> {
@@ -147,7 +221,11 @@ impl ObuSender {
                 self.pcap = None;
             }
         }
-        match self.socket.send(&self.buf).await {
+        let sent = match &mut self.transport {
+            Transport::Udp(s) => s.send(&self.buf).await,
+            Transport::Ethernet(s) => s.send(&self.buf).await,
+        };
+        match sent {
             Ok(n) => {
                 self.stats.sent.fetch_add(1, Ordering::Relaxed);
                 self.stats.sent_bytes.fetch_add(n as u64, Ordering::Relaxed);
@@ -171,9 +249,10 @@ impl ObuSender {
     }
 }
 
-/// Receives datagrams in any framing. Owns a 64 KiB buffer reused for every datagram.
+/// Receives datagrams (or Ethernet frames) in any framing. Owns a 64 KiB buffer reused for
+/// every one.
 pub struct ObuReceiver {
-    socket: UdpSocket,
+    transport: Transport,
     buf: Vec<u8>,
     stats: Arc<LinkStats>,
     pcap: Option<PcapWriter>,
@@ -181,14 +260,33 @@ pub struct ObuReceiver {
 
 impl ObuReceiver {
     pub async fn bind(addr: SocketAddr, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
-        let socket = UdpSocket::bind(addr)
-            .await
-            .map_err(|e| std::io::Error::new(e.kind(), format!("bind {addr}: {e}")))?;
-        Ok(Self { socket, buf: vec![0; 65_536], stats, pcap })
+        Self::open(&ObuUrl::Udp(addr), stats, pcap).await
     }
 
+    pub async fn open(url: &ObuUrl, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
+        let transport = match url {
+            ObuUrl::Udp(addr) => Transport::Udp(
+                UdpSocket::bind(addr).await.map_err(|e| std::io::Error::new(e.kind(), format!("bind {addr}: {e}")))?,
+            ),
+            ObuUrl::Ethernet(iface) => Transport::Ethernet(crate::ethernet::PacketSocket::open(iface)?),
+        };
+        Ok(Self { transport, buf: vec![0; 65_536], stats, pcap })
+    }
+
+    /// What the receiver listens on, with the port a `:0` bind got.
+    pub fn local_url(&self) -> std::io::Result<ObuUrl> {
+        match &self.transport {
+            Transport::Udp(s) => s.local_addr().map(ObuUrl::Udp),
+            Transport::Ethernet(s) => Ok(ObuUrl::Ethernet(s.iface().to_owned())),
+        }
+    }
+
+    /// The UDP address bound (an error for `eth://`).
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.socket.local_addr()
+        match &self.transport {
+            Transport::Udp(s) => s.local_addr(),
+            Transport::Ethernet(s) => Err(std::io::Error::other(format!("eth://{} has no socket address", s.iface()))),
+        }
     }
 
     pub fn stats(&self) -> &Arc<LinkStats> {
@@ -197,8 +295,11 @@ impl ObuReceiver {
 
     /// Waits for the next datagram and decodes it. A rejected datagram is counted and returned
     /// as `Err`; only a socket error ends the loop of a caller.
-    pub async fn recv(&mut self) -> std::io::Result<(SocketAddr, Result<Received<'_>, Rejected>)> {
-        let (n, from) = self.socket.recv_from(&mut self.buf).await?;
+    pub async fn recv(&mut self) -> std::io::Result<(Peer, Result<Received<'_>, Rejected>)> {
+        let (n, from) = match &self.transport {
+            Transport::Udp(s) => s.recv_from(&mut self.buf).await.map(|(n, a)| (n, Peer::Udp(a)))?,
+            Transport::Ethernet(s) => s.recv(&mut self.buf).await.map(|(mac, n)| (n, Peer::Ethernet(mac)))?,
+        };
         let datagram = &self.buf[..n];
         let result = decode_datagram(datagram);
         match &result {
@@ -271,5 +372,43 @@ mod tests {
         assert_eq!(stats.rejected(RejectKind::UnknownFraming), 1);
         assert_eq!(stats.rejected(RejectKind::Truncated), 1);
         assert_eq!(stats.received.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn obu_urls() {
+        assert_eq!(parse_obu_url("eth://veth0").unwrap(), ObuUrl::Ethernet("veth0".into()));
+        assert_eq!(parse_obu_url("udp://127.0.0.1:4400").unwrap().to_string(), "udp://127.0.0.1:4400");
+        assert!(parse_obu_url("eth://").unwrap_err().contains("interface name"));
+        assert!(parse_obu_url("eth://a/b").is_err());
+        assert!(parse_obu_url("tcp://x:1").unwrap_err().contains("eth://IFACE"));
+        assert!(check_framing(&ObuUrl::Ethernet("lo".into()), Framing::BtpB).unwrap_err().contains("framing must be \"gn\""));
+    }
+
+    /// Raw Ethernet on the loopback interface: what one packet socket sends, another receives
+    /// (and a socket never hears its own frames). Needs CAP_NET_RAW, which CI (root) has.
+    #[tokio::test(flavor = "current_thread")]
+    async fn ethernet_frames_over_loopback() {
+        let url = ObuUrl::Ethernet("lo".into());
+        let stats = Arc::new(LinkStats::default());
+        let mut rx = match ObuReceiver::open(&url, stats.clone(), None).await {
+            Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied && std::env::var_os("CI").is_none() => {
+                eprintln!("skipped outside CI: {e}");
+                return;
+            }
+            r => r.unwrap(),
+        };
+        let src = GnSource { station_id: 0x0bad_cafe, station_type: 15, position: GeoPosition::new(52.27, 10.52) };
+        let mut tx = ObuSender::open(&url, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
+        let cam = crate::cam::encode_cam(&crate::samples::sample_cam()).unwrap();
+        assert!(tx.send(MessageKind::Cam, &cam, SystemTime::now()).await);
+        let (from, r) = tokio::time::timeout(std::time::Duration::from_secs(2), rx.recv()).await.expect("a frame within 2 s").unwrap();
+        assert_eq!(from, Peer::Ethernet([0; 6]), "lo's MAC");
+        let r = r.unwrap();
+        assert_eq!((r.framing, r.payload), (Framing::Gn, &cam[..]));
+        assert_eq!(r.gn.unwrap().source_address, [0, 0, 0x0b, 0xad, 0xca, 0xfe]);
+        assert_eq!(stats.received.load(Ordering::Relaxed), 1);
+        assert!(ObuSender::open(&url, Framing::BtpB, src, Arc::new(LinkStats::default()), None).await.is_err());
+        let missing = ObuReceiver::open(&ObuUrl::Ethernet("nosuchif0".into()), stats, None).await.err().expect("no such interface");
+        assert!(missing.to_string().contains("no such network interface"), "{missing}");
     }
 }
