@@ -25,7 +25,7 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check \
-  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0"
+  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41"
 
 command -v cargo >/dev/null || { echo "cargo is not installed (https://rustup.rs)" >&2; exit 1; }
 echo "setup done; ONNX Runtime: $(bash scripts/ort-path.sh)"

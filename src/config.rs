@@ -75,6 +75,9 @@ pub struct Config {
     /// The robot's own unit: a gate ROI whose occupancy becomes the moderator's merge signal.
     #[serde(default)]
     pub merge: Option<MergeOutputConfig>,
+    /// TS 103 097: sign the CPMs when polecam builds the GN packet (`gn` / `eth://`).
+    #[serde(default)]
+    pub security: v2x::security::SecurityConfig,
 
     /// Filled in by [`Config::load`]: where the file was and what `${assets}` became.
     #[serde(skip)]
@@ -193,6 +196,12 @@ impl Config {
         self.pole.validate(problems);
         self.cpm.validate(problems);
         self.obu.validate(problems);
+        for (key, why) in self.security.problems() {
+            problems.push(key, "absent", why);
+        }
+        if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
+            problems.push("security.mode", "\"sign+verify\"", "polecam signs only the GN packets it builds (obu.framing = \"gn\" or an eth:// link); with btp-b the OBU signs");
+        }
         problems.require(!self.cameras.is_empty(), "camera", "[]", "at least one [[camera]] is needed");
         let mut names = std::collections::HashSet::new();
         let mut ids = std::collections::HashSet::new();

@@ -4,7 +4,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use polecam::commands::{bench, calibrate, check, detect, listen, run, soak};
+use polecam::commands::{bench, calibrate, check, detect, listen, pki, run, soak};
 
 #[derive(Parser)]
 #[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
@@ -34,6 +34,8 @@ enum Command {
     Calibrate(calibrate::Args),
     /// Print the distance the pipeline assigns to a bottom-centre pixel.
     Distance(calibrate::DistanceArgs),
+    /// A site's test PKI for TS 103 097 signing (root → AA → pole and robot tickets).
+    Pki(pki::Args),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Listen(a) => listen::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Distance(a) => calibrate::distance(a),
+        Command::Pki(a) => pki::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -15,6 +15,10 @@ pub struct Args {
     count: Option<u64>,
     #[arg(long)]
     pcap: Option<PathBuf>,
+    /// Verify TS 103 097 signatures against the root/AA certificates (`*.cert`) in DIR; every
+    /// line then says "verified" or why it was rejected.
+    #[arg(long, value_name = "DIR")]
+    trust: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -26,6 +30,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             None => None,
         };
         let mut rx = v2x::link::ObuReceiver::open(&url, Default::default(), pcap).await?;
+        if let Some(dir) = &a.trust {
+            let v = v2x::security::Verifier::from_dir(dir).map_err(|e| anyhow!("--trust: {e}"))?;
+            eprintln!("verifying against {} trusted authorities in {}", v.trusted_authorities(), dir.display());
+            rx.verify_with(v);
+        }
         eprintln!("listening on {}", rx.local_url()?);
         let mut n = 0u64;
         let stdout = std::io::stdout();
@@ -38,9 +47,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     "framing": r.framing,
                     "gn": r.gn,
                     "bytes": r.payload.len(),
+                    "security": r.security,
                     "message": r.message,
                 }),
-                Err(rej) => serde_json::json!({"from": from.to_string(), "error": rej.kind.as_str(), "detail": rej.detail}),
+                Err(rej) => match rej.security {
+                    Some(reason) => serde_json::json!({"from": from.to_string(), "security": {"rejected": reason.as_str()}, "error": rej.kind.as_str(), "detail": rej.detail}),
+                    None => serde_json::json!({"from": from.to_string(), "error": rej.kind.as_str(), "detail": rej.detail}),
+                },
             };
             let mut out = stdout.lock();
             writeln!(out, "{line}")?;

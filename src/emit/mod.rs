@@ -203,15 +203,16 @@ impl EmitConfig {
 }
 
 /// Where the CPMs go: `[obu]` with the command line's overrides applied.
-#[derive(Debug, Clone)]
 pub struct ObuEndpoint {
     pub url: Option<String>,
     pub framing: v2x::framing::Framing,
     pub pcap: Option<String>,
+    /// Signs every CPM (TS 103 097) when set.
+    pub signer: Option<v2x::security::SigningIdentity>,
 }
 
 /// Opens the OBU sender (and its pcap), or says that CPMs are built but not sent.
-pub async fn connect_obu(endpoint: &ObuEndpoint, cfg: &EmitConfig) -> anyhow::Result<Option<ObuSender>> {
+pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Result<Option<ObuSender>> {
     let Some(url) = &endpoint.url else {
         tracing::info!("no OBU configured ([obu] url / --obu): CPMs are built but not sent");
         return Ok(None);
@@ -222,7 +223,11 @@ pub async fn connect_obu(endpoint: &ObuEndpoint, cfg: &EmitConfig) -> anyhow::Re
         None => None,
     };
     let source = v2x::framing::GnSource { station_id: cfg.station_id, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: cfg.pole };
-    let sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
+    let mut sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
+    if let Some(id) = endpoint.signer {
+        sender.sign_with(id).map_err(|e| anyhow::anyhow!("security: {e}"))?;
+        tracing::info!("signing CPMs (TS 103 097, ECDSA P-256)");
+    }
     tracing::info!("sending CPMs at {} Hz to {target} ({:?} framing)", 1.0 / cfg.period.as_secs_f64(), endpoint.framing);
     Ok(Some(sender))
 }

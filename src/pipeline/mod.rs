@@ -139,8 +139,9 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let emit_sensors = emit_cfg.cameras.clone();
     let emit_stats = Arc::new(Mutex::new(EmitStats::default()));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("cpm").enable_all().build()?;
-    let endpoint = ObuEndpoint { url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()), framing: opts.framing.unwrap_or(cfg.obu.framing), pcap: opts.pcap.clone().or_else(|| cfg.obu.pcap.clone()) };
-    let sender = rt.block_on(emit::connect_obu(&endpoint, &emit_cfg))?;
+    let signer = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))?;
+    let endpoint = ObuEndpoint { url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()), framing: opts.framing.unwrap_or(cfg.obu.framing), pcap: opts.pcap.clone().or_else(|| cfg.obu.pcap.clone()), signer };
+    let sender = rt.block_on(emit::connect_obu(endpoint, &emit_cfg))?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     if let (Some(gate), Some(m)) = (&merge_gate, &cfg.merge) {
         let target = v2x::link::parse_udp_url(&m.url).map_err(|e| anyhow!("merge.url: {e}"))?;

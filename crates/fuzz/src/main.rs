@@ -5,7 +5,7 @@
 //! this runs on stable, is deterministic for a seed, and the same binary gives CI's short pass
 //! and the ≥ 10⁶-per-decoder run of `bench/fuzz.sh`. Mutations follow the usual AFL/libFuzzer
 //! set (bit flip, byte set, "interesting" values, insert, delete, duplicate, truncate, splice
-//! with another seed), applied 1–8 times to seeds that decode (`v2x::samples`, the repo's
+//! with another seed), applied 1–8 times to seeds that decode (`v2x::{cam,cpm,denm}::sample_*`, the repo's
 //! configs and calibration files), so that most inputs get deep into each parser.
 //!
 //! Usage: `fuzz-decoders [--inputs N] [--seed S] [--only NAME] [--json FILE]`. Exit status 1
@@ -174,16 +174,16 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
     let src = GnSource { station_id: 0x1b21_000b, station_type: 15, position: GeoPosition::new(52.2681, 10.519) };
     let area = GeoArea { shape: AreaShape::Circle, lat_deg: 52.267, lon_deg: 10.521, a_m: 500.0, b_m: 500.0, angle_deg: 0.0 };
     let rect = GeoArea { shape: AreaShape::Rectangle, b_m: 40.0, angle_deg: 30.0, ..area };
-    let cam = v2x::cam::encode_cam(&v2x::samples::sample_cam()).expect("sample CAM encodes");
+    let cam = v2x::cam::encode_cam(&v2x::cam::sample_cam()).expect("sample CAM encodes");
     let cpms: Vec<Vec<u8>> = [0, 1, 7, 30]
         .iter()
         .flat_map(|&n| {
-            let c = v2x::samples::sample_cpm(n);
+            let c = v2x::cpm::sample_cpm(n);
             [v2x::cpm::CpmEncoding::Conformant, v2x::cpm::CpmEncoding::Asn1cCompat].map(|e| v2x::cpm::encode_cpm(&c, e).expect("sample CPM encodes"))
         })
         .collect();
     let denms: Vec<Vec<u8>> = [v2x::denm::DenmVersion::V1, v2x::denm::DenmVersion::V2]
-        .map(|v| v2x::denm::encode_denm(&v2x::samples::sample_denm(v)).expect("sample DENM encodes"))
+        .map(|v| v2x::denm::encode_denm(&v2x::denm::sample_denm(v)).expect("sample DENM encodes"))
         .to_vec();
     let framed = |framing: Framing, areas: bool| -> Vec<Vec<u8>> {
         let mut out = Vec::new();
@@ -219,7 +219,34 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
     let repo_robot = repo.join("configs/robot.toml");
     let repo_cal = repo.join("calibration/left.toml");
     let repo_csv = repo.join("calibration/left-points.csv");
+    // Signed GN packets (TS 103 097) from a throw-away PKI: full certificate and digest signers.
+    let pki_dir = std::env::temp_dir().join(format!("fuzz-pki-{}", std::process::id()));
+    let now = TimestampIts(700_000_100_000);
+    v2x::security::init_test_pki(&pki_dir, TimestampIts(700_000_000_000), 30, None).expect("test PKI");
+    let mut pole = v2x::security::SigningIdentity::load(&pki_dir.join("pole.cert"), &pki_dir.join("pole.key")).expect("pole ticket");
+    let verifier = v2x::security::Verifier::from_certificates(["root.cert", "aa.cert"].map(|f| v2x::security::Certificate::load(&pki_dir.join(f)).expect("CA")).to_vec());
+    let _ = std::fs::remove_dir_all(&pki_dir);
+    let signed: Vec<Vec<u8>> = framed(Framing::Gn, true)
+        .iter()
+        .enumerate()
+        .map(|(i, gn)| {
+            let mut out = vec![0x12, gn[1], gn[2], gn[3]];
+            pole.sign_into(&mut out, &gn[4..], v2x::security::PSID_CPM, TimestampIts(now.0 + 300 * i as u64), None);
+            out
+        })
+        .collect();
     vec![
+        (
+            "secured-gn",
+            signed,
+            Box::new(move |b: &[u8]| match v2x::framing::unframe(b) {
+                Ok(u) => u.secured.as_ref().is_some_and(|v| {
+                    let _ = verifier.verify(v, v2x::security::PSID_CPM, None);
+                    true
+                }),
+                Err(_) => false,
+            }),
+        ),
         ("gn", framed(Framing::Gn, true), Box::new(move |b: &[u8]| v2x::framing::unframe(b).is_ok()) as Target),
         ("btp", framed(Framing::BtpB, false), Box::new(move |b: &[u8]| v2x::framing::unframe(b).is_ok())),
         ("datagram", [framed(Framing::Gn, true), framed(Framing::BtpB, false), framed(Framing::Uper, false)].concat(), Box::new(move |b: &[u8]| is_clean(&decode_datagram(b)))),

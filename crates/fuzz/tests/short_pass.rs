@@ -29,7 +29,7 @@ fn every_parser_survives_twenty_thousand_hostile_inputs() {
     let (ok, report, stderr) = run(&["--inputs", "20000", "--seed", "7"]);
     let targets = report["targets"].as_array().unwrap();
     let names: Vec<&str> = targets.iter().map(|t| t["target"].as_str().unwrap()).collect();
-    for want in ["gn", "btp", "datagram", "cpm", "cam", "denm", "merge", "polecam-config", "calibration", "robot-config", "gps-csv"] {
+    for want in ["secured-gn", "gn", "btp", "datagram", "cpm", "cam", "denm", "merge", "polecam-config", "calibration", "robot-config", "gps-csv"] {
         assert!(names.contains(&want), "target {want} missing from {names:?}");
     }
     for t in targets {

@@ -45,6 +45,9 @@ pub struct RobotConfig {
     pub telemetry: TelemetrySection,
     #[serde(default)]
     pub pose: PoseSection,
+    /// TS 103 097: verify what arrives, sign what the robot sends (`gn` / `eth://`).
+    #[serde(default)]
+    pub security: v2x::security::SecurityConfig,
     #[serde(skip)]
     pub source_path: PathBuf,
 }
@@ -305,6 +308,12 @@ impl RobotConfig {
         let p = &self.source_path;
         for (k, v) in [("obu.listen", &self.obu.listen), ("obu.send", &self.obu.send)] {
             v2x::link::parse_obu_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
+        }
+        if let Some((key, why)) = self.security.problems().into_iter().next() {
+            return Err(invalid(p, key, "absent", why));
+        }
+        if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
+            return Err(invalid(p, "security.mode", "\"sign+verify\"", "the robot signs only GN packets it builds (obu.framing = \"gn\"); with btp-b the OBU signs"));
         }
         if let Ok(send) = v2x::link::parse_obu_url(&self.obu.send) {
             v2x::link::check_framing(&send, self.obu.framing).map_err(|why| invalid(p, "obu.framing", format!("{:?}", self.obu.framing), why))?;

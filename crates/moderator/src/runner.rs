@@ -52,10 +52,19 @@ impl Io {
         };
         // One capture of both directions: what the robot heard and what it sent.
         let listen = parse_obu_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?;
-        let receiver = ObuReceiver::open(&listen, link_stats, pcap.clone()).await.map_err(|e| anyhow!("obu.listen {listen}: {e}"))?;
+        let mut receiver = ObuReceiver::open(&listen, link_stats, pcap.clone()).await.map_err(|e| anyhow!("obu.listen {listen}: {e}"))?;
+        // With verification on, unsigned or badly signed CAM/CPM/DENM never reach fusion; the
+        // fail-safe STOP covers the staleness that follows.
+        if let Some(v) = cfg.security.verifier(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))? {
+            tracing::info!("verifying received messages against {} trusted authorities", v.trusted_authorities());
+            receiver.verify_with(v);
+        }
         let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]) };
         let target = parse_obu_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
-        let sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await.map_err(|e| anyhow!("obu.send {target}: {e}"))?;
+        let mut sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await.map_err(|e| anyhow!("obu.send {target}: {e}"))?;
+        if let Some(id) = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))? {
+            sender.sign_with(id).map_err(|e| anyhow!("security: {e}"))?;
+        }
         let spec: SinkSpec = cfg.gesture.sink.parse().map_err(|e: String| anyhow!("gesture.sink: {e}"))?;
         let gesture = GestureSink::open(&spec).await?;
         let merge_socket = match &cfg.merge.listen {

@@ -141,6 +141,12 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
         rej.get_or_create(&vec![("kind".into(), k.as_str().into())]).inc_by(link.rejected(k));
     }
     r.register("decode_errors", "Rejected datagrams by kind", rej);
+    let sec: Family<Vec<(String, String)>, Counter> = Family::default();
+    for reason in v2x::security::SecurityReject::ALL {
+        sec.get_or_create(&vec![("reason".into(), reason.as_str().into())]).inc_by(link.security_rejected(reason));
+    }
+    r.register("security_rejected", "Messages refused by TS 103 097 verification, by reason", sec);
+    r.register("security_verified", "Messages whose signature, chain and permissions verified", counter(l(&link.verified)));
     let refused: Family<Vec<(String, String)>, Counter> = Family::default();
     for (k, a) in [("too_old", &stats.rx_too_old), ("future", &stats.rx_future)] {
         refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));

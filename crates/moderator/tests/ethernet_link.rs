@@ -31,7 +31,7 @@ async fn cams_both_ways_over_raw_ethernet() {
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let task = tokio::spawn(moderator::runner::run(cfg, stop_rx));
 
-    let mut car = v2x::samples::sample_cam();
+    let mut car = v2x::cam::sample_cam();
     car.station_id = 77;
     let src = GnSource { station_id: 77, station_type: 5, position: GeoPosition::new(52.26707, 10.519) };
     let mut gn = Vec::new();

@@ -52,7 +52,7 @@ async fn the_capture_holds_both_directions() {
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let task = tokio::spawn(moderator::runner::run(cfg, stop_rx));
     // A car's CAM arrives from the OBU.
-    let mut car = v2x::samples::sample_cam();
+    let mut car = v2x::cam::sample_cam();
     car.station_id = 77;
     let src = GnSource { station_id: 77, station_type: 5, position: GeoPosition::new(52.26707, 10.519) };
     let mut frame = Vec::new();

@@ -203,6 +203,23 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
     })
 }
 
+/// (Fuzz seeds, benchmarks and tests use it; it fills in every optional part we send.)
+/// An example: a passenger car's CAM with heading, speed and size.
+pub fn sample_cam() -> Cam {
+    Cam {
+        station_id: 77,
+        station_type: station_type::PASSENGER_CAR,
+        generation_delta_time: 4321,
+        position: GeoPosition::new(52.266_36, 10.515_71),
+        heading_deg: Some(271.3),
+        speed_mps: Some(9.35),
+        speed_confidence_mps: Some(0.1),
+        length_m: Some(4.6),
+        width_m: Some(1.8),
+        path_history: None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,7 +227,7 @@ mod tests {
     #[test]
     fn unavailable_confidences_decode_as_null_never_as_a_number() {
         // Vanetza sends SemiAxisLength 4095 (unavailable); it once printed as 40.95 m.
-        let mut cam = crate::samples::sample_cam();
+        let mut cam = sample_cam();
         (cam.position.semi_major_m, cam.position.semi_minor_m, cam.speed_confidence_mps) = (f64::NAN, 50.0, None);
         let bytes = encode_cam(&cam).unwrap();
         let back = decode_cam(&bytes).unwrap();
@@ -223,7 +240,7 @@ mod tests {
 
     #[test]
     fn round_trip_vehicle_and_robot() {
-        let cam = crate::samples::sample_cam();
+        let cam = sample_cam();
         let back = decode_cam(&encode_cam(&cam).unwrap()).unwrap();
         assert_eq!(back.station_id, 77);
         assert_eq!(back.generation_delta_time, 4321);
@@ -247,7 +264,7 @@ mod tests {
             PathPoint { lat_deg: 52.266_33, lon_deg: 10.515_68, age_s: Some(1.2) },
             PathPoint { lat_deg: 52.266_30, lon_deg: 10.515_65, age_s: None },
         ];
-        let cam = Cam { path_history: Some(path.clone()), ..crate::samples::sample_cam() };
+        let cam = Cam { path_history: Some(path.clone()), ..sample_cam() };
         let bytes = encode_cam(&cam).unwrap();
         let back = decode_cam(&bytes).unwrap().path_history.unwrap();
         assert_eq!(back.len(), 3);
@@ -256,8 +273,8 @@ mod tests {
         }
         assert_eq!((back[0].age_s, back[1].age_s, back[2].age_s), (Some(0.5), Some(1.2), None));
         // An empty history is still a LF container.
-        let empty = Cam { path_history: Some(vec![]), ..crate::samples::sample_cam() };
+        let empty = Cam { path_history: Some(vec![]), ..sample_cam() };
         assert_eq!(decode_cam(&encode_cam(&empty).unwrap()).unwrap().path_history, Some(vec![]));
-        assert!(encode_cam(&empty).unwrap().len() > encode_cam(&crate::samples::sample_cam()).unwrap().len());
+        assert!(encode_cam(&empty).unwrap().len() > encode_cam(&sample_cam()).unwrap().len());
     }
 }

@@ -664,13 +664,54 @@ fn segment_message(whole: &Cpm, start: usize, end: usize, with_sensors: bool, se
     }
 }
 
+/// (Fuzz seeds, benchmarks and tests use it; it fills in every optional part we send.)
+/// An example: a road-side unit's CPM with two sensors and `n_objects` objects of varied classes.
+pub fn sample_cpm(n_objects: usize) -> Cpm {
+    Cpm {
+        station_id: 4242,
+        reference_time: TimestampIts(657_000_000_123),
+        reference_position: GeoPosition {
+            lat_deg: 48.137_154,
+            lon_deg: 11.576_124,
+            altitude_m: Some(519.5),
+            semi_major_m: 0.5,
+            semi_minor_m: 0.5,
+            semi_major_orientation_deg: 0.0,
+        },
+        sensors: vec![
+            SensorDescription { sensor_id: 1, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 120.0, opening_start_deg: 10.0, opening_end_deg: 50.0, confidence_pct: 90 },
+            SensorDescription { sensor_id: 2, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 110.0, opening_start_deg: 190.0, opening_end_deg: 230.0, confidence_pct: 90 },
+        ],
+        objects: (0..n_objects)
+            .map(|i| PerceivedObjectReport {
+                object_id: 100 + i as u16,
+                measurement_delta_ms: -(i as i32 * 7),
+                x_m: 3.25 * i as f64 - 40.0,
+                y_m: 61.5 - 2.0 * i as f64,
+                position_confidence_m: 1.5,
+                velocity_mps: (i % 3 != 0).then(|| (-8.5 + i as f64 * 0.1, 2.25)),
+                velocity_confidence_mps: 0.5,
+                age_ms: 200 * i as u32,
+                class: [ObjectClassKind::PASSENGER_CAR, ObjectClassKind::BUS, ObjectClassKind::HEAVY_TRUCK, ObjectClassKind::MOTORCYCLE, ObjectClassKind::PEDESTRIAN, ObjectClassKind::BICYCLIST][i % 6],
+                class_confidence_pct: 80,
+                sensor_ids: vec![1 + (i % 2) as u8],
+                dimensions: (i % 2 == 0).then_some(ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                heading_deg: (i % 2 == 0).then_some(180.0),
+            })
+            .collect(),
+        total_objects: n_objects as u8,
+        segment: None,
+        originating_rsu: true,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn round_trip_two_sensors_thirty_objects() {
-        let cpm = crate::samples::sample_cpm(30);
+        let cpm = sample_cpm(30);
         let bytes = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let back = decode_cpm(&bytes).unwrap();
         assert_eq!(back.station_id, 4242);
@@ -692,7 +733,7 @@ mod tests {
 
     #[test]
     fn empty_road_still_encodes_one_container() {
-        let mut cpm = crate::samples::sample_cpm(0);
+        let mut cpm = sample_cpm(0);
         cpm.sensors.clear();
         let back = decode_cpm(&encode_cpm(&cpm, CpmEncoding::Conformant).unwrap()).unwrap();
         assert!(back.objects.is_empty());
@@ -700,7 +741,7 @@ mod tests {
 
     #[test]
     fn vehicle_subclass_rule_is_enforced() {
-        let mut cpm = crate::samples::sample_cpm(1);
+        let mut cpm = sample_cpm(1);
         cpm.objects[0].class = ObjectClassKind::Vehicle(4); // motorcycle(4) is not allowed here
         let err = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap_err().to_string();
         assert!(err.contains("vehicleSubClass 4"), "{err}");
@@ -712,7 +753,7 @@ mod tests {
 
     #[test]
     fn asn1c_dialect_differs_in_exactly_one_bit_and_is_accepted() {
-        let cpm = crate::samples::sample_cpm(5);
+        let cpm = sample_cpm(5);
         let conformant = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let compat = encode_cpm(&cpm, CpmEncoding::Asn1cCompat).unwrap();
         // Same bits once the extension bit is put back.
@@ -730,7 +771,7 @@ mod tests {
 
     #[test]
     fn segmentation_keeps_every_object() {
-        let cpm = crate::samples::sample_cpm(40);
+        let cpm = sample_cpm(40);
         let whole = encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         let parts = encode_cpm_segmented(&cpm, whole.len() / 3, CpmEncoding::Conformant).unwrap();
         assert!(parts.len() >= 3, "{}", parts.len());

@@ -301,6 +301,25 @@ fn decode_v2(bytes: &[u8]) -> Result<Denm, V2xError> {
     })
 }
 
+/// (Fuzz seeds, benchmarks and tests use it; it fills in every optional part we send.)
+/// An example: a road-works DENM of either version, with a transmission interval.
+pub fn sample_denm(version: DenmVersion) -> Denm {
+    Denm {
+        version,
+        station_id: 9001,
+        action_id: ActionId { originating_station_id: 9001, sequence_number: 7 },
+        detection_time: TimestampIts(700_000_000_000),
+        reference_time: TimestampIts(700_000_000_500),
+        termination: None,
+        event_position: GeoPosition::new(52.2671, 10.5210),
+        validity_duration_s: DEFAULT_VALIDITY_S,
+        transmission_interval_ms: Some(500),
+        station_type: crate::cam::station_type::ROAD_SIDE_UNIT,
+        cause: Some((CAUSE_ROADWORKS, 0)),
+        information_quality: 3,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -308,7 +327,7 @@ mod tests {
     #[test]
     fn round_trip_both_versions() {
         for v in [DenmVersion::V1, DenmVersion::V2] {
-            let d = crate::samples::sample_denm(v);
+            let d = sample_denm(v);
             let back = decode_denm(&encode_denm(&d).unwrap(), v).unwrap();
             assert_eq!(back.action_id, d.action_id);
             assert_eq!(back.transmission_interval_ms, Some(500));
@@ -321,7 +340,7 @@ mod tests {
 
     #[test]
     fn termination_drops_situation_in_v2() {
-        let mut d = crate::samples::sample_denm(DenmVersion::V2);
+        let mut d = sample_denm(DenmVersion::V2);
         d.termination = Some(Termination::Cancellation);
         let back = decode_denm(&encode_denm(&d).unwrap(), DenmVersion::V2).unwrap();
         assert_eq!(back.termination, Some(Termination::Cancellation));
@@ -331,7 +350,7 @@ mod tests {
     #[test]
     fn v2_presence_rule_is_checked_on_decode() {
         // A v2 DENM without termination and without situation violates TS 103 831.
-        let d = crate::samples::sample_denm(DenmVersion::V2);
+        let d = sample_denm(DenmVersion::V2);
         let mut asn: v2::DENM = rasn::uper::decode(&encode_denm(&d).unwrap()).unwrap();
         asn.denm.situation = None;
         let bytes = rasn::uper::encode(&asn).unwrap();
@@ -341,10 +360,10 @@ mod tests {
 
     #[test]
     fn out_of_range_fields_are_refused() {
-        let mut d = crate::samples::sample_denm(DenmVersion::V1);
+        let mut d = sample_denm(DenmVersion::V1);
         d.transmission_interval_ms = Some(0);
         assert!(encode_denm(&d).unwrap_err().to_string().contains("transmission_interval_ms"));
-        let mut d = crate::samples::sample_denm(DenmVersion::V2);
+        let mut d = sample_denm(DenmVersion::V2);
         d.cause = Some((4, 0));
         assert!(encode_denm(&d).unwrap_err().to_string().contains("reserved"));
     }

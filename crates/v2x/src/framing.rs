@@ -24,7 +24,7 @@ pub const BTP_PORT_CPM: u16 = 2009;
 /// Basic header: version 1 (EN 302 636-4-1 V1.3.1 §9.6), next header = common (1).
 const GN_BASIC_UNSECURED: u8 = 0x11;
 /// Basic header: version 1, next header = secured packet (2).
-const GN_BASIC_SECURED: u8 = 0x12;
+pub(crate) const GN_BASIC_SECURED: u8 = 0x12;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -73,6 +73,15 @@ impl MessageKind {
         match self {
             Self::Denm => 0,
             Self::Cam | Self::Cpm => 2,
+        }
+    }
+
+    /// The ITS-AID (PSID, TS 102 965) a message of this kind is signed with.
+    pub fn its_aid(self) -> u64 {
+        match self {
+            Self::Cam => crate::security::PSID_CAM,
+            Self::Denm => crate::security::PSID_DENM,
+            Self::Cpm => crate::security::PSID_CPM,
         }
     }
 
@@ -288,8 +297,8 @@ pub enum FrameError {
     Truncated(String),
     #[error("BTP-B destination port {0} is not CAM 2001, DENM 2002 or CPM 2009")]
     WrongPort(u16),
-    #[error("secured GeoNetworking packets are not supported")]
-    Secured,
+    #[error("secured GeoNetworking packet: {0}")]
+    Secured(String),
     #[error("first byte 0x{0:02x} starts no known framing")]
     UnknownFraming(u8),
     #[error("GN header: {0}")]
@@ -305,6 +314,8 @@ pub struct Unframed<'a> {
     pub btp_port: Option<u16>,
     pub gn: Option<GnInfo>,
     pub message: &'a [u8],
+    /// A secured GN packet's signed data (TS 103 097), not yet verified.
+    pub secured: Option<crate::security::SignedView<'a>>,
 }
 
 /// Recognises the framing by the first byte and removes it. Never panics on any input.
@@ -316,12 +327,26 @@ pub fn unframe(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
     match datagram.first() {
         None => Err(FrameError::Empty),
         Some(&GN_BASIC_UNSECURED) => unframe_gn(datagram),
-        Some(&GN_BASIC_SECURED) => Err(FrameError::Secured),
+        Some(&GN_BASIC_SECURED) => {
+            // EN 302 636-4-1 §9.4: basic header, then the secured packet (TS 103 097), whose
+            // signed payload is the common header, extended header and payload.
+            if datagram.len() < 4 {
+                return Err(FrameError::Truncated(format!("GN: {} bytes, shorter than the basic header", datagram.len())));
+            }
+            let view = match crate::security::parse(&datagram[4..]) {
+                Ok(Ok(v)) => v,
+                Ok(Err(_)) => return Err(FrameError::Secured("unsecuredData inside a secured packet".into())),
+                Err(e) => return Err(FrameError::Secured(e.to_string())),
+            };
+            let mut u = unframe_gn_after_basic(datagram[3], view.payload)?;
+            u.secured = Some(view);
+            Ok(u)
+        }
         Some(0x07) => {
             let (port, msg) = split_btp(datagram)?;
-            Ok(Unframed { framing: Framing::BtpB, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: None, message: msg })
+            Ok(Unframed { framing: Framing::BtpB, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: None, message: msg, secured: None })
         }
-        Some(1) | Some(2) => Ok(Unframed { framing: Framing::Uper, kind: kind_from_pdu_header(datagram), btp_port: None, gn: None, message: datagram }),
+        Some(1) | Some(2) => Ok(Unframed { framing: Framing::Uper, kind: kind_from_pdu_header(datagram), btp_port: None, gn: None, message: datagram, secured: None }),
         Some(&b) => Err(FrameError::UnknownFraming(b)),
     }
 }
@@ -384,9 +409,17 @@ fn unframe_gn(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
     }
     // Basic header §9.6: version (4 bits) = 1, next header = common (checked by the caller's
     // first-byte match), reserved, lifetime, remaining hop limit.
-    let rhl = datagram[3];
+    unframe_gn_after_basic(datagram[3], &datagram[4..])
+}
+
+/// The common header onwards (`after_basic`), with the basic header's remaining hop limit.
+fn unframe_gn_after_basic(rhl: u8, after_basic: &[u8]) -> Result<Unframed<'_>, FrameError> {
+    const COMMON_LEN: usize = GN_BASIC_COMMON_LEN - 4;
+    if after_basic.len() < COMMON_LEN {
+        return Err(FrameError::Truncated(format!("GN: {} bytes after the basic header, shorter than the common header", after_basic.len())));
+    }
     // Common header §9.7: NH (4) + reserved (4), HT (4) + HST (4), TC, flags, PL (16), MHL, reserved.
-    let common = &datagram[4..GN_BASIC_COMMON_LEN];
+    let common = &after_basic[..COMMON_LEN];
     let next_after_common = common[0] >> 4;
     if next_after_common != 2 {
         return Err(FrameError::BadHeader(format!("next header {next_after_common} is not BTP-B (2)")));
@@ -406,7 +439,7 @@ fn unframe_gn(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
         (4, _) => return Err(FrameError::BadHeader(format!("GeoBroadcast area subtype {subtype} is not circle, rectangle or ellipse"))),
         _ => return Err(FrameError::BadHeader(format!("header type {header_type} is neither a GeoBroadcast (4) nor a topologically-scoped broadcast (5)"))),
     };
-    let ext = &datagram[GN_BASIC_COMMON_LEN..];
+    let ext = &after_basic[COMMON_LEN..];
     if ext.len() < extended_len {
         return Err(FrameError::Truncated(format!("GN: extended header needs {extended_len} bytes, {} follow", ext.len())));
     }
@@ -445,7 +478,7 @@ fn unframe_gn(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
     };
     let gn = GnInfo { source_address, lat_deg, lon_deg, remaining_hop_limit: rhl, max_hop_limit: mhl, destination_area };
     let (port, msg) = split_btp(&rest[..payload_len])?;
-    Ok(Unframed { framing: Framing::Gn, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: Some(gn), message: msg })
+    Ok(Unframed { framing: Framing::Gn, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: Some(gn), message: msg, secured: None })
 }
 
 #[cfg(test)]
@@ -610,5 +643,6 @@ mod tests {
         }
         assert!(unframe(&[0x07, 0xd5, 0, 0, 1]).unwrap_err().to_string().contains("port 2005"));
         assert!(unframe(&[0x12, 0, 0, 0]).unwrap_err().to_string().contains("secured"));
+        assert!(unframe(&[0x12, 0, 0]).unwrap_err().to_string().contains("truncated"));
     }
 }

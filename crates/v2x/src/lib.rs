@@ -28,7 +28,7 @@ pub mod link;
 pub mod merge;
 pub mod message;
 pub mod pcap;
-pub mod samples;
+pub mod security;
 mod position;
 pub mod units;
 

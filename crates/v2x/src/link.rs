@@ -109,6 +109,10 @@ pub struct LinkStats {
     pub send_errors: AtomicU64,
     pub received: AtomicU64,
     rejected: [AtomicU64; RejectKind::ALL.len()],
+    /// Security rejections by reason (TS 103 097 verification).
+    security_rejected: [AtomicU64; crate::security::SecurityReject::ALL.len()],
+    /// Messages that verified.
+    pub verified: AtomicU64,
     /// Unix second after which the next rejection of each kind may be logged.
     next_log_s: [AtomicU64; RejectKind::ALL.len()],
     /// CPMs accepted only in the asn1c dialect, per sending station.
@@ -119,6 +123,10 @@ pub struct LinkStats {
 impl LinkStats {
     pub fn rejected(&self, kind: RejectKind) -> u64 {
         self.rejected[kind as usize].load(Ordering::Relaxed)
+    }
+
+    pub fn security_rejected(&self, reason: crate::security::SecurityReject) -> u64 {
+        self.security_rejected[reason as usize].load(Ordering::Relaxed)
     }
 
     pub fn rejected_total(&self) -> u64 {
@@ -133,6 +141,9 @@ impl LinkStats {
     /// far), so that hostile traffic at line rate cannot fill the journal.
     fn reject(&self, from: &str, r: &Rejected) {
         let n = self.rejected[r.kind as usize].fetch_add(1, Ordering::Relaxed) + 1;
+        if let Some(reason) = r.security {
+            self.security_rejected[reason as usize].fetch_add(1, Ordering::Relaxed);
+        }
         let now_s = crate::units::unix_duration(SystemTime::now()).as_secs();
         let slot = &self.next_log_s[r.kind as usize];
         let due = slot.load(Ordering::Relaxed);
@@ -165,9 +176,22 @@ pub struct ObuSender {
     buf: Vec<u8>,
     stats: Arc<LinkStats>,
     pcap: Option<PcapWriter>,
+    /// Signs every GN packet (TS 103 097) when set; see [`Self::sign_with`].
+    signer: Option<crate::security::SigningIdentity>,
+    secured: Vec<u8>,
 }
 
 impl ObuSender {
+    /// Signs what this sender sends from now on. Only GN framing carries the security header
+    /// (with `btp-b` or `uper` the OBU builds the GN packet, so the OBU signs).
+    pub fn sign_with(&mut self, signer: crate::security::SigningIdentity) -> Result<(), String> {
+        if self.framing != Framing::Gn {
+            return Err(format!("signing needs framing = \"gn\" (or an eth:// link); with {:?} the OBU builds the GN packet and signs it", self.framing));
+        }
+        self.signer = Some(signer);
+        Ok(())
+    }
+
     pub async fn connect(
         target: SocketAddr,
         framing: Framing,
@@ -189,7 +213,7 @@ impl ObuSender {
             }
             ObuUrl::Ethernet(iface) => Transport::Ethernet(crate::ethernet::PacketSocket::open(iface)?),
         };
-        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap })
+        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap, signer: None, secured: Vec::with_capacity(2048) })
     }
 
     pub fn target(&self) -> &ObuUrl {
@@ -213,6 +237,17 @@ impl ObuSender {
         if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, area) {
             self.count_error(&format!("framing: {e}"));
             return false;
+        }
+        if let Some(signer) = self.signer.as_mut() {
+            // EN 302 636-4-1 §9.4: basic header (next header = secured packet), then the
+            // signed data over the common header, extended header and payload. DENMs carry
+            // their generation location (TS 103 097 §7.1.2).
+            self.secured.clear();
+            self.secured.extend_from_slice(&self.buf[..4]);
+            self.secured[0] = crate::framing::GN_BASIC_SECURED;
+            let location = (kind == MessageKind::Denm).then_some((self.source.position.lat_deg, self.source.position.lon_deg));
+            signer.sign_into(&mut self.secured, &self.buf[4..], kind.its_aid(), now, location);
+            std::mem::swap(&mut self.buf, &mut self.secured);
         }
         if let Some(p) = self.pcap.as_mut() {
             let gn = (self.framing == Framing::Gn).then_some(&self.buf[..]);
@@ -256,9 +291,15 @@ pub struct ObuReceiver {
     buf: Vec<u8>,
     stats: Arc<LinkStats>,
     pcap: Option<PcapWriter>,
+    verifier: Option<crate::security::Verifier>,
 }
 
 impl ObuReceiver {
+    /// Verifies every message from now on: only signed packets that verify are taken.
+    pub fn verify_with(&mut self, verifier: crate::security::Verifier) {
+        self.verifier = Some(verifier);
+    }
+
     pub async fn bind(addr: SocketAddr, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
         Self::open(&ObuUrl::Udp(addr), stats, pcap).await
     }
@@ -270,7 +311,7 @@ impl ObuReceiver {
             ),
             ObuUrl::Ethernet(iface) => Transport::Ethernet(crate::ethernet::PacketSocket::open(iface)?),
         };
-        Ok(Self { transport, buf: vec![0; 65_536], stats, pcap })
+        Ok(Self { transport, buf: vec![0; 65_536], stats, pcap, verifier: None })
     }
 
     /// What the receiver listens on, with the port a `:0` bind got.
@@ -301,7 +342,14 @@ impl ObuReceiver {
             Transport::Ethernet(s) => s.recv(&mut self.buf).await.map(|(mac, n)| (n, Peer::Ethernet(mac)))?,
         };
         let datagram = &self.buf[..n];
-        let result = decode_datagram(datagram);
+        let mut result = decode_datagram(datagram);
+        if let Ok(r) = result.as_mut() {
+            if let Err(rej) = crate::message::verify_received(r, self.verifier.as_ref()) {
+                result = Err(rej);
+            } else if r.security == crate::message::SecurityStatus::Verified {
+                self.stats.verified.fetch_add(1, Ordering::Relaxed);
+            }
+        }
         match &result {
             Ok(r) => {
                 self.stats.accept(r);
@@ -399,7 +447,7 @@ mod tests {
         };
         let src = GnSource { station_id: 0x0bad_cafe, station_type: 15, position: GeoPosition::new(52.27, 10.52) };
         let mut tx = ObuSender::open(&url, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
-        let cam = crate::cam::encode_cam(&crate::samples::sample_cam()).unwrap();
+        let cam = crate::cam::encode_cam(&crate::cam::sample_cam()).unwrap();
         assert!(tx.send(MessageKind::Cam, &cam, SystemTime::now()).await);
         let (from, r) = tokio::time::timeout(std::time::Duration::from_secs(2), rx.recv()).await.expect("a frame within 2 s").unwrap();
         assert_eq!(from, Peer::Ethernet([0; 6]), "lo's MAC");

@@ -29,6 +29,50 @@ pub struct Received<'a> {
     /// The UPER message bytes as received (what a DENM repeater forwards unchanged).
     pub payload: &'a [u8],
     pub message: V2xMessage,
+    /// A secured packet's signed data; [`verify_received`] decides what it is worth.
+    pub signed: Option<crate::security::SignedView<'a>>,
+    pub security: SecurityStatus,
+}
+
+/// What a received message's security amounts to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SecurityStatus {
+    /// Not a secured packet.
+    Unsecured,
+    /// Signed, but this receiver verifies nothing (`[security] mode = "off"`).
+    Unverified,
+    /// Signed, and the signature, chain, validity, region and ITS-AID checked out.
+    Verified,
+}
+
+impl V2xMessage {
+    pub fn kind(&self) -> MessageKind {
+        match self {
+            Self::Cpm { .. } => MessageKind::Cpm,
+            Self::Cam { .. } => MessageKind::Cam,
+            Self::Denm { .. } => MessageKind::Denm,
+        }
+    }
+}
+
+/// Applies the receiver's security policy to a decoded message: without a verifier, secured
+/// packets are marked unverified and taken; with one (`verify`), only packets that verify are
+/// taken — unsigned ones and every failure are rejections with their reason.
+pub fn verify_received(r: &mut Received<'_>, verifier: Option<&crate::security::Verifier>) -> Result<(), Rejected> {
+    use crate::security::SecurityReject;
+    let Some(v) = verifier else {
+        r.security = if r.signed.is_some() { SecurityStatus::Unverified } else { SecurityStatus::Unsecured };
+        return Ok(());
+    };
+    let refuse = |reason: SecurityReject, detail: String| Rejected { kind: RejectKind::Security, detail, security: Some(reason) };
+    let Some(view) = &r.signed else {
+        return Err(refuse(SecurityReject::Unsigned, format!("unsigned {:?} while verification is on", r.message.kind())));
+    };
+    let location = r.gn.as_ref().map(|g| (g.lat_deg, g.lon_deg));
+    v.verify(view, r.message.kind().its_aid(), location).map_err(|e| refuse(e.reason, e.to_string()))?;
+    r.security = SecurityStatus::Verified;
+    Ok(())
 }
 
 /// Why a datagram was not accepted; one counter per kind.
@@ -46,10 +90,12 @@ pub enum RejectKind {
     Invalid,
     /// A decoder panicked on this input (a bug in generated code, caught by [`crate::guard`]).
     DecoderPanic,
+    /// Refused by the security policy (reason in [`Rejected::security`]).
+    Security,
 }
 
 impl RejectKind {
-    pub const ALL: [RejectKind; 10] = [
+    pub const ALL: [RejectKind; 11] = [
         Self::Empty,
         Self::Truncated,
         Self::WrongPort,
@@ -60,6 +106,7 @@ impl RejectKind {
         Self::Undecodable,
         Self::Invalid,
         Self::DecoderPanic,
+        Self::Security,
     ];
     pub fn as_str(self) -> &'static str {
         match self {
@@ -73,6 +120,7 @@ impl RejectKind {
             Self::Undecodable => "undecodable",
             Self::Invalid => "invalid",
             Self::DecoderPanic => "decoder_panic",
+            Self::Security => "security",
         }
     }
 }
@@ -82,6 +130,8 @@ impl RejectKind {
 pub struct Rejected {
     pub kind: RejectKind,
     pub detail: String,
+    /// Why the security policy refused it (kind `security`).
+    pub security: Option<crate::security::SecurityReject>,
 }
 
 impl From<FrameError> for Rejected {
@@ -90,16 +140,16 @@ impl From<FrameError> for Rejected {
             FrameError::Empty => RejectKind::Empty,
             FrameError::Truncated(_) => RejectKind::Truncated,
             FrameError::WrongPort(_) => RejectKind::WrongPort,
-            FrameError::Secured => RejectKind::Secured,
+            FrameError::Secured(_) => RejectKind::Secured,
             FrameError::UnknownFraming(_) => RejectKind::UnknownFraming,
             FrameError::BadHeader(_) => RejectKind::BadHeader,
         };
-        Rejected { kind, detail: e.to_string() }
+        Rejected { kind, detail: e.to_string(), security: None }
     }
 }
 
 fn rejected(kind: RejectKind, e: impl std::fmt::Display) -> Rejected {
-    Rejected { kind, detail: e.to_string() }
+    Rejected { kind, detail: e.to_string(), security: None }
 }
 
 /// Decodes a datagram in any of the three framings. Never panics: the UPER decoders run under
@@ -121,7 +171,8 @@ pub fn decode_datagram(datagram: &[u8]) -> Result<Received<'_>, Rejected> {
     let payload = u.message;
     let message = crate::guard::quietly(|| decode_message(kind, payload))
         .map_err(|()| rejected(RejectKind::DecoderPanic, format!("{kind:?} decoder panicked")))??;
-    Ok(Received { framing: u.framing, gn: u.gn, payload, message })
+    let security = if u.secured.is_some() { SecurityStatus::Unverified } else { SecurityStatus::Unsecured };
+    Ok(Received { framing: u.framing, gn: u.gn, payload, message, signed: u.secured, security })
 }
 
 /// Decodes a bare UPER message of a known kind.
