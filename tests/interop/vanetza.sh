@@ -1,0 +1,132 @@
+#!/usr/bin/env bash
+# Interop with Vanetza (github.com/riebl/vanetza, source in ../shared/interop/), both ways, over
+# a veth pair between two network namespaces and our eth:// raw-Ethernet GN link.
+#
+#   bash tests/interop/vanetza.sh            # opt-in: needs root (netns, raw sockets)
+#
+# Builds Vanetza's socktap once into $CACHE (default ~/.cache/polecam-interop, ~5 min here),
+# with the dump application of this folder for BTP ports 2002 (DENM) and 2009 (CPM).
+# ns "vz" runs socktap (applications: ca = its CAM application, dump = ours) on veth-vz;
+# ns "pc" runs our binaries on veth-pc:
+#   us -> Vanetza: the moderator's CAMs (SHB) and repeated DENM (GBC), polecam's CPMs in both
+#                  encodings (asn1c-compat; conformant, which Vanetza's decoder is known to refuse)
+#   Vanetza -> us: socktap's CAMs, decoded by `polecam listen --bind eth://veth-pc`.
+# Prints a results table (the README keeps it) and exits 1 when an expected row fails.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+REPO="$PWD"
+SHARED="${POLECAM_SHARED:-$REPO/../shared}"
+CACHE="${CACHE:-$HOME/.cache/polecam-interop}"
+SRC_TGZ="$SHARED/interop/vanetza-9811d58e.tar.gz"
+[ "$(id -u)" = 0 ] || { echo "needs root (network namespaces, AF_PACKET)" >&2; exit 2; }
+[ -f "$SRC_TGZ" ] || { echo "no Vanetza source at $SRC_TGZ (POLECAM_SHARED)" >&2; exit 2; }
+
+# --- build socktap with the dump application (once) -------------------------------------------
+need=""
+for p in cmake g++ libboost-date-time-dev libboost-program-options-dev libboost-system-dev libcrypto++-dev libgeographiclib-dev iproute2; do
+  dpkg -s "$p" >/dev/null 2>&1 || need="$need $p"
+done
+[ -z "$need" ] || DEBIAN_FRONTEND=noninteractive apt-get install -y -q $need >/dev/null
+SOCKTAP="$CACHE/build-vanetza/bin/socktap"
+STAMP="$CACHE/build-vanetza/.dump-$(sha256sum tests/interop/its_dump_application.cpp | cut -c1-12)"
+if [ ! -x "$SOCKTAP" ] || [ ! -f "$STAMP" ]; then
+  mkdir -p "$CACHE"
+  [ -d "$CACHE/vanetza-9811d58e" ] || tar xzf "$SRC_TGZ" -C "$CACHE"
+  T="$CACHE/vanetza-9811d58e/tools/socktap"
+  cp tests/interop/its_dump_application.hpp tests/interop/its_dump_application.cpp "$T/"
+  python3 - "$T" <<'PY'
+import sys, pathlib
+t = pathlib.Path(sys.argv[1])
+cm = (t / "CMakeLists.txt").read_text()
+if "its_dump_application.cpp" not in cm:
+    cm = cm.replace("    hello_application.cpp\n", "    hello_application.cpp\n    its_dump_application.cpp\n", 1)
+    (t / "CMakeLists.txt").write_text(cm)
+m = (t / "main.cpp").read_text()
+if "its_dump_application" not in m:
+    m = m.replace('#include "hello_application.hpp"', '#include "hello_application.hpp"\n#include "its_dump_application.hpp"', 1)
+    m = m.replace('            } else if (app_name == "benchmark") {',
+        '            } else if (app_name == "dump") {\n'
+        '                apps.emplace("dump-denm", std::unique_ptr<Application>(new ItsDumpApplication(2002)));\n'
+        '                apps.emplace("dump-cpm", std::unique_ptr<Application>(new ItsDumpApplication(2009)));\n'
+        '            } else if (app_name == "benchmark") {', 1)
+    (t / "main.cpp").write_text(m)
+PY
+  cmake -S "$CACHE/vanetza-9811d58e" -B "$CACHE/build-vanetza" -DCMAKE_BUILD_TYPE=Release -DBUILD_SOCKTAP=ON >/dev/null
+  cmake --build "$CACHE/build-vanetza" -j"$(nproc)" --target socktap >/dev/null
+  touch "$STAMP"
+fi
+
+# --- our binaries --------------------------------------------------------------------------------
+[ -x target/release/polecam ] && [ -x target/release/moderator ] || cargo build --release --workspace --bins >&2
+export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$(bash scripts/ort-path.sh)}"
+
+# --- the wire ------------------------------------------------------------------------------------
+WORK="$(mktemp -d /tmp/vanetza-interop-XXXX)"
+cleanup() {
+  for p in $(jobs -p); do kill "$p" 2>/dev/null || true; done
+  wait 2>/dev/null || true
+  ip netns del vz 2>/dev/null || true
+  ip netns del pc 2>/dev/null || true
+}
+trap cleanup EXIT
+ip netns del vz 2>/dev/null || true; ip netns del pc 2>/dev/null || true
+ip netns add vz; ip netns add pc
+ip link add veth-vz netns vz type veth peer name veth-pc netns pc
+ip -n vz link set veth-vz up; ip -n pc link set veth-pc up
+ip -n vz link set lo up; ip -n pc link set lo up
+
+# Vanetza: unsecured, non-strict (accepts unsecured frames), a fixed position near ours.
+ip netns exec vz "$SOCKTAP" -i veth-vz -a ca dump --security none --non-strict \
+  --positioning static --latitude 52.2670 --longitude 10.5210 --cam-interval 500 --station-id 777 \
+  > "$WORK/vanetza.log" 2>&1 &
+# Vanetza's CAMs into polecam listen.
+ip netns exec pc target/release/polecam listen --bind eth://veth-pc > "$WORK/listen.jsonl" 2> "$WORK/listen.err" &
+sleep 1.5
+
+# The moderator on eth://veth-pc: CAMs, and a DENM it repeats as a GeoBroadcast.
+cat > "$WORK/robot.toml" <<TOML
+station_id = 4242
+[obu]
+listen = "udp://127.0.0.1:4501"
+send = "eth://veth-pc"
+framing = "gn"
+[map]
+robot = [52.2670, 10.5210]
+road = [[52.26707, 10.51880], [52.26707, 10.52390]]
+TOML
+ip netns exec pc target/release/moderator run --config "$WORK/robot.toml" > "$WORK/moderator.log" 2>&1 &
+sleep 1
+# A GBC DENM (v2 and v1) from an RSU, written by asn1tools, for the moderator to repeat.
+ip netns exec pc .venv/bin/python3 tests/interop/send_denm.py 127.0.0.1 4501 "$SHARED/asn1" >> "$WORK/sent.log"
+
+# polecam: CPMs over eth://, first asn1c-compat, then conformant.
+for enc in asn1c-compat conformant; do
+  sed -e 's/^framing = "btp-b"/framing = "gn"/' -e "s|\.\./calibration/|$REPO/calibration/|g" configs/demo.toml \
+    | sed '/^\[telemetry\]/,/^$/d' > "$WORK/pole-$enc.toml"
+  sed -i "s/^encoding = \"conformant\"/encoding = \"$enc\"/" "$WORK/pole-$enc.toml"
+  ip netns exec pc env RUST_LOG=warn target/release/polecam run --frames 40 --config "$WORK/pole-$enc.toml" --obu eth://veth-pc > "$WORK/pole-$enc.log" 2>&1
+  sleep 1  # let socktap print the last ones before the next encoding starts
+done
+sleep 1
+
+# --- results ---------------------------------------------------------------------------------------
+V="$WORK/vanetza.log"
+# socktap writes its log itself, so the two runs are told apart by order: all asn1c-compat CPMs
+# come before all conformant ones; the counts are compared with what polecam says it sent.
+sent() { grep -o 'CPM: [0-9]* cycles, [0-9]* sent' "$WORK/pole-$1.log" | awk '{print $4}'; }
+sent_compat=$(sent asn1c-compat); sent_conf=$(sent conformant)
+cpm_ok=$(grep -c 'DUMP CPM port=2009 decoded=ok' "$V" || true)
+cpm_fail=$(grep -c 'DUMP CPM port=2009 decoded=fail' "$V" || true)
+cam_ok=$(grep -c 'CAM application received a packet with decodable content' "$V" || true)
+denm_ok=$(grep -c 'DUMP DENMv[12] port=2002 decoded=ok' "$V" || true)
+denm_gbc=$(grep -c 'DUMP DENMv.* decoded=ok .* gbc=1' "$V" || true)
+rx_cam=$(grep -c '"station_id":777' "$WORK/listen.jsonl" || true)
+printf '| direction | what | result |\n|---|---|---|\n' | tee "$WORK/results.md"
+row() { printf '| %s | %s | %s |\n' "$1" "$2" "$3" | tee -a "$WORK/results.md"; }
+row "us → Vanetza" "moderator CAMs (SHB, port 2001), Vanetza's CAM application" "$cam_ok decodable"
+row "us → Vanetza" "repeated DENMs (GBC, port 2002), dump app" "$denm_ok decoded, $denm_gbc as GeoBroadcast"
+row "us → Vanetza" "polecam CPMs, asn1c-compat (port 2009)" "$cpm_ok of $sent_compat decoded"
+row "us → Vanetza" "polecam CPMs, conformant (port 2009)" "$cpm_fail of $sent_conf refused by Vanetza's decoder (its container-list defect)"
+row "Vanetza → us" "socktap CAMs into polecam listen --bind eth://" "$rx_cam decoded"
+echo "logs: $WORK"
+[ "$cam_ok" -gt 0 ] && [ "$denm_ok" -gt 0 ] && [ "$cpm_ok" -eq "$sent_compat" ] && [ "$cpm_fail" -eq "$sent_conf" ] && [ "$rx_cam" -gt 0 ]
