@@ -11,6 +11,8 @@
 #   us -> Vanetza: the moderator's CAMs (SHB) and repeated DENM (GBC), polecam's CPMs in both
 #                  encodings (asn1c-compat; conformant, which Vanetza's decoder is known to refuse)
 #   Vanetza -> us: socktap's CAMs, decoded by `polecam listen --bind eth://veth-pc`.
+# Then secured: a `polecam pki init` PKI; socktap signs its CAMs with our robot ticket and
+# `polecam listen --trust` verifies them; the moderator signs (sign+verify) into a strict socktap.
 # Prints a results table (the README keeps it) and exits 1 when an expected row fails.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -109,6 +111,29 @@ for enc in asn1c-compat conformant; do
 done
 sleep 1
 
+# --- secured (TS 103 097): a test PKI from polecam; Vanetza signs with the robot's ticket ---------
+kill %1 %2 %3 2>/dev/null || true; sleep 0.5  # the unsecured socktap, listen and moderator
+target/release/polecam pki init --out "$WORK/pki" --days 30 >/dev/null
+.venv/bin/python3 - "$WORK/pki" <<'PY'
+import sys
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.hazmat.primitives import serialization
+d = sys.argv[1]
+for who in ("robot", "pole"):  # socktap reads PEM keys; ours are the raw scalar
+    k = ec.derive_private_key(int.from_bytes(open(f"{d}/{who}.key", "rb").read(), "big"), ec.SECP256R1())
+    open(f"{d}/{who}.pem", "wb").write(k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.TraditionalOpenSSL, serialization.NoEncryption()))
+PY
+P="$WORK/pki"
+ip netns exec vz "$SOCKTAP" -i veth-vz -a ca --security certs --certificate "$P/robot.cert" --certificate-key "$P/robot.pem" \
+  --certificate-chain "$P/aa.cert" "$P/root.cert" --positioning static --latitude 52.2670 --longitude 10.5210 \
+  --cam-interval 500 --station-id 778 > "$WORK/vanetza-secured.log" 2>&1 &
+ip netns exec pc target/release/polecam listen --bind eth://veth-pc --trust "$P" > "$WORK/listen-secured.jsonl" 2> "$WORK/listen-secured.err" &
+sleep 1
+sed -e "s|^send = .*|send = \"eth://veth-pc\"|" "$WORK/robot.toml" > "$WORK/robot-secured.toml"
+printf '[security]\nmode = "sign+verify"\ncertificate = "%s/robot.cert"\nkey = "%s/robot.key"\ntrust_dir = "%s"\n' "$P" "$P" "$P" >> "$WORK/robot-secured.toml"
+ip netns exec pc timeout 5 target/release/moderator run --config "$WORK/robot-secured.toml" > "$WORK/moderator-secured.log" 2>&1 || true
+sleep 1
+
 # --- results ---------------------------------------------------------------------------------------
 V="$WORK/vanetza.log"
 # socktap writes its log itself, so the two runs are told apart by order: all asn1c-compat CPMs
@@ -121,6 +146,10 @@ cam_ok=$(grep -c 'CAM application received a packet with decodable content' "$V"
 denm_ok=$(grep -c 'DUMP DENMv[12] port=2002 decoded=ok' "$V" || true)
 denm_gbc=$(grep -c 'DUMP DENMv.* decoded=ok .* gbc=1' "$V" || true)
 rx_cam=$(grep -c '"station_id":777' "$WORK/listen.jsonl" || true)
+count() { python3 -c 'import json,sys; print(sum(1 for l in open(sys.argv[1]) if eval(sys.argv[2], {"j": json.loads(l)})))' "$@"; }
+sec_verified=$(count "$WORK/listen-secured.jsonl" 'j.get("security") == "verified" and j["message"]["cam"]["station_id"] == 778')
+sec_other=$(count "$WORK/listen-secured.jsonl" 'j.get("security") != "verified"')
+sec_cam_ok=$(grep -c 'CAM application received a packet with decodable content' "$WORK/vanetza-secured.log" || true)
 printf '| direction | what | result |\n|---|---|---|\n' | tee "$WORK/results.md"
 row() { printf '| %s | %s | %s |\n' "$1" "$2" "$3" | tee -a "$WORK/results.md"; }
 row "us → Vanetza" "moderator CAMs (SHB, port 2001), Vanetza's CAM application" "$cam_ok decodable"
@@ -128,5 +157,7 @@ row "us → Vanetza" "repeated DENMs (GBC, port 2002), dump app" "$denm_ok decod
 row "us → Vanetza" "polecam CPMs, asn1c-compat (port 2009)" "$cpm_ok of $sent_compat decoded"
 row "us → Vanetza" "polecam CPMs, conformant (port 2009)" "$cpm_fail of $sent_conf refused by Vanetza's decoder (its container-list defect)"
 row "Vanetza → us" "socktap CAMs into polecam listen --bind eth://" "$rx_cam decoded"
+row "Vanetza → us" "CAMs signed by Vanetza (certs, v3) with our robot ticket, polecam listen --trust" "$sec_verified verified, $sec_other refused (unknown_signer when a digest-signed CAM comes before the first full certificate)"
+row "us → Vanetza" "moderator CAMs signed with sign+verify, Vanetza strict (unsecured dropped)" "$sec_cam_ok accepted (socktap has no trust store: it also accepts a foreign PKI, so this proves the format, not our chain)"
 echo "logs: $WORK"
-[ "$cam_ok" -gt 0 ] && [ "$denm_ok" -gt 0 ] && [ "$cpm_ok" -eq "$sent_compat" ] && [ "$cpm_fail" -eq "$sent_conf" ] && [ "$rx_cam" -gt 0 ]
+[ "$cam_ok" -gt 0 ] && [ "$sec_verified" -gt 0 ] && [ "$sec_cam_ok" -gt 0 ] && [ "$denm_ok" -gt 0 ] && [ "$cpm_ok" -eq "$sent_compat" ] && [ "$cpm_fail" -eq "$sent_conf" ] && [ "$rx_cam" -gt 0 ]
