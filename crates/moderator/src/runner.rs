@@ -143,6 +143,7 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut merge_buf = vec![0u8; 2048];
     let mut pose_buf = vec![0u8; 2048];
+    let mut newcomers_seen = 0u64;
     loop {
         tokio::select! {
             _ = shutdown.changed() => {
@@ -153,6 +154,12 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 // Rejected datagrams are counted by the receiver.
                 if let Ok(msg) = result {
                     moderation.on_message(&msg, Instant::now(), SystemTime::now());
+                }
+                // A station heard for the first time gets our full certificate in the next packet.
+                let heard = io.receiver.newcomers();
+                if heard != newcomers_seen {
+                    newcomers_seen = heard;
+                    io.sender.request_full_certificate();
                 }
             }
             p = recv_optional(&io.pose_socket, &mut pose_buf) => {

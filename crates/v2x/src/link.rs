@@ -224,6 +224,13 @@ impl ObuSender {
         &self.stats
     }
 
+    /// Makes the next signed packet carry the full certificate (TS 103 097: a new station).
+    pub fn request_full_certificate(&mut self) {
+        if let Some(s) = self.signer.as_mut() {
+            s.request_full_certificate();
+        }
+    }
+
     /// Frames and sends one message. Failures are counted and logged at most once a minute;
     /// they never stop the caller: the next cycle simply tries again.
     pub async fn send(&mut self, kind: MessageKind, message: &[u8], at: SystemTime) -> bool {
@@ -298,6 +305,11 @@ impl ObuReceiver {
     /// Verifies every message from now on: only signed packets that verify are taken.
     pub fn verify_with(&mut self, verifier: crate::security::Verifier) {
         self.verifier = Some(verifier);
+    }
+
+    /// Stations newly heard by the verifier (0 without one); see [`crate::security::Verifier::newcomers`].
+    pub fn newcomers(&self) -> u64 {
+        self.verifier.as_ref().map_or(0, |v| v.newcomers())
     }
 
     pub async fn bind(addr: SocketAddr, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {

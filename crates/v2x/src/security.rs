@@ -709,6 +709,11 @@ impl SigningIdentity {
         &self.certificate
     }
 
+    /// The next packet carries the full certificate (a newcomer was heard).
+    pub fn request_full_certificate(&mut self) {
+        self.last_full_ms = None;
+    }
+
     /// Wraps `payload` (GN common + extended header + payload) as signed data into `out`
     /// (appended). The signer is the full certificate at most once a second, else its digest.
     pub fn sign_into(&mut self, out: &mut Vec<u8>, payload: &[u8], psid: u64, now: TimestampIts, location: Option<(f64, f64)>) {
@@ -751,6 +756,10 @@ pub struct Verifier {
     cas: HashMap<[u8; 8], Certificate>,
     /// Authorization tickets seen in full and verified, by digest (bounded).
     tickets: Mutex<HashMap<[u8; 8], Certificate>>,
+    /// Stations heard for the first time: a ticket learned, or a digest not known yet. A sender
+    /// answers with its own full certificate in its next packet, so that the newcomer need not
+    /// wait up to a second to verify us.
+    newcomers: std::sync::atomic::AtomicU64,
 }
 
 /// At most this many authorization tickets are remembered for digest-signed packets.
@@ -793,11 +802,16 @@ impl Verifier {
                 }
             }
         }
-        Self { cas, tickets: Mutex::new(HashMap::new()) }
+        Self { cas, tickets: Mutex::new(HashMap::new()), newcomers: std::sync::atomic::AtomicU64::new(0) }
     }
 
     pub fn trusted_authorities(&self) -> usize {
         self.cas.len()
+    }
+
+    /// How many newcomers (see the field) were heard so far.
+    pub fn newcomers(&self) -> u64 {
+        self.newcomers.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Verifies a signed packet whose BTP port says `psid`; `location` is the GN source
@@ -815,6 +829,7 @@ impl Verifier {
                     Some(c) => c,
                     None => {
                         self.check_ticket(&cert)?;
+                        self.newcomers.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         if let Ok(mut t) = self.tickets.lock() {
                             if t.len() >= TICKET_CACHE {
                                 t.clear();
@@ -827,7 +842,10 @@ impl Verifier {
             }
             SignerRef::Digest(d) => match self.tickets.lock().ok().and_then(|t| t.get(d).cloned()) {
                 Some(c) => c,
-                None => return err(SecurityReject::UnknownSigner, format!("signer digest {} not seen in full yet", hex(d))),
+                None => {
+                    self.newcomers.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    return err(SecurityReject::UnknownSigner, format!("signer digest {} not seen in full yet", hex(d)));
+                }
             },
         };
         if !ticket.app_permissions.contains(&v.psid) {
@@ -1052,6 +1070,12 @@ mod tests {
         pole.sign_into(&mut second, b"next", PSID_CPM, TimestampIts(now.0 + 200), None);
         assert!(second.len() < first.len() - 50, "digest instead of the certificate");
         v.verify(&parse(&second).unwrap().unwrap(), PSID_CPM, None).unwrap();
+        assert_eq!(v.newcomers(), 1, "the pole's ticket was learned once");
+        // A newcomer heard: the next packet carries the certificate again, within the second.
+        pole.request_full_certificate();
+        let mut third = Vec::new();
+        pole.sign_into(&mut third, b"GN common + extended + BTP + CPM", PSID_CPM, TimestampIts(now.0 + 300), None);
+        assert_eq!(third.len(), first.len(), "full certificate on request");
         // The pole may not sign CAMs; a wrong port's PSID is refused.
         let mut cam = Vec::new();
         pole.sign_into(&mut cam, b"cam", PSID_CAM, TimestampIts(now.0 + 400), None);
