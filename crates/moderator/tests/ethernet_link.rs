@@ -5,10 +5,10 @@
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+mod common;
+
 use v2x::ethernet::PacketSocket;
-use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
 use v2x::message::{decode_datagram, V2xMessage};
-use v2x::{GeoPosition, TimestampIts};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cams_both_ways_over_raw_ethernet() {
@@ -20,26 +20,17 @@ async fn cams_both_ways_over_raw_ethernet() {
         r => r.unwrap(),
     };
     let dir = tempfile::tempdir().unwrap();
-    let cfg_path = dir.path().join("robot.toml");
-    std::fs::write(
-        &cfg_path,
+    let (stop_tx, task) = common::start(
+        dir.path(),
         "station_id = 4242\n[obu]\nlisten = \"eth://lo\"\nsend = \"eth://lo\"\nframing = \"gn\"\n\
          [map]\nrobot = [52.2670, 10.5210]\nroad = [[52.26707, 10.51880], [52.26707, 10.52390]]\n",
-    )
-    .unwrap();
-    let cfg = moderator::config::RobotConfig::load(&cfg_path).unwrap();
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let task = tokio::spawn(moderator::runner::run(cfg, stop_rx));
-
-    let mut car = v2x::cam::sample_cam();
-    car.station_id = 77;
-    let src = GnSource { station_id: 77, station_type: 5, position: GeoPosition::new(52.26707, 10.519) };
+    );
     let mut gn = Vec::new();
     let mut buf = vec![0u8; 4096];
     let mut robot_cams = 0;
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(2500) {
-        frame_into(&mut gn, Framing::Gn, MessageKind::Cam, &v2x::cam::encode_cam(&car).unwrap(), &src, TimestampIts::from_system_time(std::time::SystemTime::now())).unwrap();
+        common::car_cam_gn(&mut gn);
         peer.send(&gn).await.unwrap();
         if let Ok(Ok((_, n))) = tokio::time::timeout(Duration::from_millis(100), peer.recv(&mut buf)).await {
             if let Ok(r) = decode_datagram(&buf[..n]) {

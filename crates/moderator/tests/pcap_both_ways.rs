@@ -5,9 +5,10 @@
 use std::net::UdpSocket;
 use std::time::Duration;
 
-use v2x::framing::{frame_into, unframe, Framing, GnSource, MessageKind};
+mod common;
+
+use v2x::framing::unframe;
 use v2x::message::{decode_datagram, V2xMessage};
-use v2x::{GeoPosition, TimestampIts};
 
 fn free_udp() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -37,26 +38,18 @@ async fn the_capture_holds_both_directions() {
     let air = UdpSocket::bind("127.0.0.1:0").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let pcap = dir.path().join("robot.pcap");
-    let cfg_path = dir.path().join("robot.toml");
-    std::fs::write(
-        &cfg_path,
-        format!(
+    let (stop_tx, task) = common::start(
+        dir.path(),
+        &format!(
             "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:{obu_in}\"\nsend = \"udp://{}\"\nframing = \"gn\"\npcap = \"{}\"\n\
              [map]\nrobot = [52.2670, 10.5210]\nroad = [[52.26707, 10.51880], [52.26707, 10.52390]]\n",
             air.local_addr().unwrap(),
             pcap.display()
         ),
-    )
-    .unwrap();
-    let cfg = moderator::config::RobotConfig::load(&cfg_path).unwrap();
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let task = tokio::spawn(moderator::runner::run(cfg, stop_rx));
+    );
     // A car's CAM arrives from the OBU.
-    let mut car = v2x::cam::sample_cam();
-    car.station_id = 77;
-    let src = GnSource { station_id: 77, station_type: 5, position: GeoPosition::new(52.26707, 10.519) };
     let mut frame = Vec::new();
-    frame_into(&mut frame, Framing::Gn, MessageKind::Cam, &v2x::cam::encode_cam(&car).unwrap(), &src, TimestampIts::from_system_time(std::time::SystemTime::now())).unwrap();
+    common::car_cam_gn(&mut frame);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     tx.send_to(&frame, ("127.0.0.1", obu_in)).unwrap();
