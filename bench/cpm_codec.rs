@@ -43,6 +43,35 @@ fn bench(c: &mut Criterion) {
     c.bench_function("cpm_encode_2_sensors_30_objects", |b| b.iter(|| cpm::encode_cpm(black_box(&m), CpmEncoding::Conformant).unwrap()));
     c.bench_function("cpm_decode_2_sensors_30_objects", |b| b.iter(|| cpm::decode_cpm(black_box(&bytes)).unwrap()));
     c.bench_function("cpm_encode_segmented_1100_bytes", |b| b.iter(|| cpm::encode_cpm_segmented(black_box(&m), 1100, CpmEncoding::Conformant).unwrap()));
+
+    // GN framing on receive, and TS 103 097 signing/verification of the same CPM.
+    use v2x::framing::{frame_into, unframe, Framing, GnSource, MessageKind};
+    use v2x::security::{parse, Certificate, SigningIdentity, Verifier, PSID_CPM};
+    let src = GnSource { station_id: 1001, station_type: 15, position: m.reference_position };
+    let mut gn = Vec::new();
+    frame_into(&mut gn, Framing::Gn, MessageKind::Cpm, &bytes, &src, m.reference_time).unwrap();
+    c.bench_function("gn_unframe_cpm", |b| b.iter(|| unframe(black_box(&gn)).unwrap().message.len()));
+    let dir = std::env::temp_dir().join(format!("bench-pki-{}", std::process::id()));
+    v2x::security::init_test_pki(&dir, v2x::TimestampIts(m.reference_time.0 - 3_600_000), 30, None).unwrap();
+    let mut pole = SigningIdentity::load(&dir.join("pole.cert"), &dir.join("pole.key")).unwrap();
+    let verifier = Verifier::from_certificates(["root.cert", "aa.cert"].map(|f| Certificate::load(&dir.join(f)).unwrap()).to_vec());
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut signed = Vec::with_capacity(2048);
+    let mut t = m.reference_time;
+    c.bench_function("ts103097_sign_cpm", |b| {
+        b.iter(|| {
+            signed.clear();
+            t.0 += 200; // digest signer, as 4 of 5 CPMs a second are
+            pole.sign_into(&mut signed, black_box(&gn[4..]), PSID_CPM, t, None);
+        })
+    });
+    let mut first = Vec::new();
+    pole.request_full_certificate();
+    pole.sign_into(&mut first, &gn[4..], PSID_CPM, m.reference_time, None);
+    verifier.verify(&parse(&first).unwrap().unwrap(), PSID_CPM, None).unwrap(); // learns the ticket
+    signed.clear();
+    pole.sign_into(&mut signed, &gn[4..], PSID_CPM, v2x::TimestampIts(m.reference_time.0 + 200), None);
+    c.bench_function("ts103097_verify_cpm", |b| b.iter(|| verifier.verify(&parse(black_box(&signed)).unwrap().unwrap(), PSID_CPM, None).unwrap()));
 }
 
 criterion_group!(benches, bench);

@@ -134,7 +134,7 @@ fn run_target(name: &'static str, seeds: &[Vec<u8>], target: &Target, inputs: u6
     // Every seed itself must be accepted, or the mutations start from nothing.
     for (i, s) in seeds.iter().enumerate() {
         if !matches!(std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| target(s))), Ok(true)) {
-            eprintln!("{name}: seed {i} is not accepted by its own parser");
+            eprintln!("{name}: seed {i} is not accepted by its own parser (for the config seeds: does `polecam check --config configs/demo.toml` pass here, with the shared assets beside the repository?)");
             std::process::exit(2);
         }
     }
