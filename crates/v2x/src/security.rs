@@ -206,6 +206,14 @@ fn put_octets(out: &mut Vec<u8>, b: &[u8]) {
     out.extend_from_slice(b);
 }
 
+/// IEEE 1609.2 §6.3.34 HashedId8 of a COER certificate.
+fn hashed_id8(certificate: &[u8]) -> [u8; 8] {
+    let h = sha256(&[certificate]);
+    let mut d = [0u8; 8];
+    d.copy_from_slice(&h[24..]);
+    d
+}
+
 fn sha256(parts: &[&[u8]]) -> [u8; 32] {
     let mut h = Sha256::new();
     for p in parts {
@@ -261,10 +269,7 @@ pub struct Certificate {
 impl Certificate {
     /// HashedId8: the last 8 bytes of SHA-256 over the certificate's COER encoding.
     pub fn digest(&self) -> [u8; 8] {
-        let h = sha256(&[&self.bytes]);
-        let mut d = [0u8; 8];
-        d.copy_from_slice(&h[24..]);
-        d
+        hashed_id8(&self.bytes)
     }
 
     fn valid_at(&self, its: TimestampIts) -> bool {
@@ -755,7 +760,7 @@ pub struct Verifier {
     /// Trusted CA certificates by digest (roots self-verified, AAs verified against a root).
     cas: HashMap<[u8; 8], Certificate>,
     /// Authorization tickets seen in full and verified, by digest (bounded).
-    tickets: Mutex<HashMap<[u8; 8], Certificate>>,
+    tickets: Mutex<HashMap<[u8; 8], std::sync::Arc<Certificate>>>,
     /// Stations heard for the first time: a ticket learned, or a digest not known yet. A sender
     /// answers with its own full certificate in its next packet, so that the newcomer need not
     /// wait up to a second to verify us.
@@ -822,12 +827,13 @@ impl Verifier {
         }
         let ticket = match &v.signer {
             SignerRef::Certificate(bytes) => {
-                let cert = Certificate::from_coer(bytes)?;
-                let digest = cert.digest();
+                // A ticket already verified is recognised by its digest, without parsing it again.
+                let digest = hashed_id8(bytes);
                 let known = self.tickets.lock().ok().and_then(|t| t.get(&digest).cloned());
                 match known {
                     Some(c) => c,
                     None => {
+                        let cert = std::sync::Arc::new(Certificate::from_coer(bytes)?);
                         self.check_ticket(&cert)?;
                         self.newcomers.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         if let Ok(mut t) = self.tickets.lock() {
