@@ -49,3 +49,29 @@ fn check_reports_each_problem_and_passes_a_good_config() {
         assert!(fails.iter().any(|l| l.contains(key) && l.contains("three.toml")), "{key} not reported: {text}");
     }
 }
+
+/// `[security]` and an `eth://` OBU are checked too: the ticket, key and chain load and
+/// agree, the packet socket opens; a wrong key is a FAIL that names the file.
+#[test]
+fn check_tests_the_security_files_and_the_raw_ethernet_link() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert!(common::polecam().args(["pki", "init", "--days", "2", "--out"]).arg(d).status().unwrap().success());
+    let site = |key: &str| {
+        common::demo_config_text().replace("[obu]\nframing = \"btp-b\"\n", "[obu]\nurl = \"eth://lo\"\nframing = \"gn\"\n")
+            + &format!("\n[security]\nmode = \"sign+verify\"\ncertificate = \"{0}/pole.cert\"\nkey = \"{0}/{key}\"\ntrust_dir = \"{0}\"\n", d.display())
+    };
+    let good = d.join("good.toml");
+    std::fs::write(&good, site("pole.key")).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&good).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("ok   OBU: eth://lo: raw GN frames"), "{text}");
+    assert!(text.contains("ok   security: SignVerify: 2 trusted authorities; signing with ticket"), "{text}");
+    let bad = d.join("bad.toml");
+    std::fs::write(&bad, site("robot.key")).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&bad).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(!out.status.success());
+    assert!(text.lines().any(|l| l.starts_with("FAIL security") && l.contains("pole.cert") && l.contains("robot.key")), "{text}");
+}

@@ -86,6 +86,22 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         // a unit in the field sets [obu] url. Worth a warning, not a failure.
         out.push(warn("OBU", "no [obu] url: CPMs are built but not sent unless `polecam run --obu udp://HOST:PORT` names the OBU"));
     }
+    // TS 103 097: the ticket, its key and its chain to the trust store load and agree.
+    match cfg.security.mode {
+        v2x::security::SecurityMode::Off => {}
+        mode => match (cfg.security.signer(|p| cfg.resolve(p)), cfg.security.verifier(|p| cfg.resolve(p))) {
+            (Ok(signer), Ok(Some(v))) => out.push(ok(
+                "security",
+                format!(
+                    "{mode:?}: {} trusted authorities{}",
+                    v.trusted_authorities(),
+                    signer.map_or(String::new(), |s| format!("; signing with ticket {}", hex8(&s.certificate().digest())))
+                ),
+            )),
+            (Err(e), _) | (_, Err(e)) => out.push(bad("security", e)),
+            (Ok(_), Ok(None)) => out.push(bad("security", "no trust store")),
+        },
+    }
     if let Some(m) = &cfg.merge {
         match v2x::link::parse_udp_url(&m.url) {
             Ok(a) => out.push(ok("merge output", format!("gate on camera '{}' → {a}", m.camera))),
@@ -112,4 +128,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         return Err(anyhow::anyhow!("{failed} problem(s) in {}", a.config.display()));
     }
     Ok(())
+}
+
+/// A HashedId8 as 16 hex digits.
+fn hex8(d: &[u8; 8]) -> String {
+    d.iter().map(|b| format!("{b:02x}")).collect()
 }
