@@ -7,19 +7,25 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver"
-missing=""
-for p in $APT_PACKAGES; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
-done
-if [ -n "$missing" ]; then
+# ROS 1 (ros_comm 1.15) for the robot-side rig (tests/ros/rosbridge.sh), without recommends.
+ROS_PACKAGES="ros-core python3-rospy python3-std-msgs python3-geometry-msgs python3-nav-msgs python3-sensor-msgs python3-tornado python3-bson python3-twisted python3-autobahn python3-pil libnav-msgs-dev libsensor-msgs-dev"
+apt_install() { # [--no-install-recommends] packages...
+  local opts="" missing=""
+  if [ "$1" = "--no-install-recommends" ]; then opts="$1"; shift; fi
+  for p in "$@"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+  done
+  [ -z "$missing" ] && return 0
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   for attempt in 1 2 3 4 5; do
     # Another apt may hold the dpkg lock for a while: wait and retry.
-    if $SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q $missing; then break; fi
+    if $SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q $opts $missing; then return 0; fi
     echo "apt-get failed (attempt $attempt); retrying in 20 s" >&2; sleep 20
-    [ "$attempt" -eq 5 ] && { echo "could not install:$missing" >&2; exit 1; }
   done
-fi
+  echo "could not install:$missing" >&2; exit 1
+}
+apt_install $APT_PACKAGES
+apt_install --no-install-recommends $ROS_PACKAGES
 
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv

@@ -59,14 +59,15 @@ const MODERATOR: &[(&str, u32)] = &[
     ("decision", 2),
     ("gesture", 3),
     ("log", 3),
-    ("config", 4),
-    ("telemetry", 4),
-    ("moderation", 5),
-    ("runner", 6),
-    ("harness", 6),
-    ("kpi", 7),
-    ("simulate", 8),
-    ("campaign", 8),
+    ("ros", 4),
+    ("config", 5),
+    ("telemetry", 5),
+    ("moderation", 6),
+    ("runner", 7),
+    ("harness", 7),
+    ("kpi", 8),
+    ("simulate", 9),
+    ("campaign", 9),
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

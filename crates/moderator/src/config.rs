@@ -9,6 +9,7 @@ use serde::Deserialize;
 use crate::decision::DecisionConfig;
 use crate::geo::{LocalFrame, RoadLine};
 use crate::gesture::SinkSpec;
+use crate::ros::{InputDecoder, RosLinkConfig, RosSection};
 use crate::world::{Freshness, FusionParams, ThreatModel};
 
 #[derive(Debug, thiserror::Error)]
@@ -45,6 +46,9 @@ pub struct RobotConfig {
     pub telemetry: TelemetrySection,
     #[serde(default)]
     pub pose: PoseSection,
+    /// The robot's ROS graph through rosbridge (gestures, state, pose and merge inputs).
+    #[serde(default)]
+    pub ros: RosSection,
     /// TS 103 097: verify what arrives, sign what the robot sends (`gn` / `eth://`).
     #[serde(default)]
     pub security: v2x::security::SecurityConfig,
@@ -363,7 +367,76 @@ impl RobotConfig {
             }
         }
         self.gesture.sink.parse::<SinkSpec>().map_err(|why| invalid(p, "gesture.sink", format!("\"{}\"", self.gesture.sink), why))?;
+        self.validate_ros()?;
         Ok(())
+    }
+
+    fn validate_ros(&self) -> Result<(), ConfigError> {
+        let p = &self.source_path;
+        let r = &self.ros;
+        if let Some(u) = &r.url {
+            let ok = u.strip_prefix("ws://").is_some_and(|h| !h.is_empty() && !h.contains('/'));
+            if !ok {
+                return Err(invalid(p, "ros.url", format!("\"{u}\""), "is ws://HOST:PORT (rosbridge_websocket)"));
+            }
+        }
+        let sink = self.gesture.sink.parse::<SinkSpec>().ok();
+        match (&sink, &r.url) {
+            (Some(SinkSpec::Ros), None) => return Err(invalid(p, "gesture.sink", "\"ros\"", "needs ros.url")),
+            (Some(SinkSpec::Rosbridge { url, .. }), Some(u)) if url != u => {
+                return Err(invalid(p, "gesture.sink", format!("\"{}\"", self.gesture.sink), format!("names another rosbridge than ros.url = \"{u}\"")))
+            }
+            _ => {}
+        }
+        let uses_link = r.pose_topic.is_some() || r.merge_topic.is_some() || r.state_topic.is_some();
+        if uses_link && r.url.is_none() && !matches!(sink, Some(SinkSpec::Rosbridge { .. })) {
+            return Err(invalid(p, "ros.url", "absent", "ros topics are configured but no rosbridge is named"));
+        }
+        for (k, t) in [("ros.gesture_topic", Some(&r.gesture_topic)), ("ros.state_topic", r.state_topic.as_ref()), ("ros.pose_topic", r.pose_topic.as_ref()), ("ros.merge_topic", r.merge_topic.as_ref())] {
+            if let Some(t) = t {
+                if !t.starts_with('/') || t.len() < 2 || t.contains(char::is_whitespace) {
+                    return Err(invalid(p, k, format!("\"{t}\""), "a ROS topic name starts with / and has no spaces"));
+                }
+            }
+        }
+        if !(r.state_rate_hz > 0.0 && r.state_rate_hz <= 50.0) {
+            return Err(invalid(p, "ros.state_rate_hz", r.state_rate_hz, "must be within (0, 50]"));
+        }
+        if let Some(a) = r.map_anchor {
+            if a[0].abs() > 90.0 || a[1].abs() > 180.0 || !a[0].is_finite() || !a[1].is_finite() {
+                return Err(invalid(p, "ros.map_anchor", format!("{a:?}"), "not a [lat, lon] in degrees"));
+            }
+        }
+        if !r.map_x_heading_deg.is_finite() {
+            return Err(invalid(p, "ros.map_x_heading_deg", r.map_x_heading_deg, "must be a finite number"));
+        }
+        Ok(())
+    }
+
+    /// The ROS link to start, if any: `[ros]` and/or a `ws://HOST:PORT/TOPIC` gesture sink.
+    pub fn ros_link(&self) -> Option<RosLinkConfig> {
+        let r = &self.ros;
+        let sink = self.gesture.sink.parse::<SinkSpec>().ok();
+        let (url, gesture_topic) = match (sink, &r.url) {
+            (Some(SinkSpec::Rosbridge { url, topic }), _) => (url, Some(topic)),
+            (Some(SinkSpec::Ros), Some(u)) => (u.clone(), Some(r.gesture_topic.clone())),
+            (_, Some(u)) => (u.clone(), None),
+            (_, None) => return None,
+        };
+        let anchor = r.map_anchor.unwrap_or(self.map.robot);
+        Some(RosLinkConfig {
+            url,
+            gesture_topic,
+            state_topic: r.state_topic.clone(),
+            state_every: Duration::from_secs_f64(1.0 / r.state_rate_hz),
+            inputs: InputDecoder {
+                pose: r.pose_topic.clone().map(|t| (t, r.pose_type)),
+                pose_frame: r.pose_frame.clone(),
+                anchor: LocalFrame::new(anchor[0], anchor[1]),
+                x_heading_deg: r.map_x_heading_deg,
+                merge: r.merge_topic.clone().map(|t| (t, r.merge_type)),
+            },
+        })
     }
 
     pub fn resolve(&self, value: &str) -> PathBuf {

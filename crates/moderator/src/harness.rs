@@ -35,11 +35,16 @@ pub struct VirtualRobot {
 impl VirtualRobot {
     /// A moderator for `cfg` at virtual time 0; messages reach it in `framing`.
     pub fn new(cfg: &RobotConfig, framing: Framing) -> anyhow::Result<Self> {
+        Self::starting_at(cfg, framing, v2x::units::from_unix_ms(VIRTUAL_EPOCH_UNIX_MS))
+    }
+
+    /// The same, with virtual second 0 at wall-clock `start_sys` (a run paced to the wall clock).
+    pub fn starting_at(cfg: &RobotConfig, framing: Framing, start_sys: SystemTime) -> anyhow::Result<Self> {
         let start = Instant::now();
         let stats = Arc::new(ModeratorStats::default());
         let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), Vec::new());
         let moderation = Moderation::new(cfg, merge, start, stats.clone())?;
-        Ok(Self { moderation, start, start_sys: v2x::units::from_unix_ms(VIRTUAL_EPOCH_UNIX_MS), framing, buf: Vec::with_capacity(2048), stats, rejected: 0 })
+        Ok(Self { moderation, start, start_sys, framing, buf: Vec::with_capacity(2048), stats, rejected: 0 })
     }
 
     /// The monotonic and the wall-clock time of virtual second `t_s`.

@@ -7,11 +7,13 @@
 //! 1. [`geo`] (the road line), [`config`] sections' plain types;
 //! 2. [`world`] projects and fuses, [`decision`] is the SAFE/DANGER machine, [`repeater`] and
 //!    [`beacon`] are the V2X duties, [`merge`] is the merge signal, [`gesture`] talks to the
-//!    robot, [`log`] is the log line's format, [`telemetry`] serves health and metrics;
-//! 3. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
-//! 4. [`runner`]: the live loop around it (sockets, ticker);
-//! 5. [`harness`]: the same cycle on a virtual clock, messages through the real codec;
-//! 6. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment and
+//!    robot, [`log`] is the log line's format;
+//! 3. [`ros`]: the robot's ROS graph through rosbridge (gestures out, pose and merge in);
+//! 4. [`config`] the loader, [`telemetry`] serves health and metrics;
+//! 5. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
+//! 6. [`runner`]: the live loop around it (sockets, ticker, the ROS link);
+//! 7. [`harness`]: the same cycle on a virtual clock, messages through the real codec;
+//! 8. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment and
 //!    [`campaign`] runs the Monte-Carlo safety campaign, both in virtual time.
 
 pub mod beacon;
@@ -27,6 +29,7 @@ pub mod merge;
 pub mod moderation;
 pub mod pose;
 pub mod repeater;
+pub mod ros;
 pub mod runner;
 pub mod simulate;
 pub mod telemetry;

@@ -60,6 +60,12 @@ enum Command {
         out: PathBuf,
         #[arg(long)]
         json: bool,
+        /// Pace virtual time to the wall clock (the run takes the scenario's duration).
+        #[arg(long)]
+        realtime: bool,
+        /// Also send every STOP/PASS here: udp://HOST:PORT or ws://HOST:PORT/TOPIC (rosbridge).
+        #[arg(long)]
+        gesture_sink: Option<String>,
     },
     /// Monte-Carlo safety campaign: N randomized scenarios in virtual time, scored against the
     /// simulated ground truth (see campaign.rs for the metrics).
@@ -181,6 +187,9 @@ fn real_main() -> anyhow::Result<()> {
             }
             println!("config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
                 config.display(), on.lateral_m.abs(), on.along_m, cfg.map.zod_length_m, cfg.map.zod_width_m, cfg.gesture.sink);
+            if let Some(l) = cfg.ros_link() {
+                println!("ROS: rosbridge {}; gestures {}; state {}; subscribing {:?}", l.url, l.gesture_topic.as_deref().unwrap_or("(not to ROS)"), l.state_topic.as_deref().unwrap_or("(off)"), l.inputs.subscriptions());
+            }
             Ok(())
         }
         Command::Kpi { log, vehicle, format, plot } => {
@@ -196,14 +205,16 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Campaign { scenarios, seed, config, json, out, replay, index, threads } => campaign(scenarios, seed, config, json, out, replay, index, threads),
-        Command::Simulate { scenario, out, json } => {
+        Command::Simulate { scenario, out, json, realtime, gesture_sink } => {
             let s = simulate::Scenario::load(&scenario)?;
             std::fs::create_dir_all(&out)?;
-            let r = simulate::run(&s, &out)?;
+            let gesture_sink = gesture_sink.map(|g| g.parse()).transpose().map_err(|e: String| anyhow!("--gesture-sink: {e}"))?;
+            let r = simulate::run_with(&s, &out, &simulate::SimOptions { realtime, gesture_sink })?;
             if json {
                 println!("{}", serde_json::json!({
                     "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,
                     "denm_heard_by_car_via": r.denm_heard_by_car_via,
+                    "gestures_delivered": r.gestures_delivered,
                 }));
             } else {
                 print!("{}", kpi::markdown(&r.kpis));

@@ -93,7 +93,7 @@ impl Moderation {
             repeater,
             beacon: cfg.cam.enabled.then(CamTrigger::default),
             merge,
-            pose: PoseState::new(frame, Duration::from_secs_f64(cfg.pose.stale_after_s), cfg.pose.listen.is_some()),
+            pose: PoseState::new(frame, Duration::from_secs_f64(cfg.pose.stale_after_s), cfg.pose.listen.is_some() || cfg.ros.pose_topic.is_some()),
             path: Vec::with_capacity(40),
             fusion: cfg.fusion_params(),
             freshness: cfg.freshness(),

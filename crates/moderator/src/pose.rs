@@ -37,6 +37,12 @@ impl PoseSignal {
     /// Parses a datagram; the error says what is wrong with it.
     pub fn parse(datagram: &[u8]) -> Result<Self, String> {
         let p: Self = serde_json::from_slice(datagram).map_err(|e| format!("pose: {e}"))?;
+        p.validate()
+    }
+
+    /// Checks a pose from any source (the UDP datagram, a ROS message).
+    pub fn validate(self) -> Result<Self, String> {
+        let p = self;
         let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
         if !(finite(p.lat) && finite(p.lon) && finite(p.east_m) && finite(p.north_m) && finite(p.heading_deg) && finite(p.speed_mps)) {
             return Err("pose: a value is not a finite number".into());

@@ -20,6 +20,7 @@ use crate::log::LogWriter;
 use crate::merge::{read_merge_replay, MergeState};
 use crate::moderation::{Cycle, Moderation};
 use crate::pose::PoseSignal;
+use crate::ros::{RosInput, RosLink};
 use crate::telemetry::{serve_telemetry, LiveBoard, ModeratorStats};
 
 /// The I/O ends of a running moderator.
@@ -29,6 +30,8 @@ struct Io {
     gesture: GestureSink,
     merge_socket: Option<UdpSocket>,
     pose_socket: Option<UdpSocket>,
+    /// The robot's ROS graph (gestures out when the sink is ROS, state out, pose/merge in).
+    ros: Option<RosLink>,
     log: Option<LogWriter>,
     stats: Arc<ModeratorStats>,
     /// The live page's data; kept only while the telemetry server serves it.
@@ -79,14 +82,20 @@ impl Io {
             None => None,
             Some(p) => Some(LogWriter::create(p, &cfg.resolve(p))?),
         };
-        Ok(Self { receiver, sender, gesture, merge_socket, pose_socket, log, stats, board })
+        let ros = cfg.ros_link().map(|l| {
+            tracing::info!("ROS: rosbridge {}, gestures {:?}, state {:?}, subscribing {:?}", l.url, l.gesture_topic, l.state_topic, l.inputs.subscriptions());
+            RosLink::spawn(l, stats.ros.clone())
+        });
+        Ok(Self { receiver, sender, gesture, merge_socket, pose_socket, ros, log, stats, board })
     }
 
     /// Carries out one cycle's decisions.
     async fn carry_out(&mut self, c: &Cycle, now_sys: SystemTime) {
         if let Some(cmd) = &c.gesture {
             tracing::info!("{} — {}", cmd.command, cmd.reason);
-            if let Err(e) = self.gesture.send(cmd).await {
+            if let (GestureSink::Ros, Some(ros)) = (&self.gesture, &self.ros) {
+                ros.send_gesture(cmd);
+            } else if let Err(e) = self.gesture.send(cmd).await {
                 self.stats.gesture_errors.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!("gesture: {e}");
             }
@@ -104,6 +113,13 @@ impl Io {
         if let Some(b) = &self.board {
             b.update(&c.line);
         }
+        if let Some(ros) = self.ros.as_mut() {
+            if ros.state_due(Instant::now()) {
+                if let Ok(json) = serde_json::to_string(&c.line) {
+                    ros.send_state(json);
+                }
+            }
+        }
         if let Some(w) = self.log.as_mut() {
             if w.write(&c.line).is_err() {
                 tracing::warn!("log: write failed; logging stops");
@@ -117,6 +133,14 @@ impl Io {
 async fn recv_optional(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::Result<usize> {
     match socket {
         Some(s) => s.recv(buf).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Waits for the next input from the ROS link, or for ever without one.
+async fn recv_ros(ros: &mut Option<RosLink>) -> Option<RosInput> {
+    match ros {
+        Some(l) => l.inputs.recv().await,
         None => std::future::pending().await,
     }
 }
@@ -170,6 +194,12 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                     }
                 }
             }
+            input = recv_ros(&mut io.ros) => match input {
+                Some(RosInput::Pose(p)) => moderation.on_pose(&p, Instant::now()),
+                Some(RosInput::Merge(m)) => moderation.on_merge_signal(&m, Instant::now()),
+                // The link task ended (it does not while the loop runs): stop polling it.
+                None => io.ros = None,
+            },
             m = recv_optional(&io.merge_socket, &mut merge_buf) => {
                 if let Ok(n) = m {
                     match MergeSignal::parse(&merge_buf[..n]) {
@@ -191,6 +221,9 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 moderation.end_cycle();
             }
         }
+    }
+    if let Some(ros) = io.ros.take() {
+        ros.close(Duration::from_secs(2)).await;
     }
     Ok(stats)
 }

@@ -7,7 +7,8 @@
 
 use std::collections::VecDeque;
 use std::path::Path;
-use std::time::SystemTime;
+use std::sync::Arc;
+use std::time::{Duration, SystemTime};
 
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
@@ -19,8 +20,11 @@ use v2x::{GeoPosition, TimestampIts};
 
 use crate::config::RobotConfig;
 use crate::geo::{LocalFrame, RoadLine};
+use crate::gesture::{GestureCommand, GestureSink, SinkSpec};
 use crate::harness::{VirtualRobot, VIRTUAL_EPOCH_UNIX_MS};
 use crate::kpi::{self, Kpis};
+use crate::ros::{InputDecoder, RosLink, RosLinkConfig};
+use crate::telemetry::ModeratorStats;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -171,6 +175,8 @@ pub struct SimReport {
     pub car_end_distance_m: f64,
     pub rsu_distance_from_robot_m: f64,
     pub rsu_distance_from_car_start_m: f64,
+    /// With a rosbridge gesture sink: (delivered, not delivered) as the link counted them.
+    pub gestures_delivered: Option<(u64, u64)>,
 }
 
 fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
@@ -200,13 +206,78 @@ fn robot_config(s: &Scenario, frame: &LocalFrame, work_dir: &Path) -> anyhow::Re
 /// through the real encoder, GN framing and decoder) and returns the KPIs and intervals.
 /// `work_dir` receives the moderator's log (`moderator.jsonl`), its config and the plot.
 pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
+    run_with(s, work_dir, &SimOptions::default())
+}
+
+/// How `moderator simulate` runs besides virtual time.
+#[derive(Debug, Clone, Default)]
+pub struct SimOptions {
+    /// Pace virtual time to the wall clock (virtual second 0 = now), so that the gestures'
+    /// decision times are real times and a sink's latency can be measured.
+    pub realtime: bool,
+    /// Also send every STOP/PASS to this sink (`udp://HOST:PORT` or `ws://HOST:PORT/TOPIC`
+    /// for rosbridge), as the live loop does.
+    pub gesture_sink: Option<SinkSpec>,
+}
+
+/// The gesture sink of a simulated run, with the runtime its I/O runs on.
+struct SimSink {
+    rt: tokio::runtime::Runtime,
+    ros: Option<RosLink>,
+    other: Option<GestureSink>,
+    stats: Arc<ModeratorStats>,
+}
+
+impl SimSink {
+    fn open(spec: &SinkSpec) -> anyhow::Result<Self> {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+        let stats = Arc::new(ModeratorStats::default());
+        let (ros, other) = match spec {
+            SinkSpec::Rosbridge { url, topic } => {
+                let _g = rt.enter();
+                let inputs = InputDecoder { pose: None, pose_frame: String::new(), anchor: LocalFrame::new(0.0, 0.0), x_heading_deg: 90.0, merge: None };
+                let cfg = RosLinkConfig { url: url.clone(), gesture_topic: Some(topic.clone()), state_topic: None, state_every: Duration::from_secs(1), inputs };
+                (Some(RosLink::spawn(cfg, stats.ros.clone())), None)
+            }
+            SinkSpec::Udp(_) => (None, Some(rt.block_on(GestureSink::open(spec))?)),
+            SinkSpec::Log | SinkSpec::Ros => return Err(anyhow!("simulate --gesture-sink: give udp://HOST:PORT or ws://HOST:PORT/TOPIC")),
+        };
+        Ok(Self { rt, ros, other, stats })
+    }
+
+    fn send(&mut self, cmd: &GestureCommand) {
+        if let Some(r) = &self.ros {
+            r.send_gesture(cmd);
+        }
+        if let Some(o) = self.other.as_mut() {
+            if let Err(e) = self.rt.block_on(o.send(cmd)) {
+                tracing::warn!("gesture: {e}");
+            }
+        }
+    }
+
+    /// Waits until the link delivered (or gave up on) every gesture; returns (delivered, not).
+    fn finish(self) -> (u64, u64) {
+        if let Some(r) = self.ros {
+            self.rt.block_on(r.close(Duration::from_secs(3)));
+        }
+        use std::sync::atomic::Ordering::Relaxed;
+        (self.stats.ros.gestures_delivered.load(Relaxed), self.stats.ros.gestures_undelivered.load(Relaxed))
+    }
+}
+
+/// [`run`] with options: paced to the wall clock, gestures to a sink.
+pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Result<SimReport> {
     let frame = LocalFrame::new(s.origin[0], s.origin[1]);
     let road = RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
     let robot = (0.0, 0.0);
     let car_s0 = start_along_m(&road, robot, s.car.start_distance_m);
     let cfg = robot_config(s, &frame, work_dir)?;
     let cycle_s = cfg.decision.cycle_ms as f64 / 1000.0;
-    let mut bot = VirtualRobot::new(&cfg, Framing::Gn)?;
+    let epoch_unix_ms = if opt.realtime { v2x::units::unix_ms(std::time::SystemTime::now()) } else { VIRTUAL_EPOCH_UNIX_MS };
+    let mut bot = VirtualRobot::starting_at(&cfg, Framing::Gn, v2x::units::from_unix_ms(epoch_unix_ms))?;
+    let mut sink = opt.gesture_sink.as_ref().map(SimSink::open).transpose()?;
+    let wall_start = std::time::Instant::now();
     let robot_src = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(s.origin[0], s.origin[1]) };
 
     let mut rng = Rng(s.radio.seed);
@@ -231,6 +302,12 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
     let steps = (s.duration_s / 0.01).round() as u64;
     for step in 0..steps {
         let t = step as f64 * 0.01;
+        if opt.realtime {
+            let due = Duration::from_secs_f64(t);
+            if let Some(wait) = due.checked_sub(wall_start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
         let (_, now_sys) = bot.clock(t);
         let (cp, v, heading) = car_pos(t);
         // Car CAMs, heard by the robot if in range.
@@ -272,6 +349,9 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
             next_cycle += cycle_s;
             let c = bot.cycle(t);
             lines.push(c.line.clone());
+            if let (Some(k), Some(cmd)) = (sink.as_mut(), c.gesture.as_ref()) {
+                k.send(cmd);
+            }
             let sent = c.denms.clone();
             bot.end_cycle();
             // What the robot repeats: who hears it? (The car, if in range of the robot.)
@@ -282,8 +362,9 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
             }
         }
     }
+    let gestures_delivered = sink.map(SimSink::finish);
     write_log(&lines, &work_dir.join("moderator.jsonl"))?;
-    let report = kpi::from_lines(&lines, Some(s.car.station_id), Some(VIRTUAL_EPOCH_UNIX_MS));
+    let report = kpi::from_lines(&lines, Some(s.car.station_id), Some(epoch_unix_ms));
     kpi::plot(&report.timeline, &work_dir.join("timeline.png"))?;
     let car_end = car_pos(s.car.start_s + s.car.drive_s + 1.0).0;
     Ok(SimReport {
@@ -295,6 +376,7 @@ pub fn run(s: &Scenario, work_dir: &Path) -> anyhow::Result<SimReport> {
         car_end_distance_m: dist(car_end, robot),
         rsu_distance_from_robot_m: dist(rsu_pos, robot),
         rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
+        gestures_delivered,
     })
 }
 

@@ -15,6 +15,7 @@ use v2x::link::LinkStats;
 
 use crate::decision::State;
 use crate::log::{LogLine, RxEvent};
+use crate::ros::RosStats;
 
 /// Counters for health, metrics and the end-of-run summary.
 #[derive(Debug, Default)]
@@ -40,6 +41,8 @@ pub struct ModeratorStats {
     pub rx_outside_area: AtomicU64,
     /// 1 while a configured pose feed is stale and CAMs carry the standby point.
     pub pose_fallback: AtomicU64,
+    /// The ROS link's counters (all zero without one).
+    pub ros: Arc<RosStats>,
 }
 
 /// What the live page shows: the last cycle's log line, a timeline of recent cycles, and the
@@ -108,6 +111,15 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
     if l(&stats.gesture_errors) > 0 {
         reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));
     }
+    let ros = &stats.ros;
+    if l(&ros.configured) == 1 && l(&ros.connected) == 0 {
+        let since = l(&ros.down_since_unix_ms);
+        let down_s = v2x::units::unix_ms(std::time::SystemTime::now()).saturating_sub(since) as f64 / 1000.0;
+        reasons.push(format!("rosbridge not connected for {down_s:.1} s ({} reconnects so far)", l(&ros.reconnects)));
+    }
+    if l(&ros.last_undelivered) == 1 {
+        reasons.push(format!("the latest gesture was not delivered to ROS ({} undelivered in all)", l(&ros.gestures_undelivered)));
+    }
     let ok = reasons.is_empty();
     (ok, json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons}))
 }
@@ -155,7 +167,22 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
     r.register("outside_destination_area", "GeoBroadcast CAMs/CPMs for an area the robot is not in", counter(l(&stats.rx_outside_area)));
     r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
     r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
-    r.register("gesture_errors", "Gesture commands that failed", counter(l(&stats.gesture_errors)));
+    r.register("gesture_errors", "Gesture commands that failed (log/UDP sinks)", counter(l(&stats.gesture_errors)));
+    let ros = &stats.ros;
+    let g: Family<Vec<(String, String)>, Counter> = Family::default();
+    for (k, a) in [("delivered", &ros.gestures_delivered), ("undelivered", &ros.gestures_undelivered), ("resent", &ros.gestures_resent)] {
+        g.get_or_create(&vec![("outcome".into(), k.into())]).inc_by(l(a));
+    }
+    r.register("ros_gestures", "Gestures to ROS: acknowledged by rosbridge, not delivered, re-published on reconnection", g);
+    r.register("ros_connected", "1 while connected to rosbridge", gauge(l(&ros.connected) as i64));
+    r.register("ros_reconnects", "Reconnections to rosbridge", counter(l(&ros.reconnects)));
+    r.register("ros_gap_ms", "Time without rosbridge after the first connection, ms", counter(l(&ros.gap_ms)));
+    let inputs: Family<Vec<(String, String)>, Counter> = Family::default();
+    for (k, a) in [("pose", &ros.pose_received), ("merge", &ros.merge_received), ("rejected", &ros.inputs_rejected)] {
+        inputs.get_or_create(&vec![("kind".into(), k.into())]).inc_by(l(a));
+    }
+    r.register("ros_inputs", "Messages from ROS topics: poses, merge requests, refused", inputs);
+    r.register("ros_state_published", "State messages published on ROS", counter(l(&ros.state_published)));
     let mut out = String::new();
     let _ = prometheus_client::encoding::text::encode(&mut out, &r);
     out

@@ -1,0 +1,653 @@
+//! The robot's ROS graph, through one rosbridge v2 WebSocket (rosbridge_suite's
+//! ROSBRIDGE_PROTOCOL.md): the moderator *publishes* its gestures (latched `std_msgs/String`,
+//! JSON) and, optionally, its state (the log line L(t), JSON in `std_msgs/String`), and
+//! *subscribes* to the robot's pose (`sensor_msgs/NavSatFix`, `geometry_msgs/PoseStamped` or
+//! `nav_msgs/Odometry`) and to merge requests (`std_msgs/Bool` or the merge datagram's JSON in
+//! `std_msgs/String`).
+//!
+//! Delivery is acknowledged, not assumed: rosbridge v2 has no publish acknowledgement, so every
+//! gesture publish is followed by a WebSocket ping whose pong (RFC 6455 §5.5.3: answered in
+//! order, after everything sent before it was read) proves that rosbridge took the publish in.
+//! Only then is the gesture counted as delivered. A gesture decided while rosbridge is away, or
+//! whose pong does not come within [`ACK_TIMEOUT`], is counted and logged as *not delivered*.
+//! The link reconnects with exponential back-off ([`MIN_BACKOFF`]..[`MAX_BACKOFF`]), advertises
+//! and subscribes again, and re-publishes the latest gesture (marked `"resent": true`): the
+//! gesture topic is latched, so a gesture node that (re)connects always gets the current command.
+//!
+//! Frames (REP 103/105): `PoseStamped`/`Odometry` positions are in a world-fixed frame
+//! (`pose_frame`, default `map`) whose origin is at `map_anchor` (WGS84) and whose x axis points
+//! to the compass heading `map_x_heading_deg` (90 = East, the ENU convention of REP 103).
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use tokio::sync::mpsc;
+use tokio_tungstenite::tungstenite::Message;
+use v2x::geo::LocalFrame;
+use v2x::merge::MergeSignal;
+
+use crate::gesture::GestureCommand;
+use crate::pose::PoseSignal;
+
+/// How long a gesture publish may wait for rosbridge's pong before it counts as not delivered.
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(1);
+pub const MIN_BACKOFF: Duration = Duration::from_millis(100);
+pub const MAX_BACKOFF: Duration = Duration::from_secs(2);
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+/// Inputs waiting for the decision loop; more are dropped (counted) — the loop reads them every
+/// cycle, so this only fills when a publisher floods the topic.
+const INPUT_QUEUE: usize = 64;
+/// Gestures waiting for the link (transitions are seconds apart; this never fills in practice).
+const GESTURE_QUEUE: usize = 16;
+
+/// The robot's pose message type on ROS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum PoseType {
+    #[serde(rename = "sensor_msgs/NavSatFix")]
+    NavSatFix,
+    #[serde(rename = "geometry_msgs/PoseStamped")]
+    PoseStamped,
+    #[serde(rename = "nav_msgs/Odometry")]
+    Odometry,
+}
+
+impl PoseType {
+    pub fn ros_name(self) -> &'static str {
+        match self {
+            Self::NavSatFix => "sensor_msgs/NavSatFix",
+            Self::PoseStamped => "geometry_msgs/PoseStamped",
+            Self::Odometry => "nav_msgs/Odometry",
+        }
+    }
+}
+
+/// The merge request message type on ROS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum MergeType {
+    /// `data: true` = a road user at the gate wants to merge (held `merge.hold_s`).
+    #[serde(rename = "std_msgs/Bool")]
+    Bool,
+    /// `data` is the UDP merge datagram's JSON, e.g. `{"merge": true, "camera": "gate"}`.
+    #[serde(rename = "std_msgs/String")]
+    JsonString,
+}
+
+impl MergeType {
+    pub fn ros_name(self) -> &'static str {
+        match self {
+            Self::Bool => "std_msgs/Bool",
+            Self::JsonString => "std_msgs/String",
+        }
+    }
+}
+
+/// `[ros]`: the rosbridge connection and the topics (see the module documentation).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RosSection {
+    /// `ws://HOST:PORT` of rosbridge_websocket; absent = no ROS link (unless `gesture.sink`
+    /// names one as `ws://HOST:PORT/TOPIC`).
+    #[serde(default)]
+    pub url: Option<String>,
+    /// Where gestures go when `gesture.sink = "ros"`.
+    #[serde(default = "d_gesture_topic")]
+    pub gesture_topic: String,
+    /// The moderator's state (the log line L(t) as JSON in `std_msgs/String`); absent = off.
+    #[serde(default)]
+    pub state_topic: Option<String>,
+    #[serde(default = "d_state_rate")]
+    pub state_rate_hz: f64,
+    #[serde(default)]
+    pub pose_topic: Option<String>,
+    #[serde(default = "d_pose_type")]
+    pub pose_type: PoseType,
+    /// The frame `PoseStamped`/`Odometry` positions must be in (their `header.frame_id`).
+    #[serde(default = "d_frame")]
+    pub pose_frame: String,
+    /// WGS84 [lat, lon] of that frame's origin; absent = `map.robot` (the standby point).
+    #[serde(default)]
+    pub map_anchor: Option<[f64; 2]>,
+    /// Compass heading of the frame's x axis (90 = East: REP 103 ENU).
+    #[serde(default = "d_x_heading")]
+    pub map_x_heading_deg: f64,
+    #[serde(default)]
+    pub merge_topic: Option<String>,
+    #[serde(default = "d_merge_type")]
+    pub merge_type: MergeType,
+}
+fn d_gesture_topic() -> String {
+    "/moderator/gesture".into()
+}
+fn d_state_rate() -> f64 {
+    2.0
+}
+fn d_pose_type() -> PoseType {
+    PoseType::PoseStamped
+}
+fn d_frame() -> String {
+    "map".into()
+}
+fn d_x_heading() -> f64 {
+    90.0
+}
+fn d_merge_type() -> MergeType {
+    MergeType::Bool
+}
+impl Default for RosSection {
+    fn default() -> Self {
+        toml::from_str("").expect("defaults")
+    }
+}
+
+/// What the link needs, resolved from the config (see `RobotConfig::ros_link`).
+#[derive(Debug, Clone)]
+pub struct RosLinkConfig {
+    pub url: String,
+    /// Gestures are published here (None = gestures go elsewhere).
+    pub gesture_topic: Option<String>,
+    pub state_topic: Option<String>,
+    pub state_every: Duration,
+    pub inputs: InputDecoder,
+}
+
+/// Counters of the ROS link, for health and metrics.
+#[derive(Debug, Default)]
+pub struct RosStats {
+    /// 1 once a link is started.
+    pub configured: AtomicU64,
+    /// 1 while the most recent gesture outcome is "not delivered".
+    pub last_undelivered: AtomicU64,
+    /// 1 while connected to rosbridge.
+    pub connected: AtomicU64,
+    /// Unix ms since when the link has been down (0 while up, or before the first attempt).
+    pub down_since_unix_ms: AtomicU64,
+    pub reconnects: AtomicU64,
+    /// Total time without rosbridge after the first connection, ms.
+    pub gap_ms: AtomicU64,
+    pub gestures_delivered: AtomicU64,
+    pub gestures_undelivered: AtomicU64,
+    pub gestures_resent: AtomicU64,
+    pub pose_received: AtomicU64,
+    pub merge_received: AtomicU64,
+    /// Inputs refused (wrong frame, no fix, bad values), with the last reason for health.
+    pub inputs_rejected: AtomicU64,
+    pub state_published: AtomicU64,
+}
+
+/// One input from ROS for the decision loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RosInput {
+    Pose(PoseSignal),
+    Merge(MergeSignal),
+}
+
+/// Turns rosbridge `publish` operations on the subscribed topics into inputs.
+#[derive(Debug, Clone)]
+pub struct InputDecoder {
+    pub pose: Option<(String, PoseType)>,
+    pub pose_frame: String,
+    pub anchor: LocalFrame,
+    pub x_heading_deg: f64,
+    pub merge: Option<(String, MergeType)>,
+}
+
+fn num(v: &Value, path: &str) -> Result<f64, String> {
+    let mut cur = v;
+    for k in path.split('.') {
+        cur = cur.get(k).ok_or_else(|| format!("field `{path}` missing"))?;
+    }
+    let x = cur.as_f64().ok_or_else(|| format!("field `{path}` is not a number"))?;
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(format!("field `{path}` is not finite"))
+    }
+}
+
+impl InputDecoder {
+    /// The subscriptions to send on (re)connection: (topic, type).
+    pub fn subscriptions(&self) -> Vec<(String, &'static str)> {
+        let mut s = Vec::new();
+        if let Some((t, ty)) = &self.pose {
+            s.push((t.clone(), ty.ros_name()));
+        }
+        if let Some((t, ty)) = &self.merge {
+            s.push((t.clone(), ty.ros_name()));
+        }
+        s
+    }
+
+    /// A text frame from rosbridge: `None` if it is not a message on one of our topics (status
+    /// and other operations), else the input or why it is refused (naming topic and field).
+    pub fn decode(&self, text: &str) -> Option<Result<RosInput, String>> {
+        let v: Value = serde_json::from_str(text).ok()?;
+        if v.get("op")?.as_str()? != "publish" {
+            return None;
+        }
+        let topic = v.get("topic")?.as_str()?;
+        let msg = v.get("msg")?;
+        if let Some((t, ty)) = &self.pose {
+            if t == topic {
+                return Some(self.pose_from(*ty, msg).map(RosInput::Pose).map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())));
+            }
+        }
+        if let Some((t, ty)) = &self.merge {
+            if t == topic {
+                return Some(merge_from(*ty, msg).map(RosInput::Merge).map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())));
+            }
+        }
+        None
+    }
+
+    fn pose_from(&self, ty: PoseType, msg: &Value) -> Result<PoseSignal, String> {
+        let signal = match ty {
+            PoseType::NavSatFix => {
+                // sensor_msgs/NavSatStatus: STATUS_NO_FIX = -1.
+                if num(msg, "status.status")? < 0.0 {
+                    return Err("status.status = -1 (no fix)".into());
+                }
+                PoseSignal { lat: Some(num(msg, "latitude")?), lon: Some(num(msg, "longitude")?), east_m: None, north_m: None, heading_deg: None, speed_mps: None }
+            }
+            PoseType::PoseStamped | PoseType::Odometry => {
+                let frame = msg.get("header").and_then(|h| h.get("frame_id")).and_then(Value::as_str).unwrap_or("");
+                if frame.trim_start_matches('/') != self.pose_frame.trim_start_matches('/') {
+                    return Err(format!("header.frame_id = \"{frame}\", expected \"{}\" (ros.pose_frame)", self.pose_frame));
+                }
+                let pose = if ty == PoseType::Odometry { "pose.pose" } else { "pose" };
+                let (x, y) = (num(msg, &format!("{pose}.position.x"))?, num(msg, &format!("{pose}.position.y"))?);
+                let q = ["x", "y", "z", "w"].map(|k| num(msg, &format!("{pose}.orientation.{k}")));
+                let heading_deg = match q {
+                    [Ok(qx), Ok(qy), Ok(qz), Ok(qw)] if (qx * qx + qy * qy + qz * qz + qw * qw) > 1e-6 => {
+                        // Yaw about z (counter-clockwise from the frame's x axis).
+                        let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
+                        Some((self.x_heading_deg - yaw.to_degrees()).rem_euclid(360.0))
+                    }
+                    _ => None,
+                };
+                let speed_mps = if ty == PoseType::Odometry { Some(num(msg, "twist.twist.linear.x")?.hypot(num(msg, "twist.twist.linear.y")?)) } else { None };
+                let (e, n) = self.frame_to_enu(x, y);
+                let (lat, lon) = self.anchor.to_wgs84(e, n);
+                PoseSignal { lat: Some(lat), lon: Some(lon), east_m: None, north_m: None, heading_deg, speed_mps }
+            }
+        };
+        signal.validate()
+    }
+
+    /// (east, north) metres of a point in the pose frame: its x axis points to compass heading h,
+    /// its y axis 90° counter-clockwise of it.
+    pub fn frame_to_enu(&self, x: f64, y: f64) -> (f64, f64) {
+        let h = self.x_heading_deg.to_radians();
+        (x * h.sin() - y * h.cos(), x * h.cos() + y * h.sin())
+    }
+}
+
+fn merge_from(ty: MergeType, msg: &Value) -> Result<MergeSignal, String> {
+    match ty {
+        MergeType::Bool => msg.get("data").and_then(Value::as_bool).map(MergeSignal::bare).ok_or_else(|| "field `data` is not a bool".to_string()),
+        MergeType::JsonString => {
+            let s = msg.get("data").and_then(Value::as_str).ok_or_else(|| "field `data` is not a string".to_string())?;
+            MergeSignal::parse(s.as_bytes()).map_err(|e| e.to_string())
+        }
+    }
+}
+
+/// The decision loop's end of the link.
+pub struct RosLink {
+    gestures: Option<mpsc::Sender<GestureCommand>>,
+    state: Option<mpsc::Sender<String>>,
+    state_every: Duration,
+    last_state: Option<Instant>,
+    pub inputs: mpsc::Receiver<RosInput>,
+    stats: Arc<RosStats>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl RosLink {
+    /// Starts the link task on the current tokio runtime; it connects in the background.
+    pub fn spawn(cfg: RosLinkConfig, stats: Arc<RosStats>) -> Self {
+        let (gtx, grx) = mpsc::channel(GESTURE_QUEUE);
+        let (stx, srx) = mpsc::channel(2);
+        let (itx, irx) = mpsc::channel(INPUT_QUEUE);
+        let has_gestures = cfg.gesture_topic.is_some();
+        let has_state = cfg.state_topic.is_some();
+        let state_every = cfg.state_every;
+        stats.configured.store(1, Ordering::Relaxed);
+        let task = tokio::spawn(link_task(cfg, stats.clone(), grx, srx, itx));
+        Self { gestures: has_gestures.then_some(gtx), state: has_state.then_some(stx), state_every, last_state: None, inputs: irx, stats, task }
+    }
+
+    /// Hands a gesture to the link (never blocks). The link counts it delivered or not.
+    pub fn send_gesture(&self, cmd: &GestureCommand) {
+        if let Some(tx) = &self.gestures {
+            if tx.try_send(cmd.clone()).is_err() {
+                self.stats.gestures_undelivered.fetch_add(1, Ordering::Relaxed);
+                self.stats.last_undelivered.store(1, Ordering::Relaxed);
+                tracing::warn!("gesture {} at {} ms NOT delivered: the ROS link's queue is full", cmd.command, cmd.t_unix_ms);
+            }
+        }
+    }
+
+    /// Whether the state topic is due at `now` (at most `state_rate_hz`).
+    pub fn state_due(&mut self, now: Instant) -> bool {
+        if self.state.is_none() || self.last_state.is_some_and(|t| now.saturating_duration_since(t) < self.state_every) {
+            return false;
+        }
+        self.last_state = Some(now);
+        true
+    }
+
+    /// Publishes the state JSON (dropped while the link is busy or away: it is periodic).
+    pub fn send_state(&self, json: String) {
+        if let Some(tx) = &self.state {
+            let _ = tx.try_send(json);
+        }
+    }
+
+    /// Closes the gesture and state queues and waits (at most `limit`) until the link has
+    /// delivered or given up on what it holds.
+    pub async fn close(self, limit: Duration) {
+        let Self { gestures, state, task, .. } = self;
+        drop((gestures, state));
+        if tokio::time::timeout(limit, task).await.is_err() {
+            tracing::warn!("ROS link: still busy after {:.1} s at shutdown", limit.as_secs_f64());
+        }
+    }
+}
+
+fn unix_ms_now() -> u64 {
+    v2x::units::unix_ms(std::time::SystemTime::now())
+}
+
+#[derive(Serialize)]
+struct Wire<'a> {
+    #[serde(flatten)]
+    cmd: &'a GestureCommand,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    resent: bool,
+}
+
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A gesture published and waiting for its pong.
+struct Pending {
+    seq: u64,
+    cmd: GestureCommand,
+    sent: Instant,
+}
+
+struct LinkState {
+    cfg: RosLinkConfig,
+    stats: Arc<RosStats>,
+    /// The latest gesture decided: re-published on every reconnection.
+    latest: Option<GestureCommand>,
+    pending: VecDeque<Pending>,
+    seq: u64,
+    /// The gesture queue closed: deliver what is pending, then end.
+    closing: bool,
+}
+
+impl LinkState {
+    fn undelivered(&self, cmd: &GestureCommand, why: &str) {
+        self.stats.gestures_undelivered.fetch_add(1, Ordering::Relaxed);
+        self.stats.last_undelivered.store(1, Ordering::Relaxed);
+        tracing::warn!("gesture {} decided at {} ms NOT delivered: {why}", cmd.command, cmd.t_unix_ms);
+    }
+
+    fn fail_pending(&mut self, why: &str) {
+        while let Some(p) = self.pending.pop_front() {
+            self.undelivered(&p.cmd, why);
+        }
+    }
+
+    async fn publish_gesture(&mut self, ws: &mut Ws, cmd: GestureCommand, resent: bool) -> Result<(), String> {
+        let topic = self.cfg.gesture_topic.as_deref().unwrap_or_default();
+        let data = serde_json::to_string(&Wire { cmd: &cmd, resent }).map_err(|e| e.to_string())?;
+        let op = serde_json::json!({"op": "publish", "topic": topic, "msg": {"data": data}});
+        self.seq += 1;
+        let seq = self.seq;
+        self.pending.push_back(Pending { seq, cmd, sent: Instant::now() });
+        ws.feed(Message::text(op.to_string())).await.map_err(|e| e.to_string())?;
+        ws.send(Message::Ping(seq.to_be_bytes().to_vec().into())).await.map_err(|e| e.to_string())?;
+        if resent {
+            self.stats.gestures_resent.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    fn on_pong(&mut self, payload: &[u8]) {
+        let Ok(b) = <[u8; 8]>::try_from(payload) else { return };
+        let seq = u64::from_be_bytes(b);
+        while self.pending.front().is_some_and(|p| p.seq <= seq) {
+            let p = self.pending.pop_front().expect("checked");
+            self.stats.gestures_delivered.fetch_add(1, Ordering::Relaxed);
+            if self.pending.is_empty() {
+                self.stats.last_undelivered.store(0, Ordering::Relaxed);
+            }
+            tracing::debug!("gesture {} delivered to rosbridge in {:.1} ms", p.cmd.command, p.sent.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+
+    /// One connection: advertise, subscribe, re-publish the latest gesture, then serve until
+    /// the connection fails (Err) or the gesture queue closed and nothing is pending (Ok).
+    async fn session(&mut self, ws: &mut Ws, gestures: &mut mpsc::Receiver<GestureCommand>, state: &mut mpsc::Receiver<String>, inputs: &mpsc::Sender<RosInput>) -> Result<(), String> {
+        let err = |e: tokio_tungstenite::tungstenite::Error| e.to_string();
+        if let Some(t) = &self.cfg.gesture_topic {
+            // Latched: a gesture node that subscribes later still gets the current command.
+            let adv = serde_json::json!({"op": "advertise", "topic": t, "type": "std_msgs/String", "latch": true, "queue_size": 10});
+            ws.feed(Message::text(adv.to_string())).await.map_err(err)?;
+        }
+        if let Some(t) = &self.cfg.state_topic {
+            let adv = serde_json::json!({"op": "advertise", "topic": t, "type": "std_msgs/String", "queue_size": 2});
+            ws.feed(Message::text(adv.to_string())).await.map_err(err)?;
+        }
+        for (t, ty) in self.cfg.inputs.subscriptions() {
+            let sub = serde_json::json!({"op": "subscribe", "topic": t, "type": ty, "queue_length": 10});
+            ws.feed(Message::text(sub.to_string())).await.map_err(err)?;
+        }
+        ws.flush().await.map_err(err)?;
+        if let Some(cmd) = self.latest.clone() {
+            self.publish_gesture(ws, cmd, true).await?;
+        }
+        let mut tick = tokio::time::interval(Duration::from_millis(100));
+        loop {
+            if self.closing && self.pending.is_empty() {
+                let _ = ws.close(None).await;
+                return Ok(());
+            }
+            tokio::select! {
+                g = gestures.recv(), if !self.closing => match g {
+                    Some(cmd) => {
+                        self.latest = Some(cmd.clone());
+                        self.publish_gesture(ws, cmd, false).await?;
+                    }
+                    None => self.closing = true,
+                },
+                s = state.recv(), if !self.closing && self.cfg.state_topic.is_some() => {
+                    if let (Some(json), Some(t)) = (s, &self.cfg.state_topic) {
+                        let op = serde_json::json!({"op": "publish", "topic": t, "msg": {"data": json}});
+                        ws.send(Message::text(op.to_string())).await.map_err(err)?;
+                        self.stats.state_published.fetch_add(1, Ordering::Relaxed);
+                    }
+                },
+                m = ws.next() => match m {
+                    None => return Err("connection closed by rosbridge".into()),
+                    Some(Err(e)) => return Err(e.to_string()),
+                    Some(Ok(Message::Pong(p))) => self.on_pong(&p),
+                    Some(Ok(Message::Close(_))) => return Err("rosbridge closed the connection".into()),
+                    Some(Ok(Message::Text(t))) => match self.cfg.inputs.decode(t.as_str()) {
+                        Some(Ok(input)) => {
+                            let counter = match input { RosInput::Pose(_) => &self.stats.pose_received, RosInput::Merge(_) => &self.stats.merge_received };
+                            counter.fetch_add(1, Ordering::Relaxed);
+                            if inputs.try_send(input).is_err() {
+                                self.stats.inputs_rejected.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                        Some(Err(why)) => {
+                            self.stats.inputs_rejected.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!("ROS input refused: {why}");
+                        }
+                        None => tracing::debug!("rosbridge: {}", t.as_str()),
+                    },
+                    Some(Ok(_)) => {}
+                },
+                _ = tick.tick() => {
+                    if self.pending.front().is_some_and(|p| p.sent.elapsed() > ACK_TIMEOUT) {
+                        return Err(format!("no pong from rosbridge within {} ms", ACK_TIMEOUT.as_millis()));
+                    }
+                }
+            }
+        }
+    }
+}
+
+async fn link_task(cfg: RosLinkConfig, stats: Arc<RosStats>, mut gestures: mpsc::Receiver<GestureCommand>, mut state: mpsc::Receiver<String>, inputs: mpsc::Sender<RosInput>) {
+    let url = cfg.url.clone();
+    let mut s = LinkState { cfg, stats: stats.clone(), latest: None, pending: VecDeque::new(), seq: 0, closing: false };
+    let mut backoff = MIN_BACKOFF;
+    let mut ever_connected = false;
+    let mut down_since = Instant::now();
+    stats.down_since_unix_ms.store(unix_ms_now(), Ordering::Relaxed);
+    loop {
+        let connected = match tokio::time::timeout(CONNECT_TIMEOUT, tokio_tungstenite::connect_async(url.as_str())).await {
+            Ok(Ok((ws, _))) => Ok(ws),
+            Ok(Err(e)) => Err(e.to_string()),
+            Err(_) => Err("connect timed out".to_string()),
+        };
+        match connected {
+            Ok(mut ws) => {
+                backoff = MIN_BACKOFF;
+                stats.connected.store(1, Ordering::Relaxed);
+                stats.down_since_unix_ms.store(0, Ordering::Relaxed);
+                if ever_connected {
+                    let gap = down_since.elapsed();
+                    stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                    stats.gap_ms.fetch_add(gap.as_millis() as u64, Ordering::Relaxed);
+                    tracing::info!("rosbridge {url}: reconnected after {:.1} s", gap.as_secs_f64());
+                } else {
+                    tracing::info!("rosbridge {url}: connected");
+                }
+                ever_connected = true;
+                let r = s.session(&mut ws, &mut gestures, &mut state, &inputs).await;
+                stats.connected.store(0, Ordering::Relaxed);
+                stats.down_since_unix_ms.store(unix_ms_now(), Ordering::Relaxed);
+                down_since = Instant::now();
+                match r {
+                    Ok(()) => return,
+                    Err(e) => {
+                        tracing::warn!("rosbridge {url}: {e}; reconnecting");
+                        s.fail_pending(&format!("rosbridge {url}: {e}"));
+                    }
+                }
+            }
+            Err(e) => {
+                if s.closing {
+                    return;
+                }
+                tracing::debug!("rosbridge {url}: {e}; next try in {} ms", backoff.as_millis());
+            }
+        }
+        if s.closing {
+            return;
+        }
+        // Wait out the back-off; gestures decided meanwhile cannot be delivered.
+        let until = tokio::time::Instant::now() + backoff;
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(until) => break,
+                g = gestures.recv() => match g {
+                    Some(cmd) => {
+                        s.undelivered(&cmd, &format!("rosbridge {url} is not connected"));
+                        s.latest = Some(cmd);
+                    }
+                    None => return,
+                },
+                _ = state.recv() => {}
+            }
+        }
+        backoff = (backoff * 2).min(MAX_BACKOFF);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn decoder() -> InputDecoder {
+        InputDecoder {
+            pose: Some(("/robot/pose".into(), PoseType::PoseStamped)),
+            pose_frame: "map".into(),
+            anchor: LocalFrame::new(52.267, 10.521),
+            x_heading_deg: 90.0,
+            merge: Some(("/robot/merge".into(), MergeType::Bool)),
+        }
+    }
+
+    #[test]
+    fn pose_stamped_in_enu_map_frame() {
+        let d = decoder();
+        // 90° yaw (x → north): quaternion (0, 0, sin 45°, cos 45°) → compass heading 0 (North).
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        let text = format!(r#"{{"op":"publish","topic":"/robot/pose","msg":{{"header":{{"frame_id":"map"}},"pose":{{"position":{{"x":30.0,"y":-5.0,"z":0}},"orientation":{{"x":0,"y":0,"z":{s},"w":{s}}}}}}}}}"#);
+        let Some(Ok(RosInput::Pose(p))) = d.decode(&text) else { panic!("{:?}", d.decode(&text)) };
+        let (e, n) = d.anchor.to_local(p.lat.unwrap(), p.lon.unwrap());
+        assert!((e - 30.0).abs() < 1e-6 && (n + 5.0).abs() < 1e-6, "{e} {n}");
+        assert!(p.heading_deg.unwrap().abs() < 1e-9 || (p.heading_deg.unwrap() - 360.0).abs() < 1e-9);
+        // A frame whose x axis points North (heading 0): x = 10 is 10 m north, y = 10 m west.
+        let d2 = InputDecoder { x_heading_deg: 0.0, ..decoder() };
+        let (e, n) = d2.frame_to_enu(10.0, 10.0);
+        assert!((e + 10.0).abs() < 1e-9 && (n - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn refusals_name_the_field() {
+        let d = decoder();
+        let wrong_frame = r#"{"op":"publish","topic":"/robot/pose","msg":{"header":{"frame_id":"odom"},"pose":{"position":{"x":1,"y":2},"orientation":{"x":0,"y":0,"z":0,"w":1}}}}"#;
+        assert!(d.decode(wrong_frame).unwrap().unwrap_err().contains("frame_id"));
+        let missing = r#"{"op":"publish","topic":"/robot/pose","msg":{"header":{"frame_id":"map"},"pose":{"position":{"x":1}}}}"#;
+        assert!(d.decode(missing).unwrap().unwrap_err().contains("pose.position.y"));
+        let fix = InputDecoder { pose: Some(("/fix".into(), PoseType::NavSatFix)), ..decoder() };
+        let no_fix = r#"{"op":"publish","topic":"/fix","msg":{"status":{"status":-1},"latitude":52.0,"longitude":10.0}}"#;
+        assert!(fix.decode(no_fix).unwrap().unwrap_err().contains("no fix"));
+        let far = r#"{"op":"publish","topic":"/fix","msg":{"status":{"status":0},"latitude":95.0,"longitude":10.0}}"#;
+        assert!(fix.decode(far).unwrap().is_err());
+        assert!(d.decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":"yes"}}"#).unwrap().unwrap_err().contains("bool"));
+        assert_eq!(d.decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":true}}"#).unwrap().unwrap(), RosInput::Merge(MergeSignal::bare(true)));
+        // Not ours: other topics, other operations, not JSON.
+        assert!(d.decode(r#"{"op":"publish","topic":"/other","msg":{}}"#).is_none());
+        assert!(d.decode(r#"{"op":"status","level":"error","msg":"x"}"#).is_none());
+        assert!(d.decode("nonsense").is_none());
+    }
+
+    #[test]
+    fn odometry_gives_speed_and_json_merge_parses() {
+        let d = InputDecoder { pose: Some(("/odom".into(), PoseType::Odometry)), merge: Some(("/m".into(), MergeType::JsonString)), ..decoder() };
+        let odom = r#"{"op":"publish","topic":"/odom","msg":{"header":{"frame_id":"/map"},"pose":{"pose":{"position":{"x":0,"y":0},"orientation":{"x":0,"y":0,"z":0,"w":1}}},"twist":{"twist":{"linear":{"x":1.2,"y":0.5}}}}}"#;
+        let Some(Ok(RosInput::Pose(p))) = d.decode(odom) else { panic!() };
+        assert!((p.speed_mps.unwrap() - 1.3).abs() < 1e-9 && (p.heading_deg.unwrap() - 90.0).abs() < 1e-9);
+        let m = r#"{"op":"publish","topic":"/m","msg":{"data":"{\"merge\": true, \"camera\": \"gate\"}"}}"#;
+        let Some(Ok(RosInput::Merge(s))) = d.decode(m) else { panic!() };
+        assert!(s.merge && s.camera.as_deref() == Some("gate"));
+    }
+
+    /// With rosbridge unreachable a gesture is counted as not delivered, never as delivered,
+    /// and the link keeps trying (the rig in tests/ros/ checks the same against real rosbridge).
+    #[tokio::test(flavor = "current_thread")]
+    async fn unreachable_rosbridge_counts_undelivered() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(); // closed after drop
+        let stats = Arc::new(RosStats::default());
+        let cfg = RosLinkConfig { url: format!("ws://127.0.0.1:{port}"), gesture_topic: Some("/g".into()), state_topic: None, state_every: Duration::from_secs(1), inputs: InputDecoder { pose: None, merge: None, ..decoder() } };
+        let link = RosLink::spawn(cfg, stats.clone());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        link.send_gesture(&GestureCommand { command: "STOP", reason: "car".into(), t_unix_ms: 1 });
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        assert_eq!(stats.gestures_delivered.load(Ordering::Relaxed), 0);
+        assert_eq!(stats.gestures_undelivered.load(Ordering::Relaxed), 1);
+        assert_eq!((stats.connected.load(Ordering::Relaxed), stats.last_undelivered.load(Ordering::Relaxed)), (0, 1));
+        link.close(Duration::from_secs(1)).await;
+    }
+}
