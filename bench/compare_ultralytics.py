@@ -118,11 +118,50 @@ def polecam_fps(cfg_text, frames, env):
         os.unlink(path)
 
 
+def explain_misses(args, env):
+    """For every Ultralytics vehicle box inside the ROI that polecam's ROI-shaped run does not
+    match: its size, Ultralytics' confidence, its distance to the ROI border, the best IoU of a
+    polecam box of the same class, and whether polecam finds it at a lower threshold (0.1) —
+    measured on the same frames as the agreement figure."""
+    misses, total = [], 0
+    x, y, w, h = ROI
+    with tempfile.TemporaryDirectory() as tmp:
+        frames = []
+        for i in range(0, min(args.frames, 300), 25):
+            p = os.path.join(tmp, f"f{i:04d}.png")
+            sh(["ffmpeg", "-loglevel", "error", "-y", "-i", args.video, "-vf", f"select=eq(n\\,{i})", "-vframes", "1", p])
+            frames.append(p)
+        ultra_det = json.loads(subprocess.run([PY, "-c", ULTRA_PREDICT, args.model] + frames, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1])
+        pc = os.path.join(REPO, "target", "release", "polecam")
+        for p in frames:
+            det = lambda extra: json.loads(subprocess.run([pc, "detect", "--json", "--model", args.model, "--image", p] + extra, check=True, capture_output=True, text=True, env=env).stdout)
+            roi = det(["--roi", ",".join(map(str, ROI)), "--input", "512x256"])
+            low = det(["--roi", ",".join(map(str, ROI)), "--input", "512x256", "--confidence", "0.1"])
+            for b in ultra_det[p]:
+                if not (b[4] in VEHICLES and b[0] >= x and b[1] >= y and b[2] <= x + w and b[3] <= y + h):
+                    continue
+                total += 1
+                if any(o["class_id"] == b[4] and iou(o["bbox"], b[:4]) >= 0.5 for o in roi):
+                    continue
+                best = max([iou(o["bbox"], b[:4]) for o in roi if o["class_id"] == b[4]] or [0.0])
+                any_class = max([(round(iou(o["bbox"], b[:4]), 2), o["class_id"], round(o["confidence"], 3)) for o in roi] or [(0.0, None, None)])
+                at_low = max([(round(iou(o["bbox"], b[:4]), 2), round(o["confidence"], 3)) for o in low if o["class_id"] == b[4]] or [(0.0, None)])
+                misses.append({
+                    "frame": os.path.basename(p), "class_id": b[4], "ultralytics_confidence": round(b[5], 3),
+                    "box_wh_px": [round(b[2] - b[0], 1), round(b[3] - b[1], 1)],
+                    "px_to_roi_border": round(min(b[0] - x, b[1] - y, x + w - b[2], y + h - b[3]), 1),
+                    "best_iou_same_class": round(best, 2), "best_any_class_iou_class_conf": any_class,
+                    "polecam_at_conf_0.1_iou_conf": at_low,
+                })
+    return {"roi_vehicle_boxes": total, "missed": len(misses), "misses": misses}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--video", default=os.path.join(ASSETS, "data", "videos", "roadside-along-road-1.mp4"))
     ap.add_argument("--model", default=os.path.join(ASSETS, "models", "yolov8n-coco-fp32-dynamic.onnx"))
+    ap.add_argument("--misses-only", action="store_true", help="skip the frame-rate runs; explain the ROI vehicle boxes polecam misses")
     args = ap.parse_args()
     # The ONNX Runtime library and the build come from the project's own set-up: say so in one
     # line instead of a traceback when it has not run.
@@ -136,6 +175,9 @@ def main():
     env["ORT_DYLIB_PATH"] = ort.stdout.strip()
     sh(["cargo", "build", "--release", "--bin", "polecam"], cwd=REPO, stdout=subprocess.DEVNULL)
 
+    if args.misses_only:
+        print(json.dumps(explain_misses(args, env), indent=1))
+        return
     ultra = json.loads(subprocess.run([PY, "-c", ULTRA, args.model, args.video, str(args.frames)], check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1])
 
     demo = open(os.path.join(REPO, "configs", "demo.toml")).read().replace("../calibration/", os.path.join(REPO, "calibration") + "/")

@@ -16,7 +16,7 @@ use crate::emit::{CameraGeometry, CpmConfig, EmitConfig, ObuConfig, PoleConfig};
 use crate::geometry::{Calibration, GeometryConfig};
 use crate::health::TelemetryConfig;
 use crate::merge::MergeOutputConfig;
-use crate::roi::RoiConfig;
+use crate::roi::{FarField, RoiConfig};
 use crate::track::TrackerConfig;
 use crate::validation::{quoted, Problem, Problems};
 
@@ -99,6 +99,10 @@ pub struct CameraConfig {
     pub calibration: String,
     pub source: SourceConfig,
     pub roi: RoiConfig,
+    /// A second crop at native resolution around the far end of the lane, in the same
+    /// inference call: `"auto"` (placed from the calibration), `"off"`, or `{ x, y, width, height }`.
+    #[serde(default)]
+    pub far_field: FarField,
     /// Frames waiting between capture and inference; the oldest is dropped when full.
     #[serde(default = "d_queue")]
     pub queue_capacity: usize,
@@ -215,6 +219,14 @@ impl Config {
             c.source.validate(&key("source"), &|p| self.resolve(p), problems);
             let loaded = match Calibration::load(&self.resolve(&c.calibration)) {
                 Ok(cal) => {
+                    if let FarField::Rect(f) = &c.far_field {
+                        problems.require(
+                            f.width >= 32 && f.height >= 32 && f.x + f.width <= cal.image_width && f.y + f.height <= cal.image_height,
+                            key("far_field"),
+                            format!("x={} y={} width={} height={}", f.x, f.y, f.width, f.height),
+                            format!("must be at least 32x32 and inside the {}x{} frame of its calibration", cal.image_width, cal.image_height),
+                        );
+                    }
                     let r = &c.roi;
                     problems.require(
                         r.x + r.width <= cal.image_width && r.y + r.height <= cal.image_height,

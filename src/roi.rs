@@ -39,6 +39,56 @@ impl RoiConfig {
     }
 }
 
+/// `[[camera]] far_field`: a second crop at native resolution around the far end of the lane,
+/// tiled into the same model input as the (downscaled) near-field ROI, so that one inference
+/// call sees distant vehicles at full resolution.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum FarField {
+    /// No far-field crop.
+    #[default]
+    Off,
+    /// Placed from the calibration: centred on the reference line's far end (see
+    /// [`auto_far_field`]); off when the near field is not downscaled.
+    Auto,
+    /// This rectangle of the frame (full-frame pixels).
+    Rect(Rect),
+}
+
+impl<'de> Deserialize<'de> for FarField {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Word(String),
+            Rect {
+                x: u32,
+                y: u32,
+                width: u32,
+                height: u32,
+            },
+        }
+        match Raw::deserialize(d)? {
+            Raw::Word(w) if w == "auto" => Ok(Self::Auto),
+            Raw::Word(w) if w == "off" => Ok(Self::Off),
+            Raw::Word(w) => Err(serde::de::Error::custom(format!("far_field = \"{w}\": give \"auto\", \"off\" or {{ x, y, width, height }}"))),
+            Raw::Rect { x, y, width, height } => Ok(Self::Rect(Rect { x, y, width, height })),
+        }
+    }
+}
+
+/// The far-field crop `auto` chooses: `width` × `height` native pixels (stride multiples) whose
+/// centre column is the reference line's far end (the farthest calibrated point, where the
+/// near field's downscaled vehicles get too small) and which keeps 70 % of its rows above that
+/// point — distant vehicles stand above their ground point, and the rows above the horizon are
+/// context the detector needs (bench/RESULTS.md: cropping at the horizon cost recall). Clamped
+/// into the frame.
+pub fn auto_far_field(far_end_px: (f64, f64), frame_w: u32, frame_h: u32, width: u32, height: u32) -> Rect {
+    let (w, h) = (width.min(frame_w), height.min(frame_h));
+    let x = (far_end_px.0 - w as f64 / 2.0).round().clamp(0.0, (frame_w - w) as f64) as u32;
+    let y = (far_end_px.1 - h as f64 * 0.7).round().clamp(0.0, (frame_h - h) as f64) as u32;
+    Rect { x, y, width: w, height: h }
+}
+
 /// Padding grey of the Ultralytics letterbox.
 pub const PAD_VALUE: u8 = 114;
 /// Model stride: dynamic inputs must be multiples of it.
@@ -131,6 +181,56 @@ impl Letterbox {
     }
 }
 
+/// The far-field tile: `rect` of the frame copied 1:1 into the model input at (`at_x`, `at_y`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FarTile {
+    pub rect: Rect,
+    pub at_x: u32,
+    pub at_y: u32,
+}
+
+impl FarTile {
+    /// Whether input pixel (x, y) lies in the tile.
+    pub fn contains_input(&self, x: f32, y: f32) -> bool {
+        x >= self.at_x as f32 && x < (self.at_x + self.rect.width) as f32 && y >= self.at_y as f32 && y < (self.at_y + self.rect.height) as f32
+    }
+
+    /// A box in input pixels to frame pixels, clipped to the tile's rectangle, and whether the
+    /// box touches the crop's border (cut by it: the near field sees that vehicle whole).
+    pub fn box_to_frame(&self, cx: f32, cy: f32, w: f32, h: f32) -> (BBox, bool) {
+        let (ox, oy) = (self.rect.x as f32 - self.at_x as f32, self.rect.y as f32 - self.at_y as f32);
+        let (rx1, ry1) = (self.rect.x as f32, self.rect.y as f32);
+        let (rx2, ry2) = (rx1 + self.rect.width as f32, ry1 + self.rect.height as f32);
+        let (x1, y1, x2, y2) = (cx - w / 2.0 + ox, cy - h / 2.0 + oy, cx + w / 2.0 + ox, cy + h / 2.0 + oy);
+        let cut = x1 <= rx1 + 1.0 || y1 <= ry1 + 1.0 || x2 >= rx2 - 1.0 || y2 >= ry2 - 1.0;
+        (BBox { x1: x1.clamp(rx1, rx2), y1: y1.clamp(ry1, ry2), x2: x2.clamp(rx1, rx2), y2: y2.clamp(ry1, ry2) }, cut)
+    }
+}
+
+/// Where each part of the model input comes from: the near-field letterbox in the top-left
+/// `near.input_w × near.input_h`, and optionally the far-field tile below it; the input is
+/// `width × height` (stride multiples), padded with [`PAD_VALUE`] elsewhere.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputLayout {
+    pub near: Letterbox,
+    pub far: Option<FarTile>,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl InputLayout {
+    pub fn single(near: Letterbox) -> Self {
+        Self { near, far: None, width: near.input_w, height: near.input_h }
+    }
+
+    /// The near field's letterbox with the far tile stacked below it (stride-aligned).
+    pub fn stacked(near: Letterbox, far: Rect) -> Self {
+        let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
+        let tile = FarTile { rect: far, at_x: 0, at_y: near.input_h };
+        Self { near, far: Some(tile), width: up(near.input_w.max(far.width)), height: up(near.input_h + far.height) }
+    }
+}
+
 /// The input size for an ROI: fixed by the model when it has static H/W; otherwise the ROI
 /// scaled down (never up) to fit `max_w × max_h`, rounded up to the stride.
 ///
@@ -152,6 +252,7 @@ pub fn input_size_for_roi(roi_w: u32, roi_h: u32, max_w: u32, max_h: u32, fixed:
 /// Crop + resize + letterbox + normalise into a caller-visible, reused NCHW buffer.
 pub struct Preprocessor {
     pub letterbox: Letterbox,
+    pub layout: InputLayout,
     frame_w: u32,
     frame_h: u32,
     resizer: Resizer,
@@ -164,8 +265,21 @@ pub struct Preprocessor {
 
 impl Preprocessor {
     pub fn new(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32) -> Result<Self, RoiError> {
+        Self::with_far_field(frame_w, frame_h, roi, polygon, input_w, input_h, None)
+    }
+
+    /// The near-field ROI letterboxed into `input_w × input_h`, and optionally the far-field
+    /// rectangle copied 1:1 below it (one model input, one inference call).
+    pub fn with_far_field(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32, far: Option<Rect>) -> Result<Self, RoiError> {
         roi.check(frame_w, frame_h)?;
+        if let Some(f) = far {
+            f.check(frame_w, frame_h)?;
+        }
         let letterbox = Letterbox::new(roi, input_w, input_h);
+        let layout = match far {
+            Some(f) => InputLayout::stacked(letterbox, f),
+            None => InputLayout::single(letterbox),
+        };
         let options = ResizeOptions::new()
             .resize_alg(ResizeAlg::Interpolation(FilterType::Bilinear))
             .crop(roi.x as f64, roi.y as f64, roi.width as f64, roi.height as f64);
@@ -179,11 +293,12 @@ impl Preprocessor {
             }
             m
         });
-        let plane = (input_w * input_h) as usize;
-        // The padding never changes: write it once; `run` only rewrites the image area.
+        let plane = (layout.width * layout.height) as usize;
+        // The padding never changes: write it once; `run` only rewrites the image areas.
         let input = vec![PAD_VALUE as f32 / 255.0; 3 * plane];
         Ok(Self {
             letterbox,
+            layout,
             frame_w,
             frame_h,
             resizer: Resizer::new(),
@@ -200,7 +315,7 @@ impl Preprocessor {
     }
 
     pub fn input_shape(&self) -> [usize; 4] {
-        [1, 3, self.letterbox.input_h as usize, self.letterbox.input_w as usize]
+        [1, 3, self.layout.height as usize, self.layout.width as usize]
     }
 
     pub fn input(&self) -> &[f32] {
@@ -219,7 +334,7 @@ impl Preprocessor {
             .map_err(|e| RoiError::Resize(e.to_string()))?;
         self.resizer.resize_typed(&src, &mut dst, &self.options).map_err(|e| RoiError::Resize(e.to_string()))?;
 
-        let (iw, plane) = (lb.input_w as usize, (lb.input_w * lb.input_h) as usize);
+        let (iw, plane) = (self.layout.width as usize, (self.layout.width * self.layout.height) as usize);
         let pad = PAD_VALUE as f32 / 255.0;
         let (r_plane, rest) = self.input.split_at_mut(plane);
         let (g_plane, b_plane) = rest.split_at_mut(plane);
@@ -247,6 +362,21 @@ impl Preprocessor {
                             (b[x], g[x], r[x]) = (pad, pad, pad);
                         }
                     }
+                }
+            }
+        }
+        // The far-field tile: native pixels, no resize.
+        if let Some(t) = self.layout.far {
+            let (fw, tw) = (self.frame_w as usize, t.rect.width as usize);
+            for y in 0..t.rect.height as usize {
+                let src = ((t.rect.y as usize + y) * fw + t.rect.x as usize) * 3;
+                let row = &bgr[src..src + tw * 3];
+                let base = (t.at_y as usize + y) * iw + t.at_x as usize;
+                let (r, g, b) = (&mut r_plane[base..base + tw], &mut g_plane[base..base + tw], &mut b_plane[base..base + tw]);
+                for (x, px) in row.chunks_exact(3).enumerate() {
+                    b[x] = px[0] as f32 * (1.0 / 255.0);
+                    g[x] = px[1] as f32 * (1.0 / 255.0);
+                    r[x] = px[2] as f32 * (1.0 / 255.0);
                 }
             }
         }
@@ -328,5 +458,52 @@ mod tests {
         assert!((inp[5 * 64 + 5] - 200.0 / 255.0).abs() < 1e-6); // inside the triangle
         assert!((inp[60 * 64 + 60] - 114.0 / 255.0).abs() < 1e-6); // outside
         assert!(point_in_polygon(1.0, 1.0, &tri) && !point_in_polygon(50.0, 50.0, &tri));
+    }
+
+    /// The far tile is a 1:1 copy of its rectangle below the near letterbox, and boxes map back
+    /// through the tile their centre lies in.
+    #[test]
+    fn far_field_tile_is_native_and_maps_back() {
+        let (w, h) = (256u32, 128u32);
+        // Pixel value = x (blue) and y (red): a copy at native scale keeps them exactly.
+        let mut bgr = vec![0u8; (w * h * 3) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let i = ((y * w + x) * 3) as usize;
+                (bgr[i], bgr[i + 2]) = (x as u8, y as u8);
+            }
+        }
+        let far = Rect { x: 96, y: 16, width: 64, height: 32 };
+        let mut p = Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, Some(far)).unwrap();
+        assert_eq!(p.input_shape(), [1, 3, 96, 128], "near 128x64 with the 64x32 tile stacked below");
+        p.run(&bgr).unwrap();
+        let plane = 128 * 96;
+        let at = |c: usize, x: usize, y: usize| (p.input()[c * plane + y * 128 + x] * 255.0).round() as u32;
+        // Input (10, 64 + 5) is frame pixel (96 + 10, 16 + 5): B = x, R = y.
+        assert_eq!((at(2, 10, 69), at(0, 10, 69)), (106, 21));
+        assert_eq!(at(1, 100, 80), 114, "beside the tile: padding");
+        let t = p.layout.far.unwrap();
+        assert!(t.contains_input(10.0, 69.0) && !t.contains_input(10.0, 40.0));
+        let (b, cut) = t.box_to_frame(32.0, 80.0, 10.0, 8.0);
+        assert_eq!((b.x1, b.y1, b.x2, b.y2, cut), (123.0, 28.0, 133.0, 36.0, false));
+        assert!(t.box_to_frame(2.0, 80.0, 10.0, 8.0).1, "a box cut by the crop's left edge");
+        // auto: centred on the far end, 70 % of the rows above it, clamped into the frame.
+        assert_eq!(auto_far_field((640.0, 300.0), 1280, 720, 320, 160), Rect { x: 480, y: 188, width: 320, height: 160 });
+        assert_eq!(auto_far_field((1270.0, 10.0), 1280, 720, 320, 160), Rect { x: 960, y: 0, width: 320, height: 160 });
+        // A far field outside the frame is refused.
+        assert!(Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, Some(Rect { x: 200, y: 0, width: 64, height: 32 })).is_err());
+    }
+
+    #[test]
+    fn far_field_config_words_and_rect() {
+        #[derive(Deserialize)]
+        struct C {
+            far_field: FarField,
+        }
+        let p = |t: &str| toml::from_str::<C>(t).map(|c| c.far_field);
+        assert_eq!(p("far_field = \"auto\"").unwrap(), FarField::Auto);
+        assert_eq!(p("far_field = \"off\"").unwrap(), FarField::Off);
+        assert_eq!(p("far_field = { x = 1, y = 2, width = 64, height = 32 }").unwrap(), FarField::Rect(Rect { x: 1, y: 2, width: 64, height: 32 }));
+        assert!(p("far_field = \"far\"").unwrap_err().to_string().contains("auto"));
     }
 }

@@ -35,6 +35,16 @@ VARIANTS = {
     "kalman-line-roi": dict(estimator="kalman", ground="line", roi=True),
     "kalman-plane-full": dict(estimator="kalman", ground="plane", roi=False),
 }
+# The speed/range frontier (bench/frontier.sh): input sizes and ROI layouts, default estimator.
+FRONTIER = {
+    "full-640": dict(estimator="kalman", ground="plane", roi=False, input=640),
+    "full-960": dict(estimator="kalman", ground="plane", roi=False, input=960),
+    "full-1280": dict(estimator="kalman", ground="plane", roi=False, input=1280),
+    "roi-640": dict(estimator="kalman", ground="plane", roi=True, input=640),
+    "roi-640-far": dict(estimator="kalman", ground="plane", roi=True, input=640, far="auto"),
+    "roi-1280": dict(estimator="kalman", ground="plane", roi=True, input=1280),
+}
+VARIANTS.update(FRONTIER)
 DEFAULT = "kalman-plane-roi"
 # Rows kept above the horizon: small far vehicles right at the crop edge lose the context the
 # detector needs (16 px: recall 40-80 m 0.78 vs 0.90 full frame).
@@ -47,11 +57,13 @@ def config_text(scene_dir, meta, variant, extra_geometry=""):
     # ROI-shaped input: the rows from just above the horizon to the bottom, all columns.
     roi_y = max(0, int(meta["horizon_v"]) - ROI_MARGIN_PX) // 2 * 2 if variant["roi"] else 0
     interval = 200 if variant["estimator"] == "three-point" else 0
+    size = variant.get("input", 1280)
+    far = f'far_field = "{variant["far"]}"\n' if variant.get("far") else ""
     return f"""# accuracy benchmark: {variant}
 [model]
 path = "${{assets}}/models/yolov8n-coco-fp32-dynamic.onnx"
-max_input_width = 1280
-max_input_height = 1280
+max_input_width = {size}
+max_input_height = {size}
 confidence = 0.25
 nms_iou = 0.45
 classes = ["car", "bus", "truck"]
@@ -83,8 +95,18 @@ hfov_deg = {meta['scene']['hfov_deg']}
 calibration = "{os.path.join(scene_dir, 'calibration.toml')}"
 source = {{ kind = "file", path = "{os.path.join(scene_dir, 'drive-by.mp4')}", realtime = false }}
 roi = {{ x = 0, y = {roi_y}, width = {w}, height = {h - roi_y} }}
-queue_capacity = 4
+{far}queue_capacity = 4
 """
+
+
+def run_speed(stderr):
+    """(fps, median inference ms, input) from `polecam run`'s summary lines."""
+    import re
+    cam = re.search(r"(\d+) processed.*?input Some\(\((\d+), (\d+)\)\).*?inference ([\d.]+)", stderr)
+    wall = re.search(r"CPM: .*?, ([\d.]+) s$", stderr.strip(), re.M)
+    if not cam or not wall:
+        raise SystemExit("polecam run printed no summary:\n" + stderr[-2000:])
+    return int(cam.group(1)) / float(wall.group(1)), float(cam.group(4)), f"{cam.group(2)}x{cam.group(3)}"
 
 
 def run(cmd, **kw):
@@ -211,7 +233,7 @@ def main():
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--scenes", default="0,1,2")
     ap.add_argument("--frames", type=int)
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v not in FRONTIER), help="default: the four of the accuracy table; the frontier adds " + ",".join(FRONTIER))
     ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
     ap.add_argument("--geometry", default="", help="extra [geometry] lines for every variant, ';'-separated (tuning)")
     ap.add_argument("--regenerate", action="store_true", help="render the scenes again even if present")
@@ -221,6 +243,7 @@ def main():
     t0 = time.time()
     sprites = drive_by.cut_sprites(os.path.join(a.out, "sprites"))
     per_variant = {v: [] for v in variants}
+    speed = {v: [] for v in variants}
     for i in scenes:
         scene = drive_by.SCENES[i]
         d = os.path.join(a.out, scene["name"])
@@ -236,7 +259,8 @@ def main():
             cfg = os.path.join(d, f"{v}.toml")
             open(cfg, "w").write(config_text(d, meta, VARIANTS[v], a.geometry.replace(";", "\n")))
             objs = os.path.join(d, f"{v}.objects.jsonl")
-            run([POLECAM, "run", "--config", cfg, "--fast", "--objects-out", objs], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            r = run([POLECAM, "run", "--config", cfg, "--fast", "--objects-out", objs], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            speed[v].append(run_speed(r.stderr))
             rows = load_jsonl(objs)
             per_variant[v].append((truth, rows))
             m = metrics([(truth, rows)], drive_by.FPS)
@@ -244,10 +268,16 @@ def main():
                   f"40-80 {m['distance_p95_pct_40_80']} %  speed MAE {m['speed_mae_kmh']} p95 {m['speed_p95_kmh']} km/h  "
                   f"coverage {m['confidence_coverage']}  implausible {m['implausible_speeds']}", flush=True)
     summary = {v: metrics(per_variant[v], drive_by.FPS) for v in variants}
+    for v in variants:
+        # Median over the scenes of the pipeline's frame rate (frames processed / wall time of
+        # `polecam run --fast`, model load included) and of the median inference time.
+        summary[v]["fps"] = round(float(np.median([x[0] for x in speed[v]])), 1)
+        summary[v]["inference_ms"] = round(float(np.median([x[1] for x in speed[v]])), 1)
+        summary[v]["input"] = speed[v][0][2]
     print("\nall scenes and lanes together:")
     keys = ["recall_0_40", "recall_40_80", "recall_80_120", "recall_120_160", "distance_median_m_0_40", "distance_p95_m_0_40",
             "distance_p95_pct_40_80", "speed_mae_kmh", "speed_p95_kmh", "speed_reported_share_0_80", "implausible_speeds", "id_switches",
-            "first_detection_m", "confidence_coverage", "distance_coverage"]
+            "first_detection_m", "confidence_coverage", "distance_coverage", "fps", "inference_ms", "input"]
     print("| metric | " + " | ".join(variants) + " |\n|---|" + "---|" * len(variants))
     for k in keys:
         print(f"| {k} | " + " | ".join(str(summary[v].get(k)) for v in variants) + " |")

@@ -140,7 +140,14 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
         let rt = run_streams(cfg, names.clone(), frames, true, Some(url)).context("real-time run")?;
         let a = &rt.emit.recent_object_age_ms;
         let q = |v: &Samples, p: f64| v.percentile(p).map(|x| (x * 10.0).round() / 10.0);
-        age = json!({"p50": q(a, 50.0), "p99": q(a, 99.0), "objects": a.len(), "cpms": rt.emit.cpms_sent});
+        let (m, h) = (&rt.emit.recent_measurement_age_ms, &rt.emit.recent_prediction_horizon_ms);
+        age = json!({
+            "p50": q(a, 50.0), "p99": q(a, 99.0), "objects": a.len(), "cpms": rt.emit.cpms_sent,
+            // The split: age of the last measurement at send (= the state's age for measured
+            // objects), and the prediction horizon of the coasted ones.
+            "measurement_age_p50": q(m, 50.0), "measurement_age_p99": q(m, 99.0),
+            "coasted": rt.emit.objects_coasted, "prediction_horizon_p50": q(h, 50.0), "prediction_horizon_p99": q(h, 99.0),
+        });
         let e = &rt.emit.encode_ms;
         encode = json!({"p50": q(e, 50.0), "p95": q(e, 95.0), "p99": q(e, 99.0)});
     }

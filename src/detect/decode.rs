@@ -1,8 +1,13 @@
 //! Decoding the Ultralytics detection head `[1, 4 + nc, N]` (YOLOv8, YOLO11, YOLOv12): rows
 //! 0..4 are cx, cy, w, h in input pixels, rows 4.. the class scores (already sigmoid-ed, no
 //! objectness). Then class-aware non-maximum suppression. Buffers are kept between frames.
+//!
+//! With a far-field tile in the input ([`InputLayout`]), each box is mapped back through the
+//! tile its centre lies in; far-field boxes cut by the crop's border are dropped (the near field
+//! sees those vehicles whole), and the others win the NMS against near-field boxes of the same
+//! vehicle (the far crop has the better view: native pixels instead of downscaled ones).
 
-use crate::roi::Letterbox;
+use crate::roi::{InputLayout, Letterbox};
 use crate::types::{BBox, Detection};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -17,6 +22,8 @@ pub struct Decoder {
     /// Class ids to keep; empty = all.
     keep: Vec<bool>,
     candidates: Vec<Detection>,
+    /// Per candidate: from the far-field tile (preferred in the NMS).
+    far: Vec<bool>,
     order: Vec<usize>,
     suppressed: Vec<bool>,
 }
@@ -30,7 +37,7 @@ impl Decoder {
             }
             keep[c as usize] = true;
         }
-        Self { confidence, nms_iou, keep, candidates: Vec::with_capacity(512), order: Vec::with_capacity(512), suppressed: Vec::with_capacity(512) }
+        Self { confidence, nms_iou, keep, candidates: Vec::with_capacity(512), far: Vec::with_capacity(512), order: Vec::with_capacity(512), suppressed: Vec::with_capacity(512) }
     }
 
     fn keeps(&self, class: usize) -> bool {
@@ -40,6 +47,11 @@ impl Decoder {
     /// Decodes `output` of `shape` and writes the kept detections (frame pixels, sorted by
     /// confidence, highest first) into `out`, which is cleared first.
     pub fn decode(&mut self, output: &[f32], shape: &[i64], letterbox: &Letterbox, out: &mut Vec<Detection>) -> Result<(), DecodeError> {
+        self.decode_layout(output, shape, &InputLayout::single(*letterbox), out)
+    }
+
+    /// [`Self::decode`] for an input of one or two tiles.
+    pub fn decode_layout(&mut self, output: &[f32], shape: &[i64], layout: &InputLayout, out: &mut Vec<Detection>) -> Result<(), DecodeError> {
         out.clear();
         let (rows, n) = match shape {
             [1, rows, n] if *rows > 4 && *n > 0 && (*rows * *n) as usize == output.len() => (*rows as usize, *n as usize),
@@ -47,6 +59,7 @@ impl Decoder {
         };
         let nc = rows - 4;
         self.candidates.clear();
+        self.far.clear();
         for j in 0..n {
             let mut best = (0usize, f32::MIN);
             for c in 0..nc {
@@ -60,13 +73,24 @@ impl Decoder {
                 continue;
             }
             let (cx, cy, w, h) = (output[j], output[n + j], output[2 * n + j], output[3 * n + j]);
-            let bbox = letterbox.box_to_frame(cx, cy, w, h);
+            let (bbox, far) = match layout.far {
+                Some(t) if t.contains_input(cx, cy) => match t.box_to_frame(cx, cy, w, h) {
+                    (_, true) => continue,
+                    (b, false) => (b, true),
+                },
+                _ if cy >= layout.near.input_h as f32 || cx >= layout.near.input_w as f32 => continue,
+                _ => (layout.near.box_to_frame(cx, cy, w, h), false),
+            };
             if bbox.area() <= 0.0 {
                 continue;
             }
             self.candidates.push(Detection { bbox, confidence: best.1, class_id: best.0 as u32 });
+            self.far.push(far);
         }
         self.nms(out);
+        if layout.far.is_some() {
+            out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        }
         Ok(())
     }
 
@@ -75,7 +99,9 @@ impl Decoder {
         let c = &self.candidates;
         self.order.clear();
         self.order.extend(0..c.len());
-        self.order.sort_by(|&a, &b| c[b].confidence.total_cmp(&c[a].confidence));
+        let far = &self.far;
+        let far_of = |i: usize| far.get(i).copied().unwrap_or(false);
+        self.order.sort_by(|&a, &b| far_of(b).cmp(&far_of(a)).then(c[b].confidence.total_cmp(&c[a].confidence)));
         self.suppressed.clear();
         self.suppressed.resize(c.len(), false);
         for (rank, &i) in self.order.iter().enumerate() {
@@ -146,5 +172,30 @@ mod tests {
         only1.decode(&out, &[1, 6, 3], &lb, &mut dets).unwrap();
         assert_eq!(dets.len(), 1);
         assert!(d.decode(&out, &[1, 6, 4], &lb, &mut dets).is_err());
+    }
+
+    /// Near and far tiles: the far box of the same car wins the NMS although its score is lower;
+    /// a far box cut by the crop's border is dropped.
+    #[test]
+    fn far_field_boxes_are_preferred_and_cut_ones_dropped() {
+        use crate::roi::{InputLayout, Rect};
+        // Frame 128x64 → near 64x32 (gain 0.5); far tile = frame rect (64, 16) 32x16 at input (0, 32).
+        let near = Letterbox::new(Rect::full(128, 64), 64, 32);
+        let layout = InputLayout::stacked(near, Rect { x: 64, y: 16, width: 32, height: 16 });
+        let n = 3;
+        let mut out = vec![0f32; 5 * n];
+        // 0: near box of a car at frame (72..88, 20..28) → input (36..44, 10..14), score 0.9.
+        // 1: far box of the same car: frame (72..88, 20..28) → input (8..24, 36..44), score 0.6.
+        // 2: far box touching the tile's left edge: dropped.
+        for (j, (cx, cy, w, h, sc)) in [(40.0, 12.0, 8.0, 4.0, 0.9), (16.0, 40.0, 16.0, 8.0, 0.6), (3.0, 40.0, 6.0, 6.0, 0.8)].into_iter().enumerate() {
+            for (r, v) in [cx, cy, w, h, sc].into_iter().enumerate() {
+                out[r * n + j] = v;
+            }
+        }
+        let mut d = Decoder::new(0.25, 0.45, &[]);
+        let mut dets = Vec::new();
+        d.decode_layout(&out, &[1, 5, 3], &layout, &mut dets).unwrap();
+        assert_eq!(dets.len(), 1, "{dets:?}");
+        assert_eq!((dets[0].confidence, dets[0].bbox), (0.6, bbox(72.0, 20.0, 88.0, 28.0)));
     }
 }

@@ -54,6 +54,11 @@ pub struct CpmConfig {
     /// Objects whose last observation is older than this are left out of the CPM.
     #[serde(default = "d_max_age")]
     pub max_object_age_ms: u64,
+    /// A track not observed for longer than this before the CPM's reference time (missed
+    /// detections, brief occlusion) is *coasted*: sent with its state predicted to the
+    /// reference time and its confidences grown accordingly, until `max_object_age_ms`.
+    #[serde(default = "d_coast_after")]
+    pub coast_after_ms: u64,
     /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
     #[serde(default = "d_max_bytes")]
     pub max_message_bytes: usize,
@@ -69,6 +74,9 @@ fn d_rate() -> f64 {
 }
 fn d_max_age() -> u64 {
     500
+}
+fn d_coast_after() -> u64 {
+    100
 }
 fn d_max_bytes() -> usize {
     1_100
@@ -178,6 +186,7 @@ pub struct EmitConfig {
     pub cameras: Vec<CameraGeometry>,
     pub period: Duration,
     pub max_object_age: Duration,
+    pub coast_after: Duration,
     pub max_message_bytes: usize,
     pub encoding: CpmEncoding,
     pub include_stationary: bool,
@@ -195,6 +204,7 @@ impl EmitConfig {
             cameras,
             period: Duration::from_secs_f64(1.0 / cpm.rate_hz),
             max_object_age: Duration::from_millis(cpm.max_object_age_ms),
+            coast_after: Duration::from_millis(cpm.coast_after_ms),
             max_message_bytes: cpm.max_message_bytes,
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,
@@ -287,16 +297,51 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
     })
 }
 
-/// Builds the CPM of one cycle. The reference time is the capture time of the newest frame
-/// among the objects included (or of the newest frame seen, when none is).
+fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
+    o.reportable && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
+}
+
+/// The CPM's reference time: the capture time of the newest frame among the objects included
+/// (or of the newest frame seen, when none is).
+pub fn reference_capture(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> CaptureTime {
+    objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono)).or(newest_frame).unwrap_or_else(CaptureTime::now)
+}
+
+/// The acceleration a coasting vehicle may have added (m/s²): what its prediction's confidence
+/// grows by (the moderator's fusion assumes the same 3 m/s² bound).
+pub const COAST_ACCEL_MPS2: f64 = 3.0;
+
+/// Coasting: every included object not observed for more than `cfg.coast_after` before the
+/// reference time is predicted to it along the road — constant speed, position σ² grown by
+/// (σ_v·h)² + (½·a·h²)² and speed σ² by (a·h)² for the horizon h — and stamped with the
+/// reference capture, so that its state is as fresh as the CPM's. Objects without a speed are
+/// left as measured. `horizons_ms` gets (track id, h) of each coasted object.
+pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], reference: CaptureTime, horizons_ms: &mut Vec<(u16, f64)>) {
+    horizons_ms.clear();
+    for o in objects.iter_mut().filter(|o| included(cfg, o)) {
+        let Some(v) = o.speed_mps else { continue };
+        let h_s = reference.mono.saturating_duration_since(o.captured.mono).as_secs_f64();
+        if h_s <= cfg.coast_after.as_secs_f64() {
+            continue;
+        }
+        let ds = v * h_s;
+        o.distance_m += ds;
+        o.contact_distance_m += ds;
+        o.east_m += o.direction.0 * ds;
+        o.north_m += o.direction.1 * ds;
+        let sv = o.speed_sd_mps.unwrap_or(0.0);
+        let a = COAST_ACCEL_MPS2;
+        o.distance_sd_m = (o.distance_sd_m.powi(2) + (sv * h_s).powi(2) + (0.5 * a * h_s * h_s).powi(2)).sqrt();
+        o.speed_sd_mps = o.speed_sd_mps.map(|sd| (sd * sd + (a * h_s).powi(2)).sqrt());
+        o.captured = reference;
+        horizons_ms.push((o.track_id, h_s * 1e3));
+    }
+}
+
+/// Builds the CPM of one cycle, with the reference time of [`reference_capture`].
 pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> Cpm {
-    let included: Vec<&RoadObject> = objects
-        .iter()
-        .filter(|o| o.reportable)
-        .filter(|o| cfg.include_stationary || o.moving || o.speed_mps.is_none())
-        .filter(|o| cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id))
-        .collect();
-    let reference = included.iter().map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono)).or(newest_frame).unwrap_or_else(CaptureTime::now);
+    let included: Vec<&RoadObject> = objects.iter().filter(|o| included(cfg, o)).collect();
+    let reference = reference_capture(cfg, objects, newest_frame);
     let reports: Vec<PerceivedObjectReport> = included
         .iter()
         .filter_map(|o| {
@@ -328,8 +373,14 @@ pub struct EmitStats {
     /// Ages (ms) of the oldest and newest object of recent CPMs at send time (bounded).
     pub recent_oldest_age_ms: Samples,
     pub recent_newest_age_ms: Samples,
-    /// Every object's capture-to-send age (ms), bounded.
+    /// Every sent object state's age at send (ms): send time − the time the state refers to
+    /// (its last measurement, or the reference capture a coasting object was predicted to).
     pub recent_object_age_ms: Samples,
+    /// Split of the above: send time − capture of the frame the state refers to (detection
+    /// latency), and for coasting objects the prediction horizon (reference − last measurement).
+    pub recent_measurement_age_ms: Samples,
+    pub recent_prediction_horizon_ms: Samples,
+    pub objects_coasted: u64,
     pub encode_ms: Samples,
     pub last_cycle_objects: usize,
 }
@@ -348,6 +399,9 @@ impl Default for EmitStats {
             recent_oldest_age_ms: Samples::new(RECENT),
             recent_newest_age_ms: Samples::new(RECENT),
             recent_object_age_ms: Samples::new(RECENT),
+            recent_measurement_age_ms: Samples::new(RECENT),
+            recent_prediction_horizon_ms: Samples::new(RECENT),
+            objects_coasted: 0,
             encode_ms: Samples::new(RECENT),
             last_cycle_objects: 0,
         }
@@ -361,9 +415,12 @@ pub async fn run_cycle(
     sender: Option<&mut ObuSender>,
     stats: &Mutex<EmitStats>,
     scratch: &mut Vec<RoadObject>,
+    horizons_ms: &mut Vec<(u16, f64)>,
 ) -> Vec<Vec<u8>> {
     let now = Instant::now();
     let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    let reference = reference_capture(cfg, scratch, newest);
+    coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
     let cpm = build_cpm(cfg, scratch, newest);
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
@@ -411,6 +468,17 @@ pub async fn run_cycle(
     for a in included {
         st.recent_object_age_ms.push(a);
     }
+    let detection_latency_ms = sent_at.saturating_duration_since(reference.mono).as_secs_f64() * 1e3;
+    for o in scratch.iter().filter(|o| cpm.objects.iter().any(|r| r.object_id == o.track_id)) {
+        match horizons_ms.iter().find(|(id, _)| *id == o.track_id) {
+            Some(&(_, h)) => {
+                st.recent_measurement_age_ms.push(detection_latency_ms + h);
+                st.recent_prediction_horizon_ms.push(h);
+                st.objects_coasted += 1;
+            }
+            None => st.recent_measurement_age_ms.push(sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3),
+        }
+    }
     segments
 }
 
@@ -426,6 +494,7 @@ pub async fn run_scheduler(
     // A late cycle is not made up with a burst: the rate stays at most 1/period.
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut scratch = Vec::with_capacity(64);
+    let mut horizons = Vec::with_capacity(64);
     loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -436,7 +505,7 @@ pub async fn run_scheduler(
         if *stop.borrow() {
             break;
         }
-        run_cycle(&cfg, &table, sender.as_mut(), &stats, &mut scratch).await;
+        run_cycle(&cfg, &table, sender.as_mut(), &stats, &mut scratch, &mut horizons).await;
     }
 }
 
@@ -492,20 +561,63 @@ mod tests {
             cameras: vec![cam(1, 90.0), cam(2, 270.0)],
             period: Duration::from_millis(200),
             max_object_age: Duration::from_millis(500),
+            coast_after: Duration::from_millis(100),
             max_message_bytes: 1100,
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
         };
-        let old = CaptureTime::now().earlier(Duration::from_millis(120));
+        let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
         let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
         assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
         let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
-        assert!((-121..=-119).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
+        assert!((-81..=-79).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
         assert_eq!(c.objects.iter().find(|o| o.object_id == 2).unwrap().measurement_delta_ms, 0);
         assert_eq!(c.sensors.len(), 2);
         // Round trip through the codec.
         let bytes = cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap();
         assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects.len(), 2);
+    }
+
+    /// A track missed for 300 ms is sent predicted to the reference time, its position moved
+    /// by v·h along the road and its confidences grown; a fresh one (80 ms) and one without a
+    /// speed are sent as measured.
+    #[test]
+    fn coasting_objects_are_predicted_with_grown_confidence() {
+        let cfg = EmitConfig {
+            station_id: 1,
+            pole: GeoPosition::new(48.0, 11.0),
+            cameras: vec![cam(1, 90.0)],
+            period: Duration::from_millis(200),
+            max_object_age: Duration::from_millis(500),
+            coast_after: Duration::from_millis(100),
+            max_message_bytes: 1100,
+            encoding: CpmEncoding::Conformant,
+            include_stationary: true,
+        };
+        let now = CaptureTime::now();
+        let (lost, fresh) = (now.earlier(Duration::from_millis(300)), now.earlier(Duration::from_millis(80)));
+        let mut objects = vec![obj(1, 1, 40.0, Some(-10.0), lost), obj(2, 1, 30.0, Some(5.0), fresh), obj(3, 1, 60.0, None, lost), obj(4, 1, 20.0, Some(1.0), now)];
+        let before = objects[0].clone();
+        let reference = reference_capture(&cfg, &objects, None);
+        assert_eq!(reference.mono, now.mono);
+        let mut h = Vec::new();
+        coast_to_reference(&cfg, &mut objects, reference, &mut h);
+        assert_eq!(h.len(), 1);
+        assert_eq!(h[0].0, 1);
+        assert!((h[0].1 - 300.0).abs() < 1.0);
+        let o = &objects[0];
+        assert!((o.distance_m - (40.0 - 3.0)).abs() < 0.02, "moved 10 m/s x 0.3 s towards the camera: {}", o.distance_m);
+        assert!((o.east_m - (before.east_m - 3.0)).abs() < 0.02);
+        // sd: sqrt(0.5² + (0.5·0.3)² + (½·3·0.09)²) = sqrt(0.25 + 0.0225 + 0.018225)
+        assert!((o.distance_sd_m - (0.25f64 + 0.0225 + 0.018225).sqrt()).abs() < 1e-3, "{}", o.distance_sd_m);
+        assert!(o.speed_sd_mps.unwrap() > before.speed_sd_mps.unwrap());
+        assert_eq!(o.captured.mono, now.mono);
+        assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
+        assert_eq!(objects[2].captured.mono, lost.mono, "no speed: nothing to predict with");
+        let c = build_cpm(&cfg, &objects, None);
+        let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();
+        assert_eq!(r.measurement_delta_ms, 0);
+        assert!(r.position_confidence_m > crate::types::Z95 * 0.5);
     }
 }

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use crate::config::{CameraConfig, Config};
 use crate::detect::{Decoder, DetectError, Detector, ModelConfig, ProviderChoice};
-use crate::roi::{input_size_for_roi, Preprocessor, Rect, RoiConfig};
+use crate::roi::{auto_far_field, input_size_for_roi, FarField, Letterbox, Preprocessor, Rect, RoiConfig, STRIDE};
 use crate::track::{IdAllocator, Tracker, TrackerConfig};
 use crate::types::{CaptureTime, Detection, TrackState};
 
@@ -49,6 +49,9 @@ pub struct CameraPath {
     tracker: Tracker,
     /// None = the whole frame.
     roi: Option<RoiConfig>,
+    far_field: FarField,
+    /// The reference line's far end in frame pixels (for `far_field = "auto"`).
+    far_end_px: Option<(f64, f64)>,
     sizing: InputSizing,
     model: ModelConfig,
     /// The preprocessor for the current frame size.
@@ -82,6 +85,8 @@ impl CameraPath {
             detector,
             tracker: Tracker::new(tracker.clone(), ids),
             roi,
+            far_field: FarField::Off,
+            far_end_px: None,
             sizing,
             model: model.clone(),
             pre: None,
@@ -93,8 +98,38 @@ impl CameraPath {
     /// The path of a configured camera, as the pipeline runs it.
     pub fn for_camera(cfg: &Config, cam: &CameraConfig, ids: Arc<Mutex<IdAllocator>>) -> anyhow::Result<Self> {
         let library = cfg.onnxruntime_library();
-        Self::new(&cam.name, &cfg.model_path(), &cfg.model, library.as_deref(), &cfg.tracker, ids, Some(cam.roi.clone()), InputSizing::Config)
-            .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))
+        let path = Self::new(&cam.name, &cfg.model_path(), &cfg.model, library.as_deref(), &cfg.tracker, ids, Some(cam.roi.clone()), InputSizing::Config)
+            .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))?;
+        let cal = cam.calibration()?;
+        let far_s = cal.distance.s_max.min(cal.line.length());
+        Ok(path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s))))
+    }
+
+    /// Adds the far-field crop (`auto` is placed around `far_end_px`, the reference line's far
+    /// end); takes effect from the next frame size change (the first frame).
+    pub fn with_far_field(mut self, far_field: FarField, far_end_px: Option<(f64, f64)>) -> Self {
+        self.far_field = far_field;
+        self.far_end_px = far_end_px;
+        self.pre = None;
+        self
+    }
+
+    /// The far-field rectangle for a `w`×`h` frame whose near field is letterboxed as `near`.
+    fn far_rect(&self, near: &Letterbox, w: u32, h: u32) -> Option<Rect> {
+        match (&self.far_field, self.far_end_px) {
+            (FarField::Off, _) => None,
+            (FarField::Rect(r), _) => Some(*r),
+            (FarField::Auto, Some(end)) if near.gain < 0.99 => {
+                // Half the near input's width, a quarter of it high: at a 640 input, 320x160.
+                let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
+                let (fw, fh) = (up(self.model.max_input_width / 2), up(self.model.max_input_width / 4));
+                Some(auto_far_field(end, w, h, fw, fh))
+            }
+            (FarField::Auto, _) => {
+                tracing::info!("camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})", self.name, near.gain);
+                None
+            }
+        }
     }
 
     pub fn detector(&self) -> &Detector {
@@ -107,7 +142,7 @@ impl CameraPath {
 
     /// The model input (width, height), once the first frame has fixed it.
     pub fn input_size(&self) -> Option<(u32, u32)> {
-        self.pre.as_ref().map(|(_, _, p)| (p.letterbox.input_w, p.letterbox.input_h))
+        self.pre.as_ref().map(|(_, _, p)| (p.layout.width, p.layout.height))
     }
 
     /// The current frame's detections (frame pixels, highest confidence first).
@@ -148,8 +183,15 @@ impl CameraPath {
             Some(r) => (r.rect(), r.polygon.as_slice()),
             None => (Rect::full(w, h), &[][..]),
         };
-        let p = Preprocessor::new(w, h, rect, polygon, iw, ih).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi: {e}", self.name)))?;
-        tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y);
+        let far = self.far_rect(&Letterbox::new(rect, iw, ih), w, h);
+        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, far).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
+        match far {
+            Some(f) => tracing::info!(
+                "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {}x{}+{}+{} at native resolution below it → model input {}x{}",
+                self.name, rect.width, rect.height, rect.x, rect.y, f.width, f.height, f.x, f.y, p.layout.width, p.layout.height
+            ),
+            None => tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y),
+        }
         self.pre = Some((w, h, p));
         Ok(())
     }
@@ -163,12 +205,12 @@ impl CameraPath {
         };
         p.run(bgr).map_err(|e| PathError::Fatal(format!("camera '{}': {e}", self.name)))?;
         let t_roi = Instant::now();
-        let letterbox = p.letterbox;
+        let layout = p.layout;
         let (decoder, detections) = (&mut self.decoder, &mut self.detections);
         let mut decode_ms = 0.0;
         let result = self.detector.infer(p.input(), p.input_shape(), |out, out_shape| {
             let t = Instant::now();
-            let r = decoder.decode(out, out_shape, &letterbox, detections);
+            let r = decoder.decode_layout(out, out_shape, &layout, detections);
             decode_ms = ms(t, Instant::now());
             r
         });
