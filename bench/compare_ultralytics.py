@@ -118,6 +118,16 @@ def polecam_fps(cfg_text, frames, env):
         os.unlink(path)
 
 
+def sample_frames(args, tmp):
+    """Every 25th frame of the first 300 as PNG files in `tmp` (the agreement's frames)."""
+    frames = []
+    for i in range(0, min(args.frames, 300), 25):
+        p = os.path.join(tmp, f"f{i:04d}.png")
+        sh(["ffmpeg", "-loglevel", "error", "-y", "-i", args.video, "-vf", f"select=eq(n\\,{i})", "-vframes", "1", p])
+        frames.append(p)
+    return frames
+
+
 def explain_misses(args, env):
     """For every Ultralytics vehicle box inside the ROI that polecam's ROI-shaped run does not
     match: its size, Ultralytics' confidence, its distance to the ROI border, the best IoU of a
@@ -126,11 +136,7 @@ def explain_misses(args, env):
     misses, total = [], 0
     x, y, w, h = ROI
     with tempfile.TemporaryDirectory() as tmp:
-        frames = []
-        for i in range(0, min(args.frames, 300), 25):
-            p = os.path.join(tmp, f"f{i:04d}.png")
-            sh(["ffmpeg", "-loglevel", "error", "-y", "-i", args.video, "-vf", f"select=eq(n\\,{i})", "-vframes", "1", p])
-            frames.append(p)
+        frames = sample_frames(args, tmp)
         ultra_det = json.loads(subprocess.run([PY, "-c", ULTRA_PREDICT, args.model] + frames, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1])
         pc = os.path.join(REPO, "target", "release", "polecam")
         for p in frames:
@@ -195,11 +201,7 @@ def main():
 
     # Agreement of detections on the same frames.
     with tempfile.TemporaryDirectory() as tmp:
-        frames = []
-        for i in range(0, min(args.frames, 300), 25):
-            p = os.path.join(tmp, f"f{i:04d}.png")
-            sh(["ffmpeg", "-loglevel", "error", "-y", "-i", args.video, "-vf", f"select=eq(n\\,{i})", "-vframes", "1", p])
-            frames.append(p)
+        frames = sample_frames(args, tmp)
         ultra_det = json.loads(subprocess.run([PY, "-c", ULTRA_PREDICT, args.model] + frames, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1])
         tot = hit = roi_tot = roi_hit = 0
         for p in frames:

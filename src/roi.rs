@@ -344,13 +344,7 @@ impl Preprocessor {
             let base = (y + lb.pad_top as usize) * iw + lb.pad_left as usize;
             let (r, g, b) = (&mut r_plane[base..base + rw], &mut g_plane[base..base + rw], &mut b_plane[base..base + rw]);
             match &self.mask {
-                None => {
-                    for (x, px) in row.chunks_exact(3).enumerate() {
-                        b[x] = px[0] as f32 * (1.0 / 255.0);
-                        g[x] = px[1] as f32 * (1.0 / 255.0);
-                        r[x] = px[2] as f32 * (1.0 / 255.0);
-                    }
-                }
+                None => bgr_row_to_planes(row, r, g, b),
                 Some(mask) => {
                     let m = &mask[y * rw..(y + 1) * rw];
                     for (x, px) in row.chunks_exact(3).enumerate() {
@@ -372,15 +366,20 @@ impl Preprocessor {
                 let src = ((t.rect.y as usize + y) * fw + t.rect.x as usize) * 3;
                 let row = &bgr[src..src + tw * 3];
                 let base = (t.at_y as usize + y) * iw + t.at_x as usize;
-                let (r, g, b) = (&mut r_plane[base..base + tw], &mut g_plane[base..base + tw], &mut b_plane[base..base + tw]);
-                for (x, px) in row.chunks_exact(3).enumerate() {
-                    b[x] = px[0] as f32 * (1.0 / 255.0);
-                    g[x] = px[1] as f32 * (1.0 / 255.0);
-                    r[x] = px[2] as f32 * (1.0 / 255.0);
-                }
+                bgr_row_to_planes(row, &mut r_plane[base..base + tw], &mut g_plane[base..base + tw], &mut b_plane[base..base + tw]);
             }
         }
         Ok(())
+    }
+}
+
+/// One row of BGR bytes into the R, G and B planes, normalised to 0..1.
+#[inline]
+fn bgr_row_to_planes(row: &[u8], r: &mut [f32], g: &mut [f32], b: &mut [f32]) {
+    for (x, px) in row.chunks_exact(3).enumerate() {
+        b[x] = px[0] as f32 * (1.0 / 255.0);
+        g[x] = px[1] as f32 * (1.0 / 255.0);
+        r[x] = px[2] as f32 * (1.0 / 255.0);
     }
 }
 

@@ -35,14 +35,18 @@ VARIANTS = {
     "kalman-line-roi": dict(estimator="kalman", ground="line", roi=True),
     "kalman-plane-full": dict(estimator="kalman", ground="plane", roi=False),
 }
-# The speed/range frontier (bench/frontier.sh): input sizes and ROI layouts, default estimator.
+# The speed/range frontier (bench/frontier.sh): input sizes and ROI layouts, default estimator;
+# one stream with both cores (intra_threads = 2), as Ultralytics' ONNX Runtime session has them,
+# and the tracker at Ultralytics' ByteTrack defaults (new tracks from score 0.25, confirmed on
+# their second hit) so that the layouts, not the birth thresholds, make the difference.
+_F = dict(estimator="kalman", ground="plane", threads=2, high=0.25, min_hits=2)
 FRONTIER = {
-    "full-640": dict(estimator="kalman", ground="plane", roi=False, input=640),
-    "full-960": dict(estimator="kalman", ground="plane", roi=False, input=960),
-    "full-1280": dict(estimator="kalman", ground="plane", roi=False, input=1280),
-    "roi-640": dict(estimator="kalman", ground="plane", roi=True, input=640),
-    "roi-640-far": dict(estimator="kalman", ground="plane", roi=True, input=640, far="auto"),
-    "roi-1280": dict(estimator="kalman", ground="plane", roi=True, input=1280),
+    "full-640": dict(_F, roi=False, input=640),
+    "full-960": dict(_F, roi=False, input=960),
+    "full-1280": dict(_F, roi=False, input=1280),
+    "roi-640": dict(_F, roi=True, input=640),
+    "roi-640-far": dict(_F, roi=True, input=640, far="auto"),
+    "roi-1280": dict(_F, roi=True, input=1280),
 }
 VARIANTS.update(FRONTIER)
 DEFAULT = "kalman-plane-roi"
@@ -68,12 +72,13 @@ confidence = 0.25
 nms_iou = 0.45
 classes = ["car", "bus", "truck"]
 execution_providers = ["cpu"]
+intra_threads = {variant.get("threads", 1)}
 
 [tracker]
-high_threshold = 0.45
+high_threshold = {variant.get("high", 0.45)}
 low_threshold = 0.1
 match_iou = 0.2
-min_hits = 3
+min_hits = {variant.get("min_hits", 3)}
 max_lost_frames = 30
 
 [geometry]

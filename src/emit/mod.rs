@@ -518,6 +518,20 @@ mod tests {
         CameraGeometry::new(sensor_id, heading, 90.0, 0, 640, 640, 120.0)
     }
 
+    fn emit_cfg(cameras: Vec<CameraGeometry>) -> EmitConfig {
+        EmitConfig {
+            station_id: 1,
+            pole: GeoPosition::new(48.0, 11.0),
+            cameras,
+            period: Duration::from_millis(200),
+            max_object_age: Duration::from_millis(500),
+            coast_after: Duration::from_millis(100),
+            max_message_bytes: 1100,
+            encoding: CpmEncoding::Conformant,
+            include_stationary: true,
+        }
+    }
+
     fn obj(id: u16, sensor: u8, d: f64, v: Option<f64>, captured: CaptureTime) -> RoadObject {
         let heading = if sensor == 2 { 0.0 } else { 90.0 };
         RoadObject::on_ray(CameraId { name: "c".into(), sensor_id: sensor }, id, d, v, heading, captured)
@@ -555,17 +569,7 @@ mod tests {
 
     #[test]
     fn reference_time_is_newest_contributing_frame() {
-        let cfg = EmitConfig {
-            station_id: 1,
-            pole: GeoPosition::new(48.0, 11.0),
-            cameras: vec![cam(1, 90.0), cam(2, 270.0)],
-            period: Duration::from_millis(200),
-            max_object_age: Duration::from_millis(500),
-            coast_after: Duration::from_millis(100),
-            max_message_bytes: 1100,
-            encoding: CpmEncoding::Conformant,
-            include_stationary: true,
-        };
+        let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 270.0)]);
         let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
         let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
@@ -584,17 +588,7 @@ mod tests {
     /// speed are sent as measured.
     #[test]
     fn coasting_objects_are_predicted_with_grown_confidence() {
-        let cfg = EmitConfig {
-            station_id: 1,
-            pole: GeoPosition::new(48.0, 11.0),
-            cameras: vec![cam(1, 90.0)],
-            period: Duration::from_millis(200),
-            max_object_age: Duration::from_millis(500),
-            coast_after: Duration::from_millis(100),
-            max_message_bytes: 1100,
-            encoding: CpmEncoding::Conformant,
-            include_stationary: true,
-        };
+        let cfg = emit_cfg(vec![cam(1, 90.0)]);
         let now = CaptureTime::now();
         let (lost, fresh) = (now.earlier(Duration::from_millis(300)), now.earlier(Duration::from_millis(80)));
         let mut objects = vec![obj(1, 1, 40.0, Some(-10.0), lost), obj(2, 1, 30.0, Some(5.0), fresh), obj(3, 1, 60.0, None, lost), obj(4, 1, 20.0, Some(1.0), now)];

@@ -49,30 +49,22 @@ old = "listenWS(factory, context_factory)"
 assert s.count(old) == 1, "listen call not found"
 open(p, "w").write(s.replace(old, "listenWS(factory, context_factory, interface=address)"))
 EOF
-  genmsg() { # package, msg dir, output dir
-    local pkg="$1" dir="$2" out="$3"
+  gen() { # msg|srv, package, source dir, output dir: Debian's genpy, one file at a time
+    local kind="$1" pkg="$2" dir="$3" out="$4"
     mkdir -p "$out"
-    for f in "$dir"/*.msg; do
-      /usr/bin/python3 /usr/lib/genpy/genmsg_py.py -p "$pkg" -I"$pkg:$dir" -Istd_msgs:/usr/share/std_msgs/msg -o "$out" "$f"
+    for f in "$dir"/*."$kind"; do
+      /usr/bin/python3 "/usr/lib/genpy/gen${kind}_py.py" -p "$pkg" -I"$pkg:$dir" -Istd_msgs:/usr/share/std_msgs/msg -o "$out" "$f"
     done
-    /usr/bin/python3 /usr/lib/genpy/genmsg_py.py --initpy -p "$pkg" -o "$out"
-  }
-  gensrv() {
-    local pkg="$1" dir="$2" out="$3"
-    mkdir -p "$out"
-    for f in "$dir"/*.srv; do
-      /usr/bin/python3 /usr/lib/genpy/gensrv_py.py -p "$pkg" -I"$pkg:$dir" -Istd_msgs:/usr/share/std_msgs/msg -o "$out" "$f"
-    done
-    /usr/bin/python3 /usr/lib/genpy/gensrv_py.py --initpy -p "$pkg" -o "$out"
+    /usr/bin/python3 "/usr/lib/genpy/gen${kind}_py.py" --initpy -p "$pkg" -o "$out"
   }
   mkdir -p "$GEN/rosbridge_msgs" && touch "$GEN/rosbridge_msgs/__init__.py"
-  genmsg rosbridge_msgs "$SRC/rosbridge_msgs/msg" "$GEN/rosbridge_msgs/msg"
+  gen msg rosbridge_msgs "$SRC/rosbridge_msgs/msg" "$GEN/rosbridge_msgs/msg"
   # rosauth stand-in: its one service, Authentication (fields as upstream rosauth's .srv).
   mkdir -p "$CACHE/rosauth/srv" "$GEN/rosauth"
   printf 'string mac\nstring client\nstring dest\nstring rand\ntime t\nstring level\ntime end\n---\nbool authenticated\n' > "$CACHE/rosauth/srv/Authentication.srv"
   printf '<package format="2"><name>rosauth</name><version>0.0.0</version><description>stand-in</description><maintainer email="x@example.org">x</maintainer><license>BSD</license></package>\n' > "$CACHE/rosauth/package.xml"
   touch "$GEN/rosauth/__init__.py"
-  gensrv rosauth "$CACHE/rosauth/srv" "$GEN/rosauth/srv"
+  gen srv rosauth "$CACHE/rosauth/srv" "$GEN/rosauth/srv"
   touch "$CACHE/.ready"
 fi
 export RIG_CACHE_S="$(/usr/bin/python3 -c "import sys, time; print(time.time() - float(sys.argv[1]))" "$T0")"

@@ -300,6 +300,8 @@ fn merge_from(ty: MergeType, msg: &Value) -> Result<MergeSignal, String> {
 pub struct RosLink {
     gestures: Option<mpsc::Sender<GestureCommand>>,
     state: Option<mpsc::Sender<String>>,
+    /// Keeps the gesture queue open while the link lives, even when gestures go elsewhere.
+    _gestures_open: mpsc::Sender<GestureCommand>,
     state_every: Duration,
     last_state: Option<Instant>,
     pub inputs: mpsc::Receiver<RosInput>,
@@ -318,7 +320,7 @@ impl RosLink {
         let state_every = cfg.state_every;
         stats.configured.store(1, Ordering::Relaxed);
         let task = tokio::spawn(link_task(cfg, stats.clone(), grx, srx, itx));
-        Self { gestures: has_gestures.then_some(gtx), state: has_state.then_some(stx), state_every, last_state: None, inputs: irx, stats, task }
+        Self { gestures: has_gestures.then(|| gtx.clone()), _gestures_open: gtx, state: has_state.then_some(stx), state_every, last_state: None, inputs: irx, stats, task }
     }
 
     /// Hands a gesture to the link (never blocks). The link counts it delivered or not.
@@ -351,8 +353,8 @@ impl RosLink {
     /// Closes the gesture and state queues and waits (at most `limit`) until the link has
     /// delivered or given up on what it holds.
     pub async fn close(self, limit: Duration) {
-        let Self { gestures, state, task, .. } = self;
-        drop((gestures, state));
+        let Self { gestures, state, _gestures_open, task, .. } = self;
+        drop((gestures, state, _gestures_open));
         if tokio::time::timeout(limit, task).await.is_err() {
             tracing::warn!("ROS link: still busy after {:.1} s at shutdown", limit.as_secs_f64());
         }
@@ -554,7 +556,8 @@ async fn link_task(cfg: RosLinkConfig, stats: Arc<RosStats>, mut gestures: mpsc:
         if s.closing {
             return;
         }
-        // Wait out the back-off; gestures decided meanwhile cannot be delivered.
+        // Wait out the back-off; gestures decided meanwhile cannot be delivered, state
+        // messages are dropped (they are periodic).
         let until = tokio::time::Instant::now() + backoff;
         loop {
             tokio::select! {
@@ -566,7 +569,8 @@ async fn link_task(cfg: RosLinkConfig, stats: Arc<RosStats>, mut gestures: mpsc:
                     }
                     None => return,
                 },
-                _ = state.recv() => {}
+                // Guarded: a closed state queue (no state topic) would be ready for ever.
+                Some(_) = state.recv(), if s.cfg.state_topic.is_some() => {}
             }
         }
         backoff = (backoff * 2).min(MAX_BACKOFF);
