@@ -1,7 +1,8 @@
 //! End to end on real footage: `polecam run` on the demo config sends CPMs over real UDP to a
 //! socket of this test. Checks: tracks keep their ids over frames, speeds are finite and
 //! plausible, CPMs arrive at 5 Hz ± 10 %, each decodes, their objects are the objects the
-//! pipeline reported for the same frames, and the independent asn1tools decoder reads them.
+//! pipeline reported for the same frames (or coasting tracks, predicted from their last report),
+//! and the independent asn1tools decoder reads them.
 
 mod common;
 
@@ -69,6 +70,11 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     assert!((4.5..=5.5).contains(&rate), "CPM rate {rate:.2} Hz over {span:.1} s");
     let by_key: HashMap<(u64, String), &Value> =
         lines.iter().map(|l| ((l["track_id"].as_u64().unwrap(), l["t_capture_utc"].as_str().unwrap().to_string()), l)).collect();
+    let mut by_track: HashMap<u64, Vec<&Value>> = HashMap::new();
+    for l in &lines {
+        by_track.entry(l["track_id"].as_u64().unwrap()).or_default().push(l);
+    }
+    let mut coasted = 0;
     let mut matched = 0;
     let mut cases = Vec::new();
     for r in &got {
@@ -80,12 +86,33 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         for o in &cpm.objects {
             let t_ms = v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap()).to_unix_ms();
             let t = v2x::units::rfc3339_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
-            let line = by_key.get(&(o.object_id as u64, t.clone())).unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
+            // A reported object at that capture time, or a coasting track: sent predicted from
+            // its last report (cpm.coast_after_ms 100 .. max_object_age_ms 500 before).
+            let (line, horizon_s) = match by_key.get(&(o.object_id as u64, t.clone())) {
+                Some(l) => (*l, 0.0),
+                None => {
+                    let last = by_track
+                        .get(&(o.object_id as u64))
+                        .and_then(|v| v.iter().rev().find(|l| l["t_capture_utc"].as_str().unwrap() < t.as_str()))
+                        .unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
+                    let h = (ms_of_day(&t) - ms_of_day(last["t_capture_utc"].as_str().unwrap())) as f64 / 1000.0;
+                    assert!((0.099..=0.502).contains(&h) && last["speed_mps"].as_f64().is_some(), "CPM object {} at {t}: not reported then, and not a coasting track ({h} s after its last report)", o.object_id);
+                    coasted += 1;
+                    (*last, h)
+                }
+            };
             // The object's centre from the ground model, East/North of the pole (the demo's
-            // calibration origin is the pole), and its velocity along the road's heading there.
-            let (east, north) = (line["east_m"].as_f64().unwrap(), line["north_m"].as_f64().unwrap());
+            // calibration origin is the pole), and its velocity along the road's heading there;
+            // a coasting one moved on at its speed for the horizon.
             let h = line["road_heading_deg"].as_f64().unwrap().to_radians();
-            assert!((o.x_m - east).abs() < 0.011 && (o.y_m - north).abs() < 0.011, "object {} position", o.object_id);
+            let ds = line["speed_mps"].as_f64().unwrap_or(0.0) * horizon_s;
+            let (east, north) = (line["east_m"].as_f64().unwrap() + ds * h.sin(), line["north_m"].as_f64().unwrap() + ds * h.cos());
+            // Times are whole milliseconds: a coasting position may be off by v · 1 ms.
+            let tol = 0.011 + if horizon_s > 0.0 { line["speed_mps"].as_f64().unwrap().abs() * 0.002 } else { 0.0 };
+            assert!((o.x_m - east).abs() < tol && (o.y_m - north).abs() < tol, "object {} position ({:.3}, {:.3}) vs ({east:.3}, {north:.3})", o.object_id, o.x_m, o.y_m);
+            if horizon_s > 0.0 {
+                assert!(o.position_confidence_m >= line["position_confidence_m"].as_f64().unwrap() - 0.01, "object {}: a prediction's confidence must grow", o.object_id);
+            }
             assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
             let v = line["speed_mps"].as_f64();
             if let Some((vx, vy)) = o.velocity_mps {
@@ -122,13 +149,20 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class, "dims": dims,
                 "pos_conf": pos_conf,
             });
+            if horizon_s > 0.0 {
+                // Checked above against the prediction; its grown confidences are the emit
+                // module's unit test's.
+                for k in ["x", "y", "pos_conf"] {
+                    want.as_object_mut().unwrap().remove(k);
+                }
+            }
             // A moving object's heading is its direction of travel: the road's, or the opposite
             // when it approaches (CartesianAngle: counter-clockwise from East, 0.1°).
             if line["moving"].as_bool().unwrap() {
                 let travel = line["road_heading_deg"].as_f64().unwrap() + if line["approaching"].as_bool().unwrap() { 180.0 } else { 0.0 };
                 want["heading"] = json!(((90.0 - travel).rem_euclid(360.0) * 10.0).round() as i64 % 3600);
             }
-            if let Some(c) = v_conf {
+            if let (Some(c), true) = (v_conf, horizon_s == 0.0) {
                 want["v_conf"] = json!(c);
             }
             expect_objects.push(want);
@@ -137,7 +171,15 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             "expect": {"station_id": 1001, "objects": expect_objects, "tolerance": 1, "rsu": true}}));
     }
     assert!(matched > 20, "only {matched} CPM objects matched");
+    println!("{matched} CPM objects matched, {coasted} of them coasting");
     let n = cases.len();
     let report = common::crosscheck(&Value::Array(cases));
     assert!(report.contains(&format!("crosscheck: {n} passed, 0 failed")), "{report}");
+}
+
+/// Milliseconds since midnight of an RFC 3339 UTC time `YYYY-MM-DDTHH:MM:SS.mmmZ`.
+fn ms_of_day(t: &str) -> i64 {
+    let hms = &t[11..23];
+    let n = |a: usize, b: usize| hms[a..b].parse::<i64>().unwrap();
+    ((n(0, 2) * 60 + n(3, 5)) * 60 + n(6, 8)) * 1000 + n(9, 12)
 }
