@@ -91,14 +91,24 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             let (line, horizon_s) = match by_key.get(&(o.object_id as u64, t.clone())) {
                 Some(l) => (*l, 0.0),
                 None => {
-                    let last = by_track
+                    // The report it was predicted from: one 0.1–0.5 s earlier with a speed whose
+                    // prediction lands on the sent position (a later report of the same track
+                    // may have been processed after the CPM's snapshot).
+                    let predicted = |l: &Value, h: f64| {
+                        let hd = l["road_heading_deg"].as_f64().unwrap().to_radians();
+                        let ds = l["speed_mps"].as_f64().unwrap() * h;
+                        ((o.x_m - l["east_m"].as_f64().unwrap() - ds * hd.sin()).powi(2) + (o.y_m - l["north_m"].as_f64().unwrap() - ds * hd.cos()).powi(2)).sqrt()
+                    };
+                    let from = by_track
                         .get(&(o.object_id as u64))
-                        .and_then(|v| v.iter().rev().find(|l| l["t_capture_utc"].as_str().unwrap() < t.as_str()))
-                        .unwrap_or_else(|| panic!("CPM object {} at {t} is not among the reported objects", o.object_id));
-                    let h = (ms_of_day(&t) - ms_of_day(last["t_capture_utc"].as_str().unwrap())) as f64 / 1000.0;
-                    assert!((0.099..=0.502).contains(&h) && last["speed_mps"].as_f64().is_some(), "CPM object {} at {t}: not reported then, and not a coasting track ({h} s after its last report)", o.object_id);
+                        .into_iter()
+                        .flatten()
+                        .map(|l| (*l, (ms_of_day(&t) - ms_of_day(l["t_capture_utc"].as_str().unwrap())) as f64 / 1000.0))
+                        .filter(|(l, h)| (0.099..=0.502).contains(h) && l["speed_mps"].as_f64().is_some())
+                        .min_by(|a, b| predicted(a.0, a.1).total_cmp(&predicted(b.0, b.1)))
+                        .unwrap_or_else(|| panic!("CPM object {} at {t}: not reported then, and no report 0.1–0.5 s earlier to coast from", o.object_id));
                     coasted += 1;
-                    (*last, h)
+                    from
                 }
             };
             // The object's centre from the ground model, East/North of the pole (the demo's
