@@ -334,6 +334,14 @@ pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], referenc
         o.distance_sd_m = (o.distance_sd_m.powi(2) + (sv * h_s).powi(2) + (0.5 * a * h_s * h_s).powi(2)).sqrt();
         o.speed_sd_mps = o.speed_sd_mps.map(|sd| (sd * sd + (a * h_s).powi(2)).sqrt());
         o.captured = reference;
+        // A prediction that leaves its sensor's region is not sent (no CPM object lies outside
+        // the sensor information it names, TS 103 324 clause 6.1.3.4).
+        if let Some(cam) = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id) {
+            if (o.east_m + cam.origin_offset_m.0).hypot(o.north_m + cam.origin_offset_m.1) > cam.sensor.range_m {
+                o.reportable = false;
+                continue;
+            }
+        }
         horizons_ms.push((o.track_id, h_s * 1e3));
     }
 }
@@ -609,6 +617,10 @@ mod tests {
         assert_eq!(o.captured.mono, now.mono);
         assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
         assert_eq!(objects[2].captured.mono, lost.mono, "no speed: nothing to predict with");
+        // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
+        let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
+        coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());
+        assert!(!leaving[0].reportable && build_cpm(&cfg, &leaving, None).objects.iter().all(|r| r.object_id != 5));
         let c = build_cpm(&cfg, &objects, None);
         let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();
         assert_eq!(r.measurement_delta_ms, 0);
