@@ -104,7 +104,12 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                         .into_iter()
                         .flatten()
                         .map(|l| (*l, (ms_of_day(&t) - ms_of_day(l["t_capture_utc"].as_str().unwrap())) as f64 / 1000.0))
-                        .filter(|(l, h)| (0.099..=0.502).contains(h) && l["speed_mps"].as_f64().is_some())
+                        .filter(|(l, h)| {
+                            // Same speed (a prediction keeps it) along the road there.
+                            let (Some(v), Some((vx, vy))) = (l["speed_mps"].as_f64(), o.velocity_mps) else { return false };
+                            let hd = l["road_heading_deg"].as_f64().unwrap().to_radians();
+                            (0.099..=0.502).contains(h) && (vx - v * hd.sin()).abs() < 0.011 && (vy - v * hd.cos()).abs() < 0.011
+                        })
                         .min_by(|a, b| predicted(a.0, a.1).total_cmp(&predicted(b.0, b.1)))
                         .unwrap_or_else(|| panic!("CPM object {} at {t}: not reported then, and no report 0.1–0.5 s earlier to coast from", o.object_id));
                     coasted += 1;
