@@ -78,6 +78,9 @@ pub struct Config {
     /// TS 103 097: sign the CPMs when polecam builds the GN packet (`gn` / `eth://`).
     #[serde(default)]
     pub security: v2x::security::SecurityConfig,
+    /// A broker for the city backend: CPMs on geographic topics, health retained.
+    #[serde(default)]
+    pub mqtt: v2x::mqtt::MqttConfig,
 
     /// Filled in by [`Config::load`]: where the file was and what `${assets}` became.
     #[serde(skip)]
@@ -200,6 +203,9 @@ impl Config {
         self.pole.validate(problems);
         self.cpm.validate(problems);
         self.obu.validate(problems);
+        for (key, value, why) in self.mqtt.problems() {
+            problems.push(key, value, why);
+        }
         for (key, why) in self.security.problems() {
             problems.push(key, "absent", why);
         }

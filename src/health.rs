@@ -49,6 +49,8 @@ pub struct Health {
     pub stale_after: Duration,
     pub started: Instant,
     last_send_errors: Mutex<(u64, Instant)>,
+    /// The broker link, when `[mqtt]` names one.
+    pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
 }
 
 /// Live state of one camera path: written by its capture and inference threads, read by
@@ -106,7 +108,26 @@ pub fn spawn_watchdog(cameras: &[CameraHandle], stop: Arc<AtomicBool>) -> std::i
 
 impl Health {
     pub fn new(cameras: Vec<CameraHandle>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
-        Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())) }
+        Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())), mqtt: None }
+    }
+
+    pub fn with_mqtt(mut self, stats: Arc<v2x::mqtt::MqttStats>) -> Self {
+        self.mqtt = Some(stats);
+        self
+    }
+
+    /// The status document of `/health` and of the retained MQTT health topic.
+    pub fn status_json(&self, station_id: u32) -> serde_json::Value {
+        let (ok, reasons) = self.evaluate();
+        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner());
+        serde_json::json!({
+            "station_id": station_id,
+            "status": if ok { "ok" } else { "degraded" },
+            "reasons": reasons,
+            "cpms_sent": e.cpms_sent,
+            "uptime_s": (self.started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
+            "t_utc": v2x::units::rfc3339_millis(std::time::SystemTime::now()),
+        })
     }
 
     /// ok, or degraded with every reason.
@@ -138,6 +159,11 @@ impl Health {
             }
             if last.0 > 0 && now.duration_since(last.1) < Duration::from_secs(5) {
                 reasons.push(format!("OBU: {} send errors, the latest {:.1} s ago", last.0, now.duration_since(last.1).as_secs_f64()));
+            }
+        }
+        if let Some(m) = &self.mqtt {
+            if let Some(why) = m.degraded_reason(Duration::from_secs(30)) {
+                reasons.push(why);
             }
         }
         (reasons.is_empty(), reasons)
@@ -205,6 +231,22 @@ impl Health {
             let sent: Counter = Counter::default();
             sent.inc_by(l.sent.load(Ordering::Relaxed));
             r.register("udp_datagrams_sent", "Datagrams sent to the OBU", sent);
+        }
+        if let Some(m) = &self.mqtt {
+            use std::sync::atomic::Ordering::Relaxed;
+            let connected: Gauge = Gauge::default();
+            connected.set(i64::from(m.is_connected()));
+            r.register("mqtt_connected", "1 while the broker link is up", connected);
+            for (name, help, v) in [
+                ("mqtt_published", "Messages written to the broker", m.published.load(Relaxed)),
+                ("mqtt_dropped", "Messages dropped from the full outgoing buffer while the broker was away", m.dropped.load(Relaxed)),
+                ("mqtt_connects", "Successful broker connects (more than one = reconnects)", m.connects.load(Relaxed)),
+                ("mqtt_connection_errors", "Failed or lost broker connections", m.connection_errors.load(Relaxed)),
+            ] {
+                let c: Counter = Counter::default();
+                c.inc_by(v);
+                r.register(name, help, c);
+            }
         }
         let mut out = String::new();
         let _ = encode(&mut out, &r);

@@ -86,6 +86,16 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         // a unit in the field sets [obu] url. Worth a warning, not a failure.
         out.push(warn("OBU", "no [obu] url: CPMs are built but not sent unless `polecam run --obu udp://HOST:PORT` names the OBU"));
     }
+    if let Some(url) = &cfg.mqtt.url {
+        // A real CONNECT with the configured id, credentials and TLS: what the unit will do.
+        let probe = cfg.mqtt.options(&format!("polecam-{}-check", cfg.pole.station_id), None, |p| cfg.resolve(p)).and_then(|o| {
+            tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| e.to_string())?.block_on(v2x::mqtt::probe(o, std::time::Duration::from_secs(5)))
+        });
+        match probe {
+            Ok(broker) => out.push(ok("MQTT", format!("{url}: broker {broker} accepted the connection; CPMs go to {}", cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, cfg.pole.station_id)))),
+            Err(e) => out.push(bad("MQTT", format!("{url}: {e}"))),
+        }
+    }
     // TS 103 097: the ticket, its key and its chain to the trust store load and agree.
     match cfg.security.mode {
         v2x::security::SecurityMode::Off => {}

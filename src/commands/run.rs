@@ -22,6 +22,9 @@ pub struct Args {
     /// Send CPMs to the OBU at udp://HOST:PORT (overrides [obu] url).
     #[arg(long)]
     obu: Option<String>,
+    /// Publish CPMs and health to the broker at mqtt://HOST:PORT or mqtts://… (overrides [mqtt] url).
+    #[arg(long)]
+    mqtt: Option<String>,
     /// uper | btp-b | gn (overrides [obu] framing).
     #[arg(long)]
     framing: Option<v2x::framing::Framing>,
@@ -37,7 +40,11 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = Config::load(&a.config)?;
+    let mut cfg = Config::load(&a.config)?;
+    if let Some(url) = a.mqtt {
+        v2x::mqtt::parse_broker_url(&url).map_err(|e| anyhow::anyhow!("--mqtt {url}: {e}"))?;
+        cfg.mqtt.url = Some(url);
+    }
     let progress = a.objects_out.as_deref() != Some("-");
     let opts = RunOptions {
         frames: a.frames,
@@ -69,5 +76,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         );
     }
     eprintln!("CPM: {} cycles, {} sent, {} send failures, {:.1} s", report.emit.cycles, report.emit.cpms_sent, report.emit.send_failures, report.wall_s);
+    if let Some(m) = &report.mqtt {
+        use std::sync::atomic::Ordering::Relaxed;
+        eprintln!(
+            "MQTT: {} published, {} dropped while the broker was away, {} connects, {} connection errors",
+            m.published.load(Relaxed),
+            m.dropped.load(Relaxed),
+            m.connects.load(Relaxed),
+            m.connection_errors.load(Relaxed)
+        );
+    }
     Ok(())
 }

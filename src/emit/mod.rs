@@ -242,6 +242,42 @@ pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Res
     Ok(Some(sender))
 }
 
+/// The broker side of emit: the pole's CPM topics (fixed, the pole does not move) and a
+/// publishing handle into the link's drop-oldest buffer.
+#[derive(Clone)]
+pub struct MqttOut {
+    pub handle: v2x::mqtt::MqttHandle,
+    pub cpm_topic: String,
+    /// `[mqtt] json = true`: the CPM as JSON for dashboards, once per cycle.
+    pub json_topic: Option<String>,
+}
+
+impl MqttOut {
+    pub fn new(handle: v2x::mqtt::MqttHandle, mqtt: &v2x::mqtt::MqttConfig, cfg: &EmitConfig) -> Self {
+        let t = mqtt.topics();
+        let (lat, lon) = (cfg.pole.lat_deg, cfg.pole.lon_deg);
+        Self {
+            handle,
+            cpm_topic: t.message(MessageKind::Cpm, lat, lon, cfg.station_id),
+            json_topic: mqtt.json.then(|| t.json(MessageKind::Cpm, lat, lon, cfg.station_id)),
+        }
+    }
+
+    /// Every segment's UPER bytes (exactly what the OBU gets), QoS 0.
+    fn publish(&self, segments: &[Vec<u8>], cpm: &Cpm, json: &mut Vec<u8>) {
+        let qos = v2x::mqtt::kind_qos(MessageKind::Cpm);
+        for seg in segments {
+            self.handle.publish(&self.cpm_topic, seg, qos, false);
+        }
+        if let Some(topic) = &self.json_topic {
+            json.clear();
+            if serde_json::to_writer(&mut *json, cpm).is_ok() {
+                self.handle.publish(topic, json, qos, false);
+            }
+        }
+    }
+}
+
 /// a − b in whole milliseconds, as the difference of the two times each truncated to the
 /// millisecond the way TimestampIts is: reference time + delta then names the object's own
 /// millisecond exactly.
@@ -416,15 +452,31 @@ impl Default for EmitStats {
     }
 }
 
-/// One cycle: snapshot, build, encode (segmenting), send. Returns the encoded segments.
+/// What a cycle reuses: the object snapshot, the coasting horizons, the JSON buffer.
+#[derive(Default)]
+pub struct Scratch {
+    pub objects: Vec<RoadObject>,
+    pub horizons_ms: Vec<(u16, f64)>,
+    pub json: Vec<u8>,
+}
+
+impl Scratch {
+    pub fn new() -> Self {
+        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096) }
+    }
+}
+
+/// One cycle: snapshot, build, encode (segmenting), send to the OBU and the broker. Returns
+/// the encoded segments.
 pub async fn run_cycle(
     cfg: &EmitConfig,
     table: &ObjectTable,
     sender: Option<&mut ObuSender>,
+    mqtt: Option<&MqttOut>,
     stats: &Mutex<EmitStats>,
-    scratch: &mut Vec<RoadObject>,
-    horizons_ms: &mut Vec<(u16, f64)>,
+    scratch: &mut Scratch,
 ) -> Vec<Vec<u8>> {
+    let Scratch { objects: scratch, horizons_ms, json } = scratch;
     let now = Instant::now();
     let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     let reference = reference_capture(cfg, scratch, newest);
@@ -449,6 +501,9 @@ pub async fn run_cycle(
         }
     };
     let mut failures = 0;
+    if let Some(m) = mqtt {
+        m.publish(&segments, &cpm, json);
+    }
     if let Some(tx) = sender {
         let at = SystemTime::now();
         for seg in &segments {
@@ -495,14 +550,14 @@ pub async fn run_scheduler(
     cfg: EmitConfig,
     table: Arc<ObjectTable>,
     mut sender: Option<ObuSender>,
+    mqtt: Option<MqttOut>,
     stats: Arc<Mutex<EmitStats>>,
     mut stop: tokio::sync::watch::Receiver<bool>,
 ) {
     let mut ticker = tokio::time::interval(cfg.period);
     // A late cycle is not made up with a burst: the rate stays at most 1/period.
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut scratch = Vec::with_capacity(64);
-    let mut horizons = Vec::with_capacity(64);
+    let mut scratch = Scratch::new();
     loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -513,7 +568,7 @@ pub async fn run_scheduler(
         if *stop.borrow() {
             break;
         }
-        run_cycle(&cfg, &table, sender.as_mut(), &stats, &mut scratch, &mut horizons).await;
+        run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch).await;
     }
 }
 

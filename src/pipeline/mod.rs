@@ -64,6 +64,8 @@ pub struct RunOptions {
 pub struct RunReport {
     pub cameras: Vec<CameraReport>,
     pub emit: EmitStats,
+    /// The broker link's counters, when `[mqtt]` named a broker.
+    pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
     pub wall_s: f64,
 }
 
@@ -152,10 +154,19 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         let _ = tx.send((handles.clone(), table.clone()));
     }
     let link_stats = sender.as_ref().map(|s| s.stats().clone());
-    let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, emit_stats.clone(), stop_rx));
+    let broker = connect_broker(&cfg, &rt)?;
+    let mqtt_out = broker.as_ref().map(|b| emit::MqttOut::new(b.link.handle(), &cfg.mqtt, &emit_cfg));
+    let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, mqtt_out, emit_stats.clone(), stop_rx.clone()));
+    let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
+    let mut health = Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale);
+    if let Some(b) = &broker {
+        health = health.with_mqtt(b.link.stats().clone());
+    }
+    let health = Arc::new(health);
+    if let Some(b) = &broker {
+        rt.spawn(publish_health(health.clone(), b.link.handle(), b.health_topic.clone(), cfg.pole.station_id, Duration::from_secs_f64(cfg.mqtt.health_every_s), stop_rx));
+    }
     if let Some(addr) = &cfg.telemetry.listen {
-        let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
-        let health = Arc::new(Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale));
         let sensors = cfg.cameras.iter().zip(&emit_sensors).map(|(c, g)| (c.name.clone(), g.clone())).collect();
         live::serve(addr, health, Some(Arc::new(Live { cameras: live, sensors })))?;
     }
@@ -165,6 +176,11 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let worker_error = join_cameras(threads, &stop);
     let _ = stop_tx.send(true);
     let _ = rt.block_on(scheduler);
+    let mqtt = broker.as_ref().map(|b| b.link.stats().clone());
+    if let Some(b) = broker {
+        let last = offline_status(&b.health_topic, cfg.pole.station_id, "stopped");
+        rt.block_on(b.link.close(Some(last), Duration::from_secs(2)));
+    }
     if let Some(w) = writer {
         w.finish()?;
     }
@@ -172,7 +188,55 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         return Err(e);
     }
     let emit = emit_stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    Ok(RunReport { cameras: handles.iter().map(report_of).collect(), emit, wall_s: started.elapsed().as_secs_f64() })
+    Ok(RunReport { cameras: handles.iter().map(report_of).collect(), emit, mqtt, wall_s: started.elapsed().as_secs_f64() })
+}
+
+/// The pole's broker link and its retained health topic.
+struct Broker {
+    link: v2x::mqtt::MqttLink,
+    health_topic: String,
+}
+
+/// The retained status a broker keeps when the pole is gone: its last will, or the last
+/// message of an orderly stop.
+fn offline_status(topic: &str, station_id: u32, reason: &str) -> v2x::mqtt::Outgoing {
+    let payload = serde_json::json!({ "station_id": station_id, "status": "offline", "reasons": [reason] }).to_string().into_bytes();
+    v2x::mqtt::Outgoing { topic: topic.to_string(), payload, qos: v2x::mqtt::MqttQos::AtLeastOnce, retain: true }
+}
+
+/// Opens the broker link of `[mqtt]` (none without a URL). Connecting happens in the
+/// background: a broker that is away does not stop the pole, its messages wait (bounded).
+fn connect_broker(cfg: &Config, rt: &tokio::runtime::Runtime) -> anyhow::Result<Option<Broker>> {
+    if cfg.mqtt.url.is_none() {
+        return Ok(None);
+    }
+    let station = cfg.pole.station_id;
+    let health_topic = cfg.mqtt.topics().health(cfg.pole.lat_deg, cfg.pole.lon_deg, station);
+    let will = offline_status(&health_topic, station, "connection lost");
+    let options = cfg.mqtt.options(&format!("polecam-{station}"), Some(will), |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+    let birth = v2x::mqtt::Outgoing { topic: health_topic.clone(), payload: serde_json::json!({ "station_id": station, "status": "starting" }).to_string().into_bytes(), qos: v2x::mqtt::MqttQos::AtLeastOnce, retain: true };
+    let _guard = rt.enter();
+    let link = v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, Some(birth), Vec::new(), Arc::new(Default::default()));
+    tracing::info!("MQTT: publishing CPMs to {} on {}", link.broker(), cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, station));
+    Ok(Some(Broker { link, health_topic }))
+}
+
+/// Refreshes the retained health status every `every`.
+async fn publish_health(health: Arc<Health>, mqtt: v2x::mqtt::MqttHandle, topic: String, station_id: u32, every: Duration, mut stop: tokio::sync::watch::Receiver<bool>) {
+    // The first status after one period: the birth message says "starting" until then.
+    let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = stop.changed() => {}
+        }
+        if *stop.borrow() {
+            break;
+        }
+        let doc = health.status_json(station_id).to_string();
+        mqtt.publish(&topic, doc.as_bytes(), v2x::mqtt::MqttQos::AtLeastOnce, true);
+    }
 }
 
 /// Opens a camera's source and starts its capture and inference threads.

@@ -28,7 +28,9 @@ pub mod link;
 pub mod merge;
 pub mod message;
 pub mod pcap;
+pub mod mqtt;
 pub mod security;
+pub mod tile;
 mod position;
 pub mod units;
 
