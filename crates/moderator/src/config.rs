@@ -52,6 +52,10 @@ pub struct RobotConfig {
     /// TS 103 097: verify what arrives, sign what the robot sends (`gn` / `eth://`).
     #[serde(default)]
     pub security: v2x::security::SecurityConfig,
+    /// A broker as a second input beside the OBU (CPM/CAM/DENM from the tiles around the
+    /// Zone of Danger), and an output for the state and the gestures.
+    #[serde(default)]
+    pub mqtt: v2x::mqtt::MqttConfig,
     #[serde(skip)]
     pub source_path: PathBuf,
 }
@@ -312,6 +316,17 @@ impl RobotConfig {
         let p = &self.source_path;
         for (k, v) in [("obu.listen", &self.obu.listen), ("obu.send", &self.obu.send)] {
             v2x::link::parse_obu_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
+        }
+        if let Some((key, value, why)) = self.mqtt.problems().into_iter().next() {
+            return Err(invalid(p, key, value, why));
+        }
+        if self.mqtt.url.is_some() && self.security.mode != v2x::security::SecurityMode::Off {
+            return Err(invalid(
+                p,
+                "mqtt.url",
+                format!("{:?}", self.mqtt.url.as_deref().unwrap_or_default()),
+                "the broker carries bare UPER messages without a TS 103 097 signature; with security.mode on they could not be verified (use the OBU only, or security.mode = \"off\")",
+            ));
         }
         if let Some((key, why)) = self.security.problems().into_iter().next() {
             return Err(invalid(p, key, "absent", why));

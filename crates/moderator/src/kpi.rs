@@ -267,8 +267,8 @@ mod tests {
             let inside = (75.0..=125.0).contains(&x);
             let mut rx = vec![];
             if i % 5 == 0 {
-                rx.push(RxEvent::Cam { station: 77, t_rx_ms: t, gdt: 0, lat: Some(52.0 + i as f64 * 1e-5), lon: Some(10.0), speed_mps: Some(20.0), heading_deg: None, refused: None });
-                rx.push(RxEvent::Cpm { station: 1, t_rx_ms: t, ref_ms: t - 120, objects: 0, refused: 0 });
+                rx.push(RxEvent::Cam { station: 77, t_rx_ms: t, via: crate::log::Via::Obu, gdt: 0, lat: Some(52.0 + i as f64 * 1e-5), lon: Some(10.0), speed_mps: Some(20.0), heading_deg: None, refused: None });
+                rx.push(RxEvent::Cpm { station: 1, t_rx_ms: t, via: crate::log::Via::Obu, ref_ms: t - 120, objects: 0, refused: 0 });
             }
             let tx = if i % 10 == 0 { vec![TxEvent::Cam { t_ms: t, gdt: 0 }] } else { vec![] };
             let line = LogLine {

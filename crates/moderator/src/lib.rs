@@ -17,6 +17,7 @@
 //!    [`campaign`] runs the Monte-Carlo safety campaign, both in virtual time.
 
 pub mod beacon;
+pub mod broker;
 pub mod campaign;
 pub mod config;
 pub mod decision;

@@ -37,6 +37,26 @@ pub struct LogLine {
     pub pose_fallback: Option<String>,
 }
 
+/// The path a received message came by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Via {
+    /// The OBU (ITS-G5 radio).
+    #[default]
+    Obu,
+    /// The MQTT broker (the city backend / cellular V2X).
+    Mqtt,
+}
+
+impl Via {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Via::Obu => "obu",
+            Via::Mqtt => "mqtt",
+        }
+    }
+}
+
 /// A message received since the last cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type")]
@@ -45,6 +65,9 @@ pub enum RxEvent {
     Cpm {
         station: u32,
         t_rx_ms: u64,
+        /// Which path delivered it (the first of both, when it came by both).
+        #[serde(default)]
+        via: Via,
         ref_ms: u64,
         objects: usize,
         /// Objects refused by their measurement time (too old or in the future).
@@ -55,6 +78,9 @@ pub enum RxEvent {
     Cam {
         station: u32,
         t_rx_ms: u64,
+        /// Which path delivered it (the first of both, when it came by both).
+        #[serde(default)]
+        via: Via,
         gdt: u16,
         /// WGS84 degrees; null when the CAM said "unavailable".
         lat: Option<f64>,
@@ -68,6 +94,9 @@ pub enum RxEvent {
     Denm {
         station: u32,
         t_rx_ms: u64,
+        /// Which path delivered it (the first of both, when it came by both).
+        #[serde(default)]
+        via: Via,
         /// actionId: (originating station, sequence number).
         action: (u32, u16),
         cause: Option<(u8, u8)>,
@@ -151,9 +180,9 @@ mod tests {
             zod: ZoneOfDanger::around(0.0, 50.0),
             objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: Some(-2.0), t_enter_s: Some(0.0), t_exit_s: None, inside: true }],
             rx: vec![
-                RxEvent::Cpm { station: 1, t_rx_ms: 4, ref_ms: 3, objects: 1, refused: 0 },
-                RxEvent::Cam { station: 9, t_rx_ms: 4, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None, refused: Some(Refused::TooOld) },
-                RxEvent::Denm { station: 3, t_rx_ms: 4, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
+                RxEvent::Cpm { station: 1, t_rx_ms: 4, via: Via::Obu, ref_ms: 3, objects: 1, refused: 0 },
+                RxEvent::Cam { station: 9, t_rx_ms: 4, via: Via::Obu, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None, refused: Some(Refused::TooOld) },
+                RxEvent::Denm { station: 3, t_rx_ms: 4, via: Via::Obu, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
             ],
             tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],
             pose_fallback: None,

@@ -66,6 +66,13 @@ enum Command {
         /// Also send every STOP/PASS here: udp://HOST:PORT or ws://HOST:PORT/TOPIC (rosbridge).
         #[arg(long)]
         gesture_sink: Option<String>,
+        /// With --realtime: publish what the robot hears to this broker (mqtt://HOST:PORT) on
+        /// the senders' tile topics, to feed a live `moderator run` over MQTT.
+        #[arg(long)]
+        mqtt: Option<String>,
+        /// With --realtime: send the local road user's merge signal to udp://HOST:PORT too.
+        #[arg(long)]
+        merge_to: Option<String>,
     },
     /// Monte-Carlo safety campaign: N randomized scenarios in virtual time, scored against the
     /// simulated ground truth (see campaign.rs for the metrics).
@@ -205,11 +212,12 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Campaign { scenarios, seed, config, json, out, replay, index, threads } => campaign(scenarios, seed, config, json, out, replay, index, threads),
-        Command::Simulate { scenario, out, json, realtime, gesture_sink } => {
+        Command::Simulate { scenario, out, json, realtime, gesture_sink, mqtt, merge_to } => {
             let s = simulate::Scenario::load(&scenario)?;
             std::fs::create_dir_all(&out)?;
             let gesture_sink = gesture_sink.map(|g| g.parse()).transpose().map_err(|e: String| anyhow!("--gesture-sink: {e}"))?;
-            let r = simulate::run_with(&s, &out, &simulate::SimOptions { realtime, gesture_sink })?;
+            let merge_to = merge_to.map(|u| v2x::link::parse_udp_url(&u)).transpose().map_err(|e| anyhow!("--merge-to: {e}"))?;
+            let r = simulate::run_with(&s, &out, &simulate::SimOptions { realtime, gesture_sink, mqtt, merge_to })?;
             if json {
                 println!("{}", serde_json::json!({
                     "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,

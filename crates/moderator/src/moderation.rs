@@ -18,7 +18,7 @@ use crate::beacon::{CamTrigger, Kinematics};
 use crate::config::RobotConfig;
 use crate::decision::{Decision, DecisionMachine, Outcome, State};
 use crate::gesture::GestureCommand;
-use crate::log::{LogLine, RxEvent, TxEvent};
+use crate::log::{LogLine, RxEvent, TxEvent, Via};
 use crate::merge::MergeState;
 use crate::pose::{PoseSignal, PoseState};
 use crate::repeater::{DenmRepeater, RepeaterConfig};
@@ -130,6 +130,11 @@ impl Moderation {
 
     /// A V2X message that arrived at `now` (`now_sys` on the wall clock).
     pub fn on_message(&mut self, msg: &Received<'_>, now: Instant, now_sys: SystemTime) {
+        self.on_message_via(msg, Via::Obu, now, now_sys);
+    }
+
+    /// A received message, with the path it came by (for the log).
+    pub fn on_message_via(&mut self, msg: &Received<'_>, via: Via, now: Instant, now_sys: SystemTime) {
         let t_rx_ms = unix_ms(now_sys);
         // A GeoBroadcast for an area the robot is not in is not for it (EN 302 636-4-1
         // §10.3.11.3: outside the area a station forwards, it does not deliver). DENMs go to the
@@ -150,7 +155,7 @@ impl Moderation {
                     Ok(measured) => self.world.update_from_cpm(&self.cpm_states, measured),
                     Err(r) => self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future)),
                 }
-                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len(), refused: too_old + future }
+                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, via, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len(), refused: too_old + future }
             }
             V2xMessage::Cam { cam } => {
                 if cam.station_id == self.station_id {
@@ -174,6 +179,7 @@ impl Moderation {
                 RxEvent::Cam {
                     station: cam.station_id,
                     t_rx_ms,
+                    via,
                     gdt: cam.generation_delta_time,
                     lat: finite(cam.position.lat_deg),
                     lon: finite(cam.position.lon_deg),
@@ -185,7 +191,7 @@ impl Moderation {
             V2xMessage::Denm { denm } => {
                 self.stats.denms.fetch_add(1, Ordering::Relaxed);
                 let taken = self.repeater.as_mut().map(|r| r.on_received(denm, msg.payload, msg.gn.as_ref(), TimestampIts::from_system_time(now_sys)));
-                RxEvent::Denm { station: denm.station_id, t_rx_ms, action: (denm.action_id.originating_station_id, denm.action_id.sequence_number), cause: denm.cause, repeater: taken }
+                RxEvent::Denm { station: denm.station_id, t_rx_ms, via, action: (denm.action_id.originating_station_id, denm.action_id.sequence_number), cause: denm.cause, repeater: taken }
             }
         };
         self.cycle.line.rx.push(event);

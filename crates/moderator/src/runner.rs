@@ -14,7 +14,9 @@ use v2x::link::{parse_obu_url, parse_udp_url, LinkStats, ObuReceiver, ObuSender}
 use v2x::merge::MergeSignal;
 use v2x::GeoPosition;
 
+use crate::broker::{Dedup, MessageKey};
 use crate::config::RobotConfig;
+use crate::log::Via;
 use crate::gesture::{GestureSink, SinkSpec};
 use crate::log::LogWriter;
 use crate::merge::{read_merge_replay, MergeState};
@@ -36,6 +38,43 @@ struct Io {
     stats: Arc<ModeratorStats>,
     /// The live page's data; kept only while the telemetry server serves it.
     board: Option<Arc<LiveBoard>>,
+    /// The broker: CPM/CAM/DENM of the tiles around the ZoD in, state and gestures out.
+    mqtt: Option<BrokerIo>,
+}
+
+/// The moderator's broker link and what it publishes.
+struct BrokerIo {
+    link: v2x::mqtt::MqttLink,
+    topics: v2x::mqtt::Topics,
+    state_topic: String,
+    gesture_topic: String,
+    state_every: Duration,
+    last_state: Option<Instant>,
+    dedup: Dedup,
+}
+
+impl BrokerIo {
+    fn open(cfg: &RobotConfig, stats: &ModeratorStats) -> anyhow::Result<Option<Self>> {
+        if cfg.mqtt.url.is_none() {
+            return Ok(None);
+        }
+        let subscriptions = crate::broker::subscriptions(cfg).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+        let topics = cfg.mqtt.topics();
+        let options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+        tracing::info!("MQTT: subscribing to {} tile filters ({} m around the robot): {:?}", subscriptions.len(), (2.0 * crate::broker::area_half_side_m(cfg)).round(), subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>());
+        let link_stats = Arc::new(v2x::mqtt::MqttStats::default());
+        let _ = stats.mqtt.set(link_stats.clone());
+        let link = v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats);
+        Ok(Some(Self {
+            state_topic: topics.moderator_state(cfg.station_id),
+            gesture_topic: topics.moderator_gesture(cfg.station_id),
+            topics,
+            link,
+            state_every: Duration::from_secs_f64(cfg.mqtt.state_every_s),
+            last_state: None,
+            dedup: Dedup::default(),
+        }))
+    }
 }
 
 impl Io {
@@ -86,7 +125,8 @@ impl Io {
             tracing::info!("ROS: rosbridge {}, gestures {:?}, state {:?}, subscribing {:?}", l.url, l.gesture_topic, l.state_topic, l.inputs.subscriptions());
             RosLink::spawn(l, stats.ros.clone())
         });
-        Ok(Self { receiver, sender, gesture, merge_socket, pose_socket, ros, log, stats, board })
+        let mqtt = BrokerIo::open(cfg, &stats)?;
+        Ok(Self { receiver, sender, gesture, merge_socket, pose_socket, ros, log, stats, board, mqtt })
     }
 
     /// Carries out one cycle's decisions.
@@ -113,6 +153,20 @@ impl Io {
         if let Some(b) = &self.board {
             b.update(&c.line);
         }
+        if let Some(m) = self.mqtt.as_mut() {
+            if let Some(cmd) = &c.gesture {
+                if let Ok(json) = serde_json::to_vec(cmd) {
+                    m.link.publish(&m.gesture_topic, &json, v2x::mqtt::MqttQos::AtLeastOnce, false);
+                }
+            }
+            let now = Instant::now();
+            if m.last_state.is_none_or(|t| now.saturating_duration_since(t) >= m.state_every) {
+                m.last_state = Some(now);
+                if let Ok(json) = serde_json::to_vec(&c.line) {
+                    m.link.publish(&m.state_topic, &json, v2x::mqtt::MqttQos::AtMostOnce, true);
+                }
+            }
+        }
         if let Some(ros) = self.ros.as_mut() {
             if ros.state_due(Instant::now()) {
                 if let Ok(json) = serde_json::to_string(&c.line) {
@@ -134,6 +188,32 @@ async fn recv_optional(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::R
     match socket {
         Some(s) => s.recv(buf).await,
         None => std::future::pending().await,
+    }
+}
+
+/// Waits for the next message from the broker, or for ever without one.
+async fn recv_mqtt(mqtt: &mut Option<BrokerIo>) -> Option<v2x::mqtt::Incoming> {
+    match mqtt {
+        Some(m) => m.link.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Whether a message is new (then the caller uses it); a duplicate of one the other path
+/// delivered first is counted and dropped. Without a broker every message is new.
+fn first_arrival(mqtt: &mut Option<BrokerIo>, stats: &ModeratorStats, msg: &v2x::message::V2xMessage, via: Via, now: Instant) -> bool {
+    let Some(m) = mqtt.as_mut() else { return true };
+    match m.dedup.seen(MessageKey::of(msg), via, now) {
+        None => true,
+        Some(first) => {
+            let counter = match via {
+                Via::Obu => &stats.duplicates_obu,
+                Via::Mqtt => &stats.duplicates_mqtt,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!("{:?} heard by {} too, already taken from {}", msg.kind(), via.as_str(), first.as_str());
+            false
+        }
     }
 }
 
@@ -177,7 +257,10 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 let (_from, result) = r?;
                 // Rejected datagrams are counted by the receiver.
                 if let Ok(msg) = result {
-                    moderation.on_message(&msg, Instant::now(), SystemTime::now());
+                    let now = Instant::now();
+                    if first_arrival(&mut io.mqtt, &stats, &msg.message, Via::Obu, now) {
+                        moderation.on_message_via(&msg, Via::Obu, now, SystemTime::now());
+                    }
                 }
                 // A station heard for the first time gets our full certificate in the next packet.
                 let heard = io.receiver.newcomers();
@@ -186,6 +269,29 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                     io.sender.request_full_certificate();
                 }
             }
+            m = recv_mqtt(&mut io.mqtt) => match m {
+                Some((topic, payload)) => {
+                    let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(&topic));
+                    let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
+                        v2x::guard::quietly(|| v2x::message::decode_message(kind, &payload)).map_err(|()| "decoder panicked".to_string())?.map_err(|e| e.to_string())
+                    });
+                    match decoded {
+                        Ok(message) => {
+                            let now = Instant::now();
+                            if first_arrival(&mut io.mqtt, &stats, &message, Via::Mqtt, now) {
+                                stats.mqtt_messages.fetch_add(1, Ordering::Relaxed);
+                                let msg = v2x::message::Received { framing: v2x::framing::Framing::Uper, gn: None, payload: &payload, message, signed: None, security: v2x::message::SecurityStatus::Unsecured };
+                                moderation.on_message_via(&msg, Via::Mqtt, now, SystemTime::now());
+                            }
+                        }
+                        Err(e) => {
+                            stats.mqtt_rejected.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!("mqtt {topic}: {e}");
+                        }
+                    }
+                }
+                None => io.mqtt = None,
+            },
             p = recv_optional(&io.pose_socket, &mut pose_buf) => {
                 if let Ok(n) = p {
                     match PoseSignal::parse(&pose_buf[..n]) {
@@ -224,6 +330,9 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     }
     if let Some(ros) = io.ros.take() {
         ros.close(Duration::from_secs(2)).await;
+    }
+    if let Some(m) = io.mqtt.take() {
+        m.link.close(None, Duration::from_secs(2)).await;
     }
     Ok(stats)
 }

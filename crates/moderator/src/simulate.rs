@@ -177,6 +177,8 @@ pub struct SimReport {
     pub rsu_distance_from_car_start_m: f64,
     /// With a rosbridge gesture sink: (delivered, not delivered) as the link counted them.
     pub gestures_delivered: Option<(u64, u64)>,
+    /// Unix ms of virtual second 0 (the log's times count from here).
+    pub epoch_unix_ms: u64,
 }
 
 fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
@@ -218,6 +220,52 @@ pub struct SimOptions {
     /// Also send every STOP/PASS to this sink (`udp://HOST:PORT` or `ws://HOST:PORT/TOPIC`
     /// for rosbridge), as the live loop does.
     pub gesture_sink: Option<SinkSpec>,
+    /// With `realtime`: publish every message the robot hears (car CAMs, pole CPMs, RSU
+    /// DENMs) to this broker on its sender's tile topic, so that a live moderator can be fed
+    /// the same run over MQTT.
+    pub mqtt: Option<String>,
+    /// With `realtime`: send the local road user's merge signal to this UDP address too.
+    pub merge_to: Option<std::net::SocketAddr>,
+}
+
+/// The scenario's world on a broker: one link for all of its senders (each message on its
+/// own sender's topic), with the runtime it runs on.
+struct SimBroker {
+    rt: tokio::runtime::Runtime,
+    link: Option<v2x::mqtt::MqttLink>,
+    topics: v2x::mqtt::Topics,
+}
+
+impl SimBroker {
+    fn open(url: &str) -> anyhow::Result<Self> {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+        let cfg = v2x::mqtt::MqttConfig { url: Some(url.to_string()), ..Default::default() };
+        let options = cfg.options("moderator-simulate", None, |p: &str| std::path::PathBuf::from(p)).map_err(|e| anyhow!("simulate --mqtt: {e}"))?;
+        let link = {
+            let _g = rt.enter();
+            v2x::mqtt::MqttLink::spawn(options, 4_096, None, Vec::new(), Arc::new(Default::default()))
+        };
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while !link.stats().is_connected() {
+            if std::time::Instant::now() > deadline {
+                return Err(anyhow!("simulate --mqtt {url}: no connection within 5 s"));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(Self { rt, link: Some(link), topics: cfg.topics() })
+    }
+
+    fn publish(&self, kind: MessageKind, bytes: &[u8], src: &GnSource) {
+        if let Some(l) = &self.link {
+            l.publish(&self.topics.message(kind, src.position.lat_deg, src.position.lon_deg, src.station_id), bytes, v2x::mqtt::kind_qos(kind), false);
+        }
+    }
+
+    fn finish(mut self) {
+        if let Some(l) = self.link.take() {
+            self.rt.block_on(l.close(None, Duration::from_secs(2)));
+        }
+    }
 }
 
 /// The gesture sink of a simulated run, with the runtime its I/O runs on.
@@ -277,6 +325,20 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
     let epoch_unix_ms = if opt.realtime { v2x::units::unix_ms(std::time::SystemTime::now()) } else { VIRTUAL_EPOCH_UNIX_MS };
     let mut bot = VirtualRobot::starting_at(&cfg, Framing::Gn, v2x::units::from_unix_ms(epoch_unix_ms))?;
     let mut sink = opt.gesture_sink.as_ref().map(SimSink::open).transpose()?;
+    if (opt.mqtt.is_some() || opt.merge_to.is_some()) && !opt.realtime {
+        return Err(anyhow!("simulate: --mqtt and --merge-to need --realtime (a live moderator runs on the wall clock)"));
+    }
+    let broker = opt.mqtt.as_deref().map(SimBroker::open).transpose()?;
+    let merge_out = match opt.merge_to {
+        Some(_) => Some(std::net::UdpSocket::bind("127.0.0.1:0")?),
+        None => None,
+    };
+    let deliver = |bot: &mut VirtualRobot, t: f64, kind: MessageKind, bytes: &[u8], src: &GnSource| -> anyhow::Result<()> {
+        if let Some(b) = &broker {
+            b.publish(kind, bytes, src);
+        }
+        bot.deliver(t, kind, bytes, src)
+    };
     let wall_start = std::time::Instant::now();
     let robot_src = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(s.origin[0], s.origin[1]) };
 
@@ -315,7 +377,7 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
             next_cam += 1.0 / s.car.cam_hz;
             if dist(cp, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
                 let c = car_cam(s, &frame, cp, v, heading, now_sys);
-                bot.deliver(t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
+                deliver(&mut bot, t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
             }
         }
         // Pole CPMs: the car as the cameras see it, after latency and loss.
@@ -328,13 +390,13 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
         }
         while cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
             let (_, b) = cpm_queue.pop_front().expect("checked");
-            bot.deliver(t, MessageKind::Cpm, &b, &gn_src(s.pole.station_id, 15, pole_pos))?;
+            deliver(&mut bot, t, MessageKind::Cpm, &b, &gn_src(s.pole.station_id, 15, pole_pos))?;
         }
         // RSU DENMs: to the robot if in range; the car hears them directly only in range.
         if t >= next_denm {
             next_denm += s.rsu.denm_interval_s;
             if dist(rsu_pos, robot) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
-                bot.deliver(t, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos))?;
+                deliver(&mut bot, t, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos))?;
             }
             if t >= s.car.start_s && dist(rsu_pos, cp) <= s.radio.range_m && rng.next_f64() >= s.radio.loss {
                 heard_via.push("rsu");
@@ -344,6 +406,9 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
         if t >= next_merge && t <= s.merge.end_s {
             next_merge += 0.1;
             bot.merge_signal(t);
+            if let (Some(sock), Some(to)) = (&merge_out, opt.merge_to) {
+                let _ = sock.send_to(br#"{"merge": true}"#, to);
+            }
         }
         if t + 1e-9 >= next_cycle {
             next_cycle += cycle_s;
@@ -363,6 +428,9 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
         }
     }
     let gestures_delivered = sink.map(SimSink::finish);
+    if let Some(b) = broker {
+        b.finish();
+    }
     write_log(&lines, &work_dir.join("moderator.jsonl"))?;
     let report = kpi::from_lines(&lines, Some(s.car.station_id), Some(epoch_unix_ms));
     kpi::plot(&report.timeline, &work_dir.join("timeline.png"))?;
@@ -377,6 +445,7 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
         rsu_distance_from_robot_m: dist(rsu_pos, robot),
         rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
         gestures_delivered,
+        epoch_unix_ms,
     })
 }
 

@@ -43,6 +43,15 @@ pub struct ModeratorStats {
     pub pose_fallback: AtomicU64,
     /// The ROS link's counters (all zero without one).
     pub ros: Arc<RosStats>,
+    /// The broker link's counters, once `[mqtt]` opened one.
+    pub mqtt: std::sync::OnceLock<Arc<v2x::mqtt::MqttStats>>,
+    /// Messages that arrived by both paths and were used once (counted on the later path).
+    pub duplicates_obu: AtomicU64,
+    pub duplicates_mqtt: AtomicU64,
+    /// Messages taken from the broker (after de-duplication).
+    pub mqtt_messages: AtomicU64,
+    /// Broker messages that did not decode (or had an unknown topic).
+    pub mqtt_rejected: AtomicU64,
 }
 
 /// What the live page shows: the last cycle's log line, a timeline of recent cycles, and the
@@ -120,6 +129,11 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
     if l(&ros.last_undelivered) == 1 {
         reasons.push(format!("the latest gesture was not delivered to ROS ({} undelivered in all)", l(&ros.gestures_undelivered)));
     }
+    if let Some(m) = stats.mqtt.get() {
+        if let Some(why) = m.degraded_reason(Duration::from_secs(30)) {
+            reasons.push(why);
+        }
+    }
     let ok = reasons.is_empty();
     (ok, json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons}))
 }
@@ -182,6 +196,20 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
         inputs.get_or_create(&vec![("kind".into(), k.into())]).inc_by(l(a));
     }
     r.register("ros_inputs", "Messages from ROS topics: poses, merge requests, refused", inputs);
+    if let Some(m) = stats.mqtt.get() {
+        r.register("mqtt_connected", "1 while the broker link is up", gauge(i64::from(m.is_connected())));
+        r.register("mqtt_connects", "Successful broker connects (more than one = reconnects)", counter(l(&m.connects)));
+        r.register("mqtt_received", "Messages received from the broker", counter(l(&m.received)));
+        r.register("mqtt_published", "Messages written to the broker (state, gestures)", counter(l(&m.published)));
+        r.register("mqtt_dropped", "Outgoing broker messages dropped while the broker was away", counter(l(&m.dropped)));
+    }
+    r.register("mqtt_messages_used", "Broker messages taken into fusion (after de-duplication)", counter(l(&stats.mqtt_messages)));
+    r.register("mqtt_rejected", "Broker messages that did not decode", counter(l(&stats.mqtt_rejected)));
+    let dups = prometheus_client::metrics::family::Family::<Vec<(String, String)>, prometheus_client::metrics::counter::Counter>::default();
+    for (via, a) in [("obu", &stats.duplicates_obu), ("mqtt", &stats.duplicates_mqtt)] {
+        dups.get_or_create(&vec![("via".to_string(), via.to_string())]).inc_by(l(a));
+    }
+    r.register("rx_duplicates", "Messages heard by both paths, dropped on the later one", dups);
     r.register("ros_state_published", "State messages published on ROS", counter(l(&ros.state_published)));
     let mut out = String::new();
     let _ = prometheus_client::encoding::text::encode(&mut out, &r);
