@@ -2,11 +2,15 @@
 # Installs what polecam needs on Debian 12 (idempotent): OpenCV 4.6 + clang for the opencv
 # crate, ffmpeg, and a Python venv (.venv) with the onnxruntime wheel (its
 # libonnxruntime.so.1.* is the runtime library on development machines and CI), numpy and
-# Pillow (golden reference) and asn1tools (independent ASN.1 decoder for the tests).
+# Pillow (golden reference), asn1tools (independent ASN.1 decoder for the tests) and paho-mqtt
+# (the independent MQTT subscriber of the broker tests).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver"
+APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver openssl"
+# The MQTT broker of the broker tests and the fleet benchmark (each test starts its own on a
+# free port; Debian's package also starts one on 1883 where systemd runs, for the demo).
+BROKER_PACKAGES="mosquitto"
 # ROS 1 (ros_comm 1.15) for the robot-side rig (tests/ros/rosbridge.sh), without recommends.
 ROS_PACKAGES="ros-core python3-rospy python3-std-msgs python3-geometry-msgs python3-nav-msgs python3-sensor-msgs python3-tornado python3-bson python3-twisted python3-autobahn python3-pil libnav-msgs-dev libsensor-msgs-dev"
 apt_install() { # [--no-install-recommends] packages...
@@ -26,12 +30,13 @@ apt_install() { # [--no-install-recommends] packages...
 }
 apt_install $APT_PACKAGES
 apt_install --no-install-recommends $ROS_PACKAGES
+apt_install --no-install-recommends $BROKER_PACKAGES
 
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check \
-  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41"
+  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41" "paho-mqtt>=2,<3"
 
 command -v cargo >/dev/null || { echo "cargo is not installed (https://rustup.rs)" >&2; exit 1; }
 echo "setup done; ONNX Runtime: $(bash scripts/ort-path.sh)"

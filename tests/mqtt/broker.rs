@@ -104,7 +104,7 @@ impl Broker {
         let is_root = Command::new("id").arg("-u").output().map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0").unwrap_or(false);
         let listener = if is_root { format!("user root\n{listener}") } else { listener.to_string() };
         let log = dir.join(format!("mosquitto-{port}.log"));
-        std::fs::write(&config, format!("{listener}persistence false\nlog_dest file {}\nlog_type error\nlog_type warning\nlog_type notice\nmax_queued_messages 10000\n", log.display())).unwrap();
+        std::fs::write(&config, format!("{listener}persistence false\nset_tcp_nodelay true\nlog_dest file {}\nlog_type error\nlog_type warning\nlog_type notice\nmax_queued_messages 10000\n", log.display())).unwrap();
         let mut b = Self { port, config, log, child: None };
         b.start();
         b

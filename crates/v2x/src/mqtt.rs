@@ -418,6 +418,14 @@ pub struct MqttLink {
     broker: String,
 }
 
+/// TCP_NODELAY: a CPM is one small write; with Nagle it waits for the ACK of the previous
+/// one, which delayed ACK holds for 40 ms (measured: DENM p99 44 ms → see bench/RESULTS.md).
+fn no_delay(eventloop: &mut EventLoop) {
+    let mut n = eventloop.network_options();
+    n.set_tcp_nodelay(true);
+    eventloop.set_network_options(n);
+}
+
 /// Back-off between connection attempts.
 const BACKOFF_MIN: Duration = Duration::from_millis(200);
 const BACKOFF_MAX: Duration = Duration::from_secs(5);
@@ -431,7 +439,8 @@ impl MqttLink {
     /// retained "online" status); `subscriptions` are (re-)subscribed on every connect.
     pub fn spawn(options: MqttOptions, buffer_messages: usize, birth: Option<Outgoing>, subscriptions: Vec<(String, QoS)>, stats: Arc<MqttStats>) -> Self {
         let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
-        let (client, eventloop) = AsyncClient::new(options, CLIENT_CHANNEL);
+        let (client, mut eventloop) = AsyncClient::new(options, CLIENT_CHANNEL);
+        no_delay(&mut eventloop);
         let outbox = Arc::new(Outbox { queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))), capacity: buffer_messages.max(1), ready: tokio::sync::Notify::new() });
         let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
         let (closing, closing_rx) = tokio::sync::watch::channel(false);
@@ -608,6 +617,7 @@ async fn run_drainer(client: AsyncClient, outbox: Arc<Outbox>, mut connected: to
 pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, String> {
     let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
     let (client, mut eventloop) = AsyncClient::new(options, 4);
+    no_delay(&mut eventloop);
     let result = tokio::time::timeout(timeout, async {
         loop {
             match eventloop.poll().await {
