@@ -174,3 +174,16 @@ fn tls_with_a_client_certificate_and_password_and_check_refuses_a_wrong_ca() {
     let cpms = rx.iter().filter(|m| m["kind"] == "cpm" && m.get("error").is_none()).count();
     assert!(cpms >= 5, "{cpms} CPMs over TLS: {rx:?}\nbroker log: {}", broker.log_text());
 }
+
+#[test]
+fn check_warns_but_passes_when_the_broker_is_away() {
+    // Nothing listens there: the unit must still start (the OBU path does not wait for the
+    // backend), so `check` — the service's ExecStartPre — warns instead of failing.
+    let dir = tempfile::tempdir().unwrap();
+    let port = broker::free_port();
+    let cfg = config_with(dir.path(), &format!("url = \"mqtt://127.0.0.1:{port}\""));
+    let out = common::polecam().args(["check", "--config"]).arg(&cfg).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let line = text.lines().find(|l| l.contains("MQTT")).unwrap_or_else(|| panic!("{text}"));
+    assert!(out.status.success() && line.starts_with("warn") && line.contains("unreachable") && line.contains("keeps retrying"), "{text}");
+}

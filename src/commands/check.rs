@@ -88,12 +88,19 @@ pub fn findings(path: &Path) -> Vec<Finding> {
     }
     if let Some(url) = &cfg.mqtt.url {
         // A real CONNECT with the configured id, credentials and TLS: what the unit will do.
-        let probe = cfg.mqtt.options(&format!("polecam-{}-check", cfg.pole.station_id), None, |p| cfg.resolve(p)).and_then(|o| {
-            tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| e.to_string())?.block_on(v2x::mqtt::probe(o, std::time::Duration::from_secs(5)))
-        });
-        match probe {
-            Ok(broker) => out.push(ok("MQTT", format!("{url}: broker {broker} accepted the connection; CPMs go to {}", cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, cfg.pole.station_id)))),
-            Err(e) => out.push(bad("MQTT", format!("{url}: {e}"))),
+        // A broker that is not there now is a warning (the unit starts and keeps retrying: the
+        // OBU path must not wait for the backend); one that answers and refuses is a fault.
+        let topic = cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, cfg.pole.station_id);
+        match cfg.mqtt.options(&format!("polecam-{}-check", cfg.pole.station_id), None, |p| cfg.resolve(p)) {
+            Err(e) => out.push(bad("MQTT", e)),
+            Ok(o) => match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+                Err(e) => out.push(bad("MQTT", e.to_string())),
+                Ok(rt) => match rt.block_on(v2x::mqtt::probe(o, std::time::Duration::from_secs(5))) {
+                    Ok(broker) => out.push(ok("MQTT", format!("{url}: broker {broker} accepted the connection; CPMs go to {topic}"))),
+                    Err(e) if e.transient => out.push(warn("MQTT", format!("{url}: broker unreachable now ({e}); the unit starts and keeps retrying, CPMs to {topic} wait in a bounded buffer"))),
+                    Err(e) => out.push(bad("MQTT", format!("{url}: the broker refused: {e}"))),
+                },
+            },
         }
     }
     // TS 103 097: the ticket, its key and its chain to the trust store load and agree.

@@ -194,6 +194,17 @@ fn real_main() -> anyhow::Result<()> {
             }
             println!("config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
                 config.display(), on.lateral_m.abs(), on.along_m, cfg.map.zod_length_m, cfg.map.zod_width_m, cfg.gesture.sink);
+            if let Some(url) = &cfg.mqtt.url {
+                let subs = moderator::broker::subscriptions(&cfg).map_err(|e| anyhow!("{}: {e}", config.display()))?;
+                let options = cfg.mqtt.options(&format!("moderator-{}-check", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", config.display()))?;
+                let probe = tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(v2x::mqtt::probe(options, std::time::Duration::from_secs(5)));
+                let status = match probe {
+                    Ok(b) => format!("broker {b} accepted the connection"),
+                    Err(e) if e.transient => format!("WARN broker unreachable now ({e}); the moderator starts and keeps retrying"),
+                    Err(e) => return Err(anyhow!("mqtt.url {url}: the broker refused: {e}")),
+                };
+                println!("MQTT: {url}: {status}; subscribing {} filters over {:.0} m around the robot: {:?}", subs.len(), 2.0 * moderator::broker::area_half_side_m(&cfg), subs.iter().map(|s| &s.0).collect::<Vec<_>>());
+            }
             if let Some(l) = cfg.ros_link() {
                 println!("ROS: rosbridge {}; gestures {}; state {}; subscribing {:?}", l.url, l.gesture_topic.as_deref().unwrap_or("(not to ROS)"), l.state_topic.as_deref().unwrap_or("(off)"), l.inputs.subscriptions());
             }

@@ -612,9 +612,25 @@ async fn run_drainer(client: AsyncClient, outbox: Arc<Outbox>, mut connected: to
     }
 }
 
-/// Connects once and waits for the broker's CONNACK (for `polecam check`): Ok with the
-/// broker address, or the error that came back.
-pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, String> {
+/// Why a probe failed, and whether retrying can help.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeError {
+    /// The broker is not there (refused, unreachable, timed out): the unit starts anyway and
+    /// keeps trying. Otherwise the broker answered and said no (TLS, credentials, protocol):
+    /// a configuration fault.
+    pub transient: bool,
+    pub message: String,
+}
+
+impl std::fmt::Display for ProbeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+/// Connects once and waits for the broker's CONNACK (for `check`): Ok with the broker
+/// address, or what went wrong.
+pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, ProbeError> {
     let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
     let (client, mut eventloop) = AsyncClient::new(options, 4);
     no_delay(&mut eventloop);
@@ -623,12 +639,15 @@ pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, St
             match eventloop.poll().await {
                 Ok(Event::Incoming(Packet::ConnAck(_))) => return Ok(()),
                 Ok(_) => {}
-                Err(e) => return Err(e.to_string()),
+                Err(e) => {
+                    let transient = matches!(e, rumqttc::ConnectionError::Io(_) | rumqttc::ConnectionError::NetworkTimeout | rumqttc::ConnectionError::FlushTimeout);
+                    return Err(ProbeError { transient, message: e.to_string() });
+                }
             }
         }
     })
     .await
-    .unwrap_or_else(|_| Err(format!("no CONNACK within {timeout:?}")));
+    .unwrap_or_else(|_| Err(ProbeError { transient: true, message: format!("no CONNACK within {timeout:?}") }));
     if result.is_ok() {
         let _ = client.try_disconnect();
         let _ = tokio::time::timeout(Duration::from_millis(300), eventloop.poll()).await;
