@@ -124,7 +124,7 @@ fn d_hfov() -> f64 {
     90.0
 }
 fn d_queue() -> usize {
-    2
+    1
 }
 
 impl Config {

@@ -146,7 +146,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
             // The split: age of the last measurement at send (= the state's age for measured
             // objects), and the prediction horizon of the coasted ones.
             "measurement_age_p50": q(m, 50.0), "measurement_age_p99": q(m, 99.0),
-            "coasted": rt.emit.objects_coasted, "prediction_horizon_p50": q(h, 50.0), "prediction_horizon_p99": q(h, 99.0),
+            "coasted": rt.emit.objects_coasted, "withheld_speedless": rt.emit.objects_withheld, "prediction_horizon_p50": q(h, 50.0), "prediction_horizon_p99": q(h, 99.0),
         });
         let e = &rt.emit.encode_ms;
         encode = json!({"p50": q(e, 50.0), "p95": q(e, 95.0), "p99": q(e, 99.0)});

@@ -59,6 +59,12 @@ pub struct CpmConfig {
     /// reference time and its confidences grown accordingly, until `max_object_age_ms`.
     #[serde(default = "d_coast_after")]
     pub coast_after_ms: u64,
+    /// Frame-aligned generation: a CPM that is due (every 1/rate_hz on the clock) goes out as
+    /// soon as the next frame's objects land, at most this long after it is due. 0 = on the
+    /// clock alone. Capped at the period − 100 ms, so that two CPMs are never closer than the
+    /// 100 ms of TS 103 324 V2.1.1 §6.1.2; the average rate stays rate_hz.
+    #[serde(default = "d_align_window")]
+    pub align_window_ms: u64,
     /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
     #[serde(default = "d_max_bytes")]
     pub max_message_bytes: usize,
@@ -76,6 +82,9 @@ fn d_max_age() -> u64 {
     500
 }
 fn d_coast_after() -> u64 {
+    100
+}
+fn d_align_window() -> u64 {
     100
 }
 fn d_max_bytes() -> usize {
@@ -124,6 +133,7 @@ impl CpmConfig {
     pub fn validate(&self, problems: &mut Problems) {
         // TS 103 324 V2.1.1 clause 6.1.2: the generation interval lies between 100 ms and 1 s.
         problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
+        problems.require(self.align_window_ms <= 900, "cpm.align_window_ms", self.align_window_ms, "must be within 0..900 (it is capped at the period − 100 ms anyway)");
         problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
     }
 }
@@ -187,6 +197,7 @@ pub struct EmitConfig {
     pub period: Duration,
     pub max_object_age: Duration,
     pub coast_after: Duration,
+    pub align_window: Duration,
     pub max_message_bytes: usize,
     pub encoding: CpmEncoding,
     pub include_stationary: bool,
@@ -205,6 +216,8 @@ impl EmitConfig {
             period: Duration::from_secs_f64(1.0 / cpm.rate_hz),
             max_object_age: Duration::from_millis(cpm.max_object_age_ms),
             coast_after: Duration::from_millis(cpm.coast_after_ms),
+            // ≤ period − 100 ms, so that two CPMs are never closer than T_GenCpmMin = 100 ms.
+            align_window: Duration::from_millis(cpm.align_window_ms).min(Duration::from_secs_f64(1.0 / cpm.rate_hz).saturating_sub(Duration::from_millis(100))),
             max_message_bytes: cpm.max_message_bytes,
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,
@@ -350,16 +363,24 @@ pub const COAST_ACCEL_MPS2: f64 = 3.0;
 /// Coasting: every included object not observed for more than `cfg.coast_after` before the
 /// reference time is predicted to it along the road — constant speed, position σ² grown by
 /// (σ_v·h)² + (½·a·h²)² and speed σ² by (a·h)² for the horizon h — and stamped with the
-/// reference capture, so that its state is as fresh as the CPM's. Objects without a speed are
-/// left as measured. `horizons_ms` gets (track id, h) of each coasted object.
-pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], reference: CaptureTime, horizons_ms: &mut Vec<(u16, f64)>) {
+/// reference capture, so that its state is as fresh as the CPM's. An object without a speed
+/// yet (a track younger than the speed estimator's first sample) cannot be predicted: missed
+/// that long, it is withheld from the CPM until it is seen again (mostly a detection that
+/// flickered; it stays in the table). `horizons_ms` gets (track id, h) of each coasted
+/// object; returns how many were withheld.
+pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], reference: CaptureTime, horizons_ms: &mut Vec<(u16, f64)>) -> usize {
     horizons_ms.clear();
+    let mut withheld = 0;
     for o in objects.iter_mut().filter(|o| included(cfg, o)) {
-        let Some(v) = o.speed_mps else { continue };
         let h_s = reference.mono.saturating_duration_since(o.captured.mono).as_secs_f64();
         if h_s <= cfg.coast_after.as_secs_f64() {
             continue;
         }
+        let Some(v) = o.speed_mps else {
+            o.reportable = false;
+            withheld += 1;
+            continue;
+        };
         let ds = v * h_s;
         o.distance_m += ds;
         o.contact_distance_m += ds;
@@ -380,6 +401,7 @@ pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], referenc
         }
         horizons_ms.push((o.track_id, h_s * 1e3));
     }
+    withheld
 }
 
 /// Builds the CPM of one cycle, with the reference time of [`reference_capture`].
@@ -425,6 +447,8 @@ pub struct EmitStats {
     pub recent_measurement_age_ms: Samples,
     pub recent_prediction_horizon_ms: Samples,
     pub objects_coasted: u64,
+    /// Speedless objects missed longer than `coast_after`, left out (see [`coast_to_reference`]).
+    pub objects_withheld: u64,
     pub encode_ms: Samples,
     pub last_cycle_objects: usize,
 }
@@ -446,6 +470,7 @@ impl Default for EmitStats {
             recent_measurement_age_ms: Samples::new(RECENT),
             recent_prediction_horizon_ms: Samples::new(RECENT),
             objects_coasted: 0,
+            objects_withheld: 0,
             encode_ms: Samples::new(RECENT),
             last_cycle_objects: 0,
         }
@@ -480,7 +505,7 @@ pub async fn run_cycle(
     let now = Instant::now();
     let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     let reference = reference_capture(cfg, scratch, newest);
-    coast_to_reference(cfg, scratch, reference, horizons_ms);
+    let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
     let cpm = build_cpm(cfg, scratch, newest);
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
@@ -488,6 +513,7 @@ pub async fn run_cycle(
     let segments = {
         let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
         st.cycles += 1;
+        st.objects_withheld += withheld as u64;
         match segments {
             Ok(s) => {
                 st.encode_ms.push(encode_ms);
@@ -545,7 +571,11 @@ pub async fn run_cycle(
     segments
 }
 
-/// Runs cycles at the configured period until `stop` turns true.
+/// Runs cycles until `stop` turns true: each CPM at least one period after the previous one,
+/// and — frame-aligned — as soon as a frame's objects land once it is due (or when the
+/// alignment window has passed without one, so that a stalled camera never stops the CPMs).
+/// A frame that landed while waiting for the period does not trigger: the CPM that is due
+/// waits for the next landing (a fresher frame), at most the window.
 pub async fn run_scheduler(
     cfg: EmitConfig,
     table: Arc<ObjectTable>,
@@ -554,21 +584,37 @@ pub async fn run_scheduler(
     stats: Arc<Mutex<EmitStats>>,
     mut stop: tokio::sync::watch::Receiver<bool>,
 ) {
-    let mut ticker = tokio::time::interval(cfg.period);
-    // A late cycle is not made up with a burst: the rate stays at most 1/period.
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut scratch = Scratch::new();
+    let mut due = tokio::time::Instant::now() + cfg.period;
     loop {
         tokio::select! {
-            _ = ticker.tick() => {}
-            _ = stop.changed() => {
-                if *stop.borrow() { break; }
-            }
+            _ = tokio::time::sleep_until(due) => {}
+            _ = stop.changed() => {}
         }
         if *stop.borrow() {
             break;
         }
+        if !cfg.align_window.is_zero() {
+            let landed = table.landed().notified();
+            tokio::pin!(landed);
+            landed.as_mut().enable();
+            tokio::select! {
+                _ = &mut landed => {}
+                _ = tokio::time::sleep(cfg.align_window) => {}
+                _ = stop.changed() => {}
+            }
+            if *stop.borrow() {
+                break;
+            }
+        }
+        let started = tokio::time::Instant::now();
         run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch).await;
+        // The schedule stays on the clock (exactly rate_hz on average); two CPMs are at least
+        // period − window ≥ 100 ms apart. A late cycle is not made up with a burst.
+        due += cfg.period;
+        if due < started {
+            due = started + cfg.period;
+        }
     }
 }
 
@@ -589,9 +635,43 @@ mod tests {
             period: Duration::from_millis(200),
             max_object_age: Duration::from_millis(500),
             coast_after: Duration::from_millis(100),
+            align_window: Duration::from_millis(100),
             max_message_bytes: 1100,
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn cpms_go_out_when_a_frame_lands_and_keep_the_rate() {
+        // Frames land every 70 ms (not a divisor of the 200 ms period). Aligned, each CPM
+        // leaves right after a landing: its newest object is ~0 ms old, and the rate stays 5 Hz.
+        for (window_ms, aligned) in [(100, true), (0, false)] {
+            let cfg = EmitConfig { align_window: Duration::from_millis(window_ms), ..emit_cfg(vec![cam(1, 90.0)]) };
+            let table = Arc::new(ObjectTable::new());
+            let stats = Arc::new(Mutex::new(EmitStats::default()));
+            let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+            let t = table.clone();
+            let frames = std::thread::spawn(move || {
+                for _ in 0..29 {
+                    let now = CaptureTime::now();
+                    t.update_frame(now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
+                    std::thread::sleep(Duration::from_millis(70));
+                }
+            });
+            let sched = tokio::spawn(run_scheduler(cfg, table, None, None, stats.clone(), stop_rx));
+            tokio::time::sleep(Duration::from_millis(2_010)).await;
+            let _ = stop_tx.send(true);
+            sched.await.unwrap();
+            frames.join().unwrap();
+            let st = stats.lock().unwrap();
+            assert!((9..=11).contains(&st.cycles), "{} cycles in 2 s", st.cycles);
+            let p90 = st.recent_newest_age_ms.percentile(90.0).unwrap();
+            if aligned {
+                assert!(p90 < 25.0, "aligned: newest object {p90:.1} ms old at send (p90)");
+            } else {
+                assert!(p90 > 30.0, "clock-only: newest object {p90:.1} ms old at send (p90) — the test would not tell");
+            }
         }
     }
 
@@ -659,7 +739,7 @@ mod tests {
         let reference = reference_capture(&cfg, &objects, None);
         assert_eq!(reference.mono, now.mono);
         let mut h = Vec::new();
-        coast_to_reference(&cfg, &mut objects, reference, &mut h);
+        assert_eq!(coast_to_reference(&cfg, &mut objects, reference, &mut h), 1);
         assert_eq!(h.len(), 1);
         assert_eq!(h[0].0, 1);
         assert!((h[0].1 - 300.0).abs() < 1.0);
@@ -671,7 +751,8 @@ mod tests {
         assert!(o.speed_sd_mps.unwrap() > before.speed_sd_mps.unwrap());
         assert_eq!(o.captured.mono, now.mono);
         assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
-        assert_eq!(objects[2].captured.mono, lost.mono, "no speed: nothing to predict with");
+        assert!(!objects[2].reportable, "no speed: nothing to predict with, withheld");
+        assert!(build_cpm(&cfg, &objects, None).objects.iter().all(|r| r.object_id != 3));
         // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
         let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
         coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());

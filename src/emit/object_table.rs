@@ -11,6 +11,8 @@ use crate::types::{CaptureTime, RoadObject};
 #[derive(Default)]
 pub struct ObjectTable {
     inner: Mutex<Inner>,
+    /// Woken whenever a frame's objects land (the CPM scheduler's frame-aligned trigger).
+    landed: tokio::sync::Notify,
 }
 
 #[derive(Default)]
@@ -18,6 +20,8 @@ struct Inner {
     objects: HashMap<u16, RoadObject>,
     /// Capture time of the newest frame that wrote to the table.
     newest_capture: Option<CaptureTime>,
+    /// When the last frame landed (monotonic).
+    last_landing: Option<Instant>,
 }
 
 impl ObjectTable {
@@ -39,6 +43,19 @@ impl ObjectTable {
         if g.newest_capture.is_none_or(|n| captured.mono > n.mono) {
             g.newest_capture = Some(captured);
         }
+        g.last_landing = Some(Instant::now());
+        drop(g);
+        self.landed.notify_waiters();
+    }
+
+    /// When the latest frame's objects landed.
+    pub fn last_landing(&self) -> Option<Instant> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner()).last_landing
+    }
+
+    /// Wakes on the next landing (see [`tokio::sync::Notify::notified`]).
+    pub fn landed(&self) -> &tokio::sync::Notify {
+        &self.landed
     }
 
     /// Copies objects observed within `max_age` of `now` into `out` (cleared first), ordered
