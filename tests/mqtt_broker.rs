@@ -128,6 +128,37 @@ fn a_broker_restart_mid_run_resumes_publishing_and_counts_the_drops() {
     assert!(number_before(line, "connects") >= 2, "{line}");
     assert!(stderr.contains("mqtt: lost"), "the log says the broker was lost:\n{stderr}");
     assert!(rx.iter().all(|m| m.get("error").is_none()));
+    // The retained health after the restart says what was lost.
+    let named = rx.iter().filter(|m| m["kind"] == "health" && m["t"].as_f64().unwrap() > restarted_at).any(|m| m["payload"]["status"] == "degraded" && m["payload"]["reasons"].to_string().contains("dropped from the outgoing buffer"));
+    assert!(named, "no degraded health naming the drops after the restart: {:?}", rx.iter().filter(|m| m["kind"] == "health").map(|m| &m["payload"]).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_pole_that_dies_leaves_its_last_will_offline_and_retained() {
+    let dir = tempfile::tempdir().unwrap();
+    let broker = Broker::plain(dir.path());
+    let sub = subscriber(broker.port, dir.path(), 120.0, &[]);
+    let cfg = config_with(dir.path(), "");
+    let mut child = common::polecam().args(["run", "--config"]).arg(&cfg).args(["--mqtt", &broker.url()]).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while sub.lines().iter().filter(|m| m["kind"] == "cpm").count() < 3 {
+        assert!(Instant::now() < deadline, "no CPMs");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // SIGKILL: no orderly "offline"; the broker sees the socket close and publishes the will.
+    child.kill().unwrap();
+    let _ = child.wait();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let will = |rx: &[serde_json::Value]| rx.iter().any(|m| m["kind"] == "health" && m["payload"]["status"] == "offline" && m["payload"]["reasons"][0] == "connection lost");
+    while !will(&sub.lines()) {
+        assert!(Instant::now() < deadline, "no last will within 15 s: {:?}", sub.lines().iter().filter(|m| m["kind"] == "health").collect::<Vec<_>>());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = sub.finish();
+    let late = subscriber(broker.port, dir.path(), 2.0, &[]);
+    std::thread::sleep(Duration::from_millis(500));
+    let late = late.finish();
+    assert!(late.iter().any(|m| m["kind"] == "health" && m["retained"] == true && m["payload"]["reasons"][0] == "connection lost"), "{late:?}");
 }
 
 #[test]

@@ -375,12 +375,16 @@ impl Outbox {
         self.ready.notify_one();
     }
 
+    fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool, stats: &MqttStats) {
+        self.push(Outgoing { topic: topic.to_string(), payload: payload.to_vec(), qos, retain }, stats);
+    }
+
     fn pop(&self) -> Option<Outgoing> {
         self.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front()
     }
 
-    fn len(&self) -> usize {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).len()
+    fn is_empty(&self) -> bool {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner()).is_empty()
     }
 }
 
@@ -394,7 +398,7 @@ pub struct MqttHandle {
 impl MqttHandle {
     /// As [`MqttLink::publish`].
     pub fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool) {
-        self.outbox.push(Outgoing { topic: topic.to_string(), payload: payload.to_vec(), qos, retain }, &self.stats);
+        self.outbox.publish(topic, payload, qos, retain, &self.stats);
     }
 
     pub fn stats(&self) -> &Arc<MqttStats> {
@@ -460,17 +464,12 @@ impl MqttLink {
 
     /// Queues a message (drops the oldest queued one when the buffer is full).
     pub fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool) {
-        self.outbox.push(Outgoing { topic: topic.to_string(), payload: payload.to_vec(), qos, retain }, &self.stats);
+        self.outbox.publish(topic, payload, qos, retain, &self.stats);
     }
 
     /// A publishing end for another task (the link itself stays with whoever closes it).
     pub fn handle(&self) -> MqttHandle {
         MqttHandle { outbox: self.outbox.clone(), stats: self.stats.clone() }
-    }
-
-    /// Messages waiting for the broker.
-    pub fn queued(&self) -> usize {
-        self.outbox.len()
     }
 
     /// The next message of a subscription (waits; `None` once the link is closed).
@@ -485,7 +484,7 @@ impl MqttLink {
         if let Some(m) = last {
             self.outbox.push(m, &self.stats);
         }
-        while self.outbox.len() > 0 && self.stats.is_connected() && Instant::now() < deadline {
+        while !self.outbox.is_empty() && self.stats.is_connected() && Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         let _ = self.closing.send(true);
