@@ -571,11 +571,11 @@ pub async fn run_cycle(
     segments
 }
 
-/// Runs cycles until `stop` turns true: each CPM at least one period after the previous one,
-/// and — frame-aligned — as soon as a frame's objects land once it is due (or when the
-/// alignment window has passed without one, so that a stalled camera never stops the CPMs).
-/// A frame that landed while waiting for the period does not trigger: the CPM that is due
-/// waits for the next landing (a fresher frame), at most the window.
+/// Runs cycles until `stop` turns true. A CPM is due every period on the clock and goes out —
+/// frame-aligned — as soon as a frame's objects land after that, or when the alignment window
+/// has passed without one (a stalled camera never stops the CPMs). So the mean rate is
+/// rate_hz and consecutive CPMs are at least period − window (≥ 100 ms) apart. A frame that
+/// landed before the CPM was due does not trigger it: the CPM waits for the next, fresher one.
 pub async fn run_scheduler(
     cfg: EmitConfig,
     table: Arc<ObjectTable>,

@@ -16,9 +16,8 @@ use v2x::GeoPosition;
 
 use crate::broker::{Dedup, MessageKey};
 use crate::config::RobotConfig;
-use crate::log::Via;
 use crate::gesture::{GestureSink, SinkSpec};
-use crate::log::LogWriter;
+use crate::log::{LogWriter, Via};
 use crate::merge::{read_merge_replay, MergeState};
 use crate::moderation::{Cycle, Moderation};
 use crate::pose::PoseSignal;
