@@ -53,8 +53,13 @@ async fn cams_follow_the_pose_feed_and_fall_back_to_standby() {
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
 
     // No pose yet: the standby point, and health says why.
-    let first = tokio::task::block_in_place(|| cams(&air, Duration::from_millis(1200)));
-    assert!(!first.is_empty());
+    // The first CAM goes out on the first cycle; 2 s leave room for a slow start on a loaded CI
+    // machine (once, 1.2 s saw none), and a moderator that failed to start says why.
+    let first = tokio::task::block_in_place(|| cams(&air, Duration::from_millis(2000)));
+    if first.is_empty() && task.is_finished() {
+        panic!("the moderator stopped before its first CAM: {:?}", task.await);
+    }
+    assert!(!first.is_empty(), "no CAM within 2 s of the start");
     assert!((first[0].position.lat_deg - 52.2670).abs() < 1e-6 && (first[0].position.lon_deg - 10.5210).abs() < 1e-6);
     assert!(first[0].path_history.is_some(), "the first CAM carries the low-frequency container");
     let health = ureq::get(&format!("http://127.0.0.1:{http}/health")).call().map(|r| r.into_string().unwrap()).unwrap_or_else(|e| match e {
