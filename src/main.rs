@@ -1,10 +1,13 @@
-//! The `polecam` command line: a thin shell over the library's [`polecam::commands`].
+//! The `polecam` command line: a thin shell over the tools in [`commands`] and the calibration
+//! wizard (crate `calibration`); the pole's runtime is the library crate `polecam`.
 
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use polecam::commands::{bench, calibrate, check, detect, listen, pki, run, soak};
+mod commands;
+
+use commands::{bench, check, detect, listen, pki, run, soak};
 
 #[derive(Parser)]
 #[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
@@ -31,14 +34,20 @@ enum Command {
     Listen(listen::Args),
     /// Calibrate a camera from GPS points: pixels given, found automatically in a video, or
     /// clicked on a local web page.
-    Calibrate(calibrate::Args),
+    Calibrate(calibration::Args),
     /// Print the distance the pipeline assigns to a bottom-centre pixel.
-    Distance(calibrate::DistanceArgs),
+    Distance(calibration::DistanceArgs),
     /// A site's test PKI for TS 103 097 signing (root → AA → pole and robot tickets).
     Pki(pki::Args),
 }
 
 fn main() -> ExitCode {
+    // ONNX Runtime 1.32 writes a usage cache under ~/.cache on every run unless this is set.
+    if std::env::var_os("ORT_DISABLE_TELEMETRY").is_none() {
+        // SAFETY: the first statement of `main`, before this process starts any thread, so
+        // nothing can read the environment concurrently.
+        unsafe { std::env::set_var("ORT_DISABLE_TELEMETRY", "1") };
+    }
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -50,8 +59,8 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench::run_command(a),
         Command::Soak(a) => soak::run_command(a),
         Command::Listen(a) => listen::run(a),
-        Command::Calibrate(a) => calibrate::run(a),
-        Command::Distance(a) => calibrate::distance(a),
+        Command::Calibrate(a) => calibration::run(a),
+        Command::Distance(a) => calibration::distance(a),
         Command::Pki(a) => pki::run(a),
     };
     match result {

@@ -9,12 +9,12 @@ use anyhow::{anyhow, Context};
 use opencv::prelude::*;
 use serde_json::json;
 
-use crate::capture;
-use crate::config::Config;
-use crate::detect::Detector;
-use crate::pipeline::{self, RunOptions, RunReport};
-use crate::roi::{input_size_for_roi, Preprocessor, Rect};
-use crate::telemetry::{percentile, Samples, Stage, StageTimes};
+use polecam::capture;
+use polecam::config::Config;
+use polecam::detect::Detector;
+use polecam::pipeline::{self, RunOptions, RunReport};
+use polecam::roi::{input_size_for_roi, Preprocessor, Rect};
+use polecam::telemetry::samples::{percentile, Samples, Stage, StageTimes};
 
 pub struct BenchOptions {
     /// Frames per stream in the throughput runs.

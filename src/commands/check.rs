@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use crate::capture::SourceConfig;
-use crate::config::Config;
+use polecam::capture::SourceConfig;
+use polecam::config::Config;
 
 /// One finding of the check.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -37,25 +37,21 @@ pub fn findings(path: &Path) -> Vec<Finding> {
     let mut out = vec![ok("config", format!("{} parses and validates", path.display()))];
     for c in &cfg.cameras {
         let what = format!("camera '{}'", c.name);
-        match c.calibration() {
-            Ok(cal) => {
-                let model = if cal.homography.is_some() { "ground plane" } else { "1-D line" };
-                out.push(ok(&what, format!("calibration {} ({model}; 1-D fit {:?}, k = {}; calibrated up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m())));
-                if let Some(w) = cal.ground_warning() {
-                    out.push(warn(&what, w));
-                }
-            }
-            Err(e) => out.push(bad(&what, e.to_string())),
+        let cal = &c.calibration;
+        let model = if cal.homography.is_some() { "ground plane" } else { "1-D line" };
+        out.push(ok(&what, format!("calibration {} ({model}; 1-D fit {:?}, k = {}; calibrated up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m())));
+        if let Some(w) = cal.ground_warning() {
+            out.push(warn(&what, w));
         }
         match &c.source {
             SourceConfig::V4l2 { device, .. } if !Path::new(device).exists() => out.push(bad(&what, format!("V4L2 device {device} does not exist (camera unplugged? udev rule installed?)"))),
-            _ => match crate::capture::open_source(&c.source, |p| cfg.resolve(p)) {
+            _ => match polecam::capture::open_source(&c.source, |p| cfg.resolve(p)) {
                 Ok(s) => out.push(ok(&what, format!("source {} opens", s.describe()))),
                 Err(e) => out.push(bad(&what, e.to_string())),
             },
         }
     }
-    match crate::detect::Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref()) {
+    match polecam::detect::Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref()) {
         Ok(d) => {
             let f = if d.providers.fell_back() { warn } else { ok };
             out.push(ok("model", format!("{} loads; input {:?}", d.model_path.display(), d.fixed_input.map_or("dynamic H/W".to_string(), |s| format!("{}x{}", s.0, s.1)))));

@@ -6,11 +6,11 @@ use anyhow::{anyhow, Context};
 use opencv::imgcodecs;
 use opencv::prelude::*;
 
-use crate::detect::ModelConfig;
-use crate::pipeline::{CameraPath, InputSizing};
-use crate::roi::RoiConfig;
-use crate::track::{IdAllocator, TrackerConfig};
-use crate::types::class_name;
+use polecam::detect::ModelConfig;
+use polecam::pipeline::{CameraPath, InputSizing};
+use polecam::roi::RoiConfig;
+use polecam::track::{IdAllocator, TrackerConfig};
+use polecam::types::class_name;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -55,7 +55,7 @@ fn parse_rect(s: &str) -> Result<(u32, u32, u32, u32), String> {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let model = a.model.unwrap_or_else(crate::assets::default_model);
+    let model = a.model.unwrap_or_else(polecam::assets::default_model);
     let img = imgcodecs::imread(a.image.as_os_str(), imgcodecs::IMREAD_COLOR).with_context(|| format!("image {}", a.image.display()))?;
     if img.empty() {
         return Err(anyhow!("image {}: not a readable image file", a.image.display()));
@@ -65,7 +65,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let roi = a.roi.map(|(x, y, width, height)| RoiConfig { x, y, width, height, polygon: Vec::new() });
     let mut path = CameraPath::new("detect", &model, &mcfg, a.onnxruntime_library.as_deref(), &TrackerConfig::default(), IdAllocator::shared(), roi, InputSizing::Given(a.input))?;
     let (w, h) = (img.cols() as u32, img.rows() as u32);
-    let bytes = crate::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", a.image.display()))?;
+    let bytes = polecam::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", a.image.display()))?;
     path.detect(bytes, w, h).map_err(|e| anyhow!("--roi / image {}: {e}", a.image.display()))?;
     let dets = path.detections();
     if a.json {

@@ -2,7 +2,6 @@
 //! command-line arguments (clap) and what it does. No stage imports a tool.
 
 pub mod bench;
-pub mod calibrate;
 pub mod check;
 pub mod detect;
 pub mod listen;

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
-use crate::config::Config;
-use crate::pipeline::{self, RunOptions};
-use crate::telemetry::Stage;
+use polecam::config::Config;
+use polecam::pipeline::{self, RunOptions};
+use polecam::telemetry::samples::Stage;
 
 #[derive(clap::Args)]
 pub struct Args {

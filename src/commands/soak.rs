@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::pipeline::{self, RunOptions};
+use polecam::config::Config;
+use polecam::pipeline::{self, RunOptions};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Sample {

@@ -30,7 +30,7 @@ if ! command -v roscore >/dev/null || ! /usr/bin/python3 -c "import rospy, senso
   echo "rig: installing the ROS 1 packages (scripts/setup.sh)" >&2
   bash scripts/setup.sh >&2
 fi
-[ -x "$MODERATOR" ] || { echo "rig: no moderator binary at $MODERATOR (cargo build --release -p moderator)" >&2; exit 1; }
+[ -x "$MODERATOR" ] || { echo "rig: no moderator binary at $MODERATOR (cargo build --release -p moderator-cli)" >&2; exit 1; }
 
 SRC="$CACHE/rosbridge_suite-ros1"
 GEN="$CACHE/gen"

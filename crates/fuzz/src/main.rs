@@ -25,14 +25,17 @@ thread_local! {
     static LAST_PANIC: RefCell<String> = const { RefCell::new(String::new()) };
 }
 
-/// xorshift64*: small, fast, reproducible.
-struct Rng(u64);
+/// The workspace's one seeded PRNG (xoshiro256++ from `rand_xoshiro`, as the simulations
+/// use): reproducible for a seed.
+struct Rng(rand_xoshiro::Xoshiro256PlusPlus);
 impl Rng {
+    fn new(seed: u64) -> Self {
+        use rand_xoshiro::rand_core::SeedableRng;
+        Self(rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed))
+    }
     fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        use rand_xoshiro::rand_core::Rng as _;
+        self.0.next_u64()
     }
     fn below(&mut self, n: usize) -> usize {
         (self.next() % n.max(1) as u64) as usize
@@ -127,7 +130,7 @@ struct Report {
 }
 
 fn run_target(name: &'static str, seeds: &[Vec<u8>], target: &Target, inputs: u64, seed: u64) -> Report {
-    let mut rng = Rng(seed ^ (name.len() as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let mut rng = Rng::new(seed ^ (name.len() as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let mut buf = Vec::with_capacity(4096);
     let (mut accepted, mut rejected, mut panics) = (0, 0, 0);
     let mut first_panic = None;
@@ -261,7 +264,7 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
         ("polecam-config", text("configs/demo.toml"), Box::new(move |b: &[u8]| polecam::config::Config::from_toml(&utf8(b), &repo_cfg).is_ok())),
         ("calibration", text("calibration/left.toml"), Box::new(move |b: &[u8]| polecam::geometry::calibration::Calibration::from_toml(&utf8(b), &repo_cal).is_ok())),
         ("robot-config", text("configs/robot.toml"), Box::new(move |b: &[u8]| moderator::config::RobotConfig::from_toml(&utf8(b), &repo_robot).is_ok())),
-        ("gps-csv", text("calibration/left-points.csv"), Box::new(move |b: &[u8]| polecam::commands::calibrate::gps::parse_csv(&utf8(b), &repo_csv).is_ok())),
+        ("gps-csv", text("calibration/left-points.csv"), Box::new(move |b: &[u8]| calibration::gps::parse_csv(&utf8(b), &repo_csv).is_ok())),
         // Not ours, and not in the default run: the `geonetworking` crate's own decoder, which
         // `v2x` no longer uses on receive. It panics on some inputs, so it shows that this
         // harness finds panics (`--only geonetworking-crate`).

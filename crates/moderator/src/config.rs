@@ -1,5 +1,6 @@
-//! The robot's config (`configs/robot.toml`): one loader, `deny_unknown_fields`, and errors
-//! that name the file, the key and the value.
+//! The robot's config (`configs/robot.toml`): one loader, `deny_unknown_fields`, every section
+//! checking itself into one problem list ([`v2x::problems`]), and errors that name the file,
+//! the key and the value — all of them at once, as `polecam check` does.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -12,15 +13,8 @@ use crate::gesture::SinkSpec;
 use crate::ros::{InputDecoder, RosLinkConfig, RosSection};
 use crate::world::{Freshness, FusionParams, ThreatModel};
 
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    #[error("config {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
-    #[error("config {path}: {message}")]
-    Parse { path: PathBuf, message: String },
-    #[error("config {path}: key `{key}` = {value}: {why}")]
-    Invalid { path: PathBuf, key: String, value: String, why: String },
-}
+pub use v2x::problems::ConfigError;
+use v2x::problems::{quoted, Problems};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -295,137 +289,144 @@ pub struct TelemetrySection {
     pub listen: Option<String>,
 }
 
-fn invalid(path: &Path, key: &str, value: impl std::fmt::Display, why: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { path: path.to_owned(), key: key.into(), value: value.to_string(), why: why.into() }
+/// `[lat, lon]` in WGS84 degrees.
+fn check_lat_lon(out: &mut Problems, key: &str, v: [f64; 2]) {
+    out.require(v[0].abs() <= 90.0 && v[1].abs() <= 180.0 && v[0].is_finite() && v[1].is_finite(), key, format!("{v:?}"), "not a [lat, lon] in degrees");
+}
+
+fn check_positive(out: &mut Problems, key: &str, v: f64) {
+    out.require(v > 0.0 && v.is_finite(), key, v, "must be positive");
+}
+
+fn check_not_negative(out: &mut Problems, key: &str, v: f64) {
+    out.require(v >= 0.0 && v.is_finite(), key, v, "must not be negative");
+}
+
+impl ObuSection {
+    fn validate(&self, out: &mut Problems) {
+        for (k, v) in [("obu.listen", &self.listen), ("obu.send", &self.send)] {
+            out.check(v2x::link::parse_obu_url(v).map(drop), k, quoted(v));
+        }
+        if let Ok(send) = v2x::link::parse_obu_url(&self.send) {
+            out.check(v2x::link::check_framing(&send, self.framing), "obu.framing", format!("{:?}", self.framing));
+        }
+    }
+}
+
+impl MapSection {
+    fn validate(&self, out: &mut Problems) {
+        check_lat_lon(out, "map.robot", self.robot);
+        for (i, q) in self.road.iter().enumerate() {
+            check_lat_lon(out, &format!("map.road[{i}]"), *q);
+        }
+        check_positive(out, "map.zod_length_m", self.zod_length_m);
+        check_positive(out, "map.zod_width_m", self.zod_width_m);
+    }
+}
+
+impl DecisionSection {
+    fn validate(&self, out: &mut Problems) {
+        check_positive(out, "decision.tau_th_s", self.tau_th_s);
+        check_positive(out, "decision.stale_after_s", self.stale_after_s);
+        check_not_negative(out, "decision.hold_down_s", self.hold_down_s);
+        out.require((10..=1000).contains(&self.cycle_ms), "decision.cycle_ms", self.cycle_ms, "must be within 10..1000");
+    }
+}
+
+impl FusionSection {
+    fn validate(&self, out: &mut Problems) {
+        check_positive(out, "fusion.max_age_s", self.max_age_s);
+        check_not_negative(out, "fusion.epsilon", self.epsilon);
+        for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.unknown_speed_mps", self.unknown_speed_mps), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
+            check_not_negative(out, k, v);
+        }
+    }
+}
+
+impl MergeSection {
+    fn validate(&self, out: &mut Problems, resolve: impl Fn(&str) -> PathBuf) {
+        if let Some(m) = &self.listen {
+            out.check(v2x::link::parse_udp_url(m).map(drop), "merge.listen", quoted(m));
+        }
+        if let Some(r) = &self.replay {
+            out.require(resolve(r).is_file(), "merge.replay", quoted(r), "no such file");
+        }
+    }
+}
+
+impl GestureSection {
+    fn validate(&self, out: &mut Problems) {
+        out.check(self.sink.parse::<SinkSpec>().map(drop), "gesture.sink", quoted(&self.sink));
+    }
+}
+
+impl PoseSection {
+    fn validate(&self, out: &mut Problems) {
+        if let Some(u) = &self.listen {
+            out.check(v2x::link::parse_udp_url(u).map(drop), "pose.listen", quoted(u));
+        }
+        check_positive(out, "pose.stale_after_s", self.stale_after_s);
+    }
 }
 
 impl RobotConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
-        Self::from_toml(&text, path)
+        Self::from_toml(&v2x::problems::read_text(path)?, path)
     }
 
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let mut c: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        let mut c: RobotConfig = v2x::problems::parse_toml(text, path)?;
         c.source_path = path.to_owned();
-        c.validate()?;
+        let mut problems = Problems::default();
+        c.validate(&mut problems);
+        problems.into_result(path)?;
         Ok(c)
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
-        let p = &self.source_path;
-        for (k, v) in [("obu.listen", &self.obu.listen), ("obu.send", &self.obu.send)] {
-            v2x::link::parse_obu_url(v).map_err(|why| invalid(p, k, format!("\"{v}\""), why))?;
-        }
-        if let Some((key, value, why)) = self.mqtt.problems().into_iter().next() {
-            return Err(invalid(p, key, value, why));
+    /// Every section's own checks, then the ones across sections: every problem of the file.
+    fn validate(&self, out: &mut Problems) {
+        self.obu.validate(out);
+        self.map.validate(out);
+        self.decision.validate(out);
+        self.fusion.validate(out);
+        self.merge.validate(out, |r| self.resolve(r));
+        self.gesture.validate(out);
+        self.pose.validate(out);
+        self.ros.validate(out);
+        self.mqtt.validate(out);
+        self.security.validate(out);
+        // Across sections.
+        if self.map.road.iter().all(|q| q[0].is_finite() && q[1].is_finite()) {
+            out.check(self.road().map(drop), "map.road", format!("{} points", self.map.road.len()));
         }
         if self.mqtt.url.is_some() && self.security.mode != v2x::security::SecurityMode::Off {
-            return Err(invalid(
-                p,
+            out.push(
                 "mqtt.url",
                 format!("{:?}", self.mqtt.url.as_deref().unwrap_or_default()),
                 "the broker carries bare UPER messages without a TS 103 097 signature; with security.mode on they could not be verified (use the OBU only, or security.mode = \"off\")",
-            ));
-        }
-        if let Some((key, why)) = self.security.problems().into_iter().next() {
-            return Err(invalid(p, key, "absent", why));
+            );
         }
         if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
-            return Err(invalid(p, "security.mode", "\"sign+verify\"", "the robot signs only GN packets it builds (obu.framing = \"gn\"); with btp-b the OBU signs"));
+            out.push("security.mode", "\"sign+verify\"", "the robot signs only GN packets it builds (obu.framing = \"gn\"); with btp-b the OBU signs");
         }
-        if let Ok(send) = v2x::link::parse_obu_url(&self.obu.send) {
-            v2x::link::check_framing(&send, self.obu.framing).map_err(|why| invalid(p, "obu.framing", format!("{:?}", self.obu.framing), why))?;
-        }
-        let ll = |k: &str, v: [f64; 2]| -> Result<(), ConfigError> {
-            if v[0].abs() > 90.0 || v[1].abs() > 180.0 || !v[0].is_finite() || !v[1].is_finite() {
-                return Err(invalid(p, k, format!("{v:?}"), "not a [lat, lon] in degrees"));
-            }
-            Ok(())
-        };
-        ll("map.robot", self.map.robot)?;
-        for (i, q) in self.map.road.iter().enumerate() {
-            ll(&format!("map.road[{i}]"), *q)?;
-        }
-        self.road().map_err(|why| invalid(p, "map.road", format!("{} points", self.map.road.len()), why))?;
-        for (k, v) in [("map.zod_length_m", self.map.zod_length_m), ("map.zod_width_m", self.map.zod_width_m), ("decision.tau_th_s", self.decision.tau_th_s), ("decision.stale_after_s", self.decision.stale_after_s), ("fusion.max_age_s", self.fusion.max_age_s)] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(invalid(p, k, v, "must be positive"));
-            }
-        }
-        if self.decision.hold_down_s < 0.0 {
-            return Err(invalid(p, "decision.hold_down_s", self.decision.hold_down_s, "must not be negative"));
-        }
-        if !(10..=1000).contains(&self.decision.cycle_ms) {
-            return Err(invalid(p, "decision.cycle_ms", self.decision.cycle_ms, "must be within 10..1000"));
-        }
-        for (k, v) in [("fusion.max_future_s", self.fusion.max_future_s), ("fusion.unknown_speed_mps", self.fusion.unknown_speed_mps), ("fusion.max_accel_mps2", self.fusion.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.fusion.max_accel_vru_mps2)] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(invalid(p, k, v, "must not be negative"));
-            }
-        }
-        if self.fusion.epsilon < 0.0 {
-            return Err(invalid(p, "fusion.epsilon", self.fusion.epsilon, "must not be negative"));
-        }
-        if let Some(u) = &self.pose.listen {
-            v2x::link::parse_udp_url(u).map_err(|why| invalid(p, "pose.listen", format!("\"{u}\""), why))?;
-        }
-        if !(self.pose.stale_after_s > 0.0) {
-            return Err(invalid(p, "pose.stale_after_s", self.pose.stale_after_s, "must be positive"));
-        }
-        if let Some(m) = &self.merge.listen {
-            v2x::link::parse_udp_url(m).map_err(|why| invalid(p, "merge.listen", format!("\"{m}\""), why))?;
-        }
-        if let Some(r) = &self.merge.replay {
-            if !self.resolve(r).is_file() {
-                return Err(invalid(p, "merge.replay", format!("\"{r}\""), "no such file"));
-            }
-        }
-        self.gesture.sink.parse::<SinkSpec>().map_err(|why| invalid(p, "gesture.sink", format!("\"{}\"", self.gesture.sink), why))?;
-        self.validate_ros()?;
-        Ok(())
+        self.validate_ros_wiring(out);
     }
 
-    fn validate_ros(&self) -> Result<(), ConfigError> {
-        let p = &self.source_path;
+    /// `[ros]` against the gesture sink: one rosbridge, named once.
+    fn validate_ros_wiring(&self, out: &mut Problems) {
         let r = &self.ros;
-        if let Some(u) = &r.url {
-            let ok = u.strip_prefix("ws://").is_some_and(|h| !h.is_empty() && !h.contains('/'));
-            if !ok {
-                return Err(invalid(p, "ros.url", format!("\"{u}\""), "is ws://HOST:PORT (rosbridge_websocket)"));
-            }
-        }
         let sink = self.gesture.sink.parse::<SinkSpec>().ok();
         match (&sink, &r.url) {
-            (Some(SinkSpec::Ros), None) => return Err(invalid(p, "gesture.sink", "\"ros\"", "needs ros.url")),
+            (Some(SinkSpec::Ros), None) => out.push("gesture.sink", "\"ros\"", "needs ros.url"),
             (Some(SinkSpec::Rosbridge { url, .. }), Some(u)) if url != u => {
-                return Err(invalid(p, "gesture.sink", format!("\"{}\"", self.gesture.sink), format!("names another rosbridge than ros.url = \"{u}\"")))
+                out.push("gesture.sink", quoted(&self.gesture.sink), format!("names another rosbridge than ros.url = \"{u}\""))
             }
             _ => {}
         }
         let uses_link = r.pose_topic.is_some() || r.merge_topic.is_some() || r.state_topic.is_some();
         if uses_link && r.url.is_none() && !matches!(sink, Some(SinkSpec::Rosbridge { .. })) {
-            return Err(invalid(p, "ros.url", "absent", "ros topics are configured but no rosbridge is named"));
+            out.push("ros.url", "absent", "ros topics are configured but no rosbridge is named");
         }
-        for (k, t) in [("ros.gesture_topic", Some(&r.gesture_topic)), ("ros.state_topic", r.state_topic.as_ref()), ("ros.pose_topic", r.pose_topic.as_ref()), ("ros.merge_topic", r.merge_topic.as_ref())] {
-            if let Some(t) = t {
-                if !t.starts_with('/') || t.len() < 2 || t.contains(char::is_whitespace) {
-                    return Err(invalid(p, k, format!("\"{t}\""), "a ROS topic name starts with / and has no spaces"));
-                }
-            }
-        }
-        if !(r.state_rate_hz > 0.0 && r.state_rate_hz <= 50.0) {
-            return Err(invalid(p, "ros.state_rate_hz", r.state_rate_hz, "must be within (0, 50]"));
-        }
-        if let Some(a) = r.map_anchor {
-            if a[0].abs() > 90.0 || a[1].abs() > 180.0 || !a[0].is_finite() || !a[1].is_finite() {
-                return Err(invalid(p, "ros.map_anchor", format!("{a:?}"), "not a [lat, lon] in degrees"));
-            }
-        }
-        if !r.map_x_heading_deg.is_finite() {
-            return Err(invalid(p, "ros.map_x_heading_deg", r.map_x_heading_deg, "must be a finite number"));
-        }
-        Ok(())
     }
 
     /// The ROS link to start, if any: `[ros]` and/or a `ws://HOST:PORT/TOPIC` gesture sink.

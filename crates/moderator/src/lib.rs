@@ -11,20 +11,18 @@
 //! 3. [`ros`]: the robot's ROS graph through rosbridge (gestures out, pose and merge in);
 //! 4. [`config`] the loader, [`telemetry`] serves health and metrics;
 //! 5. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
-//! 6. [`runner`]: the live loop around it (sockets, ticker, the ROS link);
-//! 7. [`harness`]: the same cycle on a virtual clock, messages through the real codec;
-//! 8. tools: [`kpi`] reads the logs, [`simulate`] replays the seed paper's experiment and
-//!    [`campaign`] runs the Monte-Carlo safety campaign, both in virtual time.
+//! 6. [`runner`]: the live loop around it (sockets, ticker, the ROS link).
+//!
+//! Not here: the worlds that drive this core in virtual time (crate `simulation`: the harness,
+//! the seed-run simulator, the campaign, the KPIs) and the `moderator` binary (crate
+//! `moderator-cli`). ARCHITECTURE.md holds the floor table that `tests/architecture.rs` reads.
 
 pub mod beacon;
 pub mod broker;
-pub mod campaign;
 pub mod config;
 pub mod decision;
 pub mod geo;
 pub mod gesture;
-pub mod harness;
-pub mod kpi;
 pub mod log;
 pub mod merge;
 pub mod moderation;
@@ -32,6 +30,5 @@ pub mod pose;
 pub mod repeater;
 pub mod ros;
 pub mod runner;
-pub mod simulate;
 pub mod telemetry;
 pub mod world;

@@ -144,6 +144,27 @@ impl Default for RosSection {
     }
 }
 
+impl RosSection {
+    /// The section's own checks (its wiring with `[gesture]` is checked by the config).
+    pub fn validate(&self, out: &mut v2x::problems::Problems) {
+        use v2x::problems::quoted;
+        if let Some(u) = &self.url {
+            let ok = u.strip_prefix("ws://").is_some_and(|h| !h.is_empty() && !h.contains('/'));
+            out.require(ok, "ros.url", quoted(u), "is ws://HOST:PORT (rosbridge_websocket)");
+        }
+        for (k, t) in [("ros.gesture_topic", Some(&self.gesture_topic)), ("ros.state_topic", self.state_topic.as_ref()), ("ros.pose_topic", self.pose_topic.as_ref()), ("ros.merge_topic", self.merge_topic.as_ref())] {
+            if let Some(t) = t {
+                out.require(t.starts_with('/') && t.len() >= 2 && !t.contains(char::is_whitespace), k, quoted(t), "a ROS topic name starts with / and has no spaces");
+            }
+        }
+        out.require(self.state_rate_hz > 0.0 && self.state_rate_hz <= 50.0, "ros.state_rate_hz", self.state_rate_hz, "must be within (0, 50]");
+        if let Some(a) = self.map_anchor {
+            out.require(a[0].abs() <= 90.0 && a[1].abs() <= 180.0 && a[0].is_finite() && a[1].is_finite(), "ros.map_anchor", format!("{a:?}"), "not a [lat, lon] in degrees");
+        }
+        out.require(self.map_x_heading_deg.is_finite(), "ros.map_x_heading_deg", self.map_x_heading_deg, "must be a finite number");
+    }
+}
+
 /// What the link needs, resolved from the config (see `RobotConfig::ros_link`).
 #[derive(Debug, Clone)]
 pub struct RosLinkConfig {

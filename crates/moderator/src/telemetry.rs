@@ -107,6 +107,9 @@ impl LiveBoard {
 
 const PAGE: &str = include_str!("live_page.html");
 
+/// What `/metrics` answers with: the OpenMetrics text that `prometheus-client` encodes.
+pub const METRICS_CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
+
 fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::Value) {
     let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
     let mut reasons = Vec::new();
@@ -226,9 +229,10 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
             let resp = match req.url().split('?').next().unwrap_or("") {
                 "/health" => {
                     let (ok, body) = health(&stats, stale_after);
-                    tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 })
+                    tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 }).with_header(content_type("application/json"))
                 }
-                "/metrics" => tiny_http::Response::from_string(metrics(&stats, &link)),
+                // The text exposition format's media type, as Prometheus negotiates it.
+                "/metrics" => tiny_http::Response::from_string(metrics(&stats, &link)).with_header(content_type(METRICS_CONTENT_TYPE)),
                 "/live" => tiny_http::Response::from_string(PAGE).with_header(content_type("text/html; charset=utf-8")),
                 "/live/state.json" => {
                     let mut s = board.state();

@@ -47,6 +47,9 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
         b
     };
     let metrics = || ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap().into_string().unwrap();
+    // A scraper learns the format from the media type (the OpenMetrics text prometheus-client writes).
+    let r = ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap();
+    assert_eq!(r.header("Content-Type"), Some(moderator::telemetry::METRICS_CONTENT_TYPE));
     // 1.5 s of fresh (empty) CPMs and a merge signal: SAFE, nothing approaches.
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(1500) {

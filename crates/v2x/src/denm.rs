@@ -101,25 +101,52 @@ pub fn encode_denm(d: &Denm) -> Result<Vec<u8>, V2xError> {
     }
 }
 
+/// The management container and the fields every release shares, one shape over both CDD
+/// releases (EN 302 637-3 V1.3.1 / TS 103 831 V2.2.1 §B.2 keep its fields and their order;
+/// only the type names differ): `$cdd`/`$denm` are the release's modules, the idents its names
+/// for the action id, station id, validity and transmission interval types.
+macro_rules! denm_management {
+    (encode $d:expr, $cdd:ident, $denm:ident, $position:path, $action_id:ident, $station_id:ident, $validity:ident, $interval:ident) => {
+        $denm::ManagementContainer::new(
+            $cdd::$action_id::new($cdd::$station_id($d.action_id.originating_station_id), $cdd::SequenceNumber($d.action_id.sequence_number)),
+            $cdd::TimestampIts($d.detection_time.0),
+            $cdd::TimestampIts($d.reference_time.0),
+            $d.termination.map(|t| match t {
+                Termination::Cancellation => $denm::Termination::isCancellation,
+                Termination::Negation => $denm::Termination::isNegation,
+            }),
+            $position(&$d.event_position),
+            None,
+            None,
+            $cdd::$validity($d.validity_duration_s),
+            $d.transmission_interval_ms.map($cdd::$interval),
+            $cdd::StationType($d.station_type),
+        )
+    };
+    (decode $asn:expr, $denm:ident, $version:expr, $position:path, $cause:expr, $quality:expr) => {{
+        let m = &$asn.denm.management;
+        Denm {
+            version: $version,
+            station_id: $asn.header.station_id.0,
+            action_id: ActionId { originating_station_id: m.action_id.originating_station_id.0, sequence_number: m.action_id.sequence_number.0 },
+            detection_time: TimestampIts(m.detection_time.0),
+            reference_time: TimestampIts(m.reference_time.0),
+            termination: m.termination.map(|t| match t {
+                $denm::Termination::isCancellation => Termination::Cancellation,
+                $denm::Termination::isNegation => Termination::Negation,
+            }),
+            event_position: $position(&m.event_position),
+            validity_duration_s: m.validity_duration.0,
+            transmission_interval_ms: m.transmission_interval.as_ref().map(|t| t.0),
+            station_type: m.station_type.0,
+            cause: $cause,
+            information_quality: $quality,
+        }
+    }};
+}
+
 fn encode_v1(d: &Denm) -> Result<Vec<u8>, V2xError> {
-    let mc = v1::ManagementContainer::new(
-        cdd1::ActionID::new(
-            cdd1::StationID(d.action_id.originating_station_id),
-            cdd1::SequenceNumber(d.action_id.sequence_number),
-        ),
-        cdd1::TimestampIts(d.detection_time.0),
-        cdd1::TimestampIts(d.reference_time.0),
-        d.termination.map(|t| match t {
-            Termination::Cancellation => v1::Termination::isCancellation,
-            Termination::Negation => v1::Termination::isNegation,
-        }),
-        crate::position::reference_position_v1(&d.event_position),
-        None,
-        None,
-        cdd1::ValidityDuration(d.validity_duration_s),
-        d.transmission_interval_ms.map(cdd1::TransmissionInterval),
-        cdd1::StationType(d.station_type),
-    );
+    let mc = denm_management!(encode d, cdd1, v1, crate::position::reference_position_v1, ActionID, StationID, ValidityDuration, TransmissionInterval);
     let (situation, location) = match (d.termination, d.cause) {
         (None, Some((cc, scc))) => (
             Some(v1::SituationContainer::new(
@@ -190,24 +217,7 @@ cause_codes! {
 }
 
 fn encode_v2(d: &Denm) -> Result<Vec<u8>, V2xError> {
-    let mc = v2::ManagementContainer::new(
-        cdd2::ActionId::new(
-            cdd2::StationId(d.action_id.originating_station_id),
-            cdd2::SequenceNumber(d.action_id.sequence_number),
-        ),
-        cdd2::TimestampIts(d.detection_time.0),
-        cdd2::TimestampIts(d.reference_time.0),
-        d.termination.map(|t| match t {
-            Termination::Cancellation => v2::Termination::isCancellation,
-            Termination::Negation => v2::Termination::isNegation,
-        }),
-        crate::position::reference_position_v2(&d.event_position),
-        None,
-        None,
-        cdd2::DeltaTimeSecond(d.validity_duration_s),
-        d.transmission_interval_ms.map(cdd2::DeltaTimeMilliSecondPositive),
-        cdd2::StationType(d.station_type),
-    );
+    let mc = denm_management!(encode d, cdd2, v2, crate::position::reference_position_v2, ActionId, StationId, DeltaTimeSecond, DeltaTimeMilliSecondPositive);
     // TS 103 831 V2.2.1 DenmPayload: (termination ABSENT, situation PRESENT, location PRESENT) |
     // (termination PRESENT, situation/location/alacarte ABSENT).
     let (situation, location) = match (d.termination, d.cause) {
@@ -244,27 +254,10 @@ pub fn decode_denm(bytes: &[u8], version: DenmVersion) -> Result<Denm, V2xError>
 
 fn decode_v1(bytes: &[u8]) -> Result<Denm, V2xError> {
     let asn: v1::DENM = rasn::uper::decode(bytes).map_err(|e| V2xError::Decode(format!("DENM v1: {e}")))?;
-    let m = &asn.denm.management;
-    Ok(Denm {
-        version: DenmVersion::V1,
-        station_id: asn.header.station_id.0,
-        action_id: ActionId {
-            originating_station_id: m.action_id.originating_station_id.0,
-            sequence_number: m.action_id.sequence_number.0,
-        },
-        detection_time: TimestampIts(m.detection_time.0),
-        reference_time: TimestampIts(m.reference_time.0),
-        termination: m.termination.map(|t| match t {
-            v1::Termination::isCancellation => Termination::Cancellation,
-            v1::Termination::isNegation => Termination::Negation,
-        }),
-        event_position: crate::position::geo_from_v1(&m.event_position),
-        validity_duration_s: m.validity_duration.0,
-        transmission_interval_ms: m.transmission_interval.as_ref().map(|t| t.0),
-        station_type: m.station_type.0,
-        cause: asn.denm.situation.as_ref().map(|s| (s.event_type.cause_code.0, s.event_type.sub_cause_code.0)),
-        information_quality: asn.denm.situation.as_ref().map_or(0, |s| s.information_quality.0),
-    })
+    let situation = asn.denm.situation.as_ref();
+    Ok(denm_management!(decode asn, v1, DenmVersion::V1, crate::position::geo_from_v1,
+        situation.map(|s| (s.event_type.cause_code.0, s.event_type.sub_cause_code.0)),
+        situation.map_or(0, |s| s.information_quality.0)))
 }
 
 fn decode_v2(bytes: &[u8]) -> Result<Denm, V2xError> {
@@ -279,26 +272,10 @@ fn decode_v2(bytes: &[u8]) -> Result<Denm, V2xError> {
             ))
         }
     }
-    Ok(Denm {
-        version: DenmVersion::V2,
-        station_id: asn.header.station_id.0,
-        action_id: ActionId {
-            originating_station_id: m.action_id.originating_station_id.0,
-            sequence_number: m.action_id.sequence_number.0,
-        },
-        detection_time: TimestampIts(m.detection_time.0),
-        reference_time: TimestampIts(m.reference_time.0),
-        termination: m.termination.map(|t| match t {
-            v2::Termination::isCancellation => Termination::Cancellation,
-            v2::Termination::isNegation => Termination::Negation,
-        }),
-        event_position: crate::position::geo_from_v2(&m.event_position),
-        validity_duration_s: m.validity_duration.0,
-        transmission_interval_ms: m.transmission_interval.as_ref().map(|t| t.0),
-        station_type: m.station_type.0,
-        cause: p.situation.as_ref().and_then(|s| cause_from_choice(&s.event_type.cc_and_scc)),
-        information_quality: p.situation.as_ref().map_or(0, |s| s.information_quality.0),
-    })
+    let situation = p.situation.as_ref();
+    Ok(denm_management!(decode asn, v2, DenmVersion::V2, crate::position::geo_from_v2,
+        situation.and_then(|s| cause_from_choice(&s.event_type.cc_and_scc)),
+        situation.map_or(0, |s| s.information_quality.0)))
 }
 
 /// (Fuzz seeds, benchmarks and tests use it; it fills in every optional part we send.)

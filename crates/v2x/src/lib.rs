@@ -28,6 +28,7 @@ pub mod link;
 pub mod merge;
 pub mod message;
 pub mod pcap;
+pub mod problems;
 pub mod mqtt;
 pub mod security;
 pub mod tile;

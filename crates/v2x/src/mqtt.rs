@@ -30,6 +30,7 @@ use rumqttc::{AsyncClient, Event, EventLoop, LastWill, MqttOptions, Packet, QoS,
 use serde::Deserialize;
 
 use crate::framing::MessageKind;
+use crate::problems::Problems;
 use crate::tile;
 
 /// `[mqtt]`, the same section on both units.
@@ -142,47 +143,45 @@ pub fn parse_broker_url(url: &str) -> Result<BrokerUrl, String> {
 }
 
 impl MqttConfig {
-    /// Every problem of the section: (key, value, why).
-    pub fn problems(&self) -> Vec<(&'static str, String, String)> {
-        let mut out = Vec::new();
+    /// Adds every problem of the section to `out`.
+    pub fn validate(&self, out: &mut Problems) {
         if let Some(u) = &self.url {
             match parse_broker_url(u) {
-                Err(why) => out.push(("mqtt.url", format!("{u:?}"), why)),
+                Err(why) => out.push("mqtt.url", format!("{u:?}"), why),
                 Ok(b) if !b.tls && (self.ca_file.is_some() || self.client_cert.is_some()) => {
-                    out.push(("mqtt.url", format!("{u:?}"), "ca_file / client_cert are given but the URL is not mqtts://".into()))
+                    out.push("mqtt.url", format!("{u:?}"), "ca_file / client_cert are given but the URL is not mqtts://".to_string())
                 }
                 Ok(_) => {}
             }
         }
         if self.client_cert.is_some() != self.client_key.is_some() {
-            out.push(("mqtt.client_key", format!("{:?}", self.client_key), "client_cert and client_key go together".into()));
+            out.push("mqtt.client_key", format!("{:?}", self.client_key), "client_cert and client_key go together".to_string());
         }
         if self.password_file.is_some() && self.username.is_none() {
-            out.push(("mqtt.username", "absent".into(), "a password needs a username (MQTT 3.1.1 §3.1.2.9)".into()));
+            out.push("mqtt.username", "absent", "a password needs a username (MQTT 3.1.1 §3.1.2.9)");
         }
         if self.topic_prefix.is_empty() || self.topic_prefix.contains(['+', '#']) || self.topic_prefix.ends_with('/') {
-            out.push(("mqtt.topic_prefix", format!("{:?}", self.topic_prefix), "must be a topic without wildcards or a trailing '/'".into()));
+            out.push("mqtt.topic_prefix", format!("{:?}", self.topic_prefix), "must be a topic without wildcards or a trailing '/'".to_string());
         }
         if !(1..=tile::MAX_ZOOM).contains(&self.tile_zoom) {
-            out.push(("mqtt.tile_zoom", self.tile_zoom.to_string(), format!("must be within 1..{}", tile::MAX_ZOOM)));
+            out.push("mqtt.tile_zoom", self.tile_zoom.to_string(), format!("must be within 1..{}", tile::MAX_ZOOM));
         }
         if self.buffer_messages == 0 {
-            out.push(("mqtt.buffer_messages", "0".into(), "must be at least 1".into()));
+            out.push("mqtt.buffer_messages", 0, "must be at least 1");
         }
         // rumqttc refuses a keep-alive below 5 s.
         if !(5..=3600).contains(&self.keep_alive_s) {
-            out.push(("mqtt.keep_alive_s", self.keep_alive_s.to_string(), "must be within 5..3600".into()));
+            out.push("mqtt.keep_alive_s", self.keep_alive_s.to_string(), "must be within 5..3600".to_string());
         }
         if !(self.health_every_s >= 0.5 && self.health_every_s <= 3600.0) {
-            out.push(("mqtt.health_every_s", self.health_every_s.to_string(), "must be within 0.5..3600".into()));
+            out.push("mqtt.health_every_s", self.health_every_s.to_string(), "must be within 0.5..3600".to_string());
         }
         if !(self.state_every_s >= 0.1 && self.state_every_s <= 3600.0) {
-            out.push(("mqtt.state_every_s", self.state_every_s.to_string(), "must be within 0.1..3600".into()));
+            out.push("mqtt.state_every_s", self.state_every_s.to_string(), "must be within 0.1..3600".to_string());
         }
         if !(self.margin_m >= 0.0 && self.margin_m <= 5_000.0) {
-            out.push(("mqtt.margin_m", self.margin_m.to_string(), "must be within 0..5000".into()));
+            out.push("mqtt.margin_m", self.margin_m.to_string(), "must be within 0..5000".to_string());
         }
-        out
     }
 
     pub fn topics(&self) -> Topics {
@@ -687,11 +686,15 @@ mod tests {
     #[test]
     fn config_problems_name_their_keys() {
         let c: MqttConfig = toml::from_str("url = \"mqtt://h\"\nca_file = \"ca.pem\"\nclient_cert = \"c.pem\"\ntile_zoom = 30\nkeep_alive_s = 1\ntopic_prefix = \"its/#\"").unwrap();
-        let keys: Vec<&str> = c.problems().iter().map(|p| p.0).collect();
+        let mut p = Problems::default();
+        c.validate(&mut p);
+        let keys: Vec<&str> = p.iter().map(|p| p.key.as_str()).collect();
         for k in ["mqtt.url", "mqtt.client_key", "mqtt.tile_zoom", "mqtt.keep_alive_s", "mqtt.topic_prefix"] {
             assert!(keys.contains(&k), "{k} missing from {keys:?}");
         }
-        assert!(MqttConfig::default().problems().is_empty());
+        let mut none = Problems::default();
+        MqttConfig::default().validate(&mut none);
+        assert!(none.is_empty());
     }
 
     #[test]

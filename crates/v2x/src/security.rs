@@ -987,21 +987,19 @@ pub struct SecurityConfig {
 }
 
 impl SecurityConfig {
-    /// Keys missing for the mode, as (key, why).
-    pub fn problems(&self) -> Vec<(&'static str, &'static str)> {
-        let mut out = Vec::new();
+    /// Adds the keys missing for the mode to `out`.
+    pub fn validate(&self, out: &mut crate::problems::Problems) {
         if self.mode != SecurityMode::Off && self.trust_dir.is_none() {
-            out.push(("security.trust_dir", "verification needs a folder of trusted root/AA certificates"));
+            out.push("security.trust_dir", "absent", "verification needs a folder of trusted root/AA certificates");
         }
         if self.mode == SecurityMode::SignVerify {
             if self.certificate.is_none() {
-                out.push(("security.certificate", "signing needs the station's authorization ticket"));
+                out.push("security.certificate", "absent", "signing needs the station's authorization ticket");
             }
             if self.key.is_none() {
-                out.push(("security.key", "signing needs the ticket's private key"));
+                out.push("security.key", "absent", "signing needs the ticket's private key");
             }
         }
-        out
     }
 
     /// The signing identity of `sign+verify`, loaded and checked against its key and chain.

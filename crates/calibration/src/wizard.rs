@@ -1,0 +1,847 @@
+//! The calibration wizard's computation: from GPS points paired with pixels to a checked
+//! calibration file, its report, an overlay of the frame and a fit plot.
+//!
+//! Steps: every GPS point into the local East/North plane of the camera origin (WGS84, Karney);
+//! the calibrated lane's centre line by total least squares through its points (lane 0); its
+//! d_i = distance *along that line* from the origin's foot (the one meaning of distance the
+//! product uses); s_i = projection of the pixel onto the reference line; fit polynomial and
+//! inverse models of order 1 and 2 (SVD least squares); choose by leave-one-out CV. Where the
+//! points span more than one lane, also the image → ground homography (normalised DLT) with
+//! its own leave-one-out error, compared with the 1-D model's along the road. Refuse what would
+//! make a bad calibration (too few points, duplicate s, pixels far off the line, no monotonic
+//! fit).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::fit::{self, FitResult, HomographyFit};
+use v2x::geo::{geodesic_distance_m, LocalFrame};
+
+use crate::gps::GpsPoint;
+use polecam::geometry::calibration::{
+    CalibrationFile, DistanceSection, GroundSection, ProvenanceSection, ReferenceLineSection, ResidualSection,
+    RoadSection, FORMAT_VERSION,
+};
+use polecam::geometry::{ReferenceLine, RoadLine};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    #[error("{0}")]
+    Refused(String),
+    #[error("{0}")]
+    Input(String),
+}
+
+pub struct WizardInput {
+    pub camera: String,
+    pub image_size: (u32, u32),
+    pub line: Vec<(f64, f64)>,
+    pub origin: (f64, f64),
+    pub points: Vec<GpsPoint>,
+    /// A pixel farther than this from the reference line is refused (metres of road would not
+    /// map to it).
+    pub max_line_offset_px: f64,
+    pub inputs: Vec<String>,
+    pub method: String,
+    pub notes: Option<String>,
+    /// The lane width (m), where known; else estimated from points in other lanes.
+    pub lane_width_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PointReport {
+    pub line: usize,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub u: f64,
+    pub v: f64,
+    pub s: f64,
+    pub distance_m: f64,
+    pub fitted_m: f64,
+    pub residual_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    #[serde(skip)]
+    pub file: CalibrationFile,
+    pub chosen: FitResult,
+    pub candidates: Vec<FitResult>,
+    pub points: Vec<PointReport>,
+    pub s_range: (f64, f64),
+    /// The ground-plane homography, where the points spanned more than one lane.
+    pub homography: Option<HomographyFit>,
+    pub warnings: Vec<String>,
+}
+
+fn perpendicular_px(line: &ReferenceLine, u: f64, v: f64) -> f64 {
+    let s = line.project(u, v);
+    // Distance to the nearest point on the (extended) line.
+    let pts = line.points();
+    let (x, y) = if s < 0.0 {
+        let (a, b) = (pts[0], pts[1]);
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        (a.0 + (b.0 - a.0) * s / len, a.1 + (b.1 - a.1) * s / len)
+    } else if s > line.length() {
+        let (a, b) = (pts[pts.len() - 2], pts[pts.len() - 1]);
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        let over = s - line.length();
+        (
+            b.0 + (b.0 - a.0) * over / len,
+            b.1 + (b.1 - a.1) * over / len,
+        )
+    } else {
+        line.point_at(s)
+    };
+    ((u - x).powi(2) + (v - y).powi(2)).sqrt()
+}
+
+/// Computes the calibration, or says why not.
+pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
+    let line = ReferenceLine::new(&input.line)
+        .map_err(|e| CalibrateError::Input(format!("reference line: {e}")))?;
+    let (w, h) = input.image_size;
+    for (i, p) in input.line.iter().enumerate() {
+        if p.0 < 0.0 || p.1 < 0.0 || p.0 > w as f64 || p.1 > h as f64 {
+            return Err(CalibrateError::Input(format!(
+                "reference line point {} ({}, {}) lies outside the {w}x{h} frame",
+                i + 1,
+                p.0,
+                p.1
+            )));
+        }
+    }
+    let frame = LocalFrame::new(input.origin.0, input.origin.1);
+    // (point, u, v, s, East/North) of the calibrated lane; (pixel, East/North, lane) of all.
+    let mut rows = Vec::new();
+    let mut all: Vec<((f64, f64), (f64, f64), i32)> = Vec::new();
+    for p in &input.points {
+        let Some((u, v)) = p.pixel else { continue };
+        let en = frame.to_local(p.lat_deg, p.lon_deg);
+        let lane = p.lane.unwrap_or(0);
+        all.push(((u, v), en, lane));
+        if lane != 0 {
+            continue;
+        }
+        let off = perpendicular_px(&line, u, v);
+        if off > input.max_line_offset_px {
+            return Err(CalibrateError::Refused(format!(
+                "point on line {} (pixel {u:.0},{v:.0}) is {off:.0} px off the reference line (limit {:.0} px): the vehicle was not on the calibrated lane (give it a `lane` column), or its pixel is wrong",
+                p.line, input.max_line_offset_px
+            )));
+        }
+        rows.push((p.clone(), u, v, line.project(u, v), en));
+    }
+    // The calibrated lane's centre line on the ground, oriented so that distance grows with s.
+    let road = {
+        let en: Vec<(f64, f64)> = rows.iter().map(|r| r.4).collect();
+        let (c, mut dir) = fit::road_line_tls(&en).ok_or_else(|| {
+            CalibrateError::Refused(format!("{} points in the calibrated lane, all at one place: the lane's direction is unknown", en.len()))
+        })?;
+        // Away from the camera: along the line, the points farther from the origin come later.
+        let range = |p: (f64, f64)| p.0.hypot(p.1);
+        let mean_r = en.iter().map(|p| range(*p)).sum::<f64>() / en.len() as f64;
+        let corr: f64 = en.iter().map(|p| (range(*p) - mean_r) * ((p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1)).sum();
+        if corr < 0.0 {
+            dir = (-dir.0, -dir.1);
+        }
+        let along = |p: (f64, f64)| (p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1;
+        let t0 = along((0.0, 0.0));
+        let t_max = en.iter().map(|p| along(*p)).fold(t0, f64::max);
+        let at = |t: f64| (c.0 + t * dir.0, c.1 + t * dir.1);
+        RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)]).map_err(|e| CalibrateError::Refused(format!("road line: {e}")))?
+    };
+    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
+    let n = rows.len();
+    if n < 3 {
+        return Err(CalibrateError::Refused(format!(
+            "{n} points with pixels; at least 3 (k + 2 for k = 1) are needed, 4 for k = 2"
+        )));
+    }
+    rows.sort_by(|a, b| a.3.total_cmp(&b.3));
+    for wdw in rows.windows(2) {
+        if (wdw[1].3 - wdw[0].3).abs() < 0.5 {
+            return Err(CalibrateError::Refused(format!(
+                "points on lines {} and {} project to the same place on the reference line (s = {:.1}): duplicate or collinear in s",
+                wdw[0].0.line, wdw[1].0.line, wdw[0].3
+            )));
+        }
+    }
+    let s: Vec<f64> = rows.iter().map(|r| r.3).collect();
+    let d: Vec<f64> = rows.iter().map(|r| r.4).collect();
+    let straight: Vec<f64> = rows.iter().map(|r| geodesic_distance_m(input.origin.0, input.origin.1, r.0.lat_deg, r.0.lon_deg)).collect();
+    let candidates: Vec<FitResult> = fit::candidates(&s, &d)
+        .into_iter()
+        .filter(|c| n >= c.order + 2)
+        .collect();
+    let chosen = fit::choose(&candidates).cloned().ok_or_else(|| {
+        let why: Vec<String> = candidates.iter().map(|c| format!("{:?} k={}: {}", c.basis, c.order, if c.monotonic { "ok" } else { "not monotonic" })).collect();
+        CalibrateError::Refused(format!("no fit grows with s over the calibrated range ({}): distances must increase along the reference line; check the line's direction (camera end first) and the pixels", why.join(", ")))
+    })?;
+    let s_range = (s[0], s[n - 1]);
+    let mut warnings = Vec::new();
+    let span = s_range.1 - s_range.0;
+    for wdw in s.windows(2) {
+        if wdw[1] - wdw[0] > 0.3 * span && n > 3 {
+            warnings.push(format!(
+                "sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)",
+                wdw[0],
+                wdw[1],
+                100.0 * (wdw[1] - wdw[0]) / span
+            ));
+        }
+    }
+    if n < 6 {
+        warnings.push(format!("only {n} points: the LOO-CV estimate is rough"));
+    }
+    let (_, _, dir0) = road.locate(0.0, 0.0);
+    let located: Vec<(f64, f64)> = all.iter().map(|a| {
+        let (along, lateral, _) = road.locate(a.1 .0, a.1 .1);
+        (along, lateral)
+    }).collect();
+    let lateral_span = located.iter().map(|l| l.1).fold(f64::NEG_INFINITY, f64::max) - located.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
+    let lanes: std::collections::BTreeSet<i32> = all.iter().map(|a| a.2).collect();
+    let homography = if all.len() >= 6 && lateral_span >= 1.5 {
+        let px: Vec<(f64, f64)> = all.iter().map(|a| a.0).collect();
+        let en: Vec<(f64, f64)> = all.iter().map(|a| a.1).collect();
+        let h = fit::fit_homography(&px, &en, dir0);
+        if h.is_none() {
+            warnings.push(format!("the points span {lateral_span:.1} m across the road but give no ground-plane homography (degenerate pixels?): the 1-D model is used"));
+        }
+        h
+    } else {
+        if lanes.len() < 2 {
+            warnings.push("all points lie in the calibrated lane: no ground-plane homography, so every vehicle is ranged as if in that lane; add points in a second lane (CSV column `lane`)".into());
+        }
+        None
+    };
+    if let (Some(h), Some(line_loo)) = (&homography, chosen.loo_rmse_m) {
+        if h.loo_along_rmse_m > 2.0 * line_loo.max(0.1) {
+            warnings.push(format!("the ground-plane homography's along-road LOO error ({:.2} m) is more than twice the 1-D model's ({line_loo:.2} m): check the points of the other lanes, or set geometry.ground_model = \"line\"", h.loo_along_rmse_m));
+        }
+    }
+    let lane_width_m = input.lane_width_m.or_else(|| {
+        let mut w: Vec<f64> = all.iter().zip(&located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
+        w.sort_by(f64::total_cmp);
+        (!w.is_empty()).then(|| w[w.len() / 2])
+    });
+    let max_straight_gap = rows.iter().zip(&straight).map(|(r, st)| (st - r.4).abs()).fold(0.0, f64::max);
+    if max_straight_gap > 0.5 {
+        warnings.push(format!("the calibrated lane passes the pole off-centre: straight-line and along-road distances differ by up to {max_straight_gap:.2} m; distances here are along the road"));
+    }
+    let points: Vec<PointReport> = rows
+        .iter()
+        .zip(&chosen.residuals_m)
+        .map(|(r, res)| PointReport {
+            line: r.0.line,
+            lat_deg: r.0.lat_deg,
+            lon_deg: r.0.lon_deg,
+            u: r.1,
+            v: r.2,
+            s: r.3,
+            distance_m: r.4,
+            fitted_m: r.4 + res,
+            residual_m: *res,
+        })
+        .collect();
+    let file = CalibrationFile {
+        format_version: FORMAT_VERSION,
+        camera: input.camera.clone(),
+        image_width: w,
+        image_height: h,
+        reference_line: ReferenceLineSection {
+            points: input.line.iter().map(|p| [p.0, p.1]).collect(),
+        },
+        distance: DistanceSection {
+            basis: chosen.basis,
+            order: chosen.order,
+            coefficients: chosen.coefficients.clone(),
+            s_min: s_range.0,
+            s_max: s_range.1,
+        },
+        residuals: Some(ResidualSection {
+            points: n,
+            rmse_m: chosen.rmse_m,
+            max_abs_m: chosen.max_abs_m,
+            loo_cv_rmse_m: chosen.loo_rmse_m,
+        }),
+        road: Some(RoadSection {
+            origin_deg: [input.origin.0, input.origin.1],
+            centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
+            lane_width_m,
+        }),
+        ground: homography.as_ref().map(|h| {
+            let along_min = located.iter().map(|l| l.0).fold(f64::INFINITY, f64::min);
+            let along_max = located.iter().map(|l| l.0).fold(f64::NEG_INFINITY, f64::max);
+            GroundSection {
+                homography: h.h,
+                w_sign: h.w_sign,
+                along_min_m: along_min,
+                along_max_m: along_max,
+                points: all.len(),
+                lanes: lanes.len(),
+                rmse_m: h.rmse_m,
+                loo_cv_rmse_m: h.loo_rmse_m,
+                loo_cv_along_rmse_m: h.loo_along_rmse_m,
+            }
+        }),
+        provenance: Some(ProvenanceSection {
+            method: input.method.clone(),
+            created_utc: Some(v2x::units::rfc3339_millis(
+                std::time::SystemTime::now(),
+            )),
+            inputs: input.inputs.clone(),
+            notes: input.notes.clone(),
+        }),
+    };
+    Ok(Outcome {
+        file,
+        chosen,
+        candidates,
+        points,
+        s_range,
+        homography,
+        warnings,
+    })
+}
+
+/// Markdown report: per-point residuals, RMSE, max error, LOO-CV for every candidate.
+pub fn report_markdown(o: &Outcome) -> String {
+    let mut s = format!(
+        "# Calibration of camera '{}'\n\nChosen: basis {:?}, k = {}; RMSE {:.2} m, max |error| {:.2} m, LOO-CV RMSE {} m over s ∈ [{:.1}, {:.1}] px.\n\n",
+        o.file.camera,
+        o.chosen.basis,
+        o.chosen.order,
+        o.chosen.rmse_m,
+        o.chosen.max_abs_m,
+        o.chosen.loo_rmse_m.map_or("-".into(), |v| format!("{v:.2}")),
+        o.s_range.0,
+        o.s_range.1
+    );
+    match (&o.homography, &o.file.ground) {
+        (Some(h), Some(g)) => s.push_str(&format!(
+            "Ground plane: homography from {} points in {} lane(s), distance {:.1}..{:.1} m along the road; position RMSE {:.2} m, LOO-CV {:.2} m, of which along the road {:.2} m (1-D model: {} m). The pipeline uses the plane (geometry.ground_model = \"line\" selects the 1-D model).\n\n",
+            g.points, g.lanes, g.along_min_m, g.along_max_m, h.rmse_m, h.loo_rmse_m, h.loo_along_rmse_m,
+            o.chosen.loo_rmse_m.map_or("-".into(), |v| format!("{v:.2}"))
+        )),
+        _ => s.push_str("Ground plane: none (points in one lane only); the 1-D model places every vehicle in the calibrated lane.\n\n"),
+    }
+    s.push_str("| model | RMSE (m) | max (m) | LOO-CV (m) | monotonic |\n|---|---|---|---|---|\n");
+    for c in &o.candidates {
+        s.push_str(&format!(
+            "| {:?} k={} | {:.2} | {:.2} | {} | {} |\n",
+            c.basis,
+            c.order,
+            c.rmse_m,
+            c.max_abs_m,
+            c.loo_rmse_m.map_or("-".into(), |v| format!("{v:.2}")),
+            c.monotonic
+        ));
+    }
+    s.push_str("\n| line | u | v | s | along-road distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n");
+    for p in &o.points {
+        s.push_str(&format!(
+            "| {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} | {:+.2} |\n",
+            p.line, p.u, p.v, p.s, p.distance_m, p.fitted_m, p.residual_m
+        ));
+    }
+    if !o.warnings.is_empty() {
+        s.push_str("\nWarnings:\n");
+        for w in &o.warnings {
+            s.push_str(&format!("- {w}\n"));
+        }
+    }
+    s
+}
+
+/// Writes the calibration file (with a header comment) and, with `report_dir`, the report,
+/// the overlay PNG and the fit plot PNG.
+pub fn write_outputs(
+    o: &Outcome,
+    out: &Path,
+    report_dir: Option<&Path>,
+    frame: Option<&opencv::core::Mat>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    use anyhow::Context;
+    let mut written = Vec::new();
+    let body = toml::to_string(&o.file).context("serialising the calibration")?;
+    let text = format!("# Calibration of camera '{}' written by `polecam calibrate`.\n# d = f(s) for the bottom-centre pixel's position s along the reference line.\n{body}", o.file.camera);
+    if let Some(dir) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(out, text).with_context(|| format!("--out {}", out.display()))?;
+    written.push(out.to_owned());
+    if let Some(dir) = report_dir {
+        std::fs::create_dir_all(dir)?;
+        let md = dir.join("report.md");
+        std::fs::write(&md, report_markdown(o))?;
+        let js = dir.join("report.json");
+        std::fs::write(&js, serde_json::to_string_pretty(o)?)?;
+        written.extend([md, js]);
+        if let Some(f) = frame {
+            let p = dir.join("overlay.png");
+            overlay(o, f, &p)?;
+            written.push(p);
+        }
+        let p = dir.join("fit.png");
+        fit_plot(o, &p)?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// The frame with the reference line, each point and its residual.
+pub fn overlay(o: &Outcome, frame: &opencv::core::Mat, path: &Path) -> anyhow::Result<()> {
+    use opencv::core as cv;
+    use opencv::{imgcodecs, imgproc, prelude::*};
+    let mut img = frame.try_clone()?;
+    let pt = |x: f64, y: f64| cv::Point::new(x.round() as i32, y.round() as i32);
+    let magenta = cv::Scalar::new(255.0, 0.0, 255.0, 0.0);
+    for w in o.file.reference_line.points.windows(2) {
+        imgproc::line(
+            &mut img,
+            pt(w[0][0], w[0][1]),
+            pt(w[1][0], w[1][1]),
+            magenta,
+            2,
+            imgproc::LINE_AA,
+            0,
+        )?;
+    }
+    for p in &o.points {
+        let bad = p.residual_m.abs() > 2.0 * o.chosen.rmse_m.max(0.5);
+        let c = if bad {
+            cv::Scalar::new(0.0, 0.0, 255.0, 0.0)
+        } else {
+            cv::Scalar::new(0.0, 200.0, 0.0, 0.0)
+        };
+        imgproc::circle(&mut img, pt(p.u, p.v), 4, c, -1, imgproc::LINE_AA, 0)?;
+        imgproc::put_text(
+            &mut img,
+            &format!("{:.1}m {:+.1}", p.distance_m, p.residual_m),
+            pt(p.u + 6.0, p.v - 4.0),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            0.4,
+            c,
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
+    }
+    let _ = img.cols();
+    imgcodecs::imwrite(path.as_os_str(), &img, &cv::Vector::new())?;
+    Ok(())
+}
+
+/// s vs d: the measured points, every candidate curve, the chosen one bold.
+pub fn fit_plot(o: &Outcome, path: &Path) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let draw = |labels: bool| -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (s0, s1) = o.s_range;
+        let pad = (s1 - s0) * 0.05;
+        let d_max = o.points.iter().map(|p| p.distance_m).fold(1.0, f64::max) * 1.1;
+        let mut b = ChartBuilder::on(&root);
+        b.margin(15);
+        if labels {
+            b.caption(
+                format!(
+                    "camera {}: distance vs s (chosen {:?} k={})",
+                    o.file.camera, o.chosen.basis, o.chosen.order
+                ),
+                ("sans-serif", 18),
+            )
+            .x_label_area_size(35)
+            .y_label_area_size(50);
+        }
+        let mut chart = b.build_cartesian_2d((s0 - pad)..(s1 + pad), 0.0..d_max)?;
+        if labels {
+            chart
+                .configure_mesh()
+                .x_desc("s along the reference line (px)")
+                .y_desc("distance (m)")
+                .draw()?;
+        }
+        let colours = [
+            RGBColor(150, 150, 150),
+            RGBColor(90, 160, 90),
+            RGBColor(160, 120, 60),
+            RGBColor(120, 90, 170),
+        ];
+        for (i, c) in o.candidates.iter().enumerate() {
+            let m = polecam::geometry::DistanceModel::new(c.coefficients.clone(), c.order, s0, s1)?
+                .with_basis(c.basis);
+            let chosen = c.basis == o.chosen.basis && c.order == o.chosen.order;
+            let style = if chosen {
+                BLUE.stroke_width(3)
+            } else {
+                colours[i % 4].stroke_width(1)
+            };
+            let pts = (0..=200)
+                .map(|k| s0 + (s1 - s0) * k as f64 / 200.0)
+                .map(|s| (s, m.distance(s).0))
+                .filter(|p| p.1.is_finite() && p.1 < d_max * 2.0);
+            chart.draw_series(LineSeries::new(pts, style))?;
+        }
+        chart.draw_series(
+            o.points
+                .iter()
+                .map(|p| Circle::new((p.s, p.distance_m), 4, RED.filled())),
+        )?;
+        root.present()?;
+        Ok(())
+    };
+    draw(true)
+        .or_else(|_| draw(false))
+        .map_err(|e| anyhow::anyhow!("fit plot {}: {e}", path.display()))
+}
+
+/// Automatic pairing: for each candidate track and clock offset, pair every GPS fix with the
+/// track's bottom-centre at the same time (linear interpolation), and keep the (track, offset)
+/// whose pairs fit best. `tracks`: id → (video time s, u, v), sorted by time. `gps`: fixes with
+/// `t_s`. The offset is the video time of the first fix: video time of a fix =
+/// (t_fix − t_first_fix) + offset.
+pub struct AutoPairing {
+    pub track_id: u16,
+    pub offset_s: f64,
+    pub points: Vec<GpsPoint>,
+    pub rmse_m: f64,
+    /// Offsets whose fit is within 10 % of the best: a wide range means the drive did not pin
+    /// the clock offset down (a constant-speed pass is equally consistent with shifted clocks).
+    pub offset_range_s: (f64, f64),
+}
+
+pub fn auto_pair(
+    tracks: &HashMap<u16, Vec<(f64, f64, f64)>>,
+    gps: &[GpsPoint],
+    line: &ReferenceLine,
+    origin: (f64, f64),
+    only_track: Option<u16>,
+    offset: Option<f64>,
+    max_offset_s: f64,
+    min_pairs: usize,
+) -> Result<AutoPairing, CalibrateError> {
+    let t_first = gps
+        .iter()
+        .filter_map(|p| p.t_s)
+        .fold(f64::INFINITY, f64::min);
+    if !t_first.is_finite() {
+        return Err(CalibrateError::Input(
+            "automatic mode needs timestamps in the GPS log".into(),
+        ));
+    }
+    let interp = |samples: &[(f64, f64, f64)], t: f64| -> Option<(f64, f64)> {
+        let i = samples.partition_point(|s| s.0 < t);
+        if i == 0 || i >= samples.len() {
+            return None;
+        }
+        let (a, b) = (samples[i - 1], samples[i]);
+        if b.0 - a.0 > 0.5 {
+            return None; // the track was lost in between
+        }
+        let f = (t - a.0) / (b.0 - a.0);
+        Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
+    };
+    // Offset = video time of the first GPS fix. Unless given, search every offset that puts
+    // the fixes inside the video (widened by `max_offset_s`), coarse first, then fine.
+    let (v0, v1) = tracks
+        .values()
+        .flat_map(|t| t.iter().map(|s| s.0))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
+            (a.min(t), b.max(t))
+        });
+    let gps_span = gps
+        .iter()
+        .filter_map(|p| p.t_s)
+        .fold(0.0f64, |m, t| m.max(t - t_first));
+    let grid = |lo: f64, hi: f64, step: f64| -> Vec<f64> {
+        let n = ((hi - lo) / step).ceil().max(0.0) as i64;
+        (0..=n).map(|k| lo + k as f64 * step).collect()
+    };
+    let coarse: Vec<f64> = match offset {
+        Some(o) => vec![o],
+        None if v0.is_finite() => grid(v0 - gps_span - max_offset_s, v1 + max_offset_s, 0.25),
+        None => Vec::new(),
+    };
+    // Pairs of one (track, offset): the fixes that fall inside the track's time span.
+    let pairs = |samples: &[(f64, f64, f64)], off: f64| -> Vec<GpsPoint> {
+        gps.iter()
+            .filter_map(|g| {
+                let t = g.t_s?;
+                interp(samples, t - t_first + off).map(|(u, v)| GpsPoint {
+                    pixel: Some((u, v)),
+                    ..g.clone()
+                })
+            })
+            .collect()
+    };
+    // Score with the first-order models: they are exact for a flat road (1/d linear in s) or a
+    // short range (d linear in s), so a wrong offset shows up as curvature instead of being
+    // absorbed by a second-order term.
+    let score = |pts: &[GpsPoint]| -> Option<f64> {
+        let s: Vec<f64> = pts
+            .iter()
+            .filter_map(|p| p.pixel)
+            .map(|(u, v)| line.project(u, v))
+            .collect();
+        let d: Vec<f64> = pts
+            .iter()
+            .map(|p| geodesic_distance_m(origin.0, origin.1, p.lat_deg, p.lon_deg))
+            .collect();
+        [
+            polecam::geometry::DistanceBasis::Polynomial,
+            polecam::geometry::DistanceBasis::Inverse,
+        ]
+        .into_iter()
+        .filter_map(|b| fit::fit(&s, &d, b, 1))
+        .filter(|c| c.monotonic)
+        .map(|c| c.rmse_m)
+        .min_by(f64::total_cmp)
+    };
+    let mut scores: Vec<(u16, f64, usize, f64)> = Vec::new();
+    let mut most_pairs = 0usize;
+    let mut search = |ids: &[u16], offsets: &[f64], scores: &mut Vec<(u16, f64, usize, f64)>| {
+        for &id in ids {
+            let samples = &tracks[&id];
+            for &off in offsets {
+                let pts = pairs(samples, off);
+                most_pairs = most_pairs.max(pts.len());
+                if pts.len() >= min_pairs {
+                    if let Some(r) = score(&pts) {
+                        scores.push((id, off, pts.len(), r));
+                    }
+                }
+            }
+        }
+    };
+    // The test vehicle's track spans the whole drive, so it pairs with (nearly) every fix:
+    // among candidates within 80 % of the best coverage, the lowest RMSE wins.
+    let pick = |scores: &[(u16, f64, usize, f64)]| -> Option<(u16, f64, usize, f64)> {
+        let top = scores.iter().map(|s| s.2).max()?;
+        scores
+            .iter()
+            .filter(|s| s.2 as f64 >= 0.8 * top as f64)
+            .min_by(|a, b| a.3.total_cmp(&b.3))
+            .copied()
+    };
+    let mut ids: Vec<u16> = tracks
+        .iter()
+        .filter(|(id, t)| only_track.is_none_or(|o| o == **id) && t.len() >= min_pairs)
+        .map(|(id, _)| *id)
+        .collect();
+    ids.sort_unstable();
+    search(&ids, &coarse, &mut scores);
+    let mut chosen = pick(&scores);
+    if let (None, Some((id, off, _, _))) = (offset, chosen) {
+        scores.retain(|s| s.0 == id);
+        search(&[id], &grid(off - 0.25, off + 0.25, 0.05), &mut scores);
+        chosen = pick(&scores);
+    }
+    let best = chosen.map(|(id, off, _, rmse)| {
+        let near: Vec<f64> = scores
+            .iter()
+            .filter(|s| s.0 == id && s.3 <= rmse * 1.1 + 0.05)
+            .map(|s| s.1)
+            .collect();
+        AutoPairing {
+            track_id: id,
+            offset_s: off,
+            points: pairs(&tracks[&id], off),
+            rmse_m: rmse,
+            offset_range_s: (
+                near.iter().cloned().fold(off, f64::min),
+                near.iter().cloned().fold(off, f64::max),
+            ),
+        }
+    });
+    best.ok_or_else(|| {
+        CalibrateError::Refused(format!(
+            "no track pairs with the GPS log: at most {most_pairs} fixes fell inside a track's time span (need {min_pairs}); check --clock-offset / the GPS log's time range{}",
+            only_track.map_or(String::new(), |t| format!(" and that track {t} is the test vehicle"))
+        ))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use v2x::geo::geodesic_destination;
+
+    fn synthetic(origin: (f64, f64), n: usize) -> (Vec<(f64, f64)>, Vec<GpsPoint>) {
+        // Straight line from (320, 350) up to (320, 50); d = 968 / (v - 42) (pinhole, horizon row 42).
+        let line = vec![(320.0, 350.0), (320.0, 50.0)];
+        let pts = (0..n)
+            .map(|i| {
+                let v = 350.0 - i as f64 * (280.0 / n as f64);
+                let d = 968.0 / (v - 42.0);
+                let (lat, lon) = geodesic_destination(origin.0, origin.1, 90.0, d);
+                GpsPoint {
+                    line: i + 2,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    t_s: None,
+                    pixel: Some((321.0, v)),
+                    lane: None,
+                }
+            })
+            .collect();
+        (line, pts)
+    }
+
+    #[test]
+    fn two_lanes_give_the_ground_plane_and_distances_along_the_road() {
+        // An independent pinhole 6 m up, pitched 8° down, f = 800 px, looking north from a pole
+        // standing 4 m west of the calibrated lane; points in that lane and the next.
+        let origin = (52.0, 10.0);
+        let (f, pitch, h) = (800.0, 8f64.to_radians(), 6.0);
+        let project = |e: f64, n: f64| {
+            let y = h * pitch.cos() - n * pitch.sin();
+            let z = h * pitch.sin() + n * pitch.cos();
+            (640.0 + f * e / z, 360.0 + f * y / z)
+        };
+        let frame = LocalFrame::new(origin.0, origin.1);
+        let mut points = Vec::new();
+        for (i, n) in [14.0, 18.0, 24.0, 30.0, 40.0, 55.0, 70.0, 90.0].iter().enumerate() {
+            for (lane, e) in [(0, 4.0), (-1, 7.5)] {
+                let (lat, lon) = frame.to_wgs84(e, *n);
+                points.push(GpsPoint { line: 2 + 2 * i + (lane == -1) as usize, lat_deg: lat, lon_deg: lon, t_s: None, pixel: Some(project(e, *n)), lane: Some(lane) });
+            }
+        }
+        let line = vec![project(4.0, 13.0), project(4.0, 120.0)];
+        let mut inp = input(line, points);
+        inp.image_size = (1280, 720);
+        let o = compute(&inp).unwrap();
+        let g = o.file.ground.as_ref().expect("a homography from two lanes");
+        assert_eq!((g.points, g.lanes), (16, 2));
+        assert!(g.loo_cv_along_rmse_m < 0.05, "{g:?}");
+        assert!((o.file.road.as_ref().unwrap().lane_width_m.unwrap() - 3.5).abs() < 0.01);
+        // Distances are along the lane: the point 14 m up the road reads 14 m, not the 14.56 m
+        // straight line from the pole 4 m beside the lane (and the wizard says so).
+        let first = o.points.iter().find(|p| p.line == 2).unwrap();
+        assert!((first.distance_m - 14.0).abs() < 0.01, "{}", first.distance_m);
+        assert!(o.warnings.iter().any(|w| w.contains("off-centre")), "{:?}", o.warnings);
+        // The loaded calibration places a car of the other lane in it, at its own distance.
+        let cal = polecam::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml")).unwrap();
+        let (u, v) = project(7.5, 50.0);
+        let p = cal.ground_model(0.0, false).locate(u, v).unwrap();
+        assert!((p.along_m - 50.0).abs() < 0.05 && (p.lateral_m + 3.5).abs() < 0.05, "{p:?}");
+    }
+
+    fn input(line: Vec<(f64, f64)>, points: Vec<GpsPoint>) -> WizardInput {
+        WizardInput {
+            camera: "t".into(),
+            image_size: (640, 360),
+            line,
+            origin: (52.0, 10.0),
+            points,
+            max_line_offset_px: 40.0,
+            inputs: vec![],
+            method: "test".into(),
+            lane_width_m: None,
+            notes: None,
+        }
+    }
+
+    #[test]
+    fn pinhole_points_pick_the_inverse_basis_and_refusals() {
+        let (line, pts) = synthetic((52.0, 10.0), 12);
+        let o = compute(&input(line.clone(), pts.clone())).unwrap();
+        assert_eq!(o.chosen.basis, polecam::geometry::DistanceBasis::Inverse);
+        assert!(o.chosen.rmse_m < 0.05, "{}", o.chosen.rmse_m);
+        let cal = polecam::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml"))
+            .unwrap();
+        let (_, d, ex) = cal.distance_at_pixel(320.0, 200.0);
+        assert!((d - 968.0 / 158.0).abs() < 0.1 && !ex);
+        // Too few points.
+        let e = compute(&input(line.clone(), pts[..2].to_vec()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("at least 3"), "{e}");
+        // A duplicate in s.
+        let mut dup = pts.clone();
+        dup[3].pixel = dup[2].pixel;
+        assert!(compute(&input(line.clone(), dup))
+            .unwrap_err()
+            .to_string()
+            .contains("lines 4 and 5"));
+        // A pixel far off the line.
+        let mut off = pts.clone();
+        off[5].pixel = Some((500.0, 300.0));
+        let e = compute(&input(line.clone(), off)).unwrap_err().to_string();
+        assert!(
+            e.contains("line 7") && e.contains("off the reference line"),
+            "{e}"
+        );
+        // Line drawn the wrong way round: distances fall with s.
+        let rev: Vec<(f64, f64)> = line.iter().rev().cloned().collect();
+        assert!(compute(&input(rev, pts))
+            .unwrap_err()
+            .to_string()
+            .contains("grows with s"));
+    }
+
+    #[test]
+    fn automatic_pairing_finds_the_vehicle_and_the_clock_offset() {
+        let origin = (52.0, 10.0);
+        let line = ReferenceLine::new(&[(320.0, 350.0), (320.0, 50.0)]).unwrap();
+        // The test vehicle drives away, accelerating: v(t) = 350 − 8 t − 1.5 t² (video time),
+        // d = 968 / (v − 42). (At constant pixel speed a clock offset is only a shift in s,
+        // which a fit absorbs: see `offset_range_s`.)
+        // A distractor track drives across the frame.
+        let mut tracks = HashMap::new();
+        let vrow = |t: f64| 350.0 - 8.0 * t - 1.5 * t * t;
+        tracks.insert(
+            7u16,
+            (0..120)
+                .map(|i| {
+                    let t = i as f64 / 10.0;
+                    (t, 322.0, vrow(t))
+                })
+                .collect::<Vec<_>>(),
+        );
+        tracks.insert(
+            9u16,
+            (0..120)
+                .map(|i| {
+                    let t = i as f64 / 10.0;
+                    (t, 100.0 + 30.0 * t, 200.0)
+                })
+                .collect::<Vec<_>>(),
+        );
+        // GPS at 1 Hz whose clock runs 2.3 s behind the video: fix k is at video time k + 2.3.
+        let true_offset = 2.3;
+        let gps: Vec<GpsPoint> = (0..8)
+            .map(|k| {
+                let tv = k as f64 + true_offset;
+                let d = 968.0 / (vrow(tv) - 42.0);
+                let (lat, lon) = geodesic_destination(origin.0, origin.1, 90.0, d);
+                GpsPoint {
+                    line: k + 1,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    t_s: Some(43_200.0 + k as f64),
+                    pixel: None,
+                    lane: None,
+                }
+            })
+            .collect();
+        let p = auto_pair(&tracks, &gps, &line, origin, None, None, 2.0, 5).unwrap();
+        assert_eq!(p.track_id, 7);
+        assert!(
+            (p.offset_s - true_offset).abs() < 0.11,
+            "offset {} range {:?}",
+            p.offset_s,
+            p.offset_range_s
+        );
+        assert!(p.points.len() >= 7);
+        // A given offset far off leaves too few pairs: refused with the reason.
+        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("no track pairs"), "{e}");
+    }
+}

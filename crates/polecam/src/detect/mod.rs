@@ -1,0 +1,313 @@
+//! The detector: an ONNX Runtime session (through `ort`, library loaded at run time) with
+//! execution providers chosen by config in order of preference (TensorRT → CUDA → CPU).
+//! Which provider is active, and why the others were skipped, is logged once and kept for
+//! health output.
+
+pub mod decode;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ort::ep::{self, ExecutionProvider as _};
+use ort::session::Session;
+use ort::value::{TensorRef, ValueType};
+
+pub use decode::Decoder;
+
+use serde::Deserialize;
+
+use crate::assets;
+use crate::types::class_id_by_name;
+use crate::validation::{quoted, Problems};
+
+// ---- config: `[runtime]` and `[model]` ----
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Path of `libonnxruntime.so.*`; else `ORT_DYLIB_PATH`.
+    #[serde(default)]
+    pub onnxruntime_library: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    #[serde(default = "default_model_path")]
+    pub path: String,
+    /// Largest input width/height for models with dynamic H/W; the ROI is scaled to fit, never
+    /// up, and rounded up to the model stride.
+    #[serde(default = "default_max_input")]
+    pub max_input_width: u32,
+    #[serde(default = "default_max_input")]
+    pub max_input_height: u32,
+    /// Feed an ROI-shaped input (false: letterbox the ROI into a square max_input_width²).
+    #[serde(default = "crate::validation::default_true")]
+    pub roi_shaped_input: bool,
+    #[serde(default = "default_confidence")]
+    pub confidence: f32,
+    #[serde(default = "default_iou")]
+    pub nms_iou: f32,
+    #[serde(default = "default_classes")]
+    pub classes: Vec<String>,
+    /// In order of preference: "tensorrt", "cuda", "cpu".
+    #[serde(default = "default_providers")]
+    pub execution_providers: Vec<String>,
+    #[serde(default)]
+    pub tensorrt_engine_cache: Option<String>,
+    #[serde(default = "crate::validation::default_true")]
+    pub tensorrt_fp16: bool,
+    #[serde(default = "default_one")]
+    pub intra_threads: usize,
+}
+
+fn default_model_path() -> String {
+    format!("{}/models/yolov8n-coco-fp32-dynamic.onnx", assets::ASSETS_VAR)
+}
+fn default_max_input() -> u32 {
+    640
+}
+fn default_confidence() -> f32 {
+    0.25
+}
+fn default_iou() -> f32 {
+    0.45
+}
+fn default_classes() -> Vec<String> {
+    ["person", "bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
+}
+fn default_providers() -> Vec<String> {
+    vec!["tensorrt".into(), "cuda".into(), "cpu".into()]
+}
+fn default_one() -> usize {
+    1
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("model defaults")
+    }
+}
+
+impl RuntimeConfig {
+    pub fn validate(&self, _problems: &mut Problems) {}
+}
+
+impl ModelConfig {
+    /// Checks `[model]` (the model file's existence is checked where paths are resolved).
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require((0.0..=1.0).contains(&self.confidence), "model.confidence", self.confidence, "must be within 0..1");
+        problems.require((0.0..=1.0).contains(&self.nms_iou), "model.nms_iou", self.nms_iou, "must be within 0..1");
+        for (k, v) in [("model.max_input_width", self.max_input_width), ("model.max_input_height", self.max_input_height)] {
+            problems.require(v >= 32 && v % 32 == 0, k, v, "must be a positive multiple of 32 (the model stride)");
+        }
+        for (i, c) in self.classes.iter().enumerate() {
+            problems.require(class_id_by_name(c).is_some(), format!("model.classes[{i}]"), quoted(c), "not a COCO class name");
+        }
+        for (i, ep) in self.execution_providers.iter().enumerate() {
+            problems.require(["tensorrt", "cuda", "cpu"].contains(&ep.as_str()), format!("model.execution_providers[{i}]"), quoted(ep), "must be tensorrt, cuda or cpu");
+        }
+        problems.require(self.intra_threads > 0, "model.intra_threads", self.intra_threads, "must be at least 1");
+    }
+
+    /// The COCO class ids of `classes`.
+    pub fn class_filter(&self) -> Vec<u32> {
+        self.classes.iter().filter_map(|c| class_id_by_name(c)).collect()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    #[error(
+        "ONNX Runtime library not found: set `runtime.onnxruntime_library` in the config or ORT_DYLIB_PATH \
+         to libonnxruntime.so.1.* (on a development machine: `pip install onnxruntime`, then \
+         export ORT_DYLIB_PATH=$(python3 -c 'import onnxruntime,glob,os; print(glob.glob(os.path.dirname(onnxruntime.__file__)+\"/capi/libonnxruntime.so.*\")[0])'); \
+         on the Jetson: JetPack's onnxruntime-gpu)"
+    )]
+    NoLibrary,
+    #[error("ONNX Runtime library {path}: {why}")]
+    Library { path: PathBuf, why: String },
+    #[error("model {path}: {why}")]
+    Model { path: PathBuf, why: String },
+    #[error("inference: {0}")]
+    Run(String),
+    #[error("decode: {0}")]
+    Decode(#[from] decode::DecodeError),
+}
+
+static ENVIRONMENT: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> = OnceLock::new();
+
+/// Loads the ONNX Runtime shared library once per process (config path, else ORT_DYLIB_PATH).
+pub fn init_runtime(configured: Option<&Path>) -> Result<&'static ort::environment::Environment, DetectError> {
+    let path = match configured.map(Path::to_path_buf).or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from)) {
+        Some(p) => p,
+        None => return Err(DetectError::NoLibrary),
+    };
+    let entry = ENVIRONMENT.get_or_init(|| {
+        if !path.is_file() {
+            return Err(format!("no such file {}", path.display()));
+        }
+        // ORT 1.32 writes a usage cache under ~/.cache on every run unless ORT_DISABLE_TELEMETRY
+        // is set. This runs on a worker thread, where changing the environment is unsound, so
+        // the `polecam` binary sets it in `main` before it starts any thread; a library user
+        // sets it itself (scripts/test.sh does).
+        let builder = ort::init_from(&path).map_err(|e| e.to_string())?;
+        let env = builder.with_name("polecam").with_telemetry(false).build().map_err(|e| e.to_string())?;
+        Ok((path.clone(), env))
+    });
+    match entry {
+        Ok((_, env)) => Ok(env),
+        Err(why) => Err(DetectError::Library { path, why: why.clone() }),
+    }
+}
+
+/// The execution provider that is running, and why the preferred ones are not.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ProviderChoice {
+    pub active: String,
+    pub skipped: Vec<(String, String)>,
+}
+
+impl ProviderChoice {
+    pub fn summary(&self) -> String {
+        let skipped: Vec<String> = self.skipped.iter().map(|(n, why)| format!("{n}: {why}")).collect();
+        if skipped.is_empty() {
+            format!("execution provider {}", self.active)
+        } else {
+            format!("execution provider {} ({})", self.active, skipped.join("; "))
+        }
+    }
+    /// Whether a more preferred provider than the active one failed (health: degraded).
+    pub fn fell_back(&self) -> bool {
+        !self.skipped.is_empty()
+    }
+}
+
+/// A loaded model with its session and what its input accepts.
+pub struct Detector {
+    session: Session,
+    input_name: String,
+    /// (width, height) when the model's input H/W are fixed.
+    pub fixed_input: Option<(u32, u32)>,
+    /// Training size from the Ultralytics metadata (`imgsz`), for square letterboxing.
+    pub default_input: (u32, u32),
+    pub providers: ProviderChoice,
+    pub model_path: PathBuf,
+    pub num_classes: Option<usize>,
+    output_shape: Vec<i64>,
+}
+
+impl Detector {
+    pub fn load(model_path: &Path, cfg: &ModelConfig, library: Option<&Path>) -> Result<Self, DetectError> {
+        let env = init_runtime(library)?;
+        let merr = |why: String| DetectError::Model { path: model_path.to_owned(), why };
+        if !model_path.is_file() {
+            return Err(merr("no such file".into()));
+        }
+        let mut builder = Session::builder(env).map_err(|e| merr(e.to_string()))?;
+        builder = builder.with_intra_threads(cfg.intra_threads).map_err(|e| merr(e.to_string()))?;
+        builder = builder.with_inter_threads(1).map_err(|e| merr(e.to_string()))?;
+        let mut skipped = Vec::new();
+        let mut active = "cpu".to_string();
+        for name in &cfg.execution_providers {
+            let (available, dispatch) = match name.as_str() {
+                "tensorrt" => {
+                    let mut trt = ep::TensorRT::default().with_fp16(cfg.tensorrt_fp16);
+                    if let Some(dir) = &cfg.tensorrt_engine_cache {
+                        trt = trt.with_engine_cache(true).with_engine_cache_path(dir).with_timing_cache(true).with_timing_cache_path(dir);
+                    }
+                    (ep::TensorRT::is_available(), trt.build().error_on_failure())
+                }
+                "cuda" => (ep::CUDA::is_available(), ep::CUDA::default().build().error_on_failure()),
+                _ => {
+                    active = "cpu".into();
+                    break;
+                }
+            };
+            match available {
+                Ok(true) => {}
+                Ok(false) => {
+                    skipped.push((name.clone(), "not built into this ONNX Runtime library".into()));
+                    continue;
+                }
+                Err(e) => {
+                    skipped.push((name.clone(), format!("availability check failed: {e}")));
+                    continue;
+                }
+            }
+            match builder.with_execution_providers([dispatch]) {
+                Ok(b) => {
+                    builder = b;
+                    active = name.clone();
+                    break;
+                }
+                Err(e) => {
+                    skipped.push((name.clone(), format!("failed to start: {e}")));
+                    builder = e.recover();
+                }
+            }
+        }
+        let session = builder.commit_from_file(model_path).map_err(|e| merr(e.to_string()))?;
+        let providers = ProviderChoice { active, skipped };
+
+        let input = session.inputs().first().ok_or_else(|| merr("model has no input".into()))?;
+        let input_name = input.name().to_string();
+        let fixed_input = match input.dtype() {
+            ValueType::Tensor { shape, .. } if shape.len() == 4 => {
+                if shape[1] != 3 {
+                    return Err(merr(format!("input '{input_name}' has shape {:?}; expected [1, 3, H, W]", &shape[..])));
+                }
+                (shape[2] > 0 && shape[3] > 0).then(|| (shape[3] as u32, shape[2] as u32))
+            }
+            other => return Err(merr(format!("input '{input_name}' is {other:?}; expected a float tensor [1, 3, H, W]"))),
+        };
+        let meta_imgsz = session.metadata().ok().and_then(|m| m.custom("imgsz")).and_then(|s| parse_imgsz(&s));
+        let num_classes = session.outputs().first().and_then(|o| match o.dtype() {
+            ValueType::Tensor { shape, .. } if shape.len() == 3 && shape[1] > 4 => Some(shape[1] as usize - 4),
+            _ => None,
+        });
+        Ok(Self {
+            session,
+            input_name,
+            fixed_input,
+            default_input: fixed_input.or(meta_imgsz).unwrap_or((640, 640)),
+            providers,
+            model_path: model_path.to_owned(),
+            num_classes,
+            output_shape: Vec::with_capacity(3),
+        })
+    }
+
+    /// Runs the model on an NCHW input and hands the raw output and its shape to `f`.
+    pub fn infer<R>(&mut self, input: &[f32], shape: [usize; 4], f: impl FnOnce(&[f32], &[i64]) -> R) -> Result<R, DetectError> {
+        let tensor = TensorRef::from_array_view((shape, input)).map_err(|e| DetectError::Run(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => tensor])
+            .map_err(|e| DetectError::Run(e.to_string()))?;
+        let (out_shape, data) = outputs[0].try_extract_tensor::<f32>().map_err(|e| DetectError::Run(e.to_string()))?;
+        self.output_shape.clear();
+        self.output_shape.extend_from_slice(out_shape);
+        Ok(f(data, &self.output_shape))
+    }
+}
+
+/// Ultralytics writes `imgsz` as "[640, 640]" (H, W).
+fn parse_imgsz(s: &str) -> Option<(u32, u32)> {
+    let nums: Vec<u32> = s.trim_matches(|c| c == '[' || c == ']').split(',').filter_map(|t| t.trim().parse().ok()).collect();
+    match nums[..] {
+        [h, w] => Some((w, h)),
+        [s] => Some((s, s)),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn imgsz_metadata() {
+        assert_eq!(super::parse_imgsz("[384, 640]"), Some((640, 384)));
+        assert_eq!(super::parse_imgsz("640"), Some((640, 640)));
+        assert_eq!(super::parse_imgsz("x"), None);
+    }
+}

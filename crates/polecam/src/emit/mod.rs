@@ -1,0 +1,765 @@
+//! Emit, the last stage: the [`ObjectTable`] holds the freshest state of every live track of
+//! both cameras, and the CPM scheduler, every 1/rate seconds (200 ms at 5 Hz), builds one CPM
+//! (TS 103 324 V2.1.1) from it, splits it when it exceeds the configured size, and sends it to
+//! the OBU ([`connect_obu`] opens that link and its pcap).
+//!
+//! Geometry (pole → CPM frame): the CPM's perceived-object frame has x East, y North, origin at
+//! the reference position (the pole). An object's position is its centre on the ground from the
+//! calibration's ground model (East/North from the calibration origin, shifted by that origin's
+//! offset from the pole); its signed along-road speed v (positive = receding) becomes v times
+//! the road direction there. Confidences are the estimator's standard deviations at the 95 %
+//! level (TS 103 324 / CDD: CoordinateConfidence, SpeedConfidence), with the CDD's "out of
+//! range" and "unavailable" codes where they apply; the dimensions are class-typical.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
+use v2x::framing::MessageKind;
+use v2x::link::ObuSender;
+use serde::Deserialize;
+use v2x::{GeoPosition, TimestampIts};
+
+use crate::telemetry::samples::Samples;
+use crate::types::{CaptureTime, RoadObject};
+use crate::validation::{quoted, Problems};
+
+pub mod object_table;
+
+pub use object_table::ObjectTable;
+
+// ---- config: `[pole]`, `[cpm]`, `[obu]` ----
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoleConfig {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    #[serde(default)]
+    pub altitude_m: Option<f64>,
+    /// 95 % horizontal position confidence of the surveyed pole position.
+    #[serde(default = "d_pos_conf")]
+    pub position_confidence_m: f64,
+    pub station_id: u32,
+}
+fn d_pos_conf() -> f64 {
+    0.5
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpmConfig {
+    #[serde(default = "d_rate")]
+    pub rate_hz: f64,
+    /// Objects whose last observation is older than this are left out of the CPM.
+    #[serde(default = "d_max_age")]
+    pub max_object_age_ms: u64,
+    /// A track not observed for longer than this before the CPM's reference time (missed
+    /// detections, brief occlusion) is *coasted*: sent with its state predicted to the
+    /// reference time and its confidences grown accordingly, until `max_object_age_ms`.
+    #[serde(default = "d_coast_after")]
+    pub coast_after_ms: u64,
+    /// Frame-aligned generation: a CPM that is due (every 1/rate_hz on the clock) goes out as
+    /// soon as the next frame's objects land, at most this long after it is due. 0 = on the
+    /// clock alone. Capped at the period − 100 ms, so that two CPMs are never closer than the
+    /// 100 ms of TS 103 324 V2.1.1 §6.1.2; the average rate stays rate_hz.
+    #[serde(default = "d_align_window")]
+    pub align_window_ms: u64,
+    /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
+    #[serde(default = "d_max_bytes")]
+    pub max_message_bytes: usize,
+    #[serde(default)]
+    pub encoding: v2x::cpm::CpmEncoding,
+    /// Only moving objects (|v| > threshold) and objects without a speed yet are sent when
+    /// false; parked cars are kept out of the CPM.
+    #[serde(default = "crate::validation::default_true")]
+    pub include_stationary: bool,
+}
+fn d_rate() -> f64 {
+    5.0
+}
+fn d_max_age() -> u64 {
+    500
+}
+fn d_coast_after() -> u64 {
+    100
+}
+fn d_align_window() -> u64 {
+    100
+}
+fn d_max_bytes() -> usize {
+    1_100
+}
+impl Default for CpmConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("cpm defaults")
+    }
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObuConfig {
+    /// `udp://HOST:PORT` of the OBU, or `eth://IFACE` for GN in raw Ethernet frames (needs
+    /// `framing = "gn"` and CAP_NET_RAW); no CPMs are sent when absent.
+    #[serde(default)]
+    pub url: Option<String>,
+    #[serde(default)]
+    pub framing: v2x::framing::Framing,
+    #[serde(default)]
+    pub pcap: Option<String>,
+}
+
+impl PoleConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require(self.lat_deg.abs() <= 90.0, "pole.lat_deg", self.lat_deg, "must be within -90..90");
+        problems.require(self.lon_deg.abs() <= 180.0, "pole.lon_deg", self.lon_deg, "must be within -180..180");
+        problems.require(self.position_confidence_m >= 0.0, "pole.position_confidence_m", self.position_confidence_m, "must not be negative");
+    }
+
+    /// The surveyed pole position as the CPM's reference position.
+    pub fn position(&self) -> GeoPosition {
+        GeoPosition {
+            lat_deg: self.lat_deg,
+            lon_deg: self.lon_deg,
+            altitude_m: self.altitude_m,
+            semi_major_m: self.position_confidence_m,
+            semi_minor_m: self.position_confidence_m,
+            semi_major_orientation_deg: 0.0,
+        }
+    }
+}
+
+impl CpmConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        // TS 103 324 V2.1.1 clause 6.1.2: the generation interval lies between 100 ms and 1 s.
+        problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
+        problems.require(self.align_window_ms <= 900, "cpm.align_window_ms", self.align_window_ms, "must be within 0..900 (it is capped at the period − 100 ms anyway)");
+        problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
+    }
+}
+
+impl ObuConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        if let Some(url) = &self.url {
+            match v2x::link::parse_obu_url(url) {
+                Err(why) => problems.push("obu.url", quoted(url), why),
+                Ok(u) => {
+                    if let Err(why) = v2x::link::check_framing(&u, self.framing) {
+                        problems.push("obu.framing", format!("{:?}", self.framing), why);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One camera as the CPM describes it.
+#[derive(Debug, Clone)]
+pub struct CameraGeometry {
+    pub sensor_id: u8,
+    pub heading_deg: f64,
+    pub sensor: SensorDescription,
+    /// The camera's calibration origin, East/North metres from the pole (0 when they coincide).
+    pub origin_offset_m: (f64, f64),
+}
+
+impl CameraGeometry {
+    /// The camera's perception region: a sector around its road direction, as wide as the
+    /// part of the horizontal field of view the ROI covers, as deep as the calibrated range.
+    pub fn new(sensor_id: u8, heading_deg: f64, hfov_deg: f64, roi_x: u32, roi_w: u32, frame_w: u32, range_m: f64) -> Self {
+        // Pixel column → bearing offset: linear in the column (adequate for the sector bounds).
+        let left = (roi_x as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        let right = ((roi_x + roi_w) as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        // CartesianAngle is counter-clockwise from East: 90° − compass bearing.
+        let to_cartesian = |bearing: f64| (90.0 - bearing).rem_euclid(360.0);
+        Self {
+            sensor_id,
+            heading_deg,
+            sensor: SensorDescription {
+                sensor_id,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m,
+                // Counter-clockwise order: from the right edge of the image to the left edge.
+                opening_start_deg: to_cartesian(heading_deg + right),
+                opening_end_deg: to_cartesian(heading_deg + left),
+                confidence_pct: 90,
+            },
+            origin_offset_m: (0.0, 0.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct EmitConfig {
+    pub station_id: u32,
+    pub pole: GeoPosition,
+    pub cameras: Vec<CameraGeometry>,
+    pub period: Duration,
+    pub max_object_age: Duration,
+    pub coast_after: Duration,
+    pub align_window: Duration,
+    pub max_message_bytes: usize,
+    pub encoding: CpmEncoding,
+    pub include_stationary: bool,
+}
+
+impl EmitConfig {
+    /// The scheduler's view of `[pole]`, `[cpm]` and the cameras.
+    pub fn new(station_id: u32, pole: &PoleConfig, cpm: &CpmConfig, cameras: Vec<CameraGeometry>) -> Self {
+        if cpm.encoding == CpmEncoding::Asn1cCompat {
+            tracing::warn!("cpm.encoding = \"asn1c-compat\": CPMs are written WITHOUT the container-count extension bit; they are not conformant to TS 103 324 and only asn1c-based receivers (Vanetza, ROS etsi_its_messages) read them");
+        }
+        Self {
+            station_id,
+            pole: pole.position(),
+            cameras,
+            period: Duration::from_secs_f64(1.0 / cpm.rate_hz),
+            max_object_age: Duration::from_millis(cpm.max_object_age_ms),
+            coast_after: Duration::from_millis(cpm.coast_after_ms),
+            // ≤ period − 100 ms, so that two CPMs are never closer than T_GenCpmMin = 100 ms.
+            align_window: Duration::from_millis(cpm.align_window_ms).min(Duration::from_secs_f64(1.0 / cpm.rate_hz).saturating_sub(Duration::from_millis(100))),
+            max_message_bytes: cpm.max_message_bytes,
+            encoding: cpm.encoding,
+            include_stationary: cpm.include_stationary,
+        }
+    }
+}
+
+/// Where the CPMs go: `[obu]` with the command line's overrides applied.
+pub struct ObuEndpoint {
+    pub url: Option<String>,
+    pub framing: v2x::framing::Framing,
+    pub pcap: Option<String>,
+    /// Signs every CPM (TS 103 097) when set.
+    pub signer: Option<v2x::security::SigningIdentity>,
+}
+
+/// Opens the OBU sender (and its pcap), or says that CPMs are built but not sent.
+pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Result<Option<ObuSender>> {
+    let Some(url) = &endpoint.url else {
+        tracing::info!("no OBU configured ([obu] url / --obu): CPMs are built but not sent");
+        return Ok(None);
+    };
+    let target = v2x::link::parse_obu_url(url).map_err(|e| anyhow::anyhow!("--obu: {e}"))?;
+    let pcap = match &endpoint.pcap {
+        Some(p) => Some(v2x::pcap::PcapWriter::create(std::path::Path::new(p))?),
+        None => None,
+    };
+    let source = v2x::framing::GnSource { station_id: cfg.station_id, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: cfg.pole };
+    let mut sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
+    if let Some(id) = endpoint.signer {
+        sender.sign_with(id).map_err(|e| anyhow::anyhow!("security: {e}"))?;
+        tracing::info!("signing CPMs (TS 103 097, ECDSA P-256)");
+    }
+    tracing::info!("sending CPMs at {} Hz to {target} ({:?} framing)", 1.0 / cfg.period.as_secs_f64(), endpoint.framing);
+    Ok(Some(sender))
+}
+
+/// The broker side of emit: the pole's CPM topics (fixed, the pole does not move) and a
+/// publishing handle into the link's drop-oldest buffer.
+#[derive(Clone)]
+pub struct MqttOut {
+    pub handle: v2x::mqtt::MqttHandle,
+    pub cpm_topic: String,
+    /// `[mqtt] json = true`: the CPM as JSON for dashboards, once per cycle.
+    pub json_topic: Option<String>,
+}
+
+impl MqttOut {
+    pub fn new(handle: v2x::mqtt::MqttHandle, mqtt: &v2x::mqtt::MqttConfig, cfg: &EmitConfig) -> Self {
+        let t = mqtt.topics();
+        let (lat, lon) = (cfg.pole.lat_deg, cfg.pole.lon_deg);
+        Self {
+            handle,
+            cpm_topic: t.message(MessageKind::Cpm, lat, lon, cfg.station_id),
+            json_topic: mqtt.json.then(|| t.json(MessageKind::Cpm, lat, lon, cfg.station_id)),
+        }
+    }
+
+    /// Every segment's UPER bytes (exactly what the OBU gets), QoS 0.
+    fn publish(&self, segments: &[Vec<u8>], cpm: &Cpm, json: &mut Vec<u8>) {
+        let qos = v2x::mqtt::kind_qos(MessageKind::Cpm);
+        for seg in segments {
+            self.handle.publish(&self.cpm_topic, seg, qos, false);
+        }
+        if let Some(topic) = &self.json_topic {
+            json.clear();
+            if serde_json::to_writer(&mut *json, cpm).is_ok() {
+                self.handle.publish(topic, json, qos, false);
+            }
+        }
+    }
+}
+
+/// a − b in whole milliseconds, as the difference of the two times each truncated to the
+/// millisecond the way TimestampIts is: reference time + delta then names the object's own
+/// millisecond exactly.
+fn utc_delta_ms(a: SystemTime, b: SystemTime) -> i64 {
+    v2x::units::unix_ms(a) as i64 - v2x::units::unix_ms(b) as i64
+}
+
+/// measurementDeltaTime of an object against the reference capture. From the UTC stamps (so
+/// that reference + delta names the object's own millisecond), unless the two disagree with the
+/// monotonic clock by more than 50 ms: then the wall clock was stepped (NTP) between the two
+/// captures and the monotonic difference is the truth.
+pub fn measurement_delta_ms(object: &CaptureTime, reference: &CaptureTime) -> i64 {
+    let by_utc = utc_delta_ms(object.utc, reference.utc);
+    let by_mono = if object.mono >= reference.mono {
+        object.mono.duration_since(reference.mono).as_millis() as i64
+    } else {
+        -(reference.mono.duration_since(object.mono).as_millis() as i64)
+    };
+    if (by_utc - by_mono).abs() > 50 {
+        by_mono
+    } else {
+        by_utc
+    }
+}
+
+/// One perceived object for a CPM whose reference capture is `reference`.
+pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &CaptureTime) -> Option<PerceivedObjectReport> {
+    let class = ObjectClassKind::from_coco(o.class_id)?;
+    let (de, dn) = o.direction;
+    let speed_confidence_mps = o.speed_confidence_mps();
+    Some(PerceivedObjectReport {
+        object_id: o.track_id,
+        measurement_delta_ms: measurement_delta_ms(&o.captured, reference) as i32,
+        x_m: o.east_m + camera.origin_offset_m.0,
+        y_m: o.north_m + camera.origin_offset_m.1,
+        position_confidence_m: o.position_confidence_m(),
+        velocity_mps: o.speed_mps.map(|v| (v * de, v * dn)),
+        // NaN = unavailable (the three-point estimator has no variance).
+        velocity_confidence_mps: speed_confidence_mps.unwrap_or(f64::NAN),
+        // CDD objectAge: from the first detection to the CPM's reference time.
+        age_ms: measurement_delta_ms(reference, &o.first_seen).clamp(0, u32::MAX as i64) as u32,
+        class,
+        class_confidence_pct: (o.confidence * 100.0).round().clamp(1.0, 100.0) as u8,
+        sensor_ids: vec![o.camera.sensor_id],
+        dimensions: Some(v2x::cpm::ObjectDimensions {
+            length_m: o.dimensions.length_m,
+            width_m: o.dimensions.width_m,
+            length_confidence_m: v2x::cpm::Z95 * o.dimensions.length_sd_m,
+            width_confidence_m: v2x::cpm::Z95 * o.dimensions.width_sd_m,
+        }),
+        // The vehicle's heading is its direction of travel along the lane: known once it moves.
+        heading_deg: o.moving.then(|| if o.approaching { v2x::units::cartesian_from_vector(-de, -dn) } else { v2x::units::cartesian_from_vector(de, dn) }),
+    })
+}
+
+fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
+    o.reportable && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
+}
+
+/// The CPM's reference time: the capture time of the newest frame among the objects included
+/// (or of the newest frame seen, when none is).
+pub fn reference_capture(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> CaptureTime {
+    objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono)).or(newest_frame).unwrap_or_else(CaptureTime::now)
+}
+
+/// The acceleration a coasting vehicle may have added (m/s²): what its prediction's confidence
+/// grows by (the moderator's fusion assumes the same 3 m/s² bound).
+pub const COAST_ACCEL_MPS2: f64 = 3.0;
+
+/// Coasting: every included object not observed for more than `cfg.coast_after` before the
+/// reference time is predicted to it along the road — constant speed, position σ² grown by
+/// (σ_v·h)² + (½·a·h²)² and speed σ² by (a·h)² for the horizon h — and stamped with the
+/// reference capture, so that its state is as fresh as the CPM's. An object without a speed
+/// yet (a track younger than the speed estimator's first sample) cannot be predicted: missed
+/// that long, it is withheld from the CPM until it is seen again (mostly a detection that
+/// flickered; it stays in the table). `horizons_ms` gets (track id, h) of each coasted
+/// object; returns how many were withheld.
+pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], reference: CaptureTime, horizons_ms: &mut Vec<(u16, f64)>) -> usize {
+    horizons_ms.clear();
+    let mut withheld = 0;
+    for o in objects.iter_mut().filter(|o| included(cfg, o)) {
+        let h_s = reference.mono.saturating_duration_since(o.captured.mono).as_secs_f64();
+        if h_s <= cfg.coast_after.as_secs_f64() {
+            continue;
+        }
+        let Some(v) = o.speed_mps else {
+            o.reportable = false;
+            withheld += 1;
+            continue;
+        };
+        let ds = v * h_s;
+        o.distance_m += ds;
+        o.contact_distance_m += ds;
+        o.east_m += o.direction.0 * ds;
+        o.north_m += o.direction.1 * ds;
+        let sv = o.speed_sd_mps.unwrap_or(0.0);
+        let a = COAST_ACCEL_MPS2;
+        o.distance_sd_m = (o.distance_sd_m.powi(2) + (sv * h_s).powi(2) + (0.5 * a * h_s * h_s).powi(2)).sqrt();
+        o.speed_sd_mps = o.speed_sd_mps.map(|sd| (sd * sd + (a * h_s).powi(2)).sqrt());
+        o.captured = reference;
+        // A prediction that leaves its sensor's region is not sent (no CPM object lies outside
+        // the sensor information it names, TS 103 324 clause 6.1.3.4).
+        if let Some(cam) = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id) {
+            if (o.east_m + cam.origin_offset_m.0).hypot(o.north_m + cam.origin_offset_m.1) > cam.sensor.range_m {
+                o.reportable = false;
+                continue;
+            }
+        }
+        horizons_ms.push((o.track_id, h_s * 1e3));
+    }
+    withheld
+}
+
+/// Builds the CPM of one cycle, with the reference time of [`reference_capture`].
+pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> Cpm {
+    let included: Vec<&RoadObject> = objects.iter().filter(|o| included(cfg, o)).collect();
+    let reference = reference_capture(cfg, objects, newest_frame);
+    let reports: Vec<PerceivedObjectReport> = included
+        .iter()
+        .filter_map(|o| {
+            let cam = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
+            object_report(o, cam, &reference)
+        })
+        .take(255)
+        .collect();
+    Cpm {
+        station_id: cfg.station_id,
+        reference_time: TimestampIts::from_system_time(reference.utc),
+        reference_position: cfg.pole,
+        sensors: cfg.cameras.iter().map(|c| c.sensor.clone()).collect(),
+        total_objects: reports.len() as u8,
+        objects: reports,
+        segment: None,
+        originating_rsu: true,
+    }
+}
+
+/// What the scheduler has done, for health, metrics and the benchmark.
+#[derive(Debug, Clone)]
+pub struct EmitStats {
+    pub cycles: u64,
+    pub cpms_sent: u64,
+    pub send_failures: u64,
+    pub encode_errors: u64,
+    pub objects_sent: u64,
+    /// Ages (ms) of the oldest and newest object of recent CPMs at send time (bounded).
+    pub recent_oldest_age_ms: Samples,
+    pub recent_newest_age_ms: Samples,
+    /// Every sent object state's age at send (ms): send time − the time the state refers to
+    /// (its last measurement, or the reference capture a coasting object was predicted to).
+    pub recent_object_age_ms: Samples,
+    /// Split of the above: send time − capture of the frame the state refers to (detection
+    /// latency), and for coasting objects the prediction horizon (reference − last measurement).
+    pub recent_measurement_age_ms: Samples,
+    pub recent_prediction_horizon_ms: Samples,
+    pub objects_coasted: u64,
+    /// Speedless objects missed longer than `coast_after`, left out (see [`coast_to_reference`]).
+    pub objects_withheld: u64,
+    pub encode_ms: Samples,
+    pub last_cycle_objects: usize,
+}
+
+/// How many recent samples the emit statistics keep.
+const RECENT: usize = 4_096;
+
+impl Default for EmitStats {
+    fn default() -> Self {
+        Self {
+            cycles: 0,
+            cpms_sent: 0,
+            send_failures: 0,
+            encode_errors: 0,
+            objects_sent: 0,
+            recent_oldest_age_ms: Samples::new(RECENT),
+            recent_newest_age_ms: Samples::new(RECENT),
+            recent_object_age_ms: Samples::new(RECENT),
+            recent_measurement_age_ms: Samples::new(RECENT),
+            recent_prediction_horizon_ms: Samples::new(RECENT),
+            objects_coasted: 0,
+            objects_withheld: 0,
+            encode_ms: Samples::new(RECENT),
+            last_cycle_objects: 0,
+        }
+    }
+}
+
+/// What a cycle reuses: the object snapshot, the coasting horizons, the JSON buffer.
+#[derive(Default)]
+pub struct Scratch {
+    pub objects: Vec<RoadObject>,
+    pub horizons_ms: Vec<(u16, f64)>,
+    pub json: Vec<u8>,
+}
+
+impl Scratch {
+    pub fn new() -> Self {
+        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096) }
+    }
+}
+
+/// One cycle: snapshot, build, encode (segmenting), send to the OBU and the broker. Returns
+/// the encoded segments.
+pub async fn run_cycle(
+    cfg: &EmitConfig,
+    table: &ObjectTable,
+    sender: Option<&mut ObuSender>,
+    mqtt: Option<&MqttOut>,
+    stats: &Mutex<EmitStats>,
+    scratch: &mut Scratch,
+) -> Vec<Vec<u8>> {
+    let Scratch { objects: scratch, horizons_ms, json } = scratch;
+    let now = Instant::now();
+    let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    let reference = reference_capture(cfg, scratch, newest);
+    let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
+    let t0 = Instant::now();
+    let cpm = build_cpm(cfg, scratch, newest);
+    let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
+    let encode_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let segments = {
+        let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+        st.cycles += 1;
+        st.objects_withheld += withheld as u64;
+        match segments {
+            Ok(s) => {
+                st.encode_ms.push(encode_ms);
+                s
+            }
+            Err(e) => {
+                st.encode_errors += 1;
+                tracing::warn!("CPM not sent: {e}");
+                return Vec::new();
+            }
+        }
+    };
+    let mut failures = 0;
+    if let Some(m) = mqtt {
+        m.publish(&segments, &cpm, json);
+    }
+    if let Some(tx) = sender {
+        let at = SystemTime::now();
+        for seg in &segments {
+            if !tx.send(MessageKind::Cpm, seg, at).await {
+                failures += 1;
+            }
+        }
+    }
+    let sent_at = Instant::now();
+    let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+    st.cpms_sent += segments.len() as u64 - failures;
+    st.send_failures += failures;
+    st.objects_sent += cpm.objects.len() as u64;
+    st.last_cycle_objects = cpm.objects.len();
+    let included: Vec<f64> = scratch
+        .iter()
+        .filter(|o| cpm.objects.iter().any(|r| r.object_id == o.track_id))
+        .map(|o| sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3)
+        .collect();
+    if let (Some(oldest), Some(newest)) = (included.iter().cloned().reduce(f64::max), included.iter().cloned().reduce(f64::min)) {
+        st.recent_oldest_age_ms.push(oldest);
+        st.recent_newest_age_ms.push(newest);
+        tracing::debug!(objects = cpm.objects.len(), segments = segments.len(), oldest_age_ms = oldest, newest_age_ms = newest, "CPM sent");
+    }
+    for a in included {
+        st.recent_object_age_ms.push(a);
+    }
+    let detection_latency_ms = sent_at.saturating_duration_since(reference.mono).as_secs_f64() * 1e3;
+    for o in scratch.iter().filter(|o| cpm.objects.iter().any(|r| r.object_id == o.track_id)) {
+        match horizons_ms.iter().find(|(id, _)| *id == o.track_id) {
+            Some(&(_, h)) => {
+                st.recent_measurement_age_ms.push(detection_latency_ms + h);
+                st.recent_prediction_horizon_ms.push(h);
+                st.objects_coasted += 1;
+            }
+            None => st.recent_measurement_age_ms.push(sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3),
+        }
+    }
+    segments
+}
+
+/// Runs cycles until `stop` turns true. A CPM is due every period on the clock and goes out —
+/// frame-aligned — as soon as a frame's objects land after that, or when the alignment window
+/// has passed without one (a stalled camera never stops the CPMs). So the mean rate is
+/// rate_hz and consecutive CPMs are at least period − window (≥ 100 ms) apart. A frame that
+/// landed before the CPM was due does not trigger it: the CPM waits for the next, fresher one.
+pub async fn run_scheduler(
+    cfg: EmitConfig,
+    table: Arc<ObjectTable>,
+    mut sender: Option<ObuSender>,
+    mqtt: Option<MqttOut>,
+    stats: Arc<Mutex<EmitStats>>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) {
+    let mut scratch = Scratch::new();
+    let mut due = tokio::time::Instant::now() + cfg.period;
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep_until(due) => {}
+            _ = stop.changed() => {}
+        }
+        if *stop.borrow() {
+            break;
+        }
+        if !cfg.align_window.is_zero() {
+            let landed = table.landed().notified();
+            tokio::pin!(landed);
+            landed.as_mut().enable();
+            tokio::select! {
+                _ = &mut landed => {}
+                _ = tokio::time::sleep(cfg.align_window) => {}
+                _ = stop.changed() => {}
+            }
+            if *stop.borrow() {
+                break;
+            }
+        }
+        let started = tokio::time::Instant::now();
+        run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch).await;
+        // The schedule stays on the clock (exactly rate_hz on average); two CPMs are at least
+        // period − window ≥ 100 ms apart. A late cycle is not made up with a burst.
+        due += cfg.period;
+        if due < started {
+            due = started + cfg.period;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::CameraId;
+
+    fn cam(sensor_id: u8, heading: f64) -> CameraGeometry {
+        CameraGeometry::new(sensor_id, heading, 90.0, 0, 640, 640, 120.0)
+    }
+
+    fn emit_cfg(cameras: Vec<CameraGeometry>) -> EmitConfig {
+        EmitConfig {
+            station_id: 1,
+            pole: GeoPosition::new(48.0, 11.0),
+            cameras,
+            period: Duration::from_millis(200),
+            max_object_age: Duration::from_millis(500),
+            coast_after: Duration::from_millis(100),
+            align_window: Duration::from_millis(100),
+            max_message_bytes: 1100,
+            encoding: CpmEncoding::Conformant,
+            include_stationary: true,
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn cpms_go_out_when_a_frame_lands_and_keep_the_rate() {
+        // Frames land every 70 ms (not a divisor of the 200 ms period). Aligned, each CPM
+        // leaves right after a landing: its newest object is ~0 ms old, and the rate stays 5 Hz.
+        for (window_ms, aligned) in [(100, true), (0, false)] {
+            let cfg = EmitConfig { align_window: Duration::from_millis(window_ms), ..emit_cfg(vec![cam(1, 90.0)]) };
+            let table = Arc::new(ObjectTable::new());
+            let stats = Arc::new(Mutex::new(EmitStats::default()));
+            let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+            let t = table.clone();
+            let frames = std::thread::spawn(move || {
+                for _ in 0..29 {
+                    let now = CaptureTime::now();
+                    t.update_frame(now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
+                    std::thread::sleep(Duration::from_millis(70));
+                }
+            });
+            let sched = tokio::spawn(run_scheduler(cfg, table, None, None, stats.clone(), stop_rx));
+            tokio::time::sleep(Duration::from_millis(2_010)).await;
+            let _ = stop_tx.send(true);
+            sched.await.unwrap();
+            frames.join().unwrap();
+            let st = stats.lock().unwrap();
+            assert!((9..=11).contains(&st.cycles), "{} cycles in 2 s", st.cycles);
+            let p90 = st.recent_newest_age_ms.percentile(90.0).unwrap();
+            if aligned {
+                assert!(p90 < 25.0, "aligned: newest object {p90:.1} ms old at send (p90)");
+            } else {
+                assert!(p90 > 30.0, "clock-only: newest object {p90:.1} ms old at send (p90) — the test would not tell");
+            }
+        }
+    }
+
+    fn obj(id: u16, sensor: u8, d: f64, v: Option<f64>, captured: CaptureTime) -> RoadObject {
+        let heading = if sensor == 2 { 0.0 } else { 90.0 };
+        RoadObject::on_ray(CameraId { name: "c".into(), sensor_id: sensor }, id, d, v, heading, captured)
+    }
+
+    #[test]
+    fn positions_follow_camera_heading() {
+        let east = cam(1, 90.0);
+        let c = CaptureTime::now();
+        let r = object_report(&obj(5, 1, 40.0, Some(-10.0), c), &east, &c).unwrap();
+        assert!((r.x_m - 40.0).abs() < 1e-9 && r.y_m.abs() < 1e-9);
+        let (vx, vy) = r.velocity_mps.unwrap();
+        assert!((vx + 10.0).abs() < 1e-9 && vy.abs() < 1e-9, "approaching from the east moves west");
+        let north = cam(2, 0.0);
+        let r = object_report(&obj(6, 2, 40.0, None, c), &north, &c).unwrap();
+        assert!(r.x_m.abs() < 1e-9 && (r.y_m - 40.0).abs() < 1e-9);
+        // A full-width sector of a camera looking east spans bearings 45..135, i.e. cartesian -45..45.
+        assert_eq!((east.sensor.opening_start_deg, east.sensor.opening_end_deg), (315.0, 45.0));
+    }
+
+    #[test]
+    fn a_wall_clock_step_does_not_corrupt_measurement_deltas() {
+        let now = Instant::now();
+        let reference = CaptureTime { mono: now, utc: SystemTime::now(), stream_us: 0 };
+        // Captured 120 ms earlier on the monotonic clock, but NTP stepped UTC back by an hour
+        // in between: the object's UTC stamp reads an hour *later* than it was.
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc + Duration::from_secs(3600), stream_us: 0 };
+        assert_eq!(measurement_delta_ms(&object, &reference), -120);
+        // Without a step, the UTC stamps decide (to the millisecond).
+        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc - Duration::from_millis(120), stream_us: 0 };
+        assert!((-121..=-119).contains(&measurement_delta_ms(&object, &reference)));
+        // Durations (speed, ages) come from the monotonic clock alone.
+        assert!((reference.seconds_since(&object) - 0.12).abs() < 1e-9);
+    }
+
+    #[test]
+    fn reference_time_is_newest_contributing_frame() {
+        let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 270.0)]);
+        let old = CaptureTime::now().earlier(Duration::from_millis(80));
+        let new = CaptureTime::now();
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
+        assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
+        let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
+        assert!((-81..=-79).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
+        assert_eq!(c.objects.iter().find(|o| o.object_id == 2).unwrap().measurement_delta_ms, 0);
+        assert_eq!(c.sensors.len(), 2);
+        // Round trip through the codec.
+        let bytes = cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap();
+        assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects.len(), 2);
+    }
+
+    /// A track missed for 300 ms is sent predicted to the reference time, its position moved
+    /// by v·h along the road and its confidences grown; a fresh one (80 ms) and one without a
+    /// speed are sent as measured.
+    #[test]
+    fn coasting_objects_are_predicted_with_grown_confidence() {
+        let cfg = emit_cfg(vec![cam(1, 90.0)]);
+        let now = CaptureTime::now();
+        let (lost, fresh) = (now.earlier(Duration::from_millis(300)), now.earlier(Duration::from_millis(80)));
+        let mut objects = vec![obj(1, 1, 40.0, Some(-10.0), lost), obj(2, 1, 30.0, Some(5.0), fresh), obj(3, 1, 60.0, None, lost), obj(4, 1, 20.0, Some(1.0), now)];
+        let before = objects[0].clone();
+        let reference = reference_capture(&cfg, &objects, None);
+        assert_eq!(reference.mono, now.mono);
+        let mut h = Vec::new();
+        assert_eq!(coast_to_reference(&cfg, &mut objects, reference, &mut h), 1);
+        assert_eq!(h.len(), 1);
+        assert_eq!(h[0].0, 1);
+        assert!((h[0].1 - 300.0).abs() < 1.0);
+        let o = &objects[0];
+        assert!((o.distance_m - (40.0 - 3.0)).abs() < 0.02, "moved 10 m/s x 0.3 s towards the camera: {}", o.distance_m);
+        assert!((o.east_m - (before.east_m - 3.0)).abs() < 0.02);
+        // sd: sqrt(0.5² + (0.5·0.3)² + (½·3·0.09)²) = sqrt(0.25 + 0.0225 + 0.018225)
+        assert!((o.distance_sd_m - (0.25f64 + 0.0225 + 0.018225).sqrt()).abs() < 1e-3, "{}", o.distance_sd_m);
+        assert!(o.speed_sd_mps.unwrap() > before.speed_sd_mps.unwrap());
+        assert_eq!(o.captured.mono, now.mono);
+        assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
+        assert!(!objects[2].reportable, "no speed: nothing to predict with, withheld");
+        assert!(build_cpm(&cfg, &objects, None).objects.iter().all(|r| r.object_id != 3));
+        // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
+        let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
+        coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());
+        assert!(!leaving[0].reportable && build_cpm(&cfg, &leaving, None).objects.iter().all(|r| r.object_id != 5));
+        let c = build_cpm(&cfg, &objects, None);
+        let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();
+        assert_eq!(r.measurement_delta_ms, 0);
+        assert!(r.position_confidence_m > crate::types::Z95 * 0.5);
+    }
+}

@@ -1,0 +1,235 @@
+//! One camera's chain from frame to tracks — preprocess (ROI, letterbox) → infer (ONNX
+//! Runtime) → decode (+ NMS) → track — built from the config's sections, in one place for every
+//! caller: the pipeline's camera workers, `polecam bench`, `polecam detect` (without the
+//! tracker) and the calibration wizard's automatic mode.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use crate::config::{Camera, Config};
+use crate::detect::{Decoder, DetectError, Detector, ModelConfig, ProviderChoice};
+use crate::roi::{auto_far_field, input_size_for_roi, FarField, Letterbox, Preprocessor, Rect, RoiConfig, STRIDE};
+use crate::track::{IdAllocator, Tracker, TrackerConfig};
+use crate::types::{CaptureTime, Detection, TrackState};
+
+/// How the model input size is chosen for models with dynamic H/W (fixed models keep theirs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum InputSizing {
+    /// As `[model]` says: the ROI scaled to fit `max_input_*` (`roi_shaped_input`), or the ROI
+    /// letterboxed into a `max_input_width` square.
+    Config,
+    /// This size, or the model's training size when `None` (square letterbox).
+    Given(Option<(u32, u32)>),
+}
+
+/// Milliseconds spent per stage on one frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PathTimes {
+    pub roi_ms: f64,
+    pub inference_ms: f64,
+    pub decode_ms: f64,
+    pub track_ms: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PathError {
+    /// This frame failed (e.g. an inference error); the next one may not.
+    #[error("{0}")]
+    Frame(String),
+    /// The path cannot go on (bad ROI for the frame size, a model whose output cannot be read).
+    #[error("{0}")]
+    Fatal(String),
+}
+
+pub struct CameraPath {
+    name: String,
+    detector: Detector,
+    decoder: Decoder,
+    tracker: Tracker,
+    /// None = the whole frame.
+    roi: Option<RoiConfig>,
+    far_field: FarField,
+    /// The reference line's far end in frame pixels (for `far_field = "auto"`).
+    far_end_px: Option<(f64, f64)>,
+    sizing: InputSizing,
+    model: ModelConfig,
+    /// The preprocessor for the current frame size.
+    pre: Option<(u32, u32, Preprocessor)>,
+    detections: Vec<Detection>,
+    tracks: Vec<TrackState>,
+}
+
+fn ms(a: Instant, b: Instant) -> f64 {
+    b.saturating_duration_since(a).as_secs_f64() * 1e3
+}
+
+impl CameraPath {
+    /// A path with explicit parts (tools); `library` is the ONNX Runtime library (else
+    /// ORT_DYLIB_PATH).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        name: &str,
+        model_path: &Path,
+        model: &ModelConfig,
+        library: Option<&Path>,
+        tracker: &TrackerConfig,
+        ids: Arc<Mutex<IdAllocator>>,
+        roi: Option<RoiConfig>,
+        sizing: InputSizing,
+    ) -> Result<Self, DetectError> {
+        let detector = Detector::load(model_path, model, library)?;
+        Ok(Self {
+            name: name.to_string(),
+            decoder: Decoder::new(model.confidence, model.nms_iou, &model.class_filter()),
+            detector,
+            tracker: Tracker::new(tracker.clone(), ids),
+            roi,
+            far_field: FarField::Off,
+            far_end_px: None,
+            sizing,
+            model: model.clone(),
+            pre: None,
+            detections: Vec::with_capacity(128),
+            tracks: Vec::with_capacity(64),
+        })
+    }
+
+    /// The path of a configured camera, as the pipeline runs it.
+    pub fn for_camera(cfg: &Config, cam: &Camera, ids: Arc<Mutex<IdAllocator>>) -> anyhow::Result<Self> {
+        let library = cfg.onnxruntime_library();
+        let path = Self::new(&cam.name, &cfg.model_path(), &cfg.model, library.as_deref(), &cfg.tracker, ids, Some(cam.roi.clone()), InputSizing::Config)
+            .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))?;
+        let cal = &cam.calibration;
+        let far_s = cal.distance.s_max.min(cal.line.length());
+        Ok(path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s))))
+    }
+
+    /// Adds the far-field crop (`auto` is placed around `far_end_px`, the reference line's far
+    /// end); takes effect from the next frame size change (the first frame).
+    pub fn with_far_field(mut self, far_field: FarField, far_end_px: Option<(f64, f64)>) -> Self {
+        self.far_field = far_field;
+        self.far_end_px = far_end_px;
+        self.pre = None;
+        self
+    }
+
+    /// The far-field rectangle for a `w`×`h` frame whose near field is letterboxed as `near`.
+    fn far_rect(&self, near: &Letterbox, w: u32, h: u32) -> Option<Rect> {
+        match (&self.far_field, self.far_end_px) {
+            (FarField::Off, _) => None,
+            (FarField::Rect(r), _) => Some(*r),
+            (FarField::Auto, Some(end)) if near.gain < 0.99 => {
+                // Half the near input's width, a quarter of it high: at a 640 input, 320x160.
+                let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
+                let (fw, fh) = (up(self.model.max_input_width / 2), up(self.model.max_input_width / 4));
+                Some(auto_far_field(end, w, h, fw, fh))
+            }
+            (FarField::Auto, _) => {
+                tracing::info!("camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})", self.name, near.gain);
+                None
+            }
+        }
+    }
+
+    pub fn detector(&self) -> &Detector {
+        &self.detector
+    }
+
+    pub fn providers(&self) -> &ProviderChoice {
+        &self.detector.providers
+    }
+
+    /// The model input (width, height), once the first frame has fixed it.
+    pub fn input_size(&self) -> Option<(u32, u32)> {
+        self.pre.as_ref().map(|(_, _, p)| (p.layout.width, p.layout.height))
+    }
+
+    /// The current frame's detections (frame pixels, highest confidence first).
+    pub fn detections(&self) -> &[Detection] {
+        &self.detections
+    }
+
+    /// The confirmed tracks after the current frame.
+    pub fn tracks(&self) -> &[TrackState] {
+        &self.tracks
+    }
+
+    /// Tracks the tracker holds (confirmed or not).
+    pub fn tracks_alive(&self) -> usize {
+        self.tracker.len()
+    }
+
+    fn input_size_for(&self, frame_w: u32, frame_h: u32) -> (u32, u32) {
+        let fixed = self.detector.fixed_input;
+        let m = &self.model;
+        match self.sizing {
+            InputSizing::Config if m.roi_shaped_input => {
+                let (rw, rh) = self.roi.as_ref().map_or((frame_w, frame_h), |r| (r.width, r.height));
+                input_size_for_roi(rw, rh, m.max_input_width, m.max_input_height, fixed)
+            }
+            InputSizing::Config => fixed.unwrap_or((m.max_input_width, m.max_input_width)),
+            InputSizing::Given(size) => fixed.or(size).unwrap_or(self.detector.default_input),
+        }
+    }
+
+    /// Makes the preprocessor for this frame size (on the first frame and when the size changes).
+    fn ensure_preprocessor(&mut self, w: u32, h: u32) -> Result<(), PathError> {
+        if self.pre.as_ref().is_some_and(|(pw, ph, _)| (*pw, *ph) == (w, h)) {
+            return Ok(());
+        }
+        let (iw, ih) = self.input_size_for(w, h);
+        let (rect, polygon) = match &self.roi {
+            Some(r) => (r.rect(), r.polygon.as_slice()),
+            None => (Rect::full(w, h), &[][..]),
+        };
+        let far = self.far_rect(&Letterbox::new(rect, iw, ih), w, h);
+        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, far).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
+        match far {
+            Some(f) => tracing::info!(
+                "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {}x{}+{}+{} at native resolution below it → model input {}x{}",
+                self.name, rect.width, rect.height, rect.x, rect.y, f.width, f.height, f.x, f.y, p.layout.width, p.layout.height
+            ),
+            None => tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y),
+        }
+        self.pre = Some((w, h, p));
+        Ok(())
+    }
+
+    /// Preprocess → infer → decode a continuous BGR frame of `w`×`h`; see [`Self::detections`].
+    pub fn detect(&mut self, bgr: &[u8], w: u32, h: u32) -> Result<PathTimes, PathError> {
+        let t0 = Instant::now();
+        self.ensure_preprocessor(w, h)?;
+        let Some((_, _, p)) = self.pre.as_mut() else {
+            return Err(PathError::Fatal(format!("camera '{}': no preprocessor", self.name)));
+        };
+        p.run(bgr).map_err(|e| PathError::Fatal(format!("camera '{}': {e}", self.name)))?;
+        let t_roi = Instant::now();
+        let layout = p.layout;
+        let (decoder, detections) = (&mut self.decoder, &mut self.detections);
+        let mut decode_ms = 0.0;
+        let result = self.detector.infer(p.input(), p.input_shape(), |out, out_shape| {
+            let t = Instant::now();
+            let r = decoder.decode_layout(out, out_shape, &layout, detections);
+            decode_ms = ms(t, Instant::now());
+            r
+        });
+        match result {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(PathError::Fatal(format!("camera '{}': model {}: {e}", self.name, self.detector.model_path.display()))),
+            Err(e) => return Err(PathError::Frame(e.to_string())),
+        }
+        let t_infer = Instant::now();
+        Ok(PathTimes { roi_ms: ms(t0, t_roi), inference_ms: ms(t_roi, t_infer) - decode_ms, decode_ms, track_ms: 0.0 })
+    }
+
+    /// [`Self::detect`], then the tracker update for a frame captured at `captured`; see
+    /// [`Self::tracks`].
+    pub fn process(&mut self, bgr: &[u8], w: u32, h: u32, captured: CaptureTime) -> Result<PathTimes, PathError> {
+        let mut times = self.detect(bgr, w, h)?;
+        let t = Instant::now();
+        self.tracker.update(&self.detections, captured, &mut self.tracks);
+        times.track_ms = ms(t, Instant::now());
+        Ok(times)
+    }
+}

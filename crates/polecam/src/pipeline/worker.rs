@@ -1,0 +1,170 @@
+//! A camera's inference thread: frames from its capture queue through the [`CameraPath`] and
+//! the [`Projector`] into the object table, the JSON-lines writer, annotated frames and the
+//! merge gate; stage times into its [`CameraHandle`].
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::anyhow;
+use opencv::prelude::*;
+
+use super::camera_path::{CameraPath, PathError};
+use crate::capture::{self, FramePool};
+use crate::config::{Camera, Config};
+use crate::emit::ObjectTable;
+use crate::geometry::Projector;
+use crate::telemetry::health::CameraHandle;
+use crate::merge::MergeGate;
+use crate::telemetry::live::{LiveCamera, LIVE_MAX_WIDTH};
+use crate::output::{annotate_and_write, draw_overlay, LabelRect, ObjectsSender};
+use crate::queue::PopError;
+use crate::telemetry::samples::Stage;
+use crate::track::IdAllocator;
+use crate::types::{Frame, RoadObject};
+
+/// Everything a camera worker is handed when it starts.
+pub(super) struct WorkerContext {
+    pub camera: Camera,
+    pub cfg: Arc<Config>,
+    pub handle: CameraHandle,
+    pub pool: FramePool,
+    pub table: Arc<ObjectTable>,
+    pub ids: Arc<Mutex<IdAllocator>>,
+    pub objects_out: Option<ObjectsSender>,
+    pub annotate: Option<PathBuf>,
+    pub stop: Arc<AtomicBool>,
+    pub merge_gate: Option<Arc<MergeGate>>,
+    pub live: Option<Arc<LiveCamera>>,
+}
+
+struct Worker {
+    ctx: WorkerContext,
+    path: CameraPath,
+    projector: Projector,
+    objects: Vec<RoadObject>,
+    labels: Vec<LabelRect>,
+    live_buffers: LiveBuffers,
+}
+
+/// Loads the model and runs the camera path until its queue closes or `stop` is set.
+pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> anyhow::Result<()> {
+    let path = CameraPath::for_camera(&ctx.cfg, &ctx.camera, ctx.ids.clone())?;
+    tracing::info!("camera '{}': {} ({})", ctx.camera.name, path.providers().summary(), path.detector().model_path.display());
+    *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
+    let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
+    let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration.clone(), ctx.camera.heading_deg, &ctx.cfg.geometry, horizon);
+    if let Some(w) = projector.calibration().ground_warning() {
+        tracing::warn!("camera '{}': {w}", ctx.camera.name);
+    }
+    tracing::info!("camera '{}': {} ground model, {:?} estimator, objects reported up to {:.0} m", ctx.camera.name, projector.ground().name(), ctx.cfg.geometry.speed_estimator, projector.max_report_range_m());
+    let mut w = Worker {
+        ctx,
+        path,
+        projector,
+        objects: Vec::with_capacity(64),
+        labels: Vec::with_capacity(64),
+        live_buffers: LiveBuffers::default(),
+    };
+    loop {
+        let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
+            Ok(f) => f,
+            Err(PopError::Timeout) if w.ctx.stop.load(Ordering::Relaxed) => break,
+            Err(PopError::Timeout) => continue,
+            Err(PopError::Closed) => break,
+        };
+        let image = w.frame(frame)?;
+        w.ctx.pool.give_back(image);
+        if let Some(b) = bar {
+            b.inc(1);
+        }
+    }
+    Ok(())
+}
+
+impl Worker {
+    /// One frame through the path; hands its buffer back. A bad frame is skipped with a warning.
+    fn frame(&mut self, mut frame: Frame) -> anyhow::Result<opencv::core::Mat> {
+        let t_start = Instant::now();
+        let name = &self.ctx.camera.name;
+        let (w, h) = (frame.image.cols() as u32, frame.image.rows() as u32);
+        let Some(bytes) = capture::frame_bytes(&frame.image) else {
+            tracing::warn!("camera '{name}': frame {} is not continuous 8-bit BGR; skipped", frame.index);
+            return Ok(frame.image);
+        };
+        let times = match self.path.process(bytes, w, h, frame.captured) {
+            Ok(t) => t,
+            Err(PathError::Frame(e)) => {
+                tracing::warn!("camera '{name}': frame {}: {e}", frame.index);
+                return Ok(frame.image);
+            }
+            Err(PathError::Fatal(e)) => return Err(anyhow!(e)),
+        };
+        let handle = &self.ctx.handle;
+        *handle.input_size.lock().unwrap_or_else(|e| e.into_inner()) = self.path.input_size();
+        let t_project = Instant::now();
+        self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
+        self.ctx.table.update_frame(frame.captured, &self.objects);
+        if let Some(g) = &self.ctx.merge_gate {
+            g.observe(&self.objects);
+        }
+        let t_end = Instant::now();
+        handle.tracks_alive.store(self.path.tracks_alive(), Ordering::Relaxed);
+        if let Some(out) = &self.ctx.objects_out {
+            out.send(&self.objects)?;
+        }
+        if let Some(live) = self.ctx.live.as_ref().filter(|l| l.wants_frame(t_end)) {
+            if let Err(e) = self.live_buffers.render(&frame.image, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels, live) {
+                tracing::warn!("camera '{name}': live view frame {}: {e}", frame.index);
+            }
+        }
+        if let Some(dir) = &self.ctx.annotate {
+            if let Err(e) = annotate_and_write(&mut frame.image, dir, name, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels) {
+                tracing::warn!("camera '{name}': annotate frame {}: {e}", frame.index);
+            }
+        }
+        let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
+        let mut st = handle.times.lock().unwrap_or_else(|e| e.into_inner());
+        st.frames += 1;
+        st.first_start.get_or_insert(t_start);
+        st.last_end = Some(t_end);
+        st.record(Stage::Capture, ms(frame.captured.mono, t_start));
+        st.record(Stage::Roi, times.roi_ms);
+        st.record(Stage::Inference, times.inference_ms);
+        st.record(Stage::Decode, times.decode_ms);
+        st.record(Stage::Track, times.track_ms);
+        st.record(Stage::Project, ms(t_project, t_end));
+        Ok(frame.image)
+    }
+}
+
+/// Buffers of the live view, reused frame after frame: the overlay copy, its downscaled
+/// version, the JPEG.
+#[derive(Default)]
+struct LiveBuffers {
+    overlay: opencv::core::Mat,
+    small: opencv::core::Mat,
+    jpeg: opencv::core::Vector<u8>,
+}
+
+impl LiveBuffers {
+    /// Renders a frame's overlay into the live view (downscaled, JPEG).
+    fn render(&mut self, image: &opencv::core::Mat, roi: &crate::roi::RoiConfig, calibration: &crate::geometry::Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>, live: &LiveCamera) -> opencv::Result<()> {
+        use opencv::{imgcodecs, imgproc};
+        let t0 = Instant::now();
+        image.copy_to(&mut self.overlay)?;
+        draw_overlay(&mut self.overlay, roi, calibration, objects, labels)?;
+        let src = if self.overlay.cols() > LIVE_MAX_WIDTH {
+            let scale = LIVE_MAX_WIDTH as f64 / self.overlay.cols() as f64;
+            imgproc::resize(&self.overlay, &mut self.small, opencv::core::Size::new(0, 0), scale, scale, imgproc::INTER_AREA)?;
+            &self.small
+        } else {
+            &self.overlay
+        };
+        let params: opencv::core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, 70].into_iter().collect();
+        imgcodecs::imencode(".jpg", src, &mut self.jpeg, &params)?;
+        live.publish(self.jpeg.to_vec(), t0.elapsed().as_secs_f64() * 1e3);
+        Ok(())
+    }
+}

@@ -1,0 +1,276 @@
+//! Health of the running stages: the live [`CameraHandle`] of each camera path, the systemd
+//! watchdog ([`spawn_watchdog`]), and what `/health` and `/metrics` answer on the telemetry
+//! server ([`crate::telemetry::live::serve`]): `{"status": "ok"|"degraded", "reasons": [...]}` (HTTP 200 /
+//! 503) and the Prometheus text format (encoded with `prometheus-client`). Values are read from
+//! the live counters of the pipeline at scrape time.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use prometheus_client::encoding::text::encode;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::registry::Registry;
+
+use serde::Deserialize;
+
+use crate::capture::CaptureStats;
+use crate::detect::ProviderChoice;
+use crate::emit::{EmitStats, ObjectTable};
+use crate::queue::DropOldestQueue;
+use crate::telemetry::samples::{Stage, StageTimes};
+use crate::types::{CameraId, Frame};
+
+/// `[telemetry]`: health and Prometheus metrics over HTTP on a local address.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// e.g. "127.0.0.1:9100"; absent = no endpoint.
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// No frame for longer than this = health degraded (ms).
+    #[serde(default = "d_stale_ms")]
+    pub stale_after_ms: u64,
+}
+fn d_stale_ms() -> u64 {
+    1_000
+}
+
+
+pub struct Health {
+    pub cameras: Vec<CameraHandle>,
+    pub emit: Arc<Mutex<EmitStats>>,
+    pub link: Option<Arc<v2x::link::LinkStats>>,
+    pub table: Arc<ObjectTable>,
+    /// No frame for longer than this = the object table is stale.
+    pub stale_after: Duration,
+    pub started: Instant,
+    last_send_errors: Mutex<(u64, Instant)>,
+    /// The broker link, when `[mqtt]` names one.
+    pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
+}
+
+/// Live state of one camera path: written by its capture and inference threads, read by
+/// health, metrics, the benchmark and the soak test.
+#[derive(Clone)]
+pub struct CameraHandle {
+    pub id: CameraId,
+    pub queue: Arc<DropOldestQueue<Frame>>,
+    pub capture: Arc<CaptureStats>,
+    pub times: Arc<Mutex<StageTimes>>,
+    pub providers: Arc<Mutex<Option<ProviderChoice>>>,
+    pub input_size: Arc<Mutex<Option<(u32, u32)>>>,
+    pub tracks_alive: Arc<AtomicUsize>,
+}
+
+impl CameraHandle {
+    pub fn new(id: CameraId, queue: Arc<DropOldestQueue<Frame>>, capture: Arc<CaptureStats>) -> Self {
+        Self { id, queue, capture, times: Default::default(), providers: Default::default(), input_size: Default::default(), tracks_alive: Default::default() }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.id.name
+    }
+
+    /// Frames through the whole path so far.
+    pub fn frames_processed(&self) -> u64 {
+        lock(&self.times).frames
+    }
+}
+
+/// A poisoned lock still holds the last counters; health reads them anyway.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// systemd: a keep-alive only while frames keep flowing (or every source has ended), so that a
+/// hung pipeline stops the keep-alives and WatchdogSec restarts it. No thread without a watchdog.
+pub fn spawn_watchdog(cameras: &[CameraHandle], stop: Arc<AtomicBool>) -> std::io::Result<()> {
+    let Some(interval) = sd_notify::watchdog_enabled() else { return Ok(()) };
+    let cameras = cameras.to_vec();
+    std::thread::Builder::new().name("watchdog".into()).spawn(move || {
+        let mut last = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            std::thread::sleep(interval / 3);
+            let frames: u64 = cameras.iter().map(CameraHandle::frames_processed).sum();
+            let all_ended = cameras.iter().all(|c| c.capture.ended.load(Ordering::Relaxed));
+            if frames > last || all_ended {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+            last = frames;
+        }
+    })?;
+    Ok(())
+}
+
+impl Health {
+    pub fn new(cameras: Vec<CameraHandle>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
+        Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())), mqtt: None }
+    }
+
+    pub fn with_mqtt(mut self, stats: Arc<v2x::mqtt::MqttStats>) -> Self {
+        self.mqtt = Some(stats);
+        self
+    }
+
+    /// The status document of `/health` and of the retained MQTT health topic.
+    pub fn status_json(&self, station_id: u32) -> serde_json::Value {
+        let (ok, reasons) = self.evaluate();
+        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner());
+        serde_json::json!({
+            "station_id": station_id,
+            "status": if ok { "ok" } else { "degraded" },
+            "reasons": reasons,
+            "cpms_sent": e.cpms_sent,
+            "uptime_s": (self.started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
+            "t_utc": v2x::units::rfc3339_millis(std::time::SystemTime::now()),
+        })
+    }
+
+    /// ok, or degraded with every reason.
+    pub fn evaluate(&self) -> (bool, Vec<String>) {
+        let mut reasons = Vec::new();
+        for c in &self.cameras {
+            if c.capture.failing.load(Ordering::Relaxed) {
+                reasons.push(format!("camera '{}': source failing, retrying", c.name()));
+            } else if c.capture.ended.load(Ordering::Relaxed) {
+                reasons.push(format!("camera '{}': source ended", c.name()));
+            }
+            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+                if p.fell_back() {
+                    reasons.push(format!("camera '{}': fell back to {}", c.name(), p.summary()));
+                }
+            }
+        }
+        let now = Instant::now();
+        match self.table.newest_capture() {
+            Some(t) if t.age(now) > self.stale_after => reasons.push(format!("no frame for {:.1} s: CPMs carry no objects", t.age(now).as_secs_f64())),
+            None if now.duration_since(self.started) > self.stale_after => reasons.push("no frame yet".into()),
+            _ => {}
+        }
+        if let Some(l) = &self.link {
+            let errors = l.send_errors.load(Ordering::Relaxed);
+            let mut last = self.last_send_errors.lock().unwrap_or_else(|e| e.into_inner());
+            if errors > last.0 {
+                *last = (errors, now);
+            }
+            if last.0 > 0 && now.duration_since(last.1) < Duration::from_secs(5) {
+                reasons.push(format!("OBU: {} send errors, the latest {:.1} s ago", last.0, now.duration_since(last.1).as_secs_f64()));
+            }
+        }
+        if let Some(m) = &self.mqtt {
+            if let Some(why) = m.degraded_reason(Duration::from_secs(30)) {
+                reasons.push(why);
+            }
+        }
+        (reasons.is_empty(), reasons)
+    }
+
+    /// The Prometheus exposition text.
+    pub fn metrics(&self) -> String {
+        let mut r = Registry::with_prefix("polecam");
+        type L = Vec<(String, String)>;
+        let frames: Family<L, Counter> = Family::default();
+        let dropped: Family<L, Counter> = Family::default();
+        let processed: Family<L, Counter> = Family::default();
+        let read_errors: Family<L, Counter> = Family::default();
+        let queue_depth: Family<L, Gauge> = Family::default();
+        let tracks: Family<L, Gauge> = Family::default();
+        let provider: Family<L, Gauge> = Family::default();
+        let stage: Family<L, Histogram> = Family::new_with_constructor(|| Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter()));
+        for c in &self.cameras {
+            let l = vec![("camera".to_string(), c.name().to_string())];
+            frames.get_or_create(&l).inc_by(c.capture.frames_read.load(Ordering::Relaxed));
+            dropped.get_or_create(&l).inc_by(c.queue.dropped());
+            read_errors.get_or_create(&l).inc_by(c.capture.read_errors.load(Ordering::Relaxed));
+            queue_depth.get_or_create(&l).set(c.queue.len() as i64);
+            tracks.get_or_create(&l).set(c.tracks_alive.load(Ordering::Relaxed) as i64);
+            let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
+            processed.get_or_create(&l).inc_by(t.frames);
+            for s in Stage::ALL {
+                let h = stage.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("stage".to_string(), s.name().to_string())]);
+                for v in t.get(s).values() {
+                    h.observe(v);
+                }
+            }
+            drop(t);
+            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+                provider.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("provider".to_string(), p.active.clone())]).set(1);
+            }
+        }
+        r.register("frames_read", "Frames read from the camera source", frames);
+        r.register("frames_processed", "Frames through inference, tracking and projection", processed);
+        r.register("frames_dropped", "Frames dropped by the drop-oldest queue", dropped);
+        r.register("capture_read_errors", "Failed reads of the camera source", read_errors);
+        r.register("queue_depth", "Frames waiting between capture and inference", queue_depth);
+        r.register("tracks_alive", "Tracks held by the tracker", tracks);
+        r.register("execution_provider", "Active ONNX Runtime execution provider (1 = active)", provider);
+        r.register("stage_latency_ms", "Per-stage latency of recent frames, milliseconds", stage);
+        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let cpms: Counter = Counter::default();
+        cpms.inc_by(e.cpms_sent);
+        r.register("cpms_sent", "CPMs sent to the OBU", cpms);
+        let cpm_fail: Counter = Counter::default();
+        cpm_fail.inc_by(e.send_failures);
+        r.register("cpm_send_failures", "CPMs whose send failed", cpm_fail);
+        let age = Histogram::new([10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 500.0, 1000.0].into_iter());
+        for v in e.recent_object_age_ms.values() {
+            age.observe(v);
+        }
+        r.register("cpm_object_age_ms", "Capture-to-send age of objects in recent CPMs, milliseconds", age);
+        let objects: Gauge = Gauge::default();
+        objects.set(self.table.len() as i64);
+        r.register("object_table_entries", "Entries in the object table", objects);
+        if let Some(l) = &self.link {
+            let send_errors: Counter = Counter::default();
+            send_errors.inc_by(l.send_errors.load(Ordering::Relaxed));
+            r.register("udp_send_errors", "UDP sends to the OBU that failed", send_errors);
+            let sent: Counter = Counter::default();
+            sent.inc_by(l.sent.load(Ordering::Relaxed));
+            r.register("udp_datagrams_sent", "Datagrams sent to the OBU", sent);
+        }
+        if let Some(m) = &self.mqtt {
+            use std::sync::atomic::Ordering::Relaxed;
+            let connected: Gauge = Gauge::default();
+            connected.set(i64::from(m.is_connected()));
+            r.register("mqtt_connected", "1 while the broker link is up", connected);
+            for (name, help, v) in [
+                ("mqtt_published", "Messages written to the broker", m.published.load(Relaxed)),
+                ("mqtt_dropped", "Messages dropped from the full outgoing buffer while the broker was away", m.dropped.load(Relaxed)),
+                ("mqtt_connects", "Successful broker connects (more than one = reconnects)", m.connects.load(Relaxed)),
+                ("mqtt_connection_errors", "Failed or lost broker connections", m.connection_errors.load(Relaxed)),
+            ] {
+                let c: Counter = Counter::default();
+                c.inc_by(v);
+                r.register(name, help, c);
+            }
+        }
+        let mut out = String::new();
+        let _ = encode(&mut out, &r);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::types::{CaptureTime, RoadObject};
+
+    #[test]
+    fn stale_object_table_degrades_health_and_empties_the_cpm() {
+        let table = Arc::new(ObjectTable::new());
+        let old = CaptureTime::now().earlier(Duration::from_secs(3));
+        let o = RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, 5, 20.0, Some(-10.0), 90.0, old);
+        table.update_frame(old, &[o]);
+        let h = Health::new(vec![], Arc::new(Mutex::new(EmitStats::default())), None, table.clone(), Duration::from_secs(1));
+        let (ok, reasons) = h.evaluate();
+        assert!(!ok && reasons.iter().any(|r| r.contains("no frame for 3.0 s")), "{reasons:?}");
+        // The CPM of this cycle carries no stale object.
+        let mut out = Vec::new();
+        table.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(10), &mut out);
+        assert!(out.is_empty());
+    }
+}

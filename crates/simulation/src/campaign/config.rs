@@ -1,0 +1,222 @@
+//! The campaign's scenario distribution (`configs/campaign.toml`) and the robot it runs.
+
+use super::*;
+
+// ---------------------------------------------------------------- config
+
+/// `configs/campaign.toml`: the scenario distribution. Ranges are `[min, max]`, sampled
+/// uniformly.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CampaignConfig {
+    pub scenario: ScenarioSection,
+    pub traffic: TrafficSection,
+    pub v2x: V2xSection,
+    pub pole: PoleSection,
+    pub merge: MergeSection,
+    /// Overrides of the robot config's `[decision]` and `[fusion]` keys, TOML as in robot.toml.
+    pub moderator: ModeratorSection,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioSection {
+    pub duration_s: f64,
+    /// How long a merging road user needs to cross: the horizon of an unsafe PASS (seed paper
+    /// τ_th).
+    pub tau_cross_s: f64,
+    /// STOP counts as false when no true user enters within τ_th + this.
+    pub false_stop_margin_s: f64,
+    pub zod_length_m: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrafficSection {
+    pub road_users: [u32; 2],
+    pub speed_mps: [f64; 2],
+    pub cyclist_speed_mps: [f64; 2],
+    /// Relative frequencies of car, truck, motorcycle, cyclist.
+    pub kind_weights: [f64; 4],
+    /// Where users are when they appear: distance from the robot along the road, and when.
+    pub start_distance_m: [f64; 2],
+    pub start_time_s: [f64; 2],
+    pub p_brake_to_stop_in_zone: f64,
+    pub p_accelerate: f64,
+    pub accel_mps2: [f64; 2],
+    /// The most a cyclist accelerates.
+    pub cyclist_accel_mps2: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct V2xSection {
+    /// Share of connected road users (per scenario, sampled from this range).
+    pub penetration: [f64; 2],
+    pub cam_hz: [f64; 2],
+    pub loss: [f64; 2],
+    pub position_confidence_m: f64,
+    pub speed_confidence_mps: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoleSection {
+    /// Along-road position of the pole relative to the robot (m); it stands 6 m beyond the road.
+    pub position_m: f64,
+    pub camera_range_m: f64,
+    pub cpm_hz: f64,
+    pub latency_s: [f64; 2],
+    pub loss: [f64; 2],
+    /// Probability that a CPM leaves out an object in range (camera miss).
+    pub miss: [f64; 2],
+    /// Stated 95 % position confidence: this share of the distance from the pole, at least
+    /// `min_position_confidence_m` (a monocular camera's error grows with range).
+    pub position_confidence_pct: f64,
+    pub min_position_confidence_m: f64,
+    pub speed_confidence_mps: f64,
+    /// CPM objects outside their stated interval, per report.
+    pub outlier_rate: f64,
+    /// A new track's first reports carry no velocity (not converged yet).
+    pub reports_without_speed: u32,
+    /// Probability that the pole goes silent mid-run.
+    pub p_silent: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MergeSection {
+    pub requests: [u32; 2],
+    pub duration_s: [f64; 2],
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModeratorSection {
+    pub decision: Option<toml::Table>,
+    pub fusion: Option<toml::Table>,
+}
+
+impl Default for CampaignConfig {
+    fn default() -> Self {
+        Self {
+            scenario: ScenarioSection { duration_s: 20.0, tau_cross_s: 5.0, false_stop_margin_s: 2.0, zod_length_m: 50.0 },
+            traffic: TrafficSection {
+                road_users: [1, 6],
+                speed_mps: [2.0, 30.0],
+                cyclist_speed_mps: [2.0, 8.0],
+                kind_weights: [0.6, 0.15, 0.1, 0.15],
+                start_distance_m: [60.0, 260.0],
+                start_time_s: [0.0, 10.0],
+                p_brake_to_stop_in_zone: 0.15,
+                p_accelerate: 0.2,
+                accel_mps2: [0.5, 3.0],
+                cyclist_accel_mps2: 1.0,
+            },
+            v2x: V2xSection { penetration: [0.0, 1.0], cam_hz: [1.0, 10.0], loss: [0.0, 0.5], position_confidence_m: 1.0, speed_confidence_mps: 0.2 },
+            pole: PoleSection {
+                position_m: -20.0,
+                camera_range_m: 220.0,
+                cpm_hz: 5.0,
+                latency_s: [0.1, 1.5],
+                loss: [0.0, 0.5],
+                miss: [0.0, 0.3],
+                position_confidence_pct: 5.0,
+                min_position_confidence_m: 0.5,
+                speed_confidence_mps: 1.5,
+                outlier_rate: 0.001,
+                reports_without_speed: 2,
+                p_silent: 0.1,
+            },
+            merge: MergeSection { requests: [1, 3], duration_s: [2.0, 8.0] },
+            moderator: ModeratorSection::default(),
+        }
+    }
+}
+
+impl Default for ScenarioSection {
+    fn default() -> Self {
+        CampaignConfig::default().scenario
+    }
+}
+impl Default for TrafficSection {
+    fn default() -> Self {
+        CampaignConfig::default().traffic
+    }
+}
+impl Default for V2xSection {
+    fn default() -> Self {
+        CampaignConfig::default().v2x
+    }
+}
+impl Default for PoleSection {
+    fn default() -> Self {
+        CampaignConfig::default().pole
+    }
+}
+impl Default for MergeSection {
+    fn default() -> Self {
+        CampaignConfig::default().merge
+    }
+}
+
+impl CampaignConfig {
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("campaign config {}", path.display()))?;
+        let c: Self = toml::from_str(&text).map_err(|e| anyhow!("campaign config {}: {e}", path.display()))?;
+        c.validate().map_err(|e| anyhow!("campaign config {}: {e}", path.display()))?;
+        Ok(c)
+    }
+
+    pub(super) fn validate(&self) -> Result<(), String> {
+        let range = |k: &str, r: [f64; 2], lo: f64, hi: f64| {
+            if r[0].is_finite() && r[1].is_finite() && lo <= r[0] && r[0] <= r[1] && r[1] <= hi {
+                Ok(())
+            } else {
+                Err(format!("key `{k}` = {r:?}: needs {lo} <= min <= max <= {hi}"))
+            }
+        };
+        let t = &self.traffic;
+        range("traffic.speed_mps", t.speed_mps, 0.5, 70.0)?;
+        range("traffic.cyclist_speed_mps", t.cyclist_speed_mps, 0.5, 70.0)?;
+        range("traffic.start_distance_m", t.start_distance_m, 26.0, SCENE_HALF_LENGTH_M)?;
+        range("traffic.start_time_s", t.start_time_s, 0.0, self.scenario.duration_s)?;
+        range("traffic.accel_mps2", t.accel_mps2, 0.0, 10.0)?;
+        range("v2x.penetration", self.v2x.penetration, 0.0, 1.0)?;
+        range("v2x.cam_hz", self.v2x.cam_hz, 0.1, 10.0)?;
+        range("v2x.loss", self.v2x.loss, 0.0, 0.99)?;
+        range("pole.latency_s", self.pole.latency_s, 0.0, 10.0)?;
+        range("pole.loss", self.pole.loss, 0.0, 0.99)?;
+        range("pole.miss", self.pole.miss, 0.0, 0.99)?;
+        if !(t.road_users[0] >= 1 && t.road_users[0] <= t.road_users[1] && t.road_users[1] <= 20) {
+            return Err(format!("key `traffic.road_users` = {:?}: needs 1 <= min <= max <= 20", t.road_users));
+        }
+        if !(self.merge.requests[0] <= self.merge.requests[1] && self.merge.requests[1] <= 10) {
+            return Err(format!("key `merge.requests` = {:?}: needs min <= max <= 10", self.merge.requests));
+        }
+        range("merge.duration_s", self.merge.duration_s, 0.1, self.scenario.duration_s)?;
+        if !(self.scenario.duration_s > 1.0 && self.scenario.tau_cross_s > 0.0 && self.pole.cpm_hz > 0.0 && self.pole.cpm_hz <= 10.0) {
+            return Err("keys `scenario.duration_s` > 1, `scenario.tau_cross_s` > 0, `pole.cpm_hz` in (0, 10] needed".into());
+        }
+        if t.kind_weights.iter().any(|w| !(*w >= 0.0)) || t.kind_weights.iter().sum::<f64>() <= 0.0 {
+            return Err(format!("key `traffic.kind_weights` = {:?}: needs non-negative weights, not all 0", t.kind_weights));
+        }
+        Ok(())
+    }
+
+    /// The robot's config: the campaign's map plus the `[moderator]` overrides.
+    pub fn robot_config(&self) -> anyhow::Result<RobotConfig> {
+        let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
+        let (w, e) = (frame.to_wgs84(-SCENE_HALF_LENGTH_M - 100.0, ROAD_NORTH_M), frame.to_wgs84(SCENE_HALF_LENGTH_M + 100.0, ROAD_NORTH_M));
+        let mut text = format!(
+            "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:9\"\nsend = \"udp://127.0.0.1:9\"\n[map]\nrobot = [{}, {}]\nroad = [[{:.9}, {:.9}], [{:.9}, {:.9}]]\nzod_length_m = {}\n[cam]\nenabled = false\n[repeater]\nenabled = false\n",
+            ORIGIN.0, ORIGIN.1, w.0, w.1, e.0, e.1, self.scenario.zod_length_m
+        );
+        for (name, table) in [("decision", &self.moderator.decision), ("fusion", &self.moderator.fusion)] {
+            if let Some(t) = table {
+                text.push_str(&format!("[{name}]\n{}\n", toml::to_string(t)?));
+            }
+        }
+        Ok(RobotConfig::from_toml(&text, Path::new("campaign [moderator]"))?)
+    }
+}

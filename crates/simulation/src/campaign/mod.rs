@@ -1,0 +1,133 @@
+//! `moderator campaign`: a Monte-Carlo safety campaign. N randomized scenarios of the merge run
+//! in virtual time through the real decision cycle ([`crate::harness`]; every CAM and CPM
+//! through the real encoder and decoder) and are scored against the simulated ground truth.
+//!
+//! The world of one scenario: a straight main road 8 m north of the robot, a 50 m Zone of
+//! Danger centred on the robot's projection, the pole 20 m west of the robot with a camera each
+//! way, 1–6 road users (cars, trucks, motorcycles, cyclists) from either side at 2–30 m/s —
+//! cruising, braking to a stop inside the zone, or accelerating — connected (CAMs at 1–10 Hz)
+//! or not, message loss, CPM latency, camera misses, a perception error model, the pole going
+//! silent, and merge requests at random times.
+//!
+//! The perception error model is the stated-confidence contract: each CPM object's position
+//! and speed errors lie inside the 95 % interval the CPM states (uniform within it), except
+//! for outliers (rate configurable) that lie 1.2–3× outside. Positions and speeds are the
+//! object's reference point; road users are points along the road.
+//!
+//! Metrics (per merge request, after the robot's first decision cycle on it):
+//! - **unsafe PASS**: the robot is not showing STOP while a true road user is inside the zone
+//!   or enters it within `tau_cross_s`;
+//! - **warning margin**: for each true entry during a merge request, entry time − start of the
+//!   STOP that covers it;
+//! - **false STOP share**: STOP time during which no true road user is inside or enters within
+//!   τ_th + `false_stop_margin_s`, over all STOP time;
+//! - **availability**: the truly safe merge-request time shown as PASS, over all of it.
+//!
+//! A scenario is *within its stated confidence and the stale limit* unless one of these holds
+//! (each named in its result): a CPM object outside its stated interval (outlier); CPM latency
+//! beyond `decision.stale_after_s`; the pole going silent; a road user whose freshest
+//! measurement at the robot grew older than `fusion.max_age_s` (latency + loss + misses) while
+//! it was within reach of the zone; or a road user
+//! nothing could perceive `tau_cross_s` before it entered the zone (outside the camera range
+//! and not connected).
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context};
+use serde::{Deserialize, Serialize};
+use v2x::cam::{self, Cam};
+use v2x::cpm::{self, CpmEncoding, ObjectClassKind};
+use crate::pole::{pole_cpm, SeenObject};
+use v2x::framing::{Framing, GnSource, MessageKind};
+use v2x::geo::LocalFrame;
+use v2x::{GeoPosition, TimestampIts};
+
+use moderator::config::RobotConfig;
+use moderator::decision::State;
+use crate::harness::VirtualRobot;
+pub use crate::rng::Rng;
+
+/// The robot's standby position for every scenario (any site would do).
+const ORIGIN: (f64, f64) = (52.2670, 10.5210);
+/// The main road runs east–west this far north of the robot.
+const ROAD_NORTH_M: f64 = 8.0;
+/// Users beyond this distance from the robot have left the scene.
+const SCENE_HALF_LENGTH_M: f64 = 400.0;
+/// Simulation step.
+const STEP_S: f64 = 0.01;
+/// CAMs reach the robot this long after generation.
+const CAM_LATENCY_S: f64 = 0.02;
+
+mod config;
+mod report;
+mod run;
+mod scenario;
+
+pub use config::*;
+pub use report::*;
+pub use run::*;
+pub use scenario::*;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectories_follow_their_motion() {
+        let u = RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: -100.0, appears_s: 1.0, speed_mps: 10.0, motion: Motion::Cruise, cam_hz: None, cam_phase_s: 0.0 };
+        assert_eq!(u.state(0.5), None);
+        assert_eq!(u.state(3.0), Some((-80.0, 10.0)));
+        let b = RoadUser { motion: Motion::BrakeToStop { brake_at_s: 5.0, decel_mps2: 5.0 }, ..u.clone() };
+        // 50 m cruising, then 10 m of braking: stops at −40 m.
+        let (x, v) = b.state(20.0).unwrap();
+        assert!((x + 40.0).abs() < 1e-9 && v == 0.0);
+        let a = RoadUser { motion: Motion::Accelerate { accel_mps2: 2.0, top_speed_mps: 20.0, from_s: 1.0 }, direction: -1.0, x0_m: 100.0, ..u };
+        // 1 s cruising (10 m), 5 s accelerating to 20 m/s (75 m), 1 s at 20 m/s.
+        let (x, v) = a.state(8.0).unwrap();
+        assert!((x - (100.0 - 105.0)).abs() < 1e-9 && (v + 20.0).abs() < 1e-9, "{x} {v}");
+    }
+
+    #[test]
+    fn scenarios_repeat_and_results_score() {
+        let cfg = CampaignConfig::default();
+        assert_eq!(Scenario::sample(&cfg, 1, 42), Scenario::sample(&cfg, 1, 42));
+        assert_ne!(Scenario::sample(&cfg, 1, 42), Scenario::sample(&cfg, 1, 43));
+        let all = run_all(&cfg, 40, 1, 2).unwrap();
+        assert_eq!(all.len(), 40);
+        let r = report(&all, 1, 1.0, None).unwrap();
+        assert_eq!(r.by_condition.iter().filter(|c| c.condition == "cpm_loss").map(|c| c.scenarios).sum::<usize>(), 40);
+        assert!(r.availability.is_some() && r.false_stop_share.is_some());
+    }
+
+    #[test]
+    fn a_blind_robot_is_caught_passing() {
+        // The scorer must be able to fail: a robot that never hears the pole and has τ_th 0
+        // lets a connected-less car through while a merge is requested.
+        let mut cfg = CampaignConfig::default();
+        cfg.pole.outlier_rate = 0.0;
+        cfg.moderator.decision = Some(toml::from_str("tau_th_s = 0.01\nstale_after_s = 100.0").unwrap());
+        let s = Scenario {
+            index: 0,
+            seed: 0,
+            users: vec![RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: -120.0, appears_s: 0.0, speed_mps: 15.0, motion: Motion::Cruise, cam_hz: None, cam_phase_s: 0.0 }],
+            merges: vec![[1.0, 12.0]],
+            penetration: 0.0,
+            cam_loss: 0.0,
+            cpm_loss: 0.0,
+            cpm_latency_s: 0.1,
+            camera_miss: 0.0,
+            pole_silent_at_s: None,
+            noise_seed: 3,
+        };
+        let robot = cfg.robot_config().unwrap();
+        let r = run_scenario(&s, &cfg, &robot, None).unwrap();
+        assert!(r.unsafe_pass_s > 1.0, "{r:?}");
+        // With the real τ_th the same scenario is safe.
+        let cfg = CampaignConfig { moderator: Default::default(), ..cfg };
+        let r = run_scenario(&s, &cfg, &cfg.robot_config().unwrap(), None).unwrap();
+        assert_eq!(r.unsafe_pass_s, 0.0, "{r:?}");
+        assert!(r.beyond.is_empty(), "{:?}", r.beyond);
+        assert_eq!(r.warning_margins_s.len(), 1);
+    }
+}

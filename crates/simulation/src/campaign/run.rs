@@ -1,0 +1,330 @@
+//! One scenario run through the real decision cycle in virtual time, scored every cycle
+//! against the road users' true trajectories.
+
+use super::*;
+
+// ---------------------------------------------------------------- one run
+
+/// What one scenario gave.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScenarioResult {
+    pub index: u64,
+    pub unsafe_pass_s: f64,
+    /// Why the scenario lies beyond its stated confidence / the stale limit (empty = within).
+    pub beyond: Vec<String>,
+    pub warning_margins_s: Vec<f64>,
+    pub stop_s: f64,
+    pub false_stop_s: f64,
+    pub safe_request_s: f64,
+    pub pass_on_safe_request_s: f64,
+    pub request_s: f64,
+    pub stop_during_request_s: f64,
+    pub cpm_latency_s: f64,
+    pub cpm_loss: f64,
+    pub penetration: f64,
+}
+
+/// A user's zone intervals [enter, leave] (s), from the truth sampled at the step.
+pub(super) fn zone_intervals(u: &RoadUser, zod_half: f64, until_s: f64) -> Vec<[f64; 2]> {
+    let mut out = Vec::new();
+    let mut open: Option<f64> = None;
+    let steps = (until_s / STEP_S).ceil() as u64;
+    for i in 0..=steps {
+        let t = i as f64 * STEP_S;
+        let inside = u.state(t).is_some_and(|(x, _)| x.abs() <= zod_half);
+        match (inside, open) {
+            (true, None) => open = Some(t),
+            (false, Some(a)) => {
+                out.push([a, t]);
+                open = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(a) = open {
+        out.push([a, f64::INFINITY]);
+    }
+    out
+}
+
+/// Whether a true road user is inside at `t` or enters within `horizon` (s).
+pub(super) fn threat(intervals: &[Vec<[f64; 2]>], t: f64, horizon: f64) -> bool {
+    intervals.iter().flatten().any(|iv| iv[0] <= t + horizon && iv[1] >= t)
+}
+
+pub(super) struct World<'a> {
+    s: &'a Scenario,
+    cfg: &'a CampaignConfig,
+    frame: LocalFrame,
+    pole_src: GnSource,
+    noise: Rng,
+    cpm_queue: VecDeque<(f64, Vec<u8>)>,
+    cam_queue: VecDeque<(f64, Vec<u8>, GnSource)>,
+    /// Per user: CPM reports so far, the newest measurement of it delivered, the largest age.
+    reports: Vec<u32>,
+    last_info: Vec<Option<f64>>,
+    max_gap_s: Vec<f64>,
+    outliers: u32,
+}
+
+impl<'a> World<'a> {
+    pub(super) fn new(s: &'a Scenario, cfg: &'a CampaignConfig) -> Self {
+        let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
+        let (plat, plon) = frame.to_wgs84(cfg.pole.position_m, ROAD_NORTH_M + 6.0);
+        let n = s.users.len();
+        Self {
+            s,
+            cfg,
+            frame,
+            pole_src: GnSource { station_id: 1001, station_type: cam::station_type::ROAD_SIDE_UNIT, position: GeoPosition::new(plat, plon) },
+            noise: Rng::new(s.noise_seed),
+            cpm_queue: VecDeque::new(),
+            cam_queue: VecDeque::new(),
+            reports: vec![0; n],
+            last_info: vec![None; n],
+            max_gap_s: vec![0.0; n],
+            outliers: 0,
+        }
+    }
+
+    /// An error inside ±`conf`, or an outlier 1.2–3× outside it.
+    pub(super) fn error(&mut self, conf: f64) -> f64 {
+        if self.noise.chance(self.cfg.pole.outlier_rate) {
+            self.outliers += 1;
+            let sign = if self.noise.chance(0.5) { 1.0 } else { -1.0 };
+            sign * conf * self.noise.range([1.2, 3.0])
+        } else {
+            // Strictly inside: 0.999 of the interval (the CPM codes confidence in cm).
+            0.999 * conf * self.noise.signed()
+        }
+    }
+
+    pub(super) fn cam_of(&mut self, u: &RoadUser, t: f64, now_sys: std::time::SystemTime) -> anyhow::Result<Option<(Vec<u8>, GnSource)>> {
+        let Some((x, v)) = u.state(t) else { return Ok(None) };
+        let cfg = self.cfg;
+        let pc = cfg.v2x.position_confidence_m;
+        let (lat, lon) = self.frame.to_wgs84(x + 0.999 * pc * self.noise.signed(), ROAD_NORTH_M);
+        let speed = (v.abs() + 0.999 * cfg.v2x.speed_confidence_mps * self.noise.signed()).max(0.0);
+        let mut position = GeoPosition::new(lat, lon);
+        (position.semi_major_m, position.semi_minor_m) = (pc, pc);
+        let c = Cam {
+            station_id: 20_000 + u.id as u32,
+            station_type: match u.kind {
+                Kind::Motorcycle => 4,
+                Kind::Truck => 7,
+                Kind::Cyclist => 2,
+                Kind::Car => cam::station_type::PASSENGER_CAR,
+            },
+            generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
+            position,
+            heading_deg: Some(if u.direction > 0.0 { 90.0 } else { 270.0 }),
+            speed_mps: Some(speed),
+            speed_confidence_mps: Some(cfg.v2x.speed_confidence_mps),
+            length_m: None,
+            width_m: None, path_history: None
+        };
+        Ok(Some((cam::encode_cam(&c)?, GnSource { station_id: c.station_id, station_type: c.station_type, position })))
+    }
+
+    pub(super) fn cpm_at(&mut self, t: f64, now_sys: std::time::SystemTime) -> anyhow::Result<Vec<u8>> {
+        let (cfg, scenario) = (self.cfg, self.s);
+        let p = &cfg.pole;
+        let mut objects = Vec::new();
+        for (i, u) in scenario.users.iter().enumerate() {
+            let Some((x, v)) = u.state(t) else { continue };
+            let from_pole = (x - p.position_m).abs();
+            if from_pole > p.camera_range_m || self.noise.chance(scenario.camera_miss) {
+                continue;
+            }
+            let conf = (p.position_confidence_pct / 100.0 * from_pole).max(p.min_position_confidence_m);
+            let ex = self.error(conf);
+            self.reports[i] += 1;
+            let velocity = (self.reports[i] > p.reports_without_speed).then(|| (v + self.error(p.speed_confidence_mps), 0.0));
+            objects.push(SeenObject {
+                object_id: u.id,
+                x_m: x + ex - p.position_m,
+                y_m: -6.0,
+                position_confidence_m: conf,
+                velocity_mps: velocity,
+                velocity_confidence_mps: p.speed_confidence_mps,
+                age_ms: 0,
+                class: u.kind.class(),
+                class_confidence_pct: 80,
+            });
+        }
+        let c = pole_cpm(self.pole_src.station_id, self.pole_src.position, now_sys, &objects);
+        Ok(cpm::encode_cpm(&c, CpmEncoding::Conformant)?)
+    }
+
+    /// Notes that a measurement of the users in `ids`, taken at `measured_t`, reached the robot.
+    pub(super) fn informed(&mut self, ids: impl Iterator<Item = u16>, measured_t: f64) {
+        for id in ids {
+            let i = id as usize - 1;
+            if self.last_info[i].is_none_or(|l| measured_t > l) {
+                self.last_info[i] = Some(measured_t);
+            }
+        }
+    }
+}
+
+/// Runs one scenario; `log` receives the moderator's log lines when given.
+pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut log: Option<&mut Vec<moderator::log::LogLine>>) -> anyhow::Result<ScenarioResult> {
+    let mut bot = VirtualRobot::new(robot, Framing::Uper)?;
+    let mut w = World::new(s, cfg);
+    let zod_half = cfg.scenario.zod_length_m / 2.0;
+    let d = cfg.scenario.duration_s;
+    let tau_th = robot.decision.tau_th_s;
+    let stale_s = robot.decision.stale_after_s;
+    let max_age = robot.fusion.max_age_s;
+    let cycle_s = robot.decision.cycle_ms as f64 / 1000.0;
+    let horizon = cfg.scenario.tau_cross_s.max(tau_th + cfg.scenario.false_stop_margin_s);
+    let intervals: Vec<Vec<[f64; 2]>> = s.users.iter().map(|u| zone_intervals(u, zod_half, d + horizon)).collect();
+    let mut r = ScenarioResult { index: s.index, cpm_latency_s: s.cpm_latency_s, cpm_loss: s.cpm_loss, penetration: s.penetration, ..Default::default() };
+    let mut next_cpm = 0.0;
+    let mut next_cam: Vec<f64> = s.users.iter().map(|u| u.appears_s + u.cam_phase_s / u.cam_hz.unwrap_or(1.0)).collect();
+    let (mut next_cycle, mut next_merge) = (cycle_s, 0.0);
+    let mut stop_since: Option<f64> = None;
+    let mut stop_starts: Vec<[f64; 2]> = Vec::new();
+    let steps = (d / STEP_S).round() as u64;
+    for step in 0..=steps {
+        let t = step as f64 * STEP_S;
+        let (_, now_sys) = bot.clock(t);
+        for (i, u) in s.users.iter().enumerate() {
+            if let Some(hz) = u.cam_hz {
+                if t + 1e-9 >= next_cam[i] {
+                    next_cam[i] += 1.0 / hz;
+                    if !w.noise.chance(s.cam_loss) {
+                        if let Some((bytes, src)) = w.cam_of(u, t, now_sys)? {
+                            w.cam_queue.push_back((t + CAM_LATENCY_S, bytes, src));
+                        }
+                    }
+                }
+            }
+        }
+        let silent = s.pole_silent_at_s.is_some_and(|ts| t >= ts);
+        if t + 1e-9 >= next_cpm {
+            next_cpm += 1.0 / cfg.pole.cpm_hz;
+            if !silent {
+                let bytes = w.cpm_at(t, now_sys)?;
+                if !w.noise.chance(s.cpm_loss) {
+                    w.cpm_queue.push_back((t + s.cpm_latency_s, bytes));
+                }
+            }
+        }
+        while w.cam_queue.front().is_some_and(|(due, _, _)| *due <= t + 1e-9) {
+            let (_, b, src) = w.cam_queue.pop_front().expect("checked");
+            bot.deliver(t, MessageKind::Cam, &b, &src)?;
+            w.informed(std::iter::once((src.station_id - 20_000) as u16), t - CAM_LATENCY_S);
+        }
+        while w.cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
+            let (_, b) = w.cpm_queue.pop_front().expect("checked");
+            let ids: Vec<u16> = cpm::decode_cpm(&b).map(|c| c.objects.iter().map(|o| o.object_id).collect()).unwrap_or_default();
+            let src = w.pole_src;
+            bot.deliver(t, MessageKind::Cpm, &b, &src)?;
+            w.informed(ids.into_iter(), t - s.cpm_latency_s);
+        }
+        // The age of the freshest measurement of each user within reach of the zone that has
+        // reached the robot (what the robot must know about).
+        for (i, u) in s.users.iter().enumerate() {
+            if let Some((x, _)) = u.state(t) {
+                if x.abs() <= zod_half + 30.0 * cfg.scenario.tau_cross_s {
+                    let since = w.last_info[i].map_or(t - u.appears_s.max(0.0), |l| t - l);
+                    w.max_gap_s[i] = w.max_gap_s[i].max(since);
+                }
+            }
+        }
+        if s.merge_active(t).is_some() && t + 1e-9 >= next_merge {
+            next_merge = t + 0.1;
+            bot.merge_signal(t);
+        }
+        if t + 1e-9 >= next_cycle {
+            next_cycle += cycle_s;
+            let c = bot.cycle(t);
+            let stop = c.outcome.state == State::Danger;
+            if let Some(l) = log.as_deref_mut() {
+                l.push(c.line.clone());
+            }
+            bot.end_cycle();
+            score_cycle(&mut r, s, &intervals, t, cycle_s, stop, cfg, tau_th);
+            match (stop, stop_since) {
+                (true, None) => stop_since = Some(t),
+                (false, Some(a)) => {
+                    stop_starts.push([a, t]);
+                    stop_since = None;
+                }
+                _ => {}
+            }
+        }
+    }
+    if let Some(a) = stop_since {
+        stop_starts.push([a, f64::INFINITY]);
+    }
+    r.warning_margins_s = warning_margins_s(s, &intervals, &stop_starts, d);
+    beyond_reasons(&mut r, s, &w, &intervals, cfg, stale_s, max_age);
+    Ok(r)
+}
+
+/// How long before each true zone entry (while a merge is requested, within the run) the STOP
+/// that covers it began.
+pub(super) fn warning_margins_s(s: &Scenario, intervals: &[Vec<[f64; 2]>], stop_spans: &[[f64; 2]], duration_s: f64) -> Vec<f64> {
+    intervals
+        .iter()
+        .flatten()
+        .map(|iv| iv[0])
+        .filter(|a| *a <= duration_s && s.merge_active(*a).is_some())
+        .filter_map(|a| stop_spans.iter().find(|st| st[0] <= a && a <= st[1]).map(|st| a - st[0]))
+        .collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn score_cycle(r: &mut ScenarioResult, s: &Scenario, intervals: &[Vec<[f64; 2]>], t: f64, dt: f64, stop: bool, cfg: &CampaignConfig, tau_th: f64) {
+    if stop {
+        r.stop_s += dt;
+        if !threat(intervals, t, tau_th + cfg.scenario.false_stop_margin_s) {
+            r.false_stop_s += dt;
+        }
+    }
+    // A request counts from the robot's first decision cycle on it.
+    let Some(start) = s.merge_active(t) else { return };
+    if t < start + dt - 1e-9 {
+        return;
+    }
+    r.request_s += dt;
+    let danger = threat(intervals, t, cfg.scenario.tau_cross_s);
+    if stop {
+        r.stop_during_request_s += dt;
+    } else if danger {
+        r.unsafe_pass_s += dt;
+    }
+    if !danger {
+        r.safe_request_s += dt;
+        if !stop {
+            r.pass_on_safe_request_s += dt;
+        }
+    }
+}
+
+pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>, intervals: &[Vec<[f64; 2]>], cfg: &CampaignConfig, stale_s: f64, max_age_s: f64) {
+    if w.outliers > 0 {
+        r.beyond.push(format!("{} CPM values outside their stated confidence", w.outliers));
+    }
+    if s.cpm_latency_s > stale_s {
+        r.beyond.push(format!("CPM latency {:.2} s beyond the stale limit {stale_s} s", s.cpm_latency_s));
+    }
+    if let Some(ts) = s.pole_silent_at_s {
+        r.beyond.push(format!("pole silent from {ts:.1} s"));
+    }
+    for (i, u) in s.users.iter().enumerate() {
+        if w.max_gap_s[i] > max_age_s {
+            r.beyond.push(format!("road user {}: freshest measurement {:.1} s old (limit {max_age_s} s)", u.id, w.max_gap_s[i]));
+        }
+        // Perceivable in time: connected, or inside the camera range tau_cross before entering.
+        for iv in &intervals[i] {
+            let t_seen = iv[0] - cfg.scenario.tau_cross_s;
+            let in_range = |t: f64| u.state(t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+            if u.cam_hz.is_none() && t_seen >= u.appears_s && !in_range(t_seen) {
+                r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s before", u.id, iv[0], cfg.scenario.tau_cross_s));
+            }
+        }
+    }
+}

@@ -1,0 +1,201 @@
+//! One scenario: its road users, their kinematics, and how one is drawn from a seed.
+
+use super::*;
+
+// ---------------------------------------------------------------- scenarios
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kind {
+    Car,
+    Truck,
+    Motorcycle,
+    Cyclist,
+}
+
+impl Kind {
+    pub(super) fn class(self) -> ObjectClassKind {
+        match self {
+            Kind::Car => ObjectClassKind::PASSENGER_CAR,
+            Kind::Truck => ObjectClassKind::HEAVY_TRUCK,
+            Kind::Motorcycle => ObjectClassKind::MOTORCYCLE,
+            Kind::Cyclist => ObjectClassKind::BICYCLIST,
+        }
+    }
+}
+
+/// How a road user moves after it appears.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "motion", rename_all = "snake_case")]
+pub enum Motion {
+    Cruise,
+    /// Brakes at `decel_mps2` from `brake_at_s` (after it appeared) and stops.
+    BrakeToStop { brake_at_s: f64, decel_mps2: f64 },
+    /// Accelerates from `from_s` (after it appeared) to its top speed.
+    Accelerate { accel_mps2: f64, top_speed_mps: f64, from_s: f64 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoadUser {
+    pub id: u16,
+    pub kind: Kind,
+    /// +1 drives east (towards growing x), −1 west.
+    pub direction: f64,
+    /// Along-road position relative to the robot when it appears, and when (s).
+    pub x0_m: f64,
+    pub appears_s: f64,
+    pub speed_mps: f64,
+    pub motion: Motion,
+    /// Connected: sends CAMs at this rate.
+    pub cam_hz: Option<f64>,
+    /// Offset of its CAM phase (s).
+    pub cam_phase_s: f64,
+}
+
+impl RoadUser {
+    /// True along-road position and signed speed at `t`, or `None` before it appears or after
+    /// it left the scene.
+    pub fn state(&self, t: f64) -> Option<(f64, f64)> {
+        let tau = t - self.appears_s;
+        if tau < 0.0 {
+            return None;
+        }
+        let v0 = self.speed_mps;
+        let (d, v) = match self.motion {
+            Motion::Cruise => (v0 * tau, v0),
+            Motion::Accelerate { accel_mps2: a, top_speed_mps: top, from_s } => {
+                let t_top = ((top - v0) / a).max(0.0);
+                let ta = tau - from_s;
+                if ta <= 0.0 {
+                    (v0 * tau, v0)
+                } else if ta <= t_top {
+                    (v0 * tau + 0.5 * a * ta * ta, v0 + a * ta)
+                } else {
+                    (v0 * tau + 0.5 * a * t_top * t_top + (top - v0) * (ta - t_top), top)
+                }
+            }
+            Motion::BrakeToStop { brake_at_s: tb, decel_mps2: b } => {
+                if tau <= tb {
+                    (v0 * tau, v0)
+                } else {
+                    let tr = (tau - tb).min(v0 / b);
+                    (v0 * tb + v0 * tr - 0.5 * b * tr * tr, (v0 - b * tr).max(0.0))
+                }
+            }
+        };
+        let x = self.x0_m + self.direction * d;
+        (x.abs() <= SCENE_HALF_LENGTH_M).then_some((x, self.direction * v))
+    }
+}
+
+/// One randomized scenario, complete: a replayable file is this as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub index: u64,
+    pub seed: u64,
+    pub users: Vec<RoadUser>,
+    /// Merge requests [start, end] (s).
+    pub merges: Vec<[f64; 2]>,
+    pub penetration: f64,
+    pub cam_loss: f64,
+    pub cpm_loss: f64,
+    pub cpm_latency_s: f64,
+    pub camera_miss: f64,
+    pub pole_silent_at_s: Option<f64>,
+    /// Per-report outlier draws use this seed; `outliers` says whether any happened.
+    pub noise_seed: u64,
+}
+
+impl Scenario {
+    /// Scenario `index` of campaign seed `seed`.
+    pub fn sample(cfg: &CampaignConfig, seed: u64, index: u64) -> Self {
+        let mut r = Rng::new(seed ^ index.wrapping_mul(0xD6E8_FEB8_6659_FD93));
+        let t = &cfg.traffic;
+        let zod_half = cfg.scenario.zod_length_m / 2.0;
+        let penetration = r.range(cfg.v2x.penetration);
+        let cam_hz = r.range(cfg.v2x.cam_hz);
+        let n = r.int(t.road_users);
+        let mut users = Vec::new();
+        for id in 1..=n as u16 {
+            let w = t.kind_weights;
+            let pick = r.unit() * w.iter().sum::<f64>();
+            let kind = if pick < w[0] {
+                Kind::Car
+            } else if pick < w[0] + w[1] {
+                Kind::Truck
+            } else if pick < w[0] + w[1] + w[2] {
+                Kind::Motorcycle
+            } else {
+                Kind::Cyclist
+            };
+            let speed = r.range(if kind == Kind::Cyclist { t.cyclist_speed_mps } else { t.speed_mps });
+            let direction = if r.chance(0.5) { 1.0 } else { -1.0 };
+            // Where and when it is seen to be: `distance` from the robot at `at_s`. It has been
+            // driving since it entered the scene at its far end (possibly before t = 0), so no
+            // road user appears out of nowhere next to the zone.
+            let distance = r.range(t.start_distance_m);
+            let at_s = r.range(t.start_time_s);
+            let x0 = -direction * SCENE_HALF_LENGTH_M;
+            let appears_s = at_s - (SCENE_HALF_LENGTH_M - distance) / speed;
+            let motion = if r.chance(t.p_brake_to_stop_in_zone) {
+                // Stops somewhere inside the zone: braking distance v²/2b before the stop.
+                let decel = r.range([2.0, 6.0]);
+                let stop_x = r.range([-zod_half, zod_half]);
+                let brake_from = (stop_x - x0).abs() - speed * speed / (2.0 * decel);
+                if brake_from > 0.0 {
+                    Motion::BrakeToStop { brake_at_s: brake_from / speed, decel_mps2: decel }
+                } else {
+                    Motion::Cruise
+                }
+            } else if r.chance(t.p_accelerate) {
+                // Cruises to `distance`, then accelerates (from the moment it is seen); a
+                // cyclist within its own abilities.
+                let (accel, top) = if kind == Kind::Cyclist {
+                    (r.range([t.accel_mps2[0].min(t.cyclist_accel_mps2), t.cyclist_accel_mps2]), t.cyclist_speed_mps[1])
+                } else {
+                    (r.range(t.accel_mps2), t.speed_mps[1])
+                };
+                Motion::Accelerate { accel_mps2: accel, top_speed_mps: top.max(speed), from_s: at_s - appears_s }
+            } else {
+                Motion::Cruise
+            };
+            let connected = kind != Kind::Cyclist && r.chance(penetration);
+            users.push(RoadUser {
+                id,
+                kind,
+                direction,
+                x0_m: x0,
+                appears_s,
+                speed_mps: speed,
+                motion,
+                cam_hz: connected.then_some(cam_hz),
+                cam_phase_s: r.unit(),
+            });
+        }
+        let mut merges = Vec::new();
+        let d = cfg.scenario.duration_s;
+        for _ in 0..r.int(cfg.merge.requests) {
+            let len = r.range(cfg.merge.duration_s);
+            let start = r.range([1.0, (d - len).max(1.0)]);
+            merges.push([start, (start + len).min(d)]);
+        }
+        merges.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        Self {
+            index,
+            seed,
+            users,
+            merges,
+            penetration,
+            cam_loss: r.range(cfg.v2x.loss),
+            cpm_loss: r.range(cfg.pole.loss),
+            cpm_latency_s: r.range(cfg.pole.latency_s),
+            camera_miss: r.range(cfg.pole.miss),
+            pole_silent_at_s: r.chance(cfg.pole.p_silent).then(|| r.range([d * 0.25, d * 0.75])),
+            noise_seed: r.next_u64(),
+        }
+    }
+
+    pub(super) fn merge_active(&self, t: f64) -> Option<f64> {
+        self.merges.iter().find(|m| m[0] <= t && t <= m[1]).map(|m| m[0])
+    }
+}

@@ -1,0 +1,62 @@
+//! The simulated pole's CPM, the one builder every world uses: the objects a world puts in
+//! the pole's view (already drawn with the world's own perception errors), as the real
+//! pole's CPM carries them — one sensor (id 1), a passenger-car footprint with the pole's
+//! stated dimension confidences, sent as an RSU's CPM (TS 103 324, originating RSU container).
+
+use std::time::SystemTime;
+
+use v2x::cpm::{Cpm, ObjectClassKind, ObjectDimensions, PerceivedObjectReport};
+use v2x::units::TimestampIts;
+use v2x::GeoPosition;
+
+/// One object as the simulated pole reports it, relative to the pole's reference position.
+#[derive(Debug, Clone, Copy)]
+pub struct SeenObject {
+    pub object_id: u16,
+    /// East and North of the pole (m).
+    pub x_m: f64,
+    pub y_m: f64,
+    /// 95 % confidence of x and y (m).
+    pub position_confidence_m: f64,
+    /// East/North velocity (m/s); `None` while the pole has no speed yet.
+    pub velocity_mps: Option<(f64, f64)>,
+    pub velocity_confidence_mps: f64,
+    pub age_ms: u32,
+    pub class: ObjectClassKind,
+    pub class_confidence_pct: u8,
+}
+
+/// The pole's dimensions of a passenger car (m) and their 95 % confidences.
+const CAR: ObjectDimensions = ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 };
+
+/// The CPM of a pole at `position` about `objects`, measured at `now`.
+pub fn pole_cpm(station_id: u32, position: GeoPosition, now: SystemTime, objects: &[SeenObject]) -> Cpm {
+    let objects: Vec<PerceivedObjectReport> = objects
+        .iter()
+        .map(|o| PerceivedObjectReport {
+            object_id: o.object_id,
+            measurement_delta_ms: 0,
+            x_m: o.x_m,
+            y_m: o.y_m,
+            position_confidence_m: o.position_confidence_m,
+            velocity_mps: o.velocity_mps,
+            velocity_confidence_mps: o.velocity_confidence_mps,
+            age_ms: o.age_ms,
+            class: o.class,
+            class_confidence_pct: o.class_confidence_pct,
+            sensor_ids: vec![1],
+            dimensions: Some(CAR),
+            heading_deg: None,
+        })
+        .collect();
+    Cpm {
+        station_id,
+        reference_time: TimestampIts::from_system_time(now),
+        reference_position: position,
+        sensors: vec![],
+        total_objects: objects.len() as u8,
+        objects,
+        segment: None,
+        originating_rsu: true,
+    }
+}
