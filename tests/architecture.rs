@@ -288,7 +288,7 @@ fn the_scanner_sees_known_imports_and_reports_a_violation() {
     let src = repo().join("crates/polecam/src");
     let mut floors = floor_table(&md, "polecam");
     let (g, _) = imports(&src, &floors);
-    for (from, to) in [("pipeline", "emit"), ("config", "geometry"), ("detect", "roi"), ("telemetry::health", "capture"), ("telemetry::live", "config")] {
+    for (from, to) in [("pipeline", "emit"), ("config", "geometry"), ("detect", "roi"), ("telemetry::health", "capture"), ("telemetry::live", "telemetry::health")] {
         assert!(g[from].contains(to), "{from} → {to} not seen: {:?}", g[from]);
     }
     // Pretend detect stood on the floor of roi, which it imports.

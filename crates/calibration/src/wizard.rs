@@ -98,25 +98,29 @@ fn perpendicular_px(line: &ReferenceLine, u: f64, v: f64) -> f64 {
     ((u - x).powi(2) + (v - y).powi(2)).sqrt()
 }
 
-/// Computes the calibration, or says why not.
-pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
-    let line = ReferenceLine::new(&input.line)
-        .map_err(|e| CalibrateError::Input(format!("reference line: {e}")))?;
+/// The reference line, inside the frame.
+fn reference_line(input: &WizardInput) -> Result<ReferenceLine, CalibrateError> {
+    let line = ReferenceLine::new(&input.line).map_err(|e| CalibrateError::Input(format!("reference line: {e}")))?;
     let (w, h) = input.image_size;
     for (i, p) in input.line.iter().enumerate() {
         if p.0 < 0.0 || p.1 < 0.0 || p.0 > w as f64 || p.1 > h as f64 {
-            return Err(CalibrateError::Input(format!(
-                "reference line point {} ({}, {}) lies outside the {w}x{h} frame",
-                i + 1,
-                p.0,
-                p.1
-            )));
+            return Err(CalibrateError::Input(format!("reference line point {} ({}, {}) lies outside the {w}x{h} frame", i + 1, p.0, p.1)));
         }
     }
+    Ok(line)
+}
+
+/// A point of the calibrated lane: (point, u, v, s on the reference line, East/North).
+type LanePoint = (GpsPoint, f64, f64, f64, (f64, f64));
+/// Any point with a pixel: (pixel, East/North, lane).
+type PixelPoint = ((f64, f64), (f64, f64), i32);
+
+/// The points with pixels in the origin's local plane; those of the calibrated lane must lie
+/// on the reference line.
+fn lane_points(input: &WizardInput, line: &ReferenceLine) -> Result<(Vec<LanePoint>, Vec<PixelPoint>), CalibrateError> {
     let frame = LocalFrame::new(input.origin.0, input.origin.1);
-    // (point, u, v, s, East/North) of the calibrated lane; (pixel, East/North, lane) of all.
     let mut rows = Vec::new();
-    let mut all: Vec<((f64, f64), (f64, f64), i32)> = Vec::new();
+    let mut all = Vec::new();
     for p in &input.points {
         let Some((u, v)) = p.pixel else { continue };
         let en = frame.to_local(p.lat_deg, p.lon_deg);
@@ -125,7 +129,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         if lane != 0 {
             continue;
         }
-        let off = perpendicular_px(&line, u, v);
+        let off = perpendicular_px(line, u, v);
         if off > input.max_line_offset_px {
             return Err(CalibrateError::Refused(format!(
                 "point on line {} (pixel {u:.0},{v:.0}) is {off:.0} px off the reference line (limit {:.0} px): the vehicle was not on the calibrated lane (give it a `lane` column), or its pixel is wrong",
@@ -134,25 +138,99 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         }
         rows.push((p.clone(), u, v, line.project(u, v), en));
     }
-    // The calibrated lane's centre line on the ground, oriented so that distance grows with s.
-    let road = {
-        let en: Vec<(f64, f64)> = rows.iter().map(|r| r.4).collect();
-        let (c, mut dir) = fit::road_line_tls(&en).ok_or_else(|| {
-            CalibrateError::Refused(format!("{} points in the calibrated lane, all at one place: the lane's direction is unknown", en.len()))
-        })?;
-        // Away from the camera: along the line, the points farther from the origin come later.
-        let range = |p: (f64, f64)| p.0.hypot(p.1);
-        let mean_r = en.iter().map(|p| range(*p)).sum::<f64>() / en.len() as f64;
-        let corr: f64 = en.iter().map(|p| (range(*p) - mean_r) * ((p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1)).sum();
-        if corr < 0.0 {
-            dir = (-dir.0, -dir.1);
+    Ok((rows, all))
+}
+
+/// The calibrated lane's centre line on the ground (total least squares through its points),
+/// oriented so that distance grows away from the camera, from 50 m behind the origin's foot
+/// to 200 m beyond the farthest point.
+fn lane_road_line(rows: &[LanePoint]) -> Result<RoadLine, CalibrateError> {
+    let en: Vec<(f64, f64)> = rows.iter().map(|r| r.4).collect();
+    let (c, mut dir) = fit::road_line_tls(&en).ok_or_else(|| {
+        CalibrateError::Refused(format!("{} points in the calibrated lane, all at one place: the lane's direction is unknown", en.len()))
+    })?;
+    // Away from the camera: along the line, the points farther from the origin come later.
+    let range = |p: (f64, f64)| p.0.hypot(p.1);
+    let mean_r = en.iter().map(|p| range(*p)).sum::<f64>() / en.len() as f64;
+    let corr: f64 = en.iter().map(|p| (range(*p) - mean_r) * ((p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1)).sum();
+    if corr < 0.0 {
+        dir = (-dir.0, -dir.1);
+    }
+    let along = |p: (f64, f64)| (p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1;
+    let t0 = along((0.0, 0.0));
+    let t_max = en.iter().map(|p| along(*p)).fold(t0, f64::max);
+    let at = |t: f64| (c.0 + t * dir.0, c.1 + t * dir.1);
+    RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)]).map_err(|e| CalibrateError::Refused(format!("road line: {e}")))
+}
+
+/// The image → ground-plane homography where the points span the road (six or more, 1.5 m
+/// across), else None with a warning that says why.
+fn ground_homography(all: &[PixelPoint], lateral_span: f64, lanes: usize, dir0: (f64, f64), warnings: &mut Vec<String>) -> Option<HomographyFit> {
+    if all.len() >= 6 && lateral_span >= 1.5 {
+        let px: Vec<(f64, f64)> = all.iter().map(|a| a.0).collect();
+        let en: Vec<(f64, f64)> = all.iter().map(|a| a.1).collect();
+        let h = fit::fit_homography(&px, &en, dir0);
+        if h.is_none() {
+            warnings.push(format!("the points span {lateral_span:.1} m across the road but give no ground-plane homography (degenerate pixels?): the 1-D model is used"));
         }
-        let along = |p: (f64, f64)| (p.0 - c.0) * dir.0 + (p.1 - c.1) * dir.1;
-        let t0 = along((0.0, 0.0));
-        let t_max = en.iter().map(|p| along(*p)).fold(t0, f64::max);
-        let at = |t: f64| (c.0 + t * dir.0, c.1 + t * dir.1);
-        RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)]).map_err(|e| CalibrateError::Refused(format!("road line: {e}")))?
-    };
+        h
+    } else {
+        if lanes < 2 {
+            warnings.push("all points lie in the calibrated lane: no ground-plane homography, so every vehicle is ranged as if in that lane; add points in a second lane (CSV column `lane`)".into());
+        }
+        None
+    }
+}
+
+/// A warning for each gap between neighbouring points wider than 30 % of the calibrated range.
+fn sparse_warnings(s: &[f64]) -> Vec<String> {
+    let n = s.len();
+    let span = s[n - 1] - s[0];
+    s.windows(2)
+        .filter(|wdw| wdw[1] - wdw[0] > 0.3 * span && n > 3)
+        .map(|wdw| format!("sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)", wdw[0], wdw[1], 100.0 * (wdw[1] - wdw[0]) / span))
+        .collect()
+}
+
+/// Each calibrated-lane point with its fitted distance and residual.
+fn point_reports(rows: &[(GpsPoint, f64, f64, f64, f64)], residuals_m: &[f64]) -> Vec<PointReport> {
+    rows.iter()
+        .zip(residuals_m)
+        .map(|(r, res)| PointReport {
+            line: r.0.line,
+            lat_deg: r.0.lat_deg,
+            lon_deg: r.0.lon_deg,
+            u: r.1,
+            v: r.2,
+            s: r.3,
+            distance_m: r.4,
+            fitted_m: r.4 + res,
+            residual_m: *res,
+        })
+        .collect()
+}
+
+/// The file's `[ground]` section: the homography and the along-road range its points cover.
+fn ground_section(h: &HomographyFit, located: &[(f64, f64)], points: usize, lanes: usize) -> GroundSection {
+    GroundSection {
+        homography: h.h,
+        w_sign: h.w_sign,
+        along_min_m: located.iter().map(|l| l.0).fold(f64::INFINITY, f64::min),
+        along_max_m: located.iter().map(|l| l.0).fold(f64::NEG_INFINITY, f64::max),
+        points,
+        lanes,
+        rmse_m: h.rmse_m,
+        loo_cv_rmse_m: h.loo_rmse_m,
+        loo_cv_along_rmse_m: h.loo_along_rmse_m,
+    }
+}
+
+/// Computes the calibration, or says why not.
+pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
+    let line = reference_line(input)?;
+    let (w, h) = input.image_size;
+    let (rows, all) = lane_points(input, &line)?;
+    let road = lane_road_line(&rows)?;
     let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
     let n = rows.len();
     if n < 3 {
@@ -181,18 +259,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         CalibrateError::Refused(format!("no fit grows with s over the calibrated range ({}): distances must increase along the reference line; check the line's direction (camera end first) and the pixels", why.join(", ")))
     })?;
     let s_range = (s[0], s[n - 1]);
-    let mut warnings = Vec::new();
-    let span = s_range.1 - s_range.0;
-    for wdw in s.windows(2) {
-        if wdw[1] - wdw[0] > 0.3 * span && n > 3 {
-            warnings.push(format!(
-                "sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)",
-                wdw[0],
-                wdw[1],
-                100.0 * (wdw[1] - wdw[0]) / span
-            ));
-        }
-    }
+    let mut warnings = sparse_warnings(&s);
     if n < 6 {
         warnings.push(format!("only {n} points: the LOO-CV estimate is rough"));
     }
@@ -203,20 +270,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     }).collect();
     let lateral_span = located.iter().map(|l| l.1).fold(f64::NEG_INFINITY, f64::max) - located.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
     let lanes: std::collections::BTreeSet<i32> = all.iter().map(|a| a.2).collect();
-    let homography = if all.len() >= 6 && lateral_span >= 1.5 {
-        let px: Vec<(f64, f64)> = all.iter().map(|a| a.0).collect();
-        let en: Vec<(f64, f64)> = all.iter().map(|a| a.1).collect();
-        let h = fit::fit_homography(&px, &en, dir0);
-        if h.is_none() {
-            warnings.push(format!("the points span {lateral_span:.1} m across the road but give no ground-plane homography (degenerate pixels?): the 1-D model is used"));
-        }
-        h
-    } else {
-        if lanes.len() < 2 {
-            warnings.push("all points lie in the calibrated lane: no ground-plane homography, so every vehicle is ranged as if in that lane; add points in a second lane (CSV column `lane`)".into());
-        }
-        None
-    };
+    let homography = ground_homography(&all, lateral_span, lanes.len(), dir0, &mut warnings);
     if let (Some(h), Some(line_loo)) = (&homography, chosen.loo_rmse_m) {
         if h.loo_along_rmse_m > 2.0 * line_loo.max(0.1) {
             warnings.push(format!("the ground-plane homography's along-road LOO error ({:.2} m) is more than twice the 1-D model's ({line_loo:.2} m): check the points of the other lanes, or set geometry.ground_model = \"line\"", h.loo_along_rmse_m));
@@ -231,21 +285,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     if max_straight_gap > 0.5 {
         warnings.push(format!("the calibrated lane passes the pole off-centre: straight-line and along-road distances differ by up to {max_straight_gap:.2} m; distances here are along the road"));
     }
-    let points: Vec<PointReport> = rows
-        .iter()
-        .zip(&chosen.residuals_m)
-        .map(|(r, res)| PointReport {
-            line: r.0.line,
-            lat_deg: r.0.lat_deg,
-            lon_deg: r.0.lon_deg,
-            u: r.1,
-            v: r.2,
-            s: r.3,
-            distance_m: r.4,
-            fitted_m: r.4 + res,
-            residual_m: *res,
-        })
-        .collect();
+    let points = point_reports(&rows, &chosen.residuals_m);
     let file = CalibrationFile {
         format_version: FORMAT_VERSION,
         camera: input.camera.clone(),
@@ -272,21 +312,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
             lane_width_m,
         }),
-        ground: homography.as_ref().map(|h| {
-            let along_min = located.iter().map(|l| l.0).fold(f64::INFINITY, f64::min);
-            let along_max = located.iter().map(|l| l.0).fold(f64::NEG_INFINITY, f64::max);
-            GroundSection {
-                homography: h.h,
-                w_sign: h.w_sign,
-                along_min_m: along_min,
-                along_max_m: along_max,
-                points: all.len(),
-                lanes: lanes.len(),
-                rmse_m: h.rmse_m,
-                loo_cv_rmse_m: h.loo_rmse_m,
-                loo_cv_along_rmse_m: h.loo_along_rmse_m,
-            }
-        }),
+        ground: homography.as_ref().map(|h| ground_section(h, &located, all.len(), lanes.len())),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
             created_utc: Some(v2x::units::rfc3339_millis(
@@ -514,6 +540,49 @@ pub struct AutoPairing {
     pub offset_range_s: (f64, f64),
 }
 
+/// A track's pixel at time `t`, linear between its samples (None outside them, or across a gap
+/// of more than 0.5 s where the track was lost).
+fn interpolate(samples: &[(f64, f64, f64)], t: f64) -> Option<(f64, f64)> {
+    let i = samples.partition_point(|s| s.0 < t);
+    if i == 0 || i >= samples.len() {
+        return None;
+    }
+    let (a, b) = (samples[i - 1], samples[i]);
+    if b.0 - a.0 > 0.5 {
+        return None;
+    }
+    let f = (t - a.0) / (b.0 - a.0);
+    Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
+}
+
+/// `lo`, `lo + step`, … up to the first value at or past `hi`.
+fn offset_grid(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let n = ((hi - lo) / step).ceil().max(0.0) as i64;
+    (0..=n).map(|k| lo + k as f64 * step).collect()
+}
+
+/// The pairing's score: the RMSE of the best monotonic first-order model. First order is exact
+/// for a flat road (1/d linear in s) or a short range (d linear in s), so a wrong clock offset
+/// shows up as curvature instead of being absorbed by a second-order term.
+fn first_order_rmse(pts: &[GpsPoint], line: &ReferenceLine, origin: (f64, f64)) -> Option<f64> {
+    let s: Vec<f64> = pts.iter().filter_map(|p| p.pixel).map(|(u, v)| line.project(u, v)).collect();
+    let d: Vec<f64> = pts.iter().map(|p| geodesic_distance_m(origin.0, origin.1, p.lat_deg, p.lon_deg)).collect();
+    [polecam::geometry::DistanceBasis::Polynomial, polecam::geometry::DistanceBasis::Inverse]
+        .into_iter()
+        .filter_map(|b| fit::fit(&s, &d, b, 1))
+        .filter(|c| c.monotonic)
+        .map(|c| c.rmse_m)
+        .min_by(f64::total_cmp)
+}
+
+/// The test vehicle's track spans the whole drive, so it pairs with (nearly) every fix: among
+/// the (track, offset, pairs, RMSE) candidates within 80 % of the best coverage, the lowest
+/// RMSE wins.
+fn pick_pairing(scores: &[(u16, f64, usize, f64)]) -> Option<(u16, f64, usize, f64)> {
+    let top = scores.iter().map(|s| s.2).max()?;
+    scores.iter().filter(|s| s.2 as f64 >= 0.8 * top as f64).min_by(|a, b| a.3.total_cmp(&b.3)).copied()
+}
+
 pub fn auto_pair(
     tracks: &HashMap<u16, Vec<(f64, f64, f64)>>,
     gps: &[GpsPoint],
@@ -533,18 +602,6 @@ pub fn auto_pair(
             "automatic mode needs timestamps in the GPS log".into(),
         ));
     }
-    let interp = |samples: &[(f64, f64, f64)], t: f64| -> Option<(f64, f64)> {
-        let i = samples.partition_point(|s| s.0 < t);
-        if i == 0 || i >= samples.len() {
-            return None;
-        }
-        let (a, b) = (samples[i - 1], samples[i]);
-        if b.0 - a.0 > 0.5 {
-            return None; // the track was lost in between
-        }
-        let f = (t - a.0) / (b.0 - a.0);
-        Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
-    };
     // Offset = video time of the first GPS fix. Unless given, search every offset that puts
     // the fixes inside the video (widened by `max_offset_s`), coarse first, then fine.
     let (v0, v1) = tracks
@@ -557,13 +614,9 @@ pub fn auto_pair(
         .iter()
         .filter_map(|p| p.t_s)
         .fold(0.0f64, |m, t| m.max(t - t_first));
-    let grid = |lo: f64, hi: f64, step: f64| -> Vec<f64> {
-        let n = ((hi - lo) / step).ceil().max(0.0) as i64;
-        (0..=n).map(|k| lo + k as f64 * step).collect()
-    };
     let coarse: Vec<f64> = match offset {
         Some(o) => vec![o],
-        None if v0.is_finite() => grid(v0 - gps_span - max_offset_s, v1 + max_offset_s, 0.25),
+        None if v0.is_finite() => offset_grid(v0 - gps_span - max_offset_s, v1 + max_offset_s, 0.25),
         None => Vec::new(),
     };
     // Pairs of one (track, offset): the fixes that fall inside the track's time span.
@@ -571,35 +624,12 @@ pub fn auto_pair(
         gps.iter()
             .filter_map(|g| {
                 let t = g.t_s?;
-                interp(samples, t - t_first + off).map(|(u, v)| GpsPoint {
+                interpolate(samples, t - t_first + off).map(|(u, v)| GpsPoint {
                     pixel: Some((u, v)),
                     ..g.clone()
                 })
             })
             .collect()
-    };
-    // Score with the first-order models: they are exact for a flat road (1/d linear in s) or a
-    // short range (d linear in s), so a wrong offset shows up as curvature instead of being
-    // absorbed by a second-order term.
-    let score = |pts: &[GpsPoint]| -> Option<f64> {
-        let s: Vec<f64> = pts
-            .iter()
-            .filter_map(|p| p.pixel)
-            .map(|(u, v)| line.project(u, v))
-            .collect();
-        let d: Vec<f64> = pts
-            .iter()
-            .map(|p| geodesic_distance_m(origin.0, origin.1, p.lat_deg, p.lon_deg))
-            .collect();
-        [
-            polecam::geometry::DistanceBasis::Polynomial,
-            polecam::geometry::DistanceBasis::Inverse,
-        ]
-        .into_iter()
-        .filter_map(|b| fit::fit(&s, &d, b, 1))
-        .filter(|c| c.monotonic)
-        .map(|c| c.rmse_m)
-        .min_by(f64::total_cmp)
     };
     let mut scores: Vec<(u16, f64, usize, f64)> = Vec::new();
     let mut most_pairs = 0usize;
@@ -610,22 +640,12 @@ pub fn auto_pair(
                 let pts = pairs(samples, off);
                 most_pairs = most_pairs.max(pts.len());
                 if pts.len() >= min_pairs {
-                    if let Some(r) = score(&pts) {
+                    if let Some(r) = first_order_rmse(&pts, line, origin) {
                         scores.push((id, off, pts.len(), r));
                     }
                 }
             }
         }
-    };
-    // The test vehicle's track spans the whole drive, so it pairs with (nearly) every fix:
-    // among candidates within 80 % of the best coverage, the lowest RMSE wins.
-    let pick = |scores: &[(u16, f64, usize, f64)]| -> Option<(u16, f64, usize, f64)> {
-        let top = scores.iter().map(|s| s.2).max()?;
-        scores
-            .iter()
-            .filter(|s| s.2 as f64 >= 0.8 * top as f64)
-            .min_by(|a, b| a.3.total_cmp(&b.3))
-            .copied()
     };
     let mut ids: Vec<u16> = tracks
         .iter()
@@ -634,11 +654,11 @@ pub fn auto_pair(
         .collect();
     ids.sort_unstable();
     search(&ids, &coarse, &mut scores);
-    let mut chosen = pick(&scores);
+    let mut chosen = pick_pairing(&scores);
     if let (None, Some((id, off, _, _))) = (offset, chosen) {
         scores.retain(|s| s.0 == id);
-        search(&[id], &grid(off - 0.25, off + 0.25, 0.05), &mut scores);
-        chosen = pick(&scores);
+        search(&[id], &offset_grid(off - 0.25, off + 0.25, 0.05), &mut scores);
+        chosen = pick_pairing(&scores);
     }
     let best = chosen.map(|(id, off, _, rmse)| {
         let near: Vec<f64> = scores

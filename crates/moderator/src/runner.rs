@@ -224,6 +224,29 @@ async fn recv_ros(ros: &mut Option<RosLink>) -> Option<RosInput> {
     }
 }
 
+/// A message from the broker: decoded (never a panic), used once if the OBU did not bring it
+/// first, counted either way.
+fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moderation, topic: &str, payload: &[u8]) {
+    let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(topic));
+    let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
+        v2x::guard::quietly(|| v2x::message::decode_message(kind, payload)).map_err(|()| "decoder panicked".to_string())?.map_err(|e| e.to_string())
+    });
+    match decoded {
+        Ok(message) => {
+            let now = Instant::now();
+            if first_arrival(&mut io.mqtt, stats, &message, Via::Mqtt, now) {
+                stats.mqtt_messages.fetch_add(1, Ordering::Relaxed);
+                let msg = v2x::message::Received { framing: v2x::framing::Framing::Uper, gn: None, payload, message, signed: None, security: v2x::message::SecurityStatus::Unsecured };
+                moderation.on_message_via(&msg, Via::Mqtt, now, SystemTime::now());
+            }
+        }
+        Err(e) => {
+            stats.mqtt_rejected.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!("mqtt {topic}: {e}");
+        }
+    }
+}
+
 /// Runs until `shutdown` turns true. Returns the stats.
 pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bool>) -> anyhow::Result<Arc<ModeratorStats>> {
     let stats = Arc::new(ModeratorStats::default());
@@ -269,26 +292,7 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 }
             }
             m = recv_mqtt(&mut io.mqtt) => match m {
-                Some((topic, payload)) => {
-                    let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(&topic));
-                    let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
-                        v2x::guard::quietly(|| v2x::message::decode_message(kind, &payload)).map_err(|()| "decoder panicked".to_string())?.map_err(|e| e.to_string())
-                    });
-                    match decoded {
-                        Ok(message) => {
-                            let now = Instant::now();
-                            if first_arrival(&mut io.mqtt, &stats, &message, Via::Mqtt, now) {
-                                stats.mqtt_messages.fetch_add(1, Ordering::Relaxed);
-                                let msg = v2x::message::Received { framing: v2x::framing::Framing::Uper, gn: None, payload: &payload, message, signed: None, security: v2x::message::SecurityStatus::Unsecured };
-                                moderation.on_message_via(&msg, Via::Mqtt, now, SystemTime::now());
-                            }
-                        }
-                        Err(e) => {
-                            stats.mqtt_rejected.fetch_add(1, Ordering::Relaxed);
-                            tracing::debug!("mqtt {topic}: {e}");
-                        }
-                    }
-                }
+                Some((topic, payload)) => on_broker_message(&mut io, &stats, &mut moderation, &topic, &payload),
                 None => io.mqtt = None,
             },
             p = recv_optional(&io.pose_socket, &mut pose_buf) => {

@@ -303,6 +303,100 @@ impl SimSink {
     }
 }
 
+/// The seed run's senders on their schedules — the car's CAMs, the pole's CPMs (after latency
+/// and loss), the RSU's DENMs and the local road user's merge signal — with packet loss from
+/// the one seeded PRNG, so runs repeat.
+struct Senders<'a> {
+    s: &'a Scenario,
+    frame: &'a LocalFrame,
+    rng: crate::rng::Rng,
+    cpm_queue: VecDeque<(f64, Vec<u8>)>,
+    next_cam: f64,
+    next_cpm: f64,
+    next_denm: f64,
+    next_merge: f64,
+    denm_bytes: Vec<u8>,
+    /// Who the car heard each RSU DENM from ("rsu" directly, "robot" repeated).
+    heard_via: Vec<&'static str>,
+}
+
+impl<'a> Senders<'a> {
+    fn new(s: &'a Scenario, frame: &'a LocalFrame, denm_bytes: Vec<u8>) -> Self {
+        Self {
+            s,
+            frame,
+            rng: crate::rng::Rng::new(s.radio.seed),
+            cpm_queue: VecDeque::new(),
+            next_cam: s.car.start_s,
+            next_cpm: 0.0,
+            next_denm: 0.0,
+            next_merge: s.merge.start_s,
+            denm_bytes,
+            heard_via: Vec::new(),
+        }
+    }
+
+    fn gn_src(&self, id: u32, ty: u8, p: (f64, f64)) -> GnSource {
+        let (a, b) = self.frame.to_wgs84(p.0, p.1);
+        GnSource { station_id: id, station_type: ty, position: GeoPosition::new(a, b) }
+    }
+
+    /// What is due at `t`, with the car at `car` = (position, speed, heading).
+    fn step(
+        &mut self,
+        t: f64,
+        car: ((f64, f64), f64, f64),
+        bot: &mut VirtualRobot,
+        deliver: &impl Fn(&mut VirtualRobot, f64, MessageKind, &[u8], &GnSource) -> anyhow::Result<()>,
+        merge_to: Option<(&std::net::UdpSocket, std::net::SocketAddr)>,
+    ) -> anyhow::Result<()> {
+        let (s, robot) = (self.s, (0.0, 0.0));
+        let (_, now_sys) = bot.clock(t);
+        let (cp, v, heading) = car;
+        // Car CAMs, heard by the robot if in range.
+        if t >= self.next_cam {
+            self.next_cam += 1.0 / s.car.cam_hz;
+            if dist(cp, robot) <= s.radio.range_m && self.rng.unit() >= s.radio.loss {
+                let c = car_cam(s, self.frame, cp, v, heading, now_sys);
+                deliver(bot, t, MessageKind::Cam, &cam::encode_cam(&c)?, &self.gn_src(s.car.station_id, 5, cp))?;
+            }
+        }
+        // Pole CPMs: the car as the cameras see it, after latency and loss.
+        if t >= self.next_cpm {
+            self.next_cpm += 1.0 / s.pole.cpm_hz;
+            let c = pole_cpm(s, self.frame, cp, v, heading, now_sys);
+            if self.rng.unit() >= s.pole.loss {
+                self.cpm_queue.push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
+            }
+        }
+        let pole_pos = (s.pole.position[0], s.pole.position[1]);
+        while self.cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
+            let (_, b) = self.cpm_queue.pop_front().expect("checked");
+            deliver(bot, t, MessageKind::Cpm, &b, &self.gn_src(s.pole.station_id, 15, pole_pos))?;
+        }
+        // RSU DENMs: to the robot if in range; the car hears them directly only in range.
+        let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
+        if t >= self.next_denm {
+            self.next_denm += s.rsu.denm_interval_s;
+            if dist(rsu_pos, robot) <= s.radio.range_m && self.rng.unit() >= s.radio.loss {
+                deliver(bot, t, MessageKind::Denm, &self.denm_bytes, &self.gn_src(s.rsu.station_id, 15, rsu_pos))?;
+            }
+            if t >= s.car.start_s && dist(rsu_pos, cp) <= s.radio.range_m && self.rng.unit() >= s.radio.loss {
+                self.heard_via.push("rsu");
+            }
+        }
+        // The local road user at the gate.
+        if t >= self.next_merge && t <= s.merge.end_s {
+            self.next_merge += 0.1;
+            bot.merge_signal(t);
+            if let Some((sock, to)) = merge_to {
+                let _ = sock.send_to(br#"{"merge": true}"#, to);
+            }
+        }
+        Ok(())
+    }
+}
+
 /// [`run`] with options: paced to the wall clock, gestures to a sink.
 pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Result<SimReport> {
     let frame = LocalFrame::new(s.origin[0], s.origin[1]);
@@ -313,15 +407,7 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
     let cycle_s = cfg.decision.cycle_ms as f64 / 1000.0;
     let epoch_unix_ms = if opt.realtime { v2x::units::unix_ms(std::time::SystemTime::now()) } else { VIRTUAL_EPOCH_UNIX_MS };
     let mut bot = VirtualRobot::starting_at(&cfg, Framing::Gn, v2x::units::from_unix_ms(epoch_unix_ms))?;
-    let mut sink = opt.gesture_sink.as_ref().map(SimSink::open).transpose()?;
-    if (opt.mqtt.is_some() || opt.merge_to.is_some()) && !opt.realtime {
-        return Err(anyhow!("simulate: --mqtt and --merge-to need --realtime (a live moderator runs on the wall clock)"));
-    }
-    let broker = opt.mqtt.as_deref().map(SimBroker::open).transpose()?;
-    let merge_out = match opt.merge_to {
-        Some(_) => Some(std::net::UdpSocket::bind("127.0.0.1:0")?),
-        None => None,
-    };
+    let (mut sink, broker, merge_out) = open_outputs(opt)?;
     let deliver = |bot: &mut VirtualRobot, t: f64, kind: MessageKind, bytes: &[u8], src: &GnSource| -> anyhow::Result<()> {
         if let Some(b) = &broker {
             b.publish(kind, bytes, src);
@@ -331,26 +417,17 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
     let wall_start = std::time::Instant::now();
     let robot_src = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(s.origin[0], s.origin[1]) };
 
-    // Packet loss from the one seeded PRNG, so runs repeat.
-    let mut rng = crate::rng::Rng::new(s.radio.seed);
-    let mut cpm_queue: VecDeque<(f64, Vec<u8>)> = VecDeque::new();
-    let (mut next_cam, mut next_cpm, mut next_denm, mut next_merge, mut next_cycle) = (s.car.start_s, 0.0, 0.0, s.merge.start_s, cycle_s);
-    let mut heard_via: Vec<&'static str> = Vec::new();
     let mut lines = Vec::with_capacity((s.duration_s / cycle_s) as usize + 1);
+    let mut next_cycle = cycle_s;
     let car_pos = |t: f64| -> ((f64, f64), f64, f64) {
         let (ds, v) = car_progress(&s.car, t - s.car.start_s);
         let sp = car_s0 + ds;
         (road.point_at(sp), v, road.heading_at(sp))
     };
     let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
-    let pole_pos = (s.pole.position[0], s.pole.position[1]);
     let (_, start_sys) = bot.clock(0.0);
-    let rsu_denm = rsu_denm(s, &frame, TimestampIts::from_system_time(start_sys));
-    let denm_bytes = denm::encode_denm(&rsu_denm)?;
-    let gn_src = |id: u32, ty: u8, p: (f64, f64)| {
-        let (a, b) = frame.to_wgs84(p.0, p.1);
-        GnSource { station_id: id, station_type: ty, position: GeoPosition::new(a, b) }
-    };
+    let mut senders = Senders::new(s, &frame, denm::encode_denm(&rsu_denm(s, &frame, TimestampIts::from_system_time(start_sys)))?);
+    let merge_to = merge_out.as_ref().zip(opt.merge_to);
     let steps = (s.duration_s / 0.01).round() as u64;
     for step in 0..steps {
         let t = step as f64 * 0.01;
@@ -360,46 +437,8 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
                 std::thread::sleep(wait);
             }
         }
-        let (_, now_sys) = bot.clock(t);
-        let (cp, v, heading) = car_pos(t);
-        // Car CAMs, heard by the robot if in range.
-        if t >= next_cam {
-            next_cam += 1.0 / s.car.cam_hz;
-            if dist(cp, robot) <= s.radio.range_m && rng.unit() >= s.radio.loss {
-                let c = car_cam(s, &frame, cp, v, heading, now_sys);
-                deliver(&mut bot, t, MessageKind::Cam, &cam::encode_cam(&c)?, &gn_src(s.car.station_id, 5, cp))?;
-            }
-        }
-        // Pole CPMs: the car as the cameras see it, after latency and loss.
-        if t >= next_cpm {
-            next_cpm += 1.0 / s.pole.cpm_hz;
-            let c = pole_cpm(s, &frame, cp, v, heading, now_sys);
-            if rng.unit() >= s.pole.loss {
-                cpm_queue.push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
-            }
-        }
-        while cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
-            let (_, b) = cpm_queue.pop_front().expect("checked");
-            deliver(&mut bot, t, MessageKind::Cpm, &b, &gn_src(s.pole.station_id, 15, pole_pos))?;
-        }
-        // RSU DENMs: to the robot if in range; the car hears them directly only in range.
-        if t >= next_denm {
-            next_denm += s.rsu.denm_interval_s;
-            if dist(rsu_pos, robot) <= s.radio.range_m && rng.unit() >= s.radio.loss {
-                deliver(&mut bot, t, MessageKind::Denm, &denm_bytes, &gn_src(s.rsu.station_id, 15, rsu_pos))?;
-            }
-            if t >= s.car.start_s && dist(rsu_pos, cp) <= s.radio.range_m && rng.unit() >= s.radio.loss {
-                heard_via.push("rsu");
-            }
-        }
-        // The local road user at the gate.
-        if t >= next_merge && t <= s.merge.end_s {
-            next_merge += 0.1;
-            bot.merge_signal(t);
-            if let (Some(sock), Some(to)) = (&merge_out, opt.merge_to) {
-                let _ = sock.send_to(br#"{"merge": true}"#, to);
-            }
-        }
+        let car = car_pos(t);
+        senders.step(t, car, &mut bot, &deliver, merge_to)?;
         if t + 1e-9 >= next_cycle {
             next_cycle += cycle_s;
             let c = bot.cycle(t);
@@ -411,12 +450,13 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
             bot.end_cycle();
             // What the robot repeats: who hears it? (The car, if in range of the robot.)
             for (p, area) in &sent {
-                if bot.on_air(t, MessageKind::Denm, p, area.as_ref(), &robot_src) && t >= s.car.start_s && dist(cp, robot) <= s.radio.range_m && rng.unit() >= s.radio.loss {
-                    heard_via.push("robot");
+                if bot.on_air(t, MessageKind::Denm, p, area.as_ref(), &robot_src) && t >= s.car.start_s && dist(car.0, robot) <= s.radio.range_m && senders.rng.unit() >= s.radio.loss {
+                    senders.heard_via.push("robot");
                 }
             }
         }
     }
+    let heard_via = senders.heard_via;
     let gestures_delivered = sink.map(SimSink::finish);
     if let Some(b) = broker {
         b.finish();
@@ -424,19 +464,35 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
     write_log(&lines, &work_dir.join("moderator.jsonl"))?;
     let report = kpi::from_lines(&lines, Some(s.car.station_id), Some(epoch_unix_ms));
     kpi::plot(&report.timeline, &work_dir.join("timeline.png"))?;
+    let car_start = road.point_at(car_s0);
     let car_end = car_pos(s.car.start_s + s.car.drive_s + 1.0).0;
     Ok(SimReport {
         kpis: report.kpis,
         zod_intervals: report.timeline.zod_intervals,
         stop_intervals: report.timeline.stop_intervals,
         denm_heard_by_car_via: heard_via,
-        car_start_distance_m: dist(road.point_at(car_s0), robot),
+        car_start_distance_m: dist(car_start, robot),
         car_end_distance_m: dist(car_end, robot),
         rsu_distance_from_robot_m: dist(rsu_pos, robot),
-        rsu_distance_from_car_start_m: dist(rsu_pos, road.point_at(car_s0)),
+        rsu_distance_from_car_start_m: dist(rsu_pos, car_start),
         gestures_delivered,
         epoch_unix_ms,
     })
+}
+
+/// Where a run's outputs go besides its log: the gesture sink, the broker the robot's inputs
+/// are published on, and the socket of the merge signal; the last two only in real time.
+fn open_outputs(opt: &SimOptions) -> anyhow::Result<(Option<SimSink>, Option<SimBroker>, Option<std::net::UdpSocket>)> {
+    if (opt.mqtt.is_some() || opt.merge_to.is_some()) && !opt.realtime {
+        return Err(anyhow!("simulate: --mqtt and --merge-to need --realtime (a live moderator runs on the wall clock)"));
+    }
+    let sink = opt.gesture_sink.as_ref().map(SimSink::open).transpose()?;
+    let broker = opt.mqtt.as_deref().map(SimBroker::open).transpose()?;
+    let merge_out = match opt.merge_to {
+        Some(_) => Some(std::net::UdpSocket::bind("127.0.0.1:0")?),
+        None => None,
+    };
+    Ok((sink, broker, merge_out))
 }
 
 /// Where the car starts: on the road, before the robot, at `distance_m` straight-line from it

@@ -340,6 +340,70 @@ fn object_class_asn(kind: ObjectClassKind, field: &str) -> Result<cdd::ObjectCla
     })
 }
 
+/// One perceived object (CDD V2.2.1 PerceivedObject); `field` names it in errors.
+fn perceived_object_asn(o: &PerceivedObjectReport, field: &str) -> Result<cdd::PerceivedObject, V2xError> {
+    let velocity = o.velocity_mps.map(|(vx, vy)| {
+        // 0.01 m/s, 1..125; 126 = out of range (> 1.25 m/s); 127 = unavailable.
+        let conf = cdd::SpeedConfidence(units::confidence_to_etsi(o.velocity_confidence_mps, 0.01, 125, 126, 127) as u8);
+        cdd::Velocity3dWithConfidence::cartesianVelocity(cdd::VelocityCartesian::new(
+            cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vx)), conf.clone()),
+            cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vy)), conf),
+            None,
+        ))
+    });
+    let class = cdd::ObjectClassWithConfidence::new(
+        object_class_asn(o.class, field)?,
+        confidence_level(o.class_confidence_pct),
+    );
+    let sensor_ids = (!o.sensor_ids.is_empty())
+        .then(|| cdd::SequenceOfIdentifier1B(o.sensor_ids.iter().map(|&s| cdd::Identifier1B(s)).collect()));
+    Ok(cdd::PerceivedObject::new(
+        Some(cdd::Identifier2B(o.object_id)),
+        cdd::DeltaTimeMilliSecondSigned(o.measurement_delta_ms.clamp(-2048, 2047) as i16),
+        cdd::CartesianPosition3dWithConfidence::new(
+            coordinate(o.x_m, o.position_confidence_m),
+            coordinate(o.y_m, o.position_confidence_m),
+            None,
+        ),
+        velocity,
+        None,
+        o.heading_deg.map(|h| {
+            cdd::EulerAnglesWithConfidence::new(
+                cdd::CartesianAngle::new(
+                    cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(h)),
+                    cdd::AngleConfidence(units::confidence_to_etsi(LANE_HEADING_CONFIDENCE_DEG, 0.1, 125, 126, 127) as u8),
+                ),
+                None,
+                None,
+            )
+        }),
+        None,
+        None,
+        None,
+        o.dimensions.map(|d| dimension(d.width_m, d.width_confidence_m)),
+        o.dimensions.map(|d| dimension(d.length_m, d.length_confidence_m)),
+        Some(cdd::DeltaTimeMilliSecondSigned(o.age_ms.min(2047) as i16)),
+        None,
+        sensor_ids,
+        Some(cdd::ObjectClassDescription(vec![class])),
+        None,
+    ))
+}
+
+/// One sensor's description (TS 103 324 SensorInformation): a radial shape of its range and
+/// opening angles.
+fn sensor_information_asn(s: &SensorDescription) -> sic::SensorInformation {
+    let shape = cdd::Shape::radial(cdd::RadialShape::new(
+        None,
+        cdd::StandardLength12b((s.range_m * 10.0).round().clamp(0.0, 4095.0) as u16),
+        cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(s.opening_start_deg)),
+        cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(s.opening_end_deg)),
+        None,
+        None,
+    ));
+    sic::SensorInformation::new(cdd::Identifier1B(s.sensor_id), cdd::SensorType(s.sensor_type), Some(shape), Some(confidence_level(s.confidence_pct)), true)
+}
+
 fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
     let header = cdd::ItsPduHeader::new(
         cdd::OrdinalNumber1B(PROTOCOL_VERSION_CPM),
@@ -374,27 +438,7 @@ fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
         if cpm.sensors.len() > 128 {
             return Err(V2xError::Invalid(format!("sensors: {} entries, at most 128", cpm.sensors.len())));
         }
-        let list = cpm
-            .sensors
-            .iter()
-            .map(|s| {
-                let shape = cdd::Shape::radial(cdd::RadialShape::new(
-                    None,
-                    cdd::StandardLength12b((s.range_m * 10.0).round().clamp(0.0, 4095.0) as u16),
-                    cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(s.opening_start_deg)),
-                    cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(s.opening_end_deg)),
-                    None,
-                    None,
-                ));
-                sic::SensorInformation::new(
-                    cdd::Identifier1B(s.sensor_id),
-                    cdd::SensorType(s.sensor_type),
-                    Some(shape),
-                    Some(confidence_level(s.confidence_pct)),
-                    true,
-                )
-            })
-            .collect();
+        let list = cpm.sensors.iter().map(sensor_information_asn).collect();
         containers.push(pdu::WrappedCpmContainer::new(
             pdu::SENSOR_INFORMATION_CONTAINER,
             enc("sensor information container", &sic::SensorInformationContainer(list))?,
@@ -406,53 +450,7 @@ fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
         }
         let mut objects = Vec::with_capacity(cpm.objects.len());
         for (i, o) in cpm.objects.iter().enumerate() {
-            let field = format!("objects[{i}] (objectId {})", o.object_id);
-            let velocity = o.velocity_mps.map(|(vx, vy)| {
-                // 0.01 m/s, 1..125; 126 = out of range (> 1.25 m/s); 127 = unavailable.
-                let conf = cdd::SpeedConfidence(units::confidence_to_etsi(o.velocity_confidence_mps, 0.01, 125, 126, 127) as u8);
-                cdd::Velocity3dWithConfidence::cartesianVelocity(cdd::VelocityCartesian::new(
-                    cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vx)), conf.clone()),
-                    cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vy)), conf),
-                    None,
-                ))
-            });
-            let class = cdd::ObjectClassWithConfidence::new(
-                object_class_asn(o.class, &field)?,
-                confidence_level(o.class_confidence_pct),
-            );
-            let sensor_ids = (!o.sensor_ids.is_empty())
-                .then(|| cdd::SequenceOfIdentifier1B(o.sensor_ids.iter().map(|&s| cdd::Identifier1B(s)).collect()));
-            objects.push(cdd::PerceivedObject::new(
-                Some(cdd::Identifier2B(o.object_id)),
-                cdd::DeltaTimeMilliSecondSigned(o.measurement_delta_ms.clamp(-2048, 2047) as i16),
-                cdd::CartesianPosition3dWithConfidence::new(
-                    coordinate(o.x_m, o.position_confidence_m),
-                    coordinate(o.y_m, o.position_confidence_m),
-                    None,
-                ),
-                velocity,
-                None,
-                o.heading_deg.map(|h| {
-                    cdd::EulerAnglesWithConfidence::new(
-                        cdd::CartesianAngle::new(
-                            cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(h)),
-                            cdd::AngleConfidence(units::confidence_to_etsi(LANE_HEADING_CONFIDENCE_DEG, 0.1, 125, 126, 127) as u8),
-                        ),
-                        None,
-                        None,
-                    )
-                }),
-                None,
-                None,
-                None,
-                o.dimensions.map(|d| dimension(d.width_m, d.width_confidence_m)),
-                o.dimensions.map(|d| dimension(d.length_m, d.length_confidence_m)),
-                Some(cdd::DeltaTimeMilliSecondSigned(o.age_ms.min(2047) as i16)),
-                None,
-                sensor_ids,
-                Some(cdd::ObjectClassDescription(vec![class])),
-                None,
-            ));
+            objects.push(perceived_object_asn(o, &format!("objects[{i}] (objectId {})", o.object_id))?);
         }
         let container = poc::PerceivedObjectContainer::new(
             cdd::CardinalNumber1B(cpm.total_objects.max(cpm.objects.len().min(255) as u8)),
