@@ -3,19 +3,14 @@
 //! STOP gesture while a local road user tries to merge. It also repeats DENMs and sends its
 //! own CAMs. Runs on the robot's own computer: no OpenCV, no ONNX Runtime.
 //!
-//! Layers, lowest first (a module imports only from layers below its own):
-//! 1. [`geo`] (the road line), [`config`] sections' plain types;
-//! 2. [`world`] projects and fuses, [`decision`] is the SAFE/DANGER machine, [`repeater`] and
-//!    [`beacon`] are the V2X duties, [`merge`] is the merge signal, [`gesture`] talks to the
-//!    robot, [`log`] is the log line's format;
-//! 3. [`ros`]: the robot's ROS graph through rosbridge (gestures out, pose and merge in);
-//! 4. [`config`] the loader, [`telemetry`] serves health and metrics;
-//! 5. [`moderation`]: one decision cycle as a function of (now, inputs), no I/O;
-//! 6. [`runner`]: the live loop around it (sockets, ticker, the ROS link).
+//! The modules are floors of one house: the pure decision core (fusion in [`world`], the
+//! SAFE/DANGER machine in [`decision`], one cycle as a function of (now, inputs) in
+//! [`moderation`]) with the live loop around it in [`runner`]. The floor table is
+//! ARCHITECTURE.md's, which `tests/architecture.rs` reads and enforces: it is not repeated here.
 //!
 //! Not here: the worlds that drive this core in virtual time (crate `simulation`: the harness,
 //! the seed-run simulator, the campaign, the KPIs) and the `moderator` binary (crate
-//! `moderator-cli`). ARCHITECTURE.md holds the floor table that `tests/architecture.rs` reads.
+//! `moderator-cli`).
 
 pub mod beacon;
 pub mod broker;

@@ -9,16 +9,15 @@ use v2x::cpm::{Cpm, ObjectClassKind, ObjectDimensions, PerceivedObjectReport};
 use v2x::units::TimestampIts;
 use v2x::GeoPosition;
 
-/// One object as the simulated pole reports it, relative to the pole's reference position.
+/// What a world decides about one object the pole sees (the rest of its
+/// [`PerceivedObjectReport`] is the pole's fixed practice, filled in by [`pole_cpm`]):
+/// position East/North of the pole with its 95 % confidence, velocity once the pole has one.
 #[derive(Debug, Clone, Copy)]
 pub struct SeenObject {
     pub object_id: u16,
-    /// East and North of the pole (m).
     pub x_m: f64,
     pub y_m: f64,
-    /// 95 % confidence of x and y (m).
     pub position_confidence_m: f64,
-    /// East/North velocity (m/s); `None` while the pole has no speed yet.
     pub velocity_mps: Option<(f64, f64)>,
     pub velocity_confidence_mps: f64,
     pub age_ms: u32,

@@ -1,0 +1,201 @@
+//! Emit's config sections — `[pole]`, `[cpm]`, `[obu]` — each with its checks, and what the
+//! scheduler is configured with: the pole, the CPM rules and each camera's sensor geometry.
+
+use super::*;
+
+// ---- config: `[pole]`, `[cpm]`, `[obu]` ----
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoleConfig {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    #[serde(default)]
+    pub altitude_m: Option<f64>,
+    /// 95 % horizontal position confidence of the surveyed pole position.
+    #[serde(default = "d_pos_conf")]
+    pub position_confidence_m: f64,
+    pub station_id: u32,
+}
+pub(super) fn d_pos_conf() -> f64 {
+    0.5
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpmConfig {
+    #[serde(default = "d_rate")]
+    pub rate_hz: f64,
+    /// Objects whose last observation is older than this are left out of the CPM.
+    #[serde(default = "d_max_age")]
+    pub max_object_age_ms: u64,
+    /// A track not observed for longer than this before the CPM's reference time (missed
+    /// detections, brief occlusion) is *coasted*: sent with its state predicted to the
+    /// reference time and its confidences grown accordingly, until `max_object_age_ms`.
+    #[serde(default = "d_coast_after")]
+    pub coast_after_ms: u64,
+    /// Frame-aligned generation: a CPM that is due (every 1/rate_hz on the clock) goes out as
+    /// soon as the next frame's objects land, at most this long after it is due. 0 = on the
+    /// clock alone. Capped at the period − 100 ms, so that two CPMs are never closer than the
+    /// 100 ms of TS 103 324 V2.1.1 §6.1.2; the average rate stays rate_hz.
+    #[serde(default = "d_align_window")]
+    pub align_window_ms: u64,
+    /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
+    #[serde(default = "d_max_bytes")]
+    pub max_message_bytes: usize,
+    #[serde(default)]
+    pub encoding: v2x::cpm::CpmEncoding,
+    /// Only moving objects (|v| > threshold) and objects without a speed yet are sent when
+    /// false; parked cars are kept out of the CPM.
+    #[serde(default = "crate::validation::default_true")]
+    pub include_stationary: bool,
+}
+pub(super) fn d_rate() -> f64 {
+    5.0
+}
+pub(super) fn d_max_age() -> u64 {
+    500
+}
+pub(super) fn d_coast_after() -> u64 {
+    100
+}
+pub(super) fn d_align_window() -> u64 {
+    100
+}
+pub(super) fn d_max_bytes() -> usize {
+    1_100
+}
+impl Default for CpmConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("cpm defaults")
+    }
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObuConfig {
+    /// `udp://HOST:PORT` of the OBU, or `eth://IFACE` for GN in raw Ethernet frames (needs
+    /// `framing = "gn"` and CAP_NET_RAW); no CPMs are sent when absent.
+    #[serde(default)]
+    pub url: Option<String>,
+    #[serde(default)]
+    pub framing: v2x::framing::Framing,
+    #[serde(default)]
+    pub pcap: Option<String>,
+}
+
+impl PoleConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        problems.require(self.lat_deg.abs() <= 90.0, "pole.lat_deg", self.lat_deg, "must be within -90..90");
+        problems.require(self.lon_deg.abs() <= 180.0, "pole.lon_deg", self.lon_deg, "must be within -180..180");
+        problems.require(self.position_confidence_m >= 0.0, "pole.position_confidence_m", self.position_confidence_m, "must not be negative");
+    }
+
+    /// The surveyed pole position as the CPM's reference position.
+    pub fn position(&self) -> GeoPosition {
+        GeoPosition {
+            lat_deg: self.lat_deg,
+            lon_deg: self.lon_deg,
+            altitude_m: self.altitude_m,
+            semi_major_m: self.position_confidence_m,
+            semi_minor_m: self.position_confidence_m,
+            semi_major_orientation_deg: 0.0,
+        }
+    }
+}
+
+impl CpmConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        // TS 103 324 V2.1.1 clause 6.1.2: the generation interval lies between 100 ms and 1 s.
+        problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
+        problems.require(self.align_window_ms <= 900, "cpm.align_window_ms", self.align_window_ms, "must be within 0..900 (it is capped at the period − 100 ms anyway)");
+        problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
+    }
+}
+
+impl ObuConfig {
+    pub fn validate(&self, problems: &mut Problems) {
+        if let Some(url) = &self.url {
+            match v2x::link::parse_obu_url(url) {
+                Err(why) => problems.push("obu.url", quoted(url), why),
+                Ok(u) => {
+                    if let Err(why) = v2x::link::check_framing(&u, self.framing) {
+                        problems.push("obu.framing", format!("{:?}", self.framing), why);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One camera as the CPM describes it.
+#[derive(Debug, Clone)]
+pub struct CameraGeometry {
+    pub sensor_id: u8,
+    pub heading_deg: f64,
+    pub sensor: SensorDescription,
+    /// The camera's calibration origin, East/North metres from the pole (0 when they coincide).
+    pub origin_offset_m: (f64, f64),
+}
+
+impl CameraGeometry {
+    /// The camera's perception region: a sector around its road direction, as wide as the
+    /// part of the horizontal field of view the ROI covers, as deep as the calibrated range.
+    pub fn new(sensor_id: u8, heading_deg: f64, hfov_deg: f64, roi_x: u32, roi_w: u32, frame_w: u32, range_m: f64) -> Self {
+        // Pixel column → bearing offset: linear in the column (adequate for the sector bounds).
+        let left = (roi_x as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        let right = ((roi_x + roi_w) as f64 / frame_w as f64 - 0.5) * hfov_deg;
+        // CartesianAngle is counter-clockwise from East: 90° − compass bearing.
+        let to_cartesian = |bearing: f64| (90.0 - bearing).rem_euclid(360.0);
+        Self {
+            sensor_id,
+            heading_deg,
+            sensor: SensorDescription {
+                sensor_id,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m,
+                // Counter-clockwise order: from the right edge of the image to the left edge.
+                opening_start_deg: to_cartesian(heading_deg + right),
+                opening_end_deg: to_cartesian(heading_deg + left),
+                confidence_pct: 90,
+            },
+            origin_offset_m: (0.0, 0.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct EmitConfig {
+    pub station_id: u32,
+    pub pole: GeoPosition,
+    pub cameras: Vec<CameraGeometry>,
+    pub period: Duration,
+    pub max_object_age: Duration,
+    pub coast_after: Duration,
+    pub align_window: Duration,
+    pub max_message_bytes: usize,
+    pub encoding: CpmEncoding,
+    pub include_stationary: bool,
+}
+
+impl EmitConfig {
+    /// The scheduler's view of `[pole]`, `[cpm]` and the cameras.
+    pub fn new(station_id: u32, pole: &PoleConfig, cpm: &CpmConfig, cameras: Vec<CameraGeometry>) -> Self {
+        if cpm.encoding == CpmEncoding::Asn1cCompat {
+            tracing::warn!("cpm.encoding = \"asn1c-compat\": CPMs are written WITHOUT the container-count extension bit; they are not conformant to TS 103 324 and only asn1c-based receivers (Vanetza, ROS etsi_its_messages) read them");
+        }
+        Self {
+            station_id,
+            pole: pole.position(),
+            cameras,
+            period: Duration::from_secs_f64(1.0 / cpm.rate_hz),
+            max_object_age: Duration::from_millis(cpm.max_object_age_ms),
+            coast_after: Duration::from_millis(cpm.coast_after_ms),
+            // ≤ period − 100 ms, so that two CPMs are never closer than T_GenCpmMin = 100 ms.
+            align_window: Duration::from_millis(cpm.align_window_ms).min(Duration::from_secs_f64(1.0 / cpm.rate_hz).saturating_sub(Duration::from_millis(100))),
+            max_message_bytes: cpm.max_message_bytes,
+            encoding: cpm.encoding,
+            include_stationary: cpm.include_stationary,
+        }
+    }
+}
