@@ -6,6 +6,8 @@
 pub mod auto;
 pub mod fit;
 pub mod gps;
+pub mod pairing;
+pub mod report;
 pub mod web;
 pub mod wizard;
 
@@ -143,7 +145,7 @@ fn pair_automatically(a: &Args, line: &[(f64, f64)], points: &[gps::GpsPoint]) -
     let settings = auto::TrackingSettings::from_site(site.as_ref(), a.model.clone());
     let tracks = auto::track_video(v, &settings)?;
     let rl = ReferenceLine::new(line).map_err(|e| anyhow!("--line: {e}"))?;
-    let pairing = wizard::auto_pair(&tracks, points, &rl, a.origin, a.track, a.clock_offset, a.max_clock_offset, 5)?;
+    let pairing = pairing::auto_pair(&tracks, points, &rl, a.origin, a.track, a.clock_offset, a.max_clock_offset, 5)?;
     eprintln!("automatic pairing: track {} with clock offset {:+.2} s, {} pairs (fit RMSE {:.2} m)", pairing.track_id, pairing.offset_s, pairing.points.len(), pairing.rmse_m);
     let (lo, hi) = pairing.offset_range_s;
     if a.clock_offset.is_none() && hi - lo > 0.5 {
@@ -178,8 +180,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for w in &o.warnings {
         eprintln!("warning: {w}");
     }
-    let files = wizard::write_outputs(&o, &a.out, a.report.as_deref(), Some(&frame))?;
-    print!("{}", wizard::report_markdown(&o));
+    let files = report::write_outputs(&o, &a.out, a.report.as_deref(), Some(&frame))?;
+    print!("{}", report::report_markdown(&o));
     for f in files {
         eprintln!("wrote {}", f.display());
     }

@@ -98,7 +98,7 @@ pub fn serve(session: Session, port: u16) -> anyhow::Result<PathBuf> {
                         Ok(o) => {
                             let mut v = serde_json::to_value(&o).unwrap_or_default();
                             if save {
-                                match wizard::write_outputs(&o, &session.out, session.report_dir.as_deref(), Some(&session.frame)) {
+                                match crate::report::write_outputs(&o, &session.out, session.report_dir.as_deref(), Some(&session.frame)) {
                                     Ok(files) => {
                                         v["saved"] = serde_json::json!(files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>());
                                         let _ = req.respond(json(v, 200));
