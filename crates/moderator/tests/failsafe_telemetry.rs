@@ -47,9 +47,15 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
         b
     };
     let metrics = || ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap().into_string().unwrap();
-    // A scraper learns the format from the media type (the OpenMetrics text prometheus-client writes).
-    let r = ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap();
-    assert_eq!(r.header("Content-Type"), Some(moderator::telemetry::METRICS_CONTENT_TYPE));
+    // The first CPM is in before the first merge request: a request with no CPM yet is a
+    // fail-safe STOP (correctly), and the loop's select may take the two datagrams of one
+    // round in either order.
+    let t0 = Instant::now();
+    while metric(&metrics(), "moderator_messages_received_total{type=\"cpm\"}").unwrap_or(0.0) < 1.0 {
+        assert!(t0.elapsed() < Duration::from_secs(3), "the moderator took no CPM in 3 s");
+        tx.send_to(&empty_cpm(), ("127.0.0.1", obu_in)).unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     // 1.5 s of fresh (empty) CPMs and a merge signal: SAFE, nothing approaches.
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(1500) {
@@ -79,6 +85,10 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
     let m = metrics();
     assert_eq!(metric(&m, "moderator_stops_total"), Some(1.0), "{m}");
     assert!(metric(&m, "moderator_messages_received_total{type=\"cpm\"}").unwrap() >= 10.0, "{m}");
+    // A scraper learns the format from the media type (the OpenMetrics text prometheus-client
+    // writes).
+    let r = ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap();
+    assert_eq!(r.header("Content-Type"), Some(moderator::telemetry::METRICS_CONTENT_TYPE));
     let _ = stop_tx.send(true);
     task.await.unwrap().unwrap();
 }
