@@ -102,7 +102,7 @@ pub fn encode_denm(d: &Denm) -> Result<Vec<u8>, V2xError> {
 }
 
 /// The management container and the fields every release shares, one shape over both CDD
-/// releases (EN 302 637-3 V1.3.1 / TS 103 831 V2.2.1 §B.2 keep its fields and their order;
+/// releases (EN 302 637-3 V1.3.1 / TS 103 831 V2.2.1 keep its fields and their order;
 /// only the type names differ): `$cdd`/`$denm` are the release's modules, the idents its names
 /// for the action id, station id, validity and transmission interval types.
 macro_rules! denm_management {

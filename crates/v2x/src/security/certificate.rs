@@ -1,4 +1,4 @@
-//! Explicit certificates (IEEE 1609.2 §6.4.3): parsing every field of the profile, issuing
+//! Explicit certificates (IEEE 1609.2 `Certificate`, TS 103 097 profile): parsing every field of the profile, issuing
 //! them, and the P-256 keys they carry.
 
 use super::*;
@@ -134,7 +134,7 @@ impl Certificate {
     }
 }
 
-/// `IssuerIdentifier` (IEEE 1609.2 §6.4.7): the issuer's HashedId8, or None for self-signed.
+/// IEEE 1609.2 `IssuerIdentifier`: the issuer's HashedId8, or None for self-signed.
 pub(super) fn read_issuer(r: &mut Reader<'_>) -> Result<Option<[u8; 8]>, SecurityError> {
     Ok(match r.choice("Certificate.issuer")? {
         0 => Some(r.array::<8>("issuer sha256AndDigest")?),
@@ -148,7 +148,7 @@ pub(super) fn read_issuer(r: &mut Reader<'_>) -> Result<Option<[u8; 8]>, Securit
     })
 }
 
-/// `ValidityPeriod` (§6.4.14): (start, length) in seconds.
+/// IEEE 1609.2 `ValidityPeriod`: (start, length) in seconds.
 pub(super) fn read_validity(r: &mut Reader<'_>) -> Result<(u64, u64), SecurityError> {
     let valid_from_s = r.u32("validityPeriod.start")? as u64;
     let unit_s: u64 = match r.choice("validityPeriod.duration")? {
@@ -162,7 +162,7 @@ pub(super) fn read_validity(r: &mut Reader<'_>) -> Result<(u64, u64), SecurityEr
     Ok((valid_from_s, r.u16("duration")? as u64 * unit_s))
 }
 
-/// `GeographicRegion` (§6.4.17), circular only.
+/// IEEE 1609.2 `GeographicRegion`, circular only.
 pub(super) fn read_region(r: &mut Reader<'_>) -> Result<CircularRegion, SecurityError> {
     match r.choice("region")? {
         0 => {
@@ -175,7 +175,7 @@ pub(super) fn read_region(r: &mut Reader<'_>) -> Result<CircularRegion, Security
     }
 }
 
-/// `appPermissions` (SequenceOfPsidSsp, §6.4.28): the PSIDs, SSPs skipped.
+/// `appPermissions` (IEEE 1609.2 `SequenceOfPsidSsp`): the PSIDs, SSPs skipped.
 pub(super) fn read_app_permissions(r: &mut Reader<'_>) -> Result<Vec<u64>, SecurityError> {
     let mut app_permissions = Vec::new();
     let n = r.uint("appPermissions quantity")?;
@@ -197,7 +197,7 @@ pub(super) fn read_app_permissions(r: &mut Reader<'_>) -> Result<Vec<u64>, Secur
     Ok(app_permissions)
 }
 
-/// `certIssuePermissions` (SequenceOfPsidGroupPermissions, §6.4.31), one group.
+/// `certIssuePermissions` (IEEE 1609.2 `SequenceOfPsidGroupPermissions`), one group.
 pub(super) fn read_issue_permissions(r: &mut Reader<'_>) -> Result<IssuePermissions, SecurityError> {
     let n = r.uint("certIssuePermissions quantity")?;
     if n != 1 {
@@ -231,7 +231,7 @@ pub(super) fn read_issue_permissions(r: &mut Reader<'_>) -> Result<IssuePermissi
     Ok(perms)
 }
 
-/// `VerificationKeyIndicator` (§6.4.35): a compressed NIST P-256 verification key.
+/// IEEE 1609.2 `VerificationKeyIndicator`: a compressed NIST P-256 verification key.
 pub(super) fn read_verification_key(r: &mut Reader<'_>) -> Result<VerifyingKey, SecurityError> {
     match r.choice("verifyKeyIndicator")? {
         0 => match r.choice("PublicVerificationKey")? {
