@@ -1,5 +1,5 @@
-//! Explicit certificates (IEEE 1609.2 `Certificate`, TS 103 097 profile): parsing every field of the profile, issuing
-//! them, and the P-256 keys they carry.
+//! Explicit certificates (IEEE 1609.2 `Certificate`, TS 103 097 profile): parsing every field
+//! of the profile, issuing them, and the P-256 keys they carry.
 
 use super::*;
 
