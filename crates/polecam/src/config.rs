@@ -136,9 +136,7 @@ impl Config {
         let mut problems = Problems::default();
         let calibrations = file.validate(&mut problems);
         problems.into_result(path)?;
-        // No problem means every calibration loaded.
-        let cameras: Vec<Camera> = file.cameras.iter().cloned().zip(calibrations).filter_map(|(config, cal)| Some(Camera { config, calibration: cal? })).collect();
-        Ok(file.with_cameras(cameras))
+        Ok(file.into_loaded(calibrations))
     }
 
     /// The CPM scheduler's view: the pole, `[cpm]`, and each camera's sector from its ROI,
@@ -164,9 +162,11 @@ impl Config {
 }
 
 impl ConfigFile {
-    /// The same sections with the loaded cameras.
-    fn with_cameras(self, cameras: Vec<Camera>) -> Config {
-        let Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras: _, telemetry, merge, security, mqtt, source_path, assets_root } = self;
+    /// The same sections, each camera with its calibration. Called only when validation found
+    /// no problem, so every calibration loaded.
+    fn into_loaded(self, calibrations: Vec<Option<Arc<Calibration>>>) -> Config {
+        let Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, source_path, assets_root } = self;
+        let cameras = cameras.into_iter().zip(calibrations).filter_map(|(config, cal)| Some(Camera { config, calibration: cal? })).collect();
         Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, source_path, assets_root }
     }
 }
