@@ -88,9 +88,13 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             let t = v2x::units::rfc3339_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
             // A reported object at that capture time, or a coasting track: sent predicted from
             // its last report (cpm.coast_after_ms 100 .. max_object_age_ms 500 before).
+            // A report at that very capture time that is not where the object was sent is a
+            // later report of a coasting track: it landed after the CPM's snapshot at the
+            // reference time the prediction was made for.
+            let at = |l: &Value| (o.x_m - l["east_m"].as_f64().unwrap()).abs() < 0.011 && (o.y_m - l["north_m"].as_f64().unwrap()).abs() < 0.011;
             let (line, horizon_s) = match by_key.get(&(o.object_id as u64, t.clone())) {
-                Some(l) => (*l, 0.0),
-                None => {
+                Some(l) if at(l) => (*l, 0.0),
+                _ => {
                     // The report it was predicted from: one 0.1–0.5 s earlier with a speed whose
                     // prediction lands on the sent position (a later report of the same track
                     // may have been processed after the CPM's snapshot).
