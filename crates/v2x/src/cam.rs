@@ -175,8 +175,8 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
             units::heading_from_etsi(hf.heading.heading_value.0),
             units::speed_from_etsi(hf.speed.speed_value.0),
-            // outOfRange (126) is "more than 1.25 m/s": taken as 1.26, the least it says.
-            (hf.speed.speed_confidence.0 < 127).then(|| hf.speed.speed_confidence.0 as f64 / 100.0),
+            // outOfRange (126) is "more than 1.25 m/s": unbounded (+∞), never its lower bound.
+            (hf.speed.speed_confidence.0 < 127).then(|| units::confidence_from_etsi(hf.speed.speed_confidence.0 as u16, 0.01, 126, 127)),
             (hf.vehicle_length.vehicle_length_value.0 != 1_023).then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
             (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
         ),
@@ -232,7 +232,7 @@ mod tests {
         let bytes = encode_cam(&cam).unwrap();
         let back = decode_cam(&bytes).unwrap();
         assert!(back.position.semi_major_m.is_nan(), "4095 = unavailable");
-        assert_eq!(back.position.semi_minor_m, 40.94, "4094 = out of range reads as its bound");
+        assert_eq!(back.position.semi_minor_m, f64::INFINITY, "4094 = out of range: unbounded, never its bound");
         let json = serde_json::to_value(&back).unwrap();
         assert!(json["position"]["semi_major_m"].is_null(), "{json}");
         assert!(json["speed_confidence_mps"].is_null(), "{json}");

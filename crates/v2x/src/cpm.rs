@@ -568,14 +568,13 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
     let (velocity_mps, velocity_confidence_mps) = match &o.velocity {
         Some(cdd::Velocity3dWithConfidence::cartesianVelocity(v)) => (
             Some((v.x_velocity.value.0 as f64 / 100.0, v.y_velocity.value.0 as f64 / 100.0)),
-            // 127 (unavailable) reads as NaN; 126 (out of range, "more than 1.25 m/s") as
-            // 1.26, its lower bound — a receiver that needs more must treat it as unbounded.
-            units::confidence_from_etsi(v.x_velocity.confidence.0 as u16, 0.01, 127),
+            // 127 (unavailable) reads as NaN; 126 (out of range, "more than 1.25 m/s") as +∞.
+            units::confidence_from_etsi(v.x_velocity.confidence.0 as u16, 0.01, 126, 127),
         ),
         Some(cdd::Velocity3dWithConfidence::polarVelocity(p)) => {
             let s = p.velocity_magnitude.speed_value.0 as f64 / 100.0;
             let a = (p.velocity_direction.value.0 as f64 / 10.0).to_radians();
-            (Some((s * a.cos(), s * a.sin())), units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 127))
+            (Some((s * a.cos(), s * a.sin())), units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 126, 127))
         }
         _ => (None, f64::NAN),
     };
@@ -585,7 +584,7 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         x_m: o.position.x_coordinate.value.0 as f64 / 100.0,
         y_m: o.position.y_coordinate.value.0 as f64 / 100.0,
         // CoordinateConfidence 0.01 m: 4095 = out of range, 4096 = unavailable.
-        position_confidence_m: units::confidence_from_etsi(o.position.x_coordinate.confidence.0, 0.01, 4096),
+        position_confidence_m: units::confidence_from_etsi(o.position.x_coordinate.confidence.0, 0.01, 4095, 4096),
         velocity_mps,
         velocity_confidence_mps,
         age_ms: o.object_age.as_ref().map_or(0, |a| a.0.max(0) as u32),
@@ -594,11 +593,12 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         sensor_ids: o.sensor_id_list.as_ref().map_or_else(Vec::new, |l| l.0.iter().map(|s| s.0).collect()),
         dimensions: match (&o.object_dimension_x, &o.object_dimension_y) {
             (Some(x), Some(y)) => Some(ObjectDimensions {
-                // ObjectDimensionValue 0.1 m (256 = unavailable); confidence 0.1 m (32 = unavailable).
-                length_m: units::confidence_from_etsi(x.value.0, 0.1, 256),
-                width_m: units::confidence_from_etsi(y.value.0, 0.1, 256),
-                length_confidence_m: units::confidence_from_etsi(x.confidence.0 as u16, 0.1, 32),
-                width_confidence_m: units::confidence_from_etsi(y.confidence.0 as u16, 0.1, 32),
+                // ObjectDimensionValue 0.1 m (255 = out of range, 256 = unavailable); confidence
+                // 0.1 m (31 = out of range, 32 = unavailable).
+                length_m: units::confidence_from_etsi(x.value.0, 0.1, 255, 256),
+                width_m: units::confidence_from_etsi(y.value.0, 0.1, 255, 256),
+                length_confidence_m: units::confidence_from_etsi(x.confidence.0 as u16, 0.1, 31, 32),
+                width_confidence_m: units::confidence_from_etsi(y.confidence.0 as u16, 0.1, 31, 32),
             }),
             _ => None,
         },

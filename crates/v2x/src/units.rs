@@ -181,15 +181,16 @@ pub fn cartesian_angle_to_etsi(angle_deg: f64) -> u16 {
     heading_to_etsi(angle_deg)
 }
 
-/// A 95 % confidence in metres to a CDD confidence in `unit_m` steps: the smallest n with
-/// confidence ≤ n·unit (the CDD's "equal to or less than n × unit"), `out_of_range` above
-/// `max_n`, `unavailable` for a value that is not known (NaN or negative).
 /// A received confidence code in `unit` steps: `unavailable` reads as NaN (JSON `null`), so that
-/// no receiver mistakes it for a number; `out_of_range` reads as its lower bound (the largest
-/// representable value), which a receiver must treat as "at least".
-pub fn confidence_from_etsi(code: u16, unit: f64, unavailable: u16) -> f64 {
+/// no receiver mistakes it for a number; `out_of_range` ("more than the largest step") reads as
+/// +∞: the sender said only that its interval is wider than the code can carry, so the one
+/// bound a receiver may use is none (CDD V2.2.1, e.g. SpeedConfidence 126 "outOfRange").
+/// Reading it as its lower bound would make the receiver surer than the sender.
+pub fn confidence_from_etsi(code: u16, unit: f64, out_of_range: u16, unavailable: u16) -> f64 {
     if code == unavailable {
         f64::NAN
+    } else if code == out_of_range {
+        f64::INFINITY
     } else {
         code as f64 * unit
     }
@@ -197,9 +198,12 @@ pub fn confidence_from_etsi(code: u16, unit: f64, unavailable: u16) -> f64 {
 
 /// DE_SemiAxisLength (0.01 m; 4094 = out of range, 4095 = unavailable) in metres.
 pub fn semi_axis_from_etsi(code: u16) -> f64 {
-    confidence_from_etsi(code, 0.01, 4095)
+    confidence_from_etsi(code, 0.01, 4094, 4095)
 }
 
+/// A 95 % confidence in metres to a CDD confidence in `unit_m` steps: the smallest n with
+/// confidence ≤ n·unit (the CDD's "equal to or less than n × unit"), `out_of_range` above
+/// `max_n`, `unavailable` for a value that is not known (NaN or negative).
 pub fn confidence_to_etsi(conf: f64, unit: f64, max_n: u16, out_of_range: u16, unavailable: u16) -> u16 {
     if !(conf >= 0.0) {
         return unavailable;
@@ -243,6 +247,11 @@ mod tests {
         assert_eq!(confidence_to_etsi(f64::NAN, 0.01, 4094, 4095, 4096), 4096);
         // SpeedConfidence: 0.01 m/s steps, 1..125, 126 out of range, 127 unavailable.
         assert_eq!(confidence_to_etsi(1.3, 0.01, 125, 126, 127), 126);
+        // ... and back: out of range is unbounded, never its lower bound; unavailable is NaN.
+        assert_eq!(confidence_from_etsi(126, 0.01, 126, 127), f64::INFINITY);
+        assert!(confidence_from_etsi(127, 0.01, 126, 127).is_nan());
+        assert_eq!(confidence_from_etsi(125, 0.01, 126, 127), 1.25);
+        assert_eq!(semi_axis_from_etsi(4094), f64::INFINITY);
         assert_eq!(cartesian_from_vector(0.0, 1.0), 90.0);
         assert_eq!(cartesian_from_vector(-1.0, 0.0), 180.0);
     }
