@@ -11,6 +11,7 @@ use crate::decision::DecisionConfig;
 use crate::geo::{LocalFrame, RoadLine};
 use crate::gesture::SinkSpec;
 use crate::ros::{InputDecoder, RosLinkConfig, RosSection};
+use crate::track::TrackParams;
 use crate::world::{Freshness, FusionParams, ThreatModel};
 
 pub use v2x::problems::ConfigError;
@@ -134,16 +135,30 @@ pub struct FusionSection {
     /// error; counted).
     #[serde(default = "d_future")]
     pub max_future_s: f64,
-    /// Worst-case ZoD timing: the speed assumed towards the zone for an object whose speed is
-    /// unknown (the fastest traffic the site expects), and the acceleration a vehicle moving
-    /// towards the zone may add.
-    #[serde(default = "d_unknown_speed")]
-    pub unknown_speed_mps: f64,
+    /// Worst-case ZoD timing, kept physical: the site's speed limit and the factor on it that
+    /// the fastest (speeding) vehicle reaches — the speed cap of the worst case, and the speed
+    /// assumed for an object whose speed is unknown.
+    #[serde(default = "d_speed_limit")]
+    pub speed_limit_kmh: f64,
+    #[serde(default = "d_speed_factor")]
+    pub speed_limit_factor: f64,
+    /// The fastest pedestrian or cyclist (m/s): e-bikes included.
+    #[serde(default = "d_max_speed_vru")]
+    pub max_speed_vru_mps: f64,
+    /// The acceleration a vehicle moving towards the zone may add, up to the cap (m/s²).
     #[serde(default = "d_max_accel")]
     pub max_accel_mps2: f64,
     /// The same for pedestrians and cyclists (CPM class / CAM station type).
     #[serde(default = "d_max_accel_vru")]
     pub max_accel_vru_mps2: f64,
+    /// Object permanence: an object no longer reported is kept as a hypothesis this long at
+    /// most while it may still reach the zone (s).
+    #[serde(default = "d_permanence")]
+    pub permanence_s: f64,
+    /// The robot's own track of each pole object: the white-noise acceleration's standard
+    /// deviation (m/s²).
+    #[serde(default = "d_track_accel")]
+    pub track_accel_sd_mps2: f64,
 }
 fn d_max_accel_vru() -> f64 {
     1.0
@@ -151,8 +166,20 @@ fn d_max_accel_vru() -> f64 {
 fn d_future() -> f64 {
     0.25
 }
-fn d_unknown_speed() -> f64 {
-    30.0
+fn d_speed_limit() -> f64 {
+    50.0
+}
+fn d_speed_factor() -> f64 {
+    1.5
+}
+fn d_max_speed_vru() -> f64 {
+    12.0
+}
+fn d_permanence() -> f64 {
+    6.0
+}
+fn d_track_accel() -> f64 {
+    1.0
 }
 fn d_max_accel() -> f64 {
     3.0
@@ -337,9 +364,19 @@ impl FusionSection {
     fn validate(&self, out: &mut Problems) {
         check_positive(out, "fusion.max_age_s", self.max_age_s);
         check_not_negative(out, "fusion.epsilon", self.epsilon);
-        for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.unknown_speed_mps", self.unknown_speed_mps), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
+        for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
             check_not_negative(out, k, v);
         }
+        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_accel_sd_mps2", self.track_accel_sd_mps2)] {
+            check_positive(out, k, v);
+        }
+        out.require(self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(), "fusion.speed_limit_factor", self.speed_limit_factor, "must be at least 1 (the cap is never below the limit)");
+        out.require(self.permanence_s >= self.max_age_s, "fusion.permanence_s", self.permanence_s, "must be at least fusion.max_age_s");
+    }
+
+    /// The fastest vehicle the worst case allows (m/s).
+    pub fn max_speed_mps(&self) -> f64 {
+        self.speed_limit_kmh / 3.6 * self.speed_limit_factor
     }
 }
 
@@ -476,11 +513,16 @@ impl RobotConfig {
 
     /// What fusion gates and times with.
     pub fn fusion_params(&self) -> FusionParams {
+        let f = &self.fusion;
+        let cap = f.max_speed_mps();
         FusionParams {
-            max_age: Duration::from_secs_f64(self.fusion.max_age_s),
-            epsilon: self.fusion.epsilon,
-            speed_scale_s: self.fusion.speed_scale_s,
-            threat: ThreatModel { unknown_speed_mps: self.fusion.unknown_speed_mps, max_accel_mps2: self.fusion.max_accel_mps2, max_accel_vru_mps2: self.fusion.max_accel_vru_mps2 },
+            max_age: Duration::from_secs_f64(f.max_age_s),
+            permanence: Duration::from_secs_f64(f.permanence_s.max(f.max_age_s)),
+            epsilon: f.epsilon,
+            speed_scale_s: f.speed_scale_s,
+            threat: ThreatModel { unknown_speed_mps: cap, max_speed_mps: cap, max_speed_vru_mps: f.max_speed_vru_mps, max_accel_mps2: f.max_accel_mps2, max_accel_vru_mps2: f.max_accel_vru_mps2 },
+            // The prior of a track without a bounded speed spans the cap.
+            track: TrackParams { accel_sd_mps2: f.track_accel_sd_mps2, initial_speed_sd_mps: cap },
         }
     }
 

@@ -179,7 +179,7 @@ mod tests {
     fn obj(x: f64, v: f64) -> FusedObject {
         let z = ZoneOfDanger::around(0.0, 50.0);
         let t = z.timing(x, v);
-        FusedObject { key: ObjectKey::V2x { station_id: 1 }, x_m: x, v_mps: Some(v), t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: z.contains(x) }
+        FusedObject { key: ObjectKey::V2x { station_id: 1 }, x_m: x, v_mps: Some(v), t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: z.contains(x), hypothesis: false }
     }
 
     #[test]

@@ -26,4 +26,5 @@ pub mod repeater;
 pub mod ros;
 pub mod runner;
 pub mod telemetry;
+pub mod track;
 pub mod world;

@@ -178,7 +178,7 @@ mod tests {
             merge: true,
             cpm_age_s: None,
             zod: ZoneOfDanger::around(0.0, 50.0),
-            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: Some(-2.0), t_enter_s: Some(0.0), t_exit_s: None, inside: true }],
+            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: Some(-2.0), t_enter_s: Some(0.0), t_exit_s: None, inside: true, hypothesis: false }],
             rx: vec![
                 RxEvent::Cpm { station: 1, t_rx_ms: 4, via: Via::Obu, ref_ms: 3, objects: 1, refused: 0 },
                 RxEvent::Cam { station: 9, t_rx_ms: 4, via: Via::Obu, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None, refused: Some(Refused::TooOld) },

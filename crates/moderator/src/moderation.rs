@@ -152,7 +152,7 @@ impl Moderation {
                 self.count_refused(too_old, future);
                 // The CPM itself counts as fresh perception only if its reference time does.
                 match self.freshness.measured_at(cpm.reference_time.to_system_time(), now, now_sys) {
-                    Ok(measured) => self.world.update_from_cpm(&self.cpm_states, measured),
+                    Ok(measured) => self.world.update_from_cpm(&self.cpm_states, measured, &self.fusion),
                     Err(r) => self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future)),
                 }
                 RxEvent::Cpm { station: cpm.station_id, t_rx_ms, via, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len(), refused: too_old + future }

@@ -23,6 +23,7 @@ use v2x::cpm::Cpm;
 use v2x::TimestampIts;
 
 use crate::geo::{LocalFrame, RoadLine};
+use crate::track::{RoadTrack, TrackParams};
 
 /// Where an object's state came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -112,11 +113,18 @@ impl Freshness {
     }
 }
 
-/// What the worst case inside a sender's confidence may do (ZoD timing).
+/// What the worst case inside a sender's confidence may do (ZoD timing), kept physical: a
+/// road user speeds up at most at its class's acceleration, and only until the fastest speed
+/// the site allows it (the speed limit × a margin for speeders, or the class's own maximum);
+/// one already measured faster keeps its measured speed (it is evidence, the cap is not).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThreatModel {
-    /// The speed assumed for an object whose speed is unknown, towards the zone (m/s).
+    /// The speed assumed towards the zone for an object whose speed is unknown (m/s); the
+    /// vehicle cap in a configured robot.
     pub unknown_speed_mps: f64,
+    /// The fastest a vehicle may go, and a pedestrian or cyclist (m/s).
+    pub max_speed_mps: f64,
+    pub max_speed_vru_mps: f64,
     /// The largest acceleration a vehicle moving towards the zone may add (m/s²).
     pub max_accel_mps2: f64,
     /// The same for pedestrians and cyclists.
@@ -125,12 +133,40 @@ pub struct ThreatModel {
 
 impl ThreatModel {
     /// Exactly the seed paper's constant velocity: no unknown speeds assumed, no acceleration.
-    pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel { unknown_speed_mps: 0.0, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0 };
+    pub const CONSTANT_VELOCITY: ThreatModel =
+        ThreatModel { unknown_speed_mps: 0.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0 };
 
     fn max_accel(&self, m: Mobility) -> f64 {
         match m {
             Mobility::Vehicle => self.max_accel_mps2,
             Mobility::Vru => self.max_accel_vru_mps2,
+        }
+    }
+
+    fn max_speed(&self, m: Mobility) -> f64 {
+        match m {
+            Mobility::Vehicle => self.max_speed_mps,
+            Mobility::Vru => self.max_speed_vru_mps.min(self.max_speed_mps),
+        }
+    }
+
+    /// The earliest time to cover `gap_m` starting at `u_mps` towards the zone: full
+    /// acceleration up to the cap, then the cap (a road user already above it keeps its speed).
+    pub fn earliest_time_s(&self, gap_m: f64, u_mps: f64, m: Mobility) -> f64 {
+        let (a, cap) = (self.max_accel(m).max(0.0), self.max_speed(m));
+        if gap_m <= 0.0 {
+            return 0.0;
+        }
+        if a <= 0.0 || u_mps >= cap {
+            return gap_m / u_mps;
+        }
+        let t_cap = (cap - u_mps) / a;
+        let d_cap = u_mps * t_cap + 0.5 * a * t_cap * t_cap;
+        if gap_m <= d_cap {
+            // gap = u t + ½ a t²
+            (-u_mps + (u_mps * u_mps + 2.0 * a * gap_m).sqrt()) / a
+        } else {
+            t_cap + (gap_m - d_cap) / cap
         }
     }
 }
@@ -167,6 +203,11 @@ pub struct ZodTiming {
 
 /// Below this a vehicle counts as stopped.
 pub const STOPPED_MPS: f64 = 0.1;
+
+/// A speed known to within this (95 % half-width, m/s) tells a stopped or receding road user
+/// from one that may approach; a wider interval that reaches towards the zone is a threat at
+/// its top.
+pub const KNOWN_SPEED_CONF_MPS: f64 = 2.0;
 
 impl ZoneOfDanger {
     /// A zone `length_m` long centred on the robot's projection `robot_x_m`.
@@ -220,18 +261,22 @@ impl ZoneOfDanger {
         let below = x < self.start_m;
         let gap = if below { self.start_m - (x + x_conf) } else { (x - x_conf) - self.end_m };
         let Some(v) = v else {
-            let t = (m.unknown_speed_mps > 0.0).then(|| gap / m.unknown_speed_mps);
+            let unknown = m.unknown_speed_mps.min(m.max_speed(mobility));
+            let t = (unknown > 0.0).then(|| gap / unknown);
             return ZodTiming { t_enter_s: t, t_exit_s: None };
         };
         let towards = if below { v } else { -v };
-        if towards <= STOPPED_MPS {
+        let v_conf = v_conf.max(0.0);
+        // Stopped or receding stays out (the seed paper's rule) when the confidence says so:
+        // the whole interval is, or the speed is known to within KNOWN_SPEED_CONF_MPS (a
+        // parked car does not count as leaving its place at the top of its interval).
+        if towards + v_conf <= STOPPED_MPS || (towards <= STOPPED_MPS && v_conf <= KNOWN_SPEED_CONF_MPS) {
             return nominal;
         }
-        let u = towards + v_conf.max(0.0);
-        let a = m.max_accel(mobility).max(0.0);
-        // gap = u t + ½ a t²
-        let t = if a > 0.0 { (-u + (u * u + 2.0 * a * gap).sqrt()) / a } else { gap / u };
-        ZodTiming { t_enter_s: Some(t), t_exit_s: nominal.t_exit_s }
+        // The fastest speed inside the confidence, but no faster than the cap allows — unless
+        // the measured speed itself is faster (an unbounded confidence is the cap).
+        let u = (towards + v_conf).min(m.max_speed(mobility)).max(towards);
+        ZodTiming { t_enter_s: Some(m.earliest_time_s(gap, u, mobility)), t_exit_s: nominal.t_exit_s }
     }
 }
 
@@ -268,8 +313,8 @@ impl Projector {
             x_m: on.along_m,
             v_mps: v,
             lateral_m: on.lateral_m,
-            x_conf_m: stated_or_bound(cam.position.semi_major_m, UNAVAILABLE_POSITION_CONFIDENCE_M),
-            v_conf_mps: stated_or_bound(cam.speed_confidence_mps.unwrap_or(f64::NAN), UNAVAILABLE_SPEED_CONFIDENCE_MPS),
+            x_conf_m: stated_or_unbounded(cam.position.semi_major_m),
+            v_conf_mps: stated_or_unbounded(cam.speed_confidence_mps.unwrap_or(f64::NAN)),
             mobility: Mobility::of_station_type(cam.station_type),
             measured,
             measured_unix_ms: v2x::units::unix_ms(measured_sys),
@@ -304,8 +349,8 @@ impl Projector {
                 x_m: on.along_m,
                 v_mps: o.velocity_mps.map(|(vx, vy)| vx * on.direction.0 + vy * on.direction.1),
                 lateral_m: on.lateral_m,
-                x_conf_m: stated_or_bound(o.position_confidence_m, UNAVAILABLE_POSITION_CONFIDENCE_M),
-                v_conf_mps: stated_or_bound(o.velocity_confidence_mps, UNAVAILABLE_SPEED_CONFIDENCE_MPS),
+                x_conf_m: stated_or_unbounded(o.position_confidence_m),
+                v_conf_mps: stated_or_unbounded(o.velocity_confidence_mps),
                 mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
@@ -315,15 +360,12 @@ impl Projector {
     }
 }
 
-/// What a sender's "unavailable" confidence (NaN after decoding) is taken as: the largest the
-/// CDD can state (SemiAxisLength / CoordinateConfidence out of range ≈ 40.94 m; SpeedConfidence
-/// out of range 1.26 m/s) — never 0, which would read as certainty.
-const UNAVAILABLE_POSITION_CONFIDENCE_M: f64 = 40.94;
-const UNAVAILABLE_SPEED_CONFIDENCE_MPS: f64 = 1.26;
-
-fn stated_or_bound(conf: f64, bound: f64) -> f64 {
+/// A sender's confidence as the robot may use it: "unavailable" (NaN after decoding) and "out
+/// of range" (+∞) are both unbounded — never the largest code the CDD can carry, which would
+/// make the robot surer than the sender, and never 0, which would read as certainty.
+fn stated_or_unbounded(conf: f64) -> f64 {
     if conf.is_nan() {
-        bound
+        f64::INFINITY
     } else {
         conf.max(0.0)
     }
@@ -341,25 +383,38 @@ pub struct FusedObject {
     pub t_enter_s: Option<f64>,
     pub t_exit_s: Option<f64>,
     pub inside: bool,
+    /// No longer reported (occluded, missed, sender silent) but possibly still on its way to
+    /// the zone: kept, with an interval that grows with the worst case, until it is seen
+    /// again, has passed the zone, or `fusion.permanence_s` ran out.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hypothesis: bool,
 }
 
 /// The latest state of every object, keyed by source identity (kept across cycles).
 #[derive(Default)]
 pub struct World {
     objects: HashMap<ObjectKey, RoadState>,
+    /// The robot's own filter of each pole object ([`RoadTrack`]).
+    tracks: HashMap<ObjectKey, RoadTrack>,
     /// The measurement instant of the freshest CPM taken (its reference time): perception is as
     /// fresh as this, whatever the network delay.
     pub last_cpm: Option<Instant>,
     pub last_cam: Option<Instant>,
+    /// Pole objects that took over the track of an object whose id ended (counted).
+    pub reassociated: u64,
+    scratch_keys: Vec<ObjectKey>,
 }
 
 /// How [`World::fuse`] gates and times.
 #[derive(Debug, Clone, Copy)]
 pub struct FusionParams {
     pub max_age: Duration,
+    /// How long an object no longer reported is kept as a hypothesis (object permanence).
+    pub permanence: Duration,
     pub epsilon: f64,
     pub speed_scale_s: f64,
     pub threat: ThreatModel,
+    pub track: TrackParams,
 }
 
 impl World {
@@ -373,17 +428,77 @@ impl World {
         }
     }
 
-    /// A CPM's objects update the pole's picture. A CPM need not list every object the pole
-    /// tracks (TS 103 324 object inclusion rules; a camera may miss a frame), so an object
-    /// missing from one CPM is not taken as gone: it stays, carried forward, until it ages out
-    /// of fusion. `measured` is the CPM's reference time on the local clock.
-    pub fn update_from_cpm(&mut self, states: &[RoadState], measured: Instant) {
+    /// A CPM's objects update the pole's picture, each through the robot's own track of it
+    /// ([`RoadTrack`]): the state kept is the filter's, so that the speed and its bound come
+    /// from the successive positions when the CPM cannot bound them. An object whose id is new
+    /// takes over the track of one of the same pole that this CPM no longer lists, when its
+    /// position lies inside that track's predicted 95 % interval (the pole's tracker switched
+    /// ids). A CPM need not list every object the pole tracks (TS 103 324 object inclusion
+    /// rules; a camera may miss a frame), so an object missing from one CPM is not taken as
+    /// gone: it stays, carried forward, and becomes a hypothesis when it ages out.
+    /// `measured` is the CPM's reference time on the local clock.
+    pub fn update_from_cpm(&mut self, states: &[RoadState], measured: Instant, p: &FusionParams) {
+        self.scratch_keys.clear();
+        self.scratch_keys.extend(states.iter().map(|s| s.key));
         for s in states {
-            self.update(s.clone());
+            self.track_cpm_object(s, p);
         }
         if self.last_cpm.is_none_or(|t| measured > t) {
             self.last_cpm = Some(measured);
         }
+    }
+
+    fn track_cpm_object(&mut self, s: &RoadState, p: &FusionParams) {
+        let stated_v = s.v_mps.map(|v| (v, s.v_conf_mps));
+        let track = match self.tracks.get_mut(&s.key) {
+            // A late or repeated copy (the same CPM by OBU and broker) is no new measurement.
+            Some(t) if t.measured >= s.measured => return,
+            Some(t) => {
+                t.predict_to(s.measured, &p.track);
+                t.update_position(s.x_m, s.x_conf_m);
+                t
+            }
+            None => {
+                let t = match self.reassociate(s, p) {
+                    Some(mut t) => {
+                        t.predict_to(s.measured, &p.track);
+                        t.update_position(s.x_m, s.x_conf_m);
+                        t
+                    }
+                    None => RoadTrack::new(s.x_m, s.x_conf_m, stated_v, s.measured, &p.track),
+                };
+                self.tracks.entry(s.key).or_insert(t)
+            }
+        };
+        if let Some((v, conf)) = stated_v.filter(|_| track.updates > 1) {
+            track.update_speed(v, conf);
+        }
+        let speed = track.speed();
+        let filtered = RoadState { x_m: track.x_m(), x_conf_m: track.x_conf_m(), v_mps: speed.map(|s| s.0), v_conf_mps: speed.map_or(f64::INFINITY, |s| s.1), ..s.clone() };
+        self.objects.insert(s.key, filtered);
+    }
+
+    /// The track of an object of the same pole, not in this CPM, whose prediction to `s`'s
+    /// instant contains `s` (nearest first); it leaves the world under its old id.
+    fn reassociate(&mut self, s: &RoadState, p: &FusionParams) -> Option<RoadTrack> {
+        let ObjectKey::Camera { pole, .. } = s.key else { return None };
+        let listed = &self.scratch_keys;
+        let best = self
+            .tracks
+            .iter()
+            .filter(|(k, t)| matches!(k, ObjectKey::Camera { pole: q, .. } if *q == pole) && !listed.contains(k) && t.measured < s.measured)
+            .filter(|(k, _)| self.objects.get(k).is_some_and(|o| (o.lateral_m - s.lateral_m).abs() <= 2.0))
+            .filter_map(|(k, t)| {
+                let (x, conf) = t.predicted(s.measured, &p.track);
+                let gate = (conf * conf + s.x_conf_m * s.x_conf_m).sqrt();
+                let d = (x - s.x_m).abs();
+                (d <= gate).then_some((d, *k))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))?
+            .1;
+        self.objects.remove(&best);
+        self.reassociated += 1;
+        self.tracks.remove(&best)
     }
 
     pub fn len(&self) -> usize {
@@ -394,20 +509,54 @@ impl World {
         self.objects.is_empty()
     }
 
+    /// Whether an object no longer reported for `dt_s` may still reach the zone: it is on this
+    /// road, was not receding from the zone, and the trailing end of its interval (its slowest
+    /// speed inside the confidence, from the far end of its position interval) has not yet
+    /// passed the zone's far edge. Leaving a sensor's view is no evidence of anything: a road
+    /// user hidden behind a truck or in a gap between sensors is still there.
+    fn may_still_reach(s: &RoadState, dt_s: f64, zod: &ZoneOfDanger) -> bool {
+        if !zod.covers_lateral(s.lateral_m) {
+            return false;
+        }
+        let Some(v) = s.v_mps else { return true };
+        if v.abs() <= STOPPED_MPS {
+            // A stopped road user is no threat under the ZoD rule until it is seen moving.
+            return false;
+        }
+        let (dir, slowest) = (v.signum(), (v.abs() - s.v_conf_mps).max(0.0));
+        let receding = (dir > 0.0 && s.x_m - s.x_conf_m > zod.end_m) || (dir < 0.0 && s.x_m + s.x_conf_m < zod.start_m);
+        if receding {
+            return false;
+        }
+        let trailing = s.x_m - dir * s.x_conf_m + dir * slowest * dt_s;
+        if dir > 0.0 {
+            trailing <= zod.end_m
+        } else {
+            trailing >= zod.start_m
+        }
+    }
+
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
     /// (x, v·speed_scale) or outside its stated interval. Objects measured longer than
-    /// `max_age` ago are forgotten first; the others are carried forward from their measurement
-    /// instant to `now` at their speed, then timed in the worst case inside their confidence.
+    /// `max_age` ago are kept only as hypotheses while they may still reach the zone (at most
+    /// `permanence`); the others are carried forward from their measurement instant to `now`
+    /// at their speed, then timed in the worst case inside their confidence.
     pub fn fuse(&mut self, now: Instant, p: &FusionParams, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
         out.clear();
-        self.objects.retain(|_, s| now.saturating_duration_since(s.measured) <= p.max_age);
+        self.objects.retain(|_, s| {
+            let age = now.saturating_duration_since(s.measured);
+            age <= p.max_age || (age <= p.permanence && Self::may_still_reach(s, age.as_secs_f64(), zod))
+        });
+        let objects = &self.objects;
+        self.tracks.retain(|k, _| objects.contains_key(k));
         let mut keys: Vec<&ObjectKey> = self.objects.keys().collect();
         keys.sort();
         let v2x: Vec<&RoadState> = keys.iter().filter(|k| matches!(k, ObjectKey::V2x { .. })).map(|k| &self.objects[*k]).collect();
         let push = |s: &RoadState, out: &mut Vec<FusedObject>| {
             // Dead reckoning from the measurement: a CAM at 2 Hz is up to 0.5 s old, a CPM
             // object up to its latency plus its age at the pole.
-            let dt = now.saturating_duration_since(s.measured).as_secs_f64();
+            let age = now.saturating_duration_since(s.measured);
+            let dt = age.as_secs_f64();
             let x = s.x_m + s.v_mps.unwrap_or(0.0) * dt;
             let on_this_road = zod.covers_lateral(s.lateral_m);
             // The worst case runs from the measurement, not from the nominal position now: an
@@ -418,7 +567,7 @@ impl World {
             } else {
                 ZodTiming { t_enter_s: None, t_exit_s: None }
             };
-            out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x) });
+            out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x), hypothesis: age > p.max_age });
         };
         for s in &v2x {
             push(s, out);
@@ -452,7 +601,14 @@ mod tests {
     }
 
     fn params(max_age_s: u64) -> FusionParams {
-        FusionParams { max_age: Duration::from_secs(max_age_s), epsilon: 5.0, speed_scale_s: 1.0, threat: ThreatModel::CONSTANT_VELOCITY }
+        FusionParams {
+            max_age: Duration::from_secs(max_age_s),
+            permanence: Duration::from_secs(max_age_s),
+            epsilon: 5.0,
+            speed_scale_s: 1.0,
+            threat: ThreatModel::CONSTANT_VELOCITY,
+            track: TrackParams { accel_sd_mps2: 2.0, initial_speed_sd_mps: 25.0 },
+        }
     }
 
     #[test]
@@ -484,7 +640,7 @@ mod tests {
         // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
         assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
         // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
-        let accel = ThreatModel { unknown_speed_mps: 30.0, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0 };
+        let accel = ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0 };
         let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &accel).t_enter_s.unwrap();
         assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
         // A cyclist at the same place and speed cannot add a car's acceleration.
@@ -497,6 +653,20 @@ mod tests {
         assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, V, &cv).t_enter_s, Some(0.0));
         // Receding stays out.
         assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, V, &accel).t_enter_s, None);
+        // Physical: capped at 12 m/s, 2 m/s² gets 10 → 12 m/s in 1 s (11 m), then 39 m at 12 m/s.
+        let capped = ThreatModel { max_speed_mps: 12.0, ..accel };
+        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &capped).t_enter_s.unwrap();
+        assert!((t - (1.0 + 39.0 / 12.0)).abs() < 1e-9, "{t}");
+        // An unbounded speed confidence is the cap, not infinity; a measured speeder keeps its speed.
+        assert!((z.worst_case_timing(-75.0, 0.0, Some(10.0), f64::INFINITY, V, &capped).t_enter_s.unwrap() - 50.0 / 12.0).abs() < 1e-9);
+        assert!((z.worst_case_timing(-75.0, 0.0, Some(20.0), 1.0, V, &capped).t_enter_s.unwrap() - 50.0 / 20.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn unavailable_and_out_of_range_confidences_are_unbounded() {
+        assert_eq!(stated_or_unbounded(f64::NAN), f64::INFINITY);
+        assert_eq!(stated_or_unbounded(f64::INFINITY), f64::INFINITY);
+        assert_eq!(stated_or_unbounded(0.8), 0.8);
     }
 
     #[test]

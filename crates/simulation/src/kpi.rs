@@ -280,7 +280,7 @@ mod tests {
                 merge: false,
                 cpm_age_s: None,
                 zod,
-                objects: vec![FusedObject { key: ObjectKey::V2x { station_id: 77 }, x_m: x, v_mps: Some(20.0), t_enter_s: None, t_exit_s: None, inside }],
+                objects: vec![FusedObject { key: ObjectKey::V2x { station_id: 77 }, x_m: x, v_mps: Some(20.0), t_enter_s: None, t_exit_s: None, inside, hypothesis: false }],
                 rx,
                 tx,
                 pose_fallback: None,

@@ -1,0 +1,166 @@
+//! The robot's own track of each object a pole reports: a constant-velocity Kalman filter on
+//! the road line (state: along-road position and signed speed).
+//!
+//! Why the robot tracks what the pole already tracked: the CDD cannot carry the pole's speed
+//! interval once it is wider than 1.25 m/s (SpeedConfidence 126 = "out of range", which the
+//! robot must read as unbounded), and a new track's first reports carry no speed at all. The
+//! positions still come with their confidences (CoordinateConfidence reaches 40.95 m), so the
+//! speed and a bound on it follow from the successive positions — the textbook
+//! white-noise-acceleration model (Bar-Shalom, Li & Kirubarajan, *Estimation with Applications
+//! to Tracking and Navigation*, §6.3.2) — fused with the stated velocity where the sender
+//! bounded it.
+//!
+//! The pole's stated velocity comes out of its own filter over the same detections, so it is
+//! not independent of the positions; its variance is doubled before fusion so that the two
+//! together are never surer than either alone would allow (a conservative bound on the
+//! correlation, not an estimate of it).
+
+use std::time::Instant;
+
+use nalgebra::{Matrix2, RowVector2, Vector2};
+
+/// The 95 % interval of a normal error is ±1.96 σ.
+const Z95: f64 = 1.96;
+/// The 99 % quantile of χ² with one degree of freedom.
+const NIS_99: f64 = 6.63;
+
+/// What a track's filter assumes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackParams {
+    /// Standard deviation of the white-noise acceleration (m/s²).
+    pub accel_sd_mps2: f64,
+    /// The speed standard deviation of a track whose first report has no bounded speed: wide
+    /// enough for the fastest traffic the site sees (m/s).
+    pub initial_speed_sd_mps: f64,
+}
+
+/// One object's filter, at the instant of its last measurement.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoadTrack {
+    x: Vector2<f64>,
+    p: Matrix2<f64>,
+    pub measured: Instant,
+    /// Position measurements taken (a speed from positions needs two).
+    pub updates: u32,
+    /// A bounded speed was fused.
+    speed_bounded: bool,
+}
+
+impl RoadTrack {
+    /// A track from its first report: position with its 95 % half-width, and the stated speed
+    /// and its half-width when the sender bounded it.
+    pub fn new(x_m: f64, x_conf_m: f64, v: Option<(f64, f64)>, measured: Instant, p: &TrackParams) -> Self {
+        let x_sd = x_conf_m / Z95;
+        let (v0, v_sd) = match v {
+            Some((v, conf)) if conf.is_finite() => (v, (conf / Z95) * std::f64::consts::SQRT_2),
+            Some((v, _)) => (v, p.initial_speed_sd_mps),
+            None => (0.0, p.initial_speed_sd_mps),
+        };
+        let speed_bounded = v.is_some_and(|(_, c)| c.is_finite());
+        Self { x: Vector2::new(x_m, v0), p: Matrix2::new(x_sd * x_sd, 0.0, 0.0, v_sd * v_sd), measured, updates: 1, speed_bounded }
+    }
+
+    /// Carries the state to `at` (a later measurement instant); earlier instants are ignored.
+    pub fn predict_to(&mut self, at: Instant, p: &TrackParams) {
+        let dt = at.saturating_duration_since(self.measured).as_secs_f64();
+        if dt <= 0.0 {
+            return;
+        }
+        let f = Matrix2::new(1.0, dt, 0.0, 1.0);
+        let q = p.accel_sd_mps2 * p.accel_sd_mps2;
+        let qm = Matrix2::new(dt.powi(4) / 4.0, dt.powi(3) / 2.0, dt.powi(3) / 2.0, dt * dt) * q;
+        self.x = f * self.x;
+        self.p = f * self.p * f.transpose() + qm;
+        self.measured = at;
+    }
+
+    /// Where the track expects the object at `at`, and the 95 % half-width of that.
+    pub fn predicted(&self, at: Instant, p: &TrackParams) -> (f64, f64) {
+        let mut t = self.clone();
+        t.predict_to(at, p);
+        (t.x[0], Z95 * t.p[(0, 0)].sqrt())
+    }
+
+    /// A position measured at the track's instant, with its 95 % half-width (an unbounded one
+    /// carries no information and is skipped).
+    pub fn update_position(&mut self, x_m: f64, x_conf_m: f64) {
+        if x_conf_m.is_finite() {
+            self.update(RowVector2::new(1.0, 0.0), x_m, (x_conf_m / Z95).max(0.01));
+            self.updates += 1;
+        }
+    }
+
+    /// A stated speed with its 95 % half-width; only a bounded one is informative.
+    pub fn update_speed(&mut self, v_mps: f64, v_conf_mps: f64) {
+        if v_conf_mps.is_finite() {
+            self.update(RowVector2::new(0.0, 1.0), v_mps, (v_conf_mps / Z95).max(0.01) * std::f64::consts::SQRT_2);
+            self.speed_bounded = true;
+        }
+    }
+
+    fn update(&mut self, h: RowVector2<f64>, z: f64, sd: f64) {
+        let mut s = (h * self.p * h.transpose())[(0, 0)] + sd * sd;
+        // A manoeuvre the white-noise model did not expect (hard braking) shows as an
+        // innovation far outside its predicted spread: widen the prediction by the excess
+        // before the update, so that the track follows and its interval says how unsure it is
+        // (adjustable process noise, Bar-Shalom et al. §11.2.2). 6.63 = χ²(1) at 99 %.
+        let innovation = z - (h * self.x)[(0, 0)];
+        let nis = innovation * innovation / s;
+        if nis > NIS_99 {
+            self.p *= nis / NIS_99;
+            s = (h * self.p * h.transpose())[(0, 0)] + sd * sd;
+        }
+        let k = self.p * h.transpose() / s;
+        self.x += k * innovation;
+        // Joseph form: stays symmetric and positive under rounding.
+        let i_kh = Matrix2::identity() - k * h;
+        self.p = i_kh * self.p * i_kh.transpose() + k * k.transpose() * (sd * sd);
+    }
+
+    pub fn x_m(&self) -> f64 {
+        self.x[0]
+    }
+
+    pub fn x_conf_m(&self) -> f64 {
+        Z95 * self.p[(0, 0)].sqrt()
+    }
+
+    /// The speed and its 95 % half-width, or `None` while nothing bounds it: one report
+    /// without a bounded speed (the prior is no measurement).
+    pub fn speed(&self) -> Option<(f64, f64)> {
+        let (v, conf) = (self.x[1], Z95 * self.p[(1, 1)].sqrt());
+        (self.updates > 1 || self.speed_bounded).then_some((v, conf))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    const P: TrackParams = TrackParams { accel_sd_mps2: 1.5, initial_speed_sd_mps: 20.0 };
+
+    #[test]
+    fn speed_and_its_bound_come_from_positions_alone() {
+        // A car at 14 m/s measured every 200 ms with a 4 m (95 %) position confidence and no
+        // speed: after 3 s the speed is known to within about 2 m/s, and the truth is inside.
+        let t0 = Instant::now();
+        let mut t = RoadTrack::new(-120.0, 4.0, None, t0, &P);
+        assert_eq!(t.speed(), None, "one position says nothing about speed");
+        let mut noise = 0.7_f64;
+        for k in 1..=15 {
+            let at = t0 + Duration::from_millis(200 * k);
+            t.predict_to(at, &P);
+            noise = -noise * 0.9; // deterministic ±, inside the stated interval
+            t.update_position(-120.0 + 14.0 * 0.2 * k as f64 + noise, 4.0);
+        }
+        let (v, conf) = t.speed().expect("known after 3 s");
+        assert!((v - 14.0).abs() < conf && conf < 3.0, "{v} ± {conf}");
+        // A stated, bounded speed tightens it further; an unbounded one changes nothing.
+        let before = t.clone();
+        t.update_speed(30.0, f64::INFINITY);
+        assert_eq!(t, before);
+        t.update_speed(14.0, 0.5);
+        assert!(t.speed().unwrap().1 < conf);
+    }
+}

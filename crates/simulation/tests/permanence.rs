@@ -1,0 +1,139 @@
+//! What the robot makes of what the pole cannot say, through the real encoder, framing,
+//! decoder and decision cycle in virtual time: a speed confidence the CDD cannot carry (126)
+//! is unbounded, and a road user that stops being reported while it may still reach the zone
+//! is remembered — it holds STOP until it is seen again, and its re-observation releases it.
+
+use simulation::campaign::CampaignConfig;
+use simulation::harness::VirtualRobot;
+use simulation::pole::{pole_cpm, SeenObject};
+use v2x::cpm::{self, CpmEncoding, ObjectClassKind};
+use v2x::framing::{Framing, GnSource, MessageKind};
+use v2x::geo::LocalFrame;
+use v2x::GeoPosition;
+
+use moderator::decision::State;
+
+/// The campaign's site: robot at the origin, the main road 8 m north of it, a 50 m zone
+/// centred on the robot; the pole stands 20 m west of the robot, 6 m beyond the road.
+const ORIGIN: (f64, f64) = (52.2670, 10.5210);
+const POLE_EAST_M: f64 = -20.0;
+const POLE_NORTH_M: f64 = 14.0;
+const ROAD_NORTH_M: f64 = 8.0;
+
+struct Site {
+    bot: VirtualRobot,
+    pole: GnSource,
+}
+
+impl Site {
+    fn new(fusion: &str) -> Self {
+        let mut cfg = CampaignConfig::default();
+        cfg.moderator.fusion = Some(toml::from_str(fusion).unwrap());
+        let robot = cfg.robot_config().unwrap();
+        let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
+        let (lat, lon) = frame.to_wgs84(POLE_EAST_M, POLE_NORTH_M);
+        let pole = GnSource { station_id: 1001, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: GeoPosition::new(lat, lon) };
+        Self { bot: VirtualRobot::new(&robot, Framing::Uper).unwrap(), pole }
+    }
+
+    /// A CPM measured at `t` about a car at `east_m` on the road moving east at `v` (or none).
+    fn cpm(&mut self, t: f64, car: Option<(f64, Option<f64>, f64)>) {
+        let objects: Vec<SeenObject> = car
+            .map(|(east_m, v, v_conf)| SeenObject {
+                object_id: 7,
+                x_m: east_m - POLE_EAST_M,
+                y_m: ROAD_NORTH_M - POLE_NORTH_M,
+                position_confidence_m: 3.0,
+                velocity_mps: v.map(|v| (v, 0.0)),
+                velocity_confidence_mps: v_conf,
+                age_ms: 0,
+                class: ObjectClassKind::PASSENGER_CAR,
+                class_confidence_pct: 80,
+            })
+            .into_iter()
+            .collect();
+        let (_, now_sys) = self.bot.clock(t);
+        let bytes = cpm::encode_cpm(&pole_cpm(self.pole.station_id, self.pole.position, now_sys, &objects), CpmEncoding::Conformant).unwrap();
+        let src = self.pole;
+        // 100 ms from the pole to the robot.
+        self.bot.deliver(t + 0.1, MessageKind::Cpm, &bytes, &src).unwrap();
+    }
+
+    /// Merge requested, one cycle at `t`: whether the robot shows STOP.
+    fn stop_at(&mut self, t: f64) -> bool {
+        self.bot.merge_signal(t);
+        let stop = self.bot.cycle(t).outcome.state == State::Danger;
+        self.bot.end_cycle();
+        stop
+    }
+}
+
+#[test]
+fn a_speed_confidence_beyond_the_cdd_is_unbounded() {
+    // The pole's 95 % speed interval is 1.5 m/s: the CDD carries it as 126 ("more than
+    // 1.25 m/s"). The decoder says so ...
+    let (_, now_sys) = (0, v2x::units::from_unix_ms(simulation::harness::VIRTUAL_EPOCH_UNIX_MS));
+    let seen = SeenObject { object_id: 1, x_m: 10.0, y_m: 0.0, position_confidence_m: 2.0, velocity_mps: Some((5.0, 0.0)), velocity_confidence_mps: 1.5, age_ms: 0, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 80 };
+    let bytes = cpm::encode_cpm(&pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen]), CpmEncoding::Conformant).unwrap();
+    assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects[0].velocity_confidence_mps, f64::INFINITY);
+    // ... and the robot acts on it: a car 60 m before the zone stated at 5 m/s. Without
+    // acceleration in the worst case, 5 m/s + 1.26 m/s (the code's lower bound) would enter in
+    // 9.6 s (PASS); unbounded, the speed is unknown until the robot's own track bounds it, and
+    // the cap (50 km/h × 1.5 = 20.8 m/s) enters in 2.9 s: STOP.
+    let mut site = Site::new("max_accel_mps2 = 0.0");
+    site.cpm(0.0, Some((-85.0, Some(5.0), 1.5)));
+    assert!(site.stop_at(0.2), "a first report with an unbounded speed interval must be a threat at 60 m");
+    // The same report with a bounded interval (1.2 m/s) is PASS: it is the code, not the car.
+    let mut site = Site::new("max_accel_mps2 = 0.0");
+    site.cpm(0.0, Some((-85.0, Some(5.0), 1.2)));
+    assert!(!site.stop_at(0.2), "5 ± 1.2 m/s at 60 m enters after 9.6 s: no threat");
+}
+
+#[test]
+fn an_occluded_car_holds_stop_until_it_is_seen_again() {
+    let mut site = Site::new("max_age_s = 1.5\npermanence_s = 6.0");
+    // Approaching at 8 m/s, 60 m before the zone (east −85 m), seen for 2 s (10 CPMs) with a
+    // bounded speed: entering within τ_th in the worst case → STOP.
+    let mut t = 0.0;
+    while t < 2.0 - 1e-9 {
+        site.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
+        t += 0.2;
+    }
+    assert!(site.stop_at(2.1));
+    // Hidden behind a truck for 3 s: CPMs keep coming, without it. It is remembered.
+    while t < 5.0 - 1e-9 {
+        site.cpm(t, None);
+        assert!(site.stop_at(t + 0.15), "the occluded car was forgotten at {t:.1} s");
+        t += 0.2;
+    }
+    // Seen again: it had braked and stands 40 m before the zone. No threat: PASS.
+    let mut passed_at = None;
+    while t < 7.0 - 1e-9 {
+        site.cpm(t, Some((-65.0, Some(0.0), 0.3)));
+        if !site.stop_at(t + 0.15) && passed_at.is_none() {
+            passed_at = Some(t);
+        }
+        t += 0.2;
+    }
+    let at = passed_at.expect("the re-observed, stopped car must release the STOP");
+    assert!(at < 6.0, "released only at {at:.1} s");
+}
+
+#[test]
+fn without_permanence_the_same_occlusion_lets_pass() {
+    // The scorer of the previous test can fail: with permanence off (= max_age) the car is
+    // forgotten 1.5 s into the occlusion and the robot shows PASS while it is still coming.
+    let mut site = Site::new("max_age_s = 1.5\npermanence_s = 1.5");
+    let mut t = 0.0;
+    while t < 2.0 - 1e-9 {
+        site.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
+        t += 0.2;
+    }
+    let mut passed = false;
+    while t < 5.0 - 1e-9 {
+        site.cpm(t, None);
+        passed |= !site.stop_at(t + 0.15);
+        t += 0.2;
+    }
+    assert!(passed);
+}
