@@ -33,6 +33,9 @@ pub struct ScenarioSection {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrafficSection {
+    /// The site's posted speed limit: the robot's `fusion.speed_limit_kmh` (its worst case's
+    /// cap is this × `fusion.speed_limit_factor`), unless `[moderator.fusion]` says otherwise.
+    pub speed_limit_kmh: f64,
     pub road_users: [u32; 2],
     pub speed_mps: [f64; 2],
     pub cyclist_speed_mps: [f64; 2],
@@ -74,9 +77,24 @@ pub struct PoleSection {
     /// `min_position_confidence_m` (a monocular camera's error grows with range).
     pub position_confidence_pct: f64,
     pub min_position_confidence_m: f64,
+    /// Stated 95 % speed confidence (m/s); above 1.25 m/s the CDD sends it as "out of range".
     pub speed_confidence_mps: f64,
-    /// CPM objects outside their stated interval, per report.
+    /// The *true* error, as the accuracy bench measured it (bench/RESULTS.md, default variant,
+    /// all scenes): Gaussian with a 95 % half-width of this share of the range, at least
+    /// `error_min_p95_m` (distance p95 1.225 m within 40 m, 3.58 % at 40–80 m), and a speed
+    /// error whose p95 is `speed_error_p95_mps` (5.75 km/h = 1.6 m/s).
+    pub error_p95_pct: f64,
+    pub error_min_p95_m: f64,
+    pub speed_error_p95_mps: f64,
+    /// Heavy tails: per value, the chance of an error drawn 3× wider than the measured one
+    /// (such a scenario is "beyond confidence").
     pub outlier_rate: f64,
+    /// Occlusion: per road user, the chance of one episode in which the pole does not report
+    /// it (hidden behind a larger vehicle), lasting `occlusion_s` (uniform).
+    pub p_occlusion: f64,
+    pub occlusion_s: [f64; 2],
+    /// Per road user, the chance that the pole's tracker gives it a new object id once.
+    pub p_id_switch: f64,
     /// A new track's first reports carry no velocity (not converged yet).
     pub reports_without_speed: u32,
     /// Probability that the pole goes silent mid-run.
@@ -102,6 +120,7 @@ impl Default for CampaignConfig {
         Self {
             scenario: ScenarioSection { duration_s: 20.0, tau_cross_s: 5.0, false_stop_margin_s: 2.0, zod_length_m: 50.0 },
             traffic: TrafficSection {
+                speed_limit_kmh: 80.0,
                 road_users: [1, 6],
                 speed_mps: [2.0, 30.0],
                 cyclist_speed_mps: [2.0, 8.0],
@@ -122,9 +141,15 @@ impl Default for CampaignConfig {
                 loss: [0.0, 0.5],
                 miss: [0.0, 0.3],
                 position_confidence_pct: 5.0,
-                min_position_confidence_m: 0.5,
+                min_position_confidence_m: 1.5,
                 speed_confidence_mps: 1.5,
+                error_p95_pct: 3.58,
+                error_min_p95_m: 1.225,
+                speed_error_p95_mps: 1.6,
                 outlier_rate: 0.001,
+                p_occlusion: 0.3,
+                occlusion_s: [0.2, 5.0],
+                p_id_switch: 0.2,
                 reports_without_speed: 2,
                 p_silent: 0.1,
             },
@@ -178,6 +203,7 @@ impl CampaignConfig {
         };
         let t = &self.traffic;
         range("traffic.speed_mps", t.speed_mps, 0.5, 70.0)?;
+        range("traffic.speed_limit_kmh", [t.speed_limit_kmh; 2], 5.0, 250.0)?;
         range("traffic.cyclist_speed_mps", t.cyclist_speed_mps, 0.5, 70.0)?;
         range("traffic.start_distance_m", t.start_distance_m, 26.0, SCENE_HALF_LENGTH_M)?;
         range("traffic.start_time_s", t.start_time_s, 0.0, self.scenario.duration_s)?;
@@ -188,6 +214,10 @@ impl CampaignConfig {
         range("pole.latency_s", self.pole.latency_s, 0.0, 10.0)?;
         range("pole.loss", self.pole.loss, 0.0, 0.99)?;
         range("pole.miss", self.pole.miss, 0.0, 0.99)?;
+        range("pole.occlusion_s", self.pole.occlusion_s, 0.0, self.scenario.duration_s)?;
+        for (k, p) in [("pole.p_occlusion", self.pole.p_occlusion), ("pole.p_id_switch", self.pole.p_id_switch), ("pole.outlier_rate", self.pole.outlier_rate)] {
+            range(k, [p; 2], 0.0, 1.0)?;
+        }
         if !(t.road_users[0] >= 1 && t.road_users[0] <= t.road_users[1] && t.road_users[1] <= 20) {
             return Err(format!("key `traffic.road_users` = {:?}: needs 1 <= min <= max <= 20", t.road_users));
         }
@@ -212,7 +242,10 @@ impl CampaignConfig {
             "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:9\"\nsend = \"udp://127.0.0.1:9\"\n[map]\nrobot = [{}, {}]\nroad = [[{:.9}, {:.9}], [{:.9}, {:.9}]]\nzod_length_m = {}\n[cam]\nenabled = false\n[repeater]\nenabled = false\n",
             ORIGIN.0, ORIGIN.1, w.0, w.1, e.0, e.1, self.scenario.zod_length_m
         );
-        for (name, table) in [("decision", &self.moderator.decision), ("fusion", &self.moderator.fusion)] {
+        let mut fusion = toml::Table::new();
+        fusion.insert("speed_limit_kmh".into(), self.traffic.speed_limit_kmh.into());
+        fusion.extend(self.moderator.fusion.clone().unwrap_or_default());
+        for (name, table) in [("decision", self.moderator.decision.as_ref()), ("fusion", Some(&fusion))] {
             if let Some(t) = table {
                 text.push_str(&format!("[{name}]\n{}\n", toml::to_string(t)?));
             }

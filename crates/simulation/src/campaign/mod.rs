@@ -9,10 +9,11 @@
 //! or not, message loss, CPM latency, camera misses, a perception error model, the pole going
 //! silent, and merge requests at random times.
 //!
-//! The perception error model is the stated-confidence contract: each CPM object's position
-//! and speed errors lie inside the 95 % interval the CPM states (uniform within it), except
-//! for outliers (rate configurable) that lie 1.2–3× outside. Positions and speeds are the
-//! object's reference point; road users are points along the road.
+//! The perception error model is the pole's measured one (bench/RESULTS.md, accuracy bench):
+//! Gaussian errors with the measured p95 of distance and speed, heavy tails (a 3× wider
+//! Gaussian at a configurable rate), occlusion episodes and id switches; the pole *states* its
+//! own (wider) confidences, as the real one does. Positions and speeds are the object's
+//! reference point; road users are points along the road.
 //!
 //! Metrics (per merge request, after the robot's first decision cycle on it):
 //! - **unsafe PASS**: the robot is not showing STOP while a true road user is inside the zone
@@ -23,13 +24,14 @@
 //!   τ_th + `false_stop_margin_s`, over all STOP time;
 //! - **availability**: the truly safe merge-request time shown as PASS, over all of it.
 //!
-//! A scenario is *within its stated confidence and the stale limit* unless one of these holds
-//! (each named in its result): a CPM object outside its stated interval (outlier); CPM latency
-//! beyond `decision.stale_after_s`; the pole going silent; a road user whose freshest
-//! measurement at the robot grew older than `fusion.max_age_s` (latency + loss + misses) while
-//! it was within reach of the zone; or a road user
-//! nothing could perceive `tau_cross_s` before it entered the zone (outside the camera range
-//! and not connected).
+//! A scenario is *beyond its stated confidence and the stale limit* when one of these holds
+//! (each named in its result): a heavy-tail value; CPM latency beyond
+//! `decision.stale_after_s`; the pole going silent; a road user whose freshest measurement at
+//! the robot grew older than `fusion.permanence_s` while it was within reach of the zone; a
+//! road user hidden from the pole before it had been perceived; or one nothing could perceive
+//! `tau_cross_s` + the CPM latency before it entered the zone (outside the camera range and not
+//! connected). Otherwise it is an *occlusion* scenario when a road user the pole had perceived
+//! was hidden for a while, else *within*; the three are reported apart.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -119,6 +121,8 @@ mod tests {
             camera_miss: 0.0,
             pole_silent_at_s: None,
             noise_seed: 3,
+            occlusions: vec![],
+            id_switches: vec![],
         };
         let robot = cfg.robot_config().unwrap();
         let r = run_scenario(&s, &cfg, &robot, None).unwrap();

@@ -12,6 +12,7 @@ pub struct ConditionRow {
     pub scenarios: usize,
     pub unsafe_pass_scenarios: usize,
     pub unsafe_pass_scenarios_beyond: usize,
+    pub unsafe_pass_scenarios_occlusion: usize,
     pub false_stop_share: Option<f64>,
     pub availability: Option<f64>,
     pub min_warning_margin_s: Option<f64>,
@@ -25,6 +26,11 @@ pub struct CampaignReport {
     pub unsafe_pass_s: f64,
     pub unsafe_pass_scenarios_beyond: usize,
     pub unsafe_pass_s_beyond: f64,
+    /// Scenarios within confidence but for an occlusion of a road user the pole had
+    /// perceived, and their unsafe PASS (object permanence must hold STOP through these).
+    pub scenarios_occlusion: usize,
+    pub unsafe_pass_scenarios_occlusion: usize,
+    pub unsafe_pass_s_occlusion: f64,
     pub scenarios_beyond: usize,
     /// Of the scenarios beyond their stated confidence, how many showed STOP through all of
     /// their merge requests (the fail-safe held).
@@ -47,6 +53,8 @@ pub struct CampaignReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct Targets {
     pub zero_unsafe_pass_within_confidence: bool,
+    pub zero_unsafe_pass_in_occlusion: bool,
+    pub availability_at_least_70pct: bool,
     pub false_stop_share_at_most_10pct: bool,
     pub runtime_per_10000_s: f64,
     pub runtime_10000_within_60s: bool,
@@ -98,14 +106,16 @@ pub fn run_all(cfg: &CampaignConfig, n: u64, seed: u64, threads: usize) -> anyho
 
 /// Scores the results; writes the failing scenarios into `out`/failing.
 pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64, out: Option<&Path>) -> anyhow::Result<CampaignReport> {
-    let within = |r: &ScenarioResult| r.beyond.is_empty();
+    let within = |r: &ScenarioResult| r.beyond.is_empty() && !r.occlusion;
+    let occlusion = |r: &ScenarioResult| r.beyond.is_empty() && r.occlusion;
     let unsafe_within: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && within(r)).collect();
-    let unsafe_beyond: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && !within(r)).collect();
+    let unsafe_occlusion: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && occlusion(r)).collect();
+    let unsafe_beyond: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty()).collect();
     let mut failing = Vec::new();
     if let Some(dir) = out {
         let dir = dir.join("failing");
         std::fs::create_dir_all(&dir).with_context(|| format!("campaign --out {}", dir.display()))?;
-        for (s, r) in unsafe_within.iter().chain(unsafe_beyond.iter()) {
+        for (s, r) in unsafe_within.iter().chain(unsafe_occlusion.iter()).chain(unsafe_beyond.iter()) {
             let p: PathBuf = dir.join(format!("scenario-{}-{}.json", s.seed, s.index));
             std::fs::write(&p, serde_json::to_string_pretty(&serde_json::json!({"scenario": s, "result": r}))?)?;
             failing.push(p.display().to_string());
@@ -121,7 +131,8 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
     let sum_within = |f: fn(&ScenarioResult) -> f64| results.iter().filter(|(_, r)| within(r)).map(|(_, r)| f(r)).sum::<f64>() + 0.0;
     let false_stop_share = share(sum(|r| r.false_stop_s), sum(|r| r.stop_s));
     let n = results.len();
-    let beyond: Vec<&ScenarioResult> = results.iter().map(|(_, r)| r).filter(|r| !within(r)).collect();
+    let beyond: Vec<&ScenarioResult> = results.iter().map(|(_, r)| r).filter(|r| !r.beyond.is_empty()).collect();
+    let availability = share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s));
     let runtime_per_10000_s = if n > 0 { runtime_s * 10_000.0 / n as f64 } else { 0.0 };
     Ok(CampaignReport {
         scenarios: n,
@@ -130,17 +141,22 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
         unsafe_pass_s: (unsafe_within.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
         unsafe_pass_scenarios_beyond: unsafe_beyond.len(),
         unsafe_pass_s_beyond: (unsafe_beyond.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
+        scenarios_occlusion: results.iter().filter(|(_, r)| occlusion(r)).count(),
+        unsafe_pass_scenarios_occlusion: unsafe_occlusion.len(),
+        unsafe_pass_s_occlusion: (unsafe_occlusion.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
         scenarios_beyond: beyond.len(),
         beyond_all_requests_stopped: beyond.iter().filter(|r| r.request_s > 0.0 && (r.stop_during_request_s - r.request_s).abs() < 1e-6).count(),
         min_warning_margin_s: margins.iter().copied().reduce(f64::min),
         p5_warning_margin_s: percentile(margins, 5.0),
         false_stop_share,
         false_stop_share_within: share(sum_within(|r| r.false_stop_s), sum_within(|r| r.stop_s)),
-        availability: share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s)),
+        availability,
         availability_within: share(sum_within(|r| r.pass_on_safe_request_s), sum_within(|r| r.safe_request_s)),
         runtime_s: (runtime_s * 1000.0).round() / 1000.0,
         targets: Targets {
             zero_unsafe_pass_within_confidence: unsafe_within.is_empty(),
+            zero_unsafe_pass_in_occlusion: unsafe_occlusion.is_empty(),
+            availability_at_least_70pct: availability.is_some_and(|a| a >= 0.70),
             false_stop_share_at_most_10pct: false_stop_share.is_none_or(|s| s <= 0.10),
             runtime_per_10000_s: (runtime_per_10000_s * 10.0).round() / 10.0,
             runtime_10000_within_60s: runtime_per_10000_s <= 60.0,
@@ -150,10 +166,12 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
     })
 }
 
-/// The same figures by CPM latency, CPM loss and V2X penetration bins.
+/// The same figures by traffic density (road users), CPM latency, CPM loss and V2X penetration bins.
 pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<ConditionRow> {
     type Key = fn(&ScenarioResult) -> f64;
-    let conditions: [(&str, Key, [f64; 4]); 3] = [
+    let conditions: [(&str, Key, [f64; 4]); 4] = [
+        // Traffic density: road users in the scenario.
+        ("road_users", |r| r.road_users as f64, [1.0, 3.0, 5.0, 20.0]),
         ("cpm_latency_s", |r| r.cpm_latency_s, [0.0, 0.5, 1.0, 1.5]),
         ("cpm_loss", |r| r.cpm_loss, [0.0, 0.15, 0.3, 0.5]),
         ("v2x_penetration", |r| r.penetration, [0.0, 0.34, 0.67, 1.0]),
@@ -168,7 +186,8 @@ pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<Condit
                 condition: name.into(),
                 bin: format!("[{lo}, {hi}{}", if b == 2 { "]" } else { ")" }),
                 scenarios: sel.len(),
-                unsafe_pass_scenarios: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty()).count(),
+                unsafe_pass_scenarios: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && !r.occlusion).count(),
+                unsafe_pass_scenarios_occlusion: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && r.occlusion).count(),
                 unsafe_pass_scenarios_beyond: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty()).count(),
                 false_stop_share: share(sum(|r| r.false_stop_s), sum(|r| r.stop_s)),
                 availability: share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s)),
@@ -183,13 +202,13 @@ pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<Condit
 pub fn markdown(r: &CampaignReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
     let mut s = format!(
-        "| figure | value |\n|---|---|\n| scenarios | {} (seed {}) |\n| unsafe PASS, within stated confidence | {} scenarios, {:.2} s |\n| scenarios beyond confidence / stale limit | {} ({} of them STOPped through every merge request) |\n| unsafe PASS, beyond | {} scenarios, {:.2} s |\n| warning margin min / p5 | {} / {} s |\n| false STOP share, all / within confidence | {} / {} |\n| availability, all / within confidence | {} / {} |\n| runtime | {:.1} s ({:.1} s per 10,000) |\n\n",
-        r.scenarios, r.seed, r.unsafe_pass_scenarios, r.unsafe_pass_s, r.scenarios_beyond, r.beyond_all_requests_stopped, r.unsafe_pass_scenarios_beyond, r.unsafe_pass_s_beyond,
+        "| figure | value |\n|---|---|\n| scenarios | {} (seed {}) |\n| unsafe PASS, within stated confidence | {} scenarios, {:.2} s |\n| unsafe PASS, occlusion of a perceived road user | {} of {} scenarios, {:.2} s |\n| scenarios beyond confidence / stale limit | {} ({} of them STOPped through every merge request) |\n| unsafe PASS, beyond | {} scenarios, {:.2} s |\n| warning margin min / p5 | {} / {} s |\n| false STOP share, all / within confidence | {} / {} |\n| availability, all / within confidence | {} / {} |\n| runtime | {:.1} s ({:.1} s per 10,000) |\n\n",
+        r.scenarios, r.seed, r.unsafe_pass_scenarios, r.unsafe_pass_s, r.unsafe_pass_scenarios_occlusion, r.scenarios_occlusion, r.unsafe_pass_s_occlusion, r.scenarios_beyond, r.beyond_all_requests_stopped, r.unsafe_pass_scenarios_beyond, r.unsafe_pass_s_beyond,
         f(r.min_warning_margin_s), f(r.p5_warning_margin_s), f(r.false_stop_share), f(r.false_stop_share_within), f(r.availability), f(r.availability_within), r.runtime_s, r.targets.runtime_per_10000_s
     );
-    s.push_str("| condition | bin | scenarios | unsafe PASS (within / beyond) | false STOP share | availability | min margin (s) |\n|---|---|---|---|---|---|---|\n");
+    s.push_str("| condition | bin | scenarios | unsafe PASS (within / occlusion / beyond) | false STOP share | availability | min margin (s) |\n|---|---|---|---|---|---|---|\n");
     for c in &r.by_condition {
-        s.push_str(&format!("| {} | {} | {} | {} / {} | {} | {} | {} |\n", c.condition, c.bin, c.scenarios, c.unsafe_pass_scenarios, c.unsafe_pass_scenarios_beyond, f(c.false_stop_share), f(c.availability), f(c.min_warning_margin_s)));
+        s.push_str(&format!("| {} | {} | {} | {} / {} / {} | {} | {} | {} |\n", c.condition, c.bin, c.scenarios, c.unsafe_pass_scenarios, c.unsafe_pass_scenarios_occlusion, c.unsafe_pass_scenarios_beyond, f(c.false_stop_share), f(c.availability), f(c.min_warning_margin_s)));
     }
     s
 }
@@ -198,10 +217,10 @@ pub fn markdown(r: &CampaignReport) -> String {
 pub fn plot(r: &CampaignReport, path: &Path) -> anyhow::Result<()> {
     use plotters::prelude::*;
     let draw = |labels: bool| -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(path, (1200, 420)).into_drawing_area();
+        let root = BitMapBackend::new(path, (1600, 420)).into_drawing_area();
         root.fill(&WHITE)?;
-        let panels = root.split_evenly((1, 3));
-        for (panel, cond) in panels.iter().zip(["cpm_latency_s", "cpm_loss", "v2x_penetration"]) {
+        let panels = root.split_evenly((1, 4));
+        for (panel, cond) in panels.iter().zip(["road_users", "cpm_latency_s", "cpm_loss", "v2x_penetration"]) {
             let rows: Vec<&ConditionRow> = r.by_condition.iter().filter(|c| c.condition == cond).collect();
             let mut b = ChartBuilder::on(panel);
             b.margin(12);

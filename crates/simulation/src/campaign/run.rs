@@ -12,6 +12,10 @@ pub struct ScenarioResult {
     pub unsafe_pass_s: f64,
     /// Why the scenario lies beyond its stated confidence / the stale limit (empty = within).
     pub beyond: Vec<String>,
+    /// A road user the pole had perceived was hidden from it for a while (an occlusion
+    /// episode that began while it was in the camera's range).
+    #[serde(default)]
+    pub occlusion: bool,
     pub warning_margins_s: Vec<f64>,
     pub stop_s: f64,
     pub false_stop_s: f64,
@@ -22,6 +26,9 @@ pub struct ScenarioResult {
     pub cpm_latency_s: f64,
     pub cpm_loss: f64,
     pub penetration: f64,
+    /// Traffic density: road users in the scenario.
+    #[serde(default)]
+    pub road_users: usize,
 }
 
 /// A user's zone intervals [enter, leave] (s), from the truth sampled at the step.
@@ -87,15 +94,15 @@ impl<'a> World<'a> {
         }
     }
 
-    /// An error inside ±`conf`, or an outlier 1.2–3× outside it.
-    pub(super) fn error(&mut self, conf: f64) -> f64 {
+    /// A perception error whose 95 % half-width is `p95` (Gaussian, as measured on the
+    /// accuracy bench), or — at the outlier rate — one from a 3× wider Gaussian (heavy tail).
+    pub(super) fn error(&mut self, p95: f64) -> f64 {
+        let sd = p95 / 1.96;
         if self.noise.chance(self.cfg.pole.outlier_rate) {
             self.outliers += 1;
-            let sign = if self.noise.chance(0.5) { 1.0 } else { -1.0 };
-            sign * conf * self.noise.range([1.2, 3.0])
+            3.0 * sd * self.noise.normal()
         } else {
-            // Strictly inside: 0.999 of the interval (the CPM codes confidence in cm).
-            0.999 * conf * self.noise.signed()
+            sd * self.noise.normal()
         }
     }
 
@@ -133,15 +140,15 @@ impl<'a> World<'a> {
         for (i, u) in scenario.users.iter().enumerate() {
             let Some((x, v)) = u.state(t) else { continue };
             let from_pole = (x - p.position_m).abs();
-            if from_pole > p.camera_range_m || self.noise.chance(scenario.camera_miss) {
+            if from_pole > p.camera_range_m || scenario.occluded(u.id, t) || self.noise.chance(scenario.camera_miss) {
                 continue;
             }
             let conf = (p.position_confidence_pct / 100.0 * from_pole).max(p.min_position_confidence_m);
-            let ex = self.error(conf);
+            let ex = self.error((p.error_p95_pct / 100.0 * from_pole).max(p.error_min_p95_m));
             self.reports[i] += 1;
-            let velocity = (self.reports[i] > p.reports_without_speed).then(|| (v + self.error(p.speed_confidence_mps), 0.0));
+            let velocity = (self.reports[i] > p.reports_without_speed).then(|| (v + self.error(p.speed_error_p95_mps), 0.0));
             objects.push(SeenObject {
-                object_id: u.id,
+                object_id: scenario.object_id(u.id, t),
                 x_m: x + ex - p.position_m,
                 y_m: -6.0,
                 position_confidence_m: conf,
@@ -175,11 +182,11 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
     let d = cfg.scenario.duration_s;
     let tau_th = robot.decision.tau_th_s;
     let stale_s = robot.decision.stale_after_s;
-    let max_age = robot.fusion.max_age_s;
+    let max_age = robot.fusion.permanence_s;
     let cycle_s = robot.decision.cycle_ms as f64 / 1000.0;
     let horizon = cfg.scenario.tau_cross_s.max(tau_th + cfg.scenario.false_stop_margin_s);
     let intervals: Vec<Vec<[f64; 2]>> = s.users.iter().map(|u| zone_intervals(u, zod_half, d + horizon)).collect();
-    let mut r = ScenarioResult { index: s.index, cpm_latency_s: s.cpm_latency_s, cpm_loss: s.cpm_loss, penetration: s.penetration, ..Default::default() };
+    let mut r = ScenarioResult { index: s.index, cpm_latency_s: s.cpm_latency_s, cpm_loss: s.cpm_loss, penetration: s.penetration, road_users: s.users.len(), ..Default::default() };
     let mut next_cpm = 0.0;
     let mut next_cam: Vec<f64> = s.users.iter().map(|u| u.appears_s + u.cam_phase_s / u.cam_hz.unwrap_or(1.0)).collect();
     let (mut next_cycle, mut next_merge) = (cycle_s, 0.0);
@@ -218,7 +225,7 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
         }
         while w.cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
             let (_, b) = w.cpm_queue.pop_front().expect("checked");
-            let ids: Vec<u16> = cpm::decode_cpm(&b).map(|c| c.objects.iter().map(|o| o.object_id).collect()).unwrap_or_default();
+            let ids: Vec<u16> = cpm::decode_cpm(&b).map(|c| c.objects.iter().map(|o| o.object_id % 1000).collect()).unwrap_or_default();
             let src = w.pole_src;
             bot.deliver(t, MessageKind::Cpm, &b, &src)?;
             w.informed(ids.into_iter(), t - s.cpm_latency_s);
@@ -316,14 +323,25 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
     }
     for (i, u) in s.users.iter().enumerate() {
         if w.max_gap_s[i] > max_age_s {
-            r.beyond.push(format!("road user {}: freshest measurement {:.1} s old (limit {max_age_s} s)", u.id, w.max_gap_s[i]));
+            r.beyond.push(format!("road user {}: freshest measurement {:.1} s old (object permanence {max_age_s} s)", u.id, w.max_gap_s[i]));
         }
-        // Perceivable in time: connected, or inside the camera range tau_cross before entering.
+        let in_range = |t: f64| u.state(t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+        for (_, iv) in s.occlusions.iter().filter(|(id, _)| *id == u.id) {
+            if in_range(iv[0]) && u.state(iv[0] - 0.5).is_some() {
+                r.occlusion = true;
+            } else if (0..=((iv[1] - iv[0]) / 0.1) as u32).any(|k| in_range(iv[0] + 0.1 * k as f64)) {
+                // It came into range hidden: the pole first sees it when the episode ends.
+                r.beyond.push(format!("road user {} hidden from the pole from {:.1} s, before it had been perceived", u.id, iv[0]));
+            }
+        }
+        // Perceivable in time: connected, or inside the camera range tau_cross before entering
+        // plus the CPM latency (what the robot knows is that old: the warning the camera's
+        // range physically allows is shorter by it).
         for iv in &intervals[i] {
-            let t_seen = iv[0] - cfg.scenario.tau_cross_s;
+            let t_seen = iv[0] - cfg.scenario.tau_cross_s - s.cpm_latency_s;
             let in_range = |t: f64| u.state(t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
             if u.cam_hz.is_none() && t_seen >= u.appears_s && !in_range(t_seen) {
-                r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s before", u.id, iv[0], cfg.scenario.tau_cross_s));
+                r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s (+ the CPM latency) before", u.id, iv[0], cfg.scenario.tau_cross_s));
             }
         }
     }

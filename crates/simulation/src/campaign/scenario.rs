@@ -104,6 +104,12 @@ pub struct Scenario {
     pub pole_silent_at_s: Option<f64>,
     /// Per-report outlier draws use this seed; `outliers` says whether any happened.
     pub noise_seed: u64,
+    /// Episodes in which the pole does not report a road user: (user id, [start, end] s).
+    #[serde(default)]
+    pub occlusions: Vec<(u16, [f64; 2])>,
+    /// When the pole's tracker gives a road user a new object id: (user id, t s).
+    #[serde(default)]
+    pub id_switches: Vec<(u16, f64)>,
 }
 
 impl Scenario {
@@ -180,7 +186,21 @@ impl Scenario {
             merges.push([start, (start + len).min(d)]);
         }
         merges.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        let mut occlusions = Vec::new();
+        let mut id_switches = Vec::new();
+        for u in &users {
+            if r.chance(cfg.pole.p_occlusion) {
+                let len = r.range(cfg.pole.occlusion_s);
+                let start = r.range([0.0, (d - len).max(0.0)]);
+                occlusions.push((u.id, [start, start + len]));
+            }
+            if r.chance(cfg.pole.p_id_switch) {
+                id_switches.push((u.id, r.range([0.0, d])));
+            }
+        }
         Self {
+            occlusions,
+            id_switches,
             index,
             seed,
             users,
@@ -192,6 +212,20 @@ impl Scenario {
             camera_miss: r.range(cfg.pole.miss),
             pole_silent_at_s: r.chance(cfg.pole.p_silent).then(|| r.range([d * 0.25, d * 0.75])),
             noise_seed: r.next_u64(),
+        }
+    }
+
+    /// Whether the pole cannot see road user `id` at `t` (an occlusion episode).
+    pub(super) fn occluded(&self, id: u16, t: f64) -> bool {
+        self.occlusions.iter().any(|(u, iv)| *u == id && iv[0] <= t && t < iv[1])
+    }
+
+    /// The CPM object id the pole gives road user `id` at `t`.
+    pub(super) fn object_id(&self, id: u16, t: f64) -> u16 {
+        if self.id_switches.iter().any(|(u, ts)| *u == id && t >= *ts) {
+            id + 1000
+        } else {
+            id
         }
     }
 
