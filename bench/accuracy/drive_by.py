@@ -322,6 +322,9 @@ def render_scene(scene, out_dir, sprites, frames=None):
             veh.update(length=rng.uniform(6.0, 10.0), width=rng.uniform(2.2, 2.5), height=rng.uniform(2.6, 3.4))
         elif cls == 5:
             veh.update(length=rng.uniform(10.5, 12.5), width=2.55, height=3.1)
+    # The whole trajectories (what `state` needs), for scorers that follow vehicles beyond
+    # the camera's view (bench/chain: a Zone of Danger behind the pole).
+    json.dump(vehicles, open(os.path.join(out_dir, "vehicles.json"), "w"), indent=0)
     n_frames = frames or int(DURATION_S * FPS)
     enc = subprocess.Popen(["ffmpeg", "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{WIDTH}x{HEIGHT}", "-r", str(FPS), "-i", "-",
                             "-c:v", "libx264", "-preset", "veryfast", "-crf", "23", "-pix_fmt", "yuv420p", os.path.join(out_dir, "drive-by.mp4")],

@@ -509,21 +509,28 @@ impl World {
         self.objects.is_empty()
     }
 
-    /// Whether an object no longer reported for `dt_s` may still reach the zone: it is on this
-    /// road, was not receding from the zone, and the trailing end of its interval (its slowest
-    /// speed inside the confidence, from the far end of its position interval) has not yet
-    /// passed the zone's far edge. Leaving a sensor's view is no evidence of anything: a road
-    /// user hidden behind a truck or in a gap between sensors is still there.
-    fn may_still_reach(s: &RoadState, dt_s: f64, zod: &ZoneOfDanger) -> bool {
+    /// Whether an object no longer reported for `age` is kept as a hypothesis: it may still
+    /// reach the zone — it is on this road, was not receding from the zone, and the trailing
+    /// end of its interval (its slowest speed inside the confidence, from the far end of its
+    /// position interval) has not yet passed the zone's far edge. One whose slowest speed is
+    /// not zero is kept until that trailing end has passed, however long its way through a gap
+    /// between sensors takes; one that may have stopped (or of unknown speed) at most
+    /// `permanence`. Leaving a sensor's view is no evidence of anything: a road user hidden
+    /// behind a truck or in a gap between sensors is still there.
+    fn hypothesis_alive(s: &RoadState, age: Duration, permanence: Duration, zod: &ZoneOfDanger) -> bool {
+        let dt_s = age.as_secs_f64();
         if !zod.covers_lateral(s.lateral_m) {
             return false;
         }
-        let Some(v) = s.v_mps else { return true };
+        let Some(v) = s.v_mps else { return age <= permanence };
         if v.abs() <= STOPPED_MPS {
             // A stopped road user is no threat under the ZoD rule until it is seen moving.
             return false;
         }
         let (dir, slowest) = (v.signum(), (v.abs() - s.v_conf_mps).max(0.0));
+        if slowest <= STOPPED_MPS && age > permanence {
+            return false;
+        }
         let receding = (dir > 0.0 && s.x_m - s.x_conf_m > zod.end_m) || (dir < 0.0 && s.x_m + s.x_conf_m < zod.start_m);
         if receding {
             return false;
@@ -545,7 +552,7 @@ impl World {
         out.clear();
         self.objects.retain(|_, s| {
             let age = now.saturating_duration_since(s.measured);
-            age <= p.max_age || (age <= p.permanence && Self::may_still_reach(s, age.as_secs_f64(), zod))
+            age <= p.max_age || Self::hypothesis_alive(s, age, p.permanence, zod)
         });
         let objects = &self.objects;
         self.tracks.retain(|k, _| objects.contains_key(k));

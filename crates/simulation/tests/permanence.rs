@@ -120,20 +120,29 @@ fn an_occluded_car_holds_stop_until_it_is_seen_again() {
 }
 
 #[test]
-fn without_permanence_the_same_occlusion_lets_pass() {
-    // The scorer of the previous test can fail: with permanence off (= max_age) the car is
-    // forgotten 1.5 s into the occlusion and the robot shows PASS while it is still coming.
-    let mut site = Site::new("max_age_s = 1.5\npermanence_s = 1.5");
+fn a_hypothesis_ends_when_its_interval_has_passed_the_zone() {
+    // The same car, never seen again (it drove on through a gap between sensors): STOP is
+    // held while its interval may be in the zone, and released once even its slowest speed
+    // inside the confidence has carried it past the zone's far edge — not forever.
+    let mut site = Site::new("max_age_s = 1.5\npermanence_s = 6.0");
     let mut t = 0.0;
     while t < 2.0 - 1e-9 {
         site.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
         t += 0.2;
     }
-    let mut passed = false;
-    while t < 5.0 - 1e-9 {
+    let mut released_at = None;
+    while t < 40.0 {
         site.cpm(t, None);
-        passed |= !site.stop_at(t + 0.15);
+        let stop = site.stop_at(t + 0.15);
+        // At 8 m/s it reaches the zone's far edge (east +25 m) about 12 s after its last report.
+        if t < 12.0 {
+            assert!(stop, "released at {t:.1} s while the car may still be in the zone");
+        }
+        if !stop && released_at.is_none() {
+            released_at = Some(t);
+        }
         t += 0.2;
     }
-    assert!(passed);
+    let at = released_at.expect("a hypothesis must end once its interval has passed the zone");
+    assert!(at < 25.0, "held until {at:.1} s");
 }

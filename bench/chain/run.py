@@ -1,0 +1,353 @@
+#!/usr/bin/env python3
+"""The whole chain on ground truth: pole → CPM over UDP → live robot → STOP/PASS, scored
+against trajectories the product never sees.
+
+For each scene of the accuracy generator (bench/accuracy/drive_by.py: its own camera, road,
+trajectories and GPS noise; nothing there imports polecam), the pole is calibrated with the
+wizard from the scene's noisy surveyed points (as bench/accuracy does), then
+
+    polecam run   (the video paced at its own 25 fps, CPMs to udp://127.0.0.1:P, BTP-B)
+      → moderator run   (a live robot whose map puts it and its Zone of Danger on the
+                         generated road, 35–85 m *behind* the pole: vehicles in the two
+                         approach lanes leave the camera's view ~8 m before the pole and
+                         cross the zone unseen — the case object permanence is for)
+      ← merge requests  (datagrams every 100 ms: throughout the scene, or in random episodes)
+
+and every decision cycle of the robot's log is scored against the generator's trajectories
+(vehicles.json, `drive_by.state`), on the pole's capture clock:
+
+- unsafe PASS: no STOP while a merge is requested and a true vehicle's body is inside the zone
+  or enters it within τ (5 s) — counted only from the moment the camera could physically
+  have warned: its first frame in view within 150 m, unoccluded, plus 1 s for the chain
+  (track confirmation, the 200 ms CPM period, the link);
+- warning margin per entry (entry − start of the STOP that covers it) and the margin the
+  camera allowed (entry − first frame in view);
+- false STOP share: STOP time with no true vehicle inside or entering within τ + 2 s;
+- availability: the truly safe merge-request time shown as PASS;
+- capture → decision: for every received CPM, the first decision cycle after it minus the
+  CPM's reference time (the capture of the frame it reports).
+
+    bash bench/chain.sh [--json] [--scenes 0,2] [--frames N] [--merge continuous|random]
+
+With --json the last line is one JSON object (all scenes together, and per scene).
+"""
+import argparse
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "accuracy"))
+import drive_by  # noqa: E402
+import run as accuracy  # noqa: E402
+
+REPO = drive_by.REPO
+POLECAM = os.path.join(REPO, "target", "release", "polecam")
+MODERATOR = os.path.join(REPO, "target", "release", "moderator")
+TAU_S = 5.0
+FALSE_STOP_MARGIN_S = 2.0
+# The zone, along the road (north), behind the camera that looks north; 50 m long.
+ZONE_CENTRE_M = -60.0
+ZONE_LENGTH_M = 50.0
+# The camera could warn from its first unoccluded frame within this range, plus the chain's
+# own delay.
+PERCEIVABLE_RANGE_M = 150.0
+CHAIN_ALLOWANCE_S = 1.0
+# The generator's traffic runs at 5–30 m/s: an 80 km/h road (30 m/s = 1.35 × the limit).
+SPEED_LIMIT_KMH = 80.0
+
+
+def free_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def robot_toml(meta, obu_port, merge_port, log_path):
+    """The robot's map on the generated road: the road's centre line (four lanes, the
+    calibrated one is lane 0), the robot 6 m beyond the road's west edge beside the zone."""
+    lane0 = meta["scene"]["lane_offset_m"]
+    w = drive_by.LANE_WIDTH_M
+    centre = lane0 - w / 2 + drive_by.LANES * w / 2
+    south, north = drive_by.to_wgs84(centre, -400.0), drive_by.to_wgs84(centre, 400.0)
+    robot = drive_by.to_wgs84(lane0 - w / 2 - 6.0, ZONE_CENTRE_M)
+    return f"""# bench/chain: the robot beside the generated road, its zone behind the pole
+station_id = 4242
+[obu]
+listen = "udp://127.0.0.1:{obu_port}"
+send = "udp://127.0.0.1:9"
+framing = "btp-b"
+[map]
+robot = [{robot[0]:.9f}, {robot[1]:.9f}]
+road = [[{south[0]:.9f}, {south[1]:.9f}], [{north[0]:.9f}, {north[1]:.9f}]]
+zod_length_m = {ZONE_LENGTH_M}
+zod_width_m = 50.0
+[fusion]
+speed_limit_kmh = {SPEED_LIMIT_KMH}
+[merge]
+listen = "udp://127.0.0.1:{merge_port}"
+hold_s = 0.5
+[cam]
+enabled = false
+[repeater]
+enabled = false
+[log]
+path = "{log_path}"
+"""
+
+
+def merge_episodes(mode, duration_s, rng):
+    if mode == "continuous":
+        return [(0.0, duration_s)]
+    out, t = [], rng.uniform(0.5, 2.0)
+    while t < duration_s:
+        length = rng.uniform(2.0, 6.0)
+        out.append((t, min(duration_s, t + length)))
+        t += length + rng.uniform(0.5, 3.0)
+    return out
+
+
+def send_merges(port, episodes, t0, stop):
+    """`{"merge": true}` every 100 ms inside the episodes (seconds after t0, wall clock)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        while not stop.is_set():
+            t = time.time() - t0
+            if any(a <= t <= b for a, b in episodes):
+                s.sendto(b'{"merge": true}', ("127.0.0.1", port))
+            time.sleep(0.1)
+
+
+def run_scene(i, a, sprites, rng):
+    scene = drive_by.SCENES[i]
+    d = os.path.join(a.out, scene["name"])
+    stamp = os.path.join(d, "frames.txt")
+    want = str(a.frames or int(drive_by.DURATION_S * drive_by.FPS))
+    if not os.path.exists(os.path.join(d, "vehicles.json")) or not os.path.exists(stamp) or open(stamp).read() != want:
+        drive_by.render_scene(scene, d, sprites, a.frames)
+        open(stamp, "w").write(want)
+    meta = json.load(open(os.path.join(d, "scene.json")))
+    accuracy.calibrate(d, meta)
+    n_frames = int(want)
+    duration_s = n_frames / drive_by.FPS
+    obu_port, merge_port = free_port(), free_port()
+    log_path = os.path.join(d, "chain.moderator.jsonl")
+    objs_path = os.path.join(d, "chain.objects.jsonl")
+    for p in (log_path, objs_path):
+        if os.path.exists(p):
+            os.remove(p)
+    robot_cfg = os.path.join(d, "chain.robot.toml")
+    open(robot_cfg, "w").write(robot_toml(meta, obu_port, merge_port, log_path))
+    pole_cfg = os.path.join(d, "chain.pole.toml")
+    text = accuracy.config_text(d, meta, accuracy.VARIANTS[accuracy.DEFAULT]).replace("realtime = false", "realtime = true")
+    open(pole_cfg, "w").write(text + f'\n[obu]\nurl = "udp://127.0.0.1:{obu_port}"\nframing = "btp-b"\n')
+    env = dict(os.environ)
+    env.setdefault("ORT_DYLIB_PATH", subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True).stdout.strip())
+    robot = subprocess.Popen([MODERATOR, "run", "--config", robot_cfg, "--seconds", str(duration_s + 8.0)], cwd=REPO, env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    episodes = merge_episodes(a.merge, duration_s + 4.0, rng)
+    stop = threading.Event()
+    t0 = time.time()
+    sender = threading.Thread(target=send_merges, args=(merge_port, episodes, t0, stop), daemon=True)
+    sender.start()
+    pole = subprocess.run([POLECAM, "run", "--config", pole_cfg, "--objects-out", objs_path], cwd=REPO, env=env,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if pole.returncode != 0:
+        raise SystemExit(f"polecam run failed ({pole.returncode}):\n{pole.stderr[-2000:]}")
+    # The robot keeps running past the video: its log must show the fail-safe too, but the
+    # score stops at the video's end.
+    stop.set()
+    robot.terminate()
+    try:
+        robot.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        robot.kill()
+    vehicles = json.load(open(os.path.join(d, "vehicles.json")))
+    truth = accuracy.load_jsonl(os.path.join(d, "truth.jsonl"))
+    objects = accuracy.load_jsonl(objs_path)
+    lines = accuracy.load_jsonl(log_path)
+    if not objects or not lines:
+        raise SystemExit(f"{scene['name']}: no objects ({len(objects)}) or no robot log ({len(lines)}); robot stderr:\n{robot.stderr.read()[-2000:]}")
+    # Wall-clock merge episodes → the pole's capture clock (video second 0).
+    start_ms = video_start_unix_ms(objects)
+    offset_s = (t0 * 1000.0 - start_ms) / 1000.0
+    requests = [(a_ + offset_s, b_ + offset_s) for a_, b_ in episodes]
+    return score(scene["name"], vehicles, truth, lines, start_ms, duration_s, requests)
+
+
+def video_start_unix_ms(objects):
+    """Capture time of video frame 0: each row's capture time minus its frame's offset."""
+    from datetime import datetime
+    starts = []
+    for o in objects:
+        t = datetime.fromisoformat(o["t_capture_utc"].replace("Z", "+00:00")).timestamp() * 1000.0
+        starts.append(t - o["frame"] * 1000.0 / drive_by.FPS)
+    return float(np.median(starts))
+
+
+def zone_intervals(veh, until_s):
+    """[enter, leave] of the vehicle's body in the zone (s), sampled at 10 ms."""
+    lo, hi = ZONE_CENTRE_M - ZONE_LENGTH_M / 2, ZONE_CENTRE_M + ZONE_LENGTH_M / 2
+    out, open_at = [], None
+    for k in range(int(until_s * 100) + 1):
+        t = k / 100.0
+        st = drive_by.state(veh, t)
+        inside = st is not None and st[0] - veh["length"] / 2 <= hi and st[0] + veh["length"] / 2 >= lo
+        if inside and open_at is None:
+            open_at = t
+        elif not inside and open_at is not None:
+            out.append((open_at, t))
+            open_at = None
+    if open_at is not None:
+        out.append((open_at, math.inf))
+    return out
+
+
+def first_perceivable(truth):
+    """Per vehicle id: the first frame time it is in view, unclipped, unoccluded, within range."""
+    seen = {}
+    for row in truth:
+        for g in row["vehicles"]:
+            if g["id"] not in seen and not g["truncated"] and g["occlusion"] < 0.5 and abs(g["along_m"]) <= PERCEIVABLE_RANGE_M:
+                seen[g["id"]] = row["t_s"]
+    return seen
+
+
+def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
+    horizon = duration_s + TAU_S + FALSE_STOP_MARGIN_S + 30.0
+    intervals = {v["id"]: zone_intervals(v, horizon) for v in vehicles}
+    perceivable = first_perceivable(truth)
+
+    def requested(t):
+        return any(a <= t <= b for a, b in requests)
+
+    def threat(t, within_s, physical):
+        for vid, ivs in intervals.items():
+            for a, b in ivs:
+                if a - within_s <= t <= b:
+                    if not physical:
+                        return True
+                    p = perceivable.get(vid)
+                    if p is not None and t >= p + CHAIN_ALLOWANCE_S:
+                        return True
+        return False
+
+    cycles = []
+    for ln in lines:
+        t = (ln["t_ms"] - start_ms) / 1000.0
+        if 0.5 <= t <= duration_s:
+            cycles.append((t, ln["state"] == "DANGER", ln))
+    if len(cycles) < 10:
+        raise SystemExit(f"{name}: only {len(cycles)} robot cycles inside the video")
+    dt = float(np.median(np.diff([c[0] for c in cycles])))
+    r = dict(scene=name, cycles=len(cycles), unsafe_pass_s=0.0, stop_s=0.0, false_stop_s=0.0, safe_request_s=0.0, pass_on_safe_s=0.0, request_s=0.0)
+    stop_spans, since = [], None
+    for t, stop, _ in cycles:
+        if stop:
+            r["stop_s"] += dt
+            if not threat(t, TAU_S + FALSE_STOP_MARGIN_S, False):
+                r["false_stop_s"] += dt
+            since = t if since is None else since
+        elif since is not None:
+            stop_spans.append((since, t))
+            since = None
+        if requested(t):
+            r["request_s"] += dt
+            if not stop and threat(t, TAU_S, True):
+                r["unsafe_pass_s"] += dt
+            if not threat(t, TAU_S, False):
+                r["safe_request_s"] += dt
+                r["pass_on_safe_s"] += 0.0 if stop else dt
+    if since is not None:
+        stop_spans.append((since, math.inf))
+    entries, margins, available = 0, [], []
+    for vid, ivs in intervals.items():
+        for a, _ in ivs:
+            if 0.5 <= a <= duration_s and requested(a):
+                entries += 1
+                span = next((s for s in stop_spans if s[0] <= a <= s[1]), None)
+                margins.append(a - span[0] if span else 0.0)
+                if vid in perceivable:
+                    available.append(a - perceivable[vid])
+    # Capture → decision: each received CPM's reference time to the first cycle after it.
+    latencies = []
+    cycle_ms = [ln["t_ms"] for _, _, ln in cycles]
+    for _, _, ln in cycles:
+        for rx in ln.get("rx", []):
+            if rx.get("type") == "CPM" and rx.get("ref_ms"):
+                k = np.searchsorted(cycle_ms, rx["t_rx_ms"])
+                if k < len(cycle_ms):
+                    latencies.append(cycle_ms[k] - rx["ref_ms"])
+    r.update(
+        entries=entries,
+        min_warning_margin_s=round(min(margins), 3) if margins else None,
+        min_available_margin_s=round(min(available), 3) if available else None,
+        cpms=len(latencies),
+        capture_to_decision_ms_p50=round(float(np.percentile(latencies, 50)), 1) if latencies else None,
+        capture_to_decision_ms_p99=round(float(np.percentile(latencies, 99)), 1) if latencies else None,
+    )
+    r["latencies"] = latencies
+    r["margins"] = margins
+    return r
+
+
+def summary(per_scene):
+    tot = lambda k: sum(s[k] for s in per_scene)  # noqa: E731
+    lat = [x for s in per_scene for x in s.pop("latencies")]
+    margins = [x for s in per_scene for x in s.pop("margins")]
+    out = dict(
+        scenes=len(per_scene),
+        unsafe_pass_s=round(tot("unsafe_pass_s"), 2),
+        entries=tot("entries"),
+        min_warning_margin_s=round(min(margins), 3) if margins else None,
+        false_stop_share=round(tot("false_stop_s") / tot("stop_s"), 4) if tot("stop_s") > 0 else None,
+        availability=round(tot("pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
+        capture_to_decision_ms_p99=round(float(np.percentile(lat, 99)), 1) if lat else None,
+        capture_to_decision_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
+    )
+    for s in per_scene:
+        for k in ("unsafe_pass_s", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "request_s"):
+            s[k] = round(s[k], 2)
+    out["per_scene"] = per_scene
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--scenes", default="0,1,2")
+    ap.add_argument("--frames", type=int, help="frames per scene (default the whole 16 s drive-by)")
+    ap.add_argument("--merge", choices=["continuous", "random"], default="continuous")
+    ap.add_argument("--seed", type=int, default=1, help="merge episodes (--merge random)")
+    ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
+    a = ap.parse_args()
+    for b in (POLECAM, MODERATOR):
+        if not os.access(b, os.X_OK):
+            raise SystemExit(f"{b} is not built (bash bench/chain.sh builds it)")
+    rng = np.random.default_rng(a.seed)
+    t0 = time.time()
+    sprites = drive_by.cut_sprites(os.path.join(a.out, "sprites"))
+    per_scene = []
+    for i in (int(s) for s in a.scenes.split(",")):
+        s = run_scene(i, a, sprites, rng)
+        print(f"{s['scene']:18s} unsafe PASS {s['unsafe_pass_s']:.1f} s  entries {s['entries']}  min margin {s['min_warning_margin_s']} s "
+              f"(camera allowed {s['min_available_margin_s']} s)  false STOP {s['false_stop_s']:.1f}/{s['stop_s']:.1f} s  "
+              f"PASS on safe {s['pass_on_safe_s']:.1f}/{s['safe_request_s']:.1f} s  capture→decision p99 {s['capture_to_decision_ms_p99']} ms", flush=True)
+        per_scene.append(s)
+    out = summary(per_scene)
+    print(f"\nall scenes: unsafe PASS {out['unsafe_pass_s']} s, {out['entries']} entries, min margin {out['min_warning_margin_s']} s, "
+          f"false STOP share {out['false_stop_share']}, availability {out['availability']}, capture→decision p99 {out['capture_to_decision_ms_p99']} ms "
+          f"({time.time() - t0:.0f} s)")
+    if a.json:
+        print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
