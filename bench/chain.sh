@@ -7,6 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ ! -x .venv/bin/python ] || ! command -v ffmpeg >/dev/null; then bash scripts/setup.sh >&2; fi
-cargo build --release --quiet --bin polecam --bin moderator >&2
+cargo build --release --quiet --bin polecam >&2
+cargo build --release --quiet -p moderator-cli --bin moderator >&2
 export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$(bash scripts/ort-path.sh)}"
 exec .venv/bin/python bench/chain/run.py "$@"

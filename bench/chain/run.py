@@ -17,9 +17,11 @@ and every decision cycle of the robot's log is scored against the generator's tr
 (vehicles.json, `drive_by.state`), on the pole's capture clock:
 
 - unsafe PASS: no STOP while a merge is requested and a true vehicle's body is inside the zone
-  or enters it within τ (5 s) — counted only from the moment the camera could physically
-  have warned: its first frame in view within 150 m, unoccluded, plus 1 s for the chain
-  (track confirmation, the 200 ms CPM period, the link);
+  or enters it within τ (5 s) — counted only from the moment the camera could have warned:
+  its first frame in view within 80 m (the range the product promises), unoccluded, plus 1 s
+  for the chain (track confirmation, the 200 ms CPM period, the link); the same figure for a
+  robot that never stops is reported beside it (`unsafe_pass_s_if_never_stop`), so a scene
+  without a real threat cannot pass for a safe robot;
 - warning margin per entry (entry − start of the STOP that covers it) and the margin the
   camera allowed (entry − first frame in view);
 - false STOP share: STOP time with no true vehicle inside or entering within τ + 2 s;
@@ -46,7 +48,18 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "accuracy"))
 import drive_by  # noqa: E402
-import run as accuracy  # noqa: E402
+
+
+def _accuracy_bench():
+    """bench/accuracy/run.py by its path (this file is a `run.py` too)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("accuracy_bench", os.path.join(HERE, "..", "accuracy", "run.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+accuracy = _accuracy_bench()
 
 REPO = drive_by.REPO
 POLECAM = os.path.join(REPO, "target", "release", "polecam")
@@ -56,10 +69,15 @@ FALSE_STOP_MARGIN_S = 2.0
 # The zone, along the road (north), behind the camera that looks north; 50 m long.
 ZONE_CENTRE_M = -60.0
 ZONE_LENGTH_M = 50.0
-# The camera could warn from its first unoccluded frame within this range, plus the chain's
-# own delay.
-PERCEIVABLE_RANGE_M = 150.0
+# The camera could warn from its first unoccluded frame within this range — the range the
+# product promises to report (the accuracy bench's recall target holds within 80 m; beyond it
+# the far field covers the calibrated lane only, issue 30) — plus the chain's own delay.
+PERCEIVABLE_RANGE_M = 80.0
 CHAIN_ALLOWANCE_S = 1.0
+# The pole's layout for real time on this CPU: the ROI at 640 plus the far-field tile, both
+# cores (the frontier's `roi-640-far`, ~13 fps here) with the product's tracker defaults; the
+# accuracy bench's default (1280-wide ROI) runs at ~4 fps here and drops 85 % of the frames.
+CHAIN_VARIANT = dict(estimator="kalman", ground="plane", roi=True, input=640, far="auto", threads=2)
 # The generator's traffic runs at 5–30 m/s: an 80 km/h road (30 m/s = 1.35 × the limit).
 SPEED_LIMIT_KMH = 80.0
 
@@ -145,7 +163,9 @@ def run_scene(i, a, sprites, rng):
     robot_cfg = os.path.join(d, "chain.robot.toml")
     open(robot_cfg, "w").write(robot_toml(meta, obu_port, merge_port, log_path))
     pole_cfg = os.path.join(d, "chain.pole.toml")
-    text = accuracy.config_text(d, meta, accuracy.VARIANTS[accuracy.DEFAULT]).replace("realtime = false", "realtime = true")
+    # The accuracy bench's config, played in real time with the product's one-frame queue
+    # (drop-oldest: a late frame is worth less than the next one).
+    text = accuracy.config_text(d, meta, CHAIN_VARIANT).replace("realtime = false", "realtime = true").replace("queue_capacity = 4", "queue_capacity = 1")
     open(pole_cfg, "w").write(text + f'\n[obu]\nurl = "udp://127.0.0.1:{obu_port}"\nframing = "btp-b"\n')
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True).stdout.strip())
@@ -159,6 +179,7 @@ def run_scene(i, a, sprites, rng):
     sender.start()
     pole = subprocess.run([POLECAM, "run", "--config", pole_cfg, "--objects-out", objs_path], cwd=REPO, env=env,
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    open(os.path.join(d, "chain.polecam.log"), "w").write(pole.stderr)
     if pole.returncode != 0:
         raise SystemExit(f"polecam run failed ({pole.returncode}):\n{pole.stderr[-2000:]}")
     # The robot keeps running past the video: its log must show the fail-safe too, but the
@@ -179,7 +200,16 @@ def run_scene(i, a, sprites, rng):
     start_ms = video_start_unix_ms(objects)
     offset_s = (t0 * 1000.0 - start_ms) / 1000.0
     requests = [(a_ + offset_s, b_ + offset_s) for a_, b_ in episodes]
+    json.dump(dict(requests=requests, start_ms=start_ms, duration_s=duration_s), open(os.path.join(d, "chain.requests.json"), "w"))
     return score(scene["name"], vehicles, truth, lines, start_ms, duration_s, requests)
+
+
+def rescore(i, a):
+    """Scores a scene's last run again from its files (no new run)."""
+    d = os.path.join(a.out, drive_by.SCENES[i]["name"])
+    q = json.load(open(os.path.join(d, "chain.requests.json")))
+    return score(drive_by.SCENES[i]["name"], json.load(open(os.path.join(d, "vehicles.json"))), accuracy.load_jsonl(os.path.join(d, "truth.jsonl")),
+                 accuracy.load_jsonl(os.path.join(d, "chain.moderator.jsonl")), q["start_ms"], q["duration_s"], [tuple(x) for x in q["requests"]])
 
 
 def video_start_unix_ms(objects):
@@ -225,8 +255,11 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
     intervals = {v["id"]: zone_intervals(v, horizon) for v in vehicles}
     perceivable = first_perceivable(truth)
 
-    def requested(t):
-        return any(a <= t <= b for a, b in requests)
+    def requested(t, from_first_cycle=True):
+        # As the campaign counts it: a request counts from the robot's first decision cycle
+        # on it (the datagram, then the next 100 ms cycle).
+        lag = 0.2 if from_first_cycle else 0.0
+        return any(a + lag <= t <= b for a, b in requests)
 
     def threat(t, within_s, physical):
         for vid, ivs in intervals.items():
@@ -247,7 +280,7 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
     if len(cycles) < 10:
         raise SystemExit(f"{name}: only {len(cycles)} robot cycles inside the video")
     dt = float(np.median(np.diff([c[0] for c in cycles])))
-    r = dict(scene=name, cycles=len(cycles), unsafe_pass_s=0.0, stop_s=0.0, false_stop_s=0.0, safe_request_s=0.0, pass_on_safe_s=0.0, request_s=0.0)
+    r = dict(scene=name, cycles=len(cycles), unsafe_at_s=[], unsafe_pass_s=0.0, unsafe_pass_s_if_never_stop=0.0, stop_s=0.0, false_stop_s=0.0, safe_request_s=0.0, pass_on_safe_s=0.0, request_s=0.0)
     stop_spans, since = [], None
     for t, stop, _ in cycles:
         if stop:
@@ -260,8 +293,11 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
             since = None
         if requested(t):
             r["request_s"] += dt
-            if not stop and threat(t, TAU_S, True):
-                r["unsafe_pass_s"] += dt
+            if threat(t, TAU_S, True):
+                r["unsafe_pass_s_if_never_stop"] += dt
+                if not stop:
+                    r["unsafe_pass_s"] += dt
+                    r["unsafe_at_s"].append(round(t, 2))
             if not threat(t, TAU_S, False):
                 r["safe_request_s"] += dt
                 r["pass_on_safe_s"] += 0.0 if stop else dt
@@ -270,7 +306,7 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
     entries, margins, available = 0, [], []
     for vid, ivs in intervals.items():
         for a, _ in ivs:
-            if 0.5 <= a <= duration_s and requested(a):
+            if 0.5 <= a <= duration_s and requested(a, False):
                 entries += 1
                 span = next((s for s in stop_spans if s[0] <= a <= s[1]), None)
                 margins.append(a - span[0] if span else 0.0)
@@ -305,6 +341,7 @@ def summary(per_scene):
     out = dict(
         scenes=len(per_scene),
         unsafe_pass_s=round(tot("unsafe_pass_s"), 2),
+        unsafe_pass_s_if_never_stop=round(tot("unsafe_pass_s_if_never_stop"), 2),
         entries=tot("entries"),
         min_warning_margin_s=round(min(margins), 3) if margins else None,
         false_stop_share=round(tot("false_stop_s") / tot("stop_s"), 4) if tot("stop_s") > 0 else None,
@@ -313,7 +350,7 @@ def summary(per_scene):
         capture_to_decision_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
     )
     for s in per_scene:
-        for k in ("unsafe_pass_s", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "request_s"):
+        for k in ("unsafe_pass_s", "unsafe_pass_s_if_never_stop", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "request_s"):
             s[k] = round(s[k], 2)
     out["per_scene"] = per_scene
     return out
@@ -327,7 +364,9 @@ def main():
     ap.add_argument("--merge", choices=["continuous", "random"], default="continuous")
     ap.add_argument("--seed", type=int, default=1, help="merge episodes (--merge random)")
     ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
+    ap.add_argument("--rescore", action="store_true", help="score the scenes' last runs again, without running them")
     a = ap.parse_args()
+    a.out = os.path.abspath(a.out)
     for b in (POLECAM, MODERATOR):
         if not os.access(b, os.X_OK):
             raise SystemExit(f"{b} is not built (bash bench/chain.sh builds it)")
@@ -336,7 +375,7 @@ def main():
     sprites = drive_by.cut_sprites(os.path.join(a.out, "sprites"))
     per_scene = []
     for i in (int(s) for s in a.scenes.split(",")):
-        s = run_scene(i, a, sprites, rng)
+        s = rescore(i, a) if a.rescore else run_scene(i, a, sprites, rng)
         print(f"{s['scene']:18s} unsafe PASS {s['unsafe_pass_s']:.1f} s  entries {s['entries']}  min margin {s['min_warning_margin_s']} s "
               f"(camera allowed {s['min_available_margin_s']} s)  false STOP {s['false_stop_s']:.1f}/{s['stop_s']:.1f} s  "
               f"PASS on safe {s['pass_on_safe_s']:.1f}/{s['safe_request_s']:.1f} s  capture→decision p99 {s['capture_to_decision_ms_p99']} ms", flush=True)
