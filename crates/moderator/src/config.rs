@@ -155,10 +155,10 @@ pub struct FusionSection {
     /// most while it may still reach the zone (s).
     #[serde(default = "d_permanence")]
     pub permanence_s: f64,
-    /// The robot's own track of each pole object: the white-noise acceleration's standard
-    /// deviation (m/s²).
-    #[serde(default = "d_track_accel")]
-    pub track_accel_sd_mps2: f64,
+    /// The robot's own track of each pole object: the white-noise jerk's standard deviation
+    /// of its constant-acceleration model (m/s³).
+    #[serde(default = "d_track_jerk")]
+    pub track_jerk_sd_mps3: f64,
 }
 fn d_max_accel_vru() -> f64 {
     1.0
@@ -178,7 +178,7 @@ fn d_max_speed_vru() -> f64 {
 fn d_permanence() -> f64 {
     6.0
 }
-fn d_track_accel() -> f64 {
+fn d_track_jerk() -> f64 {
     1.0
 }
 fn d_max_accel() -> f64 {
@@ -367,7 +367,7 @@ impl FusionSection {
         for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
             check_not_negative(out, k, v);
         }
-        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_accel_sd_mps2", self.track_accel_sd_mps2)] {
+        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3)] {
             check_positive(out, k, v);
         }
         out.require(self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(), "fusion.speed_limit_factor", self.speed_limit_factor, "must be at least 1 (the cap is never below the limit)");
@@ -522,7 +522,7 @@ impl RobotConfig {
             speed_scale_s: f.speed_scale_s,
             threat: ThreatModel { unknown_speed_mps: cap, max_speed_mps: cap, max_speed_vru_mps: f.max_speed_vru_mps, max_accel_mps2: f.max_accel_mps2, max_accel_vru_mps2: f.max_accel_vru_mps2 },
             // The prior of a track without a bounded speed spans the cap.
-            track: TrackParams { accel_sd_mps2: f.track_accel_sd_mps2, initial_speed_sd_mps: cap },
+            track: TrackParams { jerk_sd_mps3: f.track_jerk_sd_mps3, initial_accel_sd_mps2: f.max_accel_mps2 / 2.0, initial_speed_sd_mps: cap },
         }
     }
 

@@ -1,14 +1,15 @@
-//! The robot's own track of each object a pole reports: a constant-velocity Kalman filter on
-//! the road line (state: along-road position and signed speed).
+//! The robot's own track of each object a pole reports: a constant-acceleration Kalman filter
+//! on the road line (state: along-road position, signed speed and acceleration).
 //!
 //! Why the robot tracks what the pole already tracked: the CDD cannot carry the pole's speed
 //! interval once it is wider than 1.25 m/s (SpeedConfidence 126 = "out of range", which the
 //! robot must read as unbounded), and a new track's first reports carry no speed at all. The
 //! positions still come with their confidences (CoordinateConfidence reaches 40.95 m), so the
-//! speed and a bound on it follow from the successive positions — the textbook
-//! white-noise-acceleration model (Bar-Shalom, Li & Kirubarajan, *Estimation with Applications
-//! to Tracking and Navigation*, §6.3.2) — fused with the stated velocity where the sender
-//! bounded it.
+//! speed and a bound on it follow from the successive positions — the Wiener-process
+//! acceleration model (Bar-Shalom, Li & Kirubarajan, *Estimation with Applications to Tracking
+//! and Navigation*, §6.3.3) — fused with the stated velocity where the sender bounded it. A
+//! constant-velocity model was tried first: it lagged a car accelerating at 2.8 m/s² by 6 m/s
+//! after 3 s, outside its own interval, and the campaign caught the robot passing into it.
 //!
 //! The pole's stated velocity comes out of its own filter over the same detections, so it is
 //! not independent of the positions; its variance is doubled before fusion so that the two
@@ -17,7 +18,7 @@
 
 use std::time::Instant;
 
-use nalgebra::{Matrix2, RowVector2, Vector2};
+use nalgebra::{Matrix3, RowVector3, Vector3};
 
 /// The 95 % interval of a normal error is ±1.96 σ.
 const Z95: f64 = 1.96;
@@ -27,8 +28,11 @@ const NIS_99: f64 = 6.63;
 /// What a track's filter assumes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackParams {
-    /// Standard deviation of the white-noise acceleration (m/s²).
-    pub accel_sd_mps2: f64,
+    /// Standard deviation of the white-noise jerk (m/s³).
+    pub jerk_sd_mps3: f64,
+    /// The prior standard deviation of a new track's acceleration (m/s²): half the class's
+    /// largest, so that the prior's 95 % spans it.
+    pub initial_accel_sd_mps2: f64,
     /// The speed standard deviation of a track whose first report has no bounded speed: wide
     /// enough for the fastest traffic the site sees (m/s).
     pub initial_speed_sd_mps: f64,
@@ -37,8 +41,8 @@ pub struct TrackParams {
 /// One object's filter, at the instant of its last measurement.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoadTrack {
-    x: Vector2<f64>,
-    p: Matrix2<f64>,
+    x: Vector3<f64>,
+    p: Matrix3<f64>,
     pub measured: Instant,
     /// Position measurements taken (a speed from positions needs two).
     pub updates: u32,
@@ -57,7 +61,8 @@ impl RoadTrack {
             None => (0.0, p.initial_speed_sd_mps),
         };
         let speed_bounded = v.is_some_and(|(_, c)| c.is_finite());
-        Self { x: Vector2::new(x_m, v0), p: Matrix2::new(x_sd * x_sd, 0.0, 0.0, v_sd * v_sd), measured, updates: 1, speed_bounded }
+        let a_sd = p.initial_accel_sd_mps2;
+        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), measured, updates: 1, speed_bounded }
     }
 
     /// Carries the state to `at` (a later measurement instant); earlier instants are ignored.
@@ -66,9 +71,14 @@ impl RoadTrack {
         if dt <= 0.0 {
             return;
         }
-        let f = Matrix2::new(1.0, dt, 0.0, 1.0);
-        let q = p.accel_sd_mps2 * p.accel_sd_mps2;
-        let qm = Matrix2::new(dt.powi(4) / 4.0, dt.powi(3) / 2.0, dt.powi(3) / 2.0, dt * dt) * q;
+        let f = Matrix3::new(1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
+        let q = p.jerk_sd_mps3 * p.jerk_sd_mps3;
+        #[rustfmt::skip]
+        let qm = Matrix3::new(
+            dt.powi(5) / 20.0, dt.powi(4) / 8.0, dt.powi(3) / 6.0,
+            dt.powi(4) / 8.0, dt.powi(3) / 3.0, dt * dt / 2.0,
+            dt.powi(3) / 6.0, dt * dt / 2.0, dt,
+        ) * q;
         self.x = f * self.x;
         self.p = f * self.p * f.transpose() + qm;
         self.measured = at;
@@ -85,7 +95,7 @@ impl RoadTrack {
     /// carries no information and is skipped).
     pub fn update_position(&mut self, x_m: f64, x_conf_m: f64) {
         if x_conf_m.is_finite() {
-            self.update(RowVector2::new(1.0, 0.0), x_m, (x_conf_m / Z95).max(0.01));
+            self.update(RowVector3::new(1.0, 0.0, 0.0), x_m, (x_conf_m / Z95).max(0.01));
             self.updates += 1;
         }
     }
@@ -93,12 +103,12 @@ impl RoadTrack {
     /// A stated speed with its 95 % half-width; only a bounded one is informative.
     pub fn update_speed(&mut self, v_mps: f64, v_conf_mps: f64) {
         if v_conf_mps.is_finite() {
-            self.update(RowVector2::new(0.0, 1.0), v_mps, (v_conf_mps / Z95).max(0.01) * std::f64::consts::SQRT_2);
+            self.update(RowVector3::new(0.0, 1.0, 0.0), v_mps, (v_conf_mps / Z95).max(0.01) * std::f64::consts::SQRT_2);
             self.speed_bounded = true;
         }
     }
 
-    fn update(&mut self, h: RowVector2<f64>, z: f64, sd: f64) {
+    fn update(&mut self, h: RowVector3<f64>, z: f64, sd: f64) {
         let mut s = (h * self.p * h.transpose())[(0, 0)] + sd * sd;
         // A manoeuvre the white-noise model did not expect (hard braking) shows as an
         // innovation far outside its predicted spread: widen the prediction by the excess
@@ -113,7 +123,7 @@ impl RoadTrack {
         let k = self.p * h.transpose() / s;
         self.x += k * innovation;
         // Joseph form: stays symmetric and positive under rounding.
-        let i_kh = Matrix2::identity() - k * h;
+        let i_kh = Matrix3::identity() - k * h;
         self.p = i_kh * self.p * i_kh.transpose() + k * k.transpose() * (sd * sd);
     }
 
@@ -138,7 +148,7 @@ mod tests {
     use super::*;
     use std::time::Duration;
 
-    const P: TrackParams = TrackParams { accel_sd_mps2: 1.5, initial_speed_sd_mps: 20.0 };
+    const P: TrackParams = TrackParams { jerk_sd_mps3: 1.0, initial_accel_sd_mps2: 1.5, initial_speed_sd_mps: 20.0 };
 
     #[test]
     fn speed_and_its_bound_come_from_positions_alone() {
@@ -155,12 +165,35 @@ mod tests {
             t.update_position(-120.0 + 14.0 * 0.2 * k as f64 + noise, 4.0);
         }
         let (v, conf) = t.speed().expect("known after 3 s");
-        assert!((v - 14.0).abs() < conf && conf < 3.0, "{v} ± {conf}");
+        assert!((v - 14.0).abs() < conf && conf < 4.0, "{v} ± {conf}");
         // A stated, bounded speed tightens it further; an unbounded one changes nothing.
         let before = t.clone();
         t.update_speed(30.0, f64::INFINITY);
         assert_eq!(t, before);
         t.update_speed(14.0, 0.5);
         assert!(t.speed().unwrap().1 < conf);
+    }
+
+    #[test]
+    fn an_accelerating_car_stays_inside_its_interval() {
+        // 8 m/s, then 2.8 m/s² from 1 s on, measured every 200 ms (4 m, 95 %): the speed's
+        // interval holds the truth throughout (the case a constant-velocity model lost).
+        let t0 = Instant::now();
+        let mut t = RoadTrack::new(-150.0, 4.0, None, t0, &P);
+        let (mut x, mut v) = (-150.0, 8.0);
+        let mut noise = 0.9_f64;
+        for k in 1..=25 {
+            let at = t0 + Duration::from_millis(200 * k);
+            let a = if k > 5 { 2.8 } else { 0.0 };
+            x += v * 0.2 + 0.5 * a * 0.04;
+            v += a * 0.2;
+            t.predict_to(at, &P);
+            noise = -noise * 0.95;
+            t.update_position(x + noise, 4.0);
+            if k >= 10 {
+                let (est, conf) = t.speed().unwrap();
+                assert!((est - v).abs() <= conf, "step {k}: {est} ± {conf} vs {v}");
+            }
+        }
     }
 }

@@ -614,7 +614,7 @@ mod tests {
             epsilon: 5.0,
             speed_scale_s: 1.0,
             threat: ThreatModel::CONSTANT_VELOCITY,
-            track: TrackParams { accel_sd_mps2: 2.0, initial_speed_sd_mps: 25.0 },
+            track: TrackParams { jerk_sd_mps3: 1.0, initial_accel_sd_mps2: 1.5, initial_speed_sd_mps: 25.0 },
         }
     }
 
