@@ -400,8 +400,6 @@ pub struct World {
     /// fresh as this, whatever the network delay.
     pub last_cpm: Option<Instant>,
     pub last_cam: Option<Instant>,
-    /// Pole objects that took over the track of an object whose id ended (counted).
-    pub reassociated: u64,
     scratch_keys: Vec<ObjectKey>,
 }
 
@@ -497,7 +495,6 @@ impl World {
             .min_by(|a, b| a.0.total_cmp(&b.0))?
             .1;
         self.objects.remove(&best);
-        self.reassociated += 1;
         self.tracks.remove(&best)
     }
 

@@ -59,6 +59,17 @@ impl Site {
         self.bot.deliver(t + 0.1, MessageKind::Cpm, &bytes, &src).unwrap();
     }
 
+    /// The car approaching at 8 m/s from 60 m before the zone (east −85 m), reported with a
+    /// bounded speed for 2 s (10 CPMs); returns the time of the next CPM.
+    fn see_the_car_approach(&mut self) -> f64 {
+        let mut t = 0.0;
+        while t < 2.0 - 1e-9 {
+            self.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
+            t += 0.2;
+        }
+        t
+    }
+
     /// Merge requested, one cycle at `t`: whether the robot shows STOP.
     fn stop_at(&mut self, t: f64) -> bool {
         self.bot.merge_signal(t);
@@ -92,13 +103,8 @@ fn a_speed_confidence_beyond_the_cdd_is_unbounded() {
 #[test]
 fn an_occluded_car_holds_stop_until_it_is_seen_again() {
     let mut site = Site::new("max_age_s = 1.5\npermanence_s = 6.0");
-    // Approaching at 8 m/s, 60 m before the zone (east −85 m), seen for 2 s (10 CPMs) with a
-    // bounded speed: entering within τ_th in the worst case → STOP.
-    let mut t = 0.0;
-    while t < 2.0 - 1e-9 {
-        site.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
-        t += 0.2;
-    }
+    // Seen approaching for 2 s: entering within τ_th in the worst case → STOP.
+    let mut t = site.see_the_car_approach();
     assert!(site.stop_at(2.1));
     // Hidden behind a truck for 3 s: CPMs keep coming, without it. It is remembered.
     while t < 5.0 - 1e-9 {
@@ -125,11 +131,7 @@ fn a_hypothesis_ends_when_its_interval_has_passed_the_zone() {
     // held while its interval may be in the zone, and released once even its slowest speed
     // inside the confidence has carried it past the zone's far edge — not forever.
     let mut site = Site::new("max_age_s = 1.5\npermanence_s = 6.0");
-    let mut t = 0.0;
-    while t < 2.0 - 1e-9 {
-        site.cpm(t, Some((-85.0 + 8.0 * t, Some(8.0), 1.0)));
-        t += 0.2;
-    }
+    let mut t = site.see_the_car_approach();
     let mut released_at = None;
     while t < 40.0 {
         site.cpm(t, None);
