@@ -222,13 +222,17 @@ fn ground_section(h: &HomographyFit, located: &[(f64, f64)], points: usize, lane
     }
 }
 
-/// Computes the calibration, or says why not.
-pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
-    let line = reference_line(input)?;
-    let (w, h) = input.image_size;
-    let (rows, all) = lane_points(input, &line)?;
-    let road = lane_road_line(&rows)?;
-    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
+/// The median lane width (m) from the points of the other lanes: each one's lateral offset
+/// over its lane number. None where every point is on the calibrated lane.
+fn median_lane_width_m(all: &[PixelPoint], located: &[(f64, f64)]) -> Option<f64> {
+    let mut w: Vec<f64> = all.iter().zip(located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
+    w.sort_by(f64::total_cmp);
+    (!w.is_empty()).then(|| w[w.len() / 2])
+}
+
+/// Sorts the fit's rows along the reference line and refuses too few of them, or two that
+/// project to the same place (a duplicate or a point collinear in s).
+fn check_fit_rows(rows: &mut [(GpsPoint, f64, f64, f64, f64)]) -> Result<(), CalibrateError> {
     let n = rows.len();
     if n < 3 {
         return Err(CalibrateError::Refused(format!(
@@ -244,6 +248,19 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             )));
         }
     }
+    Ok(())
+}
+
+
+/// Computes the calibration, or says why not.
+pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
+    let line = reference_line(input)?;
+    let (w, h) = input.image_size;
+    let (rows, all) = lane_points(input, &line)?;
+    let road = lane_road_line(&rows)?;
+    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
+    check_fit_rows(&mut rows)?;
+    let n = rows.len();
     let s: Vec<f64> = rows.iter().map(|r| r.3).collect();
     let d: Vec<f64> = rows.iter().map(|r| r.4).collect();
     let straight: Vec<f64> = rows.iter().map(|r| geodesic_distance_m(input.origin.0, input.origin.1, r.0.lat_deg, r.0.lon_deg)).collect();
@@ -273,11 +290,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             warnings.push(format!("the ground-plane homography's along-road LOO error ({:.2} m) is more than twice the 1-D model's ({line_loo:.2} m): check the points of the other lanes, or set geometry.ground_model = \"line\"", h.loo_along_rmse_m));
         }
     }
-    let lane_width_m = input.lane_width_m.or_else(|| {
-        let mut w: Vec<f64> = all.iter().zip(&located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
-        w.sort_by(f64::total_cmp);
-        (!w.is_empty()).then(|| w[w.len() / 2])
-    });
+    let lane_width_m = input.lane_width_m.or_else(|| median_lane_width_m(&all, &located));
     let max_straight_gap = rows.iter().zip(&straight).map(|(r, st)| (st - r.4).abs()).fold(0.0, f64::max);
     if max_straight_gap > 0.5 {
         warnings.push(format!("the calibrated lane passes the pole off-centre: straight-line and along-road distances differ by up to {max_straight_gap:.2} m; distances here are along the road"));

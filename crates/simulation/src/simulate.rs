@@ -24,6 +24,7 @@ use moderator::geo::{LocalFrame, RoadLine};
 use moderator::gesture::{GestureCommand, GestureSink, SinkSpec};
 use crate::harness::{VirtualRobot, VIRTUAL_EPOCH_UNIX_MS};
 use crate::kpi::{self, Kpis};
+use crate::world::{Kind, Motion, RoadUser};
 use moderator::ros::{InputDecoder, RosLink, RosLinkConfig};
 use moderator::telemetry::ModeratorStats;
 
@@ -133,23 +134,21 @@ impl Scenario {
     }
 }
 
-/// The car's along-road position at time t since its start: trapezoid speed profile with
-/// ramps of `ramp_s` and a cruise speed that covers `distance_m` in `drive_s`.
-pub fn car_progress(c: &CarSection, t: f64) -> (f64, f64) {
-    let (r, d) = (c.ramp_s, c.drive_s);
-    let v_max = c.distance_m / (d - r); // area of the trapezoid = v (d − r)
-    let a = if r > 0.0 { v_max / r } else { f64::INFINITY };
-    if t <= 0.0 {
-        (0.0, 0.0)
-    } else if t < r {
-        (0.5 * a * t * t, a * t)
-    } else if t <= d - r {
-        (0.5 * v_max * r + v_max * (t - r), v_max)
-    } else if t < d {
-        let tb = d - t;
-        (c.distance_m - 0.5 * a * tb * tb, a * tb)
-    } else {
-        (c.distance_m, 0.0)
+impl CarSection {
+    /// The car in the one world model: a trip from rest to rest along the road, from `s0_m`
+    /// (along the road from its first point) at `start_s`.
+    pub fn road_user(&self, s0_m: f64) -> RoadUser {
+        RoadUser {
+            id: 1,
+            kind: Kind::Car,
+            direction: 1.0,
+            x0_m: s0_m,
+            appears_s: self.start_s,
+            speed_mps: 0.0,
+            motion: Motion::Trip { distance_m: self.distance_m, drive_s: self.drive_s, ramp_s: self.ramp_s },
+            cam_hz: Some(self.cam_hz),
+            cam_phase_s: 0.0,
+        }
     }
 }
 
@@ -338,7 +337,7 @@ impl<'a> Senders<'a> {
 
     fn gn_src(&self, id: u32, ty: u8, p: (f64, f64)) -> GnSource {
         let (a, b) = self.frame.to_wgs84(p.0, p.1);
-        GnSource { station_id: id, station_type: ty, position: GeoPosition::new(a, b) }
+        GnSource::new(id, ty, GeoPosition::new(a, b))
     }
 
     /// What is due at `t`, with the car at `car` = (position, speed, heading).
@@ -415,13 +414,14 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
         bot.deliver(t, kind, bytes, src)
     };
     let wall_start = std::time::Instant::now();
-    let robot_src = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(s.origin[0], s.origin[1]) };
+    let robot_src = GnSource::new(cfg.station_id, moderator::moderation::ROBOT_STATION_TYPE, GeoPosition::new(s.origin[0], s.origin[1]));
 
     let mut lines = Vec::with_capacity((s.duration_s / cycle_s) as usize + 1);
     let mut next_cycle = cycle_s;
+    let car = s.car.road_user(car_s0);
     let car_pos = |t: f64| -> ((f64, f64), f64, f64) {
-        let (ds, v) = car_progress(&s.car, t - s.car.start_s);
-        let sp = car_s0 + ds;
+        // Before its start the car waits at its start point.
+        let (sp, v) = car.state(t).unwrap_or((car_s0, 0.0));
         (road.point_at(sp), v, road.heading_at(sp))
     };
     let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
@@ -531,6 +531,7 @@ fn car_cam(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_de
         generation_delta_time: TimestampIts::from_system_time(now).generation_delta_time(),
         position: GeoPosition::new(lat, lon),
         heading_deg: Some(heading_deg),
+        heading_confidence_deg: Some(1.0),
         speed_mps: Some(v),
         speed_confidence_mps: Some(0.1),
         length_m: Some(4.5),
@@ -567,20 +568,4 @@ fn write_log(lines: &[moderator::log::LogLine], path: &Path) -> anyhow::Result<(
         w.write(l)?;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn trapezoid_profile_covers_the_distance_in_time() {
-        let c = CarSection { station_id: 1, start_distance_m: 82.8, distance_m: 185.5, drive_s: 19.82, ramp_s: 2.0, start_s: 0.0, cam_hz: 2.0 };
-        let (d_end, v_end) = car_progress(&c, 19.82);
-        assert!((d_end - 185.5).abs() < 1e-9 && v_end.abs() < 1e-9);
-        let (d_mid, _) = car_progress(&c, 9.91);
-        assert!((d_mid - 92.75).abs() < 1e-6, "symmetric profile: half way at half time ({d_mid})");
-        assert!((185.5_f64 / 19.82 - 9.359).abs() < 1e-3);
-        assert_eq!(car_progress(&c, 30.0), (185.5, 0.0));
-    }
 }

@@ -24,6 +24,10 @@ use crate::queue::DropOldestQueue;
 use crate::telemetry::samples::{Stage, StageTimes};
 use crate::types::{CameraId, Frame};
 
+/// What `/metrics` answers with: the OpenMetrics text that `prometheus-client` encodes (it
+/// ends in `# EOF`, which the Prometheus 0.0.4 text format does not have).
+pub const METRICS_CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
+
 /// `[telemetry]`: health and Prometheus metrics over HTTP on a local address.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]

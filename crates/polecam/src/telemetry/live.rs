@@ -192,7 +192,7 @@ pub fn serve(addr: &str, health: Arc<Health>, live: Option<Arc<Live>>) -> anyhow
                     let body = json!({"status": if ok { "ok" } else { "degraded" }, "reasons": reasons}).to_string();
                     tiny_http::Response::from_string(body).with_status_code(if ok { 200 } else { 503 })
                 }
-                ("/metrics", _) => tiny_http::Response::from_string(health.metrics()).with_header(header("Content-Type", "text/plain; version=0.0.4")),
+                ("/metrics", _) => tiny_http::Response::from_string(health.metrics()).with_header(header("Content-Type", crate::telemetry::health::METRICS_CONTENT_TYPE)),
                 ("/live", Some(_)) => tiny_http::Response::from_string(PAGE).with_header(header("Content-Type", "text/html; charset=utf-8")),
                 ("/live/state.json", Some(l)) => tiny_http::Response::from_string(l.state(&health).to_string()).with_header(header("Content-Type", "application/json")),
                 (u, Some(l)) if u.starts_with("/live/camera/") && u.ends_with(".mjpg") => {

@@ -39,7 +39,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
 use v2x::cam::{self, Cam};
-use v2x::cpm::{self, CpmEncoding, ObjectClassKind};
+use v2x::cpm::{self, CpmEncoding};
 use crate::pole::{pole_cpm, SeenObject};
 use v2x::framing::{Framing, GnSource, MessageKind};
 use v2x::geo::LocalFrame;
@@ -49,6 +49,7 @@ use moderator::config::RobotConfig;
 use moderator::decision::State;
 use crate::harness::VirtualRobot;
 pub use crate::rng::Rng;
+pub use crate::world::{Kind, Motion, RoadUser};
 
 /// The robot's standby position for every scenario (any site would do).
 const ORIGIN: (f64, f64) = (52.2670, 10.5210);
@@ -66,6 +67,11 @@ mod report;
 mod run;
 mod scenario;
 
+/// A road user's state while it is in the scene (within [`SCENE_HALF_LENGTH_M`] of the robot).
+fn in_scene(u: &RoadUser, t: f64) -> Option<(f64, f64)> {
+    u.state(t).filter(|(x, _)| x.abs() <= SCENE_HALF_LENGTH_M)
+}
+
 pub use config::*;
 pub use report::*;
 pub use run::*;
@@ -74,21 +80,6 @@ pub use scenario::*;
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn trajectories_follow_their_motion() {
-        let u = RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: -100.0, appears_s: 1.0, speed_mps: 10.0, motion: Motion::Cruise, cam_hz: None, cam_phase_s: 0.0 };
-        assert_eq!(u.state(0.5), None);
-        assert_eq!(u.state(3.0), Some((-80.0, 10.0)));
-        let b = RoadUser { motion: Motion::BrakeToStop { brake_at_s: 5.0, decel_mps2: 5.0 }, ..u.clone() };
-        // 50 m cruising, then 10 m of braking: stops at −40 m.
-        let (x, v) = b.state(20.0).unwrap();
-        assert!((x + 40.0).abs() < 1e-9 && v == 0.0);
-        let a = RoadUser { motion: Motion::Accelerate { accel_mps2: 2.0, top_speed_mps: 20.0, from_s: 1.0 }, direction: -1.0, x0_m: 100.0, ..u };
-        // 1 s cruising (10 m), 5 s accelerating to 20 m/s (75 m), 1 s at 20 m/s.
-        let (x, v) = a.state(8.0).unwrap();
-        assert!((x - (100.0 - 105.0)).abs() < 1e-9 && (v + 20.0).abs() < 1e-9, "{x} {v}");
-    }
 
     #[test]
     fn scenarios_repeat_and_results_score() {

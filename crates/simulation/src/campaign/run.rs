@@ -38,7 +38,7 @@ pub(super) fn zone_intervals(u: &RoadUser, zod_half: f64, until_s: f64) -> Vec<[
     let steps = (until_s / STEP_S).ceil() as u64;
     for i in 0..=steps {
         let t = i as f64 * STEP_S;
-        let inside = u.state(t).is_some_and(|(x, _)| x.abs() <= zod_half);
+        let inside = in_scene(u, t).is_some_and(|(x, _)| x.abs() <= zod_half);
         match (inside, open) {
             (true, None) => open = Some(t),
             (false, Some(a)) => {
@@ -83,7 +83,7 @@ impl<'a> World<'a> {
             s,
             cfg,
             frame,
-            pole_src: GnSource { station_id: 1001, station_type: cam::station_type::ROAD_SIDE_UNIT, position: GeoPosition::new(plat, plon) },
+            pole_src: GnSource::new(1001, cam::station_type::ROAD_SIDE_UNIT, GeoPosition::new(plat, plon)),
             noise: Rng::new(s.noise_seed),
             cpm_queue: VecDeque::new(),
             cam_queue: VecDeque::new(),
@@ -107,7 +107,7 @@ impl<'a> World<'a> {
     }
 
     pub(super) fn cam_of(&mut self, u: &RoadUser, t: f64, now_sys: std::time::SystemTime) -> anyhow::Result<Option<(Vec<u8>, GnSource)>> {
-        let Some((x, v)) = u.state(t) else { return Ok(None) };
+        let Some((x, v)) = in_scene(u, t) else { return Ok(None) };
         let cfg = self.cfg;
         let pc = cfg.v2x.position_confidence_m;
         let (lat, lon) = self.frame.to_wgs84(x + 0.999 * pc * self.noise.signed(), ROAD_NORTH_M);
@@ -125,12 +125,13 @@ impl<'a> World<'a> {
             generation_delta_time: TimestampIts::from_system_time(now_sys).generation_delta_time(),
             position,
             heading_deg: Some(if u.direction > 0.0 { 90.0 } else { 270.0 }),
+            heading_confidence_deg: Some(1.0),
             speed_mps: Some(speed),
             speed_confidence_mps: Some(cfg.v2x.speed_confidence_mps),
             length_m: None,
             width_m: None, path_history: None
         };
-        Ok(Some((cam::encode_cam(&c)?, GnSource { station_id: c.station_id, station_type: c.station_type, position })))
+        Ok(Some((cam::encode_cam(&c)?, GnSource::new(c.station_id, c.station_type, position))))
     }
 
     pub(super) fn cpm_at(&mut self, t: f64, now_sys: std::time::SystemTime) -> anyhow::Result<Vec<u8>> {
@@ -138,7 +139,7 @@ impl<'a> World<'a> {
         let p = &cfg.pole;
         let mut objects = Vec::new();
         for (i, u) in scenario.users.iter().enumerate() {
-            let Some((x, v)) = u.state(t) else { continue };
+            let Some((x, v)) = in_scene(u, t) else { continue };
             let from_pole = (x - p.position_m).abs();
             if from_pole > p.camera_range_m || scenario.occluded(u.id, t) || self.noise.chance(scenario.camera_miss) {
                 continue;
@@ -233,7 +234,7 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
         // The age of the freshest measurement of each user within reach of the zone that has
         // reached the robot (what the robot must know about).
         for (i, u) in s.users.iter().enumerate() {
-            if let Some((x, _)) = u.state(t) {
+            if let Some((x, _)) = in_scene(u, t) {
                 if x.abs() <= zod_half + 30.0 * cfg.scenario.tau_cross_s {
                     let since = w.last_info[i].map_or(t - u.appears_s.max(0.0), |l| t - l);
                     w.max_gap_s[i] = w.max_gap_s[i].max(since);
@@ -325,9 +326,9 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
         if w.max_gap_s[i] > max_age_s {
             r.beyond.push(format!("road user {}: freshest measurement {:.1} s old (object permanence {max_age_s} s)", u.id, w.max_gap_s[i]));
         }
-        let in_range = |t: f64| u.state(t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+        let in_range = |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
         for (_, iv) in s.occlusions.iter().filter(|(id, _)| *id == u.id) {
-            if in_range(iv[0]) && u.state(iv[0] - 0.5).is_some() {
+            if in_range(iv[0]) && in_scene(u, iv[0] - 0.5).is_some() {
                 r.occlusion = true;
             } else if (0..=((iv[1] - iv[0]) / 0.1) as u32).any(|k| in_range(iv[0] + 0.1 * k as f64)) {
                 // It came into range hidden: the pole first sees it when the episode ends.
@@ -339,7 +340,7 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
         // range physically allows is shorter by it).
         for iv in &intervals[i] {
             let t_seen = iv[0] - cfg.scenario.tau_cross_s - s.cpm_latency_s;
-            let in_range = |t: f64| u.state(t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+            let in_range = |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
             if u.cam_hz.is_none() && t_seen >= u.appears_s && !in_range(t_seen) {
                 r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s (+ the CPM latency) before", u.id, iv[0], cfg.scenario.tau_cross_s));
             }
