@@ -58,18 +58,25 @@ CAMERAS = {
         K=14500.0,
         v_far=122.0,
         heading=270.0,
-        f=554.0,
+        # Focal length from the lanes measured on frame 100, not from an assumed field of view:
+        # 125 px between dashes at row 300 (x = 189, 314, 440; d = 42.0 m) and 92 px at row 188
+        # (x = 216, 309, 400; d = 62.2 m) give f = w_px * d / 3.4 = 1545 and 1683 px.
+        f=1610.0,
         lane_width=3.4,
-        # The lanes either side of the silver car's (main carriageway).
-        lanes=[-1, 1],
+        # Every lane of the main carriageway that the ROI holds: the one by the median (+1,
+        # image left), the two to the silver car's right and the bus lane by the kerb (-1..-3);
+        # objects seen there are then inside the calibrated lanes, not beyond them.
+        lanes=[1, -1, -2, -3],
         assumptions=(
             "Lane markings follow GB 5768.3 for roads of 60 km/h and above: 6 m dash + 9 m gap, a 15 m period. "
             "The near ends of successive dashes of the lane line at x~310 lie at rows 320, 220, 163 and 128; "
             "equal 15 m steps in d = K / (v - v_h) fit these rows with v_h = -45 (horizon above the frame, "
             "camera tilted down) and K = 15 / (1/265 - 1/365) = 14500. So d(v) = 14500 / (v + 45) m: "
             "35.8 m at the bottom row, 100 m at row 100. Lane width check: 3.4 m from the car width (1.8 m "
-            "over 50 px at row 188 in a 94 px lane). Points to row 122 (~87 m). Horizontal field of view "
-            "assumed 60 deg (f = 554 px); the lanes either side (3.4 m) from the same pinhole: u = u_centre -+ f * 3.4 / Z."
+            "over 50 px at row 188 in a 94 px lane). Points to row 122 (~87 m). Focal length measured from the lanes "
+            "on frame 100 (125 px between the dashes at row 300, 92 px at row 188: f = w_px * d / 3.4 = 1545 and 1683 px), "
+            "f = 1610 px (a 22 deg horizontal field of view: a zoomed elevated camera, height K / f = 9.0 m); "
+            "the other lanes of the carriageway (one by the median, two to the right, the bus lane; 3.4 m) from the same pinhole: u = u_centre -+ f * 3.4 / Z."
         ),
     ),
 }

@@ -38,7 +38,8 @@ pub fn cpm_expectation(c: &Cpm) -> serde_json::Value {
             "dt": o.measurement_delta_ms,
             "x": units::metres_to_cm(o.x_m, -131_072, 131_071),
             "y": units::metres_to_cm(o.y_m, -131_072, 131_071),
-            "age": o.age_ms.min(2047),
+            // CDD V2.2.1: 1500 = "observed for more than 1.5 s".
+            "age": o.age_ms.min(1500),
             "v": o.velocity_mps.map(|(vx, vy)| [units::velocity_component_to_etsi(vx), units::velocity_component_to_etsi(vy)]),
             "class": class_json(o.class),
             "class_conf": o.class_confidence_pct,
@@ -104,10 +105,11 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
     let empty = Cpm { objects: vec![], total_objects: 0, ..c.clone() };
     cases.push(json!({"type": "CPM", "name": "no objects", "hex": hex(&cpm::encode_cpm(&empty, CpmEncoding::Conformant).unwrap()), "expect": cpm_expectation(&empty)}));
 
-    // CAM: a connected car, and the robot (pedestrian station, standing), with and without
-    // the low-frequency container and its path history.
-    let vehicle = Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8), path_history: None };
-    let robot = Cam { station_id: 4242, station_type: 1, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None, path_history: None };
+    // CAM: a connected car, and the robot (a special-vehicle station, standing, no heading
+    // or confidences stated: unavailable), with and without the low-frequency container and
+    // its path history.
+    let vehicle = Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), heading_confidence_deg: Some(1.0), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8), path_history: None };
+    let robot = Cam { station_id: 4242, station_type: cam::station_type::SPECIAL_VEHICLES, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, heading_confidence_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None, path_history: None };
     let path = vec![
         cam::PathPoint { lat_deg: 52.26695, lon_deg: 10.52085, age_s: Some(0.8) },
         cam::PathPoint { lat_deg: 52.26690, lon_deg: 10.52080, age_s: None },
@@ -123,6 +125,9 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
             "station_id": cam.station_id, "station_type": cam.station_type, "gdt": cam.generation_delta_time,
             "lat": units::latitude_to_etsi(cam.position.lat_deg), "lon": units::longitude_to_etsi(cam.position.lon_deg),
             "heading": cam.heading_deg.map_or(3601, units::heading_to_etsi), "speed": cam.speed_mps.map_or(16383, units::speed_to_etsi),
+            // TS 102 894-2: 0.1° / 1 cm/s steps, 127 = unavailable (a value nobody stated).
+            "heading_confidence": cam.heading_confidence_deg.map_or(127, |c| (c * 10.0).round() as u8),
+            "speed_confidence": cam.speed_confidence_mps.map_or(127, |c| (c * 100.0).round() as u8),
             "path": want_path,
         }}));
     }

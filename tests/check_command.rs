@@ -22,6 +22,9 @@ fn check_reports_each_problem_and_passes_a_good_config() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("warn OBU: no [obu] url") && !text.contains("FAIL"), "{text}");
+    // The demo is meant for a CPU machine: it asks for the CPU provider and gets it, so its
+    // health is not "degraded" by a TensorRT fallback from its first second.
+    assert!(text.contains("ok   execution provider"), "{text}");
 
     // A missing OBU and a broken calibration: both reported, exit 1.
     let bad_cal = dir.path().join("bad.toml");

@@ -18,7 +18,11 @@ fn get(url: &str) -> (u16, String) {
 fn metrics_count_refused_sends_and_health_degrades() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let closed_udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(); // closed on drop
-    let cfg = format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", common::demo_config_text());
+    // A site config as a Jetson's would read: TensorRT first. On this CPU wheel it falls back,
+    // and health must say so (the demo itself asks for the CPU and is healthy).
+    let demo = common::demo_config_text();
+    assert!(demo.contains("execution_providers = [\"cpu\"]"), "the demo asks for the CPU it runs on");
+    let cfg = format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", demo.replace("execution_providers = [\"cpu\"]", "execution_providers = [\"tensorrt\", \"cuda\", \"cpu\"]"));
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("site.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -32,9 +36,9 @@ fn metrics_count_refused_sends_and_health_degrades() {
     let (mut metrics, mut health) = (String::new(), (0, String::new()));
     while Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(300));
-        if ureq::get(&format!("{base}/metrics")).call().is_err() {
-            continue;
-        }
+        let Ok(response) = ureq::get(&format!("{base}/metrics")).call() else { continue };
+        // prometheus-client writes OpenMetrics text (it ends in `# EOF`): say so to the scraper.
+        assert_eq!(response.header("Content-Type"), Some(polecam::telemetry::health::METRICS_CONTENT_TYPE));
         metrics = get(&format!("{base}/metrics")).1;
         health = get(&format!("{base}/health"));
         let errors = metrics.lines().find(|l| l.starts_with("polecam_udp_send_errors_total")).and_then(|l| l.split_whitespace().last()?.parse::<u64>().ok()).unwrap_or(0);

@@ -107,7 +107,7 @@ fn moderator_live_page_follows_a_merge_signal_and_the_fail_safe() {
     let f = feeding.clone();
     let feeder = std::thread::spawn(move || {
         let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let src = v2x::framing::GnSource { station_id: 1001, station_type: 15, position: v2x::GeoPosition::new(52.2671, 10.5210) };
+        let src = v2x::framing::GnSource::new(1001, 15, v2x::GeoPosition::new(52.2671, 10.5210));
         let mut buf = Vec::new();
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(60) && f.load(Ordering::Relaxed) > 0 {

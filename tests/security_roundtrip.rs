@@ -91,7 +91,7 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
     let other = tempfile::tempdir().unwrap();
     pki(other.path());
     let mut foreign = v2x::security::SigningIdentity::load(&other.path().join("pole.cert"), &other.path().join("pole.key")).unwrap();
-    let src = GnSource { station_id: 9, station_type: 15, position: GeoPosition::new(52.2670, 10.5210) };
+    let src = GnSource::new(9, 15, GeoPosition::new(52.2670, 10.5210));
     let cpm = v2x::cpm::encode_cpm(&v2x::cpm::sample_cpm(2), v2x::cpm::CpmEncoding::Conformant).unwrap();
     let mut unsigned = Vec::new();
     frame_into(&mut unsigned, Framing::Gn, MessageKind::Cpm, &cpm, &src, TimestampIts::from_system_time(SystemTime::now())).unwrap();

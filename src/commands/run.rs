@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use polecam::config::Config;
+use polecam::config::{Config, Overrides};
 use polecam::pipeline::{self, RunOptions};
 use polecam::telemetry::samples::Stage;
 
@@ -40,19 +40,14 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let mut cfg = Config::load(&a.config)?;
-    if let Some(url) = a.mqtt {
-        v2x::mqtt::parse_broker_url(&url).map_err(|e| anyhow::anyhow!("--mqtt {url}: {e}"))?;
-        cfg.mqtt.url = Some(url);
-    }
+    // The command line goes into the config before it is validated: what is checked is what runs.
+    let overrides = Overrides { obu_url: a.obu, framing: a.framing, pcap: a.pcap, mqtt_url: a.mqtt };
+    let cfg = Config::load_with(&a.config, &overrides)?;
     let progress = a.objects_out.as_deref() != Some("-");
     let opts = RunOptions {
         frames: a.frames,
         objects_out: a.objects_out,
         annotate: a.annotate,
-        obu_url: a.obu,
-        framing: a.framing,
-        pcap: a.pcap,
         realtime: a.fast.then_some(false),
         cameras: a.cameras,
         progress,

@@ -118,8 +118,11 @@ def check_cpm(db, data, e):
             if sid in ranges and r_cm > ranges[sid] + 1:
                 raise Mismatch(f"object {o.get('objectId')}: {r_cm / 100:.2f} m from the reference position, beyond sensor {sid}'s range {ranges[sid] / 100:.1f} m")
         # objectAge counts from the first detection to the reference time, so it is at least
-        # the age of this measurement (-measurementDeltaTime), unless capped at 2047.
-        if "objectAge" in o and o["objectAge"] < min(2047, -o["measurementDeltaTime"]):
+        # the age of this measurement (-measurementDeltaTime), unless capped at 1500 (CDD
+        # V2.2.1: "1500 indicates that the object has been observed for more than 1.5 s").
+        if "objectAge" in o and o["objectAge"] > 1500:
+            raise Mismatch(f"object {o.get('objectId')}: objectAge {o['objectAge']} beyond 1500, which already means 'more than 1.5 s'")
+        if "objectAge" in o and o["objectAge"] < min(1500, -o["measurementDeltaTime"]):
             raise Mismatch(f"object {o.get('objectId')}: objectAge {o['objectAge']} ms is younger than its own measurement ({o['measurementDeltaTime']} ms)")
     eq("object count", len(objects), len(e["objects"]))
     for o, want in zip(objects, e["objects"]):
@@ -169,6 +172,8 @@ def check_cam(db, data, e):
     kind, hf = p["highFrequencyContainer"]
     eq("high frequency container", kind, "basicVehicleContainerHighFrequency")
     eq("heading", hf["heading"]["headingValue"], e["heading"])
+    eq("headingConfidence", hf["heading"]["headingConfidence"], e["heading_confidence"])
+    eq("speedConfidence", hf["speed"]["speedConfidence"], e["speed_confidence"])
     eq("speed", hf["speed"]["speedValue"], e["speed"])
     # The low-frequency container: present or not as sent, with the path history as successive
     # [deltaLatitude, deltaLongitude, pathDeltaTime or null] (EN 302 637-2 §6.1.3).

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
-use v2x::framing::{frame_into, frame_to_area_into, AreaShape, Framing, GeoArea, GnSource, MessageKind};
+use v2x::framing::{frame_into, frame_to_area_into, AreaShape, Framing, Gbc, GeoArea, GnSource, MessageKind};
 use v2x::message::{decode_datagram, decode_message, RejectKind};
 use v2x::{GeoPosition, TimestampIts};
 
@@ -174,7 +174,7 @@ fn read(path: &Path) -> Vec<u8> {
 }
 
 fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
-    let src = GnSource { station_id: 0x1b21_000b, station_type: 15, position: GeoPosition::new(52.2681, 10.519) };
+    let src = GnSource::new(0x1b21_000b, 15, GeoPosition::new(52.2681, 10.519));
     let area = GeoArea { shape: AreaShape::Circle, lat_deg: 52.267, lon_deg: 10.521, a_m: 500.0, b_m: 500.0, angle_deg: 0.0 };
     let rect = GeoArea { shape: AreaShape::Rectangle, b_m: 40.0, angle_deg: 30.0, ..area };
     let cam = v2x::cam::encode_cam(&v2x::cam::sample_cam()).expect("sample CAM encodes");
@@ -198,7 +198,7 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
             if areas {
                 for a in [&area, &rect] {
                     let mut b = Vec::new();
-                    frame_to_area_into(&mut b, framing, kind, m, &src, TimestampIts(7), Some(a)).expect("frames");
+                    frame_to_area_into(&mut b, framing, kind, m, &src, TimestampIts(7), Some(Gbc { area: a, sequence_number: 7 })).expect("frames");
                     out.push(b);
                 }
             }

@@ -25,6 +25,14 @@ use crate::repeater::{DenmRepeater, RepeaterConfig};
 use crate::telemetry::ModeratorStats;
 use crate::world::{Freshness, FusedObject, FusionParams, Projector, Refused, RoadState, World, ZoneOfDanger};
 
+/// The station type of the robot's CAMs and GN address. A CAM is defined for vehicle and RSU
+/// stations only (EN 302 637-2 §4: the basic vehicle container for a vehicle ITS-S, the RSU
+/// container for an RSU); a pedestrian station sends VAMs (TS 103 300-3), not CAMs. The robot
+/// steps into the lane and receivers must see it there with its heading and speed, which only
+/// the vehicle container carries: it declares itself what a road-works flagger or a safety
+/// vehicle is in CDD terms, `specialVehicles`.
+pub const ROBOT_STATION_TYPE: u8 = cam::station_type::SPECIAL_VEHICLES;
+
 /// What one cycle decided; valid until the next call of [`Moderation::cycle`].
 pub struct Cycle {
     pub outcome: Outcome,
@@ -215,7 +223,7 @@ impl Moderation {
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
         self.world.fuse(now, &self.fusion, &self.zod, &mut self.fused);
         let merging = self.merge.active(now, since_s);
-        let (pose, pose_fallback) = self.pose.current(now, self.road_heading_deg);
+        let (pose, pose_fallback) = self.pose.current(now);
         self.robot_lat_lon = (pose.lat_deg, pose.lon_deg);
         if let Some(r) = self.repeater.as_mut() {
             r.set_robot_position(pose.lat_deg, pose.lon_deg);
@@ -276,8 +284,10 @@ impl Moderation {
     /// or the standby point as the fallback) — never from where it is about to go.
     fn own_cam_if_due(&mut self, now: Instant, now_sys: SystemTime, pose: &crate::pose::Pose) -> Option<(Vec<u8>, u16)> {
         let beacon = self.beacon.as_mut()?;
+        // The triggers compare kinematics (EN 302 637-2 §6.1.3); a heading or speed nobody
+        // measured counts as the road's heading and standing still there, never in the CAM.
         let heading = pose.heading_deg.unwrap_or(self.road_heading_deg);
-        if !beacon.due(now, Kinematics { east_m: pose.east_m, north_m: pose.north_m, heading_deg: heading, speed_mps: pose.speed_mps }) {
+        if !beacon.due(now, Kinematics { east_m: pose.east_m, north_m: pose.north_m, heading_deg: heading, speed_mps: pose.speed_mps.unwrap_or(0.0) }) {
             return None;
         }
         let path_history = if beacon.low_frequency_due(now) {
@@ -289,12 +299,14 @@ impl Moderation {
         let gdt = TimestampIts::from_system_time(now_sys).generation_delta_time();
         let c = Cam {
             station_id: self.station_id,
-            station_type: cam::station_type::PEDESTRIAN,
+            station_type: ROBOT_STATION_TYPE,
             generation_delta_time: gdt,
             position: GeoPosition::new(pose.lat_deg, pose.lon_deg),
-            heading_deg: pose.heading_deg.or(Some(self.road_heading_deg)),
-            speed_mps: Some(pose.speed_mps),
-            speed_confidence_mps: Some(0.1),
+            // What the pose feed measured, or unavailable (CDD 3601 / 127 / 16383).
+            heading_deg: pose.heading_deg,
+            heading_confidence_deg: pose.heading_confidence_deg,
+            speed_mps: pose.speed_mps,
+            speed_confidence_mps: pose.speed_confidence_mps,
             length_m: None,
             width_m: None,
             path_history,

@@ -6,7 +6,9 @@
 //!
 //! A datagram is `{"lat": 52.26701, "lon": 10.52101, "heading_deg": 90.0, "speed_mps": 0.4}` or,
 //! in the map's local plane about the standby point, `{"east_m": 1.5, "north_m": 3.0, ...}`;
-//! `heading_deg` (clockwise from North) and `speed_mps` are optional.
+//! `heading_deg` (clockwise from North), `speed_mps` and their 95 % confidences
+//! `heading_confidence_deg`, `speed_confidence_mps` are optional: what the feed does not state
+//! the CAM sends as unavailable, never a guess.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -31,6 +33,10 @@ pub struct PoseSignal {
     pub heading_deg: Option<f64>,
     #[serde(default)]
     pub speed_mps: Option<f64>,
+    #[serde(default)]
+    pub heading_confidence_deg: Option<f64>,
+    #[serde(default)]
+    pub speed_confidence_mps: Option<f64>,
 }
 
 impl PoseSignal {
@@ -44,8 +50,11 @@ impl PoseSignal {
     pub fn validate(self) -> Result<Self, String> {
         let p = self;
         let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
-        if !(finite(p.lat) && finite(p.lon) && finite(p.east_m) && finite(p.north_m) && finite(p.heading_deg) && finite(p.speed_mps)) {
+        if !(finite(p.lat) && finite(p.lon) && finite(p.east_m) && finite(p.north_m) && finite(p.heading_deg) && finite(p.speed_mps) && finite(p.heading_confidence_deg) && finite(p.speed_confidence_mps)) {
             return Err("pose: a value is not a finite number".into());
+        }
+        if p.heading_confidence_deg.is_some_and(|c| c <= 0.0) || p.speed_confidence_mps.is_some_and(|c| c <= 0.0) {
+            return Err("pose: heading_confidence_deg and speed_confidence_mps must be positive".into());
         }
         match (p.lat, p.lon, p.east_m, p.north_m) {
             (Some(la), Some(lo), None, None) if la.abs() <= 90.0 && lo.abs() <= 180.0 => Ok(p),
@@ -63,7 +72,9 @@ pub struct Pose {
     pub lat_deg: f64,
     pub lon_deg: f64,
     pub heading_deg: Option<f64>,
-    pub speed_mps: f64,
+    pub heading_confidence_deg: Option<f64>,
+    pub speed_mps: Option<f64>,
+    pub speed_confidence_mps: Option<f64>,
 }
 
 /// Live poses, their path, and the fallback.
@@ -94,7 +105,7 @@ impl PoseState {
             (_, _, Some(e), Some(n)) => ((e, n), self.frame.to_wgs84(e, n)),
             _ => return,
         };
-        self.last = Some((now, Pose { east_m: e, north_m: n, lat_deg: lat, lon_deg: lon, heading_deg: s.heading_deg, speed_mps: s.speed_mps.unwrap_or(0.0).abs() }));
+        self.last = Some((now, Pose { east_m: e, north_m: n, lat_deg: lat, lon_deg: lon, heading_deg: s.heading_deg, heading_confidence_deg: s.heading_confidence_deg, speed_mps: s.speed_mps.map(f64::abs), speed_confidence_mps: s.speed_confidence_mps }));
         let moved = self.path.back().is_none_or(|&(_, la, lo)| v2x::geo::geodesic_distance_m(la, lo, lat, lon) >= PATH_STEP_M);
         if moved {
             self.path.push_back((now, lat, lon));
@@ -104,13 +115,14 @@ impl PoseState {
         }
     }
 
-    /// The pose to use at `now`, and why the fallback is used when it is.
-    pub fn current(&self, now: Instant, fallback_heading_deg: f64) -> (Pose, Option<String>) {
+    /// The pose to use at `now`, and why the fallback is used when it is. The fallback is the
+    /// standby point with no heading and no speed: nothing measured them.
+    pub fn current(&self, now: Instant) -> (Pose, Option<String>) {
         match self.last {
             Some((t, p)) if now.saturating_duration_since(t) <= self.stale_after => (p, None),
             last => {
                 let (lat, lon) = (self.frame.lat0_deg, self.frame.lon0_deg);
-                let standby = Pose { east_m: 0.0, north_m: 0.0, lat_deg: lat, lon_deg: lon, heading_deg: Some(fallback_heading_deg), speed_mps: 0.0 };
+                let standby = Pose { east_m: 0.0, north_m: 0.0, lat_deg: lat, lon_deg: lon, heading_deg: None, heading_confidence_deg: None, speed_mps: None, speed_confidence_mps: None };
                 let why = match last {
                     _ if !self.configured => None,
                     None => Some("no pose received yet: CAMs carry the standby point".to_string()),
@@ -144,25 +156,26 @@ mod tests {
         let frame = LocalFrame::new(52.267, 10.521);
         let mut p = PoseState::new(frame, Duration::from_secs(1), true);
         let t0 = Instant::now();
-        let (pose, why) = p.current(t0, 90.0);
+        let (pose, why) = p.current(t0);
         assert_eq!((pose.east_m, pose.north_m), (0.0, 0.0));
         assert!(why.unwrap().contains("no pose received yet"));
         for i in 0..5 {
             p.on_signal(&PoseSignal::parse(format!(r#"{{"east_m": {}, "north_m": 2.0, "speed_mps": 1.5, "heading_deg": 0.0}}"#, i as f64 * 2.0).as_bytes()).unwrap(), t0 + Duration::from_millis(200 * i));
         }
         let now = t0 + Duration::from_millis(900);
-        let (pose, why) = p.current(now, 90.0);
-        assert!(why.is_none() && (pose.east_m - 8.0).abs() < 1e-9 && pose.speed_mps == 1.5);
+        let (pose, why) = p.current(now);
+        assert!(why.is_none() && (pose.east_m - 8.0).abs() < 1e-9 && pose.speed_mps == Some(1.5));
+        assert_eq!(pose.speed_confidence_mps, None, "the feed stated no confidence");
         let mut path = Vec::new();
         p.path_history(now, &mut path);
         assert_eq!(path.len(), 4, "earlier points, newest first");
         assert!(path[0].age_s.unwrap() < path[3].age_s.unwrap());
         // Stale: the standby point, with the reason.
-        let (pose, why) = p.current(now + Duration::from_secs(2), 90.0);
-        assert_eq!((pose.east_m, pose.heading_deg), (0.0, Some(90.0)));
+        let (pose, why) = p.current(now + Duration::from_secs(2));
+        assert_eq!((pose.east_m, pose.heading_deg, pose.speed_mps), (0.0, None, None), "the standby point: nothing measured a heading or a speed");
         assert!(why.unwrap().contains("old"));
         // Without a configured feed the standby point is no fault.
-        assert_eq!(PoseState::new(frame, Duration::from_secs(1), false).current(t0, 0.0).1, None);
+        assert_eq!(PoseState::new(frame, Duration::from_secs(1), false).current(t0).1, None);
     }
 
     #[test]

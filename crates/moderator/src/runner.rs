@@ -8,7 +8,6 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{anyhow, Context};
 use tokio::net::UdpSocket;
-use v2x::cam;
 use v2x::framing::{GnSource, MessageKind};
 use v2x::link::{parse_obu_url, parse_udp_url, LinkStats, ObuReceiver, ObuSender};
 use v2x::merge::MergeSignal;
@@ -100,7 +99,7 @@ impl Io {
             tracing::info!("verifying received messages against {} trusted authorities", v.trusted_authorities());
             receiver.verify_with(v);
         }
-        let source = GnSource { station_id: cfg.station_id, station_type: cam::station_type::PEDESTRIAN, position: GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]) };
+        let source = GnSource::new(cfg.station_id, crate::moderation::ROBOT_STATION_TYPE, GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]));
         let target = parse_obu_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
         let mut sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await.map_err(|e| anyhow!("obu.send {target}: {e}"))?;
         if let Some(id) = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))? {

@@ -737,7 +737,7 @@ mod tests {
         let (now, now_sys) = (Instant::now(), v2x::units::from_unix_ms(1_797_210_000_000));
         let gdt_300ms_ago = TimestampIts::from_system_time(now_sys - Duration::from_millis(300)).generation_delta_time();
         let (lat, lon) = frame.to_wgs84(-50.0, 3.0);
-        let cam = Cam { station_id: 9, station_type: 5, generation_delta_time: gdt_300ms_ago, position: GeoPosition::new(lat, lon), heading_deg: Some(90.0), speed_mps: Some(10.0), speed_confidence_mps: Some(0.3), length_m: None, width_m: None, path_history: None };
+        let cam = Cam { station_id: 9, station_type: 5, generation_delta_time: gdt_300ms_ago, position: GeoPosition::new(lat, lon), heading_deg: Some(90.0), heading_confidence_deg: Some(1.0), speed_mps: Some(10.0), speed_confidence_mps: Some(0.3), length_m: None, width_m: None, path_history: None };
         let s = p.cam(&cam, now, now_sys, &fresh).unwrap().unwrap();
         assert!((s.x_m - 150.0).abs() < 1e-6 && (s.v_mps.unwrap() - 10.0).abs() < 1e-9 && (s.lateral_m - 3.0).abs() < 1e-6);
         assert_eq!((s.measured, s.v_conf_mps), (now - Duration::from_millis(300), 0.3));

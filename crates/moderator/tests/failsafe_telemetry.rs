@@ -38,7 +38,7 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let src = GnSource { station_id: 1001, station_type: 15, position: GeoPosition::new(52.2671, 10.5210) };
+    let src = GnSource::new(1001, 15, GeoPosition::new(52.2671, 10.5210));
     let empty_cpm = || {
         let c = Cpm { station_id: 1001, reference_time: TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: GeoPosition::new(52.2671, 10.5210),
             sensors: vec![], objects: vec![], total_objects: 0, segment: None, originating_rsu: false };

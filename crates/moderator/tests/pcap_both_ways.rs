@@ -58,6 +58,7 @@ async fn the_capture_holds_both_directions() {
     task.await.unwrap().unwrap();
 
     let cams = cams_in_pcap(&std::fs::read(&pcap).unwrap());
-    assert!(cams.iter().any(|&(id, mid)| id == 77 && mid == [0, 0, 0, 0, 0, 77]), "the received CAM: {cams:?}");
+    // The GN address ends in the sender's link-layer address (locally administered, from its station id).
+    assert!(cams.iter().any(|&(id, mid)| id == 77 && mid == [0x02, 0, 0, 0, 0, 77]), "the received CAM: {cams:?}");
     assert!(cams.iter().any(|&(id, _)| id == 4242), "the robot's own CAM: {cams:?}");
 }

@@ -124,9 +124,21 @@ impl Config {
         Self::from_toml(&v2x::problems::read_text(path)?, path)
     }
 
+    /// [`Self::load`] with the command line's overrides applied before validation, so that
+    /// what is checked is what runs (a `--framing gn` makes `sign+verify` valid, a bad
+    /// `--mqtt` URL is refused with the file's other problems).
+    pub fn load_with(path: &Path, overrides: &Overrides) -> Result<Config, ConfigError> {
+        Self::from_toml_with(&v2x::problems::read_text(path)?, path, overrides)
+    }
+
     /// Parses TOML text as if read from `path` (used by tests and `check`).
     pub fn from_toml(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        Self::from_toml_with(text, path, &Overrides::default())
+    }
+
+    pub fn from_toml_with(text: &str, path: &Path, overrides: &Overrides) -> Result<Config, ConfigError> {
         let mut file: ConfigFile = v2x::problems::parse_toml(text, path)?;
+        overrides.apply(&mut file);
         file.source_path = path.to_owned();
         let base = path.parent().unwrap_or(Path::new("."));
         file.assets_root = match &file.assets_dir {
@@ -155,9 +167,78 @@ impl Config {
                 // the pole that reaches as far again as the two stand apart.
                 geometry.sensor.range_m = range_m + offset.0.hypot(offset.1);
             }
+            let footprint = self.ground_footprint(c, range_m);
+            let geometry = match geometry.clone().with_footprint(&footprint) {
+                Some(g) => g,
+                None => {
+                    tracing::warn!("camera '{}': its ROI sees no ground within {range_m:.0} m; the CPM's sector comes from hfov_deg", c.name);
+                    geometry
+                }
+            };
             cameras.push(geometry);
         }
         EmitConfig::new(self.pole.station_id, &self.pole, &self.cpm, cameras)
+    }
+}
+
+/// What a command line may set over the file (`polecam run --obu/--framing/--pcap/--mqtt`).
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub obu_url: Option<String>,
+    pub framing: Option<v2x::framing::Framing>,
+    pub pcap: Option<String>,
+    pub mqtt_url: Option<String>,
+}
+
+impl Overrides {
+    fn apply(&self, file: &mut ConfigFile) {
+        if let Some(u) = &self.obu_url {
+            file.obu.url = Some(u.clone());
+        }
+        if let Some(f) = self.framing {
+            file.obu.framing = f;
+        }
+        if let Some(p) = &self.pcap {
+            file.obu.pcap = Some(p.clone());
+        }
+        if let Some(u) = &self.mqtt_url {
+            file.mqtt.url = Some(u.clone());
+        }
+    }
+}
+
+impl Config {
+    /// Where this camera's objects can lie (East/North m from its calibration origin): the
+    /// ground model at the pixels the detector looks at — the ROI's columns from the frame's
+    /// top to the ROI's bottom (the far-field crop sits above the ROI at the lane's far end),
+    /// widened to the auto far field's columns — within the reporting range.
+    fn ground_footprint(&self, c: &Camera, range_m: f64) -> Vec<(f64, f64)> {
+        let cal = &c.calibration;
+        let ground = cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        let (mut u0, mut u1) = (c.roi.x as f64, (c.roi.x + c.roi.width) as f64);
+        let v1 = (c.roi.y + c.roi.height) as f64;
+        match &c.far_field {
+            FarField::Rect(f) => (u0, u1) = (u0.min(f.x as f64), u1.max((f.x + f.width) as f64)),
+            FarField::Auto => {
+                let (far_u, _) = cal.line.point_at(cal.distance.s_max.min(cal.line.length()));
+                let half = self.model.max_input_width as f64 / 4.0;
+                (u0, u1) = (u0.min((far_u - half).max(0.0)), u1.max((far_u + half).min(cal.image_width as f64)));
+            }
+            FarField::Off => {}
+        }
+        let (cols, rows) = (48, 96);
+        let mut out = Vec::with_capacity((cols + 1) * (rows + 1));
+        for i in 0..=cols {
+            for j in 0..=rows {
+                let (u, v) = (u0 + (u1 - u0) * i as f64 / cols as f64, v1 * j as f64 / rows as f64);
+                if let Some(p) = ground.locate(u, v) {
+                    if p.east_m.is_finite() && p.north_m.is_finite() && p.east_m.hypot(p.north_m) <= range_m {
+                        out.push((p.east_m, p.north_m));
+                    }
+                }
+            }
+        }
+        out
     }
 }
 
@@ -315,6 +396,21 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
             assert!(e.contains(needle), "error for {needle} does not name it: {e}");
             assert!(e.contains("test.toml"), "error does not name the file: {e}");
         }
+    }
+
+    /// The command line's values are validated with the file, as the run will use them.
+    #[test]
+    fn the_effective_config_is_what_is_validated() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/test.toml");
+        let text = base() + "[obu]\nurl = \"eth://lo\"\nframing = \"btp-b\"\n";
+        let err = Config::from_toml(&text, &path).unwrap_err().to_string();
+        assert!(err.contains("obu.framing"), "{err}");
+        let gn = Overrides { framing: Some(v2x::framing::Framing::Gn), ..Default::default() };
+        let c = Config::from_toml_with(&text, &path, &gn).unwrap();
+        assert_eq!(c.obu.framing, v2x::framing::Framing::Gn);
+        let bad_broker = Overrides { mqtt_url: Some("mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884".into()), ..gn };
+        let err = Config::from_toml_with(&text, &path, &bad_broker).unwrap_err().to_string();
+        assert!(err.contains("mqtt.url"), "{err}");
     }
 
     #[test]

@@ -192,10 +192,61 @@ pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h:
     }
 }
 
-/// The text of an object's label.
+/// The calibrated lane's edges (lane centre ± half the lane width, from the plane ground model
+/// mapped back into the image): where they do not sit on the road's lane markings, the
+/// calibration's lateral scale is wrong, and so is every lateral position in the CPM.
+fn draw_lane_edges(img: &mut cv_core::Mat, calibration: &Calibration) -> opencv::Result<()> {
+    let (Some(h), Some(road), Some(ground), Some(width)) =
+        (calibration.homography, calibration.road.as_ref(), calibration.file.ground.as_ref(), calibration.file.road.as_ref().and_then(|r| r.lane_width_m))
+    else {
+        return Ok(());
+    };
+    let colour = cv_core::Scalar::new(255.0, 255.0, 0.0, 0.0);
+    for side in [-0.5, 0.5] {
+        let mut last: Option<cv_core::Point> = None;
+        for i in 0..=60 {
+            let along = ground.along_min_m + (ground.along_max_m - ground.along_min_m) * i as f64 / 60.0;
+            let ((e, n), _) = road.point_at(along, side * width);
+            let here = h.image_of(e, n).map(|(u, v)| pt(u, v));
+            if let (Some(a), Some(b)) = (last, here) {
+                imgproc::line(img, a, b, colour, 1, imgproc::LINE_AA, 0)?;
+            }
+            last = here;
+        }
+    }
+    Ok(())
+}
+
+/// The text of an object's label: "±" for the 95 % interval, and "extrap." where the distance
+/// lies beyond the calibrated range (extrapolated from the ground model, not interpolated
+/// between calibration points).
 pub fn label_of(o: &RoadObject) -> String {
     let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{v:+.1}m/s"));
-    format!("#{} {} {:.1}+-{:.1}m{} {}", o.track_id, o.class_name, o.distance_m, o.position_confidence_m(), if o.extrapolated { "?" } else { "" }, speed)
+    format!("#{} {} {:.1}\u{b1}{:.1}m{} {}", o.track_id, o.class_name, o.distance_m, o.position_confidence_m(), if o.extrapolated { " extrap." } else { "" }, speed)
+}
+
+/// OpenCV's Hershey fonts are ASCII: "±" is measured and drawn as a "+" with a bar under it.
+fn label_size(text: &str) -> opencv::Result<(i32, i32)> {
+    let mut base = 0;
+    let sz = imgproc::get_text_size(&text.replace('\u{b1}', "+"), LABEL_FONT, LABEL_SCALE, 1, &mut base)?;
+    Ok((sz.width + 4, sz.height + base + 3))
+}
+
+fn put_label(img: &mut cv_core::Mat, text: &str, origin: cv_core::Point, colour: cv_core::Scalar) -> opencv::Result<()> {
+    let mut x = origin.x;
+    for (i, part) in text.split('\u{b1}').enumerate() {
+        if i > 0 {
+            let mut base = 0;
+            let plus = imgproc::get_text_size("+", LABEL_FONT, LABEL_SCALE, 1, &mut base)?;
+            imgproc::put_text(img, "+", cv_core::Point::new(x, origin.y - 1), LABEL_FONT, LABEL_SCALE, colour, 1, imgproc::LINE_AA, false)?;
+            imgproc::line(img, cv_core::Point::new(x + 1, origin.y + 1), cv_core::Point::new(x + plus.width - 1, origin.y + 1), colour, 1, imgproc::LINE_8, 0)?;
+            x += plus.width;
+        }
+        imgproc::put_text(img, part, cv_core::Point::new(x, origin.y), LABEL_FONT, LABEL_SCALE, colour, 1, imgproc::LINE_AA, false)?;
+        let mut base = 0;
+        x += imgproc::get_text_size(part, LABEL_FONT, LABEL_SCALE, 1, &mut base)?.width;
+    }
+    Ok(())
 }
 
 const LABEL_FONT: i32 = imgproc::FONT_HERSHEY_SIMPLEX;
@@ -212,6 +263,7 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
         imgproc::polylines(img, &polys, true, roi_colour, 1, imgproc::LINE_8, 0)?;
     }
     let line_colour = cv_core::Scalar::new(255.0, 0.0, 255.0, 0.0);
+    draw_lane_edges(img, calibration)?;
     for w in calibration.line.points().windows(2) {
         imgproc::line(img, pt(w[0].0, w[0].1), pt(w[1].0, w[1].1), line_colour, 2, imgproc::LINE_AA, 0)?;
     }
@@ -231,9 +283,7 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
     let texts: Vec<String> = objects.iter().map(label_of).collect();
     let mut sizes = Vec::with_capacity(texts.len());
     for t in &texts {
-        let mut base = 0;
-        let sz = imgproc::get_text_size(t, LABEL_FONT, LABEL_SCALE, 1, &mut base)?;
-        sizes.push((sz.width + 4, sz.height + base + 3));
+        sizes.push(label_size(t)?);
     }
     let boxes: Vec<BBox> = objects.iter().map(|o| o.bbox).collect();
     place_labels(&boxes, &sizes, img.cols(), img.rows(), labels);
@@ -253,7 +303,7 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
     // Labels last, over every box and leader line, so none is crossed out by a neighbour's box.
     for ((o, text), l) in objects.iter().zip(&texts).zip(labels.iter()) {
         imgproc::rectangle(img, cv_core::Rect::new(l.x, l.y, l.w, l.h), cv_core::Scalar::new(20.0, 20.0, 20.0, 0.0), -1, imgproc::LINE_8, 0)?;
-        imgproc::put_text(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), LABEL_FONT, LABEL_SCALE, colour(o.class_id), 1, imgproc::LINE_AA, false)?;
+        put_label(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), colour(o.class_id))?;
     }
     Ok(())
 }

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
-use v2x::framing::{frame_into, frame_to_area_into, Framing, GeoArea, GnSource, MessageKind};
+use v2x::framing::{frame_into, frame_to_area_into, Framing, Gbc, GeoArea, GnSequence, GnSource, MessageKind};
 use v2x::merge::MergeSignal;
 use v2x::message::decode_datagram;
 use v2x::TimestampIts;
@@ -30,6 +30,8 @@ pub struct VirtualRobot {
     pub stats: Arc<ModeratorStats>,
     /// Datagrams the decoder refused (none are expected from the simulated world).
     pub rejected: u64,
+    /// The robot's GeoBroadcast sequence numbers, as its sender counts them.
+    gbc_sequence: GnSequence,
 }
 
 impl VirtualRobot {
@@ -44,7 +46,7 @@ impl VirtualRobot {
         let stats = Arc::new(ModeratorStats::default());
         let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), Vec::new());
         let moderation = Moderation::new(cfg, merge, start, stats.clone())?;
-        Ok(Self { moderation, start, start_sys, framing, buf: Vec::with_capacity(2048), stats, rejected: 0 })
+        Ok(Self { moderation, start, start_sys, framing, buf: Vec::with_capacity(2048), stats, rejected: 0, gbc_sequence: GnSequence::default() })
     }
 
     /// The monotonic and the wall-clock time of virtual second `t_s`.
@@ -88,6 +90,7 @@ impl VirtualRobot {
     /// again, as a receiver on the air would see it; false if it does not decode.
     pub fn on_air(&mut self, t_s: f64, kind: MessageKind, payload: &[u8], area: Option<&GeoArea>, source: &GnSource) -> bool {
         let (_, now_sys) = self.clock(t_s);
-        frame_to_area_into(&mut self.buf, self.framing, kind, payload, source, TimestampIts::from_system_time(now_sys), area).is_ok() && decode_datagram(&self.buf).is_ok()
+        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
+        frame_to_area_into(&mut self.buf, self.framing, kind, payload, source, TimestampIts::from_system_time(now_sys), gbc).is_ok() && decode_datagram(&self.buf).is_ok()
     }
 }

@@ -129,7 +129,7 @@ fn a_cpm_heard_by_the_obu_and_the_broker_is_used_once() {
     std::thread::sleep(Duration::from_millis(1500));
     let topic = v2x::mqtt::MqttConfig::default().topics().message(MessageKind::Cpm, pole.lat_deg, pole.lon_deg, 1001);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let src = GnSource { station_id: 1001, station_type: 15, position: pole };
+    let src = GnSource::new(1001, 15, pole);
     for i in 0..5u64 {
         let c = Cpm {
             station_id: 1001,

@@ -32,7 +32,7 @@ impl Site {
         let robot = cfg.robot_config().unwrap();
         let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
         let (lat, lon) = frame.to_wgs84(POLE_EAST_M, POLE_NORTH_M);
-        let pole = GnSource { station_id: 1001, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: GeoPosition::new(lat, lon) };
+        let pole = GnSource::new(1001, v2x::cam::station_type::ROAD_SIDE_UNIT, GeoPosition::new(lat, lon));
         Self { bot: VirtualRobot::new(&robot, Framing::Uper).unwrap(), pole }
     }
 

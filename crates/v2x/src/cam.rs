@@ -22,6 +22,8 @@ pub mod station_type {
     pub const UNKNOWN: u8 = 0;
     pub const PEDESTRIAN: u8 = 1;
     pub const PASSENGER_CAR: u8 = 5;
+    /// CDD StationType specialVehicles: what a road-works flagger or a safety vehicle is.
+    pub const SPECIAL_VEHICLES: u8 = 10;
     pub const ROAD_SIDE_UNIT: u8 = 15;
 }
 
@@ -35,6 +37,10 @@ pub struct Cam {
     pub position: GeoPosition,
     /// Degrees clockwise from North; `None` = unavailable.
     pub heading_deg: Option<f64>,
+    /// 95 % confidence of the heading (degrees, CDD HeadingConfidence 0.1°..12.5°); `None` =
+    /// unavailable (127) — a heading whose confidence nobody stated is sent as such.
+    #[serde(default)]
+    pub heading_confidence_deg: Option<f64>,
     /// Ground speed (m/s); `None` = unavailable.
     pub speed_mps: Option<f64>,
     /// 95 % confidence of the speed (m/s, CDD SpeedConfidence); `None` = unavailable.
@@ -110,7 +116,11 @@ fn path_history_from_asn(reference: &GeoPosition, h: &cdd::PathHistory) -> Vec<P
 pub fn encode_cam(cam: &Cam) -> Result<Vec<u8>, V2xError> {
     let heading = cdd::Heading::new(
         cdd::HeadingValue(cam.heading_deg.map_or(3_601, units::heading_to_etsi)),
-        cdd::HeadingConfidence(if cam.heading_deg.is_some() { 10 } else { 127 }),
+        // 1..125 = 0.1°..12.5°; 126 = out of range; 127 = unavailable (TS 102 894-2).
+        cdd::HeadingConfidence(match (cam.heading_deg, cam.heading_confidence_deg) {
+            (None, _) | (Some(_), None) => 127,
+            (Some(_), Some(c)) => ((c * 10.0).round() as i64).clamp(1, 126) as u8,
+        }),
     );
     let speed = cdd::Speed::new(
         cdd::SpeedValue(cam.speed_mps.map_or(16_383, units::speed_to_etsi)),
@@ -171,16 +181,17 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         return Err(V2xError::Invalid(format!("header.messageID {} is not a CAM (2)", asn.header.message_id)));
     }
     let p = &asn.cam.cam_parameters;
-    let (heading_deg, speed_mps, speed_confidence_mps, length_m, width_m) = match &p.high_frequency_container {
+    let (heading_deg, heading_confidence_deg, speed_mps, speed_confidence_mps, length_m, width_m) = match &p.high_frequency_container {
         pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
             units::heading_from_etsi(hf.heading.heading_value.0),
+            (hf.heading.heading_confidence.0 < 127).then(|| units::confidence_from_etsi(hf.heading.heading_confidence.0 as u16, 0.1, 126, 127)),
             units::speed_from_etsi(hf.speed.speed_value.0),
             // outOfRange (126) is "more than 1.25 m/s": unbounded (+∞), never its lower bound.
             (hf.speed.speed_confidence.0 < 127).then(|| units::confidence_from_etsi(hf.speed.speed_confidence.0 as u16, 0.01, 126, 127)),
             (hf.vehicle_length.vehicle_length_value.0 != 1_023).then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
             (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
         ),
-        _ => (None, None, None, None, None),
+        _ => (None, None, None, None, None, None),
     };
     let position = geo_from_v1(&p.basic_container.reference_position);
     // (The container is extensible: a later alternative carries no path history we know of.)
@@ -196,6 +207,7 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         position,
         path_history,
         heading_deg,
+        heading_confidence_deg,
         speed_mps,
         speed_confidence_mps,
         length_m,
@@ -212,6 +224,7 @@ pub fn sample_cam() -> Cam {
         generation_delta_time: 4321,
         position: GeoPosition::new(52.266_36, 10.515_71),
         heading_deg: Some(271.3),
+        heading_confidence_deg: Some(1.0),
         speed_mps: Some(9.35),
         speed_confidence_mps: Some(0.1),
         length_m: Some(4.6),

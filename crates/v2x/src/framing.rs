@@ -167,12 +167,68 @@ impl GeoArea {
     }
 }
 
-/// Where the sending station is, for the GN long position vector.
+/// The sending station, for the GN long position vector (EN 302 636-4-1 §9.5.2).
 #[derive(Debug, Clone, Copy)]
 pub struct GnSource {
     pub station_id: u32,
     pub station_type: u8,
     pub position: GeoPosition,
+    /// The station's link-layer (MAC) address: the GN address's MID field carries it
+    /// (EN 302 636-4-1 §6.3: GN_ADDR = M | ST | reserved | MID, MID the link-layer address),
+    /// and the Ethernet frames of the pcap and of `eth://` links come from it.
+    pub link_address: [u8; 6],
+    /// The 95 % semi-major confidence of `position` (m), when it is known: a surveyed pole,
+    /// a GNSS fix. It sets the position accuracy indicator.
+    pub position_accuracy_m: Option<f64>,
+}
+
+/// itsGnPaiInterval (EN 302 636-4-1 Annex H, default 80 m): the position accuracy indicator is
+/// set when the position's semi-major confidence is below half of it (§9.5.2, PAI).
+pub const GN_PAI_INTERVAL_M: f64 = 80.0;
+
+impl GnSource {
+    /// A station with a locally administered link address derived from its station id (what
+    /// a UDP link to an OBU uses, the OBU owning the radio's MAC) and an unknown accuracy.
+    pub fn new(station_id: u32, station_type: u8, position: GeoPosition) -> Self {
+        let id = station_id.to_be_bytes();
+        Self { station_id, station_type, position, link_address: [0x02, 0x00, id[0], id[1], id[2], id[3]], position_accuracy_m: None }
+    }
+
+    /// The position is known to `m` metres (95 %).
+    pub fn with_position_accuracy_m(self, m: f64) -> Self {
+        Self { position_accuracy_m: Some(m), ..self }
+    }
+
+    /// The station sends from this link-layer address (an `eth://` interface's MAC).
+    pub fn with_link_address(self, mac: [u8; 6]) -> Self {
+        Self { link_address: mac, ..self }
+    }
+
+    fn position_accuracy_indicator(&self) -> bool {
+        self.position_accuracy_m.is_some_and(|m| m < GN_PAI_INTERVAL_M / 2.0)
+    }
+}
+
+/// A GeoBroadcast's destination area and its sequence number: a counter per source,
+/// incremented for every new GBC packet it originates (EN 302 636-4-1 §10.3.11.2 with the
+/// duplicate packet detection of Annex A.2, which drops a second packet from one source with
+/// the same number).
+#[derive(Debug, Clone, Copy)]
+pub struct Gbc<'a> {
+    pub area: &'a GeoArea,
+    pub sequence_number: u16,
+}
+
+/// The per-source GeoBroadcast sequence counter (wraps at 2^16, §8.3.2 SN).
+#[derive(Debug, Clone, Default)]
+pub struct GnSequence(u16);
+
+impl GnSequence {
+    pub fn next(&mut self) -> u16 {
+        let n = self.0;
+        self.0 = self.0.wrapping_add(1);
+        n
+    }
 }
 
 fn gn_station_type(t: u8) -> gnh::StationType {
@@ -202,8 +258,8 @@ pub fn frame_into(
 /// GN hop limit of GeoBroadcast packets we send (EN 302 636-4-1 default itsGnDefaultHopLimit).
 pub const GBC_MAX_HOP_LIMIT: u8 = 10;
 
-/// [`frame_into`], with a GeoBroadcast to `area` instead of a single-hop broadcast when
-/// `area` is given and the framing is [`Framing::Gn`] (other framings carry no area).
+/// [`frame_into`], with a GeoBroadcast to `gbc`'s area instead of a single-hop broadcast when
+/// it is given and the framing is [`Framing::Gn`] (other framings carry no area).
 pub fn frame_to_area_into(
     out: &mut Vec<u8>,
     framing: Framing,
@@ -211,7 +267,7 @@ pub fn frame_to_area_into(
     message: &[u8],
     source: &GnSource,
     now: TimestampIts,
-    area: Option<&GeoArea>,
+    gbc: Option<Gbc<'_>>,
 ) -> Result<(), V2xError> {
     out.clear();
     let btp = |out: &mut Vec<u8>| {
@@ -225,32 +281,30 @@ pub fn frame_to_area_into(
         Framing::Gn => {
             let mut payload = Vec::with_capacity(4 + message.len());
             btp(&mut payload);
-            let mut address = [0u8; 6];
-            address[2..].copy_from_slice(&source.station_id.to_be_bytes());
             let lpv = gnh::LongPositionVector::try_new(
-                gnh::Address::new(false, gn_station_type(source.station_type), address),
+                gnh::Address::new(false, gn_station_type(source.station_type), source.link_address),
                 gnh::Timestamp((now.0 % (1u64 << 32)) as u32),
                 crate::units::latitude_to_etsi(source.position.lat_deg),
                 crate::units::longitude_to_etsi(source.position.lon_deg),
-                false,
+                source.position_accuracy_indicator(),
                 0,
                 0,
             )
             .map_err(|e| V2xError::Header(format!("GN position vector: {e:?}")))?;
             let payload_len = u16::try_from(payload.len())
                 .map_err(|_| V2xError::Header(format!("GN payload of {} bytes is too long", payload.len())))?;
-            let hops = if area.is_some() { GBC_MAX_HOP_LIMIT } else { 1 };
-            let (header_type, extended) = match area {
+            let hops = if gbc.is_some() { GBC_MAX_HOP_LIMIT } else { 1 };
+            let (header_type, extended) = match gbc {
                 None => (
                     gnh::HeaderType::TopologicallyScopedBroadcast(gnh::BroadcastType::SingleHop),
                     gnh::ExtendedHeader::SHB(gnh::SingleHopBroadcast { source_position_vector: lpv, media_dependent_data: [0; 4] }),
                 ),
-                Some(a) => {
+                Some(Gbc { area: a, sequence_number }) => {
                     let metres = |m: f64| (m.round().clamp(0.0, 65_535.0)) as u16;
                     (
                         gnh::HeaderType::GeoBroadcast(a.area_type()),
                         gnh::ExtendedHeader::GBC(gnh::GeoBroadcast {
-                            sequence_number: (now.0 % 65_536) as u16,
+                            sequence_number,
                             reserved_1: 0,
                             source_position_vector: lpv,
                             geo_area_position_latitude: crate::units::latitude_to_etsi(a.lat_deg),
@@ -486,7 +540,7 @@ mod tests {
     use super::*;
 
     fn source() -> GnSource {
-        GnSource { station_id: 0x0102_0304, station_type: 15, position: GeoPosition::new(48.1, 11.5) }
+        GnSource::new(0x0102_0304, 15, GeoPosition::new(48.1, 11.5))
     }
 
     #[test]
@@ -501,7 +555,7 @@ mod tests {
             assert_eq!(u.kind, Some(MessageKind::Cpm));
             if framing == Framing::Gn {
                 let gn = u.gn.unwrap();
-                assert_eq!(gn.source_address, [0, 0, 1, 2, 3, 4]);
+                assert_eq!(gn.source_address, [0x02, 0, 1, 2, 3, 4], "the locally administered link address");
                 assert!((gn.lat_deg - 48.1).abs() < 1e-6);
             }
         }
@@ -543,10 +597,11 @@ mod tests {
         assert!((area.lat_deg - 52.267).abs() < 1e-9 && (area.lon_deg - 10.521).abs() < 1e-9);
         assert!((gn.lat_deg - 52.2681).abs() < 1e-9);
         // Our own GBC writer produces what the hand-written layout says (but for SN/TST/PV).
-        let src = GnSource { station_id: 0x1b21_000b, station_type: 15, position: GeoPosition::new(52.2681, 10.519) };
+        let src = GnSource::new(0x1b21_000b, 15, GeoPosition::new(52.2681, 10.519));
         let mut ours = Vec::new();
-        frame_to_area_into(&mut ours, Framing::Gn, MessageKind::Denm, &denm, &src, TimestampIts(7), Some(&area)).unwrap();
+        frame_to_area_into(&mut ours, Framing::Gn, MessageKind::Denm, &denm, &src, TimestampIts(7), Some(Gbc { area: &area, sequence_number: 0x1234 })).unwrap();
         assert_eq!(&ours[..4], &[0x11, 0x00, 0x50, GBC_MAX_HOP_LIMIT]);
+        assert_eq!(&ours[12..14], &bytes[12..14], "the sequence number the caller's counter gave");
         assert_eq!(&ours[4..6], &[0x20, 0x40], "next header BTP-B, GBC circle");
         assert_eq!(ours[6], 0x00, "DENM traffic class DP0");
         assert_eq!(ours[10], GBC_MAX_HOP_LIMIT);
@@ -559,6 +614,25 @@ mod tests {
         assert!(unframe(&bad).unwrap_err().to_string().contains("subtype 3"));
         bad[5] = 0x20;
         assert!(unframe(&bad).unwrap_err().to_string().contains("header type 2"));
+    }
+
+    #[test]
+    fn the_position_vector_carries_the_link_address_and_the_accuracy_indicator() {
+        // EN 302 636-4-1 §9.5.2: SO PV = GN_ADDR (8) | TST (4) | lat | lon | PAI+speed (2) | heading.
+        let mac = [0x02, 0x11, 0x22, 0x33, 0x03, 0xe9];
+        let surveyed = source().with_link_address(mac).with_position_accuracy_m(0.5);
+        let mut buf = Vec::new();
+        frame_into(&mut buf, Framing::Gn, MessageKind::Cpm, &[2, 0x0e, 0], &surveyed, TimestampIts(1)).unwrap();
+        let pv = &buf[12..36];
+        assert_eq!(&pv[2..8], &mac, "MID = the link-layer address");
+        assert_eq!(pv[0] >> 2, 15, "station type RSU");
+        assert_eq!(pv[20] & 0x80, 0x80, "PAI set: 0.5 m < itsGnPaiInterval / 2");
+        for unknown in [source(), source().with_position_accuracy_m(45.0)] {
+            frame_into(&mut buf, Framing::Gn, MessageKind::Cpm, &[2, 0x0e, 0], &unknown, TimestampIts(1)).unwrap();
+            assert_eq!(buf[12 + 20] & 0x80, 0, "PAI clear when the accuracy is unknown or beyond 40 m");
+        }
+        let mut seq = GnSequence::default();
+        assert_eq!([seq.next(), seq.next(), seq.next()], [0, 1, 2], "one counter, incremented per packet");
     }
 
     #[test]
@@ -583,9 +657,10 @@ mod tests {
         use c_its_parser::gn::Decode as _;
         let area = GeoArea { shape: AreaShape::Rectangle, lat_deg: -33.9, lon_deg: 151.2, a_m: 300.0, b_m: 20.0, angle_deg: 45.0 };
         for (i, area) in [None, Some(area), Some(GeoArea { shape: AreaShape::Circle, b_m: 300.0, angle_deg: 0.0, ..area })].into_iter().enumerate() {
-            let src = GnSource { station_id: 0xdead_0000 + i as u32, station_type: 5, position: GeoPosition::new(-33.85 - i as f64, 151.21) };
+            let src = GnSource::new(0xdead_0000 + i as u32, 5, GeoPosition::new(-33.85 - i as f64, 151.21));
             let mut buf = Vec::new();
-            frame_to_area_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &src, TimestampIts(99), area.as_ref()).unwrap();
+            let gbc = area.as_ref().map(|area| Gbc { area, sequence_number: i as u16 });
+            frame_to_area_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &src, TimestampIts(99), gbc).unwrap();
             let ours = unframe(&buf).unwrap();
             let theirs = gn::Packet::decode(&buf[..]).unwrap().decoded;
             let gn::Packet::Unsecured { basic, common, extended, payload } = theirs else { panic!("unsecured") };

@@ -11,7 +11,7 @@ use std::time::SystemTime;
 
 use tokio::net::UdpSocket;
 
-use crate::framing::{frame_to_area_into, Framing, GeoArea, GnSource, MessageKind};
+use crate::framing::{frame_to_area_into, Framing, Gbc, GeoArea, GnSequence, GnSource, MessageKind};
 use crate::message::{decode_datagram, Received, RejectKind, Rejected, V2xMessage};
 use crate::pcap::PcapWriter;
 use crate::units::TimestampIts;
@@ -179,6 +179,8 @@ pub struct ObuSender {
     /// Signs every GN packet (TS 103 097) when set; see [`Self::sign_with`].
     signer: Option<crate::security::SigningIdentity>,
     secured: Vec<u8>,
+    /// This station's GeoBroadcast sequence numbers (one counter per source).
+    gbc_sequence: GnSequence,
 }
 
 impl ObuSender {
@@ -213,7 +215,12 @@ impl ObuSender {
             }
             ObuUrl::Ethernet(iface) => Transport::Ethernet(crate::ethernet::PacketSocket::open(iface)?),
         };
-        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap, signer: None, secured: Vec::with_capacity(2048) })
+        // On the air ourselves, the GN address carries the interface's own MAC (§6.3).
+        let source = match &transport {
+            Transport::Ethernet(s) => source.with_link_address(s.mac()),
+            Transport::Udp(_) => source,
+        };
+        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap, signer: None, secured: Vec::with_capacity(2048), gbc_sequence: GnSequence::default() })
     }
 
     pub fn target(&self) -> &ObuUrl {
@@ -241,7 +248,8 @@ impl ObuSender {
     /// area to the OBU).
     pub async fn send_to_area(&mut self, kind: MessageKind, message: &[u8], at: SystemTime, area: Option<&GeoArea>) -> bool {
         let now = TimestampIts::from_system_time(at);
-        if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, area) {
+        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
+        if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, gbc) {
             self.count_error(&format!("framing: {e}"));
             return false;
         }
@@ -371,7 +379,7 @@ impl ObuReceiver {
                         V2xMessage::Cam { .. } => MessageKind::Cam,
                         V2xMessage::Denm { .. } => MessageKind::Denm,
                     };
-                    let src = GnSource { station_id: 0, station_type: 0, position: crate::GeoPosition::new(0.0, 0.0) };
+                    let src = GnSource::new(0, 0, crate::GeoPosition::new(0.0, 0.0));
                     let gn = (r.framing == Framing::Gn).then_some(datagram);
                     if let Err(e) = p.record(SystemTime::now(), kind, r.payload, gn, &src) {
                         tracing::warn!("pcap {}: {e}; pcap output stopped", p.path().display());
@@ -402,7 +410,7 @@ mod tests {
         let stats = Arc::new(LinkStats::default());
         let mut rx = ObuReceiver::bind("127.0.0.1:0".parse().unwrap(), stats.clone(), None).await.unwrap();
         let addr = rx.local_addr().unwrap();
-        let src = GnSource { station_id: 3, station_type: 15, position: GeoPosition::new(1.0, 1.0) };
+        let src = GnSource::new(3, 15, GeoPosition::new(1.0, 1.0));
         let mut tx = ObuSender::connect(addr, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
         let cam = crate::cam::encode_cam(&crate::cam::Cam {
             station_id: 3,
@@ -410,6 +418,7 @@ mod tests {
             generation_delta_time: 0,
             position: GeoPosition::new(1.0, 1.0),
             heading_deg: None,
+            heading_confidence_deg: None,
             speed_mps: None,
             speed_confidence_mps: None,
             length_m: None,
@@ -457,7 +466,7 @@ mod tests {
             }
             r => r.unwrap(),
         };
-        let src = GnSource { station_id: 0x0bad_cafe, station_type: 15, position: GeoPosition::new(52.27, 10.52) };
+        let src = GnSource::new(0x0bad_cafe, 15, GeoPosition::new(52.27, 10.52));
         let mut tx = ObuSender::open(&url, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
         let cam = crate::cam::encode_cam(&crate::cam::sample_cam()).unwrap();
         assert!(tx.send(MessageKind::Cam, &cam, SystemTime::now()).await);
@@ -465,7 +474,8 @@ mod tests {
         assert_eq!(from, Peer::Ethernet([0; 6]), "lo's MAC");
         let r = r.unwrap();
         assert_eq!((r.framing, r.payload), (Framing::Gn, &cam[..]));
-        assert_eq!(r.gn.unwrap().source_address, [0, 0, 0x0b, 0xad, 0xca, 0xfe]);
+        // The GN address carries the sending interface's own MAC (EN 302 636-4-1 §6.3): lo's is all zero.
+        assert_eq!(r.gn.unwrap().source_address, [0; 6]);
         assert_eq!(stats.received.load(Ordering::Relaxed), 1);
         assert!(ObuSender::open(&url, Framing::BtpB, src, Arc::new(LinkStats::default()), None).await.is_err());
         let missing = ObuReceiver::open(&ObuUrl::Ethernet("nosuchif0".into()), stats, None).await.err().expect("no such interface");

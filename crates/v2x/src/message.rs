@@ -211,13 +211,14 @@ mod tests {
             generation_delta_time: 1,
             position: GeoPosition::new(1.0, 2.0),
             heading_deg: Some(10.0),
+            heading_confidence_deg: Some(1.0),
             speed_mps: Some(3.0),
             speed_confidence_mps: None,
             length_m: None,
             width_m: None, path_history: None
         })
         .unwrap();
-        let src = GnSource { station_id: 5, station_type: 5, position: GeoPosition::new(1.0, 2.0) };
+        let src = GnSource::new(5, 5, GeoPosition::new(1.0, 2.0));
         let mut out = Vec::new();
         for framing in [Framing::Uper, Framing::BtpB, Framing::Gn] {
             let mut b = Vec::new();

@@ -74,8 +74,7 @@ impl PcapWriter {
         };
         inner.frame.clear();
         inner.frame.extend_from_slice(&[0xff; 6]); // broadcast destination
-        let id = source.station_id.to_be_bytes();
-        inner.frame.extend_from_slice(&[0x02, 0x00, id[0], id[1], id[2], id[3]]); // locally administered
+        inner.frame.extend_from_slice(&source.link_address); // the address the GN header carries
         inner.frame.extend_from_slice(&ETHERTYPE_GEONETWORKING.to_be_bytes());
         inner.frame.extend_from_slice(gn);
         let t = crate::units::unix_duration(at);
@@ -99,7 +98,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("v2x-pcap-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("t.pcap");
-        let src = GnSource { station_id: 7, station_type: 15, position: GeoPosition::new(1.0, 1.0) };
+        let src = GnSource::new(7, 15, GeoPosition::new(1.0, 1.0));
         let mut w = PcapWriter::create(&path).unwrap();
         w.record(SystemTime::now(), MessageKind::Cam, &[2, 2, 0, 0, 0, 7], None, &src).unwrap();
         let b = std::fs::read(&path).unwrap();

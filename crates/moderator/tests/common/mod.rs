@@ -20,6 +20,6 @@ pub fn start(dir: &Path, config: &str) -> Running {
 pub fn car_cam_gn(out: &mut Vec<u8>) {
     let mut car = v2x::cam::sample_cam();
     car.station_id = 77;
-    let src = GnSource { station_id: 77, station_type: 5, position: GeoPosition::new(52.26707, 10.519) };
+    let src = GnSource::new(77, 5, GeoPosition::new(52.26707, 10.519));
     frame_into(out, Framing::Gn, MessageKind::Cam, &v2x::cam::encode_cam(&car).unwrap(), &src, TimestampIts::from_system_time(std::time::SystemTime::now())).unwrap();
 }

@@ -138,7 +138,48 @@ pub struct CameraGeometry {
     pub origin_offset_m: (f64, f64),
 }
 
+/// Margin added on each side of a sector measured from the ground footprint (degrees): the
+/// lateral smoothing and coasting move an object a little off the pixel it was seen at.
+pub const SECTOR_MARGIN_DEG: f64 = 1.0;
+
 impl CameraGeometry {
+    /// The perception region from where the camera's objects can actually lie: the smallest
+    /// sector (seen from the pole, the CPM's reference position) that holds every ground
+    /// point of `footprint` (East/North metres from the calibration origin, each within the
+    /// reporting range), widened by [`SECTOR_MARGIN_DEG`]. Objects are placed with the ground
+    /// model, so a sector from the same model holds them; one from the nominal field of view
+    /// did not (21 of 1,180 demo objects lay up to 9° outside it). `None` when the footprint
+    /// has fewer than two points (no ground in view): the caller keeps the nominal sector.
+    pub fn with_footprint(mut self, footprint: &[(f64, f64)]) -> Option<Self> {
+        let (oe, on) = self.origin_offset_m;
+        let mut angles: Vec<f64> = footprint.iter().map(|&(e, n)| (n + on).atan2(e + oe).to_degrees().rem_euclid(360.0)).filter(|a| a.is_finite()).collect();
+        if angles.len() < 2 {
+            return None;
+        }
+        angles.sort_by(f64::total_cmp);
+        // The sector is the circle minus its largest empty gap between neighbouring bearings.
+        let (mut gap, mut after) = (angles[0] + 360.0 - angles[angles.len() - 1], 0);
+        for i in 1..angles.len() {
+            if angles[i] - angles[i - 1] > gap {
+                (gap, after) = (angles[i] - angles[i - 1], i);
+            }
+        }
+        let start = angles[after];
+        let end = angles[(after + angles.len() - 1) % angles.len()];
+        self.sensor.opening_start_deg = (start - SECTOR_MARGIN_DEG).rem_euclid(360.0);
+        self.sensor.opening_end_deg = (end + SECTOR_MARGIN_DEG).rem_euclid(360.0);
+        Some(self)
+    }
+
+    /// Whether a point (East/North metres from the pole) lies in this camera's declared
+    /// perception region: within its range and its opening, counter-clockwise from start to end
+    /// (TS 103 324 V2.1.1 §7.6.3, RadialShape).
+    pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
+        let s = &self.sensor;
+        let a = y_m.atan2(x_m).to_degrees().rem_euclid(360.0);
+        x_m.hypot(y_m) <= s.range_m && (a - s.opening_start_deg).rem_euclid(360.0) <= (s.opening_end_deg - s.opening_start_deg).rem_euclid(360.0)
+    }
+
     /// The camera's perception region: a sector around its road direction, as wide as the
     /// part of the horizontal field of view the ROI covers, as deep as the calibrated range.
     pub fn new(sensor_id: u8, heading_deg: f64, hfov_deg: f64, roi_x: u32, roi_w: u32, frame_w: u32, range_m: f64) -> Self {

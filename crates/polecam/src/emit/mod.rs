@@ -54,7 +54,8 @@ pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Res
         Some(p) => Some(v2x::pcap::PcapWriter::create(std::path::Path::new(p))?),
         None => None,
     };
-    let source = v2x::framing::GnSource { station_id: cfg.station_id, station_type: v2x::cam::station_type::ROAD_SIDE_UNIT, position: cfg.pole };
+    // The GN position vector says how well the pole's position is known: its survey (PAI).
+    let source = v2x::framing::GnSource::new(cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, cfg.pole).with_position_accuracy_m(cfg.pole.semi_major_m);
     let mut sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
     if let Some(id) = endpoint.signer {
         sender.sign_with(id).map_err(|e| anyhow::anyhow!("security: {e}"))?;
@@ -121,6 +122,9 @@ pub struct EmitStats {
     pub objects_coasted: u64,
     /// Speedless objects missed longer than `coast_after`, left out (see [`coast_to_reference`]).
     pub objects_withheld: u64,
+    /// Cycles whose CPM would have carried no reference time newer than the last one sent (no
+    /// frame arrived in between): not sent, since it would repeat the last CPM as if new.
+    pub repeats_withheld: u64,
     pub encode_ms: Samples,
     pub last_cycle_objects: usize,
 }
@@ -143,6 +147,7 @@ impl Default for EmitStats {
             recent_prediction_horizon_ms: Samples::new(RECENT),
             objects_coasted: 0,
             objects_withheld: 0,
+            repeats_withheld: 0,
             encode_ms: Samples::new(RECENT),
             last_cycle_objects: 0,
         }
@@ -155,11 +160,13 @@ pub struct Scratch {
     pub objects: Vec<RoadObject>,
     pub horizons_ms: Vec<(u16, f64)>,
     pub json: Vec<u8>,
+    /// The reference time of the last CPM built: the next must be newer.
+    pub last_reference: Option<TimestampIts>,
 }
 
 impl Scratch {
     pub fn new() -> Self {
-        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096) }
+        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096), last_reference: None }
     }
 }
 
@@ -173,13 +180,22 @@ pub async fn run_cycle(
     stats: &Mutex<EmitStats>,
     scratch: &mut Scratch,
 ) -> Vec<Vec<u8>> {
-    let Scratch { objects: scratch, horizons_ms, json } = scratch;
+    let Scratch { objects: scratch, horizons_ms, json, last_reference } = scratch;
     let now = Instant::now();
     let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     let reference = reference_capture(cfg, scratch, newest);
     let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
     let cpm = build_cpm(cfg, scratch, newest);
+    // One CPM per reference time: with no frame since the last one there is nothing new to
+    // say, and the receiver's own staleness rules (the moderator's fail-safe) take over.
+    if last_reference.is_some_and(|last| cpm.reference_time.0 <= last.0) {
+        let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+        st.cycles += 1;
+        st.repeats_withheld += 1;
+        return Vec::new();
+    }
+    *last_reference = Some(cpm.reference_time);
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
     let encode_ms = t0.elapsed().as_secs_f64() * 1e3;
     let segments = {
@@ -384,7 +400,7 @@ mod tests {
 
     #[test]
     fn reference_time_is_newest_contributing_frame() {
-        let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 270.0)]);
+        let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 0.0)]);
         let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
         let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
@@ -396,6 +412,58 @@ mod tests {
         // Round trip through the codec.
         let bytes = cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap();
         assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects.len(), 2);
+    }
+
+    /// The sector from the ground footprint holds every footprint point (also across 0°/360°),
+    /// and objects outside it are not sent.
+    #[test]
+    fn the_sector_is_the_footprint_seen_from_the_pole() {
+        // A road running East from 10 m to 115 m (within the 120 m range), ±6 m across:
+        // bearings about −31°..+31°.
+        let footprint: Vec<(f64, f64)> = (0..=21).flat_map(|i| [-6.0, 0.0, 6.0].map(|y| (10.0 + 5.0 * i as f64, y))).collect();
+        let g = cam(1, 90.0).with_footprint(&footprint).unwrap();
+        for &(x, y) in &footprint {
+            assert!(g.contains(x, y), "({x}, {y}) outside {:?}", g.sensor);
+        }
+        let start = g.sensor.opening_start_deg;
+        assert!((start - (360.0 - 6f64.atan2(10.0).to_degrees() - SECTOR_MARGIN_DEG)).abs() < 1e-9, "start {start}");
+        assert!(!g.contains(10.0, 12.0) && !g.contains(-20.0, 0.0), "beside and behind the footprint");
+        // An object reported 40° off the road is left out of the CPM.
+        let cfg = emit_cfg(vec![g]);
+        let now = CaptureTime::now();
+        let mut off = obj(2, 1, 30.0, Some(-5.0), now);
+        (off.east_m, off.north_m) = (30.0, 25.0);
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None);
+        assert_eq!(c.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![1]);
+    }
+
+    /// Every included object hidden for 300 ms while the camera kept delivering frames: the
+    /// newest frame is the reference and they coast to it, so that successive CPMs never
+    /// repeat one reference time (the demo once sent three identical CPMs, the third 484 ms
+    /// after the reference); a newer object within `coast_after` of the frame keeps its own.
+    #[test]
+    fn the_reference_moves_with_the_frames_while_every_object_is_hidden() {
+        let cfg = emit_cfg(vec![cam(1, 90.0)]);
+        let now = CaptureTime::now();
+        let hidden = now.earlier(Duration::from_millis(300));
+        let objects = vec![obj(1, 1, 40.0, Some(-10.0), hidden)];
+        assert_eq!(reference_capture(&cfg, &objects, Some(now)).mono, now.mono);
+        let fresh = now.earlier(Duration::from_millis(60));
+        let objects = vec![obj(1, 1, 40.0, Some(-10.0), fresh)];
+        assert_eq!(reference_capture(&cfg, &objects, Some(now)).mono, fresh.mono, "within coast_after: the object's own frame");
+        // No frame since the last CPM: the next would repeat its reference time, and is not sent.
+        let table = ObjectTable::new();
+        let stats = Mutex::new(EmitStats::default());
+        let mut scratch = Scratch::new();
+        let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
+        let frame = CaptureTime::now();
+        table.update_frame(frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
+        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "the first CPM goes out");
+        assert!(rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "no frame since: no second CPM with the same reference time");
+        let later = CaptureTime { mono: frame.mono + Duration::from_millis(70), utc: frame.utc + Duration::from_millis(70), stream_us: 0 };
+        table.update_frame(later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
+        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "a new frame: a new CPM");
+        assert_eq!(stats.lock().unwrap().repeats_withheld, 1);
     }
 
     /// A track missed for 300 ms is sent predicted to the reference time, its position moved

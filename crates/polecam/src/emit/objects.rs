@@ -63,9 +63,20 @@ pub(super) fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
 }
 
 /// The CPM's reference time: the capture time of the newest frame among the objects included
-/// (or of the newest frame seen, when none is).
+/// (or of the newest frame seen, when none is). When the cameras kept looking but saw none of
+/// the included objects for longer than `coast_after` (all of them occluded or missed), the
+/// newest frame is the reference and the objects coast to it: the CPM then says what the pole
+/// believes at the last instant it looked, instead of repeating an older reference time with
+/// the same objects (TS 103 324 V2.1.1 §6.1: a CPM describes the perception at its reference
+/// time, and a copy would claim a new observation that never happened).
 pub fn reference_capture(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> CaptureTime {
-    objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono)).or(newest_frame).unwrap_or_else(CaptureTime::now)
+    let newest_object = objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono));
+    match (newest_object, newest_frame) {
+        (Some(o), Some(f)) if f.mono.saturating_duration_since(o.mono) > cfg.coast_after => f,
+        (Some(o), _) => o,
+        (None, Some(f)) => f,
+        (None, None) => CaptureTime::now(),
+    }
 }
 
 /// The acceleration a coasting vehicle may have added (m/s²): what its prediction's confidence
@@ -124,7 +135,9 @@ pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<
         .iter()
         .filter_map(|o| {
             let cam = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
-            object_report(o, cam, &reference)
+            // Never an object outside the region its sensor declares, measured or coasted: a
+            // receiver reads the sector as where this sensor can see (TS 103 324 §7.6.3).
+            object_report(o, cam, &reference).filter(|r| cam.contains(r.x_m, r.y_m))
         })
         .take(255)
         .collect();

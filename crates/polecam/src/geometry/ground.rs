@@ -41,6 +41,17 @@ impl Homography {
         let (e, n) = (x / w, y / w);
         (e.is_finite() && n.is_finite()).then_some((e, n))
     }
+
+    /// The pixel that sees a ground point: the inverse mapping (for drawing the calibrated lanes
+    /// onto a frame); `None` where the matrix is singular or the point lies behind the camera.
+    pub fn image_of(&self, east_m: f64, north_m: f64) -> Option<(f64, f64)> {
+        let m = nalgebra::Matrix3::from_fn(|r, c| self.h[r][c]);
+        let p = m.try_inverse()? * nalgebra::Vector3::new(east_m, north_m, 1.0);
+        let (u, v) = (p.x / p.z, p.y / p.z);
+        // The forward map must give this point back from the visible side of the horizon.
+        self.apply(u, v).filter(|&(e, n)| (e - east_m).hypot(n - north_m) < 1e-3 * (1.0 + east_m.hypot(north_m)))?;
+        Some((u, v))
+    }
 }
 
 /// The lane-centre polyline on the ground (East/North metres from the calibration origin),
@@ -142,6 +153,16 @@ impl GroundModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A flat road written down (north = 4000 / (v − 100), east = 8 (u − 320) / (v − 100)):
+    /// the inverse finds the pixel back, and a point behind the camera has none.
+    #[test]
+    fn the_homography_maps_ground_points_back_to_their_pixels() {
+        let h = Homography { h: [[8.0, 0.0, -2560.0], [0.0, 0.0, 4000.0], [0.0, 1.0, -100.0]], w_sign: 1.0 };
+        let (u, v) = h.image_of(1.75, 40.0).unwrap();
+        assert!((u - (320.0 + 1.75 * 100.0 / 8.0)).abs() < 1e-9 && (v - 200.0).abs() < 1e-9, "({u}, {v})");
+        assert!(h.image_of(0.0, -40.0).is_none(), "behind the camera");
+    }
 
     #[test]
     fn road_line_measures_from_the_origins_foot() {

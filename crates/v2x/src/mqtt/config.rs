@@ -109,6 +109,14 @@ pub fn parse_broker_url(url: &str) -> Result<BrokerUrl, String> {
     if host.is_empty() || port == 0 {
         return Err("needs a host and a port above 0".into());
     }
+    // A host name or an address, nothing else: "mqtt://A:1883,mqtt://B:1883" once parsed as
+    // host "A:1883,mqtt://B" and failed only at connect time, ten times, silently.
+    if let Some(c) = host.chars().find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | ':' | '%'))) {
+        return Err(format!("host {host:?} has a {c:?}: one broker per URL (mqtt://HOST[:PORT])"));
+    }
+    if !host.contains('%') && host.contains(':') && host.parse::<std::net::Ipv6Addr>().is_err() {
+        return Err(format!("host {host:?} is neither a name nor an address"));
+    }
     Ok(BrokerUrl { tls, host: host.to_string(), port })
 }
 

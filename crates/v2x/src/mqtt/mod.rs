@@ -394,7 +394,8 @@ mod tests {
         assert_eq!(parse_broker_url("mqtt://127.0.0.1:1883").unwrap(), BrokerUrl { tls: false, host: "127.0.0.1".into(), port: 1883 });
         assert_eq!(parse_broker_url("mqtts://broker.city").unwrap().port, 8883);
         assert_eq!(parse_broker_url("mqtt://[::1]:1884").unwrap().host, "::1");
-        for bad in ["udp://1.2.3.4:5", "mqtt://", "mqtt://host:99999", "mqtt://host:x"] {
+        // A list is refused with its reason (one broker per URL), not accepted as one odd host.
+        for bad in ["udp://1.2.3.4:5", "mqtt://", "mqtt://host:99999", "mqtt://host:x", "mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884", "mqtt://a b:1883"] {
             assert!(parse_broker_url(bad).is_err(), "{bad}");
         }
     }

@@ -35,6 +35,12 @@ pub struct Certificate {
     pub region: Option<CircularRegion>,
     pub app_permissions: Vec<u64>,
     pub issue_permissions: Option<IssuePermissions>,
+    /// A CA's `minChainLength` and `chainLengthRange` (IEEE 1609.2 §6.4.28
+    /// PsidGroupPermissions, DEFAULT 1 and 0): how many certificates below it a chain holds
+    /// — at least `min`, at most `min + range` (`range` −1: no upper bound). A CA that issues
+    /// end-entity tickets directly has 1; a root over such CAs, 2.
+    pub min_chain_length: u64,
+    pub chain_length_range: i64,
     pub key: VerifyingKey,
     pub(super) signature: Option<Signature>,
 }
@@ -86,7 +92,13 @@ impl Certificate {
             r.u8("assuranceLevel")?;
         }
         let app_permissions = if opt(2) { read_app_permissions(r)? } else { Vec::new() };
-        let issue_permissions = if opt(3) { Some(read_issue_permissions(r)?) } else { None };
+        let (issue_permissions, min_chain_length, chain_length_range) = match opt(3) {
+            true => {
+                let (p, min, range) = read_issue_permissions(r)?;
+                (Some(p), min, range)
+            }
+            false => (None, 1, 0),
+        };
         if opt(4) || opt(6) {
             return unsupported("certRequestPermissions / encryptionKey");
         }
@@ -104,6 +116,8 @@ impl Certificate {
             region,
             app_permissions,
             issue_permissions,
+            min_chain_length,
+            chain_length_range,
             key,
             signature,
         })
@@ -124,6 +138,12 @@ impl Certificate {
 
     pub(super) fn tbs(&self) -> &[u8] {
         &self.bytes[self.tbs.clone()]
+    }
+
+    /// Whether a chain with `below` certificates under this CA fits its chain-length
+    /// constraints (IEEE 1609.2 §5.1.2.4 chain consistency).
+    pub(super) fn allows_chain_below(&self, below: u64) -> bool {
+        below >= self.min_chain_length && (self.chain_length_range < 0 || below <= self.min_chain_length.saturating_add(self.chain_length_range as u64))
     }
 
     /// Checks this certificate's signature by `issuer` (None: self-signed).
@@ -198,7 +218,7 @@ pub(super) fn read_app_permissions(r: &mut Reader<'_>) -> Result<Vec<u64>, Secur
 }
 
 /// `certIssuePermissions` (IEEE 1609.2 `SequenceOfPsidGroupPermissions`), one group.
-pub(super) fn read_issue_permissions(r: &mut Reader<'_>) -> Result<IssuePermissions, SecurityError> {
+pub(super) fn read_issue_permissions(r: &mut Reader<'_>) -> Result<(IssuePermissions, u64, i64), SecurityError> {
     let n = r.uint("certIssuePermissions quantity")?;
     if n != 1 {
         return unsupported(format!("certIssuePermissions with {n} groups"));
@@ -219,16 +239,12 @@ pub(super) fn read_issue_permissions(r: &mut Reader<'_>) -> Result<IssuePermissi
         }
         t => return unsupported(format!("subjectPermissions choice {t}")),
     };
-    if gp & 0x80 != 0 {
-        r.uint("minChainLength")?;
-    }
-    if gp & 0x40 != 0 {
-        r.uint("chainLengthRange")?;
-    }
+    let min_chain_length = if gp & 0x80 != 0 { r.uint("minChainLength")? } else { 1 };
+    let chain_length_range = if gp & 0x40 != 0 { r.int("chainLengthRange")? } else { 0 };
     if gp & 0x20 != 0 {
         r.take(1, "eeType")?; // BIT STRING (SIZE (8)): fixed, no length
     }
-    Ok(perms)
+    Ok((perms, min_chain_length, chain_length_range))
 }
 
 /// IEEE 1609.2 `VerificationKeyIndicator`: a compressed NIST P-256 verification key.
@@ -281,6 +297,10 @@ pub struct CertificateSpec<'a> {
     pub region: Option<CircularRegion>,
     pub app_permissions: &'a [u64],
     pub issue_permissions: Option<IssuePermissions>,
+    /// For a CA: how many certificates its chains hold below it (1: it issues tickets; 2: it
+    /// issues CAs that issue tickets). Encoded only when it is not the DEFAULT 1 (canonical
+    /// OER leaves a DEFAULT value out).
+    pub min_chain_length: u64,
     pub key: &'a VerifyingKey,
 }
 
@@ -325,7 +345,7 @@ pub fn issue(spec: &CertificateSpec<'_>, issuer: Option<(&Certificate, &SigningK
     }
     if let Some(perms) = &spec.issue_permissions {
         put_uint(&mut tbs, 1);
-        tbs.push(0x80); // minChainLength present
+        tbs.push(if spec.min_chain_length != 1 { 0x80 } else { 0x00 }); // minChainLength present?
         match perms {
             IssuePermissions::All => tbs.push(0x81),
             IssuePermissions::Psids(v) => {
@@ -337,7 +357,9 @@ pub fn issue(spec: &CertificateSpec<'_>, issuer: Option<(&Certificate, &SigningK
                 }
             }
         }
-        put_uint(&mut tbs, 2); // minChainLength: a root issues AAs that issue tickets
+        if spec.min_chain_length != 1 {
+            put_uint(&mut tbs, spec.min_chain_length);
+        }
     }
     let point = spec.key.to_encoded_point(true);
     tbs.push(0x80); // verificationKey

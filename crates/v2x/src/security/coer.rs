@@ -72,6 +72,15 @@ impl<'a> Reader<'a> {
         }
         Ok(bytes.iter().fold(0u64, |v, &b| (v << 8) | b as u64))
     }
+    /// A signed INTEGER without bounds (OER §10.4: length + two's complement bytes).
+    pub(super) fn int(&mut self, what: &str) -> Result<i64, SecurityError> {
+        let bytes = self.octets(what)?;
+        if bytes.is_empty() || bytes.len() > 8 {
+            return malformed(format!("{what}: integer of {} bytes", bytes.len()));
+        }
+        let negative = bytes[0] & 0x80 != 0;
+        Ok(bytes.iter().fold(if negative { -1i64 } else { 0 }, |v, &b| (v << 8) | b as i64))
+    }
     /// A CHOICE tag (§8.7): context-specific class, number < 63; returns the number.
     pub(super) fn choice(&mut self, what: &str) -> Result<u8, SecurityError> {
         let t = self.u8(what)?;

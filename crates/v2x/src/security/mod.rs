@@ -281,6 +281,56 @@ mod tests {
     }
 
     #[test]
+    pub(super) fn a_denm_always_carries_the_full_certificate() {
+        // TS 103 097 V2.1.1 §7.1.2: the signer of a DENM is `certificate`, even right after a
+        // CAM that carried it: a receiver that missed that CAM must still verify the warning.
+        let (d, _) = pki();
+        let mut robot = SigningIdentity::load(&d.0.join("robot.cert"), &d.0.join("robot.key")).unwrap();
+        let now = TimestampIts(700_000_100_000);
+        let mut cam = Vec::new();
+        robot.sign_into(&mut cam, b"cam", PSID_CAM, now, None);
+        let mut denm = Vec::new();
+        robot.sign_into(&mut denm, b"denm", PSID_DENM, TimestampIts(now.0 + 10), Some((52.268, 10.52)));
+        let view = parse(&denm).unwrap().unwrap();
+        assert!(matches!(view.signer, SignerRef::Certificate(_)), "a DENM 10 ms after a full-certificate CAM is still signed by certificate");
+        let newcomer = Verifier::from_dir(&d.0.join("trust")).unwrap();
+        newcomer.verify(&view, PSID_DENM, None).unwrap();
+        // The DENM did not use up the CAM's once-a-second certificate: the next CAM within the
+        // second is digest-signed, as before the DENM.
+        let mut cam2 = Vec::new();
+        robot.sign_into(&mut cam2, b"cam", PSID_CAM, TimestampIts(now.0 + 100), None);
+        assert!(matches!(parse(&cam2).unwrap().unwrap().signer, SignerRef::Digest(_)));
+    }
+
+    #[test]
+    pub(super) fn chain_lengths_follow_the_ca_roles() {
+        let (d, v) = pki();
+        let root = Certificate::load(&d.0.join("root.cert")).unwrap();
+        let aa = Certificate::load(&d.0.join("aa.cert")).unwrap();
+        assert_eq!((root.min_chain_length, aa.min_chain_length), (2, 1), "root over AAs: 2; the AA issues tickets: 1");
+        // A ticket the root signs directly has one certificate below the root: refused.
+        let root_key = SigningKey::from_slice(&[7u8; 32]).unwrap();
+        let self_root = issue(
+            &CertificateSpec { name: Some("root"), valid_from: TimestampIts(700_000_000_000), valid_for_hours: 720, region: None, app_permissions: &[], issue_permissions: Some(IssuePermissions::All), min_chain_length: 2, key: root_key.verifying_key() },
+            None,
+            Some(&root_key),
+        )
+        .unwrap();
+        let key = generate_key().unwrap();
+        let ticket = issue(
+            &CertificateSpec { name: None, valid_from: TimestampIts(700_000_000_000), valid_for_hours: 24, region: None, app_permissions: &[PSID_CAM], issue_permissions: None, min_chain_length: 1, key: key.verifying_key() },
+            Some((&self_root, &root_key)),
+            None,
+        )
+        .unwrap();
+        let direct = Verifier::from_certificates(vec![self_root]);
+        assert_eq!(direct.check_ticket(&ticket).unwrap_err().reason, SecurityReject::ChainInvalid);
+        // The test PKI's own chain (root 2 → AA 1 → ticket) verifies.
+        let pole = Certificate::load(&d.0.join("pole.cert")).unwrap();
+        v.check_ticket(&pole).unwrap();
+    }
+
+    #[test]
     pub(super) fn a_region_is_enforced() {
         let d = tempfile_dir::Dir::new();
         let region = CircularRegion { lat_deg: 52.267, lon_deg: 10.521, radius_m: 2000.0 };

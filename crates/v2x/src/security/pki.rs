@@ -9,7 +9,7 @@ pub fn init_test_pki(dir: &Path, from: TimestampIts, days: u16, region: Option<C
     let hours = days.saturating_mul(24);
     let root_key = generate_key()?;
     let root = issue(
-        &CertificateSpec { name: Some("polecam test root"), valid_from: from, valid_for_hours: hours, region: None, app_permissions: &[], issue_permissions: Some(IssuePermissions::All), key: root_key.verifying_key() },
+        &CertificateSpec { name: Some("polecam test root"), valid_from: from, valid_for_hours: hours, region: None, app_permissions: &[], issue_permissions: Some(IssuePermissions::All), min_chain_length: 2, key: root_key.verifying_key() },
         None,
         Some(&root_key),
     )?;
@@ -22,6 +22,8 @@ pub fn init_test_pki(dir: &Path, from: TimestampIts, days: u16, region: Option<C
             region,
             app_permissions: &[],
             issue_permissions: Some(IssuePermissions::Psids(vec![PSID_CAM, PSID_DENM, PSID_CPM])),
+            // It issues the tickets itself (IEEE 1609.2: a CA over end entities has 1).
+            min_chain_length: 1,
             key: aa_key.verifying_key(),
         },
         Some((&root, &root_key)),
@@ -39,7 +41,7 @@ pub fn init_test_pki(dir: &Path, from: TimestampIts, days: u16, region: Option<C
     for (who, psids) in [("pole", &[PSID_CPM, PSID_DENM][..]), ("robot", &[PSID_CAM, PSID_DENM][..])] {
         let key = generate_key()?;
         let at = issue(
-            &CertificateSpec { name: None, valid_from: from, valid_for_hours: hours, region, app_permissions: psids, issue_permissions: None, key: key.verifying_key() },
+            &CertificateSpec { name: None, valid_from: from, valid_for_hours: hours, region, app_permissions: psids, issue_permissions: None, min_chain_length: 1, key: key.verifying_key() },
             Some((&aa, &aa_key)),
             None,
         )?;

@@ -124,12 +124,20 @@ impl SigningIdentity {
     }
 
     /// Wraps `payload` (GN common + extended header + payload) as signed data into `out`
-    /// (appended). The signer is the full certificate at most once a second, else its digest.
+    /// (appended). The signer, per TS 103 097 V2.1.1 §7.1: a DENM always carries the full
+    /// certificate (§7.1.2: a receiver that never heard us must still verify a warning); a
+    /// CAM or CPM carries it once a second and after a newcomer was heard (§7.1.1), else its
+    /// digest. A DENM's certificate does not reset the once-a-second timer of the others.
     pub fn sign_into(&mut self, out: &mut Vec<u8>, payload: &[u8], psid: u64, now: TimestampIts, location: Option<(f64, f64)>) {
-        let full = self.last_full_ms.is_none_or(|t| now.0 >= t + 1000 || now.0 < t);
-        if full {
-            self.last_full_ms = Some(now.0);
-        }
+        let full = if psid == PSID_DENM {
+            true
+        } else {
+            let due = self.last_full_ms.is_none_or(|t| now.0 >= t + 1000 || now.0 < t);
+            if due {
+                self.last_full_ms = Some(now.0);
+            }
+            due
+        };
         let tbs = &mut self.buf;
         tbs.clear();
         tbs.push(0x40); // SignedDataPayload: data present

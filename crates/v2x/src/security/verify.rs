@@ -136,6 +136,22 @@ impl Verifier {
                 return err(SecurityReject::NoPermission, format!("the issuer may not grant ITS-AID {p}"));
             }
         }
+        // Every CA up the chain must allow the number of certificates below it (IEEE 1609.2
+        // §5.1.2.4, minChainLength/chainLengthRange): a root that says 2 may not sign tickets
+        // itself, an AA that says 2 may not sign them directly.
+        let mut ca = issuer;
+        for below in 1..=8u64 {
+            if !ca.allows_chain_below(below) {
+                return err(
+                    SecurityReject::ChainInvalid,
+                    format!("{} has {below} certificate(s) below it but minChainLength {} / chainLengthRange {}", ca.name.as_deref().unwrap_or("a CA"), ca.min_chain_length, ca.chain_length_range),
+                );
+            }
+            match ca.issuer.and_then(|d| self.cas.get(&d)) {
+                Some(up) => ca = up,
+                None => break,
+            }
+        }
         Ok(())
     }
 }
