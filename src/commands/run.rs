@@ -70,7 +70,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             p50(Stage::Project)
         );
     }
-    eprintln!("CPM: {} cycles, {} sent, {} send failures, {:.1} s", report.emit.cycles, report.emit.cpms_sent, report.emit.send_failures, report.wall_s);
+    let e = &report.emit;
+    eprintln!(
+        "CPM: {} cycles, {} sent, {} send failures, {} objects sent ({} left out by the inclusion rules), {} cycles withheld (no frame since the last CPM), {:.1} s",
+        e.cycles, e.cpms_sent, e.send_failures, e.objects_sent, e.objects_not_due, e.repeats_withheld, report.wall_s
+    );
     if let Some(m) = &report.mqtt {
         use std::sync::atomic::Ordering::Relaxed;
         eprintln!(

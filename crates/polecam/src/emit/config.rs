@@ -49,6 +49,10 @@ pub struct CpmConfig {
     /// false; parked cars are kept out of the CPM.
     #[serde(default = "crate::validation::default_true")]
     pub include_stationary: bool,
+    /// `"all"` (every object in every CPM) or `"etsi"` (TS 103 324 §6.1.2.3's inclusion rules:
+    /// new, moved 4 m, 0.5 m/s, 4°, 1 s; VRUs 500 ms). See bench/RESULTS.md for the choice.
+    #[serde(default)]
+    pub object_inclusion: super::inclusion::ObjectInclusion,
 }
 pub(super) fn d_rate() -> f64 {
     5.0
@@ -217,6 +221,7 @@ pub struct EmitConfig {
     pub max_message_bytes: usize,
     pub encoding: CpmEncoding,
     pub include_stationary: bool,
+    pub object_inclusion: super::inclusion::ObjectInclusion,
 }
 
 impl EmitConfig {
@@ -237,6 +242,7 @@ impl EmitConfig {
             max_message_bytes: cpm.max_message_bytes,
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,
+            object_inclusion: cpm.object_inclusion,
         }
     }
 }

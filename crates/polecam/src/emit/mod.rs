@@ -29,6 +29,7 @@ pub mod object_table;
 pub use object_table::ObjectTable;
 
 mod config;
+pub mod inclusion;
 mod objects;
 
 pub use config::*;
@@ -125,6 +126,8 @@ pub struct EmitStats {
     /// Cycles whose CPM would have carried no reference time newer than the last one sent (no
     /// frame arrived in between): not sent, since it would repeat the last CPM as if new.
     pub repeats_withheld: u64,
+    /// Objects the inclusion rules (`object_inclusion = "etsi"`) left out of a CPM.
+    pub objects_not_due: u64,
     pub encode_ms: Samples,
     pub last_cycle_objects: usize,
 }
@@ -148,6 +151,7 @@ impl Default for EmitStats {
             objects_coasted: 0,
             objects_withheld: 0,
             repeats_withheld: 0,
+            objects_not_due: 0,
             encode_ms: Samples::new(RECENT),
             last_cycle_objects: 0,
         }
@@ -162,11 +166,13 @@ pub struct Scratch {
     pub json: Vec<u8>,
     /// The reference time of the last CPM built: the next must be newer.
     pub last_reference: Option<TimestampIts>,
+    /// What each object looked like when last sent (for `object_inclusion = "etsi"`).
+    pub inclusion: inclusion::InclusionState,
 }
 
 impl Scratch {
     pub fn new() -> Self {
-        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096), last_reference: None }
+        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096), last_reference: None, inclusion: Default::default() }
     }
 }
 
@@ -180,13 +186,13 @@ pub async fn run_cycle(
     stats: &Mutex<EmitStats>,
     scratch: &mut Scratch,
 ) -> Vec<Vec<u8>> {
-    let Scratch { objects: scratch, horizons_ms, json, last_reference } = scratch;
+    let Scratch { objects: scratch, horizons_ms, json, last_reference, inclusion } = scratch;
     let now = Instant::now();
     let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     let reference = reference_capture(cfg, scratch, newest);
     let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
-    let cpm = build_cpm(cfg, scratch, newest);
+    let mut cpm = build_cpm(cfg, scratch, newest);
     // One CPM per reference time: with no frame since the last one there is nothing new to
     // say, and the receiver's own staleness rules (the moderator's fail-safe) take over.
     if last_reference.is_some_and(|last| cpm.reference_time.0 <= last.0) {
@@ -196,12 +202,15 @@ pub async fn run_cycle(
         return Vec::new();
     }
     *last_reference = Some(cpm.reference_time);
+    let left_out = inclusion.apply(cfg.object_inclusion, cpm.reference_time, &mut cpm.objects);
+    cpm.total_objects = cpm.objects.len() as u8;
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
     let encode_ms = t0.elapsed().as_secs_f64() * 1e3;
     let segments = {
         let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
         st.cycles += 1;
         st.objects_withheld += withheld as u64;
+        st.objects_not_due += left_out as u64;
         match segments {
             Ok(s) => {
                 st.encode_ms.push(encode_ms);
@@ -327,6 +336,7 @@ mod tests {
             max_message_bytes: 1100,
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
+            object_inclusion: inclusion::ObjectInclusion::All,
         }
     }
 

@@ -1,0 +1,37 @@
+//! The demo's CPMs as the standards say, checked by an independent decoder: `polecam run` on
+//! the shipped demo writes a pcap, and tests/conformance/demo_pcap.py walks its Ethernet, GN and
+//! BTP headers by hand and decodes every CPM with asn1tools over the official ETSI modules,
+//! asserting each rule with its clause (GN address = link address, PAI from the survey, one
+//! CPM per reference time, objectAge ≤ 1500, every object inside its sensor's sector).
+
+mod common;
+
+#[test]
+fn the_demo_pcap_follows_every_rule() {
+    let dir = tempfile::tempdir().unwrap();
+    let pcap = dir.path().join("demo.pcap");
+    // An OBU that listens, so that every CPM is sent (and recorded) once.
+    let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let out = common::polecam()
+        .args(["run", "--frames", "120", "--fast", "--obu", &format!("udp://{}", obu.local_addr().unwrap()), "--pcap"])
+        .arg(&pcap)
+        .arg("--config")
+        .arg(common::repo().join("configs/demo.toml"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let check = std::process::Command::new("python3")
+        .arg(common::repo().join("tests/conformance/demo_pcap.py"))
+        .arg("--asn1")
+        .arg(common::assets().join("asn1"))
+        .arg("--pcap")
+        .arg(&pcap)
+        // configs/demo.toml surveys the pole to 0.5 m: below itsGnPaiInterval / 2.
+        .args(["--pai", "1"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout).to_string() + &String::from_utf8_lossy(&check.stderr);
+    assert!(check.status.success(), "{text}");
+    let objects: u32 = text.lines().last().and_then(|l| l.split(", ").nth(1)?.split(' ').next()?.parse().ok()).unwrap_or(0);
+    assert!(objects > 20, "too few objects to judge the rules: {text}");
+}
