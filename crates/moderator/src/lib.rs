@@ -28,3 +28,4 @@ pub mod runner;
 pub mod telemetry;
 pub mod track;
 pub mod world;
+pub mod zone;
