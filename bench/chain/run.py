@@ -166,6 +166,9 @@ def run_scene(i, a, sprites, rng):
     # The accuracy bench's config, played in real time with the product's one-frame queue
     # (drop-oldest: a late frame is worth less than the next one).
     text = accuracy.config_text(d, meta, CHAIN_VARIANT).replace("realtime = false", "realtime = true").replace("queue_capacity = 4", "queue_capacity = 1")
+    # TS 103 324 §6.1.2.3's inclusion rules or every object every cycle (--object-inclusion).
+    inclusion = f'object_inclusion = "{a.object_inclusion}"\n'
+    text = text.replace("[cpm]\n", "[cpm]\n" + inclusion, 1) if "[cpm]\n" in text else text + "\n[cpm]\n" + inclusion
     open(pole_cfg, "w").write(text + f'\n[obu]\nurl = "udp://127.0.0.1:{obu_port}"\nframing = "btp-b"\n')
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True).stdout.strip())
@@ -362,6 +365,7 @@ def main():
     ap.add_argument("--scenes", default="0,1,2")
     ap.add_argument("--frames", type=int, help="frames per scene (default the whole 16 s drive-by)")
     ap.add_argument("--merge", choices=["continuous", "random"], default="continuous")
+    ap.add_argument("--object-inclusion", choices=["all", "etsi"], default="all", help="the pole's [cpm] object_inclusion")
     ap.add_argument("--seed", type=int, default=1, help="merge episodes (--merge random)")
     ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
     ap.add_argument("--rescore", action="store_true", help="score the scenes' last runs again, without running them")
