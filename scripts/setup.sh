@@ -9,8 +9,9 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver openssl"
 # The MQTT broker of the broker tests and the fleet benchmark (each test starts its own on a
-# free port; Debian's package also starts one on 1883 where systemd runs, for the demo).
-BROKER_PACKAGES="mosquitto"
+# free port; Debian's package also starts one on 1883 where systemd runs, for the demo), and
+# NATS for the three-node cluster test (tests/nats_cluster.rs starts its own nodes).
+BROKER_PACKAGES="mosquitto nats-server"
 # ROS 1 (ros_comm 1.15) for the robot-side rig (tests/ros/rosbridge.sh), without recommends.
 ROS_PACKAGES="ros-core python3-rospy python3-std-msgs python3-geometry-msgs python3-nav-msgs python3-sensor-msgs python3-tornado python3-bson python3-twisted python3-autobahn python3-pil libnav-msgs-dev libsensor-msgs-dev"
 apt_install() { # [--no-install-recommends] packages...

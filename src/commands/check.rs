@@ -91,7 +91,7 @@ pub fn findings(path: &Path) -> Vec<Finding> {
             Err(e) => out.push(bad("MQTT", e)),
             Ok(o) => match tokio::runtime::Builder::new_current_thread().enable_all().build() {
                 Err(e) => out.push(bad("MQTT", e.to_string())),
-                Ok(rt) => match rt.block_on(v2x::mqtt::probe(o, std::time::Duration::from_secs(5))) {
+                Ok(rt) => match rt.block_on(v2x::mqtt::probe_all(&o, std::time::Duration::from_secs(5))) {
                     Ok(broker) => out.push(ok("MQTT", format!("{url}: broker {broker} accepted the connection; CPMs go to {topic}"))),
                     Err(e) if e.transient => out.push(warn("MQTT", format!("{url}: broker unreachable now ({e}); the unit starts and keeps retrying, CPMs to {topic} wait in a bounded buffer"))),
                     Err(e) => out.push(bad("MQTT", format!("{url}: the broker refused: {e}"))),

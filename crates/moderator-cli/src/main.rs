@@ -170,7 +170,7 @@ fn check(config: &std::path::Path) -> anyhow::Result<()> {
     if let Some(url) = &cfg.mqtt.url {
         let subs = moderator::broker::subscriptions(&cfg).map_err(|e| anyhow!("{}: {e}", config.display()))?;
         let options = cfg.mqtt.options(&format!("moderator-{}-check", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", config.display()))?;
-        let probe = tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(v2x::mqtt::probe(options, std::time::Duration::from_secs(5)));
+        let probe = tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(v2x::mqtt::probe_all(&options, std::time::Duration::from_secs(5)));
         let status = match probe {
             Ok(b) => format!("broker {b} accepted the connection"),
             Err(e) if e.transient => format!("WARN broker unreachable now ({e}); the moderator starts and keeps retrying"),

@@ -58,7 +58,9 @@ impl BrokerIo {
         }
         let subscriptions = crate::broker::subscriptions(cfg).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
         let topics = cfg.mqtt.topics();
-        let options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+        // A persistent session under the stable client id: the DENMs (QoS 1) published while
+        // the robot was away are delivered when it is back, on whichever node it reaches.
+        let options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?.persistent();
         tracing::info!("MQTT: subscribing to {} tile filters ({} m around the robot): {:?}", subscriptions.len(), (2.0 * crate::broker::area_half_side_m(cfg)).round(), subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>());
         let link_stats = Arc::new(v2x::mqtt::MqttStats::default());
         let _ = stats.mqtt.set(link_stats.clone());

@@ -408,9 +408,12 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         let gn = Overrides { framing: Some(v2x::framing::Framing::Gn), ..Default::default() };
         let c = Config::from_toml_with(&text, &path, &gn).unwrap();
         assert_eq!(c.obu.framing, v2x::framing::Framing::Gn);
-        let bad_broker = Overrides { mqtt_url: Some("mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884".into()), ..gn };
+        // A list of brokers is one cluster's nodes; a wrong one is named with its place.
+        let cluster = Overrides { mqtt_url: Some("mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884".into()), ..gn.clone() };
+        assert!(Config::from_toml_with(&text, &path, &cluster).is_ok());
+        let bad_broker = Overrides { mqtt_url: Some("mqtt://127.0.0.1:1883,udp://127.0.0.1:1884".into()), ..gn };
         let err = Config::from_toml_with(&text, &path, &bad_broker).unwrap_err().to_string();
-        assert!(err.contains("mqtt.url"), "{err}");
+        assert!(err.contains("mqtt.url") && err.contains("broker 2 of 2"), "{err}");
     }
 
     #[test]

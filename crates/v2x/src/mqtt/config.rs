@@ -7,8 +7,10 @@ use super::*;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MqttConfig {
-    /// `mqtt://HOST[:PORT]` (1883) or `mqtts://HOST[:PORT]` (8883); absent = no broker.
-    #[serde(default)]
+    /// `mqtt://HOST[:PORT]` (1883) or `mqtts://HOST[:PORT]` (8883); absent = no broker. Several
+    /// (a list, or comma-separated as `--mqtt` takes them): the nodes of one cluster, tried in
+    /// order, the next one when the current one is lost.
+    #[serde(default, deserialize_with = "one_or_many_urls")]
     pub url: Option<String>,
     /// Default: `<unit>-<station id>` (a broker drops an older session with the same id).
     #[serde(default)]
@@ -91,6 +93,36 @@ impl std::fmt::Display for BrokerUrl {
     }
 }
 
+/// `url = "mqtt://A"` or `url = ["mqtt://A", "mqtt://B"]`, kept as the comma-separated text
+/// `--mqtt` takes.
+fn one_or_many_urls<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Urls {
+        One(String),
+        Many(Vec<String>),
+    }
+    Ok(Some(match Urls::deserialize(d)? {
+        Urls::One(u) => u,
+        Urls::Many(v) => v.join(","),
+    }))
+}
+
+/// One or more broker URLs, comma-separated (the nodes of one cluster); the error names the
+/// one that is wrong.
+pub fn parse_broker_urls(urls: &str) -> Result<Vec<BrokerUrl>, String> {
+    let list: Vec<&str> = urls.split(',').map(str::trim).collect();
+    let mut out = Vec::with_capacity(list.len());
+    for (i, u) in list.iter().enumerate() {
+        let b = parse_broker_url(u).map_err(|e| if list.len() > 1 { format!("broker {} of {} ({u:?}): {e}", i + 1, list.len()) } else { e })?;
+        if out.first().is_some_and(|f: &BrokerUrl| f.tls != b.tls) {
+            return Err("mix of mqtt:// and mqtts:// brokers: one cluster, one transport".into());
+        }
+        out.push(b);
+    }
+    Ok(out)
+}
+
 /// `mqtt://HOST[:PORT]` or `mqtts://HOST[:PORT]`.
 pub fn parse_broker_url(url: &str) -> Result<BrokerUrl, String> {
     let (tls, rest) = if let Some(r) = url.strip_prefix("mqtt://") {
@@ -124,7 +156,7 @@ impl MqttConfig {
     /// Adds every problem of the section to `out`.
     pub fn validate(&self, out: &mut Problems) {
         if let Some(u) = &self.url {
-            match parse_broker_url(u) {
+            match parse_broker_urls(u).map(|v| v[0].clone()) {
                 Err(why) => out.push("mqtt.url", format!("{u:?}"), why),
                 Ok(b) if !b.tls && (self.ca_file.is_some() || self.client_cert.is_some()) => {
                     out.push("mqtt.url", format!("{u:?}"), "ca_file / client_cert are given but the URL is not mqtts://".to_string())
@@ -166,11 +198,19 @@ impl MqttConfig {
         Topics { prefix: self.topic_prefix.clone(), zoom: self.tile_zoom }
     }
 
-    /// The client options: broker, id, credentials, TLS (files read now, each error naming
-    /// its key and file) and the last will.
-    pub fn options(&self, default_client_id: &str, will: Option<Outgoing>, resolve: impl Fn(&str) -> PathBuf) -> Result<MqttOptions, String> {
+    /// The client options for every configured broker: id, credentials, TLS (files read now,
+    /// each error naming its key and file) and the last will.
+    pub fn options(&self, default_client_id: &str, will: Option<Outgoing>, resolve: impl Fn(&str) -> PathBuf) -> Result<Brokers, String> {
         let url = self.url.as_deref().ok_or("mqtt.url: no broker configured")?;
-        let broker = parse_broker_url(url).map_err(|e| format!("mqtt.url {url:?}: {e}"))?;
+        let brokers = parse_broker_urls(url).map_err(|e| format!("mqtt.url {url:?}: {e}"))?;
+        let mut out = Vec::with_capacity(brokers.len());
+        for b in &brokers {
+            out.push(self.options_for(b, default_client_id, will.clone(), &resolve)?);
+        }
+        Ok(Brokers(out))
+    }
+
+    fn options_for(&self, broker: &BrokerUrl, default_client_id: &str, will: Option<Outgoing>, resolve: &impl Fn(&str) -> PathBuf) -> Result<MqttOptions, String> {
         let id = self.client_id.clone().unwrap_or_else(|| default_client_id.to_string());
         let mut o = MqttOptions::new(id, broker.host.clone(), broker.port);
         o.set_keep_alive(Duration::from_secs(self.keep_alive_s));

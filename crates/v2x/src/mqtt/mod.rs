@@ -159,6 +159,37 @@ fn no_delay(eventloop: &mut EventLoop) {
     eventloop.set_network_options(n);
 }
 
+/// The client options of each broker of a unit, in the order they are tried (one cluster's
+/// nodes; one entry for a single broker).
+#[derive(Debug, Clone)]
+pub struct Brokers(pub Vec<MqttOptions>);
+
+impl From<MqttOptions> for Brokers {
+    fn from(o: MqttOptions) -> Self {
+        Self(vec![o])
+    }
+}
+
+impl Brokers {
+    /// A persistent session on every broker (MQTT 3.1.1 §3.1.2.4 CleanSession = 0, with the
+    /// configured stable client id): QoS 1 messages published while the unit was away are
+    /// delivered when it comes back — to any node of a cluster that shares session state.
+    pub fn persistent(mut self) -> Self {
+        for o in &mut self.0 {
+            o.set_clean_session(false);
+        }
+        self
+    }
+
+    pub fn first(&self) -> &MqttOptions {
+        &self.0[0]
+    }
+
+    fn describe(&self) -> String {
+        self.0.iter().map(|o| format!("{}:{}", o.broker_address().0, o.broker_address().1)).collect::<Vec<_>>().join(",")
+    }
+}
+
 /// Back-off between connection attempts.
 const BACKOFF_MIN: Duration = Duration::from_millis(200);
 const BACKOFF_MAX: Duration = Duration::from_secs(5);
@@ -170,15 +201,18 @@ const INCOMING_QUEUE: usize = 1_024;
 impl MqttLink {
     /// Starts the link (inside a tokio runtime). `birth` is published on every connect (a
     /// retained "online" status); `subscriptions` are (re-)subscribed on every connect.
-    pub fn spawn(options: MqttOptions, buffer_messages: usize, birth: Option<Outgoing>, subscriptions: Vec<(String, QoS)>, stats: Arc<MqttStats>) -> Self {
-        let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
-        let (client, mut eventloop) = AsyncClient::new(options, CLIENT_CHANNEL);
+    /// With several brokers, a lost or refused connection moves on to the next one in the list
+    /// (round robin), so that a unit whose node died reconnects to another within the back-off.
+    pub fn spawn(brokers: impl Into<Brokers>, buffer_messages: usize, birth: Option<Outgoing>, subscriptions: Vec<(String, QoS)>, stats: Arc<MqttStats>) -> Self {
+        let brokers: Brokers = brokers.into();
+        let broker = brokers.describe();
+        let (client, mut eventloop) = AsyncClient::new(brokers.first().clone(), CLIENT_CHANNEL);
         no_delay(&mut eventloop);
         let outbox = Arc::new(Outbox { queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))), capacity: buffer_messages.max(1), ready: tokio::sync::Notify::new() });
         let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
         let (closing, closing_rx) = tokio::sync::watch::channel(false);
         let (connected_tx, connected_rx) = tokio::sync::watch::channel(false);
-        let connection = tokio::spawn(run_connection(eventloop, client.clone(), birth, subscriptions, stats.clone(), tx, connected_tx, closing_rx.clone(), broker.clone()));
+        let connection = tokio::spawn(run_connection(eventloop, brokers, client.clone(), birth, subscriptions, stats.clone(), tx, connected_tx, closing_rx.clone()));
         let drainer = tokio::spawn(run_drainer(client.clone(), outbox.clone(), connected_rx, closing_rx));
         Self { outbox, stats, client, incoming, closing, connection, drainer, broker }
     }
@@ -232,6 +266,7 @@ impl MqttLink {
 #[allow(clippy::too_many_arguments)]
 async fn run_connection(
     mut eventloop: EventLoop,
+    brokers: Brokers,
     client: AsyncClient,
     birth: Option<Outgoing>,
     subscriptions: Vec<(String, QoS)>,
@@ -239,9 +274,11 @@ async fn run_connection(
     incoming: tokio::sync::mpsc::Sender<Incoming>,
     connected: tokio::sync::watch::Sender<bool>,
     mut closing: tokio::sync::watch::Receiver<bool>,
-    broker: String,
 ) {
     let mut backoff = BACKOFF_MIN;
+    let mut current = 0;
+    let address = |i: usize| format!("{}:{}", brokers.0[i].broker_address().0, brokers.0[i].broker_address().1);
+    let mut broker = address(0);
     loop {
         let event = tokio::select! {
             e = eventloop.poll() => e,
@@ -298,6 +335,17 @@ async fn run_connection(
                 if *closing.borrow() {
                     break;
                 }
+                // The next broker of the list; the lost one's inflight QoS 1 messages are sent
+                // again there (rumqttc keeps them in its state across connections).
+                if brokers.0.len() > 1 {
+                    current = (current + 1) % brokers.0.len();
+                    eventloop.mqtt_options = brokers.0[current].clone();
+                    broker = address(current);
+                    if was {
+                        backoff = BACKOFF_MIN;
+                    }
+                    tracing::info!("mqtt: trying {broker}");
+                }
                 tokio::select! {
                     _ = tokio::time::sleep(backoff) => {}
                     _ = closing.changed() => {}
@@ -305,7 +353,10 @@ async fn run_connection(
                 if *closing.borrow() {
                     break;
                 }
-                backoff = (backoff * 2).min(BACKOFF_MAX);
+                // Back off once a whole round of the list has failed.
+                if current == 0 || brokers.0.len() == 1 {
+                    backoff = (backoff * 2).min(BACKOFF_MAX);
+                }
             }
         }
     }
@@ -359,6 +410,19 @@ impl std::fmt::Display for ProbeError {
 /// Connects once and waits for the broker's CONNACK (for `check`): Ok with the broker
 /// address, or what went wrong.
 pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, ProbeError> {
+    probe_one(options, timeout).await
+}
+
+/// [`probe`] for every broker of a list: Ok with the addresses that answered (all must).
+pub async fn probe_all(brokers: &Brokers, timeout: Duration) -> Result<String, ProbeError> {
+    let mut ok = Vec::new();
+    for o in &brokers.0 {
+        ok.push(probe_one(o.clone(), timeout).await?);
+    }
+    Ok(ok.join(", "))
+}
+
+async fn probe_one(options: MqttOptions, timeout: Duration) -> Result<String, ProbeError> {
     let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
     let (client, mut eventloop) = AsyncClient::new(options, 4);
     no_delay(&mut eventloop);
@@ -398,6 +462,13 @@ mod tests {
         for bad in ["udp://1.2.3.4:5", "mqtt://", "mqtt://host:99999", "mqtt://host:x", "mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884", "mqtt://a b:1883"] {
             assert!(parse_broker_url(bad).is_err(), "{bad}");
         }
+        // A cluster's nodes, in the order they are tried; the wrong one is named.
+        let nodes = parse_broker_urls("mqtt://a:1883, mqtt://b:1884").unwrap();
+        assert_eq!(nodes.iter().map(|b| b.port).collect::<Vec<_>>(), vec![1883, 1884]);
+        assert!(parse_broker_urls("mqtt://a,mqtt://b:x").unwrap_err().contains("broker 2 of 2"));
+        assert!(parse_broker_urls("mqtt://a,mqtts://b").unwrap_err().contains("mix"));
+        let cfg: MqttConfig = toml::from_str("url = [\"mqtt://a\", \"mqtt://b\"]").unwrap();
+        assert_eq!(cfg.url.as_deref(), Some("mqtt://a,mqtt://b"), "a TOML list is the same as --mqtt's comma-separated one");
     }
 
     #[test]
