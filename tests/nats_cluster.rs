@@ -17,8 +17,11 @@ use std::time::{Duration, Instant};
 
 use v2x::mqtt::{MqttConfig, MqttLink, MqttQos};
 
-/// NATS 2.9's longest Raft election (9 s) plus the link's first back-off steps.
-const FAILOVER_BOUND_S: f64 = 12.0;
+/// How long a failover may take here: NATS 2.9 re-elects the Raft group of every JetStream
+/// stream the killed node led before any node takes an MQTT CONNECT (4-9 s each, measured
+/// up to 16.8 s once on a loaded CI machine), plus one connect timeout (2 s). Without the
+/// failover there would be no CPM at all after the kill: A never comes back in this test.
+const FAILOVER_BOUND_S: f64 = 30.0;
 
 fn link_config(urls: &str, client_id: &str) -> MqttConfig {
     toml::from_str(&format!("url = \"{urls}\"\nclient_id = \"{client_id}\"\n")).unwrap()
@@ -69,8 +72,9 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     let cfg = dir.path().join("pole.toml");
     std::fs::write(&cfg, format!("{}\n[mqtt]\nkeep_alive_s = 5\n", common::demo_config_text())).unwrap();
     let pole = common::polecam()
-        .args(["run", "--frames", "600", "--mqtt", &format!("{a},{b}"), "--config"])
+        .args(["run", "--frames", "900", "--mqtt", &format!("{a},{b}"), "--config"])
         .arg(&cfg)
+        .env("RUST_LOG", "warn,v2x::mqtt=info")
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -110,7 +114,7 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     }
     // It comes back with the same client id and gets what was published meanwhile.
     let mut robot = spawn_robot();
-    let deadline = Instant::now() + Duration::from_secs(20);
+    let deadline = Instant::now() + Duration::from_secs(40);
     while !sent.is_subset(&got) && Instant::now() < deadline {
         drain(&mut robot, &mut got, Duration::from_millis(500)).await;
     }
@@ -123,7 +127,10 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     let lines = cpms(&sub);
     let after: Vec<f64> = lines.iter().filter_map(|l| l["t"].as_f64()).filter(|&t| t > killed).collect();
     let first_after = after.iter().cloned().fold(f64::INFINITY, f64::min);
-    eprintln!("first CPM via node B {:.1} s after node A's death", first_after - killed);
+    eprintln!("first CPM via node B {:.1} s after node A's death (killed at {killed:.3})", first_after - killed);
+    for l in stderr.lines().filter(|l| l.contains("mqtt")) {
+        eprintln!("  pole: {l}");
+    }
     assert!(first_after - killed < FAILOVER_BOUND_S, "no CPM via node B within {FAILOVER_BOUND_S} s of node A's death (first after {:.1} s)\n{stderr}", first_after - killed);
     let published: u64 = stderr.lines().find_map(|l| l.strip_prefix("MQTT: ")?.split(' ').next()?.parse().ok()).expect("the MQTT line");
     assert!(lines.len() as f64 >= 0.8 * published as f64, "{} of {published} CPMs reached node C\n{stderr}", lines.len());

@@ -204,8 +204,17 @@ impl MqttConfig {
         let url = self.url.as_deref().ok_or("mqtt.url: no broker configured")?;
         let brokers = parse_broker_urls(url).map_err(|e| format!("mqtt.url {url:?}: {e}"))?;
         let mut out = Vec::with_capacity(brokers.len());
-        for b in &brokers {
-            out.push(self.options_for(b, default_client_id, will.clone(), &resolve)?);
+        for (i, b) in brokers.iter().enumerate() {
+            let mut o = self.options_for(b, default_client_id, will.clone(), &resolve)?;
+            // A clean session needs no id that survives the node: on a failover node the unit
+            // connects as `<id>-<node>`, since a cluster holds the old id's session lock until
+            // it has given up on the dead node (NATS 2.9: 5 s and more, measured), while a new
+            // id is taken at once. [`Brokers::persistent`] keeps the one stable id instead.
+            if i > 0 {
+                let id = format!("{}-{i}", o.client_id());
+                o.set_client_id(id);
+            }
+            out.push(o);
         }
         Ok(Brokers(out))
     }

@@ -175,8 +175,11 @@ impl Brokers {
     /// configured stable client id): QoS 1 messages published while the unit was away are
     /// delivered when it comes back — to any node of a cluster that shares session state.
     pub fn persistent(mut self) -> Self {
+        let id = self.0[0].client_id();
         for o in &mut self.0 {
             o.set_clean_session(false);
+            // The session is the id's: the same one on every node.
+            o.set_client_id(id.clone());
         }
         self
     }
@@ -193,6 +196,11 @@ impl Brokers {
 /// Back-off between connection attempts.
 const BACKOFF_MIN: Duration = Duration::from_millis(200);
 const BACKOFF_MAX: Duration = Duration::from_secs(5);
+/// With a cluster's nodes to try, a node that does not answer the CONNECT within this long is
+/// left for the next one (rumqttc's default waits 5 s), and a round of the list backs off at
+/// most this much: the other nodes are the way out, not waiting.
+const CLUSTER_CONNECT_TIMEOUT_S: u64 = 2;
+const CLUSTER_BACKOFF_MAX: Duration = Duration::from_secs(1);
 /// Requests between the drainer and rumqttc's event loop (the buffer that counts is ours).
 const CLIENT_CHANNEL: usize = 64;
 /// Received messages waiting for the consumer.
@@ -208,6 +216,11 @@ impl MqttLink {
         let broker = brokers.describe();
         let (client, mut eventloop) = AsyncClient::new(brokers.first().clone(), CLIENT_CHANNEL);
         no_delay(&mut eventloop);
+        if brokers.0.len() > 1 {
+            let mut n = eventloop.network_options();
+            n.set_connection_timeout(CLUSTER_CONNECT_TIMEOUT_S);
+            eventloop.set_network_options(n);
+        }
         let outbox = Arc::new(Outbox { queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))), capacity: buffer_messages.max(1), ready: tokio::sync::Notify::new() });
         let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
         let (closing, closing_rx) = tokio::sync::watch::channel(false);
@@ -276,6 +289,7 @@ async fn run_connection(
     mut closing: tokio::sync::watch::Receiver<bool>,
 ) {
     let mut backoff = BACKOFF_MIN;
+    let backoff_max = if brokers.0.len() > 1 { CLUSTER_BACKOFF_MAX } else { BACKOFF_MAX };
     let mut current = 0;
     let address = |i: usize| format!("{}:{}", brokers.0[i].broker_address().0, brokers.0[i].broker_address().1);
     let mut broker = address(0);
@@ -355,7 +369,7 @@ async fn run_connection(
                 }
                 // Back off once a whole round of the list has failed.
                 if current == 0 || brokers.0.len() == 1 {
-                    backoff = (backoff * 2).min(BACKOFF_MAX);
+                    backoff = (backoff * 2).min(backoff_max);
                 }
             }
         }
