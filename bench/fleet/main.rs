@@ -89,8 +89,13 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 }
 
 struct Args {
-    port: u16,
-    broker_pid: String,
+    /// One broker, or the nodes of a cluster (`--port A,B,C`): pole k connects to node k mod n
+    /// (the others as its failover list), subscriber s to node s + 1 mod n, so that most
+    /// messages cross a cluster route.
+    ports: Vec<u16>,
+    /// The broker processes whose CPU is measured (one per node).
+    broker_pids: Vec<String>,
+    broker: String,
     poles: Vec<usize>,
     subscribers: usize,
     seconds: f64,
@@ -99,14 +104,15 @@ struct Args {
 }
 
 fn args() -> Args {
-    let mut a = Args { port: 1883, broker_pid: String::new(), poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
+    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
     let v: Vec<String> = std::env::args().skip(1).filter(|s| s != "--bench").collect();
     let mut i = 0;
     while i + 1 < v.len() {
         let val = v[i + 1].clone();
         match v[i].as_str() {
-            "--port" => a.port = val.parse().expect("--port"),
-            "--broker-pid" => a.broker_pid = val,
+            "--port" => a.ports = val.split(',').map(|x| x.parse().expect("--port N[,N…]")).collect(),
+            "--broker-pid" => a.broker_pids = val.split(',').map(str::to_string).collect(),
+            "--broker" => a.broker = val,
             "--poles" => a.poles = val.split(',').map(|x| x.parse().expect("--poles N,N,…")).collect(),
             "--subscribers" => a.subscribers = val.parse().expect("--subscribers"),
             "--seconds" => a.seconds = val.parse().expect("--seconds"),
@@ -145,7 +151,13 @@ fn main() {
 
 fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) -> serde_json::Value {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let cfg = MqttConfig { url: Some(format!("mqtt://127.0.0.1:{}", a.port)), buffer_messages: 64, ..Default::default() };
+    // The node list as unit k sees it: its own node first, the others as failover.
+    let cfg_for = |k: usize| {
+        let n = a.ports.len();
+        let url = (0..n).map(|j| format!("mqtt://127.0.0.1:{}", a.ports[(k + j) % n])).collect::<Vec<_>>().join(",");
+        MqttConfig { url: Some(url), buffer_messages: 64, ..Default::default() }
+    };
+    let cfg = cfg_for(0);
     let topics = cfg.topics();
     // Poles spread over a 10 km × 10 km city (deterministic positions).
     let centre = v2x::geo::LocalFrame::new(52.2600, 10.5200);
@@ -175,7 +187,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         let mine: Vec<String> = regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
         let mut subscriptions: Vec<(String, MqttQos)> = topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
         subscriptions.extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
-        let opts = cfg.options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
+        let opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
         let _g = rt.enter();
         let mut link = MqttLink::spawn(opts, 64, None, subscriptions, Arc::new(MqttStats::default()));
         let (seen, measuring, delivered, topics) = (seen.clone(), measuring.clone(), delivered.clone(), topics.clone());
@@ -208,9 +220,10 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // Poles: one connection each.
     let links: Vec<MqttLink> = poles
         .iter()
-        .map(|(id, _, _)| {
+        .enumerate()
+        .map(|(k, (id, _, _))| {
             let _g = rt.enter();
-            MqttLink::spawn(cfg.options(&format!("pole-{id}"), None, |p: &str| p.into()).unwrap(), 64, None, Vec::new(), Arc::new(MqttStats::default()))
+            MqttLink::spawn(cfg_for(k).options(&format!("pole-{id}"), None, |p: &str| p.into()).unwrap(), 64, None, Vec::new(), Arc::new(MqttStats::default()))
         })
         .collect();
     let connect_deadline = Instant::now() + Duration::from_secs(60);
@@ -278,13 +291,14 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // Warm-up, then the measured window.
     std::thread::sleep(Duration::from_secs(2));
     let me = std::process::id().to_string();
-    let (cpu0, bcpu0, t0) = (cpu_ticks(&me), cpu_ticks(&a.broker_pid), Instant::now());
+    let node_ticks = || a.broker_pids.iter().map(|p| cpu_ticks(p)).collect::<Vec<f64>>();
+    let (cpu0, nodes0, t0) = (cpu_ticks(&me), node_ticks(), Instant::now());
     let pub0 = cpms_published.load(Ordering::Relaxed);
     measuring.store(true, Ordering::Relaxed);
     std::thread::sleep(Duration::from_secs_f64(a.seconds));
     measuring.store(false, Ordering::Relaxed);
     let window_s = t0.elapsed().as_secs_f64();
-    let (cpu1, bcpu1) = (cpu_ticks(&me), cpu_ticks(&a.broker_pid));
+    let (cpu1, nodes1) = (cpu_ticks(&me), node_ticks());
     let published_in_window = cpms_published.load(Ordering::Relaxed) - pub0;
     stop.store(true, Ordering::Relaxed);
     for t in tasks {
@@ -309,10 +323,12 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let lost = sent.iter().filter(|d| !s.denms.contains(d)).count();
     let msgs = delivered.load(Ordering::Relaxed) as f64 / window_s;
     let client_cpu = (cpu1 - cpu0) / window_s; // percent of one core (ticks at 100 Hz)
-    let broker_cpu = (bcpu1 - bcpu0) / window_s;
+    let node_cpu: Vec<f64> = nodes0.iter().zip(&nodes1).map(|(a, b)| (b - a) / window_s).collect();
+    let broker_cpu: f64 = node_cpu.iter().sum();
     let (p50, p99, max) = (percentile(&mut s.cpm_latency_ms, 50.0), percentile(&mut s.cpm_latency_ms, 99.0), percentile(&mut s.cpm_latency_ms, 100.0));
     let denm_p99 = percentile(&mut s.denm_latency_ms, 99.0);
     serde_json::json!({
+        "broker": a.broker, "nodes": a.ports.len(),
         "poles": n, "connected": connected, "subscribers": m,
         "window_s": (window_s * 100.0).round() / 100.0,
         "cpms_published_per_s": (published_in_window as f64 / window_s).round(),
@@ -323,6 +339,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         "client_buffer_drops": dropped,
         "decode_errors": s.decode_errors,
         "broker_cpu_pct_of_core": (broker_cpu * 10.0).round() / 10.0,
+        "broker_cpu_pct_of_core_per_node": node_cpu.iter().map(|c| (c * 10.0).round() / 10.0).collect::<Vec<_>>(),
         "client_cpu_pct_of_core": (client_cpu * 10.0).round() / 10.0,
         "broker_cpu_ms_per_1000_msgs": if msgs > 0.0 { (broker_cpu * 10.0 / msgs * 1000.0 * 100.0).round() / 100.0 } else { f64::NAN },
         "client_cpu_ms_per_1000_msgs": if msgs > 0.0 { (client_cpu * 10.0 / msgs * 1000.0 * 100.0).round() / 100.0 } else { f64::NAN },
@@ -348,6 +365,7 @@ fn plot(results: &[serde_json::Value], path: &str) {
         c.configure_series_labels().background_style(WHITE).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().unwrap();
     };
     draw(&l, "publish -> subscriber decode latency", "ms", &[("p50", pts("cpm_latency_p50_ms"), BLUE), ("p99", pts("cpm_latency_p99_ms"), RED)]);
-    draw(&r, "CPU (% of one core)", "%", &[("mosquitto", pts("broker_cpu_pct_of_core"), RED), ("poles + subscribers", pts("client_cpu_pct_of_core"), BLUE)]);
+    let broker = results.first().and_then(|r| r["broker"].as_str()).unwrap_or("broker").to_string();
+    draw(&r, "CPU (% of one core)", "%", &[(broker.as_str(), pts("broker_cpu_pct_of_core"), RED), ("poles + subscribers", pts("client_cpu_pct_of_core"), BLUE)]);
     root.present().unwrap();
 }
