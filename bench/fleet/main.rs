@@ -183,13 +183,16 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let measuring = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let delivered = Arc::new(AtomicU64::new(0));
     let mut subs = Vec::new();
+    let mut sub_stats = Vec::new();
     for s in 0..m {
         let mine: Vec<String> = regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
         let mut subscriptions: Vec<(String, MqttQos)> = topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
         subscriptions.extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
         let opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
         let _g = rt.enter();
-        let mut link = MqttLink::spawn(opts, 64, None, subscriptions, Arc::new(MqttStats::default()));
+        let stats = Arc::new(MqttStats::default());
+        sub_stats.push(stats.clone());
+        let mut link = MqttLink::spawn(opts, 64, None, subscriptions, stats);
         let (seen, measuring, delivered, topics) = (seen.clone(), measuring.clone(), delivered.clone(), topics.clone());
         subs.push(rt.spawn(async move {
             while let Some((topic, payload)) = link.recv().await {
@@ -311,6 +314,8 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         std::thread::sleep(Duration::from_millis(100));
     }
     let dropped: u64 = links.iter().map(|l| l.stats().dropped.load(Ordering::Relaxed)).sum();
+    // PUBACKs the poles got: the broker took responsibility for that many QoS 1 DENMs.
+    let acknowledged: u64 = links.iter().map(|l| l.stats().acknowledged.load(Ordering::Relaxed)).sum();
     rt.block_on(async {
         for l in links {
             l.close(None, Duration::from_millis(200)).await;
@@ -335,8 +340,10 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         "messages_delivered_per_s": msgs.round(),
         "cpm_latency_p50_ms": p50, "cpm_latency_p99_ms": p99, "cpm_latency_max_ms": max,
         "denm_latency_p99_ms": denm_p99,
-        "denms_sent": sent.len(), "denms_lost": lost,
+        "denms_sent": sent.len(), "denms_lost": lost, "denms_acknowledged_by_broker": acknowledged,
         "client_buffer_drops": dropped,
+        // Messages the subscribers' links took but their consumer queue could not hold.
+        "subscriber_queue_drops": sub_stats.iter().map(|s| s.received_dropped.load(Ordering::Relaxed)).sum::<u64>(),
         "decode_errors": s.decode_errors,
         "broker_cpu_pct_of_core": (broker_cpu * 10.0).round() / 10.0,
         "broker_cpu_pct_of_core_per_node": node_cpu.iter().map(|c| (c * 10.0).round() / 10.0).collect::<Vec<_>>(),
