@@ -96,6 +96,8 @@ struct Args {
     /// The broker processes whose CPU is measured (one per node).
     broker_pids: Vec<String>,
     broker: String,
+    /// Subscribers with a persistent session, as the moderator opens one.
+    persistent_subscribers: bool,
     poles: Vec<usize>,
     subscribers: usize,
     seconds: f64,
@@ -104,7 +106,7 @@ struct Args {
 }
 
 fn args() -> Args {
-    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
+    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), persistent_subscribers: false, poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
     let v: Vec<String> = std::env::args().skip(1).filter(|s| s != "--bench").collect();
     let mut i = 0;
     while i + 1 < v.len() {
@@ -113,6 +115,7 @@ fn args() -> Args {
             "--port" => a.ports = val.split(',').map(|x| x.parse().expect("--port N[,N…]")).collect(),
             "--broker-pid" => a.broker_pids = val.split(',').map(str::to_string).collect(),
             "--broker" => a.broker = val,
+            "--persistent-subscribers" => a.persistent_subscribers = val == "true",
             "--poles" => a.poles = val.split(',').map(|x| x.parse().expect("--poles N,N,…")).collect(),
             "--subscribers" => a.subscribers = val.parse().expect("--subscribers"),
             "--seconds" => a.seconds = val.parse().expect("--seconds"),
@@ -188,7 +191,10 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         let mine: Vec<String> = regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
         let mut subscriptions: Vec<(String, MqttQos)> = topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
         subscriptions.extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
-        let opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
+        let mut opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
+        if a.persistent_subscribers {
+            opts = opts.persistent();
+        }
         let _g = rt.enter();
         let stats = Arc::new(MqttStats::default());
         sub_stats.push(stats.clone());
@@ -326,6 +332,9 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     }
     let mut s = seen.lock().unwrap();
     let lost = sent.iter().filter(|d| !s.denms.contains(d)).count();
+    // Each pole's DENMs are numbered from 1 once a second: the first two fall in the 2 s
+    // warm-up, while a cluster may still be propagating the subscriptions' interest.
+    let lost_after_warmup = sent.iter().filter(|d| d.1 > 2 && !s.denms.contains(d)).count();
     let msgs = delivered.load(Ordering::Relaxed) as f64 / window_s;
     let client_cpu = (cpu1 - cpu0) / window_s; // percent of one core (ticks at 100 Hz)
     let node_cpu: Vec<f64> = nodes0.iter().zip(&nodes1).map(|(a, b)| (b - a) / window_s).collect();
@@ -333,14 +342,14 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let (p50, p99, max) = (percentile(&mut s.cpm_latency_ms, 50.0), percentile(&mut s.cpm_latency_ms, 99.0), percentile(&mut s.cpm_latency_ms, 100.0));
     let denm_p99 = percentile(&mut s.denm_latency_ms, 99.0);
     serde_json::json!({
-        "broker": a.broker, "nodes": a.ports.len(),
+        "broker": a.broker, "nodes": a.ports.len(), "persistent_subscribers": a.persistent_subscribers,
         "poles": n, "connected": connected, "subscribers": m,
         "window_s": (window_s * 100.0).round() / 100.0,
         "cpms_published_per_s": (published_in_window as f64 / window_s).round(),
         "messages_delivered_per_s": msgs.round(),
         "cpm_latency_p50_ms": p50, "cpm_latency_p99_ms": p99, "cpm_latency_max_ms": max,
         "denm_latency_p99_ms": denm_p99,
-        "denms_sent": sent.len(), "denms_lost": lost, "denms_acknowledged_by_broker": acknowledged,
+        "denms_sent": sent.len(), "denms_lost": lost, "denms_lost_after_warmup": lost_after_warmup, "denms_acknowledged_by_broker": acknowledged,
         "client_buffer_drops": dropped,
         // Messages the subscribers' links took but their consumer queue could not hold.
         "subscriber_queue_drops": sub_stats.iter().map(|s| s.received_dropped.load(Ordering::Relaxed)).sum::<u64>(),
