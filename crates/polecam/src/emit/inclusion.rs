@@ -48,10 +48,11 @@ impl InclusionState {
     /// and remembers them as sent; forgets ids no longer reported. Returns how many were
     /// left out.
     pub fn apply(&mut self, rule: ObjectInclusion, reference: TimestampIts, objects: &mut Vec<PerceivedObjectReport>) -> usize {
-        let before = objects.len();
-        if rule == ObjectInclusion::Etsi {
-            objects.retain(|o| due(self.last.get(&o.object_id), o, reference.0));
+        if rule == ObjectInclusion::All {
+            return 0;
         }
+        let before = objects.len();
+        objects.retain(|o| due(self.last.get(&o.object_id), o, reference.0));
         self.last.retain(|id, s| objects.iter().any(|o| o.object_id == *id) || reference.0.saturating_sub(s.at_ms) < 10 * T_GEN_CPM_MAX_MS);
         for o in objects.iter() {
             self.last.insert(o.object_id, Sent { at_ms: reference.0, x_m: o.x_m, y_m: o.y_m, velocity: o.velocity_mps });

@@ -424,19 +424,6 @@ impl std::fmt::Display for ProbeError {
 /// Connects once and waits for the broker's CONNACK (for `check`): Ok with the broker
 /// address, or what went wrong.
 pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, ProbeError> {
-    probe_one(options, timeout).await
-}
-
-/// [`probe`] for every broker of a list: Ok with the addresses that answered (all must).
-pub async fn probe_all(brokers: &Brokers, timeout: Duration) -> Result<String, ProbeError> {
-    let mut ok = Vec::new();
-    for o in &brokers.0 {
-        ok.push(probe_one(o.clone(), timeout).await?);
-    }
-    Ok(ok.join(", "))
-}
-
-async fn probe_one(options: MqttOptions, timeout: Duration) -> Result<String, ProbeError> {
     let broker = format!("{}:{}", options.broker_address().0, options.broker_address().1);
     let (client, mut eventloop) = AsyncClient::new(options, 4);
     no_delay(&mut eventloop);
@@ -459,6 +446,15 @@ async fn probe_one(options: MqttOptions, timeout: Duration) -> Result<String, Pr
         let _ = tokio::time::timeout(Duration::from_millis(300), eventloop.poll()).await;
     }
     result.map(|()| broker)
+}
+
+/// [`probe`] for every broker of a list: Ok with the addresses that answered (all must).
+pub async fn probe_all(brokers: &Brokers, timeout: Duration) -> Result<String, ProbeError> {
+    let mut ok = Vec::new();
+    for o in &brokers.0 {
+        ok.push(probe(o.clone(), timeout).await?);
+    }
+    Ok(ok.join(", "))
 }
 
 pub use rumqttc::QoS as MqttQos;
