@@ -151,6 +151,18 @@ pub struct FusionSection {
     /// The same for pedestrians and cyclists (CPM class / CAM station type).
     #[serde(default = "d_max_accel_vru")]
     pub max_accel_vru_mps2: f64,
+    /// The power per mass a four-wheeled vehicle uses at most (W/kg): at speed v its
+    /// acceleration is at most this / v. Drivers do not floor a car at speed: observed maximum
+    /// accelerations fall with speed (Bokare & Maurya, Transp. Res. Procedia 25, 2017); 40 W/kg
+    /// keeps the full `max_accel_mps2` up to 13 m/s and allows 2 m/s² at 20 m/s. `inf` = no
+    /// power bound (a site with sports-car traffic; TOML writes it `inf`).
+    #[serde(default = "d_max_power")]
+    pub max_specific_power_w_per_kg: f64,
+    /// The hardest any road user brakes (m/s²): one leaving the zone counts as gone only once
+    /// it would have left even braking this hard. 10 m/s² ≈ 1 g, the friction limit on dry
+    /// asphalt.
+    #[serde(default = "d_max_decel")]
+    pub max_decel_mps2: f64,
     /// Object permanence: an object no longer reported is kept as a hypothesis this long at
     /// most while it may still reach the zone (s).
     #[serde(default = "d_permanence")]
@@ -184,6 +196,13 @@ fn d_track_jerk() -> f64 {
 fn d_max_accel() -> f64 {
     3.0
 }
+fn d_max_power() -> f64 {
+    40.0
+}
+fn d_max_decel() -> f64 {
+    10.0
+}
+
 fn d_eps() -> f64 {
     5.0
 }
@@ -367,9 +386,10 @@ impl FusionSection {
         for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
             check_not_negative(out, k, v);
         }
-        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3)] {
+        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3), ("fusion.max_decel_mps2", self.max_decel_mps2)] {
             check_positive(out, k, v);
         }
+        out.require(self.max_specific_power_w_per_kg > 0.0, "fusion.max_specific_power_w_per_kg", self.max_specific_power_w_per_kg, "must be positive (inf = no power bound)");
         out.require(self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(), "fusion.speed_limit_factor", self.speed_limit_factor, "must be at least 1 (the cap is never below the limit)");
         out.require(self.permanence_s >= self.max_age_s, "fusion.permanence_s", self.permanence_s, "must be at least fusion.max_age_s");
     }
@@ -520,7 +540,7 @@ impl RobotConfig {
             permanence: Duration::from_secs_f64(f.permanence_s.max(f.max_age_s)),
             epsilon: f.epsilon,
             speed_scale_s: f.speed_scale_s,
-            threat: ThreatModel { unknown_speed_mps: cap, max_speed_mps: cap, max_speed_vru_mps: f.max_speed_vru_mps, max_accel_mps2: f.max_accel_mps2, max_accel_vru_mps2: f.max_accel_vru_mps2 },
+            threat: ThreatModel { unknown_speed_mps: cap, max_speed_mps: cap, max_speed_vru_mps: f.max_speed_vru_mps, max_accel_mps2: f.max_accel_mps2, max_accel_vru_mps2: f.max_accel_vru_mps2, max_specific_power_w_per_kg: f.max_specific_power_w_per_kg, max_decel_mps2: f.max_decel_mps2 },
             // The prior of a track without a bounded speed spans the cap.
             track: TrackParams { jerk_sd_mps3: f.track_jerk_sd_mps3, initial_accel_sd_mps2: f.max_accel_mps2 / 2.0, initial_speed_sd_mps: cap },
         }

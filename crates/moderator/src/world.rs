@@ -205,7 +205,6 @@ pub struct World {
     /// fresh as this, whatever the network delay.
     pub last_cpm: Option<Instant>,
     pub last_cam: Option<Instant>,
-    scratch_keys: Vec<ObjectKey>,
 }
 
 /// How [`World::fuse`] gates and times.
@@ -233,16 +232,20 @@ impl World {
 
     /// A CPM's objects update the pole's picture, each through the robot's own track of it
     /// ([`RoadTrack`]): the state kept is the filter's, so that the speed and its bound come
-    /// from the successive positions when the CPM cannot bound them. An object whose id is new
-    /// takes over the track of one of the same pole that this CPM no longer lists, when its
-    /// position lies inside that track's predicted 95 % interval (the pole's tracker switched
-    /// ids). A CPM need not list every object the pole tracks (TS 103 324 object inclusion
-    /// rules; a camera may miss a frame), so an object missing from one CPM is not taken as
-    /// gone: it stays, carried forward, and becomes a hypothesis when it ages out.
+    /// from the successive positions when the CPM cannot bound them. A CPM need not list every
+    /// object the pole tracks (TS 103 324 object inclusion rules; a camera may miss a frame),
+    /// so an object missing from one CPM is not taken as gone: it stays, carried forward, and
+    /// becomes a hypothesis when it ages out.
+    ///
+    /// An object with a new id always starts a track of its own, and the track of an id that
+    /// vanished is never handed to it: from the robot's side a switched id (the pole's tracker
+    /// lost and re-found a road user) and a new road user while another is missed for a frame
+    /// look the same. Handing the track over merged two cars in the campaign (seed 1, index
+    /// 9662: a car at 29 m/s took over the 11 m/s track of a missed one and was timed at
+    /// 8 m/s, an unsafe PASS); keeping both costs availability only (0.464 → 0.448 over
+    /// 10,000 scenarios) while the old one runs out as a hypothesis.
     /// `measured` is the CPM's reference time on the local clock.
     pub fn update_from_cpm(&mut self, states: &[RoadState], measured: Instant, p: &FusionParams) {
-        self.scratch_keys.clear();
-        self.scratch_keys.extend(states.iter().map(|s| s.key));
         for s in states {
             self.track_cpm_object(s, p);
         }
@@ -262,15 +265,7 @@ impl World {
                 t
             }
             None => {
-                let t = match self.reassociate(s, p) {
-                    Some(mut t) => {
-                        t.predict_to(s.measured, &p.track);
-                        t.update_position(s.x_m, s.x_conf_m);
-                        t
-                    }
-                    None => RoadTrack::new(s.x_m, s.x_conf_m, stated_v, s.measured, &p.track),
-                };
-                self.tracks.entry(s.key).or_insert(t)
+                self.tracks.entry(s.key).or_insert(RoadTrack::new(s.x_m, s.x_conf_m, stated_v, s.measured, &p.track))
             }
         };
         if let Some((v, conf)) = stated_v.filter(|_| track.updates > 1) {
@@ -279,28 +274,6 @@ impl World {
         let speed = track.speed();
         let filtered = RoadState { x_m: track.x_m(), x_conf_m: track.x_conf_m(), v_mps: speed.map(|s| s.0), v_conf_mps: speed.map_or(f64::INFINITY, |s| s.1), ..s.clone() };
         self.objects.insert(s.key, filtered);
-    }
-
-    /// The track of an object of the same pole, not in this CPM, whose prediction to `s`'s
-    /// instant contains `s` (nearest first); it leaves the world under its old id.
-    fn reassociate(&mut self, s: &RoadState, p: &FusionParams) -> Option<RoadTrack> {
-        let ObjectKey::Camera { pole, .. } = s.key else { return None };
-        let listed = &self.scratch_keys;
-        let best = self
-            .tracks
-            .iter()
-            .filter(|(k, t)| matches!(k, ObjectKey::Camera { pole: q, .. } if *q == pole) && !listed.contains(k) && t.measured < s.measured)
-            .filter(|(k, _)| self.objects.get(k).is_some_and(|o| (o.lateral_m - s.lateral_m).abs() <= 2.0))
-            .filter_map(|(k, t)| {
-                let (x, conf) = t.predicted(s.measured, &p.track);
-                let gate = (conf * conf + s.x_conf_m * s.x_conf_m).sqrt();
-                let d = (x - s.x_m).abs();
-                (d <= gate).then_some((d, *k))
-            })
-            .min_by(|a, b| a.0.total_cmp(&b.0))?
-            .1;
-        self.objects.remove(&best);
-        self.tracks.remove(&best)
     }
 
     pub fn len(&self) -> usize {
@@ -370,7 +343,11 @@ impl World {
             let on_this_road = zod.covers_lateral(s.lateral_m);
             // The worst case runs from the measurement, not from the nominal position now: an
             // object of unknown speed, or one that may accelerate, may have come closer since.
-            let t = if on_this_road {
+            let t = if on_this_road && zod.surely_left(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, dt, &p.threat) {
+                // It overlapped the zone when measured and has left it since, even braking
+                // at the hardest: receding now (the seed paper's rule), not inside.
+                ZodTiming { t_enter_s: None, t_exit_s: None }
+            } else if on_this_road {
                 let w = zod.worst_case_timing(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, s.mobility, &p.threat);
                 ZodTiming { t_enter_s: w.t_enter_s.map(|t| (t - dt).max(0.0)), t_exit_s: zod.timing(x, s.v_mps.unwrap_or(0.0)).t_exit_s.filter(|_| s.v_mps.is_some()) }
             } else {
@@ -449,7 +426,7 @@ mod tests {
         // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
         assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
         // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
-        let accel = ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0 };
+        let accel = ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0, max_specific_power_w_per_kg: f64::INFINITY, max_decel_mps2: 9.0 };
         let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &accel).t_enter_s.unwrap();
         assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
         // A cyclist at the same place and speed cannot add a car's acceleration.
@@ -589,5 +566,42 @@ mod tests {
         out.clear();
         assert_eq!(p.cpm(&old, now, now_sys, &fresh, &mut out), (2, 0));
         assert!(out.is_empty());
+    }
+
+    #[test]
+    fn a_new_id_while_another_is_missed_starts_its_own_track() {
+        // Campaign seed 1, index 9662 in small: a slow car (object 2, 11 m/s) is tracked; one
+        // CPM misses it and lists a new fast car (object 1, 29 m/s) nearby. The fast car's
+        // track must not inherit the slow one's speed, and the slow one must not be lost.
+        let p = FusionParams { max_age: Duration::from_millis(1500), permanence: Duration::from_secs(6), ..params(1) };
+        let t0 = Instant::now();
+        let obj = |id: u16, x: f64, v: Option<f64>, at: Instant| RoadState {
+            key: ObjectKey::Camera { pole: 7, object_id: id },
+            x_m: x,
+            v_mps: v,
+            lateral_m: 0.0,
+            x_conf_m: 8.0,
+            v_conf_mps: f64::INFINITY,
+            mobility: Mobility::Vehicle,
+            measured: at,
+            measured_unix_ms: 0,
+        };
+        let mut w = World::default();
+        for k in 0..10 {
+            let at = t0 + Duration::from_millis(200 * k);
+            w.update_from_cpm(&[obj(2, 200.0 - 11.0 * 0.2 * k as f64, Some(-11.0), at)], at, &p);
+        }
+        let at = t0 + Duration::from_millis(2000);
+        w.update_from_cpm(&[obj(1, 180.0, None, at)], at, &p);
+        for k in 1..=3 {
+            let at = t0 + Duration::from_millis(2000 + 200 * k);
+            let x1 = 180.0 - 29.0 * 0.2 * k as f64;
+            w.update_from_cpm(&[obj(1, x1, Some(-29.0), at), obj(2, 178.0 - 11.0 * 0.2 * k as f64, Some(-11.0), at)], at, &p);
+        }
+        let fast = &w.objects[&ObjectKey::Camera { pole: 7, object_id: 1 }];
+        let (v, conf) = (fast.v_mps.expect("speed from its positions"), fast.v_conf_mps);
+        assert!((v + 29.0).abs() <= conf, "the fast car's interval {v} ± {conf} holds its 29 m/s");
+        let slow = &w.objects[&ObjectKey::Camera { pole: 7, object_id: 2 }];
+        assert!((slow.v_mps.unwrap() + 11.0).abs() <= slow.v_conf_mps, "the slow car keeps its own track");
     }
 }

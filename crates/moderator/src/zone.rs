@@ -5,39 +5,53 @@
 
 use serde::{Deserialize, Deserializer, Serialize};
 
-/// How hard a road user can speed up: vehicles (cars, trucks, motorcycles, unknown) or
-/// pedestrians and cyclists (vulnerable road users on their own power).
+/// How hard a road user can speed up: four-wheeled vehicles (cars, vans, buses, trucks),
+/// powered two-wheelers and objects of unknown class, or pedestrians and cyclists
+/// (vulnerable road users on their own power).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Mobility {
-    #[default]
+    /// A four-wheeled vehicle: its acceleration is bounded by its class's largest and, at
+    /// speed, by its power ([`ThreatModel::max_specific_power_w_per_kg`]).
     Vehicle,
+    /// A motorcycle or moped, or a vehicle of unknown class: the class's acceleration at
+    /// every speed (a motorcycle's power-to-weight is several times a car's, so no power
+    /// bound is assumed).
+    #[default]
+    PoweredTwoWheeler,
     Vru,
 }
 
 impl Mobility {
-    /// From a CPM object class (a motorcyclist is a VRU in the CDD but accelerates like a vehicle).
+    /// From a CPM object class (a motorcyclist is a VRU in the CDD but accelerates like a
+    /// vehicle; an unknown class may be the fastest).
     pub fn of_cpm_class(c: &v2x::cpm::ObjectClassKind) -> Self {
         match c {
             v2x::cpm::ObjectClassKind::Pedestrian(_) | v2x::cpm::ObjectClassKind::Bicyclist(_) => Mobility::Vru,
-            _ => Mobility::Vehicle,
+            v2x::cpm::ObjectClassKind::Vehicle(_) => Mobility::Vehicle,
+            _ => Mobility::PoweredTwoWheeler,
         }
     }
 
-    /// From a CAM's StationType (CDD: 1 pedestrian, 2 cyclist, 3 moped, 4 motorcycle, 5.. vehicles).
+    /// From a CAM's StationType (CDD: 0 unknown, 1 pedestrian, 2 cyclist, 3 moped, 4 motorcycle,
+    /// 5 passenger car, 6 bus, 7 light truck, 8 heavy truck, 9 trailer, 10 special vehicle, 11
+    /// tram, 15 road-side unit).
     pub fn of_station_type(t: u8) -> Self {
-        if matches!(t, 1 | 2) {
-            Mobility::Vru
-        } else {
-            Mobility::Vehicle
+        match t {
+            1 | 2 => Mobility::Vru,
+            5..=11 => Mobility::Vehicle,
+            _ => Mobility::PoweredTwoWheeler,
         }
     }
 }
 
 /// What the worst case inside a sender's confidence may do (ZoD timing), kept physical: a
-/// road user speeds up at most at its class's acceleration, and only until the fastest speed
-/// the site allows it (the speed limit × a margin for speeders, or the class's own maximum);
-/// one already measured faster keeps its measured speed (it is evidence, the cap is not).
+/// road user speeds up at most at its class's acceleration — for a four-wheeled vehicle no
+/// more than its power allows at the speed it has reached, a = P/(m v) (the power-limited
+/// regime of longitudinal vehicle dynamics; Gillespie, *Fundamentals of Vehicle Dynamics*,
+/// ch. 2) — and only until the fastest speed the site allows it (the speed limit × a margin
+/// for speeders, or the class's own maximum); one already measured faster keeps its measured
+/// speed (it is evidence, the cap is not).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThreatModel {
     /// The speed assumed towards the zone for an object whose speed is unknown (m/s); the
@@ -50,45 +64,75 @@ pub struct ThreatModel {
     pub max_accel_mps2: f64,
     /// The same for pedestrians and cyclists.
     pub max_accel_vru_mps2: f64,
+    /// The largest power per mass a four-wheeled vehicle puts on the road (W/kg = m²/s³): above
+    /// P/a its acceleration is at most P/v. Infinite = no power bound.
+    pub max_specific_power_w_per_kg: f64,
+    /// The hardest any road user can brake (m/s²): how slowly one leaving the zone may leave.
+    pub max_decel_mps2: f64,
 }
 
 impl ThreatModel {
     /// Exactly the seed paper's constant velocity: no unknown speeds assumed, no acceleration.
     pub const CONSTANT_VELOCITY: ThreatModel =
-        ThreatModel { unknown_speed_mps: 0.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0 };
+        ThreatModel { unknown_speed_mps: 0.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0, max_specific_power_w_per_kg: f64::INFINITY, max_decel_mps2: f64::INFINITY };
 
     fn max_accel(&self, m: Mobility) -> f64 {
         match m {
-            Mobility::Vehicle => self.max_accel_mps2,
+            Mobility::Vehicle | Mobility::PoweredTwoWheeler => self.max_accel_mps2,
             Mobility::Vru => self.max_accel_vru_mps2,
         }
     }
 
     fn max_speed(&self, m: Mobility) -> f64 {
         match m {
-            Mobility::Vehicle => self.max_speed_mps,
+            Mobility::Vehicle | Mobility::PoweredTwoWheeler => self.max_speed_mps,
             Mobility::Vru => self.max_speed_vru_mps.min(self.max_speed_mps),
         }
     }
 
+    fn max_power(&self, m: Mobility) -> f64 {
+        match m {
+            Mobility::Vehicle => self.max_specific_power_w_per_kg,
+            Mobility::PoweredTwoWheeler | Mobility::Vru => f64::INFINITY,
+        }
+    }
+
     /// The earliest time to cover `gap_m` starting at `u_mps` towards the zone: full
-    /// acceleration up to the cap, then the cap (a road user already above it keeps its speed).
+    /// acceleration a₀ up to v₁ = P/a₀, then the power limit (a = P/v) up to the cap, then the
+    /// cap (a road user already above it keeps its speed).
     pub fn earliest_time_s(&self, gap_m: f64, u_mps: f64, m: Mobility) -> f64 {
-        let (a, cap) = (self.max_accel(m).max(0.0), self.max_speed(m));
+        let (a, cap, power) = (self.max_accel(m).max(0.0), self.max_speed(m), self.max_power(m).max(0.0));
         if gap_m <= 0.0 {
             return 0.0;
         }
-        if a <= 0.0 || u_mps >= cap {
+        if a <= 0.0 || power <= 0.0 || u_mps >= cap {
             return gap_m / u_mps;
         }
-        let t_cap = (cap - u_mps) / a;
-        let d_cap = u_mps * t_cap + 0.5 * a * t_cap * t_cap;
-        if gap_m <= d_cap {
-            // gap = u t + ½ a t²
-            (-u_mps + (u_mps * u_mps + 2.0 * a * gap_m).sqrt()) / a
-        } else {
-            t_cap + (gap_m - d_cap) / cap
+        let mut t = 0.0;
+        let (mut v, mut gap) = (u_mps.max(0.0), gap_m);
+        // Phase 1: constant a₀ up to v₁ = min(P/a₀, cap).
+        let v1 = (power / a).min(cap);
+        if v < v1 {
+            let t1 = (v1 - v) / a;
+            let d1 = v * t1 + 0.5 * a * t1 * t1;
+            if gap <= d1 {
+                // gap = v t + ½ a t²
+                return (-v + (v * v + 2.0 * a * gap).sqrt()) / a;
+            }
+            (t, v, gap) = (t1, v1, gap - d1);
         }
+        // Phase 2: constant power, dv/dt = P/v, so v² grows by 2P per second and the distance
+        // from v to w is (w³ − v³)/(3P).
+        if v < cap && power.is_finite() {
+            let d2 = (cap.powi(3) - v.powi(3)) / (3.0 * power);
+            if gap <= d2 {
+                let w = (v.powi(3) + 3.0 * power * gap).cbrt();
+                return t + (w * w - v * v) / (2.0 * power);
+            }
+            (t, v, gap) = (t + (cap * cap - v * v) / (2.0 * power), cap, gap - d2);
+        }
+        // Phase 3: the cap.
+        t + gap / v
     }
 }
 
@@ -169,6 +213,31 @@ impl ZoneOfDanger {
         ZodTiming { t_enter_s: None, t_exit_s: None }
     }
 
+    /// Whether a road user that overlapped the zone when it was measured has surely left it
+    /// `dt_s` later: from the trailing end of its position interval, at the slowest speed
+    /// inside its confidence, braking as hard as any road user can (`m.max_decel_mps2`), it
+    /// has passed the far edge in its direction of travel. A speed that is unknown, unbounded
+    /// or may be zero proves nothing (it may have stopped inside).
+    pub fn surely_left(&self, x: f64, x_conf: f64, v: Option<f64>, v_conf: f64, dt_s: f64, m: &ThreatModel) -> bool {
+        let Some(v) = v else { return false };
+        let slowest = v.abs() - v_conf;
+        // (NaN, from an unbounded confidence, fails the comparison too.)
+        if slowest.is_nan() || slowest <= STOPPED_MPS || !x_conf.is_finite() || dt_s <= 0.0 {
+            return false;
+        }
+        let b = m.max_decel_mps2.max(1e-9);
+        // The least distance covered in dt under full braking (v t − ½ b t², or the stopping
+        // distance v²/2b when it would stop sooner).
+        let d_min = if slowest > b * dt_s { slowest * dt_s - 0.5 * b * dt_s * dt_s } else { slowest * slowest / (2.0 * b) };
+        let dir = v.signum();
+        let trailing = x - dir * x_conf + dir * d_min;
+        if dir > 0.0 {
+            trailing > self.end_m
+        } else {
+            trailing < self.start_m
+        }
+    }
+
     /// Entry and exit under the worst case inside the confidences: the nearest position of the
     /// 95 % interval, the fastest speed towards the zone, and `m.max_accel_mps2` on top while
     /// the object moves towards it. An object of unknown speed anywhere within reach may enter
@@ -198,5 +267,45 @@ impl ZoneOfDanger {
         // the measured speed itself is faster (an unbounded confidence is the cap).
         let u = (towards + v_conf).min(m.max_speed(mobility)).max(towards);
         ZodTiming { t_enter_s: Some(m.earliest_time_s(gap, u, mobility)), t_exit_s: nominal.t_exit_s }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const M: ThreatModel = ThreatModel { max_decel_mps2: 10.0, ..ThreatModel::CONSTANT_VELOCITY };
+
+    #[test]
+    fn a_road_user_has_left_only_if_it_would_have_even_braking_at_the_hardest() {
+        let z = ZoneOfDanger::around(0.0, 50.0);
+        // Measured 1 m short of the far edge (±1 m) at 16 ± 1 m/s, 0.9 s ago: even braking at
+        // 10 m/s² it covers 15 × 0.9 − ½ 10 0.81 = 9.45 m > the 2 m to leave.
+        assert!(z.surely_left(24.0, 1.0, Some(16.0), 1.0, 0.9, &M));
+        // The same 0.1 s after the measurement: 1.45 m covered, not yet out.
+        assert!(!z.surely_left(24.0, 1.0, Some(16.0), 1.0, 0.1, &M));
+        // Deep inside, slow: it may have stopped inside (2²/20 = 0.2 m of braking distance).
+        assert!(!z.surely_left(0.0, 1.0, Some(3.0), 1.0, 5.0, &M));
+        // Unknown, unbounded or possibly zero speed proves nothing.
+        assert!(!z.surely_left(24.0, 1.0, None, 0.0, 5.0, &M));
+        assert!(!z.surely_left(24.0, 1.0, Some(16.0), f64::INFINITY, 5.0, &M));
+        assert!(!z.surely_left(24.0, 1.0, Some(1.0), 1.0, 5.0, &M));
+        // Westbound, leaving over the near edge.
+        assert!(z.surely_left(-24.0, 1.0, Some(-16.0), 1.0, 0.9, &M));
+    }
+
+    #[test]
+    fn the_power_bound_slows_only_fast_vehicles() {
+        let m = ThreatModel { max_accel_mps2: 3.0, max_specific_power_w_per_kg: 40.0, max_speed_mps: 33.0, ..M };
+        let free = ThreatModel { max_specific_power_w_per_kg: f64::INFINITY, ..m };
+        // Below P/a = 13.3 m/s for the whole gap: the same as constant 3 m/s².
+        let t = m.earliest_time_s(20.0, 5.0, Mobility::Vehicle);
+        assert!((t - free.earliest_time_s(20.0, 5.0, Mobility::Vehicle)).abs() < 1e-12);
+        // From 20 m/s over 100 m: at most 2 m/s² and falling, so later than at 3 m/s² and
+        // earlier than at constant speed.
+        let (p, f) = (m.earliest_time_s(100.0, 20.0, Mobility::Vehicle), free.earliest_time_s(100.0, 20.0, Mobility::Vehicle));
+        assert!(f < p && p < 5.0, "{f} {p}");
+        // A motorcycle keeps the full acceleration.
+        assert_eq!(m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler), f);
     }
 }

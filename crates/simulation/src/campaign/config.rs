@@ -47,6 +47,10 @@ pub struct TrafficSection {
     pub p_brake_to_stop_in_zone: f64,
     pub p_accelerate: f64,
     pub accel_mps2: [f64; 2],
+    /// An accelerating car's or truck's power per mass (W/kg): above P/a it speeds up at P/v
+    /// (motorcycles and cyclists have no power limit here). Its top is the robot's default
+    /// `fusion.max_specific_power_w_per_kg`.
+    pub specific_power_w_per_kg: [f64; 2],
     /// The most a cyclist accelerates.
     pub cyclist_accel_mps2: f64,
 }
@@ -130,6 +134,7 @@ impl Default for CampaignConfig {
                 p_brake_to_stop_in_zone: 0.15,
                 p_accelerate: 0.2,
                 accel_mps2: [0.5, 3.0],
+                specific_power_w_per_kg: [15.0, 40.0],
                 cyclist_accel_mps2: 1.0,
             },
             v2x: V2xSection { penetration: [0.0, 1.0], cam_hz: [1.0, 10.0], loss: [0.0, 0.5], position_confidence_m: 1.0, speed_confidence_mps: 0.2 },
@@ -137,7 +142,7 @@ impl Default for CampaignConfig {
                 position_m: -20.0,
                 camera_range_m: 220.0,
                 cpm_hz: 5.0,
-                latency_s: [0.1, 1.5],
+                latency_s: [0.1, 0.5],
                 loss: [0.0, 0.5],
                 miss: [0.0, 0.3],
                 position_confidence_pct: 5.0,
@@ -208,6 +213,7 @@ impl CampaignConfig {
         range("traffic.start_distance_m", t.start_distance_m, 26.0, SCENE_HALF_LENGTH_M)?;
         range("traffic.start_time_s", t.start_time_s, 0.0, self.scenario.duration_s)?;
         range("traffic.accel_mps2", t.accel_mps2, 0.0, 10.0)?;
+        range("traffic.specific_power_w_per_kg", t.specific_power_w_per_kg, 1.0, 1000.0)?;
         range("v2x.penetration", self.v2x.penetration, 0.0, 1.0)?;
         range("v2x.cam_hz", self.v2x.cam_hz, 0.1, 10.0)?;
         range("v2x.loss", self.v2x.loss, 0.0, 0.99)?;

@@ -54,9 +54,10 @@ pub(super) fn zone_intervals(u: &RoadUser, zod_half: f64, until_s: f64) -> Vec<[
     out
 }
 
-/// Whether a true road user is inside at `t` or enters within `horizon` (s).
+/// Whether a true road user is inside at `t` or enters within `horizon` (s). An interval's end
+/// is the first step at which the user was outside again, so it is open: [enter, leave).
 pub(super) fn threat(intervals: &[Vec<[f64; 2]>], t: f64, horizon: f64) -> bool {
-    intervals.iter().flatten().any(|iv| iv[0] <= t + horizon && iv[1] >= t)
+    intervals.iter().flatten().any(|iv| iv[0] <= t + horizon && iv[1] > t + 1e-9)
 }
 
 pub(super) struct World<'a> {
