@@ -319,10 +319,11 @@ impl World {
     }
 
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
-    /// (x, v·speed_scale) or outside its stated interval. Objects measured longer than
-    /// `max_age` ago are kept only as hypotheses while they may still reach the zone (at most
-    /// `permanence`); the others are carried forward from their measurement instant to `now`
-    /// at their speed, then timed in the worst case inside their confidence.
+    /// (x at the camera's measurement instant, v·speed_scale) or outside its stated interval;
+    /// one of unknown speed always. Objects measured longer than `max_age` ago are kept only
+    /// as hypotheses while they may still reach the zone (at most `permanence`); the others
+    /// are carried forward from their measurement instant to `now` at their speed, then timed
+    /// in the worst case inside their confidence.
     pub fn fuse(&mut self, now: Instant, p: &FusionParams, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
         out.clear();
         self.objects.retain(|_, s| {
@@ -361,10 +362,27 @@ impl World {
         for k in keys.iter().filter(|k| matches!(k, ObjectKey::Camera { .. })) {
             let c = &self.objects[*k];
             let same_as_some_v2x = v2x.iter().any(|o| {
-                let dx = c.x_m + c.v_mps.unwrap_or(0.0) * now.saturating_duration_since(c.measured).as_secs_f64()
-                    - (o.x_m + o.v_mps.unwrap_or(0.0) * now.saturating_duration_since(o.measured).as_secs_f64());
+                // Compared where the V2X object was when the camera measured (its own speed is
+                // known to a few cm/s), not by carrying both to `now`: a camera object whose
+                // speed is not known yet cannot be carried, and held still at its old place it
+                // met a connected car that had since driven up to it (campaign seed 1, stress
+                // index 1268: a 29 m/s car was taken for the connected 20 m/s one behind it).
+                let since_v2x_s = if c.measured >= o.measured {
+                    c.measured.duration_since(o.measured).as_secs_f64()
+                } else {
+                    -o.measured.duration_since(c.measured).as_secs_f64()
+                };
+                let dx = c.x_m - (o.x_m + o.v_mps.unwrap_or(0.0) * since_v2x_s);
+                // A camera object whose speed is not known to within the gate (ε over the
+                // speed scale) is never taken for a connected car: a position alone cannot tell
+                // two cars side by side, and a speed as unsure as the gate is wide cannot
+                // either (campaign seed 1, index 9279: a 28 m/s car overtaking a connected
+                // 21 m/s one was dropped as its copy, first before its speed was known, then on
+                // a two-report estimate).
                 let dv = match (c.v_mps, o.v_mps) {
+                    (Some(_), _) if !(c.v_conf_mps * p.speed_scale_s <= p.epsilon) => return false,
                     (Some(a), Some(b)) => (a - b) * p.speed_scale_s,
+                    (None, _) => return false,
                     _ => 0.0,
                 };
                 let stated = c.x_conf_m + o.x_conf_m;
