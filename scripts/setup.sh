@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver openssl"
+APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core chromium chromium-driver openssl sumo"
 # The MQTT broker of the broker tests and the fleet benchmark (each test starts its own on a
 # free port; Debian's package also starts one on 1883 where systemd runs, for the demo), and
 # NATS for the three-node cluster test (tests/nats_cluster.rs starts its own nodes).

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::anyhow;
+use anyhow::{anyhow, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use moderator::config::RobotConfig;
@@ -100,6 +100,43 @@ enum Command {
         /// Worker threads (default: the cores available).
         #[arg(long)]
         threads: Option<usize>,
+    },
+    /// What the robot does to traffic: a closed loop with Eclipse SUMO on the site's own map
+    /// (robot, two baselines on the same seeds), and a site acceptance report.
+    Sumo {
+        /// The robot's config: its map builds the SUMO network.
+        #[arg(long, default_value = "configs/robot.toml")]
+        site: PathBuf,
+        /// Main-road demand levels, vehicles per hour in each direction (comma-separated).
+        #[arg(long, value_delimiter = ',', default_values_t = vec![200.0, 600.0, 1000.0, 1400.0, 1800.0])]
+        demand: Vec<f64>,
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        #[arg(long, default_value_t = 1)]
+        first_seed: u64,
+        /// Simulated time per run (s).
+        #[arg(long, default_value_t = 600.0)]
+        duration_s: f64,
+        /// Side-road demand (veh/h), half turning each way.
+        #[arg(long, default_value_t = 120.0)]
+        side_veh_h: f64,
+        /// Share of connected main-road cars (CAMs at 10 Hz).
+        #[arg(long, default_value_t = 0.3)]
+        connected: f64,
+        /// How far before the line a side-road driver sees the main road past the wall (m).
+        #[arg(long, default_value_t = 2.0)]
+        visibility_m: f64,
+        #[arg(long, default_value = "out/sumo")]
+        out: PathBuf,
+        /// Print one JSON object (its last line) instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Parallel SUMO runs (default: the cores available).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Write every robot run's decision log (moderator.jsonl) into its folder.
+        #[arg(long)]
+        log: bool,
     },
 }
 
@@ -238,6 +275,44 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Campaign { scenarios, seed, config, json, out, replay, index, threads } => campaign(scenarios, seed, config, json, out, replay, index, threads),
+        Command::Sumo { site, demand, seeds, first_seed, duration_s, side_veh_h, connected, visibility_m, out, json, threads, log } => {
+            let cfg = moderator::config::RobotConfig::load(&site)?;
+            let bad = |k: &str, v: f64, why: &str| Err(anyhow!("--{k} {v}: {why}"));
+            if let Some(d) = demand.iter().find(|d| !(**d > 0.0 && **d <= 3600.0)) {
+                return bad("demand", *d, "each level must be within (0, 3600] vehicles per hour");
+            }
+            if !(duration_s >= 10.0 && duration_s.is_finite()) {
+                return bad("duration-s", duration_s, "must be at least 10 s");
+            }
+            if !(0.0..=3600.0).contains(&side_veh_h) {
+                return bad("side-veh-h", side_veh_h, "must be within [0, 3600]");
+            }
+            if !(0.0..=1.0).contains(&connected) {
+                return bad("connected", connected, "is a share within [0, 1]");
+            }
+            if seeds == 0 {
+                return Err(anyhow!("--seeds 0: at least one seed"));
+            }
+            std::fs::create_dir_all(&out).with_context(|| format!("--out {}", out.display()))?;
+            let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let o = simulation::sumo::SumoOptions { demands_veh_h: demand, seeds, first_seed, duration_s, side_veh_h, connected_share: connected, visibility_m, threads, log };
+            let r = simulation::sumo::run_site(&cfg, &site, &o, &out)?;
+            std::fs::write(out.join("sumo.json"), serde_json::to_string_pretty(&r)?)?;
+            std::fs::write(out.join("REPORT.md"), simulation::sumo::markdown(&r))?;
+            simulation::sumo::plot(&r, &out.join("sumo.png"))?;
+            if let Some(w) = &r.worst {
+                std::fs::write(out.join("worst.json"), serde_json::to_string_pretty(&serde_json::json!({
+                    "run": w, "files": simulation::sumo::run_dir(&out, w),
+                    "replay": format!("moderator sumo --site {} --demand {} --first-seed {} --seeds 1 --duration-s {} --side-veh-h {} --connected {} --visibility-m {} --log", site.display(), w.demand_veh_h, w.seed, w.duration_s, w.side_veh_h, w.connected_share, visibility_m),
+                }))?)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", simulation::sumo::markdown(&r));
+            }
+            Ok(())
+        }
         Command::Simulate { scenario, out, json, realtime, gesture_sink, mqtt, merge_to } => {
             let s = simulate::Scenario::load(&scenario)?;
             std::fs::create_dir_all(&out)?;

@@ -43,6 +43,8 @@ pub struct TrackParams {
 pub struct RoadTrack {
     x: Vector3<f64>,
     p: Matrix3<f64>,
+    /// The instant of its first measurement.
+    pub born: Instant,
     pub measured: Instant,
     /// Position measurements taken (a speed from positions needs two).
     pub updates: u32,
@@ -62,7 +64,7 @@ impl RoadTrack {
         };
         let speed_bounded = v.is_some_and(|(_, c)| c.is_finite());
         let a_sd = p.initial_accel_sd_mps2;
-        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), measured, updates: 1, speed_bounded }
+        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), born: measured, measured, updates: 1, speed_bounded }
     }
 
     /// Carries the state to `at` (a later measurement instant); earlier instants are ignored.
@@ -86,9 +88,29 @@ impl RoadTrack {
 
     /// Where the track expects the object at `at`, and the 95 % half-width of that.
     pub fn predicted(&self, at: Instant, p: &TrackParams) -> (f64, f64) {
+        self.predicted_state(at, p).0
+    }
+
+    /// Position and speed the track expects at `at`, each with its 95 % half-width.
+    pub fn predicted_state(&self, at: Instant, p: &TrackParams) -> ((f64, f64), (f64, f64)) {
         let mut t = self.clone();
         t.predict_to(at, p);
-        (t.x[0], Z95 * t.p[(0, 0)].sqrt())
+        ((t.x[0], Z95 * t.p[(0, 0)].sqrt()), (t.x[1], Z95 * t.p[(1, 1)].sqrt()))
+    }
+
+    /// Whether `later`, a track born after this one's last measurement, is consistent with
+    /// being this object under a new id: its position and its bounded speed both lie inside
+    /// the 95 % gates of this track's prediction to its instant (three measurements at least,
+    /// so that its speed comes from positions, not from a prior).
+    pub fn explained_by(&self, later: &RoadTrack, p: &TrackParams) -> bool {
+        if later.born <= self.measured || later.updates < 3 {
+            return false;
+        }
+        let Some((v, v_conf)) = later.speed().filter(|(_, c)| c.is_finite()) else { return false };
+        let ((x_pred, x_gate), (v_pred, v_gate)) = self.predicted_state(later.measured, p);
+        let dx = (later.x_m() - x_pred).abs();
+        let dv = (v - v_pred).abs();
+        dx <= x_gate.hypot(later.x_conf_m()) && dv <= v_gate.hypot(v_conf)
     }
 
     /// A position measured at the track's instant, with its 95 % half-width (an unbounded one

@@ -318,6 +318,17 @@ impl World {
         }
     }
 
+    /// Whether the vanished pole object `k` is explained by a newer track of the same pole (its
+    /// tracker lost it and found it again under a new id): the newer one was born after `k`'s
+    /// last measurement and lies, in position and speed, inside `k`'s predicted 95 % gates
+    /// ([`RoadTrack::explained_by`]). A new id is never handed the old track (a missed frame
+    /// looks the same as a switch at first); the old one gives way only once the new one has
+    /// proven to be it.
+    fn explained(tracks: &HashMap<ObjectKey, RoadTrack>, k: &ObjectKey, p: &TrackParams) -> bool {
+        let (ObjectKey::Camera { pole, .. }, Some(old)) = (k, tracks.get(k)) else { return false };
+        tracks.iter().any(|(other, t)| other != k && matches!(other, ObjectKey::Camera { pole: q, .. } if q == pole) && old.explained_by(t, p))
+    }
+
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
     /// (x at the camera's measurement instant, v·speed_scale) or outside its stated interval;
     /// one of unknown speed always. Objects measured longer than `max_age` ago are kept only
@@ -326,9 +337,10 @@ impl World {
     /// in the worst case inside their confidence.
     pub fn fuse(&mut self, now: Instant, p: &FusionParams, zod: &ZoneOfDanger, out: &mut Vec<FusedObject>) {
         out.clear();
-        self.objects.retain(|_, s| {
+        let tracks = &self.tracks;
+        self.objects.retain(|k, s| {
             let age = now.saturating_duration_since(s.measured);
-            age <= p.max_age || Self::hypothesis_alive(s, age, p.permanence, zod)
+            age <= p.max_age || (Self::hypothesis_alive(s, age, p.permanence, zod) && !Self::explained(tracks, k, &p.track))
         });
         let objects = &self.objects;
         self.tracks.retain(|k, _| objects.contains_key(k));

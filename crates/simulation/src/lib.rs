@@ -11,4 +11,5 @@ pub mod kpi;
 pub mod pole;
 pub mod rng;
 pub mod simulate;
+pub mod sumo;
 pub mod world;
