@@ -392,7 +392,8 @@ impl World {
                 // 21 m/s one was dropped as its copy, first before its speed was known, then on
                 // a two-report estimate).
                 let dv = match (c.v_mps, o.v_mps) {
-                    (Some(_), _) if !(c.v_conf_mps * p.speed_scale_s <= p.epsilon) => return false,
+                    // (An unbounded or NaN confidence fails the comparison as well.)
+                    (Some(_), _) if c.v_conf_mps.is_nan() || c.v_conf_mps * p.speed_scale_s > p.epsilon => return false,
                     (Some(a), Some(b)) => (a - b) * p.speed_scale_s,
                     (None, _) => return false,
                     _ => 0.0,

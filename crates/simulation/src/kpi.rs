@@ -234,11 +234,18 @@ pub fn plot(tl: &Timeline, path: &Path) -> anyhow::Result<()> {
         root.present()?;
         Ok(())
     };
-    draw(true).or_else(|e| {
-        tracing::warn!("plot labels unavailable ({e}); drawing without text");
-        draw(false)
-    })
-    .map_err(|e| anyhow!("plot {}: {e}", path.display()))
+    draw_with_fallback(path, draw)
+}
+
+/// Draws a plot with its text, or — where no font can be loaded (plotters' ttf backend on a
+/// machine without fontconfig fonts) — without it: the figure without labels beats none.
+pub fn draw_with_fallback(path: &Path, draw: impl Fn(bool) -> Result<(), Box<dyn std::error::Error>>) -> anyhow::Result<()> {
+    draw(true)
+        .or_else(|e| {
+            tracing::warn!("plot labels unavailable ({e}); drawing without text");
+            draw(false)
+        })
+        .map_err(|e| anyhow!("plot {}: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -169,10 +169,16 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
 /// The same figures by traffic density (road users), CPM latency, CPM loss and V2X penetration bins.
 pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<ConditionRow> {
     type Key = fn(&ScenarioResult) -> f64;
+    // Latency in thirds of the range drawn (the default distribution's 0.1-0.5 s or a stress
+    // file's 0.1-1.5 s), rounded to 0.05 s.
+    let lat_max = results.iter().map(|(_, r)| r.cpm_latency_s).fold(0.0, f64::max);
+    let third = ((lat_max / 3.0) / 0.05).ceil().max(1.0) * 0.05;
+    let lat = [0.0, third, 2.0 * third, 3.0 * third];
+    let lat = lat.map(|v| (v * 100.0).round() / 100.0);
     let conditions: [(&str, Key, [f64; 4]); 4] = [
         // Traffic density: road users in the scenario.
         ("road_users", |r| r.road_users as f64, [1.0, 3.0, 5.0, 20.0]),
-        ("cpm_latency_s", |r| r.cpm_latency_s, [0.0, 0.5, 1.0, 1.5]),
+        ("cpm_latency_s", |r| r.cpm_latency_s, lat),
         ("cpm_loss", |r| r.cpm_loss, [0.0, 0.15, 0.3, 0.5]),
         ("v2x_penetration", |r| r.penetration, [0.0, 0.34, 0.67, 1.0]),
     ];
@@ -247,12 +253,7 @@ pub fn plot(r: &CampaignReport, path: &Path) -> anyhow::Result<()> {
         root.present()?;
         Ok(())
     };
-    draw(true)
-        .or_else(|e| {
-            tracing::warn!("plot labels unavailable ({e}); drawing without text");
-            draw(false)
-        })
-        .map_err(|e| anyhow!("plot {}: {e}", path.display()))
+    crate::kpi::draw_with_fallback(path, draw)
 }
 
 /// Reads a scenario file written by a campaign (`failing/scenario-*.json`, or a bare scenario).

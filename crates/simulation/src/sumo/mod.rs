@@ -9,7 +9,8 @@
 //! measured latency; the moderator's real decision core decides; its STOP is the side road's
 //! red and its PASS its green. The same seeds run twice more without the robot: side-road
 //! drivers merging by their own sight (SUMO's junction model, the wall's visibility), and a
-//! fixed-time signal.
+//! fixed-time signal. A fourth run, a gate that always shows PASS, is the measurement's own
+//! check: it must show the conflicts and collisions an unsafe gate causes.
 //!
 //! Measured per demand level: SUMO's surrogate-safety device (SSM: TTC, PET) on every merge
 //! (for the robot, every merge it let through on PASS), SUMO's collision detection, SUMO's
@@ -24,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-use anyhow::{anyhow, Context};
+use anyhow::Context;
 use serde::Serialize;
 
 use moderator::config::RobotConfig;
@@ -40,6 +41,7 @@ pub struct SumoOptions {
     pub duration_s: f64,
     pub side_veh_h: f64,
     pub connected_share: f64,
+    pub ignore_share: f64,
     /// How far before the line a side-road driver sees the main road (the wall), m.
     pub visibility_m: f64,
     pub threads: usize,
@@ -50,6 +52,8 @@ pub struct SumoOptions {
 /// One gate's figures at one demand level, over all seeds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct GateFigures {
+    /// Runs (seeds) that finished; a run SUMO could not finish is in `failed_runs`.
+    pub runs: usize,
     pub merges: u32,
     /// SSM conflicts (TTC < 1.5 s or PET < 1.0 s) of merged side-road vehicles; for the robot,
     /// of those it let through on PASS.
@@ -71,6 +75,7 @@ impl GateFigures {
         let sum = |f: fn(&RunResult) -> f64| runs.iter().map(f).sum::<f64>();
         let (stop, request, false_stop) = (sum(|r| r.stop_s), sum(|r| r.request_s), sum(|r| r.false_stop_s));
         Self {
+            runs: runs.len(),
             merges: runs.iter().map(|r| r.merges).sum(),
             conflicts_on_pass: runs.iter().map(|r| r.conflicts).sum(),
             collisions: runs.iter().map(|r| r.collisions).sum(),
@@ -84,6 +89,13 @@ impl GateFigures {
     }
 }
 
+/// A run SUMO did not finish.
+#[derive(Debug, Clone, Serialize)]
+pub struct FailedRun {
+    pub run: RunSpec,
+    pub error: String,
+}
+
 /// One demand level: the robot's figures, and both baselines' on the same seeds.
 #[derive(Debug, Clone, Serialize)]
 pub struct DemandRow {
@@ -92,6 +104,8 @@ pub struct DemandRow {
     pub robot: GateFigures,
     pub baseline_no_robot: GateFigures,
     pub baseline_signal: GateFigures,
+    /// A gate that always shows PASS (the measurement's own check, not a baseline).
+    pub never_stop: GateFigures,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -102,13 +116,21 @@ pub struct SumoReport {
     pub duration_s: f64,
     pub side_veh_h: f64,
     pub connected_share: f64,
+    pub ignore_share: f64,
     pub visibility_m: f64,
+    /// The robot's τ_th and zone length in these runs (the site's, or a what-if's).
+    pub tau_th_s: f64,
+    pub zod_length_m: f64,
+    /// Main-road traffic ran this long before the side road's and the measurement began.
+    pub warm_up_s: f64,
     pub by_demand: Vec<DemandRow>,
     /// The robot's totals over every level.
     pub conflicts_on_pass: u32,
     pub collisions: u32,
     /// The robot's worst run (most conflicts and collisions, then the longest p95 wait).
     pub worst: Option<RunSpec>,
+    /// Runs SUMO did not finish, with why (their figures are left out, the others kept).
+    pub failed_runs: Vec<FailedRun>,
     pub runtime_s: f64,
 }
 
@@ -119,8 +141,8 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
     let mut specs = Vec::new();
     for &demand in &o.demands_veh_h {
         for seed in o.first_seed..o.first_seed + o.seeds {
-            for gate in [Gate::Robot, Gate::NoRobot, Gate::Signal] {
-                specs.push(RunSpec { gate, demand_veh_h: demand, side_veh_h: o.side_veh_h, connected_share: o.connected_share, seed, duration_s: o.duration_s, log: o.log });
+            for gate in [Gate::Robot, Gate::NoRobot, Gate::Signal, Gate::NeverStop] {
+                specs.push(RunSpec { gate, demand_veh_h: demand, side_veh_h: o.side_veh_h, connected_share: o.connected_share, ignore_share: o.ignore_share, seed, duration_s: o.duration_s, log: o.log });
             }
         }
     }
@@ -137,19 +159,28 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
             });
         }
     });
-    let results: Vec<RunResult> = results.into_inner().expect("threads done").into_iter().map(|r| r.expect("every spec ran")).collect::<anyhow::Result<_>>()?;
-    let pick = |demand: f64, gate: Gate| -> Vec<RunResult> { specs.iter().zip(&results).filter(|(s, _)| s.demand_veh_h == demand && s.gate == gate).map(|(_, r)| r.clone()).collect() };
+    let mut done: Vec<(RunSpec, RunResult)> = Vec::new();
+    let mut failed_runs = Vec::new();
+    for (spec, r) in specs.iter().zip(results.into_inner().expect("threads done")) {
+        match r.expect("every spec ran") {
+            Ok(r) => done.push((spec.clone(), r)),
+            Err(e) => {
+                tracing::warn!("{e:#}");
+                failed_runs.push(FailedRun { run: spec.clone(), error: format!("{e:#}") });
+            }
+        }
+    }
+    let pick = |demand: f64, gate: Gate| -> Vec<RunResult> { done.iter().filter(|(s, _)| s.demand_veh_h == demand && s.gate == gate).map(|(_, r)| r.clone()).collect() };
     let by_demand: Vec<DemandRow> = o
         .demands_veh_h
         .iter()
-        .map(|&d| DemandRow { demand_veh_h: d, robot: GateFigures::of(&pick(d, Gate::Robot)), baseline_no_robot: GateFigures::of(&pick(d, Gate::NoRobot)), baseline_signal: GateFigures::of(&pick(d, Gate::Signal)) })
+        .map(|&d| DemandRow { demand_veh_h: d, robot: GateFigures::of(&pick(d, Gate::Robot)), baseline_no_robot: GateFigures::of(&pick(d, Gate::NoRobot)), baseline_signal: GateFigures::of(&pick(d, Gate::Signal)), never_stop: GateFigures::of(&pick(d, Gate::NeverStop)) })
         .collect();
     let p95 = |r: &RunResult| r.waits_s.iter().copied().fold(0.0, f64::max);
-    let worst = specs
+    let worst = done
         .iter()
-        .zip(&results)
         .filter(|(s, _)| s.gate == Gate::Robot)
-        .max_by(|a, b| (a.1.conflicts + a.1.collisions).cmp(&(b.1.conflicts + b.1.collisions)).then(p95(a.1).total_cmp(&p95(b.1))))
+        .max_by(|a, b| (a.1.conflicts + a.1.collisions).cmp(&(b.1.conflicts + b.1.collisions)).then(p95(&a.1).total_cmp(&p95(&b.1))))
         .map(|(s, _)| s.clone());
     Ok(SumoReport {
         site: site_path.display().to_string(),
@@ -158,11 +189,16 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
         duration_s: o.duration_s,
         side_veh_h: o.side_veh_h,
         connected_share: o.connected_share,
+        ignore_share: o.ignore_share,
         visibility_m: o.visibility_m,
+        tau_th_s: cfg.decision.tau_th_s,
+        zod_length_m: cfg.map.zod_length_m,
+        warm_up_s: run::warm_up_s(&site),
         conflicts_on_pass: by_demand.iter().map(|r| r.robot.conflicts_on_pass).sum(),
         collisions: by_demand.iter().map(|r| r.robot.collisions).sum(),
         by_demand,
         worst,
+        failed_runs,
         runtime_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -178,15 +214,21 @@ pub fn run_dir(out: &Path, s: &RunSpec) -> PathBuf {
 pub fn markdown(r: &SumoReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
     let mut s = format!(
-        "Site `{}`: {} seed(s) from {} × {:.0} s per demand level, side road {:.0} veh/h, {:.0} % connected, wall visibility {:.1} m.\n\n| main road (veh/h per direction) | gate | merges | conflicts (TTC < 1.5 s or PET < 1 s) | collisions | wait mean / p95 (s) | side throughput (veh/h) | interventions / h | STOP share of requests | false STOP share |\n|---|---|---|---|---|---|---|---|---|---|\n",
-        r.site, r.seeds, r.first_seed, r.duration_s, r.side_veh_h, 100.0 * r.connected_share, r.visibility_m
+        "Site `{}` (τ_th {} s, zone {} m): {} seed(s) from {} × {:.0} s per demand level after {:.0} s of warm-up, side road {:.0} veh/h ({:.0} % ignore the robot), {:.0} % connected, wall visibility {:.1} m.\n\n| main road (veh/h per direction) | gate | merges | conflicts (TTC < 1.5 s or PET < 1 s) | collisions | wait mean / p95 (s) | side throughput (veh/h) | interventions / h | STOP share of requests | false STOP share |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        r.site, r.tau_th_s, r.zod_length_m, r.seeds, r.first_seed, r.duration_s, r.warm_up_s, r.side_veh_h, 100.0 * r.ignore_share, 100.0 * r.connected_share, r.visibility_m
     );
     for d in &r.by_demand {
-        for (name, g) in [("robot", &d.robot), ("no robot", &d.baseline_no_robot), ("fixed signal", &d.baseline_signal)] {
+        for (name, g) in [("robot", &d.robot), ("no robot", &d.baseline_no_robot), ("fixed signal", &d.baseline_signal), ("always PASS (check)", &d.never_stop)] {
             s.push_str(&format!(
                 "| {:.0} | {name} | {} | {} | {} | {} / {} | {:.0} | {:.1} | {} | {} |\n",
                 d.demand_veh_h, g.merges, g.conflicts_on_pass, g.collisions, f(g.wait_mean_s), f(g.wait_p95_s), g.side_throughput_veh_h, g.interventions_per_h, f(g.stop_share), f(g.false_stop_share)
             ));
+        }
+    }
+    if !r.failed_runs.is_empty() {
+        s.push_str(&format!("\n{} run(s) SUMO did not finish (left out of the table):\n", r.failed_runs.len()));
+        for f in &r.failed_runs {
+            s.push_str(&format!("- {}\n", f.error.lines().next().unwrap_or("")));
         }
     }
     s
@@ -200,7 +242,8 @@ pub fn plot(r: &SumoReport, path: &Path) -> anyhow::Result<()> {
         root.fill(&WHITE)?;
         let panels = root.split_evenly((1, 2));
         let max_d = r.by_demand.iter().map(|d| d.demand_veh_h).fold(1.0, f64::max) * 1.05;
-        let series: [(&str, RGBColor, fn(&DemandRow) -> &GateFigures); 3] = [("robot", BLUE, |d| &d.robot), ("no robot", RED, |d| &d.baseline_no_robot), ("fixed signal", GREEN, |d| &d.baseline_signal)];
+        type Pick = fn(&DemandRow) -> &GateFigures;
+        let series: [(&str, RGBColor, Pick); 3] = [("robot", BLUE, |d| &d.robot), ("no robot", RED, |d| &d.baseline_no_robot), ("fixed signal", GREEN, |d| &d.baseline_signal)];
         for (k, panel) in panels.iter().enumerate() {
             let value = |g: &GateFigures| if k == 0 { g.wait_mean_s.unwrap_or(0.0) } else { (g.conflicts_on_pass + g.collisions) as f64 };
             let max_y = r.by_demand.iter().flat_map(|d| series.iter().map(move |(_, _, g)| value(g(d)))).fold(1.0, f64::max) * 1.15;
@@ -228,10 +271,5 @@ pub fn plot(r: &SumoReport, path: &Path) -> anyhow::Result<()> {
         root.present()?;
         Ok(())
     };
-    draw(true)
-        .or_else(|e| {
-            tracing::warn!("plot labels unavailable ({e}); drawing without text");
-            draw(false)
-        })
-        .map_err(|e| anyhow!("plot {}: {e}", path.display()))
+    crate::kpi::draw_with_fallback(path, draw)
 }

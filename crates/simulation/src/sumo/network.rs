@@ -34,6 +34,8 @@ pub struct Site {
     pub forward_edges: [String; 2],
     pub backward_edges: [String; 2],
     pub net_file: PathBuf,
+    /// The main road's speed limit (the robot's `fusion.speed_limit_kmh`), m/s.
+    pub speed_limit_mps: f64,
     /// Signal link indices of the side road's connections and of the main road's.
     pub side_links: Vec<usize>,
     pub main_links: Vec<usize>,
@@ -145,6 +147,7 @@ pub fn build(cfg: &RobotConfig, dir: &Path, visibility_m: f64) -> anyhow::Result
         forward_edges: ["main_fw_in".into(), "main_fw_out".into()],
         backward_edges: ["main_bw_in".into(), "main_bw_out".into()],
         net_file,
+        speed_limit_mps: speed_mps,
         side_links,
         main_links,
         links,

@@ -26,6 +26,13 @@ use crate::rng::Rng;
 
 /// SUMO's step and the robot's decision cycle (s).
 pub const STEP_S: f64 = 0.1;
+
+/// Main-road traffic runs this long before the side road's does and anything is measured:
+/// the time a car at 0.8 × the site's limit needs from the network's end to the gate, so that
+/// no side-road driver meets a road that is only filling up.
+pub fn warm_up_s(site: &Site) -> f64 {
+    (super::network::MAIN_HALF_LENGTH_M / (0.8 * site.speed_limit_mps)).ceil()
+}
 /// A side-road vehicle this close to the line asks to merge (the gate camera's region, m).
 const REQUEST_ZONE_M: f64 = 15.0;
 /// Passenger car length in the route file's vehicle type (m).
@@ -53,6 +60,10 @@ pub enum Gate {
     NoRobot,
     /// A fixed-time signal: the side road gets 12 s of green in every 60 s.
     Signal,
+    /// A gate that always shows PASS and drivers who trust it blindly: not a baseline to
+    /// beat but the proof that the measurement sees what an unsafe gate does (conflicts,
+    /// collisions), as the chain bench reports a robot that never stops.
+    NeverStop,
 }
 
 impl Gate {
@@ -61,6 +72,7 @@ impl Gate {
             Gate::Robot => "robot",
             Gate::NoRobot => "baseline_no_robot",
             Gate::Signal => "baseline_signal",
+            Gate::NeverStop => "never_stop",
         }
     }
 }
@@ -73,6 +85,9 @@ pub struct RunSpec {
     pub demand_veh_h: f64,
     pub side_veh_h: f64,
     pub connected_share: f64,
+    /// Share of side-road drivers who ignore the robot and merge by their own sight (as
+    /// without it); the others obey it.
+    pub ignore_share: f64,
     pub seed: u64,
     pub duration_s: f64,
     /// Write the robot's decision log (`moderator.jsonl`, the live runner's format) into the
@@ -131,8 +146,9 @@ fn free_port() -> anyhow::Result<u16> {
 
 /// Writes the route file: Poisson flows on the main road (each direction) and the side road
 /// (half turning each way), one passenger-car type with SUMO's defaults and a ±10 % spread
-/// of desired speeds around the limit.
-fn write_routes(path: &Path, spec: &RunSpec) -> anyhow::Result<()> {
+/// of desired speeds around the limit. The side road's flow begins after the warm-up, when the
+/// main road is full, and both run to the end of the measured time.
+fn write_routes(path: &Path, spec: &RunSpec, warm_up_s: f64) -> anyhow::Result<()> {
     let p = |veh_h: f64| (veh_h / 3600.0).min(1.0);
     let text = format!(
         r#"<routes>
@@ -143,29 +159,30 @@ fn write_routes(path: &Path, spec: &RunSpec) -> anyhow::Result<()> {
   <route id="side_bw" edges="{SIDE_IN} main_bw_out"/>
   <flow id="fw" type="car" route="fw" begin="0" end="{d}" probability="{}" departSpeed="max" departLane="best"/>
   <flow id="bw" type="car" route="bw" begin="0" end="{d}" probability="{}" departSpeed="max" departLane="best"/>
-  <flow id="sidefw" type="car" route="side_fw" begin="0" end="{d}" probability="{}" departSpeed="max"/>
-  <flow id="sidebw" type="car" route="side_bw" begin="0" end="{d}" probability="{}" departSpeed="max"/>
+  <flow id="sidefw" type="car" route="side_fw" begin="{w}" end="{d}" probability="{}" departSpeed="max"/>
+  <flow id="sidebw" type="car" route="side_bw" begin="{w}" end="{d}" probability="{}" departSpeed="max"/>
 </routes>
 "#,
         p(spec.demand_veh_h),
         p(spec.demand_veh_h),
         p(spec.side_veh_h / 2.0),
         p(spec.side_veh_h / 2.0),
-        d = spec.duration_s
+        w = warm_up_s,
+        d = warm_up_s + spec.duration_s
     );
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 fn start_sumo(site: &Site, dir: &Path, spec: &RunSpec, port: u16) -> anyhow::Result<Child> {
     let routes = dir.join("routes.rou.xml");
-    write_routes(&routes, spec)?;
+    write_routes(&routes, spec, warm_up_s(site))?;
     let f = |n: &str| dir.join(n).display().to_string();
     super::network::sumo_command("sumo")
         .arg("-n")
         .arg(&site.net_file)
         .arg("-r")
         .arg(&routes)
-        .args(["--step-length", &STEP_S.to_string(), "--begin", "0", "--end", &spec.duration_s.to_string(), "--seed", &spec.seed.to_string()])
+        .args(["--step-length", &STEP_S.to_string(), "--begin", "0", "--end", &(warm_up_s(site) + spec.duration_s).to_string(), "--seed", &spec.seed.to_string()])
         .args(["--xml-validation", "never", "--xml-validation.net", "never", "--xml-validation.routes", "never"])
         .args(["--remote-port", &port.to_string(), "--no-step-log", "true", "--no-warnings", "true", "--time-to-teleport", "-1"])
         .args(["--collision.action", "warn", "--collision.check-junctions", "true", "--collision-output", &f("collisions.xml")])
@@ -187,14 +204,17 @@ pub fn run(cfg: &RobotConfig, site: &Site, spec: &RunSpec, dir: &Path) -> anyhow
     let port = free_port()?;
     let mut sumo = start_sumo(site, dir, spec, port)?;
     let result = drive(cfg, site, spec, port, dir);
+    if result.is_err() {
+        let _ = sumo.kill();
+    }
     let status = sumo.wait()?;
-    let (mut result, merged_on_pass) = result?;
+    let mut err = String::new();
+    if let Some(mut e) = sumo.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut err);
+    }
+    let (mut result, merged_on_pass) = result.with_context(|| format!("in {} (SUMO said: {})", dir.display(), err.trim()))?;
     if !status.success() {
-        let mut err = String::new();
-        if let Some(mut e) = sumo.stderr.take() {
-            use std::io::Read;
-            let _ = e.read_to_string(&mut err);
-        }
         bail!("sumo exited with {status} in {}: {err}", dir.display());
     }
     score_outputs(dir, &mut result, spec.gate, &merged_on_pass)?;
@@ -302,10 +322,14 @@ fn draw(seed: u64, id: &str) -> f64 {
 
 /// The side road's signal for `gate` at `t`: main links always green except in the fixed
 /// signal's side phase.
-fn signal_state(site: &Site, gate: Gate, robot_stop: bool, t: f64) -> String {
+/// `front_ignores`: the side-road vehicle at the head of the queue is one that ignores the
+/// robot (the signal is the head vehicle's: the ones behind it wait behind it).
+fn signal_state(site: &Site, gate: Gate, robot_stop: bool, front_ignores: bool, t: f64) -> String {
     let (main, side) = match gate {
+        Gate::Robot if front_ignores => ('G', 'g'),
         Gate::Robot => ('G', if robot_stop { 'r' } else { 'G' }),
         Gate::NoRobot => ('G', 'g'),
+        Gate::NeverStop => ('G', 'G'),
         Gate::Signal => {
             // 60 s: main 43 s green, 3 s yellow, 2 s all red; side 12 s green... the side's
             // yellow and all-red fall in the next cycle's first 5 s, during which the main
@@ -378,10 +402,12 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
     let mut stop_before = false;
     let mut next_cpm = 0.0;
     let mut next_cam: HashMap<String, f64> = HashMap::new();
-    let steps = (spec.duration_s / STEP_S).round() as u64;
+    let ignores = |id: &str| draw(spec.seed ^ 2, id) < spec.ignore_share;
+    let mut front_ignores = false;
+    let steps = ((warm_up_s(site) + spec.duration_s) / STEP_S).round() as u64;
     for k in 1..=steps {
         let t = k as f64 * STEP_S;
-        let state = signal_state(site, spec.gate, stop, t);
+        let state = signal_state(site, spec.gate, stop, front_ignores, t);
         traci.step(t, Some((JUNCTION, &state)), &mut vehicles)?;
         let (_, now_sys) = bot.clock(t);
         // Truth: the body of every main-road vehicle against the zone.
@@ -402,7 +428,7 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
                 requesting |= v.lane_pos_m >= SIDE_LENGTH_M - REQUEST_ZONE_M - 1.0;
             } else if on_side.remove(&v.id) {
                 r.merges += 1;
-                if spec.gate == Gate::Robot && !stop {
+                if spec.gate == Gate::Robot && !stop && !ignores(&v.id) {
                     r.merges_on_pass += 1;
                     merged_on_pass.insert(v.id.clone());
                 }
@@ -431,6 +457,7 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
             let src = lp.pole_src;
             bot.deliver(t, MessageKind::Cpm, &b, &src)?;
         }
+        front_ignores = vehicles.iter().filter(|v| v.road == SIDE_IN).max_by(|a, b| a.lane_pos_m.total_cmp(&b.lane_pos_m)).is_some_and(|v| ignores(&v.id));
         if requesting {
             bot.merge_signal(t);
         }
@@ -445,7 +472,7 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
         bot.end_cycle();
         let shown_stop = match spec.gate {
             Gate::Robot => stop,
-            Gate::NoRobot => false,
+            Gate::NoRobot | Gate::NeverStop => false,
             Gate::Signal => state.chars().nth(site.side_links[0]) != Some('G'),
         };
         if requesting {
