@@ -59,10 +59,8 @@ impl Traci {
         let stream = loop {
             match TcpStream::connect(("127.0.0.1", port)) {
                 Ok(s) => break s,
-                Err(e) if Instant::now() < deadline => {
-                    let _ = e;
-                    std::thread::sleep(Duration::from_millis(50));
-                }
+                // SUMO opens the port once it has read the network.
+                Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
                 Err(e) => return Err(e).with_context(|| format!("no SUMO answered on TraCI port {port}")),
             }
         };
