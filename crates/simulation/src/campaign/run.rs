@@ -56,8 +56,9 @@ pub(super) fn zone_intervals(u: &RoadUser, zod_half: f64, until_s: f64) -> Vec<[
 
 /// Whether a true road user is inside at `t` or enters within `horizon` (s). An interval's end
 /// is the first step at which the user was outside again, so it is open: [enter, leave).
-pub(super) fn threat(intervals: &[Vec<[f64; 2]>], t: f64, horizon: f64) -> bool {
-    intervals.iter().flatten().any(|iv| iv[0] <= t + horizon && iv[1] > t + 1e-9)
+/// The SUMO loop scores its trajectories with this too.
+pub(crate) fn threat<'a>(intervals: impl IntoIterator<Item = &'a [f64; 2]>, t: f64, horizon: f64) -> bool {
+    intervals.into_iter().any(|iv| iv[0] <= t + horizon && iv[1] > t + 1e-9)
 }
 
 pub(super) struct World<'a> {
@@ -289,7 +290,7 @@ pub(super) fn warning_margins_s(s: &Scenario, intervals: &[Vec<[f64; 2]>], stop_
 pub(super) fn score_cycle(r: &mut ScenarioResult, s: &Scenario, intervals: &[Vec<[f64; 2]>], t: f64, dt: f64, stop: bool, cfg: &CampaignConfig, tau_th: f64) {
     if stop {
         r.stop_s += dt;
-        if !threat(intervals, t, tau_th + cfg.scenario.false_stop_margin_s) {
+        if !threat(intervals.iter().flatten(), t, tau_th + cfg.scenario.false_stop_margin_s) {
             r.false_stop_s += dt;
         }
     }
@@ -299,7 +300,7 @@ pub(super) fn score_cycle(r: &mut ScenarioResult, s: &Scenario, intervals: &[Vec
         return;
     }
     r.request_s += dt;
-    let danger = threat(intervals, t, cfg.scenario.tau_cross_s);
+    let danger = threat(intervals.iter().flatten(), t, cfg.scenario.tau_cross_s);
     if stop {
         r.stop_during_request_s += dt;
     } else if danger {

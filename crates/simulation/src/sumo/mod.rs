@@ -31,8 +31,8 @@ use serde::Serialize;
 use moderator::config::RobotConfig;
 pub use run::{Gate, RunResult, RunSpec};
 
-/// What `moderator sumo` runs.
-#[derive(Debug, Clone)]
+/// What `moderator sumo` runs (the report carries it as it ran).
+#[derive(Debug, Clone, Serialize)]
 pub struct SumoOptions {
     /// Main-road demand levels, vehicles per hour in each direction.
     pub demands_veh_h: Vec<f64>,
@@ -44,8 +44,10 @@ pub struct SumoOptions {
     pub ignore_share: f64,
     /// How far before the line a side-road driver sees the main road (the wall), m.
     pub visibility_m: f64,
+    #[serde(skip)]
     pub threads: usize,
     /// Write each robot run's decision log.
+    #[serde(skip)]
     pub log: bool,
 }
 
@@ -111,13 +113,8 @@ pub struct DemandRow {
 #[derive(Debug, Clone, Serialize)]
 pub struct SumoReport {
     pub site: String,
-    pub seeds: u64,
-    pub first_seed: u64,
-    pub duration_s: f64,
-    pub side_veh_h: f64,
-    pub connected_share: f64,
-    pub ignore_share: f64,
-    pub visibility_m: f64,
+    #[serde(flatten)]
+    pub options: SumoOptions,
     /// The robot's τ_th and zone length in these runs (the site's, or a what-if's).
     pub tau_th_s: f64,
     pub zod_length_m: f64,
@@ -184,13 +181,7 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
         .map(|(s, _)| s.clone());
     Ok(SumoReport {
         site: site_path.display().to_string(),
-        seeds: o.seeds,
-        first_seed: o.first_seed,
-        duration_s: o.duration_s,
-        side_veh_h: o.side_veh_h,
-        connected_share: o.connected_share,
-        ignore_share: o.ignore_share,
-        visibility_m: o.visibility_m,
+        options: o.clone(),
         tau_th_s: cfg.decision.tau_th_s,
         zod_length_m: cfg.map.zod_length_m,
         warm_up_s: run::warm_up_s(&site),
@@ -215,7 +206,7 @@ pub fn markdown(r: &SumoReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
     let mut s = format!(
         "Site `{}` (τ_th {} s, zone {} m): {} seed(s) from {} × {:.0} s per demand level after {:.0} s of warm-up, side road {:.0} veh/h ({:.0} % ignore the robot), {:.0} % connected, wall visibility {:.1} m.\n\n| main road (veh/h per direction) | gate | merges | conflicts (TTC < 1.5 s or PET < 1 s) | collisions | wait mean / p95 (s) | side throughput (veh/h) | interventions / h | STOP share of requests | false STOP share |\n|---|---|---|---|---|---|---|---|---|---|\n",
-        r.site, r.tau_th_s, r.zod_length_m, r.seeds, r.first_seed, r.duration_s, r.warm_up_s, r.side_veh_h, 100.0 * r.ignore_share, 100.0 * r.connected_share, r.visibility_m
+        r.site, r.tau_th_s, r.zod_length_m, r.options.seeds, r.options.first_seed, r.options.duration_s, r.warm_up_s, r.options.side_veh_h, 100.0 * r.options.ignore_share, 100.0 * r.options.connected_share, r.options.visibility_m
     );
     for d in &r.by_demand {
         for (name, g) in [("robot", &d.robot), ("no robot", &d.baseline_no_robot), ("fixed signal", &d.baseline_signal), ("always PASS (check)", &d.never_stop)] {

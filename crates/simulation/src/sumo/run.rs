@@ -100,7 +100,6 @@ pub struct RunSpec {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RunResult {
     pub merges: u32,
-    pub merges_on_pass: u32,
     /// SSM conflicts of merged side-road vehicles (TTC < 1.5 s or PET < 1.0 s); for the robot,
     /// of those that merged on PASS.
     pub conflicts: u32,
@@ -135,9 +134,6 @@ impl Truth {
         }
     }
 
-    fn threat(&self, t: f64, horizon: f64) -> bool {
-        self.intervals.iter().any(|iv| iv[0] <= t + horizon && iv[1] > t + 1e-9)
-    }
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -429,7 +425,6 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
             } else if on_side.remove(&v.id) {
                 r.merges += 1;
                 if spec.gate == Gate::Robot && !stop && !ignores(&v.id) {
-                    r.merges_on_pass += 1;
                     merged_on_pass.insert(v.id.clone());
                 }
             }
@@ -493,7 +488,7 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
     }
     // False STOP as the campaign counts it: STOP (while a merge is asked for) with no true
     // road user inside or entering within τ_th + 2 s.
-    r.false_stop_s = cycles.iter().filter(|(t, s, req)| *s && *req && !truth.threat(*t, tau_th + 2.0)).count() as f64 * STEP_S;
+    r.false_stop_s = cycles.iter().filter(|(t, s, req)| *s && *req && !crate::campaign::threat(&truth.intervals, *t, tau_th + 2.0)).count() as f64 * STEP_S;
     Ok((r, merged_on_pass))
 }
 
