@@ -17,11 +17,13 @@ use std::time::{Duration, Instant};
 
 use v2x::mqtt::{MqttConfig, MqttLink, MqttQos};
 
-/// How long a failover may take here: NATS 2.9 re-elects the Raft group of every JetStream
-/// stream the killed node led before any node takes an MQTT CONNECT (4-9 s each, measured
-/// up to 16.8 s once on a loaded CI machine), plus one connect timeout (2 s). Without the
-/// failover there would be no CPM at all after the kill: A never comes back in this test.
-const FAILOVER_BOUND_S: f64 = 30.0;
+/// How long a failover may take (the bound). The pole holds its connection to B from
+/// the start (a hot standby, see `MqttLink::spawn`): it never waits for a CONNECT, which NATS
+/// 2.9 takes on no node while JetStream re-elects the session streams the killed node led
+/// (4-9 s per round; the sequential failover this replaced measured 0.6-17.9 s over eleven
+/// runs). Without the failover there would be no CPM at all after the kill: A never comes
+/// back in this test.
+const FAILOVER_BOUND_S: f64 = 5.0;
 
 fn link_config(urls: &str, client_id: &str) -> MqttConfig {
     toml::from_str(&format!("url = \"{urls}\"\nclient_id = \"{client_id}\"\n")).unwrap()
@@ -50,8 +52,8 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     // The pole's node A and its failover B are the two that do not lead JetStream's meta
     // group; the robot sits on the leader C. NATS keeps every MQTT session in JetStream
     // streams with Raft groups of their own: when A led one of them, no node takes a CONNECT
-    // until the group has elected again (NATS 2.9: 4-9 s), so the bound asserted here is that
-    // election plus one back-off, not 5 s (measured: README, "The city backend").
+    // until the group has elected again (NATS 2.9: 4-9 s); the pole's standby connection to B
+    // was made before and carries its CPMs on at once.
     let leader = tokio::task::block_in_place(|| cluster.meta_leader(Duration::from_secs(20)));
     let others: Vec<usize> = (0..3).filter(|&i| i != leader).collect();
     let (ia, ib, ic) = (others[0], others[1], leader);

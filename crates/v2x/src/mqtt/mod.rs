@@ -18,7 +18,9 @@
 //!
 //! While the broker is away, outgoing messages wait in a bounded buffer that drops its oldest
 //! message when full (each drop counted in [`MqttStats`]); the link reconnects with exponential
-//! back-off (0.2 s doubling to 5 s) and re-subscribes after every connect.
+//! back-off (0.2 s doubling to 5 s) and re-subscribes after every connect. Given a cluster's
+//! nodes, a clean-session unit holds a connection to each and fails over without a reconnect
+//! (a hot standby); a persistent-session unit walks the list (see [`MqttLink::spawn`]).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -108,6 +110,23 @@ impl Outbox {
         self.push(Outgoing { topic: topic.to_string(), payload: payload.to_vec(), qos, retain }, stats);
     }
 
+    /// Puts messages back at the head, in their order (taken from a lost connection). They are
+    /// the oldest: when the buffer is full, it is they that are dropped (and counted).
+    fn push_front(&self, ms: Vec<Outgoing>, stats: &MqttStats) {
+        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        let room = self.capacity.saturating_sub(q.len());
+        let skip = ms.len().saturating_sub(room);
+        if skip > 0 {
+            stats.dropped.fetch_add(skip as u64, Ordering::Relaxed);
+            *stats.last_drop.lock().unwrap_or_else(|e| e.into_inner()) = Some(Instant::now());
+        }
+        for m in ms.into_iter().skip(skip).rev() {
+            q.push_front(m);
+        }
+        drop(q);
+        self.ready.notify_one();
+    }
+
     fn pop(&self) -> Option<Outgoing> {
         self.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front()
     }
@@ -143,10 +162,11 @@ pub type Incoming = (String, Vec<u8>);
 pub struct MqttLink {
     outbox: Arc<Outbox>,
     stats: Arc<MqttStats>,
-    client: AsyncClient,
+    /// One client per connection: one, or one per node of a hot-standby list.
+    clients: Vec<AsyncClient>,
     incoming: tokio::sync::mpsc::Receiver<Incoming>,
     closing: tokio::sync::watch::Sender<bool>,
-    connection: tokio::task::JoinHandle<()>,
+    connections: Vec<tokio::task::JoinHandle<()>>,
     drainer: tokio::task::JoinHandle<()>,
     broker: String,
 }
@@ -188,9 +208,18 @@ impl Brokers {
         &self.0[0]
     }
 
-    fn describe(&self) -> String {
-        self.0.iter().map(|o| format!("{}:{}", o.broker_address().0, o.broker_address().1)).collect::<Vec<_>>().join(",")
+    /// Whether the link keeps a connection to every node at once (see [`MqttLink::spawn`]).
+    pub fn hot_standby(&self) -> bool {
+        self.0.len() > 1 && self.0[0].clean_session()
     }
+
+    fn describe(&self) -> String {
+        self.0.iter().map(address).collect::<Vec<_>>().join(",")
+    }
+}
+
+fn address(o: &MqttOptions) -> String {
+    format!("{}:{}", o.broker_address().0, o.broker_address().1)
 }
 
 /// Back-off between connection attempts.
@@ -206,28 +235,67 @@ const CLIENT_CHANNEL: usize = 64;
 /// Received messages waiting for the consumer.
 const INCOMING_QUEUE: usize = 1_024;
 
+/// Which connections are up: per connection 0 (down) or the number of its latest connect, so
+/// that a reconnect of the same connection is a change the drainer sees, and whether the broker
+/// still held the session then (CONNACK session present).
+type Up = tokio::sync::watch::Sender<Vec<(u64, bool)>>;
+
+/// After a hot-standby failover, retained messages wait this long. NATS 2.9 stores a retained
+/// message in a JetStream stream before it reads the connection's next packet; while the
+/// cluster re-elects the streams the dead node led (Raft election timeout 4-9 s), that store
+/// times out after 4 s and the node drops the connection (measured: "Readloop processing
+/// time: 4.0 s", then a reset, 4.0 s after the failover — and no CPM for another 4 s). QoS 0
+/// CPMs need no JetStream and go on at once; the retained status follows once the election is
+/// over.
+const FAILOVER_RETAINED_HOLD: Duration = Duration::from_secs(10);
+/// Retained messages held at most meanwhile (the oldest dropped, counted).
+const FAILOVER_HELD_MAX: usize = 64;
+
 impl MqttLink {
     /// Starts the link (inside a tokio runtime). `birth` is published on every connect (a
     /// retained "online" status); `subscriptions` are (re-)subscribed on every connect.
-    /// With several brokers, a lost or refused connection moves on to the next one in the list
-    /// (round robin), so that a unit whose node died reconnects to another within the back-off.
+    ///
+    /// With several brokers (one cluster's nodes):
+    /// - **clean session** (the pole): a *hot standby*. The link holds a connection to every
+    ///   listed node and publishes on one of them, the first that came up, until it is lost;
+    ///   then on the next one up, at once. A failover never waits for a CONNECT: NATS 2.9 takes
+    ///   none on any node while JetStream re-elects the session streams the dead node led (4-9 s,
+    ///   measured), while a connection made before the loss carries QoS 0 publishes through
+    ///   core NATS routes without a pause (measured: first CPM on node C 0.0 s after node A's
+    ///   SIGKILL). Birth and subscriptions go to the publishing connection only. List the nodes
+    ///   a unit should hold open (its own and one failover), not the whole cluster.
+    /// - **persistent session** (the moderator): one connection at a time, since a session id is
+    ///   connected once; a lost or refused connection moves on to the next node in the list.
+    ///
+    /// Messages the lost connection had taken but not had acknowledged (QoS 1) or not written
+    /// go back to the head of the buffer and out through the next connection, except on a
+    /// persistent session, whose broker gets them again from rumqttc on session resume.
     pub fn spawn(brokers: impl Into<Brokers>, buffer_messages: usize, birth: Option<Outgoing>, subscriptions: Vec<(String, QoS)>, stats: Arc<MqttStats>) -> Self {
         let brokers: Brokers = brokers.into();
         let broker = brokers.describe();
-        let (client, mut eventloop) = AsyncClient::new(brokers.first().clone(), CLIENT_CHANNEL);
-        no_delay(&mut eventloop);
-        if brokers.0.len() > 1 {
-            let mut n = eventloop.network_options();
-            n.set_connection_timeout(CLUSTER_CONNECT_TIMEOUT_S);
-            eventloop.set_network_options(n);
-        }
+        let cluster = brokers.0.len() > 1;
+        // One connection per node (hot standby), or one that walks the list.
+        let plan: Vec<Brokers> = if brokers.hot_standby() { brokers.0.iter().cloned().map(Brokers::from).collect() } else { vec![brokers] };
         let outbox = Arc::new(Outbox { queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))), capacity: buffer_messages.max(1), ready: tokio::sync::Notify::new() });
         let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
         let (closing, closing_rx) = tokio::sync::watch::channel(false);
-        let (connected_tx, connected_rx) = tokio::sync::watch::channel(false);
-        let connection = tokio::spawn(run_connection(eventloop, brokers, client.clone(), birth, subscriptions, stats.clone(), tx, connected_tx, closing_rx.clone()));
-        let drainer = tokio::spawn(run_drainer(client.clone(), outbox.clone(), connected_rx, closing_rx));
-        Self { outbox, stats, client, incoming, closing, connection, drainer, broker }
+        let up = Arc::new(tokio::sync::watch::channel(vec![(0u64, false); plan.len()]).0);
+        let mut clients = Vec::with_capacity(plan.len());
+        let mut connections = Vec::with_capacity(plan.len());
+        for (i, nodes) in plan.into_iter().enumerate() {
+            let (client, mut eventloop) = AsyncClient::new(nodes.first().clone(), CLIENT_CHANNEL);
+            no_delay(&mut eventloop);
+            if cluster {
+                let mut n = eventloop.network_options();
+                n.set_connection_timeout(CLUSTER_CONNECT_TIMEOUT_S);
+                eventloop.set_network_options(n);
+            }
+            let link = Connection { index: i, nodes, cluster, stats: stats.clone(), incoming: tx.clone(), up: up.clone(), outbox: outbox.clone() };
+            connections.push(tokio::spawn(link.run(eventloop, closing_rx.clone())));
+            clients.push(client);
+        }
+        let drainer = tokio::spawn(run_drainer(clients.clone(), outbox.clone(), stats.clone(), up.subscribe(), closing_rx, birth, subscriptions));
+        Self { outbox, stats, clients, incoming, closing, connections, drainer, broker }
     }
 
     pub fn stats(&self) -> &Arc<MqttStats> {
@@ -267,138 +335,242 @@ impl MqttLink {
         self.outbox.ready.notify_one();
         let _ = tokio::time::timeout(Duration::from_millis(500), self.drainer).await;
         if self.stats.is_connected() {
-            let _ = tokio::time::timeout(Duration::from_millis(500), self.client.disconnect()).await;
+            for c in &self.clients {
+                let _ = tokio::time::timeout(Duration::from_millis(500), c.disconnect()).await;
+            }
         }
-        let mut connection = self.connection;
-        if tokio::time::timeout(Duration::from_secs(1), &mut connection).await.is_err() {
-            connection.abort();
+        for mut connection in self.connections {
+            if tokio::time::timeout(Duration::from_secs(1), &mut connection).await.is_err() {
+                connection.abort();
+            }
         }
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-async fn run_connection(
-    mut eventloop: EventLoop,
-    brokers: Brokers,
-    client: AsyncClient,
-    birth: Option<Outgoing>,
-    subscriptions: Vec<(String, QoS)>,
+/// One connection's task: polls its event loop, reports up/down, reconnects with back-off.
+struct Connection {
+    index: usize,
+    /// The nodes this connection may use: one (a single broker, or a hot-standby slot), or a
+    /// cluster's list walked in order (persistent session).
+    nodes: Brokers,
+    /// Part of a cluster link (shorter back-off).
+    cluster: bool,
     stats: Arc<MqttStats>,
     incoming: tokio::sync::mpsc::Sender<Incoming>,
-    connected: tokio::sync::watch::Sender<bool>,
-    mut closing: tokio::sync::watch::Receiver<bool>,
+    up: Arc<Up>,
+    outbox: Arc<Outbox>,
+}
+
+impl Connection {
+    fn set_up(&self, epoch: u64, session_present: bool) {
+        self.up.send_modify(|v| v[self.index] = (epoch, session_present));
+        let any = self.up.borrow().iter().any(|&(e, _)| e > 0);
+        self.stats.connected.store(any, Ordering::Relaxed);
+    }
+
+    async fn run(self, mut eventloop: EventLoop, mut closing: tokio::sync::watch::Receiver<bool>) {
+        let mut backoff = BACKOFF_MIN;
+        let backoff_max = if self.cluster { CLUSTER_BACKOFF_MAX } else { BACKOFF_MAX };
+        let mut current = 0;
+        let mut broker = address(&self.nodes.0[0]);
+        let clean = self.nodes.first().clean_session();
+        let mut is_up = false;
+        loop {
+            let event = tokio::select! {
+                e = eventloop.poll() => e,
+                _ = closing.changed() => {
+                    if *closing.borrow() && !is_up { break; }
+                    continue;
+                }
+            };
+            match event {
+                Ok(Event::Incoming(Packet::ConnAck(ack))) => {
+                    backoff = BACKOFF_MIN;
+                    let n = self.stats.connects.fetch_add(1, Ordering::Relaxed) + 1;
+                    tracing::info!("mqtt: connected to {broker}{}", if n > 1 { format!(" (connect {n})") } else { String::new() });
+                    is_up = true;
+                    self.set_up(n, ack.session_present);
+                }
+                Ok(Event::Incoming(Packet::Publish(p))) => {
+                    self.stats.received.fetch_add(1, Ordering::Relaxed);
+                    if self.incoming.try_send((p.topic, p.payload.to_vec())).is_err() {
+                        self.stats.received_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(Event::Incoming(Packet::PubAck(_))) => {
+                    self.stats.acknowledged.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(Event::Outgoing(rumqttc::Outgoing::Publish(_))) => {
+                    self.stats.published.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) => {
+                    self.set_up(0, false);
+                    break;
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    let was = std::mem::replace(&mut is_up, false);
+                    self.set_up(0, false);
+                    self.stats.connection_errors.fetch_add(1, Ordering::Relaxed);
+                    let text = e.to_string();
+                    if was {
+                        tracing::warn!("mqtt: lost {broker}: {text}; reconnecting");
+                    } else {
+                        tracing::debug!("mqtt: {broker}: {text}; retrying in {backoff:?}");
+                    }
+                    *self.stats.last_error.lock().unwrap_or_else(|e| e.into_inner()) = Some(text);
+                    // A clean session starts empty (rumqttc clears what it kept when the
+                    // CONNACK says no session is present): what this connection had taken,
+                    // unacknowledged QoS 1 or not yet written, goes back to the buffer's head
+                    // and out through whichever connection is up next.
+                    if clean {
+                        let back: Vec<Outgoing> = eventloop
+                            .pending
+                            .drain(..)
+                            .filter_map(|r| match r {
+                                rumqttc::Request::Publish(p) => Some(Outgoing { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }),
+                                _ => None,
+                            })
+                            .collect();
+                        if !back.is_empty() {
+                            tracing::info!("mqtt: {} messages taken back from {broker}", back.len());
+                            self.outbox.push_front(back, &self.stats);
+                        }
+                    }
+                    if *closing.borrow() {
+                        break;
+                    }
+                    if self.nodes.0.len() > 1 {
+                        current = (current + 1) % self.nodes.0.len();
+                        eventloop.mqtt_options = self.nodes.0[current].clone();
+                        broker = address(&self.nodes.0[current]);
+                        if was {
+                            backoff = BACKOFF_MIN;
+                        }
+                        tracing::info!("mqtt: trying {broker}");
+                    }
+                    tokio::select! {
+                        _ = tokio::time::sleep(backoff) => {}
+                        _ = closing.changed() => {}
+                    }
+                    if *closing.borrow() {
+                        break;
+                    }
+                    // Back off once a whole round of the list has failed.
+                    if current == 0 {
+                        backoff = (backoff * 2).min(backoff_max);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The connection the link publishes on: the current one while it is up, else the first one
+/// up (no switching back while a connection works: its subscriptions are there).
+fn choose(up: &[(u64, bool)], current: Option<usize>) -> Option<usize> {
+    current.filter(|&i| up[i].0 > 0).or_else(|| up.iter().position(|&(e, _)| e > 0))
+}
+
+/// Hands queued messages to the publishing connection while one is up; leaves them in the
+/// buffer otherwise. On every (re)connect of the publishing connection it publishes the birth
+/// message, and subscribes — on a reconnect only where the broker did not keep the session,
+/// which holds the subscriptions (MQTT 3.1.1 §3.1.2.4).
+async fn run_drainer(
+    clients: Vec<AsyncClient>,
+    outbox: Arc<Outbox>,
+    stats: Arc<MqttStats>,
+    mut up: tokio::sync::watch::Receiver<Vec<(u64, bool)>>,
+    closing: tokio::sync::watch::Receiver<bool>,
+    birth: Option<Outgoing>,
+    subscriptions: Vec<(String, QoS)>,
 ) {
-    let mut backoff = BACKOFF_MIN;
-    let backoff_max = if brokers.0.len() > 1 { CLUSTER_BACKOFF_MAX } else { BACKOFF_MAX };
-    let mut current = 0;
-    let address = |i: usize| format!("{}:{}", brokers.0[i].broker_address().0, brokers.0[i].broker_address().1);
-    let mut broker = address(0);
+    let mut active: Option<usize> = None;
+    let mut born: Option<(usize, u64)> = None;
+    // After a failover: retained messages wait (see FAILOVER_RETAINED_HOLD).
+    let mut hold_until: Option<tokio::time::Instant> = None;
+    let mut held: VecDeque<Outgoing> = VecDeque::new();
+    let hold = |held: &mut VecDeque<Outgoing>, m: Outgoing| {
+        if held.len() >= FAILOVER_HELD_MAX {
+            held.pop_front();
+            stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        held.push_back(m);
+    };
     loop {
-        let event = tokio::select! {
-            e = eventloop.poll() => e,
-            _ = closing.changed() => {
-                if *closing.borrow() && !stats.is_connected() { break; }
-                continue;
+        if *closing.borrow() {
+            break;
+        }
+        let before = active;
+        let chosen = {
+            let state = up.borrow_and_update();
+            active = choose(&state, active);
+            active.map(|i| (i, state[i]))
+        };
+        if let (Some(b), Some(a)) = (before, active) {
+            if a != b {
+                hold_until = Some(tokio::time::Instant::now() + FAILOVER_RETAINED_HOLD);
+                tracing::info!("mqtt: failed over to connection {}; retained messages wait {FAILOVER_RETAINED_HOLD:?}", a + 1);
+            }
+        }
+        if hold_until.is_some_and(|t| t <= tokio::time::Instant::now()) {
+            hold_until = None;
+            outbox.push_front(held.drain(..).collect(), &stats);
+        }
+        let holding = hold_until.is_some();
+        let wake = async {
+            match hold_until {
+                Some(t) => tokio::time::sleep_until(t).await,
+                None => std::future::pending().await,
             }
         };
-        match event {
-            Ok(Event::Incoming(Packet::ConnAck(_))) => {
-                backoff = BACKOFF_MIN;
-                let n = stats.connects.fetch_add(1, Ordering::Relaxed) + 1;
-                tracing::info!("mqtt: connected to {broker}{}", if n > 1 { format!(" (reconnect {})", n - 1) } else { String::new() });
-                if let Some(b) = &birth {
+        let Some((i, (epoch, session_present))) = chosen else {
+            tokio::select! {
+                _ = up.changed() => {}
+                _ = outbox.ready.notified() => {}
+                _ = wake => {}
+            }
+            continue;
+        };
+        let client = &clients[i];
+        if born != Some((i, epoch)) {
+            // The link's first connect subscribes whatever the broker kept: the configured
+            // area may have changed since the session was made.
+            let first = born.is_none();
+            born = Some((i, epoch));
+            if let Some(b) = &birth {
+                if holding && b.retain {
+                    hold(&mut held, b.clone());
+                } else {
                     let _ = client.try_publish(b.topic.clone(), b.qos, b.retain, b.payload.clone());
                 }
+            }
+            if first || !session_present {
                 for (filter, qos) in &subscriptions {
                     if let Err(e) = client.try_subscribe(filter.clone(), *qos) {
                         tracing::warn!("mqtt: subscribe {filter}: {e}");
                     }
                 }
-                stats.connected.store(true, Ordering::Relaxed);
-                let _ = connected.send(true);
             }
-            Ok(Event::Incoming(Packet::Publish(p))) => {
-                stats.received.fetch_add(1, Ordering::Relaxed);
-                if incoming.try_send((p.topic, p.payload.to_vec())).is_err() {
-                    stats.received_dropped.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            Ok(Event::Incoming(Packet::PubAck(_))) => {
-                stats.acknowledged.fetch_add(1, Ordering::Relaxed);
-            }
-            Ok(Event::Outgoing(rumqttc::Outgoing::Publish(_))) => {
-                stats.published.fetch_add(1, Ordering::Relaxed);
-            }
-            Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) => {
-                stats.connected.store(false, Ordering::Relaxed);
-                let _ = connected.send(false);
-                break;
-            }
-            Ok(_) => {}
-            Err(e) => {
-                let was = stats.connected.swap(false, Ordering::Relaxed);
-                let _ = connected.send(false);
-                stats.connection_errors.fetch_add(1, Ordering::Relaxed);
-                let text = e.to_string();
-                if was {
-                    tracing::warn!("mqtt: lost {broker}: {text}; reconnecting");
-                } else {
-                    tracing::debug!("mqtt: {broker}: {text}; retrying in {backoff:?}");
-                }
-                *stats.last_error.lock().unwrap_or_else(|e| e.into_inner()) = Some(text);
-                if *closing.borrow() {
-                    break;
-                }
-                // The next broker of the list; the lost one's inflight QoS 1 messages are sent
-                // again there (rumqttc keeps them in its state across connections).
-                if brokers.0.len() > 1 {
-                    current = (current + 1) % brokers.0.len();
-                    eventloop.mqtt_options = brokers.0[current].clone();
-                    broker = address(current);
-                    if was {
-                        backoff = BACKOFF_MIN;
-                    }
-                    tracing::info!("mqtt: trying {broker}");
-                }
-                tokio::select! {
-                    _ = tokio::time::sleep(backoff) => {}
-                    _ = closing.changed() => {}
-                }
-                if *closing.borrow() {
-                    break;
-                }
-                // Back off once a whole round of the list has failed.
-                if current == 0 || brokers.0.len() == 1 {
-                    backoff = (backoff * 2).min(backoff_max);
-                }
-            }
-        }
-    }
-}
-
-/// Hands queued messages to the client while connected; leaves them in the buffer otherwise.
-async fn run_drainer(client: AsyncClient, outbox: Arc<Outbox>, mut connected: tokio::sync::watch::Receiver<bool>, closing: tokio::sync::watch::Receiver<bool>) {
-    loop {
-        if *closing.borrow() {
-            break;
-        }
-        if !*connected.borrow() {
-            tokio::select! {
-                _ = connected.changed() => {}
-                _ = outbox.ready.notified() => {}
-            }
-            continue;
         }
         match outbox.pop() {
+            Some(m) if holding && m.retain => hold(&mut held, m),
             Some(m) => {
-                if client.publish(m.topic, m.qos, m.retain, m.payload).await.is_err() {
-                    break;
+                // Never wait inside a send to one connection: when it is lost, the message
+                // goes to the next one instead of sitting in the dead one's channel.
+                if let Err(rumqttc::ClientError::TryRequest(rumqttc::Request::Publish(p)) | rumqttc::ClientError::Request(rumqttc::Request::Publish(p))) = client.try_publish(m.topic, m.qos, m.retain, m.payload) {
+                    outbox.push_front(vec![Outgoing { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }], &stats);
+                    tokio::select! {
+                        _ = tokio::time::sleep(Duration::from_millis(5)) => {}
+                        _ = up.changed() => {}
+                    }
                 }
             }
             None => {
                 tokio::select! {
                     _ = outbox.ready.notified() => {}
-                    _ = connected.changed() => {}
+                    _ = up.changed() => {}
+                    _ = wake => {}
                 }
             }
         }
@@ -519,5 +691,22 @@ mod tests {
         assert_eq!(stats.dropped.load(Ordering::Relaxed), 2);
         let left: Vec<u8> = std::iter::from_fn(|| o.pop()).map(|m| m.payload[0]).collect();
         assert_eq!(left, vec![2, 3, 4]);
+        // What a lost connection gives back goes first, in its order; being the oldest, it is
+        // what a full buffer drops.
+        let m = |i: u8| Outgoing { topic: "t".into(), payload: vec![i], qos: QoS::AtLeastOnce, retain: false };
+        o.push(m(9), &stats);
+        o.push_front(vec![m(5), m(6), m(7)], &stats);
+        assert_eq!(stats.dropped.load(Ordering::Relaxed), 3);
+        let left: Vec<u8> = std::iter::from_fn(|| o.pop()).map(|m| m.payload[0]).collect();
+        assert_eq!(left, vec![6, 7, 9]);
+    }
+
+    #[test]
+    fn the_link_publishes_on_the_connection_it_has_until_that_one_is_lost() {
+        assert_eq!(choose(&[(0, false), (0, false)], None), None);
+        assert_eq!(choose(&[(0, false), (3, false)], None), Some(1));
+        // Node 1 comes back: no switching back while connection 2 works (its subscriptions).
+        assert_eq!(choose(&[(4, false), (3, false)], Some(1)), Some(1));
+        assert_eq!(choose(&[(4, false), (0, false)], Some(1)), Some(0));
     }
 }
