@@ -64,9 +64,11 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     let robot_cfg = link_config(&c, "moderator-cluster-test");
     let spawn_robot = || MqttLink::spawn(robot_cfg.options("x", None, |p: &str| std::path::PathBuf::from(p)).unwrap().persistent(), 64, None, vec![(topic.to_string(), MqttQos::AtLeastOnce)], Default::default());
     let mut robot = spawn_robot();
-    until("the robot connected to node C", Duration::from_secs(20), || robot.stats().is_connected()).await;
-    // NATS needs a moment after SUBACK before the JetStream consumer of the session stands.
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    // A subscription applies from its SUBACK on (MQTT 3.1.1 §3.8.4); NATS sends it once the
+    // session's JetStream consumer stands (seconds on a loaded machine). A DENM published
+    // before that is not the subscription's: the fleet bench counted such DENMs as "lost"
+    // until it waited for the SUBACKs (deploy/FLEET.md).
+    until("the robot subscribed on node C", Duration::from_secs(30), || robot.stats().subscribed.load(std::sync::atomic::Ordering::Relaxed) >= 1).await;
 
     // The independent subscriber on node C, and the pole on A (B as the failover).
     let rx = dir.path().join("rx.jsonl");
@@ -121,7 +123,20 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
         drain(&mut robot, &mut got, Duration::from_millis(500)).await;
     }
     let missing: Vec<_> = sent.difference(&got).collect();
-    assert!(missing.is_empty(), "QoS 1 DENMs lost: {missing:?} of {} (received {})", sent.len(), got.len());
+    if !missing.is_empty() {
+        // Where it went missing: did the broker acknowledge it to the publisher, and did the
+        // independent subscriber on node C (paho, QoS 1, its own session) get it?
+        let paho: BTreeSet<String> = sub.lines().into_iter().filter_map(|l| l["text"].as_str().map(str::to_string)).collect();
+        let on_c: Vec<_> = missing.iter().filter(|m| paho.contains(m.as_str())).collect();
+        panic!(
+            "QoS 1 DENMs lost: {missing:?} of {} (received {}); the broker acknowledged {} to the publisher; the independent subscriber on node C got {on_c:?} of them; robot link: {} received, {} dropped",
+            sent.len(),
+            got.len(),
+            publisher.stats().acknowledged.load(std::sync::atomic::Ordering::Relaxed),
+            robot.stats().received.load(std::sync::atomic::Ordering::Relaxed),
+            robot.stats().received_dropped.load(std::sync::atomic::Ordering::Relaxed),
+        );
+    }
 
     let out = tokio::task::block_in_place(|| pole.wait_with_output()).unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();

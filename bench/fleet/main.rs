@@ -98,6 +98,8 @@ struct Args {
     broker: String,
     /// Subscribers with a persistent session, as the moderator opens one.
     persistent_subscribers: bool,
+    /// The node-failure run: SIGKILL the first node this long into the measured window.
+    kill_node_at_s: Option<f64>,
     poles: Vec<usize>,
     subscribers: usize,
     seconds: f64,
@@ -106,7 +108,7 @@ struct Args {
 }
 
 fn args() -> Args {
-    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), persistent_subscribers: false, poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
+    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), persistent_subscribers: false, kill_node_at_s: None, poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
     let v: Vec<String> = std::env::args().skip(1).filter(|s| s != "--bench").collect();
     let mut i = 0;
     while i + 1 < v.len() {
@@ -116,6 +118,7 @@ fn args() -> Args {
             "--broker-pid" => a.broker_pids = val.split(',').map(str::to_string).collect(),
             "--broker" => a.broker = val,
             "--persistent-subscribers" => a.persistent_subscribers = val == "true",
+            "--kill-node-at-s" => a.kill_node_at_s = Some(val.parse().expect("--kill-node-at-s SECONDS")),
             "--poles" => a.poles = val.split(',').map(|x| x.parse().expect("--poles N,N,…")).collect(),
             "--subscribers" => a.subscribers = val.parse().expect("--subscribers"),
             "--seconds" => a.seconds = val.parse().expect("--seconds"),
@@ -135,6 +138,8 @@ struct Seen {
     denm_latency_ms: Vec<f64>,
     denms: HashSet<(u32, u16)>,
     decode_errors: u64,
+    /// (pole, unix ms) of every CPM received in the window, for the node-failure run.
+    cpm_rx: Vec<(u32, f64)>,
 }
 
 fn main() {
@@ -154,10 +159,11 @@ fn main() {
 
 fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) -> serde_json::Value {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    // The node list as unit k sees it: its own node first, the others as failover.
+    // The node list as unit k sees it: its own node first, the next one as its failover (a
+    // clean-session unit holds a connection to each listed node: a hot standby).
     let cfg_for = |k: usize| {
         let n = a.ports.len();
-        let url = (0..n).map(|j| format!("mqtt://127.0.0.1:{}", a.ports[(k + j) % n])).collect::<Vec<_>>().join(",");
+        let url = (0..n.min(2)).map(|j| format!("mqtt://127.0.0.1:{}", a.ports[(k + j) % n])).collect::<Vec<_>>().join(",");
         MqttConfig { url: Some(url), buffer_messages: 64, ..Default::default() }
     };
     let cfg = cfg_for(0);
@@ -210,6 +216,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
                     Ok(V2xMessage::Cpm { cpm, .. }) => {
                         if measuring.load(Ordering::Relaxed) {
                             s.cpm_latency_ms.push(now_ms - cpm.reference_time.to_unix_ms() as f64);
+                            s.cpm_rx.push((cpm.station_id, now_ms));
                             delivered.fetch_add(1, Ordering::Relaxed);
                         }
                     }
@@ -236,6 +243,15 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         })
         .collect();
     let connect_deadline = Instant::now() + Duration::from_secs(60);
+    // Every subscription stands (its SUBACK is back) before any pole publishes: a message
+    // published earlier is not the subscription's (MQTT 3.1.1 §3.8.4), and a NATS node answers
+    // a QoS 1 SUBSCRIBE only once it has made the JetStream consumer (seconds under load here).
+    let filters: Vec<u64> = (0..m).map(|s| (regions.iter().enumerate().filter(|(i, _)| i % m == s).count() * 2) as u64).collect();
+    let t_sub = Instant::now();
+    while sub_stats.iter().zip(&filters).any(|(st, &f)| st.subscribed.load(Ordering::Relaxed) < f) && Instant::now() < connect_deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let subscribe_s = t_sub.elapsed().as_secs_f64();
     while links.iter().any(|l| !l.stats().is_connected()) && Instant::now() < connect_deadline {
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -304,7 +320,18 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let (cpu0, nodes0, t0) = (cpu_ticks(&me), node_ticks(), Instant::now());
     let pub0 = cpms_published.load(Ordering::Relaxed);
     measuring.store(true, Ordering::Relaxed);
-    std::thread::sleep(Duration::from_secs_f64(a.seconds));
+    let mut killed_ms = None;
+    match a.kill_node_at_s.filter(|&k| k < a.seconds) {
+        Some(k) => {
+            std::thread::sleep(Duration::from_secs_f64(k));
+            let pid = a.broker_pids.first().expect("--kill-node-at-s needs --broker-pid");
+            let _ = std::process::Command::new("kill").args(["-KILL", pid]).status();
+            killed_ms = Some(v2x::units::unix_ms(SystemTime::now()) as f64);
+            eprintln!("killed node 0 (pid {pid}) {k} s into the window");
+            std::thread::sleep(Duration::from_secs_f64(a.seconds - k));
+        }
+        None => std::thread::sleep(Duration::from_secs_f64(a.seconds)),
+    }
     measuring.store(false, Ordering::Relaxed);
     let window_s = t0.elapsed().as_secs_f64();
     let (cpu1, nodes1) = (cpu_ticks(&me), node_ticks());
@@ -322,6 +349,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let dropped: u64 = links.iter().map(|l| l.stats().dropped.load(Ordering::Relaxed)).sum();
     // PUBACKs the poles got: the broker took responsibility for that many QoS 1 DENMs.
     let acknowledged: u64 = links.iter().map(|l| l.stats().acknowledged.load(Ordering::Relaxed)).sum();
+    let pole_errors: u64 = links.iter().map(|l| l.stats().connection_errors.load(Ordering::Relaxed)).sum();
     rt.block_on(async {
         for l in links {
             l.close(None, Duration::from_millis(200)).await;
@@ -341,6 +369,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let broker_cpu: f64 = node_cpu.iter().sum();
     let (p50, p99, max) = (percentile(&mut s.cpm_latency_ms, 50.0), percentile(&mut s.cpm_latency_ms, 99.0), percentile(&mut s.cpm_latency_ms, 100.0));
     let denm_p99 = percentile(&mut s.denm_latency_ms, 99.0);
+    let node_failure = killed_ms.map(|kill| node_failure(&s.cpm_rx, &poles, a.ports.len(), kill, a.seconds - a.kill_node_at_s.unwrap_or(0.0)));
     serde_json::json!({
         "broker": a.broker, "nodes": a.ports.len(), "persistent_subscribers": a.persistent_subscribers,
         "poles": n, "connected": connected, "subscribers": m,
@@ -351,15 +380,50 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         "denm_latency_p99_ms": denm_p99,
         "denms_sent": sent.len(), "denms_lost": lost, "denms_lost_after_warmup": lost_after_warmup, "denms_acknowledged_by_broker": acknowledged,
         "client_buffer_drops": dropped,
+        "subscriptions_standing_s": (subscribe_s * 100.0).round() / 100.0,
+        "node_failure": node_failure,
         // Messages the subscribers' links took but their consumer queue could not hold.
         "subscriber_queue_drops": sub_stats.iter().map(|s| s.received_dropped.load(Ordering::Relaxed)).sum::<u64>(),
         "decode_errors": s.decode_errors,
+        // Connects beyond the first, and lost or refused connections: a subscriber that the
+        // broker dropped and that came back (a clean session comes back without its queue).
+        "subscriber_reconnects": sub_stats.iter().map(|s| s.connects.load(Ordering::Relaxed).saturating_sub(if a.persistent_subscribers { 1 } else { a.ports.len().min(2) as u64 })).sum::<u64>(),
+        "subscriptions_refused": sub_stats.iter().map(|s| s.subscriptions_refused.load(Ordering::Relaxed)).sum::<u64>(),
+        "subscriber_connection_errors": sub_stats.iter().map(|s| s.connection_errors.load(Ordering::Relaxed)).sum::<u64>(),
+        "pole_connection_errors": pole_errors,
         "broker_cpu_pct_of_core": (broker_cpu * 10.0).round() / 10.0,
         "broker_cpu_pct_of_core_per_node": node_cpu.iter().map(|c| (c * 10.0).round() / 10.0).collect::<Vec<_>>(),
         "client_cpu_pct_of_core": (client_cpu * 10.0).round() / 10.0,
         "broker_cpu_ms_per_1000_msgs": if msgs > 0.0 { (broker_cpu * 10.0 / msgs * 1000.0 * 100.0).round() / 100.0 } else { f64::NAN },
         "client_cpu_ms_per_1000_msgs": if msgs > 0.0 { (client_cpu * 10.0 / msgs * 1000.0 * 100.0).round() / 100.0 } else { f64::NAN },
     })
+}
+
+/// The node-failure run: for the poles whose own node was killed and for the others, the time
+/// from the kill to each pole's first CPM received after it, and the share of the CPMs they
+/// published after the kill (5 Hz) that reached a subscriber.
+fn node_failure(rx: &[(u32, f64)], poles: &[(u32, f64, f64)], nodes: usize, kill_ms: f64, after_s: f64) -> serde_json::Value {
+    let mut first: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
+    let mut count: std::collections::HashMap<u32, u64> = std::collections::HashMap::new();
+    for &(id, t) in rx.iter().filter(|r| r.1 > kill_ms) {
+        let f = first.entry(id).or_insert(t);
+        *f = f.min(t);
+        *count.entry(id).or_default() += 1;
+    }
+    let group = |on_killed: bool| {
+        let ids: Vec<u32> = poles.iter().enumerate().filter(|(k, _)| (k % nodes == 0) == on_killed).map(|(_, p)| p.0).collect();
+        let mut recovery: Vec<f64> = ids.iter().filter_map(|id| first.get(id)).map(|t| (t - kill_ms) / 1000.0).collect();
+        let never = ids.len() - recovery.len();
+        let delivered: u64 = ids.iter().filter_map(|id| count.get(id)).sum();
+        let expected = ids.len() as f64 * after_s * 5.0;
+        serde_json::json!({
+            "poles": ids.len(), "never_recovered": never,
+            "first_cpm_after_kill_s_p50": (percentile(&mut recovery, 50.0) * 100.0).round() / 100.0,
+            "first_cpm_after_kill_s_max": (percentile(&mut recovery, 100.0) * 100.0).round() / 100.0,
+            "cpm_delivery_after_kill": if expected > 0.0 { (delivered as f64 / expected * 1000.0).round() / 1000.0 } else { f64::NAN },
+        })
+    };
+    serde_json::json!({ "killed_node": 0, "after_kill_s": after_s, "poles_on_killed_node": group(true), "other_poles": group(false) })
 }
 
 fn plot(results: &[serde_json::Value], path: &str) {

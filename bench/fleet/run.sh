@@ -4,8 +4,9 @@
 #   bash bench/fleet/run.sh [--broker mosquitto|nats-cluster] [--poles 10,100,1000] [--subscribers 10] [--seconds 10]
 # mosquitto (default): one Mosquitto on a free loopback port -> bench/fleet/results.json, bench/fleet.png.
 # nats-cluster: three nats-server nodes (cluster routes, JetStream, MQTT on each); pole k on
-# node k mod 3 with the others as its failover list, subscriber s on node s + 1 mod 3, CPU per
-# node -> bench/fleet/results-nats.json, bench/fleet-nats.png.
+# node k mod 3 with node k + 1 as its hot standby, subscriber s on node s + 1 mod 3, CPU per
+# node -> bench/fleet/results-nats.json, bench/fleet-nats.png; then each node's warnings and
+# errors, counted by kind.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 broker=mosquitto
@@ -56,6 +57,11 @@ CONF
     echo "$(nats-server --version) x3 on 127.0.0.1:${mqtt[0]},${mqtt[1]},${mqtt[2]} (pids ${pids[*]}); $(nproc) cores" >&2
     cargo bench --bench fleet -- --port "${mqtt[0]},${mqtt[1]},${mqtt[2]}" --broker-pid "${pids[0]},${pids[1]},${pids[2]}" --broker nats-cluster \
       --out bench/fleet/results-nats.json --plot bench/fleet-nats.png "$@"
+    # What the nodes complained of, by kind (slow consumers, JetStream timeouts, dropped clients).
+    for i in 0 1 2; do
+      echo "node n$i warnings and errors:" >&2
+      grep -E '\[(WRN|ERR)\]' "$work/n$i.log" | sed -E 's/^\[[0-9]+\] [0-9/]+ [0-9:.]+ //; s/[0-9]+(\.[0-9]+)?/N/g' | sort | uniq -c | sort -rn | head -12 >&2 || true
+    done
     ;;
   *) echo "--broker mosquitto|nats-cluster" >&2; exit 2 ;;
 esac

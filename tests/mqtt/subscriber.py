@@ -86,6 +86,8 @@ def main():
                 d.update(decode(kind, msg.payload))
             elif d["kind"] in ("json", "health"):
                 d["payload"] = json.loads(msg.payload)
+            else:
+                d["text"] = msg.payload[:64].decode("utf-8", "replace")
         except Exception as e:  # noqa: BLE001 - every failure is reported, none ends the run
             d["error"] = f"{type(e).__name__}: {e}"
         emit(d)

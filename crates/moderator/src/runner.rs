@@ -43,6 +43,10 @@ struct Io {
 /// The moderator's broker link and what it publishes.
 struct BrokerIo {
     link: v2x::mqtt::MqttLink,
+    /// With a cluster's nodes: the QoS 0 inputs (CPMs, CAMs) on a clean-session hot standby of
+    /// their own, so that they go on within a second of a node's death; `link` keeps the
+    /// persistent session for the DENMs and the robot's own messages.
+    live: Option<v2x::mqtt::MqttLink>,
     topics: v2x::mqtt::Topics,
     state_topic: String,
     gesture_topic: String,
@@ -64,8 +68,26 @@ impl BrokerIo {
         tracing::info!("MQTT: subscribing to {} tile filters ({} m around the robot): {:?}", subscriptions.len(), (2.0 * crate::broker::area_half_side_m(cfg)).round(), subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>());
         let link_stats = Arc::new(v2x::mqtt::MqttStats::default());
         let _ = stats.mqtt.set(link_stats.clone());
-        let link = v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats);
+        // One persistent session per id is connected at a time, so a persistent link fails over
+        // by reconnecting, and a NATS cluster takes no CONNECT while JetStream re-elects (4-9 s
+        // after a node's death). Measured with the fleet bench's node kill (deploy/FLEET.md):
+        // persistent subscribers lost 0 of 1,619 DENMs but no CPM for up to 8.5 s; clean
+        // hot-standby ones had CPMs again in 0.2 s but lost 621 DENMs (a clean session's QoS 1
+        // subscription has nothing to resume). The robot needs both: each on its own session.
+        let (link, live) = if options.0.len() > 1 {
+            let (reliable, fast): (Vec<_>, Vec<_>) = subscriptions.into_iter().partition(|s| s.1 != v2x::mqtt::MqttQos::AtMostOnce);
+            let mut live_options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+            for o in &mut live_options.0 {
+                let id = format!("{}-live", o.client_id());
+                o.set_client_id(id);
+            }
+            let live = v2x::mqtt::MqttLink::spawn(live_options, cfg.mqtt.buffer_messages, None, fast, Arc::new(v2x::mqtt::MqttStats::default()));
+            (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, reliable, link_stats), Some(live))
+        } else {
+            (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats), None)
+        };
         Ok(Some(Self {
+            live,
             state_topic: topics.moderator_state(cfg.station_id),
             gesture_topic: topics.moderator_gesture(cfg.station_id),
             topics,
@@ -194,6 +216,10 @@ async fn recv_optional(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::R
 /// Waits for the next message from the broker, or for ever without one.
 async fn recv_mqtt(mqtt: &mut Option<BrokerIo>) -> Option<v2x::mqtt::Incoming> {
     match mqtt {
+        Some(BrokerIo { link, live: Some(live), .. }) => tokio::select! {
+            m = link.recv() => m,
+            m = live.recv() => m,
+        },
         Some(m) => m.link.recv().await,
         None => std::future::pending().await,
     }
@@ -336,6 +362,9 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         ros.close(Duration::from_secs(2)).await;
     }
     if let Some(m) = io.mqtt.take() {
+        if let Some(live) = m.live {
+            live.close(None, Duration::from_millis(500)).await;
+        }
         m.link.close(None, Duration::from_secs(2)).await;
     }
     Ok(stats)
