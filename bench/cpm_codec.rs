@@ -47,7 +47,7 @@ fn bench(c: &mut Criterion) {
     // GN framing on receive, and TS 103 097 signing/verification of the same CPM.
     use v2x::framing::{frame_into, unframe, Framing, GnSource, MessageKind};
     use v2x::security::{parse, Certificate, SigningIdentity, Verifier, PSID_CPM};
-    let src = GnSource { station_id: 1001, station_type: 15, position: m.reference_position };
+    let src = GnSource::new(1001, 15, m.reference_position);
     let mut gn = Vec::new();
     frame_into(&mut gn, Framing::Gn, MessageKind::Cpm, &bytes, &src, m.reference_time).unwrap();
     c.bench_function("gn_unframe_cpm", |b| b.iter(|| unframe(black_box(&gn)).unwrap().message.len()));

@@ -144,6 +144,8 @@ struct Seen {
 
 fn main() {
     let a = args();
+    // The killed node stays dead: a second pole count would run on a cluster of two.
+    assert!(a.kill_node_at_s.is_none() || a.poles.len() == 1, "--kill-node-at-s takes one --poles count per run (the killed node does not come back)");
     let tracks = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/bench/fleet/tracks.jsonl")).expect("bench/fleet/tracks.jsonl");
     let snaps = Arc::new(snapshots(&tracks));
     let mut results = Vec::new();
