@@ -286,7 +286,7 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     let mut moderation = Moderation::new(&cfg, merge, start, stats.clone())?;
     let mut io = Io::open(&cfg, stats.clone()).await?;
     let zod = moderation.zod();
-    tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_addr()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
+    tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_url()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
 
     // systemd: ready; keep-alives from the decision loop itself (a hung loop gets restarted).
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
