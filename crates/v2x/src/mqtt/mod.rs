@@ -560,6 +560,13 @@ async fn run_drainer(
     };
     loop {
         if *closing.borrow() {
+            // Held retained messages (the last "offline" status among them) go now: the unit
+            // is leaving, and a clean DISCONNECT suppresses its will.
+            if let Some(c) = active.map(|i| &clients[i]) {
+                for m in held.drain(..) {
+                    let _ = c.try_publish(m.topic, m.qos, m.retain, m.payload);
+                }
+            }
             break;
         }
         let before = active;
