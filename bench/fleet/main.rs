@@ -195,6 +195,8 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let delivered = Arc::new(AtomicU64::new(0));
     let mut subs = Vec::new();
     let mut sub_stats = Vec::new();
+    // Each subscriber's filter count: one SUBACK each (complete sibling tiles merge into one).
+    let mut filters: Vec<u64> = Vec::new();
     for s in 0..m {
         let mine: Vec<String> = regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
         let mut subscriptions: Vec<(String, MqttQos)> = topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
@@ -206,6 +208,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         let _g = rt.enter();
         let stats = Arc::new(MqttStats::default());
         sub_stats.push(stats.clone());
+        filters.push(subscriptions.len() as u64);
         let mut link = MqttLink::spawn(opts, 64, None, subscriptions, stats);
         let (seen, measuring, delivered, topics) = (seen.clone(), measuring.clone(), delivered.clone(), topics.clone());
         subs.push(rt.spawn(async move {
@@ -248,7 +251,6 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // Every subscription stands (its SUBACK is back) before any pole publishes: a message
     // published earlier is not the subscription's (MQTT 3.1.1 §3.8.4), and a NATS node answers
     // a QoS 1 SUBSCRIBE only once it has made the JetStream consumer (seconds under load here).
-    let filters: Vec<u64> = (0..m).map(|s| (regions.iter().enumerate().filter(|(i, _)| i % m == s).count() * 2) as u64).collect();
     let t_sub = Instant::now();
     while sub_stats.iter().zip(&filters).any(|(st, &f)| st.subscribed.load(Ordering::Relaxed) < f) && Instant::now() < connect_deadline {
         std::thread::sleep(Duration::from_millis(50));
