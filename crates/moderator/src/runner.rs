@@ -71,9 +71,10 @@ impl BrokerIo {
         // One persistent session per id is connected at a time, so a persistent link fails over
         // by reconnecting, and a NATS cluster takes no CONNECT while JetStream re-elects (4-9 s
         // after a node's death). Measured with the fleet bench's node kill (deploy/FLEET.md):
-        // persistent subscribers lost 0 of 1,619 DENMs but no CPM for up to 8.5 s; clean
-        // hot-standby ones had CPMs again in 0.2 s but lost 621 DENMs (a clean session's QoS 1
-        // subscription has nothing to resume). The robot needs both: each on its own session.
+        // persistent subscribers lost no DENM but had no CPM for up to 8.7 s; clean hot-standby
+        // ones had CPMs again within 0.22 s but lost 616 of 1,620 DENMs in one run (a clean
+        // session's QoS 1 subscription has nothing to resume). The robot needs both: each on
+        // its own session.
         let (link, live) = if options.0.len() > 1 {
             let (reliable, fast): (Vec<_>, Vec<_>) = subscriptions.into_iter().partition(|s| s.1 != v2x::mqtt::MqttQos::AtMostOnce);
             let mut live_options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
