@@ -8,49 +8,82 @@ sensor's band. A report for issue 27, not a test: it prints and always exits 0.
     polecam run --config configs/demo.toml --frames 300 --fast --obu udp://127.0.0.1:9 --pcap P
     python3 tests/conformance/lanes_report.py ../shared/asn1 P
 """
-import sys, math, csv, statistics
-sys.path.insert(0, __import__('os').path.dirname(__file__))
-import demo_pcap as d
-R = 6371008.8
-def enu(lat, lon, lat0, lon0):
-    return (math.radians(lon - lon0) * R * math.cos(math.radians(lat0)), math.radians(lat - lat0) * R)
-def band(path):
-    pts = [r for r in csv.reader(l for l in open(path) if not l.startswith('#'))][1:]
-    pts = [(float(a), float(b), int(l)) for a, b, _, _, l in pts]
-    lat0, lon0 = pts[0][0], pts[0][1]
-    xy = [enu(a, b, lat0, lon0) + (l,) for a, b, l in pts]
-    mx = statistics.mean(p[0] for p in xy); my = statistics.mean(p[1] for p in xy)
-    sxx = sum((p[0]-mx)**2 for p in xy); syy = sum((p[1]-my)**2 for p in xy); sxy = sum((p[0]-mx)*(p[1]-my) for p in xy)
-    ang = 0.5 * math.atan2(2*sxy, sxx - syy)
-    ux, uy = math.cos(ang), math.sin(ang)
-    lat_of = lambda x, y: -(x - mx) * uy + (y - my) * ux
-    by_lane = {}
-    for x, y, l in xy: by_lane.setdefault(l, []).append(lat_of(x, y))
-    centres = sorted(statistics.mean(v) for v in by_lane.values())
-    w = statistics.median([b - a for a, b in zip(centres, centres[1:])]) if len(centres) > 1 else 3.5
-    return (lat0, lon0, mx, my, ux, uy, min(centres) - w / 2, max(centres) + w / 2, w, len(centres))
-bands = {1: band(__import__('os').path.join(__import__('os').path.dirname(__file__), '../../calibration/left-points.csv')), 2: band(__import__('os').path.join(__import__('os').path.dirname(__file__), '../../calibration/right-points.csv'))}
-print({k: (round(v[6],2), round(v[7],2), round(v[8],2), v[9]) for k, v in bands.items()})
-db = d.compile_sets(sys.argv[1])["CPM"]
-worst = {1: [], 2: []}
-for n, (_, frame) in enumerate(d.records(sys.argv[2])):
-    w = d.walk_gn(frame, d.Rules(), n)
-    if w is None: continue
-    _, _, after = w
-    top = db.decode("CollectivePerceptionMessage", after[4:])
-    rp = top["payload"]["managementContainer"]["referencePosition"]
-    lat_r, lon_r = rp["latitude"] / 1e7, rp["longitude"] / 1e7
-    for c in top["payload"]["cpmContainers"]:
-        if c["containerId"] != 5: continue
-        for o in db.decode("PerceivedObjectContainer", c["containerData"])["perceivedObjects"]:
-            x, y = o["position"]["xCoordinate"]["value"] / 100, o["position"]["yCoordinate"]["value"] / 100
-            lat = lat_r + math.degrees(y / R); lon = lon_r + math.degrees(x / (R * math.cos(math.radians(lat_r))))
-            for sid in o.get("sensorIdList", []):
-                b = bands[sid]
-                ex, ey = enu(lat, lon, b[0], b[1])
-                lat_m = -(ex - b[2]) * b[5] + (ey - b[3]) * b[4]
-                worst[sid].append(lat_m)
-for sid, v in worst.items():
-    lo, hi = bands[sid][6], bands[sid][7]
-    out = [x for x in v if x < lo or x > hi]
-    print(sid, len(v), 'outside band', len(out), 'range', round(min(v),2) if v else None, round(max(v),2) if v else None, 'band', round(lo,2), round(hi,2), sorted(round(x,1) for x in out)[:10])
+import csv
+import math
+import os
+import statistics
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import demo_pcap  # noqa: E402  (the same GN walker and asn1tools set as the conformance test)
+
+EARTH_RADIUS_M = 6371008.8
+# configs/demo.toml: sensor_id 1 is the left camera, 2 the right one.
+SENSOR_POINTS = {1: "left-points.csv", 2: "right-points.csv"}
+
+
+class RoadAxis:
+    """The line fitted (total least squares) through one camera's calibration points, and the
+    lateral band their lanes cover."""
+
+    def __init__(self, path):
+        rows = list(csv.reader(line for line in open(path) if not line.startswith("#")))[1:]
+        pts = [(float(lat), float(lon), int(lane)) for lat, lon, _, _, lane in rows]
+        self.lat0, self.lon0 = pts[0][0], pts[0][1]
+        xy = [self.local(lat, lon) for lat, lon, _ in pts]
+        self.mx, self.my = statistics.mean(p[0] for p in xy), statistics.mean(p[1] for p in xy)
+        sxx = sum((x - self.mx) ** 2 for x, _ in xy)
+        syy = sum((y - self.my) ** 2 for _, y in xy)
+        sxy = sum((x - self.mx) * (y - self.my) for x, y in xy)
+        a = 0.5 * math.atan2(2 * sxy, sxx - syy)
+        self.ux, self.uy = math.cos(a), math.sin(a)
+        by_lane = {}
+        for (lat, lon, lane) in pts:
+            by_lane.setdefault(lane, []).append(self.lateral_m(lat, lon))
+        centres = sorted(statistics.mean(v) for v in by_lane.values())
+        self.spacing_m = statistics.median(b - a for a, b in zip(centres, centres[1:])) if len(centres) > 1 else 3.5
+        self.lanes = len(centres)
+        self.band_m = (centres[0] - self.spacing_m / 2, centres[-1] + self.spacing_m / 2)
+
+    def local(self, lat, lon):
+        return (math.radians(lon - self.lon0) * EARTH_RADIUS_M * math.cos(math.radians(self.lat0)), math.radians(lat - self.lat0) * EARTH_RADIUS_M)
+
+    def lateral_m(self, lat, lon):
+        x, y = self.local(lat, lon)
+        return -(x - self.mx) * self.uy + (y - self.my) * self.ux
+
+
+def main():
+    asn1, pcap = sys.argv[1], sys.argv[2]
+    axes = {sid: RoadAxis(os.path.join(HERE, "../../calibration", f)) for sid, f in SENSOR_POINTS.items()}
+    db = demo_pcap.compile_sets(asn1)["CPM"]
+    lateral = {sid: [] for sid in axes}
+    for n, (_, frame) in enumerate(demo_pcap.records(pcap)):
+        walked = demo_pcap.walk_gn(frame, demo_pcap.Rules(), n)
+        if walked is None:
+            continue
+        top = db.decode("CollectivePerceptionMessage", walked[2][4:])
+        rp = top["payload"]["managementContainer"]["referencePosition"]
+        lat_r, lon_r = rp["latitude"] / 1e7, rp["longitude"] / 1e7
+        for c in top["payload"]["cpmContainers"]:
+            if c["containerId"] != 5:
+                continue
+            for o in db.decode("PerceivedObjectContainer", c["containerData"])["perceivedObjects"]:
+                # x east, y north from the reference position (cm).
+                x, y = o["position"]["xCoordinate"]["value"] / 100, o["position"]["yCoordinate"]["value"] / 100
+                lat = lat_r + math.degrees(y / EARTH_RADIUS_M)
+                lon = lon_r + math.degrees(x / (EARTH_RADIUS_M * math.cos(math.radians(lat_r))))
+                for sid in o.get("sensorIdList", []):
+                    if sid in axes:
+                        lateral[sid].append(axes[sid].lateral_m(lat, lon))
+    for sid, v in lateral.items():
+        lo, hi = axes[sid].band_m
+        outside = sorted(round(x, 1) for x in v if x < lo or x > hi)
+        span = f"lateral {min(v):.1f}..{max(v):.1f} m" if v else "no objects"
+        print(f"sensor {sid} ({SENSOR_POINTS[sid]}, {axes[sid].lanes} lanes, band {lo:.2f}..{hi:.2f} m): "
+              f"{len(outside)} of {len(v)} objects outside; {span}; outside: {outside[:10]}")
+
+
+if __name__ == "__main__":
+    main()

@@ -50,6 +50,13 @@ pub struct Outgoing {
     pub retain: bool,
 }
 
+/// A publish rumqttc gives back (a lost connection's, or one its full channel refused).
+impl From<rumqttc::Publish> for Outgoing {
+    fn from(p: rumqttc::Publish) -> Self {
+        Self { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }
+    }
+}
+
 /// What the link has done, for health and metrics.
 #[derive(Debug, Default)]
 pub struct MqttStats {
@@ -287,7 +294,7 @@ impl MqttLink {
         let up = Arc::new(tokio::sync::watch::channel(vec![(0u64, false); plan.len()]).0);
         let mut clients = Vec::with_capacity(plan.len());
         let mut connections = Vec::with_capacity(plan.len());
-        let mut asked = Vec::with_capacity(plan.len());
+        let mut requests = Vec::with_capacity(plan.len());
         for (i, nodes) in plan.into_iter().enumerate() {
             let (client, mut eventloop) = AsyncClient::new(nodes.first().clone(), CLIENT_CHANNEL);
             no_delay(&mut eventloop);
@@ -297,12 +304,12 @@ impl MqttLink {
                 eventloop.set_network_options(n);
             }
             let subs = Arc::new(Subscriptions::default());
-            asked.push(subs.clone());
+            requests.push(subs.clone());
             let link = Connection { index: i, nodes, cluster, stats: stats.clone(), incoming: tx.clone(), up: up.clone(), outbox: outbox.clone(), subscriptions: subs };
             connections.push(tokio::spawn(link.run(eventloop, closing_rx.clone())));
             clients.push(client);
         }
-        let drainer = tokio::spawn(run_drainer(clients.clone(), asked, outbox.clone(), stats.clone(), up.subscribe(), closing_rx, birth, subscriptions));
+        let drainer = tokio::spawn(run_drainer(clients.clone(), requests, outbox.clone(), stats.clone(), up.subscribe(), closing_rx, birth, subscriptions));
         Self { outbox, stats, clients, incoming, closing, connections, drainer, broker }
     }
 
@@ -477,7 +484,7 @@ impl Connection {
                             .pending
                             .drain(..)
                             .filter_map(|r| match r {
-                                rumqttc::Request::Publish(p) => Some(Outgoing { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }),
+                                rumqttc::Request::Publish(p) => Some(Outgoing::from(p)),
                                 _ => None,
                             })
                             .collect();
@@ -521,9 +528,9 @@ fn choose(up: &[(u64, bool)], current: Option<usize>) -> Option<usize> {
     current.filter(|&i| up[i].0 > 0).or_else(|| up.iter().position(|&(e, _)| e > 0))
 }
 
-fn subscribe(client: &AsyncClient, asked: &Subscriptions, filter: &str, qos: QoS) {
+fn subscribe(client: &AsyncClient, requests: &Subscriptions, filter: &str, qos: QoS) {
     // Recorded before it is handed over: the connection task sees it go out in this order.
-    let mut a = asked.asked.lock().unwrap_or_else(|e| e.into_inner());
+    let mut a = requests.asked.lock().unwrap_or_else(|e| e.into_inner());
     a.push_back((filter.to_string(), qos));
     if let Err(e) = client.try_subscribe(filter, qos) {
         a.pop_back();
@@ -538,7 +545,7 @@ fn subscribe(client: &AsyncClient, asked: &Subscriptions, filter: &str, qos: QoS
 #[allow(clippy::too_many_arguments)]
 async fn run_drainer(
     clients: Vec<AsyncClient>,
-    asked: Vec<Arc<Subscriptions>>,
+    requests: Vec<Arc<Subscriptions>>,
     outbox: Arc<Outbox>,
     stats: Arc<MqttStats>,
     mut up: tokio::sync::watch::Receiver<Vec<(u64, bool)>>,
@@ -615,17 +622,17 @@ async fn run_drainer(
             }
             if first || !session_present {
                 for (filter, qos) in &subscriptions {
-                    subscribe(client, &asked[i], filter, *qos);
+                    subscribe(client, &requests[i], filter, *qos);
                 }
             }
         }
-        if asked[i].any_refused.swap(false, Ordering::Relaxed) {
-            let again: Vec<(String, QoS)> = std::mem::take(&mut *asked[i].refused.lock().unwrap_or_else(|e| e.into_inner()));
-            let (client, asked) = (client.clone(), asked[i].clone());
+        if requests[i].any_refused.swap(false, Ordering::Relaxed) {
+            let again: Vec<(String, QoS)> = std::mem::take(&mut *requests[i].refused.lock().unwrap_or_else(|e| e.into_inner()));
+            let (client, requests) = (client.clone(), requests[i].clone());
             tokio::spawn(async move {
                 tokio::time::sleep(SUBSCRIBE_RETRY).await;
                 for (filter, qos) in again {
-                    subscribe(&client, &asked, &filter, qos);
+                    subscribe(&client, &requests, &filter, qos);
                 }
             });
         }
@@ -635,7 +642,7 @@ async fn run_drainer(
                 // Never wait inside a send to one connection: when it is lost, the message
                 // goes to the next one instead of sitting in the dead one's channel.
                 if let Err(rumqttc::ClientError::TryRequest(rumqttc::Request::Publish(p)) | rumqttc::ClientError::Request(rumqttc::Request::Publish(p))) = client.try_publish(m.topic, m.qos, m.retain, m.payload) {
-                    outbox.push_front(vec![Outgoing { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }], &stats);
+                    outbox.push_front(vec![Outgoing::from(p)], &stats);
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_millis(5)) => {}
                         _ = up.changed() => {}
