@@ -35,8 +35,9 @@ CAMERAS = {
         heading=90.0,
         f=381.0,
         lane_width=3.3,
-        # The opposite lane, right of the yellow centre line (image right).
-        lanes=[-1],
+        # The rest of the road right of the near lane's yellow line (image right): two lanes of
+        # 3.3 m for the painted median, the opposite lane and the cars parked at its kerb.
+        lanes=[-1, -2],
         assumptions=(
             "Horizon row v_h = 92: where the left kerb and the yellow centre line meet when extended "
             "(kerb through (285,300),(212,175); centre line through (555,300),(320,175)). "
@@ -45,8 +46,13 @@ CAMERAS = {
             "Horizontal field of view assumed 80 deg (a typical security camera), so f = 320 / tan(40 deg) = 381 px "
             "and d(v) = f * H / (v - v_h) = 968 / (v - 92) m. This puts the T-junction (row ~105) at ~74 m, "
             "inside the 50-80 m the footage's description gives. Points to row 108 (~60 m). "
-            "The opposite lane (3.3 m to the right) from the same pinhole: u = u_centre + f * 3.3 / Z, Z the depth "
-            "along the optical axis (pitch atan((176 - 92) / 381) = 12.4 deg)."
+            "Right of the near lane's single yellow line the road (a painted median widening toward the junction, the "
+            "double yellow centre line, the opposite lane, cars parked at the right kerb) measures 220 px at row 240 "
+            "(yellow line x = 420, kerb x = 640) and 150 px at row 165 (x = 278..427): 3.8 m and 5.2 m at the pinhole's "
+            "lateral scale H / (v - v_h). It is calibrated as two lanes of 3.3 m (lanes -1 and -2, 6.6 m: the whole "
+            "road to the kerb, and 1.4-2.8 m of pavement); a car in a driveway beyond lies off the calibrated road. "
+            "Their points from the same pinhole: u = u_centre + f * 3.3 * k / Z, Z the depth along the optical axis "
+            "(pitch atan((176 - 92) / 381) = 12.4 deg)."
         ),
     ),
     "right": dict(

@@ -2,7 +2,8 @@
 //! the shipped demo writes a pcap, and tests/conformance/demo_pcap.py walks its Ethernet, GN and
 //! BTP headers by hand and decodes every CPM with asn1tools over the official ETSI modules,
 //! asserting each rule with its clause (GN address = link address, PAI from the survey, one
-//! CPM per reference time, objectAge ≤ 1500, every object inside its sensor's sector).
+//! CPM per reference time, objectAge ≤ 1500, every object inside its sensor's sector and on
+//! the lanes that sensor was calibrated on).
 
 mod common;
 
@@ -28,6 +29,9 @@ fn the_demo_pcap_follows_every_rule() {
         .arg(&pcap)
         // configs/demo.toml surveys the pole to 0.5 m: below itsGnPaiInterval / 2.
         .args(["--pai", "1"])
+        // Its sensors 1 and 2 are the cameras calibrated from these points (lanes and all).
+        .arg(format!("--lanes=1={}", common::repo().join("calibration/left-points.csv").display()))
+        .arg(format!("--lanes=2={}", common::repo().join("calibration/right-points.csv").display()))
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&check.stdout).to_string() + &String::from_utf8_lossy(&check.stderr);

@@ -3,12 +3,15 @@
 GeoNetworking and BTP headers walked here byte by byte from the standards, the CPMs decoded
 by asn1tools over the official ETSI ASN.1 modules (../shared/asn1). Each rule names its clause.
 
-    python3 tests/conformance/demo_pcap.py --asn1 ../shared/asn1 --pcap run.pcap [--pai 1]
+    python3 tests/conformance/demo_pcap.py --asn1 ../shared/asn1 --pcap run.pcap [--pai 1] \
+        [--lanes 1=calibration/left-points.csv --lanes 2=calibration/right-points.csv]
 
 Prints one line per rule with its count of violations and exits 1 if any rule is violated.
 """
 import argparse
+import csv
 import math
+import statistics
 import os
 import struct
 import sys
@@ -18,6 +21,48 @@ from crosscheck import compile_sets  # noqa: E402  (the same patched ASN.1 set)
 
 ETHERTYPE_GN = 0x8947
 BTP_PORT_CPM = 2009
+EARTH_RADIUS_M = 6371008.8
+# Positions travel in centimetres and the product fits its road line through the calibrated
+# lane's points alone (this one through all of them): a stated allowance at the band's edges.
+LANE_BAND_TOLERANCE_M = 0.1
+
+
+class RoadAxis:
+    """One camera's road across, from its calibration points alone (lat, lon, lane of each;
+    independent of the product's geometry code): the line fitted (total least squares) through
+    the calibrated lane's points (lane 0: the other lanes' points cover only part of the range,
+    and would tilt a line through all of them), each lane's centre the mean lateral offset of
+    its points, and the band from the outermost centres half the median lane spacing farther out."""
+
+    def __init__(self, path):
+        rows = list(csv.reader(line for line in open(path) if not line.startswith("#")))[1:]
+        pts = [(float(lat), float(lon), int(lane)) for lat, lon, _, _, lane in rows]
+        self.lat0, self.lon0 = pts[0][0], pts[0][1]
+        xy = [self.local(lat, lon) for lat, lon, lane in pts if lane == 0]
+        self.mx, self.my = statistics.mean(p[0] for p in xy), statistics.mean(p[1] for p in xy)
+        sxx = sum((x - self.mx) ** 2 for x, _ in xy)
+        syy = sum((y - self.my) ** 2 for _, y in xy)
+        sxy = sum((x - self.mx) * (y - self.my) for x, y in xy)
+        a = 0.5 * math.atan2(2 * sxy, sxx - syy)
+        self.ux, self.uy = math.cos(a), math.sin(a)
+        by_lane = {}
+        for (lat, lon, lane) in pts:
+            by_lane.setdefault(lane, []).append(self.lateral_m(lat, lon))
+        centres = sorted(statistics.mean(v) for v in by_lane.values())
+        spacing = statistics.median(b - a for a, b in zip(centres, centres[1:])) if len(centres) > 1 else 3.5
+        self.lanes = len(centres)
+        self.band_m = (centres[0] - spacing / 2, centres[-1] + spacing / 2)
+
+    def local(self, lat, lon):
+        return (math.radians(lon - self.lon0) * EARTH_RADIUS_M * math.cos(math.radians(self.lat0)), math.radians(lat - self.lat0) * EARTH_RADIUS_M)
+
+    def lateral_m(self, lat, lon):
+        x, y = self.local(lat, lon)
+        return -(x - self.mx) * self.uy + (y - self.my) * self.ux
+
+    def holds(self, lat, lon):
+        lo, hi = self.band_m
+        return lo - LANE_BAND_TOLERANCE_M <= self.lateral_m(lat, lon) <= hi + LANE_BAND_TOLERANCE_M
 
 
 def records(path):
@@ -85,7 +130,7 @@ def sector_contains(shape, x_cm, y_cm):
     return r_dm <= shape["range"] + 0.1 and in_angle
 
 
-def check_cpm(db, cpm, n, rules, seen):
+def check_cpm(db, cpm, n, rules, seen, axes):
     top = db.decode("CollectivePerceptionMessage", cpm)
     mc = top["payload"]["managementContainer"]
     seg = mc.get("segmentationInfo")
@@ -93,6 +138,8 @@ def check_cpm(db, cpm, n, rules, seen):
     rules.check("one CPM (segment) per reference time (TS 103 324 §6.1.2: no repeated message)", key not in seen, f"packet {n}: reference time {mc['referenceTime']} again (first in packet {seen.get(key)})")
     seen.setdefault(key, n)
     sensors, objects = {}, []
+    rp = mc["referencePosition"]
+    lat_r, lon_r = rp["latitude"] / 1e7, rp["longitude"] / 1e7
     for c in top["payload"]["cpmContainers"]:
         if c["containerId"] == 3:
             for s in db.decode("SensorInformationContainer", c["containerData"]):
@@ -104,7 +151,14 @@ def check_cpm(db, cpm, n, rules, seen):
         if "objectAge" in o:
             rules.check("objectAge <= 1500 (CDD V2.2.1: 1500 = observed > 1.5 s)", o["objectAge"] <= 1500, f"packet {n} object {oid}: {o['objectAge']}")
         x, y = o["position"]["xCoordinate"]["value"], o["position"]["yCoordinate"]["value"]
+        # x east, y north of the reference position (cm), into WGS84 for the road axis.
+        lat = lat_r + math.degrees(y / 100 / EARTH_RADIUS_M)
+        lon = lon_r + math.degrees(x / 100 / (EARTH_RADIUS_M * math.cos(math.radians(lat_r))))
         for sid in o.get("sensorIdList", []):
+            if sid in axes:
+                axis = axes[sid]
+                rules.check("object on the road its sensor was calibrated on (its lanes; TS 103 324 §6.1.2: perceived road users)", axis.holds(lat, lon),
+                            f"packet {n} object {oid}: lateral {axis.lateral_m(lat, lon):.2f} m, sensor {sid} band {axis.band_m[0]:.2f}..{axis.band_m[1]:.2f} m ({axis.lanes} lanes)")
             s = sensors.get(sid)
             if s is None or s["perceptionRegionShape"][0] != "radial":
                 continue
@@ -118,7 +172,13 @@ def main():
     ap.add_argument("--asn1", required=True)
     ap.add_argument("--pcap", required=True)
     ap.add_argument("--pai", type=int, choices=[0, 1], help="the position accuracy indicator the pole's survey implies")
+    ap.add_argument("--lanes", action="append", default=[], metavar="SENSOR=POINTS.csv",
+                    help="a sensor's calibration points (lat,lon,u,v,lane): its objects must lie within those lanes")
     args = ap.parse_args()
+    axes = {}
+    for spec in args.lanes:
+        sid, _, path = spec.partition("=")
+        axes[int(sid)] = RoadAxis(path)
     db = compile_sets(args.asn1)["CPM"]
     rules, seen, cpms, objects, last_bytes, identical = Rules(), {}, 0, 0, None, 0
     for n, (_, frame) in enumerate(records(args.pcap)):
@@ -135,7 +195,7 @@ def main():
         rules.check("no byte-identical consecutive CPMs", cpm != last_bytes, f"packet {n}")
         last_bytes = cpm
         cpms += 1
-        objects += check_cpm(db, cpm, n, rules, seen)
+        objects += check_cpm(db, cpm, n, rules, seen, axes)
     bad = 0
     for rule, count in rules.checked.items():
         v = rules.violations.get(rule, [])

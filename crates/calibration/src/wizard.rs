@@ -208,18 +208,40 @@ fn point_reports(rows: &[(GpsPoint, f64, f64, f64, f64)], residuals_m: &[f64]) -
 }
 
 /// The file's `[ground]` section: the homography and the along-road range its points cover.
-fn ground_section(h: &HomographyFit, located: &[(f64, f64)], points: usize, lanes: usize) -> GroundSection {
+fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)], lanes: usize, lane_width_m: Option<f64>) -> GroundSection {
+    let (lateral_min_m, lateral_max_m) = match road_band_m(all, located, lane_width_m) {
+        Some((lo, hi)) => (Some(lo), Some(hi)),
+        None => (None, None),
+    };
     GroundSection {
         homography: h.h,
         w_sign: h.w_sign,
         along_min_m: located.iter().map(|l| l.0).fold(f64::INFINITY, f64::min),
         along_max_m: located.iter().map(|l| l.0).fold(f64::NEG_INFINITY, f64::max),
-        points,
+        points: all.len(),
         lanes,
+        lateral_min_m,
+        lateral_max_m,
         rmse_m: h.rmse_m,
         loo_cv_rmse_m: h.loo_rmse_m,
         loo_cv_along_rmse_m: h.loo_along_rmse_m,
     }
+}
+
+/// The calibrated road across (m): each lane's centre is the mean lateral offset of its points,
+/// and the road reaches half a lane width beyond the outermost two.
+fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<f64>) -> Option<(f64, f64)> {
+    let half = lane_width_m? / 2.0;
+    let mut by_lane: std::collections::BTreeMap<i32, (f64, usize)> = std::collections::BTreeMap::new();
+    for (a, l) in all.iter().zip(located) {
+        let e = by_lane.entry(a.2).or_insert((0.0, 0));
+        e.0 += l.1;
+        e.1 += 1;
+    }
+    let centres = by_lane.values().map(|(sum, n)| sum / *n as f64);
+    let lo = centres.clone().fold(f64::INFINITY, f64::min);
+    let hi = centres.fold(f64::NEG_INFINITY, f64::max);
+    lo.is_finite().then(|| (lo - half, hi + half))
 }
 
 /// The median lane width (m) from the points of the other lanes: each one's lateral offset
@@ -322,7 +344,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
             lane_width_m,
         }),
-        ground: homography.as_ref().map(|h| ground_section(h, &located, all.len(), lanes.len())),
+        ground: homography.as_ref().map(|h| ground_section(h, &all, &located, lanes.len(), lane_width_m)),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
             created_utc: Some(v2x::units::rfc3339_millis(
@@ -397,6 +419,10 @@ mod tests {
         assert_eq!((g.points, g.lanes), (16, 2));
         assert!(g.loo_cv_along_rmse_m < 0.05, "{g:?}");
         assert!((o.file.road.as_ref().unwrap().lane_width_m.unwrap() - 3.5).abs() < 0.01);
+        // The road the points cover: lane 0 and the lane to its right (east, lateral -3.5 m),
+        // each half a lane wide beyond its centre.
+        let (lo, hi) = (g.lateral_min_m.unwrap(), g.lateral_max_m.unwrap());
+        assert!((lo + 5.25).abs() < 0.02 && (hi - 1.75).abs() < 0.02, "{lo} {hi}");
         // Distances are along the lane: the point 14 m up the road reads 14 m, not the 14.56 m
         // straight line from the pole 4 m beside the lane (and the wizard says so).
         let first = o.points.iter().find(|p| p.line == 2).unwrap();

@@ -192,8 +192,9 @@ pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h:
     }
 }
 
-/// The calibrated lane's edges (lane centre ± half the lane width, from the plane ground model
-/// mapped back into the image): where they do not sit on the road's lane markings, the
+/// The calibrated lanes' edges (every lane edge across the calibrated road, from the plane
+/// ground model mapped back into the image; lane 0's centre ± half the lane width where the file
+/// predates the road's extent): where they do not sit on the road's lane markings, the
 /// calibration's lateral scale is wrong, and so is every lateral position in the CPM.
 fn draw_lane_edges(img: &mut cv_core::Mat, calibration: &Calibration) -> opencv::Result<()> {
     let (Some(h), Some(road), Some(ground), Some(width)) =
@@ -201,12 +202,15 @@ fn draw_lane_edges(img: &mut cv_core::Mat, calibration: &Calibration) -> opencv:
     else {
         return Ok(());
     };
+    let (lo, hi) = ground.lateral_min_m.zip(ground.lateral_max_m).unwrap_or((-0.5 * width, 0.5 * width));
+    let edges = ((hi - lo) / width).round().max(1.0) as usize;
     let colour = cv_core::Scalar::new(255.0, 255.0, 0.0, 0.0);
-    for side in [-0.5, 0.5] {
+    for k in 0..=edges {
+        let lateral_m = lo + (hi - lo) * k as f64 / edges as f64;
         let mut last: Option<cv_core::Point> = None;
         for i in 0..=60 {
             let along = ground.along_min_m + (ground.along_max_m - ground.along_min_m) * i as f64 / 60.0;
-            let ((e, n), _) = road.point_at(along, side * width);
+            let ((e, n), _) = road.point_at(along, lateral_m);
             let here = h.image_of(e, n).map(|(u, v)| pt(u, v));
             if let (Some(a), Some(b)) = (last, here) {
                 imgproc::line(img, a, b, colour, 1, imgproc::LINE_AA, 0)?;

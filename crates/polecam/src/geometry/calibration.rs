@@ -83,6 +83,14 @@ pub struct GroundSection {
     pub along_max_m: f64,
     pub points: usize,
     pub lanes: usize,
+    /// The road the points cover across: from the outermost lanes' centres, half a lane width
+    /// farther out (m, left of the road direction positive, as `lateral_m`). Objects beyond it
+    /// are not on the calibrated road (a driveway, a lawn, a side street) and the ground model
+    /// is extrapolated there; the CPM leaves them out. Absent in files written before it.
+    #[serde(default)]
+    pub lateral_min_m: Option<f64>,
+    #[serde(default)]
+    pub lateral_max_m: Option<f64>,
     /// Ground-position residuals (m): in-sample RMSE and leave-one-out RMSE, and the LOO RMSE
     /// of the along-road component alone (the one the distance suffers).
     pub rmse_m: f64,

@@ -35,6 +35,8 @@ pub struct Projector {
     calibration_rmse_m: f64,
     max_report_range_m: f64,
     lane_width_m: Option<f64>,
+    /// The calibrated road across (lateral m, min..max), where the ground model knows it.
+    road_band_m: Option<(f64, f64)>,
     /// Frames after its last observation when a track's estimator is forgotten (the tracker
     /// cannot bring the track back later than this).
     forget_after_frames: u64,
@@ -53,6 +55,10 @@ impl Projector {
         let calibration_rmse_m = calibration.residual_rmse_m(&ground);
         let max_report_range_m = report_range_m(&calibration, cfg);
         let lane_width_m = calibration.file.road.as_ref().and_then(|r| r.lane_width_m);
+        let road_band_m = match (&ground, calibration.file.ground.as_ref()) {
+            (GroundModel::Plane { .. }, Some(g)) => g.lateral_min_m.zip(g.lateral_max_m),
+            _ => None,
+        };
         Self {
             camera,
             ground,
@@ -64,6 +70,7 @@ impl Projector {
             calibration_rmse_m,
             max_report_range_m,
             lane_width_m,
+            road_band_m,
             forget_after_frames,
             estimators: HashMap::with_capacity(64),
             // Half a lane, at least 1.5 m: a vehicle changing lanes moves ~1 m/s sideways, a
@@ -178,8 +185,11 @@ impl Projector {
                 moving,
                 approaching,
                 extrapolated: contact.extrapolated,
-                // Radial from the calibration origin, as the CPM's sensor region is a radial sector.
-                reportable: east_m.hypot(north_m) <= self.max_report_range_m,
+                // Radial from the calibration origin, as the CPM's sensor region is a radial
+                // sector; and on the calibrated road: a car in a driveway beyond the kerb is
+                // no road user, and the ground model is extrapolated there.
+                reportable: east_m.hypot(north_m) <= self.max_report_range_m
+                    && self.road_band_m.map_or(true, |(lo, hi)| (lo..=hi).contains(&contact.lateral_m)),
                 east_m,
                 north_m,
                 lateral_m: contact.lateral_m,
@@ -241,6 +251,8 @@ mod tests {
                 along_max_m: 100.0,
                 points: 20,
                 lanes: 2,
+                lateral_min_m: Some(-5.25),
+                lateral_max_m: Some(1.75),
                 rmse_m: 0.1,
                 loo_cv_rmse_m: 0.1,
                 loo_cv_along_rmse_m: 0.1,
@@ -316,5 +328,17 @@ mod tests {
         // Beyond the calibrated range plus the 10 % margin: tracked, not reportable.
         p.project(72, at(72), &[track(10, car_at(0.0, 120.0), at(72))], &mut out);
         assert!(!out[0].reportable && out[0].extrapolated);
+    }
+
+    /// The calibration covers lane 0 and the lane east of it (lateral −5.25..1.75 m): a car
+    /// parked in a driveway 8 m east is tracked but not reported; one at the west kerb is.
+    #[test]
+    fn objects_beyond_the_calibrated_road_are_not_reportable() {
+        let mut p = projector();
+        let start = CaptureTime::now();
+        let mut out = Vec::new();
+        p.project(0, start, &[track(1, car_at(8.0, 30.0), start), track(2, car_at(-1.5, 30.0), start), track(3, car_at(5.0, 30.0), start)], &mut out);
+        let reportable: Vec<(u16, bool)> = out.iter().map(|o| (o.track_id, o.reportable)).collect();
+        assert_eq!(reportable, vec![(1, false), (2, true), (3, true)], "{:?}", out.iter().map(|o| o.lateral_m).collect::<Vec<_>>());
     }
 }
