@@ -124,6 +124,8 @@ def calibrate(scene_dir, meta):
     out = os.path.join(scene_dir, "calibration.toml")
     run([POLECAM, "calibrate", "--frame", os.path.join(scene_dir, "frame0.png"), "--line", meta["line"], "--origin", meta["origin"],
          "--points", os.path.join(scene_dir, "points.csv"), "--lane-width", str(meta["lane_width_m"]), "--camera", "bench", "--out", out,
+         # The points lie in two lanes; the road the pole reports is all four (0 and three east).
+         f"--road-lanes=-{drive_by.LANES - 1}..0",
          "--max-line-offset-px", "60"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return out
 

@@ -43,6 +43,13 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         if let Some(w) = cal.ground_warning() {
             out.push(warn(&what, w));
         }
+        // What the pole reports across the road: an installer who surveyed fewer lanes than
+        // the road has sees it here (`polecam calibrate --road-lanes`).
+        match cal.file.ground.as_ref().and_then(|g| g.lateral_min_m.zip(g.lateral_max_m)) {
+            Some((lo, hi)) => out.push(ok(&what, format!("reports objects on the calibrated road, lateral {lo:+.1}..{hi:+.1} m of the calibrated lane's centre (left positive); beyond it they are tracked, not sent"))),
+            None if cal.homography.is_some() => out.push(warn(&what, "the calibration names no road extent (a file from before it): objects at any lateral offset are sent; re-run `polecam calibrate` with points in every lane (or --road-lanes)".to_string())),
+            None => {}
+        }
         match &c.source {
             SourceConfig::V4l2 { device, .. } if !Path::new(device).exists() => out.push(bad(&what, format!("V4L2 device {device} does not exist (camera unplugged? udev rule installed?)"))),
             _ => match polecam::capture::open_source(&c.source, |p| cfg.resolve(p)) {

@@ -70,11 +70,27 @@ pub struct Args {
     /// Lane width (m), for numbering lanes; estimated from points in other lanes when absent.
     #[arg(long)]
     lane_width: Option<f64>,
+    /// The lanes of the road the pole reports, `LO..HI` (lane numbers as in the points' `lane`
+    /// column), where the points cover fewer: `--road-lanes=-3..0` for a four-lane road
+    /// surveyed in lanes 0 and -1. Objects beyond the road are not sent. Default: the lanes
+    /// with points.
+    #[arg(long, value_parser = parse_lane_range, allow_hyphen_values = true)]
+    road_lanes: Option<(i32, i32)>,
     /// Serve the click-through page on 127.0.0.1.
     #[arg(long)]
     interactive: bool,
     #[arg(long, default_value_t = 8765)]
     port: u16,
+}
+
+fn parse_lane_range(s: &str) -> Result<(i32, i32), String> {
+    let (lo, hi) = s.split_once("..").ok_or_else(|| format!("'{s}': expected LO..HI, e.g. -3..0"))?;
+    let n = |t: &str| t.trim().parse::<i32>().map_err(|e| format!("'{s}': lane number '{t}': {e}"));
+    let (lo, hi) = (n(lo)?, n(hi)?);
+    if lo > 0 || hi < 0 || lo > hi {
+        return Err(format!("'{s}': the road's lanes must run from LO <= 0 to HI >= 0 (lane 0 is the calibrated one)"));
+    }
+    Ok((lo, hi))
 }
 
 fn parse_latlon(s: &str) -> Result<(f64, f64), String> {
@@ -162,7 +178,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let image_size = (frame.cols() as u32, frame.rows() as u32);
     let mut points = read_points(&a, &mut inputs)?;
     if a.interactive {
-        let session = web::Session { camera, frame, image_size, origin: a.origin, points, out: a.out, report_dir: a.report, inputs, max_line_offset_px: a.max_line_offset_px };
+        let session = web::Session { camera, frame, image_size, origin: a.origin, points, out: a.out, report_dir: a.report, inputs, max_line_offset_px: a.max_line_offset_px, lane_width_m: a.lane_width, road_lanes: a.road_lanes };
         let saved = web::serve(session, a.port)?;
         // The page already said so; stdout may be gone (a test or a closed terminal).
         use std::io::Write;
@@ -175,7 +191,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let (paired, n) = pair_automatically(&a, &line, &points)?;
         (points, method, notes) = (paired, "automatic".into(), Some(n));
     }
-    let input = wizard::WizardInput { camera, image_size, line, origin: a.origin, points, max_line_offset_px: a.max_line_offset_px, inputs, method, notes, lane_width_m: a.lane_width };
+    let input = wizard::WizardInput { camera, image_size, line, origin: a.origin, points, max_line_offset_px: a.max_line_offset_px, inputs, method, notes, lane_width_m: a.lane_width, road_lanes: a.road_lanes };
     let o = wizard::compute(&input)?;
     for w in &o.warnings {
         eprintln!("warning: {w}");

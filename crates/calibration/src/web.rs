@@ -26,6 +26,9 @@ pub struct Session {
     pub report_dir: Option<PathBuf>,
     pub inputs: Vec<String>,
     pub max_line_offset_px: f64,
+    /// `--lane-width` and `--road-lanes`, as the batch wizard takes them.
+    pub lane_width_m: Option<f64>,
+    pub road_lanes: Option<(i32, i32)>,
 }
 
 #[derive(Deserialize)]
@@ -58,7 +61,8 @@ impl Session {
             max_line_offset_px: self.max_line_offset_px,
             inputs: self.inputs.clone(),
             method: "interactive".into(),
-            lane_width_m: None,
+            lane_width_m: self.lane_width_m,
+            road_lanes: self.road_lanes,
             notes: None,
         })
     }

@@ -45,6 +45,10 @@ pub struct WizardInput {
     pub notes: Option<String>,
     /// The lane width (m), where known; else estimated from points in other lanes.
     pub lane_width_m: Option<f64>,
+    /// The lanes of the road the pole reports (lowest, highest lane number), where they are
+    /// more than those with points: a four-lane road surveyed in two lanes. Default: the lanes
+    /// with points.
+    pub road_lanes: Option<(i32, i32)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -208,8 +212,8 @@ fn point_reports(rows: &[(GpsPoint, f64, f64, f64, f64)], residuals_m: &[f64]) -
 }
 
 /// The file's `[ground]` section: the homography and the along-road range its points cover.
-fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)], lanes: usize, lane_width_m: Option<f64>) -> GroundSection {
-    let (lateral_min_m, lateral_max_m) = match road_band_m(all, located, lane_width_m) {
+fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)], lanes: usize, lane_width_m: Option<f64>, road_lanes: Option<(i32, i32)>) -> GroundSection {
+    let (lateral_min_m, lateral_max_m) = match road_band_m(all, located, lane_width_m, road_lanes) {
         Some((lo, hi)) => (Some(lo), Some(hi)),
         None => (None, None),
     };
@@ -228,17 +232,20 @@ fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)],
     }
 }
 
-/// The calibrated road across (m): each lane's centre is the mean lateral offset of its points,
-/// and the road reaches half a lane width beyond the outermost two.
-fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<f64>) -> Option<(f64, f64)> {
-    let half = lane_width_m? / 2.0;
+/// The calibrated road across (m): each lane's centre is the mean lateral offset of its points
+/// (a declared lane without points: its number × the lane width, lane 0's centre being the road
+/// line), and the road reaches half a lane width beyond the outermost two.
+fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<f64>, road_lanes: Option<(i32, i32)>) -> Option<(f64, f64)> {
+    let width = lane_width_m?;
+    let half = width / 2.0;
     let mut by_lane: std::collections::BTreeMap<i32, (f64, usize)> = std::collections::BTreeMap::new();
     for (a, l) in all.iter().zip(located) {
         let e = by_lane.entry(a.2).or_insert((0.0, 0));
         e.0 += l.1;
         e.1 += 1;
     }
-    let centres = by_lane.values().map(|(sum, n)| sum / *n as f64);
+    let declared = road_lanes.map_or(vec![], |(lo, hi)| vec![lo as f64 * width, hi as f64 * width]);
+    let centres = by_lane.values().map(|(sum, n)| sum / *n as f64).chain(declared);
     let lo = centres.clone().fold(f64::INFINITY, f64::min);
     let hi = centres.fold(f64::NEG_INFINITY, f64::max);
     lo.is_finite().then(|| (lo - half, hi + half))
@@ -344,7 +351,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
             lane_width_m,
         }),
-        ground: homography.as_ref().map(|h| ground_section(h, &all, &located, lanes.len(), lane_width_m)),
+        ground: homography.as_ref().map(|h| ground_section(h, &all, &located, lanes.len(), lane_width_m, input.road_lanes)),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
             created_utc: Some(v2x::units::rfc3339_millis(
@@ -423,6 +430,10 @@ mod tests {
         // each half a lane wide beyond its centre.
         let (lo, hi) = (g.lateral_min_m.unwrap(), g.lateral_max_m.unwrap());
         assert!((lo + 5.25).abs() < 0.02 && (hi - 1.75).abs() < 0.02, "{lo} {hi}");
+        // Declared a four-lane road (lanes -3..0) surveyed in two: it reaches 3 lanes east.
+        inp.road_lanes = Some((-3, 0));
+        let g = compute(&inp).unwrap().file.ground.unwrap();
+        assert!((g.lateral_min_m.unwrap() + 12.25).abs() < 0.02 && (g.lateral_max_m.unwrap() - 1.75).abs() < 0.02, "{g:?}");
         // Distances are along the lane: the point 14 m up the road reads 14 m, not the 14.56 m
         // straight line from the pole 4 m beside the lane (and the wizard says so).
         let first = o.points.iter().find(|p| p.line == 2).unwrap();
@@ -446,6 +457,7 @@ mod tests {
             inputs: vec![],
             method: "test".into(),
             lane_width_m: None,
+            road_lanes: None,
             notes: None,
         }
     }
