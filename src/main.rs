@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 
-use commands::{bench, check, detect, listen, pki, run, soak};
+use commands::{bench, check, detect, listen, pki, replay, run, soak};
 
 #[derive(Parser)]
 #[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
@@ -22,6 +22,9 @@ enum Command {
     Detect(detect::Args),
     /// Run the pipeline on the configured cameras.
     Run(run::Args),
+    /// Re-run a recording's detections through tracker, estimators and CPM scheduler and
+    /// rebuild its CPMs byte for byte.
+    Replay(replay::Args),
     /// Check config, calibrations, sources, model, runtime library and endpoints; exit 1 on
     /// any problem.
     Check(check::Args),
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
     let result = match Cli::parse().command {
         Command::Detect(a) => detect::run(a),
         Command::Run(a) => run::run(a),
+        Command::Replay(a) => replay::run(a),
         Command::Check(a) => check::run(a),
         Command::Bench(a) => bench::run_command(a),
         Command::Soak(a) => soak::run_command(a),

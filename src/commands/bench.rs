@@ -102,9 +102,14 @@ fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>
 }
 
 fn run_streams(cfg: &Config, cameras: Vec<String>, frames: u64, realtime: bool, obu: Option<String>) -> anyhow::Result<RunReport> {
+    run_streams_recording(cfg, cameras, frames, realtime, obu, None)
+}
+
+fn run_streams_recording(cfg: &Config, cameras: Vec<String>, frames: u64, realtime: bool, obu: Option<String>, record: Option<&std::path::Path>) -> anyhow::Result<RunReport> {
     // Several runs in one process: no telemetry server (it would hold its port after the first).
     let mut cfg = cfg.clone();
     cfg.telemetry.listen = None;
+    cfg.record.path = record.map(|p| p.display().to_string());
     pipeline::run(
         cfg,
         RunOptions { frames: Some(frames), realtime: Some(realtime), cameras, obu_url: obu, progress: false, ..Default::default() },
@@ -133,6 +138,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
     // 3. Object age at CPM send: real-time playback, CPMs sent to a local UDP sink.
     let mut age = json!(null);
     let mut encode = json!(null);
+    let mut recording = json!(null);
     if opts.realtime_seconds > 0.0 {
         let sink = UdpSocket::bind("127.0.0.1:0")?;
         let url = format!("udp://{}", sink.local_addr()?);
@@ -150,6 +156,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
         });
         let e = &rt.emit.encode_ms;
         encode = json!({"p50": q(e, 50.0), "p95": q(e, 95.0), "p99": q(e, 99.0)});
+        recording = recording_cost(cfg, &names, frames)?;
     }
     let (cpu1, peak_rss) = process_usage();
     let wall = wall0.elapsed().as_secs_f64();
@@ -174,11 +181,41 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
         "stage_ms_all_streams": stage_json(&times_all),
         "cpm_object_age_ms": age,
         "cpm_encode_ms": encode,
+        "recording": recording,
         "frames_dropped_all": all.iter().flat_map(|r| r.cameras.iter().map(|c| c.frames_dropped)).sum::<u64>(),
         "cpu_s": round3(cpu1 - cpu0),
         "wall_s": round3(wall),
         "cpu_utilisation": round3((cpu1 - cpu0) / wall),
         "peak_rss_mib": round3(peak_rss as f64 / (1024.0 * 1024.0)),
+    }))
+}
+
+/// What recording costs at the config's `[record]` rate: the same real-time playback without
+/// and with `--record` (one after the other, this process's CPU seconds around each), the
+/// difference as a share of one core, and the file's growth.
+fn recording_cost(cfg: &Config, names: &[String], frames: u64) -> anyhow::Result<serde_json::Value> {
+    let file = std::env::temp_dir().join(format!("polecam-bench-{}.mcap", std::process::id()));
+    let (c0, _) = process_usage();
+    let plain = run_streams(cfg, names.to_vec(), frames, true, None).context("real-time run without recording")?;
+    let (c1, _) = process_usage();
+    let recorded = run_streams_recording(cfg, names.to_vec(), frames, true, None, Some(&file)).context("real-time run with recording")?;
+    let (c2, _) = process_usage();
+    let own = recorded.recording.as_ref().map_or(0.0, |s| (s.writer_cpu_ns.load(std::sync::atomic::Ordering::Relaxed) + s.worker_ns.load(std::sync::atomic::Ordering::Relaxed)) as f64 / 1e9);
+    let bytes = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
+    let _ = std::fs::remove_file(&file);
+    let (cpu_plain, cpu_rec) = (c1 - c0, c2 - c1);
+    Ok(json!({
+        "image_hz": cfg.record.image_hz,
+        "cpu_s_without": round3(cpu_plain), "cpu_s_with": round3(cpu_rec),
+        "wall_s": round3(recorded.wall_s),
+        // Measured where it is spent: the writer thread's CPU and the workers' recording work.
+        "cpu_core_share": round3(own / recorded.wall_s.max(1e-9)),
+        "cpu_s_recording": round3(own),
+        // The whole process with and without (noisy on a shared 2-core machine: inference dominates).
+        "cpu_core_share_difference": round3((cpu_rec - cpu_plain) / recorded.wall_s.max(1e-9)),
+        "mb_per_min": round3(bytes as f64 / 1e6 / (recorded.wall_s / 60.0).max(1e-9)),
+        "mb": round3(bytes as f64 / 1e6),
+        "frames_processed": [plain.cameras.iter().map(|c| c.frames_processed).sum::<u64>(), recorded.cameras.iter().map(|c| c.frames_processed).sum::<u64>()],
     }))
 }
 

@@ -6,5 +6,6 @@ pub mod check;
 pub mod detect;
 pub mod listen;
 pub mod pki;
+pub mod replay;
 pub mod run;
 pub mod soak;

@@ -31,6 +31,10 @@ pub struct Args {
     /// Record every sent message into a pcap file (overrides [obu] pcap).
     #[arg(long)]
     pcap: Option<String>,
+    /// Record frames (masked), detections, objects, CPMs and health into an MCAP file
+    /// (overrides [record] path); `polecam replay FILE` re-runs it.
+    #[arg(long)]
+    record: Option<String>,
     /// Play recordings as fast as possible instead of at their own rate.
     #[arg(long)]
     fast: bool,
@@ -41,7 +45,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     // The command line goes into the config before it is validated: what is checked is what runs.
-    let overrides = Overrides { obu_url: a.obu, framing: a.framing, pcap: a.pcap, mqtt_url: a.mqtt };
+    let overrides = Overrides { obu_url: a.obu, framing: a.framing, pcap: a.pcap, mqtt_url: a.mqtt, record: a.record };
     let cfg = Config::load_with(&a.config, &overrides)?;
     let progress = a.objects_out.as_deref() != Some("-");
     let opts = RunOptions {

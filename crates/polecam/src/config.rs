@@ -57,6 +57,13 @@ pub struct Sections<C> {
     /// A broker for the city backend: CPMs on geographic topics, health retained.
     #[serde(default)]
     pub mqtt: v2x::mqtt::MqttConfig,
+    /// Images that leave the process (live view, annotated frames, recordings): people and
+    /// plates pixelated (`"mask"`, the default) or not (`"off"`, logged).
+    #[serde(default)]
+    pub privacy: crate::privacy::Privacy,
+    /// Recording in MCAP (`polecam run --record FILE.mcap`).
+    #[serde(default)]
+    pub record: crate::record::RecordConfig,
 
     /// Where the file was and what `${assets}` became (set as it is read).
     #[serde(skip)]
@@ -188,6 +195,8 @@ pub struct Overrides {
     pub framing: Option<v2x::framing::Framing>,
     pub pcap: Option<String>,
     pub mqtt_url: Option<String>,
+    /// `--record FILE.mcap` over `[record] path`.
+    pub record: Option<String>,
 }
 
 impl Overrides {
@@ -197,6 +206,9 @@ impl Overrides {
         }
         if let Some(f) = self.framing {
             file.obu.framing = f;
+        }
+        if let Some(r) = &self.record {
+            file.record.path = Some(r.clone());
         }
         if let Some(p) = &self.pcap {
             file.obu.pcap = Some(p.clone());
@@ -246,9 +258,9 @@ impl ConfigFile {
     /// The same sections, each camera with its calibration. Called only when validation found
     /// no problem, so every calibration loaded.
     fn into_loaded(self, calibrations: Vec<Option<Arc<Calibration>>>) -> Config {
-        let Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, source_path, assets_root } = self;
+        let Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, privacy, record, source_path, assets_root } = self;
         let cameras = cameras.into_iter().zip(calibrations).filter_map(|(config, cal)| Some(Camera { config, calibration: cal? })).collect();
-        Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, source_path, assets_root }
+        Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, privacy, record, source_path, assets_root }
     }
 }
 
@@ -289,6 +301,7 @@ impl ConfigFile {
         self.obu.validate(problems);
         self.mqtt.validate(problems);
         self.security.validate(problems);
+        self.record.validate(problems);
         if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
             problems.push("security.mode", "\"sign+verify\"", "polecam signs only the GN packets it builds (obu.framing = \"gn\" or an eth:// link); with btp-b the OBU signs");
         }

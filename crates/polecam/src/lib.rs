@@ -18,6 +18,7 @@ pub mod validation;
 
 pub mod capture;
 pub mod roi;
+pub mod privacy;
 pub mod detect;
 pub mod track;
 pub mod geometry;
@@ -25,6 +26,7 @@ pub mod emit;
 pub mod merge;
 pub mod output;
 
+pub mod record;
 pub mod config;
 pub mod telemetry;
 

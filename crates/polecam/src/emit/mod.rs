@@ -176,19 +176,24 @@ impl Scratch {
     }
 }
 
-/// One cycle: snapshot, build, encode (segmenting), send to the OBU and the broker. Returns
-/// the encoded segments.
-pub async fn run_cycle(
-    cfg: &EmitConfig,
-    table: &ObjectTable,
-    sender: Option<&mut ObuSender>,
-    mqtt: Option<&MqttOut>,
-    stats: &Mutex<EmitStats>,
-    scratch: &mut Scratch,
-) -> Vec<Vec<u8>> {
-    let Scratch { objects: scratch, horizons_ms, json, last_reference, inclusion } = scratch;
-    let now = Instant::now();
-    let newest = table.snapshot(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+/// What one cycle built: the CPM, its encoded segments (none when withheld — no frame since
+/// the last CPM — or not encodable), its reference capture, and the last landing in the object
+/// table it saw ([`ObjectTable::update_frame`]).
+pub struct BuiltCycle {
+    pub cpm: Cpm,
+    pub segments: Vec<Vec<u8>>,
+    pub reference: CaptureTime,
+    pub landing: u64,
+}
+
+/// Who watches every cycle (the recorder): its clock, when it was sent, what it built.
+pub type CycleObserver = Box<dyn FnMut(Instant, SystemTime, &BuiltCycle) + Send>;
+
+/// Snapshot at `now`, build, encode (segmenting). A function of the table, `now` and the
+/// scratch state alone — no clock is read — so that `polecam replay` rebuilds the same bytes.
+pub fn build_cycle(cfg: &EmitConfig, table: &ObjectTable, now: Instant, stats: &Mutex<EmitStats>, scratch: &mut Scratch) -> BuiltCycle {
+    let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, .. } = scratch;
+    let (newest, landing) = table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     let reference = reference_capture(cfg, scratch, newest);
     let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
@@ -199,37 +204,59 @@ pub async fn run_cycle(
         let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
         st.cycles += 1;
         st.repeats_withheld += 1;
-        return Vec::new();
+        return BuiltCycle { cpm, segments: Vec::new(), reference, landing };
     }
     *last_reference = Some(cpm.reference_time);
     let left_out = inclusion.apply(cfg.object_inclusion, cpm.reference_time, &mut cpm.objects);
     cpm.total_objects = cpm.objects.len() as u8;
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
-    let encode_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let segments = {
-        let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
-        st.cycles += 1;
-        st.objects_withheld += withheld as u64;
-        st.objects_not_due += left_out as u64;
-        match segments {
-            Ok(s) => {
-                st.encode_ms.push(encode_ms);
-                s
-            }
-            Err(e) => {
-                st.encode_errors += 1;
-                tracing::warn!("CPM not sent: {e}");
-                return Vec::new();
-            }
+    let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+    st.cycles += 1;
+    st.objects_withheld += withheld as u64;
+    st.objects_not_due += left_out as u64;
+    let segments = match segments {
+        Ok(s) => {
+            st.encode_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            s
+        }
+        Err(e) => {
+            st.encode_errors += 1;
+            tracing::warn!("CPM not sent: {e}");
+            Vec::new()
         }
     };
+    BuiltCycle { cpm, segments, reference, landing }
+}
+
+/// One cycle: [`build_cycle`] now, send to the OBU and the broker, tell the observer. Returns
+/// the encoded segments.
+pub async fn run_cycle(
+    cfg: &EmitConfig,
+    table: &ObjectTable,
+    sender: Option<&mut ObuSender>,
+    mqtt: Option<&MqttOut>,
+    stats: &Mutex<EmitStats>,
+    scratch: &mut Scratch,
+    observer: Option<&mut CycleObserver>,
+) -> Vec<Vec<u8>> {
+    let now = Instant::now();
+    let built = build_cycle(cfg, table, now, stats, scratch);
+    let at = SystemTime::now();
+    if built.segments.is_empty() {
+        if let Some(f) = observer {
+            f(now, at, &built);
+        }
+        return Vec::new();
+    }
+    let Scratch { objects: scratch, horizons_ms, json, .. } = scratch;
+    let BuiltCycle { cpm, segments, reference, .. } = &built;
+    let reference = *reference;
     let mut failures = 0;
     if let Some(m) = mqtt {
-        m.publish(&segments, &cpm, json);
+        m.publish(segments, cpm, json);
     }
     if let Some(tx) = sender {
-        let at = SystemTime::now();
-        for seg in &segments {
+        for seg in segments {
             if !tx.send(MessageKind::Cpm, seg, at).await {
                 failures += 1;
             }
@@ -265,7 +292,11 @@ pub async fn run_cycle(
             None => st.recent_measurement_age_ms.push(sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3),
         }
     }
-    segments
+    drop(st);
+    if let Some(f) = observer {
+        f(now, at, &built);
+    }
+    built.segments
 }
 
 /// Runs cycles until `stop` turns true. A CPM is due every period on the clock and goes out —
@@ -280,6 +311,7 @@ pub async fn run_scheduler(
     mqtt: Option<MqttOut>,
     stats: Arc<Mutex<EmitStats>>,
     mut stop: tokio::sync::watch::Receiver<bool>,
+    mut observer: Option<CycleObserver>,
 ) {
     let mut scratch = Scratch::new();
     let mut due = tokio::time::Instant::now() + cfg.period;
@@ -305,7 +337,7 @@ pub async fn run_scheduler(
             }
         }
         let started = tokio::time::Instant::now();
-        run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch).await;
+        run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch, observer.as_mut()).await;
         // The schedule stays on the clock (exactly rate_hz on average); two CPMs are at least
         // period − window ≥ 100 ms apart. A late cycle is not made up with a burst.
         due += cfg.period;
@@ -357,7 +389,7 @@ mod tests {
                     std::thread::sleep(Duration::from_millis(70));
                 }
             });
-            let sched = tokio::spawn(run_scheduler(cfg, table, None, None, stats.clone(), stop_rx));
+            let sched = tokio::spawn(run_scheduler(cfg, table, None, None, stats.clone(), stop_rx, None));
             tokio::time::sleep(Duration::from_millis(2_010)).await;
             let _ = stop_tx.send(true);
             sched.await.unwrap();
@@ -468,11 +500,11 @@ mod tests {
         let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
         let frame = CaptureTime::now();
         table.update_frame(frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
-        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "the first CPM goes out");
-        assert!(rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "no frame since: no second CPM with the same reference time");
+        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "the first CPM goes out");
+        assert!(rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "no frame since: no second CPM with the same reference time");
         let later = CaptureTime { mono: frame.mono + Duration::from_millis(70), utc: frame.utc + Duration::from_millis(70), stream_us: 0 };
         table.update_frame(later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
-        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch)).is_empty(), "a new frame: a new CPM");
+        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "a new frame: a new CPM");
         assert_eq!(stats.lock().unwrap().repeats_withheld, 1);
     }
 

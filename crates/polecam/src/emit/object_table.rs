@@ -22,6 +22,8 @@ struct Inner {
     newest_capture: Option<CaptureTime>,
     /// When the last frame landed (monotonic).
     last_landing: Option<Instant>,
+    /// Frames landed so far: each landing's number (1, 2, …) orders the two cameras' writes.
+    landings: u64,
 }
 
 impl ObjectTable {
@@ -30,7 +32,8 @@ impl ObjectTable {
     }
 
     /// Records this frame's objects of one camera and remembers the frame's capture time.
-    pub fn update_frame(&self, captured: CaptureTime, objects: &[RoadObject]) {
+    /// Returns the landing's number.
+    pub fn update_frame(&self, captured: CaptureTime, objects: &[RoadObject]) -> u64 {
         let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         for o in objects {
             match g.objects.get_mut(&o.track_id) {
@@ -44,8 +47,11 @@ impl ObjectTable {
             g.newest_capture = Some(captured);
         }
         g.last_landing = Some(Instant::now());
+        g.landings += 1;
+        let landing = g.landings;
         drop(g);
         self.landed.notify_waiters();
+        landing
     }
 
     /// When the latest frame's objects landed.
@@ -61,12 +67,17 @@ impl ObjectTable {
     /// Copies objects observed within `max_age` of `now` into `out` (cleared first), ordered
     /// by track id, and drops entries older than `purge_after`.
     pub fn snapshot(&self, now: Instant, max_age: Duration, purge_after: Duration, out: &mut Vec<RoadObject>) -> Option<CaptureTime> {
+        self.snapshot_counted(now, max_age, purge_after, out).0
+    }
+
+    /// [`Self::snapshot`], and the number of the last landing it holds.
+    pub fn snapshot_counted(&self, now: Instant, max_age: Duration, purge_after: Duration, out: &mut Vec<RoadObject>) -> (Option<CaptureTime>, u64) {
         out.clear();
         let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         g.objects.retain(|_, o| o.captured.age(now) <= purge_after);
         out.extend(g.objects.values().filter(|o| o.captured.age(now) <= max_age).cloned());
         out.sort_by_key(|o| o.track_id);
-        g.newest_capture
+        (g.newest_capture, g.landings)
     }
 
     pub fn len(&self) -> usize {

@@ -227,9 +227,15 @@ impl CameraPath {
     /// [`Self::tracks`].
     pub fn process(&mut self, bgr: &[u8], w: u32, h: u32, captured: CaptureTime) -> Result<PathTimes, PathError> {
         let mut times = self.detect(bgr, w, h)?;
+        times.track_ms = self.track(captured);
+        Ok(times)
+    }
+
+    /// The tracker update on the current detections (after [`Self::detect`]); returns its ms.
+    /// The pipeline calls it in landing order (see `record`): the id allocator is shared.
+    pub fn track(&mut self, captured: CaptureTime) -> f64 {
         let t = Instant::now();
         self.tracker.update(&self.detections, captured, &mut self.tracks);
-        times.track_ms = ms(t, Instant::now());
-        Ok(times)
+        ms(t, Instant::now())
     }
 }

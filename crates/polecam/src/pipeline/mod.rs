@@ -12,9 +12,10 @@
 //! runtime. Between capture and inference a drop-oldest queue keeps latency bounded.
 
 mod camera_path;
+pub mod replay;
 mod worker;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -33,6 +34,7 @@ use crate::telemetry::live::{self, Live, LiveCamera};
 use crate::merge::MergeGate;
 use crate::output::{ObjectsSender, ObjectsWriter};
 use crate::queue::DropOldestQueue;
+use crate::record::{Recorder, RecordingFile, Session};
 use crate::telemetry::samples::StageTimes;
 use crate::track::IdAllocator;
 use crate::types::CameraId;
@@ -66,6 +68,8 @@ pub struct RunReport {
     pub emit: EmitStats,
     /// The broker link's counters, when `[mqtt]` named a broker.
     pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
+    /// The recording's counters, when recording.
+    pub recording: Option<Arc<crate::record::RecordStats>>,
     pub wall_s: f64,
 }
 
@@ -97,6 +101,9 @@ struct Shared {
     progress: Option<indicatif::MultiProgress>,
     /// The live view's streams (with a telemetry server only).
     live: Vec<Arc<LiveCamera>>,
+    /// The workers' turns from tracking to landing (see [`WorkerContext::order`]).
+    order: Arc<Mutex<()>>,
+    recorder: Option<Recorder>,
 }
 
 /// Runs the pipeline until the sources end (or `frames` per camera), emitting CPMs meanwhile.
@@ -114,6 +121,14 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if cams.is_empty() {
         return Err(anyhow!("no camera selected (config has {:?})", cfg.cameras.iter().map(|c| &c.name).collect::<Vec<_>>()));
     }
+    if cfg.privacy == crate::privacy::Privacy::Off {
+        tracing::warn!("privacy = \"off\" in {}: live view, annotated frames and recordings show people and number plates unmasked", cfg.source_path.display());
+    }
+    let recording = match &cfg.record.path {
+        Some(p) => Some(start_recording(&cfg, Path::new(p), opts.framing.unwrap_or(cfg.obu.framing))?),
+        None => None,
+    };
+    let recorder = recording.as_ref().map(|r| r.recorder().clone());
     let shared = Shared {
         cfg: cfg.clone(),
         table: Arc::new(ObjectTable::new()),
@@ -123,6 +138,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         merge_gate: cfg.merge.as_ref().map(|m| Arc::new(MergeGate::new(m))),
         progress: opts.progress.then(indicatif::MultiProgress::new),
         live: if cfg.telemetry.listen.is_some() { cams.iter().map(|c| Arc::new(LiveCamera::new(&c.name))).collect() } else { Vec::new() },
+        order: Arc::new(Mutex::new(())),
+        recorder: recorder.clone(),
     };
     let mut handles = Vec::new();
     let mut threads = Vec::new();
@@ -156,13 +173,26 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let link_stats = sender.as_ref().map(|s| s.stats().clone());
     let broker = connect_broker(&cfg, &rt)?;
     let mqtt_out = broker.as_ref().map(|b| emit::MqttOut::new(b.link.handle(), &cfg.mqtt, &emit_cfg));
-    let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, mqtt_out, emit_stats.clone(), stop_rx.clone()));
+    let observer = recorder.clone().map(|r| {
+        let mut json = Vec::with_capacity(4096);
+        Box::new(move |now: Instant, at: std::time::SystemTime, built: &emit::BuiltCycle| {
+            json.clear();
+            if !built.segments.is_empty() && serde_json::to_writer(&mut json, &built.cpm).is_err() {
+                json.clear();
+            }
+            r.cycle(now, at, built, &json);
+        }) as emit::CycleObserver
+    });
+    let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, mqtt_out, emit_stats.clone(), stop_rx.clone(), observer));
     let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
     let mut health = Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale);
     if let Some(b) = &broker {
         health = health.with_mqtt(b.link.stats().clone());
     }
     let health = Arc::new(health);
+    if let Some(r) = &recorder {
+        rt.spawn(record_health(health.clone(), r.clone(), cfg.pole.station_id, stop_rx.clone()));
+    }
     if let Some(b) = &broker {
         rt.spawn(publish_health(health.clone(), b.link.handle(), b.health_topic.clone(), cfg.pole.station_id, Duration::from_secs_f64(cfg.mqtt.health_every_s), stop_rx));
     }
@@ -184,11 +214,50 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if let Some(w) = writer {
         w.finish()?;
     }
+    let recording_stats = recording.as_ref().map(|r| r.recorder().stats.clone());
+    if let Some(r) = recording {
+        let stats = r.recorder().stats.clone();
+        let path = r.finish()?;
+        tracing::info!("recorded {} ({} messages, {} images, {:.1} MB)", path.display(), stats.messages.load(Ordering::Relaxed), stats.images.load(Ordering::Relaxed), stats.bytes.load(Ordering::Relaxed) as f64 / 1e6);
+    }
     if let Some(e) = worker_error {
         return Err(e);
     }
     let emit = emit_stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    Ok(RunReport { cameras: handles.iter().map(report_of).collect(), emit, mqtt, wall_s: started.elapsed().as_secs_f64() })
+    Ok(RunReport { cameras: handles.iter().map(report_of).collect(), emit, mqtt, recording: recording_stats, wall_s: started.elapsed().as_secs_f64() })
+}
+
+/// Opens the recording: the session message holds the config as read and each calibration's
+/// hash, so that `polecam replay` rebuilds this pipeline (and refuses a changed calibration).
+fn start_recording(cfg: &Config, path: &Path, framing: v2x::framing::Framing) -> anyhow::Result<RecordingFile> {
+    use sha2::Digest;
+    let config_text = std::fs::read_to_string(&cfg.source_path).with_context(|| format!("{}", cfg.source_path.display()))?;
+    let mut calibration_sha256 = std::collections::BTreeMap::new();
+    for c in &cfg.cameras {
+        let bytes = std::fs::read(&c.calibration.path).with_context(|| format!("camera '{}': {}", c.name, c.calibration.path.display()))?;
+        let hex: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        calibration_sha256.insert(c.name.clone(), hex);
+    }
+    let config_path = std::fs::canonicalize(&cfg.source_path).unwrap_or_else(|_| cfg.source_path.clone());
+    let session = Session { polecam_version: env!("CARGO_PKG_VERSION").into(), config_path, config_text, framing, calibration_sha256, epoch_utc_ns: 0 };
+    let file = Recorder::create(path, cfg.record.clone(), session)?;
+    tracing::info!("recording to {} (frames at {} Hz per camera, masked: {:?})", path.display(), cfg.record.image_hz, cfg.privacy);
+    Ok(file)
+}
+
+/// The health status into the recording once a second.
+async fn record_health(health: Arc<Health>, recorder: Recorder, station_id: u32, mut stop: tokio::sync::watch::Receiver<bool>) {
+    let mut ticker = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = stop.changed() => {}
+        }
+        if *stop.borrow() {
+            break;
+        }
+        recorder.health(health.status_json(station_id).to_string());
+    }
 }
 
 /// The pole's broker link and its retained health topic.
@@ -278,6 +347,8 @@ fn start_camera(shared: &Shared, cam: &Camera, opts: &RunOptions) -> anyhow::Res
         stop: shared.stop.clone(),
         merge_gate: shared.merge_gate.clone().filter(|g| g.camera == cam.name),
         live: shared.live.iter().find(|l| l.name == cam.name).cloned(),
+        order: shared.order.clone(),
+        recorder: shared.recorder.clone(),
     };
     let worker = std::thread::Builder::new().name(format!("infer-{}", cam.name)).spawn(move || {
         let r = worker::run(ctx, bar.as_ref());

@@ -19,6 +19,8 @@ use crate::telemetry::health::CameraHandle;
 use crate::merge::MergeGate;
 use crate::telemetry::live::{LiveCamera, LIVE_MAX_WIDTH};
 use crate::output::{annotate_and_write, draw_overlay, LabelRect, ObjectsSender};
+use crate::privacy::{self, Privacy};
+use crate::record::Recorder;
 use crate::queue::PopError;
 use crate::telemetry::samples::Stage;
 use crate::track::IdAllocator;
@@ -37,6 +39,10 @@ pub(super) struct WorkerContext {
     pub stop: Arc<AtomicBool>,
     pub merge_gate: Option<Arc<MergeGate>>,
     pub live: Option<Arc<LiveCamera>>,
+    /// Held from the tracker update to the object table's landing: the two cameras' workers
+    /// take turns there, so the landing order is the id allocator's order too (`record`).
+    pub order: Arc<Mutex<()>>,
+    pub recorder: Option<Recorder>,
 }
 
 struct Worker {
@@ -46,6 +52,17 @@ struct Worker {
     objects: Vec<RoadObject>,
     labels: Vec<LabelRect>,
     live_buffers: LiveBuffers,
+    privacy: PrivacyBuffers,
+    /// Stream time of the last frame recorded as an image.
+    last_image_us: Option<i64>,
+}
+
+/// What masking and the recorded image reuse frame after frame.
+#[derive(Default)]
+struct PrivacyBuffers {
+    rects: Vec<opencv::core::Rect>,
+    small: opencv::core::Mat,
+    jpeg: opencv::core::Vector<u8>,
 }
 
 /// Loads the model and runs the camera path until its queue closes or `stop` is set.
@@ -66,6 +83,8 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         objects: Vec::with_capacity(64),
         labels: Vec::with_capacity(64),
         live_buffers: LiveBuffers::default(),
+        privacy: PrivacyBuffers::default(),
+        last_image_us: None,
     };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
@@ -93,7 +112,7 @@ impl Worker {
             tracing::warn!("camera '{name}': frame {} is not continuous 8-bit BGR; skipped", frame.index);
             return Ok(frame.image);
         };
-        let times = match self.path.process(bytes, w, h, frame.captured) {
+        let mut times = match self.path.detect(bytes, w, h) {
             Ok(t) => t,
             Err(PathError::Frame(e)) => {
                 tracing::warn!("camera '{name}': frame {}: {e}", frame.index);
@@ -103,9 +122,19 @@ impl Worker {
         };
         let handle = &self.ctx.handle;
         *handle.input_size.lock().unwrap_or_else(|e| e.into_inner()) = self.path.input_size();
-        let t_project = Instant::now();
-        self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
-        self.ctx.table.update_frame(frame.captured, &self.objects);
+        let t_project;
+        {
+            let _turn = self.ctx.order.lock().unwrap_or_else(|e| e.into_inner());
+            times.track_ms = self.path.track(frame.captured);
+            t_project = Instant::now();
+            self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
+            let landing = self.ctx.table.update_frame(frame.captured, &self.objects);
+            if let Some(r) = &self.ctx.recorder {
+                let t = Instant::now();
+                r.frame(name, frame.index, landing, frame.captured, (w, h), self.path.detections(), &self.objects);
+                r.worker_time(t.elapsed());
+            }
+        }
         if let Some(g) = &self.ctx.merge_gate {
             g.observe(&self.objects);
         }
@@ -114,8 +143,31 @@ impl Worker {
         if let Some(out) = &self.ctx.objects_out {
             out.send(&self.objects)?;
         }
-        if let Some(live) = self.ctx.live.as_ref().filter(|l| l.wants_frame(t_end)) {
-            if let Err(e) = self.live_buffers.render(&frame.image, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels, live) {
+        let live = self.ctx.live.as_ref().filter(|l| l.wants_frame(t_end));
+        let record_image = self.ctx.recorder.as_ref().filter(|r| {
+            r.config.image_hz > 0.0 && self.last_image_us.is_none_or(|last| (frame.captured.stream_us - last) as f64 >= 1e6 / r.config.image_hz)
+        });
+        // Pixels leave the process below: people and plates are masked first (privacy.rs).
+        let t_mask = Instant::now();
+        if (live.is_some() || record_image.is_some() || self.ctx.annotate.is_some()) && self.ctx.cfg.privacy == Privacy::Mask {
+            let p = &mut self.privacy;
+            if let Err(e) = privacy::mask(&mut frame.image, self.path.detections(), &mut p.rects) {
+                // Never an unmasked image: without the mask this frame's pixels stay in.
+                tracing::warn!("camera '{name}': frame {}: masking failed ({e}); its image is not shown or recorded", frame.index);
+                return Ok(frame.image);
+            }
+        }
+        if let Some(r) = record_image {
+            self.last_image_us = Some(frame.captured.stream_us);
+            match self.privacy.encode(&frame.image, r.config.image_max_width, r.config.jpeg_quality) {
+                Ok(jpeg) => r.image(&handle.id.name, frame.captured, jpeg),
+                Err(e) => tracing::warn!("camera '{name}': recorded frame {}: {e}", frame.index),
+            }
+            // The mask is the recording's cost where nothing else wanted pixels of this frame.
+            r.worker_time(t_mask.elapsed());
+        }
+        if let Some(live) = live {
+            if let Err(e) = self.live_buffers.render(&frame.image, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels, live) {
                 tracing::warn!("camera '{name}': live view frame {}: {e}", frame.index);
             }
         }
@@ -139,6 +191,23 @@ impl Worker {
     }
 }
 
+impl PrivacyBuffers {
+    /// The (masked) frame as the recording keeps it: at most `max_width` wide, JPEG.
+    fn encode(&mut self, image: &opencv::core::Mat, max_width: u32, quality: i32) -> opencv::Result<Vec<u8>> {
+        use opencv::{imgcodecs, imgproc};
+        let src = if image.cols() > max_width as i32 {
+            let scale = max_width as f64 / image.cols() as f64;
+            imgproc::resize(image, &mut self.small, opencv::core::Size::new(0, 0), scale, scale, imgproc::INTER_AREA)?;
+            &self.small
+        } else {
+            image
+        };
+        let params: opencv::core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, quality].into_iter().collect();
+        imgcodecs::imencode(".jpg", src, &mut self.jpeg, &params)?;
+        Ok(self.jpeg.to_vec())
+    }
+}
+
 /// Buffers of the live view, reused frame after frame: the overlay copy, its downscaled
 /// version, the JPEG.
 #[derive(Default)]
@@ -150,7 +219,8 @@ struct LiveBuffers {
 
 impl LiveBuffers {
     /// Renders a frame's overlay into the live view (downscaled, JPEG).
-    fn render(&mut self, image: &opencv::core::Mat, roi: &crate::roi::RoiConfig, calibration: &crate::geometry::Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>, live: &LiveCamera) -> opencv::Result<()> {
+    #[allow(clippy::too_many_arguments)]
+    fn render(&mut self, image: &opencv::core::Mat, index: u64, roi: &crate::roi::RoiConfig, calibration: &crate::geometry::Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>, live: &LiveCamera) -> opencv::Result<()> {
         use opencv::{imgcodecs, imgproc};
         let t0 = Instant::now();
         image.copy_to(&mut self.overlay)?;
@@ -164,7 +234,7 @@ impl LiveBuffers {
         };
         let params: opencv::core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, 70].into_iter().collect();
         imgcodecs::imencode(".jpg", src, &mut self.jpeg, &params)?;
-        live.publish(self.jpeg.to_vec(), t0.elapsed().as_secs_f64() * 1e3);
+        live.publish(self.jpeg.to_vec(), index, t0.elapsed().as_secs_f64() * 1e3);
         Ok(())
     }
 }

@@ -34,8 +34,8 @@ const PAGE: &str = include_str!("live_page.html");
 pub struct LiveCamera {
     pub name: String,
     viewers: AtomicUsize,
-    /// (generation, JPEG) of the newest live frame.
-    frame: Mutex<(u64, Arc<Vec<u8>>)>,
+    /// (generation, JPEG, the camera's frame index) of the newest live frame.
+    frame: Mutex<(u64, Arc<Vec<u8>>, u64)>,
     fresh: Condvar,
     last_rendered: Mutex<Option<Instant>>,
     /// How long rendering + encoding a live frame took (ms): the view's cost to the camera path.
@@ -47,7 +47,7 @@ impl LiveCamera {
         Self {
             name: name.to_string(),
             viewers: AtomicUsize::new(0),
-            frame: Mutex::new((0, Arc::new(Vec::new()))),
+            frame: Mutex::new((0, Arc::new(Vec::new()), 0)),
             fresh: Condvar::new(),
             last_rendered: Mutex::new(None),
             render_ms: Mutex::new(Samples::new(1024)),
@@ -68,19 +68,20 @@ impl LiveCamera {
         true
     }
 
-    /// Hands a new JPEG to every viewer; `render_ms` is what making it cost.
-    pub fn publish(&self, jpeg: Vec<u8>, render_ms: f64) {
+    /// Hands a new JPEG of camera frame `frame_index` to every viewer; `render_ms` is what
+    /// making it cost.
+    pub fn publish(&self, jpeg: Vec<u8>, frame_index: u64, render_ms: f64) {
         self.render_ms.lock().unwrap_or_else(|e| e.into_inner()).push(render_ms);
         let mut f = self.frame.lock().unwrap_or_else(|e| e.into_inner());
-        *f = (f.0 + 1, Arc::new(jpeg));
+        *f = (f.0 + 1, Arc::new(jpeg), frame_index);
         self.fresh.notify_all();
     }
 
     /// The newest frame after generation `seen`, waiting up to `timeout`.
-    fn next_frame(&self, seen: u64, timeout: Duration) -> Option<(u64, Arc<Vec<u8>>)> {
+    fn next_frame(&self, seen: u64, timeout: Duration) -> Option<(u64, Arc<Vec<u8>>, u64)> {
         let f = self.frame.lock().unwrap_or_else(|e| e.into_inner());
         let (f, _) = self.fresh.wait_timeout_while(f, timeout, |f| f.0 <= seen).unwrap_or_else(|e| e.into_inner());
-        (f.0 > seen).then(|| (f.0, f.1.clone()))
+        (f.0 > seen).then(|| (f.0, f.1.clone(), f.2))
     }
 }
 
@@ -170,9 +171,10 @@ fn stream(req: tiny_http::Request, cam: Arc<LiveCamera>) {
     }
     let mut seen = 0;
     loop {
-        let Some((g, jpeg)) = cam.next_frame(seen, Duration::from_secs(2)) else { continue };
+        let Some((g, jpeg, index)) = cam.next_frame(seen, Duration::from_secs(2)) else { continue };
         seen = g;
-        let part = format!("--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\n\r\n", jpeg.len());
+        // The frame's index lets a client match the picture to the recording's detections.
+        let part = format!("--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\nX-Frame-Index: {index}\r\n\r\n", jpeg.len());
         if w.write_all(part.as_bytes()).and_then(|_| w.write_all(&jpeg)).and_then(|_| w.write_all(b"\r\n")).and_then(|_| w.flush()).is_err() {
             return;
         }

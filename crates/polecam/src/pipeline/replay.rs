@@ -1,0 +1,179 @@
+//! `polecam replay FILE.mcap`: the tracker, the estimators and the CPM scheduler run again on
+//! a recording's detections, on the recording's clocks, and rebuild its CPMs byte for byte.
+//!
+//! What makes it exact: the recording holds each frame's detections as the detector gave
+//! them (f32, round-tripped through JSON), its three clocks (monotonic, UTC, stream), and its
+//! landing number — the order in which the two camera workers took their turn from the
+//! tracker update to the object table (the id allocator is shared, so this order decides the
+//! ids) — and each CPM cycle's monotonic time and the last landing its snapshot held. Replay
+//! lands the frames in that order, runs each cycle after its landings at its own time, and the
+//! cycle ([`emit::build_cycle`]) reads no clock of its own.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{anyhow, Context};
+
+use crate::config::Config;
+use crate::emit::{self, EmitStats, ObjectTable, Scratch};
+use crate::geometry::Projector;
+use crate::record::{topics, CpmCycle, FrameDetections, Session};
+use crate::track::{IdAllocator, Tracker};
+use crate::types::{CameraId, CaptureTime, Detection, RoadObject, TrackState};
+
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Write the rebuilt CPMs here (GN + BTP-B around each, as `polecam run --pcap` does).
+    pub pcap: Option<PathBuf>,
+    /// Use this config instead of the one the recording holds (its calibrations must match).
+    pub config: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct ReplayReport {
+    pub frames: usize,
+    pub cycles: usize,
+    /// Every rebuilt CPM segment, in order.
+    pub cpms: Vec<Vec<u8>>,
+    /// The recorded CPM segments that the rebuilt ones equal, position by position.
+    pub identical: usize,
+    pub recorded: usize,
+}
+
+impl ReplayReport {
+    pub fn exact(&self) -> bool {
+        self.identical == self.recorded && self.cpms.len() == self.recorded
+    }
+}
+
+/// One camera's state in the replay.
+struct CameraReplay {
+    tracker: Tracker,
+    projector: Projector,
+    tracks: Vec<TrackState>,
+    objects: Vec<RoadObject>,
+    detections: Vec<Detection>,
+}
+
+/// What a recording holds for replay.
+struct Recording {
+    session: Session,
+    frames: Vec<FrameDetections>,
+    cycles: Vec<CpmCycle>,
+    cpms: Vec<Vec<u8>>,
+}
+
+fn read_recording(path: &Path) -> anyhow::Result<Recording> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
+    let (mut session, mut frames, mut cycles, mut cpms) = (None, Vec::new(), Vec::new(), Vec::new());
+    let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", path.display()))?;
+    for (n, m) in stream.enumerate() {
+        // A damaged tail (a recording cut by a power loss) keeps what came before it.
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!("{}: message {n}: {e}; replaying what came before", path.display());
+                break;
+            }
+        };
+        let topic = m.channel.topic.as_str();
+        let bad = |e: serde_json::Error| anyhow!("{}: message {n} on {topic}: {e}", path.display());
+        if topic == topics::SESSION {
+            session = Some(serde_json::from_slice::<Session>(&m.data).map_err(bad)?);
+        } else if topic == topics::CPM_CYCLE {
+            cycles.push(serde_json::from_slice::<CpmCycle>(&m.data).map_err(bad)?);
+        } else if topic == topics::CPM {
+            cpms.push(m.data.to_vec());
+        } else if m.channel.schema.as_ref().is_some_and(|s| s.name == "polecam.FrameDetections") {
+            frames.push(serde_json::from_slice::<FrameDetections>(&m.data).map_err(bad)?);
+        }
+    }
+    let session = session.ok_or_else(|| anyhow!("{}: no {} message: not a polecam recording", path.display(), topics::SESSION))?;
+    Ok(Recording { session, frames, cycles, cpms })
+}
+
+fn sha256_hex(path: &Path) -> anyhow::Result<String> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
+    Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Replays a recording; see the module's documentation.
+pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport> {
+    let Recording { session, mut frames, mut cycles, cpms: recorded } = read_recording(path)?;
+    let cfg = match &opts.config {
+        Some(c) => Config::load(c)?,
+        None => Config::from_toml(&session.config_text, &session.config_path).map_err(|e| anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display()))?,
+    };
+    for c in &cfg.cameras {
+        let want = session.calibration_sha256.get(&c.name).ok_or_else(|| anyhow!("camera '{}' is not in the recording {}", c.name, path.display()))?;
+        let have = sha256_hex(&c.calibration.path)?;
+        if &have != want {
+            return Err(anyhow!("camera '{}': calibration {} changed since the recording (SHA-256 {have}, recorded {want}): the replay would not be the recording's", c.name, c.calibration.path.display()));
+        }
+    }
+    frames.sort_by_key(|f| f.landing);
+    cycles.sort_by_key(|c| c.now_mono_ns);
+    let ids = IdAllocator::shared();
+    let horizon = cfg.tracker.max_lost_frames as u64 + 2;
+    let mut cameras: HashMap<String, CameraReplay> = HashMap::new();
+    for c in &cfg.cameras {
+        let id = CameraId { name: Arc::from(c.name.as_str()), sensor_id: c.sensor_id };
+        cameras.insert(
+            c.name.clone(),
+            CameraReplay {
+                tracker: Tracker::new(cfg.tracker.clone(), ids.clone()),
+                projector: Projector::new(id, c.calibration.clone(), c.heading_deg, &cfg.geometry, horizon),
+                tracks: Vec::with_capacity(64),
+                objects: Vec::with_capacity(64),
+                detections: Vec::with_capacity(128),
+            },
+        );
+    }
+    let emit_cfg = cfg.emit_config();
+    let table = ObjectTable::new();
+    let stats = Mutex::new(EmitStats::default());
+    let mut scratch = Scratch::new();
+    // The recording's monotonic origin, here: every duration between two recorded instants is
+    // the same number of nanoseconds as it was.
+    let epoch = Instant::now() + Duration::from_secs(3600);
+    let at = |ns: i64| if ns >= 0 { epoch + Duration::from_nanos(ns as u64) } else { epoch - Duration::from_nanos(ns.unsigned_abs()) };
+    let mut pcap = match &opts.pcap {
+        Some(p) => Some(v2x::pcap::PcapWriter::create(p)?),
+        None => None,
+    };
+    let source = v2x::framing::GnSource::new(emit_cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, emit_cfg.pole).with_position_accuracy_m(emit_cfg.pole.semi_major_m);
+    let mut report = ReplayReport { recorded: recorded.len(), ..Default::default() };
+    let mut next = 0;
+    for cycle in &cycles {
+        while next < frames.len() && frames[next].landing <= cycle.landing {
+            let f = &frames[next];
+            next += 1;
+            let Some(cam) = cameras.get_mut(&f.camera) else {
+                return Err(anyhow!("{}: frame {} of camera '{}', which the config does not have", path.display(), f.frame, f.camera));
+            };
+            let captured = CaptureTime { mono: at(f.mono_ns), utc: SystemTime::UNIX_EPOCH + Duration::from_nanos(f.utc_ns), stream_us: f.stream_us };
+            cam.detections.clear();
+            cam.detections.extend(f.detections.iter().map(Detection::from));
+            cam.tracker.update(&cam.detections, captured, &mut cam.tracks);
+            cam.projector.project(f.frame, captured, &cam.tracks, &mut cam.objects);
+            table.update_frame(captured, &cam.objects);
+            report.frames += 1;
+        }
+        let built = emit::build_cycle(&emit_cfg, &table, at(cycle.now_mono_ns), &stats, &mut scratch);
+        report.cycles += 1;
+        let sent = SystemTime::UNIX_EPOCH + Duration::from_nanos(cycle.sent_utc_ns);
+        for seg in built.segments {
+            if let Some(p) = pcap.as_mut() {
+                p.record(sent, v2x::framing::MessageKind::Cpm, &seg, None, &source)?;
+            }
+            if recorded.get(report.cpms.len()) == Some(&seg) {
+                report.identical += 1;
+            }
+            report.cpms.push(seg);
+        }
+    }
+    Ok(report)
+}

@@ -1,0 +1,88 @@
+//! Recording, replay and privacy (issue 29), end to end on the demo: `polecam run --record`
+//! writes an MCAP file that Foxglove's own Python reader reads through (JPEG frames as
+//! foxglove.CompressedImage, the CPMs on /cpm equal to what the pcap shows was sent);
+//! `polecam replay` rebuilds those CPMs byte for byte from the recorded detections; and no
+//! image that leaves the process — recorded frames, annotated frames, the live MJPEG stream a
+//! browser would show — shows a person or a number plate band of the detector unpixelated
+//! (tests/record/check_recording.py, which also checks that its measure fails on unmasked
+//! regions).
+
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn the_demo_records_replays_to_the_same_cpms_and_shows_no_unmasked_person_or_plate() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let config = d.join("demo.toml");
+    std::fs::write(&config, format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", common::demo_config_text())).unwrap();
+    // An OBU that listens, so that every CPM is sent (and recorded in the pcap) once.
+    let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let obu_url = format!("udp://{}", obu.local_addr().unwrap());
+    let live = Command::new("python3")
+        .arg(common::repo().join("tests/record/grab_live.py"))
+        .arg(format!("http://127.0.0.1:{port}"))
+        .arg("right")
+        .arg(d.join("live"))
+        .arg("40")
+        .spawn()
+        .expect("python3");
+    let run = common::polecam()
+        .args(["run", "--frames", "150", "--fast", "--obu", &obu_url, "--pcap"])
+        .arg(d.join("run.pcap"))
+        .arg("--record")
+        .arg(d.join("run.mcap"))
+        .arg("--annotate")
+        .arg(d.join("annotated"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let grabbed = live.wait_with_output().unwrap();
+    assert!(grabbed.status.success(), "the live stream: {grabbed:?}");
+
+    let replay = common::polecam().arg("replay").arg(d.join("run.mcap")).arg("--pcap").arg(d.join("replay.pcap")).output().unwrap();
+    let said = String::from_utf8_lossy(&replay.stderr).to_string();
+    assert!(replay.status.success() && said.contains("byte-identical"), "{said}");
+
+    let check = Command::new("python3")
+        .arg(common::repo().join("tests/record/check_recording.py"))
+        .arg("--asn1")
+        .arg(common::assets().join("asn1"))
+        .arg("--mcap")
+        .arg(d.join("run.mcap"))
+        .arg("--pcap")
+        .arg(d.join("run.pcap"))
+        .arg("--replay-pcap")
+        .arg(d.join("replay.pcap"))
+        .arg("--annotated")
+        .arg(d.join("annotated"))
+        .arg("--live")
+        .arg(d.join("live"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout).to_string() + &String::from_utf8_lossy(&check.stderr);
+    assert!(check.status.success(), "{text}");
+    assert!(text.contains("privacy, live:") && text.contains("privacy, annotated:"), "{text}");
+}
+
+/// A recording whose calibration changed since is refused by name, not replayed into other CPMs.
+#[test]
+fn replay_refuses_a_recording_whose_calibration_changed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cal = d.join("left.toml");
+    std::fs::copy(common::repo().join("calibration/left.toml"), &cal).unwrap();
+    let text = common::demo_config_text().replace(&format!("{}/calibration/left.toml", common::repo().display()), &cal.display().to_string());
+    let config = d.join("demo.toml");
+    std::fs::write(&config, text).unwrap();
+    let run = common::polecam().args(["run", "--frames", "20", "--fast", "--camera", "left", "--record"]).arg(d.join("r.mcap")).arg("--config").arg(&config).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    std::fs::write(&cal, std::fs::read_to_string(&cal).unwrap() + "\n# edited\n").unwrap();
+    let replay = common::polecam().arg("replay").arg(d.join("r.mcap")).output().unwrap();
+    let said = String::from_utf8_lossy(&replay.stderr);
+    assert!(!replay.status.success() && said.contains("camera 'left'") && said.contains("changed since the recording"), "{said}");
+}
