@@ -200,7 +200,7 @@ fn recording_cost(cfg: &Config, names: &[String], frames: u64) -> anyhow::Result
     let (c1, _) = process_usage();
     let recorded = run_streams_recording(cfg, names.to_vec(), frames, true, None, Some(&file)).context("real-time run with recording")?;
     let (c2, _) = process_usage();
-    let own = recorded.recording.as_ref().map_or(0.0, |s| (s.writer_cpu_ns.load(std::sync::atomic::Ordering::Relaxed) + s.worker_ns.load(std::sync::atomic::Ordering::Relaxed)) as f64 / 1e9);
+    let own = recorded.recording.as_ref().map_or(0.0, |s| (s.writer_cpu_ns.load(std::sync::atomic::Ordering::Relaxed) + s.producer_ns.load(std::sync::atomic::Ordering::Relaxed)) as f64 / 1e9);
     let bytes = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
     let _ = std::fs::remove_file(&file);
     let (cpu_plain, cpu_rec) = (c1 - c0, c2 - c1);

@@ -29,6 +29,7 @@ pub mod merge;
 pub mod message;
 pub mod pcap;
 pub mod problems;
+pub mod recording;
 pub mod mqtt;
 pub mod security;
 pub mod tile;

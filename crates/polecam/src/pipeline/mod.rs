@@ -69,7 +69,7 @@ pub struct RunReport {
     /// The broker link's counters, when `[mqtt]` named a broker.
     pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
     /// The recording's counters, when recording.
-    pub recording: Option<Arc<crate::record::RecordStats>>,
+    pub recording: Option<Arc<v2x::recording::RecordStats>>,
     pub wall_s: f64,
 }
 
@@ -214,11 +214,12 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if let Some(w) = writer {
         w.finish()?;
     }
-    let recording_stats = recording.as_ref().map(|r| r.recorder().stats.clone());
+    let recording_stats = recording.as_ref().map(|r| r.recorder().stats().clone());
+    drop(recorder);
     if let Some(r) = recording {
-        let stats = r.recorder().stats.clone();
+        let stats = r.recorder().stats().clone();
         let path = r.finish()?;
-        tracing::info!("recorded {} ({} messages, {} images, {:.1} MB)", path.display(), stats.messages.load(Ordering::Relaxed), stats.images.load(Ordering::Relaxed), stats.bytes.load(Ordering::Relaxed) as f64 / 1e6);
+        tracing::info!("recorded {} ({} messages, {} images, {:.1} MB)", path.display(), stats.jobs.load(Ordering::Relaxed), stats.images.load(Ordering::Relaxed), stats.bytes.load(Ordering::Relaxed) as f64 / 1e6);
     }
     if let Some(e) = worker_error {
         return Err(e);

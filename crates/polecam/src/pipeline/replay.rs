@@ -66,28 +66,17 @@ struct Recording {
 }
 
 fn read_recording(path: &Path) -> anyhow::Result<Recording> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
     let (mut session, mut frames, mut cycles, mut cpms) = (None, Vec::new(), Vec::new(), Vec::new());
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", path.display()))?;
-    for (n, m) in stream.enumerate() {
-        // A damaged tail (a recording cut by a power loss) keeps what came before it.
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                tracing::warn!("{}: message {n}: {e}; replaying what came before", path.display());
-                break;
-            }
-        };
-        let topic = m.channel.topic.as_str();
+    for (n, (topic, schema, _, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
         let bad = |e: serde_json::Error| anyhow!("{}: message {n} on {topic}: {e}", path.display());
         if topic == topics::SESSION {
-            session = Some(serde_json::from_slice::<Session>(&m.data).map_err(bad)?);
+            session = Some(serde_json::from_slice::<Session>(&data).map_err(bad)?);
         } else if topic == topics::CPM_CYCLE {
-            cycles.push(serde_json::from_slice::<CpmCycle>(&m.data).map_err(bad)?);
+            cycles.push(serde_json::from_slice::<CpmCycle>(&data).map_err(bad)?);
         } else if topic == topics::CPM {
-            cpms.push(m.data.to_vec());
-        } else if m.channel.schema.as_ref().is_some_and(|s| s.name == "polecam.FrameDetections") {
-            frames.push(serde_json::from_slice::<FrameDetections>(&m.data).map_err(bad)?);
+            cpms.push(data);
+        } else if schema == "polecam.FrameDetections" {
+            frames.push(serde_json::from_slice::<FrameDetections>(&data).map_err(bad)?);
         }
     }
     let session = session.ok_or_else(|| anyhow!("{}: no {} message: not a polecam recording", path.display(), topics::SESSION))?;

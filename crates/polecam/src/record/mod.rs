@@ -13,24 +13,22 @@
 //! in landing order and each cycle after its landings reproduces the tracker's id allocation
 //! across both cameras, the object table the scheduler read and so the same CPM bytes.
 //!
-//! The writer runs on its own thread behind a bounded drop-oldest queue: a slow disk loses
-//! recorded messages (counted, [`RecordStats`]), never delays a frame or a CPM.
+//! The writer ([`v2x::recording`]) runs on its own thread behind a bounded drop-oldest queue:
+//! a slow disk loses recorded messages (counted), never delays a frame or a CPM; the JSON is
+//! serialised there too, not on the camera workers.
 
-use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::BufWriter;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
 use base64::Engine;
 use serde::{Deserialize, Serialize};
+use v2x::recording::{stamp, utc_ns, McapSink, RecordStats, RecordingHandle, RecordingThread};
 
 use crate::emit::BuiltCycle;
 use crate::output::object_json;
-use crate::queue::{DropOldestQueue, PopError};
 use crate::types::{CaptureTime, Detection, RoadObject};
 use crate::validation::Problems;
 
@@ -177,85 +175,33 @@ pub struct CpmCycle {
     pub sent_utc_ns: u64,
 }
 
-/// What the recorder has done.
-#[derive(Debug, Default)]
-pub struct RecordStats {
-    pub messages: AtomicU64,
-    pub bytes: AtomicU64,
-    pub images: AtomicU64,
-    pub write_errors: AtomicU64,
-    /// CPU time of the writer thread (ns, from /proc at its end) and what recording cost the
-    /// camera workers (ns of wall time: masking for the recorded frame, JPEG, the hand-over).
-    pub writer_cpu_ns: AtomicU64,
-    pub worker_ns: AtomicU64,
-}
-
-/// This thread's CPU time (user + system, ns), from /proc/thread-self/stat (clock ticks).
-fn thread_cpu_ns() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
-    let f: Vec<&str> = s.rsplit_once(')')?.1.split_whitespace().collect();
-    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    Some(ticks * 10_000_000) // USER_HZ = 100 on Linux
-}
-
-enum Item {
-    Frame { record: FrameDetections, captured_utc_ns: u64, objects: Vec<RoadObject> },
-    Image { camera: Arc<str>, utc_ns: u64, jpeg: Vec<u8> },
-    Cycle { record: CpmCycle, reference_utc_ns: u64, segments: Vec<Vec<u8>>, json: Vec<u8> },
-    Health { utc_ns: u64, json: String },
-}
-
 /// The recording handle the camera workers and the scheduler share.
 #[derive(Clone)]
 pub struct Recorder {
-    queue: Arc<DropOldestQueue<Item>>,
+    handle: RecordingHandle,
     epoch: Instant,
     pub config: RecordConfig,
-    pub stats: Arc<RecordStats>,
 }
 
-/// The writer thread; [`RecordingFile::finish`] closes the queue and writes the MCAP summary.
+/// The writer thread; [`RecordingFile::finish`] writes what is queued and the MCAP summary.
 pub struct RecordingFile {
-    path: PathBuf,
-    thread: JoinHandle<anyhow::Result<()>>,
+    thread: RecordingThread,
     recorder: Recorder,
-}
-
-pub fn utc_ns(t: SystemTime) -> u64 {
-    t.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 impl Recorder {
     /// Creates the file and starts the writer; `session` is written first.
     pub fn create(path: &Path, config: RecordConfig, mut session: Session) -> anyhow::Result<RecordingFile> {
-        let file = File::create(path).map_err(|e| anyhow::anyhow!("--record {}: {e}", path.display()))?;
         let epoch = Instant::now();
         session.epoch_utc_ns = utc_ns(SystemTime::now());
-        let mut sink = Sink::new(BufWriter::new(file))?;
-        sink.json(topics::SESSION, "polecam.Session", session.epoch_utc_ns, session.epoch_utc_ns, &serde_json::to_vec(&session)?)?;
-        let queue = DropOldestQueue::new(config.queue_messages);
-        let recorder = Recorder { queue: queue.clone(), epoch, config, stats: Arc::new(RecordStats::default()) };
-        let stats = recorder.stats.clone();
-        let shown = path.to_owned();
-        let thread = std::thread::Builder::new().name("record".into()).spawn(move || {
-            loop {
-                match queue.pop_timeout(Duration::from_millis(200)) {
-                    Ok(item) => {
-                        if let Err(e) = sink.item(item, &stats) {
-                            if stats.write_errors.fetch_add(1, Ordering::Relaxed) == 0 {
-                                tracing::warn!("recording {}: {e}", shown.display());
-                            }
-                        }
-                    }
-                    Err(PopError::Timeout) => {}
-                    Err(PopError::Closed) => break,
-                }
-            }
-            let finished = sink.finish().map_err(|e| anyhow::anyhow!("recording {}: {e}", shown.display()));
-            stats.writer_cpu_ns.store(thread_cpu_ns().unwrap_or(0), Ordering::Relaxed);
-            finished
-        })?;
-        Ok(RecordingFile { path: path.to_owned(), thread, recorder })
+        let first: v2x::recording::Job = Box::new(move |sink: &mut McapSink| sink.json(topics::SESSION, "polecam.Session", session.epoch_utc_ns, session.epoch_utc_ns, &session));
+        let thread = RecordingThread::create(path, "polecam", config.queue_messages, first).map_err(|e| anyhow::anyhow!("--record {e}"))?;
+        let recorder = Recorder { handle: thread.handle().clone(), epoch, config };
+        Ok(RecordingFile { thread, recorder })
+    }
+
+    pub fn stats(&self) -> &Arc<RecordStats> {
+        &self.handle.stats
     }
 
     /// Monotonic time as ns after the recording's origin (negative before it).
@@ -266,19 +212,9 @@ impl Recorder {
         }
     }
 
-    fn push(&self, item: Item) {
-        // The oldest message goes when the writer falls behind; the queue counts it.
-        let _ = self.queue.push(item);
-    }
-
     /// Adds what recording cost a camera worker.
     pub fn worker_time(&self, took: Duration) {
-        self.stats.worker_ns.fetch_add(took.as_nanos() as u64, Ordering::Relaxed);
-    }
-
-    /// Messages lost because the writer fell behind.
-    pub fn dropped(&self) -> u64 {
-        self.queue.dropped()
+        self.handle.producer_time(took);
     }
 
     /// One frame: its detections (for replay and the annotations) and its road objects.
@@ -294,22 +230,49 @@ impl Recorder {
             height: size.1,
             detections: detections.iter().map(RecordedDetection::from).collect(),
         };
-        self.push(Item::Frame { captured_utc_ns: record.utc_ns, record, objects: objects.to_vec() });
+        let objects = objects.to_vec();
+        self.handle.submit(Box::new(move |sink: &mut McapSink| {
+            let (t, now) = (record.utc_ns, utc_ns(SystemTime::now()));
+            let mut n = sink.json(&topics::detections(&record.camera), "polecam.FrameDetections", t, now, &record)?;
+            n += sink.json(&topics::annotations(&record.camera), "foxglove.ImageAnnotations", t, now, &annotations(&record))?;
+            let objs: Vec<serde_json::Value> = objects.iter().map(object_json).collect();
+            n += sink.json(&topics::objects(&record.camera), "polecam.RoadObjects", t, now, &serde_json::json!({ "timestamp": stamp(t), "camera": record.camera, "frame": record.frame, "objects": objs }))?;
+            Ok(n)
+        }));
     }
 
     /// A frame's JPEG (already masked and scaled by the caller).
     pub fn image(&self, camera: &Arc<str>, captured: CaptureTime, jpeg: Vec<u8>) {
-        self.push(Item::Image { camera: camera.clone(), utc_ns: utc_ns(captured.utc), jpeg });
+        let (camera, t) = (camera.clone(), utc_ns(captured.utc));
+        let stats = self.handle.stats.clone();
+        self.handle.submit(Box::new(move |sink: &mut McapSink| {
+            let data = base64::engine::general_purpose::STANDARD.encode(&jpeg);
+            let n = sink.json(&topics::image(&camera), "foxglove.CompressedImage", t, utc_ns(SystemTime::now()), &serde_json::json!({ "timestamp": stamp(t), "frame_id": &*camera, "data": data, "format": "jpeg" }))?;
+            stats.images.fetch_add(1, Ordering::Relaxed);
+            Ok(n)
+        }));
     }
 
     /// One CPM cycle: its clock, the landing it saw, and what it built (no segments: withheld).
     pub fn cycle(&self, now: Instant, sent: SystemTime, built: &BuiltCycle, json: &[u8]) {
         let record = CpmCycle { now_mono_ns: self.mono_ns(now), landing: built.landing, segments: built.segments.len(), sent_utc_ns: utc_ns(sent) };
-        self.push(Item::Cycle { record, reference_utc_ns: utc_ns(built.reference.utc), segments: built.segments.clone(), json: json.to_vec() });
+        let (reference_ns, segments, json) = (utc_ns(built.reference.utc), built.segments.clone(), json.to_vec());
+        self.handle.submit(Box::new(move |sink: &mut McapSink| {
+            let mut n = sink.json(topics::CPM_CYCLE, "polecam.CpmCycle", reference_ns, record.sent_utc_ns, &record)?;
+            for s in &segments {
+                // The CPM exactly as sent (UPER, TS 103 324 V2.1.1), its schema the ETSI module's type.
+                n += sink.write(topics::CPM, "etsi.CPM-PDU-Descriptions.CollectivePerceptionMessage", "etsi-uper", reference_ns, record.sent_utc_ns, s)?;
+            }
+            if !json.is_empty() {
+                n += sink.write(topics::CPM_JSON, "polecam.Cpm", "json", reference_ns, record.sent_utc_ns, &json)?;
+            }
+            Ok(n)
+        }));
     }
 
     pub fn health(&self, json: String) {
-        self.push(Item::Health { utc_ns: utc_ns(SystemTime::now()), json });
+        let t = utc_ns(SystemTime::now());
+        self.handle.submit(Box::new(move |sink: &mut McapSink| sink.write(topics::HEALTH, "polecam.Health", "json", t, t, json.as_bytes())));
     }
 }
 
@@ -320,140 +283,7 @@ impl RecordingFile {
 
     /// Writes what is queued and the MCAP summary; returns the file's path.
     pub fn finish(self) -> anyhow::Result<PathBuf> {
-        self.recorder.queue.close();
-        self.thread.join().map_err(|_| anyhow::anyhow!("the recording thread panicked"))??;
-        let dropped = self.recorder.dropped();
-        if dropped > 0 {
-            tracing::warn!("recording {}: {dropped} messages dropped (the writer fell behind)", self.path.display());
-        }
-        Ok(self.path)
-    }
-}
-
-/// The MCAP writer with its schemas and channels, registered on first use.
-struct Sink {
-    w: mcap::Writer<BufWriter<File>>,
-    channels: HashMap<String, u16>,
-    schemas: HashMap<&'static str, u16>,
-    sequence: u32,
-    buf: Vec<u8>,
-}
-
-/// Foxglove's JSON schemas for the well-known messages the recording uses
-/// (<https://docs.foxglove.dev/docs/visualization/message-schemas>), reduced to the fields written.
-fn schema_of(name: &str) -> &'static str {
-    match name {
-        "foxglove.CompressedImage" => r#"{"type":"object","title":"foxglove.CompressedImage","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#,
-        "foxglove.ImageAnnotations" => r#"{"type":"object","title":"foxglove.ImageAnnotations","properties":{"points":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"type":{"type":"integer"},"points":{"type":"array"},"outline_color":{"type":"object"},"thickness":{"type":"number"}}}},"texts":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"position":{"type":"object"},"text":{"type":"string"},"font_size":{"type":"number"},"text_color":{"type":"object"},"background_color":{"type":"object"}}}}}}"#,
-        _ => r#"{"type":"object"}"#,
-    }
-}
-
-fn stamp(ns: u64) -> serde_json::Value {
-    serde_json::json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
-}
-
-impl Sink {
-    fn new(out: BufWriter<File>) -> anyhow::Result<Self> {
-        let opts = mcap::WriteOptions::new().compression(None).profile("polecam").library(concat!("polecam ", env!("CARGO_PKG_VERSION")));
-        Ok(Self { w: opts.create(out)?, channels: HashMap::new(), schemas: HashMap::new(), sequence: 0, buf: Vec::with_capacity(64 * 1024) })
-    }
-
-    fn channel(&mut self, topic: &str, schema: &'static str, encoding: &str) -> anyhow::Result<u16> {
-        if let Some(&c) = self.channels.get(topic) {
-            return Ok(c);
-        }
-        let schema_id = match self.schemas.get(schema) {
-            Some(&s) => s,
-            None if encoding == "json" => {
-                let s = self.w.add_schema(schema, "jsonschema", schema_of(schema).as_bytes())?;
-                self.schemas.insert(schema, s);
-                s
-            }
-            // Raw bytes: the schema names the message, its definition is the ETSI ASN.1 module.
-            None => {
-                let s = self.w.add_schema(schema, "", &[])?;
-                self.schemas.insert(schema, s);
-                s
-            }
-        };
-        let c = self.w.add_channel(schema_id, topic, encoding, &BTreeMap::new())?;
-        self.channels.insert(topic.to_string(), c);
-        Ok(c)
-    }
-
-    fn write(&mut self, topic: &str, schema: &'static str, encoding: &str, log_ns: u64, publish_ns: u64, data: &[u8]) -> anyhow::Result<()> {
-        let channel_id = self.channel(topic, schema, encoding)?;
-        self.sequence = self.sequence.wrapping_add(1);
-        let header = mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time: log_ns, publish_time: publish_ns };
-        self.w.write_to_known_channel(&header, data)?;
-        Ok(())
-    }
-
-    fn json(&mut self, topic: &str, schema: &'static str, log_ns: u64, publish_ns: u64, data: &[u8]) -> anyhow::Result<()> {
-        self.write(topic, schema, "json", log_ns, publish_ns, data)
-    }
-
-    fn item(&mut self, item: Item, stats: &RecordStats) -> anyhow::Result<()> {
-        let now = utc_ns(SystemTime::now());
-        let mut buf = std::mem::take(&mut self.buf);
-        let mut bytes = 0;
-        let result = (|| -> anyhow::Result<()> {
-            match item {
-                Item::Frame { record, captured_utc_ns, objects } => {
-                    buf.clear();
-                    serde_json::to_writer(&mut buf, &record)?;
-                    bytes += buf.len();
-                    self.json(&topics::detections(&record.camera), "polecam.FrameDetections", captured_utc_ns, now, &buf)?;
-                    buf.clear();
-                    serde_json::to_writer(&mut buf, &annotations(&record))?;
-                    bytes += buf.len();
-                    self.json(&topics::annotations(&record.camera), "foxglove.ImageAnnotations", captured_utc_ns, now, &buf)?;
-                    buf.clear();
-                    let objs: Vec<serde_json::Value> = objects.iter().map(object_json).collect();
-                    serde_json::to_writer(&mut buf, &serde_json::json!({ "timestamp": stamp(captured_utc_ns), "camera": record.camera, "frame": record.frame, "objects": objs }))?;
-                    bytes += buf.len();
-                    self.json(&topics::objects(&record.camera), "polecam.RoadObjects", captured_utc_ns, now, &buf)?;
-                }
-                Item::Image { camera, utc_ns, jpeg } => {
-                    buf.clear();
-                    let data = base64::engine::general_purpose::STANDARD.encode(&jpeg);
-                    serde_json::to_writer(&mut buf, &serde_json::json!({ "timestamp": stamp(utc_ns), "frame_id": &*camera, "data": data, "format": "jpeg" }))?;
-                    bytes += buf.len();
-                    self.json(&topics::image(&camera), "foxglove.CompressedImage", utc_ns, now, &buf)?;
-                    stats.images.fetch_add(1, Ordering::Relaxed);
-                }
-                Item::Cycle { record, reference_utc_ns, segments, json } => {
-                    buf.clear();
-                    serde_json::to_writer(&mut buf, &record)?;
-                    bytes += buf.len();
-                    self.json(topics::CPM_CYCLE, "polecam.CpmCycle", reference_utc_ns, record.sent_utc_ns, &buf)?;
-                    for s in &segments {
-                        bytes += s.len();
-                        // The CPM exactly as sent (UPER, TS 103 324 V2.1.1), its schema the ETSI module.
-                        self.write(topics::CPM, "etsi.CPM-PDU-Descriptions.CollectivePerceptionMessage", "etsi-uper", reference_utc_ns, record.sent_utc_ns, s)?;
-                    }
-                    if !json.is_empty() {
-                        bytes += json.len();
-                        self.json(topics::CPM_JSON, "polecam.Cpm", reference_utc_ns, record.sent_utc_ns, &json)?;
-                    }
-                }
-                Item::Health { utc_ns, json } => {
-                    bytes += json.len();
-                    self.json(topics::HEALTH, "polecam.Health", utc_ns, utc_ns, json.as_bytes())?;
-                }
-            }
-            Ok(())
-        })();
-        self.buf = buf;
-        stats.messages.fetch_add(1, Ordering::Relaxed);
-        stats.bytes.fetch_add(bytes as u64, Ordering::Relaxed);
-        result
-    }
-
-    fn finish(mut self) -> anyhow::Result<()> {
-        self.w.finish()?;
-        Ok(())
+        self.thread.finish()
     }
 }
 
