@@ -37,6 +37,7 @@ import argparse
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -172,7 +173,8 @@ def run_scene(i, a, sprites, rng):
     open(pole_cfg, "w").write(text + f'\n[obu]\nurl = "udp://127.0.0.1:{obu_port}"\nframing = "btp-b"\n')
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", subprocess.run(["bash", os.path.join(REPO, "scripts", "ort-path.sh")], capture_output=True, text=True).stdout.strip())
-    robot = subprocess.Popen([MODERATOR, "run", "--config", robot_cfg, "--seconds", str(duration_s + 8.0)], cwd=REPO, env=env,
+    recording = os.path.join(d, "chain.moderator.mcap")
+    robot = subprocess.Popen([MODERATOR, "run", "--config", robot_cfg, "--seconds", str(duration_s + 8.0), "--record", recording], cwd=REPO, env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     time.sleep(0.5)
     episodes = merge_episodes(a.merge, duration_s + 4.0, rng)
@@ -204,7 +206,19 @@ def run_scene(i, a, sprites, rng):
     offset_s = (t0 * 1000.0 - start_ms) / 1000.0
     requests = [(a_ + offset_s, b_ + offset_s) for a_, b_ in episodes]
     json.dump(dict(requests=requests, start_ms=start_ms, duration_s=duration_s), open(os.path.join(d, "chain.requests.json"), "w"))
-    return score(scene["name"], vehicles, truth, lines, start_ms, duration_s, requests)
+    result = score(scene["name"], vehicles, truth, lines, start_ms, duration_s, requests)
+    result.update(replay_recording(recording, env))
+    return result
+
+
+def replay_recording(recording, env):
+    """`moderator replay` on the robot's recording of the scene: how many of its cycles decide
+    as they did live (the decision core fed the recorded inputs at the recorded clocks)."""
+    r = subprocess.run([MODERATOR, "replay", recording], cwd=REPO, env=env, capture_output=True, text=True)
+    m = re.search(r"(\d+) cycles, (\d+) decisions identical", r.stderr)
+    if m is None:
+        raise SystemExit(f"moderator replay {recording} failed ({r.returncode}):\n{r.stderr[-2000:]}")
+    return dict(replay_cycles=int(m.group(1)), replay_identical=int(m.group(2)), replay_ok=r.returncode == 0)
 
 
 def rescore(i, a):
@@ -351,6 +365,8 @@ def summary(per_scene):
         availability=round(tot("pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
         capture_to_decision_ms_p99=round(float(np.percentile(lat, 99)), 1) if lat else None,
         capture_to_decision_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
+        # `moderator replay` of each scene's recording: cycles deciding as they did live.
+        replay_identical=f"{tot('replay_identical')}/{tot('replay_cycles')}",
     )
     for s in per_scene:
         for k in ("unsafe_pass_s", "unsafe_pass_s_if_never_stop", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "request_s"):

@@ -33,6 +33,18 @@ enum Command {
         /// Stop after this many seconds (default: run until Ctrl-C).
         #[arg(long)]
         seconds: Option<f64>,
+        /// Record every input and decision into an MCAP file (overrides [record] path);
+        /// `moderator replay FILE` re-runs it.
+        #[arg(long)]
+        record: Option<String>,
+    },
+    /// Re-run a recording's inputs through a fresh decision core at the recorded clocks and
+    /// compare every decision; exit 1 if any differs.
+    Replay {
+        recording: PathBuf,
+        /// Replay with this config instead of the recorded one.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Validate the config and say what is wrong, before anything starts.
     Check {
@@ -247,16 +259,45 @@ fn main() -> ExitCode {
 fn real_main() -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     match Cli::parse().command {
-        Command::Run { config, seconds } => {
-            let cfg = RobotConfig::load(&config)?;
+        Command::Replay { recording, config } => {
+            let r = moderator::record::replay(&recording, config.as_deref())?;
+            eprintln!("replay {}: {} inputs, {} cycles, {} decisions identical", recording.display(), r.inputs, r.cycles, r.identical);
+            if let Some((i, want, got)) = r.first_difference {
+                anyhow::bail!("cycle {i} decided differently: recorded {want}, replayed {got}");
+            }
+            Ok(())
+        }
+        Command::Run { config, seconds, record } => {
+            let mut cfg = RobotConfig::load(&config)?;
+            if let Some(r) = record {
+                // A command-line path is the shell's, not relative to the config file.
+                cfg.record.path = Some(std::path::absolute(&r)?.display().to_string());
+            }
             rt.block_on(async move {
                 let (tx, rx) = tokio::sync::watch::channel(false);
                 tokio::spawn(async move {
-                    match seconds {
-                        Some(s) => tokio::time::sleep(std::time::Duration::from_secs_f64(s)).await,
-                        None => {
-                            let _ = tokio::signal::ctrl_c().await;
+                    // An orderly stop on Ctrl-C, on SIGTERM (systemd's stop, a script's
+                    // terminate) and after --seconds: the log, the broker's last status and the
+                    // recording are finished, not cut.
+                    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+                    let terminated = async {
+                        match term.as_mut() {
+                            Some(t) => {
+                                t.recv().await;
+                            }
+                            None => std::future::pending().await,
                         }
+                    };
+                    let elapsed = async {
+                        match seconds {
+                            Some(s) => tokio::time::sleep(std::time::Duration::from_secs_f64(s)).await,
+                            None => std::future::pending().await,
+                        }
+                    };
+                    tokio::select! {
+                        _ = elapsed => {}
+                        _ = tokio::signal::ctrl_c() => {}
+                        _ = terminated => {}
                     }
                     let _ = tx.send(true);
                 });

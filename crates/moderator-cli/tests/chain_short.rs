@@ -36,4 +36,8 @@ fn a_short_scene_through_the_whole_chain() {
     assert!(r["unsafe_pass_s_if_never_stop"].as_f64().unwrap() > 1.0, "{r}");
     // And this robot does not.
     assert_eq!(r["unsafe_pass_s"].as_f64().unwrap(), 0.0, "{r}");
+    // The robot recorded itself (`moderator run --record`): `moderator replay` feeds the
+    // recorded inputs to a fresh decision core and every cycle decides as it did live.
+    let (cycles, identical) = (s["replay_cycles"].as_u64().unwrap(), s["replay_identical"].as_u64().unwrap());
+    assert!(cycles >= 80 && identical == cycles && s["replay_ok"] == true, "{s}");
 }

@@ -51,8 +51,20 @@ pub struct RobotConfig {
     /// Zone of Danger), and an output for the state and the gestures.
     #[serde(default)]
     pub mqtt: v2x::mqtt::MqttConfig,
+    /// Record every input and decision into an MCAP file (`moderator run --record` sets it).
+    #[serde(default)]
+    pub record: RecordSection,
     #[serde(skip)]
     pub source_path: PathBuf,
+}
+
+/// `[record]`: the robot's recording (`moderator replay FILE` re-runs it).
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RecordSection {
+    /// The MCAP file; absent = no recording.
+    #[serde(default)]
+    pub path: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -18,7 +18,7 @@ use v2x::cam::PathPoint;
 use v2x::geo::LocalFrame;
 
 /// One pose datagram.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PoseSignal {
     #[serde(default)]

@@ -20,6 +20,7 @@ use crate::log::{LogWriter, Via};
 use crate::merge::{read_merge_replay, MergeState};
 use crate::moderation::{Cycle, Moderation};
 use crate::pose::PoseSignal;
+use crate::record::RobotRecorder;
 use crate::ros::{RosInput, RosLink};
 use crate::telemetry::{serve_telemetry, LiveBoard, ModeratorStats};
 
@@ -254,7 +255,7 @@ async fn recv_ros(ros: &mut Option<RosLink>) -> Option<RosInput> {
 
 /// A message from the broker: decoded (never a panic), used once if the OBU did not bring it
 /// first, counted either way.
-fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moderation, topic: &str, payload: &[u8]) {
+fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moderation, recorder: Option<&RobotRecorder>, topic: &str, payload: &[u8]) {
     let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(topic));
     let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
         v2x::guard::quietly(|| v2x::message::decode_message(kind, payload)).map_err(|()| "decoder panicked".to_string())?.map_err(|e| e.to_string())
@@ -265,7 +266,11 @@ fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moder
             if first_arrival(&mut io.mqtt, stats, &message, Via::Mqtt, now) {
                 stats.mqtt_messages.fetch_add(1, Ordering::Relaxed);
                 let msg = v2x::message::Received { framing: v2x::framing::Framing::Uper, gn: None, payload, message, signed: None, security: v2x::message::SecurityStatus::Unsecured };
-                moderation.on_message_via(&msg, Via::Mqtt, now, SystemTime::now());
+                let now_sys = SystemTime::now();
+                if let Some(r) = recorder {
+                    r.message(&msg, Via::Mqtt, now, now_sys);
+                }
+                moderation.on_message_via(&msg, Via::Mqtt, now, now_sys);
             }
         }
         Err(e) => {
@@ -285,6 +290,14 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), replay);
     let start = Instant::now();
     let mut moderation = Moderation::new(&cfg, merge, start, stats.clone())?;
+    let (recording, recorder) = match &cfg.record.path {
+        Some(p) => {
+            let (t, r) = RobotRecorder::create(&cfg.resolve(p), &cfg, start)?;
+            tracing::info!("moderator: recording every input and decision to {p}");
+            (Some(t), Some(r))
+        }
+        None => (None, None),
+    };
     let mut io = Io::open(&cfg, stats.clone()).await?;
     let zod = moderation.zod();
     tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_url()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
@@ -309,7 +322,11 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 if let Ok(msg) = result {
                     let now = Instant::now();
                     if first_arrival(&mut io.mqtt, &stats, &msg.message, Via::Obu, now) {
-                        moderation.on_message_via(&msg, Via::Obu, now, SystemTime::now());
+                        let now_sys = SystemTime::now();
+                        if let Some(r) = &recorder {
+                            r.message(&msg, Via::Obu, now, now_sys);
+                        }
+                        moderation.on_message_via(&msg, Via::Obu, now, now_sys);
                     }
                 }
                 // A station heard for the first time gets our full certificate in the next packet.
@@ -320,27 +337,27 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                 }
             }
             m = recv_mqtt(&mut io.mqtt) => match m {
-                Some((topic, payload)) => on_broker_message(&mut io, &stats, &mut moderation, &topic, &payload),
+                Some((topic, payload)) => on_broker_message(&mut io, &stats, &mut moderation, recorder.as_ref(), &topic, &payload),
                 None => io.mqtt = None,
             },
             p = recv_optional(&io.pose_socket, &mut pose_buf) => {
                 if let Ok(n) = p {
                     match PoseSignal::parse(&pose_buf[..n]) {
-                        Ok(pose) => moderation.on_pose(&pose, Instant::now()),
+                        Ok(pose) => on_pose(&mut moderation, recorder.as_ref(), &pose),
                         Err(e) => tracing::debug!("pose input: {e}"),
                     }
                 }
             }
             input = recv_ros(&mut io.ros) => match input {
-                Some(RosInput::Pose(p)) => moderation.on_pose(&p, Instant::now()),
-                Some(RosInput::Merge(m)) => moderation.on_merge_signal(&m, Instant::now()),
+                Some(RosInput::Pose(p)) => on_pose(&mut moderation, recorder.as_ref(), &p),
+                Some(RosInput::Merge(m)) => on_merge(&mut moderation, recorder.as_ref(), &m),
                 // The link task ended (it does not while the loop runs): stop polling it.
                 None => io.ros = None,
             },
             m = recv_optional(&io.merge_socket, &mut merge_buf) => {
                 if let Ok(n) = m {
                     match MergeSignal::parse(&merge_buf[..n]) {
-                        Ok(signal) => moderation.on_merge_signal(&signal, Instant::now()),
+                        Ok(signal) => on_merge(&mut moderation, recorder.as_ref(), &signal),
                         Err(e) => tracing::debug!("merge input: {e}"),
                     }
                 }
@@ -354,6 +371,9 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
                     }
                 }
                 let cycle = moderation.cycle(now, now_sys);
+                if let Some(r) = &recorder {
+                    r.cycle(cycle, now, now_sys);
+                }
                 io.carry_out(cycle, now_sys).await;
                 moderation.end_cycle();
             }
@@ -368,5 +388,27 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         }
         m.link.close(None, Duration::from_secs(2)).await;
     }
+    if let Some(t) = recording {
+        let path = t.finish()?;
+        tracing::info!("moderator: recorded {}", path.display());
+    }
     Ok(stats)
+}
+
+/// A pose, recorded first when recording.
+fn on_pose(moderation: &mut Moderation, recorder: Option<&RobotRecorder>, pose: &PoseSignal) {
+    let now = Instant::now();
+    if let Some(r) = recorder {
+        r.pose(pose, now);
+    }
+    moderation.on_pose(pose, now);
+}
+
+/// A merge signal, recorded first when recording.
+fn on_merge(moderation: &mut Moderation, recorder: Option<&RobotRecorder>, signal: &MergeSignal) {
+    let now = Instant::now();
+    if let Some(r) = recorder {
+        r.merge(signal, now);
+    }
+    moderation.on_merge_signal(signal, now);
 }

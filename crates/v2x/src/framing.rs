@@ -51,7 +51,7 @@ impl std::str::FromStr for Framing {
 }
 
 /// The kind of facilities message, as the BTP port or the ITS PDU header tells it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
 #[serde(rename_all = "UPPERCASE")]
 pub enum MessageKind {
     Cam,
@@ -96,7 +96,7 @@ impl MessageKind {
 }
 
 /// What the GN header says about its sender (only present for [`Framing::Gn`]).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct GnInfo {
     pub source_address: [u8; 6],
     pub lat_deg: f64,

@@ -35,7 +35,7 @@ pub struct Received<'a> {
 }
 
 /// What a received message's security amounts to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SecurityStatus {
     /// Not a secured packet.
