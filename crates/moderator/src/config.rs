@@ -65,6 +65,10 @@ pub struct RecordSection {
     /// The MCAP file; absent = no recording.
     #[serde(default)]
     pub path: Option<String>,
+    /// The incident recorder: the last seconds kept in memory, written to `dir` on a STOP or a
+    /// received DENM, within a disk budget.
+    #[serde(default)]
+    pub incidents: Option<v2x::recording::IncidentConfig>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -464,6 +468,9 @@ impl RobotConfig {
         self.ros.validate(out);
         self.mqtt.validate(out);
         self.security.validate(out);
+        if let Some(i) = &self.record.incidents {
+            i.validate("record.incidents", out);
+        }
         // Across sections.
         if self.map.road.iter().all(|q| q[0].is_finite() && q[1].is_finite()) {
             out.check(self.road().map(drop), "map.road", format!("{} points", self.map.road.len()));

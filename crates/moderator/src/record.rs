@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use v2x::framing::{Framing, GnInfo, MessageKind};
 use v2x::merge::MergeSignal;
 use v2x::message::{Received, SecurityStatus};
-use v2x::recording::{utc_ns, McapSink, RecordingHandle, RecordingThread};
+use v2x::recording::{utc_ns, IncidentHandle, IncidentRecorder, McapSink, Msg, RecordingHandle, RecordingThread};
 
 use crate::config::RobotConfig;
 use crate::log::Via;
@@ -49,36 +49,94 @@ fn decision_of(c: &Cycle) -> serde_json::Value {
     serde_json::json!({ "outcome": c.outcome, "gesture": c.gesture })
 }
 
-/// The runner's recorder.
+/// The runner's recorder: every message goes to the recording file and to the incident
+/// recorder's ring, whichever are on.
 #[derive(Clone)]
 pub struct RobotRecorder {
-    handle: RecordingHandle,
+    file: Option<RecordingHandle>,
+    incidents: Option<IncidentHandle>,
     start: Instant,
 }
 
+/// What the runner closes at its end.
+pub struct RobotRecording {
+    file: Option<RecordingThread>,
+    incidents: Option<IncidentRecorder>,
+}
+
+impl RobotRecording {
+    pub fn finish(self) -> anyhow::Result<()> {
+        if let Some(i) = self.incidents {
+            i.finish();
+        }
+        if let Some(f) = self.file {
+            let path = f.finish()?;
+            tracing::info!("moderator: recorded {}", path.display());
+        }
+        Ok(())
+    }
+}
+
 impl RobotRecorder {
-    /// Creates the file; `start` is the core's start (the recording's origin).
-    pub fn create(path: &Path, cfg: &RobotConfig, start: Instant) -> anyhow::Result<(RecordingThread, Self)> {
+    /// Opens what `[record]` asks for (none: `None`); `start` is the core's start, the
+    /// recording's origin.
+    pub fn open(cfg: &RobotConfig, start: Instant) -> anyhow::Result<Option<(RobotRecording, Self)>> {
+        if cfg.record.path.is_none() && cfg.record.incidents.is_none() {
+            return Ok(None);
+        }
         let config_text = std::fs::read_to_string(&cfg.source_path).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
         let config_path = std::fs::canonicalize(&cfg.source_path).unwrap_or_else(|_| cfg.source_path.clone());
-        let session = RobotSession { config_path, config_text };
         let t = utc_ns(SystemTime::now());
-        let thread = RecordingThread::create(path, "moderator", 4096, Box::new(move |s: &mut McapSink| s.json(SESSION, "moderator.Session", t, t, &session)))?;
-        let recorder = Self { handle: thread.handle().clone(), start };
-        Ok((thread, recorder))
+        let session = Msg::json(SESSION, "moderator.Session", t, &RobotSession { config_path, config_text });
+        let file = match &cfg.record.path {
+            Some(p) => {
+                let first = session.clone();
+                let path = cfg.resolve(p);
+                tracing::info!("moderator: recording every input and decision to {}", path.display());
+                Some(RecordingThread::create(&path, "moderator", 4096, Box::new(move |s: &mut McapSink| write_msg(s, &first)))?)
+            }
+            None => None,
+        };
+        let incidents = match &cfg.record.incidents {
+            Some(i) => {
+                let dir = cfg.resolve(&i.dir);
+                tracing::info!("moderator: incident recorder on ({:.0} s before, {:.0} s after a STOP or a DENM, into {}, ≤ {} bytes)", i.before_s, i.after_s, dir.display(), i.disk_budget_bytes);
+                Some(IncidentRecorder::start(i.clone(), dir, vec![session])?)
+            }
+            None => None,
+        };
+        let recorder = Self { file: file.as_ref().map(|f| f.handle().clone()), incidents: incidents.as_ref().map(|i| i.handle().clone()), start };
+        Ok(Some((RobotRecording { file, incidents }, recorder)))
     }
 
     fn mono_ns(&self, t: Instant) -> u64 {
         t.saturating_duration_since(self.start).as_nanos() as u64
     }
 
-    fn input(&self, log_ns: u64, input: RecordedInput) {
-        self.handle.submit(Box::new(move |s: &mut McapSink| s.json(INPUTS, "moderator.Input", log_ns, log_ns, &input)));
+    fn put(&self, m: Msg) {
+        if let Some(f) = &self.file {
+            let m = m.clone();
+            f.submit(Box::new(move |s: &mut McapSink| write_msg(s, &m)));
+        }
+        if let Some(i) = &self.incidents {
+            i.message(m);
+        }
     }
 
+    fn input(&self, log_ns: u64, input: RecordedInput) {
+        self.put(Msg::json(INPUTS, "moderator.Input", log_ns, &input));
+    }
+
+    /// A message the core takes; a DENM triggers the incident recorder.
     pub fn message(&self, msg: &Received<'_>, via: Via, now: Instant, now_sys: SystemTime) {
         let utc = utc_ns(now_sys);
-        self.input(utc, RecordedInput::Message { mono_ns: self.mono_ns(now), utc_ns: utc, via, kind: msg.message.kind(), framing: msg.framing, gn: msg.gn.clone(), security: msg.security, payload: msg.payload.to_vec() });
+        let kind = msg.message.kind();
+        self.input(utc, RecordedInput::Message { mono_ns: self.mono_ns(now), utc_ns: utc, via, kind, framing: msg.framing, gn: msg.gn.clone(), security: msg.security, payload: msg.payload.to_vec() });
+        if kind == MessageKind::Denm {
+            if let Some(i) = &self.incidents {
+                i.trigger("denm");
+            }
+        }
     }
 
     pub fn pose(&self, signal: &PoseSignal, now: Instant) {
@@ -89,12 +147,26 @@ impl RobotRecorder {
         self.input(utc_ns(SystemTime::now()), RecordedInput::Merge { mono_ns: self.mono_ns(now), signal: signal.clone() });
     }
 
+    /// A cycle and its decision; a STOP shown triggers the incident recorder.
     pub fn cycle(&self, c: &Cycle, now: Instant, now_sys: SystemTime) {
         let utc = utc_ns(now_sys);
         self.input(utc, RecordedInput::Cycle { mono_ns: self.mono_ns(now), utc_ns: utc, decision: decision_of(c) });
-        let line = serde_json::to_value(&c.line).unwrap_or_default();
-        self.handle.submit(Box::new(move |s: &mut McapSink| s.json(LOG, "moderator.LogLine", utc, utc, &line)));
+        self.put(Msg::json(LOG, "moderator.LogLine", utc, &c.line));
+        if c.gesture.as_ref().is_some_and(|g| g.command == "STOP") {
+            if let Some(i) = &self.incidents {
+                i.trigger("stop");
+            }
+        }
     }
+
+    /// The incident recorder's counters and newest file, for the live view's index.
+    pub fn incidents(&self) -> Option<&Arc<v2x::recording::IncidentStats>> {
+        self.incidents.as_ref().map(|i| &i.stats)
+    }
+}
+
+fn write_msg(s: &mut McapSink, m: &Msg) -> anyhow::Result<usize> {
+    s.write(m.topic, m.schema, m.encoding, m.log_ns, m.log_ns, &m.data)
 }
 
 /// What a replay found.

@@ -290,12 +290,8 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
     let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), replay);
     let start = Instant::now();
     let mut moderation = Moderation::new(&cfg, merge, start, stats.clone())?;
-    let (recording, recorder) = match &cfg.record.path {
-        Some(p) => {
-            let (t, r) = RobotRecorder::create(&cfg.resolve(p), &cfg, start)?;
-            tracing::info!("moderator: recording every input and decision to {p}");
-            (Some(t), Some(r))
-        }
+    let (recording, recorder) = match RobotRecorder::open(&cfg, start)? {
+        Some((f, r)) => (Some(f), Some(r)),
         None => (None, None),
     };
     let mut io = Io::open(&cfg, stats.clone()).await?;
@@ -388,9 +384,8 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         }
         m.link.close(None, Duration::from_secs(2)).await;
     }
-    if let Some(t) = recording {
-        let path = t.finish()?;
-        tracing::info!("moderator: recorded {}", path.display());
+    if let Some(r) = recording {
+        r.finish()?;
     }
     Ok(stats)
 }

@@ -241,3 +241,334 @@ pub fn read_messages(path: &Path) -> anyhow::Result<Vec<(String, String, u64, Ve
     }
     Ok(out)
 }
+
+/// One message, serialised by its producer: what an [`IncidentRecorder`] keeps in its ring.
+#[derive(Debug, Clone)]
+pub struct Msg {
+    pub topic: &'static str,
+    pub schema: &'static str,
+    pub encoding: &'static str,
+    pub log_ns: u64,
+    pub data: Vec<u8>,
+}
+
+impl Msg {
+    /// A JSON message (serialisation errors give an empty object: a recording never fails a
+    /// decision).
+    pub fn json<T: serde::Serialize>(topic: &'static str, schema: &'static str, log_ns: u64, value: &T) -> Self {
+        Self { topic, schema, encoding: "json", log_ns, data: serde_json::to_vec(value).unwrap_or_else(|_| b"{}".to_vec()) }
+    }
+
+    fn write_to(&self, sink: &mut McapSink) -> anyhow::Result<usize> {
+        sink.write(self.topic, self.schema, self.encoding, self.log_ns, self.log_ns, &self.data)
+    }
+
+    /// Bytes it takes in the ring and, at most, on disk (data + the MCAP message record, 31
+    /// bytes, and its index entries).
+    fn cost(&self) -> u64 {
+        self.data.len() as u64 + 64
+    }
+}
+
+/// `[record] incidents`: the incident recorder's ring and disk budget.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IncidentConfig {
+    /// Where incident files go (`incident-<UTC>-<reason>.mcap`, `…-after.mcap`).
+    pub dir: String,
+    /// Seconds kept in memory before a trigger, and recorded after it.
+    #[serde(default = "d_before")]
+    pub before_s: f64,
+    #[serde(default = "d_after")]
+    pub after_s: f64,
+    /// The ring's bound in memory (bytes); the oldest messages go first.
+    #[serde(default = "d_ring")]
+    pub ring_bytes: u64,
+    /// The incident files' bound on disk (bytes, all files together): the oldest are deleted
+    /// first, and a file being written stops early rather than pass it.
+    #[serde(default = "d_budget")]
+    pub disk_budget_bytes: u64,
+    /// Files older than this are deleted (hours).
+    #[serde(default = "d_age")]
+    pub max_age_h: f64,
+}
+
+fn d_before() -> f64 {
+    30.0
+}
+fn d_after() -> f64 {
+    10.0
+}
+fn d_ring() -> u64 {
+    64 << 20
+}
+fn d_budget() -> u64 {
+    1 << 30
+}
+fn d_age() -> f64 {
+    72.0
+}
+
+impl IncidentConfig {
+    pub fn validate(&self, key: &str, p: &mut crate::problems::Problems) {
+        let k = |f: &str| format!("{key}.{f}");
+        p.require(self.before_s.is_finite() && self.before_s >= 0.0, k("before_s"), self.before_s, "must be 0 or more seconds");
+        p.require(self.after_s.is_finite() && self.after_s >= 0.0, k("after_s"), self.after_s, "must be 0 or more seconds");
+        p.require(self.ring_bytes >= 4096, k("ring_bytes"), self.ring_bytes, "must be at least 4096");
+        // A ring written out must fit beside the file after it.
+        p.require(self.disk_budget_bytes >= 2 * self.ring_bytes, k("disk_budget_bytes"), self.disk_budget_bytes, format!("must be at least twice ring_bytes ({})", self.ring_bytes));
+        p.require(self.max_age_h.is_finite() && self.max_age_h > 0.0, k("max_age_h"), self.max_age_h, "must be more than 0 hours");
+    }
+}
+
+enum IncidentJob {
+    Msg(Msg),
+    Trigger(String),
+    Close,
+}
+
+/// What the incident recorder has done.
+#[derive(Debug, Default)]
+pub struct IncidentStats {
+    pub triggers: AtomicU64,
+    pub files: AtomicU64,
+    pub deleted: AtomicU64,
+    pub dropped: AtomicU64,
+    /// The newest file written (its path), for an index.
+    pub last: std::sync::Mutex<Option<PathBuf>>,
+}
+
+/// Where producers hand messages and triggers to the incident recorder.
+#[derive(Clone)]
+pub struct IncidentHandle {
+    tx: crossbeam_channel::Sender<IncidentJob>,
+    rx: crossbeam_channel::Receiver<IncidentJob>,
+    pub stats: Arc<IncidentStats>,
+}
+
+impl IncidentHandle {
+    fn send(&self, job: IncidentJob) {
+        let mut job = job;
+        loop {
+            match self.tx.try_send(job) {
+                Ok(()) => return,
+                Err(crossbeam_channel::TrySendError::Full(j)) => {
+                    if self.rx.try_recv().is_ok() {
+                        self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    job = j;
+                }
+                Err(crossbeam_channel::TrySendError::Disconnected(_)) => return,
+            }
+        }
+    }
+
+    pub fn message(&self, m: Msg) {
+        self.send(IncidentJob::Msg(m));
+    }
+
+    /// Writes the ring to a file now (the last `before_s`) and what follows for `after_s`.
+    pub fn trigger(&self, reason: &str) {
+        self.stats.triggers.fetch_add(1, Ordering::Relaxed);
+        self.send(IncidentJob::Trigger(reason.to_string()));
+    }
+}
+
+/// A bounded ring of recent messages in memory, written to disk on a trigger, with the files'
+/// age and size bounded on disk (oldest first). Its own thread: a trigger never waits for the
+/// disk.
+pub struct IncidentRecorder {
+    handle: IncidentHandle,
+    thread: JoinHandle<()>,
+}
+
+/// The file after a trigger, while it is written.
+struct AfterFile {
+    sink: McapSink,
+    until: std::time::Instant,
+    bytes: u64,
+    path: PathBuf,
+}
+
+impl IncidentRecorder {
+    pub fn start(cfg: IncidentConfig, dir: PathBuf, first: Vec<Msg>) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let (tx, rx) = crossbeam_channel::bounded::<IncidentJob>(8192);
+        let stats = Arc::new(IncidentStats::default());
+        let handle = IncidentHandle { tx, rx: rx.clone(), stats: stats.clone() };
+        let thread = std::thread::Builder::new().name("incidents".into()).spawn(move || {
+            let mut w = IncidentWriter { cfg, dir, ring: std::collections::VecDeque::new(), ring_bytes: 0, first, after: None, stats };
+            loop {
+                match rx.recv_timeout(Duration::from_millis(100)) {
+                    Ok(IncidentJob::Msg(m)) => w.on_message(m),
+                    Ok(IncidentJob::Trigger(reason)) => w.on_trigger(&reason),
+                    Ok(IncidentJob::Close) | Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+                    Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+                }
+                w.close_after_if_due();
+            }
+            w.close_after();
+        })?;
+        Ok(Self { handle, thread })
+    }
+
+    pub fn handle(&self) -> &IncidentHandle {
+        &self.handle
+    }
+
+    /// Finishes a file being written; the ring is dropped.
+    pub fn finish(self) {
+        let _ = self.handle.tx.send(IncidentJob::Close);
+        let _ = self.thread.join();
+    }
+}
+
+struct IncidentWriter {
+    cfg: IncidentConfig,
+    dir: PathBuf,
+    ring: std::collections::VecDeque<Msg>,
+    ring_bytes: u64,
+    /// Written at the head of every file (the session: what replay needs).
+    first: Vec<Msg>,
+    after: Option<AfterFile>,
+    stats: Arc<IncidentStats>,
+}
+
+/// `incident-20261220T231502.123Z-stop`: sortable, and says why.
+fn incident_name(reason: &str, suffix: &str) -> String {
+    let t = crate::units::rfc3339_millis(SystemTime::now()).replace([':', '-'], "");
+    let why: String = reason.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+    format!("incident-{t}-{why}{suffix}.mcap")
+}
+
+impl IncidentWriter {
+    fn on_message(&mut self, m: Msg) {
+        if let Some(a) = self.after.as_mut() {
+            let cost = m.cost();
+            // The file being written never takes the files past the budget: older files go
+            // first, and if that is not enough the file ends here.
+            if enforce_budget(&self.dir, &self.cfg, a.bytes + cost, Some(&a.path), &self.stats) {
+                if m.write_to(&mut a.sink).is_ok() {
+                    a.bytes += cost;
+                }
+            } else {
+                tracing::warn!("incident recorder: {} stopped early at the disk budget ({} bytes)", a.path.display(), self.cfg.disk_budget_bytes);
+                self.close_after();
+            }
+        }
+        self.ring_bytes += m.cost();
+        let newest = m.log_ns;
+        self.ring.push_back(m);
+        let keep_ns = (self.cfg.before_s * 1e9) as u64;
+        while let Some(front) = self.ring.front() {
+            if self.ring_bytes > self.cfg.ring_bytes || newest.saturating_sub(front.log_ns) > keep_ns {
+                self.ring_bytes -= front.cost();
+                self.ring.pop_front();
+            } else {
+                break;
+            }
+        }
+    }
+
+    fn on_trigger(&mut self, reason: &str) {
+        let after = Duration::from_secs_f64(self.cfg.after_s);
+        if let Some(a) = self.after.as_mut() {
+            // A trigger inside the after window extends it.
+            a.until = a.until.max(std::time::Instant::now() + after);
+            return;
+        }
+        let path = self.dir.join(incident_name(reason, ""));
+        let bytes: u64 = self.first.iter().chain(self.ring.iter()).map(Msg::cost).sum();
+        if !enforce_budget(&self.dir, &self.cfg, bytes, None, &self.stats) {
+            tracing::warn!("incident recorder: the ring ({bytes} bytes) does not fit the disk budget; nothing written");
+            return;
+        }
+        let written = (|| -> anyhow::Result<()> {
+            let mut sink = McapSink::create(&path, "incident")?;
+            for m in self.first.iter().chain(self.ring.iter()) {
+                m.write_to(&mut sink)?;
+            }
+            sink.finish()
+        })();
+        match written {
+            Ok(()) => {
+                self.stats.files.fetch_add(1, Ordering::Relaxed);
+                *self.stats.last.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.clone());
+                tracing::info!("incident ({reason}): {} written", path.display());
+            }
+            Err(e) => tracing::warn!("incident recorder: {}: {e}", path.display()),
+        }
+        if self.cfg.after_s > 0.0 {
+            let path = self.dir.join(incident_name(reason, "-after"));
+            match McapSink::create(&path, "incident") {
+                Ok(mut sink) => {
+                    let mut bytes = 0;
+                    for m in &self.first {
+                        if m.write_to(&mut sink).is_ok() {
+                            bytes += m.cost();
+                        }
+                    }
+                    self.after = Some(AfterFile { sink, until: std::time::Instant::now() + after, bytes, path });
+                }
+                Err(e) => tracing::warn!("incident recorder: {}: {e}", path.display()),
+            }
+        }
+    }
+
+    fn close_after_if_due(&mut self) {
+        if self.after.as_ref().is_some_and(|a| std::time::Instant::now() >= a.until) {
+            self.close_after();
+        }
+    }
+
+    fn close_after(&mut self) {
+        if let Some(a) = self.after.take() {
+            match a.sink.finish() {
+                Ok(()) => {
+                    self.stats.files.fetch_add(1, Ordering::Relaxed);
+                    *self.stats.last.lock().unwrap_or_else(|e| e.into_inner()) = Some(a.path.clone());
+                }
+                Err(e) => tracing::warn!("incident recorder: {}: {e}", a.path.display()),
+            }
+            enforce_budget(&self.dir, &self.cfg, 0, None, &self.stats);
+        }
+    }
+}
+
+/// What an MCAP file costs beyond its messages (header, schemas, channels, summary, footer).
+const FILE_OVERHEAD_BYTES: u64 = 16 << 10;
+
+/// Deletes incident files, oldest first, until those older than `max_age_h` are gone and the
+/// rest plus `incoming` bytes fit the budget (`open` is the file being written: counted through
+/// `incoming`, never deleted). Returns whether `incoming` fits.
+fn enforce_budget(dir: &Path, cfg: &IncidentConfig, incoming: u64, open: Option<&Path>, stats: &IncidentStats) -> bool {
+    let mut files: Vec<(SystemTime, u64, PathBuf)> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("incident-") && e.file_name().to_string_lossy().ends_with(".mcap"))
+        .filter(|e| open != Some(e.path().as_path()))
+        .filter_map(|e| {
+            let m = e.metadata().ok()?;
+            Some((m.modified().ok()?, m.len(), e.path()))
+        })
+        .collect();
+    files.sort();
+    let max_age = Duration::from_secs_f64(cfg.max_age_h * 3600.0);
+    let incoming = incoming + FILE_OVERHEAD_BYTES;
+    let mut total: u64 = files.iter().map(|f| f.1).sum();
+    let mut i = 0;
+    while i < files.len() {
+        let (modified, len, path) = &files[i];
+        let old = modified.elapsed().is_ok_and(|a| a > max_age);
+        if !old && total + incoming <= cfg.disk_budget_bytes {
+            break;
+        }
+        if std::fs::remove_file(path).is_ok() {
+            stats.deleted.fetch_add(1, Ordering::Relaxed);
+            total -= len;
+        }
+        i += 1;
+    }
+    total + incoming <= cfg.disk_budget_bytes
+}
