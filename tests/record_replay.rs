@@ -86,3 +86,43 @@ fn replay_refuses_a_recording_whose_calibration_changed() {
     let said = String::from_utf8_lossy(&replay.stderr);
     assert!(!replay.status.success() && said.contains("camera 'left'") && said.contains("changed since the recording"), "{said}");
 }
+
+/// Camera images are personal data: a live view with a token answers `/live…` only with it
+/// (query or bearer header), while `/health` stays open for monitoring; a live view bound
+/// beyond this machine without a token is refused at load, naming the key.
+#[test]
+fn the_live_view_asks_for_its_token_and_a_wide_bind_needs_one() {
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let wide = dir.path().join("wide.toml");
+    std::fs::write(&wide, format!("{}\n[telemetry]\nlisten = \"0.0.0.0:0\"\n", common::demo_config_text())).unwrap();
+    let out = common::polecam().args(["check", "--config"]).arg(&wide).output().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && said.contains("telemetry.listen") && said.contains("telemetry.token"), "{said}");
+
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let config = dir.path().join("token.toml");
+    let token = "a-long-site-secret-0123";
+    std::fs::write(&config, format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\ntoken = \"{token}\"\n", common::demo_config_text())).unwrap();
+    let mut run = common::polecam().args(["run", "--frames", "150", "--config"]).arg(&config).spawn().unwrap();
+    let get = |path: &str, header: &str| -> Option<u16> {
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+        s.set_read_timeout(Some(std::time::Duration::from_secs(2))).ok()?;
+        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n{header}Connection: close\r\n\r\n").ok()?;
+        let mut head = [0u8; 12];
+        s.read_exact(&mut head).ok()?;
+        std::str::from_utf8(&head[9..12]).ok()?.parse().ok()
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while get("/health", "").is_none() {
+        assert!(std::time::Instant::now() < deadline, "no telemetry server on {port}");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(matches!(get("/health", ""), Some(200 | 503)), "/health stays open");
+    assert_eq!(get("/live/state.json", ""), Some(401));
+    assert_eq!(get("/live/state.json?token=wrong-token-of-same-len", ""), Some(401));
+    assert_eq!(get(&format!("/live/state.json?token={token}"), ""), Some(200));
+    assert_eq!(get("/live", &format!("Authorization: Bearer {token}\r\n")), Some(200));
+    let _ = run.kill();
+    let _ = run.wait();
+}

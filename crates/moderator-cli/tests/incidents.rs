@@ -16,6 +16,16 @@ fn dir_bytes(dir: &Path) -> u64 {
     std::fs::read_dir(dir).map_or(0, |r| r.flatten().filter_map(|e| e.metadata().ok()).map(|m| m.len()).sum())
 }
 
+fn http_request(port: u16, method: &str, path: &str) -> Option<String> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
+    write!(s, "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Length: 0\r\nConnection: close\r\n\r\n").ok()?;
+    let mut out = String::new();
+    s.read_to_string(&mut out).ok()?;
+    Some(out)
+}
+
 fn free_udp() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -26,6 +36,7 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     let (obu, merge) = (free_udp(), free_udp());
+    let http = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let incidents = d.join("incidents");
     let text = std::fs::read_to_string(repo.join("configs/robot.toml"))
         .unwrap()
@@ -36,7 +47,7 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
     std::fs::write(
         &config,
         format!(
-            "{text}\n[record]\npath = {:?}\nincidents = {{ dir = {:?}, before_s = 2.0, after_s = 0.3, ring_bytes = 32768, disk_budget_bytes = {BUDGET}, max_age_h = 1.0 }}\n",
+            "{text}\n[telemetry]\nlisten = \"127.0.0.1:{http}\"\n[record]\npath = {:?}\nincidents = {{ dir = {:?}, before_s = 2.0, after_s = 0.3, ring_bytes = 32768, disk_budget_bytes = {BUDGET}, max_age_h = 1.0 }}\n",
             d.join("robot.mcap").display().to_string(),
             incidents.display().to_string()
         ),
@@ -52,6 +63,7 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
     let mut sent_denms = 0u16;
     let mut last_denm = Instant::now();
     let mut buf = Vec::new();
+    let (mut operator, mut state): (Option<String>, Option<String>) = (None, None);
     let src = v2x::framing::GnSource::new(9001, 15, v2x::GeoPosition::new(52.2671, 10.5210));
     while started.elapsed() < Duration::from_secs(9) {
         tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge)).unwrap();
@@ -73,6 +85,11 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
             last_denm = Instant::now();
         }
         max_bytes = max_bytes.max(dir_bytes(&incidents));
+        if state.is_none() && started.elapsed() > Duration::from_secs(6) {
+            // The operator's trigger, and the index on the live view's state.
+            operator = http_request(http, "POST", "/record/incident");
+            state = http_request(http, "GET", "/live/state.json");
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     let status = robot.wait().unwrap();
@@ -93,6 +110,13 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
     assert!(files.iter().any(|f| f.ends_with("-denm.mcap")), "{files:?}");
     assert!(!files.iter().any(|f| f.ends_with("-stop.mcap")), "the first incident should have made room by now: {files:?}");
     assert!(max_bytes <= BUDGET, "the incident files took {max_bytes} bytes, the budget is {BUDGET}");
+
+    let operator = operator.expect("an answer to POST /record/incident");
+    assert!(operator.starts_with("HTTP/1.1 202"), "{operator}");
+    let state = state.expect("the live state");
+    let body: serde_json::Value = serde_json::from_str(state.split("\r\n\r\n").nth(1).unwrap_or("")).unwrap_or_else(|e| panic!("{e}: {state}"));
+    let index = body["incidents"]["index"].as_array().unwrap_or_else(|| panic!("{body}"));
+    assert!(!index.is_empty() && body["incidents"]["triggers"].as_u64().unwrap() >= 2, "{}", body["incidents"]);
 
     // The full recording replays to the same decisions.
     let out = Command::new(env!("CARGO_BIN_EXE_moderator")).arg("replay").arg(d.join("robot.mcap")).output().unwrap();

@@ -159,9 +159,9 @@ impl RobotRecorder {
         }
     }
 
-    /// The incident recorder's counters and newest file, for the live view's index.
-    pub fn incidents(&self) -> Option<&Arc<v2x::recording::IncidentStats>> {
-        self.incidents.as_ref().map(|i| &i.stats)
+    /// The incident recorder (its index for the live view, the operator's trigger).
+    pub fn incident_handle(&self) -> Option<&IncidentHandle> {
+        self.incidents.as_ref()
     }
 }
 

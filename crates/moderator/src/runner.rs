@@ -295,6 +295,9 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         None => (None, None),
     };
     let mut io = Io::open(&cfg, stats.clone()).await?;
+    if let (Some(board), Some(i)) = (&io.board, recorder.as_ref().and_then(|r| r.incident_handle())) {
+        board.set_incidents(i.clone());
+    }
     let zod = moderation.zod();
     tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_url()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
 

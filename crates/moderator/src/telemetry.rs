@@ -59,6 +59,9 @@ pub struct ModeratorStats {
 #[derive(Default)]
 pub struct LiveBoard {
     inner: Mutex<Board>,
+    /// The incident recorder, when `[record] incidents` is on: its index on the page, and
+    /// the operator's trigger (`POST /record/incident`).
+    incidents: Mutex<Option<v2x::recording::IncidentHandle>>,
 }
 
 #[derive(Default)]
@@ -73,6 +76,14 @@ struct Board {
 const TIMELINE_S: f64 = 60.0;
 
 impl LiveBoard {
+    pub fn set_incidents(&self, handle: v2x::recording::IncidentHandle) {
+        *self.incidents.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
+    }
+
+    fn incidents(&self) -> Option<v2x::recording::IncidentHandle> {
+        self.incidents.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
     pub fn update(&self, l: &LogLine) {
         let mut b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         let count = |k: &str| l.rx.iter().filter(|e| matches!((k, e), ("cpm", RxEvent::Cpm { .. }) | ("cam", RxEvent::Cam { .. }) | ("denm", RxEvent::Denm { .. }))).count() as u32;
@@ -227,6 +238,15 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
     std::thread::Builder::new().name("telemetry".into()).spawn(move || {
         for req in server.incoming_requests() {
             let resp = match req.url().split('?').next().unwrap_or("") {
+                // The operator's "record this": from this machine only (an action, no token).
+                "/record/incident" if *req.method() == tiny_http::Method::Post => match (board.incidents(), req.remote_addr().is_some_and(|a| a.ip().is_loopback())) {
+                    (Some(i), true) => {
+                        i.trigger("operator");
+                        tiny_http::Response::from_string("incident recorded\n").with_status_code(202)
+                    }
+                    (None, _) => tiny_http::Response::from_string("no incident recorder ([record] incidents)\n").with_status_code(404),
+                    (_, false) => tiny_http::Response::from_string("from this machine only\n").with_status_code(403),
+                },
                 "/health" => {
                     let (ok, body) = health(&stats, stale_after);
                     tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 }).with_header(content_type("application/json"))
@@ -237,6 +257,9 @@ pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkSta
                 "/live/state.json" => {
                     let mut s = board.state();
                     s["health"] = health(&stats, stale_after).1;
+                    if let Some(i) = board.incidents() {
+                        s["incidents"] = i.stats.json();
+                    }
                     tiny_http::Response::from_string(s.to_string()).with_header(content_type("application/json"))
                 }
                 _ => tiny_http::Response::from_string("not found").with_status_code(404),

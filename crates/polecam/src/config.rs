@@ -302,6 +302,7 @@ impl ConfigFile {
         self.mqtt.validate(problems);
         self.security.validate(problems);
         self.record.validate(problems);
+        self.telemetry.validate(problems);
         if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
             problems.push("security.mode", "\"sign+verify\"", "polecam signs only the GN packets it builds (obu.framing = \"gn\" or an eth:// link); with btp-b the OBU signs");
         }

@@ -334,8 +334,38 @@ pub struct IncidentStats {
     pub files: AtomicU64,
     pub deleted: AtomicU64,
     pub dropped: AtomicU64,
-    /// The newest file written (its path), for an index.
-    pub last: std::sync::Mutex<Option<PathBuf>>,
+    /// The files written that are still on disk, newest last (name, bytes): the index a live
+    /// view shows (at most [`INDEX_LEN`]).
+    pub index: std::sync::Mutex<std::collections::VecDeque<(String, u64)>>,
+}
+
+/// Entries the incident index keeps.
+pub const INDEX_LEN: usize = 64;
+
+impl IncidentStats {
+    fn written(&self, path: &Path) {
+        let name = path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
+        let bytes = std::fs::metadata(path).map_or(0, |m| m.len());
+        let mut i = self.index.lock().unwrap_or_else(|e| e.into_inner());
+        i.push_back((name, bytes));
+        while i.len() > INDEX_LEN {
+            i.pop_front();
+        }
+    }
+
+    fn removed(&self, path: &Path) {
+        let name = path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
+        self.index.lock().unwrap_or_else(|e| e.into_inner()).retain(|(n, _)| *n != name);
+    }
+
+    /// For a live view: counters and the index.
+    pub fn json(&self) -> serde_json::Value {
+        let index: Vec<serde_json::Value> = self.index.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|(n, b)| serde_json::json!({ "file": n, "bytes": b })).collect();
+        serde_json::json!({
+            "triggers": self.triggers.load(Ordering::Relaxed), "files": self.files.load(Ordering::Relaxed),
+            "deleted": self.deleted.load(Ordering::Relaxed), "dropped": self.dropped.load(Ordering::Relaxed), "index": index,
+        })
+    }
 }
 
 /// Where producers hand messages and triggers to the incident recorder.
@@ -493,7 +523,7 @@ impl IncidentWriter {
         match written {
             Ok(()) => {
                 self.stats.files.fetch_add(1, Ordering::Relaxed);
-                *self.stats.last.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.clone());
+                self.stats.written(&path);
                 tracing::info!("incident ({reason}): {} written", path.display());
             }
             Err(e) => tracing::warn!("incident recorder: {}: {e}", path.display()),
@@ -526,7 +556,7 @@ impl IncidentWriter {
             match a.sink.finish() {
                 Ok(()) => {
                     self.stats.files.fetch_add(1, Ordering::Relaxed);
-                    *self.stats.last.lock().unwrap_or_else(|e| e.into_inner()) = Some(a.path.clone());
+                    self.stats.written(&a.path);
                 }
                 Err(e) => tracing::warn!("incident recorder: {}: {e}", a.path.display()),
             }
@@ -566,6 +596,7 @@ fn enforce_budget(dir: &Path, cfg: &IncidentConfig, incoming: u64, open: Option<
         }
         if std::fs::remove_file(path).is_ok() {
             stats.deleted.fetch_add(1, Ordering::Relaxed);
+            stats.removed(path);
             total -= len;
         }
         i += 1;

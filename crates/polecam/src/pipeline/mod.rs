@@ -198,7 +198,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     }
     if let Some(addr) = &cfg.telemetry.listen {
         let sensors = cfg.cameras.iter().zip(&emit_sensors).map(|(c, g)| (c.name.clone(), g.clone())).collect();
-        live::serve(addr, health, Some(Arc::new(Live { cameras: live, sensors })))?;
+        live::serve(addr, health, Some(Arc::new(Live { cameras: live, sensors })), cfg.telemetry.token.clone())?;
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     health::spawn_watchdog(&handles, stop.clone())?;

@@ -38,6 +38,31 @@ pub struct TelemetryConfig {
     /// No frame for longer than this = health degraded (ms).
     #[serde(default = "d_stale_ms")]
     pub stale_after_ms: u64,
+    /// The live view shows camera images: bound beyond this machine it answers only requests
+    /// that carry this token (`?token=` or `Authorization: Bearer`); `/health` and `/metrics`
+    /// (no pixels) stay open for monitoring.
+    #[serde(default)]
+    pub token: Option<String>,
+}
+
+impl TelemetryConfig {
+    pub fn validate(&self, p: &mut crate::validation::Problems) {
+        let Some(listen) = &self.listen else { return };
+        let local = match listen.parse::<std::net::SocketAddr>() {
+            Ok(a) => a.ip().is_loopback(),
+            // A host name: only "localhost" is known to stay on this machine.
+            Err(_) => listen.starts_with("localhost:"),
+        };
+        if let Some(t) = &self.token {
+            p.require(t.len() >= 16, "telemetry.token", "(hidden)", "must be at least 16 characters");
+        } else if !local {
+            p.push(
+                "telemetry.listen",
+                format!("{listen:?}"),
+                "bound beyond this machine, the live view would show camera images to anyone who can reach it: set telemetry.token (or listen on 127.0.0.1)",
+            );
+        }
+    }
 }
 fn d_stale_ms() -> u64 {
     1_000

@@ -151,6 +151,17 @@ impl Live {
     }
 }
 
+/// Whether a request carries the token (none configured: every request). Compared in
+/// constant time, so that the answer's timing does not give the token away byte by byte.
+fn authorised(req: &tiny_http::Request, token: Option<&str>) -> bool {
+    let Some(token) = token else { return true };
+    let same = |given: &str| given.len() == token.len() && given.bytes().zip(token.bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0;
+    let query = req.url().split_once('?').map_or("", |(_, q)| q);
+    let in_query = query.split('&').any(|kv| kv.strip_prefix("token=").is_some_and(same));
+    let in_header = req.headers().iter().any(|h| h.field.equiv("Authorization") && h.value.as_str().strip_prefix("Bearer ").is_some_and(same));
+    in_query || in_header
+}
+
 fn header(name: &str, value: &str) -> tiny_http::Header {
     tiny_http::Header::from_bytes(name.as_bytes(), value.as_bytes()).expect("static header")
 }
@@ -182,12 +193,16 @@ fn stream(req: tiny_http::Request, cam: Arc<LiveCamera>) {
 }
 
 /// Serves /health, /metrics and (with `live`) the live view on `addr` from a background thread.
-pub fn serve(addr: &str, health: Arc<Health>, live: Option<Arc<Live>>) -> anyhow::Result<std::thread::JoinHandle<()>> {
+pub fn serve(addr: &str, health: Arc<Health>, live: Option<Arc<Live>>, token: Option<String>) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let server = tiny_http::Server::http(addr).map_err(|e| anyhow::anyhow!("telemetry.listen {addr}: {e}"))?;
     tracing::info!("health, metrics and the live view on http://{}/live", server.server_addr());
     Ok(std::thread::Builder::new().name("telemetry".into()).spawn(move || {
         for req in server.incoming_requests() {
             let url = req.url().split('?').next().unwrap_or("").to_string();
+            if url.starts_with("/live") && !authorised(&req, token.as_deref()) {
+                let _ = req.respond(tiny_http::Response::from_string("the live view needs the token (?token= or Authorization: Bearer)").with_status_code(401));
+                continue;
+            }
             let resp = match (url.as_str(), &live) {
                 ("/health", _) => {
                     let (ok, reasons) = health.evaluate();
