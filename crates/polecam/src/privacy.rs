@@ -7,6 +7,9 @@
 //! the detail is gone, not hidden under a reversible filter. The grid is the JPEG encoder's
 //! (16 = one 4:2:0 macroblock), so a masked block is one flat macroblock in the JPEG too — no
 //! compression noise brings texture back, and overlapping regions share their blocks.
+//! Outside the camera's ROI — pavements, gardens, house fronts, where people are and where the
+//! detector does not look — every block is pixelated: the pole shows in detail only the road
+//! it watches (EDPB 3/2019 §4: limit what is filmed and shown to what the purpose needs).
 //! `privacy = "off"` must be written in the config and is logged at start.
 
 use opencv::core::{Mat, Rect};
@@ -33,6 +36,8 @@ pub const BLOCK_PX: i32 = 16;
 /// COCO ids: person, and the vehicles whose plates are masked (car, motorcycle, bus, truck).
 const PERSON: u32 = 0;
 const PLATED: [u32; 4] = [2, 3, 5, 7];
+/// The classes the mask's own decode keeps.
+pub const MASKED_CLASSES: [u32; 5] = [PERSON, 2, 3, 5, 7];
 
 /// The regions [`mask`] pixelates for these detections, widened to whole blocks of the grid
 /// and clipped to a `w`×`h` frame.
@@ -59,10 +64,24 @@ pub fn regions(detections: &[Detection], w: i32, h: i32, out: &mut Vec<Rect>) {
     }
 }
 
-/// Pixelates the regions of these detections in a BGR frame, in place: each block of the grid
-/// inside a region becomes its mean colour. Returns how many regions. `rects` is reused.
-pub fn mask(img: &mut Mat, detections: &[Detection], rects: &mut Vec<Rect>) -> opencv::Result<usize> {
+/// Pixelates, in a BGR frame in place, the regions of these detections and every block not
+/// wholly inside `road` (the ROI, frame pixels; `None` = the whole frame is the road): each
+/// block of the grid becomes its mean colour. Returns how many detection regions. `rects` is
+/// reused.
+pub fn mask(img: &mut Mat, detections: &[Detection], road: Option<Rect>, rects: &mut Vec<Rect>) -> opencv::Result<usize> {
     regions(detections, img.cols(), img.rows(), rects);
+    let n = rects.len();
+    if let Some(road) = road {
+        let (w, h) = (img.cols(), img.rows());
+        let inside = |x: i32, y: i32| x >= road.x && y >= road.y && x + BLOCK_PX <= road.x + road.width && y + BLOCK_PX <= road.y + road.height;
+        for by in (0..h).step_by(BLOCK_PX as usize) {
+            for bx in (0..w).step_by(BLOCK_PX as usize) {
+                if !inside(bx, by) {
+                    rects.push(Rect::new(bx, by, BLOCK_PX.min(w - bx), BLOCK_PX.min(h - by)));
+                }
+            }
+        }
+    }
     for r in rects.iter() {
         for by in (r.y..r.y + r.height).step_by(BLOCK_PX as usize) {
             for bx in (r.x..r.x + r.width).step_by(BLOCK_PX as usize) {
@@ -73,7 +92,8 @@ pub fn mask(img: &mut Mat, detections: &[Detection], rects: &mut Vec<Rect>) -> o
             }
         }
     }
-    Ok(rects.len())
+    rects.truncate(n);
+    Ok(n)
 }
 
 #[cfg(test)]
@@ -100,7 +120,7 @@ mod tests {
         let before = img.clone();
         let dets = [det(0, 20.0, 10.0, 60.0, 100.0), det(2, 100.0, 40.0, 190.0, 100.0), det(9, 0.0, 0.0, 10.0, 10.0)];
         let mut rects = Vec::new();
-        assert_eq!(mask(&mut img, &dets, &mut rects).unwrap(), 2, "a traffic light is no one");
+        assert_eq!(mask(&mut img, &dets, None, &mut rects).unwrap(), 2, "a traffic light is no one");
         let px = |m: &Mat, x: i32, y: i32| m.at_2d::<opencv::core::Vec3b>(y, x).unwrap()[0] as i32;
         // Inside the person: neighbours no longer alternate 0/255.
         assert!((px(&img, 40, 50) - px(&img, 41, 50)).abs() < 40, "{} {}", px(&img, 40, 50), px(&img, 41, 50));
@@ -114,5 +134,11 @@ mod tests {
         assert!(rects.iter().all(|r| r.x % BLOCK_PX == 0 && r.y % BLOCK_PX == 0), "{rects:?}");
         // Outside every box: untouched.
         assert_eq!(px(&img, 5, 115), px(&before, 5, 115));
+        // Outside the road (the ROI: x 96..200, y 0..64 here), nothing stays sharp.
+        let mut img2 = before.clone();
+        mask(&mut img2, &[], Some(Rect::new(96, 0, 104, 64)), &mut rects).unwrap();
+        assert!((px(&img2, 10, 100) - px(&img2, 11, 100)).abs() < 40, "below the road");
+        assert!((px(&img2, 40, 20) - px(&img2, 41, 20)).abs() < 40, "left of the road");
+        assert_eq!((px(&img2, 150, 20) - px(&img2, 151, 20)).abs(), 255, "on the road");
     }
 }

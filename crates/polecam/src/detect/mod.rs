@@ -46,6 +46,10 @@ pub struct ModelConfig {
     pub roi_shaped_input: bool,
     #[serde(default = "default_confidence")]
     pub confidence: f32,
+    /// The privacy mask's own threshold (persons and vehicles; its own NMS, so the tracker's
+    /// detections do not change): a person too faint to track must still be masked.
+    #[serde(default = "default_mask_confidence")]
+    pub mask_confidence: f32,
     #[serde(default = "default_iou")]
     pub nms_iou: f32,
     #[serde(default = "default_classes")]
@@ -69,6 +73,11 @@ fn default_max_input() -> u32 {
 }
 fn default_confidence() -> f32 {
     0.25
+}
+/// Chosen by bench/privacy/miss_rate.py (bench/RESULTS.md): people missed 0.33 at 0.10, 0.18
+/// at 0.05; the cost is more false masks, never a missed track.
+fn default_mask_confidence() -> f32 {
+    0.05
 }
 fn default_iou() -> f32 {
     0.45
@@ -97,6 +106,7 @@ impl ModelConfig {
     /// Checks `[model]` (the model file's existence is checked where paths are resolved).
     pub fn validate(&self, problems: &mut Problems) {
         problems.require((0.0..=1.0).contains(&self.confidence), "model.confidence", self.confidence, "must be within 0..1");
+        problems.require((0.0..=1.0).contains(&self.mask_confidence), "model.mask_confidence", self.mask_confidence, "must be within 0..1");
         problems.require((0.0..=1.0).contains(&self.nms_iou), "model.nms_iou", self.nms_iou, "must be within 0..1");
         for (k, v) in [("model.max_input_width", self.max_input_width), ("model.max_input_height", self.max_input_height)] {
             problems.require(v >= 32 && v % 32 == 0, k, v, "must be a positive multiple of 32 (the model stride)");

@@ -57,6 +57,9 @@ pub struct CameraPath {
     /// The preprocessor for the current frame size.
     pre: Option<(u32, u32, Preprocessor)>,
     detections: Vec<Detection>,
+    /// The privacy mask's decode (its own threshold and NMS) and its detections, when on.
+    mask_decoder: Option<Decoder>,
+    mask_detections: Vec<Detection>,
     tracks: Vec<TrackState>,
 }
 
@@ -91,6 +94,8 @@ impl CameraPath {
             model: model.clone(),
             pre: None,
             detections: Vec::with_capacity(128),
+            mask_decoder: None,
+            mask_detections: Vec::with_capacity(128),
             tracks: Vec::with_capacity(64),
         })
     }
@@ -102,7 +107,21 @@ impl CameraPath {
             .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))?;
         let cal = &cam.calibration;
         let far_s = cal.distance.s_max.min(cal.line.length());
-        Ok(path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s))))
+        let mut path = path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s)));
+        if cfg.privacy == crate::privacy::Privacy::Mask {
+            path.mask_decoder = Some(Decoder::new(cfg.model.mask_confidence, cfg.model.nms_iou, &crate::privacy::MASKED_CLASSES));
+        }
+        Ok(path)
+    }
+
+    /// The detections the privacy mask covers: its own lower threshold where it has one,
+    /// else the tracker's.
+    pub fn mask_detections(&self) -> &[Detection] {
+        if self.mask_decoder.is_some() {
+            &self.mask_detections
+        } else {
+            &self.detections
+        }
     }
 
     /// Adds the far-field crop (`auto` is placed around `far_end_px`, the reference line's far
@@ -207,10 +226,15 @@ impl CameraPath {
         let t_roi = Instant::now();
         let layout = p.layout;
         let (decoder, detections) = (&mut self.decoder, &mut self.detections);
+        let (mask_decoder, mask_detections) = (&mut self.mask_decoder, &mut self.mask_detections);
         let mut decode_ms = 0.0;
         let result = self.detector.infer(p.input(), p.input_shape(), |out, out_shape| {
             let t = Instant::now();
             let r = decoder.decode_layout(out, out_shape, &layout, detections);
+            if let (Ok(()), Some(m)) = (&r, mask_decoder.as_mut()) {
+                // Same output, the mask's threshold: the same shape was just accepted.
+                let _ = m.decode_layout(out, out_shape, &layout, mask_detections);
+            }
             decode_ms = ms(t, Instant::now());
             r
         });

@@ -151,7 +151,9 @@ impl Worker {
         let t_mask = Instant::now();
         if (live.is_some() || record_image.is_some() || self.ctx.annotate.is_some()) && self.ctx.cfg.privacy == Privacy::Mask {
             let p = &mut self.privacy;
-            if let Err(e) = privacy::mask(&mut frame.image, self.path.detections(), &mut p.rects) {
+            let r = self.ctx.camera.roi.rect();
+            let road = opencv::core::Rect::new(r.x as i32, r.y as i32, r.width as i32, r.height as i32);
+            if let Err(e) = privacy::mask(&mut frame.image, self.path.mask_detections(), Some(road), &mut p.rects) {
                 // Never an unmasked image: without the mask this frame's pixels stay in.
                 tracing::warn!("camera '{name}': frame {}: masking failed ({e}); its image is not shown or recorded", frame.index);
                 return Ok(frame.image);
