@@ -126,3 +126,35 @@ fn the_live_view_asks_for_its_token_and_a_wide_bind_needs_one() {
     let _ = run.kill();
     let _ = run.wait();
 }
+
+/// `polecam replay --from frames`: the detector runs again on the recorded images. From
+/// lossless frames (PNG, every frame, `privacy = "off"` — a masked frame is not what the
+/// detector saw) it finds exactly the recorded detections, and the CPMs come out byte for byte.
+#[test]
+fn replay_from_lossless_frames_detects_exactly_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = format!("privacy = \"off\"\n{}", common::demo_config_text().replace("image_hz = 2.0", "image_hz = 60.0\nimage_format = \"png\""));
+    let config = d.join("png.toml");
+    std::fs::write(&config, text).unwrap();
+    let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let run = common::polecam()
+        .args(["run", "--frames", "40", "--fast", "--camera", "right", "--obu", &format!("udp://{}", obu.local_addr().unwrap()), "--record"])
+        .arg(d.join("png.mcap"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let replay = common::polecam().arg("replay").arg(d.join("png.mcap")).args(["--from", "frames"]).output().unwrap();
+    let said = String::from_utf8_lossy(&replay.stderr).to_string();
+    assert!(replay.status.success(), "{said}");
+    let n = |pat: &str| -> Vec<u64> {
+        let at = said.find(pat).unwrap_or_else(|| panic!("no '{pat}' in {said}"));
+        said[at..].split(|c: char| !c.is_ascii_digit()).filter(|t| !t.is_empty()).take(3).map(|t| t.parse().unwrap()).collect()
+    };
+    let again = n("detector again on ");
+    assert!(again[0] >= 38 && again[0] == again[1], "every frame detected again, each exactly: {said}");
+    let cpms = n("CPMs rebuilt; ");
+    assert!(cpms[0] > 0 && cpms[0] == cpms[1], "every CPM byte-identical: {said}");
+}

@@ -17,17 +17,26 @@ pub struct Args {
     /// recording's).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Replay from: `detections` (the recorded detector output; the default and only mode
-    /// so far — re-running the detector on recorded frames is not built yet).
+    /// Replay from `detections` (the recorded detector output: the same CPM bytes) or
+    /// `frames` (the detector again on the recorded images: exact from PNG frames of a
+    /// recording with `privacy = "off"`, measured agreement from JPEG or masked ones).
     #[arg(long, default_value = "detections")]
     from: String,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    if a.from != "detections" {
-        anyhow::bail!("--from {}: only `detections` is supported (re-running the detector on the recorded frames is not built yet)", a.from);
+    let from_frames = match a.from.as_str() {
+        "detections" => false,
+        "frames" => true,
+        other => anyhow::bail!("--from {other}: `detections` or `frames`"),
+    };
+    let r = replay::replay(&a.recording, &ReplayOptions { pcap: a.pcap, config: a.config, from_frames })?;
+    if from_frames {
+        eprintln!(
+            "detector again on {} recorded frames: {} with exactly the recorded detections; {} of {} recorded detections matched (same class, IoU >= 0.5) by {} replayed",
+            r.frames_redetected, r.frames_exact, r.detections_matched, r.detections_recorded, r.detections_replayed
+        );
     }
-    let r = replay::replay(&a.recording, &ReplayOptions { pcap: a.pcap, config: a.config })?;
     eprintln!(
         "replay {}: {} frames, {} cycles, {} CPMs rebuilt; {} of {} recorded CPMs byte-identical{}",
         a.recording.display(),
@@ -38,7 +47,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         r.recorded,
         if r.exact() { "" } else { " — NOT the recording" }
     );
-    if !r.exact() {
+    // From frames, a difference is the measurement (JPEG, masks); from detections, a fault.
+    if !r.exact() && !from_frames {
         anyhow::bail!("the replay differs from the recording");
     }
     Ok(())

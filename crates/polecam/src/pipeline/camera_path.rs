@@ -255,6 +255,12 @@ impl CameraPath {
         Ok(times)
     }
 
+    /// Puts recorded detections in place of a detect (a replay's frame without its image).
+    pub fn set_detections(&mut self, detections: &[Detection]) {
+        self.detections.clear();
+        self.detections.extend_from_slice(detections);
+    }
+
     /// The tracker update on the current detections (after [`Self::detect`]); returns its ms.
     /// The pipeline calls it in landing order (see `record`): the id allocator is shared.
     pub fn track(&mut self, captured: CaptureTime) -> f64 {

@@ -29,6 +29,9 @@ pub struct ReplayOptions {
     pub pcap: Option<PathBuf>,
     /// Use this config instead of the one the recording holds (its calibrations must match).
     pub config: Option<PathBuf>,
+    /// Run the detector again on the recorded frames (where a frame has its image; the others
+    /// keep their recorded detections) instead of taking the recorded detections.
+    pub from_frames: bool,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -40,6 +43,14 @@ pub struct ReplayReport {
     /// The recorded CPM segments that the rebuilt ones equal, position by position.
     pub identical: usize,
     pub recorded: usize,
+    /// `--from frames`: frames detected again, those whose detections equal the recorded ones
+    /// exactly, and the detections matched one to one (same class, IoU >= 0.5) out of the
+    /// recorded and the replayed ones.
+    pub frames_redetected: usize,
+    pub frames_exact: usize,
+    pub detections_matched: usize,
+    pub detections_recorded: usize,
+    pub detections_replayed: usize,
 }
 
 impl ReplayReport {
@@ -48,9 +59,17 @@ impl ReplayReport {
     }
 }
 
+/// How a camera's frames get their detections again.
+enum Detecting {
+    /// The recorded detections, through the tracker alone.
+    Recorded(Tracker),
+    /// The detector again on the recorded images (the path's own tracker).
+    Frames(Box<super::CameraPath>),
+}
+
 /// One camera's state in the replay.
 struct CameraReplay {
-    tracker: Tracker,
+    detecting: Detecting,
     projector: Projector,
     tracks: Vec<TrackState>,
     objects: Vec<RoadObject>,
@@ -63,11 +82,13 @@ struct Recording {
     frames: Vec<FrameDetections>,
     cycles: Vec<CpmCycle>,
     cpms: Vec<Vec<u8>>,
+    /// (camera, capture UTC ns) → the recorded image's bytes (JPEG or PNG).
+    images: HashMap<(String, u64), Vec<u8>>,
 }
 
 fn read_recording(path: &Path) -> anyhow::Result<Recording> {
-    let (mut session, mut frames, mut cycles, mut cpms) = (None, Vec::new(), Vec::new(), Vec::new());
-    for (n, (topic, schema, _, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
+    let (mut session, mut frames, mut cycles, mut cpms, mut images) = (None, Vec::new(), Vec::new(), Vec::new(), HashMap::new());
+    for (n, (topic, schema, log_ns, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
         let bad = |e: serde_json::Error| anyhow!("{}: message {n} on {topic}: {e}", path.display());
         if topic == topics::SESSION {
             session = Some(serde_json::from_slice::<Session>(&data).map_err(bad)?);
@@ -77,10 +98,45 @@ fn read_recording(path: &Path) -> anyhow::Result<Recording> {
             cpms.push(data);
         } else if schema == "polecam.FrameDetections" {
             frames.push(serde_json::from_slice::<FrameDetections>(&data).map_err(bad)?);
+        } else if schema == "foxglove.CompressedImage" {
+            let doc: serde_json::Value = serde_json::from_slice(&data).map_err(bad)?;
+            let camera = topic.trim_start_matches('/').split('/').next().unwrap_or("").to_string();
+            use base64::Engine;
+            let bytes = base64::engine::general_purpose::STANDARD.decode(doc["data"].as_str().unwrap_or("")).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+            images.insert((camera, log_ns), bytes);
         }
     }
     let session = session.ok_or_else(|| anyhow!("{}: no {} message: not a polecam recording", path.display(), topics::SESSION))?;
-    Ok(Recording { session, frames, cycles, cpms })
+    Ok(Recording { session, frames, cycles, cpms, images })
+}
+
+/// The detector again on a recorded image of the frame's own size.
+fn redetect(p: &mut super::CameraPath, bytes: &[u8], f: &FrameDetections, path: &Path) -> anyhow::Result<()> {
+    use opencv::prelude::*;
+    let buf = opencv::core::Vector::<u8>::from_slice(bytes);
+    let img = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR)?;
+    if (img.cols() as u32, img.rows() as u32) != (f.width, f.height) {
+        return Err(anyhow!("{}: camera '{}' frame {}: the recorded image is {}x{}, the frame was {}x{} (record.image_max_width scaled it): it cannot be detected again", path.display(), f.camera, f.frame, img.cols(), img.rows(), f.width, f.height));
+    }
+    let data = crate::capture::frame_bytes(&img).ok_or_else(|| anyhow!("{}: camera '{}' frame {}: not an 8-bit colour image", path.display(), f.camera, f.frame))?;
+    p.detect(data, f.width, f.height).map_err(|e| anyhow!("camera '{}' frame {}: {e}", f.camera, f.frame))?;
+    Ok(())
+}
+
+/// Exact equality and one-to-one matches (same class, IoU >= 0.5, greedy by confidence).
+fn compare(replayed: &[Detection], recorded: &[Detection], r: &mut ReplayReport) {
+    r.frames_redetected += 1;
+    r.frames_exact += (replayed == recorded) as usize;
+    r.detections_recorded += recorded.len();
+    r.detections_replayed += replayed.len();
+    let mut taken = vec![false; recorded.len()];
+    for d in replayed {
+        let best = recorded.iter().enumerate().filter(|(i, e)| !taken[*i] && e.class_id == d.class_id).map(|(i, e)| (i, d.bbox.iou(&e.bbox))).filter(|(_, iou)| *iou >= 0.5).max_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((i, _)) = best {
+            taken[i] = true;
+            r.detections_matched += 1;
+        }
+    }
 }
 
 fn sha256_hex(path: &Path) -> anyhow::Result<String> {
@@ -91,7 +147,7 @@ fn sha256_hex(path: &Path) -> anyhow::Result<String> {
 
 /// Replays a recording; see the module's documentation.
 pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport> {
-    let Recording { session, mut frames, mut cycles, cpms: recorded } = read_recording(path)?;
+    let Recording { session, mut frames, mut cycles, cpms: recorded, images } = read_recording(path)?;
     let cfg = match &opts.config {
         Some(c) => Config::load(c)?,
         None => Config::from_toml(&session.config_text, &session.config_path).map_err(|e| anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display()))?,
@@ -110,10 +166,11 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
     let mut cameras: HashMap<String, CameraReplay> = HashMap::new();
     for c in &cfg.cameras {
         let id = CameraId { name: Arc::from(c.name.as_str()), sensor_id: c.sensor_id };
+        let detecting = if opts.from_frames { Detecting::Frames(Box::new(super::CameraPath::for_camera(&cfg, c, ids.clone())?)) } else { Detecting::Recorded(Tracker::new(cfg.tracker.clone(), ids.clone())) };
         cameras.insert(
             c.name.clone(),
             CameraReplay {
-                tracker: Tracker::new(cfg.tracker.clone(), ids.clone()),
+                detecting,
                 projector: Projector::new(id, c.calibration.clone(), c.heading_deg, &cfg.geometry, horizon),
                 tracks: Vec::with_capacity(64),
                 objects: Vec::with_capacity(64),
@@ -146,8 +203,24 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
             let captured = CaptureTime { mono: at(f.mono_ns), utc: SystemTime::UNIX_EPOCH + Duration::from_nanos(f.utc_ns), stream_us: f.stream_us };
             cam.detections.clear();
             cam.detections.extend(f.detections.iter().map(Detection::from));
-            cam.tracker.update(&cam.detections, captured, &mut cam.tracks);
-            cam.projector.project(f.frame, captured, &cam.tracks, &mut cam.objects);
+            let tracks: &[TrackState] = match &mut cam.detecting {
+                Detecting::Recorded(tracker) => {
+                    tracker.update(&cam.detections, captured, &mut cam.tracks);
+                    &cam.tracks
+                }
+                Detecting::Frames(p) => {
+                    match images.get(&(f.camera.clone(), f.utc_ns)) {
+                        Some(bytes) => {
+                            redetect(p, bytes, f, path)?;
+                            compare(p.detections(), &cam.detections, &mut report);
+                        }
+                        None => p.set_detections(&cam.detections),
+                    }
+                    p.track(captured);
+                    p.tracks()
+                }
+            };
+            cam.projector.project(f.frame, captured, tracks, &mut cam.objects);
             table.update_frame(captured, &cam.objects);
             report.frames += 1;
         }

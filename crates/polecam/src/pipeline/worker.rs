@@ -161,7 +161,7 @@ impl Worker {
         }
         if let Some(r) = record_image {
             self.last_image_us = Some(frame.captured.stream_us);
-            match self.privacy.encode(&frame.image, r.config.image_max_width, r.config.jpeg_quality) {
+            match self.privacy.encode(&frame.image, r.config.image_max_width, r.config.jpeg_quality, r.config.image_format) {
                 Ok(jpeg) => r.image(&handle.id.name, frame.captured, jpeg),
                 Err(e) => tracing::warn!("camera '{name}': recorded frame {}: {e}", frame.index),
             }
@@ -194,8 +194,8 @@ impl Worker {
 }
 
 impl PrivacyBuffers {
-    /// The (masked) frame as the recording keeps it: at most `max_width` wide, JPEG.
-    fn encode(&mut self, image: &opencv::core::Mat, max_width: u32, quality: i32) -> opencv::Result<Vec<u8>> {
+    /// The (masked) frame as the recording keeps it: at most `max_width` wide, JPEG or PNG.
+    fn encode(&mut self, image: &opencv::core::Mat, max_width: u32, quality: i32, format: crate::record::ImageFormat) -> opencv::Result<Vec<u8>> {
         use opencv::{imgcodecs, imgproc};
         let src = if image.cols() > max_width as i32 {
             let scale = max_width as f64 / image.cols() as f64;
@@ -204,8 +204,11 @@ impl PrivacyBuffers {
         } else {
             image
         };
-        let params: opencv::core::Vector<i32> = [imgcodecs::IMWRITE_JPEG_QUALITY, quality].into_iter().collect();
-        imgcodecs::imencode(".jpg", src, &mut self.jpeg, &params)?;
+        let params: opencv::core::Vector<i32> = match format {
+            crate::record::ImageFormat::Jpeg => [imgcodecs::IMWRITE_JPEG_QUALITY, quality].into_iter().collect(),
+            crate::record::ImageFormat::Png => [imgcodecs::IMWRITE_PNG_COMPRESSION, 1].into_iter().collect(),
+        };
+        imgcodecs::imencode(format.extension(), src, &mut self.jpeg, &params)?;
         Ok(self.jpeg.to_vec())
     }
 }

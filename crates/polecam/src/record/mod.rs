@@ -49,6 +49,11 @@ pub struct RecordConfig {
     /// JPEG quality of the recorded frames (1..100).
     #[serde(default = "d_jpeg_quality")]
     pub jpeg_quality: i32,
+    /// `"jpeg"` (the default) or `"png"`: lossless, so that `polecam replay --from frames`
+    /// re-detects exactly what the pole detected (with `privacy = "off"`: a masked frame is
+    /// not the frame the detector saw).
+    #[serde(default)]
+    pub image_format: ImageFormat,
     /// Messages waiting for the writer thread; the oldest is dropped when full.
     #[serde(default = "d_queue_messages")]
     pub queue_messages: usize,
@@ -57,6 +62,31 @@ pub struct RecordConfig {
 fn d_image_hz() -> f64 {
     2.0
 }
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageFormat {
+    #[default]
+    Jpeg,
+    Png,
+}
+
+impl ImageFormat {
+    /// OpenCV's encoder extension, and Foxglove's `format`.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Jpeg => ".jpg",
+            Self::Png => ".png",
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Jpeg => "jpeg",
+            Self::Png => "png",
+        }
+    }
+}
+
 fn d_image_max_width() -> u32 {
     640
 }
@@ -69,7 +99,7 @@ fn d_queue_messages() -> usize {
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { path: None, image_hz: d_image_hz(), image_max_width: d_image_max_width(), jpeg_quality: d_jpeg_quality(), queue_messages: d_queue_messages() }
+        Self { path: None, image_hz: d_image_hz(), image_max_width: d_image_max_width(), jpeg_quality: d_jpeg_quality(), image_format: ImageFormat::Jpeg, queue_messages: d_queue_messages() }
     }
 }
 
@@ -241,13 +271,13 @@ impl Recorder {
         }));
     }
 
-    /// A frame's JPEG (already masked and scaled by the caller).
+    /// A frame's JPEG or PNG (already masked and scaled by the caller).
     pub fn image(&self, camera: &Arc<str>, captured: CaptureTime, jpeg: Vec<u8>) {
-        let (camera, t) = (camera.clone(), utc_ns(captured.utc));
+        let (camera, t, format) = (camera.clone(), utc_ns(captured.utc), self.config.image_format.name());
         let stats = self.handle.stats.clone();
         self.handle.submit(Box::new(move |sink: &mut McapSink| {
             let data = base64::engine::general_purpose::STANDARD.encode(&jpeg);
-            let n = sink.json(&topics::image(&camera), "foxglove.CompressedImage", t, utc_ns(SystemTime::now()), &serde_json::json!({ "timestamp": stamp(t), "frame_id": &*camera, "data": data, "format": "jpeg" }))?;
+            let n = sink.json(&topics::image(&camera), "foxglove.CompressedImage", t, utc_ns(SystemTime::now()), &serde_json::json!({ "timestamp": stamp(t), "frame_id": &*camera, "data": data, "format": format }))?;
             stats.images.fetch_add(1, Ordering::Relaxed);
             Ok(n)
         }));
