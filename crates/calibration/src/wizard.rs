@@ -248,7 +248,7 @@ fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<
     let centres = by_lane.values().map(|(sum, n)| sum / *n as f64).chain(declared);
     let lo = centres.clone().fold(f64::INFINITY, f64::min);
     let hi = centres.fold(f64::NEG_INFINITY, f64::max);
-    lo.is_finite().then(|| (lo - half, hi + half))
+    lo.is_finite().then_some((lo - half, hi + half))
 }
 
 /// The median lane width (m) from the points of the other lanes: each one's lateral offset

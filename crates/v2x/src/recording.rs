@@ -224,9 +224,12 @@ impl RecordingThread {
     }
 }
 
-/// Every message of an MCAP file in order: (topic, schema name, log time, data). A damaged
-/// tail (a file cut by a power loss) ends the list with what came before it, and says so.
-pub fn read_messages(path: &Path) -> anyhow::Result<Vec<(String, String, u64, Vec<u8>)>> {
+/// One message read back: (topic, schema name, log time ns, data).
+pub type ReadMessage = (String, String, u64, Vec<u8>);
+
+/// Every message of an MCAP file in order. A damaged tail (a file cut by a power loss) ends the
+/// list with what came before it, and says so.
+pub fn read_messages(path: &Path) -> anyhow::Result<Vec<ReadMessage>> {
     let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", path.display()))?;
     let mut out = Vec::new();
@@ -428,6 +431,11 @@ impl IncidentRecorder {
         let handle = IncidentHandle { tx, rx: rx.clone(), stats: stats.clone() };
         let thread = std::thread::Builder::new().name("incidents".into()).spawn(move || {
             let mut w = IncidentWriter { cfg, dir, ring: std::collections::VecDeque::new(), ring_bytes: 0, first, after: None, stats };
+            // Files of earlier runs past their age or the budget go now, and the age is
+            // enforced once a minute even when nothing happens.
+            let sweep = || std::time::Instant::now() + Duration::from_secs(60);
+            enforce_budget(&w.dir, &w.cfg, 0, None, &w.stats);
+            let mut next_sweep = sweep();
             loop {
                 match rx.recv_timeout(Duration::from_millis(100)) {
                     Ok(IncidentJob::Msg(m)) => w.on_message(m),
@@ -436,6 +444,12 @@ impl IncidentRecorder {
                     Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
                 }
                 w.close_after_if_due();
+                if std::time::Instant::now() >= next_sweep {
+                    if w.after.is_none() {
+                        enforce_budget(&w.dir, &w.cfg, 0, None, &w.stats);
+                    }
+                    next_sweep = sweep();
+                }
             }
             w.close_after();
         })?;
@@ -602,4 +616,40 @@ fn enforce_budget(dir: &Path, cfg: &IncidentConfig, incoming: u64, open: Option<
         i += 1;
     }
     total + incoming <= cfg.disk_budget_bytes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(budget: u64) -> IncidentConfig {
+        IncidentConfig { dir: String::new(), before_s: 1.0, after_s: 0.0, ring_bytes: 4096, disk_budget_bytes: budget, max_age_h: 1.0 }
+    }
+
+    /// The oldest incident files go first until the rest and what comes fit; other files in
+    /// the folder are never touched.
+    #[test]
+    fn the_budget_deletes_the_oldest_incident_files_first() {
+        let dir = std::env::temp_dir().join(format!("polecam-incidents-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for (i, name) in ["incident-a.mcap", "incident-b.mcap", "incident-c.mcap"].iter().enumerate() {
+            std::fs::write(dir.join(name), vec![0u8; 10_000]).unwrap();
+            // Distinct modification times, oldest first.
+            let t = SystemTime::now() - Duration::from_secs(30 - 10 * i as u64);
+            File::options().write(true).open(dir.join(name)).unwrap().set_modified(t).unwrap();
+        }
+        std::fs::write(dir.join("notes.txt"), vec![0u8; 50_000]).unwrap();
+        let stats = IncidentStats::default();
+        // 30 kB on disk, 16 kB of file overhead + 5 kB incoming, into 45 kB: one file goes.
+        assert!(enforce_budget(&dir, &cfg(45_000), 5_000, None, &stats));
+        let mut left: Vec<String> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+        left.sort();
+        assert_eq!(left, ["incident-b.mcap", "incident-c.mcap", "notes.txt"]);
+        // Nothing fits a budget smaller than the overhead: all incident files go, and it says so.
+        assert!(!enforce_budget(&dir, &cfg(1_000), 0, None, &stats));
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        assert_eq!(stats.deleted.load(Ordering::Relaxed), 3);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -189,7 +189,7 @@ impl Projector {
                 // sector; and on the calibrated road: a car in a driveway beyond the kerb is
                 // no road user, and the ground model is extrapolated there.
                 reportable: east_m.hypot(north_m) <= self.max_report_range_m
-                    && self.road_band_m.map_or(true, |(lo, hi)| (lo..=hi).contains(&contact.lateral_m)),
+                    && self.road_band_m.is_none_or(|(lo, hi)| (lo..=hi).contains(&contact.lateral_m)),
                 east_m,
                 north_m,
                 lateral_m: contact.lateral_m,

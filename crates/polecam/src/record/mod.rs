@@ -248,6 +248,7 @@ impl Recorder {
     }
 
     /// One frame: its detections (for replay and the annotations) and its road objects.
+    #[allow(clippy::too_many_arguments)]
     pub fn frame(&self, camera: &str, frame: u64, landing: u64, captured: CaptureTime, size: (u32, u32), detections: &[Detection], objects: &[RoadObject]) {
         let record = FrameDetections {
             camera: camera.to_string(),
