@@ -11,10 +11,12 @@ mod common;
 fn the_demo_pcap_follows_every_rule() {
     let dir = tempfile::tempdir().unwrap();
     let pcap = dir.path().join("demo.pcap");
-    // An OBU that listens, so that every CPM is sent (and recorded) once.
+    // An OBU that listens, so that every CPM is sent (and recorded) once. In real time, as
+    // the demo runs: played as fast as possible the 5 Hz schedule meets frames at the CPU's
+    // pace and sent 5 to 135 objects in 150 frames from run to run (real time: 141-157 in 120).
     let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let out = common::polecam()
-        .args(["run", "--frames", "120", "--fast", "--obu", &format!("udp://{}", obu.local_addr().unwrap()), "--pcap"])
+        .args(["run", "--frames", "120", "--obu", &format!("udp://{}", obu.local_addr().unwrap()), "--pcap"])
         .arg(&pcap)
         .arg("--config")
         .arg(common::repo().join("configs/demo.toml"))
