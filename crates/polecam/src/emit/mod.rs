@@ -191,9 +191,12 @@ pub type CycleObserver = Box<dyn FnMut(Instant, SystemTime, &BuiltCycle) + Send>
 
 /// Snapshot at `now`, build, encode (segmenting). A function of the table, `now` and the
 /// scratch state alone — no clock is read — so that `polecam replay` rebuilds the same bytes.
-pub fn build_cycle(cfg: &EmitConfig, table: &ObjectTable, now: Instant, stats: &Mutex<EmitStats>, scratch: &mut Scratch) -> BuiltCycle {
+pub fn build_cycle(cfg: &EmitConfig, table: &ObjectTable, now: Instant, now_utc: SystemTime, stats: &Mutex<EmitStats>, scratch: &mut Scratch) -> BuiltCycle {
     let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, .. } = scratch;
     let (newest, landing) = table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    // No frame landed yet: the cycle's own time is the reference — the one it was given, never
+    // a clock read here (a replay passes the recorded one).
+    let newest = newest.or(Some(CaptureTime { mono: now, utc: now_utc, stream_us: 0 }));
     let reference = reference_capture(cfg, scratch, newest);
     let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
@@ -239,9 +242,8 @@ pub async fn run_cycle(
     scratch: &mut Scratch,
     observer: Option<&mut CycleObserver>,
 ) -> Vec<Vec<u8>> {
-    let now = Instant::now();
-    let built = build_cycle(cfg, table, now, stats, scratch);
-    let at = SystemTime::now();
+    let (now, at) = (Instant::now(), SystemTime::now());
+    let built = build_cycle(cfg, table, now, at, stats, scratch);
     if built.segments.is_empty() {
         if let Some(f) = observer {
             f(now, at, &built);

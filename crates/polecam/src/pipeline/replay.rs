@@ -224,9 +224,9 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
             table.update_frame(captured, &cam.objects);
             report.frames += 1;
         }
-        let built = emit::build_cycle(&emit_cfg, &table, at(cycle.now_mono_ns), &stats, &mut scratch);
-        report.cycles += 1;
         let sent = SystemTime::UNIX_EPOCH + Duration::from_nanos(cycle.sent_utc_ns);
+        let built = emit::build_cycle(&emit_cfg, &table, at(cycle.now_mono_ns), sent, &stats, &mut scratch);
+        report.cycles += 1;
         for seg in built.segments {
             if let Some(p) = pcap.as_mut() {
                 p.record(sent, v2x::framing::MessageKind::Cpm, &seg, None, &source)?;
