@@ -247,8 +247,14 @@ fn start_recording(cfg: &Config, path: &Path, framing: v2x::framing::Framing) ->
 }
 
 /// The health status into the recording once a second.
-async fn record_health(health: Arc<Health>, recorder: Recorder, station_id: u32, mut stop: tokio::sync::watch::Receiver<bool>) {
-    let mut ticker = tokio::time::interval(Duration::from_secs(1));
+async fn record_health(health: Arc<Health>, recorder: Recorder, station_id: u32, stop: tokio::sync::watch::Receiver<bool>) {
+    every(Duration::from_secs(1), Duration::ZERO, stop, || recorder.health(health.status_json(station_id).to_string())).await;
+}
+
+/// Runs `f` every `period`, the first time after `first_after`, until `stop` turns true.
+async fn every(period: Duration, first_after: Duration, mut stop: tokio::sync::watch::Receiver<bool>, mut f: impl FnMut()) {
+    let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + first_after, period);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         tokio::select! {
             _ = ticker.tick() => {}
@@ -257,7 +263,7 @@ async fn record_health(health: Arc<Health>, recorder: Recorder, station_id: u32,
         if *stop.borrow() {
             break;
         }
-        recorder.health(health.status_json(station_id).to_string());
+        f();
     }
 }
 
@@ -292,21 +298,13 @@ fn connect_broker(cfg: &Config, rt: &tokio::runtime::Runtime) -> anyhow::Result<
 }
 
 /// Refreshes the retained health status every `every`.
-async fn publish_health(health: Arc<Health>, mqtt: v2x::mqtt::MqttHandle, topic: String, station_id: u32, every: Duration, mut stop: tokio::sync::watch::Receiver<bool>) {
+async fn publish_health(health: Arc<Health>, mqtt: v2x::mqtt::MqttHandle, topic: String, station_id: u32, period: Duration, stop: tokio::sync::watch::Receiver<bool>) {
     // The first status after one period: the birth message says "starting" until then.
-    let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    loop {
-        tokio::select! {
-            _ = ticker.tick() => {}
-            _ = stop.changed() => {}
-        }
-        if *stop.borrow() {
-            break;
-        }
+    every(period, period, stop, || {
         let doc = health.status_json(station_id).to_string();
         mqtt.publish(&topic, doc.as_bytes(), v2x::mqtt::MqttQos::AtLeastOnce, true);
-    }
+    })
+    .await;
 }
 
 /// Opens a camera's source and starts its capture and inference threads.
