@@ -37,7 +37,7 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check \
-  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41" "paho-mqtt>=2,<3" "mcap>=1.1,<2"
+  "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41" "paho-mqtt>=2,<3" "mcap>=1.1,<2" "onnx>=1.16,<2"
 
 command -v cargo >/dev/null || { echo "cargo is not installed (https://rustup.rs)" >&2; exit 1; }
 echo "setup done; ONNX Runtime: $(bash scripts/ort-path.sh)"

@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 
-use commands::{bench, check, detect, listen, pki, replay, run, soak};
+use commands::{bench, check, detect, listen, model, pki, replay, run, soak};
 
 #[derive(Parser)]
 #[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
@@ -42,6 +42,9 @@ enum Command {
     Distance(calibration::DistanceArgs),
     /// A site's test PKI for TS 103 097 signing (root → AA → pole and robot tickets).
     Pki(pki::Args),
+    /// A site's models: INT8 from its own footage (`quantize`), candidates compared on real
+    /// footage and the ground-truth bench (`evaluate`).
+    Model(model::Args),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +69,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => calibration::run(a),
         Command::Distance(a) => calibration::distance(a),
         Command::Pki(a) => pki::run(a),
+        Command::Model(a) => model::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -56,7 +56,10 @@ ROI_MARGIN_PX = int(os.environ.get("ROI_MARGIN_PX", "64"))
 BANDS = [(0, 40), (40, 80), (80, 120), (120, 160)]
 
 
-def config_text(scene_dir, meta, variant, extra_geometry=""):
+MODEL = "${assets}/models/yolov8n-coco-fp32-dynamic.onnx"
+
+
+def config_text(scene_dir, meta, variant, extra_geometry="", model=MODEL):
     w, h = meta["width"], meta["height"]
     # ROI-shaped input: the rows from just above the horizon to the bottom, all columns.
     roi_y = max(0, int(meta["horizon_v"]) - ROI_MARGIN_PX) // 2 * 2 if variant["roi"] else 0
@@ -65,7 +68,7 @@ def config_text(scene_dir, meta, variant, extra_geometry=""):
     far = f'far_field = "{variant["far"]}"\n' if variant.get("far") else ""
     return f"""# accuracy benchmark: {variant}
 [model]
-path = "${{assets}}/models/yolov8n-coco-fp32-dynamic.onnx"
+path = "{model}"
 max_input_width = {size}
 max_input_height = {size}
 confidence = 0.25
@@ -244,6 +247,7 @@ def main():
     ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
     ap.add_argument("--geometry", default="", help="extra [geometry] lines for every variant, ';'-separated (tuning)")
     ap.add_argument("--regenerate", action="store_true", help="render the scenes again even if present")
+    ap.add_argument("--model", default=MODEL, help="the ONNX model every variant runs (polecam model evaluate passes each candidate)")
     a = ap.parse_args()
     scenes = [int(s) for s in a.scenes.split(",")]
     variants = a.variants.split(",")
@@ -264,7 +268,7 @@ def main():
         truth = load_jsonl(os.path.join(d, "truth.jsonl"))
         for v in variants:
             cfg = os.path.join(d, f"{v}.toml")
-            open(cfg, "w").write(config_text(d, meta, VARIANTS[v], a.geometry.replace(";", "\n")))
+            open(cfg, "w").write(config_text(d, meta, VARIANTS[v], a.geometry.replace(";", "\n"), a.model))
             objs = os.path.join(d, f"{v}.objects.jsonl")
             r = run([POLECAM, "run", "--config", cfg, "--fast", "--objects-out", objs], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
             speed[v].append(run_speed(r.stderr))

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod check;
 pub mod detect;
 pub mod listen;
+pub mod model;
 pub mod pki;
 pub mod replay;
 pub mod run;

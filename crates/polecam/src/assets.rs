@@ -30,6 +30,31 @@ pub fn resolve(value: &str, assets_dir: &Path, base_dir: &Path) -> PathBuf {
     }
 }
 
+/// The repository this binary was built from (benchmarks and scripts a tool may run).
+pub fn repo_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The Python that runs the project's Python tooling (ONNX Runtime's quantizer, the accuracy
+/// bench): `POLECAM_PYTHON`, else the project's venv (`scripts/setup.sh` makes it), else
+/// `python3` from the PATH.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("POLECAM_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = repo_dir().join(".venv/bin/python");
+    if venv.is_file() {
+        venv
+    } else {
+        PathBuf::from("python3")
+    }
+}
+
+/// The shared footage (`<assets>/data/videos`), the default for tools that need real frames.
+pub fn default_footage_dir() -> PathBuf {
+    default_assets_dir().join("data").join("videos")
+}
+
 /// The shared YOLOv8n model, the development default for `model.path`.
 pub fn default_model() -> PathBuf {
     default_assets_dir().join("models").join("yolov8n-coco-fp32-dynamic.onnx")

@@ -222,8 +222,8 @@ impl Overrides {
 impl Config {
     /// Where this camera's objects can lie (East/North m from its calibration origin): the
     /// ground model at the pixels the detector looks at — the ROI's columns from the frame's
-    /// top to the ROI's bottom (the far-field crop sits above the ROI at the lane's far end),
-    /// widened to the auto far field's columns — within the reporting range.
+    /// top to the ROI's bottom (the far-field tiles sit above the ROI's near rows), widened to
+    /// the far field's columns — within the reporting range.
     fn ground_footprint(&self, c: &Camera, range_m: f64) -> Vec<(f64, f64)> {
         let cal = &c.calibration;
         let ground = cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
@@ -232,9 +232,21 @@ impl Config {
         match &c.far_field {
             FarField::Rect(f) => (u0, u1) = (u0.min(f.x as f64), u1.max((f.x + f.width) as f64)),
             FarField::Auto => {
-                let (far_u, _) = cal.line.point_at(cal.distance.s_max.min(cal.line.length()));
-                let half = self.model.max_input_width as f64 / 4.0;
-                (u0, u1) = (u0.min((far_u - half).max(0.0)), u1.max((far_u + half).min(cal.image_width as f64)));
+                // The tiles the camera path will plan (a dynamic-input model assumed).
+                let (iw, ih) = self.model.near_input_size(c.roi.width, c.roi.height, None);
+                let near = crate::roi::Letterbox::new(c.roi.rect(), iw, ih);
+                match crate::geometry::far_field::for_camera(cal, &ground, &near, range_m, self.model.far_field_budget_px, self.model.far_field_min_object_px) {
+                    Some(plan) => {
+                        for t in &plan.tiles {
+                            (u0, u1) = (u0.min(t.x as f64), u1.max((t.x + t.width) as f64));
+                        }
+                    }
+                    None => {
+                        let (far_u, _) = cal.line.point_at(cal.distance.s_max.min(cal.line.length()));
+                        let half = self.model.max_input_width as f64 / 4.0;
+                        (u0, u1) = (u0.min((far_u - half).max(0.0)), u1.max((far_u + half).min(cal.image_width as f64)));
+                    }
+                }
             }
             FarField::Off => {}
         }

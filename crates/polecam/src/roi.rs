@@ -207,27 +207,66 @@ impl FarTile {
     }
 }
 
+/// At most this many far-field tiles share the model input with the near field.
+pub const MAX_TILES: usize = 3;
+
 /// Where each part of the model input comes from: the near-field letterbox in the top-left
-/// `near.input_w × near.input_h`, and optionally the far-field tile below it; the input is
-/// `width × height` (stride multiples), padded with [`PAD_VALUE`] elsewhere.
+/// `near.input_w × near.input_h`, and the far-field tiles below it (packed left to right in
+/// rows); the input is `width × height` (stride multiples), padded with [`PAD_VALUE`] elsewhere.
+/// Fixed-size so that it stays `Copy` and the per-frame decode allocates nothing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct InputLayout {
     pub near: Letterbox,
-    pub far: Option<FarTile>,
+    far: [Option<FarTile>; MAX_TILES],
     pub width: u32,
     pub height: u32,
 }
 
 impl InputLayout {
     pub fn single(near: Letterbox) -> Self {
-        Self { near, far: None, width: near.input_w, height: near.input_h }
+        Self { near, far: [None; MAX_TILES], width: near.input_w, height: near.input_h }
     }
 
-    /// The near field's letterbox with the far tile stacked below it (stride-aligned).
-    pub fn stacked(near: Letterbox, far: Rect) -> Self {
+    /// The near field's letterbox with the far tiles packed below it (stride-aligned): rows
+    /// as wide as the near input (or the widest tile), each tile in the first row it fits.
+    /// Tiles beyond [`MAX_TILES`] are ignored.
+    pub fn stacked(near: Letterbox, far: &[Rect]) -> Self {
         let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
-        let tile = FarTile { rect: far, at_x: 0, at_y: near.input_h };
-        Self { near, far: Some(tile), width: up(near.input_w.max(far.width)), height: up(near.input_h + far.height) }
+        let row_w = near.input_w.max(far.iter().map(|r| r.width).max().unwrap_or(0));
+        let mut tiles = [None; MAX_TILES];
+        // (y, used width, height) of each row.
+        let (mut rows, mut n_rows) = ([(0u32, 0u32, 0u32); MAX_TILES], 0usize);
+        let mut bottom = up(near.input_h);
+        for (slot, r) in tiles.iter_mut().zip(far) {
+            let row = rows[..n_rows].iter_mut().find(|(_, used, h)| used + r.width <= row_w && r.height <= *h);
+            let (at_x, at_y) = match row {
+                Some(row) => {
+                    let at = (row.1, row.0);
+                    row.1 += up(r.width);
+                    at
+                }
+                None => {
+                    rows[n_rows] = (bottom, up(r.width), up(r.height));
+                    n_rows += 1;
+                    let at = (0, bottom);
+                    bottom += up(r.height);
+                    at
+                }
+            };
+            *slot = Some(FarTile { rect: *r, at_x, at_y });
+        }
+        let width = up(row_w);
+        let height = if far.is_empty() { near.input_h } else { up(bottom) };
+        Self { near, far: tiles, width, height }
+    }
+
+    /// The far-field tiles.
+    pub fn far_tiles(&self) -> impl Iterator<Item = &FarTile> {
+        self.far.iter().flatten()
+    }
+
+    pub fn has_far_field(&self) -> bool {
+        self.far[0].is_some()
     }
 }
 
@@ -265,21 +304,18 @@ pub struct Preprocessor {
 
 impl Preprocessor {
     pub fn new(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32) -> Result<Self, RoiError> {
-        Self::with_far_field(frame_w, frame_h, roi, polygon, input_w, input_h, None)
+        Self::with_far_field(frame_w, frame_h, roi, polygon, input_w, input_h, &[])
     }
 
     /// The near-field ROI letterboxed into `input_w × input_h`, and optionally the far-field
     /// rectangle copied 1:1 below it (one model input, one inference call).
-    pub fn with_far_field(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32, far: Option<Rect>) -> Result<Self, RoiError> {
+    pub fn with_far_field(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32, far: &[Rect]) -> Result<Self, RoiError> {
         roi.check(frame_w, frame_h)?;
-        if let Some(f) = far {
+        for f in far {
             f.check(frame_w, frame_h)?;
         }
         let letterbox = Letterbox::new(roi, input_w, input_h);
-        let layout = match far {
-            Some(f) => InputLayout::stacked(letterbox, f),
-            None => InputLayout::single(letterbox),
-        };
+        let layout = if far.is_empty() { InputLayout::single(letterbox) } else { InputLayout::stacked(letterbox, far) };
         let options = ResizeOptions::new()
             .resize_alg(ResizeAlg::Interpolation(FilterType::Bilinear))
             .crop(roi.x as f64, roi.y as f64, roi.width as f64, roi.height as f64);
@@ -359,8 +395,8 @@ impl Preprocessor {
                 }
             }
         }
-        // The far-field tile: native pixels, no resize.
-        if let Some(t) = self.layout.far {
+        // The far-field tiles: native pixels, no resize.
+        for t in self.layout.far.iter().flatten() {
             let (fw, tw) = (self.frame_w as usize, t.rect.width as usize);
             for y in 0..t.rect.height as usize {
                 let src = ((t.rect.y as usize + y) * fw + t.rect.x as usize) * 3;
@@ -473,7 +509,7 @@ mod tests {
             }
         }
         let far = Rect { x: 96, y: 16, width: 64, height: 32 };
-        let mut p = Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, Some(far)).unwrap();
+        let mut p = Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, &[far]).unwrap();
         assert_eq!(p.input_shape(), [1, 3, 96, 128], "near 128x64 with the 64x32 tile stacked below");
         p.run(&bgr).unwrap();
         let plane = 128 * 96;
@@ -481,7 +517,7 @@ mod tests {
         // Input (10, 64 + 5) is frame pixel (96 + 10, 16 + 5): B = x, R = y.
         assert_eq!((at(2, 10, 69), at(0, 10, 69)), (106, 21));
         assert_eq!(at(1, 100, 80), 114, "beside the tile: padding");
-        let t = p.layout.far.unwrap();
+        let t = *p.layout.far_tiles().next().unwrap();
         assert!(t.contains_input(10.0, 69.0) && !t.contains_input(10.0, 40.0));
         let (b, cut) = t.box_to_frame(32.0, 80.0, 10.0, 8.0);
         assert_eq!((b.x1, b.y1, b.x2, b.y2, cut), (123.0, 28.0, 133.0, 36.0, false));
@@ -490,7 +526,21 @@ mod tests {
         assert_eq!(auto_far_field((640.0, 300.0), 1280, 720, 320, 160), Rect { x: 480, y: 188, width: 320, height: 160 });
         assert_eq!(auto_far_field((1270.0, 10.0), 1280, 720, 320, 160), Rect { x: 960, y: 0, width: 320, height: 160 });
         // A far field outside the frame is refused.
-        assert!(Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, Some(Rect { x: 200, y: 0, width: 64, height: 32 })).is_err());
+        assert!(Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, &[Rect { x: 200, y: 0, width: 64, height: 32 }]).is_err());
+    }
+
+    #[test]
+    fn far_tiles_pack_into_rows_below_the_near_field() {
+        let near = Letterbox::new(Rect::full(1280, 720), 640, 384);
+        let a = Rect { x: 400, y: 200, width: 384, height: 96 };
+        let b = Rect { x: 500, y: 250, width: 224, height: 64 };
+        let c = Rect { x: 0, y: 0, width: 512, height: 128 };
+        let l = InputLayout::stacked(near, &[a, b, c]);
+        let at: Vec<(u32, u32)> = l.far_tiles().map(|t| (t.at_x, t.at_y)).collect();
+        // b fits beside a (384 + 224 <= 640, not taller); c opens a second row.
+        assert_eq!(at, vec![(0, 384), (384, 384), (0, 480)]);
+        assert_eq!((l.width, l.height), (640, 608));
+        assert!(InputLayout::single(near).far_tiles().next().is_none());
     }
 
     #[test]

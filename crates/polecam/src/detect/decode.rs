@@ -2,7 +2,7 @@
 //! 0..4 are cx, cy, w, h in input pixels, rows 4.. the class scores (already sigmoid-ed, no
 //! objectness). Then class-aware non-maximum suppression. Buffers are kept between frames.
 //!
-//! With a far-field tile in the input ([`InputLayout`]), each box is mapped back through the
+//! With far-field tiles in the input ([`InputLayout`]), each box is mapped back through the
 //! tile its centre lies in; far-field boxes cut by the crop's border are dropped (the near field
 //! sees those vehicles whole), and the others win the NMS against near-field boxes of the same
 //! vehicle (the far crop has the better view: native pixels instead of downscaled ones).
@@ -50,7 +50,7 @@ impl Decoder {
         self.decode_layout(output, shape, &InputLayout::single(*letterbox), out)
     }
 
-    /// [`Self::decode`] for an input of one or two tiles.
+    /// [`Self::decode`] for an input of the near field and any far tiles.
     pub fn decode_layout(&mut self, output: &[f32], shape: &[i64], layout: &InputLayout, out: &mut Vec<Detection>) -> Result<(), DecodeError> {
         out.clear();
         let (rows, n) = match shape {
@@ -73,13 +73,13 @@ impl Decoder {
                 continue;
             }
             let (cx, cy, w, h) = (output[j], output[n + j], output[2 * n + j], output[3 * n + j]);
-            let (bbox, far) = match layout.far {
-                Some(t) if t.contains_input(cx, cy) => match t.box_to_frame(cx, cy, w, h) {
+            let (bbox, far) = match layout.far_tiles().find(|t| t.contains_input(cx, cy)) {
+                Some(t) => match t.box_to_frame(cx, cy, w, h) {
                     (_, true) => continue,
                     (b, false) => (b, true),
                 },
-                _ if cy >= layout.near.input_h as f32 || cx >= layout.near.input_w as f32 => continue,
-                _ => (layout.near.box_to_frame(cx, cy, w, h), false),
+                None if cy >= layout.near.input_h as f32 || cx >= layout.near.input_w as f32 => continue,
+                None => (layout.near.box_to_frame(cx, cy, w, h), false),
             };
             if bbox.area() <= 0.0 {
                 continue;
@@ -88,7 +88,7 @@ impl Decoder {
             self.far.push(far);
         }
         self.nms(out);
-        if layout.far.is_some() {
+        if layout.has_far_field() {
             out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         }
         Ok(())
@@ -181,7 +181,7 @@ mod tests {
         use crate::roi::{InputLayout, Rect};
         // Frame 128x64 → near 64x32 (gain 0.5); far tile = frame rect (64, 16) 32x16 at input (0, 32).
         let near = Letterbox::new(Rect::full(128, 64), 64, 32);
-        let layout = InputLayout::stacked(near, Rect { x: 64, y: 16, width: 32, height: 16 });
+        let layout = InputLayout::stacked(near, &[Rect { x: 64, y: 16, width: 32, height: 16 }]);
         let n = 3;
         let mut out = vec![0f32; 5 * n];
         // 0: near box of a car at frame (72..88, 20..28) → input (36..44, 10..14), score 0.9.

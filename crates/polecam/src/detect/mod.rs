@@ -61,8 +61,34 @@ pub struct ModelConfig {
     pub tensorrt_engine_cache: Option<String>,
     #[serde(default = "crate::validation::default_true")]
     pub tensorrt_fp16: bool,
+    /// TensorRT INT8 (the Jetson): a QDQ model from `polecam model quantize` carries its own
+    /// scales; an FP32 model needs `tensorrt_int8_calibration_table`.
+    #[serde(default)]
+    pub tensorrt_int8: bool,
+    /// The calibration table `polecam model quantize` writes beside the INT8 model
+    /// (`OUT.calibration.flatbuffers`, ONNX Runtime's format), for TensorRT's INT8 build of the
+    /// FP32 source model. TensorRT refuses a table for a model that has Q/DQ nodes.
+    #[serde(default)]
+    pub tensorrt_int8_calibration_table: Option<String>,
     #[serde(default = "default_one")]
     pub intra_threads: usize,
+    /// `far_field = "auto"`: the model-input pixels the far tiles may add to the near field's
+    /// (their inference budget; default 640 × 160, 62 % of a 640 × 256 near field).
+    #[serde(default = "default_far_budget")]
+    pub far_field_budget_px: u32,
+    /// `far_field = "auto"`: the near field loses a vehicle whose smallest side (a car's
+    /// height) spans fewer model-input pixels than this; the far tiles start there.
+    #[serde(default = "default_far_min_px")]
+    pub far_field_min_object_px: f64,
+}
+
+fn default_far_budget() -> u32 {
+    640 * 160
+}
+/// YOLOv8n's recall at 40–80 m falls to 0.32 at gain 0.5 (bench/RESULTS.md 2026-12-17, roi-640),
+/// where a car's 1.5 m height spans 8–16 input pixels.
+fn default_far_min_px() -> f64 {
+    14.0
 }
 
 fn default_model_path() -> String {
@@ -118,6 +144,22 @@ impl ModelConfig {
             problems.require(["tensorrt", "cuda", "cpu"].contains(&ep.as_str()), format!("model.execution_providers[{i}]"), quoted(ep), "must be tensorrt, cuda or cpu");
         }
         problems.require(self.intra_threads > 0, "model.intra_threads", self.intra_threads, "must be at least 1");
+        if let Some(t) = &self.tensorrt_int8_calibration_table {
+            problems.require(self.tensorrt_int8, "model.tensorrt_int8_calibration_table", quoted(t), "is read only with model.tensorrt_int8 = true");
+            problems.require(std::path::Path::new(t).is_file(), "model.tensorrt_int8_calibration_table", quoted(t), "no such file (polecam model quantize writes OUT.calibration.flatbuffers)");
+        }
+        problems.require(self.far_field_budget_px >= crate::roi::STRIDE * crate::roi::STRIDE, "model.far_field_budget_px", self.far_field_budget_px, "must hold at least one 32x32 tile");
+        problems.require(self.far_field_min_object_px > 0.0, "model.far_field_min_object_px", self.far_field_min_object_px, "must be positive");
+    }
+
+    /// The near field's model input for an ROI of `roi_w × roi_h` (`fixed`: the model's static
+    /// input size, if it has one).
+    pub fn near_input_size(&self, roi_w: u32, roi_h: u32, fixed: Option<(u32, u32)>) -> (u32, u32) {
+        if self.roi_shaped_input {
+            crate::roi::input_size_for_roi(roi_w, roi_h, self.max_input_width, self.max_input_height, fixed)
+        } else {
+            fixed.unwrap_or((self.max_input_width, self.max_input_width))
+        }
     }
 
     /// The COCO class ids of `classes`.
@@ -223,6 +265,12 @@ impl Detector {
             let (available, dispatch) = match name.as_str() {
                 "tensorrt" => {
                     let mut trt = ep::TensorRT::default().with_fp16(cfg.tensorrt_fp16);
+                    if cfg.tensorrt_int8 {
+                        trt = trt.with_int8(true);
+                        if let Some(table) = &cfg.tensorrt_int8_calibration_table {
+                            trt = trt.with_int8_calibration_table_name(table).with_int8_use_native_calibration_table(false);
+                        }
+                    }
                     if let Some(dir) = &cfg.tensorrt_engine_cache {
                         trt = trt.with_engine_cache(true).with_engine_cache_path(dir).with_timing_cache(true).with_timing_cache_path(dir);
                     }

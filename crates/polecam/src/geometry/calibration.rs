@@ -287,6 +287,14 @@ impl Calibration {
         }
     }
 
+    /// The road across (m, left of the direction positive): `[ground] lateral_min_m..max_m`,
+    /// or the calibrated lane alone (its centre ± half a lane width, 3.5 m where the file has
+    /// none) in a file written before the road's extent.
+    pub fn road_band_m(&self) -> (f64, f64) {
+        let half = 0.5 * self.file.road.as_ref().and_then(|r| r.lane_width_m).unwrap_or(3.5);
+        self.file.ground.as_ref().and_then(|g| g.lateral_min_m.zip(g.lateral_max_m)).unwrap_or((-half, half))
+    }
+
     /// The calibration origin (WGS84 degrees) the ground coordinates are relative to.
     pub fn origin_deg(&self) -> Option<(f64, f64)> {
         self.file.road.as_ref().map(|r| (r.origin_deg[0], r.origin_deg[1]))

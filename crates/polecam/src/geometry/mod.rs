@@ -22,6 +22,7 @@
 
 pub mod calibration;
 pub mod estimator;
+pub mod far_field;
 pub mod ground;
 pub mod project;
 

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use crate::config::{Camera, Config};
 use crate::detect::{Decoder, DetectError, Detector, ModelConfig, ProviderChoice};
-use crate::roi::{auto_far_field, input_size_for_roi, FarField, Letterbox, Preprocessor, Rect, RoiConfig, STRIDE};
+use crate::roi::{auto_far_field, FarField, Letterbox, Preprocessor, Rect, RoiConfig, STRIDE};
 use crate::track::{IdAllocator, Tracker, TrackerConfig};
 use crate::types::{CaptureTime, Detection, TrackState};
 
@@ -50,8 +50,12 @@ pub struct CameraPath {
     /// None = the whole frame.
     roi: Option<RoiConfig>,
     far_field: FarField,
-    /// The reference line's far end in frame pixels (for `far_field = "auto"`).
+    /// The reference line's far end in frame pixels (for `far_field = "auto"` without a ground
+    /// plane).
     far_end_px: Option<(f64, f64)>,
+    /// What `far_field = "auto"` plans the tiles from: the calibration, its ground model and
+    /// the reporting range.
+    far_site: Option<(Arc<crate::geometry::Calibration>, crate::geometry::GroundModel, f64)>,
     sizing: InputSizing,
     model: ModelConfig,
     /// The preprocessor for the current frame size.
@@ -90,6 +94,7 @@ impl CameraPath {
             roi,
             far_field: FarField::Off,
             far_end_px: None,
+            far_site: None,
             sizing,
             model: model.clone(),
             pre: None,
@@ -108,6 +113,8 @@ impl CameraPath {
         let cal = &cam.calibration;
         let far_s = cal.distance.s_max.min(cal.line.length());
         let mut path = path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s)));
+        let ground = cal.ground_model(cam.heading_deg, cfg.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        path.far_site = Some((cal.clone(), ground, crate::geometry::project::report_range_m(cal, &cfg.geometry)));
         if cfg.privacy == crate::privacy::Privacy::Mask {
             path.mask_decoder = Some(Decoder::new(cfg.model.mask_confidence, cfg.model.nms_iou, &crate::privacy::MASKED_CLASSES));
         }
@@ -133,20 +140,40 @@ impl CameraPath {
         self
     }
 
-    /// The far-field rectangle for a `w`×`h` frame whose near field is letterboxed as `near`.
-    fn far_rect(&self, near: &Letterbox, w: u32, h: u32) -> Option<Rect> {
+    /// The far-field rectangles for a `w`×`h` frame whose near field is letterboxed as `near`:
+    /// `auto` plans them from the ground model (every calibrated lane, from where the near field
+    /// loses a car out to the reporting range, within `model.far_field_budget_px`; see
+    /// [`crate::geometry::far_field`]); a calibration without a ground plane gets the one tile
+    /// around the reference line's far end.
+    fn far_rects(&self, near: &Letterbox, w: u32, h: u32) -> Vec<Rect> {
         match (&self.far_field, self.far_end_px) {
-            (FarField::Off, _) => None,
-            (FarField::Rect(r), _) => Some(*r),
-            (FarField::Auto, Some(end)) if near.gain < 0.99 => {
-                // Half the near input's width, a quarter of it high: at a 640 input, 320x160.
-                let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
-                let (fw, fh) = (up(self.model.max_input_width / 2), up(self.model.max_input_width / 4));
-                Some(auto_far_field(end, w, h, fw, fh))
-            }
-            (FarField::Auto, _) => {
+            (FarField::Off, _) => Vec::new(),
+            (FarField::Rect(r), _) => vec![*r],
+            (FarField::Auto, _) if near.gain >= 0.99 => {
                 tracing::info!("camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})", self.name, near.gain);
-                None
+                Vec::new()
+            }
+            (FarField::Auto, end) => {
+                let m = &self.model;
+                let planned = self.far_site.as_ref().filter(|(cal, ..)| (cal.image_width, cal.image_height) == (w, h)).and_then(|(cal, ground, to_m)| {
+                    crate::geometry::far_field::for_camera(cal, ground, near, *to_m, m.far_field_budget_px, m.far_field_min_object_px)
+                });
+                match (planned, end) {
+                    (Some(p), _) => {
+                        tracing::info!(
+                            "camera '{}': far field for the road {:.1}..{:.1} m across, {:.0}..{:.0} m along: {} tile(s), {} input px (budget {})",
+                            self.name, p.lateral_m.0, p.lateral_m.1, p.from_m, p.to_m, p.tiles.len(), p.cost_px, m.far_field_budget_px
+                        );
+                        p.tiles
+                    }
+                    (None, Some(end)) => {
+                        // Half the near input's width, a quarter of it high: at a 640 input, 320x160.
+                        let up = |v: u32| v.div_ceil(STRIDE) * STRIDE;
+                        let (fw, fh) = (up(m.max_input_width / 2), up(m.max_input_width / 4));
+                        vec![auto_far_field(end, w, h, fw, fh)]
+                    }
+                    (None, None) => Vec::new(),
+                }
             }
         }
     }
@@ -183,11 +210,10 @@ impl CameraPath {
         let fixed = self.detector.fixed_input;
         let m = &self.model;
         match self.sizing {
-            InputSizing::Config if m.roi_shaped_input => {
+            InputSizing::Config => {
                 let (rw, rh) = self.roi.as_ref().map_or((frame_w, frame_h), |r| (r.width, r.height));
-                input_size_for_roi(rw, rh, m.max_input_width, m.max_input_height, fixed)
+                m.near_input_size(rw, rh, fixed)
             }
-            InputSizing::Config => fixed.unwrap_or((m.max_input_width, m.max_input_width)),
             InputSizing::Given(size) => fixed.or(size).unwrap_or(self.detector.default_input),
         }
     }
@@ -202,14 +228,16 @@ impl CameraPath {
             Some(r) => (r.rect(), r.polygon.as_slice()),
             None => (Rect::full(w, h), &[][..]),
         };
-        let far = self.far_rect(&Letterbox::new(rect, iw, ih), w, h);
-        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, far).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
-        match far {
-            Some(f) => tracing::info!(
-                "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {}x{}+{}+{} at native resolution below it → model input {}x{}",
-                self.name, rect.width, rect.height, rect.x, rect.y, f.width, f.height, f.x, f.y, p.layout.width, p.layout.height
+        let far = self.far_rects(&Letterbox::new(rect, iw, ih), w, h);
+        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, &far).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
+        match far.is_empty() {
+            false => tracing::info!(
+                "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {} at native resolution below it → model input {}x{}",
+                self.name, rect.width, rect.height, rect.x, rect.y,
+                far.iter().map(|f| format!("{}x{}+{}+{}", f.width, f.height, f.x, f.y)).collect::<Vec<_>>().join(", "),
+                p.layout.width, p.layout.height
             ),
-            None => tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y),
+            true => tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y),
         }
         self.pre = Some((w, h, p));
         Ok(())
@@ -245,6 +273,18 @@ impl CameraPath {
         }
         let t_infer = Instant::now();
         Ok(PathTimes { roi_ms: ms(t0, t_roi), inference_ms: ms(t_roi, t_infer) - decode_ms, decode_ms, track_ms: 0.0 })
+    }
+
+    /// The model input this path feeds for a `w`×`h` frame (near field and far tiles, exactly
+    /// as [`Self::detect`] would): the tensor and its NCHW shape. For tools that calibrate or
+    /// time a model on the product's own inputs.
+    pub fn preprocess(&mut self, bgr: &[u8], w: u32, h: u32) -> Result<(&[f32], [usize; 4]), PathError> {
+        self.ensure_preprocessor(w, h)?;
+        let Some((_, _, p)) = self.pre.as_mut() else {
+            return Err(PathError::Fatal(format!("camera '{}': no preprocessor", self.name)));
+        };
+        p.run(bgr).map_err(|e| PathError::Fatal(format!("camera '{}': {e}", self.name)))?;
+        Ok((p.input(), p.input_shape()))
     }
 
     /// [`Self::detect`], then the tracker update for a frame captured at `captured`; see

@@ -86,6 +86,28 @@ struct Recording {
     images: HashMap<(String, u64), Vec<u8>>,
 }
 
+/// One `foxglove.CompressedImage` message: its camera (the topic's first part) and the
+/// encoded image's bytes.
+fn image_message(path: &Path, n: usize, topic: &str, data: &[u8]) -> anyhow::Result<(String, Vec<u8>)> {
+    use base64::Engine;
+    let doc: serde_json::Value = serde_json::from_slice(data).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+    let camera = topic.trim_start_matches('/').split('/').next().unwrap_or("").to_string();
+    let bytes = base64::engine::general_purpose::STANDARD.decode(doc["data"].as_str().unwrap_or("")).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+    Ok((camera, bytes))
+}
+
+/// Every camera image of a recording, in log order: (camera, log time ns, encoded bytes).
+pub fn recorded_images(path: &Path) -> anyhow::Result<Vec<(String, u64, Vec<u8>)>> {
+    let mut out = Vec::new();
+    for (n, (topic, schema, log_ns, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
+        if schema == "foxglove.CompressedImage" {
+            let (camera, bytes) = image_message(path, n, &topic, &data)?;
+            out.push((camera, log_ns, bytes));
+        }
+    }
+    Ok(out)
+}
+
 fn read_recording(path: &Path) -> anyhow::Result<Recording> {
     let (mut session, mut frames, mut cycles, mut cpms, mut images) = (None, Vec::new(), Vec::new(), Vec::new(), HashMap::new());
     for (n, (topic, schema, log_ns, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
@@ -99,10 +121,7 @@ fn read_recording(path: &Path) -> anyhow::Result<Recording> {
         } else if schema == "polecam.FrameDetections" {
             frames.push(serde_json::from_slice::<FrameDetections>(&data).map_err(bad)?);
         } else if schema == "foxglove.CompressedImage" {
-            let doc: serde_json::Value = serde_json::from_slice(&data).map_err(bad)?;
-            let camera = topic.trim_start_matches('/').split('/').next().unwrap_or("").to_string();
-            use base64::Engine;
-            let bytes = base64::engine::general_purpose::STANDARD.decode(doc["data"].as_str().unwrap_or("")).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+            let (camera, bytes) = image_message(path, n, &topic, &data)?;
             images.insert((camera, log_ns), bytes);
         }
     }
