@@ -31,9 +31,40 @@ def detection_metrics(results):
             recall[b][1] += r[b][1]
         first += [d for d, v in f.values() if v < 0]
     out = {f"recall_{b[0]}_{b[1]}": round(recall[b][0] / recall[b][1], 4) if recall[b][1] else None for b in run.BANDS}
+    n80 = sum(recall[b][1] for b in run.BANDS[:2])
+    out["recall_0_80"] = round(sum(recall[b][0] for b in run.BANDS[:2]) / n80, 4) if n80 else None
     out["first_detection_m"] = round(float(np.mean(first)), 1) if first else None
     out["first_detection_sd_m"] = round(float(np.std(first)), 1) if first else None
     return out
+
+
+def lane_recall(results):
+    """Recall within 80 m per lane (0-1 recede, 2-3 approach; same association and counting as
+    run.score_rows): every lane, not only the calibrated one, is what issue 30 asks for."""
+    hit, total = {}, {}
+    for truth, objects in results:
+        by_frame = {}
+        for o in objects:
+            by_frame.setdefault(o["frame"], []).append(o)
+        for t in truth:
+            objs = by_frame.get(t["frame"], [])
+            cands = sorted(((run.iou(o["bbox"], g["bbox"]), i, j) for i, o in enumerate(objs) for j, g in enumerate(t["vehicles"])), reverse=True)
+            used_o, used_g, matched = set(), set(), {}
+            for sc, i, j in cands:
+                if sc < 0.3:
+                    break
+                if i in used_o or j in used_g:
+                    continue
+                used_o.add(i)
+                used_g.add(j)
+                matched[j] = objs[i]
+            for j, g in enumerate(t["vehicles"]):
+                if g["truncated"] or g["occlusion"] >= 0.5 or not (0 <= g["along_m"] < 80):
+                    continue
+                total[g["lane"]] = total.get(g["lane"], 0) + 1
+                o = matched.get(j)
+                hit[g["lane"]] = hit.get(g["lane"], 0) + int(o is not None and o["reportable"])
+    return {lane: round(hit.get(lane, 0) / n, 3) for lane, n in sorted(total.items())}
 
 
 def main():
@@ -47,19 +78,26 @@ def main():
     pc = json.loads(open(a.polecam).read().strip().splitlines()[-1])["variants"]
     speed = json.load(open(os.path.join(a.out, "ultralytics-speed.json")))
     rows = []
+    def scene_results(name):
+        return [(run.load_jsonl(os.path.join(a.out, s, "truth.jsonl")), run.load_jsonl(os.path.join(a.out, s, f"{name}.objects.jsonl"))) for s in scenes]
+
     for v in run.FRONTIER:
         if v in pc:
             m = pc[v]
+            lanes = lane_recall(scene_results(v))
             rows.append(dict(name=f"polecam {v}", fps=m["fps"], inference_ms=m["inference_ms"], input=m["input"], **{k: m[k] for k in
-                        ["recall_0_40", "recall_40_80", "recall_80_120", "recall_120_160", "first_detection_m", "first_detection_sd_m"]}))
+                        ["recall_0_40", "recall_40_80", "recall_80_120", "recall_120_160", "recall_0_80", "first_detection_m", "first_detection_sd_m"]},
+                             recall_0_80_by_lane="/".join(str(x) for x in lanes.values())))
     for size in sorted(speed, key=int):
         res = []
         for s in scenes:
             d = os.path.join(a.out, s)
             res.append((run.load_jsonl(os.path.join(d, "truth.jsonl")), run.load_jsonl(os.path.join(d, f"ultralytics-{size}.objects.jsonl"))))
+        lanes = lane_recall(res)
         rows.append(dict(name=f"Ultralytics track() imgsz {size}", fps=round(float(np.median(speed[size])), 1), inference_ms=None, input=f"letterbox {size}",
-                         **detection_metrics(res)))
-    keys = ["fps", "inference_ms", "input", "first_detection_m", "first_detection_sd_m", "recall_0_40", "recall_40_80", "recall_80_120", "recall_120_160"]
+                         **detection_metrics(res), recall_0_80_by_lane="/".join(str(x) for x in lanes.values())))
+    keys = ["fps", "inference_ms", "input", "first_detection_m", "first_detection_sd_m", "recall_0_40", "recall_40_80", "recall_80_120", "recall_120_160",
+            "recall_0_80", "recall_0_80_by_lane"]
     print("| layout | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
     for r in rows:
         print(f"| {r['name']} | " + " | ".join(str(r.get(k)) for k in keys) + " |")

@@ -47,6 +47,14 @@ FRONTIER = {
     "roi-640": dict(_F, roi=True, input=640),
     "roi-640-far": dict(_F, roi=True, input=640, far="auto"),
     "roi-1280": dict(_F, roi=True, input=1280),
+    # The INT8 point (issue 30): the model `polecam model quantize` makes from the shared footage
+    # (bench/frontier.sh makes it first), at the default far-field budget and at a smaller one.
+    "roi-640-far-int8": dict(_F, roi=True, input=640, far="auto", model="out/models/yolov8n-int8.onnx"),
+    "roi-640-far128-int8": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 128, model="out/models/yolov8n-int8.onnx"),
+    "roi-640-far96-int8": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 96, model="out/models/yolov8n-int8.onnx"),
+    "roi-640-far128-int8-11n": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 128, model="out/models/yolo11n-int8.onnx"),
+    "roi-512-far-int8": dict(_F, roi=True, input=512, far="auto", far_budget=512 * 160, model="out/models/yolov8n-int8.onnx"),
+    "roi-512-far128-int8": dict(_F, roi=True, input=512, far="auto", far_budget=512 * 128, model="out/models/yolov8n-int8.onnx"),
 }
 VARIANTS.update(FRONTIER)
 DEFAULT = "kalman-plane-roi"
@@ -66,6 +74,9 @@ def config_text(scene_dir, meta, variant, extra_geometry="", model=MODEL):
     interval = 200 if variant["estimator"] == "three-point" else 0
     size = variant.get("input", 1280)
     far = f'far_field = "{variant["far"]}"\n' if variant.get("far") else ""
+    budget = f'far_field_budget_px = {variant["far_budget"]}\n' if variant.get("far_budget") else ""
+    # A variant may name its own model (the frontier's INT8 point); paths relative to the repo.
+    model = os.path.join(REPO, variant["model"]) if variant.get("model") else model
     return f"""# accuracy benchmark: {variant}
 [model]
 path = "{model}"
@@ -76,7 +87,7 @@ nms_iou = 0.45
 classes = ["car", "bus", "truck"]
 execution_providers = ["cpu"]
 intra_threads = {variant.get("threads", 1)}
-
+{budget}
 [tracker]
 high_threshold = {variant.get("high", 0.45)}
 low_threshold = 0.1

@@ -50,6 +50,18 @@ pub fn findings(path: &Path) -> Vec<Finding> {
             None if cal.homography.is_some() => out.push(warn(&what, "the calibration names no road extent (a file from before it): objects at any lateral offset are sent; re-run `polecam calibrate` with points in every lane (or --road-lanes)".to_string())),
             None => {}
         }
+        // The far field an installer cannot see otherwise: which distances of which lanes get
+        // native pixels, at what inference cost.
+        if c.far_field == polecam::roi::FarField::Auto {
+            match cfg.far_field_plan(c) {
+                Some(p) => out.push(ok(&what, format!(
+                    "far field: {} native tile(s) {} see lateral {:+.1}..{:+.1} m from {:.0} to {:.0} m along, {} model-input px (model.far_field_budget_px {})",
+                    p.tiles.len(), p.tiles.iter().map(|t| format!("{}x{}+{}+{}", t.width, t.height, t.x, t.y)).collect::<Vec<_>>().join(", "),
+                    p.lateral_m.0, p.lateral_m.1, p.from_m, p.to_m, p.cost_px, cfg.model.far_field_budget_px
+                ))),
+                None => out.push(ok(&what, "far field: none planned (no ground plane, the near field is not downscaled, or it resolves cars out to the reporting range); a 1-D calibration gets one tile at the reference line's far end".to_string())),
+            }
+        }
         match &c.source {
             SourceConfig::V4l2 { device, .. } if !Path::new(device).exists() => out.push(bad(&what, format!("V4L2 device {device} does not exist (camera unplugged? udev rule installed?)"))),
             _ => match polecam::capture::open_source(&c.source, |p| cfg.resolve(p)) {

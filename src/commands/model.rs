@@ -172,13 +172,14 @@ fn sources(paths: &[PathBuf]) -> anyhow::Result<Vec<Source>> {
 }
 
 /// `n` frames evenly spaced over the footage's frames (all sources end to end), each with a
-/// label (file and frame), in order.
-fn sample_frames(paths: &[PathBuf], n: usize) -> anyhow::Result<Vec<(String, cv_core::Mat)>> {
+/// label (file and frame), in order; `phase` (0..1) places each sample within its share
+/// (quantize takes the middle, evaluate the first quarter: never the same frames).
+fn sample_frames(paths: &[PathBuf], n: usize, phase: f64) -> anyhow::Result<Vec<(String, cv_core::Mat)>> {
     let srcs = sources(paths)?;
     let total: usize = srcs.iter().map(Source::frames).sum();
     let n = n.min(total).max(1);
-    // The k-th sample at the middle of its share: frame (k + 0.5) · total / n.
-    let picks: Vec<usize> = (0..n).map(|k| ((k as f64 + 0.5) * total as f64 / n as f64) as usize).collect();
+    // The k-th sample at `phase` of its share: frame (k + phase) · total / n.
+    let picks: Vec<usize> = (0..n).map(|k| ((k as f64 + phase) * total as f64 / n as f64) as usize).collect();
     let mut out = Vec::with_capacity(n);
     let mut offset = 0;
     for s in &srcs {
@@ -265,7 +266,7 @@ fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
     if !a.model.is_file() {
         bail!("--model {}: no such file", a.model.display());
     }
-    let frames = sample_frames(&a.frames, a.calibration_frames + a.holdback_frames)?;
+    let frames = sample_frames(&a.frames, a.calibration_frames + a.holdback_frames, 0.5)?;
     let mut paths = input_paths(&a.model, a.config.as_deref(), a.onnxruntime_library.as_deref(), 1)?;
     let work = WorkDir::new()?;
     // Every other frame is held back (up to --holdback-frames), so both sets span the footage.
@@ -479,7 +480,7 @@ fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     }
     let footage = if a.footage.is_empty() { vec![polecam::assets::default_footage_dir()] } else { a.footage.clone() };
     let frames: Vec<(String, Vec<u8>, u32, u32)> =
-        sample_frames(&footage, a.frames)?.into_iter().map(|(label, m)| bgr(&m, &label).map(|(b, w, h)| (label, b, w, h))).collect::<anyhow::Result<_>>()?;
+        sample_frames(&footage, a.frames, 0.25)?.into_iter().map(|(label, m)| bgr(&m, &label).map(|(b, w, h)| (label, b, w, h))).collect::<anyhow::Result<_>>()?;
     let reference = a.reference.clone().unwrap_or_else(|| a.models[0].clone());
     eprintln!("reference {} on {} frames of {}", reference.display(), frames.len(), footage.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     let (ref_dets, ref_ms, _) = detect_all(&reference, &frames, &a)?;

@@ -220,6 +220,20 @@ impl Overrides {
 }
 
 impl Config {
+    /// The far-field tiles `far_field = "auto"` plans for this camera at its calibrated frame
+    /// size (a dynamic-input model assumed; the camera path plans the same at its first frame).
+    pub fn far_field_plan(&self, c: &Camera) -> Option<crate::geometry::far_field::FarFieldPlan> {
+        let cal = &c.calibration;
+        let ground = cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        let (iw, ih) = self.model.near_input_size(c.roi.width, c.roi.height, None);
+        let near = crate::roi::Letterbox::new(c.roi.rect(), iw, ih);
+        if near.gain >= 0.99 {
+            return None;
+        }
+        let range_m = crate::geometry::project::report_range_m(cal, &self.geometry);
+        crate::geometry::far_field::for_camera(cal, &ground, &near, range_m, self.model.far_field_budget_px, self.model.far_field_min_object_px)
+    }
+
     /// Where this camera's objects can lie (East/North m from its calibration origin): the
     /// ground model at the pixels the detector looks at — the ROI's columns from the frame's
     /// top to the ROI's bottom (the far-field tiles sit above the ROI's near rows), widened to
@@ -232,10 +246,7 @@ impl Config {
         match &c.far_field {
             FarField::Rect(f) => (u0, u1) = (u0.min(f.x as f64), u1.max((f.x + f.width) as f64)),
             FarField::Auto => {
-                // The tiles the camera path will plan (a dynamic-input model assumed).
-                let (iw, ih) = self.model.near_input_size(c.roi.width, c.roi.height, None);
-                let near = crate::roi::Letterbox::new(c.roi.rect(), iw, ih);
-                match crate::geometry::far_field::for_camera(cal, &ground, &near, range_m, self.model.far_field_budget_px, self.model.far_field_min_object_px) {
+                match self.far_field_plan(c) {
                     Some(plan) => {
                         for t in &plan.tiles {
                             (u0, u1) = (u0.min(t.x as f64), u1.max((t.x + t.width) as f64));

@@ -22,6 +22,10 @@ use crate::roi::{InputLayout, Letterbox, Rect, MAX_TILES, STRIDE};
 pub const VEHICLE_HEIGHT_M: f64 = 4.0;
 /// The smallest side of a vehicle the near field must resolve (a car's height), metres.
 pub const VEHICLE_MIN_SIDE_M: f64 = 1.5;
+/// Context kept around the band (frame pixels above it and either side): a distant vehicle at
+/// a tile's very edge loses the surroundings the detector needs (bench/RESULTS.md 2026-12-21:
+/// recall at 80–108 m 0.28 with the band's top 16 px below the tile's edge, 0.75 with 27 px).
+pub const CONTEXT_PX: f64 = 32.0;
 
 /// What the planner is given.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,7 +97,7 @@ impl RoadView<'_> {
                 (y0, y1) = (y0.min(top), y1.max(v + 2.0));
             }
         }
-        (x0 < x1 && y0 < y1).then_some((x0, y0, x1, y1))
+        (x0 < x1 && y0 < y1).then_some((x0 - CONTEXT_PX / 2.0, y0 - CONTEXT_PX, x1 + CONTEXT_PX / 2.0, y1))
     }
 }
 
@@ -231,8 +235,8 @@ mod tests {
         let g = camera_road();
         let band = (-12.25, 1.75);
         let wide = plan(&g, band, &request()).unwrap();
-        let small = plan(&g, band, &FarFieldRequest { budget_px: 320 * 96, ..request() }).unwrap();
-        assert!(small.from_m > wide.from_m && small.cost_px <= 320 * 96, "{small:?} vs {wide:?}");
+        let small = plan(&g, band, &FarFieldRequest { budget_px: 640 * 96, ..request() }).unwrap();
+        assert!(small.from_m > wide.from_m && small.cost_px <= 640 * 96, "{small:?} vs {wide:?}");
         // At native scale a car is 14 px high at 68 m: with the reporting range at 60 m nothing
         // is left for a far field.
         assert!(plan(&g, band, &FarFieldRequest { near_gain: 1.0, to_m: 60.0, ..request() }).is_none());
