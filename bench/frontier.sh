@@ -17,7 +17,7 @@ if [ ! -f out/models/yolov8n-int8.onnx ]; then
   ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$(bash scripts/ort-path.sh)}" ./target/release/polecam model quantize \
     --model "$ASSETS/models/yolov8n-coco-fp32-dynamic.onnx" --frames "$ASSETS/data/videos" --out out/models/yolov8n-int8.onnx
 fi
-bash bench/accuracy.sh --scenes "$SCENES" --variants full-640,full-960,full-1280,roi-640,roi-640-far,roi-1280,roi-640-far-int8,roi-640-far128-int8 --json | tee out/frontier/polecam.log | tail -1 > out/frontier/polecam.json
+bash bench/accuracy.sh --scenes "$SCENES" --variants full-640,full-960,full-1280,roi-640,roi-640-far,roi-1280,roi-640-far-int8,roi-640-far128-int8,roi-512-far-int8 --json | tee out/frontier/polecam.log | tail -1 > out/frontier/polecam.json
 # Ultralytics and PyTorch from PyPI into .venv-ultra (as bench/compare_ultralytics.py does).
 if ! .venv-ultra/bin/python -c "import ultralytics, matplotlib" 2>/dev/null; then
   python3 -m venv .venv-ultra

@@ -48,13 +48,12 @@ FRONTIER = {
     "roi-640-far": dict(_F, roi=True, input=640, far="auto"),
     "roi-1280": dict(_F, roi=True, input=1280),
     # The INT8 point (issue 30): the model `polecam model quantize` makes from the shared footage
-    # (bench/frontier.sh makes it first), at the default far-field budget and at a smaller one.
+    # (bench/frontier.sh makes it first), at the default far-field budget and at a smaller one
+    # (640 x 128: the tiles start at 45 m instead of 34 m).
     "roi-640-far-int8": dict(_F, roi=True, input=640, far="auto", model="out/models/yolov8n-int8.onnx"),
     "roi-640-far128-int8": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 128, model="out/models/yolov8n-int8.onnx"),
-    "roi-640-far96-int8": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 96, model="out/models/yolov8n-int8.onnx"),
-    "roi-640-far128-int8-11n": dict(_F, roi=True, input=640, far="auto", far_budget=640 * 128, model="out/models/yolo11n-int8.onnx"),
+    # The near field at 512 (gain 0.4): the far tiles start nearer (35 m) at a smaller input.
     "roi-512-far-int8": dict(_F, roi=True, input=512, far="auto", far_budget=512 * 160, model="out/models/yolov8n-int8.onnx"),
-    "roi-512-far128-int8": dict(_F, roi=True, input=512, far="auto", far_budget=512 * 128, model="out/models/yolov8n-int8.onnx"),
 }
 VARIANTS.update(FRONTIER)
 DEFAULT = "kalman-plane-roi"

@@ -166,7 +166,8 @@ def run_scene(i, a, sprites, rng):
     pole_cfg = os.path.join(d, "chain.pole.toml")
     # The accuracy bench's config, played in real time with the product's one-frame queue
     # (drop-oldest: a late frame is worth less than the next one).
-    text = accuracy.config_text(d, meta, CHAIN_VARIANT).replace("realtime = false", "realtime = true").replace("queue_capacity = 4", "queue_capacity = 1")
+    variant = dict(CHAIN_VARIANT, model=a.model) if a.model else CHAIN_VARIANT
+    text = accuracy.config_text(d, meta, variant).replace("realtime = false", "realtime = true").replace("queue_capacity = 4", "queue_capacity = 1")
     # TS 103 324 §6.1.2.3's inclusion rules or every object every cycle (--object-inclusion).
     inclusion = f'object_inclusion = "{a.object_inclusion}"\n'
     text = text.replace("[cpm]\n", "[cpm]\n" + inclusion, 1) if "[cpm]\n" in text else text + "\n[cpm]\n" + inclusion
@@ -385,6 +386,7 @@ def main():
     ap.add_argument("--seed", type=int, default=1, help="merge episodes (--merge random)")
     ap.add_argument("--out", default=os.path.join(REPO, "out", "accuracy"))
     ap.add_argument("--rescore", action="store_true", help="score the scenes' last runs again, without running them")
+    ap.add_argument("--model", help="the pole's ONNX model (default the shared YOLOv8n FP32; e.g. out/models/yolov8n-int8.onnx from polecam model quantize)")
     a = ap.parse_args()
     a.out = os.path.abspath(a.out)
     for b in (POLECAM, MODERATOR):
