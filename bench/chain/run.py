@@ -72,7 +72,8 @@ ZONE_CENTRE_M = -60.0
 ZONE_LENGTH_M = 50.0
 # The camera could warn from its first unoccluded frame within this range — the range the
 # product promises to report (the accuracy bench's recall target holds within 80 m; beyond it
-# the far field covers the calibrated lane only, issue 30) — plus the chain's own delay.
+# recall is 0.52 even with the whole-road far field, bench/RESULTS.md 2026-12-21) — plus the
+# chain's own delay.
 PERCEIVABLE_RANGE_M = 80.0
 CHAIN_ALLOWANCE_S = 1.0
 # The pole's layout for real time on this CPU: the ROI at 640 plus the far-field tile, both

@@ -23,8 +23,9 @@ pub const VEHICLE_HEIGHT_M: f64 = 4.0;
 /// The smallest side of a vehicle the near field must resolve (a car's height), metres.
 pub const VEHICLE_MIN_SIDE_M: f64 = 1.5;
 /// Context kept around the band (frame pixels above it and either side): a distant vehicle at
-/// a tile's very edge loses the surroundings the detector needs (bench/RESULTS.md 2026-12-21:
-/// recall at 80–108 m 0.28 with the band's top 16 px below the tile's edge, 0.75 with 27 px).
+/// a tile's very edge loses the surroundings the detector needs (accuracy bench, scene 0, INT8:
+/// recall at 80–120 m 0.28 with the far vehicles' tops 16 px under the tile's edge, 0.58 with
+/// this margin).
 pub const CONTEXT_PX: f64 = 32.0;
 
 /// What the planner is given.
