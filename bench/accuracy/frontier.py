@@ -47,17 +47,7 @@ def lane_recall(results):
         for o in objects:
             by_frame.setdefault(o["frame"], []).append(o)
         for t in truth:
-            objs = by_frame.get(t["frame"], [])
-            cands = sorted(((run.iou(o["bbox"], g["bbox"]), i, j) for i, o in enumerate(objs) for j, g in enumerate(t["vehicles"])), reverse=True)
-            used_o, used_g, matched = set(), set(), {}
-            for sc, i, j in cands:
-                if sc < 0.3:
-                    break
-                if i in used_o or j in used_g:
-                    continue
-                used_o.add(i)
-                used_g.add(j)
-                matched[j] = objs[i]
+            matched = run.match_frame(by_frame.get(t["frame"], []), t["vehicles"])
             for j, g in enumerate(t["vehicles"]):
                 if g["truncated"] or g["occlusion"] >= 0.5 or not (0 <= g["along_m"] < 80):
                     continue

@@ -151,6 +151,22 @@ def load_jsonl(path):
         return [json.loads(line) for line in f if line.strip()]
 
 
+def match_frame(objs, vehicles):
+    """One frame's association: greedy by image-box IoU (>= 0.3), one to one; truth index →
+    the matched object."""
+    cands = sorted(((iou(o["bbox"], g["bbox"]), i, j) for i, o in enumerate(objs) for j, g in enumerate(vehicles)), reverse=True)
+    used_o, used_g, matched = set(), set(), {}
+    for s, i, j in cands:
+        if s < 0.3:
+            break
+        if i in used_o or j in used_g:
+            continue
+        used_o.add(i)
+        used_g.add(j)
+        matched[j] = objs[i]
+    return matched
+
+
 def score_rows(truth, objects, fps):
     """Per-row pairs (object, truth vehicle) by frame and IoU, plus recall counters."""
     by_frame = {}
@@ -162,17 +178,7 @@ def score_rows(truth, objects, fps):
     pairs, recall = [], {b: [0, 0] for b in BANDS}
     first_det, id_seq = {}, {}
     for t in truth:
-        objs = by_frame.get(t["frame"], [])
-        cands = sorted(((iou(o["bbox"], g["bbox"]), i, j) for i, o in enumerate(objs) for j, g in enumerate(t["vehicles"])), reverse=True)
-        used_o, used_g, matched = set(), set(), {}
-        for s, i, j in cands:
-            if s < 0.3:
-                break
-            if i in used_o or j in used_g:
-                continue
-            used_o.add(i)
-            used_g.add(j)
-            matched[j] = objs[i]
+        matched = match_frame(by_frame.get(t["frame"], []), t["vehicles"])
         for j, g in enumerate(t["vehicles"]):
             clean = not g["truncated"] and g["occlusion"] < 0.5
             o = matched.get(j)
