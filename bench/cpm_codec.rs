@@ -22,6 +22,7 @@ fn cpm_30() -> Cpm {
                 position_confidence_m: 1.5,
                 velocity_mps: Some((-12.0, 0.1)),
                 velocity_confidence_mps: 1.0,
+                velocity_direction_confidence_deg: 5.0,
                 age_ms: 1200,
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,

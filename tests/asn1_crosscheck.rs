@@ -40,7 +40,13 @@ pub fn cpm_expectation(c: &Cpm) -> serde_json::Value {
             "y": units::metres_to_cm(o.y_m, -131_072, 131_071),
             // CDD V2.2.1: 1500 = "observed for more than 1.5 s".
             "age": o.age_ms.min(1500),
-            "v": o.velocity_mps.map(|(vx, vy)| [units::velocity_component_to_etsi(vx), units::velocity_component_to_etsi(vy)]),
+            // Polar (CDD VelocityPolarWithZ): speed in 0.01 m/s, direction in 0.1° counter-
+            // clockwise from East, and their confidences (126 = out of range, 127 = unavailable).
+            "v": o.velocity_mps.map(|(vx, vy)| [(vx.hypot(vy) * 100.0).round() as i64, ((vy.atan2(vx).to_degrees().rem_euclid(360.0) * 10.0).round() as i64) % 3600]),
+            "v_conf": o.velocity_mps.map(|_| [
+                if o.velocity_confidence_mps.is_nan() { 127 } else if o.velocity_confidence_mps > 1.25 { 126 } else { (o.velocity_confidence_mps * 100.0 - 1e-9).ceil() as i64 },
+                if o.velocity_direction_confidence_deg.is_nan() { 127 } else if o.velocity_direction_confidence_deg > 12.5 { 126 } else { (o.velocity_direction_confidence_deg * 10.0 - 1e-9).ceil() as i64 },
+            ]),
             "class": class_json(o.class),
             "class_conf": o.class_confidence_pct,
         })).collect::<Vec<_>>(),
@@ -73,7 +79,8 @@ fn sample_cpm() -> Cpm {
                 y_m: 0.01 * i as f64,
                 position_confidence_m: 1.0 + 0.1 * i as f64,
                 velocity_mps: (i % 4 != 0).then(|| (if i % 2 == 0 { -13.9 } else { 11.1 }, 0.05)),
-                velocity_confidence_mps: 1.0,
+                velocity_confidence_mps: [1.0, 3.0, f64::NAN][i % 3],
+                velocity_direction_confidence_deg: [5.0, f64::NAN, 20.0, 0.25][i % 4],
                 age_ms: 150 * i as u32,
                 class: classes[i % classes.len()],
                 class_confidence_pct: 50 + i as u8,

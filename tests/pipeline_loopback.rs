@@ -133,12 +133,15 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 assert!(o.position_confidence_m >= line["position_confidence_m"].as_f64().unwrap() - 0.01, "object {}: a prediction's confidence must grow", o.object_id);
             }
             assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
-            let v = line["speed_mps"].as_f64();
+            // The velocity on the air is the direction of travel's speed once the pole knows
+            // it, else the converged speed (a stopped car), else none.
+            let v = line["travel_speed_mps"].as_f64().or(line["speed_mps"].as_f64());
             if let Some((vx, vy)) = o.velocity_mps {
                 assert!(vx.hypot(vy) <= 70.0, "object {}: {:.1} m/s on the air, above the speed gate", o.object_id, vx.hypot(vy));
             }
             match (v, o.velocity_mps) {
-                (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 && (vy - v * h.cos()).abs() < 0.011),
+                // Polar on the air: 0.01 m/s and 0.1° (≤ 0.0009 · v across the road).
+                (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 + 0.001 * v.abs() && (vy - v * h.cos()).abs() < 0.011 + 0.001 * v.abs(), "object {}: ({vx:.3}, {vy:.3}) vs {v:.3} m/s along {:.1}°", o.object_id, h.to_degrees()),
                 (None, None) => {}
                 other => panic!("object {}: velocity mismatch {other:?}", o.object_id),
             }
@@ -158,14 +161,20 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             // Confidences at 95 % (1.96 σ), rounded up to the CDD unit; speed confidence 126 =
             // out of range (above 1.25 m/s), 127 = unavailable.
             let pos_conf = (line["position_confidence_m"].as_f64().unwrap() * 100.0 - 1e-7).ceil() as i64;
-            let v_conf = line["speed_sd_mps"].as_f64().map(|sd| {
+            let v_conf = line["speed_sd_mps"].as_f64().or(line["travel_speed_sd_mps"].as_f64()).map(|sd| {
                 // Above 125 (1.25 m/s) is "out of range", 126.
-                ((1.96 * sd * 100.0 - 1e-7).ceil() as i64).clamp(1, 126)
+                let speed = ((1.96 * sd * 100.0 - 1e-7).ceil() as i64).clamp(1, 126);
+                // The direction: the lane's, ±5° (50 × 0.1°), once the travel is known; else
+                // unavailable (127).
+                [speed, if line["travel_speed_mps"].is_null() { 127 } else { 50 }]
             });
             let dims = [(line["length_m"].as_f64().unwrap() * 10.0).round() as i64, (line["width_m"].as_f64().unwrap() * 10.0).round() as i64];
             let mut want = json!({
                 "id": line["track_id"], "x": cm(east), "y": cm(north),
-                "v": v.map(|v| [cm(v * h.sin()), cm(v * h.cos())]), "class": class, "dims": dims,
+                // Polar: |v| in 0.01 m/s, the direction of travel as a CartesianAngle (0.1°
+                // counter-clockwise from East): the road's heading, reversed when approaching.
+                "v": v.map(|v| [cm(v.abs()), (((90.0 - line["road_heading_deg"].as_f64().unwrap() - if v < 0.0 { 180.0 } else { 0.0 }).rem_euclid(360.0) * 10.0).round() as i64) % 3600]),
+                "class": class, "dims": dims,
                 "pos_conf": pos_conf,
             });
             if horizon_s > 0.0 {

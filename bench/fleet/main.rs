@@ -58,6 +58,7 @@ fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
                         position_confidence_m: r.pos_conf,
                         velocity_mps: r.v.map(|v| (v * de, v * dn)),
                         velocity_confidence_mps: 0.8,
+                        velocity_direction_confidence_deg: 5.0,
                         age_ms: 500,
                         class: ObjectClassKind::from_coco(r.class_id)?,
                         class_confidence_pct: (r.conf * 100.0).round().clamp(1.0, 100.0) as u8,

@@ -139,13 +139,13 @@ def check_cpm(db, data, e):
             eq(f"object {oid}: velocity", o.get("velocity"), None)
         else:
             kind, v = o["velocity"]
-            eq(f"object {oid}: velocity kind", kind, "cartesianVelocity")
-            near(f"object {oid}: velocity", [v["xVelocity"]["value"], v["yVelocity"]["value"]], want["v"], tol)
+            eq(f"object {oid}: velocity kind", kind, "polarVelocity")
+            near(f"object {oid}: velocity", [v["velocityMagnitude"]["speedValue"], v["velocityDirection"]["value"]], want["v"], tol)
         near(f"object {oid}: position confidence", [o["position"]["xCoordinate"]["confidence"], o["position"]["yCoordinate"]["confidence"]],
              [want["pos_conf"]] * 2 if "pos_conf" in want else SKIP, tol)
-        if "v_conf" in want and o.get("velocity"):
+        if want.get("v_conf") is not None and o.get("velocity"):
             v = o["velocity"][1]
-            near(f"object {oid}: velocity confidence", [v["xVelocity"]["confidence"], v["yVelocity"]["confidence"]], [want["v_conf"]] * 2, tol)
+            eq(f"object {oid}: velocity confidences (speed, direction)", [v["velocityMagnitude"]["speedConfidence"], v["velocityDirection"]["confidence"]], want["v_conf"])
         if "dims" in want:
             got = [o["objectDimensionX"]["value"], o["objectDimensionY"]["value"]] if "objectDimensionX" in o else None
             eq(f"object {oid}: objectDimensionX/Y", got, want["dims"])

@@ -25,6 +25,7 @@ use v2x::TimestampIts;
 use crate::geo::{LocalFrame, RoadLine};
 use crate::track::{RoadTrack, TrackParams};
 pub use crate::zone::{Mobility, ThreatModel, ZoneOfDanger, ZodTiming, KNOWN_SPEED_CONF_MPS, STOPPED_MPS};
+use crate::zone::least_distance_m;
 
 /// Where an object's state came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -48,6 +49,11 @@ pub struct RoadState {
     /// Half-width of the sender's 95 % interval of `x_m` and of `v_mps` (0 = none stated).
     pub x_conf_m: f64,
     pub v_conf_mps: f64,
+    /// The direction of travel along the line (+1 with it, −1 against) where the sender
+    /// stated it at 95 % on its own — a CPM's polar velocity whose direction confidence keeps
+    /// the whole cone on one side of the road's perpendicular — whatever the speed's
+    /// confidence; `None` = not stated.
+    pub direction_of_travel: Option<f64>,
     pub mobility: Mobility,
     /// The measurement instant on the receiver's monotonic clock.
     #[serde(skip)]
@@ -120,6 +126,9 @@ impl Projector {
             lateral_m: on.lateral_m,
             x_conf_m: stated_or_unbounded(cam.position.semi_major_m),
             v_conf_mps: stated_or_unbounded(cam.speed_confidence_mps.unwrap_or(f64::NAN)),
+            // A CAM's heading is the vehicle's, not its velocity's direction: its speed
+            // confidence is what bounds it.
+            direction_of_travel: None,
             mobility: Mobility::of_station_type(cam.station_type),
             measured,
             measured_unix_ms: v2x::units::unix_ms(measured_sys),
@@ -156,6 +165,7 @@ impl Projector {
                 lateral_m: on.lateral_m,
                 x_conf_m: stated_or_unbounded(o.position_confidence_m),
                 v_conf_mps: stated_or_unbounded(o.velocity_confidence_mps),
+                direction_of_travel: o.velocity_mps.and_then(|v| direction_along(v, o.velocity_direction_confidence_deg, on.direction)),
                 mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
@@ -174,6 +184,40 @@ fn stated_or_unbounded(conf: f64) -> f64 {
     } else {
         conf.max(0.0)
     }
+}
+
+/// The direction of travel along a line of unit direction `line` that a velocity (East,
+/// North) stated with a 95 % direction confidence `conf_deg` implies: +1 or −1 when the
+/// whole cone of directions lies on one side of the line's perpendicular, else `None` (the
+/// confidence unavailable or out of range, a standstill, or a direction across the road).
+/// The speed's own confidence does not enter: a speed is a magnitude, never negative, so a
+/// bounded direction alone says which way the object goes.
+fn direction_along(v: (f64, f64), conf_deg: f64, line: (f64, f64)) -> Option<f64> {
+    let speed = v.0.hypot(v.1);
+    if !(conf_deg.is_finite() && conf_deg >= 0.0 && speed > 0.0) {
+        return None;
+    }
+    let off_deg = ((v.0 * line.0 + v.1 * line.1) / speed).clamp(-1.0, 1.0).acos().to_degrees();
+    if off_deg + conf_deg < 90.0 {
+        Some(1.0)
+    } else if off_deg - conf_deg > 90.0 {
+        Some(-1.0)
+    } else {
+        None
+    }
+}
+
+/// Whether the object moves away from the zone and is beyond it in that direction: the sender
+/// stated its direction of travel ([`RoadState::direction_of_travel`]), its whole position
+/// interval lies past the zone's edge on that side, and the robot's own speed interval does
+/// not say the opposite (where the two disagree, the one that makes it a threat wins). Such an
+/// object never enters, however unsure its speed: the seed paper's receding rule, taken from
+/// the stated direction instead of a speed bound the CDD often cannot carry.
+fn stated_receding(s: &RoadState, zod: &ZoneOfDanger) -> bool {
+    let Some(dir) = s.direction_of_travel else { return false };
+    let beyond = if dir > 0.0 { s.x_m - s.x_conf_m > zod.end_m } else { s.x_m + s.x_conf_m < zod.start_m };
+    let contradicted = s.v_mps.is_some_and(|v| dir * v + s.v_conf_mps < 0.0);
+    beyond && !contradicted
 }
 
 /// A fused object with its ZoD timing, as the log line carries it.
@@ -205,6 +249,22 @@ pub struct World {
     /// fresh as this, whatever the network delay.
     pub last_cpm: Option<Instant>,
     pub last_cam: Option<Instant>,
+    /// [`World::fuse`]'s working lists, kept across cycles so that a cycle allocates nothing
+    /// once they have grown to the road's traffic.
+    scratch: FuseScratch,
+}
+
+#[derive(Default)]
+struct FuseScratch {
+    /// Every object's key, sorted: the connected cars first (`ObjectKey`'s order), then the
+    /// camera objects.
+    keys: Vec<ObjectKey>,
+    /// (gate distance, camera index, car index) of every pair inside Algorithm 1's gate.
+    pairs: Vec<(f64, usize, usize)>,
+    /// Per camera object: taken for a connected car's copy.
+    copy: Vec<bool>,
+    /// (car index, pole) that already has its copy.
+    cars_taken: Vec<(usize, u32)>,
 }
 
 /// How [`World::fuse`] gates and times.
@@ -285,37 +345,44 @@ impl World {
     }
 
     /// Whether an object no longer reported for `age` is kept as a hypothesis: it may still
-    /// reach the zone — it is on this road, was not receding from the zone, and the trailing
-    /// end of its interval (its slowest speed inside the confidence, from the far end of its
-    /// position interval) has not yet passed the zone's far edge. One whose slowest speed is
-    /// not zero is kept until that trailing end has passed, however long its way through a gap
-    /// between sensors takes; one that may have stopped (or of unknown speed) at most
-    /// `permanence`. Leaving a sensor's view is no evidence of anything: a road user hidden
-    /// behind a truck or in a gap between sensors is still there.
-    fn hypothesis_alive(s: &RoadState, age: Duration, permanence: Duration, zod: &ZoneOfDanger) -> bool {
+    /// reach the zone — it is on this road and was not receding from the zone (by its speed, or
+    /// by the direction its sender stated). It is gone once the trailing end of its interval
+    /// (the far end of its position interval, at the slowest speed inside its confidence) has
+    /// passed the zone's far edge even braking as hard as any road user can
+    /// (`threat.max_decel_mps2`). Until then it is kept `permanence` at least — a car hidden
+    /// behind a truck may be the one that brakes to a stop in the zone (campaign seed 1, index
+    /// 8609 once the id-switch model changed its noise) — and beyond that as long as, at its
+    /// slowest speed without braking, it may still be on its way through a gap between
+    /// sensors, however long that takes. A stopped one is kept only while its interval overlaps
+    /// the zone (stopped outside, it is no threat under the ZoD rule until seen moving), and
+    /// one of unknown speed `permanence`. Leaving a sensor's view is no evidence of anything: a
+    /// road user hidden behind a truck or in a gap between sensors is still there.
+    fn hypothesis_alive(s: &RoadState, age: Duration, permanence: Duration, zod: &ZoneOfDanger, threat: &ThreatModel) -> bool {
         let dt_s = age.as_secs_f64();
-        if !zod.covers_lateral(s.lateral_m) {
+        if !zod.covers_lateral(s.lateral_m) || stated_receding(s, zod) {
             return false;
         }
         let Some(v) = s.v_mps else { return age <= permanence };
         if v.abs() <= STOPPED_MPS {
-            // A stopped road user is no threat under the ZoD rule until it is seen moving.
-            return false;
+            let overlaps = s.x_m + s.x_conf_m >= zod.start_m && s.x_m - s.x_conf_m <= zod.end_m;
+            return overlaps && age <= permanence;
         }
         let (dir, slowest) = (v.signum(), (v.abs() - s.v_conf_mps).max(0.0));
-        if slowest <= STOPPED_MPS && age > permanence {
-            return false;
-        }
         let receding = (dir > 0.0 && s.x_m - s.x_conf_m > zod.end_m) || (dir < 0.0 && s.x_m + s.x_conf_m < zod.start_m);
         if receding {
             return false;
         }
-        let trailing = s.x_m - dir * s.x_conf_m + dir * slowest * dt_s;
-        if dir > 0.0 {
-            trailing <= zod.end_m
-        } else {
-            trailing >= zod.start_m
+        let not_past = |trailing: f64| if dir > 0.0 { trailing <= zod.end_m } else { trailing >= zod.start_m };
+        // Past the zone even braking at the hardest from its slowest speed: gone.
+        if !not_past(s.x_m - dir * s.x_conf_m + dir * least_distance_m(slowest, dt_s, threat.max_decel_mps2)) {
+            return false;
         }
+        // It may have braked to a stop inside the zone: kept `permanence` at least.
+        if age <= permanence {
+            return true;
+        }
+        // After that, only while it may still be on its way at its slowest speed.
+        slowest > STOPPED_MPS && not_past(s.x_m - dir * s.x_conf_m + dir * slowest * dt_s)
     }
 
     /// Whether the vanished pole object `k` is explained by a newer track of the same pole (its
@@ -340,13 +407,17 @@ impl World {
         let tracks = &self.tracks;
         self.objects.retain(|k, s| {
             let age = now.saturating_duration_since(s.measured);
-            age <= p.max_age || (Self::hypothesis_alive(s, age, p.permanence, zod) && !Self::explained(tracks, k, &p.track))
+            age <= p.max_age || (Self::hypothesis_alive(s, age, p.permanence, zod, &p.threat) && !Self::explained(tracks, k, &p.track))
         });
         let objects = &self.objects;
         self.tracks.retain(|k, _| objects.contains_key(k));
-        let mut keys: Vec<&ObjectKey> = self.objects.keys().collect();
-        keys.sort();
-        let v2x: Vec<&RoadState> = keys.iter().filter(|k| matches!(k, ObjectKey::V2x { .. })).map(|k| &self.objects[*k]).collect();
+        let sc = &mut self.scratch;
+        sc.keys.clear();
+        sc.keys.extend(self.objects.keys().copied());
+        sc.keys.sort();
+        let n_v2x = sc.keys.iter().take_while(|k| matches!(k, ObjectKey::V2x { .. })).count();
+        let (v2x, cameras) = sc.keys.split_at(n_v2x);
+        let objects = &self.objects;
         let push = |s: &RoadState, out: &mut Vec<FusedObject>| {
             // Dead reckoning from the measurement: a CAM at 2 Hz is up to 0.5 s old, a CPM
             // object up to its latency plus its age at the pole.
@@ -356,7 +427,10 @@ impl World {
             let on_this_road = zod.covers_lateral(s.lateral_m);
             // The worst case runs from the measurement, not from the nominal position now: an
             // object of unknown speed, or one that may accelerate, may have come closer since.
-            let t = if on_this_road && zod.surely_left(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, dt, &p.threat) {
+            let t = if on_this_road && stated_receding(s, zod) {
+                // Beyond the zone and moving away from it, as its sender stated.
+                ZodTiming { t_enter_s: None, t_exit_s: None }
+            } else if on_this_road && zod.surely_left(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, dt, &p.threat) {
                 // It overlapped the zone when measured and has left it since, even braking
                 // at the hardest: receding now (the seed paper's rule), not inside.
                 ZodTiming { t_enter_s: None, t_exit_s: None }
@@ -368,44 +442,73 @@ impl World {
             };
             out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x), hypothesis: age > p.max_age });
         };
-        for s in &v2x {
-            push(s, out);
+        for k in v2x {
+            push(&objects[k], out);
         }
-        for k in keys.iter().filter(|k| matches!(k, ObjectKey::Camera { .. })) {
-            let c = &self.objects[*k];
-            let same_as_some_v2x = v2x.iter().any(|o| {
-                // Compared where the V2X object was when the camera measured (its own speed is
-                // known to a few cm/s), not by carrying both to `now`: a camera object whose
-                // speed is not known yet cannot be carried, and held still at its old place it
-                // met a connected car that had since driven up to it (campaign seed 1, stress
-                // index 1268: a 29 m/s car was taken for the connected 20 m/s one behind it).
-                let since_v2x_s = if c.measured >= o.measured {
-                    c.measured.duration_since(o.measured).as_secs_f64()
-                } else {
-                    -o.measured.duration_since(c.measured).as_secs_f64()
-                };
-                let dx = c.x_m - (o.x_m + o.v_mps.unwrap_or(0.0) * since_v2x_s);
-                // A camera object whose speed is not known to within the gate (ε over the
-                // speed scale) is never taken for a connected car: a position alone cannot tell
-                // two cars side by side, and a speed as unsure as the gate is wide cannot
-                // either (campaign seed 1, index 9279: a 28 m/s car overtaking a connected
-                // 21 m/s one was dropped as its copy, first before its speed was known, then on
-                // a two-report estimate).
-                let dv = match (c.v_mps, o.v_mps) {
-                    // (An unbounded or NaN confidence fails the comparison as well.)
-                    (Some(_), _) if c.v_conf_mps.is_nan() || c.v_conf_mps * p.speed_scale_s > p.epsilon => return false,
-                    (Some(a), Some(b)) => (a - b) * p.speed_scale_s,
-                    (None, _) => return false,
-                    _ => 0.0,
-                };
-                let stated = c.x_conf_m + o.x_conf_m;
-                (dx * dx + dv * dv).sqrt() < p.epsilon && (stated <= 0.0 || dx.abs() <= stated)
-            });
-            if !same_as_some_v2x {
-                push(c, out);
+        // Algorithm 1's gate, then one camera copy per connected car and pole: the pairs
+        // inside the gate are taken nearest first, each car and each camera object at most
+        // once. A connected car is one vehicle: a second camera object in its gate is another
+        // road user beside it (campaign seed 1, index 7671: a truck at 16 m/s, tracked at
+        // 12.6 m/s by the robot, 2 m from a connected 9.5 m/s car whose own camera copy was
+        // there too, was dropped as a second copy while it approached the zone).
+        sc.pairs.clear();
+        for (ci, k) in cameras.iter().enumerate() {
+            for (vi, o) in v2x.iter().enumerate() {
+                if let Some(d) = copy_distance(&objects[k], &objects[o], p) {
+                    sc.pairs.push((d, ci, vi));
+                }
+            }
+        }
+        sc.pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        sc.copy.clear();
+        sc.copy.resize(cameras.len(), false);
+        sc.cars_taken.clear();
+        for &(_, ci, vi) in &sc.pairs {
+            let ObjectKey::Camera { pole, .. } = cameras[ci] else { continue };
+            if sc.copy[ci] || sc.cars_taken.contains(&(vi, pole)) {
+                continue;
+            }
+            sc.copy[ci] = true;
+            sc.cars_taken.push((vi, pole));
+        }
+        for (ci, k) in cameras.iter().enumerate() {
+            if !sc.copy[ci] {
+                push(&objects[k], out);
             }
         }
     }
+}
+
+/// Algorithm 1's gate: the distance in (x, v · speed scale) between camera object `c` and
+/// connected car `o`, when `c` may be a copy of `o` (`None` otherwise).
+fn copy_distance(c: &RoadState, o: &RoadState, p: &FusionParams) -> Option<f64> {
+    // Compared where the V2X object was when the camera measured (its own speed is
+    // known to a few cm/s), not by carrying both to `now`: a camera object whose
+    // speed is not known yet cannot be carried, and held still at its old place it
+    // met a connected car that had since driven up to it (campaign seed 1, stress
+    // index 1268: a 29 m/s car was taken for the connected 20 m/s one behind it).
+    let since_v2x_s = if c.measured >= o.measured {
+        c.measured.duration_since(o.measured).as_secs_f64()
+    } else {
+        -o.measured.duration_since(c.measured).as_secs_f64()
+    };
+    let dx = c.x_m - (o.x_m + o.v_mps.unwrap_or(0.0) * since_v2x_s);
+    // A camera object whose speed is not known to within the gate (ε over the
+    // speed scale) is never taken for a connected car: a position alone cannot tell
+    // two cars side by side, and a speed as unsure as the gate is wide cannot
+    // either (campaign seed 1, index 9279: a 28 m/s car overtaking a connected
+    // 21 m/s one was dropped as its copy, first before its speed was known, then on
+    // a two-report estimate).
+    let dv = match (c.v_mps, o.v_mps) {
+        // (An unbounded or NaN confidence fails the comparison as well.)
+        (Some(_), _) if c.v_conf_mps.is_nan() || c.v_conf_mps * p.speed_scale_s > p.epsilon => return None,
+        (Some(a), Some(b)) => (a - b) * p.speed_scale_s,
+        (None, _) => return None,
+        _ => 0.0,
+    };
+    let stated = c.x_conf_m + o.x_conf_m;
+    let d = (dx * dx + dv * dv).sqrt();
+    (d < p.epsilon && (stated <= 0.0 || dx.abs() <= stated)).then_some(d)
 }
 
 #[cfg(test)]
@@ -414,7 +517,7 @@ mod tests {
     use v2x::GeoPosition;
 
     fn state(key: ObjectKey, x: f64, v: f64) -> RoadState {
-        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, mobility: Mobility::Vehicle, measured: Instant::now(), measured_unix_ms: 0 }
+        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, direction_of_travel: None, mobility: Mobility::Vehicle, measured: Instant::now(), measured_unix_ms: 0 }
     }
 
     fn params(max_age_s: u64) -> FusionParams {
@@ -569,6 +672,7 @@ mod tests {
             position_confidence_m: 1.0,
             velocity_mps: Some((-12.0, 0.0)),
             velocity_confidence_mps: 1.0,
+            velocity_direction_confidence_deg: f64::NAN,
             age_ms: 0,
             class: v2x::cpm::ObjectClassKind::PASSENGER_CAR,
             class_confidence_pct: 90,
@@ -613,6 +717,7 @@ mod tests {
             lateral_m: 0.0,
             x_conf_m: 8.0,
             v_conf_mps: f64::INFINITY,
+            direction_of_travel: None,
             mobility: Mobility::Vehicle,
             measured: at,
             measured_unix_ms: 0,
@@ -634,5 +739,64 @@ mod tests {
         assert!((v + 29.0).abs() <= conf, "the fast car's interval {v} ± {conf} holds its 29 m/s");
         let slow = &w.objects[&ObjectKey::Camera { pole: 7, object_id: 2 }];
         assert!((slow.v_mps.unwrap() + 11.0).abs() <= slow.v_conf_mps, "the slow car keeps its own track");
+    }
+
+    #[test]
+    fn a_stated_direction_bounds_which_way_an_object_of_unknown_speed_goes() {
+        // A cone of ±5° around a direction 10° off the line: along it; 85° off: across, unknown;
+        // the opposite way: against it. Unavailable or out of range: nothing.
+        let line = (1.0, 0.0);
+        let at = |deg: f64| (deg.to_radians().cos() * 12.0, deg.to_radians().sin() * 12.0);
+        assert_eq!(direction_along(at(10.0), 5.0, line), Some(1.0));
+        assert_eq!(direction_along(at(85.0), 5.0, line), None);
+        assert_eq!(direction_along(at(190.0), 5.0, line), Some(-1.0));
+        assert_eq!(direction_along(at(10.0), f64::NAN, line), None);
+        assert_eq!(direction_along(at(10.0), f64::INFINITY, line), None);
+        assert_eq!(direction_along((0.0, 0.0), 5.0, line), None);
+    }
+
+    #[test]
+    fn a_new_track_stated_to_drive_away_is_no_threat_and_leaves_no_hypothesis() {
+        // The chain's case: a car appears at the near edge of a camera that looks away from the
+        // zone (zone −25..25, the car at 60 m), its first CPM reports already with the pole's
+        // direction of travel but a speed the CDD cannot bound. Stated receding: never enters;
+        // once it is no longer reported it is not kept as a hypothesis. Without the direction
+        // the same report is a threat at the unknown-speed worst case, and stays one.
+        let p = FusionParams {
+            max_age: Duration::from_millis(500),
+            permanence: Duration::from_secs(6),
+            threat: ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: 30.0, max_accel_mps2: 3.0, ..ThreatModel::CONSTANT_VELOCITY },
+            ..params(1)
+        };
+        let zod = ZoneOfDanger::around(0.0, 50.0);
+        let t0 = Instant::now();
+        let report = |direction: Option<f64>| RoadState {
+            x_conf_m: 2.0,
+            v_mps: Some(14.0),
+            v_conf_mps: f64::INFINITY,
+            direction_of_travel: direction,
+            measured: t0,
+            ..state(ObjectKey::Camera { pole: 1, object_id: 9 }, 60.0, 14.0)
+        };
+        let mut out = Vec::new();
+        for (direction, threat) in [(Some(1.0), false), (None, true)] {
+            let mut w = World::default();
+            w.update_from_cpm(&[report(direction)], t0, &p);
+            w.fuse(t0 + Duration::from_millis(100), &p, &zod, &mut out);
+            assert_eq!(out[0].t_enter_s.is_some(), threat, "{direction:?}: {:?}", out[0]);
+            // Not reported for 2 s: a hypothesis only without the direction.
+            w.fuse(t0 + Duration::from_secs(2), &p, &zod, &mut out);
+            assert_eq!(out.len(), usize::from(threat), "{direction:?}");
+        }
+        // The robot's own track says it approaches (positions 3 s long; a zone farther on so
+        // that it is still outside): that wins.
+        let zod = ZoneOfDanger::around(-100.0, 50.0);
+        let mut w = World::default();
+        for k in 0..15 {
+            let at = t0 + Duration::from_millis(200 * k);
+            w.update_from_cpm(&[RoadState { x_m: 60.0 - 14.0 * 0.2 * k as f64, measured: at, ..report(Some(1.0)) }], at, &p);
+        }
+        w.fuse(t0 + Duration::from_millis(2900), &p, &zod, &mut out);
+        assert!(!out[0].inside && out[0].t_enter_s.is_some_and(|t| t < 5.0), "{:?}", out[0]);
     }
 }

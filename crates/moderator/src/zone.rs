@@ -174,6 +174,18 @@ pub const STOPPED_MPS: f64 = 0.1;
 /// its top.
 pub const KNOWN_SPEED_CONF_MPS: f64 = 2.0;
 
+/// The least distance a road user at `v_mps` covers in `dt_s` braking at `decel_mps2`:
+/// v t − ½ b t², or its stopping distance v²/2b when it stops sooner (an infinite
+/// deceleration: it may stop at once).
+pub fn least_distance_m(v_mps: f64, dt_s: f64, decel_mps2: f64) -> f64 {
+    let b = decel_mps2.max(1e-9);
+    if v_mps > b * dt_s {
+        v_mps * dt_s - 0.5 * b * dt_s * dt_s
+    } else {
+        v_mps * v_mps / (2.0 * b)
+    }
+}
+
 impl ZoneOfDanger {
     /// A zone `length_m` long centred on the robot's projection `robot_x_m`.
     pub fn around(robot_x_m: f64, length_m: f64) -> Self {
@@ -225,10 +237,7 @@ impl ZoneOfDanger {
         if slowest.is_nan() || slowest <= STOPPED_MPS || !x_conf.is_finite() || dt_s <= 0.0 {
             return false;
         }
-        let b = m.max_decel_mps2.max(1e-9);
-        // The least distance covered in dt under full braking (v t − ½ b t², or the stopping
-        // distance v²/2b when it would stop sooner).
-        let d_min = if slowest > b * dt_s { slowest * dt_s - 0.5 * b * dt_s * dt_s } else { slowest * slowest / (2.0 * b) };
+        let d_min = least_distance_m(slowest, dt_s, m.max_decel_mps2);
         let dir = v.signum();
         let trailing = x - dir * x_conf + dir * d_min;
         if dir > 0.0 {

@@ -58,14 +58,17 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
     }
     // 1.5 s of fresh (empty) CPMs and a merge signal: SAFE, nothing approaches.
     let t0 = Instant::now();
+    let mut last_cpm = t0;
     while t0.elapsed() < Duration::from_millis(1500) {
+        // Staleness counts from the CPM's reference time, stamped here: the 1 s runs from
+        // the last one sent, not from the end of this loop (up to 100 ms later).
+        last_cpm = Instant::now();
         tx.send_to(&empty_cpm(), ("127.0.0.1", obu_in)).unwrap();
         tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge)).unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     assert_eq!(metric(&metrics(), "moderator_state_danger"), Some(0.0), "{}", metrics());
     // CPMs stop; the merge signal goes on.
-    let last_cpm = Instant::now();
     let mut stopped_after = None;
     while last_cpm.elapsed() < Duration::from_secs(3) {
         tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge)).unwrap();

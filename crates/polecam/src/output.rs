@@ -38,6 +38,10 @@ pub fn object_json(o: &RoadObject) -> serde_json::Value {
         "speed_sd_mps": o.speed_sd_mps.map(|v| r(v, 3)),
         "moving": o.moving,
         "approaching": o.approaching,
+        // The direction of travel, once known at 95 % (the CPM's polar velocity direction),
+        // with the filter's signed speed and σ behind it (null before).
+        "travel_speed_mps": o.travel.map(|t| r(t.speed_mps, 3)),
+        "travel_speed_sd_mps": o.travel.map(|t| r(t.speed_sd_mps, 3)),
         "extrapolated": o.extrapolated,
         "reportable": o.reportable,
         "east_m": r(o.east_m, 2),

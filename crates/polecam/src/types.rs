@@ -155,6 +155,8 @@ pub struct RoadObject {
     pub speed_sd_mps: Option<f64>,
     pub moving: bool,
     pub approaching: bool,
+    /// The direction of travel once the estimator knows it at 95 % (often before `speed_mps`).
+    pub travel: Option<crate::geometry::estimator::Travel>,
     /// The distance came from outside the calibrated range.
     pub extrapolated: bool,
     /// Within the reporting range: only such objects go into CPMs.
@@ -200,6 +202,7 @@ impl RoadObject {
             speed_sd_mps: speed_mps.map(|_| 0.5),
             moving: speed_mps.is_some_and(|v| v.abs() > 3.0),
             approaching: speed_mps.is_some_and(|v| v < -3.0),
+            travel: speed_mps.filter(|v| v.abs() > Z95 * 0.5).map(|v| crate::geometry::estimator::Travel { speed_mps: v, speed_sd_mps: 0.5 }),
             extrapolated: false,
             reportable: true,
             east_m: distance_m * direction.0,

@@ -20,6 +20,8 @@ pub struct SeenObject {
     pub position_confidence_m: f64,
     pub velocity_mps: Option<(f64, f64)>,
     pub velocity_confidence_mps: f64,
+    /// The direction's 95 % confidence (degrees; NaN = the pole does not know it yet).
+    pub velocity_direction_confidence_deg: f64,
     pub age_ms: u32,
     pub class: ObjectClassKind,
     pub class_confidence_pct: u8,
@@ -40,6 +42,7 @@ pub fn pole_cpm(station_id: u32, position: GeoPosition, now: SystemTime, objects
             position_confidence_m: o.position_confidence_m,
             velocity_mps: o.velocity_mps,
             velocity_confidence_mps: o.velocity_confidence_mps,
+            velocity_direction_confidence_deg: o.velocity_direction_confidence_deg,
             age_ms: o.age_ms,
             class: o.class,
             class_confidence_pct: o.class_confidence_pct,

@@ -553,6 +553,7 @@ fn pole_cpm(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_d
             position_confidence_m: 1.5,
             velocity_mps: Some((v * h.sin(), v * h.cos())),
             velocity_confidence_mps: 1.0,
+            velocity_direction_confidence_deg: v2x::cpm::LANE_HEADING_CONFIDENCE_DEG,
             age_ms: 1000,
             class: ObjectClassKind::PASSENGER_CAR,
             class_confidence_pct: 85,

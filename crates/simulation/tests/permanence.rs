@@ -46,6 +46,7 @@ impl Site {
                 position_confidence_m: 3.0,
                 velocity_mps: v.map(|v| (v, 0.0)),
                 velocity_confidence_mps: v_conf,
+                velocity_direction_confidence_deg: f64::NAN,
                 age_ms: 0,
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,
@@ -84,7 +85,7 @@ fn a_speed_confidence_beyond_the_cdd_is_unbounded() {
     // The pole's 95 % speed interval is 1.5 m/s: the CDD carries it as 126 ("more than
     // 1.25 m/s"). The decoder says so ...
     let (_, now_sys) = (0, v2x::units::from_unix_ms(simulation::harness::VIRTUAL_EPOCH_UNIX_MS));
-    let seen = SeenObject { object_id: 1, x_m: 10.0, y_m: 0.0, position_confidence_m: 2.0, velocity_mps: Some((5.0, 0.0)), velocity_confidence_mps: 1.5, age_ms: 0, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 80 };
+    let seen = SeenObject { object_id: 1, x_m: 10.0, y_m: 0.0, position_confidence_m: 2.0, velocity_mps: Some((5.0, 0.0)), velocity_confidence_mps: 1.5, velocity_direction_confidence_deg: f64::NAN, age_ms: 0, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 80 };
     let bytes = cpm::encode_cpm(&pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen]), CpmEncoding::Conformant).unwrap();
     assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects[0].velocity_confidence_mps, f64::INFINITY);
     // ... and the robot acts on it: a car 60 m before the zone stated at 5 m/s. Without

@@ -49,6 +49,13 @@ pub struct CpmConfig {
     /// false; parked cars are kept out of the CPM.
     #[serde(default = "crate::validation::default_true")]
     pub include_stationary: bool,
+    /// Track confirmation: a new track goes into CPMs once the pole knows which way it moves
+    /// (the polar velocity's direction) or its speed, or once it is this old. A track of one
+    /// or two detections — mostly the tracker losing a car at the image's edge for a frame —
+    /// is not sent: to the robot a report without a direction is a road user of unknown
+    /// speed that may head for the zone. 0 = every track from its first detection.
+    #[serde(default = "d_confirm_track")]
+    pub confirm_track_ms: u64,
     /// `"all"` (every object in every CPM) or `"etsi"` (TS 103 324 §6.1.2.3's inclusion rules:
     /// new, moved 4 m, 0.5 m/s, 4°, 1 s; VRUs 500 ms). See bench/RESULTS.md for the choice.
     #[serde(default)]
@@ -62,6 +69,9 @@ pub(super) fn d_max_age() -> u64 {
 }
 pub(super) fn d_coast_after() -> u64 {
     100
+}
+pub(super) fn d_confirm_track() -> u64 {
+    500
 }
 pub(super) fn d_align_window() -> u64 {
     100
@@ -221,6 +231,7 @@ pub struct EmitConfig {
     pub max_message_bytes: usize,
     pub encoding: CpmEncoding,
     pub include_stationary: bool,
+    pub confirm_track: Duration,
     pub object_inclusion: super::inclusion::ObjectInclusion,
 }
 
@@ -242,6 +253,7 @@ impl EmitConfig {
             max_message_bytes: cpm.max_message_bytes,
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,
+            confirm_track: Duration::from_millis(cpm.confirm_track_ms),
             object_inclusion: cpm.object_inclusion,
         }
     }

@@ -370,6 +370,7 @@ mod tests {
             max_message_bytes: 1100,
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
+            confirm_track: Duration::ZERO,
             object_inclusion: inclusion::ObjectInclusion::All,
         }
     }
@@ -425,6 +426,29 @@ mod tests {
         assert!(r.x_m.abs() < 1e-9 && (r.y_m - 40.0).abs() < 1e-9);
         // A full-width sector of a camera looking east spans bearings 45..135, i.e. cartesian -45..45.
         assert_eq!((east.sensor.opening_start_deg, east.sensor.opening_end_deg), (315.0, 45.0));
+    }
+
+    #[test]
+    fn a_new_track_is_sent_once_its_direction_is_known_or_it_is_old_enough() {
+        let cfg = EmitConfig { confirm_track: Duration::from_millis(500), ..emit_cfg(vec![cam(1, 90.0)]) };
+        let born = CaptureTime::now();
+        let young = CaptureTime::after(&born, Duration::from_millis(120));
+        let mut o = obj(5, 1, 40.0, None, young);
+        o.first_seen = born;
+        assert!(!objects::included(&cfg, &o), "two detections, no direction: not yet");
+        // With the direction of travel (speed not converged): sent, its velocity polar with the
+        // lane's direction confidence and the speed's out of range.
+        o.travel = Some(crate::geometry::estimator::Travel { speed_mps: -14.0, speed_sd_mps: 5.0 });
+        assert!(objects::included(&cfg, &o));
+        let r = object_report(&o, &cam(1, 90.0), &young).unwrap();
+        let (vx, vy) = r.velocity_mps.unwrap();
+        assert!((vx + 14.0).abs() < 1e-9 && vy.abs() < 1e-9);
+        assert_eq!((r.velocity_confidence_mps, r.velocity_direction_confidence_deg), (1.96 * 5.0, v2x::cpm::LANE_HEADING_CONFIDENCE_DEG));
+        // Without a direction but 0.5 s old (a far, slow or parked car): sent, velocity unknown.
+        o.travel = None;
+        o.captured = CaptureTime::after(&born, Duration::from_millis(500));
+        assert!(objects::included(&cfg, &o));
+        assert_eq!(object_report(&o, &cam(1, 90.0), &o.captured).unwrap().velocity_mps, None);
     }
 
     #[test]

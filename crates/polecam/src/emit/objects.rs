@@ -32,16 +32,29 @@ pub fn measurement_delta_ms(object: &CaptureTime, reference: &CaptureTime) -> i6
 pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &CaptureTime) -> Option<PerceivedObjectReport> {
     let class = ObjectClassKind::from_coco(o.class_id)?;
     let (de, dn) = o.direction;
-    let speed_confidence_mps = o.speed_confidence_mps();
+    // The velocity goes out polar: the speed with its confidence, and the direction of travel
+    // along the lane with its own — stated as soon as the estimator knows which way the track
+    // moves (`travel`), while the speed's 95 % interval is still far wider than the 1.25 m/s
+    // the CDD's SpeedConfidence can carry. A converged speed whose sign is not known (a
+    // stopped car) goes out without a direction (unavailable).
+    let (velocity_mps, velocity_confidence_mps, velocity_direction_confidence_deg) = match (o.travel, o.speed_mps) {
+        (Some(t), _) => {
+            let conf = o.speed_confidence_mps().unwrap_or(crate::types::Z95 * t.speed_sd_mps);
+            (Some((t.speed_mps * de, t.speed_mps * dn)), conf, v2x::cpm::LANE_HEADING_CONFIDENCE_DEG)
+        }
+        // NaN = unavailable (the three-point estimator has no variance).
+        (None, Some(v)) => (Some((v * de, v * dn)), o.speed_confidence_mps().unwrap_or(f64::NAN), f64::NAN),
+        (None, None) => (None, f64::NAN, f64::NAN),
+    };
     Some(PerceivedObjectReport {
         object_id: o.track_id,
         measurement_delta_ms: measurement_delta_ms(&o.captured, reference) as i32,
         x_m: o.east_m + camera.origin_offset_m.0,
         y_m: o.north_m + camera.origin_offset_m.1,
         position_confidence_m: o.position_confidence_m(),
-        velocity_mps: o.speed_mps.map(|v| (v * de, v * dn)),
-        // NaN = unavailable (the three-point estimator has no variance).
-        velocity_confidence_mps: speed_confidence_mps.unwrap_or(f64::NAN),
+        velocity_mps,
+        velocity_confidence_mps,
+        velocity_direction_confidence_deg,
         // CDD objectAge: from the first detection to the CPM's reference time.
         age_ms: measurement_delta_ms(reference, &o.first_seen).clamp(0, u32::MAX as i64) as u32,
         class,
@@ -59,7 +72,8 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
 }
 
 pub(super) fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
-    o.reportable && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
+    let confirmed = o.travel.is_some() || o.speed_mps.is_some() || o.captured.mono.saturating_duration_since(o.first_seen.mono) >= cfg.confirm_track;
+    o.reportable && confirmed && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
 }
 
 /// The CPM's reference time: the capture time of the newest frame among the objects included

@@ -66,6 +66,19 @@ pub struct Estimate {
     pub speed_mps: Option<f64>,
     /// Its standard deviation; `None` when the estimator has none (three-point).
     pub speed_sd_mps: Option<f64>,
+    /// The direction of travel along the road, as soon as the filter knows it at 95 %.
+    pub travel: Option<Travel>,
+}
+
+/// A track's direction of travel along the road, known once the filter's speed lies more than
+/// 1.96 σ from zero (one-sided, so the sign is wrong at most 2.5 % of the time): usually long
+/// before the speed itself has converged (`converged_speed_sd_mps`). The CPM sends it as the
+/// polar velocity's direction, so that the robot learns early which way a new track goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Travel {
+    /// The filter's signed speed (m/s, positive when receding) and its standard deviation.
+    pub speed_mps: f64,
+    pub speed_sd_mps: f64,
 }
 
 /// Why a measurement was kept off the estimate.
@@ -188,6 +201,10 @@ impl RoadKalman {
             distance_sd_m: p[(0, 0)].max(0.0).sqrt(),
             speed_mps: converged.then_some(x[1]),
             speed_sd_mps: converged.then(|| p[(1, 1)].max(0.0).sqrt()),
+            travel: {
+                let sd = p[(1, 1)].max(0.0).sqrt();
+                (self.updates >= 3 && x[1].abs() > crate::types::Z95 * sd).then_some(Travel { speed_mps: x[1], speed_sd_mps: sd })
+            },
         }
     }
 
@@ -284,7 +301,7 @@ impl TrackEstimator {
     pub fn estimate_at(&self, t_us: i64, s: &KalmanSettings) -> Estimate {
         match self {
             Self::ThreePoint { speed, last } => {
-                Estimate { distance_m: last.0, distance_sd_m: last.1, speed_mps: speed.speed(), speed_sd_mps: None }
+                Estimate { distance_m: last.0, distance_sd_m: last.1, speed_mps: speed.speed(), speed_sd_mps: None, travel: None }
             }
             Self::Kalman(k) => k.estimate_at(t_us, s),
         }
@@ -324,6 +341,31 @@ mod tests {
         assert!((v + 15.0).abs() < 1.0, "{v}");
         assert!(e.speed_sd_mps.unwrap() < 1.5 && e.distance_sd_m < 1.0, "{e:?}");
         assert!(first_speed_at.unwrap() > 3, "a speed before three updates is not an estimate");
+    }
+
+    #[test]
+    fn the_direction_of_travel_is_known_long_before_the_speed() {
+        // An approaching car at 15 m/s, 1 m of noise at 25 fps: its sign is clear within a
+        // few frames, its speed converges much later; a parked car never gets a direction.
+        let s = settings();
+        let (mut moving, mut parked) = (RoadKalman::start(0, 60.0, 1.0, &s), RoadKalman::start(0, 30.0, 1.0, &s));
+        let (mut travel_at, mut speed_at) = (None, None);
+        for i in 1..=50 {
+            let t = i as i64 * 40_000;
+            moving.observe(t, 60.0 - 15.0 * t as f64 * 1e-6 + noise(i, 1.0), 1.0, &s).unwrap();
+            parked.observe(t, 30.0 + noise(i + 7, 1.0), 1.0, &s).unwrap();
+            let e = moving.estimate(&s);
+            if let Some(tr) = e.travel {
+                assert!(tr.speed_mps < 0.0, "frame {i}: {tr:?} says receding");
+                travel_at.get_or_insert(i);
+            }
+            if e.speed_mps.is_some() {
+                speed_at.get_or_insert(i);
+            }
+            assert_eq!(parked.estimate(&s).travel, None, "frame {i}: a parked car has no direction");
+        }
+        let (travel_at, speed_at) = (travel_at.expect("direction known"), speed_at.expect("speed converged"));
+        assert!(travel_at >= 3 && travel_at < speed_at, "direction at frame {travel_at}, speed at {speed_at}");
     }
 
     #[test]

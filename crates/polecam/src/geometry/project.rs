@@ -184,6 +184,7 @@ impl Projector {
                 speed_sd_mps: est.speed_sd_mps,
                 moving,
                 approaching,
+                travel: est.travel,
                 extrapolated: contact.extrapolated,
                 // Radial from the calibration origin, as the CPM's sensor region is a radial
                 // sector; and on the calibrated road: a car in a driveway beyond the kerb is

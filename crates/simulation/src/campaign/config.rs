@@ -99,8 +99,17 @@ pub struct PoleSection {
     pub occlusion_s: [f64; 2],
     /// Per road user, the chance that the pole's tracker gives it a new object id once.
     pub p_id_switch: f64,
-    /// A new track's first reports carry no velocity (not converged yet).
+    /// A new track's (a new object id's) first reports carry no bounded speed: the first has
+    /// no velocity at all (one position), the others until this many the pole's unconverged
+    /// speed with its confidence out of range, as the real pole sends them.
     pub reports_without_speed: u32,
+    /// From its second report on, a track's velocity carries the direction of travel (polar
+    /// velocity, 5° confidence) once its measured speed is above this (m/s): the real pole
+    /// states it when its speed lies 1.96 σ from zero.
+    pub direction_min_speed_mps: f64,
+    /// Track confirmation, as the real pole's `cpm.confirm_track_ms`: a new track's reports
+    /// without a direction are not sent until it is this old (s).
+    pub confirm_track_s: f64,
     /// Probability that the pole goes silent mid-run.
     pub p_silent: f64,
 }
@@ -156,6 +165,8 @@ impl Default for CampaignConfig {
                 occlusion_s: [0.2, 5.0],
                 p_id_switch: 0.2,
                 reports_without_speed: 2,
+                direction_min_speed_mps: 3.0,
+                confirm_track_s: 0.5,
                 p_silent: 0.1,
             },
             merge: MergeSection { requests: [1, 3], duration_s: [2.0, 8.0] },

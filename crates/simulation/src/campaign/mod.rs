@@ -28,7 +28,8 @@
 //! (each named in its result): a heavy-tail value; CPM latency beyond
 //! `decision.stale_after_s`; the pole going silent; a road user whose freshest measurement at
 //! the robot grew older than `fusion.permanence_s` while it was within reach of the zone; a
-//! road user hidden from the pole before it had been perceived; or one nothing could perceive
+//! road user hidden from the pole before it had been perceived (before any report of it had
+//! reached the robot); or one nothing could perceive
 //! `tau_cross_s` + the CPM latency before it entered the zone (outside the camera range and not
 //! connected). Otherwise it is an *occlusion* scenario when a road user the pole had perceived
 //! was hidden for a while, else *within*; the three are reported apart.

@@ -69,9 +69,12 @@ pub(super) struct World<'a> {
     noise: Rng,
     cpm_queue: VecDeque<(f64, Vec<u8>)>,
     cam_queue: VecDeque<(f64, Vec<u8>, GnSource)>,
-    /// Per user: CPM reports so far, the newest measurement of it delivered, the largest age.
-    reports: Vec<u32>,
+    /// Per user: its current object id, that track's CPM reports so far and when it began;
+    /// the newest measurement of it delivered, the largest age.
+    reports: Vec<(u16, u32, f64)>,
     last_info: Vec<Option<f64>>,
+    /// Per user: the earliest measurement of it delivered to the robot.
+    first_info: Vec<Option<f64>>,
     max_gap_s: Vec<f64>,
     outliers: u32,
 }
@@ -89,8 +92,9 @@ impl<'a> World<'a> {
             noise: Rng::new(s.noise_seed),
             cpm_queue: VecDeque::new(),
             cam_queue: VecDeque::new(),
-            reports: vec![0; n],
+            reports: vec![(0, 0, 0.0); n],
             last_info: vec![None; n],
+            first_info: vec![None; n],
             max_gap_s: vec![0.0; n],
             outliers: 0,
         }
@@ -148,15 +152,30 @@ impl<'a> World<'a> {
             }
             let conf = (p.position_confidence_pct / 100.0 * from_pole).max(p.min_position_confidence_m);
             let ex = self.error((p.error_p95_pct / 100.0 * from_pole).max(p.error_min_p95_m));
-            self.reports[i] += 1;
-            let velocity = (self.reports[i] > p.reports_without_speed).then(|| (v + self.error(p.speed_error_p95_mps), 0.0));
+            // A switched id is a new track at the pole: its speed starts again from nothing.
+            let object_id = scenario.object_id(u.id, t);
+            if self.reports[i].0 != object_id {
+                self.reports[i] = (object_id, 0, t);
+            }
+            self.reports[i].1 += 1;
+            let (n, born) = (self.reports[i].1, self.reports[i].2);
+            let velocity = (n > 1 || p.reports_without_speed == 0).then(|| v + self.error(p.speed_error_p95_mps));
+            // Unconverged at first (out of range), the stated confidence after; the direction
+            // of travel (polar velocity) once the measured speed is clear of zero.
+            let speed_conf = if n > p.reports_without_speed { p.speed_confidence_mps } else { f64::INFINITY };
+            let direction_conf = if velocity.is_some_and(|vm| vm.abs() > p.direction_min_speed_mps) { v2x::cpm::LANE_HEADING_CONFIDENCE_DEG } else { f64::NAN };
+            // Track confirmation: without a direction, a young track is not sent yet.
+            if direction_conf.is_nan() && t - born < p.confirm_track_s - 1e-9 {
+                continue;
+            }
             objects.push(SeenObject {
-                object_id: scenario.object_id(u.id, t),
+                object_id,
                 x_m: x + ex - p.position_m,
                 y_m: -6.0,
                 position_confidence_m: conf,
-                velocity_mps: velocity,
-                velocity_confidence_mps: p.speed_confidence_mps,
+                velocity_mps: velocity.map(|v| (v, 0.0)),
+                velocity_confidence_mps: speed_conf,
+                velocity_direction_confidence_deg: direction_conf,
                 age_ms: 0,
                 class: u.kind.class(),
                 class_confidence_pct: 80,
@@ -172,6 +191,9 @@ impl<'a> World<'a> {
             let i = id as usize - 1;
             if self.last_info[i].is_none_or(|l| measured_t > l) {
                 self.last_info[i] = Some(measured_t);
+            }
+            if self.first_info[i].is_none_or(|f| measured_t < f) {
+                self.first_info[i] = Some(measured_t);
             }
         }
     }
@@ -330,8 +352,13 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
         }
         let in_range = |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
         for (_, iv) in s.occlusions.iter().filter(|(id, _)| *id == u.id) {
-            if in_range(iv[0]) && in_scene(u, iv[0] - 0.5).is_some() {
+            let reported_before = w.first_info[i].is_some_and(|f| f < iv[0]);
+            if in_range(iv[0]) && in_scene(u, iv[0] - 0.5).is_some() && reported_before {
                 r.occlusion = true;
+            } else if in_range(iv[0]) && !reported_before {
+                // In view, but no report of it had reached the robot (camera misses, CPM
+                // loss) when it was hidden: to the robot it appears only when the episode ends.
+                r.beyond.push(format!("road user {} hidden from the pole from {:.1} s, before any report of it had reached the robot", u.id, iv[0]));
             } else if (0..=((iv[1] - iv[0]) / 0.1) as u32).any(|k| in_range(iv[0] + 0.1 * k as f64)) {
                 // It came into range hidden: the pole first sees it when the episode ends.
                 r.beyond.push(format!("road user {} hidden from the pole from {:.1} s, before it had been perceived", u.id, iv[0]));

@@ -277,6 +277,7 @@ impl Loop<'_> {
                 position_confidence_m: (p.position_confidence_pct / 100.0 * range).max(p.min_position_confidence_m),
                 velocity_mps: with_speed.then_some((speed * de, speed * dn)),
                 velocity_confidence_mps: p.speed_confidence_mps,
+                velocity_direction_confidence_deg: if speed > 3.0 { v2x::cpm::LANE_HEADING_CONFIDENCE_DEG } else { f64::NAN },
                 age_ms: 0,
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,

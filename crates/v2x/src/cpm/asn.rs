@@ -26,6 +26,15 @@ fn coordinate(m: f64, conf_m: f64) -> cdd::CartesianCoordinateWithConfidence {
     )
 }
 
+/// The wider of two confidences; unavailable (NaN) if either is (`f64::max` would drop it).
+fn wider(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
 fn dimension(m: f64, conf_m: f64) -> cdd::ObjectDimension {
     // Value 0.1 m, 1..255 (255 = out of range, 256 = unavailable); confidence 0.1 m,
     // 1..30 (31 = out of range, 32 = unavailable).
@@ -65,11 +74,22 @@ fn object_class_asn(kind: ObjectClassKind, field: &str) -> Result<cdd::ObjectCla
 /// One perceived object (CDD V2.2.1 PerceivedObject); `field` names it in errors.
 fn perceived_object_asn(o: &PerceivedObjectReport, field: &str) -> Result<cdd::PerceivedObject, V2xError> {
     let velocity = o.velocity_mps.map(|(vx, vy)| {
-        // 0.01 m/s, 1..125; 126 = out of range (> 1.25 m/s); 127 = unavailable.
-        let conf = cdd::SpeedConfidence(units::confidence_to_etsi(o.velocity_confidence_mps, 0.01, 125, 126, 127) as u8);
-        cdd::Velocity3dWithConfidence::cartesianVelocity(cdd::VelocityCartesian::new(
-            cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vx)), conf.clone()),
-            cdd::VelocityComponent::new(cdd::VelocityComponentValue(units::velocity_component_to_etsi(vy)), conf),
+        // Polar (CDD V2.2.1 VelocityPolarWithZ): the magnitude with SpeedConfidence (0.01 m/s,
+        // 1..125; 126 = out of range, more than 1.25 m/s; 127 = unavailable) and the direction
+        // with its own AngleConfidence (0.1°, 1..125; 126 = more than 12.5°; 127 = unavailable).
+        // A standstill has no direction: it is sent unavailable (3601).
+        let speed = vx.hypot(vy);
+        let direction = if speed > 0.0 { units::cartesian_from_vector(vx, vy) } else { f64::NAN };
+        let direction_conf = if direction.is_finite() { o.velocity_direction_confidence_deg } else { f64::NAN };
+        cdd::Velocity3dWithConfidence::polarVelocity(cdd::VelocityPolarWithZ::new(
+            cdd::Speed::new(
+                cdd::SpeedValue(units::speed_to_etsi(speed)),
+                cdd::SpeedConfidence(units::confidence_to_etsi(o.velocity_confidence_mps, 0.01, 125, 126, 127) as u8),
+            ),
+            cdd::CartesianAngle::new(
+                cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(direction)),
+                cdd::AngleConfidence(units::confidence_to_etsi(direction_conf, 0.1, 125, 126, 127) as u8),
+            ),
             None,
         ))
     });
@@ -287,18 +307,31 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         }
         None => (ObjectClassKind::Other, 101),
     };
-    let (velocity_mps, velocity_confidence_mps) = match &o.velocity {
+    let (velocity_mps, velocity_confidence_mps, velocity_direction_confidence_deg) = match &o.velocity {
         Some(cdd::Velocity3dWithConfidence::cartesianVelocity(v)) => (
             Some((v.x_velocity.value.0 as f64 / 100.0, v.y_velocity.value.0 as f64 / 100.0)),
             // 127 (unavailable) reads as NaN; 126 (out of range, "more than 1.25 m/s") as +∞.
-            units::confidence_from_etsi(v.x_velocity.confidence.0 as u16, 0.01, 126, 127),
+            // The speed is as unsure as the less sure component; a cartesian pair states no
+            // direction of its own.
+            wider(
+                units::confidence_from_etsi(v.x_velocity.confidence.0 as u16, 0.01, 126, 127),
+                units::confidence_from_etsi(v.y_velocity.confidence.0 as u16, 0.01, 126, 127),
+            ),
+            f64::NAN,
         ),
         Some(cdd::Velocity3dWithConfidence::polarVelocity(p)) => {
-            let s = p.velocity_magnitude.speed_value.0 as f64 / 100.0;
-            let a = (p.velocity_direction.value.0 as f64 / 10.0).to_radians();
-            (Some((s * a.cos(), s * a.sin())), units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 126, 127))
+            let s = units::speed_from_etsi(p.velocity_magnitude.speed_value.0).unwrap_or(f64::NAN);
+            let direction = units::heading_from_etsi(p.velocity_direction.value.0);
+            let (e, n) = direction.map_or((f64::NAN, f64::NAN), |a| (a.to_radians().cos(), a.to_radians().sin()));
+            let velocity = if s == 0.0 { Some((0.0, 0.0)) } else { (s.is_finite() && direction.is_some()).then_some((s * e, s * n)) };
+            let direction_conf = if direction.is_some() {
+                units::confidence_from_etsi(p.velocity_direction.confidence.0 as u16, 0.1, 126, 127)
+            } else {
+                f64::NAN
+            };
+            (velocity, units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 126, 127), direction_conf)
         }
-        _ => (None, f64::NAN),
+        _ => (None, f64::NAN, f64::NAN),
     };
     Ok(PerceivedObjectReport {
         object_id,
@@ -309,6 +342,7 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
         position_confidence_m: units::confidence_from_etsi(o.position.x_coordinate.confidence.0, 0.01, 4095, 4096),
         velocity_mps,
         velocity_confidence_mps,
+        velocity_direction_confidence_deg,
         age_ms: o.object_age.as_ref().map_or(0, |a| a.0.max(0) as u32),
         class,
         class_confidence_pct,

@@ -123,10 +123,19 @@ pub struct PerceivedObjectReport {
     pub y_m: f64,
     /// 95 % confidence of x and y (m).
     pub position_confidence_m: f64,
-    /// Velocity East/North (m/s), with its confidence; `None` until speed is known.
+    /// Velocity East/North (m/s); `None` = not sent. Sent as `polarVelocity` (CDD V2.2.1
+    /// VelocityPolarWithZ): the speed and the direction of travel, each with its own
+    /// confidence, so that a receiver learns which way an object moves before its speed is
+    /// known to within the 1.25 m/s the CDD's SpeedConfidence can carry.
     pub velocity_mps: Option<(f64, f64)>,
-    /// 95 % confidence of each velocity component (m/s); NaN = unavailable.
+    /// 95 % confidence of the speed, the velocity's magnitude (m/s); NaN = unavailable, +∞ =
+    /// out of range (more than 1.25 m/s). A received `cartesianVelocity` gives the wider of
+    /// its two components' confidences.
     pub velocity_confidence_mps: f64,
+    /// 95 % confidence of the velocity's direction (degrees); NaN = unavailable (the direction
+    /// says nothing: an object whose direction of travel is not known), +∞ = out of range
+    /// (more than 12.5°). A received `cartesianVelocity` has none (NaN).
+    pub velocity_direction_confidence_deg: f64,
     /// Time since the object was first seen (ms); sent capped at [`OBJECT_AGE_CAP_MS`].
     pub age_ms: u32,
     pub class: ObjectClassKind,
@@ -212,6 +221,7 @@ pub fn sample_cpm(n_objects: usize) -> Cpm {
                 position_confidence_m: 1.5,
                 velocity_mps: (i % 3 != 0).then(|| (-8.5 + i as f64 * 0.1, 2.25)),
                 velocity_confidence_mps: 0.5,
+                velocity_direction_confidence_deg: if i % 4 == 1 { f64::NAN } else { 5.0 },
                 age_ms: 200 * i as u32,
                 class: [ObjectClassKind::PASSENGER_CAR, ObjectClassKind::BUS, ObjectClassKind::HEAVY_TRUCK, ObjectClassKind::MOTORCYCLE, ObjectClassKind::PEDESTRIAN, ObjectClassKind::BICYCLIST][i % 6],
                 class_confidence_pct: 80,
@@ -229,6 +239,7 @@ pub fn sample_cpm(n_objects: usize) -> Cpm {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::units;
 
     #[test]
     fn round_trip_two_sensors_thirty_objects() {
@@ -245,11 +256,35 @@ mod tests {
             assert_eq!(a.class, b.class);
             assert_eq!(a.age_ms.min(OBJECT_AGE_CAP_MS), b.age_ms, "objectAge is capped at 1500 (CDD V2.2.1)");
             match (a.velocity_mps, b.velocity_mps) {
-                (Some((ax, ay)), Some((bx, by))) => assert!((ax - bx).abs() < 0.006 && (ay - by).abs() < 0.006),
+                // Polar on the air: the speed to 0.01 m/s, the direction to 0.1°.
+                (Some((ax, ay)), Some((bx, by))) => {
+                    assert!((ax.hypot(ay) - bx.hypot(by)).abs() < 0.006);
+                    let turn = (units::cartesian_from_vector(ax, ay) - units::cartesian_from_vector(bx, by) + 540.0).rem_euclid(360.0) - 180.0;
+                    assert!(turn.abs() < 0.06, "{turn}");
+                    assert_eq!(b.velocity_confidence_mps, 0.5);
+                    assert_eq!(a.velocity_direction_confidence_deg.is_nan(), b.velocity_direction_confidence_deg.is_nan());
+                    if a.velocity_direction_confidence_deg.is_finite() {
+                        assert_eq!(b.velocity_direction_confidence_deg, 5.0);
+                    }
+                }
                 (None, None) => {}
                 other => panic!("velocity mismatch {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn velocity_confidences_are_never_tighter_than_sent() {
+        // A direction beyond 12.5° is out of range (+∞), a speed beyond 1.25 m/s too; a
+        // standstill carries no direction at all.
+        let mut cpm = sample_cpm(3);
+        cpm.objects[1].velocity_confidence_mps = 3.0;
+        cpm.objects[1].velocity_direction_confidence_deg = 20.0;
+        cpm.objects[2].velocity_mps = Some((0.0, 0.0));
+        let back = decode_cpm(&encode_cpm(&cpm, CpmEncoding::Conformant).unwrap()).unwrap();
+        assert_eq!((back.objects[1].velocity_confidence_mps, back.objects[1].velocity_direction_confidence_deg), (f64::INFINITY, f64::INFINITY));
+        assert_eq!(back.objects[2].velocity_mps, Some((0.0, 0.0)));
+        assert!(back.objects[2].velocity_direction_confidence_deg.is_nan());
     }
 
     #[test]
