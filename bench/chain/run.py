@@ -27,7 +27,13 @@ and every decision cycle of the robot's log is scored against the generator's tr
 - false STOP share: STOP time with no true vehicle inside or entering within τ + 2 s;
 - availability: the truly safe merge-request time shown as PASS;
 - capture → decision: for every received CPM, the first decision cycle after it minus the
-  CPM's reference time (the capture of the frame it reports).
+  CPM's reference time (the capture of the frame it reports);
+- availability ceiling: the availability of an oracle robot that knows every vehicle's true
+  position and speed at once (no detector, no link, no latency) but keeps the product's
+  worst case — it may accelerate towards the zone at 3 m/s², at most P/v with P = 40 W/kg, up
+  to the speed cap (80 km/h × 1.5) — written here from the robot's documented defaults, not
+  from its code. No perception can do better than this with the same worst case; the
+  robot's availability is reported beside it (`availability_of_ceiling`).
 
     bash bench/chain.sh [--json] [--scenes 0,2] [--frames N] [--merge continuous|random]
 
@@ -259,6 +265,48 @@ def zone_intervals(veh, until_s):
     return out
 
 
+# The oracle's worst case: the moderator's defaults (configs/robot.toml [fusion]:
+# max_accel_mps2, max_specific_power_w_per_kg, speed_limit_factor), re-derived here.
+ORACLE_ACCEL_MPS2 = 3.0
+ORACLE_POWER_W_PER_KG = 40.0
+ORACLE_CAP_MPS = SPEED_LIMIT_KMH / 3.6 * 1.5
+
+
+def earliest_entry_s(gap_m, v_mps):
+    """The least time to cover `gap_m` from `v_mps` accelerating as hard as the worst case
+    allows: a = min(a0, P/v) up to the cap, then the cap (integrated in 10 ms steps)."""
+    if gap_m <= 0.0:
+        return 0.0
+    t, x, v, dt = 0.0, 0.0, max(v_mps, 0.0), 0.01
+    while x < gap_m:
+        a = 0.0 if v >= ORACLE_CAP_MPS else min(ORACLE_ACCEL_MPS2, ORACLE_POWER_W_PER_KG / max(v, 1e-6))
+        v_next = min(v + a * dt, max(v, ORACLE_CAP_MPS))
+        x += 0.5 * (v + v_next) * dt
+        v, t = v_next, t + dt
+        if t > 60.0:
+            break
+    return t
+
+
+def oracle_stop(vehicles, t):
+    """Whether the oracle shows STOP at `t`: some true vehicle's body is in the zone, or may
+    reach it within τ in the worst case from its true position and speed."""
+    lo, hi = ZONE_CENTRE_M - ZONE_LENGTH_M / 2, ZONE_CENTRE_M + ZONE_LENGTH_M / 2
+    for veh in vehicles:
+        st = drive_by.state(veh, t)
+        if st is None:
+            continue
+        y, v = st
+        near, far = y - veh["length"] / 2, y + veh["length"] / 2
+        if near <= hi and far >= lo:
+            return True
+        if v < 0 and near > hi and earliest_entry_s(near - hi, -v) <= TAU_S:
+            return True
+        if v > 0 and far < lo and earliest_entry_s(lo - far, v) <= TAU_S:
+            return True
+    return False
+
+
 def first_perceivable(truth):
     """Per vehicle id: the first frame time it is in view, unclipped, unoccluded, within range."""
     seen = {}
@@ -299,7 +347,7 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
     if len(cycles) < 10:
         raise SystemExit(f"{name}: only {len(cycles)} robot cycles inside the video")
     dt = float(np.median(np.diff([c[0] for c in cycles])))
-    r = dict(scene=name, cycles=len(cycles), unsafe_at_s=[], unsafe_pass_s=0.0, unsafe_pass_s_if_never_stop=0.0, stop_s=0.0, false_stop_s=0.0, safe_request_s=0.0, pass_on_safe_s=0.0, request_s=0.0)
+    r = dict(scene=name, cycles=len(cycles), unsafe_at_s=[], unsafe_pass_s=0.0, unsafe_pass_s_if_never_stop=0.0, stop_s=0.0, false_stop_s=0.0, safe_request_s=0.0, pass_on_safe_s=0.0, oracle_pass_on_safe_s=0.0, request_s=0.0)
     stop_spans, since = [], None
     for t, stop, _ in cycles:
         if stop:
@@ -320,6 +368,7 @@ def score(name, vehicles, truth, lines, start_ms, duration_s, requests):
             if not threat(t, TAU_S, False):
                 r["safe_request_s"] += dt
                 r["pass_on_safe_s"] += 0.0 if stop else dt
+                r["oracle_pass_on_safe_s"] += 0.0 if oracle_stop(vehicles, t) else dt
     if since is not None:
         stop_spans.append((since, math.inf))
     entries, margins, available = 0, [], []
@@ -365,13 +414,15 @@ def summary(per_scene):
         min_warning_margin_s=round(min(margins), 3) if margins else None,
         false_stop_share=round(tot("false_stop_s") / tot("stop_s"), 4) if tot("stop_s") > 0 else None,
         availability=round(tot("pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
+        availability_ceiling=round(tot("oracle_pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
+        availability_of_ceiling=round(tot("pass_on_safe_s") / tot("oracle_pass_on_safe_s"), 4) if tot("oracle_pass_on_safe_s") > 0 else None,
         capture_to_decision_ms_p99=round(float(np.percentile(lat, 99)), 1) if lat else None,
         capture_to_decision_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
         # `moderator replay` of each scene's recording: cycles deciding as they did live.
-        replay_identical=f"{tot('replay_identical')}/{tot('replay_cycles')}",
+        replay_identical=f"{sum(s.get('replay_identical', 0) for s in per_scene)}/{sum(s.get('replay_cycles', 0) for s in per_scene)}",
     )
     for s in per_scene:
-        for k in ("unsafe_pass_s", "unsafe_pass_s_if_never_stop", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "request_s"):
+        for k in ("unsafe_pass_s", "unsafe_pass_s_if_never_stop", "stop_s", "false_stop_s", "safe_request_s", "pass_on_safe_s", "oracle_pass_on_safe_s", "request_s"):
             s[k] = round(s[k], 2)
     out["per_scene"] = per_scene
     return out
@@ -401,11 +452,11 @@ def main():
         s = rescore(i, a) if a.rescore else run_scene(i, a, sprites, rng)
         print(f"{s['scene']:18s} unsafe PASS {s['unsafe_pass_s']:.1f} s  entries {s['entries']}  min margin {s['min_warning_margin_s']} s "
               f"(camera allowed {s['min_available_margin_s']} s)  false STOP {s['false_stop_s']:.1f}/{s['stop_s']:.1f} s  "
-              f"PASS on safe {s['pass_on_safe_s']:.1f}/{s['safe_request_s']:.1f} s  capture→decision p99 {s['capture_to_decision_ms_p99']} ms", flush=True)
+              f"PASS on safe {s['pass_on_safe_s']:.1f}/{s['safe_request_s']:.1f} s (oracle {s['oracle_pass_on_safe_s']:.1f})  capture→decision p99 {s['capture_to_decision_ms_p99']} ms", flush=True)
         per_scene.append(s)
     out = summary(per_scene)
     print(f"\nall scenes: unsafe PASS {out['unsafe_pass_s']} s, {out['entries']} entries, min margin {out['min_warning_margin_s']} s, "
-          f"false STOP share {out['false_stop_share']}, availability {out['availability']}, capture→decision p99 {out['capture_to_decision_ms_p99']} ms "
+          f"false STOP share {out['false_stop_share']}, availability {out['availability']} (ceiling {out['availability_ceiling']}), capture→decision p99 {out['capture_to_decision_ms_p99']} ms "
           f"({time.time() - t0:.0f} s)")
     if a.json:
         print(json.dumps(out))

@@ -46,6 +46,8 @@ pub struct RoadTrack {
     /// The instant of its first measurement.
     pub born: Instant,
     pub measured: Instant,
+    /// Its first position and that position's 95 % half-width.
+    born_x: (f64, f64),
     /// Position measurements taken (a speed from positions needs two).
     pub updates: u32,
     /// A bounded speed was fused.
@@ -64,7 +66,7 @@ impl RoadTrack {
         };
         let speed_bounded = v.is_some_and(|(_, c)| c.is_finite());
         let a_sd = p.initial_accel_sd_mps2;
-        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), born: measured, measured, updates: 1, speed_bounded }
+        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), born: measured, born_x: (x_m, x_conf_m), measured, updates: 1, speed_bounded }
     }
 
     /// Carries the state to `at` (a later measurement instant); earlier instants are ignored.
@@ -99,11 +101,19 @@ impl RoadTrack {
     }
 
     /// Whether `later`, a track born after this one's last measurement, is consistent with
-    /// being this object under a new id: its position and its bounded speed both lie inside
-    /// the 95 % gates of this track's prediction to its instant (three measurements at least,
-    /// so that its speed comes from positions, not from a prior).
+    /// being this object under a new id: it was born where this track expected the object at
+    /// that instant, and its position and its bounded speed now both lie inside the 95 % gates
+    /// of this track's prediction to its instant (three measurements at least, so that its
+    /// speed comes from positions, not from a prior). The birth gate matters once the
+    /// prediction is old: its gates grow until any car nearby fits them (campaign seed 3,
+    /// index 6203: a car hidden while it braked to a stop in the zone was taken as
+    /// explained by another car re-found 20 m behind it).
     pub fn explained_by(&self, later: &RoadTrack, p: &TrackParams) -> bool {
         if later.born <= self.measured || later.updates < 3 {
+            return false;
+        }
+        let (x_at_birth, gate_at_birth) = self.predicted(later.born, p);
+        if (later.born_x.0 - x_at_birth).abs() > gate_at_birth.hypot(later.born_x.1) {
             return false;
         }
         let Some((v, v_conf)) = later.speed().filter(|(_, c)| c.is_finite()) else { return false };
@@ -217,5 +227,39 @@ mod tests {
                 assert!((est - v).abs() <= conf, "step {k}: {est} ± {conf} vs {v}");
             }
         }
+    }
+
+    #[test]
+    fn a_new_id_explains_a_vanished_one_only_if_born_where_it_was_expected() {
+        // A car at −20 m/s, seen for 2 s with a 6 m position confidence (far from the pole),
+        // vanishes; 2.5 s later a new id appears where it was headed (the switch), or 25 m
+        // behind that (another car, re-found). Four reports later the other car also sits
+        // inside the old track's gates, grown over 3.3 s of prediction; only the first was
+        // born where the old one was expected.
+        let t0 = Instant::now();
+        let mut old = RoadTrack::new(100.0, 6.0, None, t0, &P);
+        for k in 1..=10 {
+            let at = t0 + Duration::from_millis(200 * k);
+            old.predict_to(at, &P);
+            old.update_position(100.0 - 20.0 * 0.2 * k as f64, 6.0);
+        }
+        let (vanished, x_vanished) = (old.measured, old.x_m());
+        let born = vanished + Duration::from_millis(2500);
+        let new_at = |offset: f64| {
+            let x0 = x_vanished - 20.0 * 2.5 + offset;
+            let mut t = RoadTrack::new(x0, 2.0, None, born, &P);
+            for k in 1..=4 {
+                let at = born + Duration::from_millis(200 * k);
+                t.predict_to(at, &P);
+                t.update_position(x0 - 20.0 * 0.2 * k as f64, 2.0);
+            }
+            t
+        };
+        assert!(old.explained_by(&new_at(0.0), &P), "the switched id");
+        let other = new_at(25.0);
+        let ((x, x_gate), (v, v_gate)) = old.predicted_state(other.measured, &P);
+        let (ov, ov_conf) = other.speed().unwrap();
+        assert!((other.x_m() - x).abs() <= x_gate.hypot(other.x_conf_m()) && (ov - v).abs() <= v_gate.hypot(ov_conf), "the other car is inside the grown gates now");
+        assert!(!old.explained_by(&other, &P), "but it was born 25 m from where the old one was headed");
     }
 }
