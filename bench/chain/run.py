@@ -28,12 +28,14 @@ and every decision cycle of the robot's log is scored against the generator's tr
 - availability: the truly safe merge-request time shown as PASS;
 - capture → decision: for every received CPM, the first decision cycle after it minus the
   CPM's reference time (the capture of the frame it reports);
-- availability ceiling: the availability of an oracle robot that knows every vehicle's true
-  position and speed at once (no detector, no link, no latency) but keeps the product's
-  worst case — it may accelerate towards the zone at 3 m/s², at most P/v with P = 40 W/kg, up
-  to the speed cap (80 km/h × 1.5) — written here from the robot's documented defaults, not
-  from its code. No perception can do better than this with the same worst case; the
-  robot's availability is reported beside it (`availability_of_ceiling`).
+- oracle availability: the availability of an omniscient robot that knows every vehicle's
+  true position and speed at once (no detector, no link, no latency, no hold-down) but keeps
+  the product's worst case — it may accelerate towards the zone at 3 m/s², at most P/v with
+  P = 40 W/kg, up to the speed cap (80 km/h × 1.5) — written here from the robot's documented
+  defaults, not from its code: what the worst case alone leaves (`availability_oracle`, and
+  the robot's share of it, `availability_vs_oracle`). The real robot can exceed it: it does
+  not see the vehicles beyond its camera's range whose worst case, but not their truth,
+  reaches the zone in time.
 
     bash bench/chain.sh [--json] [--scenes 0,2] [--frames N] [--merge continuous|random]
 
@@ -414,8 +416,8 @@ def summary(per_scene):
         min_warning_margin_s=round(min(margins), 3) if margins else None,
         false_stop_share=round(tot("false_stop_s") / tot("stop_s"), 4) if tot("stop_s") > 0 else None,
         availability=round(tot("pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
-        availability_ceiling=round(tot("oracle_pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
-        availability_of_ceiling=round(tot("pass_on_safe_s") / tot("oracle_pass_on_safe_s"), 4) if tot("oracle_pass_on_safe_s") > 0 else None,
+        availability_oracle=round(tot("oracle_pass_on_safe_s") / tot("safe_request_s"), 4) if tot("safe_request_s") > 0 else None,
+        availability_vs_oracle=round(tot("pass_on_safe_s") / tot("oracle_pass_on_safe_s"), 4) if tot("oracle_pass_on_safe_s") > 0 else None,
         capture_to_decision_ms_p99=round(float(np.percentile(lat, 99)), 1) if lat else None,
         capture_to_decision_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
         # `moderator replay` of each scene's recording: cycles deciding as they did live.
@@ -456,7 +458,7 @@ def main():
         per_scene.append(s)
     out = summary(per_scene)
     print(f"\nall scenes: unsafe PASS {out['unsafe_pass_s']} s, {out['entries']} entries, min margin {out['min_warning_margin_s']} s, "
-          f"false STOP share {out['false_stop_share']}, availability {out['availability']} (ceiling {out['availability_ceiling']}), capture→decision p99 {out['capture_to_decision_ms_p99']} ms "
+          f"false STOP share {out['false_stop_share']}, availability {out['availability']} (oracle {out['availability_oracle']}), capture→decision p99 {out['capture_to_decision_ms_p99']} ms "
           f"({time.time() - t0:.0f} s)")
     if a.json:
         print(json.dumps(out))

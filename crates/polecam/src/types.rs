@@ -157,6 +157,11 @@ pub struct RoadObject {
     pub approaching: bool,
     /// The direction of travel once the estimator knows it at 95 % (often before `speed_mps`).
     pub travel: Option<crate::geometry::estimator::Travel>,
+    /// How long the road-space estimate has followed it (s): from the track's first frame out
+    /// of the image tracker (or the estimate's last restart) to this frame. The CPM's track
+    /// confirmation counts this, not `first_seen` (the first detection, which the image
+    /// tracker may have held tentative for a long time).
+    pub tracked_s: f64,
     /// The distance came from outside the calibrated range.
     pub extrapolated: bool,
     /// Within the reporting range: only such objects go into CPMs.
@@ -203,6 +208,7 @@ impl RoadObject {
             moving: speed_mps.is_some_and(|v| v.abs() > 3.0),
             approaching: speed_mps.is_some_and(|v| v < -3.0),
             travel: speed_mps.filter(|v| v.abs() > Z95 * 0.5).map(|v| crate::geometry::estimator::Travel { speed_mps: v, speed_sd_mps: 0.5 }),
+            tracked_s: 0.0,
             extrapolated: false,
             reportable: true,
             east_m: distance_m * direction.0,

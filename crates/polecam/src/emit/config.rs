@@ -56,6 +56,11 @@ pub struct CpmConfig {
     /// speed that may head for the zone. 0 = every track from its first detection.
     #[serde(default = "d_confirm_track")]
     pub confirm_track_ms: u64,
+    /// ... for tracks this close to their camera (m): where a car driving away enters the
+    /// view at the image's near edge. A track born farther out is sent at once — it is most
+    /// likely a car approaching from afar, and its first report is warning time.
+    #[serde(default = "d_confirm_within")]
+    pub confirm_within_m: f64,
     /// `"all"` (every object in every CPM) or `"etsi"` (TS 103 324 §6.1.2.3's inclusion rules:
     /// new, moved 4 m, 0.5 m/s, 4°, 1 s; VRUs 500 ms). See bench/RESULTS.md for the choice.
     #[serde(default)]
@@ -72,6 +77,9 @@ pub(super) fn d_coast_after() -> u64 {
 }
 pub(super) fn d_confirm_track() -> u64 {
     500
+}
+pub(super) fn d_confirm_within() -> f64 {
+    40.0
 }
 pub(super) fn d_align_window() -> u64 {
     100
@@ -124,6 +132,7 @@ impl CpmConfig {
         problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
         problems.require(self.align_window_ms <= 900, "cpm.align_window_ms", self.align_window_ms, "must be within 0..900 (it is capped at the period − 100 ms anyway)");
         problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
+        problems.require(self.confirm_track_ms <= self.max_object_age_ms.max(1_000), "cpm.confirm_track_ms", self.confirm_track_ms, "must not exceed 1000 ms (or cpm.max_object_age_ms): a slow or far road user would be held back longer than the robot's stale limit");
     }
 }
 
@@ -232,6 +241,7 @@ pub struct EmitConfig {
     pub encoding: CpmEncoding,
     pub include_stationary: bool,
     pub confirm_track: Duration,
+    pub confirm_within_m: f64,
     pub object_inclusion: super::inclusion::ObjectInclusion,
 }
 
@@ -254,6 +264,7 @@ impl EmitConfig {
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,
             confirm_track: Duration::from_millis(cpm.confirm_track_ms),
+            confirm_within_m: cpm.confirm_within_m,
             object_inclusion: cpm.object_inclusion,
         }
     }

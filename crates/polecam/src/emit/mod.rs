@@ -371,6 +371,7 @@ mod tests {
             encoding: CpmEncoding::Conformant,
             include_stationary: true,
             confirm_track: Duration::ZERO,
+            confirm_within_m: 40.0,
             object_inclusion: inclusion::ObjectInclusion::All,
         }
     }
@@ -434,8 +435,12 @@ mod tests {
         let born = CaptureTime::now();
         let young = CaptureTime::after(&born, Duration::from_millis(120));
         let mut o = obj(5, 1, 40.0, None, young);
-        o.first_seen = born;
+        // First detected long ago (the image tracker held it tentative), followed for 120 ms.
+        o.first_seen = CaptureTime::after(&born, Duration::ZERO);
+        o.tracked_s = 0.12;
         assert!(!objects::included(&cfg, &o), "two detections, no direction: not yet");
+        // The same 60 m out: most likely a car approaching from afar, sent at once.
+        assert!(objects::included(&cfg, &obj(6, 1, 60.0, None, young)));
         // With the direction of travel (speed not converged): sent, its velocity polar with the
         // lane's direction confidence and the speed's out of range.
         o.travel = Some(crate::geometry::estimator::Travel { speed_mps: -14.0, speed_sd_mps: 5.0 });
@@ -447,6 +452,7 @@ mod tests {
         // Without a direction but 0.5 s old (a far, slow or parked car): sent, velocity unknown.
         o.travel = None;
         o.captured = CaptureTime::after(&born, Duration::from_millis(500));
+        o.tracked_s = 0.5;
         assert!(objects::included(&cfg, &o));
         assert_eq!(object_report(&o, &cam(1, 90.0), &o.captured).unwrap().velocity_mps, None);
     }

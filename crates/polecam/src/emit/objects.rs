@@ -72,7 +72,10 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
 }
 
 pub(super) fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
-    let confirmed = o.travel.is_some() || o.speed_mps.is_some() || o.captured.mono.saturating_duration_since(o.first_seen.mono) >= cfg.confirm_track;
+    let confirmed = o.travel.is_some()
+        || o.speed_mps.is_some()
+        || o.distance_m > cfg.confirm_within_m
+        || o.tracked_s >= cfg.confirm_track.as_secs_f64();
     o.reportable && confirmed && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
 }
 

@@ -20,6 +20,9 @@ struct TrackGeometry {
     lateral_us: i64,
     /// The track's birth (stream µs): ids are recycled, a new birth is a new vehicle.
     born_us: i64,
+    /// When this road-space state started (stream µs): the track's first frame out of the
+    /// image tracker, or its last restart.
+    started_us: i64,
 }
 
 /// Per-camera projection with the per-track estimator state.
@@ -137,6 +140,7 @@ impl Projector {
                 lateral_m: contact.lateral_m,
                 lateral_us: t_us,
                 born_us: st.first_seen.stream_us,
+                started_us: t_us,
             };
             let track = match self.estimators.entry(st.track_id) {
                 std::collections::hash_map::Entry::Occupied(e) => {
@@ -185,6 +189,7 @@ impl Projector {
                 moving,
                 approaching,
                 travel: est.travel,
+                tracked_s: (t_us - track.started_us).max(0) as f64 * 1e-6,
                 extrapolated: contact.extrapolated,
                 // Radial from the calibration origin, as the CPM's sensor region is a radial
                 // sector; and on the calibrated road: a car in a driveway beyond the kerb is

@@ -110,6 +110,8 @@ pub struct PoleSection {
     /// Track confirmation, as the real pole's `cpm.confirm_track_ms`: a new track's reports
     /// without a direction are not sent until it is this old (s).
     pub confirm_track_s: f64,
+    /// ... for tracks this close to the pole (m), as `cpm.confirm_within_m`.
+    pub confirm_within_m: f64,
     /// Probability that the pole goes silent mid-run.
     pub p_silent: f64,
 }
@@ -167,6 +169,7 @@ impl Default for CampaignConfig {
                 reports_without_speed: 2,
                 direction_min_speed_mps: 3.0,
                 confirm_track_s: 0.5,
+                confirm_within_m: 40.0,
                 p_silent: 0.1,
             },
             merge: MergeSection { requests: [1, 3], duration_s: [2.0, 8.0] },
@@ -232,6 +235,9 @@ impl CampaignConfig {
         range("pole.loss", self.pole.loss, 0.0, 0.99)?;
         range("pole.miss", self.pole.miss, 0.0, 0.99)?;
         range("pole.occlusion_s", self.pole.occlusion_s, 0.0, self.scenario.duration_s)?;
+        range("pole.direction_min_speed_mps", [self.pole.direction_min_speed_mps; 2], 0.0, 70.0)?;
+        range("pole.confirm_track_s", [self.pole.confirm_track_s; 2], 0.0, 5.0)?;
+        range("pole.confirm_within_m", [self.pole.confirm_within_m; 2], 0.0, 1000.0)?;
         for (k, p) in [("pole.p_occlusion", self.pole.p_occlusion), ("pole.p_id_switch", self.pole.p_id_switch), ("pole.outlier_rate", self.pole.outlier_rate)] {
             range(k, [p; 2], 0.0, 1.0)?;
         }

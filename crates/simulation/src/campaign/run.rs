@@ -164,8 +164,8 @@ impl<'a> World<'a> {
             // of travel (polar velocity) once the measured speed is clear of zero.
             let speed_conf = if n > p.reports_without_speed { p.speed_confidence_mps } else { f64::INFINITY };
             let direction_conf = if velocity.is_some_and(|vm| vm.abs() > p.direction_min_speed_mps) { v2x::cpm::LANE_HEADING_CONFIDENCE_DEG } else { f64::NAN };
-            // Track confirmation: without a direction, a young track is not sent yet.
-            if direction_conf.is_nan() && t - born < p.confirm_track_s - 1e-9 {
+            // Track confirmation: without a direction, a young track near the pole is not sent yet.
+            if direction_conf.is_nan() && from_pole <= p.confirm_within_m && t - born < p.confirm_track_s - 1e-9 {
                 continue;
             }
             objects.push(SeenObject {
