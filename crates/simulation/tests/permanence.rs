@@ -38,6 +38,11 @@ impl Site {
 
     /// A CPM measured at `t` about a car at `east_m` on the road moving east at `v` (or none).
     fn cpm(&mut self, t: f64, car: Option<(f64, Option<f64>, f64)>) {
+        self.cpm_with_direction(t, car, f64::NAN);
+    }
+
+    /// The same, its polar velocity's direction stated to `direction_conf_deg` (NaN = not).
+    fn cpm_with_direction(&mut self, t: f64, car: Option<(f64, Option<f64>, f64)>, direction_conf_deg: f64) {
         let objects: Vec<SeenObject> = car
             .map(|(east_m, v, v_conf)| SeenObject {
                 object_id: 7,
@@ -46,7 +51,7 @@ impl Site {
                 position_confidence_m: 3.0,
                 velocity_mps: v.map(|v| (v, 0.0)),
                 velocity_confidence_mps: v_conf,
-                velocity_direction_confidence_deg: f64::NAN,
+                velocity_direction_confidence_deg: direction_conf_deg,
                 age_ms: 0,
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,
@@ -148,4 +153,18 @@ fn a_hypothesis_ends_when_its_interval_has_passed_the_zone() {
     }
     let at = released_at.expect("a hypothesis must end once its interval has passed the zone");
     assert!(at < 25.0, "held until {at:.1} s");
+}
+
+#[test]
+fn a_car_stated_to_drive_away_is_no_threat_whatever_its_speed_confidence() {
+    // A new track 15 m beyond the zone's east edge, driving east (away) at 12 m/s, its speed
+    // not yet bounded (out of range): its first two CPMs. Without a stated direction the robot
+    // cannot tell which way it goes — a road user of unbounded speed 15 m from the zone: STOP.
+    // With the pole's direction of travel (polar velocity, ±5°) it is receding: PASS.
+    for (direction_conf, want_stop) in [(f64::NAN, true), (5.0, false)] {
+        let mut site = Site::new("max_age_s = 1.5");
+        site.cpm_with_direction(0.0, Some((40.0, Some(12.0), f64::INFINITY)), direction_conf);
+        site.cpm_with_direction(0.2, Some((42.4, Some(12.0), f64::INFINITY)), direction_conf);
+        assert_eq!(site.stop_at(0.35), want_stop, "direction confidence {direction_conf}°");
+    }
 }
