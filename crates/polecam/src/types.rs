@@ -130,6 +130,17 @@ pub struct TrackState {
     pub matched: bool,
 }
 
+/// A track's direction of travel along the road, known once the filter's speed lies more than
+/// 1.96 σ from zero (one-sided, so the sign is wrong at most 2.5 % of the time): usually long
+/// before the speed itself has converged (`converged_speed_sd_mps`). The CPM sends it as the
+/// polar velocity's direction, so that the robot learns early which way a new track goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Travel {
+    /// The filter's signed speed (m/s, positive when receding) and its standard deviation.
+    pub speed_mps: f64,
+    pub speed_sd_mps: f64,
+}
+
 /// A track turned into a position and speed on the road.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoadObject {
@@ -156,7 +167,7 @@ pub struct RoadObject {
     pub moving: bool,
     pub approaching: bool,
     /// The direction of travel once the estimator knows it at 95 % (often before `speed_mps`).
-    pub travel: Option<crate::geometry::estimator::Travel>,
+    pub travel: Option<Travel>,
     /// How long the road-space estimate has followed it (s): from the track's first frame out
     /// of the image tracker (or the estimate's last restart) to this frame. The CPM's track
     /// confirmation counts this, not `first_seen` (the first detection, which the image
@@ -207,7 +218,7 @@ impl RoadObject {
             speed_sd_mps: speed_mps.map(|_| 0.5),
             moving: speed_mps.is_some_and(|v| v.abs() > 3.0),
             approaching: speed_mps.is_some_and(|v| v < -3.0),
-            travel: speed_mps.filter(|v| v.abs() > Z95 * 0.5).map(|v| crate::geometry::estimator::Travel { speed_mps: v, speed_sd_mps: 0.5 }),
+            travel: speed_mps.filter(|v| v.abs() > Z95 * 0.5).map(|v| Travel { speed_mps: v, speed_sd_mps: 0.5 }),
             tracked_s: 0.0,
             extrapolated: false,
             reportable: true,

@@ -443,7 +443,7 @@ mod tests {
         assert!(objects::included(&cfg, &obj(6, 1, 60.0, None, young)));
         // With the direction of travel (speed not converged): sent, its velocity polar with the
         // lane's direction confidence and the speed's out of range.
-        o.travel = Some(crate::geometry::estimator::Travel { speed_mps: -14.0, speed_sd_mps: 5.0 });
+        o.travel = Some(crate::types::Travel { speed_mps: -14.0, speed_sd_mps: 5.0 });
         assert!(objects::included(&cfg, &o));
         let r = object_report(&o, &cam(1, 90.0), &young).unwrap();
         let (vx, vy) = r.velocity_mps.unwrap();

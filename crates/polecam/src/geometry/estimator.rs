@@ -14,6 +14,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::GeometryConfig;
+pub use crate::types::Travel;
 
 /// `geometry.speed_estimator`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
@@ -68,17 +69,6 @@ pub struct Estimate {
     pub speed_sd_mps: Option<f64>,
     /// The direction of travel along the road, as soon as the filter knows it at 95 %.
     pub travel: Option<Travel>,
-}
-
-/// A track's direction of travel along the road, known once the filter's speed lies more than
-/// 1.96 σ from zero (one-sided, so the sign is wrong at most 2.5 % of the time): usually long
-/// before the speed itself has converged (`converged_speed_sd_mps`). The CPM sends it as the
-/// polar velocity's direction, so that the robot learns early which way a new track goes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Travel {
-    /// The filter's signed speed (m/s, positive when receding) and its standard deviation.
-    pub speed_mps: f64,
-    pub speed_sd_mps: f64,
 }
 
 /// Why a measurement was kept off the estimate.
