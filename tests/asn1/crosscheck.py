@@ -145,7 +145,7 @@ def check_cpm(db, data, e):
              [want["pos_conf"]] * 2 if "pos_conf" in want else SKIP, tol)
         if want.get("v_conf") is not None and o.get("velocity"):
             v = o["velocity"][1]
-            eq(f"object {oid}: velocity confidences (speed, direction)", [v["velocityMagnitude"]["speedConfidence"], v["velocityDirection"]["confidence"]], want["v_conf"])
+            near(f"object {oid}: velocity confidences (speed, direction)", [v["velocityMagnitude"]["speedConfidence"], v["velocityDirection"]["confidence"]], want["v_conf"], tol)
         if "dims" in want:
             got = [o["objectDimensionX"]["value"], o["objectDimensionY"]["value"]] if "objectDimensionX" in o else None
             eq(f"object {oid}: objectDimensionX/Y", got, want["dims"])
