@@ -11,7 +11,14 @@ fn cpm_30() -> Cpm {
         reference_time: TimestampIts::from_unix_ms(1_797_210_000_123),
         reference_position: GeoPosition::new(52.2671, 10.521),
         sensors: (1..=2)
-            .map(|id| SensorDescription { sensor_id: id, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 90.0, opening_start_deg: 340.0, opening_end_deg: 25.0, confidence_pct: 90 })
+            .map(|id| SensorDescription {
+                sensor_id: id,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m: 90.0,
+                opening_start_deg: 340.0,
+                opening_end_deg: 25.0,
+                confidence_pct: 90,
+            })
             .collect(),
         objects: (0..30)
             .map(|i| PerceivedObjectReport {
@@ -27,13 +34,18 @@ fn cpm_30() -> Cpm {
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,
                 sensor_ids: vec![1],
-                dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                dimensions: Some(v2x::cpm::ObjectDimensions {
+                    length_m: 4.5,
+                    width_m: 1.8,
+                    length_confidence_m: 0.8,
+                    width_confidence_m: 0.2,
+                }),
                 heading_deg: None,
             })
             .collect(),
         total_objects: 30,
         segment: None,
-            originating_rsu: true,
+        originating_rsu: true,
     }
 }
 
@@ -41,9 +53,13 @@ fn bench(c: &mut Criterion) {
     let m = cpm_30();
     let bytes = cpm::encode_cpm(&m, CpmEncoding::Conformant).unwrap();
     eprintln!("CPM with 2 sensors and 30 objects: {} bytes", bytes.len());
-    c.bench_function("cpm_encode_2_sensors_30_objects", |b| b.iter(|| cpm::encode_cpm(black_box(&m), CpmEncoding::Conformant).unwrap()));
+    c.bench_function("cpm_encode_2_sensors_30_objects", |b| {
+        b.iter(|| cpm::encode_cpm(black_box(&m), CpmEncoding::Conformant).unwrap())
+    });
     c.bench_function("cpm_decode_2_sensors_30_objects", |b| b.iter(|| cpm::decode_cpm(black_box(&bytes)).unwrap()));
-    c.bench_function("cpm_encode_segmented_1100_bytes", |b| b.iter(|| cpm::encode_cpm_segmented(black_box(&m), 1100, CpmEncoding::Conformant).unwrap()));
+    c.bench_function("cpm_encode_segmented_1100_bytes", |b| {
+        b.iter(|| cpm::encode_cpm_segmented(black_box(&m), 1100, CpmEncoding::Conformant).unwrap())
+    });
 
     // GN framing on receive, and TS 103 097 signing/verification of the same CPM.
     use v2x::framing::{frame_into, unframe, Framing, GnSource, MessageKind};
@@ -55,7 +71,9 @@ fn bench(c: &mut Criterion) {
     let dir = std::env::temp_dir().join(format!("bench-pki-{}", std::process::id()));
     v2x::security::init_test_pki(&dir, v2x::TimestampIts(m.reference_time.0 - 3_600_000), 30, None).unwrap();
     let mut pole = SigningIdentity::load(&dir.join("pole.cert"), &dir.join("pole.key")).unwrap();
-    let verifier = Verifier::from_certificates(["root.cert", "aa.cert"].map(|f| Certificate::load(&dir.join(f)).unwrap()).to_vec());
+    let verifier = Verifier::from_certificates(
+        ["root.cert", "aa.cert"].map(|f| Certificate::load(&dir.join(f)).unwrap()).to_vec(),
+    );
     let _ = std::fs::remove_dir_all(&dir);
     let mut signed = Vec::with_capacity(2048);
     let mut t = m.reference_time;
@@ -72,7 +90,9 @@ fn bench(c: &mut Criterion) {
     verifier.verify(&parse(&first).unwrap().unwrap(), PSID_CPM, None).unwrap(); // learns the ticket
     signed.clear();
     pole.sign_into(&mut signed, &gn[4..], PSID_CPM, v2x::TimestampIts(m.reference_time.0 + 200), None);
-    c.bench_function("ts103097_verify_cpm", |b| b.iter(|| verifier.verify(&parse(black_box(&signed)).unwrap().unwrap(), PSID_CPM, None).unwrap()));
+    c.bench_function("ts103097_verify_cpm", |b| {
+        b.iter(|| verifier.verify(&parse(black_box(&signed)).unwrap().unwrap(), PSID_CPM, None).unwrap())
+    });
 }
 
 criterion_group!(benches, bench);

@@ -56,7 +56,9 @@ fn dets(frame: usize) -> Vec<Detection> {
 fn bench(c: &mut Criterion) {
     let frame = frame_1280x720();
     let mut pre = Preprocessor::new(1280, 720, Rect { x: 0, y: 208, width: 1280, height: 512 }, &[], 640, 256).unwrap();
-    c.bench_function("roi_crop_resize_normalise_1280x720_to_640x256", |b| b.iter(|| pre.run(black_box(&frame)).unwrap()));
+    c.bench_function("roi_crop_resize_normalise_1280x720_to_640x256", |b| {
+        b.iter(|| pre.run(black_box(&frame)).unwrap())
+    });
     let mut full = Preprocessor::new(1280, 720, Rect::full(1280, 720), &[], 640, 640).unwrap();
     c.bench_function("letterbox_1280x720_to_640x640", |b| b.iter(|| full.run(black_box(&frame)).unwrap()));
 
@@ -64,7 +66,9 @@ fn bench(c: &mut Criterion) {
     let lb = Letterbox::new(Rect::full(640, 640), 640, 640);
     let mut decoder = Decoder::new(0.25, 0.45, &[0, 1, 2, 3, 5, 7]);
     let mut kept = Vec::new();
-    c.bench_function("decode_nms_1x84x8400", |b| b.iter(|| decoder.decode(black_box(&out), &[1, 84, 8400], &lb, &mut kept).unwrap()));
+    c.bench_function("decode_nms_1x84x8400", |b| {
+        b.iter(|| decoder.decode(black_box(&out), &[1, 84, 8400], &lb, &mut kept).unwrap())
+    });
 
     let mut tracker = Tracker::new(TrackerConfig::default(), IdAllocator::shared());
     let mut states = Vec::new();
@@ -77,17 +81,35 @@ fn bench(c: &mut Criterion) {
         })
     });
 
-    let cal = Calibration::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/left.toml")).unwrap();
-    let boxes: Vec<BBox> = dets(0).iter().map(|d| BBox { x1: d.bbox.x1 * 0.4 + 150.0, y1: d.bbox.y1 * 0.3 + 110.0, x2: d.bbox.x2 * 0.4 + 150.0, y2: d.bbox.y2 * 0.3 + 110.0 }).collect();
+    let cal =
+        Calibration::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/left.toml")).unwrap();
+    let boxes: Vec<BBox> = dets(0)
+        .iter()
+        .map(|d| BBox {
+            x1: d.bbox.x1 * 0.4 + 150.0,
+            y1: d.bbox.y1 * 0.3 + 110.0,
+            x2: d.bbox.x2 * 0.4 + 150.0,
+            y2: d.bbox.y2 * 0.3 + 110.0,
+        })
+        .collect();
     // The project stage as the pipeline runs it: ground model, Kalman filter and gates per track.
     let cal = std::sync::Arc::new(cal);
     let geometry = polecam::geometry::GeometryConfig::default();
-    let mut projector = polecam::geometry::Projector::new(CameraId { name: "left".into(), sensor_id: 1 }, cal, 90.0, &geometry, 32);
+    let mut projector =
+        polecam::geometry::Projector::new(CameraId { name: "left".into(), sensor_id: 1 }, cal, 90.0, &geometry, 32);
     let start = CaptureTime::now();
     let mut tracks: Vec<TrackState> = boxes
         .iter()
         .enumerate()
-        .map(|(i, b)| TrackState { track_id: i as u16, bbox: *b, detection_bbox: *b, confidence: 0.8, class_id: 2, first_seen: start, matched: true })
+        .map(|(i, b)| TrackState {
+            track_id: i as u16,
+            bbox: *b,
+            detection_bbox: *b,
+            confidence: 0.8,
+            class_id: 2,
+            first_seen: start,
+            matched: true,
+        })
         .collect();
     let mut objects = Vec::with_capacity(64);
     let mut frame = 0u64;

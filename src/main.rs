@@ -10,7 +10,11 @@ mod commands;
 use commands::{bench, check, detect, listen, model, pki, replay, run, soak};
 
 #[derive(Parser)]
-#[command(name = "polecam", version, about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM")]
+#[command(
+    name = "polecam",
+    version,
+    about = "Roadside perception appliance: cameras → YOLO → tracks → distance/speed → ETSI CPM"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

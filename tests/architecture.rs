@@ -63,7 +63,8 @@ fn crates_table(md: &str) -> Vec<CrateRow> {
 
 /// module path (`telemetry::health`) → floor, from `## NAME: the floors`.
 fn floor_table(md: &str, name: &str) -> BTreeMap<String, u32> {
-    let rows = table_rows(md, &format!("## {name}: the floors")).unwrap_or_else(|| panic!("ARCHITECTURE.md has no `## {name}: the floors` table"));
+    let rows = table_rows(md, &format!("## {name}: the floors"))
+        .unwrap_or_else(|| panic!("ARCHITECTURE.md has no `## {name}: the floors` table"));
     let mut out = BTreeMap::new();
     for r in rows {
         let floor: u32 = r[0].parse().unwrap_or_else(|_| panic!("{name}: floor {:?} is no number", r[0]));
@@ -146,7 +147,8 @@ fn imports(src: &Path, floors: &BTreeMap<String, u32>) -> (BTreeMap<String, BTre
     let mut problems = Vec::new();
     for f in files {
         let rel = f.strip_prefix(src).unwrap();
-        let mut segments: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().trim_end_matches(".rs").to_string()).collect();
+        let mut segments: Vec<String> =
+            rel.components().map(|c| c.as_os_str().to_string_lossy().trim_end_matches(".rs").to_string()).collect();
         if segments.last().is_some_and(|s| s == "mod") {
             segments.pop();
         }
@@ -180,7 +182,11 @@ fn imports(src: &Path, floors: &BTreeMap<String, u32>) -> (BTreeMap<String, BTre
                 Some(d) => {
                     entry.insert(d);
                 }
-                None => problems.push(format!("{}: `crate::{}` is no module of ARCHITECTURE.md's table", f.display(), r.join("::"))),
+                None => problems.push(format!(
+                    "{}: `crate::{}` is no module of ARCHITECTURE.md's table",
+                    f.display(),
+                    r.join("::")
+                )),
             }
         }
     }
@@ -194,7 +200,9 @@ fn check_floors(name: &str, src: &Path, floors: &BTreeMap<String, u32>) -> Vec<S
         for d in deps {
             let fd = floors[d];
             if fd >= fm {
-                problems.push(format!("{name}: `{m}` (floor {fm}) imports `{d}` (floor {fd}): only lower floors may be imported"));
+                problems.push(format!(
+                    "{name}: `{m}` (floor {fm}) imports `{d}` (floor {fd}): only lower floors may be imported"
+                ));
             }
         }
     }
@@ -210,7 +218,9 @@ fn check_floors(name: &str, src: &Path, floors: &BTreeMap<String, u32>) -> Vec<S
 fn manifest_deps(dir: &Path) -> (String, Vec<String>, Vec<String>) {
     let text = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
     let t: toml::Table = text.parse().unwrap();
-    let keys = |k: &str| t.get(k).and_then(|v| v.as_table()).map(|d| d.keys().cloned().collect::<Vec<_>>()).unwrap_or_default();
+    let keys = |k: &str| {
+        t.get(k).and_then(|v| v.as_table()).map(|d| d.keys().cloned().collect::<Vec<_>>()).unwrap_or_default()
+    };
     let name = t["package"]["name"].as_str().unwrap().to_string();
     (name, keys("dependencies"), keys("dev-dependencies"))
 }
@@ -224,12 +234,16 @@ fn crates_depend_down_only_and_the_robot_side_never_on_the_pole() {
 
     // Every workspace member is in the table, at the path the table says.
     let ws: toml::Table = std::fs::read_to_string(repo().join("Cargo.toml")).unwrap().parse().unwrap();
-    let members: Vec<PathBuf> = ws["workspace"]["members"].as_array().unwrap().iter().map(|m| repo().join(m.as_str().unwrap())).collect();
+    let members: Vec<PathBuf> =
+        ws["workspace"]["members"].as_array().unwrap().iter().map(|m| repo().join(m.as_str().unwrap())).collect();
     let mut deps: BTreeMap<String, (Vec<String>, Vec<String>)> = BTreeMap::new();
     for dir in &members {
         let (name, normal, dev) = manifest_deps(dir);
         match crates.iter().find(|c| c.name == name) {
-            None => problems.push(format!("workspace member `{name}` ({}) is not in ARCHITECTURE.md's crates table", dir.display())),
+            None => problems.push(format!(
+                "workspace member `{name}` ({}) is not in ARCHITECTURE.md's crates table",
+                dir.display()
+            )),
             Some(c) if c.path.canonicalize().unwrap() != dir.canonicalize().unwrap() => {
                 problems.push(format!("crate `{name}` lives at {}, the table says {}", dir.display(), c.path.display()))
             }
@@ -246,7 +260,11 @@ fn crates_depend_down_only_and_the_robot_side_never_on_the_pole() {
     for (name, (normal, _)) in &deps {
         for d in normal.iter().filter(|d| floor.contains_key(d.as_str())) {
             if floor[d.as_str()] >= floor[name.as_str()] {
-                problems.push(format!("`{name}` (floor {}) depends on `{d}` (floor {})", floor[name.as_str()], floor[d.as_str()]));
+                problems.push(format!(
+                    "`{name}` (floor {}) depends on `{d}` (floor {})",
+                    floor[name.as_str()],
+                    floor[d.as_str()]
+                ));
             }
         }
     }
@@ -288,7 +306,13 @@ fn the_scanner_sees_known_imports_and_reports_a_violation() {
     let src = repo().join("crates/polecam/src");
     let mut floors = floor_table(&md, "polecam");
     let (g, _) = imports(&src, &floors);
-    for (from, to) in [("pipeline", "emit"), ("config", "geometry"), ("detect", "roi"), ("telemetry::health", "capture"), ("telemetry::live", "telemetry::health")] {
+    for (from, to) in [
+        ("pipeline", "emit"),
+        ("config", "geometry"),
+        ("detect", "roi"),
+        ("telemetry::health", "capture"),
+        ("telemetry::live", "telemetry::health"),
+    ] {
         assert!(g[from].contains(to), "{from} → {to} not seen: {:?}", g[from]);
     }
     // Pretend detect stood on the floor of roi, which it imports.
@@ -301,7 +325,10 @@ fn the_scanner_sees_known_imports_and_reports_a_violation() {
 fn the_scanner_reads_use_groups_and_paths() {
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     assert_eq!(crate_refs("use crate::{a::b, c, d::{e, f}};"), vec![s(&["a", "b"]), s(&["c"]), s(&["d"])]);
-    assert_eq!(crate_refs("let x = crate::geometry::Projector::new(crate::types::X);"), vec![s(&["geometry", "Projector", "new"]), s(&["types", "X"])]);
+    assert_eq!(
+        crate_refs("let x = crate::geometry::Projector::new(crate::types::X);"),
+        vec![s(&["geometry", "Projector", "new"]), s(&["types", "X"])]
+    );
     assert_eq!(crate_refs("use crate::GeoPosition;"), vec![s(&["GeoPosition"])]);
     assert!(crate_refs("no paths here").is_empty());
     let floors: BTreeMap<String, u32> = [("telemetry::health".to_string(), 8), ("emit".to_string(), 7)].into();

@@ -68,8 +68,22 @@ fn sample_cpm() -> Cpm {
         reference_time: TimestampIts::from_unix_ms(1_797_210_000_123),
         reference_position: GeoPosition::new(52.2671, 10.521),
         sensors: vec![
-            SensorDescription { sensor_id: 1, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 160.0, opening_start_deg: 340.0, opening_end_deg: 25.0, confidence_pct: 90 },
-            SensorDescription { sensor_id: 2, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 187.5, opening_start_deg: 160.0, opening_end_deg: 200.0, confidence_pct: 90 },
+            SensorDescription {
+                sensor_id: 1,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m: 160.0,
+                opening_start_deg: 340.0,
+                opening_end_deg: 25.0,
+                confidence_pct: 90,
+            },
+            SensorDescription {
+                sensor_id: 2,
+                sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m: 187.5,
+                opening_start_deg: 160.0,
+                opening_end_deg: 200.0,
+                confidence_pct: 90,
+            },
         ],
         objects: (0..30)
             .map(|i| PerceivedObjectReport {
@@ -85,13 +99,18 @@ fn sample_cpm() -> Cpm {
                 class: classes[i % classes.len()],
                 class_confidence_pct: 50 + i as u8,
                 sensor_ids: vec![1 + (i % 2) as u8],
-                dimensions: Some(v2x::cpm::ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                dimensions: Some(v2x::cpm::ObjectDimensions {
+                    length_m: 4.5,
+                    width_m: 1.8,
+                    length_confidence_m: 0.8,
+                    width_confidence_m: 0.2,
+                }),
                 heading_deg: None,
             })
             .collect(),
         total_objects: 30,
         segment: None,
-            originating_rsu: true,
+        originating_rsu: true,
     }
 }
 
@@ -115,8 +134,32 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
     // CAM: a connected car, and the robot (a special-vehicle station, standing, no heading
     // or confidences stated: unavailable), with and without the low-frequency container and
     // its path history.
-    let vehicle = Cam { station_id: 77, station_type: 5, generation_delta_time: 4321, position: GeoPosition::new(52.2663, 10.5157), heading_deg: Some(271.3), heading_confidence_deg: Some(1.0), speed_mps: Some(9.35), speed_confidence_mps: Some(0.1), length_m: Some(4.6), width_m: Some(1.8), path_history: None };
-    let robot = Cam { station_id: 4242, station_type: cam::station_type::SPECIAL_VEHICLES, generation_delta_time: 65_535, position: GeoPosition::new(52.2670, 10.5209), heading_deg: None, heading_confidence_deg: None, speed_mps: Some(0.0), speed_confidence_mps: None, length_m: None, width_m: None, path_history: None };
+    let vehicle = Cam {
+        station_id: 77,
+        station_type: 5,
+        generation_delta_time: 4321,
+        position: GeoPosition::new(52.2663, 10.5157),
+        heading_deg: Some(271.3),
+        heading_confidence_deg: Some(1.0),
+        speed_mps: Some(9.35),
+        speed_confidence_mps: Some(0.1),
+        length_m: Some(4.6),
+        width_m: Some(1.8),
+        path_history: None,
+    };
+    let robot = Cam {
+        station_id: 4242,
+        station_type: cam::station_type::SPECIAL_VEHICLES,
+        generation_delta_time: 65_535,
+        position: GeoPosition::new(52.2670, 10.5209),
+        heading_deg: None,
+        heading_confidence_deg: None,
+        speed_mps: Some(0.0),
+        speed_confidence_mps: None,
+        length_m: None,
+        width_m: None,
+        path_history: None,
+    };
     let path = vec![
         cam::PathPoint { lat_deg: 52.26695, lon_deg: 10.52085, age_s: Some(0.8) },
         cam::PathPoint { lat_deg: 52.26690, lon_deg: 10.52080, age_s: None },
@@ -140,7 +183,12 @@ fn asn1tools_decodes_and_reencodes_cpm_cam_denm() {
     }
 
     // DENM: roadworks from an RSU, both versions, and a v2 cancellation.
-    for (version, termination) in [(DenmVersion::V1, None), (DenmVersion::V2, None), (DenmVersion::V2, Some(Termination::Cancellation)), (DenmVersion::V1, Some(Termination::Negation))] {
+    for (version, termination) in [
+        (DenmVersion::V1, None),
+        (DenmVersion::V2, None),
+        (DenmVersion::V2, Some(Termination::Cancellation)),
+        (DenmVersion::V1, Some(Termination::Negation)),
+    ] {
         let d = Denm {
             version,
             station_id: 3003,

@@ -27,11 +27,25 @@ fn clicks_in_calibration_file_out() {
         .collect();
     let pick: Vec<&Vec<f64>> = [0usize, 6, 12, 18, 24, 30].iter().map(|&i| &rows[i]).collect();
     let csv = tmp.path().join("gps.csv");
-    std::fs::write(&csv, format!("lat,lon\n{}", pick.iter().map(|r| format!("{},{}\n", r[0], r[1])).collect::<String>())).unwrap();
+    std::fs::write(
+        &csv,
+        format!("lat,lon\n{}", pick.iter().map(|r| format!("{},{}\n", r[0], r[1])).collect::<String>()),
+    )
+    .unwrap();
     let out = tmp.path().join("left.toml");
 
     let mut wizard = Command::new(env!("CARGO_BIN_EXE_polecam"))
-        .args(["calibrate", "--interactive", "--port", "0", "--origin", "52.2671,10.5210", "--camera", "left", "--frame"])
+        .args([
+            "calibrate",
+            "--interactive",
+            "--port",
+            "0",
+            "--origin",
+            "52.2671,10.5210",
+            "--camera",
+            "left",
+            "--frame",
+        ])
         .arg(&frame)
         .arg("--points")
         .arg(&csv)
@@ -44,7 +58,11 @@ fn clicks_in_calibration_file_out() {
         .unwrap();
     let mut first = String::new();
     BufReader::new(wizard.stdout.take().unwrap()).read_line(&mut first).unwrap();
-    let page = first.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("no URL in {first:?}")).to_string();
+    let page = first
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no URL in {first:?}"))
+        .to_string();
     let _wizard = Killed(wizard);
 
     let wd = WebDriver::start(&tmp.path().join("chrome-profile"));
@@ -52,7 +70,8 @@ fn clicks_in_calibration_file_out() {
     wd.open(&page);
     wd.wait_for("#status", |t| t.starts_with("ready"), "the page to load the frame");
 
-    let canvas = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#frame"})));
+    let canvas =
+        wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#frame"})));
     let canvas_ref = canvas["value"].clone();
     let canvas_id = canvas_ref.as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
     let rect = wd.call("GET", &format!("/session/{sid}/element/{canvas_id}/rect"), None)["value"].clone();
@@ -60,9 +79,13 @@ fn clicks_in_calibration_file_out() {
     let click = |u: f64, v: f64| {
         // W3C actions: offsets from the element's centre; the canvas has a 1 px border.
         let (x, y) = ((u + 1.0 - cw / 2.0).round() as i64, (v + 1.0 - ch / 2.0).round() as i64);
-        wd.call("POST", &format!("/session/{sid}/actions"), Some(json!({"actions": [{"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"},
+        wd.call(
+            "POST",
+            &format!("/session/{sid}/actions"),
+            Some(json!({"actions": [{"type": "pointer", "id": "mouse", "parameters": {"pointerType": "mouse"},
             "actions": [{"type": "pointerMove", "duration": 0, "origin": canvas_ref, "x": x, "y": y},
-                        {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0}]}]})));
+                        {"type": "pointerDown", "button": 0}, {"type": "pointerUp", "button": 0}]}]})),
+        );
         wd.call("DELETE", &format!("/session/{sid}/actions"), None);
     };
     // The reference line of calibration/left.toml's first and last points (camera end first)…
@@ -78,7 +101,8 @@ fn clicks_in_calibration_file_out() {
     }
     let fit = wd.wait_for("#fit", |t| t.starts_with("chosen"), "a live fit");
     assert!(fit.contains("RMSE"), "{fit}");
-    let save = wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#save"})));
+    let save =
+        wd.call("POST", &format!("/session/{sid}/element"), Some(json!({"using": "css selector", "value": "#save"})));
     let save_id = save["value"].as_object().unwrap().values().next().unwrap().as_str().unwrap().to_string();
     wd.call("POST", &format!("/session/{sid}/element/{save_id}/click"), Some(json!({})));
     wd.wait_for("#status", |t| t.starts_with("saved"), "the save");

@@ -12,7 +12,10 @@ fn check_reports_each_problem_and_passes_a_good_config() {
     let out = common::polecam().args(["check", "--config"]).arg(&good).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("ok   model") && text.contains("camera 'right': source") && text.contains("ok   OBU"), "{text}");
+    assert!(
+        text.contains("ok   model") && text.contains("camera 'right': source") && text.contains("ok   OBU"),
+        "{text}"
+    );
     // On a CPU-only ONNX Runtime the preferred TensorRT provider falls back: a warning.
     assert!(text.contains("warn execution provider") || text.contains("ok   execution provider"), "{text}");
 
@@ -28,9 +31,19 @@ fn check_reports_each_problem_and_passes_a_good_config() {
 
     // A missing OBU and a broken calibration: both reported, exit 1.
     let bad_cal = dir.path().join("bad.toml");
-    std::fs::write(&bad_cal, std::fs::read_to_string(repo.join("calibration/right.toml")).unwrap().replace("format_version = 1", "format_version = 9")).unwrap();
+    std::fs::write(
+        &bad_cal,
+        std::fs::read_to_string(repo.join("calibration/right.toml"))
+            .unwrap()
+            .replace("format_version = 1", "format_version = 9"),
+    )
+    .unwrap();
     let bad = dir.path().join("bad-site.toml");
-    std::fs::write(&bad, demo.replace(&format!("{}/calibration/right.toml", repo.display()), &bad_cal.to_string_lossy())).unwrap();
+    std::fs::write(
+        &bad,
+        demo.replace(&format!("{}/calibration/right.toml", repo.display()), &bad_cal.to_string_lossy()),
+    )
+    .unwrap();
     let out = common::polecam().args(["check", "--config"]).arg(&bad).output().unwrap();
     assert!(!out.status.success());
     let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
@@ -76,5 +89,8 @@ fn check_tests_the_security_files_and_the_raw_ethernet_link() {
     let out = common::polecam().args(["check", "--config"]).arg(&bad).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(!out.status.success());
-    assert!(text.lines().any(|l| l.starts_with("FAIL security") && l.contains("pole.cert") && l.contains("robot.key")), "{text}");
+    assert!(
+        text.lines().any(|l| l.starts_with("FAIL security") && l.contains("pole.cert") && l.contains("robot.key")),
+        "{text}"
+    );
 }

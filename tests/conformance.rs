@@ -38,6 +38,7 @@ fn the_demo_pcap_follows_every_rule() {
         .unwrap();
     let text = String::from_utf8_lossy(&check.stdout).to_string() + &String::from_utf8_lossy(&check.stderr);
     assert!(check.status.success(), "{text}");
-    let objects: u32 = text.lines().last().and_then(|l| l.split(", ").nth(1)?.split(' ').next()?.parse().ok()).unwrap_or(0);
+    let objects: u32 =
+        text.lines().last().and_then(|l| l.split(", ").nth(1)?.split(' ').next()?.parse().ok()).unwrap_or(0);
     assert!(objects > 20, "too few objects to judge the rules: {text}");
 }

@@ -12,10 +12,22 @@ fn install_into_a_temporary_root_and_verify_the_units() {
     // The moderator binary of this workspace build, if the test run built it; the install
     // script needs both for `both`.
     let what = if repo.join("target/release/moderator").is_file() { "both" } else { "polecam" };
-    let st = Command::new("bash").arg(repo.join("deploy/install.sh")).arg("--root").arg(root.path()).arg(what).status().unwrap();
+    let st = Command::new("bash")
+        .arg(repo.join("deploy/install.sh"))
+        .arg("--root")
+        .arg(root.path())
+        .arg(what)
+        .status()
+        .unwrap();
     assert!(st.success());
     let r = root.path();
-    for f in ["usr/local/bin/polecam", "etc/systemd/system/polecam.service", "etc/polecam/polecam.toml", "etc/polecam/polecam.env", "etc/udev/rules.d/99-realsense-d455.rules"] {
+    for f in [
+        "usr/local/bin/polecam",
+        "etc/systemd/system/polecam.service",
+        "etc/polecam/polecam.toml",
+        "etc/polecam/polecam.env",
+        "etc/udev/rules.d/99-realsense-d455.rules",
+    ] {
         assert!(r.join(f).is_file(), "{f} not installed");
     }
     let mut units = vec!["polecam"];
@@ -29,7 +41,14 @@ fn install_into_a_temporary_root_and_verify_the_units() {
     }
     // A second run keeps the site's edited configs.
     std::fs::write(r.join("etc/polecam/polecam.toml"), "# edited by the site\n").unwrap();
-    assert!(Command::new("bash").arg(repo.join("deploy/install.sh")).arg("--root").arg(r).arg(what).status().unwrap().success());
+    assert!(Command::new("bash")
+        .arg(repo.join("deploy/install.sh"))
+        .arg("--root")
+        .arg(r)
+        .arg(what)
+        .status()
+        .unwrap()
+        .success());
     assert_eq!(std::fs::read_to_string(r.join("etc/polecam/polecam.toml")).unwrap(), "# edited by the site\n");
     if Command::new("systemd-analyze").arg("--version").output().is_ok_and(|o| o.status.success()) {
         for u in units {

@@ -26,7 +26,11 @@ fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
     let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
     let inter = iw * ih;
     let union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
 }
 
 /// Every confident detection on either side has a partner of the same class on the other.
@@ -46,7 +50,9 @@ fn compare(case: &str, ours: &[Det], golden: &[Det]) -> Result<(), String> {
                 "golden {} {:.3} {:?}: best match IoU {v:.3}, confidence {:.3}",
                 g.class, g.confidence, g.bbox, o.confidence
             )),
-            None if g.confidence >= THRESHOLD + CONF_TOL => errors.push(format!("golden {} {:.3} {:?}: no {} of ours", g.class, g.confidence, g.bbox, g.class)),
+            None if g.confidence >= THRESHOLD + CONF_TOL => {
+                errors.push(format!("golden {} {:.3} {:?}: no {} of ours", g.class, g.confidence, g.bbox, g.class))
+            }
             _ => {}
         }
     }
@@ -55,19 +61,28 @@ fn compare(case: &str, ours: &[Det], golden: &[Det]) -> Result<(), String> {
             errors.push(format!("ours {} {:.3} {:?}: not in the golden file", o.class, o.confidence, o.bbox));
         }
     }
-    if errors.is_empty() { Ok(()) } else { Err(format!("{case}:\n  {}", errors.join("\n  "))) }
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(format!("{case}:\n  {}", errors.join("\n  ")))
+    }
 }
 
 fn run_detect(model: &Path, image: &Path) -> Vec<Det> {
-    let out = common::polecam().args(["detect", "--json", "--model"]).arg(model).arg("--image").arg(image).output().unwrap();
+    let out =
+        common::polecam().args(["detect", "--json", "--model"]).arg(model).arg("--image").arg(image).output().unwrap();
     assert!(out.status.success(), "polecam detect {}: {}", image.display(), String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{}: bad JSON ({e}): {}", image.display(), String::from_utf8_lossy(&out.stdout)))
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{}: bad JSON ({e}): {}", image.display(), String::from_utf8_lossy(&out.stdout)))
 }
 
 /// Inputs by the name the golden files use.
 fn inputs(tmp: &Path) -> Vec<(String, PathBuf)> {
     let a = common::assets();
-    let mut v = vec![("bus".to_string(), a.join("data/images/bus.jpg")), ("zidane".to_string(), a.join("data/images/zidane.jpg"))];
+    let mut v = vec![
+        ("bus".to_string(), a.join("data/images/bus.jpg")),
+        ("zidane".to_string(), a.join("data/images/zidane.jpg")),
+    ];
     for (video, idx) in [
         ("roadside-along-road-1", 100),
         ("roadside-along-road-1", 400),

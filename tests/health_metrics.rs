@@ -18,11 +18,14 @@ fn get(url: &str) -> (u16, String) {
 fn metrics_count_refused_sends_and_health_degrades() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let closed_udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(); // closed on drop
-    // A site config as a Jetson's would read: TensorRT first. On this CPU wheel it falls back,
-    // and health must say so (the demo itself asks for the CPU and is healthy).
+                                                                                                     // A site config as a Jetson's would read: TensorRT first. On this CPU wheel it falls back,
+                                                                                                     // and health must say so (the demo itself asks for the CPU and is healthy).
     let demo = common::demo_config_text();
     assert!(demo.contains("execution_providers = [\"cpu\"]"), "the demo asks for the CPU it runs on");
-    let cfg = format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", demo.replace("execution_providers = [\"cpu\"]", "execution_providers = [\"tensorrt\", \"cuda\", \"cpu\"]"));
+    let cfg = format!(
+        "{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n",
+        demo.replace("execution_providers = [\"cpu\"]", "execution_providers = [\"tensorrt\", \"cuda\", \"cpu\"]")
+    );
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("site.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -41,7 +44,11 @@ fn metrics_count_refused_sends_and_health_degrades() {
         assert_eq!(response.header("Content-Type"), Some(polecam::telemetry::health::METRICS_CONTENT_TYPE));
         metrics = get(&format!("{base}/metrics")).1;
         health = get(&format!("{base}/health"));
-        let errors = metrics.lines().find(|l| l.starts_with("polecam_udp_send_errors_total")).and_then(|l| l.split_whitespace().last()?.parse::<u64>().ok()).unwrap_or(0);
+        let errors = metrics
+            .lines()
+            .find(|l| l.starts_with("polecam_udp_send_errors_total"))
+            .and_then(|l| l.split_whitespace().last()?.parse::<u64>().ok())
+            .unwrap_or(0);
         if errors >= 2 {
             break;
         }
@@ -53,15 +60,33 @@ fn metrics_count_refused_sends_and_health_degrades() {
     let n = obu.recv(&mut buf).expect("no CPM after the OBU came back");
     assert!(v2x::message::decode_datagram(&buf[..n]).is_ok());
     assert!(child.wait().unwrap().success(), "the pipeline must survive a refusing OBU");
-    for needle in ["polecam_frames_read_total{camera=\"left\"}", "polecam_frames_processed_total{camera=\"right\"}", "polecam_stage_latency_ms_bucket", "polecam_execution_provider{camera=\"left\",provider=\"cpu\"} 1", "polecam_cpm_object_age_ms_count", "polecam_frames_dropped_total"] {
+    for needle in [
+        "polecam_frames_read_total{camera=\"left\"}",
+        "polecam_frames_processed_total{camera=\"right\"}",
+        "polecam_stage_latency_ms_bucket",
+        "polecam_execution_provider{camera=\"left\",provider=\"cpu\"} 1",
+        "polecam_cpm_object_age_ms_count",
+        "polecam_frames_dropped_total",
+    ] {
         assert!(metrics.contains(needle), "metrics lack {needle}:\n{metrics}");
     }
-    let errors: u64 = metrics.lines().find(|l| l.starts_with("polecam_udp_send_errors_total")).and_then(|l| l.split_whitespace().last()?.parse().ok()).unwrap();
+    let errors: u64 = metrics
+        .lines()
+        .find(|l| l.starts_with("polecam_udp_send_errors_total"))
+        .and_then(|l| l.split_whitespace().last()?.parse().ok())
+        .unwrap();
     assert!(errors >= 2, "refused sends were not counted:\n{metrics}");
     assert_eq!(health.0, 503, "{}", health.1);
     let h: serde_json::Value = serde_json::from_str(&health.1).unwrap();
     assert_eq!(h["status"], "degraded");
     assert!(h["reasons"].as_array().unwrap().iter().any(|r| r.as_str().unwrap().contains("OBU")), "{h}");
     // The preferred TensorRT provider is not in the CPU wheel: the fallback is in health.
-    assert!(h["reasons"].as_array().unwrap().iter().any(|r| r.as_str().unwrap().contains("fell back to execution provider cpu (tensorrt: not built")), "{h}");
+    assert!(
+        h["reasons"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r.as_str().unwrap().contains("fell back to execution provider cpu (tensorrt: not built")),
+        "{h}"
+    );
 }

@@ -32,11 +32,24 @@ fn polecam_live_page_streams_both_cameras_and_updates_objects() {
     let tmp = tempfile::tempdir().unwrap();
     let port = free_port();
     let cfg = tmp.path().join("demo-live.toml");
-    std::fs::write(&cfg, common::demo_config_text().replace("[obu]\n", &format!("[telemetry]\nlisten = \"127.0.0.1:{port}\"\n\n[obu]\n"))).unwrap();
-    let run = common::polecam().args(["run", "--frames", "1500", "--config"]).arg(&cfg).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    std::fs::write(
+        &cfg,
+        common::demo_config_text()
+            .replace("[obu]\n", &format!("[telemetry]\nlisten = \"127.0.0.1:{port}\"\n\n[obu]\n")),
+    )
+    .unwrap();
+    let run = common::polecam()
+        .args(["run", "--frames", "1500", "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let _run = Killed(run);
     let base = format!("http://127.0.0.1:{port}");
-    let state = || -> serde_json::Value { ureq::get(&format!("{base}/live/state.json")).call().ok().and_then(|r| r.into_json().ok()).unwrap_or_default() };
+    let state = || -> serde_json::Value {
+        ureq::get(&format!("{base}/live/state.json")).call().ok().and_then(|r| r.into_json().ok()).unwrap_or_default()
+    };
     let cameras = |s: &serde_json::Value| s["cameras"].as_array().cloned().unwrap_or_default();
     // No viewer, no cost: frames are processed while no live frame is rendered.
     wait_until("frames processed on both cameras", || {
@@ -44,7 +57,11 @@ fn polecam_live_page_streams_both_cameras_and_updates_objects() {
         c.len() == 2 && c.iter().all(|c| c["frames_processed"].as_u64().unwrap_or(0) > 10)
     });
     for c in cameras(&state()) {
-        assert_eq!((c["viewers"].as_u64(), c["live_frames"].as_u64()), (Some(0), Some(0)), "rendered without a viewer: {c}");
+        assert_eq!(
+            (c["viewers"].as_u64(), c["live_frames"].as_u64()),
+            (Some(0), Some(0)),
+            "rendered without a viewer: {c}"
+        );
     }
 
     let wd = WebDriver::start(&tmp.path().join("chrome-profile"));
@@ -65,7 +82,10 @@ fn polecam_live_page_streams_both_cameras_and_updates_objects() {
     }
     // Now watched, both cameras render.
     for c in cameras(&state()) {
-        assert!(c["viewers"].as_u64() >= Some(1) && c["live_frames"].as_u64() > Some(0), "watched but not rendered: {c}");
+        assert!(
+            c["viewers"].as_u64() >= Some(1) && c["live_frames"].as_u64() > Some(0),
+            "watched but not rendered: {c}"
+        );
     }
     // The object list fills and changes; health and the CPM line are shown.
     let list = wd.wait_for("#objects", |t| !t.trim().is_empty(), "objects in the list");
@@ -112,9 +132,26 @@ fn moderator_live_page_follows_a_merge_signal_and_the_fail_safe() {
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(60) && f.load(Ordering::Relaxed) > 0 {
             if f.load(Ordering::Relaxed) == 2 {
-                let c = v2x::cpm::Cpm { station_id: 1001, reference_time: v2x::TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: src.position, sensors: vec![], objects: vec![], total_objects: 0, segment: None, originating_rsu: false };
+                let c = v2x::cpm::Cpm {
+                    station_id: 1001,
+                    reference_time: v2x::TimestampIts::from_system_time(std::time::SystemTime::now()),
+                    reference_position: src.position,
+                    sensors: vec![],
+                    objects: vec![],
+                    total_objects: 0,
+                    segment: None,
+                    originating_rsu: false,
+                };
                 let bytes = v2x::cpm::encode_cpm(&c, v2x::cpm::CpmEncoding::Conformant).unwrap();
-                v2x::framing::frame_into(&mut buf, v2x::framing::Framing::BtpB, v2x::framing::MessageKind::Cpm, &bytes, &src, v2x::TimestampIts(0)).unwrap();
+                v2x::framing::frame_into(
+                    &mut buf,
+                    v2x::framing::Framing::BtpB,
+                    v2x::framing::MessageKind::Cpm,
+                    &bytes,
+                    &src,
+                    v2x::TimestampIts(0),
+                )
+                .unwrap();
                 let _ = tx.send_to(&buf, ("127.0.0.1", obu_in));
             }
             let _ = tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge));

@@ -19,7 +19,8 @@ fn vehicles_in_the_gate_send_merge_datagrams() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("robot-head.toml");
     std::fs::write(&path, cfg).unwrap();
-    let mut child = common::polecam().args(["run", "--camera", "left", "--frames", "72", "--config"]).arg(&path).spawn().unwrap();
+    let mut child =
+        common::polecam().args(["run", "--camera", "left", "--frames", "72", "--config"]).arg(&path).spawn().unwrap();
     let mut got = Vec::new();
     let mut buf = [0u8; 2048];
     let deadline = Instant::now() + Duration::from_secs(60);

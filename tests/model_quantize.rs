@@ -24,7 +24,17 @@ fn int8_from_a_few_frames_agrees_with_fp32_on_held_back_footage() {
     let fp32 = common::assets().join("models/yolov8n-coco-fp32-dynamic.onnx");
     let int8 = dir.path().join("yolov8n-int8.onnx");
     let q = common::polecam()
-        .args(["model", "quantize", "--method", "minmax", "--calibration-frames", "8", "--holdback-frames", "4", "--model"])
+        .args([
+            "model",
+            "quantize",
+            "--method",
+            "minmax",
+            "--calibration-frames",
+            "8",
+            "--holdback-frames",
+            "4",
+            "--model",
+        ])
         .arg(&fp32)
         .arg("--frames")
         .arg(videos.join("roadside-along-road-1.mp4"))
@@ -33,14 +43,18 @@ fn int8_from_a_few_frames_agrees_with_fp32_on_held_back_footage() {
         .output()
         .unwrap();
     assert!(q.status.success(), "quantize failed:\n{}", String::from_utf8_lossy(&q.stderr));
-    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("yolov8n-int8.onnx.json")).unwrap()).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("yolov8n-int8.onnx.json")).unwrap()).unwrap();
     assert_eq!(meta["source_sha256"], sha256(&fp32), "{meta}");
     assert_eq!(meta["method"], "minmax");
     assert_eq!(meta["calibration_frames"].as_array().unwrap().len(), 8, "{meta}");
     // The head's decode stays FP32: the DFL softmax and the class sigmoid among the excluded.
     let excluded: Vec<&str> = meta["excluded_nodes"].as_array().unwrap().iter().filter_map(|v| v.as_str()).collect();
     assert!(excluded.contains(&"/model.22/dfl/Softmax") && excluded.contains(&"/model.22/Sigmoid"), "{excluded:?}");
-    assert!(!excluded.iter().any(|n| n.contains("cv2.") || n.contains("cv3.")), "the head's convolutions are quantized: {excluded:?}");
+    assert!(
+        !excluded.iter().any(|n| n.contains("cv2.") || n.contains("cv3.")),
+        "the head's convolutions are quantized: {excluded:?}"
+    );
     let table = std::fs::metadata(dir.path().join("yolov8n-int8.onnx.calibration.flatbuffers")).unwrap();
     assert!(table.len() > 1000, "TensorRT calibration table of {} bytes", table.len());
 
@@ -58,8 +72,14 @@ fn int8_from_a_few_frames_agrees_with_fp32_on_held_back_footage() {
     let report: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
     let m = &report["models"][0];
     let a = &m["agreement"];
-    let (r, c, k) = (a["reference"].as_f64().unwrap(), a["candidate"].as_f64().unwrap(), a["matched"].as_f64().unwrap());
+    let (r, c, k) =
+        (a["reference"].as_f64().unwrap(), a["candidate"].as_f64().unwrap(), a["matched"].as_f64().unwrap());
     assert!(r >= 40.0, "too few FP32 detections on the hold-back footage to judge: {a}");
-    assert!(k / r >= 0.85 && k / c >= 0.85, "INT8 vs FP32 on hold-back frames: recall {:.3} precision {:.3} ({a})\n{stdout}", k / r, k / c);
+    assert!(
+        k / r >= 0.85 && k / c >= 0.85,
+        "INT8 vs FP32 on hold-back frames: recall {:.3} precision {:.3} ({a})\n{stdout}",
+        k / r,
+        k / c
+    );
     assert_eq!(m["detects_nothing"], false);
 }

@@ -4,9 +4,9 @@
 //! restarted mid-run (publishing resumes, the buffer's drops are counted); TLS with a test CA,
 //! a client certificate and a password, and `polecam check` telling a good broker from a bad CA.
 
-mod common;
 #[path = "mqtt/broker.rs"]
 mod broker;
+mod common;
 
 use std::collections::HashSet;
 use std::time::{Duration, Instant};
@@ -57,7 +57,11 @@ fn an_independent_subscriber_decodes_the_cpms_the_obu_gets_on_the_poles_tile() {
     let errors: Vec<&serde_json::Value> = rx.iter().filter(|m| m.get("error").is_some()).collect();
     assert!(errors.is_empty(), "asn1tools / JSON failures: {errors:?}");
     let topic = format!("its/v1/cpm/{}/1001", pole_tile());
-    assert!(cpms.iter().all(|m| m["topic"] == topic.as_str() && m["station_id"] == 1001), "CPM topics: {:?}", cpms.iter().map(|m| &m["topic"]).collect::<HashSet<_>>());
+    assert!(
+        cpms.iter().all(|m| m["topic"] == topic.as_str() && m["station_id"] == 1001),
+        "CPM topics: {:?}",
+        cpms.iter().map(|m| &m["topic"]).collect::<HashSet<_>>()
+    );
     assert!(cpms.iter().any(|m| m["objects"].as_u64() > Some(0)), "no CPM carried an object");
     // Exactly the OBU's bytes (uper framing = the bare CPM in the datagram).
     let sent: HashSet<String> = obu.iter().map(|(_, b)| b.iter().map(|x| format!("{x:02x}")).collect()).collect();
@@ -65,11 +69,20 @@ fn an_independent_subscriber_decodes_the_cpms_the_obu_gets_on_the_poles_tile() {
     assert_eq!(heard, sent, "MQTT CPMs and OBU datagrams differ");
     // JSON for dashboards, on its own topic.
     let json: Vec<&serde_json::Value> = rx.iter().filter(|m| m["kind"] == "json").collect();
-    assert!(!json.is_empty() && json.len() <= cpms.len(), "{} JSON CPMs for {} binary ones (one per cycle)", json.len(), cpms.len());
-    assert!(json.iter().all(|m| m["topic"] == format!("its/v1/json/cpm/{}/1001", pole_tile()).as_str() && m["payload"]["station_id"] == 1001));
+    assert!(
+        !json.is_empty() && json.len() <= cpms.len(),
+        "{} JSON CPMs for {} binary ones (one per cycle)",
+        json.len(),
+        cpms.len()
+    );
+    assert!(json.iter().all(|m| m["topic"] == format!("its/v1/json/cpm/{}/1001", pole_tile()).as_str()
+        && m["payload"]["station_id"] == 1001));
     // Health: refreshed while running, "offline" (retained) as the last word of an orderly stop.
     let health: Vec<&serde_json::Value> = rx.iter().filter(|m| m["kind"] == "health").collect();
-    assert!(health.iter().any(|m| m["payload"]["status"] == "ok" || m["payload"]["status"] == "degraded"), "{health:?}");
+    assert!(
+        health.iter().any(|m| m["payload"]["status"] == "ok" || m["payload"]["status"] == "degraded"),
+        "{health:?}"
+    );
     let last = health.last().expect("health messages");
     assert_eq!(last["payload"]["status"], "offline", "{health:?}");
     assert_eq!(last["payload"]["reasons"][0], "stopped");
@@ -77,7 +90,10 @@ fn an_independent_subscriber_decodes_the_cpms_the_obu_gets_on_the_poles_tile() {
     let late = subscriber(broker.port, dir.path(), 2.0, &[]);
     std::thread::sleep(Duration::from_millis(500));
     let late = late.finish();
-    assert!(late.iter().any(|m| m["kind"] == "health" && m["retained"] == true && m["payload"]["status"] == "offline"), "{late:?}");
+    assert!(
+        late.iter().any(|m| m["kind"] == "health" && m["retained"] == true && m["payload"]["status"] == "offline"),
+        "{late:?}"
+    );
 }
 
 fn stderr_line<'a>(text: &'a str, prefix: &str) -> &'a str {
@@ -129,8 +145,15 @@ fn a_broker_restart_mid_run_resumes_publishing_and_counts_the_drops() {
     assert!(stderr.contains("mqtt: lost"), "the log says the broker was lost:\n{stderr}");
     assert!(rx.iter().all(|m| m.get("error").is_none()));
     // The retained health after the restart says what was lost.
-    let named = rx.iter().filter(|m| m["kind"] == "health" && m["t"].as_f64().unwrap() > restarted_at).any(|m| m["payload"]["status"] == "degraded" && m["payload"]["reasons"].to_string().contains("dropped from the outgoing buffer"));
-    assert!(named, "no degraded health naming the drops after the restart: {:?}", rx.iter().filter(|m| m["kind"] == "health").map(|m| &m["payload"]).collect::<Vec<_>>());
+    let named = rx.iter().filter(|m| m["kind"] == "health" && m["t"].as_f64().unwrap() > restarted_at).any(|m| {
+        m["payload"]["status"] == "degraded"
+            && m["payload"]["reasons"].to_string().contains("dropped from the outgoing buffer")
+    });
+    assert!(
+        named,
+        "no degraded health naming the drops after the restart: {:?}",
+        rx.iter().filter(|m| m["kind"] == "health").map(|m| &m["payload"]).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -139,7 +162,14 @@ fn a_pole_that_dies_leaves_its_last_will_offline_and_retained() {
     let broker = Broker::plain(dir.path());
     let sub = subscriber(broker.port, dir.path(), 120.0, &[]);
     let cfg = config_with(dir.path(), "");
-    let mut child = common::polecam().args(["run", "--config"]).arg(&cfg).args(["--mqtt", &broker.url()]).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let mut child = common::polecam()
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args(["--mqtt", &broker.url()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
     while sub.lines().iter().filter(|m| m["kind"] == "cpm").count() < 3 {
         assert!(Instant::now() < deadline, "no CPMs");
@@ -149,16 +179,30 @@ fn a_pole_that_dies_leaves_its_last_will_offline_and_retained() {
     child.kill().unwrap();
     let _ = child.wait();
     let deadline = Instant::now() + Duration::from_secs(15);
-    let will = |rx: &[serde_json::Value]| rx.iter().any(|m| m["kind"] == "health" && m["payload"]["status"] == "offline" && m["payload"]["reasons"][0] == "connection lost");
+    let will = |rx: &[serde_json::Value]| {
+        rx.iter().any(|m| {
+            m["kind"] == "health"
+                && m["payload"]["status"] == "offline"
+                && m["payload"]["reasons"][0] == "connection lost"
+        })
+    };
     while !will(&sub.lines()) {
-        assert!(Instant::now() < deadline, "no last will within 15 s: {:?}", sub.lines().iter().filter(|m| m["kind"] == "health").collect::<Vec<_>>());
+        assert!(
+            Instant::now() < deadline,
+            "no last will within 15 s: {:?}",
+            sub.lines().iter().filter(|m| m["kind"] == "health").collect::<Vec<_>>()
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     let _ = sub.finish();
     let late = subscriber(broker.port, dir.path(), 2.0, &[]);
     std::thread::sleep(Duration::from_millis(500));
     let late = late.finish();
-    assert!(late.iter().any(|m| m["kind"] == "health" && m["retained"] == true && m["payload"]["reasons"][0] == "connection lost"), "{late:?}");
+    assert!(
+        late.iter()
+            .any(|m| m["kind"] == "health" && m["retained"] == true && m["payload"]["reasons"][0] == "connection lost"),
+        "{late:?}"
+    );
 }
 
 #[test]
@@ -196,7 +240,18 @@ fn tls_with_a_client_certificate_and_password_and_check_refuses_a_wrong_ca() {
         broker.port,
         dir.path(),
         120.0,
-        &["--ca", pki.ca.to_str().unwrap(), "--cert", pki.client_cert.to_str().unwrap(), "--key", pki.client_key.to_str().unwrap(), "--username", "pole1001", "--password", "s3cret"],
+        &[
+            "--ca",
+            pki.ca.to_str().unwrap(),
+            "--cert",
+            pki.client_cert.to_str().unwrap(),
+            "--key",
+            pki.client_key.to_str().unwrap(),
+            "--username",
+            "pole1001",
+            "--password",
+            "s3cret",
+        ],
     );
     let out = common::polecam().args(["run", "--config"]).arg(&good).args(["--frames", "45"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -216,5 +271,11 @@ fn check_warns_but_passes_when_the_broker_is_away() {
     let out = common::polecam().args(["check", "--config"]).arg(&cfg).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     let line = text.lines().find(|l| l.contains("MQTT")).unwrap_or_else(|| panic!("{text}"));
-    assert!(out.status.success() && line.starts_with("warn") && line.contains("unreachable") && line.contains("keeps retrying"), "{text}");
+    assert!(
+        out.status.success()
+            && line.starts_with("warn")
+            && line.contains("unreachable")
+            && line.contains("keeps retrying"),
+        "{text}"
+    );
 }

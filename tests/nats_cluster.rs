@@ -6,9 +6,9 @@
 //! persistent session, as `moderator run` opens it — none lost, including the ones published
 //! while the robot was disconnected.
 
-mod common;
 #[path = "mqtt/broker.rs"]
 mod broker;
+mod common;
 #[path = "cluster/nats.rs"]
 mod nats;
 
@@ -62,17 +62,38 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     // The robot's link on node C: persistent session, DENM topic at QoS 1.
     let topic = "its/v1/test/denm";
     let robot_cfg = link_config(&c, "moderator-cluster-test");
-    let spawn_robot = || MqttLink::spawn(robot_cfg.options("x", None, |p: &str| std::path::PathBuf::from(p)).unwrap().persistent(), 64, None, vec![(topic.to_string(), MqttQos::AtLeastOnce)], Default::default());
+    let spawn_robot = || {
+        MqttLink::spawn(
+            robot_cfg.options("x", None, |p: &str| std::path::PathBuf::from(p)).unwrap().persistent(),
+            64,
+            None,
+            vec![(topic.to_string(), MqttQos::AtLeastOnce)],
+            Default::default(),
+        )
+    };
     let mut robot = spawn_robot();
     // A subscription applies from its SUBACK on (MQTT 3.1.1 §3.8.4); NATS sends it once the
     // session's JetStream consumer stands (seconds on a loaded machine). A DENM published
     // before that is not the subscription's: the fleet bench counted such DENMs as "lost"
     // until it waited for the SUBACKs (deploy/FLEET.md).
-    until("the robot subscribed on node C", Duration::from_secs(30), || robot.stats().subscribed.load(std::sync::atomic::Ordering::Relaxed) >= 1).await;
+    until("the robot subscribed on node C", Duration::from_secs(30), || {
+        robot.stats().subscribed.load(std::sync::atomic::Ordering::Relaxed) >= 1
+    })
+    .await;
 
     // The independent subscriber on node C, and the pole on A (B as the failover).
     let rx = dir.path().join("rx.jsonl");
-    let sub = tokio::task::block_in_place(|| broker::Subscriber::start(&common::repo(), &common::assets().join("asn1"), cluster.nodes[ic].mqtt_port, &["its/v1/#"], 90.0, rx, &[]));
+    let sub = tokio::task::block_in_place(|| {
+        broker::Subscriber::start(
+            &common::repo(),
+            &common::assets().join("asn1"),
+            cluster.nodes[ic].mqtt_port,
+            &["its/v1/#"],
+            90.0,
+            rx,
+            &[],
+        )
+    });
     let cfg = dir.path().join("pole.toml");
     std::fs::write(&cfg, format!("{}\n[mqtt]\nkeep_alive_s = 5\n", common::demo_config_text())).unwrap();
     let pole = common::polecam()
@@ -86,7 +107,16 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     // DENMs at QoS 1 through the product's link, listing A then B, every 200 ms. A DENM
     // originator keeps a session too: a QoS 1 message not yet acknowledged when its node died is
     // sent again on the node it reaches (MQTT 3.1.1 §4.4 — rumqttc drops it on a new session).
-    let publisher = MqttLink::spawn(link_config(&format!("{a},{b}"), "rsu-denm-test").options("x", None, |p: &str| std::path::PathBuf::from(p)).unwrap().persistent(), 256, None, Vec::new(), Default::default());
+    let publisher = MqttLink::spawn(
+        link_config(&format!("{a},{b}"), "rsu-denm-test")
+            .options("x", None, |p: &str| std::path::PathBuf::from(p))
+            .unwrap()
+            .persistent(),
+        256,
+        None,
+        Vec::new(),
+        Default::default(),
+    );
     let mut sent = BTreeSet::new();
     let mut got = BTreeSet::new();
     let mut n = 0;
@@ -126,7 +156,8 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     if !missing.is_empty() {
         // Where it went missing: did the broker acknowledge it to the publisher, and did the
         // independent subscriber on node C (paho, QoS 1, its own session) get it?
-        let paho: BTreeSet<String> = sub.lines().into_iter().filter_map(|l| l["text"].as_str().map(str::to_string)).collect();
+        let paho: BTreeSet<String> =
+            sub.lines().into_iter().filter_map(|l| l["text"].as_str().map(str::to_string)).collect();
         let on_c: Vec<_> = missing.iter().filter(|m| paho.contains(m.as_str())).collect();
         panic!(
             "QoS 1 DENMs lost: {missing:?} of {} (received {}); the broker acknowledged {} to the publisher; the independent subscriber on node C got {on_c:?} of them; robot link: {} received, {} dropped",
@@ -148,9 +179,18 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     for l in stderr.lines().filter(|l| l.contains("mqtt")) {
         eprintln!("  pole: {l}");
     }
-    assert!(first_after - killed < FAILOVER_BOUND_S, "no CPM via node B within {FAILOVER_BOUND_S} s of node A's death (first after {:.1} s)\n{stderr}", first_after - killed);
-    let published: u64 = stderr.lines().find_map(|l| l.strip_prefix("MQTT: ")?.split(' ').next()?.parse().ok()).expect("the MQTT line");
-    assert!(lines.len() as f64 >= 0.8 * published as f64, "{} of {published} CPMs reached node C\n{stderr}", lines.len());
+    assert!(
+        first_after - killed < FAILOVER_BOUND_S,
+        "no CPM via node B within {FAILOVER_BOUND_S} s of node A's death (first after {:.1} s)\n{stderr}",
+        first_after - killed
+    );
+    let published: u64 =
+        stderr.lines().find_map(|l| l.strip_prefix("MQTT: ")?.split(' ').next()?.parse().ok()).expect("the MQTT line");
+    assert!(
+        lines.len() as f64 >= 0.8 * published as f64,
+        "{} of {published} CPMs reached node C\n{stderr}",
+        lines.len()
+    );
     robot.close(None, Duration::from_millis(500)).await;
     publisher.close(None, Duration::from_millis(500)).await;
     let _ = sub.finish();

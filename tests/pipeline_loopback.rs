@@ -27,7 +27,10 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         .map(std::ffi::OsStr::new)
         .chain([config.as_os_str(), "--objects-out".as_ref(), objects_path.as_os_str()])
         .collect();
-    let got: Vec<Received> = common::run_and_receive(&args, Duration::from_secs(60)).into_iter().map(|(at, bytes)| Received { at, bytes }).collect();
+    let got: Vec<Received> = common::run_and_receive(&args, Duration::from_secs(60))
+        .into_iter()
+        .map(|(at, bytes)| Received { at, bytes })
+        .collect();
 
     // --- objects: ids persist, speeds plausible ---
     let text = std::fs::read_to_string(&objects_path).unwrap();
@@ -35,10 +38,28 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     assert!(lines.len() > 100, "only {} object lines", lines.len());
     let mut per_track: HashMap<(String, u64), Vec<&Value>> = HashMap::new();
     for l in &lines {
-        for key in ["camera", "track_id", "class", "class_id", "confidence", "bbox", "s", "distance_m", "speed_mps", "moving", "approaching", "extrapolated", "frame", "t_capture_utc"] {
+        for key in [
+            "camera",
+            "track_id",
+            "class",
+            "class_id",
+            "confidence",
+            "bbox",
+            "s",
+            "distance_m",
+            "speed_mps",
+            "moving",
+            "approaching",
+            "extrapolated",
+            "frame",
+            "t_capture_utc",
+        ] {
             assert!(l.get(key).is_some(), "key {key} missing in {l}");
         }
-        per_track.entry((l["camera"].as_str().unwrap().to_string(), l["track_id"].as_u64().unwrap())).or_default().push(l);
+        per_track
+            .entry((l["camera"].as_str().unwrap().to_string(), l["track_id"].as_u64().unwrap()))
+            .or_default()
+            .push(l);
     }
     let long_tracks: Vec<_> = per_track.iter().filter(|(_, v)| v.len() >= 20).collect();
     assert!(long_tracks.len() >= 3, "fewer than 3 tracks persist over 20 frames");
@@ -46,7 +67,10 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         let frames: Vec<u64> = obs.iter().map(|o| o["frame"].as_u64().unwrap()).collect();
         assert!(frames.windows(2).all(|w| w[1] > w[0]), "track {cam}/{id} frames not increasing");
         // A track id belongs to one camera only.
-        assert!(!per_track.contains_key(&(if cam == "left" { "right" } else { "left" }.to_string(), *id)), "id {id} on both cameras");
+        assert!(
+            !per_track.contains_key(&(if cam == "left" { "right" } else { "left" }.to_string(), *id)),
+            "id {id} on both cameras"
+        );
     }
     let mut plausible = 0;
     for l in &lines {
@@ -60,7 +84,8 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         }
     }
     assert!(plausible > 50, "only {plausible} speeds inside the calibrated range");
-    let moving = lines.iter().filter(|l| l["moving"].as_bool().unwrap() && !l["extrapolated"].as_bool().unwrap()).count();
+    let moving =
+        lines.iter().filter(|l| l["moving"].as_bool().unwrap() && !l["extrapolated"].as_bool().unwrap()).count();
     assert!(moving > 10, "no moving vehicles found in the footage");
 
     // --- CPMs: rate, decoding, content ---
@@ -68,8 +93,10 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     let span = got.last().unwrap().at.duration_since(got[0].at).as_secs_f64();
     let rate = (got.len() - 1) as f64 / span;
     assert!((4.5..=5.5).contains(&rate), "CPM rate {rate:.2} Hz over {span:.1} s");
-    let by_key: HashMap<(u64, String), &Value> =
-        lines.iter().map(|l| ((l["track_id"].as_u64().unwrap(), l["t_capture_utc"].as_str().unwrap().to_string()), l)).collect();
+    let by_key: HashMap<(u64, String), &Value> = lines
+        .iter()
+        .map(|l| ((l["track_id"].as_u64().unwrap(), l["t_capture_utc"].as_str().unwrap().to_string()), l))
+        .collect();
     let mut by_track: HashMap<u64, Vec<&Value>> = HashMap::new();
     for l in &lines {
         by_track.entry(l["track_id"].as_u64().unwrap()).or_default().push(l);
@@ -84,14 +111,19 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
         assert_eq!(cpm.sensors.len(), 2);
         let mut expect_objects = Vec::new();
         for o in &cpm.objects {
-            let t_ms = v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap()).to_unix_ms();
+            let t_ms =
+                v2x::TimestampIts(cpm.reference_time.0.checked_add_signed(o.measurement_delta_ms as i64).unwrap())
+                    .to_unix_ms();
             let t = v2x::units::rfc3339_millis(std::time::UNIX_EPOCH + Duration::from_millis(t_ms));
             // A reported object at that capture time, or a coasting track: sent predicted from
             // its last report (cpm.coast_after_ms 100 .. max_object_age_ms 500 before).
             // A report at that very capture time that is not where the object was sent is a
             // later report of a coasting track: it landed after the CPM's snapshot at the
             // reference time the prediction was made for.
-            let at = |l: &Value| (o.x_m - l["east_m"].as_f64().unwrap()).abs() < 0.011 && (o.y_m - l["north_m"].as_f64().unwrap()).abs() < 0.011;
+            let at = |l: &Value| {
+                (o.x_m - l["east_m"].as_f64().unwrap()).abs() < 0.011
+                    && (o.y_m - l["north_m"].as_f64().unwrap()).abs() < 0.011
+            };
             let (line, horizon_s) = match by_key.get(&(o.object_id as u64, t.clone())) {
                 Some(l) if at(l) => (*l, 0.0),
                 _ => {
@@ -101,7 +133,9 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                     let predicted = |l: &Value, h: f64| {
                         let hd = l["road_heading_deg"].as_f64().unwrap().to_radians();
                         let ds = l["speed_mps"].as_f64().unwrap() * h;
-                        ((o.x_m - l["east_m"].as_f64().unwrap() - ds * hd.sin()).powi(2) + (o.y_m - l["north_m"].as_f64().unwrap() - ds * hd.cos()).powi(2)).sqrt()
+                        ((o.x_m - l["east_m"].as_f64().unwrap() - ds * hd.sin()).powi(2)
+                            + (o.y_m - l["north_m"].as_f64().unwrap() - ds * hd.cos()).powi(2))
+                        .sqrt()
                     };
                     let from = by_track
                         .get(&(o.object_id as u64))
@@ -125,23 +159,49 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             // a coasting one moved on at its speed for the horizon.
             let h = line["road_heading_deg"].as_f64().unwrap().to_radians();
             let ds = line["speed_mps"].as_f64().unwrap_or(0.0) * horizon_s;
-            let (east, north) = (line["east_m"].as_f64().unwrap() + ds * h.sin(), line["north_m"].as_f64().unwrap() + ds * h.cos());
+            let (east, north) =
+                (line["east_m"].as_f64().unwrap() + ds * h.sin(), line["north_m"].as_f64().unwrap() + ds * h.cos());
             // Times are whole milliseconds: a coasting position may be off by v · 1 ms.
             let tol = 0.011 + if horizon_s > 0.0 { line["speed_mps"].as_f64().unwrap().abs() * 0.002 } else { 0.0 };
-            assert!((o.x_m - east).abs() < tol && (o.y_m - north).abs() < tol, "object {} position ({:.3}, {:.3}) vs ({east:.3}, {north:.3})", o.object_id, o.x_m, o.y_m);
+            assert!(
+                (o.x_m - east).abs() < tol && (o.y_m - north).abs() < tol,
+                "object {} position ({:.3}, {:.3}) vs ({east:.3}, {north:.3})",
+                o.object_id,
+                o.x_m,
+                o.y_m
+            );
             if horizon_s > 0.0 {
-                assert!(o.position_confidence_m >= line["position_confidence_m"].as_f64().unwrap() - 0.01, "object {}: a prediction's confidence must grow", o.object_id);
+                assert!(
+                    o.position_confidence_m >= line["position_confidence_m"].as_f64().unwrap() - 0.01,
+                    "object {}: a prediction's confidence must grow",
+                    o.object_id
+                );
             }
-            assert!(line["reportable"].as_bool().unwrap(), "object {} sent although beyond the reporting range", o.object_id);
+            assert!(
+                line["reportable"].as_bool().unwrap(),
+                "object {} sent although beyond the reporting range",
+                o.object_id
+            );
             // The velocity on the air is the direction of travel's speed once the pole knows
             // it, else the converged speed (a stopped car), else none.
             let v = line["travel_speed_mps"].as_f64().or(line["speed_mps"].as_f64());
             if let Some((vx, vy)) = o.velocity_mps {
-                assert!(vx.hypot(vy) <= 70.0, "object {}: {:.1} m/s on the air, above the speed gate", o.object_id, vx.hypot(vy));
+                assert!(
+                    vx.hypot(vy) <= 70.0,
+                    "object {}: {:.1} m/s on the air, above the speed gate",
+                    o.object_id,
+                    vx.hypot(vy)
+                );
             }
             match (v, o.velocity_mps) {
                 // Polar on the air: 0.01 m/s and 0.1° (≤ 0.0009 · v across the road).
-                (Some(v), Some((vx, vy))) => assert!((vx - v * h.sin()).abs() < 0.011 + 0.001 * v.abs() && (vy - v * h.cos()).abs() < 0.011 + 0.001 * v.abs(), "object {}: ({vx:.3}, {vy:.3}) vs {v:.3} m/s along {:.1}°", o.object_id, h.to_degrees()),
+                (Some(v), Some((vx, vy))) => assert!(
+                    (vx - v * h.sin()).abs() < 0.011 + 0.001 * v.abs()
+                        && (vy - v * h.cos()).abs() < 0.011 + 0.001 * v.abs(),
+                    "object {}: ({vx:.3}, {vy:.3}) vs {v:.3} m/s along {:.1}°",
+                    o.object_id,
+                    h.to_degrees()
+                ),
                 (None, None) => {}
                 other => panic!("object {}: velocity mismatch {other:?}", o.object_id),
             }
@@ -168,7 +228,10 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 // unavailable (127).
                 [speed, if line["travel_speed_mps"].is_null() { 127 } else { 50 }]
             });
-            let dims = [(line["length_m"].as_f64().unwrap() * 10.0).round() as i64, (line["width_m"].as_f64().unwrap() * 10.0).round() as i64];
+            let dims = [
+                (line["length_m"].as_f64().unwrap() * 10.0).round() as i64,
+                (line["width_m"].as_f64().unwrap() * 10.0).round() as i64,
+            ];
             let mut want = json!({
                 "id": line["track_id"], "x": cm(east), "y": cm(north),
                 // Polar: |v| in 0.01 m/s, the direction of travel as a CartesianAngle (0.1°
@@ -187,7 +250,8 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             // A moving object's heading is its direction of travel: the road's, or the opposite
             // when it approaches (CartesianAngle: counter-clockwise from East, 0.1°).
             if line["moving"].as_bool().unwrap() {
-                let travel = line["road_heading_deg"].as_f64().unwrap() + if line["approaching"].as_bool().unwrap() { 180.0 } else { 0.0 };
+                let travel = line["road_heading_deg"].as_f64().unwrap()
+                    + if line["approaching"].as_bool().unwrap() { 180.0 } else { 0.0 };
                 want["heading"] = json!(((90.0 - travel).rem_euclid(360.0) * 10.0).round() as i64 % 3600);
             }
             if let (Some(c), true) = (v_conf, horizon_s == 0.0) {

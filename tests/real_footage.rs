@@ -23,14 +23,19 @@ fn demo_footage_speeds_are_plausible_and_parked_cars_stand_still() {
         .map(std::ffi::OsStr::new)
         .chain([config.as_os_str(), "--objects-out".as_ref(), objects_path.as_os_str()])
         .collect();
-    let cpms: Vec<Vec<u8>> = common::run_and_receive(&args, Duration::from_secs(300)).into_iter().map(|(_, b)| b).collect();
-    let lines: Vec<Value> = std::fs::read_to_string(&objects_path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let cpms: Vec<Vec<u8>> =
+        common::run_and_receive(&args, Duration::from_secs(300)).into_iter().map(|(_, b)| b).collect();
+    let lines: Vec<Value> =
+        std::fs::read_to_string(&objects_path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert!(lines.len() > 500, "only {} object lines", lines.len());
     let mut speeds = 0;
     for l in &lines {
         if let Some(v) = l["speed_mps"].as_f64() {
             assert!(v.abs() <= 70.0, "speed {v} m/s above the gate: {l}");
-            assert!(l["speed_sd_mps"].as_f64().is_some_and(|sd| sd > 0.0), "a speed without its standard deviation: {l}");
+            assert!(
+                l["speed_sd_mps"].as_f64().is_some_and(|sd| sd > 0.0),
+                "a speed without its standard deviation: {l}"
+            );
             speeds += 1;
         }
     }
@@ -50,7 +55,12 @@ fn demo_footage_speeds_are_plausible_and_parked_cars_stand_still() {
             }
             let r = o.x_m.hypot(o.y_m);
             for s in &o.sensor_ids {
-                assert!(r <= range[s] + 0.1, "CPM object {} {r:.1} m out, sensor {s} declares {:.1} m", o.object_id, range[s]);
+                assert!(
+                    r <= range[s] + 0.1,
+                    "CPM object {} {r:.1} m out, sensor {s} declares {:.1} m",
+                    o.object_id,
+                    range[s]
+                );
             }
             assert!(o.dimensions.is_some(), "CPM object {} without objectDimension", o.object_id);
             sent += 1;
@@ -71,7 +81,8 @@ fn demo_footage_speeds_are_plausible_and_parked_cars_stand_still() {
     let mut parked = 0;
     for rows in tracks.values().filter(|r| r.len() >= 48) {
         let d: Vec<f64> = rows.iter().map(|r| r["contact_distance_m"].as_f64().unwrap()).collect();
-        let spread = d.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - d.iter().cloned().fold(f64::INFINITY, f64::min);
+        let spread =
+            d.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - d.iter().cloned().fold(f64::INFINITY, f64::min);
         if spread < 2.0 {
             parked += 1;
             parked_speeds.extend(rows.iter().filter_map(|r| r["speed_mps"].as_f64()).map(f64::abs));
@@ -80,7 +91,10 @@ fn demo_footage_speeds_are_plausible_and_parked_cars_stand_still() {
     assert!(parked >= 1 && parked_speeds.len() > 50, "{parked} parked cars, {} speeds", parked_speeds.len());
     parked_speeds.sort_by(f64::total_cmp);
     let p95 = parked_speeds[(parked_speeds.len() * 95) / 100];
-    eprintln!("parked cars: {parked}, {} speeds, |v| p95 {p95:.3} m/s; {speeds} speeds in all, {sent} CPM objects", parked_speeds.len());
+    eprintln!(
+        "parked cars: {parked}, {} speeds, |v| p95 {p95:.3} m/s; {speeds} speeds in all, {sent} CPM objects",
+        parked_speeds.len()
+    );
     assert!(p95 < 1.0, "parked cars read {p95:.2} m/s at p95 ({parked} cars, {} speeds)", parked_speeds.len());
 }
 

@@ -17,7 +17,8 @@ fn the_demo_records_replays_to_the_same_cpms_and_shows_no_unmasked_person_or_pla
     let d = dir.path();
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let config = d.join("demo.toml");
-    std::fs::write(&config, format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", common::demo_config_text())).unwrap();
+    std::fs::write(&config, format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\n", common::demo_config_text()))
+        .unwrap();
     // An OBU that listens, so that every CPM is sent (and recorded in the pcap) once.
     let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let obu_url = format!("udp://{}", obu.local_addr().unwrap());
@@ -44,7 +45,13 @@ fn the_demo_records_replays_to_the_same_cpms_and_shows_no_unmasked_person_or_pla
     let grabbed = live.wait_with_output().unwrap();
     assert!(grabbed.status.success(), "the live stream: {grabbed:?}");
 
-    let replay = common::polecam().arg("replay").arg(d.join("run.mcap")).arg("--pcap").arg(d.join("replay.pcap")).output().unwrap();
+    let replay = common::polecam()
+        .arg("replay")
+        .arg(d.join("run.mcap"))
+        .arg("--pcap")
+        .arg(d.join("replay.pcap"))
+        .output()
+        .unwrap();
     let said = String::from_utf8_lossy(&replay.stderr).to_string();
     assert!(replay.status.success() && said.contains("byte-identical"), "{said}");
 
@@ -76,15 +83,25 @@ fn replay_refuses_a_recording_whose_calibration_changed() {
     let d = dir.path();
     let cal = d.join("left.toml");
     std::fs::copy(common::repo().join("calibration/left.toml"), &cal).unwrap();
-    let text = common::demo_config_text().replace(&format!("{}/calibration/left.toml", common::repo().display()), &cal.display().to_string());
+    let text = common::demo_config_text()
+        .replace(&format!("{}/calibration/left.toml", common::repo().display()), &cal.display().to_string());
     let config = d.join("demo.toml");
     std::fs::write(&config, text).unwrap();
-    let run = common::polecam().args(["run", "--frames", "20", "--fast", "--camera", "left", "--record"]).arg(d.join("r.mcap")).arg("--config").arg(&config).output().unwrap();
+    let run = common::polecam()
+        .args(["run", "--frames", "20", "--fast", "--camera", "left", "--record"])
+        .arg(d.join("r.mcap"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     std::fs::write(&cal, std::fs::read_to_string(&cal).unwrap() + "\n# edited\n").unwrap();
     let replay = common::polecam().arg("replay").arg(d.join("r.mcap")).output().unwrap();
     let said = String::from_utf8_lossy(&replay.stderr);
-    assert!(!replay.status.success() && said.contains("camera 'left'") && said.contains("changed since the recording"), "{said}");
+    assert!(
+        !replay.status.success() && said.contains("camera 'left'") && said.contains("changed since the recording"),
+        "{said}"
+    );
 }
 
 /// Camera images are personal data: a live view with a token answers `/live…` only with it
@@ -103,7 +120,11 @@ fn the_live_view_asks_for_its_token_and_a_wide_bind_needs_one() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let config = dir.path().join("token.toml");
     let token = "a-long-site-secret-0123";
-    std::fs::write(&config, format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\ntoken = \"{token}\"\n", common::demo_config_text())).unwrap();
+    std::fs::write(
+        &config,
+        format!("{}\n[telemetry]\nlisten = \"127.0.0.1:{port}\"\ntoken = \"{token}\"\n", common::demo_config_text()),
+    )
+    .unwrap();
     let mut run = common::polecam().args(["run", "--frames", "150", "--config"]).arg(&config).spawn().unwrap();
     let get = |path: &str, header: &str| -> Option<u16> {
         let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
@@ -134,12 +155,25 @@ fn the_live_view_asks_for_its_token_and_a_wide_bind_needs_one() {
 fn replay_from_lossless_frames_detects_exactly_again() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let text = format!("privacy = \"off\"\n{}", common::demo_config_text().replace("image_hz = 2.0", "image_hz = 60.0\nimage_format = \"png\""));
+    let text = format!(
+        "privacy = \"off\"\n{}",
+        common::demo_config_text().replace("image_hz = 2.0", "image_hz = 60.0\nimage_format = \"png\"")
+    );
     let config = d.join("png.toml");
     std::fs::write(&config, text).unwrap();
     let obu = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let run = common::polecam()
-        .args(["run", "--frames", "40", "--fast", "--camera", "right", "--obu", &format!("udp://{}", obu.local_addr().unwrap()), "--record"])
+        .args([
+            "run",
+            "--frames",
+            "40",
+            "--fast",
+            "--camera",
+            "right",
+            "--obu",
+            &format!("udp://{}", obu.local_addr().unwrap()),
+            "--record",
+        ])
         .arg(d.join("png.mcap"))
         .arg("--config")
         .arg(&config)
@@ -151,7 +185,12 @@ fn replay_from_lossless_frames_detects_exactly_again() {
     assert!(replay.status.success(), "{said}");
     let n = |pat: &str| -> Vec<u64> {
         let at = said.find(pat).unwrap_or_else(|| panic!("no '{pat}' in {said}"));
-        said[at..].split(|c: char| !c.is_ascii_digit()).filter(|t| !t.is_empty()).take(3).map(|t| t.parse().unwrap()).collect()
+        said[at..]
+            .split(|c: char| !c.is_ascii_digit())
+            .filter(|t| !t.is_empty())
+            .take(3)
+            .map(|t| t.parse().unwrap())
+            .collect()
     };
     let again = n("detector again on ");
     assert!(again[0] >= 38 && again[0] == again[1], "every frame detected again, each exactly: {said}");

@@ -28,7 +28,12 @@ fn pki(dir: &Path) {
 }
 
 fn independent_check(pki: &Path, pcap: &Path) -> serde_json::Value {
-    let out = Command::new("python3").arg(common::repo().join("tests/security/verify_1609.py")).arg(pki).arg(pcap).output().expect("python3 runs");
+    let out = Command::new("python3")
+        .arg(common::repo().join("tests/security/verify_1609.py"))
+        .arg(pki)
+        .arg(pcap)
+        .output()
+        .expect("python3 runs");
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(out.status.success(), "independent verification failed: {text}\n{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_str(&text).unwrap()
@@ -38,7 +43,14 @@ fn independent_check(pki: &Path, pcap: &Path) -> serde_json::Value {
 fn listen_verified(trust: &Path, datagrams: &[Vec<u8>]) -> Vec<serde_json::Value> {
     let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let mut child = common::polecam()
-        .args(["listen", "--bind", &format!("udp://127.0.0.1:{port}"), "--count", &datagrams.len().to_string(), "--trust"])
+        .args([
+            "listen",
+            "--bind",
+            &format!("udp://127.0.0.1:{port}"),
+            "--count",
+            &datagrams.len().to_string(),
+            "--trust",
+        ])
         .arg(trust)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -79,8 +91,17 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
         );
     std::fs::write(&cfg, text).unwrap();
     let pole_pcap = d.join("pole.pcap");
-    let args: Vec<&std::ffi::OsStr> = vec!["run".as_ref(), "--frames".as_ref(), "60".as_ref(), "--pcap".as_ref(), pole_pcap.as_os_str(), "--config".as_ref(), cfg.as_os_str()];
-    let cpms: Vec<Vec<u8>> = common::run_and_receive(&args, Duration::from_secs(60)).into_iter().map(|(_, b)| b).collect();
+    let args: Vec<&std::ffi::OsStr> = vec![
+        "run".as_ref(),
+        "--frames".as_ref(),
+        "60".as_ref(),
+        "--pcap".as_ref(),
+        pole_pcap.as_os_str(),
+        "--config".as_ref(),
+        cfg.as_os_str(),
+    ];
+    let cpms: Vec<Vec<u8>> =
+        common::run_and_receive(&args, Duration::from_secs(60)).into_iter().map(|(_, b)| b).collect();
     assert!(cpms.len() >= 5, "{} CPMs", cpms.len());
     assert!(cpms.iter().all(|b| b[0] == 0x12), "every GN packet has next header = secured packet");
 
@@ -90,14 +111,29 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
     tampered[40] ^= 0x01; // inside the signed GN extended header (source position vector)
     let other = tempfile::tempdir().unwrap();
     pki(other.path());
-    let mut foreign = v2x::security::SigningIdentity::load(&other.path().join("pole.cert"), &other.path().join("pole.key")).unwrap();
+    let mut foreign =
+        v2x::security::SigningIdentity::load(&other.path().join("pole.cert"), &other.path().join("pole.key")).unwrap();
     let src = GnSource::new(9, 15, GeoPosition::new(52.2670, 10.5210));
     let cpm = v2x::cpm::encode_cpm(&v2x::cpm::sample_cpm(2), v2x::cpm::CpmEncoding::Conformant).unwrap();
     let mut unsigned = Vec::new();
-    frame_into(&mut unsigned, Framing::Gn, MessageKind::Cpm, &cpm, &src, TimestampIts::from_system_time(SystemTime::now())).unwrap();
+    frame_into(
+        &mut unsigned,
+        Framing::Gn,
+        MessageKind::Cpm,
+        &cpm,
+        &src,
+        TimestampIts::from_system_time(SystemTime::now()),
+    )
+    .unwrap();
     let mut foreign_signed = unsigned[..4].to_vec();
     foreign_signed[0] = 0x12;
-    foreign.sign_into(&mut foreign_signed, &unsigned[4..], v2x::security::PSID_CPM, TimestampIts::from_system_time(SystemTime::now()), None);
+    foreign.sign_into(
+        &mut foreign_signed,
+        &unsigned[4..],
+        v2x::security::PSID_CPM,
+        TimestampIts::from_system_time(SystemTime::now()),
+        None,
+    );
     let mut all = cpms.clone();
     all.extend([tampered.clone(), unsigned.clone(), foreign_signed]);
     let lines = listen_verified(&trust, &all);
@@ -113,7 +149,10 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
     let report = independent_check(d, &pole_pcap);
     assert_eq!(report["verified"], report["packets"], "{report}");
     assert_eq!(report["by_psid"]["639"], report["packets"]);
-    assert!(report["full_certificate"].as_u64().unwrap() >= 1, "the certificate goes out in full at least once a second");
+    assert!(
+        report["full_certificate"].as_u64().unwrap() >= 1,
+        "the certificate goes out in full at least once a second"
+    );
 
     // The robot, sign+verify: takes the pole's CPMs and a pole-signed DENM, refuses the bad
     // ones, signs its CAMs and the DENM it repeats.
@@ -144,7 +183,8 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
     let mut pole = v2x::security::SigningIdentity::load(&d.join("pole.cert"), &d.join("pole.key")).unwrap();
     let now = TimestampIts::from_system_time(SystemTime::now());
     let mut denm = v2x::denm::sample_denm(v2x::denm::DenmVersion::V2);
-    (denm.detection_time, denm.reference_time, denm.action_id.originating_station_id, denm.station_id) = (now, now, 77, 77);
+    (denm.detection_time, denm.reference_time, denm.action_id.originating_station_id, denm.station_id) =
+        (now, now, 77, 77);
     let mut gn = Vec::new();
     frame_into(&mut gn, Framing::Gn, MessageKind::Denm, &v2x::denm::encode_denm(&denm).unwrap(), &src, now).unwrap();
     let mut signed_denm = gn[..4].to_vec();
@@ -159,14 +199,26 @@ fn signed_messages_round_trip_and_tampering_is_refused_with_its_reason() {
     let _ = stop_tx.send(true);
     let stats = rt.block_on(task).unwrap().unwrap();
     let metric = |name: &str| -> f64 {
-        metrics.lines().find(|l| l.starts_with(name)).and_then(|l| l.rsplit(' ').next()).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{name} not in /metrics:\n{metrics}"))
+        metrics
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name} not in /metrics:\n{metrics}"))
     };
     assert_eq!(metric("moderator_security_rejected_total{reason=\"bad_signature\"}"), 1.0);
     assert_eq!(metric("moderator_security_rejected_total{reason=\"unsigned\"}"), 1.0);
     assert_eq!(metric("moderator_security_verified_total"), (cpms.len() + 1) as f64);
-    assert_eq!(stats.cpms.load(std::sync::atomic::Ordering::Relaxed) as usize, cpms.len(), "only verified CPMs reach fusion");
+    assert_eq!(
+        stats.cpms.load(std::sync::atomic::Ordering::Relaxed) as usize,
+        cpms.len(),
+        "only verified CPMs reach fusion"
+    );
     assert!(stats.denms_repeated.load(std::sync::atomic::Ordering::Relaxed) >= 1, "the verified DENM is repeated");
     let report = independent_check(d, &robot_pcap);
     assert!(report["by_psid"]["36"].as_u64().unwrap() >= 1, "signed CAMs: {report}");
-    assert!(report["by_psid"]["37"].as_u64().unwrap() >= 2, "the pole's DENM as received and the robot's repeat: {report}");
+    assert!(
+        report["by_psid"]["37"].as_u64().unwrap() >= 2,
+        "the pole's DENM as received and the robot's repeat: {report}"
+    );
 }

@@ -6,7 +6,11 @@ mod common;
 
 #[test]
 fn looping_the_demo_video_stays_flat() {
-    let out = common::polecam().args(["soak", "--camera", "left", "--frames", "960", "--config"]).arg(common::repo().join("configs/demo.toml")).output().unwrap();
+    let out = common::polecam()
+        .args(["soak", "--camera", "left", "--frames", "960", "--config"])
+        .arg(common::repo().join("configs/demo.toml"))
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     let r: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -39,7 +39,8 @@ struct TrackRow {
 
 /// The recorded tracks as 5 Hz snapshots: the latest state of each track in each 200 ms.
 fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
-    let rows: Vec<TrackRow> = text.lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).expect("tracks.jsonl")).collect();
+    let rows: Vec<TrackRow> =
+        text.lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).expect("tracks.jsonl")).collect();
     let mut by_cycle: BTreeMap<u64, BTreeMap<(u8, u16), &TrackRow>> = BTreeMap::new();
     for r in &rows {
         by_cycle.entry(r.t_ms / 200).or_default().insert((r.sensor, r.id), r);
@@ -63,7 +64,12 @@ fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
                         class: ObjectClassKind::from_coco(r.class_id)?,
                         class_confidence_pct: (r.conf * 100.0).round().clamp(1.0, 100.0) as u8,
                         sensor_ids: vec![r.sensor],
-                        dimensions: Some(cpm::ObjectDimensions { length_m: r.length, width_m: r.width, length_confidence_m: 0.5, width_confidence_m: 0.2 }),
+                        dimensions: Some(cpm::ObjectDimensions {
+                            length_m: r.length,
+                            width_m: r.width,
+                            length_confidence_m: 0.5,
+                            width_confidence_m: 0.2,
+                        }),
                         heading_deg: None,
                     })
                 })
@@ -109,7 +115,18 @@ struct Args {
 }
 
 fn args() -> Args {
-    let mut a = Args { ports: vec![1883], broker_pids: Vec::new(), broker: "mosquitto".into(), persistent_subscribers: false, kill_node_at_s: None, poles: vec![10, 100, 1000], subscribers: 10, seconds: 10.0, out: "bench/fleet/results.json".into(), plot: "bench/fleet.png".into() };
+    let mut a = Args {
+        ports: vec![1883],
+        broker_pids: Vec::new(),
+        broker: "mosquitto".into(),
+        persistent_subscribers: false,
+        kill_node_at_s: None,
+        poles: vec![10, 100, 1000],
+        subscribers: 10,
+        seconds: 10.0,
+        out: "bench/fleet/results.json".into(),
+        plot: "bench/fleet.png".into(),
+    };
     let v: Vec<String> = std::env::args().skip(1).filter(|s| s != "--bench").collect();
     let mut i = 0;
     while i + 1 < v.len() {
@@ -146,8 +163,12 @@ struct Seen {
 fn main() {
     let a = args();
     // The killed node stays dead: a second pole count would run on a cluster of two.
-    assert!(a.kill_node_at_s.is_none() || a.poles.len() == 1, "--kill-node-at-s takes one --poles count per run (the killed node does not come back)");
-    let tracks = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/bench/fleet/tracks.jsonl")).expect("bench/fleet/tracks.jsonl");
+    assert!(
+        a.kill_node_at_s.is_none() || a.poles.len() == 1,
+        "--kill-node-at-s takes one --poles count per run (the killed node does not come back)"
+    );
+    let tracks = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/bench/fleet/tracks.jsonl"))
+        .expect("bench/fleet/tracks.jsonl");
     let snaps = Arc::new(snapshots(&tracks));
     let mut results = Vec::new();
     for &n in &a.poles {
@@ -166,7 +187,8 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // clean-session unit holds a connection to each listed node: a hot standby).
     let cfg_for = |k: usize| {
         let n = a.ports.len();
-        let url = (0..n.min(2)).map(|j| format!("mqtt://127.0.0.1:{}", a.ports[(k + j) % n])).collect::<Vec<_>>().join(",");
+        let url =
+            (0..n.min(2)).map(|j| format!("mqtt://127.0.0.1:{}", a.ports[(k + j) % n])).collect::<Vec<_>>().join(",");
         MqttConfig { url: Some(url), buffer_messages: 64, ..Default::default() }
     };
     let cfg = cfg_for(0);
@@ -188,7 +210,12 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         .collect();
     // Subscribers take the city by zoom-14 tiles (≈ 1.5 km), dealt round-robin: each
     // message reaches exactly one subscriber.
-    let mut regions: Vec<String> = poles.iter().map(|p| v2x::tile::quadkey(p.1, p.2, 14)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    let mut regions: Vec<String> = poles
+        .iter()
+        .map(|p| v2x::tile::quadkey(p.1, p.2, 14))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
     regions.sort();
     let m = a.subscribers.min(regions.len()).max(1);
     let seen = Arc::new(Mutex::new(Seen::default()));
@@ -199,9 +226,12 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // Each subscriber's filter count: one SUBACK each (complete sibling tiles merge into one).
     let mut filters: Vec<u64> = Vec::new();
     for s in 0..m {
-        let mine: Vec<String> = regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
-        let mut subscriptions: Vec<(String, MqttQos)> = topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
-        subscriptions.extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
+        let mine: Vec<String> =
+            regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
+        let mut subscriptions: Vec<(String, MqttQos)> =
+            topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
+        subscriptions
+            .extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
         let mut opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
         if a.persistent_subscribers {
             opts = opts.persistent();
@@ -245,7 +275,13 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         .enumerate()
         .map(|(k, (id, _, _))| {
             let _g = rt.enter();
-            MqttLink::spawn(cfg_for(k).options(&format!("pole-{id}"), None, |p: &str| p.into()).unwrap(), 64, None, Vec::new(), Arc::new(MqttStats::default()))
+            MqttLink::spawn(
+                cfg_for(k).options(&format!("pole-{id}"), None, |p: &str| p.into()).unwrap(),
+                64,
+                None,
+                Vec::new(),
+                Arc::new(MqttStats::default()),
+            )
         })
         .collect();
     let connect_deadline = Instant::now() + Duration::from_secs(60);
@@ -253,7 +289,9 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     // published earlier is not the subscription's (MQTT 3.1.1 §3.8.4), and a NATS node answers
     // a QoS 1 SUBSCRIBE only once it has made the JetStream consumer (seconds under load here).
     let t_sub = Instant::now();
-    while sub_stats.iter().zip(&filters).any(|(st, &f)| st.subscribed.load(Ordering::Relaxed) < f) && Instant::now() < connect_deadline {
+    while sub_stats.iter().zip(&filters).any(|(st, &f)| st.subscribed.load(Ordering::Relaxed) < f)
+        && Instant::now() < connect_deadline
+    {
         std::thread::sleep(Duration::from_millis(50));
     }
     let subscribe_s = t_sub.elapsed().as_secs_f64();
@@ -268,7 +306,8 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let mut tasks = Vec::new();
     for (k, ((id, lat, lon), link)) in poles.iter().cloned().zip(links.iter()).enumerate() {
         let handle = link.handle();
-        let (snaps, stop, denms_sent, cpms_published) = (snaps.clone(), stop.clone(), denms_sent.clone(), cpms_published.clone());
+        let (snaps, stop, denms_sent, cpms_published) =
+            (snaps.clone(), stop.clone(), denms_sent.clone(), cpms_published.clone());
         let cpm_topic = topics.message(MessageKind::Cpm, lat, lon, id);
         let denm_topic = topics.message(MessageKind::Denm, lat, lon, id);
         tasks.push(rt.spawn(async move {
@@ -278,8 +317,22 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
             ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             let position = GeoPosition::new(lat, lon);
             let sensors = vec![
-                SensorDescription { sensor_id: 1, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 120.0, opening_start_deg: 320.0, opening_end_deg: 40.0, confidence_pct: 90 },
-                SensorDescription { sensor_id: 2, sensor_type: cpm::SENSOR_TYPE_MONOVIDEO, range_m: 120.0, opening_start_deg: 140.0, opening_end_deg: 220.0, confidence_pct: 90 },
+                SensorDescription {
+                    sensor_id: 1,
+                    sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                    range_m: 120.0,
+                    opening_start_deg: 320.0,
+                    opening_end_deg: 40.0,
+                    confidence_pct: 90,
+                },
+                SensorDescription {
+                    sensor_id: 2,
+                    sensor_type: cpm::SENSOR_TYPE_MONOVIDEO,
+                    range_m: 120.0,
+                    opening_start_deg: 140.0,
+                    opening_end_deg: 220.0,
+                    confidence_pct: 90,
+                },
             ];
             let mut cycle = k;
             let mut seq = 0u16;
@@ -288,7 +341,16 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
                 let now = TimestampIts::from_system_time(SystemTime::now());
                 let objects = snaps[cycle % snaps.len()].clone();
                 let total = objects.len() as u8;
-                let c = Cpm { station_id: id, reference_time: now, reference_position: position, sensors: sensors.clone(), objects, total_objects: total, segment: None, originating_rsu: true };
+                let c = Cpm {
+                    station_id: id,
+                    reference_time: now,
+                    reference_position: position,
+                    sensors: sensors.clone(),
+                    objects,
+                    total_objects: total,
+                    segment: None,
+                    originating_rsu: true,
+                };
                 if let Ok(bytes) = cpm::encode_cpm(&c, CpmEncoding::Conformant) {
                     handle.publish(&cpm_topic, &bytes, MqttQos::AtMostOnce, false);
                     cpms_published.fetch_add(1, Ordering::Relaxed);
@@ -372,9 +434,14 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     let client_cpu = (cpu1 - cpu0) / window_s; // percent of one core (ticks at 100 Hz)
     let node_cpu: Vec<f64> = nodes0.iter().zip(&nodes1).map(|(a, b)| (b - a) / window_s).collect();
     let broker_cpu: f64 = node_cpu.iter().sum();
-    let (p50, p99, max) = (percentile(&mut s.cpm_latency_ms, 50.0), percentile(&mut s.cpm_latency_ms, 99.0), percentile(&mut s.cpm_latency_ms, 100.0));
+    let (p50, p99, max) = (
+        percentile(&mut s.cpm_latency_ms, 50.0),
+        percentile(&mut s.cpm_latency_ms, 99.0),
+        percentile(&mut s.cpm_latency_ms, 100.0),
+    );
     let denm_p99 = percentile(&mut s.denm_latency_ms, 99.0);
-    let node_failure = killed_ms.map(|kill| node_failure(&s.cpm_rx, &poles, a.ports.len(), kill, a.seconds - a.kill_node_at_s.unwrap_or(0.0)));
+    let node_failure = killed_ms
+        .map(|kill| node_failure(&s.cpm_rx, &poles, a.ports.len(), kill, a.seconds - a.kill_node_at_s.unwrap_or(0.0)));
     serde_json::json!({
         "broker": a.broker, "nodes": a.ports.len(), "persistent_subscribers": a.persistent_subscribers,
         "poles": n, "connected": connected, "subscribers": m,
@@ -407,7 +474,13 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
 /// The node-failure run: for the poles whose own node was killed and for the others, the time
 /// from the kill to each pole's first CPM received after it, and the share of the CPMs they
 /// published after the kill (5 Hz) that reached a subscriber.
-fn node_failure(rx: &[(u32, f64)], poles: &[(u32, f64, f64)], nodes: usize, kill_ms: f64, after_s: f64) -> serde_json::Value {
+fn node_failure(
+    rx: &[(u32, f64)],
+    poles: &[(u32, f64, f64)],
+    nodes: usize,
+    kill_ms: f64,
+    after_s: f64,
+) -> serde_json::Value {
     let mut first: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
     let mut count: std::collections::HashMap<u32, u64> = std::collections::HashMap::new();
     for &(id, t) in rx.iter().filter(|r| r.1 > kill_ms) {
@@ -416,8 +489,10 @@ fn node_failure(rx: &[(u32, f64)], poles: &[(u32, f64, f64)], nodes: usize, kill
         *count.entry(id).or_default() += 1;
     }
     let group = |on_killed: bool| {
-        let ids: Vec<u32> = poles.iter().enumerate().filter(|(k, _)| (k % nodes == 0) == on_killed).map(|(_, p)| p.0).collect();
-        let mut recovery: Vec<f64> = ids.iter().filter_map(|id| first.get(id)).map(|t| (t - kill_ms) / 1000.0).collect();
+        let ids: Vec<u32> =
+            poles.iter().enumerate().filter(|(k, _)| (k % nodes == 0) == on_killed).map(|(_, p)| p.0).collect();
+        let mut recovery: Vec<f64> =
+            ids.iter().filter_map(|id| first.get(id)).map(|t| (t - kill_ms) / 1000.0).collect();
         let never = ids.len() - recovery.len();
         let delivered: u64 = ids.iter().filter_map(|id| count.get(id)).sum();
         let expected = ids.len() as f64 * after_s * 5.0;
@@ -433,24 +508,56 @@ fn node_failure(rx: &[(u32, f64)], poles: &[(u32, f64, f64)], nodes: usize, kill
 
 fn plot(results: &[serde_json::Value], path: &str) {
     use plotters::prelude::*;
-    let pts = |k: &str| -> Vec<(f64, f64)> { results.iter().filter_map(|r| Some((r["poles"].as_f64()?, r[k].as_f64()?))).collect() };
+    let pts = |k: &str| -> Vec<(f64, f64)> {
+        results.iter().filter_map(|r| Some((r["poles"].as_f64()?, r[k].as_f64()?))).collect()
+    };
     let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
     root.fill(&WHITE).unwrap();
     let (l, r) = root.split_horizontally(500);
     let xmax = results.iter().filter_map(|r| r["poles"].as_f64()).fold(10.0, f64::max) * 1.5;
-    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str, y: &str, series: &[(&str, Vec<(f64, f64)>, RGBColor)]| {
+    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+                title: &str,
+                y: &str,
+                series: &[(&str, Vec<(f64, f64)>, RGBColor)]| {
         let ymax = series.iter().flat_map(|s| s.1.iter().map(|p| p.1)).fold(1.0, f64::max) * 1.2;
-        let mut c = ChartBuilder::on(area).caption(title, ("sans-serif", 18)).margin(10).x_label_area_size(35).y_label_area_size(50).build_cartesian_2d((5.0..xmax).log_scale(), 0.0..ymax).unwrap();
+        let mut c = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(50)
+            .build_cartesian_2d((5.0..xmax).log_scale(), 0.0..ymax)
+            .unwrap();
         c.configure_mesh().x_desc("poles (5 Hz CPM each)").y_desc(y).draw().unwrap();
         for (name, p, col) in series {
             let col = *col;
-            c.draw_series(LineSeries::new(p.clone(), col.stroke_width(2))).unwrap().label(*name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
+            c.draw_series(LineSeries::new(p.clone(), col.stroke_width(2)))
+                .unwrap()
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
             c.draw_series(p.iter().map(|&q| Circle::new(q, 4, col.filled()))).unwrap();
         }
-        c.configure_series_labels().background_style(WHITE).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().unwrap();
+        c.configure_series_labels()
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .unwrap();
     };
-    draw(&l, "publish -> subscriber decode latency", "ms", &[("p50", pts("cpm_latency_p50_ms"), BLUE), ("p99", pts("cpm_latency_p99_ms"), RED)]);
+    draw(
+        &l,
+        "publish -> subscriber decode latency",
+        "ms",
+        &[("p50", pts("cpm_latency_p50_ms"), BLUE), ("p99", pts("cpm_latency_p99_ms"), RED)],
+    );
     let broker = results.first().and_then(|r| r["broker"].as_str()).unwrap_or("broker").to_string();
-    draw(&r, "CPU (% of one core)", "%", &[(broker.as_str(), pts("broker_cpu_pct_of_core"), RED), ("poles + subscribers", pts("client_cpu_pct_of_core"), BLUE)]);
+    draw(
+        &r,
+        "CPU (% of one core)",
+        "%",
+        &[
+            (broker.as_str(), pts("broker_cpu_pct_of_core"), RED),
+            ("poles + subscribers", pts("client_cpu_pct_of_core"), BLUE),
+        ],
+    );
     root.present().unwrap();
 }

@@ -56,7 +56,12 @@ fn stage_json(times: &[&StageTimes]) -> serde_json::Value {
 }
 
 /// Times the detector alone over prepared inputs; returns mean ms per run.
-fn time_inference(detector: &mut Detector, inputs: &[Vec<f32>], shape: [usize; 4], rounds: usize) -> anyhow::Result<f64> {
+fn time_inference(
+    detector: &mut Detector,
+    inputs: &[Vec<f32>],
+    shape: [usize; 4],
+    rounds: usize,
+) -> anyhow::Result<f64> {
     // Warm-up: the first runs allocate the session's buffers.
     for x in inputs.iter().take(3) {
         detector.infer(x, shape, |_, _| ())?;
@@ -74,7 +79,12 @@ fn time_inference(detector: &mut Detector, inputs: &[Vec<f32>], shape: [usize; 4
 
 /// Reads up to `n` frames of a camera and prepares both the ROI-shaped input and the full
 /// frame letterboxed to a square of `square` pixels.
-fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>) -> anyhow::Result<(Vec<Vec<f32>>, [usize; 4], Vec<Vec<f32>>, [usize; 4])> {
+fn prepared_inputs(
+    cfg: &Config,
+    cam: usize,
+    n: usize,
+    fixed: Option<(u32, u32)>,
+) -> anyhow::Result<(Vec<Vec<f32>>, [usize; 4], Vec<Vec<f32>>, [usize; 4])> {
     let c = &cfg.cameras[cam];
     let mut src = capture::open_source(&c.source, |p| cfg.resolve(p))?;
     let mut mat = opencv::core::Mat::default();
@@ -87,9 +97,18 @@ fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>
         let (w, h) = (mat.cols() as u32, mat.rows() as u32);
         let bytes = capture::frame_bytes(&mat).ok_or_else(|| anyhow!("frame is not 8-bit BGR"))?;
         if pres.is_none() {
-            let (iw, ih) = input_size_for_roi(c.roi.width, c.roi.height, cfg.model.max_input_width, cfg.model.max_input_height, fixed);
+            let (iw, ih) = input_size_for_roi(
+                c.roi.width,
+                c.roi.height,
+                cfg.model.max_input_width,
+                cfg.model.max_input_height,
+                fixed,
+            );
             let sq = fixed.unwrap_or((cfg.model.max_input_width, cfg.model.max_input_width));
-            pres = Some((Preprocessor::from_config(w, h, &c.roi, iw, ih)?, Preprocessor::new(w, h, Rect::full(w, h), &[], sq.0, sq.1)?));
+            pres = Some((
+                Preprocessor::from_config(w, h, &c.roi, iw, ih)?,
+                Preprocessor::new(w, h, Rect::full(w, h), &[], sq.0, sq.1)?,
+            ));
         }
         let (roi, full) = pres.as_mut().expect("set above");
         roi.run(bytes)?;
@@ -101,18 +120,38 @@ fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>
     Ok((roi_inputs, roi.input_shape(), full_inputs, full.input_shape()))
 }
 
-fn run_streams(cfg: &Config, cameras: Vec<String>, frames: u64, realtime: bool, obu: Option<String>) -> anyhow::Result<RunReport> {
+fn run_streams(
+    cfg: &Config,
+    cameras: Vec<String>,
+    frames: u64,
+    realtime: bool,
+    obu: Option<String>,
+) -> anyhow::Result<RunReport> {
     run_streams_recording(cfg, cameras, frames, realtime, obu, None)
 }
 
-fn run_streams_recording(cfg: &Config, cameras: Vec<String>, frames: u64, realtime: bool, obu: Option<String>, record: Option<&std::path::Path>) -> anyhow::Result<RunReport> {
+fn run_streams_recording(
+    cfg: &Config,
+    cameras: Vec<String>,
+    frames: u64,
+    realtime: bool,
+    obu: Option<String>,
+    record: Option<&std::path::Path>,
+) -> anyhow::Result<RunReport> {
     // Several runs in one process: no telemetry server (it would hold its port after the first).
     let mut cfg = cfg.clone();
     cfg.telemetry.listen = None;
     cfg.record.path = record.map(|p| p.display().to_string());
     pipeline::run(
         cfg,
-        RunOptions { frames: Some(frames), realtime: Some(realtime), cameras, obu_url: obu, progress: false, ..Default::default() },
+        RunOptions {
+            frames: Some(frames),
+            realtime: Some(realtime),
+            cameras,
+            obu_url: obu,
+            progress: false,
+            ..Default::default()
+        },
     )
 }
 
@@ -123,13 +162,19 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
 
     // 1. Throughput: one stream, then all streams together, as fast as the sources allow.
     let one = run_streams(cfg, vec![names[0].clone()], opts.frames, false, None).context("1-stream run")?;
-    let all = if names.len() > 1 { Some(run_streams(cfg, names.clone(), opts.frames, false, None).context("all-stream run")?) } else { None };
+    let all = if names.len() > 1 {
+        Some(run_streams(cfg, names.clone(), opts.frames, false, None).context("all-stream run")?)
+    } else {
+        None
+    };
     let fps_one = one.cameras[0].times.fps().unwrap_or(f64::NAN);
-    let per_stream_all: Vec<f64> = all.iter().flat_map(|r| r.cameras.iter().map(|c| c.times.fps().unwrap_or(f64::NAN))).collect();
+    let per_stream_all: Vec<f64> =
+        all.iter().flat_map(|r| r.cameras.iter().map(|c| c.times.fps().unwrap_or(f64::NAN))).collect();
 
     // 2. Ceiling: the same session on the same prepared inputs, and the full-frame letterbox.
     let mut detector = Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref())?;
-    let (roi_in, roi_shape, full_in, full_shape) = prepared_inputs(cfg, 0, opts.inference_frames, detector.fixed_input)?;
+    let (roi_in, roi_shape, full_in, full_shape) =
+        prepared_inputs(cfg, 0, opts.inference_frames, detector.fixed_input)?;
     let roi_ms = time_inference(&mut detector, &roi_in, roi_shape, 2)?;
     let full_ms = time_inference(&mut detector, &full_in, full_shape, 2)?;
     let inference_only_fps = 1000.0 / roi_ms;
@@ -198,9 +243,14 @@ fn recording_cost(cfg: &Config, names: &[String], frames: u64) -> anyhow::Result
     let (c0, _) = process_usage();
     let plain = run_streams(cfg, names.to_vec(), frames, true, None).context("real-time run without recording")?;
     let (c1, _) = process_usage();
-    let recorded = run_streams_recording(cfg, names.to_vec(), frames, true, None, Some(&file)).context("real-time run with recording")?;
+    let recorded = run_streams_recording(cfg, names.to_vec(), frames, true, None, Some(&file))
+        .context("real-time run with recording")?;
     let (c2, _) = process_usage();
-    let own = recorded.recording.as_ref().map_or(0.0, |s| (s.writer_cpu_ns.load(std::sync::atomic::Ordering::Relaxed) + s.producer_ns.load(std::sync::atomic::Ordering::Relaxed)) as f64 / 1e9);
+    let own = recorded.recording.as_ref().map_or(0.0, |s| {
+        (s.writer_cpu_ns.load(std::sync::atomic::Ordering::Relaxed)
+            + s.producer_ns.load(std::sync::atomic::Ordering::Relaxed)) as f64
+            / 1e9
+    });
     let bytes = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
     let _ = std::fs::remove_file(&file);
     let (cpu_plain, cpu_rec) = (c1 - c0, c2 - c1);
@@ -243,7 +293,10 @@ pub struct Args {
 
 pub fn run_command(a: Args) -> anyhow::Result<()> {
     let cfg = Config::load(&a.config)?;
-    let r = run(&cfg, &BenchOptions { frames: a.frames, inference_frames: a.inference_frames, realtime_seconds: a.realtime_seconds })?;
+    let r = run(
+        &cfg,
+        &BenchOptions { frames: a.frames, inference_frames: a.inference_frames, realtime_seconds: a.realtime_seconds },
+    )?;
     if a.json {
         println!("{r}");
     } else {

@@ -39,7 +39,16 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         let what = format!("camera '{}'", c.name);
         let cal = &c.calibration;
         let model = if cal.homography.is_some() { "ground plane" } else { "1-D line" };
-        out.push(ok(&what, format!("calibration {} ({model}; 1-D fit {:?}, k = {}; calibrated up to {:.0} m)", cal.path.display(), cal.distance.basis, cal.distance.order(), cal.max_distance_m())));
+        out.push(ok(
+            &what,
+            format!(
+                "calibration {} ({model}; 1-D fit {:?}, k = {}; calibrated up to {:.0} m)",
+                cal.path.display(),
+                cal.distance.basis,
+                cal.distance.order(),
+                cal.max_distance_m()
+            ),
+        ));
         if let Some(w) = cal.ground_warning() {
             out.push(warn(&what, w));
         }
@@ -63,7 +72,10 @@ pub fn findings(path: &Path) -> Vec<Finding> {
             }
         }
         match &c.source {
-            SourceConfig::V4l2 { device, .. } if !Path::new(device).exists() => out.push(bad(&what, format!("V4L2 device {device} does not exist (camera unplugged? udev rule installed?)"))),
+            SourceConfig::V4l2 { device, .. } if !Path::new(device).exists() => out.push(bad(
+                &what,
+                format!("V4L2 device {device} does not exist (camera unplugged? udev rule installed?)"),
+            )),
             _ => match polecam::capture::open_source(&c.source, |p| cfg.resolve(p)) {
                 Ok(s) => out.push(ok(&what, format!("source {} opens", s.describe()))),
                 Err(e) => out.push(bad(&what, e.to_string())),
@@ -73,24 +85,44 @@ pub fn findings(path: &Path) -> Vec<Finding> {
     match polecam::detect::Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref()) {
         Ok(d) => {
             let f = if d.providers.fell_back() { warn } else { ok };
-            out.push(ok("model", format!("{} loads; input {:?}", d.model_path.display(), d.fixed_input.map_or("dynamic H/W".to_string(), |s| format!("{}x{}", s.0, s.1)))));
+            out.push(ok(
+                "model",
+                format!(
+                    "{} loads; input {:?}",
+                    d.model_path.display(),
+                    d.fixed_input.map_or("dynamic H/W".to_string(), |s| format!("{}x{}", s.0, s.1))
+                ),
+            ));
             out.push(f("execution provider", d.providers.summary()));
         }
         Err(e) => out.push(bad("model / runtime", e.to_string())),
     }
     if let Some(url) = &cfg.obu.url {
         match v2x::link::parse_obu_url(url) {
-            Ok(v2x::link::ObuUrl::Udp(a)) => match std::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(a)).and_then(|s| s.connect(a)) {
-                Ok(()) => out.push(ok("OBU", format!("{url} resolves to {a} and a socket connects (UDP cannot tell whether the OBU listens)"))),
+            Ok(v2x::link::ObuUrl::Udp(a)) => match std::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(a))
+                .and_then(|s| s.connect(a))
+            {
+                Ok(()) => out.push(ok(
+                    "OBU",
+                    format!("{url} resolves to {a} and a socket connects (UDP cannot tell whether the OBU listens)"),
+                )),
                 Err(e) => out.push(bad("OBU", format!("{url}: {e}"))),
             },
             Ok(v2x::link::ObuUrl::Ethernet(iface)) => {
                 // Opening the packet socket needs a runtime for its reactor registration.
-                let opened = tokio::runtime::Builder::new_current_thread().enable_io().build().map_err(|e| e.to_string()).and_then(|rt| {
-                    rt.block_on(async { v2x::ethernet::PacketSocket::open(&iface).map(|s| s.mac()).map_err(|e| e.to_string()) })
-                });
+                let opened = tokio::runtime::Builder::new_current_thread()
+                    .enable_io()
+                    .build()
+                    .map_err(|e| e.to_string())
+                    .and_then(|rt| {
+                        rt.block_on(async {
+                            v2x::ethernet::PacketSocket::open(&iface).map(|s| s.mac()).map_err(|e| e.to_string())
+                        })
+                    });
                 match opened {
-                    Ok(m) => out.push(ok("OBU", format!("{url}: raw GN frames from MAC {}", v2x::link::Peer::Ethernet(m)))),
+                    Ok(m) => {
+                        out.push(ok("OBU", format!("{url}: raw GN frames from MAC {}", v2x::link::Peer::Ethernet(m))))
+                    }
                     Err(e) => out.push(bad("OBU", e)),
                 }
             }
@@ -99,13 +131,21 @@ pub fn findings(path: &Path) -> Vec<Finding> {
     } else {
         // The demo (and a bench set-up) give the OBU on the command line (`polecam run --obu`);
         // a unit in the field sets [obu] url. Worth a warning, not a failure.
-        out.push(warn("OBU", "no [obu] url: CPMs are built but not sent unless `polecam run --obu udp://HOST:PORT` names the OBU"));
+        out.push(warn(
+            "OBU",
+            "no [obu] url: CPMs are built but not sent unless `polecam run --obu udp://HOST:PORT` names the OBU",
+        ));
     }
     if let Some(url) = &cfg.mqtt.url {
         // A real CONNECT with the configured id, credentials and TLS: what the unit will do.
         // A broker that is not there now is a warning (the unit starts and keeps retrying: the
         // OBU path must not wait for the backend); one that answers and refuses is a fault.
-        let topic = cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, cfg.pole.station_id);
+        let topic = cfg.mqtt.topics().message(
+            v2x::framing::MessageKind::Cpm,
+            cfg.pole.lat_deg,
+            cfg.pole.lon_deg,
+            cfg.pole.station_id,
+        );
         match cfg.mqtt.options(&format!("polecam-{}-check", cfg.pole.station_id), None, |p| cfg.resolve(p)) {
             Err(e) => out.push(bad("MQTT", e)),
             Ok(o) => match tokio::runtime::Builder::new_current_thread().enable_all().build() {
@@ -127,7 +167,10 @@ pub fn findings(path: &Path) -> Vec<Finding> {
                 format!(
                     "{mode:?}: {} trusted authorities{}",
                     v.trusted_authorities(),
-                    signer.map_or(String::new(), |s| format!("; signing with ticket {}", hex8(&s.certificate().digest())))
+                    signer.map_or(String::new(), |s| format!(
+                        "; signing with ticket {}",
+                        hex8(&s.certificate().digest())
+                    ))
                 ),
             )),
             (Err(e), _) | (_, Err(e)) => out.push(bad("security", e)),
@@ -153,7 +196,18 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let findings = findings(&a.config);
     for f in &findings {
-        println!("{} {}: {}", if !f.ok { "FAIL" } else if f.warning { "warn" } else { "ok  " }, f.what, f.detail);
+        println!(
+            "{} {}: {}",
+            if !f.ok {
+                "FAIL"
+            } else if f.warning {
+                "warn"
+            } else {
+                "ok  "
+            },
+            f.what,
+            f.detail
+        );
     }
     let failed = findings.iter().filter(|f| !f.ok).count();
     if failed > 0 {

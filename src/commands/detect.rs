@@ -47,7 +47,11 @@ fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
 }
 
 fn parse_rect(s: &str) -> Result<(u32, u32, u32, u32), String> {
-    let v: Vec<u32> = s.split(',').map(|p| p.trim().parse::<u32>()).collect::<Result<_, _>>().map_err(|_| format!("'{s}' is not X,Y,W,H"))?;
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<u32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("'{s}' is not X,Y,W,H"))?;
     match v[..] {
         [x, y, w, h] if w > 0 && h > 0 => Ok((x, y, w, h)),
         _ => Err(format!("'{s}' is not X,Y,W,H with positive W and H")),
@@ -56,16 +60,33 @@ fn parse_rect(s: &str) -> Result<(u32, u32, u32, u32), String> {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let model = a.model.unwrap_or_else(polecam::assets::default_model);
-    let img = imgcodecs::imread(a.image.as_os_str(), imgcodecs::IMREAD_COLOR).with_context(|| format!("image {}", a.image.display()))?;
+    let img = imgcodecs::imread(a.image.as_os_str(), imgcodecs::IMREAD_COLOR)
+        .with_context(|| format!("image {}", a.image.display()))?;
     if img.empty() {
         return Err(anyhow!("image {}: not a readable image file", a.image.display()));
     }
     // Every class, on the CPU: the command compares detectors, not the site's filter.
-    let mcfg = ModelConfig { execution_providers: vec!["cpu".into()], confidence: a.confidence, nms_iou: a.iou, classes: Vec::new(), ..ModelConfig::default() };
+    let mcfg = ModelConfig {
+        execution_providers: vec!["cpu".into()],
+        confidence: a.confidence,
+        nms_iou: a.iou,
+        classes: Vec::new(),
+        ..ModelConfig::default()
+    };
     let roi = a.roi.map(|(x, y, width, height)| RoiConfig { x, y, width, height, polygon: Vec::new() });
-    let mut path = CameraPath::new("detect", &model, &mcfg, a.onnxruntime_library.as_deref(), &TrackerConfig::default(), IdAllocator::shared(), roi, InputSizing::Given(a.input))?;
+    let mut path = CameraPath::new(
+        "detect",
+        &model,
+        &mcfg,
+        a.onnxruntime_library.as_deref(),
+        &TrackerConfig::default(),
+        IdAllocator::shared(),
+        roi,
+        InputSizing::Given(a.input),
+    )?;
     let (w, h) = (img.cols() as u32, img.rows() as u32);
-    let bytes = polecam::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", a.image.display()))?;
+    let bytes =
+        polecam::capture::frame_bytes(&img).ok_or_else(|| anyhow!("image {}: not 8-bit BGR", a.image.display()))?;
     path.detect(bytes, w, h).map_err(|e| anyhow!("--roi / image {}: {e}", a.image.display()))?;
     let dets = path.detections();
     if a.json {
@@ -86,7 +107,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         println!("{} ({}x{} → input {iw}x{ih}, {})", a.image.display(), w, h, path.providers().summary());
         for d in dets {
             let b = d.bbox;
-            println!("{:>14} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]", class_name(d.class_id), d.confidence, b.x1, b.y1, b.x2, b.y2);
+            println!(
+                "{:>14} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]",
+                class_name(d.class_id),
+                d.confidence,
+                b.x1,
+                b.y1,
+                b.x2,
+                b.y2
+            );
         }
     }
     Ok(())

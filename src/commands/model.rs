@@ -139,7 +139,10 @@ fn sources(paths: &[PathBuf]) -> anyhow::Result<Vec<Source>> {
     let mut files = Vec::new();
     for p in paths {
         if p.is_dir() {
-            let mut in_dir: Vec<PathBuf> = std::fs::read_dir(p).with_context(|| format!("{}", p.display()))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+            let mut in_dir: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("{}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .collect();
             in_dir.sort();
             files.extend(in_dir.into_iter().filter(|f| f.is_file()));
         } else if p.is_file() {
@@ -154,7 +157,8 @@ fn sources(paths: &[PathBuf]) -> anyhow::Result<Vec<Source>> {
         if IMAGE_EXT.contains(&ext.as_str()) {
             out.push(Source::Image(f));
         } else if VIDEO_EXT.contains(&ext.as_str()) {
-            let cap = videoio::VideoCapture::from_file(f.to_string_lossy().into_owned(), videoio::CAP_ANY).with_context(|| format!("{}", f.display()))?;
+            let cap = videoio::VideoCapture::from_file(f.to_string_lossy().into_owned(), videoio::CAP_ANY)
+                .with_context(|| format!("{}", f.display()))?;
             if !cap.is_opened().unwrap_or(false) {
                 bail!("{}: OpenCV cannot open this video", f.display());
             }
@@ -166,7 +170,10 @@ fn sources(paths: &[PathBuf]) -> anyhow::Result<Vec<Source>> {
         }
     }
     if out.iter().map(Source::frames).sum::<usize>() == 0 {
-        bail!("{}: no frames (images .jpg/.png, videos .mp4/.mkv/.avi/.mov, recordings .mcap)", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+        bail!(
+            "{}: no frames (images .jpg/.png, videos .mp4/.mkv/.avi/.mov, recordings .mcap)",
+            paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
     }
     Ok(out)
 }
@@ -183,7 +190,8 @@ fn sample_frames(paths: &[PathBuf], n: usize, phase: f64) -> anyhow::Result<Vec<
     let mut out = Vec::with_capacity(n);
     let mut offset = 0;
     for s in &srcs {
-        let here: Vec<usize> = picks.iter().filter(|&&p| p >= offset && p < offset + s.frames()).map(|p| p - offset).collect();
+        let here: Vec<usize> =
+            picks.iter().filter(|&&p| p >= offset && p < offset + s.frames()).map(|p| p - offset).collect();
         offset += s.frames();
         if here.is_empty() {
             continue;
@@ -231,7 +239,12 @@ fn bgr(m: &cv_core::Mat, label: &str) -> anyhow::Result<(Vec<u8>, u32, u32)> {
 
 /// The camera paths that build the product's inputs for `model`: one per configured camera
 /// (its ROI and far field), or one over the whole frame.
-fn input_paths(model: &Path, config: Option<&Path>, library: Option<&Path>, intra_threads: usize) -> anyhow::Result<Vec<CameraPath>> {
+fn input_paths(
+    model: &Path,
+    config: Option<&Path>,
+    library: Option<&Path>,
+    intra_threads: usize,
+) -> anyhow::Result<Vec<CameraPath>> {
     match config {
         Some(cfg_path) => {
             let mut cfg = Config::load(cfg_path)?;
@@ -247,7 +260,16 @@ fn input_paths(model: &Path, config: Option<&Path>, library: Option<&Path>, intr
         None => {
             // Vehicles and people (what the site's filter keeps and the privacy mask needs).
             let mcfg = ModelConfig { execution_providers: vec!["cpu".into()], intra_threads, ..ModelConfig::default() };
-            Ok(vec![CameraPath::new("model", model, &mcfg, library, &TrackerConfig::default(), IdAllocator::shared(), None, InputSizing::Config)?])
+            Ok(vec![CameraPath::new(
+                "model",
+                model,
+                &mcfg,
+                library,
+                &TrackerConfig::default(),
+                IdAllocator::shared(),
+                None,
+                InputSizing::Config,
+            )?])
         }
     }
 }
@@ -270,7 +292,8 @@ fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
     let mut paths = input_paths(&a.model, a.config.as_deref(), a.onnxruntime_library.as_deref(), 1)?;
     let work = WorkDir::new()?;
     // Every other frame is held back (up to --holdback-frames), so both sets span the footage.
-    let holdback_every = if a.holdback_frames == 0 { usize::MAX } else { (frames.len() / a.holdback_frames.min(frames.len())).max(2) };
+    let holdback_every =
+        if a.holdback_frames == 0 { usize::MAX } else { (frames.len() / a.holdback_frames.min(frames.len())).max(2) };
     let (mut tensors, mut held) = (Vec::new(), 0);
     for (k, (label, m)) in frames.iter().enumerate() {
         let (bytes, w, h) = bgr(m, label)?;
@@ -299,24 +322,48 @@ fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
     }
     let manifest = work.path().join("manifest.json");
     let frames_from: Vec<String> = a.frames.iter().map(|p| p.display().to_string()).collect();
-    std::fs::write(&manifest, serde_json::to_vec_pretty(&serde_json::json!({ "tensors": tensors, "frames_from": frames_from }))?)?;
+    std::fs::write(
+        &manifest,
+        serde_json::to_vec_pretty(&serde_json::json!({ "tensors": tensors, "frames_from": frames_from }))?,
+    )?;
     let script = work.path().join("quantize.py");
     std::fs::write(&script, QUANTIZE_PY)?;
     let python = polecam::assets::python();
-    eprintln!("quantizing {} on {} inputs ({} held back) with {} ...", a.model.display(), tensors.len(), tensors.iter().filter(|t| t["split"] == "holdback").count(), python.display());
+    eprintln!(
+        "quantizing {} on {} inputs ({} held back) with {} ...",
+        a.model.display(),
+        tensors.len(),
+        tensors.iter().filter(|t| t["split"] == "holdback").count(),
+        python.display()
+    );
     let out = Command::new(&python)
         .arg(&script)
-        .args(["--manifest", &manifest.to_string_lossy(), "--model", &a.model.to_string_lossy(), "--out", &a.out.to_string_lossy(), "--method", &a.method])
+        .args([
+            "--manifest",
+            &manifest.to_string_lossy(),
+            "--model",
+            &a.model.to_string_lossy(),
+            "--out",
+            &a.out.to_string_lossy(),
+            "--method",
+            &a.method,
+        ])
         .stderr(std::process::Stdio::inherit())
         .output()
-        .with_context(|| format!("running {} (set POLECAM_PYTHON, or run bash scripts/setup.sh for .venv)", python.display()))?;
+        .with_context(|| {
+            format!("running {} (set POLECAM_PYTHON, or run bash scripts/setup.sh for .venv)", python.display())
+        })?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     for line in stdout.lines() {
         if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
             if let Some(c) = v.get("candidate") {
                 eprintln!(
                     "  {:22} agreement with FP32 on the hold-back inputs: recall {} precision {} F1 {} ({} s)",
-                    c["method"].as_str().unwrap_or("?"), fmt3(&c["recall_vs_fp32"]), fmt3(&c["precision_vs_fp32"]), fmt3(&c["f1_vs_fp32"]), c["seconds"]
+                    c["method"].as_str().unwrap_or("?"),
+                    fmt3(&c["recall_vs_fp32"]),
+                    fmt3(&c["precision_vs_fp32"]),
+                    fmt3(&c["f1_vs_fp32"]),
+                    c["seconds"]
                 );
             }
         }
@@ -334,8 +381,13 @@ struct WorkDir(PathBuf);
 
 impl WorkDir {
     fn new() -> anyhow::Result<Self> {
-        let dir = std::env::temp_dir().join(format!("polecam-quantize-{}-{}", std::process::id(), std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos())));
-        std::fs::create_dir_all(&dir).with_context(|| format!("a temporary folder for the calibration tensors ({})", dir.display()))?;
+        let dir = std::env::temp_dir().join(format!(
+            "polecam-quantize-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos())
+        ));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("a temporary folder for the calibration tensors ({})", dir.display()))?;
         Ok(Self(dir))
     }
     fn path(&self) -> &Path {
@@ -432,7 +484,11 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Every frame through `model` at the product's input: detections per frame (frame pixels),
 /// median inference ms, the input size.
-fn detect_all(model: &Path, frames: &[(String, Vec<u8>, u32, u32)], a: &EvaluateArgs) -> anyhow::Result<(Vec<Vec<Detection>>, f64, String)> {
+fn detect_all(
+    model: &Path,
+    frames: &[(String, Vec<u8>, u32, u32)],
+    a: &EvaluateArgs,
+) -> anyhow::Result<(Vec<Vec<Detection>>, f64, String)> {
     let mut paths = input_paths(model, a.config.as_deref(), a.onnxruntime_library.as_deref(), 1)?;
     let path = paths.first_mut().ok_or_else(|| anyhow!("--config: no camera"))?;
     let (mut dets, mut times) = (Vec::with_capacity(frames.len()), Vec::with_capacity(frames.len()));
@@ -468,7 +524,8 @@ fn accuracy_bench(model: &Path, a: &EvaluateArgs) -> anyhow::Result<serde_json::
         bail!("accuracy bench on {} failed ({})", model.display(), out.status);
     }
     let last = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or("").to_string();
-    let v: serde_json::Value = serde_json::from_str(&last).with_context(|| format!("accuracy bench on {}: its last line is not JSON", model.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&last)
+        .with_context(|| format!("accuracy bench on {}: its last line is not JSON", model.display()))?;
     Ok(v["variants"][&a.variant].clone())
 }
 
@@ -479,23 +536,37 @@ fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
         }
     }
     let footage = if a.footage.is_empty() { vec![polecam::assets::default_footage_dir()] } else { a.footage.clone() };
-    let frames: Vec<(String, Vec<u8>, u32, u32)> =
-        sample_frames(&footage, a.frames, 0.25)?.into_iter().map(|(label, m)| bgr(&m, &label).map(|(b, w, h)| (label, b, w, h))).collect::<anyhow::Result<_>>()?;
+    let frames: Vec<(String, Vec<u8>, u32, u32)> = sample_frames(&footage, a.frames, 0.25)?
+        .into_iter()
+        .map(|(label, m)| bgr(&m, &label).map(|(b, w, h)| (label, b, w, h)))
+        .collect::<anyhow::Result<_>>()?;
     let reference = a.reference.clone().unwrap_or_else(|| a.models[0].clone());
-    eprintln!("reference {} on {} frames of {}", reference.display(), frames.len(), footage.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    eprintln!(
+        "reference {} on {} frames of {}",
+        reference.display(),
+        frames.len(),
+        footage.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    );
     let (ref_dets, ref_ms, _) = detect_all(&reference, &frames, &a)?;
     let ref_total: usize = ref_dets.iter().map(Vec::len).sum();
     let mut results = Vec::new();
     for model in &a.models {
-        let (dets, ms, input) = if *model == reference { (ref_dets.clone(), ref_ms, detect_all(model, &frames[..1], &a)?.2) } else { detect_all(model, &frames, &a)? };
-        let (mut all, mut by_class, mut by_size) = (Agreement::default(), BTreeMap::<String, Agreement>::new(), BTreeMap::<String, Agreement>::new());
+        let (dets, ms, input) = if *model == reference {
+            (ref_dets.clone(), ref_ms, detect_all(model, &frames[..1], &a)?.2)
+        } else {
+            detect_all(model, &frames, &a)?
+        };
+        let (mut all, mut by_class, mut by_size) =
+            (Agreement::default(), BTreeMap::<String, Agreement>::new(), BTreeMap::<String, Agreement>::new());
         for (r, c) in ref_dets.iter().zip(&dets) {
             let matched = match_boxes(r, c);
             all.reference += r.len();
             all.candidate += c.len();
             all.matched += matched.iter().filter(|&&m| m).count();
             for (d, m) in r.iter().zip(&matched) {
-                for (map, key) in [(&mut by_class, class_name(d.class_id).to_string()), (&mut by_size, size_class(d).to_string())] {
+                for (map, key) in
+                    [(&mut by_class, class_name(d.class_id).to_string()), (&mut by_size, size_class(d).to_string())]
+                {
                     let e = map.entry(key).or_default();
                     e.reference += 1;
                     e.matched += *m as usize;
@@ -528,14 +599,19 @@ fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     }
     print_table(&results, &reference);
     if a.json {
-        println!("{}", serde_json::json!({ "reference": reference.display().to_string(), "frames": frames.len(), "models": results }));
+        println!(
+            "{}",
+            serde_json::json!({ "reference": reference.display().to_string(), "frames": frames.len(), "models": results })
+        );
     }
     Ok(())
 }
 
 fn print_table(results: &[ModelResult], reference: &Path) {
     let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
-    let acc = |r: &ModelResult, k: &str| r.accuracy.as_ref().and_then(|v| v.get(k)).map_or("-".to_string(), |v| v.to_string());
+    let acc = |r: &ModelResult, k: &str| {
+        r.accuracy.as_ref().and_then(|v| v.get(k)).map_or("-".to_string(), |v| v.to_string())
+    };
     println!("reference for agreement: {}\n", reference.display());
     println!("| model | input | inference ms | rate × ref | detections | agreement recall / precision | small / medium / large recall | recall 0-40 / 40-80 / 80-120 m | recall 0-80 m | first detection m | distance p95 40-80 % | speed MAE km/h | confidence coverage |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
@@ -548,15 +624,37 @@ fn print_table(results: &[ModelResult], reference: &Path) {
         let size = |k: &str| f(r.agreement_by_size.get(k).and_then(Agreement::recall));
         println!(
             "| {name} | {} | {:.1} | {:.2} | {} | {} / {} | {} / {} / {} | {} / {} / {} | {} | {} | {} | {} | {} |",
-            r.input, r.inference_ms_median, r.rate_vs_reference, r.detections, f(r.agreement.recall()), f(r.agreement.precision()),
-            size("small"), size("medium"), size("large"),
-            acc(r, "recall_0_40"), acc(r, "recall_40_80"), acc(r, "recall_80_120"), acc(r, "recall_0_80"), acc(r, "first_detection_m"),
-            acc(r, "distance_p95_pct_40_80"), acc(r, "speed_mae_kmh"), acc(r, "confidence_coverage")
+            r.input,
+            r.inference_ms_median,
+            r.rate_vs_reference,
+            r.detections,
+            f(r.agreement.recall()),
+            f(r.agreement.precision()),
+            size("small"),
+            size("medium"),
+            size("large"),
+            acc(r, "recall_0_40"),
+            acc(r, "recall_40_80"),
+            acc(r, "recall_80_120"),
+            acc(r, "recall_0_80"),
+            acc(r, "first_detection_m"),
+            acc(r, "distance_p95_pct_40_80"),
+            acc(r, "speed_mae_kmh"),
+            acc(r, "confidence_coverage")
         );
     }
     println!("\nby class (agreement recall / precision against the reference):");
     for r in results.iter().filter(|r| !r.detects_nothing) {
-        let parts: Vec<String> = r.agreement_by_class.iter().filter(|(_, a)| a.reference + a.candidate > 0).map(|(k, a)| format!("{k} {} / {} (n={})", f(a.recall()), f(a.precision()), a.reference)).collect();
-        println!("  {}: {}", Path::new(&r.model).file_name().map_or(r.model.clone(), |n| n.to_string_lossy().into_owned()), parts.join(", "));
+        let parts: Vec<String> = r
+            .agreement_by_class
+            .iter()
+            .filter(|(_, a)| a.reference + a.candidate > 0)
+            .map(|(k, a)| format!("{k} {} / {} (n={})", f(a.recall()), f(a.precision()), a.reference))
+            .collect();
+        println!(
+            "  {}: {}",
+            Path::new(&r.model).file_name().map_or(r.model.clone(), |n| n.to_string_lossy().into_owned()),
+            parts.join(", ")
+        );
     }
 }

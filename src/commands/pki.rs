@@ -33,17 +33,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     match a.action {
         Action::Init { out, days, region } => {
             if !(1..=2730).contains(&days) {
-                return Err(anyhow!("--days {days}: must be 1..2730 (the validity is counted in hours, at most 65535)"));
+                return Err(anyhow!(
+                    "--days {days}: must be 1..2730 (the validity is counted in hours, at most 65535)"
+                ));
             }
             let region = match region {
                 None => None,
                 Some(r) => {
-                    let v: Vec<f64> = r.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| anyhow!("--region '{r}': {e}"))?;
+                    let v: Vec<f64> = r
+                        .split(',')
+                        .map(|x| x.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|e| anyhow!("--region '{r}': {e}"))?;
                     match v[..] {
-                        [lat, lon, radius_m] if lat.abs() <= 90.0 && lon.abs() <= 180.0 && (1.0..=65_535.0).contains(&radius_m) => {
+                        [lat, lon, radius_m]
+                            if lat.abs() <= 90.0 && lon.abs() <= 180.0 && (1.0..=65_535.0).contains(&radius_m) =>
+                        {
                             Some(v2x::security::CircularRegion { lat_deg: lat, lon_deg: lon, radius_m })
                         }
-                        _ => return Err(anyhow!("--region '{r}': expected LAT,LON,RADIUS_M with a radius of 1..65535 m")),
+                        _ => {
+                            return Err(anyhow!(
+                                "--region '{r}': expected LAT,LON,RADIUS_M with a radius of 1..65535 m"
+                            ))
+                        }
                     }
                 }
             };

@@ -60,9 +60,20 @@ pub fn run(cfg: &Config, frames: u64, cameras: Vec<String>) -> anyhow::Result<So
     let (tx, rx) = crossbeam_channel::bounded(1);
     let cfg2 = cfg.clone();
     let runner = std::thread::spawn(move || {
-        pipeline::run(cfg2, RunOptions { frames: Some(frames), realtime: Some(false), looping: Some(true), cameras, observe: Some(tx), ..Default::default() })
+        pipeline::run(
+            cfg2,
+            RunOptions {
+                frames: Some(frames),
+                realtime: Some(false),
+                looping: Some(true),
+                cameras,
+                observe: Some(tx),
+                ..Default::default()
+            },
+        )
     });
-    let (views, table) = rx.recv_timeout(Duration::from_secs(60)).map_err(|_| anyhow::anyhow!("pipeline did not start"))?;
+    let (views, table) =
+        rx.recv_timeout(Duration::from_secs(60)).map_err(|_| anyhow::anyhow!("pipeline did not start"))?;
     let start = Instant::now();
     let capacity: usize = views.iter().map(|v| v.queue.capacity()).sum();
     let mut samples = Vec::new();
@@ -83,8 +94,10 @@ pub fn run(cfg: &Config, frames: u64, cameras: Vec<String>) -> anyhow::Result<So
     let window = |a: usize, b: usize| &samples[a.min(n)..b.min(n).max(a.min(n))];
     let early = window(n / 10, (n / 5).max(n / 10 + 1));
     let late = window(n - n / 5, n);
-    let (mut re, mut rl): (Vec<f64>, Vec<f64>) = (early.iter().map(|s| s.rss_mib).collect(), late.iter().map(|s| s.rss_mib).collect());
-    let (mut fe, mut fl): (Vec<usize>, Vec<usize>) = (early.iter().map(|s| s.fds).collect(), late.iter().map(|s| s.fds).collect());
+    let (mut re, mut rl): (Vec<f64>, Vec<f64>) =
+        (early.iter().map(|s| s.rss_mib).collect(), late.iter().map(|s| s.rss_mib).collect());
+    let (mut fe, mut fl): (Vec<usize>, Vec<usize>) =
+        (early.iter().map(|s| s.fds).collect(), late.iter().map(|s| s.fds).collect());
     let rss_mib_early = median(&mut re).unwrap_or(f64::NAN);
     let rss_mib_late = median(&mut rl).unwrap_or(f64::NAN);
     let fds_early = median(&mut fe).unwrap_or(0);

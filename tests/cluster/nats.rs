@@ -90,7 +90,15 @@ impl Cluster {
         let n = &mut self.nodes[i];
         assert!(n.child.is_none(), "node {i} already running");
         let log = std::fs::OpenOptions::new().create(true).append(true).open(&n.log).unwrap();
-        n.child = Some(Command::new(nats_binary()).arg("-c").arg(&n.config).stdout(Stdio::null()).stderr(log).spawn().expect("start nats-server"));
+        n.child = Some(
+            Command::new(nats_binary())
+                .arg("-c")
+                .arg(&n.config)
+                .stdout(Stdio::null())
+                .stderr(log)
+                .spawn()
+                .expect("start nats-server"),
+        );
     }
 
     fn wait_listening(&mut self, i: usize) {

@@ -29,7 +29,12 @@ impl WebDriver {
     /// Starts chromedriver and a headless Chromium session with its profile in `profile`.
     pub fn start(profile: &std::path::Path) -> Self {
         let port = free_port();
-        let driver = Command::new("chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("chromedriver (apt-get install chromium-driver)");
+        let driver = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver (apt-get install chromium-driver)");
         let driver = Killed(driver);
         let base = format!("http://127.0.0.1:{port}");
         let deadline = Instant::now() + Duration::from_secs(20);
@@ -55,7 +60,9 @@ impl WebDriver {
         };
         match r {
             Ok(resp) => resp.into_json().unwrap(),
-            Err(ureq::Error::Status(code, resp)) => panic!("webdriver {method} {path}: {code} {}", resp.into_string().unwrap_or_default()),
+            Err(ureq::Error::Status(code, resp)) => {
+                panic!("webdriver {method} {path}: {code} {}", resp.into_string().unwrap_or_default())
+            }
             Err(e) => panic!("webdriver {method} {path}: {e}"),
         }
     }
@@ -82,7 +89,10 @@ impl WebDriver {
 
     pub fn text(&self, css: &str) -> String {
         let id = self.element(css);
-        self.call("GET", &format!("/session/{}/element/{id}/text", self.sid), None)["value"].as_str().unwrap_or("").to_string()
+        self.call("GET", &format!("/session/{}/element/{id}/text", self.sid), None)["value"]
+            .as_str()
+            .unwrap_or("")
+            .to_string()
     }
 
     /// Waits up to 20 s until the text at `css` satisfies `pred`; returns it.

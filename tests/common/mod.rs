@@ -37,7 +37,9 @@ pub fn polecam() -> Command {
 /// append sections and write it anywhere.
 pub fn demo_config_text() -> String {
     let repo = repo();
-    let text = std::fs::read_to_string(repo.join("configs/demo.toml")).unwrap().replace("../calibration/", &format!("{}/calibration/", repo.display()));
+    let text = std::fs::read_to_string(repo.join("configs/demo.toml"))
+        .unwrap()
+        .replace("../calibration/", &format!("{}/calibration/", repo.display()));
     let start = text.find("[telemetry]\n").expect("demo.toml has a [telemetry] section");
     let end = start + text[start..].find("\n\n").expect("a blank line after [telemetry]");
     format!("{}{}", &text[..start], &text[end + 2..])

@@ -42,10 +42,31 @@ fn openssl(dir: &Path, args: &[&str]) {
 impl TestPki {
     /// EC P-256 keys (PKCS#8), X.509 v3 with the extensions rustls/webpki require.
     pub fn generate(dir: &Path) -> Self {
-        let key = |name: &str| openssl(dir, &["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", name]);
+        let key = |name: &str| {
+            openssl(dir, &["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", name])
+        };
         for (k, c, cn) in [("ca.key", "ca.pem", "polecam test CA"), ("other-ca.key", "other-ca.pem", "unrelated CA")] {
             key(k);
-            openssl(dir, &["req", "-x509", "-new", "-key", k, "-out", c, "-days", "2", "-subj", &format!("/CN={cn}"), "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign"]);
+            openssl(
+                dir,
+                &[
+                    "req",
+                    "-x509",
+                    "-new",
+                    "-key",
+                    k,
+                    "-out",
+                    c,
+                    "-days",
+                    "2",
+                    "-subj",
+                    &format!("/CN={cn}"),
+                    "-addext",
+                    "basicConstraints=critical,CA:TRUE",
+                    "-addext",
+                    "keyUsage=critical,keyCertSign,cRLSign",
+                ],
+            );
         }
         for (name, ext) in [("server", "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"), ("client", "extendedKeyUsage=clientAuth\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n")] {
             key(&format!("{name}.key"));
@@ -85,7 +106,12 @@ impl Broker {
         let port = free_port();
         let passwd = dir.join("passwd");
         std::fs::write(&passwd, "").unwrap();
-        let st = Command::new("mosquitto_passwd").args(["-b"]).arg(&passwd).args([user, password]).output().expect("mosquitto_passwd (package mosquitto)");
+        let st = Command::new("mosquitto_passwd")
+            .args(["-b"])
+            .arg(&passwd)
+            .args([user, password])
+            .output()
+            .expect("mosquitto_passwd (package mosquitto)");
         assert!(st.status.success(), "mosquitto_passwd: {}", String::from_utf8_lossy(&st.stderr));
         let conf = format!(
             "listener {port} 127.0.0.1\nallow_anonymous false\npassword_file {}\ncafile {}\ncertfile {}\nkeyfile {}\nrequire_certificate true\ntls_version tlsv1.2\n",
@@ -101,7 +127,11 @@ impl Broker {
         let config = dir.join(format!("mosquitto-{port}.conf"));
         // Started as root, mosquitto drops to user "mosquitto", who cannot read the test's
         // private temporary folder: stay root then (the option has no effect otherwise).
-        let is_root = Command::new("id").arg("-u").output().map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0").unwrap_or(false);
+        let is_root = Command::new("id")
+            .arg("-u")
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+            .unwrap_or(false);
         let listener = if is_root { format!("user root\n{listener}") } else { listener.to_string() };
         let log = dir.join(format!("mosquitto-{port}.log"));
         std::fs::write(&config, format!("{listener}persistence false\nset_tcp_nodelay true\nlog_dest file {}\nlog_type error\nlog_type warning\nlog_type notice\nmax_queued_messages 10000\n", log.display())).unwrap();
@@ -113,14 +143,25 @@ impl Broker {
     /// (Re)starts the broker on the same port and waits until it accepts connections.
     pub fn start(&mut self) {
         assert!(self.child.is_none(), "broker already running");
-        let child = Command::new(mosquitto_binary()).arg("-c").arg(&self.config).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().expect("start mosquitto");
+        let child = Command::new(mosquitto_binary())
+            .arg("-c")
+            .arg(&self.config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start mosquitto");
         self.child = Some(child);
         let deadline = Instant::now() + Duration::from_secs(10);
         while TcpStream::connect(("127.0.0.1", self.port)).is_err() {
             if let Some(st) = self.child.as_mut().unwrap().try_wait().unwrap() {
                 panic!("mosquitto exited ({st}): {}", self.log_text());
             }
-            assert!(Instant::now() < deadline, "mosquitto did not listen on {} within 10 s: {}", self.port, self.log_text());
+            assert!(
+                Instant::now() < deadline,
+                "mosquitto did not listen on {} within 10 s: {}",
+                self.port,
+                self.log_text()
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -160,14 +201,31 @@ pub struct Subscriber {
 
 impl Subscriber {
     /// Subscribes to `filters` for at most `seconds`; waits until its subscriptions stand.
-    pub fn start(repo: &Path, asn1: &Path, port: u16, filters: &[&str], seconds: f64, out: PathBuf, extra: &[&str]) -> Self {
+    pub fn start(
+        repo: &Path,
+        asn1: &Path,
+        port: u16,
+        filters: &[&str],
+        seconds: f64,
+        out: PathBuf,
+        extra: &[&str],
+    ) -> Self {
         assert!(!out.exists(), "{} exists already", out.display());
         let mut cmd = Command::new("python3");
-        cmd.arg(repo.join("tests/mqtt/subscriber.py")).args(["--port", &port.to_string(), "--seconds", &seconds.to_string(), "--out"]).arg(&out).arg("--asn1").arg(asn1);
+        cmd.arg(repo.join("tests/mqtt/subscriber.py"))
+            .args(["--port", &port.to_string(), "--seconds", &seconds.to_string(), "--out"])
+            .arg(&out)
+            .arg("--asn1")
+            .arg(asn1);
         for f in filters {
             cmd.args(["--filter", f]);
         }
-        let child = cmd.args(extra).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().expect("python3 with paho-mqtt (scripts/setup.sh)");
+        let child = cmd
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 with paho-mqtt (scripts/setup.sh)");
         let mut s = Self { child, out };
         // (The caller gives each subscriber its own file: an old one's "ready" must not count.)
         let deadline = Instant::now() + Duration::from_secs(30);
@@ -186,7 +244,11 @@ impl Subscriber {
 
     /// What it received so far (one JSON value per line).
     pub fn lines(&self) -> Vec<serde_json::Value> {
-        std::fs::read_to_string(&self.out).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+        std::fs::read_to_string(&self.out)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
     }
 
     /// Stops it (SIGTERM, it writes what it has) and returns everything it received.

@@ -43,7 +43,16 @@ impl TrackingSettings {
 
 /// id → (video time s, u, v) of each confirmed track, in time order.
 pub fn track_video(video: &Path, s: &TrackingSettings) -> anyhow::Result<HashMap<u16, Vec<(f64, f64, f64)>>> {
-    let mut path = CameraPath::new("calibration", &s.model_path, &s.model, s.library.as_deref(), &s.tracker, IdAllocator::shared(), None, InputSizing::Given(None))?;
+    let mut path = CameraPath::new(
+        "calibration",
+        &s.model_path,
+        &s.model,
+        s.library.as_deref(),
+        &s.tracker,
+        IdAllocator::shared(),
+        None,
+        InputSizing::Given(None),
+    )?;
     let mut src = OpenCvSource::file(video)?;
     let mut mat = opencv::core::Mat::default();
     let mut out: HashMap<u16, Vec<(f64, f64, f64)>> = HashMap::new();

@@ -73,7 +73,8 @@ pub fn fit(s: &[f64], d: &[f64], basis: DistanceBasis, order: usize) -> Option<F
         .then(|| {
             let mut se = 0.0;
             for i in 0..s.len() {
-                let (si, di): (Vec<f64>, Vec<f64>) = s.iter().zip(d).enumerate().filter(|(j, _)| *j != i).map(|(_, (a, b))| (*a, *b)).unzip();
+                let (si, di): (Vec<f64>, Vec<f64>) =
+                    s.iter().zip(d).enumerate().filter(|(j, _)| *j != i).map(|(_, (a, b))| (*a, *b)).unzip();
                 let wi = lstsq(&si, &target(&di), order)?;
                 se += (eval(basis, &wi, s[i]) - d[i]).powi(2);
             }
@@ -81,7 +82,9 @@ pub fn fit(s: &[f64], d: &[f64], basis: DistanceBasis, order: usize) -> Option<F
         })
         .flatten();
     let (s_min, s_max) = s.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    let monotonic = DistanceModel::new(w.clone(), order, s_min, s_max).map(|m| m.with_basis(basis).is_increasing()).unwrap_or(false);
+    let monotonic = DistanceModel::new(w.clone(), order, s_min, s_max)
+        .map(|m| m.with_basis(basis).is_increasing())
+        .unwrap_or(false);
     Some(FitResult { basis, order, coefficients: w, residuals_m, rmse_m, max_abs_m, loo_rmse_m, monotonic })
 }
 
@@ -163,10 +166,14 @@ fn apply_h(h: &[[f64; 3]; 3], p: (f64, f64)) -> ((f64, f64), f64) {
 /// latter also along the unit road direction `along_dir`.
 pub fn fit_homography(pixels: &[(f64, f64)], ground: &[(f64, f64)], along_dir: (f64, f64)) -> Option<HomographyFit> {
     let h = homography_dlt(pixels, ground)?;
-    let residuals_m: Vec<f64> = pixels.iter().zip(ground).map(|(p, g)| {
-        let (q, _) = apply_h(&h, *p);
-        (q.0 - g.0).hypot(q.1 - g.1)
-    }).collect();
+    let residuals_m: Vec<f64> = pixels
+        .iter()
+        .zip(ground)
+        .map(|(p, g)| {
+            let (q, _) = apply_h(&h, *p);
+            (q.0 - g.0).hypot(q.1 - g.1)
+        })
+        .collect();
     let w_sign = apply_h(&h, pixels[0]).1.signum();
     if pixels.iter().any(|p| apply_h(&h, *p).1.signum() != w_sign) {
         return None; // points on both sides of the horizon: not a view of one plane
@@ -174,7 +181,8 @@ pub fn fit_homography(pixels: &[(f64, f64)], ground: &[(f64, f64)], along_dir: (
     let rmse_m = (residuals_m.iter().map(|r| r * r).sum::<f64>() / residuals_m.len() as f64).sqrt();
     let (mut se, mut se_along, mut k) = (0.0, 0.0, 0usize);
     for i in 0..pixels.len() {
-        let keep = |v: &[(f64, f64)]| v.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, q)| *q).collect::<Vec<_>>();
+        let keep =
+            |v: &[(f64, f64)]| v.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, q)| *q).collect::<Vec<_>>();
         let Some(hi) = homography_dlt(&keep(pixels), &keep(ground)) else { continue };
         let (q, _) = apply_h(&hi, pixels[i]);
         let (de, dn) = (q.0 - ground[i].0, q.1 - ground[i].1);
@@ -185,7 +193,14 @@ pub fn fit_homography(pixels: &[(f64, f64)], ground: &[(f64, f64)], along_dir: (
     if k == 0 {
         return None;
     }
-    Some(HomographyFit { h, w_sign, residuals_m, rmse_m, loo_rmse_m: (se / k as f64).sqrt(), loo_along_rmse_m: (se_along / k as f64).sqrt() })
+    Some(HomographyFit {
+        h,
+        w_sign,
+        residuals_m,
+        rmse_m,
+        loo_rmse_m: (se / k as f64).sqrt(),
+        loo_along_rmse_m: (se_along / k as f64).sqrt(),
+    })
 }
 
 /// The straight road line through points on the ground by total least squares: (a point on
@@ -263,7 +278,8 @@ mod tests {
         let c = candidates(&s, &lin);
         let best = choose(&c).unwrap();
         assert_eq!((best.basis, best.order), (DistanceBasis::Polynomial, 1), "linear data → k = 1");
-        let quad: Vec<f64> = s.iter().enumerate().map(|(i, &x)| 5.0 + 0.05 * x + 0.002 * x * x + noise(i, 0.3)).collect();
+        let quad: Vec<f64> =
+            s.iter().enumerate().map(|(i, &x)| 5.0 + 0.05 * x + 0.002 * x * x + noise(i, 0.3)).collect();
         let c = candidates(&s, &quad);
         let best = choose(&c).unwrap();
         assert_eq!(best.order, 2, "quadratic data → k = 2");
@@ -310,8 +326,14 @@ mod tests {
 
     #[test]
     fn degenerate_points_are_refused() {
-        assert!(fit(&[5.0, 5.0, 5.0, 5.0], &[1.0, 2.0, 3.0, 4.0], DistanceBasis::Polynomial, 1).is_none(), "all s equal");
-        assert!(fit(&[1.0, 2.0], &[1.0, 2.0], DistanceBasis::Polynomial, 2).is_none(), "fewer points than coefficients");
+        assert!(
+            fit(&[5.0, 5.0, 5.0, 5.0], &[1.0, 2.0, 3.0, 4.0], DistanceBasis::Polynomial, 1).is_none(),
+            "all s equal"
+        );
+        assert!(
+            fit(&[1.0, 2.0], &[1.0, 2.0], DistanceBasis::Polynomial, 2).is_none(),
+            "fewer points than coefficients"
+        );
         let s: Vec<f64> = (0..10).map(|i| i as f64).collect();
         let falling: Vec<f64> = s.iter().map(|x| 50.0 - 2.0 * x).collect();
         assert!(!fit(&s, &falling, DistanceBasis::Polynomial, 1).unwrap().monotonic);

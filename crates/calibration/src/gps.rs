@@ -59,7 +59,8 @@ pub fn read_csv(path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
 
 pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-    let (hline, header) = lines.next().ok_or_else(|| err(path, 1, "empty file: a header `lat,lon[,timestamp][,u,v]` is needed"))?;
+    let (hline, header) =
+        lines.next().ok_or_else(|| err(path, 1, "empty file: a header `lat,lon[,timestamp][,u,v]` is needed"))?;
     let cols: Vec<String> = header.split(',').map(|c| c.trim().to_ascii_lowercase()).collect();
     let col = |names: &[&str]| cols.iter().position(|c| names.contains(&c.as_str()));
     let (lat, lon) = match (col(&["lat", "latitude"]), col(&["lon", "lng", "longitude"])) {
@@ -78,7 +79,11 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
             return Err(err(path, i + 1, format!("{} fields, the header has {}", f.len(), cols.len())));
         }
         let num = |idx: usize, name: &str| -> Result<f64, GpsError> {
-            f[idx].parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| err(path, i + 1, format!("`{name}` = {:?} is not a number", f[idx])))
+            f[idx]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| err(path, i + 1, format!("`{name}` = {:?} is not a number", f[idx])))
         };
         let (la, lo) = (num(lat, "lat")?, num(lon, "lon")?);
         if la.abs() > 90.0 || lo.abs() > 180.0 {
@@ -89,11 +94,17 @@ pub fn parse_csv(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
             _ => None,
         };
         let t_s = match t {
-            Some(ti) => Some(parse_time(f[ti]).ok_or_else(|| err(path, i + 1, format!("`timestamp` = {:?} is neither seconds nor HH:MM:SS", f[ti])))?),
+            Some(ti) => Some(parse_time(f[ti]).ok_or_else(|| {
+                err(path, i + 1, format!("`timestamp` = {:?} is neither seconds nor HH:MM:SS", f[ti]))
+            })?),
             None => None,
         };
         let lane = match lane_col {
-            Some(li) => Some(f[li].parse::<i32>().map_err(|_| err(path, i + 1, format!("`lane` = {:?} is not an integer", f[li])))?),
+            Some(li) => Some(
+                f[li]
+                    .parse::<i32>()
+                    .map_err(|_| err(path, i + 1, format!("`lane` = {:?} is not an integer", f[li])))?,
+            ),
             None => None,
         };
         out.push(GpsPoint { line: i + 1, lat_deg: la, lon_deg: lo, t_s, pixel, lane });
@@ -170,7 +181,8 @@ pub fn parse_nmea(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
         };
         let got = body.bytes().fold(0u8, |a, b| a ^ b);
         if let Some(c) = checksum {
-            let want = u8::from_str_radix(c.trim(), 16).map_err(|_| err(path, n, format!("checksum `{c}` is not hex")))?;
+            let want =
+                u8::from_str_radix(c.trim(), 16).map_err(|_| err(path, n, format!("checksum `{c}` is not hex")))?;
             if got != want {
                 return Err(err(path, n, format!("checksum {got:02X} ≠ {want:02X}")));
             }
@@ -178,17 +190,24 @@ pub fn parse_nmea(text: &str, path: &Path) -> Result<Vec<GpsPoint>, GpsError> {
         let f: Vec<&str> = body.split(',').collect();
         let kind = f[0].get(2..).unwrap_or("");
         match kind {
-            "RMC" | "GGA" if f.len() < 7 => return Err(err(path, n, format!("{kind} sentence with {} fields", f.len()))),
+            "RMC" | "GGA" if f.len() < 7 => {
+                return Err(err(path, n, format!("{kind} sentence with {} fields", f.len())))
+            }
             "RMC" | "GGA" => {}
             _ => continue,
         }
         // The crate wants the checksum; a log without one was accepted above.
         let sentence = format!("${body}*{got:02X}");
         let fix = match nmea::parse_str(&sentence) {
-            Ok(nmea::ParseResult::RMC(r)) => (r.status_of_fix != nmea::sentences::rmc::RmcStatusOfFix::Invalid).then_some((r.fix_date, r.fix_time, r.lat, r.lon)),
-            Ok(nmea::ParseResult::GGA(g)) => g.fix_type.is_some_and(|t| t.is_valid()).then_some((None, g.fix_time, g.latitude, g.longitude)),
+            Ok(nmea::ParseResult::RMC(r)) => (r.status_of_fix != nmea::sentences::rmc::RmcStatusOfFix::Invalid)
+                .then_some((r.fix_date, r.fix_time, r.lat, r.lon)),
+            Ok(nmea::ParseResult::GGA(g)) => {
+                g.fix_type.is_some_and(|t| t.is_valid()).then_some((None, g.fix_time, g.latitude, g.longitude))
+            }
             Ok(_) => None,
-            Err(e) => return Err(err(path, n, malformed_field(kind, &f).unwrap_or_else(|| format!("{kind} sentence: {e}")))),
+            Err(e) => {
+                return Err(err(path, n, malformed_field(kind, &f).unwrap_or_else(|| format!("{kind} sentence: {e}"))))
+            }
         };
         let Some((date, time, lat, lon)) = fix else { continue };
         let (Some(time), Some(la), Some(lo)) = (time, lat, lon) else {
@@ -278,7 +297,11 @@ mod tests {
         let t: Vec<f64> = v.iter().map(|q| q.t_s.unwrap()).collect();
         assert_eq!(t, vec![86_399.0, 86_401.0, 86_402.0]);
         // Without dates, a time of day that jumps back past midnight still moves forward.
-        let log = [with_sum("GPGGA,235959,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,"), with_sum("GPGGA,000001,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,")].concat();
+        let log = [
+            with_sum("GPGGA,235959,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,"),
+            with_sum("GPGGA,000001,4807.041,N,01131.011,E,1,08,0.9,545.4,M,46.9,M,,"),
+        ]
+        .concat();
         let t: Vec<f64> = parse_nmea(&log, p).unwrap().iter().map(|q| q.t_s.unwrap()).collect();
         assert_eq!(t, vec![86_399.0, 86_401.0]);
     }

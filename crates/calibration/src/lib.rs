@@ -95,7 +95,8 @@ fn parse_lane_range(s: &str) -> Result<(i32, i32), String> {
 
 fn parse_latlon(s: &str) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("'{s}' is not LAT,LON"))?;
-    let p = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("'{s}' is not LAT,LON"));
+    let p =
+        |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("'{s}' is not LAT,LON"));
     let (lat, lon) = (p(a)?, p(b)?);
     if lat.abs() > 90.0 || lon.abs() > 180.0 {
         return Err(format!("'{s}' is not a WGS84 position in degrees"));
@@ -130,7 +131,11 @@ fn read_frame(a: &Args, inputs: &mut Vec<String>) -> anyhow::Result<opencv::core
             let mut m = opencv::core::Mat::default();
             for i in 0..=a.frame_index {
                 if src.read(&mut m)?.is_none() {
-                    return Err(anyhow!("--video {}: has only {i} frames, --frame-index {} is beyond", v.display(), a.frame_index));
+                    return Err(anyhow!(
+                        "--video {}: has only {i} frames, --frame-index {} is beyond",
+                        v.display(),
+                        a.frame_index
+                    ));
                 }
             }
             Ok(m)
@@ -155,14 +160,24 @@ fn read_points(a: &Args, inputs: &mut Vec<String>) -> anyhow::Result<Vec<gps::Gp
 }
 
 /// Automatic mode: track the drive-by and pair the test vehicle's track with the GPS log.
-fn pair_automatically(a: &Args, line: &[(f64, f64)], points: &[gps::GpsPoint]) -> anyhow::Result<(Vec<gps::GpsPoint>, String)> {
+fn pair_automatically(
+    a: &Args,
+    line: &[(f64, f64)],
+    points: &[gps::GpsPoint],
+) -> anyhow::Result<(Vec<gps::GpsPoint>, String)> {
     let v = a.video.as_ref().ok_or_else(|| anyhow!("automatic mode (--gps) needs the drive-by --video"))?;
     let site = a.config.as_deref().map(Config::load).transpose()?;
     let settings = auto::TrackingSettings::from_site(site.as_ref(), a.model.clone());
     let tracks = auto::track_video(v, &settings)?;
     let rl = ReferenceLine::new(line).map_err(|e| anyhow!("--line: {e}"))?;
     let pairing = pairing::auto_pair(&tracks, points, &rl, a.origin, a.track, a.clock_offset, a.max_clock_offset, 5)?;
-    eprintln!("automatic pairing: track {} with clock offset {:+.2} s, {} pairs (fit RMSE {:.2} m)", pairing.track_id, pairing.offset_s, pairing.points.len(), pairing.rmse_m);
+    eprintln!(
+        "automatic pairing: track {} with clock offset {:+.2} s, {} pairs (fit RMSE {:.2} m)",
+        pairing.track_id,
+        pairing.offset_s,
+        pairing.points.len(),
+        pairing.rmse_m
+    );
     let (lo, hi) = pairing.offset_range_s;
     if a.clock_offset.is_none() && hi - lo > 0.5 {
         eprintln!("warning: the clock offset is ambiguous over [{lo:+.2}, {hi:+.2}] s (a steady drive-by fits shifted clocks as well); measure it and pass --clock-offset");
@@ -172,26 +187,55 @@ fn pair_automatically(a: &Args, line: &[(f64, f64)], points: &[gps::GpsPoint]) -
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let camera = a.camera.clone().unwrap_or_else(|| a.out.file_stem().map_or("camera".into(), |s| s.to_string_lossy().to_string()));
+    let camera = a
+        .camera
+        .clone()
+        .unwrap_or_else(|| a.out.file_stem().map_or("camera".into(), |s| s.to_string_lossy().to_string()));
     let mut inputs = Vec::new();
     let frame = read_frame(&a, &mut inputs)?;
     let image_size = (frame.cols() as u32, frame.rows() as u32);
     let mut points = read_points(&a, &mut inputs)?;
     if a.interactive {
-        let session = web::Session { camera, frame, image_size, origin: a.origin, points, out: a.out, report_dir: a.report, inputs, max_line_offset_px: a.max_line_offset_px, lane_width_m: a.lane_width, road_lanes: a.road_lanes };
+        let session = web::Session {
+            camera,
+            frame,
+            image_size,
+            origin: a.origin,
+            points,
+            out: a.out,
+            report_dir: a.report,
+            inputs,
+            max_line_offset_px: a.max_line_offset_px,
+            lane_width_m: a.lane_width,
+            road_lanes: a.road_lanes,
+        };
         let saved = web::serve(session, a.port)?;
         // The page already said so; stdout may be gone (a test or a closed terminal).
         use std::io::Write;
         let _ = writeln!(std::io::stdout(), "saved {}", saved.display());
         return Ok(());
     }
-    let line = parse_line(a.line.as_deref().ok_or_else(|| anyhow!("--line \"u1,v1;u2,v2\" is needed (or use --interactive)"))?)?;
+    let line = parse_line(
+        a.line.as_deref().ok_or_else(|| anyhow!("--line \"u1,v1;u2,v2\" is needed (or use --interactive)"))?,
+    )?;
     let (mut method, mut notes) = ("gps-points".to_string(), None);
     if a.gps.is_some() {
         let (paired, n) = pair_automatically(&a, &line, &points)?;
         (points, method, notes) = (paired, "automatic".into(), Some(n));
     }
-    let input = wizard::WizardInput { camera, image_size, line, origin: a.origin, points, max_line_offset_px: a.max_line_offset_px, inputs, method, notes, lane_width_m: a.lane_width, road_lanes: a.road_lanes };
+    let input = wizard::WizardInput {
+        camera,
+        image_size,
+        line,
+        origin: a.origin,
+        points,
+        max_line_offset_px: a.max_line_offset_px,
+        inputs,
+        method,
+        notes,
+        lane_width_m: a.lane_width,
+        road_lanes: a.road_lanes,
+    };
     let o = wizard::compute(&input)?;
     for w in &o.warnings {
         eprintln!("warning: {w}");
@@ -216,6 +260,9 @@ pub struct DistanceArgs {
 pub fn distance(a: DistanceArgs) -> anyhow::Result<()> {
     let cal = Calibration::load(&a.calibration)?;
     let (s, d, extrapolated) = cal.distance_at_pixel(a.pixel.0, a.pixel.1);
-    println!("{}", serde_json::json!({"pixel": [a.pixel.0, a.pixel.1], "s": s, "distance_m": d, "extrapolated": extrapolated}));
+    println!(
+        "{}",
+        serde_json::json!({"pixel": [a.pixel.0, a.pixel.1], "s": s, "distance_m": d, "extrapolated": extrapolated})
+    );
     Ok(())
 }

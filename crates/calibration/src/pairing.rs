@@ -79,27 +79,17 @@ pub fn auto_pair(
     max_offset_s: f64,
     min_pairs: usize,
 ) -> Result<AutoPairing, CalibrateError> {
-    let t_first = gps
-        .iter()
-        .filter_map(|p| p.t_s)
-        .fold(f64::INFINITY, f64::min);
+    let t_first = gps.iter().filter_map(|p| p.t_s).fold(f64::INFINITY, f64::min);
     if !t_first.is_finite() {
-        return Err(CalibrateError::Input(
-            "automatic mode needs timestamps in the GPS log".into(),
-        ));
+        return Err(CalibrateError::Input("automatic mode needs timestamps in the GPS log".into()));
     }
     // Offset = video time of the first GPS fix. Unless given, search every offset that puts
     // the fixes inside the video (widened by `max_offset_s`), coarse first, then fine.
     let (v0, v1) = tracks
         .values()
         .flat_map(|t| t.iter().map(|s| s.0))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
-            (a.min(t), b.max(t))
-        });
-    let gps_span = gps
-        .iter()
-        .filter_map(|p| p.t_s)
-        .fold(0.0f64, |m, t| m.max(t - t_first));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
+    let gps_span = gps.iter().filter_map(|p| p.t_s).fold(0.0f64, |m, t| m.max(t - t_first));
     let coarse: Vec<f64> = match offset {
         Some(o) => vec![o],
         None if v0.is_finite() => offset_grid(v0 - gps_span - max_offset_s, v1 + max_offset_s, 0.25),
@@ -110,10 +100,7 @@ pub fn auto_pair(
         gps.iter()
             .filter_map(|g| {
                 let t = g.t_s?;
-                interpolate(samples, t - t_first + off).map(|(u, v)| GpsPoint {
-                    pixel: Some((u, v)),
-                    ..g.clone()
-                })
+                interpolate(samples, t - t_first + off).map(|(u, v)| GpsPoint { pixel: Some((u, v)), ..g.clone() })
             })
             .collect()
     };
@@ -147,20 +134,13 @@ pub fn auto_pair(
         chosen = pick_pairing(&scores);
     }
     let best = chosen.map(|(id, off, _, rmse)| {
-        let near: Vec<f64> = scores
-            .iter()
-            .filter(|s| s.0 == id && s.3 <= rmse * 1.1 + 0.05)
-            .map(|s| s.1)
-            .collect();
+        let near: Vec<f64> = scores.iter().filter(|s| s.0 == id && s.3 <= rmse * 1.1 + 0.05).map(|s| s.1).collect();
         AutoPairing {
             track_id: id,
             offset_s: off,
             points: pairs(&tracks[&id], off),
             rmse_m: rmse,
-            offset_range_s: (
-                near.iter().cloned().fold(off, f64::min),
-                near.iter().cloned().fold(off, f64::max),
-            ),
+            offset_range_s: (near.iter().cloned().fold(off, f64::min), near.iter().cloned().fold(off, f64::max)),
         }
     });
     best.ok_or_else(|| {
@@ -223,18 +203,10 @@ mod tests {
             .collect();
         let p = auto_pair(&tracks, &gps, &line, origin, None, None, 2.0, 5).unwrap();
         assert_eq!(p.track_id, 7);
-        assert!(
-            (p.offset_s - true_offset).abs() < 0.11,
-            "offset {} range {:?}",
-            p.offset_s,
-            p.offset_range_s
-        );
+        assert!((p.offset_s - true_offset).abs() < 0.11, "offset {} range {:?}", p.offset_s, p.offset_range_s);
         assert!(p.points.len() >= 7);
         // A given offset far off leaves too few pairs: refused with the reason.
-        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5)
-            .err()
-            .unwrap()
-            .to_string();
+        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5).err().unwrap().to_string();
         assert!(e.contains("no track pairs"), "{e}");
     }
 }

@@ -39,7 +39,9 @@ pub fn report_markdown(o: &Outcome) -> String {
             c.monotonic
         ));
     }
-    s.push_str("\n| line | u | v | s | along-road distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n");
+    s.push_str(
+        "\n| line | u | v | s | along-road distance (m) | fitted (m) | residual (m) |\n|---|---|---|---|---|---|---|\n",
+    );
     for p in &o.points {
         s.push_str(&format!(
             "| {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} | {:+.2} |\n",
@@ -99,23 +101,11 @@ pub fn overlay(o: &Outcome, frame: &opencv::core::Mat, path: &Path) -> anyhow::R
     let pt = |x: f64, y: f64| cv::Point::new(x.round() as i32, y.round() as i32);
     let magenta = cv::Scalar::new(255.0, 0.0, 255.0, 0.0);
     for w in o.file.reference_line.points.windows(2) {
-        imgproc::line(
-            &mut img,
-            pt(w[0][0], w[0][1]),
-            pt(w[1][0], w[1][1]),
-            magenta,
-            2,
-            imgproc::LINE_AA,
-            0,
-        )?;
+        imgproc::line(&mut img, pt(w[0][0], w[0][1]), pt(w[1][0], w[1][1]), magenta, 2, imgproc::LINE_AA, 0)?;
     }
     for p in &o.points {
         let bad = p.residual_m.abs() > 2.0 * o.chosen.rmse_m.max(0.5);
-        let c = if bad {
-            cv::Scalar::new(0.0, 0.0, 255.0, 0.0)
-        } else {
-            cv::Scalar::new(0.0, 200.0, 0.0, 0.0)
-        };
+        let c = if bad { cv::Scalar::new(0.0, 0.0, 255.0, 0.0) } else { cv::Scalar::new(0.0, 200.0, 0.0, 0.0) };
         imgproc::circle(&mut img, pt(p.u, p.v), 4, c, -1, imgproc::LINE_AA, 0)?;
         imgproc::put_text(
             &mut img,
@@ -147,10 +137,7 @@ pub fn fit_plot(o: &Outcome, path: &Path) -> anyhow::Result<()> {
         b.margin(15);
         if labels {
             b.caption(
-                format!(
-                    "camera {}: distance vs s (chosen {:?} k={})",
-                    o.file.camera, o.chosen.basis, o.chosen.order
-                ),
+                format!("camera {}: distance vs s (chosen {:?} k={})", o.file.camera, o.chosen.basis, o.chosen.order),
                 ("sans-serif", 18),
             )
             .x_label_area_size(35)
@@ -158,42 +145,22 @@ pub fn fit_plot(o: &Outcome, path: &Path) -> anyhow::Result<()> {
         }
         let mut chart = b.build_cartesian_2d((s0 - pad)..(s1 + pad), 0.0..d_max)?;
         if labels {
-            chart
-                .configure_mesh()
-                .x_desc("s along the reference line (px)")
-                .y_desc("distance (m)")
-                .draw()?;
+            chart.configure_mesh().x_desc("s along the reference line (px)").y_desc("distance (m)").draw()?;
         }
-        let colours = [
-            RGBColor(150, 150, 150),
-            RGBColor(90, 160, 90),
-            RGBColor(160, 120, 60),
-            RGBColor(120, 90, 170),
-        ];
+        let colours = [RGBColor(150, 150, 150), RGBColor(90, 160, 90), RGBColor(160, 120, 60), RGBColor(120, 90, 170)];
         for (i, c) in o.candidates.iter().enumerate() {
-            let m = polecam::geometry::DistanceModel::new(c.coefficients.clone(), c.order, s0, s1)?
-                .with_basis(c.basis);
+            let m = polecam::geometry::DistanceModel::new(c.coefficients.clone(), c.order, s0, s1)?.with_basis(c.basis);
             let chosen = c.basis == o.chosen.basis && c.order == o.chosen.order;
-            let style = if chosen {
-                BLUE.stroke_width(3)
-            } else {
-                colours[i % 4].stroke_width(1)
-            };
+            let style = if chosen { BLUE.stroke_width(3) } else { colours[i % 4].stroke_width(1) };
             let pts = (0..=200)
                 .map(|k| s0 + (s1 - s0) * k as f64 / 200.0)
                 .map(|s| (s, m.distance(s).0))
                 .filter(|p| p.1.is_finite() && p.1 < d_max * 2.0);
             chart.draw_series(LineSeries::new(pts, style))?;
         }
-        chart.draw_series(
-            o.points
-                .iter()
-                .map(|p| Circle::new((p.s, p.distance_m), 4, RED.filled())),
-        )?;
+        chart.draw_series(o.points.iter().map(|p| Circle::new((p.s, p.distance_m), 4, RED.filled())))?;
         root.present()?;
         Ok(())
     };
-    draw(true)
-        .or_else(|_| draw(false))
-        .map_err(|e| anyhow::anyhow!("fit plot {}: {e}", path.display()))
+    draw(true).or_else(|_| draw(false)).map_err(|e| anyhow::anyhow!("fit plot {}: {e}", path.display()))
 }

@@ -51,7 +51,12 @@ impl Session {
         if c.pixels.len() != self.points.len() {
             return Err(format!("{} pixels for {} GPS points", c.pixels.len(), self.points.len()));
         }
-        let points = self.points.iter().zip(&c.pixels).map(|(p, px)| GpsPoint { pixel: px.map(|q| (q[0], q[1])), ..p.clone() }).collect();
+        let points = self
+            .points
+            .iter()
+            .zip(&c.pixels)
+            .map(|(p, px)| GpsPoint { pixel: px.map(|q| (q[0], q[1])), ..p.clone() })
+            .collect();
         Ok(WizardInput {
             camera: self.camera.clone(),
             image_size: self.image_size,
@@ -88,9 +93,15 @@ pub fn serve(session: Session, port: u16) -> anyhow::Result<PathBuf> {
     for mut req in server.incoming_requests() {
         let url = req.url().to_string();
         let response = match (req.method(), url.as_str()) {
-            (Method::Get, "/") => Response::from_string(PAGE).with_header(Header::from_bytes(&b"Content-Type"[..], &b"text/html; charset=utf-8"[..]).expect("static header")),
-            (Method::Get, "/frame.jpg") => Response::from_data(jpeg.clone()).with_header(Header::from_bytes(&b"Content-Type"[..], &b"image/jpeg"[..]).expect("static header")),
-            (Method::Get, "/session") => json(serde_json::json!({"camera": session.camera, "width": session.image_size.0, "height": session.image_size.1, "points": points_json}), 200),
+            (Method::Get, "/") => Response::from_string(PAGE).with_header(
+                Header::from_bytes(&b"Content-Type"[..], &b"text/html; charset=utf-8"[..]).expect("static header"),
+            ),
+            (Method::Get, "/frame.jpg") => Response::from_data(jpeg.clone())
+                .with_header(Header::from_bytes(&b"Content-Type"[..], &b"image/jpeg"[..]).expect("static header")),
+            (Method::Get, "/session") => json(
+                serde_json::json!({"camera": session.camera, "width": session.image_size.0, "height": session.image_size.1, "points": points_json}),
+                200,
+            ),
             (Method::Post, "/fit") | (Method::Post, "/save") => {
                 let mut body = String::new();
                 let _ = req.as_reader().read_to_string(&mut body);
@@ -102,9 +113,17 @@ pub fn serve(session: Session, port: u16) -> anyhow::Result<PathBuf> {
                         Ok(o) => {
                             let mut v = serde_json::to_value(&o).unwrap_or_default();
                             if save {
-                                match crate::report::write_outputs(&o, &session.out, session.report_dir.as_deref(), Some(&session.frame)) {
+                                match crate::report::write_outputs(
+                                    &o,
+                                    &session.out,
+                                    session.report_dir.as_deref(),
+                                    Some(&session.frame),
+                                ) {
                                     Ok(files) => {
-                                        v["saved"] = serde_json::json!(files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>());
+                                        v["saved"] = serde_json::json!(files
+                                            .iter()
+                                            .map(|f| f.display().to_string())
+                                            .collect::<Vec<_>>());
                                         let _ = req.respond(json(v, 200));
                                         return Ok(session.out.clone());
                                     }

@@ -89,10 +89,7 @@ fn perpendicular_px(line: &ReferenceLine, u: f64, v: f64) -> f64 {
         let (a, b) = (pts[pts.len() - 2], pts[pts.len() - 1]);
         let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
         let over = s - line.length();
-        (
-            b.0 + (b.0 - a.0) * over / len,
-            b.1 + (b.1 - a.1) * over / len,
-        )
+        (b.0 + (b.0 - a.0) * over / len, b.1 + (b.1 - a.1) * over / len)
     } else {
         line.point_at(s)
     };
@@ -105,7 +102,12 @@ fn reference_line(input: &WizardInput) -> Result<ReferenceLine, CalibrateError> 
     let (w, h) = input.image_size;
     for (i, p) in input.line.iter().enumerate() {
         if p.0 < 0.0 || p.1 < 0.0 || p.0 > w as f64 || p.1 > h as f64 {
-            return Err(CalibrateError::Input(format!("reference line point {} ({}, {}) lies outside the {w}x{h} frame", i + 1, p.0, p.1)));
+            return Err(CalibrateError::Input(format!(
+                "reference line point {} ({}, {}) lies outside the {w}x{h} frame",
+                i + 1,
+                p.0,
+                p.1
+            )));
         }
     }
     Ok(line)
@@ -148,7 +150,10 @@ fn lane_points(input: &WizardInput, line: &ReferenceLine) -> Result<(Vec<LanePoi
 fn lane_road_line(rows: &[LanePoint]) -> Result<RoadLine, CalibrateError> {
     let en: Vec<(f64, f64)> = rows.iter().map(|r| r.4).collect();
     let (c, mut dir) = fit::road_line_tls(&en).ok_or_else(|| {
-        CalibrateError::Refused(format!("{} points in the calibrated lane, all at one place: the lane's direction is unknown", en.len()))
+        CalibrateError::Refused(format!(
+            "{} points in the calibrated lane, all at one place: the lane's direction is unknown",
+            en.len()
+        ))
     })?;
     // Away from the camera: along the line, the points farther from the origin come later.
     let range = |p: (f64, f64)| p.0.hypot(p.1);
@@ -161,12 +166,19 @@ fn lane_road_line(rows: &[LanePoint]) -> Result<RoadLine, CalibrateError> {
     let t0 = along((0.0, 0.0));
     let t_max = en.iter().map(|p| along(*p)).fold(t0, f64::max);
     let at = |t: f64| (c.0 + t * dir.0, c.1 + t * dir.1);
-    RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)]).map_err(|e| CalibrateError::Refused(format!("road line: {e}")))
+    RoadLine::new(&[at(t0.min(t_max) - 50.0), at(t_max + 200.0)])
+        .map_err(|e| CalibrateError::Refused(format!("road line: {e}")))
 }
 
 /// The image → ground-plane homography where the points span the road (six or more, 1.5 m
 /// across), else None with a warning that says why.
-fn ground_homography(all: &[PixelPoint], lateral_span: f64, lanes: usize, dir0: (f64, f64), warnings: &mut Vec<String>) -> Option<HomographyFit> {
+fn ground_homography(
+    all: &[PixelPoint],
+    lateral_span: f64,
+    lanes: usize,
+    dir0: (f64, f64),
+    warnings: &mut Vec<String>,
+) -> Option<HomographyFit> {
     if all.len() >= 6 && lateral_span >= 1.5 {
         let px: Vec<(f64, f64)> = all.iter().map(|a| a.0).collect();
         let en: Vec<(f64, f64)> = all.iter().map(|a| a.1).collect();
@@ -189,7 +201,14 @@ fn sparse_warnings(s: &[f64]) -> Vec<String> {
     let span = s[n - 1] - s[0];
     s.windows(2)
         .filter(|wdw| wdw[1] - wdw[0] > 0.3 * span && n > 3)
-        .map(|wdw| format!("sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)", wdw[0], wdw[1], 100.0 * (wdw[1] - wdw[0]) / span))
+        .map(|wdw| {
+            format!(
+                "sparse: no point between s = {:.0} and {:.0} ({:.0} % of the range)",
+                wdw[0],
+                wdw[1],
+                100.0 * (wdw[1] - wdw[0]) / span
+            )
+        })
         .collect()
 }
 
@@ -212,7 +231,14 @@ fn point_reports(rows: &[(GpsPoint, f64, f64, f64, f64)], residuals_m: &[f64]) -
 }
 
 /// The file's `[ground]` section: the homography and the along-road range its points cover.
-fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)], lanes: usize, lane_width_m: Option<f64>, road_lanes: Option<(i32, i32)>) -> GroundSection {
+fn ground_section(
+    h: &HomographyFit,
+    all: &[PixelPoint],
+    located: &[(f64, f64)],
+    lanes: usize,
+    lane_width_m: Option<f64>,
+    road_lanes: Option<(i32, i32)>,
+) -> GroundSection {
     let (lateral_min_m, lateral_max_m) = match road_band_m(all, located, lane_width_m, road_lanes) {
         Some((lo, hi)) => (Some(lo), Some(hi)),
         None => (None, None),
@@ -235,7 +261,12 @@ fn ground_section(h: &HomographyFit, all: &[PixelPoint], located: &[(f64, f64)],
 /// The calibrated road across (m): each lane's centre is the mean lateral offset of its points
 /// (a declared lane without points: its number × the lane width, lane 0's centre being the road
 /// line), and the road reaches half a lane width beyond the outermost two.
-fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<f64>, road_lanes: Option<(i32, i32)>) -> Option<(f64, f64)> {
+fn road_band_m(
+    all: &[PixelPoint],
+    located: &[(f64, f64)],
+    lane_width_m: Option<f64>,
+    road_lanes: Option<(i32, i32)>,
+) -> Option<(f64, f64)> {
     let width = lane_width_m?;
     let half = width / 2.0;
     let mut by_lane: std::collections::BTreeMap<i32, (f64, usize)> = std::collections::BTreeMap::new();
@@ -254,7 +285,8 @@ fn road_band_m(all: &[PixelPoint], located: &[(f64, f64)], lane_width_m: Option<
 /// The median lane width (m) from the points of the other lanes: each one's lateral offset
 /// over its lane number. None where every point is on the calibrated lane.
 fn median_lane_width_m(all: &[PixelPoint], located: &[(f64, f64)]) -> Option<f64> {
-    let mut w: Vec<f64> = all.iter().zip(located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
+    let mut w: Vec<f64> =
+        all.iter().zip(located).filter(|(a, _)| a.2 != 0).map(|(a, l)| l.1.abs() / a.2.unsigned_abs() as f64).collect();
     w.sort_by(f64::total_cmp);
     (!w.is_empty()).then(|| w[w.len() / 2])
 }
@@ -280,23 +312,21 @@ fn check_fit_rows(rows: &mut [(GpsPoint, f64, f64, f64, f64)]) -> Result<(), Cal
     Ok(())
 }
 
-
 /// Computes the calibration, or says why not.
 pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
     let line = reference_line(input)?;
     let (w, h) = input.image_size;
     let (rows, all) = lane_points(input, &line)?;
     let road = lane_road_line(&rows)?;
-    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> = rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
+    let mut rows: Vec<(GpsPoint, f64, f64, f64, f64)> =
+        rows.into_iter().map(|(p, u, v, s, en)| (p, u, v, s, road.locate(en.0, en.1).0)).collect();
     check_fit_rows(&mut rows)?;
     let n = rows.len();
     let s: Vec<f64> = rows.iter().map(|r| r.3).collect();
     let d: Vec<f64> = rows.iter().map(|r| r.4).collect();
-    let straight: Vec<f64> = rows.iter().map(|r| geodesic_distance_m(input.origin.0, input.origin.1, r.0.lat_deg, r.0.lon_deg)).collect();
-    let candidates: Vec<FitResult> = fit::candidates(&s, &d)
-        .into_iter()
-        .filter(|c| n >= c.order + 2)
-        .collect();
+    let straight: Vec<f64> =
+        rows.iter().map(|r| geodesic_distance_m(input.origin.0, input.origin.1, r.0.lat_deg, r.0.lon_deg)).collect();
+    let candidates: Vec<FitResult> = fit::candidates(&s, &d).into_iter().filter(|c| n >= c.order + 2).collect();
     let chosen = fit::choose(&candidates).cloned().ok_or_else(|| {
         let why: Vec<String> = candidates.iter().map(|c| format!("{:?} k={}: {}", c.basis, c.order, if c.monotonic { "ok" } else { "not monotonic" })).collect();
         CalibrateError::Refused(format!("no fit grows with s over the calibrated range ({}): distances must increase along the reference line; check the line's direction (camera end first) and the pixels", why.join(", ")))
@@ -307,11 +337,15 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         warnings.push(format!("only {n} points: the LOO-CV estimate is rough"));
     }
     let (_, _, dir0) = road.locate(0.0, 0.0);
-    let located: Vec<(f64, f64)> = all.iter().map(|a| {
-        let (along, lateral, _) = road.locate(a.1 .0, a.1 .1);
-        (along, lateral)
-    }).collect();
-    let lateral_span = located.iter().map(|l| l.1).fold(f64::NEG_INFINITY, f64::max) - located.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
+    let located: Vec<(f64, f64)> = all
+        .iter()
+        .map(|a| {
+            let (along, lateral, _) = road.locate(a.1 .0, a.1 .1);
+            (along, lateral)
+        })
+        .collect();
+    let lateral_span = located.iter().map(|l| l.1).fold(f64::NEG_INFINITY, f64::max)
+        - located.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
     let lanes: std::collections::BTreeSet<i32> = all.iter().map(|a| a.2).collect();
     let homography = ground_homography(&all, lateral_span, lanes.len(), dir0, &mut warnings);
     if let (Some(h), Some(line_loo)) = (&homography, chosen.loo_rmse_m) {
@@ -330,9 +364,7 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
         camera: input.camera.clone(),
         image_width: w,
         image_height: h,
-        reference_line: ReferenceLineSection {
-            points: input.line.iter().map(|p| [p.0, p.1]).collect(),
-        },
+        reference_line: ReferenceLineSection { points: input.line.iter().map(|p| [p.0, p.1]).collect() },
         distance: DistanceSection {
             basis: chosen.basis,
             order: chosen.order,
@@ -351,25 +383,17 @@ pub fn compute(input: &WizardInput) -> Result<Outcome, CalibrateError> {
             centre_line_m: road.points().iter().map(|p| [p.0, p.1]).collect(),
             lane_width_m,
         }),
-        ground: homography.as_ref().map(|h| ground_section(h, &all, &located, lanes.len(), lane_width_m, input.road_lanes)),
+        ground: homography
+            .as_ref()
+            .map(|h| ground_section(h, &all, &located, lanes.len(), lane_width_m, input.road_lanes)),
         provenance: Some(ProvenanceSection {
             method: input.method.clone(),
-            created_utc: Some(v2x::units::rfc3339_millis(
-                std::time::SystemTime::now(),
-            )),
+            created_utc: Some(v2x::units::rfc3339_millis(std::time::SystemTime::now())),
             inputs: input.inputs.clone(),
             notes: input.notes.clone(),
         }),
     };
-    Ok(Outcome {
-        file,
-        chosen,
-        candidates,
-        points,
-        s_range,
-        homography,
-        warnings,
-    })
+    Ok(Outcome { file, chosen, candidates, points, s_range, homography, warnings })
 }
 
 #[cfg(test)]
@@ -386,14 +410,7 @@ mod tests {
                 let v = 350.0 - i as f64 * (280.0 / n as f64);
                 let d = 968.0 / (v - 42.0);
                 let (lat, lon) = geodesic_destination(origin.0, origin.1, 90.0, d);
-                GpsPoint {
-                    line: i + 2,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    t_s: None,
-                    pixel: Some((321.0, v)),
-                    lane: None,
-                }
+                GpsPoint { line: i + 2, lat_deg: lat, lon_deg: lon, t_s: None, pixel: Some((321.0, v)), lane: None }
             })
             .collect();
         (line, pts)
@@ -415,7 +432,14 @@ mod tests {
         for (i, n) in [14.0, 18.0, 24.0, 30.0, 40.0, 55.0, 70.0, 90.0].iter().enumerate() {
             for (lane, e) in [(0, 4.0), (-1, 7.5)] {
                 let (lat, lon) = frame.to_wgs84(e, *n);
-                points.push(GpsPoint { line: 2 + 2 * i + (lane == -1) as usize, lat_deg: lat, lon_deg: lon, t_s: None, pixel: Some(project(e, *n)), lane: Some(lane) });
+                points.push(GpsPoint {
+                    line: 2 + 2 * i + (lane == -1) as usize,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    t_s: None,
+                    pixel: Some(project(e, *n)),
+                    lane: Some(lane),
+                });
             }
         }
         let line = vec![project(4.0, 13.0), project(4.0, 120.0)];
@@ -433,7 +457,10 @@ mod tests {
         // Declared a four-lane road (lanes -3..0) surveyed in two: it reaches 3 lanes east.
         inp.road_lanes = Some((-3, 0));
         let g = compute(&inp).unwrap().file.ground.unwrap();
-        assert!((g.lateral_min_m.unwrap() + 12.25).abs() < 0.02 && (g.lateral_max_m.unwrap() - 1.75).abs() < 0.02, "{g:?}");
+        assert!(
+            (g.lateral_min_m.unwrap() + 12.25).abs() < 0.02 && (g.lateral_max_m.unwrap() - 1.75).abs() < 0.02,
+            "{g:?}"
+        );
         // Distances are along the lane: the point 14 m up the road reads 14 m, not the 14.56 m
         // straight line from the pole 4 m beside the lane (and the wizard says so).
         let first = o.points.iter().find(|p| p.line == 2).unwrap();
@@ -468,35 +495,23 @@ mod tests {
         let o = compute(&input(line.clone(), pts.clone())).unwrap();
         assert_eq!(o.chosen.basis, polecam::geometry::DistanceBasis::Inverse);
         assert!(o.chosen.rmse_m < 0.05, "{}", o.chosen.rmse_m);
-        let cal = polecam::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml"))
-            .unwrap();
+        let cal = polecam::geometry::Calibration::from_file(o.file.clone(), Path::new("t.toml")).unwrap();
         let (_, d, ex) = cal.distance_at_pixel(320.0, 200.0);
         assert!((d - 968.0 / 158.0).abs() < 0.1 && !ex);
         // Too few points.
-        let e = compute(&input(line.clone(), pts[..2].to_vec()))
-            .unwrap_err()
-            .to_string();
+        let e = compute(&input(line.clone(), pts[..2].to_vec())).unwrap_err().to_string();
         assert!(e.contains("at least 3"), "{e}");
         // A duplicate in s.
         let mut dup = pts.clone();
         dup[3].pixel = dup[2].pixel;
-        assert!(compute(&input(line.clone(), dup))
-            .unwrap_err()
-            .to_string()
-            .contains("lines 4 and 5"));
+        assert!(compute(&input(line.clone(), dup)).unwrap_err().to_string().contains("lines 4 and 5"));
         // A pixel far off the line.
         let mut off = pts.clone();
         off[5].pixel = Some((500.0, 300.0));
         let e = compute(&input(line.clone(), off)).unwrap_err().to_string();
-        assert!(
-            e.contains("line 7") && e.contains("off the reference line"),
-            "{e}"
-        );
+        assert!(e.contains("line 7") && e.contains("off the reference line"), "{e}");
         // Line drawn the wrong way round: distances fall with s.
         let rev: Vec<(f64, f64)> = line.iter().rev().cloned().collect();
-        assert!(compute(&input(rev, pts))
-            .unwrap_err()
-            .to_string()
-            .contains("grows with s"));
+        assert!(compute(&input(rev, pts)).unwrap_err().to_string().contains("grows with s"));
     }
 }

@@ -175,14 +175,16 @@ fn read(path: &Path) -> Vec<u8> {
 
 fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
     let src = GnSource::new(0x1b21_000b, 15, GeoPosition::new(52.2681, 10.519));
-    let area = GeoArea { shape: AreaShape::Circle, lat_deg: 52.267, lon_deg: 10.521, a_m: 500.0, b_m: 500.0, angle_deg: 0.0 };
+    let area =
+        GeoArea { shape: AreaShape::Circle, lat_deg: 52.267, lon_deg: 10.521, a_m: 500.0, b_m: 500.0, angle_deg: 0.0 };
     let rect = GeoArea { shape: AreaShape::Rectangle, b_m: 40.0, angle_deg: 30.0, ..area };
     let cam = v2x::cam::encode_cam(&v2x::cam::sample_cam()).expect("sample CAM encodes");
     let cpms: Vec<Vec<u8>> = [0, 1, 7, 30]
         .iter()
         .flat_map(|&n| {
             let c = v2x::cpm::sample_cpm(n);
-            [v2x::cpm::CpmEncoding::Conformant, v2x::cpm::CpmEncoding::Asn1cCompat].map(|e| v2x::cpm::encode_cpm(&c, e).expect("sample CPM encodes"))
+            [v2x::cpm::CpmEncoding::Conformant, v2x::cpm::CpmEncoding::Asn1cCompat]
+                .map(|e| v2x::cpm::encode_cpm(&c, e).expect("sample CPM encodes"))
         })
         .collect();
     let denms: Vec<Vec<u8>> = [v2x::denm::DenmVersion::V1, v2x::denm::DenmVersion::V2]
@@ -190,7 +192,9 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
         .to_vec();
     let framed = |framing: Framing, areas: bool| -> Vec<Vec<u8>> {
         let mut out = Vec::new();
-        let msgs = std::iter::once((MessageKind::Cam, &cam)).chain(cpms.iter().map(|c| (MessageKind::Cpm, c))).chain(denms.iter().map(|d| (MessageKind::Denm, d)));
+        let msgs = std::iter::once((MessageKind::Cam, &cam))
+            .chain(cpms.iter().map(|c| (MessageKind::Cpm, c)))
+            .chain(denms.iter().map(|d| (MessageKind::Denm, d)));
         for (kind, m) in msgs {
             let mut b = Vec::new();
             frame_into(&mut b, framing, kind, m, &src, TimestampIts(700_000_000_000)).expect("frames");
@@ -198,7 +202,16 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
             if areas {
                 for a in [&area, &rect] {
                     let mut b = Vec::new();
-                    frame_to_area_into(&mut b, framing, kind, m, &src, TimestampIts(7), Some(Gbc { area: a, sequence_number: 7 })).expect("frames");
+                    frame_to_area_into(
+                        &mut b,
+                        framing,
+                        kind,
+                        m,
+                        &src,
+                        TimestampIts(7),
+                        Some(Gbc { area: a, sequence_number: 7 }),
+                    )
+                    .expect("frames");
                     out.push(b);
                 }
             }
@@ -226,8 +239,11 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
     let pki_dir = std::env::temp_dir().join(format!("fuzz-pki-{}", std::process::id()));
     let now = TimestampIts(700_000_100_000);
     v2x::security::init_test_pki(&pki_dir, TimestampIts(700_000_000_000), 30, None).expect("test PKI");
-    let mut pole = v2x::security::SigningIdentity::load(&pki_dir.join("pole.cert"), &pki_dir.join("pole.key")).expect("pole ticket");
-    let verifier = v2x::security::Verifier::from_certificates(["root.cert", "aa.cert"].map(|f| v2x::security::Certificate::load(&pki_dir.join(f)).expect("CA")).to_vec());
+    let mut pole = v2x::security::SigningIdentity::load(&pki_dir.join("pole.cert"), &pki_dir.join("pole.key"))
+        .expect("pole ticket");
+    let verifier = v2x::security::Verifier::from_certificates(
+        ["root.cert", "aa.cert"].map(|f| v2x::security::Certificate::load(&pki_dir.join(f)).expect("CA")).to_vec(),
+    );
     let _ = std::fs::remove_dir_all(&pki_dir);
     let signed: Vec<Vec<u8>> = framed(Framing::Gn, true)
         .iter()
@@ -252,26 +268,55 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
         ),
         ("gn", framed(Framing::Gn, true), Box::new(move |b: &[u8]| v2x::framing::unframe(b).is_ok()) as Target),
         ("btp", framed(Framing::BtpB, false), Box::new(move |b: &[u8]| v2x::framing::unframe(b).is_ok())),
-        ("datagram", [framed(Framing::Gn, true), framed(Framing::BtpB, false), framed(Framing::Uper, false)].concat(), Box::new(move |b: &[u8]| is_clean(&decode_datagram(b)))),
+        (
+            "datagram",
+            [framed(Framing::Gn, true), framed(Framing::BtpB, false), framed(Framing::Uper, false)].concat(),
+            Box::new(move |b: &[u8]| is_clean(&decode_datagram(b))),
+        ),
         ("cpm", cpms.clone(), message(MessageKind::Cpm)),
         ("cam", vec![cam.clone()], message(MessageKind::Cam)),
         ("denm", denms.clone(), message(MessageKind::Denm)),
         (
             "merge",
-            vec![br#"{"merge":true,"camera":"gate","track_id":3,"t_unix_ms":1797206400123}"#.to_vec(), br#"{"merge": false}"#.to_vec()],
+            vec![
+                br#"{"merge":true,"camera":"gate","track_id":3,"t_unix_ms":1797206400123}"#.to_vec(),
+                br#"{"merge": false}"#.to_vec(),
+            ],
             Box::new(|b: &[u8]| v2x::merge::MergeSignal::parse(b).is_ok()),
         ),
-        ("polecam-config", text("configs/demo.toml"), Box::new(move |b: &[u8]| polecam::config::Config::from_toml(&utf8(b), &repo_cfg).is_ok())),
-        ("calibration", text("calibration/left.toml"), Box::new(move |b: &[u8]| polecam::geometry::calibration::Calibration::from_toml(&utf8(b), &repo_cal).is_ok())),
-        ("robot-config", text("configs/robot.toml"), Box::new(move |b: &[u8]| moderator::config::RobotConfig::from_toml(&utf8(b), &repo_robot).is_ok())),
-        ("gps-csv", text("calibration/left-points.csv"), Box::new(move |b: &[u8]| calibration::gps::parse_csv(&utf8(b), &repo_csv).is_ok())),
+        (
+            "polecam-config",
+            text("configs/demo.toml"),
+            Box::new(move |b: &[u8]| polecam::config::Config::from_toml(&utf8(b), &repo_cfg).is_ok()),
+        ),
+        (
+            "calibration",
+            text("calibration/left.toml"),
+            Box::new(move |b: &[u8]| {
+                polecam::geometry::calibration::Calibration::from_toml(&utf8(b), &repo_cal).is_ok()
+            }),
+        ),
+        (
+            "robot-config",
+            text("configs/robot.toml"),
+            Box::new(move |b: &[u8]| moderator::config::RobotConfig::from_toml(&utf8(b), &repo_robot).is_ok()),
+        ),
+        (
+            "gps-csv",
+            text("calibration/left-points.csv"),
+            Box::new(move |b: &[u8]| calibration::gps::parse_csv(&utf8(b), &repo_csv).is_ok()),
+        ),
         // Not ours, and not in the default run: the `geonetworking` crate's own decoder, which
         // `v2x` no longer uses on receive. It panics on some inputs, so it shows that this
         // harness finds panics (`--only geonetworking-crate`).
-        (REFERENCE_TARGET, framed(Framing::Gn, true), Box::new(|b: &[u8]| {
-            use c_its_parser::gn::Decode as _;
-            c_its_parser::gn::Packet::decode(b).is_ok()
-        })),
+        (
+            REFERENCE_TARGET,
+            framed(Framing::Gn, true),
+            Box::new(|b: &[u8]| {
+                use c_its_parser::gn::Decode as _;
+                c_its_parser::gn::Packet::decode(b).is_ok()
+            }),
+        ),
     ]
 }
 
@@ -314,7 +359,12 @@ fn main() -> anyhow::Result<()> {
         let r = run_target(name, &seeds, &target, inputs, seed);
         eprintln!(
             "{:<15} {:>9} inputs  {:>8} accepted  {:>9} rejected  {} panics  {:.2} µs/input",
-            r.name, r.inputs, r.accepted, r.rejected, r.panics, r.ns_per_input / 1e3
+            r.name,
+            r.inputs,
+            r.accepted,
+            r.rejected,
+            r.panics,
+            r.ns_per_input / 1e3
         );
         if let Some((msg, hex)) = &r.first_panic {
             eprintln!("  first panic: {msg}\n  input: {hex}");

@@ -14,7 +14,9 @@ fn run(args: &[&str]) -> (bool, serde_json::Value, String) {
         .output()
         .expect("fuzz-decoders runs");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let report = serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_else(|e| panic!("{e}; stderr:\n{stderr}"))).unwrap();
+    let report =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap_or_else(|e| panic!("{e}; stderr:\n{stderr}")))
+            .unwrap();
     (out.status.success(), report, stderr)
 }
 
@@ -29,7 +31,20 @@ fn every_parser_survives_twenty_thousand_hostile_inputs() {
     let (ok, report, stderr) = run(&["--inputs", "20000", "--seed", "7"]);
     let targets = report["targets"].as_array().unwrap();
     let names: Vec<&str> = targets.iter().map(|t| t["target"].as_str().unwrap()).collect();
-    for want in ["secured-gn", "gn", "btp", "datagram", "cpm", "cam", "denm", "merge", "polecam-config", "calibration", "robot-config", "gps-csv"] {
+    for want in [
+        "secured-gn",
+        "gn",
+        "btp",
+        "datagram",
+        "cpm",
+        "cam",
+        "denm",
+        "merge",
+        "polecam-config",
+        "calibration",
+        "robot-config",
+        "gps-csv",
+    ] {
         assert!(names.contains(&want), "target {want} missing from {names:?}");
     }
     for t in targets {

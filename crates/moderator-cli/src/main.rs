@@ -162,7 +162,16 @@ enum Command {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn campaign(scenarios: u64, seed: u64, config: Option<PathBuf>, json: bool, out: Option<PathBuf>, replay: Option<PathBuf>, index: Option<u64>, threads: Option<usize>) -> anyhow::Result<()> {
+fn campaign(
+    scenarios: u64,
+    seed: u64,
+    config: Option<PathBuf>,
+    json: bool,
+    out: Option<PathBuf>,
+    replay: Option<PathBuf>,
+    index: Option<u64>,
+    threads: Option<usize>,
+) -> anyhow::Result<()> {
     let cfg = match &config {
         Some(p) => campaign::CampaignConfig::load(p)?,
         None => campaign::CampaignConfig::default(),
@@ -217,27 +226,54 @@ fn check(config: &std::path::Path) -> anyhow::Result<()> {
     for (key, url) in [("obu.listen", Some(&cfg.obu.listen)), ("merge.listen", cfg.merge.listen.as_ref())] {
         if let Some(url) = url.filter(|u| !u.starts_with("eth://")) {
             let addr = v2x::link::parse_udp_url(url).map_err(|e| anyhow!("{key}: {e}"))?;
-            std::net::UdpSocket::bind(addr).map_err(|e| anyhow!("{key} = {url}: cannot bind ({e}); is another moderator running?"))?;
+            std::net::UdpSocket::bind(addr)
+                .map_err(|e| anyhow!("{key} = {url}: cannot bind ({e}); is another moderator running?"))?;
         }
     }
     if let Some(t) = &cfg.telemetry.listen {
         std::net::TcpListener::bind(t).map_err(|e| anyhow!("telemetry.listen = {t}: cannot bind ({e})"))?;
     }
-    println!("config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
-        config.display(), on.lateral_m.abs(), on.along_m, cfg.map.zod_length_m, cfg.map.zod_width_m, cfg.gesture.sink);
+    println!(
+        "config {}: ok; robot {:.1} m from the road line at {:.1} m along it; ZoD {} x {} m; gesture sink {}",
+        config.display(),
+        on.lateral_m.abs(),
+        on.along_m,
+        cfg.map.zod_length_m,
+        cfg.map.zod_width_m,
+        cfg.gesture.sink
+    );
     if let Some(url) = &cfg.mqtt.url {
         let subs = moderator::broker::subscriptions(&cfg).map_err(|e| anyhow!("{}: {e}", config.display()))?;
-        let options = cfg.mqtt.options(&format!("moderator-{}-check", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", config.display()))?;
-        let probe = tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(v2x::mqtt::probe_all(&options, std::time::Duration::from_secs(5)));
+        let options = cfg
+            .mqtt
+            .options(&format!("moderator-{}-check", cfg.station_id), None, |p| cfg.resolve(p))
+            .map_err(|e| anyhow!("{}: {e}", config.display()))?;
+        let probe = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?
+            .block_on(v2x::mqtt::probe_all(&options, std::time::Duration::from_secs(5)));
         let status = match probe {
             Ok(b) => format!("broker {b} accepted the connection"),
-            Err(e) if e.transient => format!("WARN broker unreachable now ({e}); the moderator starts and keeps retrying"),
+            Err(e) if e.transient => {
+                format!("WARN broker unreachable now ({e}); the moderator starts and keeps retrying")
+            }
             Err(e) => return Err(anyhow!("mqtt.url {url}: the broker refused: {e}")),
         };
-        println!("MQTT: {url}: {status}; subscribing {} filters over {:.0} m around the robot: {:?}", subs.len(), 2.0 * moderator::broker::area_half_side_m(&cfg), subs.iter().map(|s| &s.0).collect::<Vec<_>>());
+        println!(
+            "MQTT: {url}: {status}; subscribing {} filters over {:.0} m around the robot: {:?}",
+            subs.len(),
+            2.0 * moderator::broker::area_half_side_m(&cfg),
+            subs.iter().map(|s| &s.0).collect::<Vec<_>>()
+        );
     }
     if let Some(l) = cfg.ros_link() {
-        println!("ROS: rosbridge {}; gestures {}; state {}; subscribing {:?}", l.url, l.gesture_topic.as_deref().unwrap_or("(not to ROS)"), l.state_topic.as_deref().unwrap_or("(off)"), l.inputs.subscriptions());
+        println!(
+            "ROS: rosbridge {}; gestures {}; state {}; subscribing {:?}",
+            l.url,
+            l.gesture_topic.as_deref().unwrap_or("(not to ROS)"),
+            l.state_topic.as_deref().unwrap_or("(off)"),
+            l.inputs.subscriptions()
+        );
     }
     Ok(())
 }
@@ -261,7 +297,13 @@ fn real_main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Replay { recording, config } => {
             let r = moderator::record::replay(&recording, config.as_deref())?;
-            eprintln!("replay {}: {} inputs, {} cycles, {} decisions identical", recording.display(), r.inputs, r.cycles, r.identical);
+            eprintln!(
+                "replay {}: {} inputs, {} cycles, {} decisions identical",
+                recording.display(),
+                r.inputs,
+                r.cycles,
+                r.identical
+            );
             if let Some((i, want, got)) = r.first_difference {
                 anyhow::bail!("cycle {i} decided differently: recorded {want}, replayed {got}");
             }
@@ -324,10 +366,31 @@ fn real_main() -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Campaign { scenarios, seed, config, json, out, replay, index, threads } => campaign(scenarios, seed, config, json, out, replay, index, threads),
-        Command::Sumo { site, demand, seeds, first_seed, duration_s, side_veh_h, connected, ignore_share, visibility_m, out, json, threads, log, tau_th_s, zod_length_m } => {
+        Command::Campaign { scenarios, seed, config, json, out, replay, index, threads } => {
+            campaign(scenarios, seed, config, json, out, replay, index, threads)
+        }
+        Command::Sumo {
+            site,
+            demand,
+            seeds,
+            first_seed,
+            duration_s,
+            side_veh_h,
+            connected,
+            ignore_share,
+            visibility_m,
+            out,
+            json,
+            threads,
+            log,
+            tau_th_s,
+            zod_length_m,
+        } => {
             let mut cfg = moderator::config::RobotConfig::load(&site)?;
-            for (flag, v, key) in [("tau-th-s", tau_th_s, &mut cfg.decision.tau_th_s), ("zod-length-m", zod_length_m, &mut cfg.map.zod_length_m)] {
+            for (flag, v, key) in [
+                ("tau-th-s", tau_th_s, &mut cfg.decision.tau_th_s),
+                ("zod-length-m", zod_length_m, &mut cfg.map.zod_length_m),
+            ] {
                 if let Some(v) = v {
                     if !(v > 0.0 && v.is_finite()) {
                         return Err(anyhow!("--{flag} {v}: must be positive"));
@@ -356,16 +419,30 @@ fn real_main() -> anyhow::Result<()> {
             }
             std::fs::create_dir_all(&out).with_context(|| format!("--out {}", out.display()))?;
             let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let o = simulation::sumo::SumoOptions { demands_veh_h: demand, seeds, first_seed, duration_s, side_veh_h, connected_share: connected, ignore_share, visibility_m, threads, log };
+            let o = simulation::sumo::SumoOptions {
+                demands_veh_h: demand,
+                seeds,
+                first_seed,
+                duration_s,
+                side_veh_h,
+                connected_share: connected,
+                ignore_share,
+                visibility_m,
+                threads,
+                log,
+            };
             let r = simulation::sumo::run_site(&cfg, &site, &o, &out)?;
             std::fs::write(out.join("sumo.json"), serde_json::to_string_pretty(&r)?)?;
             std::fs::write(out.join("REPORT.md"), simulation::sumo::markdown(&r))?;
             simulation::sumo::plot(&r, &out.join("sumo.png"))?;
             if let Some(w) = &r.worst {
-                std::fs::write(out.join("worst.json"), serde_json::to_string_pretty(&serde_json::json!({
-                    "run": w, "files": simulation::sumo::run_dir(&out, w),
-                    "replay": format!("moderator sumo --site {} --demand {} --first-seed {} --seeds 1 --duration-s {} --side-veh-h {} --connected {} --ignore-share {} --visibility-m {} --tau-th-s {} --zod-length-m {} --log", site.display(), w.demand_veh_h, w.seed, w.duration_s, w.side_veh_h, w.connected_share, w.ignore_share, visibility_m, r.tau_th_s, r.zod_length_m),
-                }))?)?;
+                std::fs::write(
+                    out.join("worst.json"),
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "run": w, "files": simulation::sumo::run_dir(&out, w),
+                        "replay": format!("moderator sumo --site {} --demand {} --first-seed {} --seeds 1 --duration-s {} --side-veh-h {} --connected {} --ignore-share {} --visibility-m {} --tau-th-s {} --zod-length-m {} --log", site.display(), w.demand_veh_h, w.seed, w.duration_s, w.side_veh_h, w.connected_share, w.ignore_share, visibility_m, r.tau_th_s, r.zod_length_m),
+                    }))?,
+                )?;
             }
             if json {
                 println!("{}", serde_json::to_string(&r)?);
@@ -377,20 +454,29 @@ fn real_main() -> anyhow::Result<()> {
         Command::Simulate { scenario, out, json, realtime, gesture_sink, mqtt, merge_to } => {
             let s = simulate::Scenario::load(&scenario)?;
             std::fs::create_dir_all(&out)?;
-            let gesture_sink = gesture_sink.map(|g| g.parse()).transpose().map_err(|e: String| anyhow!("--gesture-sink: {e}"))?;
-            let merge_to = merge_to.map(|u| v2x::link::parse_udp_url(&u)).transpose().map_err(|e| anyhow!("--merge-to: {e}"))?;
+            let gesture_sink =
+                gesture_sink.map(|g| g.parse()).transpose().map_err(|e: String| anyhow!("--gesture-sink: {e}"))?;
+            let merge_to =
+                merge_to.map(|u| v2x::link::parse_udp_url(&u)).transpose().map_err(|e| anyhow!("--merge-to: {e}"))?;
             let r = simulate::run_with(&s, &out, &simulate::SimOptions { realtime, gesture_sink, mqtt, merge_to })?;
             if json {
-                println!("{}", serde_json::json!({
-                    "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,
-                    "denm_heard_by_car_via": r.denm_heard_by_car_via,
-                    "gestures_delivered": r.gestures_delivered,
-                }));
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "kpis": r.kpis, "zod_intervals": r.zod_intervals, "stop_intervals": r.stop_intervals,
+                        "denm_heard_by_car_via": r.denm_heard_by_car_via,
+                        "gestures_delivered": r.gestures_delivered,
+                    })
+                );
             } else {
                 print!("{}", kpi::markdown(&r.kpis));
                 println!("\nZoD intervals (s): {:?}\nSTOP intervals (s): {:?}", r.zod_intervals, r.stop_intervals);
                 let via_robot = r.denm_heard_by_car_via.iter().filter(|v| **v == "robot").count();
-                println!("DENMs heard by the car: {} via the robot, {} directly from the RSU", via_robot, r.denm_heard_by_car_via.len() - via_robot);
+                println!(
+                    "DENMs heard by the car: {} via the robot, {} directly from the RSU",
+                    via_robot,
+                    r.denm_heard_by_car_via.len() - via_robot
+                );
                 println!("geometry: car starts {:.1} m and ends {:.1} m from the robot; RSU {:.1} m from the robot, {:.1} m from the car's start",
                     r.car_start_distance_m, r.car_end_distance_m, r.rsu_distance_from_robot_m, r.rsu_distance_from_car_start_m);
                 println!("log {}, plot {}", out.join("moderator.jsonl").display(), out.join("timeline.png").display());

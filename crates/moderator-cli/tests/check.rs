@@ -26,12 +26,16 @@ fn three_problems_give_three_fail_lines() {
     let (ok, text) = check(GOOD);
     assert!(ok, "{text}");
     // Three problems in three sections: a bad OBU URL, a negative τ_th, a ROS topic without '/'.
-    let bad = GOOD.replace("udp://127.0.0.1:4400", "tcp://x:1") + "[decision]\ntau_th_s = -1.0\n[ros]\nurl = \"ws://127.0.0.1:9090\"\nstate_topic = \"state\"\n";
+    let bad = GOOD.replace("udp://127.0.0.1:4400", "tcp://x:1")
+        + "[decision]\ntau_th_s = -1.0\n[ros]\nurl = \"ws://127.0.0.1:9090\"\nstate_topic = \"state\"\n";
     let (ok, text) = check(&bad);
     assert!(!ok, "{text}");
     let fails: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
     assert_eq!(fails.len(), 3, "{text}");
     for key in ["obu.send", "decision.tau_th_s", "ros.state_topic"] {
-        assert!(fails.iter().any(|l| l.contains(&format!("`{key}`")) && l.contains("robot.toml")), "{key} missing: {text}");
+        assert!(
+            fails.iter().any(|l| l.contains(&format!("`{key}`")) && l.contains("robot.toml")),
+            "{key} missing: {text}"
+        );
     }
 }

@@ -53,7 +53,11 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
         ),
     )
     .unwrap();
-    let mut robot = Command::new(env!("CARGO_BIN_EXE_moderator")).args(["run", "--seconds", "11", "--config"]).arg(&config).spawn().unwrap();
+    let mut robot = Command::new(env!("CARGO_BIN_EXE_moderator"))
+        .args(["run", "--seconds", "11", "--config"])
+        .arg(&config)
+        .spawn()
+        .unwrap();
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     std::thread::sleep(Duration::from_millis(800));
     // A merge request; no pole is heard: the fail-safe's STOP.
@@ -69,7 +73,9 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
         tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge)).unwrap();
         if first_stop_file.is_none() {
             first_stop_file = std::fs::read_dir(&incidents).ok().and_then(|r| {
-                r.flatten().find(|e| e.file_name().to_string_lossy().ends_with("-stop.mcap")).and_then(|e| e.metadata().ok()?.modified().ok())
+                r.flatten()
+                    .find(|e| e.file_name().to_string_lossy().ends_with("-stop.mcap"))
+                    .and_then(|e| e.metadata().ok()?.modified().ok())
             });
         }
         // From 2 s on, a DENM every 0.4 s (each a new event: its own sequence number).
@@ -79,7 +85,15 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
             denm.detection_time = v2x::TimestampIts::from_system_time(SystemTime::now());
             denm.reference_time = denm.detection_time;
             let bytes = v2x::denm::encode_denm(&denm).unwrap();
-            v2x::framing::frame_into(&mut buf, v2x::framing::Framing::BtpB, v2x::framing::MessageKind::Denm, &bytes, &src, denm.reference_time).unwrap();
+            v2x::framing::frame_into(
+                &mut buf,
+                v2x::framing::Framing::BtpB,
+                v2x::framing::MessageKind::Denm,
+                &bytes,
+                &src,
+                denm.reference_time,
+            )
+            .unwrap();
             tx.send_to(&buf, ("127.0.0.1", obu)).unwrap();
             sent_denms += 1;
             last_denm = Instant::now();
@@ -98,23 +112,39 @@ fn an_incident_is_on_disk_within_a_second_of_a_stop_and_the_files_keep_to_their_
 
     // The STOP: its cycle's wall time in the log, against the incident file's.
     let log = std::fs::read_to_string(d.join("moderator.jsonl")).unwrap();
-    let stop_ms = log.lines().find(|l| l.contains("\"decision\":\"STOP\"")).and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["t_ms"].as_u64()).expect("a STOP in the log");
-    let file_ms = first_stop_file.expect("an incident file for the STOP").duration_since(SystemTime::UNIX_EPOCH).unwrap().as_millis() as u64;
+    let stop_ms = log
+        .lines()
+        .find(|l| l.contains("\"decision\":\"STOP\""))
+        .and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["t_ms"].as_u64())
+        .expect("a STOP in the log");
+    let file_ms = first_stop_file
+        .expect("an incident file for the STOP")
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .unwrap()
+        .as_millis() as u64;
     // (A file's time comes from the kernel's coarse clock, a tick behind the wall clock.)
-    assert!(file_ms + 20 >= stop_ms && file_ms <= stop_ms + 1000, "the STOP at {stop_ms} ms, its incident file at {file_ms} ms");
+    assert!(
+        file_ms + 20 >= stop_ms && file_ms <= stop_ms + 1000,
+        "the STOP at {stop_ms} ms, its incident file at {file_ms} ms"
+    );
 
     // Many more incidents than the budget holds: the oldest went, the budget held.
-    let files: Vec<String> = std::fs::read_dir(&incidents).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+    let files: Vec<String> =
+        std::fs::read_dir(&incidents).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
     eprintln!("incidents: STOP file {} ms after the STOP cycle; {} files at the end, at most {max_bytes} of {BUDGET} bytes on disk; {sent_denms} DENMs", file_ms as i64 - stop_ms as i64, files.len());
     assert!(sent_denms >= 15, "{sent_denms} DENMs sent");
     assert!(files.iter().any(|f| f.ends_with("-denm.mcap")), "{files:?}");
-    assert!(!files.iter().any(|f| f.ends_with("-stop.mcap")), "the first incident should have made room by now: {files:?}");
+    assert!(
+        !files.iter().any(|f| f.ends_with("-stop.mcap")),
+        "the first incident should have made room by now: {files:?}"
+    );
     assert!(max_bytes <= BUDGET, "the incident files took {max_bytes} bytes, the budget is {BUDGET}");
 
     let operator = operator.expect("an answer to POST /record/incident");
     assert!(operator.starts_with("HTTP/1.1 202"), "{operator}");
     let state = state.expect("the live state");
-    let body: serde_json::Value = serde_json::from_str(state.split("\r\n\r\n").nth(1).unwrap_or("")).unwrap_or_else(|e| panic!("{e}: {state}"));
+    let body: serde_json::Value =
+        serde_json::from_str(state.split("\r\n\r\n").nth(1).unwrap_or("")).unwrap_or_else(|e| panic!("{e}: {state}"));
     let index = body["incidents"]["index"].as_array().unwrap_or_else(|| panic!("{body}"));
     assert!(!index.is_empty() && body["incidents"]["triggers"].as_u64().unwrap() >= 2, "{}", body["incidents"]);
 

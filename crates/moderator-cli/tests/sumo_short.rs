@@ -11,13 +11,29 @@ fn one_short_seed_in_sumo_against_the_baselines() {
     let out = repo.join("target/sumo-ci");
     let _ = std::fs::remove_dir_all(&out);
     let run = Command::new(env!("CARGO_BIN_EXE_moderator"))
-        .args(["sumo", "--site", "configs/robot.toml", "--demand", "400", "--seeds", "1", "--duration-s", "240", "--json", "--out"])
+        .args([
+            "sumo",
+            "--site",
+            "configs/robot.toml",
+            "--demand",
+            "400",
+            "--seeds",
+            "1",
+            "--duration-s",
+            "240",
+            "--json",
+            "--out",
+        ])
         .arg(&out)
         .current_dir(&repo)
         .output()
         .expect("the moderator binary runs");
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "moderator sumo failed (is SUMO installed? scripts/setup.sh):\n{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "moderator sumo failed (is SUMO installed? scripts/setup.sh):\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let last = stdout.lines().last().expect("a JSON line");
     let r: serde_json::Value = serde_json::from_str(last).unwrap_or_else(|e| panic!("{e}: {last}"));
     // Every run finished (SUMO 1.15's SSM device can abort on an assertion: such a run is

@@ -52,7 +52,9 @@ impl CamTrigger {
             Some((t, last)) => {
                 let dt = now.saturating_duration_since(t);
                 let moved = ((k.east_m - last.east_m).powi(2) + (k.north_m - last.north_m).powi(2)).sqrt();
-                let dynamic = heading_diff(k.heading_deg, last.heading_deg) > 4.0 || moved > 4.0 || (k.speed_mps - last.speed_mps).abs() > 0.5;
+                let dynamic = heading_diff(k.heading_deg, last.heading_deg) > 4.0
+                    || moved > 4.0
+                    || (k.speed_mps - last.speed_mps).abs() > 0.5;
                 if dt < T_GEN_CAM_MIN {
                     false
                 } else if dynamic {
@@ -109,7 +111,9 @@ mod tests {
     #[test]
     fn dynamic_triggers_and_minimum_gap() {
         let t0 = Instant::now();
-        for (after, moved) in [(k(0.0, 4.5, 0.0), "heading"), (k(4.1, 0.0, 0.0), "position"), (k(0.0, 0.0, 0.6), "speed")] {
+        for (after, moved) in
+            [(k(0.0, 4.5, 0.0), "heading"), (k(4.1, 0.0, 0.0), "position"), (k(0.0, 0.0, 0.6), "speed")]
+        {
             let mut c = CamTrigger::default();
             c.due(t0, k(0.0, 0.0, 0.0));
             assert!(!c.due(t0 + Duration::from_millis(50), after), "{moved}: faster than T_GenCamMin");

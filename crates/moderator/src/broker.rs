@@ -44,8 +44,13 @@ pub fn subscription_tiles(cfg: &RobotConfig) -> Result<Vec<String>, String> {
     let h = area_half_side_m(cfg);
     let (south, west) = frame.to_wgs84(-h, -h);
     let (north, east) = frame.to_wgs84(h, h);
-    v2x::tile::tiles_covering(south, west, north, east, cfg.mqtt.tile_zoom, MAX_TILES)
-        .ok_or_else(|| format!("mqtt.tile_zoom {}: a {:.0} m square needs more than {MAX_TILES} tiles; choose a coarser zoom", cfg.mqtt.tile_zoom, 2.0 * h))
+    v2x::tile::tiles_covering(south, west, north, east, cfg.mqtt.tile_zoom, MAX_TILES).ok_or_else(|| {
+        format!(
+            "mqtt.tile_zoom {}: a {:.0} m square needs more than {MAX_TILES} tiles; choose a coarser zoom",
+            cfg.mqtt.tile_zoom,
+            2.0 * h
+        )
+    })
 }
 
 /// The subscriptions: (filter, QoS) per kind and tile.
@@ -73,13 +78,24 @@ pub struct MessageKey {
 impl MessageKey {
     pub fn of(m: &V2xMessage) -> Self {
         match m {
-            V2xMessage::Cpm { cpm, .. } => Self { kind: MessageKind::Cpm, station: cpm.station_id, time: cpm.reference_time.0, detail: cpm.segment.map_or(0, |s| u32::from(s.0)) },
-            V2xMessage::Cam { cam } => Self { kind: MessageKind::Cam, station: cam.station_id, time: u64::from(cam.generation_delta_time), detail: 0 },
+            V2xMessage::Cpm { cpm, .. } => Self {
+                kind: MessageKind::Cpm,
+                station: cpm.station_id,
+                time: cpm.reference_time.0,
+                detail: cpm.segment.map_or(0, |s| u32::from(s.0)),
+            },
+            V2xMessage::Cam { cam } => Self {
+                kind: MessageKind::Cam,
+                station: cam.station_id,
+                time: u64::from(cam.generation_delta_time),
+                detail: 0,
+            },
             V2xMessage::Denm { denm } => Self {
                 kind: MessageKind::Denm,
                 station: denm.station_id,
                 time: denm.reference_time.0,
-                detail: (denm.action_id.originating_station_id.rotate_left(16)) ^ u32::from(denm.action_id.sequence_number),
+                detail: (denm.action_id.originating_station_id.rotate_left(16))
+                    ^ u32::from(denm.action_id.sequence_number),
             },
         }
     }
@@ -144,7 +160,9 @@ mod tests {
         }
         let subs = subscriptions(&cfg).unwrap();
         assert_eq!(subs.len(), 3 * tiles.len());
-        assert!(subs.iter().any(|(f, q)| f.starts_with("its/v1/denm/") && f.ends_with("/#") && *q == v2x::mqtt::MqttQos::AtLeastOnce));
+        assert!(subs
+            .iter()
+            .any(|(f, q)| f.starts_with("its/v1/denm/") && f.ends_with("/#") && *q == v2x::mqtt::MqttQos::AtLeastOnce));
         cfg.mqtt.tile_zoom = 23;
         assert!(subscription_tiles(&cfg).unwrap_err().contains("coarser zoom"));
     }

@@ -353,7 +353,12 @@ pub struct TelemetrySection {
 
 /// `[lat, lon]` in WGS84 degrees.
 fn check_lat_lon(out: &mut Problems, key: &str, v: [f64; 2]) {
-    out.require(v[0].abs() <= 90.0 && v[1].abs() <= 180.0 && v[0].is_finite() && v[1].is_finite(), key, format!("{v:?}"), "not a [lat, lon] in degrees");
+    out.require(
+        v[0].abs() <= 90.0 && v[1].abs() <= 180.0 && v[0].is_finite() && v[1].is_finite(),
+        key,
+        format!("{v:?}"),
+        "not a [lat, lon] in degrees",
+    );
 }
 
 fn check_positive(out: &mut Problems, key: &str, v: f64) {
@@ -391,7 +396,12 @@ impl DecisionSection {
         check_positive(out, "decision.tau_th_s", self.tau_th_s);
         check_positive(out, "decision.stale_after_s", self.stale_after_s);
         check_not_negative(out, "decision.hold_down_s", self.hold_down_s);
-        out.require((10..=1000).contains(&self.cycle_ms), "decision.cycle_ms", self.cycle_ms, "must be within 10..1000");
+        out.require(
+            (10..=1000).contains(&self.cycle_ms),
+            "decision.cycle_ms",
+            self.cycle_ms,
+            "must be within 10..1000",
+        );
     }
 }
 
@@ -399,15 +409,39 @@ impl FusionSection {
     fn validate(&self, out: &mut Problems) {
         check_positive(out, "fusion.max_age_s", self.max_age_s);
         check_not_negative(out, "fusion.epsilon", self.epsilon);
-        for (k, v) in [("fusion.max_future_s", self.max_future_s), ("fusion.max_accel_mps2", self.max_accel_mps2), ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2)] {
+        for (k, v) in [
+            ("fusion.max_future_s", self.max_future_s),
+            ("fusion.max_accel_mps2", self.max_accel_mps2),
+            ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2),
+        ] {
             check_not_negative(out, k, v);
         }
-        for (k, v) in [("fusion.speed_limit_kmh", self.speed_limit_kmh), ("fusion.max_speed_vru_mps", self.max_speed_vru_mps), ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3), ("fusion.max_decel_mps2", self.max_decel_mps2)] {
+        for (k, v) in [
+            ("fusion.speed_limit_kmh", self.speed_limit_kmh),
+            ("fusion.max_speed_vru_mps", self.max_speed_vru_mps),
+            ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3),
+            ("fusion.max_decel_mps2", self.max_decel_mps2),
+        ] {
             check_positive(out, k, v);
         }
-        out.require(self.max_specific_power_w_per_kg > 0.0, "fusion.max_specific_power_w_per_kg", self.max_specific_power_w_per_kg, "must be positive (inf = no power bound)");
-        out.require(self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(), "fusion.speed_limit_factor", self.speed_limit_factor, "must be at least 1 (the cap is never below the limit)");
-        out.require(self.permanence_s >= self.max_age_s, "fusion.permanence_s", self.permanence_s, "must be at least fusion.max_age_s");
+        out.require(
+            self.max_specific_power_w_per_kg > 0.0,
+            "fusion.max_specific_power_w_per_kg",
+            self.max_specific_power_w_per_kg,
+            "must be positive (inf = no power bound)",
+        );
+        out.require(
+            self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(),
+            "fusion.speed_limit_factor",
+            self.speed_limit_factor,
+            "must be at least 1 (the cap is never below the limit)",
+        );
+        out.require(
+            self.permanence_s >= self.max_age_s,
+            "fusion.permanence_s",
+            self.permanence_s,
+            "must be at least fusion.max_age_s",
+        );
     }
 
     /// The fastest vehicle the worst case allows (m/s).
@@ -482,8 +516,14 @@ impl RobotConfig {
                 "the broker carries bare UPER messages without a TS 103 097 signature; with security.mode on they could not be verified (use the OBU only, or security.mode = \"off\")",
             );
         }
-        if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
-            out.push("security.mode", "\"sign+verify\"", "the robot signs only GN packets it builds (obu.framing = \"gn\"); with btp-b the OBU signs");
+        if self.security.mode == v2x::security::SecurityMode::SignVerify
+            && self.obu.framing != v2x::framing::Framing::Gn
+        {
+            out.push(
+                "security.mode",
+                "\"sign+verify\"",
+                "the robot signs only GN packets it builds (obu.framing = \"gn\"); with btp-b the OBU signs",
+            );
         }
         self.validate_ros_wiring(out);
     }
@@ -494,9 +534,11 @@ impl RobotConfig {
         let sink = self.gesture.sink.parse::<SinkSpec>().ok();
         match (&sink, &r.url) {
             (Some(SinkSpec::Ros), None) => out.push("gesture.sink", "\"ros\"", "needs ros.url"),
-            (Some(SinkSpec::Rosbridge { url, .. }), Some(u)) if url != u => {
-                out.push("gesture.sink", quoted(&self.gesture.sink), format!("names another rosbridge than ros.url = \"{u}\""))
-            }
+            (Some(SinkSpec::Rosbridge { url, .. }), Some(u)) if url != u => out.push(
+                "gesture.sink",
+                quoted(&self.gesture.sink),
+                format!("names another rosbridge than ros.url = \"{u}\""),
+            ),
             _ => {}
         }
         let uses_link = r.pose_topic.is_some() || r.merge_topic.is_some() || r.state_topic.is_some();
@@ -559,15 +601,30 @@ impl RobotConfig {
             permanence: Duration::from_secs_f64(f.permanence_s.max(f.max_age_s)),
             epsilon: f.epsilon,
             speed_scale_s: f.speed_scale_s,
-            threat: ThreatModel { unknown_speed_mps: cap, max_speed_mps: cap, max_speed_vru_mps: f.max_speed_vru_mps, max_accel_mps2: f.max_accel_mps2, max_accel_vru_mps2: f.max_accel_vru_mps2, max_specific_power_w_per_kg: f.max_specific_power_w_per_kg, max_decel_mps2: f.max_decel_mps2 },
+            threat: ThreatModel {
+                unknown_speed_mps: cap,
+                max_speed_mps: cap,
+                max_speed_vru_mps: f.max_speed_vru_mps,
+                max_accel_mps2: f.max_accel_mps2,
+                max_accel_vru_mps2: f.max_accel_vru_mps2,
+                max_specific_power_w_per_kg: f.max_specific_power_w_per_kg,
+                max_decel_mps2: f.max_decel_mps2,
+            },
             // The prior of a track without a bounded speed spans the cap.
-            track: TrackParams { jerk_sd_mps3: f.track_jerk_sd_mps3, initial_accel_sd_mps2: f.max_accel_mps2 / 2.0, initial_speed_sd_mps: cap },
+            track: TrackParams {
+                jerk_sd_mps3: f.track_jerk_sd_mps3,
+                initial_accel_sd_mps2: f.max_accel_mps2 / 2.0,
+                initial_speed_sd_mps: cap,
+            },
         }
     }
 
     /// When a received message is fresh enough to use.
     pub fn freshness(&self) -> Freshness {
-        Freshness { max_age: Duration::from_secs_f64(self.fusion.max_age_s), max_future: Duration::from_secs_f64(self.fusion.max_future_s) }
+        Freshness {
+            max_age: Duration::from_secs_f64(self.fusion.max_age_s),
+            max_future: Duration::from_secs_f64(self.fusion.max_future_s),
+        }
     }
 
     pub fn decision_config(&self) -> DecisionConfig {
@@ -607,7 +664,10 @@ road = [[52.2672, 10.5180], [52.2672, 10.5240]]
         for (text, key) in [
             (MINIMAL.replace("station_id = 4242", "station_id = 4242\nspeed = 3"), "speed"),
             (MINIMAL.replace("udp://127.0.0.1:4400", "tcp://x:1"), "obu.send"),
-            (MINIMAL.replace("road = [[52.2672, 10.5180], [52.2672, 10.5240]]", "road = [[52.2672, 10.5180]]"), "map.road"),
+            (
+                MINIMAL.replace("road = [[52.2672, 10.5180], [52.2672, 10.5240]]", "road = [[52.2672, 10.5180]]"),
+                "map.road",
+            ),
             (MINIMAL.replace("robot = [52.2670, 10.5210]", "robot = [95.0, 10.5210]"), "map.robot"),
             (format!("{MINIMAL}[gesture]\nsink = \"mqtt://x\"\n"), "gesture.sink"),
             (format!("{MINIMAL}[decision]\ntau_th_s = -1.0\n"), "decision.tau_th_s"),

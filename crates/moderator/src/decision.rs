@@ -80,14 +80,29 @@ impl DecisionMachine {
         let fail_safe = merge && stale;
         let threat_reason = |o: &FusedObject| {
             if o.inside {
-                format!("{} inside the ZoD (x {:.1} m, v {}, exits in {})", key_name(o), o.x_m, fmt_speed(o.v_mps), fmt_opt(o.t_exit_s))
+                format!(
+                    "{} inside the ZoD (x {:.1} m, v {}, exits in {})",
+                    key_name(o),
+                    o.x_m,
+                    fmt_speed(o.v_mps),
+                    fmt_opt(o.t_exit_s)
+                )
             } else {
-                format!("{} enters the ZoD in {:.2} s (x {:.1} m, v {})", key_name(o), o.t_enter_s.unwrap_or(f64::NAN), o.x_m, fmt_speed(o.v_mps))
+                format!(
+                    "{} enters the ZoD in {:.2} s (x {:.1} m, v {})",
+                    key_name(o),
+                    o.t_enter_s.unwrap_or(f64::NAN),
+                    o.x_m,
+                    fmt_speed(o.v_mps)
+                )
             }
         };
         let limit_s = self.cfg.stale_after.as_secs_f64();
         let stale_reason = || match stale_for {
-            Some(d) => format!("fail-safe: no CPM for {:.2} s (limit {limit_s:.2} s) while a merge is signalled", d.as_secs_f64()),
+            Some(d) => format!(
+                "fail-safe: no CPM for {:.2} s (limit {limit_s:.2} s) while a merge is signalled",
+                d.as_secs_f64()
+            ),
             None => "fail-safe: no CPM received yet while a merge is signalled".to_string(),
         };
         match self.state {
@@ -104,7 +119,11 @@ impl DecisionMachine {
                         return Outcome { state: State::Danger, decision: Decision::Stop, reason: stale_reason() };
                     }
                 }
-                let reason = if merge { "merge signalled, no object enters the ZoD within τ_th".into() } else { "no merge signalled".into() };
+                let reason = if merge {
+                    "merge signalled, no object enters the ZoD within τ_th".into()
+                } else {
+                    "no merge signalled".into()
+                };
                 Outcome { state: State::Safe, decision: Decision::Hold, reason }
             }
             State::Danger => {
@@ -121,7 +140,11 @@ impl DecisionMachine {
                 if self.danger_cleared_at.is_none() && self.threats_have_passed(objects) {
                     self.state = State::Safe;
                     self.last_threats.clear();
-                    return Outcome { state: State::Safe, decision: Decision::Pass, reason: "ZoD clear: every threat has passed".into() };
+                    return Outcome {
+                        state: State::Safe,
+                        decision: Decision::Pass,
+                        reason: "ZoD clear: every threat has passed".into(),
+                    };
                 }
                 let cleared = *self.danger_cleared_at.get_or_insert(now);
                 if now.saturating_duration_since(cleared) >= self.cfg.hold_down {
@@ -148,7 +171,11 @@ impl DecisionMachine {
     }
 
     fn threats_have_passed(&self, objects: &[FusedObject]) -> bool {
-        !self.last_threats.is_empty() && self.last_threats.iter().all(|k| objects.iter().any(|o| o.key == *k && o.t_enter_s.is_none() && !o.inside))
+        !self.last_threats.is_empty()
+            && self
+                .last_threats
+                .iter()
+                .all(|k| objects.iter().any(|o| o.key == *k && o.t_enter_s.is_none() && !o.inside))
     }
 }
 
@@ -173,13 +200,25 @@ mod tests {
     use crate::world::{ObjectKey, ZoneOfDanger};
 
     fn cfg() -> DecisionConfig {
-        DecisionConfig { tau_th: Duration::from_secs(5), hold_down: Duration::from_millis(500), stale_after: Duration::from_secs(1) }
+        DecisionConfig {
+            tau_th: Duration::from_secs(5),
+            hold_down: Duration::from_millis(500),
+            stale_after: Duration::from_secs(1),
+        }
     }
 
     fn obj(x: f64, v: f64) -> FusedObject {
         let z = ZoneOfDanger::around(0.0, 50.0);
         let t = z.timing(x, v);
-        FusedObject { key: ObjectKey::V2x { station_id: 1 }, x_m: x, v_mps: Some(v), t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: z.contains(x), hypothesis: false }
+        FusedObject {
+            key: ObjectKey::V2x { station_id: 1 },
+            x_m: x,
+            v_mps: Some(v),
+            t_enter_s: t.t_enter_s,
+            t_exit_s: t.t_exit_s,
+            inside: z.contains(x),
+            hypothesis: false,
+        }
     }
 
     #[test]
@@ -220,7 +259,11 @@ mod tests {
         // A fail-safe STOP always holds down.
         let mut m = DecisionMachine::new(cfg());
         m.step(t0, &[], true, None);
-        assert_eq!(m.step(t0 + Duration::from_millis(100), &[obj(30.0, 10.0)], true, Some(t0 + Duration::from_millis(100))).decision, Decision::Hold);
+        assert_eq!(
+            m.step(t0 + Duration::from_millis(100), &[obj(30.0, 10.0)], true, Some(t0 + Duration::from_millis(100)))
+                .decision,
+            Decision::Hold
+        );
     }
 
     #[test]

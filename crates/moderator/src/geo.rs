@@ -1,8 +1,8 @@
 //! The main road's reference line in the robot's local East/North plane. The plane, the
 //! polyline and every geodesic computation come from [`v2x::geo`], the workspace's one geodesy.
 
-pub use v2x::geo::{Foot as OnRoad, LocalFrame};
 use v2x::geo::Polyline;
+pub use v2x::geo::{Foot as OnRoad, LocalFrame};
 
 /// The main road's centre line in local metres, parameterised by arc length (`along_m` of an
 /// [`OnRoad`] is counted from its first point, extended beyond both ends).

@@ -51,7 +51,8 @@ impl std::str::FromStr for SinkSpec {
             return v2x::link::parse_udp_url(s).map(Self::Udp);
         }
         if let Some(rest) = s.strip_prefix("ws://") {
-            let (hostport, topic) = rest.split_once('/').ok_or_else(|| format!("'{s}': rosbridge sink is ws://HOST:PORT/TOPIC"))?;
+            let (hostport, topic) =
+                rest.split_once('/').ok_or_else(|| format!("'{s}': rosbridge sink is ws://HOST:PORT/TOPIC"))?;
             if topic.is_empty() || hostport.is_empty() {
                 return Err(format!("'{s}': rosbridge sink is ws://HOST:PORT/TOPIC"));
             }
@@ -65,7 +66,10 @@ impl std::str::FromStr for SinkSpec {
 /// delivery.
 pub enum GestureSink {
     Log,
-    Udp { socket: UdpSocket, target: SocketAddr },
+    Udp {
+        socket: UdpSocket,
+        target: SocketAddr,
+    },
     /// Handled by the ROS link.
     Ros,
 }
@@ -91,7 +95,11 @@ impl GestureSink {
             }
             Self::Udp { socket, target } => {
                 let json = serde_json::to_string(cmd).map_err(|e| e.to_string())?;
-                socket.send_to(json.as_bytes(), *target).await.map(|_| ()).map_err(|e| format!("gesture UDP {target}: {e}"))
+                socket
+                    .send_to(json.as_bytes(), *target)
+                    .await
+                    .map(|_| ())
+                    .map_err(|e| format!("gesture UDP {target}: {e}"))
             }
             Self::Ros => Ok(()),
         }

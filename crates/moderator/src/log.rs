@@ -131,7 +131,9 @@ impl LogWriter {
         let out: Box<dyn Write + Send> = if target == "-" {
             Box::new(std::io::stdout())
         } else {
-            Box::new(std::io::BufWriter::new(std::fs::File::create(resolved).with_context(|| format!("log.path {target}"))?))
+            Box::new(std::io::BufWriter::new(
+                std::fs::File::create(resolved).with_context(|| format!("log.path {target}"))?,
+            ))
         };
         Ok(Self { out, line: Vec::with_capacity(4096) })
     }
@@ -178,18 +180,48 @@ mod tests {
             merge: true,
             cpm_age_s: None,
             zod: ZoneOfDanger::around(0.0, 50.0),
-            objects: vec![FusedObject { key: ObjectKey::Camera { pole: 1, object_id: 2 }, x_m: 1.0, v_mps: Some(-2.0), t_enter_s: Some(0.0), t_exit_s: None, inside: true, hypothesis: false }],
+            objects: vec![FusedObject {
+                key: ObjectKey::Camera { pole: 1, object_id: 2 },
+                x_m: 1.0,
+                v_mps: Some(-2.0),
+                t_enter_s: Some(0.0),
+                t_exit_s: None,
+                inside: true,
+                hypothesis: false,
+            }],
             rx: vec![
                 RxEvent::Cpm { station: 1, t_rx_ms: 4, via: Via::Obu, ref_ms: 3, objects: 1, refused: 0 },
-                RxEvent::Cam { station: 9, t_rx_ms: 4, via: Via::Obu, gdt: 7, lat: None, lon: Some(10.0), speed_mps: Some(3.0), heading_deg: None, refused: Some(Refused::TooOld) },
-                RxEvent::Denm { station: 3, t_rx_ms: 4, via: Via::Obu, action: (3, 1), cause: Some((3, 0)), repeater: Some(Taken::New) },
+                RxEvent::Cam {
+                    station: 9,
+                    t_rx_ms: 4,
+                    via: Via::Obu,
+                    gdt: 7,
+                    lat: None,
+                    lon: Some(10.0),
+                    speed_mps: Some(3.0),
+                    heading_deg: None,
+                    refused: Some(Refused::TooOld),
+                },
+                RxEvent::Denm {
+                    station: 3,
+                    t_rx_ms: 4,
+                    via: Via::Obu,
+                    action: (3, 1),
+                    cause: Some((3, 0)),
+                    repeater: Some(Taken::New),
+                },
             ],
             tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],
             pose_fallback: None,
         };
         let text = serde_json::to_string(&line).unwrap();
         // The unlimited ZoD width is written as null and read back as ±∞.
-        assert!(text.contains(r#""lateral_min_m":null"#) && text.contains(r#""type":"CPM""#) && text.contains(r#""source":"camera""#), "{text}");
+        assert!(
+            text.contains(r#""lateral_min_m":null"#)
+                && text.contains(r#""type":"CPM""#)
+                && text.contains(r#""source":"camera""#),
+            "{text}"
+        );
         let back = parse_log(&format!("{text}\n\n{text}\n"), Path::new("m.jsonl")).unwrap();
         assert_eq!(back, vec![line.clone(), line]);
         let e = parse_log(&format!("{text}\n{{\"t_ms\": 1}}\n"), Path::new("m.jsonl")).unwrap_err().to_string();

@@ -50,7 +50,13 @@ pub fn read_merge_replay(path: &Path) -> anyhow::Result<Vec<(f64, bool)>> {
         if line.trim().is_empty() {
             continue;
         }
-        let e: Entry = serde_json::from_str(line).map_err(|e| anyhow!("merge replay {}:{}: {e} (each line is {{\"t_s\": seconds, \"merge\": true|false}})", path.display(), i + 1))?;
+        let e: Entry = serde_json::from_str(line).map_err(|e| {
+            anyhow!(
+                "merge replay {}:{}: {e} (each line is {{\"t_s\": seconds, \"merge\": true|false}})",
+                path.display(),
+                i + 1
+            )
+        })?;
         v.push((e.t_s, e.merge));
     }
     v.sort_by(|a, b| a.0.total_cmp(&b.0));

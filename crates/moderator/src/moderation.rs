@@ -71,11 +71,17 @@ pub struct Moderation {
 
 impl Moderation {
     /// A moderator for `cfg`, started at `start`; `merge` carries the replay, if any.
-    pub fn new(cfg: &RobotConfig, merge: MergeState, start: Instant, stats: Arc<ModeratorStats>) -> anyhow::Result<Self> {
+    pub fn new(
+        cfg: &RobotConfig,
+        merge: MergeState,
+        start: Instant,
+        stats: Arc<ModeratorStats>,
+    ) -> anyhow::Result<Self> {
         let frame = cfg.frame();
         let road = cfg.road().map_err(|e| anyhow::anyhow!("map.road: {e}"))?;
         let robot_on_road = road.project(0.0, 0.0);
-        let zod = ZoneOfDanger::around(robot_on_road.along_m, cfg.map.zod_length_m).with_width(robot_on_road.lateral_m, cfg.map.zod_width_m);
+        let zod = ZoneOfDanger::around(robot_on_road.along_m, cfg.map.zod_length_m)
+            .with_width(robot_on_road.lateral_m, cfg.map.zod_width_m);
         let road_heading_deg = road.heading_at(robot_on_road.along_m);
         let repeater = cfg.repeater.enabled.then(|| {
             DenmRepeater::new(RepeaterConfig {
@@ -101,7 +107,11 @@ impl Moderation {
             repeater,
             beacon: cfg.cam.enabled.then(CamTrigger::default),
             merge,
-            pose: PoseState::new(frame, Duration::from_secs_f64(cfg.pose.stale_after_s), cfg.pose.listen.is_some() || cfg.ros.pose_topic.is_some()),
+            pose: PoseState::new(
+                frame,
+                Duration::from_secs_f64(cfg.pose.stale_after_s),
+                cfg.pose.listen.is_some() || cfg.ros.pose_topic.is_some(),
+            ),
             path: Vec::with_capacity(40),
             fusion: cfg.fusion_params(),
             freshness: cfg.freshness(),
@@ -148,7 +158,9 @@ impl Moderation {
         // §10.3.11.3: outside the area a station forwards, it does not deliver). DENMs go to the
         // repeater, whose relevance rule allows a margin around the area.
         let area = msg.gn.as_ref().and_then(|g| g.destination_area);
-        if !matches!(msg.message, V2xMessage::Denm { .. }) && area.is_some_and(|a| !a.contains(self.robot_lat_lon.0, self.robot_lat_lon.1)) {
+        if !matches!(msg.message, V2xMessage::Denm { .. })
+            && area.is_some_and(|a| !a.contains(self.robot_lat_lon.0, self.robot_lat_lon.1))
+        {
             self.stats.rx_outside_area.fetch_add(1, Ordering::Relaxed);
             return;
         }
@@ -163,7 +175,14 @@ impl Moderation {
                     Ok(measured) => self.world.update_from_cpm(&self.cpm_states, measured, &self.fusion),
                     Err(r) => self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future)),
                 }
-                RxEvent::Cpm { station: cpm.station_id, t_rx_ms, via, ref_ms: cpm.reference_time.to_unix_ms(), objects: cpm.objects.len(), refused: too_old + future }
+                RxEvent::Cpm {
+                    station: cpm.station_id,
+                    t_rx_ms,
+                    via,
+                    ref_ms: cpm.reference_time.to_unix_ms(),
+                    objects: cpm.objects.len(),
+                    refused: too_old + future,
+                }
             }
             V2xMessage::Cam { cam } => {
                 if cam.station_id == self.station_id {
@@ -198,8 +217,17 @@ impl Moderation {
             }
             V2xMessage::Denm { denm } => {
                 self.stats.denms.fetch_add(1, Ordering::Relaxed);
-                let taken = self.repeater.as_mut().map(|r| r.on_received(denm, msg.payload, msg.gn.as_ref(), TimestampIts::from_system_time(now_sys)));
-                RxEvent::Denm { station: denm.station_id, t_rx_ms, via, action: (denm.action_id.originating_station_id, denm.action_id.sequence_number), cause: denm.cause, repeater: taken }
+                let taken = self.repeater.as_mut().map(|r| {
+                    r.on_received(denm, msg.payload, msg.gn.as_ref(), TimestampIts::from_system_time(now_sys))
+                });
+                RxEvent::Denm {
+                    station: denm.station_id,
+                    t_rx_ms,
+                    via,
+                    action: (denm.action_id.originating_station_id, denm.action_id.sequence_number),
+                    cause: denm.cause,
+                    repeater: taken,
+                }
             }
         };
         self.cycle.line.rx.push(event);
@@ -249,9 +277,11 @@ impl Moderation {
             }
             None => None,
         };
-        let cpm_age_s = self.world.last_cpm.map(|t| (now.saturating_duration_since(t).as_secs_f64() * 1000.0).round() / 1000.0);
+        let cpm_age_s =
+            self.world.last_cpm.map(|t| (now.saturating_duration_since(t).as_secs_f64() * 1000.0).round() / 1000.0);
         let l = &mut c.line;
-        (l.t_ms, l.t_s, l.state, l.decision, l.merge, l.cpm_age_s) = (t_ms, (since_s * 1000.0).round() / 1000.0, outcome.state, outcome.decision, merging, cpm_age_s);
+        (l.t_ms, l.t_s, l.state, l.decision, l.merge, l.cpm_age_s) =
+            (t_ms, (since_s * 1000.0).round() / 1000.0, outcome.state, outcome.decision, merging, cpm_age_s);
         l.reason.clone_from(&outcome.reason);
         l.objects.clone_from(&self.fused);
         c.outcome = outcome;
@@ -272,7 +302,10 @@ impl Moderation {
         let s = &self.stats;
         s.state.store(u64::from(outcome.state == State::Danger), Ordering::Relaxed);
         s.merge.store(u64::from(merging), Ordering::Relaxed);
-        s.cpm_age_ms.store(self.world.last_cpm.map_or(u64::MAX, |t| now.saturating_duration_since(t).as_millis() as u64), Ordering::Relaxed);
+        s.cpm_age_ms.store(
+            self.world.last_cpm.map_or(u64::MAX, |t| now.saturating_duration_since(t).as_millis() as u64),
+            Ordering::Relaxed,
+        );
         match outcome.decision {
             Decision::Stop => s.stops.fetch_add(1, Ordering::Relaxed),
             Decision::Pass => s.passes.fetch_add(1, Ordering::Relaxed),
@@ -282,12 +315,25 @@ impl Moderation {
 
     /// The own CAM when EN 302 637-2's triggers say one is due, from the robot's pose (live,
     /// or the standby point as the fallback) — never from where it is about to go.
-    fn own_cam_if_due(&mut self, now: Instant, now_sys: SystemTime, pose: &crate::pose::Pose) -> Option<(Vec<u8>, u16)> {
+    fn own_cam_if_due(
+        &mut self,
+        now: Instant,
+        now_sys: SystemTime,
+        pose: &crate::pose::Pose,
+    ) -> Option<(Vec<u8>, u16)> {
         let beacon = self.beacon.as_mut()?;
         // The triggers compare kinematics (EN 302 637-2 §6.1.3); a heading or speed nobody
         // measured counts as the road's heading and standing still there, never in the CAM.
         let heading = pose.heading_deg.unwrap_or(self.road_heading_deg);
-        if !beacon.due(now, Kinematics { east_m: pose.east_m, north_m: pose.north_m, heading_deg: heading, speed_mps: pose.speed_mps.unwrap_or(0.0) }) {
+        if !beacon.due(
+            now,
+            Kinematics {
+                east_m: pose.east_m,
+                north_m: pose.north_m,
+                heading_deg: heading,
+                speed_mps: pose.speed_mps.unwrap_or(0.0),
+            },
+        ) {
             return None;
         }
         let path_history = if beacon.low_frequency_due(now) {

@@ -50,7 +50,15 @@ impl PoseSignal {
     pub fn validate(self) -> Result<Self, String> {
         let p = self;
         let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
-        if !(finite(p.lat) && finite(p.lon) && finite(p.east_m) && finite(p.north_m) && finite(p.heading_deg) && finite(p.speed_mps) && finite(p.heading_confidence_deg) && finite(p.speed_confidence_mps)) {
+        if !(finite(p.lat)
+            && finite(p.lon)
+            && finite(p.east_m)
+            && finite(p.north_m)
+            && finite(p.heading_deg)
+            && finite(p.speed_mps)
+            && finite(p.heading_confidence_deg)
+            && finite(p.speed_confidence_mps))
+        {
             return Err("pose: a value is not a finite number".into());
         }
         if p.heading_confidence_deg.is_some_and(|c| c <= 0.0) || p.speed_confidence_mps.is_some_and(|c| c <= 0.0) {
@@ -105,8 +113,21 @@ impl PoseState {
             (_, _, Some(e), Some(n)) => ((e, n), self.frame.to_wgs84(e, n)),
             _ => return,
         };
-        self.last = Some((now, Pose { east_m: e, north_m: n, lat_deg: lat, lon_deg: lon, heading_deg: s.heading_deg, heading_confidence_deg: s.heading_confidence_deg, speed_mps: s.speed_mps.map(f64::abs), speed_confidence_mps: s.speed_confidence_mps }));
-        let moved = self.path.back().is_none_or(|&(_, la, lo)| v2x::geo::geodesic_distance_m(la, lo, lat, lon) >= PATH_STEP_M);
+        self.last = Some((
+            now,
+            Pose {
+                east_m: e,
+                north_m: n,
+                lat_deg: lat,
+                lon_deg: lon,
+                heading_deg: s.heading_deg,
+                heading_confidence_deg: s.heading_confidence_deg,
+                speed_mps: s.speed_mps.map(f64::abs),
+                speed_confidence_mps: s.speed_confidence_mps,
+            },
+        ));
+        let moved =
+            self.path.back().is_none_or(|&(_, la, lo)| v2x::geo::geodesic_distance_m(la, lo, lat, lon) >= PATH_STEP_M);
         if moved {
             self.path.push_back((now, lat, lon));
             if self.path.len() > PATH_POINTS {
@@ -122,11 +143,24 @@ impl PoseState {
             Some((t, p)) if now.saturating_duration_since(t) <= self.stale_after => (p, None),
             last => {
                 let (lat, lon) = (self.frame.lat0_deg, self.frame.lon0_deg);
-                let standby = Pose { east_m: 0.0, north_m: 0.0, lat_deg: lat, lon_deg: lon, heading_deg: None, heading_confidence_deg: None, speed_mps: None, speed_confidence_mps: None };
+                let standby = Pose {
+                    east_m: 0.0,
+                    north_m: 0.0,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    heading_deg: None,
+                    heading_confidence_deg: None,
+                    speed_mps: None,
+                    speed_confidence_mps: None,
+                };
                 let why = match last {
                     _ if !self.configured => None,
                     None => Some("no pose received yet: CAMs carry the standby point".to_string()),
-                    Some((t, _)) => Some(format!("pose {:.1} s old (limit {:.1} s): CAMs carry the standby point", now.saturating_duration_since(t).as_secs_f64(), self.stale_after.as_secs_f64())),
+                    Some((t, _)) => Some(format!(
+                        "pose {:.1} s old (limit {:.1} s): CAMs carry the standby point",
+                        now.saturating_duration_since(t).as_secs_f64(),
+                        self.stale_after.as_secs_f64()
+                    )),
                 };
                 (standby, why)
             }
@@ -143,7 +177,11 @@ impl PoseState {
         if !live {
             return;
         }
-        out.extend(self.path.iter().rev().skip(1).map(|&(t, lat, lon)| PathPoint { lat_deg: lat, lon_deg: lon, age_s: Some(now.saturating_duration_since(t).as_secs_f64()) }));
+        out.extend(self.path.iter().rev().skip(1).map(|&(t, lat, lon)| PathPoint {
+            lat_deg: lat,
+            lon_deg: lon,
+            age_s: Some(now.saturating_duration_since(t).as_secs_f64()),
+        }));
     }
 }
 
@@ -160,7 +198,17 @@ mod tests {
         assert_eq!((pose.east_m, pose.north_m), (0.0, 0.0));
         assert!(why.unwrap().contains("no pose received yet"));
         for i in 0..5 {
-            p.on_signal(&PoseSignal::parse(format!(r#"{{"east_m": {}, "north_m": 2.0, "speed_mps": 1.5, "heading_deg": 0.0}}"#, i as f64 * 2.0).as_bytes()).unwrap(), t0 + Duration::from_millis(200 * i));
+            p.on_signal(
+                &PoseSignal::parse(
+                    format!(
+                        r#"{{"east_m": {}, "north_m": 2.0, "speed_mps": 1.5, "heading_deg": 0.0}}"#,
+                        i as f64 * 2.0
+                    )
+                    .as_bytes(),
+                )
+                .unwrap(),
+                t0 + Duration::from_millis(200 * i),
+            );
         }
         let now = t0 + Duration::from_millis(900);
         let (pose, why) = p.current(now);
@@ -172,7 +220,11 @@ mod tests {
         assert!(path[0].age_s.unwrap() < path[3].age_s.unwrap());
         // Stale: the standby point, with the reason.
         let (pose, why) = p.current(now + Duration::from_secs(2));
-        assert_eq!((pose.east_m, pose.heading_deg, pose.speed_mps), (0.0, None, None), "the standby point: nothing measured a heading or a speed");
+        assert_eq!(
+            (pose.east_m, pose.heading_deg, pose.speed_mps),
+            (0.0, None, None),
+            "the standby point: nothing measured a heading or a speed"
+        );
         assert!(why.unwrap().contains("old"));
         // Without a configured feed the standby point is no fault.
         assert_eq!(PoseState::new(frame, Duration::from_secs(1), false).current(t0).1, None);

@@ -38,11 +38,30 @@ pub struct RobotSession {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "input", rename_all = "snake_case")]
 pub enum RecordedInput {
-    Message { mono_ns: u64, utc_ns: u64, via: Via, kind: MessageKind, framing: Framing, gn: Option<GnInfo>, security: SecurityStatus, payload: Vec<u8> },
-    Pose { mono_ns: u64, signal: PoseSignal },
-    Merge { mono_ns: u64, signal: MergeSignal },
+    Message {
+        mono_ns: u64,
+        utc_ns: u64,
+        via: Via,
+        kind: MessageKind,
+        framing: Framing,
+        gn: Option<GnInfo>,
+        security: SecurityStatus,
+        payload: Vec<u8>,
+    },
+    Pose {
+        mono_ns: u64,
+        signal: PoseSignal,
+    },
+    Merge {
+        mono_ns: u64,
+        signal: MergeSignal,
+    },
     /// A cycle and what it decided: `{"outcome": …, "gesture": …}`.
-    Cycle { mono_ns: u64, utc_ns: u64, decision: serde_json::Value },
+    Cycle {
+        mono_ns: u64,
+        utc_ns: u64,
+        decision: serde_json::Value,
+    },
 }
 
 fn decision_of(c: &Cycle) -> serde_json::Value {
@@ -84,7 +103,8 @@ impl RobotRecorder {
         if cfg.record.path.is_none() && cfg.record.incidents.is_none() {
             return Ok(None);
         }
-        let config_text = std::fs::read_to_string(&cfg.source_path).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+        let config_text =
+            std::fs::read_to_string(&cfg.source_path).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
         let config_path = std::fs::canonicalize(&cfg.source_path).unwrap_or_else(|_| cfg.source_path.clone());
         let t = utc_ns(SystemTime::now());
         let session = Msg::json(SESSION, "moderator.Session", t, &RobotSession { config_path, config_text });
@@ -93,7 +113,12 @@ impl RobotRecorder {
                 let first = session.clone();
                 let path = cfg.resolve(p);
                 tracing::info!("moderator: recording every input and decision to {}", path.display());
-                Some(RecordingThread::create(&path, "moderator", 4096, Box::new(move |s: &mut McapSink| write_msg(s, &first)))?)
+                Some(RecordingThread::create(
+                    &path,
+                    "moderator",
+                    4096,
+                    Box::new(move |s: &mut McapSink| write_msg(s, &first)),
+                )?)
             }
             None => None,
         };
@@ -105,7 +130,11 @@ impl RobotRecorder {
             }
             None => None,
         };
-        let recorder = Self { file: file.as_ref().map(|f| f.handle().clone()), incidents: incidents.as_ref().map(|i| i.handle().clone()), start };
+        let recorder = Self {
+            file: file.as_ref().map(|f| f.handle().clone()),
+            incidents: incidents.as_ref().map(|i| i.handle().clone()),
+            start,
+        };
         Ok(Some((RobotRecording { file, incidents }, recorder)))
     }
 
@@ -131,7 +160,19 @@ impl RobotRecorder {
     pub fn message(&self, msg: &Received<'_>, via: Via, now: Instant, now_sys: SystemTime) {
         let utc = utc_ns(now_sys);
         let kind = msg.message.kind();
-        self.input(utc, RecordedInput::Message { mono_ns: self.mono_ns(now), utc_ns: utc, via, kind, framing: msg.framing, gn: msg.gn.clone(), security: msg.security, payload: msg.payload.to_vec() });
+        self.input(
+            utc,
+            RecordedInput::Message {
+                mono_ns: self.mono_ns(now),
+                utc_ns: utc,
+                via,
+                kind,
+                framing: msg.framing,
+                gn: msg.gn.clone(),
+                security: msg.security,
+                payload: msg.payload.to_vec(),
+            },
+        );
         if kind == MessageKind::Denm {
             if let Some(i) = &self.incidents {
                 i.trigger("denm");
@@ -140,11 +181,17 @@ impl RobotRecorder {
     }
 
     pub fn pose(&self, signal: &PoseSignal, now: Instant) {
-        self.input(utc_ns(SystemTime::now()), RecordedInput::Pose { mono_ns: self.mono_ns(now), signal: signal.clone() });
+        self.input(
+            utc_ns(SystemTime::now()),
+            RecordedInput::Pose { mono_ns: self.mono_ns(now), signal: signal.clone() },
+        );
     }
 
     pub fn merge(&self, signal: &MergeSignal, now: Instant) {
-        self.input(utc_ns(SystemTime::now()), RecordedInput::Merge { mono_ns: self.mono_ns(now), signal: signal.clone() });
+        self.input(
+            utc_ns(SystemTime::now()),
+            RecordedInput::Merge { mono_ns: self.mono_ns(now), signal: signal.clone() },
+        );
     }
 
     /// A cycle and its decision; a STOP shown triggers the incident recorder.
@@ -191,10 +238,13 @@ pub fn replay(path: &Path, config: Option<&Path>) -> anyhow::Result<ReplayReport
             inputs.push(serde_json::from_slice::<RecordedInput>(&data).map_err(bad)?);
         }
     }
-    let session = session.ok_or_else(|| anyhow!("{}: no {SESSION} message: not a moderator recording", path.display()))?;
+    let session =
+        session.ok_or_else(|| anyhow!("{}: no {SESSION} message: not a moderator recording", path.display()))?;
     let cfg = match config {
         Some(c) => RobotConfig::load(c)?,
-        None => RobotConfig::from_toml(&session.config_text, &session.config_path).map_err(|e| anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display()))?,
+        None => RobotConfig::from_toml(&session.config_text, &session.config_path).map_err(|e| {
+            anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display())
+        })?,
     };
     let merge_replay = match &cfg.merge.replay {
         Some(r) => read_merge_replay(&cfg.resolve(r))?,
@@ -209,9 +259,16 @@ pub fn replay(path: &Path, config: Option<&Path>) -> anyhow::Result<ReplayReport
         report.inputs += 1;
         match input {
             RecordedInput::Message { mono_ns, utc_ns, via, kind, framing, gn, security, payload } => {
-                let message = v2x::message::decode_message(*kind, payload).map_err(|e| anyhow!("{}: input {}: {e}", path.display(), report.inputs))?;
-                let msg = Received { framing: *framing, gn: gn.clone(), payload, message, signed: None, security: *security };
-                moderation.on_message_via(&msg, *via, at(*mono_ns), SystemTime::UNIX_EPOCH + Duration::from_nanos(*utc_ns));
+                let message = v2x::message::decode_message(*kind, payload)
+                    .map_err(|e| anyhow!("{}: input {}: {e}", path.display(), report.inputs))?;
+                let msg =
+                    Received { framing: *framing, gn: gn.clone(), payload, message, signed: None, security: *security };
+                moderation.on_message_via(
+                    &msg,
+                    *via,
+                    at(*mono_ns),
+                    SystemTime::UNIX_EPOCH + Duration::from_nanos(*utc_ns),
+                );
             }
             RecordedInput::Pose { mono_ns, signal } => moderation.on_pose(signal, at(*mono_ns)),
             RecordedInput::Merge { mono_ns, signal } => moderation.on_merge_signal(signal, at(*mono_ns)),

@@ -171,7 +171,14 @@ impl DenmRepeater {
                 }
                 self.events.insert(
                     d.action_id,
-                    Event { payload: payload.to_vec(), area, reference_time: d.reference_time, expiry: d.expiry(), interval: Duration::from_millis(interval_ms as u64), last_sent: None },
+                    Event {
+                        payload: payload.to_vec(),
+                        area,
+                        reference_time: d.reference_time,
+                        expiry: d.expiry(),
+                        interval: Duration::from_millis(interval_ms as u64),
+                        last_sent: None,
+                    },
                 );
                 Taken::New
             }
@@ -283,7 +290,14 @@ mod tests {
         assert_eq!(r.on_received(&no_interval, b"n", None, now_its), Taken::NoTransmissionInterval);
         // A copy forwarded by a GeoAdhoc router (MHL 10, RHL 9) has made a hop; one straight
         // from a stack that puts its MAC address in the GN source (Vanetza) has not.
-        let relayed = GnInfo { source_address: [0x02, 0x11, 0x22, 0x33, 0x44, 0x55], lat_deg: 0.0, lon_deg: 0.0, remaining_hop_limit: 9, max_hop_limit: 10, destination_area: None };
+        let relayed = GnInfo {
+            source_address: [0x02, 0x11, 0x22, 0x33, 0x44, 0x55],
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            remaining_hop_limit: 9,
+            max_hop_limit: 10,
+            destination_area: None,
+        };
         assert_eq!(r.on_received(&denm(6, 1_000_000), b"r", Some(&relayed), now_its), Taken::HopLimit);
         let direct = GnInfo { remaining_hop_limit: 10, ..relayed };
         assert_eq!(r.on_received(&denm(6, 1_000_000), b"r", Some(&direct), now_its), Taken::New);
@@ -310,7 +324,10 @@ mod tests {
         assert_eq!(r.on_received(&denm(7, 1_000_200), b"ev2", None, now_its), Taken::AfterTermination);
         assert_eq!(r.active_events(), 0);
         // The tombstone lasts until the event's validity would have ended (600 s), then goes.
-        assert_eq!(r.on_received(&denm(7, 1_000_000), b"ev", None, TimestampIts(1_000_000 + 599_000)), Taken::AfterTermination);
+        assert_eq!(
+            r.on_received(&denm(7, 1_000_000), b"ev", None, TimestampIts(1_000_000 + 599_000)),
+            Taken::AfterTermination
+        );
         assert_eq!(r.on_received(&denm(7, 1_000_000), b"ev", None, TimestampIts(1_000_000 + 601_000)), Taken::Expired);
     }
 
@@ -324,8 +341,22 @@ mod tests {
         far.event_position = GeoPosition::new(1.045, 1.0);
         assert_eq!(r.on_received(&far, b"far", None, now_its), Taken::NotRelevant);
         // A GeoBroadcast whose area (1 km circle 3 km north) the robot is not near.
-        let area = GeoArea { shape: AreaShape::Circle, lat_deg: 1.027, lon_deg: 1.0, a_m: 1_000.0, b_m: 1_000.0, angle_deg: 0.0 };
-        let gn = GnInfo { source_address: [0; 6], lat_deg: 1.0, lon_deg: 1.0, remaining_hop_limit: 10, max_hop_limit: 10, destination_area: Some(area) };
+        let area = GeoArea {
+            shape: AreaShape::Circle,
+            lat_deg: 1.027,
+            lon_deg: 1.0,
+            a_m: 1_000.0,
+            b_m: 1_000.0,
+            angle_deg: 0.0,
+        };
+        let gn = GnInfo {
+            source_address: [0; 6],
+            lat_deg: 1.0,
+            lon_deg: 1.0,
+            remaining_hop_limit: 10,
+            max_hop_limit: 10,
+            destination_area: Some(area),
+        };
         assert_eq!(r.on_received(&denm(9, 1_000_000), b"gbc", Some(&gn), now_its), Taken::OutsideArea);
         // Once the robot stands inside, it is taken, and repeated to the same area.
         r.set_robot_position(1.025, 1.0);

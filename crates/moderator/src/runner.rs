@@ -61,12 +61,22 @@ impl BrokerIo {
         if cfg.mqtt.url.is_none() {
             return Ok(None);
         }
-        let subscriptions = crate::broker::subscriptions(cfg).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+        let subscriptions =
+            crate::broker::subscriptions(cfg).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
         let topics = cfg.mqtt.topics();
         // A persistent session under the stable client id: the DENMs (QoS 1) published while
         // the robot was away are delivered when it is back, on whichever node it reaches.
-        let options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?.persistent();
-        tracing::info!("MQTT: subscribing to {} tile filters ({} m around the robot): {:?}", subscriptions.len(), (2.0 * crate::broker::area_half_side_m(cfg)).round(), subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>());
+        let options = cfg
+            .mqtt
+            .options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p))
+            .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?
+            .persistent();
+        tracing::info!(
+            "MQTT: subscribing to {} tile filters ({} m around the robot): {:?}",
+            subscriptions.len(),
+            (2.0 * crate::broker::area_half_side_m(cfg)).round(),
+            subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>()
+        );
         let link_stats = Arc::new(v2x::mqtt::MqttStats::default());
         let _ = stats.mqtt.set(link_stats.clone());
         // One persistent session per id is connected at a time, so a persistent link fails over
@@ -77,13 +87,23 @@ impl BrokerIo {
         // session's QoS 1 subscription has nothing to resume). The robot needs both: each on
         // its own session.
         let (link, live) = if options.0.len() > 1 {
-            let (reliable, fast): (Vec<_>, Vec<_>) = subscriptions.into_iter().partition(|s| s.1 != v2x::mqtt::MqttQos::AtMostOnce);
-            let mut live_options = cfg.mqtt.options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+            let (reliable, fast): (Vec<_>, Vec<_>) =
+                subscriptions.into_iter().partition(|s| s.1 != v2x::mqtt::MqttQos::AtMostOnce);
+            let mut live_options = cfg
+                .mqtt
+                .options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p))
+                .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
             for o in &mut live_options.0 {
                 let id = format!("{}-live", o.client_id());
                 o.set_client_id(id);
             }
-            let live = v2x::mqtt::MqttLink::spawn(live_options, cfg.mqtt.buffer_messages, None, fast, Arc::new(v2x::mqtt::MqttStats::default()));
+            let live = v2x::mqtt::MqttLink::spawn(
+                live_options,
+                cfg.mqtt.buffer_messages,
+                None,
+                fast,
+                Arc::new(v2x::mqtt::MqttStats::default()),
+            );
             (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, reliable, link_stats), Some(live))
         } else {
             (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats), None)
@@ -111,34 +131,56 @@ impl Io {
         let board = match &cfg.telemetry.listen {
             Some(addr) => {
                 let board = Arc::new(LiveBoard::default());
-                serve_telemetry(addr, stats.clone(), link_stats.clone(), board.clone(), Duration::from_secs_f64(cfg.decision.stale_after_s))?;
+                serve_telemetry(
+                    addr,
+                    stats.clone(),
+                    link_stats.clone(),
+                    board.clone(),
+                    Duration::from_secs_f64(cfg.decision.stale_after_s),
+                )?;
                 Some(board)
             }
             None => None,
         };
         // One capture of both directions: what the robot heard and what it sent.
         let listen = parse_obu_url(&cfg.obu.listen).map_err(|e| anyhow!("obu.listen: {e}"))?;
-        let mut receiver = ObuReceiver::open(&listen, link_stats, pcap.clone()).await.map_err(|e| anyhow!("obu.listen {listen}: {e}"))?;
+        let mut receiver = ObuReceiver::open(&listen, link_stats, pcap.clone())
+            .await
+            .map_err(|e| anyhow!("obu.listen {listen}: {e}"))?;
         // With verification on, unsigned or badly signed CAM/CPM/DENM never reach fusion; the
         // fail-safe STOP covers the staleness that follows.
         if let Some(v) = cfg.security.verifier(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))? {
             tracing::info!("verifying received messages against {} trusted authorities", v.trusted_authorities());
             receiver.verify_with(v);
         }
-        let source = GnSource::new(cfg.station_id, crate::moderation::ROBOT_STATION_TYPE, GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]));
+        let source = GnSource::new(
+            cfg.station_id,
+            crate::moderation::ROBOT_STATION_TYPE,
+            GeoPosition::new(cfg.map.robot[0], cfg.map.robot[1]),
+        );
         let target = parse_obu_url(&cfg.obu.send).map_err(|e| anyhow!("obu.send: {e}"))?;
-        let mut sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap).await.map_err(|e| anyhow!("obu.send {target}: {e}"))?;
+        let mut sender = ObuSender::open(&target, cfg.obu.framing, source, Arc::new(LinkStats::default()), pcap)
+            .await
+            .map_err(|e| anyhow!("obu.send {target}: {e}"))?;
         if let Some(id) = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))? {
             sender.sign_with(id).map_err(|e| anyhow!("security: {e}"))?;
         }
         let spec: SinkSpec = cfg.gesture.sink.parse().map_err(|e: String| anyhow!("gesture.sink: {e}"))?;
         let gesture = GestureSink::open(&spec).await?;
         let merge_socket = match &cfg.merge.listen {
-            Some(u) => Some(UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("merge.listen: {e}"))?).await.with_context(|| format!("merge.listen {u}"))?),
+            Some(u) => Some(
+                UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("merge.listen: {e}"))?)
+                    .await
+                    .with_context(|| format!("merge.listen {u}"))?,
+            ),
             None => None,
         };
         let pose_socket = match &cfg.pose.listen {
-            Some(u) => Some(UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("pose.listen: {e}"))?).await.with_context(|| format!("pose.listen {u}"))?),
+            Some(u) => Some(
+                UdpSocket::bind(parse_udp_url(u).map_err(|e| anyhow!("pose.listen: {e}"))?)
+                    .await
+                    .with_context(|| format!("pose.listen {u}"))?,
+            ),
             None => None,
         };
         let log = match cfg.log.path.as_deref() {
@@ -146,7 +188,13 @@ impl Io {
             Some(p) => Some(LogWriter::create(p, &cfg.resolve(p))?),
         };
         let ros = cfg.ros_link().map(|l| {
-            tracing::info!("ROS: rosbridge {}, gestures {:?}, state {:?}, subscribing {:?}", l.url, l.gesture_topic, l.state_topic, l.inputs.subscriptions());
+            tracing::info!(
+                "ROS: rosbridge {}, gestures {:?}, state {:?}, subscribing {:?}",
+                l.url,
+                l.gesture_topic,
+                l.state_topic,
+                l.inputs.subscriptions()
+            );
             RosLink::spawn(l, stats.ros.clone())
         });
         let mqtt = BrokerIo::open(cfg, &stats)?;
@@ -229,7 +277,13 @@ async fn recv_mqtt(mqtt: &mut Option<BrokerIo>) -> Option<v2x::mqtt::Incoming> {
 
 /// Whether a message is new (then the caller uses it); a duplicate of one the other path
 /// delivered first is counted and dropped. Without a broker every message is new.
-fn first_arrival(mqtt: &mut Option<BrokerIo>, stats: &ModeratorStats, msg: &v2x::message::V2xMessage, via: Via, now: Instant) -> bool {
+fn first_arrival(
+    mqtt: &mut Option<BrokerIo>,
+    stats: &ModeratorStats,
+    msg: &v2x::message::V2xMessage,
+    via: Via,
+    now: Instant,
+) -> bool {
     let Some(m) = mqtt.as_mut() else { return true };
     match m.dedup.seen(MessageKey::of(msg), via, now) {
         None => true,
@@ -255,17 +309,33 @@ async fn recv_ros(ros: &mut Option<RosLink>) -> Option<RosInput> {
 
 /// A message from the broker: decoded (never a panic), used once if the OBU did not bring it
 /// first, counted either way.
-fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moderation, recorder: Option<&RobotRecorder>, topic: &str, payload: &[u8]) {
+fn on_broker_message(
+    io: &mut Io,
+    stats: &ModeratorStats,
+    moderation: &mut Moderation,
+    recorder: Option<&RobotRecorder>,
+    topic: &str,
+    payload: &[u8],
+) {
     let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(topic));
     let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
-        v2x::guard::quietly(|| v2x::message::decode_message(kind, payload)).map_err(|()| "decoder panicked".to_string())?.map_err(|e| e.to_string())
+        v2x::guard::quietly(|| v2x::message::decode_message(kind, payload))
+            .map_err(|()| "decoder panicked".to_string())?
+            .map_err(|e| e.to_string())
     });
     match decoded {
         Ok(message) => {
             let now = Instant::now();
             if first_arrival(&mut io.mqtt, stats, &message, Via::Mqtt, now) {
                 stats.mqtt_messages.fetch_add(1, Ordering::Relaxed);
-                let msg = v2x::message::Received { framing: v2x::framing::Framing::Uper, gn: None, payload, message, signed: None, security: v2x::message::SecurityStatus::Unsecured };
+                let msg = v2x::message::Received {
+                    framing: v2x::framing::Framing::Uper,
+                    gn: None,
+                    payload,
+                    message,
+                    signed: None,
+                    security: v2x::message::SecurityStatus::Unsecured,
+                };
                 let now_sys = SystemTime::now();
                 if let Some(r) = recorder {
                     r.message(&msg, Via::Mqtt, now, now_sys);
@@ -281,7 +351,10 @@ fn on_broker_message(io: &mut Io, stats: &ModeratorStats, moderation: &mut Moder
 }
 
 /// Runs until `shutdown` turns true. Returns the stats.
-pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bool>) -> anyhow::Result<Arc<ModeratorStats>> {
+pub async fn run(
+    cfg: RobotConfig,
+    mut shutdown: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<Arc<ModeratorStats>> {
     let stats = Arc::new(ModeratorStats::default());
     let replay = match &cfg.merge.replay {
         Some(r) => read_merge_replay(&cfg.resolve(r))?,
@@ -299,7 +372,13 @@ pub async fn run(cfg: RobotConfig, mut shutdown: tokio::sync::watch::Receiver<bo
         board.set_incidents(i.clone());
     }
     let zod = moderation.zod();
-    tracing::info!("moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s", io.receiver.local_url()?, zod.start_m, zod.end_m, cfg.decision.tau_th_s);
+    tracing::info!(
+        "moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s",
+        io.receiver.local_url()?,
+        zod.start_m,
+        zod.end_m,
+        cfg.decision.tau_th_s
+    );
 
     // systemd: ready; keep-alives from the decision loop itself (a hung loop gets restarted).
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);

@@ -86,7 +86,16 @@ impl LiveBoard {
 
     pub fn update(&self, l: &LogLine) {
         let mut b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-        let count = |k: &str| l.rx.iter().filter(|e| matches!((k, e), ("cpm", RxEvent::Cpm { .. }) | ("cam", RxEvent::Cam { .. }) | ("denm", RxEvent::Denm { .. }))).count() as u32;
+        let count = |k: &str| {
+            l.rx.iter()
+                .filter(|e| {
+                    matches!(
+                        (k, e),
+                        ("cpm", RxEvent::Cpm { .. }) | ("cam", RxEvent::Cam { .. }) | ("denm", RxEvent::Denm { .. })
+                    )
+                })
+                .count() as u32
+        };
         b.timeline.push_back((l.t_s, l.state == State::Danger, l.merge));
         b.received.push_back((l.t_s, count("cpm"), count("cam"), count("denm")));
         while b.timeline.front().is_some_and(|f| l.t_s - f.0 > TIMELINE_S) {
@@ -107,7 +116,9 @@ impl LiveBoard {
             (Some(a), Some(z)) if z.0 > a.0 => z.0 - a.0,
             _ => 1.0,
         };
-        let rate = |f: fn(&(f64, u32, u32, u32)) -> u32| (b.received.iter().map(f).sum::<u32>() as f64 / span * 10.0).round() / 10.0;
+        let rate = |f: fn(&(f64, u32, u32, u32)) -> u32| {
+            (b.received.iter().map(f).sum::<u32>() as f64 / span * 10.0).round() / 10.0
+        };
         json!({
             "now": b.line,
             "timeline": b.timeline.iter().map(|&(t, d, m)| json!([t, if d { "DANGER" } else { "SAFE" }, m])).collect::<Vec<_>>(),
@@ -126,7 +137,11 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
     let mut reasons = Vec::new();
     let age = l(&stats.cpm_age_ms);
     if age == u64::MAX || age > stale_after.as_millis() as u64 {
-        reasons.push(if age == u64::MAX { "no CPM received yet".to_string() } else { format!("no CPM for {:.1} s", age as f64 / 1000.0) });
+        reasons.push(if age == u64::MAX {
+            "no CPM received yet".to_string()
+        } else {
+            format!("no CPM for {:.1} s", age as f64 / 1000.0)
+        });
     }
     if l(&stats.pose_fallback) == 1 {
         reasons.push("robot pose: no fresh pose, CAMs carry the standby point".to_string());
@@ -141,7 +156,10 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
         reasons.push(format!("rosbridge not connected for {down_s:.1} s ({} reconnects so far)", l(&ros.reconnects)));
     }
     if l(&ros.last_undelivered) == 1 {
-        reasons.push(format!("the latest gesture was not delivered to ROS ({} undelivered in all)", l(&ros.gestures_undelivered)));
+        reasons.push(format!(
+            "the latest gesture was not delivered to ROS ({} undelivered in all)",
+            l(&ros.gestures_undelivered)
+        ));
     }
     if let Some(m) = stats.mqtt.get() {
         if let Some(why) = m.degraded_reason(Duration::from_secs(30)) {
@@ -149,7 +167,10 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
         }
     }
     let ok = reasons.is_empty();
-    (ok, json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons}))
+    (
+        ok,
+        json!({"status": if ok { "ok" } else { "degraded" }, "state": if l(&stats.state) == 1 { "DANGER" } else { "SAFE" }, "reasons": reasons}),
+    )
 }
 
 fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
@@ -186,22 +207,38 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
         sec.get_or_create(&vec![("reason".into(), reason.as_str().into())]).inc_by(link.security_rejected(reason));
     }
     r.register("security_rejected", "Messages refused by TS 103 097 verification, by reason", sec);
-    r.register("security_verified", "Messages whose signature, chain and permissions verified", counter(l(&link.verified)));
+    r.register(
+        "security_verified",
+        "Messages whose signature, chain and permissions verified",
+        counter(l(&link.verified)),
+    );
     let refused: Family<Vec<(String, String)>, Counter> = Family::default();
     for (k, a) in [("too_old", &stats.rx_too_old), ("future", &stats.rx_future)] {
         refused.get_or_create(&vec![("reason".into(), k.into())]).inc_by(l(a));
     }
     r.register("states_refused", "Received object states refused by measurement time", refused);
-    r.register("outside_destination_area", "GeoBroadcast CAMs/CPMs for an area the robot is not in", counter(l(&stats.rx_outside_area)));
+    r.register(
+        "outside_destination_area",
+        "GeoBroadcast CAMs/CPMs for an area the robot is not in",
+        counter(l(&stats.rx_outside_area)),
+    );
     r.register("denms_repeated", "DENMs repeated", counter(l(&stats.denms_repeated)));
     r.register("cams_sent", "Own CAMs sent", counter(l(&stats.cams_sent)));
     r.register("gesture_errors", "Gesture commands that failed (log/UDP sinks)", counter(l(&stats.gesture_errors)));
     let ros = &stats.ros;
     let g: Family<Vec<(String, String)>, Counter> = Family::default();
-    for (k, a) in [("delivered", &ros.gestures_delivered), ("undelivered", &ros.gestures_undelivered), ("resent", &ros.gestures_resent)] {
+    for (k, a) in [
+        ("delivered", &ros.gestures_delivered),
+        ("undelivered", &ros.gestures_undelivered),
+        ("resent", &ros.gestures_resent),
+    ] {
         g.get_or_create(&vec![("outcome".into(), k.into())]).inc_by(l(a));
     }
-    r.register("ros_gestures", "Gestures to ROS: acknowledged by rosbridge, not delivered, re-published on reconnection", g);
+    r.register(
+        "ros_gestures",
+        "Gestures to ROS: acknowledged by rosbridge, not delivered, re-published on reconnection",
+        g,
+    );
     r.register("ros_connected", "1 while connected to rosbridge", gauge(l(&ros.connected) as i64));
     r.register("ros_reconnects", "Reconnections to rosbridge", counter(l(&ros.reconnects)));
     r.register("ros_gap_ms", "Time without rosbridge after the first connection, ms", counter(l(&ros.gap_ms)));
@@ -215,11 +252,22 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
         r.register("mqtt_connects", "Successful broker connects (more than one = reconnects)", counter(l(&m.connects)));
         r.register("mqtt_received", "Messages received from the broker", counter(l(&m.received)));
         r.register("mqtt_published", "Messages written to the broker (state, gestures)", counter(l(&m.published)));
-        r.register("mqtt_dropped", "Outgoing broker messages dropped while the broker was away", counter(l(&m.dropped)));
+        r.register(
+            "mqtt_dropped",
+            "Outgoing broker messages dropped while the broker was away",
+            counter(l(&m.dropped)),
+        );
     }
-    r.register("mqtt_messages_used", "Broker messages taken into fusion (after de-duplication)", counter(l(&stats.mqtt_messages)));
+    r.register(
+        "mqtt_messages_used",
+        "Broker messages taken into fusion (after de-duplication)",
+        counter(l(&stats.mqtt_messages)),
+    );
     r.register("mqtt_rejected", "Broker messages that did not decode", counter(l(&stats.mqtt_rejected)));
-    let dups = prometheus_client::metrics::family::Family::<Vec<(String, String)>, prometheus_client::metrics::counter::Counter>::default();
+    let dups = prometheus_client::metrics::family::Family::<
+        Vec<(String, String)>,
+        prometheus_client::metrics::counter::Counter,
+    >::default();
     for (via, a) in [("obu", &stats.duplicates_obu), ("mqtt", &stats.duplicates_mqtt)] {
         dups.get_or_create(&vec![("via".to_string(), via.to_string())]).inc_by(l(a));
     }
@@ -231,28 +279,43 @@ fn metrics(stats: &ModeratorStats, link: &LinkStats) -> String {
 }
 
 /// Health, metrics and the live view of the moderator over HTTP (`[telemetry] listen`).
-pub fn serve_telemetry(addr: &str, stats: Arc<ModeratorStats>, link: Arc<LinkStats>, board: Arc<LiveBoard>, stale_after: Duration) -> anyhow::Result<()> {
+pub fn serve_telemetry(
+    addr: &str,
+    stats: Arc<ModeratorStats>,
+    link: Arc<LinkStats>,
+    board: Arc<LiveBoard>,
+    stale_after: Duration,
+) -> anyhow::Result<()> {
     let server = tiny_http::Server::http(addr).map_err(|e| anyhow!("telemetry.listen {addr}: {e}"))?;
     tracing::info!("health, metrics and the live view on http://{}/live", server.server_addr());
-    let content_type = |v: &str| tiny_http::Header::from_bytes(&b"Content-Type"[..], v.as_bytes()).expect("static header");
+    let content_type =
+        |v: &str| tiny_http::Header::from_bytes(&b"Content-Type"[..], v.as_bytes()).expect("static header");
     std::thread::Builder::new().name("telemetry".into()).spawn(move || {
         for req in server.incoming_requests() {
             let resp = match req.url().split('?').next().unwrap_or("") {
                 // The operator's "record this": from this machine only (an action, no token).
-                "/record/incident" if *req.method() == tiny_http::Method::Post => match (board.incidents(), req.remote_addr().is_some_and(|a| a.ip().is_loopback())) {
-                    (Some(i), true) => {
-                        i.trigger("operator");
-                        tiny_http::Response::from_string("incident recorded\n").with_status_code(202)
+                "/record/incident" if *req.method() == tiny_http::Method::Post => {
+                    match (board.incidents(), req.remote_addr().is_some_and(|a| a.ip().is_loopback())) {
+                        (Some(i), true) => {
+                            i.trigger("operator");
+                            tiny_http::Response::from_string("incident recorded\n").with_status_code(202)
+                        }
+                        (None, _) => tiny_http::Response::from_string("no incident recorder ([record] incidents)\n")
+                            .with_status_code(404),
+                        (_, false) => {
+                            tiny_http::Response::from_string("from this machine only\n").with_status_code(403)
+                        }
                     }
-                    (None, _) => tiny_http::Response::from_string("no incident recorder ([record] incidents)\n").with_status_code(404),
-                    (_, false) => tiny_http::Response::from_string("from this machine only\n").with_status_code(403),
-                },
+                }
                 "/health" => {
                     let (ok, body) = health(&stats, stale_after);
-                    tiny_http::Response::from_string(body.to_string()).with_status_code(if ok { 200 } else { 503 }).with_header(content_type("application/json"))
+                    tiny_http::Response::from_string(body.to_string())
+                        .with_status_code(if ok { 200 } else { 503 })
+                        .with_header(content_type("application/json"))
                 }
                 // The text exposition format's media type, as Prometheus negotiates it.
-                "/metrics" => tiny_http::Response::from_string(metrics(&stats, &link)).with_header(content_type(METRICS_CONTENT_TYPE)),
+                "/metrics" => tiny_http::Response::from_string(metrics(&stats, &link))
+                    .with_header(content_type(METRICS_CONTENT_TYPE)),
                 "/live" => tiny_http::Response::from_string(PAGE).with_header(content_type("text/html; charset=utf-8")),
                 "/live/state.json" => {
                     let mut s = board.state();

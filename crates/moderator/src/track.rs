@@ -66,7 +66,15 @@ impl RoadTrack {
         };
         let speed_bounded = v.is_some_and(|(_, c)| c.is_finite());
         let a_sd = p.initial_accel_sd_mps2;
-        Self { x: Vector3::new(x_m, v0, 0.0), p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)), born: measured, born_x: (x_m, x_conf_m), measured, updates: 1, speed_bounded }
+        Self {
+            x: Vector3::new(x_m, v0, 0.0),
+            p: Matrix3::from_diagonal(&Vector3::new(x_sd * x_sd, v_sd * v_sd, a_sd * a_sd)),
+            born: measured,
+            born_x: (x_m, x_conf_m),
+            measured,
+            updates: 1,
+            speed_bounded,
+        }
     }
 
     /// Carries the state to `at` (a later measurement instant); earlier instants are ignored.
@@ -259,7 +267,10 @@ mod tests {
         let other = new_at(25.0);
         let ((x, x_gate), (v, v_gate)) = old.predicted_state(other.measured, &P);
         let (ov, ov_conf) = other.speed().unwrap();
-        assert!((other.x_m() - x).abs() <= x_gate.hypot(other.x_conf_m()) && (ov - v).abs() <= v_gate.hypot(ov_conf), "the other car is inside the grown gates now");
+        assert!(
+            (other.x_m() - x).abs() <= x_gate.hypot(other.x_conf_m()) && (ov - v).abs() <= v_gate.hypot(ov_conf),
+            "the other car is inside the grown gates now"
+        );
         assert!(!old.explained_by(&other, &P), "but it was born 25 m from where the old one was headed");
     }
 }

@@ -24,8 +24,8 @@ use v2x::TimestampIts;
 
 use crate::geo::{LocalFrame, RoadLine};
 use crate::track::{RoadTrack, TrackParams};
-pub use crate::zone::{Mobility, ThreatModel, ZoneOfDanger, ZodTiming, KNOWN_SPEED_CONF_MPS, STOPPED_MPS};
 use crate::zone::least_distance_m;
+pub use crate::zone::{Mobility, ThreatModel, ZodTiming, ZoneOfDanger, KNOWN_SPEED_CONF_MPS, STOPPED_MPS};
 
 /// Where an object's state came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -101,9 +101,19 @@ impl Projector {
     /// A CAM received at (`now`, `now_sys`): position → along/lateral; speed along the
     /// heading → signed speed along the line; measured at its generationDeltaTime. `None` when
     /// it has no position on the map.
-    pub fn cam(&self, cam: &Cam, now: Instant, now_sys: SystemTime, fresh: &Freshness) -> Result<Option<RoadState>, Refused> {
+    pub fn cam(
+        &self,
+        cam: &Cam,
+        now: Instant,
+        now_sys: SystemTime,
+        fresh: &Freshness,
+    ) -> Result<Option<RoadState>, Refused> {
         let rx_its = TimestampIts::from_system_time(now_sys);
-        let measured_its = TimestampIts::resolve_generation_delta_time(cam.generation_delta_time, rx_its, fresh.max_future.as_millis() as u64);
+        let measured_its = TimestampIts::resolve_generation_delta_time(
+            cam.generation_delta_time,
+            rx_its,
+            fresh.max_future.as_millis() as u64,
+        );
         let measured_sys = measured_its.to_system_time();
         let measured = fresh.measured_at(measured_sys, now, now_sys)?;
         let (e, n) = self.frame.to_local(cam.position.lat_deg, cam.position.lon_deg);
@@ -139,7 +149,14 @@ impl Projector {
     /// (x East, y North) offset, velocity (vx, vy) projected on the line direction, measured at
     /// referenceTime + measurementDeltaTime. Objects measured too long ago or in the future are
     /// left out and counted in the result (too old, future).
-    pub fn cpm(&self, cpm: &Cpm, now: Instant, now_sys: SystemTime, fresh: &Freshness, out: &mut Vec<RoadState>) -> (usize, usize) {
+    pub fn cpm(
+        &self,
+        cpm: &Cpm,
+        now: Instant,
+        now_sys: SystemTime,
+        fresh: &Freshness,
+        out: &mut Vec<RoadState>,
+    ) -> (usize, usize) {
         let (pe, pn) = self.frame.to_local(cpm.reference_position.lat_deg, cpm.reference_position.lon_deg);
         let reference_unix_ms = cpm.reference_time.to_unix_ms();
         let mut refused = (0, 0);
@@ -165,7 +182,9 @@ impl Projector {
                 lateral_m: on.lateral_m,
                 x_conf_m: stated_or_unbounded(o.position_confidence_m),
                 v_conf_mps: stated_or_unbounded(o.velocity_confidence_mps),
-                direction_of_travel: o.velocity_mps.and_then(|v| direction_along(v, o.velocity_direction_confidence_deg, on.direction)),
+                direction_of_travel: o
+                    .velocity_mps
+                    .and_then(|v| direction_along(v, o.velocity_direction_confidence_deg, on.direction)),
                 mobility: Mobility::of_cpm_class(&o.class),
                 measured,
                 measured_unix_ms,
@@ -332,7 +351,13 @@ impl World {
             track.update_speed(v, conf);
         }
         let speed = track.speed();
-        let filtered = RoadState { x_m: track.x_m(), x_conf_m: track.x_conf_m(), v_mps: speed.map(|s| s.0), v_conf_mps: speed.map_or(f64::INFINITY, |s| s.1), ..s.clone() };
+        let filtered = RoadState {
+            x_m: track.x_m(),
+            x_conf_m: track.x_conf_m(),
+            v_mps: speed.map(|s| s.0),
+            v_conf_mps: speed.map_or(f64::INFINITY, |s| s.1),
+            ..s.clone()
+        };
         self.objects.insert(s.key, filtered);
     }
 
@@ -357,7 +382,13 @@ impl World {
     /// the zone (stopped outside, it is no threat under the ZoD rule until seen moving), and
     /// one of unknown speed `permanence`. Leaving a sensor's view is no evidence of anything: a
     /// road user hidden behind a truck or in a gap between sensors is still there.
-    fn hypothesis_alive(s: &RoadState, age: Duration, permanence: Duration, zod: &ZoneOfDanger, threat: &ThreatModel) -> bool {
+    fn hypothesis_alive(
+        s: &RoadState,
+        age: Duration,
+        permanence: Duration,
+        zod: &ZoneOfDanger,
+        threat: &ThreatModel,
+    ) -> bool {
         let dt_s = age.as_secs_f64();
         if !zod.covers_lateral(s.lateral_m) || stated_receding(s, zod) {
             return false;
@@ -393,7 +424,9 @@ impl World {
     /// proven to be it.
     fn explained(tracks: &HashMap<ObjectKey, RoadTrack>, k: &ObjectKey, p: &TrackParams) -> bool {
         let (ObjectKey::Camera { pole, .. }, Some(old)) = (k, tracks.get(k)) else { return false };
-        tracks.iter().any(|(other, t)| other != k && matches!(other, ObjectKey::Camera { pole: q, .. } if q == pole) && old.explained_by(t, p))
+        tracks.iter().any(|(other, t)| {
+            other != k && matches!(other, ObjectKey::Camera { pole: q, .. } if q == pole) && old.explained_by(t, p)
+        })
     }
 
     /// Algorithm 1: V2X first, camera objects only if ≥ ε from every V2X object in
@@ -407,7 +440,9 @@ impl World {
         let tracks = &self.tracks;
         self.objects.retain(|k, s| {
             let age = now.saturating_duration_since(s.measured);
-            age <= p.max_age || (Self::hypothesis_alive(s, age, p.permanence, zod, &p.threat) && !Self::explained(tracks, k, &p.track))
+            age <= p.max_age
+                || (Self::hypothesis_alive(s, age, p.permanence, zod, &p.threat)
+                    && !Self::explained(tracks, k, &p.track))
         });
         let objects = &self.objects;
         self.tracks.retain(|k, _| objects.contains_key(k));
@@ -436,11 +471,22 @@ impl World {
                 ZodTiming { t_enter_s: None, t_exit_s: None }
             } else if on_this_road {
                 let w = zod.worst_case_timing(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, s.mobility, &p.threat);
-                ZodTiming { t_enter_s: w.t_enter_s.map(|t| (t - dt).max(0.0)), t_exit_s: zod.timing(x, s.v_mps.unwrap_or(0.0)).t_exit_s.filter(|_| s.v_mps.is_some()) }
+                ZodTiming {
+                    t_enter_s: w.t_enter_s.map(|t| (t - dt).max(0.0)),
+                    t_exit_s: zod.timing(x, s.v_mps.unwrap_or(0.0)).t_exit_s.filter(|_| s.v_mps.is_some()),
+                }
             } else {
                 ZodTiming { t_enter_s: None, t_exit_s: None }
             };
-            out.push(FusedObject { key: s.key, x_m: x, v_mps: s.v_mps, t_enter_s: t.t_enter_s, t_exit_s: t.t_exit_s, inside: on_this_road && zod.contains(x), hypothesis: age > p.max_age });
+            out.push(FusedObject {
+                key: s.key,
+                x_m: x,
+                v_mps: s.v_mps,
+                t_enter_s: t.t_enter_s,
+                t_exit_s: t.t_exit_s,
+                inside: on_this_road && zod.contains(x),
+                hypothesis: age > p.max_age,
+            });
         };
         for k in v2x {
             push(&objects[k], out);
@@ -517,7 +563,18 @@ mod tests {
     use v2x::GeoPosition;
 
     fn state(key: ObjectKey, x: f64, v: f64) -> RoadState {
-        RoadState { key, x_m: x, v_mps: Some(v), lateral_m: 0.0, x_conf_m: 0.0, v_conf_mps: 0.0, direction_of_travel: None, mobility: Mobility::Vehicle, measured: Instant::now(), measured_unix_ms: 0 }
+        RoadState {
+            key,
+            x_m: x,
+            v_mps: Some(v),
+            lateral_m: 0.0,
+            x_conf_m: 0.0,
+            v_conf_mps: 0.0,
+            direction_of_travel: None,
+            mobility: Mobility::Vehicle,
+            measured: Instant::now(),
+            measured_unix_ms: 0,
+        }
     }
 
     fn params(max_age_s: u64) -> FusionParams {
@@ -558,9 +615,19 @@ mod tests {
         // No confidence, no acceleration: the constant-velocity answer.
         assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &cv).t_enter_s, Some(5.0));
         // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
-        assert!((z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9);
+        assert!(
+            (z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9
+        );
         // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
-        let accel = ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 2.0, max_accel_vru_mps2: 0.0, max_specific_power_w_per_kg: f64::INFINITY, max_decel_mps2: 9.0 };
+        let accel = ThreatModel {
+            unknown_speed_mps: 30.0,
+            max_speed_mps: f64::INFINITY,
+            max_speed_vru_mps: f64::INFINITY,
+            max_accel_mps2: 2.0,
+            max_accel_vru_mps2: 0.0,
+            max_specific_power_w_per_kg: f64::INFINITY,
+            max_decel_mps2: 9.0,
+        };
         let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &accel).t_enter_s.unwrap();
         assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
         // A cyclist at the same place and speed cannot add a car's acceleration.
@@ -578,8 +645,15 @@ mod tests {
         let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &capped).t_enter_s.unwrap();
         assert!((t - (1.0 + 39.0 / 12.0)).abs() < 1e-9, "{t}");
         // An unbounded speed confidence is the cap, not infinity; a measured speeder keeps its speed.
-        assert!((z.worst_case_timing(-75.0, 0.0, Some(10.0), f64::INFINITY, V, &capped).t_enter_s.unwrap() - 50.0 / 12.0).abs() < 1e-9);
-        assert!((z.worst_case_timing(-75.0, 0.0, Some(20.0), 1.0, V, &capped).t_enter_s.unwrap() - 50.0 / 20.0).abs() < 1e-9);
+        assert!(
+            (z.worst_case_timing(-75.0, 0.0, Some(10.0), f64::INFINITY, V, &capped).t_enter_s.unwrap() - 50.0 / 12.0)
+                .abs()
+                < 1e-9
+        );
+        assert!(
+            (z.worst_case_timing(-75.0, 0.0, Some(20.0), 1.0, V, &capped).t_enter_s.unwrap() - 50.0 / 20.0).abs()
+                < 1e-9
+        );
     }
 
     #[test]
@@ -604,7 +678,14 @@ mod tests {
         w.fuse(Instant::now(), &params(2), &z, &mut out);
         let keys: Vec<ObjectKey> = out.iter().map(|o| o.key).collect();
         // (Created just before `fuse`: dead reckoning moved them by microseconds only.)
-        assert_eq!(keys, vec![ObjectKey::V2x { station_id: 7 }, ObjectKey::Camera { pole: 1, object_id: 4 }, ObjectKey::Camera { pole: 1, object_id: 5 }]);
+        assert_eq!(
+            keys,
+            vec![
+                ObjectKey::V2x { station_id: 7 },
+                ObjectKey::Camera { pole: 1, object_id: 4 },
+                ObjectKey::Camera { pole: 1, object_id: 5 }
+            ]
+        );
         assert!((out[0].t_enter_s.unwrap() - 35.0_f64 / 9.0).abs() < 1e-3);
         // With stated confidences that do not reach each other (0.5 + 0.5 m < 2 m), the camera
         // object is not taken for the V2X car: it stays in.
@@ -627,9 +708,15 @@ mod tests {
         assert!(out.is_empty() && w.is_empty());
         // Measured 0.5 s ago at 10 m/s: 5 m further on now.
         let now = Instant::now();
-        w.update(RoadState { measured: now - Duration::from_millis(500), ..state(ObjectKey::V2x { station_id: 2 }, -100.0, 10.0) });
+        w.update(RoadState {
+            measured: now - Duration::from_millis(500),
+            ..state(ObjectKey::V2x { station_id: 2 }, -100.0, 10.0)
+        });
         // A late copy of an older measurement does not replace it.
-        w.update(RoadState { measured: now - Duration::from_millis(900), ..state(ObjectKey::V2x { station_id: 2 }, -200.0, 10.0) });
+        w.update(RoadState {
+            measured: now - Duration::from_millis(900),
+            ..state(ObjectKey::V2x { station_id: 2 }, -200.0, 10.0)
+        });
         w.fuse(now, &params(2), &z, &mut out);
         assert!((out[0].x_m + 95.0).abs() < 1e-9, "{}", out[0].x_m);
     }
@@ -638,8 +725,14 @@ mod tests {
     fn freshness_rejects_future_and_old_measurements() {
         let f = Freshness { max_age: Duration::from_millis(1500), max_future: Duration::from_millis(250) };
         let (now, now_sys) = (Instant::now(), SystemTime::now());
-        assert_eq!(f.measured_at(now_sys - Duration::from_millis(400), now, now_sys), Ok(now - Duration::from_millis(400)));
-        assert_eq!(f.measured_at(now_sys + Duration::from_millis(100), now, now_sys), Ok(now + Duration::from_millis(100)));
+        assert_eq!(
+            f.measured_at(now_sys - Duration::from_millis(400), now, now_sys),
+            Ok(now - Duration::from_millis(400))
+        );
+        assert_eq!(
+            f.measured_at(now_sys + Duration::from_millis(100), now, now_sys),
+            Ok(now + Duration::from_millis(100))
+        );
         assert_eq!(f.measured_at(now_sys + Duration::from_millis(400), now, now_sys), Err(Refused::Future));
         assert_eq!(f.measured_at(now_sys - Duration::from_secs(2), now, now_sys), Err(Refused::TooOld));
     }
@@ -651,11 +744,26 @@ mod tests {
         let p = Projector { frame, road };
         let fresh = Freshness { max_age: Duration::from_millis(1500), max_future: Duration::from_millis(250) };
         let (now, now_sys) = (Instant::now(), v2x::units::from_unix_ms(1_797_210_000_000));
-        let gdt_300ms_ago = TimestampIts::from_system_time(now_sys - Duration::from_millis(300)).generation_delta_time();
+        let gdt_300ms_ago =
+            TimestampIts::from_system_time(now_sys - Duration::from_millis(300)).generation_delta_time();
         let (lat, lon) = frame.to_wgs84(-50.0, 3.0);
-        let cam = Cam { station_id: 9, station_type: 5, generation_delta_time: gdt_300ms_ago, position: GeoPosition::new(lat, lon), heading_deg: Some(90.0), heading_confidence_deg: Some(1.0), speed_mps: Some(10.0), speed_confidence_mps: Some(0.3), length_m: None, width_m: None, path_history: None };
+        let cam = Cam {
+            station_id: 9,
+            station_type: 5,
+            generation_delta_time: gdt_300ms_ago,
+            position: GeoPosition::new(lat, lon),
+            heading_deg: Some(90.0),
+            heading_confidence_deg: Some(1.0),
+            speed_mps: Some(10.0),
+            speed_confidence_mps: Some(0.3),
+            length_m: None,
+            width_m: None,
+            path_history: None,
+        };
         let s = p.cam(&cam, now, now_sys, &fresh).unwrap().unwrap();
-        assert!((s.x_m - 150.0).abs() < 1e-6 && (s.v_mps.unwrap() - 10.0).abs() < 1e-9 && (s.lateral_m - 3.0).abs() < 1e-6);
+        assert!(
+            (s.x_m - 150.0).abs() < 1e-6 && (s.v_mps.unwrap() - 10.0).abs() < 1e-9 && (s.lateral_m - 3.0).abs() < 1e-6
+        );
         assert_eq!((s.measured, s.v_conf_mps), (now - Duration::from_millis(300), 0.3));
         let west = Cam { heading_deg: Some(270.0), ..cam.clone() };
         assert!((p.cam(&west, now, now_sys, &fresh).unwrap().unwrap().v_mps.unwrap() + 10.0).abs() < 1e-9);
@@ -685,7 +793,15 @@ mod tests {
             reference_time: v2x::TimestampIts::from_unix_ms(1_797_209_999_900),
             reference_position: GeoPosition::new(plat, plon),
             sensors: vec![],
-            objects: vec![report.clone(), v2x::cpm::PerceivedObjectReport { object_id: 5, velocity_mps: None, measurement_delta_ms: 0, ..report.clone() }],
+            objects: vec![
+                report.clone(),
+                v2x::cpm::PerceivedObjectReport {
+                    object_id: 5,
+                    velocity_mps: None,
+                    measurement_delta_ms: 0,
+                    ..report.clone()
+                },
+            ],
             total_objects: 2,
             segment: None,
             originating_rsu: false,
@@ -732,7 +848,11 @@ mod tests {
         for k in 1..=3 {
             let at = t0 + Duration::from_millis(2000 + 200 * k);
             let x1 = 180.0 - 29.0 * 0.2 * k as f64;
-            w.update_from_cpm(&[obj(1, x1, Some(-29.0), at), obj(2, 178.0 - 11.0 * 0.2 * k as f64, Some(-11.0), at)], at, &p);
+            w.update_from_cpm(
+                &[obj(1, x1, Some(-29.0), at), obj(2, 178.0 - 11.0 * 0.2 * k as f64, Some(-11.0), at)],
+                at,
+                &p,
+            );
         }
         let fast = &w.objects[&ObjectKey::Camera { pole: 7, object_id: 1 }];
         let (v, conf) = (fast.v_mps.expect("speed from its positions"), fast.v_conf_mps);
@@ -765,7 +885,12 @@ mod tests {
         let p = FusionParams {
             max_age: Duration::from_millis(500),
             permanence: Duration::from_secs(6),
-            threat: ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: 30.0, max_accel_mps2: 3.0, ..ThreatModel::CONSTANT_VELOCITY },
+            threat: ThreatModel {
+                unknown_speed_mps: 30.0,
+                max_speed_mps: 30.0,
+                max_accel_mps2: 3.0,
+                ..ThreatModel::CONSTANT_VELOCITY
+            },
             ..params(1)
         };
         let zod = ZoneOfDanger::around(0.0, 50.0);
@@ -794,7 +919,11 @@ mod tests {
         let mut w = World::default();
         for k in 0..15 {
             let at = t0 + Duration::from_millis(200 * k);
-            w.update_from_cpm(&[RoadState { x_m: 60.0 - 14.0 * 0.2 * k as f64, measured: at, ..report(Some(1.0)) }], at, &p);
+            w.update_from_cpm(
+                &[RoadState { x_m: 60.0 - 14.0 * 0.2 * k as f64, measured: at, ..report(Some(1.0)) }],
+                at,
+                &p,
+            );
         }
         w.fuse(t0 + Duration::from_millis(2900), &p, &zod, &mut out);
         assert!(!out[0].inside && out[0].t_enter_s.is_some_and(|t| t < 5.0), "{:?}", out[0]);

@@ -73,8 +73,15 @@ pub struct ThreatModel {
 
 impl ThreatModel {
     /// Exactly the seed paper's constant velocity: no unknown speeds assumed, no acceleration.
-    pub const CONSTANT_VELOCITY: ThreatModel =
-        ThreatModel { unknown_speed_mps: 0.0, max_speed_mps: f64::INFINITY, max_speed_vru_mps: f64::INFINITY, max_accel_mps2: 0.0, max_accel_vru_mps2: 0.0, max_specific_power_w_per_kg: f64::INFINITY, max_decel_mps2: f64::INFINITY };
+    pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel {
+        unknown_speed_mps: 0.0,
+        max_speed_mps: f64::INFINITY,
+        max_speed_vru_mps: f64::INFINITY,
+        max_accel_mps2: 0.0,
+        max_accel_vru_mps2: 0.0,
+        max_specific_power_w_per_kg: f64::INFINITY,
+        max_decel_mps2: f64::INFINITY,
+    };
 
     fn max_accel(&self, m: Mobility) -> f64 {
         match m {
@@ -189,7 +196,12 @@ pub fn least_distance_m(v_mps: f64, dt_s: f64, decel_mps2: f64) -> f64 {
 impl ZoneOfDanger {
     /// A zone `length_m` long centred on the robot's projection `robot_x_m`.
     pub fn around(robot_x_m: f64, length_m: f64) -> Self {
-        Self { start_m: robot_x_m - length_m / 2.0, end_m: robot_x_m + length_m / 2.0, lateral_min_m: f64::NEG_INFINITY, lateral_max_m: f64::INFINITY }
+        Self {
+            start_m: robot_x_m - length_m / 2.0,
+            end_m: robot_x_m + length_m / 2.0,
+            lateral_min_m: f64::NEG_INFINITY,
+            lateral_max_m: f64::INFINITY,
+        }
     }
 
     /// Limits the zone across the road to `width_m` centred on the robot's lateral offset.
@@ -213,7 +225,13 @@ impl ZoneOfDanger {
     pub fn timing(&self, x: f64, v: f64) -> ZodTiming {
         let moving = v.abs() > STOPPED_MPS;
         if self.contains(x) {
-            let t_exit = if !moving { None } else if v > 0.0 { Some((self.end_m - x) / v) } else { Some((x - self.start_m) / -v) };
+            let t_exit = if !moving {
+                None
+            } else if v > 0.0 {
+                Some((self.end_m - x) / v)
+            } else {
+                Some((x - self.start_m) / -v)
+            };
             return ZodTiming { t_enter_s: Some(0.0), t_exit_s: t_exit };
         }
         if x < self.start_m && v > STOPPED_MPS {
@@ -252,7 +270,15 @@ impl ZoneOfDanger {
     /// the object moves towards it. An object of unknown speed anywhere within reach may enter
     /// at `m.unknown_speed_mps` from either side; a stopped or receding one stays out (as in
     /// the constant-velocity rule). Exit times are the nominal constant-velocity ones.
-    pub fn worst_case_timing(&self, x: f64, x_conf: f64, v: Option<f64>, v_conf: f64, mobility: Mobility, m: &ThreatModel) -> ZodTiming {
+    pub fn worst_case_timing(
+        &self,
+        x: f64,
+        x_conf: f64,
+        v: Option<f64>,
+        v_conf: f64,
+        mobility: Mobility,
+        m: &ThreatModel,
+    ) -> ZodTiming {
         let nominal = v.map_or(ZodTiming { t_enter_s: None, t_exit_s: None }, |v| self.timing(x, v));
         if x + x_conf >= self.start_m && x - x_conf <= self.end_m {
             return ZodTiming { t_enter_s: Some(0.0), t_exit_s: nominal.t_exit_s.filter(|_| self.contains(x)) };
@@ -312,7 +338,8 @@ mod tests {
         assert!((t - free.earliest_time_s(20.0, 5.0, Mobility::Vehicle)).abs() < 1e-12);
         // From 20 m/s over 100 m: at most 2 m/s² and falling, so later than at 3 m/s² and
         // earlier than at constant speed.
-        let (p, f) = (m.earliest_time_s(100.0, 20.0, Mobility::Vehicle), free.earliest_time_s(100.0, 20.0, Mobility::Vehicle));
+        let (p, f) =
+            (m.earliest_time_s(100.0, 20.0, Mobility::Vehicle), free.earliest_time_s(100.0, 20.0, Mobility::Vehicle));
         assert!(f < p && p < 5.0, "{f} {p}");
         // A motorcycle keeps the full acceleration.
         assert_eq!(m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler), f);

@@ -40,10 +40,26 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let src = GnSource::new(1001, 15, GeoPosition::new(52.2671, 10.5210));
     let empty_cpm = || {
-        let c = Cpm { station_id: 1001, reference_time: TimestampIts::from_system_time(std::time::SystemTime::now()), reference_position: GeoPosition::new(52.2671, 10.5210),
-            sensors: vec![], objects: vec![], total_objects: 0, segment: None, originating_rsu: false };
+        let c = Cpm {
+            station_id: 1001,
+            reference_time: TimestampIts::from_system_time(std::time::SystemTime::now()),
+            reference_position: GeoPosition::new(52.2671, 10.5210),
+            sensors: vec![],
+            objects: vec![],
+            total_objects: 0,
+            segment: None,
+            originating_rsu: false,
+        };
         let mut b = Vec::new();
-        frame_into(&mut b, Framing::BtpB, MessageKind::Cpm, &cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap(), &src, TimestampIts(0)).unwrap();
+        frame_into(
+            &mut b,
+            Framing::BtpB,
+            MessageKind::Cpm,
+            &cpm::encode_cpm(&c, CpmEncoding::Conformant).unwrap(),
+            &src,
+            TimestampIts(0),
+        )
+        .unwrap();
         b
     };
     let metrics = || ureq::get(&format!("http://127.0.0.1:{http}/metrics")).call().unwrap().into_string().unwrap();
@@ -79,7 +95,10 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let after = stopped_after.expect("no fail-safe STOP within 3 s of the last CPM");
-    assert!(after >= Duration::from_millis(950) && after <= Duration::from_millis(1500), "fail-safe after {after:?} (limit 1 s + 500 ms)");
+    assert!(
+        after >= Duration::from_millis(950) && after <= Duration::from_millis(1500),
+        "fail-safe after {after:?} (limit 1 s + 500 ms)"
+    );
     let health = match ureq::get(&format!("http://127.0.0.1:{http}/health")).call() {
         Err(ureq::Error::Status(503, r)) => r.into_string().unwrap(),
         other => panic!("health should be 503 degraded: {other:?}"),

@@ -16,7 +16,9 @@ fn free_udp() -> u16 {
 }
 
 fn asn1_dir() -> PathBuf {
-    std::env::var_os("POLECAM_ASSETS").map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared"), PathBuf::from).join("asn1")
+    std::env::var_os("POLECAM_ASSETS")
+        .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared"), PathBuf::from)
+        .join("asn1")
 }
 
 /// DENM v1 (EN 302 637-3 V1.3.1) of event `seq` by asn1tools, referenced now.

@@ -31,7 +31,8 @@ fn cams(rx: &UdpSocket, d: Duration) -> Vec<v2x::cam::Cam> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cams_follow_the_pose_feed_and_fall_back_to_standby() {
-    let (obu_in, pose, http) = (free_udp(), free_udp(), std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port());
+    let (obu_in, pose, http) =
+        (free_udp(), free_udp(), std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port());
     let air = UdpSocket::bind("127.0.0.1:0").unwrap();
     air.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -65,18 +66,27 @@ async fn cams_follow_the_pose_feed_and_fall_back_to_standby() {
     // Nothing measured a heading or a speed at the standby point: unavailable, not the road's
     // heading at 1° nor a speed confidence nobody stated; a vehicle station, since a CAM has
     // no pedestrian container (EN 302 637-2 §4).
-    assert_eq!((first[0].heading_deg, first[0].heading_confidence_deg, first[0].speed_mps, first[0].speed_confidence_mps), (None, None, None, None));
+    assert_eq!(
+        (first[0].heading_deg, first[0].heading_confidence_deg, first[0].speed_mps, first[0].speed_confidence_mps),
+        (None, None, None, None)
+    );
     assert_eq!(first[0].station_type, v2x::cam::station_type::SPECIAL_VEHICLES);
-    let health = ureq::get(&format!("http://127.0.0.1:{http}/health")).call().map(|r| r.into_string().unwrap()).unwrap_or_else(|e| match e {
-        ureq::Error::Status(_, r) => r.into_string().unwrap(),
-        e => panic!("{e}"),
-    });
+    let health = ureq::get(&format!("http://127.0.0.1:{http}/health"))
+        .call()
+        .map(|r| r.into_string().unwrap())
+        .unwrap_or_else(|e| match e {
+            ureq::Error::Status(_, r) => r.into_string().unwrap(),
+            e => panic!("{e}"),
+        });
     assert!(health.contains("robot pose"), "{health}");
 
     // The robot walks east at 2 m/s, 10 poses a second, for 2.5 s.
     let walk = tokio::task::spawn_blocking(move || {
         for i in 0..25 {
-            let msg = format!(r#"{{"east_m": {}, "north_m": 1.0, "speed_mps": 2.0, "heading_deg": 90.0, "speed_confidence_mps": 0.3}}"#, i as f64 * 0.2);
+            let msg = format!(
+                r#"{{"east_m": {}, "north_m": 1.0, "speed_mps": 2.0, "heading_deg": 90.0, "speed_confidence_mps": 0.3}}"#,
+                i as f64 * 0.2
+            );
             tx.send_to(msg.as_bytes(), ("127.0.0.1", pose)).unwrap();
             std::thread::sleep(Duration::from_millis(100));
         }
@@ -87,17 +97,28 @@ async fn cams_follow_the_pose_feed_and_fall_back_to_standby() {
     let (e, n) = frame.to_local(last.position.lat_deg, last.position.lon_deg);
     assert!(e > 2.0 && (n - 1.0).abs() < 0.1, "CAM at ({e:.2}, {n:.2}) m: not following the pose");
     assert_eq!((last.speed_mps, last.heading_deg), (Some(2.0), Some(90.0)));
-    assert_eq!((last.speed_confidence_mps, last.heading_confidence_deg), (Some(0.3), None), "the feed's own confidences, and only those");
+    assert_eq!(
+        (last.speed_confidence_mps, last.heading_confidence_deg),
+        (Some(0.3), None),
+        "the feed's own confidences, and only those"
+    );
     // Moving at 2 m/s: 0.5 m/s speed steps and 4 m position steps trigger CAMs faster than 1 Hz.
     assert!(moving.len() >= 3, "{} CAMs in 2.4 s", moving.len());
-    let path = moving.iter().rev().find_map(|c| c.path_history.clone().filter(|p| !p.is_empty())).expect("a path history while walking");
+    let path = moving
+        .iter()
+        .rev()
+        .find_map(|c| c.path_history.clone().filter(|p| !p.is_empty()))
+        .expect("a path history while walking");
     let (pe, _) = frame.to_local(path[0].lat_deg, path[0].lon_deg);
     assert!(pe < e, "the newest path point lies behind the current position");
 
     // The feed stops: after 0.5 s the CAMs are back at the standby point.
     let stale = tokio::task::block_in_place(|| cams(&air, Duration::from_millis(2000)));
     let last = stale.last().expect("CAMs after the feed stopped");
-    assert!((last.position.lat_deg - 52.2670).abs() < 1e-6 && (last.position.lon_deg - 10.5210).abs() < 1e-6, "{last:?}");
+    assert!(
+        (last.position.lat_deg - 52.2670).abs() < 1e-6 && (last.position.lon_deg - 10.5210).abs() < 1e-6,
+        "{last:?}"
+    );
     let _ = stop_tx.send(true);
     task.await.unwrap().unwrap();
 }

@@ -14,9 +14,9 @@ use crate::capture::SourceConfig;
 use crate::detect::{ModelConfig, RuntimeConfig};
 use crate::emit::{CameraGeometry, CpmConfig, EmitConfig, ObuConfig, PoleConfig};
 use crate::geometry::{Calibration, GeometryConfig};
-use crate::telemetry::health::TelemetryConfig;
 use crate::merge::MergeOutputConfig;
 use crate::roi::{FarField, RoiConfig};
+use crate::telemetry::health::TelemetryConfig;
 use crate::track::TrackerConfig;
 use crate::validation::{quoted, Problems};
 
@@ -166,7 +166,15 @@ impl Config {
             let cal = &c.calibration;
             // The sector is as deep as what is reported, so that no sent object lies outside it.
             let range_m = crate::geometry::project::report_range_m(cal, &self.geometry);
-            let mut geometry = CameraGeometry::new(c.sensor_id, c.heading_deg, c.hfov_deg, c.roi.x, c.roi.width, cal.image_width, range_m);
+            let mut geometry = CameraGeometry::new(
+                c.sensor_id,
+                c.heading_deg,
+                c.hfov_deg,
+                c.roi.x,
+                c.roi.width,
+                cal.image_width,
+                range_m,
+            );
             if let Some((lat, lon)) = cal.origin_deg() {
                 let offset = v2x::geo::LocalFrame::new(self.pole.lat_deg, self.pole.lon_deg).to_local(lat, lon);
                 geometry.origin_offset_m = offset;
@@ -224,14 +232,22 @@ impl Config {
     /// size (a dynamic-input model assumed; the camera path plans the same at its first frame).
     pub fn far_field_plan(&self, c: &Camera) -> Option<crate::geometry::far_field::FarFieldPlan> {
         let cal = &c.calibration;
-        let ground = cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        let ground =
+            cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
         let (iw, ih) = self.model.near_input_size(c.roi.width, c.roi.height, None);
         let near = crate::roi::Letterbox::new(c.roi.rect(), iw, ih);
         if near.gain >= 0.99 {
             return None;
         }
         let range_m = crate::geometry::project::report_range_m(cal, &self.geometry);
-        crate::geometry::far_field::for_camera(cal, &ground, &near, range_m, self.model.far_field_budget_px, self.model.far_field_min_object_px)
+        crate::geometry::far_field::for_camera(
+            cal,
+            &ground,
+            &near,
+            range_m,
+            self.model.far_field_budget_px,
+            self.model.far_field_min_object_px,
+        )
     }
 
     /// Where this camera's objects can lie (East/North m from its calibration origin): the
@@ -240,25 +256,24 @@ impl Config {
     /// the far field's columns — within the reporting range.
     fn ground_footprint(&self, c: &Camera, range_m: f64) -> Vec<(f64, f64)> {
         let cal = &c.calibration;
-        let ground = cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        let ground =
+            cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
         let (mut u0, mut u1) = (c.roi.x as f64, (c.roi.x + c.roi.width) as f64);
         let v1 = (c.roi.y + c.roi.height) as f64;
         match &c.far_field {
             FarField::Rect(f) => (u0, u1) = (u0.min(f.x as f64), u1.max((f.x + f.width) as f64)),
-            FarField::Auto => {
-                match self.far_field_plan(c) {
-                    Some(plan) => {
-                        for t in &plan.tiles {
-                            (u0, u1) = (u0.min(t.x as f64), u1.max((t.x + t.width) as f64));
-                        }
-                    }
-                    None => {
-                        let (far_u, _) = cal.line.point_at(cal.distance.s_max.min(cal.line.length()));
-                        let half = self.model.max_input_width as f64 / 4.0;
-                        (u0, u1) = (u0.min((far_u - half).max(0.0)), u1.max((far_u + half).min(cal.image_width as f64)));
+            FarField::Auto => match self.far_field_plan(c) {
+                Some(plan) => {
+                    for t in &plan.tiles {
+                        (u0, u1) = (u0.min(t.x as f64), u1.max((t.x + t.width) as f64));
                     }
                 }
-            }
+                None => {
+                    let (far_u, _) = cal.line.point_at(cal.distance.s_max.min(cal.line.length()));
+                    let half = self.model.max_input_width as f64 / 4.0;
+                    (u0, u1) = (u0.min((far_u - half).max(0.0)), u1.max((far_u + half).min(cal.image_width as f64)));
+                }
+            },
             FarField::Off => {}
         }
         let (cols, rows) = (48, 96);
@@ -281,9 +296,49 @@ impl ConfigFile {
     /// The same sections, each camera with its calibration. Called only when validation found
     /// no problem, so every calibration loaded.
     fn into_loaded(self, calibrations: Vec<Option<Arc<Calibration>>>) -> Config {
-        let Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, privacy, record, source_path, assets_root } = self;
-        let cameras = cameras.into_iter().zip(calibrations).filter_map(|(config, cal)| Some(Camera { config, calibration: cal? })).collect();
-        Sections { assets_dir, runtime, model, tracker, geometry, pole, cpm, obu, cameras, telemetry, merge, security, mqtt, privacy, record, source_path, assets_root }
+        let Sections {
+            assets_dir,
+            runtime,
+            model,
+            tracker,
+            geometry,
+            pole,
+            cpm,
+            obu,
+            cameras,
+            telemetry,
+            merge,
+            security,
+            mqtt,
+            privacy,
+            record,
+            source_path,
+            assets_root,
+        } = self;
+        let cameras = cameras
+            .into_iter()
+            .zip(calibrations)
+            .filter_map(|(config, cal)| Some(Camera { config, calibration: cal? }))
+            .collect();
+        Sections {
+            assets_dir,
+            runtime,
+            model,
+            tracker,
+            geometry,
+            pole,
+            cpm,
+            obu,
+            cameras,
+            telemetry,
+            merge,
+            security,
+            mqtt,
+            privacy,
+            record,
+            source_path,
+            assets_root,
+        }
     }
 }
 
@@ -305,7 +360,6 @@ impl<C> Sections<C> {
     pub fn class_filter(&self) -> Vec<u32> {
         self.model.class_filter()
     }
-
 }
 
 impl ConfigFile {
@@ -314,7 +368,12 @@ impl ConfigFile {
     fn validate(&self, problems: &mut Problems) -> Vec<Option<Arc<Calibration>>> {
         let mut calibrations = Vec::with_capacity(self.cameras.len());
         let model = self.model_path();
-        problems.require(model.is_file(), "model.path", quoted(&self.model.path), format!("no model file at {}", model.display()));
+        problems.require(
+            model.is_file(),
+            "model.path",
+            quoted(&self.model.path),
+            format!("no model file at {}", model.display()),
+        );
         self.runtime.validate(problems);
         self.model.validate(problems);
         self.tracker.validate(problems);
@@ -326,7 +385,9 @@ impl ConfigFile {
         self.security.validate(problems);
         self.record.validate(problems);
         self.telemetry.validate(problems);
-        if self.security.mode == v2x::security::SecurityMode::SignVerify && self.obu.framing != v2x::framing::Framing::Gn {
+        if self.security.mode == v2x::security::SecurityMode::SignVerify
+            && self.obu.framing != v2x::framing::Framing::Gn
+        {
             problems.push("security.mode", "\"sign+verify\"", "polecam signs only the GN packets it builds (obu.framing = \"gn\" or an eth:// link); with btp-b the OBU signs");
         }
         problems.require(!self.cameras.is_empty(), "camera", "[]", "at least one [[camera]] is needed");
@@ -344,10 +405,16 @@ impl ConfigFile {
                 Ok(cal) => {
                     if let FarField::Rect(f) = &c.far_field {
                         problems.require(
-                            f.width >= 32 && f.height >= 32 && f.x + f.width <= cal.image_width && f.y + f.height <= cal.image_height,
+                            f.width >= 32
+                                && f.height >= 32
+                                && f.x + f.width <= cal.image_width
+                                && f.y + f.height <= cal.image_height,
                             key("far_field"),
                             format!("x={} y={} width={} height={}", f.x, f.y, f.width, f.height),
-                            format!("must be at least 32x32 and inside the {}x{} frame of its calibration", cal.image_width, cal.image_height),
+                            format!(
+                                "must be at least 32x32 and inside the {}x{} frame of its calibration",
+                                cal.image_width, cal.image_height
+                            ),
                         );
                     }
                     let r = &c.roi;
@@ -355,7 +422,10 @@ impl ConfigFile {
                         r.x + r.width <= cal.image_width && r.y + r.height <= cal.image_height,
                         key("roi"),
                         format!("x={} y={} width={} height={}", r.x, r.y, r.width, r.height),
-                        format!("ROI lies outside the {}x{} frame of its calibration", cal.image_width, cal.image_height),
+                        format!(
+                            "ROI lies outside the {}x{} frame of its calibration",
+                            cal.image_width, cal.image_height
+                        ),
                     );
                     Some(Arc::new(cal))
                 }
@@ -418,7 +488,10 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         let cases = [
             (base().replace("heading_deg = 90.0", "heading_deg = 90.0\nzoom = 2"), "zoom"),
             (base().replace("yolov8n-coco-fp32-dynamic.onnx", "missing.onnx"), "model.path"),
-            (base().replace("y = 100, width = 640, height = 252", "y = 200, width = 640, height = 252"), "camera[0].roi"),
+            (
+                base().replace("y = 100, width = 640, height = 252", "y = 200, width = 640, height = 252"),
+                "camera[0].roi",
+            ),
             (base().replace("[pole]", "[cpm]\nrate_hz = 50.0\n[pole]"), "cpm.rate_hz"),
             (base().replace("[pole]", "[obu]\nurl = \"tcp://1.2.3.4:5\"\n[pole]"), "obu.url"),
             (base().replace("[pole]", "[obu]\nframing = \"ip\"\n[pole]"), "framing"),
@@ -426,7 +499,10 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
             (base().replace("kind = \"file\"", "kind = \"floppy\""), "floppy"),
             (base().replace("../calibration/left.toml", "../calibration/none.toml"), "camera[0].calibration"),
             (base().replace("lat_deg = 52.0", "lat_deg = 152.0"), "pole.lat_deg"),
-            (base().replace("fp32-dynamic.onnx\"", "fp32-dynamic.onnx\"\nclasses = [\"car\", \"spaceship\"]"), "model.classes[1]"),
+            (
+                base().replace("fp32-dynamic.onnx\"", "fp32-dynamic.onnx\"\nclasses = [\"car\", \"spaceship\"]"),
+                "model.classes[1]",
+            ),
         ];
         for (text, needle) in cases {
             let e = parse(&text).expect_err(needle).to_string();
@@ -478,13 +554,17 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         // from the pole (this test's pole stands elsewhere than the calibration's origin).
         let cam = &c.emit_config().cameras[0];
         let (e, n) = cam.origin_offset_m;
-        assert!((cam.sensor.range_m - crate::geometry::project::report_range_m(&cal, &c.geometry) - e.hypot(n)).abs() < 1e-6);
+        assert!(
+            (cam.sensor.range_m - crate::geometry::project::report_range_m(&cal, &c.geometry) - e.hypot(n)).abs()
+                < 1e-6
+        );
     }
 
     #[test]
     fn calibration_order_above_two_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let cal = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../calibration/left.toml")).unwrap();
+        let cal =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../calibration/left.toml")).unwrap();
         let bad = cal.replace("order = 2", "order = 3");
         let p = dir.path().join("bad.toml");
         std::fs::write(&p, bad).unwrap();

@@ -17,17 +17,17 @@ pub mod types;
 pub mod validation;
 
 pub mod capture;
-pub mod roi;
-pub mod privacy;
 pub mod detect;
-pub mod track;
-pub mod geometry;
 pub mod emit;
+pub mod geometry;
 pub mod merge;
 pub mod output;
+pub mod privacy;
+pub mod roi;
+pub mod track;
 
-pub mod record;
 pub mod config;
+pub mod record;
 pub mod telemetry;
 
 pub mod pipeline;

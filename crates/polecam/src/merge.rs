@@ -38,13 +38,28 @@ fn d_merge_classes() -> Vec<String> {
 impl MergeOutputConfig {
     /// Checks `[merge]`; `cameras` are the configured camera names.
     pub fn validate(&self, cameras: &[&str], problems: &mut Problems) {
-        problems.require(cameras.contains(&self.camera.as_str()), "merge.camera", quoted(&self.camera), "no [[camera]] has this name");
+        problems.require(
+            cameras.contains(&self.camera.as_str()),
+            "merge.camera",
+            quoted(&self.camera),
+            "no [[camera]] has this name",
+        );
         if let Err(why) = v2x::link::parse_udp_url(&self.url) {
             problems.push("merge.url", quoted(&self.url), why);
         }
-        problems.require(self.rate_hz > 0.0 && self.rate_hz <= 50.0, "merge.rate_hz", self.rate_hz, "must be within (0, 50]");
+        problems.require(
+            self.rate_hz > 0.0 && self.rate_hz <= 50.0,
+            "merge.rate_hz",
+            self.rate_hz,
+            "must be within (0, 50]",
+        );
         for (i, c) in self.classes.iter().enumerate() {
-            problems.require(class_id_by_name(c).is_some(), format!("merge.classes[{i}]"), quoted(c), "not a COCO class name");
+            problems.require(
+                class_id_by_name(c).is_some(),
+                format!("merge.classes[{i}]"),
+                quoted(c),
+                "not a COCO class name",
+            );
         }
         self.gate.validate("merge.gate", problems);
     }
@@ -94,7 +109,12 @@ impl MergeGate {
 }
 
 /// Sends the merge datagrams at `rate_hz` until `stop` turns true.
-pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, mut stop: tokio::sync::watch::Receiver<bool>) {
+pub async fn run_sender(
+    gate: Arc<MergeGate>,
+    target: SocketAddr,
+    rate_hz: f64,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) {
     let socket = match tokio::net::UdpSocket::bind(v2x::link::ephemeral_bind_for(target)).await {
         Ok(s) => s,
         Err(e) => {
@@ -113,7 +133,12 @@ pub async fn run_sender(gate: Arc<MergeGate>, target: SocketAddr, rate_hz: f64, 
         }
         // A detection counts for two periods, so one missed frame does not drop the signal.
         if let Some(track) = gate.present(Instant::now(), period * 2) {
-            let signal = MergeSignal { merge: true, camera: Some(gate.camera.clone()), track_id: Some(track), t_unix_ms: Some(v2x::units::unix_ms(SystemTime::now())) };
+            let signal = MergeSignal {
+                merge: true,
+                camera: Some(gate.camera.clone()),
+                track_id: Some(track),
+                t_unix_ms: Some(v2x::units::unix_ms(SystemTime::now())),
+            };
             signal.write_datagram(&mut datagram);
             if socket.send_to(&datagram, target).await.is_err() {
                 errors += 1;

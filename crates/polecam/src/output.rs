@@ -68,7 +68,8 @@ impl JsonLines {
         let out: Box<dyn Write + Send> = if target == "-" {
             Box::new(std::io::BufWriter::new(std::io::stdout()))
         } else {
-            let f = std::fs::File::create(target).map_err(|e| std::io::Error::new(e.kind(), format!("objects output {target}: {e}")))?;
+            let f = std::fs::File::create(target)
+                .map_err(|e| std::io::Error::new(e.kind(), format!("objects output {target}: {e}")))?;
             Box::new(std::io::BufWriter::new(f))
         };
         Ok(Self { out, line: Vec::with_capacity(512) })
@@ -179,11 +180,17 @@ pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h:
     out.clear();
     for (b, &(w, h)) in boxes.iter().zip(sizes) {
         let (bx, top, bottom) = (b.x1.round() as i32, b.y1.round() as i32, b.y2.round() as i32);
-        let clamp = |x: i32, y: i32| LabelRect { x: x.clamp(0, (frame_w - w).max(0)), y: y.clamp(0, (frame_h - h).max(0)), w, h };
+        let clamp = |x: i32, y: i32| LabelRect {
+            x: x.clamp(0, (frame_w - w).max(0)),
+            y: y.clamp(0, (frame_h - h).max(0)),
+            w,
+            h,
+        };
         let mut best = clamp(bx, top - h - 2);
         'search: for row in 0..24 {
             for shift in [0, w / 2, -(w / 2), w, -w] {
-                let candidates = [clamp(bx + shift, top - h - 2 - row * (h + 2)), clamp(bx + shift, bottom + 2 + row * (h + 2))];
+                let candidates =
+                    [clamp(bx + shift, top - h - 2 - row * (h + 2)), clamp(bx + shift, bottom + 2 + row * (h + 2))];
                 for c in candidates {
                     if !out.iter().any(|o| o.overlaps(&c)) {
                         best = c;
@@ -201,9 +208,12 @@ pub fn place_labels(boxes: &[BBox], sizes: &[(i32, i32)], frame_w: i32, frame_h:
 /// predates the road's extent): where they do not sit on the road's lane markings, the
 /// calibration's lateral scale is wrong, and so is every lateral position in the CPM.
 fn draw_lane_edges(img: &mut cv_core::Mat, calibration: &Calibration) -> opencv::Result<()> {
-    let (Some(h), Some(road), Some(ground), Some(width)) =
-        (calibration.homography, calibration.road.as_ref(), calibration.file.ground.as_ref(), calibration.file.road.as_ref().and_then(|r| r.lane_width_m))
-    else {
+    let (Some(h), Some(road), Some(ground), Some(width)) = (
+        calibration.homography,
+        calibration.road.as_ref(),
+        calibration.file.ground.as_ref(),
+        calibration.file.road.as_ref().and_then(|r| r.lane_width_m),
+    ) else {
         return Ok(());
     };
     let (lo, hi) = ground.lateral_min_m.zip(ground.lateral_max_m).unwrap_or((-0.5 * width, 0.5 * width));
@@ -230,7 +240,15 @@ fn draw_lane_edges(img: &mut cv_core::Mat, calibration: &Calibration) -> opencv:
 /// between calibration points).
 pub fn label_of(o: &RoadObject) -> String {
     let speed = o.speed_mps.map_or("-".to_string(), |v| format!("{v:+.1}m/s"));
-    format!("#{} {} {:.1}\u{b1}{:.1}m{} {}", o.track_id, o.class_name, o.distance_m, o.position_confidence_m(), if o.extrapolated { " extrap." } else { "" }, speed)
+    format!(
+        "#{} {} {:.1}\u{b1}{:.1}m{} {}",
+        o.track_id,
+        o.class_name,
+        o.distance_m,
+        o.position_confidence_m(),
+        if o.extrapolated { " extrap." } else { "" },
+        speed
+    )
 }
 
 /// OpenCV's Hershey fonts are ASCII: "±" is measured and drawn as a "+" with a bar under it.
@@ -240,17 +258,50 @@ fn label_size(text: &str) -> opencv::Result<(i32, i32)> {
     Ok((sz.width + 4, sz.height + base + 3))
 }
 
-fn put_label(img: &mut cv_core::Mat, text: &str, origin: cv_core::Point, colour: cv_core::Scalar) -> opencv::Result<()> {
+fn put_label(
+    img: &mut cv_core::Mat,
+    text: &str,
+    origin: cv_core::Point,
+    colour: cv_core::Scalar,
+) -> opencv::Result<()> {
     let mut x = origin.x;
     for (i, part) in text.split('\u{b1}').enumerate() {
         if i > 0 {
             let mut base = 0;
             let plus = imgproc::get_text_size("+", LABEL_FONT, LABEL_SCALE, 1, &mut base)?;
-            imgproc::put_text(img, "+", cv_core::Point::new(x, origin.y - 1), LABEL_FONT, LABEL_SCALE, colour, 1, imgproc::LINE_AA, false)?;
-            imgproc::line(img, cv_core::Point::new(x + 1, origin.y + 1), cv_core::Point::new(x + plus.width - 1, origin.y + 1), colour, 1, imgproc::LINE_8, 0)?;
+            imgproc::put_text(
+                img,
+                "+",
+                cv_core::Point::new(x, origin.y - 1),
+                LABEL_FONT,
+                LABEL_SCALE,
+                colour,
+                1,
+                imgproc::LINE_AA,
+                false,
+            )?;
+            imgproc::line(
+                img,
+                cv_core::Point::new(x + 1, origin.y + 1),
+                cv_core::Point::new(x + plus.width - 1, origin.y + 1),
+                colour,
+                1,
+                imgproc::LINE_8,
+                0,
+            )?;
             x += plus.width;
         }
-        imgproc::put_text(img, part, cv_core::Point::new(x, origin.y), LABEL_FONT, LABEL_SCALE, colour, 1, imgproc::LINE_AA, false)?;
+        imgproc::put_text(
+            img,
+            part,
+            cv_core::Point::new(x, origin.y),
+            LABEL_FONT,
+            LABEL_SCALE,
+            colour,
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
         let mut base = 0;
         x += imgproc::get_text_size(part, LABEL_FONT, LABEL_SCALE, 1, &mut base)?.width;
     }
@@ -262,9 +313,22 @@ const LABEL_SCALE: f64 = 0.4;
 
 /// Draws the ROI, the reference line with distance ticks and every object (box, contact point,
 /// a readable label placed by [`place_labels`]) onto `img`. `labels` is scratch space.
-pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>) -> opencv::Result<()> {
+pub fn draw_overlay(
+    img: &mut cv_core::Mat,
+    roi: &RoiConfig,
+    calibration: &Calibration,
+    objects: &[RoadObject],
+    labels: &mut Vec<LabelRect>,
+) -> opencv::Result<()> {
     let roi_colour = cv_core::Scalar::new(0.0, 255.0, 255.0, 0.0);
-    imgproc::rectangle(img, cv_core::Rect::new(roi.x as i32, roi.y as i32, roi.width as i32, roi.height as i32), roi_colour, 1, imgproc::LINE_8, 0)?;
+    imgproc::rectangle(
+        img,
+        cv_core::Rect::new(roi.x as i32, roi.y as i32, roi.width as i32, roi.height as i32),
+        roi_colour,
+        1,
+        imgproc::LINE_8,
+        0,
+    )?;
     if roi.polygon.len() >= 3 {
         let poly: cv_core::Vector<cv_core::Point> = roi.polygon.iter().map(|p| pt(p[0] as f64, p[1] as f64)).collect();
         let polys: cv_core::Vector<cv_core::Vector<cv_core::Point>> = std::iter::once(poly).collect();
@@ -279,12 +343,23 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
     let mut next_tick = 10.0;
     let steps = 200;
     for i in 0..=steps {
-        let s = calibration.distance.s_min + (calibration.distance.s_max - calibration.distance.s_min) * i as f64 / steps as f64;
+        let s = calibration.distance.s_min
+            + (calibration.distance.s_max - calibration.distance.s_min) * i as f64 / steps as f64;
         let (d, _) = calibration.distance.distance(s);
         if d >= next_tick {
             let (x, y) = calibration.line.point_at(s);
             imgproc::circle(img, pt(x, y), 3, line_colour, -1, imgproc::LINE_AA, 0)?;
-            imgproc::put_text(img, &format!("{next_tick:.0}m"), pt(x + 5.0, y), LABEL_FONT, 0.35, line_colour, 1, imgproc::LINE_AA, false)?;
+            imgproc::put_text(
+                img,
+                &format!("{next_tick:.0}m"),
+                pt(x + 5.0, y),
+                LABEL_FONT,
+                0.35,
+                line_colour,
+                1,
+                imgproc::LINE_AA,
+                false,
+            )?;
             next_tick += 10.0;
         }
     }
@@ -298,19 +373,46 @@ pub fn draw_overlay(img: &mut cv_core::Mat, roi: &RoiConfig, calibration: &Calib
     for (o, l) in objects.iter().zip(labels.iter()) {
         let c = colour(o.class_id);
         let b = &o.bbox;
-        imgproc::rectangle(img, cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32), c, 2, imgproc::LINE_8, 0)?;
+        imgproc::rectangle(
+            img,
+            cv_core::Rect::new(b.x1 as i32, b.y1 as i32, b.width().max(1.0) as i32, b.height().max(1.0) as i32),
+            c,
+            2,
+            imgproc::LINE_8,
+            0,
+        )?;
         let (u, v) = b.bottom_centre();
         imgproc::circle(img, pt(u as f64, v as f64), 3, c, -1, imgproc::LINE_AA, 0)?;
         // Next to its box (touching the top or bottom edge)? Otherwise a leader line.
-        let adjacent = (l.y + l.h + 2 >= b.y1 as i32 - 1 && l.y + l.h <= b.y1 as i32 + 1) || (l.y >= b.y2 as i32 && l.y <= b.y2 as i32 + 3);
+        let adjacent = (l.y + l.h + 2 >= b.y1 as i32 - 1 && l.y + l.h <= b.y1 as i32 + 1)
+            || (l.y >= b.y2 as i32 && l.y <= b.y2 as i32 + 3);
         if !adjacent {
-            let anchor = if (l.y as f32) < b.y1 { pt(((b.x1 + b.x2) / 2.0) as f64, b.y1 as f64) } else { pt(((b.x1 + b.x2) / 2.0) as f64, b.y2 as f64) };
-            imgproc::line(img, cv_core::Point::new(l.x + l.w / 2, if (l.y as f32) < b.y1 { l.y + l.h } else { l.y }), anchor, c, 1, imgproc::LINE_AA, 0)?;
+            let anchor = if (l.y as f32) < b.y1 {
+                pt(((b.x1 + b.x2) / 2.0) as f64, b.y1 as f64)
+            } else {
+                pt(((b.x1 + b.x2) / 2.0) as f64, b.y2 as f64)
+            };
+            imgproc::line(
+                img,
+                cv_core::Point::new(l.x + l.w / 2, if (l.y as f32) < b.y1 { l.y + l.h } else { l.y }),
+                anchor,
+                c,
+                1,
+                imgproc::LINE_AA,
+                0,
+            )?;
         }
     }
     // Labels last, over every box and leader line, so none is crossed out by a neighbour's box.
     for ((o, text), l) in objects.iter().zip(&texts).zip(labels.iter()) {
-        imgproc::rectangle(img, cv_core::Rect::new(l.x, l.y, l.w, l.h), cv_core::Scalar::new(20.0, 20.0, 20.0, 0.0), -1, imgproc::LINE_8, 0)?;
+        imgproc::rectangle(
+            img,
+            cv_core::Rect::new(l.x, l.y, l.w, l.h),
+            cv_core::Scalar::new(20.0, 20.0, 20.0, 0.0),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )?;
         put_label(img, text, cv_core::Point::new(l.x + 2, l.y + l.h - 4), colour(o.class_id))?;
     }
     Ok(())
@@ -342,7 +444,14 @@ mod tests {
     #[test]
     fn labels_of_a_dense_queue_never_overlap_and_stay_in_the_frame() {
         // Twelve cars queued on top of each other, each label 90 x 14 px, on a 640 x 352 frame.
-        let boxes: Vec<BBox> = (0..12).map(|i| BBox { x1: 200.0 + i as f32 * 6.0, y1: 150.0 + i as f32 * 3.0, x2: 260.0 + i as f32 * 6.0, y2: 190.0 + i as f32 * 3.0 }).collect();
+        let boxes: Vec<BBox> = (0..12)
+            .map(|i| BBox {
+                x1: 200.0 + i as f32 * 6.0,
+                y1: 150.0 + i as f32 * 3.0,
+                x2: 260.0 + i as f32 * 6.0,
+                y2: 190.0 + i as f32 * 3.0,
+            })
+            .collect();
         let sizes = vec![(90, 14); boxes.len()];
         let mut out = Vec::new();
         place_labels(&boxes, &sizes, 640, 352, &mut out);

@@ -68,12 +68,19 @@ pub fn regions(detections: &[Detection], w: i32, h: i32, out: &mut Vec<Rect>) {
 /// wholly inside `road` (the ROI, frame pixels; `None` = the whole frame is the road): each
 /// block of the grid becomes its mean colour. Returns how many detection regions. `rects` is
 /// reused.
-pub fn mask(img: &mut Mat, detections: &[Detection], road: Option<Rect>, rects: &mut Vec<Rect>) -> opencv::Result<usize> {
+pub fn mask(
+    img: &mut Mat,
+    detections: &[Detection],
+    road: Option<Rect>,
+    rects: &mut Vec<Rect>,
+) -> opencv::Result<usize> {
     regions(detections, img.cols(), img.rows(), rects);
     let n = rects.len();
     if let Some(road) = road {
         let (w, h) = (img.cols(), img.rows());
-        let inside = |x: i32, y: i32| x >= road.x && y >= road.y && x + BLOCK_PX <= road.x + road.width && y + BLOCK_PX <= road.y + road.height;
+        let inside = |x: i32, y: i32| {
+            x >= road.x && y >= road.y && x + BLOCK_PX <= road.x + road.width && y + BLOCK_PX <= road.y + road.height
+        };
         for by in (0..h).step_by(BLOCK_PX as usize) {
             for bx in (0..w).step_by(BLOCK_PX as usize) {
                 if !inside(bx, by) {

@@ -30,8 +30,18 @@ pub struct RoiConfig {
 impl RoiConfig {
     /// Checks the ROI `key` on its own (against the frame size where that is known).
     pub fn validate(&self, key: &str, problems: &mut Problems) {
-        problems.require(self.width >= 32 && self.height >= 32, key, format!("{}x{}", self.width, self.height), "ROI must be at least 32x32 pixels");
-        problems.require(self.polygon.is_empty() || self.polygon.len() >= 3, format!("{key}.polygon"), self.polygon.len(), "a polygon needs at least 3 points");
+        problems.require(
+            self.width >= 32 && self.height >= 32,
+            key,
+            format!("{}x{}", self.width, self.height),
+            "ROI must be at least 32x32 pixels",
+        );
+        problems.require(
+            self.polygon.is_empty() || self.polygon.len() >= 3,
+            format!("{key}.polygon"),
+            self.polygon.len(),
+            "a polygon needs at least 3 points",
+        );
     }
 
     pub fn rect(&self) -> Rect {
@@ -60,17 +70,14 @@ impl<'de> Deserialize<'de> for FarField {
         #[serde(untagged)]
         enum Raw {
             Word(String),
-            Rect {
-                x: u32,
-                y: u32,
-                width: u32,
-                height: u32,
-            },
+            Rect { x: u32, y: u32, width: u32, height: u32 },
         }
         match Raw::deserialize(d)? {
             Raw::Word(w) if w == "auto" => Ok(Self::Auto),
             Raw::Word(w) if w == "off" => Ok(Self::Off),
-            Raw::Word(w) => Err(serde::de::Error::custom(format!("far_field = \"{w}\": give \"auto\", \"off\" or {{ x, y, width, height }}"))),
+            Raw::Word(w) => Err(serde::de::Error::custom(format!(
+                "far_field = \"{w}\": give \"auto\", \"off\" or {{ x, y, width, height }}"
+            ))),
             Raw::Rect { x, y, width, height } => Ok(Self::Rect(Rect { x, y, width, height })),
         }
     }
@@ -192,7 +199,10 @@ pub struct FarTile {
 impl FarTile {
     /// Whether input pixel (x, y) lies in the tile.
     pub fn contains_input(&self, x: f32, y: f32) -> bool {
-        x >= self.at_x as f32 && x < (self.at_x + self.rect.width) as f32 && y >= self.at_y as f32 && y < (self.at_y + self.rect.height) as f32
+        x >= self.at_x as f32
+            && x < (self.at_x + self.rect.width) as f32
+            && y >= self.at_y as f32
+            && y < (self.at_y + self.rect.height) as f32
     }
 
     /// A box in input pixels to frame pixels, clipped to the tile's rectangle, and whether the
@@ -303,27 +313,48 @@ pub struct Preprocessor {
 }
 
 impl Preprocessor {
-    pub fn new(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32) -> Result<Self, RoiError> {
+    pub fn new(
+        frame_w: u32,
+        frame_h: u32,
+        roi: Rect,
+        polygon: &[[f32; 2]],
+        input_w: u32,
+        input_h: u32,
+    ) -> Result<Self, RoiError> {
         Self::with_far_field(frame_w, frame_h, roi, polygon, input_w, input_h, &[])
     }
 
     /// The near-field ROI letterboxed into `input_w × input_h`, and optionally the far-field
     /// rectangle copied 1:1 below it (one model input, one inference call).
-    pub fn with_far_field(frame_w: u32, frame_h: u32, roi: Rect, polygon: &[[f32; 2]], input_w: u32, input_h: u32, far: &[Rect]) -> Result<Self, RoiError> {
+    pub fn with_far_field(
+        frame_w: u32,
+        frame_h: u32,
+        roi: Rect,
+        polygon: &[[f32; 2]],
+        input_w: u32,
+        input_h: u32,
+        far: &[Rect],
+    ) -> Result<Self, RoiError> {
         roi.check(frame_w, frame_h)?;
         for f in far {
             f.check(frame_w, frame_h)?;
         }
         let letterbox = Letterbox::new(roi, input_w, input_h);
         let layout = if far.is_empty() { InputLayout::single(letterbox) } else { InputLayout::stacked(letterbox, far) };
-        let options = ResizeOptions::new()
-            .resize_alg(ResizeAlg::Interpolation(FilterType::Bilinear))
-            .crop(roi.x as f64, roi.y as f64, roi.width as f64, roi.height as f64);
+        let options = ResizeOptions::new().resize_alg(ResizeAlg::Interpolation(FilterType::Bilinear)).crop(
+            roi.x as f64,
+            roi.y as f64,
+            roi.width as f64,
+            roi.height as f64,
+        );
         let mask = (polygon.len() >= 3).then(|| {
             let mut m = Vec::with_capacity((letterbox.resized_w * letterbox.resized_h) as usize);
             for y in 0..letterbox.resized_h {
                 for x in 0..letterbox.resized_w {
-                    let (fx, fy) = letterbox.to_frame(x as f32 + 0.5 + letterbox.pad_left as f32, y as f32 + 0.5 + letterbox.pad_top as f32);
+                    let (fx, fy) = letterbox.to_frame(
+                        x as f32 + 0.5 + letterbox.pad_left as f32,
+                        y as f32 + 0.5 + letterbox.pad_top as f32,
+                    );
                     m.push(point_in_polygon(fx, fy, polygon));
                 }
             }
@@ -346,7 +377,13 @@ impl Preprocessor {
     }
 
     /// From a configured ROI (validated against the real frame size here).
-    pub fn from_config(frame_w: u32, frame_h: u32, roi: &RoiConfig, input_w: u32, input_h: u32) -> Result<Self, RoiError> {
+    pub fn from_config(
+        frame_w: u32,
+        frame_h: u32,
+        roi: &RoiConfig,
+        input_w: u32,
+        input_h: u32,
+    ) -> Result<Self, RoiError> {
         Self::new(frame_w, frame_h, roi.rect(), &roi.polygon, input_w, input_h)
     }
 
@@ -365,7 +402,8 @@ impl Preprocessor {
             return Err(RoiError::BufferSize { got: bgr.len(), need, w: self.frame_w, h: self.frame_h });
         }
         let lb = self.letterbox;
-        let src = TypedImageRef::<U8x3>::from_buffer(self.frame_w, self.frame_h, bgr).map_err(|e| RoiError::Resize(e.to_string()))?;
+        let src = TypedImageRef::<U8x3>::from_buffer(self.frame_w, self.frame_h, bgr)
+            .map_err(|e| RoiError::Resize(e.to_string()))?;
         let mut dst = TypedImage::<U8x3>::from_buffer(lb.resized_w, lb.resized_h, &mut self.resized)
             .map_err(|e| RoiError::Resize(e.to_string()))?;
         self.resizer.resize_typed(&src, &mut dst, &self.options).map_err(|e| RoiError::Resize(e.to_string()))?;
@@ -378,7 +416,8 @@ impl Preprocessor {
         for y in 0..lb.resized_h as usize {
             let row = &self.resized[y * rw * 3..(y + 1) * rw * 3];
             let base = (y + lb.pad_top as usize) * iw + lb.pad_left as usize;
-            let (r, g, b) = (&mut r_plane[base..base + rw], &mut g_plane[base..base + rw], &mut b_plane[base..base + rw]);
+            let (r, g, b) =
+                (&mut r_plane[base..base + rw], &mut g_plane[base..base + rw], &mut b_plane[base..base + rw]);
             match &self.mask {
                 None => bgr_row_to_planes(row, r, g, b),
                 Some(mask) => {
@@ -402,7 +441,12 @@ impl Preprocessor {
                 let src = ((t.rect.y as usize + y) * fw + t.rect.x as usize) * 3;
                 let row = &bgr[src..src + tw * 3];
                 let base = (t.at_y as usize + y) * iw + t.at_x as usize;
-                bgr_row_to_planes(row, &mut r_plane[base..base + tw], &mut g_plane[base..base + tw], &mut b_plane[base..base + tw]);
+                bgr_row_to_planes(
+                    row,
+                    &mut r_plane[base..base + tw],
+                    &mut g_plane[base..base + tw],
+                    &mut b_plane[base..base + tw],
+                );
             }
         }
         Ok(())
@@ -464,7 +508,11 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let i = ((y * w + x) * 3) as usize;
-                if x < 32 { bgr[i] = 255 } else { bgr[i + 2] = 255 }
+                if x < 32 {
+                    bgr[i] = 255
+                } else {
+                    bgr[i + 2] = 255
+                }
             }
         }
         let mut p = Preprocessor::new(w, h, Rect::full(w, h), &[], 64, 64).unwrap();
@@ -476,7 +524,7 @@ mod tests {
         let at = |c: usize, x: usize, y: usize| inp[c * plane + y * 64 + x];
         assert!((at(2, 5, 30) - 1.0).abs() < 1e-6 && at(0, 5, 30) < 1e-6); // blue pixel: B plane is 2
         assert!((at(0, 60, 30) - 1.0).abs() < 1e-6 && at(2, 60, 30) < 1e-6); // red pixel: R plane is 0
-        // Wrong buffer size is an error, not a panic.
+                                                                             // Wrong buffer size is an error, not a panic.
         assert!(matches!(p.run(&bgr[1..]), Err(RoiError::BufferSize { .. })));
         // ROI outside the frame is refused.
         assert!(Preprocessor::new(w, h, Rect { x: 40, y: 0, width: 40, height: 32 }, &[], 64, 64).is_err());
@@ -523,10 +571,22 @@ mod tests {
         assert_eq!((b.x1, b.y1, b.x2, b.y2, cut), (123.0, 28.0, 133.0, 36.0, false));
         assert!(t.box_to_frame(2.0, 80.0, 10.0, 8.0).1, "a box cut by the crop's left edge");
         // auto: centred on the far end, 70 % of the rows above it, clamped into the frame.
-        assert_eq!(auto_far_field((640.0, 300.0), 1280, 720, 320, 160), Rect { x: 480, y: 188, width: 320, height: 160 });
+        assert_eq!(
+            auto_far_field((640.0, 300.0), 1280, 720, 320, 160),
+            Rect { x: 480, y: 188, width: 320, height: 160 }
+        );
         assert_eq!(auto_far_field((1270.0, 10.0), 1280, 720, 320, 160), Rect { x: 960, y: 0, width: 320, height: 160 });
         // A far field outside the frame is refused.
-        assert!(Preprocessor::with_far_field(w, h, Rect::full(w, h), &[], 128, 64, &[Rect { x: 200, y: 0, width: 64, height: 32 }]).is_err());
+        assert!(Preprocessor::with_far_field(
+            w,
+            h,
+            Rect::full(w, h),
+            &[],
+            128,
+            64,
+            &[Rect { x: 200, y: 0, width: 64, height: 32 }]
+        )
+        .is_err());
     }
 
     #[test]
@@ -552,7 +612,10 @@ mod tests {
         let p = |t: &str| toml::from_str::<C>(t).map(|c| c.far_field);
         assert_eq!(p("far_field = \"auto\"").unwrap(), FarField::Auto);
         assert_eq!(p("far_field = \"off\"").unwrap(), FarField::Off);
-        assert_eq!(p("far_field = { x = 1, y = 2, width = 64, height = 32 }").unwrap(), FarField::Rect(Rect { x: 1, y: 2, width: 64, height: 32 }));
+        assert_eq!(
+            p("far_field = { x = 1, y = 2, width = 64, height = 32 }").unwrap(),
+            FarField::Rect(Rect { x: 1, y: 2, width: 64, height: 32 })
+        );
         assert!(p("far_field = \"far\"").unwrap_err().to_string().contains("auto"));
     }
 }

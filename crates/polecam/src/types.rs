@@ -35,7 +35,11 @@ static PROCESS_ORIGIN: std::sync::LazyLock<Instant> = std::sync::LazyLock::new(I
 impl CaptureTime {
     pub fn now() -> Self {
         let mono = Instant::now();
-        Self { mono, utc: SystemTime::now(), stream_us: mono.saturating_duration_since(*PROCESS_ORIGIN).as_micros() as i64 }
+        Self {
+            mono,
+            utc: SystemTime::now(),
+            stream_us: mono.saturating_duration_since(*PROCESS_ORIGIN).as_micros() as i64,
+        }
     }
 
     /// A capture `at` after `start` on the source's timeline.
@@ -200,7 +204,14 @@ pub const Z95: f64 = 1.96;
 impl RoadObject {
     /// A car at `distance_m` on the ray from the pole along `heading_deg`, with a 0.5 m distance
     /// and 0.5 m/s speed standard deviation: what tests and tools build objects from.
-    pub fn on_ray(camera: CameraId, track_id: u16, distance_m: f64, speed_mps: Option<f64>, heading_deg: f64, captured: CaptureTime) -> Self {
+    pub fn on_ray(
+        camera: CameraId,
+        track_id: u16,
+        distance_m: f64,
+        speed_mps: Option<f64>,
+        heading_deg: f64,
+        captured: CaptureTime,
+    ) -> Self {
         let h = heading_deg.to_radians();
         let direction = (h.sin(), h.cos());
         Self {
@@ -274,15 +285,86 @@ pub fn class_dimensions(class_id: u32) -> ClassDimensions {
 
 /// COCO class names, index = class id (the Ultralytics export order).
 pub const COCO_NAMES: [&str; 80] = [
-    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
-    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
-    "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee",
-    "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard",
-    "tennis racket", "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
-    "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch",
-    "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard", "cell phone",
-    "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors", "teddy bear",
-    "hair drier", "toothbrush",
+    "person",
+    "bicycle",
+    "car",
+    "motorcycle",
+    "airplane",
+    "bus",
+    "train",
+    "truck",
+    "boat",
+    "traffic light",
+    "fire hydrant",
+    "stop sign",
+    "parking meter",
+    "bench",
+    "bird",
+    "cat",
+    "dog",
+    "horse",
+    "sheep",
+    "cow",
+    "elephant",
+    "bear",
+    "zebra",
+    "giraffe",
+    "backpack",
+    "umbrella",
+    "handbag",
+    "tie",
+    "suitcase",
+    "frisbee",
+    "skis",
+    "snowboard",
+    "sports ball",
+    "kite",
+    "baseball bat",
+    "baseball glove",
+    "skateboard",
+    "surfboard",
+    "tennis racket",
+    "bottle",
+    "wine glass",
+    "cup",
+    "fork",
+    "knife",
+    "spoon",
+    "bowl",
+    "banana",
+    "apple",
+    "sandwich",
+    "orange",
+    "broccoli",
+    "carrot",
+    "hot dog",
+    "pizza",
+    "donut",
+    "cake",
+    "chair",
+    "couch",
+    "potted plant",
+    "bed",
+    "dining table",
+    "toilet",
+    "tv",
+    "laptop",
+    "mouse",
+    "remote",
+    "keyboard",
+    "cell phone",
+    "microwave",
+    "oven",
+    "toaster",
+    "sink",
+    "refrigerator",
+    "book",
+    "clock",
+    "vase",
+    "scissors",
+    "teddy bear",
+    "hair drier",
+    "toothbrush",
 ];
 
 pub fn class_name(class_id: u32) -> &'static str {

@@ -46,7 +46,16 @@ impl VirtualRobot {
         let stats = Arc::new(ModeratorStats::default());
         let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), Vec::new());
         let moderation = Moderation::new(cfg, merge, start, stats.clone())?;
-        Ok(Self { moderation, start, start_sys, framing, buf: Vec::with_capacity(2048), stats, rejected: 0, gbc_sequence: GnSequence::default() })
+        Ok(Self {
+            moderation,
+            start,
+            start_sys,
+            framing,
+            buf: Vec::with_capacity(2048),
+            stats,
+            rejected: 0,
+            gbc_sequence: GnSequence::default(),
+        })
     }
 
     /// The monotonic and the wall-clock time of virtual second `t_s`.
@@ -88,9 +97,26 @@ impl VirtualRobot {
 
     /// What the robot transmitted in `payload` of `kind`, through the framing and the decoder
     /// again, as a receiver on the air would see it; false if it does not decode.
-    pub fn on_air(&mut self, t_s: f64, kind: MessageKind, payload: &[u8], area: Option<&GeoArea>, source: &GnSource) -> bool {
+    pub fn on_air(
+        &mut self,
+        t_s: f64,
+        kind: MessageKind,
+        payload: &[u8],
+        area: Option<&GeoArea>,
+        source: &GnSource,
+    ) -> bool {
         let (_, now_sys) = self.clock(t_s);
         let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
-        frame_to_area_into(&mut self.buf, self.framing, kind, payload, source, TimestampIts::from_system_time(now_sys), gbc).is_ok() && decode_datagram(&self.buf).is_ok()
+        frame_to_area_into(
+            &mut self.buf,
+            self.framing,
+            kind,
+            payload,
+            source,
+            TimestampIts::from_system_time(now_sys),
+            gbc,
+        )
+        .is_ok()
+            && decode_datagram(&self.buf).is_ok()
     }
 }

@@ -34,7 +34,13 @@ pub struct Kpis {
 }
 
 /// The seed paper's measured values, for the side-by-side table.
-pub const PAPER: [(&str, f64); 5] = [("ari_igg_s", 1.10), ("vw_ipg_s", 0.50), ("cpm_latency_s", 1.30), ("vw_zod_time_s", 10.99), ("ari_stop_time_s", 12.59)];
+pub const PAPER: [(&str, f64); 5] = [
+    ("ari_igg_s", 1.10),
+    ("vw_ipg_s", 0.50),
+    ("cpm_latency_s", 1.30),
+    ("vw_zod_time_s", 10.99),
+    ("ari_stop_time_s", 12.59),
+];
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Timeline {
@@ -121,7 +127,8 @@ pub fn from_lines(lines: &[LogLine], vehicle: Option<u32>, t0_ms: Option<u64>) -
             if last > first {
                 let dur = cams[last].0 - cams[first].0;
                 // Distance over the moving CAMs.
-                let dist: f64 = cams[first..=last].windows(2).map(|w| geodesic_distance_m(w[0].1, w[0].2, w[1].1, w[1].2)).sum();
+                let dist: f64 =
+                    cams[first..=last].windows(2).map(|w| geodesic_distance_m(w[0].1, w[0].2, w[1].1, w[1].2)).sum();
                 k.run_duration_s = Some(dur);
                 k.distance_m = Some(dist);
                 k.avg_speed_mps = (dur > 0.0).then(|| dist / dur);
@@ -216,21 +223,37 @@ pub fn plot(tl: &Timeline, path: &Path) -> anyhow::Result<()> {
         let root = BitMapBackend::new(path, (1000, 500)).into_drawing_area();
         root.fill(&WHITE)?;
         let t_max = tl.vehicle.iter().map(|p| p.0).chain(tl.stop_intervals.iter().map(|i| i[1])).fold(1.0, f64::max);
-        let (y_min, y_max) = tl.vehicle.iter().filter(|p| p.1.is_finite()).fold((-60.0f64, 60.0f64), |(a, b), p| (a.min(p.1 - 5.0), b.max(p.1 + 5.0)));
+        let (y_min, y_max) = tl
+            .vehicle
+            .iter()
+            .filter(|p| p.1.is_finite())
+            .fold((-60.0f64, 60.0f64), |(a, b), p| (a.min(p.1 - 5.0), b.max(p.1 + 5.0)));
         let mut builder = ChartBuilder::on(&root);
         builder.margin(15);
         if labels {
-            builder.caption("Vehicle along-road offset from the robot; ZoD band; STOP shaded", ("sans-serif", 18)).x_label_area_size(35).y_label_area_size(50);
+            builder
+                .caption("Vehicle along-road offset from the robot; ZoD band; STOP shaded", ("sans-serif", 18))
+                .x_label_area_size(35)
+                .y_label_area_size(50);
         }
         let mut chart = builder.build_cartesian_2d(0.0..t_max, y_min..y_max)?;
         if labels {
             chart.configure_mesh().x_desc("time (s)").y_desc("offset (m)").draw()?;
         }
         for i in &tl.stop_intervals {
-            chart.draw_series(std::iter::once(Rectangle::new([(i[0], y_min), (i[1], y_max)], RGBColor(255, 200, 200).filled())))?;
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(i[0], y_min), (i[1], y_max)],
+                RGBColor(255, 200, 200).filled(),
+            )))?;
         }
-        chart.draw_series(std::iter::once(Rectangle::new([(0.0, tl.zod_half_m.0), (t_max, tl.zod_half_m.1)], RGBColor(255, 235, 150).mix(0.6).filled())))?;
-        chart.draw_series(LineSeries::new(tl.vehicle.iter().copied().filter(|p| p.1.is_finite()), BLUE.stroke_width(2)))?;
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(0.0, tl.zod_half_m.0), (t_max, tl.zod_half_m.1)],
+            RGBColor(255, 235, 150).mix(0.6).filled(),
+        )))?;
+        chart.draw_series(LineSeries::new(
+            tl.vehicle.iter().copied().filter(|p| p.1.is_finite()),
+            BLUE.stroke_width(2),
+        ))?;
         root.present()?;
         Ok(())
     };
@@ -239,7 +262,10 @@ pub fn plot(tl: &Timeline, path: &Path) -> anyhow::Result<()> {
 
 /// Draws a plot with its text, or — where no font can be loaded (plotters' ttf backend on a
 /// machine without fontconfig fonts) — without it: the figure without labels beats none.
-pub fn draw_with_fallback(path: &Path, draw: impl Fn(bool) -> Result<(), Box<dyn std::error::Error>>) -> anyhow::Result<()> {
+pub fn draw_with_fallback(
+    path: &Path,
+    draw: impl Fn(bool) -> Result<(), Box<dyn std::error::Error>>,
+) -> anyhow::Result<()> {
     draw(true)
         .or_else(|e| {
             tracing::warn!("plot labels unavailable ({e}); drawing without text");
@@ -274,8 +300,25 @@ mod tests {
             let inside = (75.0..=125.0).contains(&x);
             let mut rx = vec![];
             if i % 5 == 0 {
-                rx.push(RxEvent::Cam { station: 77, t_rx_ms: t, via: moderator::log::Via::Obu, gdt: 0, lat: Some(52.0 + i as f64 * 1e-5), lon: Some(10.0), speed_mps: Some(20.0), heading_deg: None, refused: None });
-                rx.push(RxEvent::Cpm { station: 1, t_rx_ms: t, via: moderator::log::Via::Obu, ref_ms: t - 120, objects: 0, refused: 0 });
+                rx.push(RxEvent::Cam {
+                    station: 77,
+                    t_rx_ms: t,
+                    via: moderator::log::Via::Obu,
+                    gdt: 0,
+                    lat: Some(52.0 + i as f64 * 1e-5),
+                    lon: Some(10.0),
+                    speed_mps: Some(20.0),
+                    heading_deg: None,
+                    refused: None,
+                });
+                rx.push(RxEvent::Cpm {
+                    station: 1,
+                    t_rx_ms: t,
+                    via: moderator::log::Via::Obu,
+                    ref_ms: t - 120,
+                    objects: 0,
+                    refused: 0,
+                });
             }
             let tx = if i % 10 == 0 { vec![TxEvent::Cam { t_ms: t, gdt: 0 }] } else { vec![] };
             let line = LogLine {
@@ -287,7 +330,15 @@ mod tests {
                 merge: false,
                 cpm_age_s: None,
                 zod,
-                objects: vec![FusedObject { key: ObjectKey::V2x { station_id: 77 }, x_m: x, v_mps: Some(20.0), t_enter_s: None, t_exit_s: None, inside, hypothesis: false }],
+                objects: vec![FusedObject {
+                    key: ObjectKey::V2x { station_id: 77 },
+                    x_m: x,
+                    v_mps: Some(20.0),
+                    t_enter_s: None,
+                    t_exit_s: None,
+                    inside,
+                    hypothesis: false,
+                }],
                 rx,
                 tx,
                 pose_fallback: None,

@@ -28,7 +28,8 @@ pub struct SeenObject {
 }
 
 /// The pole's dimensions of a passenger car (m) and their 95 % confidences.
-const CAR: ObjectDimensions = ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 };
+const CAR: ObjectDimensions =
+    ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 };
 
 /// The CPM of a pole at `position` about `objects`, measured at `now`.
 pub fn pole_cpm(station_id: u32, position: GeoPosition, now: SystemTime, objects: &[SeenObject]) -> Cpm {

@@ -10,21 +10,21 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
+use crate::pole::SeenObject;
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
 use v2x::cam::{self, Cam};
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind};
-use crate::pole::SeenObject;
 use v2x::denm::{self, ActionId, Denm, DenmVersion};
 use v2x::framing::{Framing, GnSource, MessageKind};
 use v2x::{GeoPosition, TimestampIts};
 
-use moderator::config::RobotConfig;
-use moderator::geo::{LocalFrame, RoadLine};
-use moderator::gesture::{GestureCommand, GestureSink, SinkSpec};
 use crate::harness::{VirtualRobot, VIRTUAL_EPOCH_UNIX_MS};
 use crate::kpi::{self, Kpis};
 use crate::world::{Kind, Motion, RoadUser};
+use moderator::config::RobotConfig;
+use moderator::geo::{LocalFrame, RoadLine};
+use moderator::gesture::{GestureCommand, GestureSink, SinkSpec};
 use moderator::ros::{InputDecoder, RosLink, RosLinkConfig};
 use moderator::telemetry::ModeratorStats;
 
@@ -120,7 +120,13 @@ impl Scenario {
         if !(s.car.drive_s > 2.0 * s.car.ramp_s && s.car.ramp_s >= 0.0) {
             return Err(bad("car.ramp_s", "must be at least 0 and less than half of car.drive_s"));
         }
-        for (k, v) in [("car.cam_hz", s.car.cam_hz), ("pole.cpm_hz", s.pole.cpm_hz), ("rsu.denm_interval_s", s.rsu.denm_interval_s), ("radio.range_m", s.radio.range_m), ("duration_s", s.duration_s)] {
+        for (k, v) in [
+            ("car.cam_hz", s.car.cam_hz),
+            ("pole.cpm_hz", s.pole.cpm_hz),
+            ("rsu.denm_interval_s", s.rsu.denm_interval_s),
+            ("radio.range_m", s.radio.range_m),
+            ("duration_s", s.duration_s),
+        ] {
             if !(v > 0.0) {
                 return Err(bad(k, "must be positive"));
             }
@@ -228,7 +234,9 @@ impl SimBroker {
     fn open(url: &str) -> anyhow::Result<Self> {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
         let cfg = v2x::mqtt::MqttConfig { url: Some(url.to_string()), ..Default::default() };
-        let options = cfg.options("moderator-simulate", None, |p: &str| std::path::PathBuf::from(p)).map_err(|e| anyhow!("simulate --mqtt: {e}"))?;
+        let options = cfg
+            .options("moderator-simulate", None, |p: &str| std::path::PathBuf::from(p))
+            .map_err(|e| anyhow!("simulate --mqtt: {e}"))?;
         let link = {
             let _g = rt.enter();
             v2x::mqtt::MqttLink::spawn(options, 4_096, None, Vec::new(), Arc::new(Default::default()))
@@ -245,7 +253,12 @@ impl SimBroker {
 
     fn publish(&self, kind: MessageKind, bytes: &[u8], src: &GnSource) {
         if let Some(l) = &self.link {
-            l.publish(&self.topics.message(kind, src.position.lat_deg, src.position.lon_deg, src.station_id), bytes, v2x::mqtt::kind_qos(kind), false);
+            l.publish(
+                &self.topics.message(kind, src.position.lat_deg, src.position.lon_deg, src.station_id),
+                bytes,
+                v2x::mqtt::kind_qos(kind),
+                false,
+            );
         }
     }
 
@@ -271,12 +284,26 @@ impl SimSink {
         let (ros, other) = match spec {
             SinkSpec::Rosbridge { url, topic } => {
                 let _g = rt.enter();
-                let inputs = InputDecoder { pose: None, pose_frame: String::new(), anchor: LocalFrame::new(0.0, 0.0), x_heading_deg: 90.0, merge: None };
-                let cfg = RosLinkConfig { url: url.clone(), gesture_topic: Some(topic.clone()), state_topic: None, state_every: Duration::from_secs(1), inputs };
+                let inputs = InputDecoder {
+                    pose: None,
+                    pose_frame: String::new(),
+                    anchor: LocalFrame::new(0.0, 0.0),
+                    x_heading_deg: 90.0,
+                    merge: None,
+                };
+                let cfg = RosLinkConfig {
+                    url: url.clone(),
+                    gesture_topic: Some(topic.clone()),
+                    state_topic: None,
+                    state_every: Duration::from_secs(1),
+                    inputs,
+                };
                 (Some(RosLink::spawn(cfg, stats.ros.clone())), None)
             }
             SinkSpec::Udp(_) => (None, Some(rt.block_on(GestureSink::open(spec))?)),
-            SinkSpec::Log | SinkSpec::Ros => return Err(anyhow!("simulate --gesture-sink: give udp://HOST:PORT or ws://HOST:PORT/TOPIC")),
+            SinkSpec::Log | SinkSpec::Ros => {
+                return Err(anyhow!("simulate --gesture-sink: give udp://HOST:PORT or ws://HOST:PORT/TOPIC"))
+            }
         };
         Ok(Self { rt, ros, other, stats })
     }
@@ -365,7 +392,8 @@ impl<'a> Senders<'a> {
             self.next_cpm += 1.0 / s.pole.cpm_hz;
             let c = pole_cpm(s, self.frame, cp, v, heading, now_sys);
             if self.rng.unit() >= s.pole.loss {
-                self.cpm_queue.push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
+                self.cpm_queue
+                    .push_back((t + s.pole.latency_ms as f64 / 1000.0, cpm::encode_cpm(&c, CpmEncoding::Conformant)?));
             }
         }
         let pole_pos = (s.pole.position[0], s.pole.position[1]);
@@ -399,22 +427,29 @@ impl<'a> Senders<'a> {
 /// [`run`] with options: paced to the wall clock, gestures to a sink.
 pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Result<SimReport> {
     let frame = LocalFrame::new(s.origin[0], s.origin[1]);
-    let road = RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
+    let road =
+        RoadLine::new(s.road.iter().map(|p| (p[0], p[1])).collect()).map_err(|e| anyhow!("scenario road: {e}"))?;
     let robot = (0.0, 0.0);
     let car_s0 = start_along_m(&road, robot, s.car.start_distance_m);
     let cfg = robot_config(s, &frame, work_dir)?;
     let cycle_s = cfg.decision.cycle_ms as f64 / 1000.0;
-    let epoch_unix_ms = if opt.realtime { v2x::units::unix_ms(std::time::SystemTime::now()) } else { VIRTUAL_EPOCH_UNIX_MS };
+    let epoch_unix_ms =
+        if opt.realtime { v2x::units::unix_ms(std::time::SystemTime::now()) } else { VIRTUAL_EPOCH_UNIX_MS };
     let mut bot = VirtualRobot::starting_at(&cfg, Framing::Gn, v2x::units::from_unix_ms(epoch_unix_ms))?;
     let (mut sink, broker, merge_out) = open_outputs(opt)?;
-    let deliver = |bot: &mut VirtualRobot, t: f64, kind: MessageKind, bytes: &[u8], src: &GnSource| -> anyhow::Result<()> {
-        if let Some(b) = &broker {
-            b.publish(kind, bytes, src);
-        }
-        bot.deliver(t, kind, bytes, src)
-    };
+    let deliver =
+        |bot: &mut VirtualRobot, t: f64, kind: MessageKind, bytes: &[u8], src: &GnSource| -> anyhow::Result<()> {
+            if let Some(b) = &broker {
+                b.publish(kind, bytes, src);
+            }
+            bot.deliver(t, kind, bytes, src)
+        };
     let wall_start = std::time::Instant::now();
-    let robot_src = GnSource::new(cfg.station_id, moderator::moderation::ROBOT_STATION_TYPE, GeoPosition::new(s.origin[0], s.origin[1]));
+    let robot_src = GnSource::new(
+        cfg.station_id,
+        moderator::moderation::ROBOT_STATION_TYPE,
+        GeoPosition::new(s.origin[0], s.origin[1]),
+    );
 
     let mut lines = Vec::with_capacity((s.duration_s / cycle_s) as usize + 1);
     let mut next_cycle = cycle_s;
@@ -426,7 +461,8 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
     };
     let rsu_pos = (s.rsu.position[0], s.rsu.position[1]);
     let (_, start_sys) = bot.clock(0.0);
-    let mut senders = Senders::new(s, &frame, denm::encode_denm(&rsu_denm(s, &frame, TimestampIts::from_system_time(start_sys)))?);
+    let mut senders =
+        Senders::new(s, &frame, denm::encode_denm(&rsu_denm(s, &frame, TimestampIts::from_system_time(start_sys)))?);
     let merge_to = merge_out.as_ref().zip(opt.merge_to);
     let steps = (s.duration_s / 0.01).round() as u64;
     for step in 0..steps {
@@ -450,7 +486,11 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
             bot.end_cycle();
             // What the robot repeats: who hears it? (The car, if in range of the robot.)
             for (p, area) in &sent {
-                if bot.on_air(t, MessageKind::Denm, p, area.as_ref(), &robot_src) && t >= s.car.start_s && dist(car.0, robot) <= s.radio.range_m && senders.rng.unit() >= s.radio.loss {
+                if bot.on_air(t, MessageKind::Denm, p, area.as_ref(), &robot_src)
+                    && t >= s.car.start_s
+                    && dist(car.0, robot) <= s.radio.range_m
+                    && senders.rng.unit() >= s.radio.loss
+                {
                     senders.heard_via.push("robot");
                 }
             }
@@ -484,7 +524,9 @@ pub fn run_with(s: &Scenario, work_dir: &Path, opt: &SimOptions) -> anyhow::Resu
 /// are published on, and the socket of the merge signal; the last two only in real time.
 fn open_outputs(opt: &SimOptions) -> anyhow::Result<(Option<SimSink>, Option<SimBroker>, Option<std::net::UdpSocket>)> {
     if (opt.mqtt.is_some() || opt.merge_to.is_some()) && !opt.realtime {
-        return Err(anyhow!("simulate: --mqtt and --merge-to need --realtime (a live moderator runs on the wall clock)"));
+        return Err(anyhow!(
+            "simulate: --mqtt and --merge-to need --realtime (a live moderator runs on the wall clock)"
+        ));
     }
     let sink = opt.gesture_sink.as_ref().map(SimSink::open).transpose()?;
     let broker = opt.mqtt.as_deref().map(SimBroker::open).transpose()?;

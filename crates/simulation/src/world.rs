@@ -33,7 +33,10 @@ impl Kind {
 pub enum Motion {
     Cruise,
     /// Brakes at `decel_mps2` from `brake_at_s` (after it appeared) and stops.
-    BrakeToStop { brake_at_s: f64, decel_mps2: f64 },
+    BrakeToStop {
+        brake_at_s: f64,
+        decel_mps2: f64,
+    },
     /// Accelerates from `from_s` (after it appeared) to its top speed: at `accel_mps2`, and
     /// above `power_w_per_kg / accel_mps2` at what its power allows, a = P/v (a four-wheeled
     /// vehicle; absent = no power limit).
@@ -46,7 +49,11 @@ pub enum Motion {
     },
     /// A trip from rest to rest (the seed paper's car): a trapezoid speed profile with ramps of
     /// `ramp_s` and a cruise speed that covers `distance_m` in `drive_s`.
-    Trip { distance_m: f64, drive_s: f64, ramp_s: f64 },
+    Trip {
+        distance_m: f64,
+        drive_s: f64,
+        ramp_s: f64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -148,20 +155,46 @@ mod tests {
 
     #[test]
     fn trajectories_follow_their_motion() {
-        let u = RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: -100.0, appears_s: 1.0, speed_mps: 10.0, motion: Motion::Cruise, cam_hz: None, cam_phase_s: 0.0 };
+        let u = RoadUser {
+            id: 1,
+            kind: Kind::Car,
+            direction: 1.0,
+            x0_m: -100.0,
+            appears_s: 1.0,
+            speed_mps: 10.0,
+            motion: Motion::Cruise,
+            cam_hz: None,
+            cam_phase_s: 0.0,
+        };
         assert_eq!(u.state(0.5), None);
         assert_eq!(u.state(3.0), Some((-80.0, 10.0)));
         let b = RoadUser { motion: Motion::BrakeToStop { brake_at_s: 5.0, decel_mps2: 5.0 }, ..u.clone() };
         // 50 m cruising, then 10 m of braking: stops at −40 m.
         let (x, v) = b.state(20.0).unwrap();
         assert!((x + 40.0).abs() < 1e-9 && v == 0.0);
-        let a = RoadUser { motion: Motion::Accelerate { accel_mps2: 2.0, top_speed_mps: 20.0, from_s: 1.0, power_w_per_kg: None }, direction: -1.0, x0_m: 100.0, ..u.clone() };
+        let a = RoadUser {
+            motion: Motion::Accelerate { accel_mps2: 2.0, top_speed_mps: 20.0, from_s: 1.0, power_w_per_kg: None },
+            direction: -1.0,
+            x0_m: 100.0,
+            ..u.clone()
+        };
         // 1 s cruising (10 m), 5 s accelerating to 20 m/s (75 m), 1 s at 20 m/s.
         let (x, v) = a.state(8.0).unwrap();
         assert!((x - (100.0 - 105.0)).abs() < 1e-9 && (v + 20.0).abs() < 1e-9, "{x} {v}");
         // With 30 W/kg: 2 m/s² up to 15 m/s (2.5 s, 31.25 m), then v² grows by 60 m²/s² per
         // second: 20 m/s after a further 175/60 s, over (8000 − 3375)/90 m.
-        let p = RoadUser { motion: Motion::Accelerate { accel_mps2: 2.0, top_speed_mps: 20.0, from_s: 0.0, power_w_per_kg: Some(30.0) }, direction: 1.0, x0_m: 0.0, appears_s: 0.0, ..u };
+        let p = RoadUser {
+            motion: Motion::Accelerate {
+                accel_mps2: 2.0,
+                top_speed_mps: 20.0,
+                from_s: 0.0,
+                power_w_per_kg: Some(30.0),
+            },
+            direction: 1.0,
+            x0_m: 0.0,
+            appears_s: 0.0,
+            ..u
+        };
         let t_top = 2.5 + 175.0 / 60.0;
         let (x, v) = p.state(t_top).unwrap();
         assert!((x - (31.25 + 4625.0 / 90.0)).abs() < 1e-9 && (v - 20.0).abs() < 1e-9, "{x} {v}");
@@ -172,7 +205,17 @@ mod tests {
     #[test]
     fn a_trip_covers_its_distance_in_its_time() {
         // The seed paper's car: 185.5 m in 19.82 s.
-        let u = RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: 10.0, appears_s: 0.0, speed_mps: 0.0, motion: Motion::Trip { distance_m: 185.5, drive_s: 19.82, ramp_s: 2.0 }, cam_hz: Some(2.0), cam_phase_s: 0.0 };
+        let u = RoadUser {
+            id: 1,
+            kind: Kind::Car,
+            direction: 1.0,
+            x0_m: 10.0,
+            appears_s: 0.0,
+            speed_mps: 0.0,
+            motion: Motion::Trip { distance_m: 185.5, drive_s: 19.82, ramp_s: 2.0 },
+            cam_hz: Some(2.0),
+            cam_phase_s: 0.0,
+        };
         let (x_end, v_end) = u.state(19.82).unwrap();
         assert!((x_end - 195.5).abs() < 1e-9 && v_end.abs() < 1e-9);
         let (x_mid, _) = u.state(9.91).unwrap();
@@ -187,16 +230,45 @@ mod tests {
         // (3 m/s², 40 W/kg, capped at 33 m/s) must not reach any gap before the robot says it
         // can, and must reach it no later either (the bound is tight, not just safe).
         use moderator::zone::{Mobility, ThreatModel};
-        let m = ThreatModel { unknown_speed_mps: 33.0, max_speed_mps: 33.0, max_speed_vru_mps: 12.0, max_accel_mps2: 3.0, max_accel_vru_mps2: 1.0, max_specific_power_w_per_kg: 40.0, max_decel_mps2: 10.0 };
+        let m = ThreatModel {
+            unknown_speed_mps: 33.0,
+            max_speed_mps: 33.0,
+            max_speed_vru_mps: 12.0,
+            max_accel_mps2: 3.0,
+            max_accel_vru_mps2: 1.0,
+            max_specific_power_w_per_kg: 40.0,
+            max_decel_mps2: 10.0,
+        };
         for v0 in [0.0, 5.0, 13.0, 20.0, 32.0] {
-            let u = RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: 0.0, appears_s: 0.0, speed_mps: v0, motion: Motion::Accelerate { accel_mps2: 3.0, top_speed_mps: 33.0, from_s: 0.0, power_w_per_kg: Some(40.0) }, cam_hz: None, cam_phase_s: 0.0 };
+            let u = RoadUser {
+                id: 1,
+                kind: Kind::Car,
+                direction: 1.0,
+                x0_m: 0.0,
+                appears_s: 0.0,
+                speed_mps: v0,
+                motion: Motion::Accelerate {
+                    accel_mps2: 3.0,
+                    top_speed_mps: 33.0,
+                    from_s: 0.0,
+                    power_w_per_kg: Some(40.0),
+                },
+                cam_hz: None,
+                cam_phase_s: 0.0,
+            };
             for gap in [1.0, 10.0, 40.0, 120.0, 300.0] {
                 let t_robot = m.earliest_time_s(gap, v0, Mobility::Vehicle);
                 let (x, _) = u.state(t_robot).unwrap();
-                assert!((x - gap).abs() < 1e-6 * gap.max(1.0), "v0 {v0} gap {gap}: the car is at {x} m at the robot's {t_robot} s");
+                assert!(
+                    (x - gap).abs() < 1e-6 * gap.max(1.0),
+                    "v0 {v0} gap {gap}: the car is at {x} m at the robot's {t_robot} s"
+                );
             }
         }
         // A motorcycle (no power bound) gets there sooner than a car from 20 m/s.
-        assert!(m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler) < m.earliest_time_s(100.0, 20.0, Mobility::Vehicle));
+        assert!(
+            m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler)
+                < m.earliest_time_s(100.0, 20.0, Mobility::Vehicle)
+        );
     }
 }

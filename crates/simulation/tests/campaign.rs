@@ -15,7 +15,11 @@ fn five_hundred_scenarios_without_an_unsafe_pass_within_confidence() {
     let r = campaign::report(&results, 1, 0.0, Some(dir.path())).unwrap();
     assert_eq!(r.scenarios, 500);
     assert_eq!(r.unsafe_pass_scenarios, 0, "unsafe PASS within confidence: {:?}", r.failing);
-    assert!(r.scenarios - r.scenarios_beyond >= 50, "too few scenarios within confidence to mean anything: {}", r.scenarios - r.scenarios_beyond);
+    assert!(
+        r.scenarios - r.scenarios_beyond >= 50,
+        "too few scenarios within confidence to mean anything: {}",
+        r.scenarios - r.scenarios_beyond
+    );
     // Every failing scenario (beyond confidence) is written as a replayable file that replays.
     for f in &r.failing {
         let s = campaign::read_scenario(Path::new(f)).unwrap();
@@ -23,7 +27,18 @@ fn five_hundred_scenarios_without_an_unsafe_pass_within_confidence() {
         assert!(again.unsafe_pass_s > 0.0, "{f} does not replay its failure");
     }
     let json = serde_json::to_value(&r).unwrap();
-    for key in ["scenarios", "unsafe_pass_scenarios", "unsafe_pass_s", "unsafe_pass_scenarios_beyond", "min_warning_margin_s", "p5_warning_margin_s", "false_stop_share", "availability", "runtime_s", "by_condition"] {
+    for key in [
+        "scenarios",
+        "unsafe_pass_scenarios",
+        "unsafe_pass_s",
+        "unsafe_pass_scenarios_beyond",
+        "min_warning_margin_s",
+        "p5_warning_margin_s",
+        "false_stop_share",
+        "availability",
+        "runtime_s",
+        "by_condition",
+    ] {
         assert!(json.get(key).is_some(), "JSON lacks {key}");
     }
 }

@@ -27,7 +27,10 @@ fn via(e: &RxEvent) -> Via {
 fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions() {
     let dir = tempfile::tempdir().unwrap();
     let broker = broker::Broker::plain(dir.path());
-    let scenario = simulation::simulate::Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios/fmp-v2x-run.toml")).unwrap();
+    let scenario = simulation::simulate::Scenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios/fmp-v2x-run.toml"),
+    )
+    .unwrap();
     // The reference: the seed run in virtual time (this also writes the robot's config).
     let virt_dir = dir.path().join("virtual");
     std::fs::create_dir_all(&virt_dir).unwrap();
@@ -38,7 +41,9 @@ fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions
     // broker its only source of CPM/CAM/DENM; the merge signal over UDP as on the robot.
     let (obu_in, merge) = (free_udp(), free_udp());
     let log = dir.path().join("live.jsonl");
-    let text = std::fs::read_to_string(virt_dir.join("robot.toml")).unwrap().replace("listen = \"udp://127.0.0.1:9\"", &format!("listen = \"udp://127.0.0.1:{obu_in}\""));
+    let text = std::fs::read_to_string(virt_dir.join("robot.toml"))
+        .unwrap()
+        .replace("listen = \"udp://127.0.0.1:9\"", &format!("listen = \"udp://127.0.0.1:{obu_in}\""));
     let cfg_path = dir.path().join("robot.toml");
     std::fs::write(&cfg_path, format!("{text}[mqtt]\nurl = \"{}\"\nstate_every_s = 0.5\n[merge]\nlisten = \"udp://127.0.0.1:{merge}\"\n[log]\npath = \"{}\"\n", broker.url(), log.display())).unwrap();
     let cfg = moderator::config::RobotConfig::load(&cfg_path).unwrap();
@@ -49,13 +54,24 @@ fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions
     let observer = rt.block_on(async {
         let c = v2x::mqtt::MqttConfig { url: Some(broker.url()), ..Default::default() };
         let o = c.options("observer", None, |p: &str| p.into()).unwrap();
-        v2x::mqtt::MqttLink::spawn(o, 16, None, vec![("its/v1/moderator/#".into(), v2x::mqtt::MqttQos::AtLeastOnce)], std::sync::Arc::new(Default::default()))
+        v2x::mqtt::MqttLink::spawn(
+            o,
+            16,
+            None,
+            vec![("its/v1/moderator/#".into(), v2x::mqtt::MqttQos::AtLeastOnce)],
+            std::sync::Arc::new(Default::default()),
+        )
     });
     std::thread::sleep(Duration::from_millis(1500));
 
     let rt_dir = dir.path().join("realtime");
     std::fs::create_dir_all(&rt_dir).unwrap();
-    let opts = simulation::simulate::SimOptions { realtime: true, mqtt: Some(broker.url()), merge_to: Some(format!("127.0.0.1:{merge}").parse().unwrap()), ..Default::default() };
+    let opts = simulation::simulate::SimOptions {
+        realtime: true,
+        mqtt: Some(broker.url()),
+        merge_to: Some(format!("127.0.0.1:{merge}").parse().unwrap()),
+        ..Default::default()
+    };
     let played = simulation::simulate::run_with(&scenario, &rt_dir, &opts).unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let _ = stop_tx.send(true);
@@ -71,17 +87,30 @@ fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions
     // The robot simulated in the same real-time run decides as the seed run in virtual time.
     assert_eq!(sim_stops.len(), 1);
     for i in 0..2 {
-        assert!((sim_stops[0][i] - reference.stop_intervals[0][i]).abs() < 1e-6, "{sim_stops:?} vs {:?}", reference.stop_intervals);
+        assert!(
+            (sim_stops[0][i] - reference.stop_intervals[0][i]).abs() < 1e-6,
+            "{sim_stops:?} vs {:?}",
+            reference.stop_intervals
+        );
     }
     // The live moderator, fed over MQTT only, decides the same, within a cycle (100 ms) plus
     // the broker's delivery time.
-    eprintln!("STOP intervals: live over MQTT {live_stops:?}, simulated {sim_stops:?}, seed run {:?}; ZoD {:?}", reference.stop_intervals, played.zod_intervals);
+    eprintln!(
+        "STOP intervals: live over MQTT {live_stops:?}, simulated {sim_stops:?}, seed run {:?}; ZoD {:?}",
+        reference.stop_intervals, played.zod_intervals
+    );
     assert_eq!(live_stops.len(), 1, "live STOP intervals {live_stops:?}, simulated {sim_stops:?}");
     for i in 0..2 {
-        assert!((live_stops[0][i] - sim_stops[0][i]).abs() <= 0.3, "live STOP {live_stops:?} vs simulated {sim_stops:?}");
+        assert!(
+            (live_stops[0][i] - sim_stops[0][i]).abs() <= 0.3,
+            "live STOP {live_stops:?} vs simulated {sim_stops:?}"
+        );
     }
     let (enter, leave) = (played.zod_intervals[0][0], played.zod_intervals[0][1]);
-    assert!(live_stops[0][0] <= enter && live_stops[0][1] >= leave, "live STOP {live_stops:?} must cover the ZoD crossing {enter}..{leave}");
+    assert!(
+        live_stops[0][0] <= enter && live_stops[0][1] >= leave,
+        "live STOP {live_stops:?} must cover the ZoD crossing {enter}..{leave}"
+    );
 
     // The state (retained) and the STOP/PASS gestures reached the observer.
     let mut observer = observer;
@@ -92,7 +121,11 @@ fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions
         }
         got
     });
-    assert!(got.iter().any(|(t, p)| t == "its/v1/moderator/4242/gesture" && p.contains("\"STOP\"")), "no STOP gesture on the broker: {:?}", got.iter().map(|g| &g.0).collect::<Vec<_>>());
+    assert!(
+        got.iter().any(|(t, p)| t == "its/v1/moderator/4242/gesture" && p.contains("\"STOP\"")),
+        "no STOP gesture on the broker: {:?}",
+        got.iter().map(|g| &g.0).collect::<Vec<_>>()
+    );
     assert!(got.iter().any(|(t, _)| t == "its/v1/moderator/4242/state"));
 }
 
@@ -124,7 +157,13 @@ fn a_cpm_heard_by_the_obu_and_the_broker_is_used_once() {
     let pole = GeoPosition::new(52.2671, 10.5210);
     let publisher = rt.block_on(async {
         let c = v2x::mqtt::MqttConfig { url: Some(broker.url()), ..Default::default() };
-        v2x::mqtt::MqttLink::spawn(c.options("pole", None, |p: &str| p.into()).unwrap(), 16, None, Vec::new(), std::sync::Arc::new(Default::default()))
+        v2x::mqtt::MqttLink::spawn(
+            c.options("pole", None, |p: &str| p.into()).unwrap(),
+            16,
+            None,
+            Vec::new(),
+            std::sync::Arc::new(Default::default()),
+        )
     });
     std::thread::sleep(Duration::from_millis(1500));
     let topic = v2x::mqtt::MqttConfig::default().topics().message(MessageKind::Cpm, pole.lat_deg, pole.lon_deg, 1001);
@@ -159,9 +198,13 @@ fn a_cpm_heard_by_the_obu_and_the_broker_is_used_once() {
     let _ = stop_tx.send(true);
     let stats = rt.block_on(live).unwrap().unwrap();
     let lines = moderator::log::read_log(&log).unwrap();
-    let cpms: Vec<&RxEvent> = lines.iter().flat_map(|l| l.rx.iter()).filter(|e| matches!(e, RxEvent::Cpm { .. })).collect();
+    let cpms: Vec<&RxEvent> =
+        lines.iter().flat_map(|l| l.rx.iter()).filter(|e| matches!(e, RxEvent::Cpm { .. })).collect();
     assert_eq!(cpms.len(), 5, "each CPM once: {cpms:?}");
     let dups = stats.duplicates_obu.load(Ordering::Relaxed) + stats.duplicates_mqtt.load(Ordering::Relaxed);
     assert_eq!(dups, 5, "the second copy of each is dropped");
-    assert!(cpms.iter().any(|e| via(e) == Via::Mqtt) && stats.duplicates_obu.load(Ordering::Relaxed) >= 2, "the broker won the odd ones: {cpms:?}");
+    assert!(
+        cpms.iter().any(|e| via(e) == Via::Mqtt) && stats.duplicates_obu.load(Ordering::Relaxed) >= 2,
+        "the broker won the odd ones: {cpms:?}"
+    );
 }

@@ -59,7 +59,11 @@ impl Site {
             .into_iter()
             .collect();
         let (_, now_sys) = self.bot.clock(t);
-        let bytes = cpm::encode_cpm(&pole_cpm(self.pole.station_id, self.pole.position, now_sys, &objects), CpmEncoding::Conformant).unwrap();
+        let bytes = cpm::encode_cpm(
+            &pole_cpm(self.pole.station_id, self.pole.position, now_sys, &objects),
+            CpmEncoding::Conformant,
+        )
+        .unwrap();
         let src = self.pole;
         // 100 ms from the pole to the robot.
         self.bot.deliver(t + 0.1, MessageKind::Cpm, &bytes, &src).unwrap();
@@ -90,8 +94,21 @@ fn a_speed_confidence_beyond_the_cdd_is_unbounded() {
     // The pole's 95 % speed interval is 1.5 m/s: the CDD carries it as 126 ("more than
     // 1.25 m/s"). The decoder says so ...
     let (_, now_sys) = (0, v2x::units::from_unix_ms(simulation::harness::VIRTUAL_EPOCH_UNIX_MS));
-    let seen = SeenObject { object_id: 1, x_m: 10.0, y_m: 0.0, position_confidence_m: 2.0, velocity_mps: Some((5.0, 0.0)), velocity_confidence_mps: 1.5, velocity_direction_confidence_deg: f64::NAN, age_ms: 0, class: ObjectClassKind::PASSENGER_CAR, class_confidence_pct: 80 };
-    let bytes = cpm::encode_cpm(&pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen]), CpmEncoding::Conformant).unwrap();
+    let seen = SeenObject {
+        object_id: 1,
+        x_m: 10.0,
+        y_m: 0.0,
+        position_confidence_m: 2.0,
+        velocity_mps: Some((5.0, 0.0)),
+        velocity_confidence_mps: 1.5,
+        velocity_direction_confidence_deg: f64::NAN,
+        age_ms: 0,
+        class: ObjectClassKind::PASSENGER_CAR,
+        class_confidence_pct: 80,
+    };
+    let bytes =
+        cpm::encode_cpm(&pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen]), CpmEncoding::Conformant)
+            .unwrap();
     assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects[0].velocity_confidence_mps, f64::INFINITY);
     // ... and the robot acts on it: a car 60 m before the zone stated at 5 m/s. Without
     // acceleration in the worst case, 5 m/s + 1.26 m/s (the code's lower bound) would enter in

@@ -7,7 +7,10 @@ use std::path::Path;
 
 #[test]
 fn stop_covers_the_cars_passage_and_the_repeater_reaches_the_car() {
-    let scenario = simulation::simulate::Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios/fmp-v2x-run.toml")).unwrap();
+    let scenario = simulation::simulate::Scenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/scenarios/fmp-v2x-run.toml"),
+    )
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let r = simulation::simulate::run(&scenario, dir.path()).unwrap();
     assert_eq!(r.zod_intervals.len(), 1, "the car crosses the ZoD once: {:?}", r.zod_intervals);
@@ -18,7 +21,12 @@ fn stop_covers_the_cars_passage_and_the_repeater_reaches_the_car() {
     // STOP starts no earlier than τ_th before the entry (plus a cycle and a CAM period).
     assert!(enter - covering[0][0] <= 5.0 + 0.7, "STOP too early: {:?} vs entry {enter}", covering[0]);
     // The first DENMs the car hears come through the robot (the RSU is 217 m away).
-    assert_eq!(r.denm_heard_by_car_via.first().copied(), Some("robot"), "{:?}", &r.denm_heard_by_car_via[..5.min(r.denm_heard_by_car_via.len())]);
+    assert_eq!(
+        r.denm_heard_by_car_via.first().copied(),
+        Some("robot"),
+        "{:?}",
+        &r.denm_heard_by_car_via[..5.min(r.denm_heard_by_car_via.len())]
+    );
     assert!(r.denm_heard_by_car_via.contains(&"rsu"), "the car never came into the RSU's range");
     let k = &r.kpis;
     assert!((k.vw_ipg_s.unwrap() - 0.5).abs() < 0.1, "CAM IPG {:?}", k.vw_ipg_s);

@@ -101,8 +101,13 @@ fn path_history_from_asn(reference: &GeoPosition, h: &cdd::PathHistory) -> Vec<P
     h.0.iter()
         .map(|p| {
             let d = &p.path_position;
-            lat = if d.delta_latitude.0 == DELTA_UNAVAILABLE { f64::NAN } else { lat + d.delta_latitude.0 as f64 * 1e-7 };
-            lon = if d.delta_longitude.0 == DELTA_UNAVAILABLE { f64::NAN } else { lon + d.delta_longitude.0 as f64 * 1e-7 };
+            lat =
+                if d.delta_latitude.0 == DELTA_UNAVAILABLE { f64::NAN } else { lat + d.delta_latitude.0 as f64 * 1e-7 };
+            lon = if d.delta_longitude.0 == DELTA_UNAVAILABLE {
+                f64::NAN
+            } else {
+                lon + d.delta_longitude.0 as f64 * 1e-7
+            };
             age = match (&p.path_delta_time, age) {
                 (Some(t), Some(a)) => i64::try_from(&t.0).ok().map(|t| a + t as f64 / 100.0),
                 _ => None,
@@ -161,11 +166,13 @@ pub fn encode_cam(cam: &Cam) -> Result<Vec<u8>, V2xError> {
                 pdu::BasicContainer::new(cdd::StationType(cam.station_type), reference_position_v1(&cam.position)),
                 pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf),
                 cam.path_history.as_ref().map(|points| {
-                    pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(pdu::BasicVehicleContainerLowFrequency::new(
-                        cdd::VehicleRole::default,
-                        cdd::ExteriorLights(Default::default()),
-                        path_history_to_asn(&cam.position, points),
-                    ))
+                    pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(
+                        pdu::BasicVehicleContainerLowFrequency::new(
+                            cdd::VehicleRole::default,
+                            cdd::ExteriorLights(Default::default()),
+                            path_history_to_asn(&cam.position, points),
+                        ),
+                    )
                 }),
                 None,
             ),
@@ -181,22 +188,28 @@ pub fn decode_cam(bytes: &[u8]) -> Result<Cam, V2xError> {
         return Err(V2xError::Invalid(format!("header.messageID {} is not a CAM (2)", asn.header.message_id)));
     }
     let p = &asn.cam.cam_parameters;
-    let (heading_deg, heading_confidence_deg, speed_mps, speed_confidence_mps, length_m, width_m) = match &p.high_frequency_container {
-        pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
-            units::heading_from_etsi(hf.heading.heading_value.0),
-            (hf.heading.heading_confidence.0 < 127).then(|| units::confidence_from_etsi(hf.heading.heading_confidence.0 as u16, 0.1, 126, 127)),
-            units::speed_from_etsi(hf.speed.speed_value.0),
-            // outOfRange (126) is "more than 1.25 m/s": unbounded (+∞), never its lower bound.
-            (hf.speed.speed_confidence.0 < 127).then(|| units::confidence_from_etsi(hf.speed.speed_confidence.0 as u16, 0.01, 126, 127)),
-            (hf.vehicle_length.vehicle_length_value.0 != 1_023).then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
-            (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
-        ),
-        _ => (None, None, None, None, None, None),
-    };
+    let (heading_deg, heading_confidence_deg, speed_mps, speed_confidence_mps, length_m, width_m) =
+        match &p.high_frequency_container {
+            pdu::HighFrequencyContainer::basicVehicleContainerHighFrequency(hf) => (
+                units::heading_from_etsi(hf.heading.heading_value.0),
+                (hf.heading.heading_confidence.0 < 127)
+                    .then(|| units::confidence_from_etsi(hf.heading.heading_confidence.0 as u16, 0.1, 126, 127)),
+                units::speed_from_etsi(hf.speed.speed_value.0),
+                // outOfRange (126) is "more than 1.25 m/s": unbounded (+∞), never its lower bound.
+                (hf.speed.speed_confidence.0 < 127)
+                    .then(|| units::confidence_from_etsi(hf.speed.speed_confidence.0 as u16, 0.01, 126, 127)),
+                (hf.vehicle_length.vehicle_length_value.0 != 1_023)
+                    .then(|| hf.vehicle_length.vehicle_length_value.0 as f64 / 10.0),
+                (hf.vehicle_width.0 != 62).then(|| hf.vehicle_width.0 as f64 / 10.0),
+            ),
+            _ => (None, None, None, None, None, None),
+        };
     let position = geo_from_v1(&p.basic_container.reference_position);
     // (The container is extensible: a later alternative carries no path history we know of.)
     let path_history = p.low_frequency_container.as_ref().map(|lf| match lf {
-        pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(b) => path_history_from_asn(&position, &b.path_history),
+        pdu::LowFrequencyContainer::basicVehicleContainerLowFrequency(b) => {
+            path_history_from_asn(&position, &b.path_history)
+        }
         #[allow(unreachable_patterns)]
         _ => Vec::new(),
     });
@@ -262,7 +275,14 @@ mod tests {
         assert_eq!(back.speed_mps, Some(9.35));
         assert_eq!(back.length_m, Some(4.6));
 
-        let robot = Cam { station_type: station_type::PEDESTRIAN, heading_deg: None, speed_mps: Some(0.0), length_m: None, width_m: None, ..cam };
+        let robot = Cam {
+            station_type: station_type::PEDESTRIAN,
+            heading_deg: None,
+            speed_mps: Some(0.0),
+            length_m: None,
+            width_m: None,
+            ..cam
+        };
         let back = decode_cam(&encode_cam(&robot).unwrap()).unwrap();
         assert_eq!(back.station_type, 1);
         assert_eq!(back.heading_deg, None);

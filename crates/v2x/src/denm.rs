@@ -108,7 +108,10 @@ pub fn encode_denm(d: &Denm) -> Result<Vec<u8>, V2xError> {
 macro_rules! denm_management {
     (encode $d:expr, $cdd:ident, $denm:ident, $position:path, $action_id:ident, $station_id:ident, $validity:ident, $interval:ident) => {
         $denm::ManagementContainer::new(
-            $cdd::$action_id::new($cdd::$station_id($d.action_id.originating_station_id), $cdd::SequenceNumber($d.action_id.sequence_number)),
+            $cdd::$action_id::new(
+                $cdd::$station_id($d.action_id.originating_station_id),
+                $cdd::SequenceNumber($d.action_id.sequence_number),
+            ),
             $cdd::TimestampIts($d.detection_time.0),
             $cdd::TimestampIts($d.reference_time.0),
             $d.termination.map(|t| match t {
@@ -128,7 +131,10 @@ macro_rules! denm_management {
         Denm {
             version: $version,
             station_id: $asn.header.station_id.0,
-            action_id: ActionId { originating_station_id: m.action_id.originating_station_id.0, sequence_number: m.action_id.sequence_number.0 },
+            action_id: ActionId {
+                originating_station_id: m.action_id.originating_station_id.0,
+                sequence_number: m.action_id.sequence_number.0,
+            },
             detection_time: TimestampIts(m.detection_time.0),
             reference_time: TimestampIts(m.reference_time.0),
             termination: m.termination.map(|t| match t {
@@ -238,7 +244,11 @@ fn encode_v2(d: &Denm) -> Result<Vec<u8>, V2xError> {
         _ => (None, None),
     };
     let asn = v2::DENM::new(
-        cdd2::ItsPduHeader::new(cdd2::OrdinalNumber1B(2), cdd2::MessageId(MESSAGE_ID_DENM), cdd2::StationId(d.station_id)),
+        cdd2::ItsPduHeader::new(
+            cdd2::OrdinalNumber1B(2),
+            cdd2::MessageId(MESSAGE_ID_DENM),
+            cdd2::StationId(d.station_id),
+        ),
         v2::DenmPayload::new(mc, situation, location, None),
     );
     rasn::uper::encode(&asn).map_err(|e| V2xError::Encode(format!("DENM v2: {e}")))

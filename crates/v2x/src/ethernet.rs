@@ -29,20 +29,31 @@ pub struct PacketSocket {
 
 fn last_error(what: &str, iface: &str) -> io::Error {
     let e = io::Error::last_os_error();
-    let hint = if e.kind() == io::ErrorKind::PermissionDenied { " (raw packet sockets need CAP_NET_RAW; see deploy/README.md)" } else { "" };
+    let hint = if e.kind() == io::ErrorKind::PermissionDenied {
+        " (raw packet sockets need CAP_NET_RAW; see deploy/README.md)"
+    } else {
+        ""
+    };
     io::Error::new(e.kind(), format!("eth://{iface}: {what}: {e}{hint}"))
 }
 
 impl PacketSocket {
     /// Opens the socket on `iface` (must be up to send). Errors name the interface and why.
     pub fn open(iface: &str) -> io::Result<Self> {
-        let name = CString::new(iface).map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, format!("eth://{iface}: interface name contains NUL")))?;
+        let name = CString::new(iface).map_err(|_| {
+            io::Error::new(io::ErrorKind::InvalidInput, format!("eth://{iface}: interface name contains NUL"))
+        })?;
         if iface.is_empty() || iface.len() >= libc::IFNAMSIZ {
-            return Err(io::Error::new(io::ErrorKind::InvalidInput, format!("eth://{iface}: interface names are 1..15 bytes")));
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("eth://{iface}: interface names are 1..15 bytes"),
+            ));
         }
         let proto_be = ETHERTYPE_GEONETWORKING.to_be();
         // SAFETY: plain syscall; the result is checked and owned right after.
-        let raw = unsafe { libc::socket(libc::AF_PACKET, libc::SOCK_RAW | libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC, proto_be as i32) };
+        let raw = unsafe {
+            libc::socket(libc::AF_PACKET, libc::SOCK_RAW | libc::SOCK_NONBLOCK | libc::SOCK_CLOEXEC, proto_be as i32)
+        };
         if raw < 0 {
             return Err(last_error("socket(AF_PACKET)", iface));
         }
@@ -75,7 +86,13 @@ impl PacketSocket {
         addr.sll_protocol = proto_be;
         addr.sll_ifindex = ifindex as i32;
         // SAFETY: `addr` is a valid sockaddr_ll of the size given.
-        let rc = unsafe { libc::bind(fd.as_raw_fd(), &addr as *const libc::sockaddr_ll as *const libc::sockaddr, std::mem::size_of::<libc::sockaddr_ll>() as u32) };
+        let rc = unsafe {
+            libc::bind(
+                fd.as_raw_fd(),
+                &addr as *const libc::sockaddr_ll as *const libc::sockaddr,
+                std::mem::size_of::<libc::sockaddr_ll>() as u32,
+            )
+        };
         if rc < 0 {
             return Err(last_error("bind", iface));
         }
@@ -104,9 +121,11 @@ impl PacketSocket {
             let mut guard = self.fd.writable().await?;
             let frame = &self.frame;
             // SAFETY: the buffer is valid for its length.
-            match guard.try_io(|fd| match unsafe { libc::send(fd.as_raw_fd(), frame.as_ptr().cast(), frame.len(), 0) } {
-                n if n < 0 => Err(io::Error::last_os_error()),
-                n => Ok(n as usize),
+            match guard.try_io(|fd| {
+                match unsafe { libc::send(fd.as_raw_fd(), frame.as_ptr().cast(), frame.len(), 0) } {
+                    n if n < 0 => Err(io::Error::last_os_error()),
+                    n => Ok(n as usize),
+                }
             }) {
                 Ok(r) => return r.map(|n| n.saturating_sub(ETHERNET_HEADER_LEN)),
                 Err(_would_block) => continue,
@@ -125,7 +144,14 @@ impl PacketSocket {
                 let mut len = std::mem::size_of::<libc::sockaddr_ll>() as u32;
                 // SAFETY: buf is valid for its length; from/len as above.
                 let n = unsafe {
-                    libc::recvfrom(fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len(), 0, &mut from as *mut libc::sockaddr_ll as *mut libc::sockaddr, &mut len)
+                    libc::recvfrom(
+                        fd.as_raw_fd(),
+                        buf.as_mut_ptr().cast(),
+                        buf.len(),
+                        0,
+                        &mut from as *mut libc::sockaddr_ll as *mut libc::sockaddr,
+                        &mut len,
+                    )
                 };
                 if n < 0 {
                     return Err(io::Error::last_os_error());

@@ -191,7 +191,13 @@ impl GnSource {
     /// a UDP link to an OBU uses, the OBU owning the radio's MAC) and an unknown accuracy.
     pub fn new(station_id: u32, station_type: u8, position: GeoPosition) -> Self {
         let id = station_id.to_be_bytes();
-        Self { station_id, station_type, position, link_address: [0x02, 0x00, id[0], id[1], id[2], id[3]], position_accuracy_m: None }
+        Self {
+            station_id,
+            station_type,
+            position,
+            link_address: [0x02, 0x00, id[0], id[1], id[2], id[3]],
+            position_accuracy_m: None,
+        }
     }
 
     /// The position is known to `m` metres (95 %).
@@ -297,7 +303,10 @@ pub fn frame_to_area_into(
             let (header_type, extended) = match gbc {
                 None => (
                     gnh::HeaderType::TopologicallyScopedBroadcast(gnh::BroadcastType::SingleHop),
-                    gnh::ExtendedHeader::SHB(gnh::SingleHopBroadcast { source_position_vector: lpv, media_dependent_data: [0; 4] }),
+                    gnh::ExtendedHeader::SHB(gnh::SingleHopBroadcast {
+                        source_position_vector: lpv,
+                        media_dependent_data: [0; 4],
+                    }),
                 ),
                 Some(Gbc { area: a, sequence_number }) => {
                     let metres = |m: f64| (m.round().clamp(0.0, 65_535.0)) as u16;
@@ -311,7 +320,11 @@ pub fn frame_to_area_into(
                             geo_area_position_longitude: crate::units::longitude_to_etsi(a.lon_deg),
                             distance_a: metres(a.a_m),
                             distance_b: if a.shape == AreaShape::Circle { 0 } else { metres(a.b_m) },
-                            angle: if a.shape == AreaShape::Circle { 0 } else { (a.angle_deg.rem_euclid(360.0).round() as u16) % 360 },
+                            angle: if a.shape == AreaShape::Circle {
+                                0
+                            } else {
+                                (a.angle_deg.rem_euclid(360.0).round() as u16) % 360
+                            },
                             reserved_2: 0,
                         }),
                     )
@@ -333,9 +346,7 @@ pub fn frame_to_area_into(
                 extended: Some(extended),
                 payload: &payload,
             };
-            let bytes = packet
-                .encode_to_vec()
-                .map_err(|e| V2xError::Header(format!("GN encode: {e:?}")))?;
+            let bytes = packet.encode_to_vec().map_err(|e| V2xError::Header(format!("GN encode: {e:?}")))?;
             out.extend_from_slice(&bytes);
         }
     }
@@ -385,7 +396,10 @@ pub fn unframe(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
             // EN 302 636-4-1 §9.4: basic header, then the secured packet (TS 103 097), whose
             // signed payload is the common header, extended header and payload.
             if datagram.len() < 4 {
-                return Err(FrameError::Truncated(format!("GN: {} bytes, shorter than the basic header", datagram.len())));
+                return Err(FrameError::Truncated(format!(
+                    "GN: {} bytes, shorter than the basic header",
+                    datagram.len()
+                )));
             }
             let view = match crate::security::parse(&datagram[4..]) {
                 Ok(Ok(v)) => v,
@@ -398,9 +412,23 @@ pub fn unframe(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
         }
         Some(0x07) => {
             let (port, msg) = split_btp(datagram)?;
-            Ok(Unframed { framing: Framing::BtpB, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: None, message: msg, secured: None })
+            Ok(Unframed {
+                framing: Framing::BtpB,
+                kind: MessageKind::from_btp_port(port),
+                btp_port: Some(port),
+                gn: None,
+                message: msg,
+                secured: None,
+            })
         }
-        Some(1) | Some(2) => Ok(Unframed { framing: Framing::Uper, kind: kind_from_pdu_header(datagram), btp_port: None, gn: None, message: datagram, secured: None }),
+        Some(1) | Some(2) => Ok(Unframed {
+            framing: Framing::Uper,
+            kind: kind_from_pdu_header(datagram),
+            btp_port: None,
+            gn: None,
+            message: datagram,
+            secured: None,
+        }),
         Some(&b) => Err(FrameError::UnknownFraming(b)),
     }
 }
@@ -449,7 +477,9 @@ fn long_position_vector(b: &[u8], at: usize, what: &str) -> Result<([u8; 6], f64
     mid.copy_from_slice(&b[at + 2..at + 8]);
     let (lat, lon) = (be_i32(b, at + 12), be_i32(b, at + 16));
     if !(-900_000_000..=900_000_000).contains(&lat) || !(-1_800_000_000..=1_800_000_000).contains(&lon) {
-        return Err(FrameError::BadHeader(format!("{what}: latitude {lat} / longitude {lon} (1/10 µdeg) out of range")));
+        return Err(FrameError::BadHeader(format!(
+            "{what}: latitude {lat} / longitude {lon} (1/10 µdeg) out of range"
+        )));
     }
     Ok((mid, lat as f64 * 1e-7, lon as f64 * 1e-7))
 }
@@ -470,7 +500,10 @@ fn unframe_gn(datagram: &[u8]) -> Result<Unframed<'_>, FrameError> {
 fn unframe_gn_after_basic(rhl: u8, after_basic: &[u8]) -> Result<Unframed<'_>, FrameError> {
     const COMMON_LEN: usize = GN_BASIC_COMMON_LEN - 4;
     if after_basic.len() < COMMON_LEN {
-        return Err(FrameError::Truncated(format!("GN: {} bytes after the basic header, shorter than the common header", after_basic.len())));
+        return Err(FrameError::Truncated(format!(
+            "GN: {} bytes after the basic header, shorter than the common header",
+            after_basic.len()
+        )));
     }
     // Common header §9.7: NH (4) + reserved (4), HT (4) + HST (4), TC, flags, PL (16), MHL, reserved.
     let common = &after_basic[..COMMON_LEN];
@@ -490,12 +523,23 @@ fn unframe_gn_after_basic(rhl: u8, after_basic: &[u8]) -> Result<Unframed<'_>, F
         (4, 0..=2) => 44,
         (5, 0) => GN_LONG_PV_LEN + 4,
         (5, 1) => 4 + GN_LONG_PV_LEN,
-        (4, _) => return Err(FrameError::BadHeader(format!("GeoBroadcast area subtype {subtype} is not circle, rectangle or ellipse"))),
-        _ => return Err(FrameError::BadHeader(format!("header type {header_type} is neither a GeoBroadcast (4) nor a topologically-scoped broadcast (5)"))),
+        (4, _) => {
+            return Err(FrameError::BadHeader(format!(
+                "GeoBroadcast area subtype {subtype} is not circle, rectangle or ellipse"
+            )))
+        }
+        _ => {
+            return Err(FrameError::BadHeader(format!(
+                "header type {header_type} is neither a GeoBroadcast (4) nor a topologically-scoped broadcast (5)"
+            )))
+        }
     };
     let ext = &after_basic[COMMON_LEN..];
     if ext.len() < extended_len {
-        return Err(FrameError::Truncated(format!("GN: extended header needs {extended_len} bytes, {} follow", ext.len())));
+        return Err(FrameError::Truncated(format!(
+            "GN: extended header needs {extended_len} bytes, {} follow",
+            ext.len()
+        )));
     }
     let rest = &ext[extended_len..];
     if payload_len > rest.len() {
@@ -508,7 +552,9 @@ fn unframe_gn_after_basic(rhl: u8, after_basic: &[u8]) -> Result<Unframed<'_>, F
         let at = 4 + GN_LONG_PV_LEN;
         let (lat, lon) = (be_i32(ext, at), be_i32(ext, at + 4));
         if !(-900_000_000..=900_000_000).contains(&lat) || !(-1_800_000_000..=1_800_000_000).contains(&lon) {
-            return Err(FrameError::BadHeader(format!("GeoBroadcast area centre {lat} / {lon} (1/10 µdeg) out of range")));
+            return Err(FrameError::BadHeader(format!(
+                "GeoBroadcast area centre {lat} / {lon} (1/10 µdeg) out of range"
+            )));
         }
         let shape = match subtype {
             0 => AreaShape::Circle,
@@ -530,9 +576,17 @@ fn unframe_gn_after_basic(rhl: u8, after_basic: &[u8]) -> Result<Unframed<'_>, F
     } else {
         None
     };
-    let gn = GnInfo { source_address, lat_deg, lon_deg, remaining_hop_limit: rhl, max_hop_limit: mhl, destination_area };
+    let gn =
+        GnInfo { source_address, lat_deg, lon_deg, remaining_hop_limit: rhl, max_hop_limit: mhl, destination_area };
     let (port, msg) = split_btp(&rest[..payload_len])?;
-    Ok(Unframed { framing: Framing::Gn, kind: MessageKind::from_btp_port(port), btp_port: Some(port), gn: Some(gn), message: msg, secured: None })
+    Ok(Unframed {
+        framing: Framing::Gn,
+        kind: MessageKind::from_btp_port(port),
+        btp_port: Some(port),
+        gn: Some(gn),
+        message: msg,
+        secured: None,
+    })
 }
 
 #[cfg(test)]
@@ -599,7 +653,16 @@ mod tests {
         // Our own GBC writer produces what the hand-written layout says (but for SN/TST/PV).
         let src = GnSource::new(0x1b21_000b, 15, GeoPosition::new(52.2681, 10.519));
         let mut ours = Vec::new();
-        frame_to_area_into(&mut ours, Framing::Gn, MessageKind::Denm, &denm, &src, TimestampIts(7), Some(Gbc { area: &area, sequence_number: 0x1234 })).unwrap();
+        frame_to_area_into(
+            &mut ours,
+            Framing::Gn,
+            MessageKind::Denm,
+            &denm,
+            &src,
+            TimestampIts(7),
+            Some(Gbc { area: &area, sequence_number: 0x1234 }),
+        )
+        .unwrap();
         assert_eq!(&ours[..4], &[0x11, 0x00, 0x50, GBC_MAX_HOP_LIMIT]);
         assert_eq!(&ours[12..14], &bytes[12..14], "the sequence number the caller's counter gave");
         assert_eq!(&ours[4..6], &[0x20, 0x40], "next header BTP-B, GBC circle");
@@ -637,7 +700,8 @@ mod tests {
 
     #[test]
     fn geo_area_function_of_annex_d() {
-        let c = GeoArea { shape: AreaShape::Circle, lat_deg: 52.0, lon_deg: 10.0, a_m: 100.0, b_m: 100.0, angle_deg: 0.0 };
+        let c =
+            GeoArea { shape: AreaShape::Circle, lat_deg: 52.0, lon_deg: 10.0, a_m: 100.0, b_m: 100.0, angle_deg: 0.0 };
         assert_eq!(c.f(0.0, 0.0), 1.0);
         assert!(c.f(60.0, 70.0) > 0.0 && c.f(80.0, 70.0) < 0.0);
         assert!((c.f(100.0, 0.0)).abs() < 1e-12, "on the border F = 0");
@@ -655,12 +719,24 @@ mod tests {
     #[test]
     fn the_own_parser_agrees_with_the_geonetworking_crate_on_valid_packets() {
         use c_its_parser::gn::Decode as _;
-        let area = GeoArea { shape: AreaShape::Rectangle, lat_deg: -33.9, lon_deg: 151.2, a_m: 300.0, b_m: 20.0, angle_deg: 45.0 };
-        for (i, area) in [None, Some(area), Some(GeoArea { shape: AreaShape::Circle, b_m: 300.0, angle_deg: 0.0, ..area })].into_iter().enumerate() {
+        let area = GeoArea {
+            shape: AreaShape::Rectangle,
+            lat_deg: -33.9,
+            lon_deg: 151.2,
+            a_m: 300.0,
+            b_m: 20.0,
+            angle_deg: 45.0,
+        };
+        for (i, area) in
+            [None, Some(area), Some(GeoArea { shape: AreaShape::Circle, b_m: 300.0, angle_deg: 0.0, ..area })]
+                .into_iter()
+                .enumerate()
+        {
             let src = GnSource::new(0xdead_0000 + i as u32, 5, GeoPosition::new(-33.85 - i as f64, 151.21));
             let mut buf = Vec::new();
             let gbc = area.as_ref().map(|area| Gbc { area, sequence_number: i as u16 });
-            frame_to_area_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &src, TimestampIts(99), gbc).unwrap();
+            frame_to_area_into(&mut buf, Framing::Gn, MessageKind::Cam, &[2, 2, 0, 1], &src, TimestampIts(99), gbc)
+                .unwrap();
             let ours = unframe(&buf).unwrap();
             let theirs = gn::Packet::decode(&buf[..]).unwrap().decoded;
             let gn::Packet::Unsecured { basic, common, extended, payload } = theirs else { panic!("unsecured") };
@@ -668,12 +744,23 @@ mod tests {
             assert_eq!((g.remaining_hop_limit, g.max_hop_limit), (basic.remaining_hop_limit, common.maximum_hop_limit));
             let (pv, their_area) = match extended.unwrap() {
                 gnh::ExtendedHeader::SHB(s) => (s.source_position_vector, None),
-                gnh::ExtendedHeader::GBC(b) => (b.source_position_vector, Some((b.geo_area_position_latitude, b.geo_area_position_longitude, b.distance_a, b.angle))),
+                gnh::ExtendedHeader::GBC(b) => (
+                    b.source_position_vector,
+                    Some((b.geo_area_position_latitude, b.geo_area_position_longitude, b.distance_a, b.angle)),
+                ),
                 other => panic!("{other:?}"),
             };
             assert_eq!(g.source_address, pv.gn_address.address);
             assert_eq!((g.lat_deg, g.lon_deg), (pv.latitude as f64 * 1e-7, pv.longitude as f64 * 1e-7));
-            assert_eq!(g.destination_area.map(|a| ((a.lat_deg * 1e7).round() as i32, (a.lon_deg * 1e7).round() as i32, a.a_m as u16, a.angle_deg as u16)), their_area);
+            assert_eq!(
+                g.destination_area.map(|a| (
+                    (a.lat_deg * 1e7).round() as i32,
+                    (a.lon_deg * 1e7).round() as i32,
+                    a.a_m as u16,
+                    a.angle_deg as u16
+                )),
+                their_area
+            );
             assert_eq!(&payload[4..], ours.message);
         }
     }

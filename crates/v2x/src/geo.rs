@@ -38,7 +38,8 @@ impl LocalFrame {
         if !(lat_deg.is_finite() && lon_deg.is_finite()) {
             return (f64::NAN, f64::NAN);
         }
-        let (s12, azi1, _azi2, _a12): (f64, f64, f64, f64) = Geodesic::wgs84().inverse(self.lat0_deg, self.lon0_deg, lat_deg, lon_deg);
+        let (s12, azi1, _azi2, _a12): (f64, f64, f64, f64) =
+            Geodesic::wgs84().inverse(self.lat0_deg, self.lon0_deg, lat_deg, lon_deg);
         let a = azi1.to_radians();
         (s12 * a.sin(), s12 * a.cos())
     }
@@ -50,7 +51,6 @@ impl LocalFrame {
         geodesic_destination(self.lat0_deg, self.lon0_deg, azimuth, distance)
     }
 }
-
 
 /// A planar polyline parameterised by arc length: the workspace's one road line, used for the
 /// camera's reference line in pixels (polecam), the lane-centre road line on the ground

@@ -27,13 +27,13 @@ pub mod guard;
 pub mod link;
 pub mod merge;
 pub mod message;
+pub mod mqtt;
 pub mod pcap;
+mod position;
 pub mod problems;
 pub mod recording;
-pub mod mqtt;
 pub mod security;
 pub mod tile;
-mod position;
 pub mod units;
 
 pub use units::TimestampIts;

@@ -11,11 +11,11 @@ use std::time::SystemTime;
 
 use tokio::net::UdpSocket;
 
+use crate::cpm::CpmDialect;
 use crate::framing::{frame_to_area_into, Framing, Gbc, GeoArea, GnSequence, GnSource, MessageKind};
 use crate::message::{decode_datagram, Received, RejectKind, Rejected, V2xMessage};
 use crate::pcap::PcapWriter;
 use crate::units::TimestampIts;
-use crate::cpm::CpmDialect;
 
 /// Parses `udp://HOST:PORT` (or plain `HOST:PORT`) into a socket address.
 pub fn parse_udp_url(url: &str) -> Result<SocketAddr, String> {
@@ -48,7 +48,10 @@ impl std::fmt::Display for ObuUrl {
 /// Parses `udp://HOST:PORT` (or plain `HOST:PORT`) or `eth://IFACE`.
 pub fn parse_obu_url(url: &str) -> Result<ObuUrl, String> {
     if let Some(iface) = url.strip_prefix("eth://") {
-        if iface.is_empty() || iface.len() > 15 || !iface.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.@".contains(&b)) {
+        if iface.is_empty()
+            || iface.len() > 15
+            || !iface.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.@".contains(&b))
+        {
             return Err(format!("'{url}': eth:// needs a network interface name (1..15 of A-Z a-z 0-9 - _ . @)"));
         }
         return Ok(ObuUrl::Ethernet(iface.to_owned()));
@@ -62,7 +65,9 @@ pub fn parse_obu_url(url: &str) -> Result<ObuUrl, String> {
 /// Checks that `framing` can travel over `url`: raw Ethernet frames carry whole GN packets.
 pub fn check_framing(url: &ObuUrl, framing: Framing) -> Result<(), String> {
     match (url, framing) {
-        (ObuUrl::Ethernet(_), f) if f != Framing::Gn => Err(format!("{url} carries GeoNetworking packets: framing must be \"gn\", not {f:?}")),
+        (ObuUrl::Ethernet(_), f) if f != Framing::Gn => {
+            Err(format!("{url} carries GeoNetworking packets: framing must be \"gn\", not {f:?}"))
+        }
         _ => Ok(()),
     }
 }
@@ -79,7 +84,9 @@ impl std::fmt::Display for Peer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Udp(a) => write!(f, "{a}"),
-            Self::Ethernet(m) => write!(f, "{:02x}:{:02x}:{:02x}:{:02x}:{:02x}:{:02x}", m[0], m[1], m[2], m[3], m[4], m[5]),
+            Self::Ethernet(m) => {
+                write!(f, "{:02x}:{:02x}:{:02x}:{:02x}:{:02x}:{:02x}", m[0], m[1], m[2], m[3], m[4], m[5])
+            }
         }
     }
 }
@@ -147,7 +154,9 @@ impl LinkStats {
         let now_s = crate::units::unix_duration(SystemTime::now()).as_secs();
         let slot = &self.next_log_s[r.kind as usize];
         let due = slot.load(Ordering::Relaxed);
-        if now_s >= due && slot.compare_exchange(due, now_s + REJECT_LOG_INTERVAL_S, Ordering::Relaxed, Ordering::Relaxed).is_ok() {
+        if now_s >= due
+            && slot.compare_exchange(due, now_s + REJECT_LOG_INTERVAL_S, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+        {
             tracing::warn!(from = %from, kind = r.kind.as_str(), count = n, "rejected datagram: {} ('{}' rejections are counted, logged at most once a minute)", r.detail, r.kind.as_str());
         }
     }
@@ -158,7 +167,10 @@ impl LinkStats {
             if let Ok(mut m) = self.asn1c_compat_by_station.lock() {
                 let n = m.entry(cpm.station_id).or_insert(0);
                 if *n == 0 {
-                    tracing::warn!(station_id = cpm.station_id, "accepting CPMs in the asn1c dialect (container count without extension bit) from this station");
+                    tracing::warn!(
+                        station_id = cpm.station_id,
+                        "accepting CPMs in the asn1c dialect (container count without extension bit) from this station"
+                    );
                 }
                 *n += 1;
             }
@@ -205,7 +217,13 @@ impl ObuSender {
     }
 
     /// Opens a sender to any [`ObuUrl`]; `eth://` needs `framing = gn`.
-    pub async fn open(target: &ObuUrl, framing: Framing, source: GnSource, stats: Arc<LinkStats>, pcap: Option<PcapWriter>) -> std::io::Result<Self> {
+    pub async fn open(
+        target: &ObuUrl,
+        framing: Framing,
+        source: GnSource,
+        stats: Arc<LinkStats>,
+        pcap: Option<PcapWriter>,
+    ) -> std::io::Result<Self> {
         check_framing(target, framing).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
         let transport = match target {
             ObuUrl::Udp(a) => {
@@ -220,7 +238,18 @@ impl ObuSender {
             Transport::Ethernet(s) => source.with_link_address(s.mac()),
             Transport::Udp(_) => source,
         };
-        Ok(Self { transport, target: target.clone(), framing, source, buf: Vec::with_capacity(2048), stats, pcap, signer: None, secured: Vec::with_capacity(2048), gbc_sequence: GnSequence::default() })
+        Ok(Self {
+            transport,
+            target: target.clone(),
+            framing,
+            source,
+            buf: Vec::with_capacity(2048),
+            stats,
+            pcap,
+            signer: None,
+            secured: Vec::with_capacity(2048),
+            gbc_sequence: GnSequence::default(),
+        })
     }
 
     pub fn target(&self) -> &ObuUrl {
@@ -246,7 +275,13 @@ impl ObuSender {
 
     /// [`Self::send`] as a GeoBroadcast to `area` (with the GN framing; other framings leave the
     /// area to the OBU).
-    pub async fn send_to_area(&mut self, kind: MessageKind, message: &[u8], at: SystemTime, area: Option<&GeoArea>) -> bool {
+    pub async fn send_to_area(
+        &mut self,
+        kind: MessageKind,
+        message: &[u8],
+        at: SystemTime,
+        area: Option<&GeoArea>,
+    ) -> bool {
         let now = TimestampIts::from_system_time(at);
         let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
         if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, gbc) {
@@ -260,7 +295,8 @@ impl ObuSender {
             self.secured.clear();
             self.secured.extend_from_slice(&self.buf[..4]);
             self.secured[0] = crate::framing::GN_BASIC_SECURED;
-            let location = (kind == MessageKind::Denm).then_some((self.source.position.lat_deg, self.source.position.lon_deg));
+            let location =
+                (kind == MessageKind::Denm).then_some((self.source.position.lat_deg, self.source.position.lon_deg));
             signer.sign_into(&mut self.secured, &self.buf[4..], kind.its_aid(), now, location);
             std::mem::swap(&mut self.buf, &mut self.secured);
         }
@@ -422,7 +458,8 @@ mod tests {
             speed_mps: None,
             speed_confidence_mps: None,
             length_m: None,
-            width_m: None, path_history: None
+            width_m: None,
+            path_history: None,
         })
         .unwrap();
         // Garbage first: the receiver must count it and go on.
@@ -450,7 +487,9 @@ mod tests {
         assert!(parse_obu_url("eth://").unwrap_err().contains("interface name"));
         assert!(parse_obu_url("eth://a/b").is_err());
         assert!(parse_obu_url("tcp://x:1").unwrap_err().contains("eth://IFACE"));
-        assert!(check_framing(&ObuUrl::Ethernet("lo".into()), Framing::BtpB).unwrap_err().contains("framing must be \"gn\""));
+        assert!(check_framing(&ObuUrl::Ethernet("lo".into()), Framing::BtpB)
+            .unwrap_err()
+            .contains("framing must be \"gn\""));
     }
 
     /// Raw Ethernet on the loopback interface: what one packet socket sends, another receives
@@ -470,7 +509,10 @@ mod tests {
         let mut tx = ObuSender::open(&url, Framing::Gn, src, Arc::new(LinkStats::default()), None).await.unwrap();
         let cam = crate::cam::encode_cam(&crate::cam::sample_cam()).unwrap();
         assert!(tx.send(MessageKind::Cam, &cam, SystemTime::now()).await);
-        let (from, r) = tokio::time::timeout(std::time::Duration::from_secs(2), rx.recv()).await.expect("a frame within 2 s").unwrap();
+        let (from, r) = tokio::time::timeout(std::time::Duration::from_secs(2), rx.recv())
+            .await
+            .expect("a frame within 2 s")
+            .unwrap();
         assert_eq!(from, Peer::Ethernet([0; 6]), "lo's MAC");
         let r = r.unwrap();
         assert_eq!((r.framing, r.payload), (Framing::Gn, &cam[..]));
@@ -478,7 +520,10 @@ mod tests {
         assert_eq!(r.gn.unwrap().source_address, [0; 6]);
         assert_eq!(stats.received.load(Ordering::Relaxed), 1);
         assert!(ObuSender::open(&url, Framing::BtpB, src, Arc::new(LinkStats::default()), None).await.is_err());
-        let missing = ObuReceiver::open(&ObuUrl::Ethernet("nosuchif0".into()), stats, None).await.err().expect("no such interface");
+        let missing = ObuReceiver::open(&ObuUrl::Ethernet("nosuchif0".into()), stats, None)
+            .await
+            .err()
+            .expect("no such interface");
         assert!(missing.to_string().contains("no such network interface"), "{missing}");
     }
 }

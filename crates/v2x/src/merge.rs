@@ -38,7 +38,8 @@ impl MergeSignal {
 
     /// Parses a received datagram; the error says what was wrong with it.
     pub fn parse(datagram: &[u8]) -> Result<Self, V2xError> {
-        serde_json::from_slice(datagram).map_err(|e| V2xError::Decode(format!("merge signal: {e} (expected {{\"merge\": true|false, ...}})")))
+        serde_json::from_slice(datagram)
+            .map_err(|e| V2xError::Decode(format!("merge signal: {e} (expected {{\"merge\": true|false, ...}})")))
     }
 }
 

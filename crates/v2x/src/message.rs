@@ -65,9 +65,16 @@ pub fn verify_received(r: &mut Received<'_>, verifier: Option<&crate::security::
         r.security = if r.signed.is_some() { SecurityStatus::Unverified } else { SecurityStatus::Unsecured };
         return Ok(());
     };
-    let refuse = |reason: SecurityReject, detail: String| Rejected { kind: RejectKind::Security, detail, security: Some(reason) };
+    let refuse = |reason: SecurityReject, detail: String| Rejected {
+        kind: RejectKind::Security,
+        detail,
+        security: Some(reason),
+    };
     let Some(view) = &r.signed else {
-        return Err(refuse(SecurityReject::Unsigned, format!("unsigned {:?} while verification is on", r.message.kind())));
+        return Err(refuse(
+            SecurityReject::Unsigned,
+            format!("unsigned {:?} while verification is on", r.message.kind()),
+        ));
     };
     let location = r.gn.as_ref().map(|g| (g.lat_deg, g.lon_deg));
     v.verify(view, r.message.kind().its_aid(), location).map_err(|e| refuse(e.reason, e.to_string()))?;
@@ -157,10 +164,9 @@ fn rejected(kind: RejectKind, e: impl std::fmt::Display) -> Rejected {
 /// `decoder_panic` rejection, without a backtrace in the log.
 pub fn decode_datagram(datagram: &[u8]) -> Result<Received<'_>, Rejected> {
     let u = framing::unframe(datagram)?;
-    let kind = u
-        .kind
-        .or_else(|| framing::kind_from_pdu_header(u.message))
-        .ok_or_else(|| rejected(RejectKind::UnknownMessage, "neither BTP port nor ITS PDU header names CAM, DENM or CPM"))?;
+    let kind = u.kind.or_else(|| framing::kind_from_pdu_header(u.message)).ok_or_else(|| {
+        rejected(RejectKind::UnknownMessage, "neither BTP port nor ITS PDU header names CAM, DENM or CPM")
+    })?;
     let header_kind = framing::kind_from_pdu_header(u.message);
     if header_kind != Some(kind) {
         return Err(rejected(
@@ -182,15 +188,20 @@ pub fn decode_message(kind: MessageKind, bytes: &[u8]) -> Result<V2xMessage, Rej
         _ => rejected(RejectKind::Undecodable, e),
     };
     match kind {
-        MessageKind::Cpm => cpm::decode_cpm_tolerant(bytes)
-            .map(|(cpm, dialect)| V2xMessage::Cpm { dialect, cpm })
-            .map_err(classify),
+        MessageKind::Cpm => {
+            cpm::decode_cpm_tolerant(bytes).map(|(cpm, dialect)| V2xMessage::Cpm { dialect, cpm }).map_err(classify)
+        }
         MessageKind::Cam => cam::decode_cam(bytes).map(|cam| V2xMessage::Cam { cam }).map_err(classify),
         MessageKind::Denm => {
             let version = match bytes.first() {
                 Some(1) => DenmVersion::V1,
                 Some(2) => DenmVersion::V2,
-                other => return Err(rejected(RejectKind::Undecodable, format!("DENM protocolVersion {other:?} is neither 1 nor 2"))),
+                other => {
+                    return Err(rejected(
+                        RejectKind::Undecodable,
+                        format!("DENM protocolVersion {other:?} is neither 1 nor 2"),
+                    ))
+                }
             };
             denm::decode_denm(bytes, version).map(|denm| V2xMessage::Denm { denm }).map_err(classify)
         }
@@ -215,7 +226,8 @@ mod tests {
             speed_mps: Some(3.0),
             speed_confidence_mps: None,
             length_m: None,
-            width_m: None, path_history: None
+            width_m: None,
+            path_history: None,
         })
         .unwrap();
         let src = GnSource::new(5, 5, GeoPosition::new(1.0, 2.0));

@@ -19,7 +19,8 @@ macro_rules! reference_position_conversions {
         /// A [`GeoPosition`] as this CDD release's `ReferencePosition`.
         pub(crate) fn $to(p: &GeoPosition) -> cdd::ReferencePosition {
             // SemiAxisLength: 0.01 m rounded up, 1..4093; 4094 = out of range; 4095 = unavailable.
-            let semi = |m: f64| cdd::SemiAxisLength(units::confidence_to_etsi(m, 0.01, 4093, 4094, SEMI_AXIS_UNAVAILABLE));
+            let semi =
+                |m: f64| cdd::SemiAxisLength(units::confidence_to_etsi(m, 0.01, 4093, 4094, SEMI_AXIS_UNAVAILABLE));
             cdd::ReferencePosition::new(
                 cdd::Latitude(units::latitude_to_etsi(p.lat_deg)),
                 cdd::Longitude(units::longitude_to_etsi(p.lon_deg)),
@@ -29,7 +30,9 @@ macro_rules! reference_position_conversions {
                     cdd::HeadingValue(units::heading_to_etsi(p.semi_major_orientation_deg)),
                 ),
                 cdd::Altitude::new(
-                    cdd::AltitudeValue(p.altitude_m.map_or(ALTITUDE_UNAVAILABLE, |a| units::metres_to_cm(a, -100_000, 800_000))),
+                    cdd::AltitudeValue(
+                        p.altitude_m.map_or(ALTITUDE_UNAVAILABLE, |a| units::metres_to_cm(a, -100_000, 800_000)),
+                    ),
                     cdd::AltitudeConfidence::unavailable,
                 ),
             )
@@ -41,7 +44,8 @@ macro_rules! reference_position_conversions {
             GeoPosition {
                 lat_deg: units::latitude_from_etsi(p.latitude.0).unwrap_or(f64::NAN),
                 lon_deg: units::longitude_from_etsi(p.longitude.0).unwrap_or(f64::NAN),
-                altitude_m: (p.altitude.altitude_value.0 != ALTITUDE_UNAVAILABLE).then(|| p.altitude.altitude_value.0 as f64 / 100.0),
+                altitude_m: (p.altitude.altitude_value.0 != ALTITUDE_UNAVAILABLE)
+                    .then(|| p.altitude.altitude_value.0 as f64 / 100.0),
                 semi_major_m: units::semi_axis_from_etsi(ellipse.semi_major_confidence.0),
                 semi_minor_m: units::semi_axis_from_etsi(ellipse.semi_minor_confidence.0),
                 semi_major_orientation_deg: units::heading_from_etsi(ellipse.semi_major_orientation.0).unwrap_or(0.0),

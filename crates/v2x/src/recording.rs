@@ -32,9 +32,15 @@ pub fn stamp(ns: u64) -> serde_json::Value {
 /// other JSON schemas are written as an open object.
 fn schema_of(name: &str) -> &'static str {
     match name {
-        "foxglove.CompressedImage" => r#"{"type":"object","title":"foxglove.CompressedImage","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#,
-        "foxglove.ImageAnnotations" => r#"{"type":"object","title":"foxglove.ImageAnnotations","properties":{"points":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"type":{"type":"integer"},"points":{"type":"array"},"outline_color":{"type":"object"},"thickness":{"type":"number"}}}},"texts":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"position":{"type":"object"},"text":{"type":"string"},"font_size":{"type":"number"},"text_color":{"type":"object"},"background_color":{"type":"object"}}}}}}"#,
-        "foxglove.Log" => r#"{"type":"object","title":"foxglove.Log","properties":{"timestamp":{"type":"object"},"level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#,
+        "foxglove.CompressedImage" => {
+            r#"{"type":"object","title":"foxglove.CompressedImage","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#
+        }
+        "foxglove.ImageAnnotations" => {
+            r#"{"type":"object","title":"foxglove.ImageAnnotations","properties":{"points":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"type":{"type":"integer"},"points":{"type":"array"},"outline_color":{"type":"object"},"thickness":{"type":"number"}}}},"texts":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object"},"position":{"type":"object"},"text":{"type":"string"},"font_size":{"type":"number"},"text_color":{"type":"object"},"background_color":{"type":"object"}}}}}}"#
+        }
+        "foxglove.Log" => {
+            r#"{"type":"object","title":"foxglove.Log","properties":{"timestamp":{"type":"object"},"level":{"type":"integer"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#
+        }
         _ => r#"{"type":"object"}"#,
     }
 }
@@ -52,8 +58,17 @@ pub struct McapSink {
 impl McapSink {
     pub fn create(path: &Path, profile: &str) -> anyhow::Result<Self> {
         let file = File::create(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let opts = mcap::WriteOptions::new().compression(None).profile(profile).library(concat!("polecam/moderator ", env!("CARGO_PKG_VERSION")));
-        Ok(Self { w: opts.create(BufWriter::new(file))?, channels: HashMap::new(), schemas: HashMap::new(), sequence: 0, buf: Vec::with_capacity(64 * 1024) })
+        let opts = mcap::WriteOptions::new()
+            .compression(None)
+            .profile(profile)
+            .library(concat!("polecam/moderator ", env!("CARGO_PKG_VERSION")));
+        Ok(Self {
+            w: opts.create(BufWriter::new(file))?,
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+            sequence: 0,
+            buf: Vec::with_capacity(64 * 1024),
+        })
     }
 
     fn channel(&mut self, topic: &str, schema: &'static str, encoding: &str) -> anyhow::Result<u16> {
@@ -65,7 +80,11 @@ impl McapSink {
             None => {
                 // JSON messages carry a JSON schema; raw bytes name their message (an ETSI
                 // ASN.1 type) with an empty definition.
-                let s = if encoding == "json" { self.w.add_schema(schema, "jsonschema", schema_of(schema).as_bytes())? } else { self.w.add_schema(schema, "", &[])? };
+                let s = if encoding == "json" {
+                    self.w.add_schema(schema, "jsonschema", schema_of(schema).as_bytes())?
+                } else {
+                    self.w.add_schema(schema, "", &[])?
+                };
                 self.schemas.insert(schema, s);
                 s
             }
@@ -76,19 +95,41 @@ impl McapSink {
     }
 
     /// One message on `topic` (channel and schema made on first use).
-    pub fn write(&mut self, topic: &str, schema: &'static str, encoding: &str, log_ns: u64, publish_ns: u64, data: &[u8]) -> anyhow::Result<usize> {
+    pub fn write(
+        &mut self,
+        topic: &str,
+        schema: &'static str,
+        encoding: &str,
+        log_ns: u64,
+        publish_ns: u64,
+        data: &[u8],
+    ) -> anyhow::Result<usize> {
         let channel_id = self.channel(topic, schema, encoding)?;
         self.sequence = self.sequence.wrapping_add(1);
-        let header = mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time: log_ns, publish_time: publish_ns };
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: log_ns,
+            publish_time: publish_ns,
+        };
         self.w.write_to_known_channel(&header, data)?;
         Ok(data.len())
     }
 
     /// A JSON message, serialised into the sink's buffer.
-    pub fn json<T: serde::Serialize>(&mut self, topic: &str, schema: &'static str, log_ns: u64, publish_ns: u64, value: &T) -> anyhow::Result<usize> {
+    pub fn json<T: serde::Serialize>(
+        &mut self,
+        topic: &str,
+        schema: &'static str,
+        log_ns: u64,
+        publish_ns: u64,
+        value: &T,
+    ) -> anyhow::Result<usize> {
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
-        let r = serde_json::to_writer(&mut buf, value).map_err(anyhow::Error::from).and_then(|_| self.write(topic, schema, "json", log_ns, publish_ns, &buf));
+        let r = serde_json::to_writer(&mut buf, value)
+            .map_err(anyhow::Error::from)
+            .and_then(|_| self.write(topic, schema, "json", log_ns, publish_ns, &buf));
         self.buf = buf;
         r
     }
@@ -231,11 +272,17 @@ pub type ReadMessage = (String, String, u64, Vec<u8>);
 /// list with what came before it, and says so.
 pub fn read_messages(path: &Path) -> anyhow::Result<Vec<ReadMessage>> {
     let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", path.display()))?;
+    let stream =
+        mcap::MessageStream::new(&bytes).map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", path.display()))?;
     let mut out = Vec::new();
     for (n, m) in stream.enumerate() {
         match m {
-            Ok(m) => out.push((m.channel.topic.clone(), m.channel.schema.as_ref().map_or(String::new(), |s| s.name.clone()), m.log_time, m.data.to_vec())),
+            Ok(m) => out.push((
+                m.channel.topic.clone(),
+                m.channel.schema.as_ref().map_or(String::new(), |s| s.name.clone()),
+                m.log_time,
+                m.data.to_vec(),
+            )),
             Err(e) => {
                 tracing::warn!("{}: message {n}: {e}; reading what came before", path.display());
                 break;
@@ -259,7 +306,13 @@ impl Msg {
     /// A JSON message (serialisation errors give an empty object: a recording never fails a
     /// decision).
     pub fn json<T: serde::Serialize>(topic: &'static str, schema: &'static str, log_ns: u64, value: &T) -> Self {
-        Self { topic, schema, encoding: "json", log_ns, data: serde_json::to_vec(value).unwrap_or_else(|_| b"{}".to_vec()) }
+        Self {
+            topic,
+            schema,
+            encoding: "json",
+            log_ns,
+            data: serde_json::to_vec(value).unwrap_or_else(|_| b"{}".to_vec()),
+        }
     }
 
     fn write_to(&self, sink: &mut McapSink) -> anyhow::Result<usize> {
@@ -315,12 +368,32 @@ fn d_age() -> f64 {
 impl IncidentConfig {
     pub fn validate(&self, key: &str, p: &mut crate::problems::Problems) {
         let k = |f: &str| format!("{key}.{f}");
-        p.require(self.before_s.is_finite() && self.before_s >= 0.0, k("before_s"), self.before_s, "must be 0 or more seconds");
-        p.require(self.after_s.is_finite() && self.after_s >= 0.0, k("after_s"), self.after_s, "must be 0 or more seconds");
+        p.require(
+            self.before_s.is_finite() && self.before_s >= 0.0,
+            k("before_s"),
+            self.before_s,
+            "must be 0 or more seconds",
+        );
+        p.require(
+            self.after_s.is_finite() && self.after_s >= 0.0,
+            k("after_s"),
+            self.after_s,
+            "must be 0 or more seconds",
+        );
         p.require(self.ring_bytes >= 4096, k("ring_bytes"), self.ring_bytes, "must be at least 4096");
         // A ring written out must fit beside the file after it.
-        p.require(self.disk_budget_bytes >= 2 * self.ring_bytes, k("disk_budget_bytes"), self.disk_budget_bytes, format!("must be at least twice ring_bytes ({})", self.ring_bytes));
-        p.require(self.max_age_h.is_finite() && self.max_age_h > 0.0, k("max_age_h"), self.max_age_h, "must be more than 0 hours");
+        p.require(
+            self.disk_budget_bytes >= 2 * self.ring_bytes,
+            k("disk_budget_bytes"),
+            self.disk_budget_bytes,
+            format!("must be at least twice ring_bytes ({})", self.ring_bytes),
+        );
+        p.require(
+            self.max_age_h.is_finite() && self.max_age_h > 0.0,
+            k("max_age_h"),
+            self.max_age_h,
+            "must be more than 0 hours",
+        );
     }
 }
 
@@ -363,7 +436,13 @@ impl IncidentStats {
 
     /// For a live view: counters and the index.
     pub fn json(&self) -> serde_json::Value {
-        let index: Vec<serde_json::Value> = self.index.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|(n, b)| serde_json::json!({ "file": n, "bytes": b })).collect();
+        let index: Vec<serde_json::Value> = self
+            .index
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .map(|(n, b)| serde_json::json!({ "file": n, "bytes": b }))
+            .collect();
         serde_json::json!({
             "triggers": self.triggers.load(Ordering::Relaxed), "files": self.files.load(Ordering::Relaxed),
             "deleted": self.deleted.load(Ordering::Relaxed), "dropped": self.dropped.load(Ordering::Relaxed), "index": index,
@@ -430,7 +509,15 @@ impl IncidentRecorder {
         let stats = Arc::new(IncidentStats::default());
         let handle = IncidentHandle { tx, rx: rx.clone(), stats: stats.clone() };
         let thread = std::thread::Builder::new().name("incidents".into()).spawn(move || {
-            let mut w = IncidentWriter { cfg, dir, ring: std::collections::VecDeque::new(), ring_bytes: 0, first, after: None, stats };
+            let mut w = IncidentWriter {
+                cfg,
+                dir,
+                ring: std::collections::VecDeque::new(),
+                ring_bytes: 0,
+                first,
+                after: None,
+                stats,
+            };
             // Files of earlier runs past their age or the budget go now, and the age is
             // enforced once a minute even when nothing happens.
             let sweep = || std::time::Instant::now() + Duration::from_secs(60);
@@ -496,7 +583,11 @@ impl IncidentWriter {
                     a.bytes += cost;
                 }
             } else {
-                tracing::warn!("incident recorder: {} stopped early at the disk budget ({} bytes)", a.path.display(), self.cfg.disk_budget_bytes);
+                tracing::warn!(
+                    "incident recorder: {} stopped early at the disk budget ({} bytes)",
+                    a.path.display(),
+                    self.cfg.disk_budget_bytes
+                );
                 self.close_after();
             }
         }
@@ -590,7 +681,10 @@ fn enforce_budget(dir: &Path, cfg: &IncidentConfig, incoming: u64, open: Option<
         .into_iter()
         .flatten()
         .flatten()
-        .filter(|e| e.file_name().to_string_lossy().starts_with("incident-") && e.file_name().to_string_lossy().ends_with(".mcap"))
+        .filter(|e| {
+            e.file_name().to_string_lossy().starts_with("incident-")
+                && e.file_name().to_string_lossy().ends_with(".mcap")
+        })
         .filter(|e| open != Some(e.path().as_path()))
         .filter_map(|e| {
             let m = e.metadata().ok()?;
@@ -623,7 +717,14 @@ mod tests {
     use super::*;
 
     fn cfg(budget: u64) -> IncidentConfig {
-        IncidentConfig { dir: String::new(), before_s: 1.0, after_s: 0.0, ring_bytes: 4096, disk_budget_bytes: budget, max_age_h: 1.0 }
+        IncidentConfig {
+            dir: String::new(),
+            before_s: 1.0,
+            after_s: 0.0,
+            ring_bytes: 4096,
+            disk_budget_bytes: budget,
+            max_age_h: 1.0,
+        }
     }
 
     /// The oldest incident files go first until the rest and what comes fit; other files in
@@ -643,7 +744,8 @@ mod tests {
         let stats = IncidentStats::default();
         // 30 kB on disk, 16 kB of file overhead + 5 kB incoming, into 45 kB: one file goes.
         assert!(enforce_budget(&dir, &cfg(45_000), 5_000, None, &stats));
-        let mut left: Vec<String> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+        let mut left: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
         left.sort();
         assert_eq!(left, ["incident-b.mcap", "incident-c.mcap", "notes.txt"]);
         // Nothing fits a budget smaller than the overhead: all incident files go, and it says so.

@@ -62,14 +62,22 @@ pub fn topic_levels(quadkey: &str) -> String {
 /// with each complete set of four siblings merged into their parent (so that a subscriber
 /// needs as few wildcards as possible). `None` when that would be more than `max_tiles` tiles
 /// (a box too big for the zoom).
-pub fn tiles_covering(south_deg: f64, west_deg: f64, north_deg: f64, east_deg: f64, zoom: u8, max_tiles: usize) -> Option<Vec<String>> {
+pub fn tiles_covering(
+    south_deg: f64,
+    west_deg: f64,
+    north_deg: f64,
+    east_deg: f64,
+    zoom: u8,
+    max_tiles: usize,
+) -> Option<Vec<String>> {
     let (x0, y0) = tile_xy(north_deg, west_deg, zoom);
     let (x1, y1) = tile_xy(south_deg, east_deg, zoom);
     let count = (x1 as u64 - x0 as u64 + 1) * (y1 as u64 - y0 as u64 + 1);
     if count > max_tiles as u64 {
         return None;
     }
-    let mut keys: std::collections::BTreeSet<String> = (y0..=y1).flat_map(|y| (x0..=x1).map(move |x| quadkey_of_tile(x, y, zoom))).collect();
+    let mut keys: std::collections::BTreeSet<String> =
+        (y0..=y1).flat_map(|y| (x0..=x1).map(move |x| quadkey_of_tile(x, y, zoom))).collect();
     // Merge siblings bottom-up: a parent whose four children are all present replaces them.
     loop {
         let parents: Vec<String> = keys
@@ -121,7 +129,15 @@ mod tests {
         let lon = |x: f64| x / n * 360.0 - 180.0;
         let lat = |y: f64| (std::f64::consts::PI * (1.0 - 2.0 * y / n)).sinh().atan().to_degrees();
         let eps = 1e-7;
-        let all = tiles_covering(lat(y as f64 + 1.0) + eps, lon(x as f64) + eps, lat(y as f64) - eps, lon(x as f64 + 1.0) - eps, 16, 64).unwrap();
+        let all = tiles_covering(
+            lat(y as f64 + 1.0) + eps,
+            lon(x as f64) + eps,
+            lat(y as f64) - eps,
+            lon(x as f64 + 1.0) - eps,
+            16,
+            64,
+        )
+        .unwrap();
         assert_eq!(all, vec![parent]);
         assert!(tiles_covering(40.0, 0.0, 60.0, 20.0, 16, 64).is_none());
     }

@@ -63,10 +63,7 @@ impl TimestampIts {
         if unix_ms < epoch_ms {
             return Self(0);
         }
-        let leaps = LEAP_SECONDS_AFTER_2004_UNIX_S
-            .iter()
-            .filter(|&&s| unix_ms >= s * 1000)
-            .count() as u64;
+        let leaps = LEAP_SECONDS_AFTER_2004_UNIX_S.iter().filter(|&&s| unix_ms >= s * 1000).count() as u64;
         Self(((unix_ms - epoch_ms) + leaps * 1000).min(TIMESTAMP_ITS_MAX))
     }
 

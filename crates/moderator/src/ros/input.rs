@@ -62,12 +62,18 @@ impl InputDecoder {
         let msg = v.get("msg")?;
         if let Some((t, ty)) = &self.pose {
             if t == topic {
-                return Some(self.pose_from(*ty, msg).map(RosInput::Pose).map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())));
+                return Some(
+                    self.pose_from(*ty, msg)
+                        .map(RosInput::Pose)
+                        .map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())),
+                );
             }
         }
         if let Some((t, ty)) = &self.merge {
             if t == topic {
-                return Some(merge_from(*ty, msg).map(RosInput::Merge).map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())));
+                return Some(
+                    merge_from(*ty, msg).map(RosInput::Merge).map_err(|e| format!("{topic} ({}): {e}", ty.ros_name())),
+                );
             }
         }
         None
@@ -80,12 +86,24 @@ impl InputDecoder {
                 if num(msg, "status.status")? < 0.0 {
                     return Err("status.status = -1 (no fix)".into());
                 }
-                PoseSignal { lat: Some(num(msg, "latitude")?), lon: Some(num(msg, "longitude")?), east_m: None, north_m: None, heading_deg: None, speed_mps: None, heading_confidence_deg: None, speed_confidence_mps: None }
+                PoseSignal {
+                    lat: Some(num(msg, "latitude")?),
+                    lon: Some(num(msg, "longitude")?),
+                    east_m: None,
+                    north_m: None,
+                    heading_deg: None,
+                    speed_mps: None,
+                    heading_confidence_deg: None,
+                    speed_confidence_mps: None,
+                }
             }
             PoseType::PoseStamped | PoseType::Odometry => {
                 let frame = msg.get("header").and_then(|h| h.get("frame_id")).and_then(Value::as_str).unwrap_or("");
                 if frame.trim_start_matches('/') != self.pose_frame.trim_start_matches('/') {
-                    return Err(format!("header.frame_id = \"{frame}\", expected \"{}\" (ros.pose_frame)", self.pose_frame));
+                    return Err(format!(
+                        "header.frame_id = \"{frame}\", expected \"{}\" (ros.pose_frame)",
+                        self.pose_frame
+                    ));
                 }
                 let pose = if ty == PoseType::Odometry { "pose.pose" } else { "pose" };
                 let (x, y) = (num(msg, &format!("{pose}.position.x"))?, num(msg, &format!("{pose}.position.y"))?);
@@ -98,10 +116,23 @@ impl InputDecoder {
                     }
                     _ => None,
                 };
-                let speed_mps = if ty == PoseType::Odometry { Some(num(msg, "twist.twist.linear.x")?.hypot(num(msg, "twist.twist.linear.y")?)) } else { None };
+                let speed_mps = if ty == PoseType::Odometry {
+                    Some(num(msg, "twist.twist.linear.x")?.hypot(num(msg, "twist.twist.linear.y")?))
+                } else {
+                    None
+                };
                 let (e, n) = self.frame_to_enu(x, y);
                 let (lat, lon) = self.anchor.to_wgs84(e, n);
-                PoseSignal { lat: Some(lat), lon: Some(lon), east_m: None, north_m: None, heading_deg, speed_mps, heading_confidence_deg: None, speed_confidence_mps: None }
+                PoseSignal {
+                    lat: Some(lat),
+                    lon: Some(lon),
+                    east_m: None,
+                    north_m: None,
+                    heading_deg,
+                    speed_mps,
+                    heading_confidence_deg: None,
+                    speed_confidence_mps: None,
+                }
             }
         };
         signal.validate()
@@ -117,9 +148,14 @@ impl InputDecoder {
 
 fn merge_from(ty: MergeType, msg: &Value) -> Result<MergeSignal, String> {
     match ty {
-        MergeType::Bool => msg.get("data").and_then(Value::as_bool).map(MergeSignal::bare).ok_or_else(|| "field `data` is not a bool".to_string()),
+        MergeType::Bool => msg
+            .get("data")
+            .and_then(Value::as_bool)
+            .map(MergeSignal::bare)
+            .ok_or_else(|| "field `data` is not a bool".to_string()),
         MergeType::JsonString => {
-            let s = msg.get("data").and_then(Value::as_str).ok_or_else(|| "field `data` is not a string".to_string())?;
+            let s =
+                msg.get("data").and_then(Value::as_str).ok_or_else(|| "field `data` is not a string".to_string())?;
             MergeSignal::parse(s.as_bytes()).map_err(|e| e.to_string())
         }
     }
@@ -144,7 +180,9 @@ mod tests {
         let d = decoder();
         // 90° yaw (x → north): quaternion (0, 0, sin 45°, cos 45°) → compass heading 0 (North).
         let s = std::f64::consts::FRAC_1_SQRT_2;
-        let text = format!(r#"{{"op":"publish","topic":"/robot/pose","msg":{{"header":{{"frame_id":"map"}},"pose":{{"position":{{"x":30.0,"y":-5.0,"z":0}},"orientation":{{"x":0,"y":0,"z":{s},"w":{s}}}}}}}}}"#);
+        let text = format!(
+            r#"{{"op":"publish","topic":"/robot/pose","msg":{{"header":{{"frame_id":"map"}},"pose":{{"position":{{"x":30.0,"y":-5.0,"z":0}},"orientation":{{"x":0,"y":0,"z":{s},"w":{s}}}}}}}}}"#
+        );
         let Some(Ok(RosInput::Pose(p))) = d.decode(&text) else { panic!("{:?}", d.decode(&text)) };
         let (e, n) = d.anchor.to_local(p.lat.unwrap(), p.lon.unwrap());
         assert!((e - 30.0).abs() < 1e-6 && (n + 5.0).abs() < 1e-6, "{e} {n}");
@@ -160,15 +198,24 @@ mod tests {
         let d = decoder();
         let wrong_frame = r#"{"op":"publish","topic":"/robot/pose","msg":{"header":{"frame_id":"odom"},"pose":{"position":{"x":1,"y":2},"orientation":{"x":0,"y":0,"z":0,"w":1}}}}"#;
         assert!(d.decode(wrong_frame).unwrap().unwrap_err().contains("frame_id"));
-        let missing = r#"{"op":"publish","topic":"/robot/pose","msg":{"header":{"frame_id":"map"},"pose":{"position":{"x":1}}}}"#;
+        let missing =
+            r#"{"op":"publish","topic":"/robot/pose","msg":{"header":{"frame_id":"map"},"pose":{"position":{"x":1}}}}"#;
         assert!(d.decode(missing).unwrap().unwrap_err().contains("pose.position.y"));
         let fix = InputDecoder { pose: Some(("/fix".into(), PoseType::NavSatFix)), ..decoder() };
-        let no_fix = r#"{"op":"publish","topic":"/fix","msg":{"status":{"status":-1},"latitude":52.0,"longitude":10.0}}"#;
+        let no_fix =
+            r#"{"op":"publish","topic":"/fix","msg":{"status":{"status":-1},"latitude":52.0,"longitude":10.0}}"#;
         assert!(fix.decode(no_fix).unwrap().unwrap_err().contains("no fix"));
         let far = r#"{"op":"publish","topic":"/fix","msg":{"status":{"status":0},"latitude":95.0,"longitude":10.0}}"#;
         assert!(fix.decode(far).unwrap().is_err());
-        assert!(d.decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":"yes"}}"#).unwrap().unwrap_err().contains("bool"));
-        assert_eq!(d.decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":true}}"#).unwrap().unwrap(), RosInput::Merge(MergeSignal::bare(true)));
+        assert!(d
+            .decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":"yes"}}"#)
+            .unwrap()
+            .unwrap_err()
+            .contains("bool"));
+        assert_eq!(
+            d.decode(r#"{"op":"publish","topic":"/robot/merge","msg":{"data":true}}"#).unwrap().unwrap(),
+            RosInput::Merge(MergeSignal::bare(true))
+        );
         // Not ours: other topics, other operations, not JSON.
         assert!(d.decode(r#"{"op":"publish","topic":"/other","msg":{}}"#).is_none());
         assert!(d.decode(r#"{"op":"status","level":"error","msg":"x"}"#).is_none());
@@ -177,7 +224,11 @@ mod tests {
 
     #[test]
     fn odometry_gives_speed_and_json_merge_parses() {
-        let d = InputDecoder { pose: Some(("/odom".into(), PoseType::Odometry)), merge: Some(("/m".into(), MergeType::JsonString)), ..decoder() };
+        let d = InputDecoder {
+            pose: Some(("/odom".into(), PoseType::Odometry)),
+            merge: Some(("/m".into(), MergeType::JsonString)),
+            ..decoder()
+        };
         let odom = r#"{"op":"publish","topic":"/odom","msg":{"header":{"frame_id":"/map"},"pose":{"pose":{"position":{"x":0,"y":0},"orientation":{"x":0,"y":0,"z":0,"w":1}}},"twist":{"twist":{"linear":{"x":1.2,"y":0.5}}}}}"#;
         let Some(Ok(RosInput::Pose(p))) = d.decode(odom) else { panic!() };
         assert!((p.speed_mps.unwrap() - 1.3).abs() < 1e-9 && (p.heading_deg.unwrap() - 90.0).abs() < 1e-9);

@@ -151,16 +151,41 @@ impl RosSection {
             let ok = u.strip_prefix("ws://").is_some_and(|h| !h.is_empty() && !h.contains('/'));
             out.require(ok, "ros.url", quoted(u), "is ws://HOST:PORT (rosbridge_websocket)");
         }
-        for (k, t) in [("ros.gesture_topic", Some(&self.gesture_topic)), ("ros.state_topic", self.state_topic.as_ref()), ("ros.pose_topic", self.pose_topic.as_ref()), ("ros.merge_topic", self.merge_topic.as_ref())] {
+        for (k, t) in [
+            ("ros.gesture_topic", Some(&self.gesture_topic)),
+            ("ros.state_topic", self.state_topic.as_ref()),
+            ("ros.pose_topic", self.pose_topic.as_ref()),
+            ("ros.merge_topic", self.merge_topic.as_ref()),
+        ] {
             if let Some(t) = t {
-                out.require(t.starts_with('/') && t.len() >= 2 && !t.contains(char::is_whitespace), k, quoted(t), "a ROS topic name starts with / and has no spaces");
+                out.require(
+                    t.starts_with('/') && t.len() >= 2 && !t.contains(char::is_whitespace),
+                    k,
+                    quoted(t),
+                    "a ROS topic name starts with / and has no spaces",
+                );
             }
         }
-        out.require(self.state_rate_hz > 0.0 && self.state_rate_hz <= 50.0, "ros.state_rate_hz", self.state_rate_hz, "must be within (0, 50]");
+        out.require(
+            self.state_rate_hz > 0.0 && self.state_rate_hz <= 50.0,
+            "ros.state_rate_hz",
+            self.state_rate_hz,
+            "must be within (0, 50]",
+        );
         if let Some(a) = self.map_anchor {
-            out.require(a[0].abs() <= 90.0 && a[1].abs() <= 180.0 && a[0].is_finite() && a[1].is_finite(), "ros.map_anchor", format!("{a:?}"), "not a [lat, lon] in degrees");
+            out.require(
+                a[0].abs() <= 90.0 && a[1].abs() <= 180.0 && a[0].is_finite() && a[1].is_finite(),
+                "ros.map_anchor",
+                format!("{a:?}"),
+                "not a [lat, lon] in degrees",
+            );
         }
-        out.require(self.map_x_heading_deg.is_finite(), "ros.map_x_heading_deg", self.map_x_heading_deg, "must be a finite number");
+        out.require(
+            self.map_x_heading_deg.is_finite(),
+            "ros.map_x_heading_deg",
+            self.map_x_heading_deg,
+            "must be a finite number",
+        );
     }
 }
 
@@ -223,7 +248,16 @@ impl RosLink {
         let state_every = cfg.state_every;
         stats.configured.store(1, Ordering::Relaxed);
         let task = tokio::spawn(link_task(cfg, stats.clone(), grx, srx, itx));
-        Self { gestures: has_gestures.then(|| gtx.clone()), _gestures_open: gtx, state: has_state.then_some(stx), state_every, last_state: None, inputs: irx, stats, task }
+        Self {
+            gestures: has_gestures.then(|| gtx.clone()),
+            _gestures_open: gtx,
+            state: has_state.then_some(stx),
+            state_every,
+            last_state: None,
+            inputs: irx,
+            stats,
+            task,
+        }
     }
 
     /// Hands a gesture to the link (never blocks). The link counts it delivered or not.
@@ -232,14 +266,19 @@ impl RosLink {
             if tx.try_send(cmd.clone()).is_err() {
                 self.stats.gestures_undelivered.fetch_add(1, Ordering::Relaxed);
                 self.stats.last_undelivered.store(1, Ordering::Relaxed);
-                tracing::warn!("gesture {} at {} ms NOT delivered: the ROS link's queue is full", cmd.command, cmd.t_unix_ms);
+                tracing::warn!(
+                    "gesture {} at {} ms NOT delivered: the ROS link's queue is full",
+                    cmd.command,
+                    cmd.t_unix_ms
+                );
             }
         }
     }
 
     /// Whether the state topic is due at `now` (at most `state_rate_hz`).
     pub fn state_due(&mut self, now: Instant) -> bool {
-        if self.state.is_none() || self.last_state.is_some_and(|t| now.saturating_duration_since(t) < self.state_every) {
+        if self.state.is_none() || self.last_state.is_some_and(|t| now.saturating_duration_since(t) < self.state_every)
+        {
             return false;
         }
         self.last_state = Some(now);
@@ -333,13 +372,23 @@ impl LinkState {
             if self.pending.is_empty() {
                 self.stats.last_undelivered.store(0, Ordering::Relaxed);
             }
-            tracing::debug!("gesture {} delivered to rosbridge in {:.1} ms", p.cmd.command, p.sent.elapsed().as_secs_f64() * 1e3);
+            tracing::debug!(
+                "gesture {} delivered to rosbridge in {:.1} ms",
+                p.cmd.command,
+                p.sent.elapsed().as_secs_f64() * 1e3
+            );
         }
     }
 
     /// One connection: advertise, subscribe, re-publish the latest gesture, then serve until
     /// the connection fails (Err) or the gesture queue closed and nothing is pending (Ok).
-    async fn session(&mut self, ws: &mut Ws, gestures: &mut mpsc::Receiver<GestureCommand>, state: &mut mpsc::Receiver<String>, inputs: &mpsc::Sender<RosInput>) -> Result<(), String> {
+    async fn session(
+        &mut self,
+        ws: &mut Ws,
+        gestures: &mut mpsc::Receiver<GestureCommand>,
+        state: &mut mpsc::Receiver<String>,
+        inputs: &mpsc::Sender<RosInput>,
+    ) -> Result<(), String> {
         let err = |e: tokio_tungstenite::tungstenite::Error| e.to_string();
         if let Some(t) = &self.cfg.gesture_topic {
             // Latched: a gesture node that subscribes later still gets the current command.
@@ -410,7 +459,13 @@ impl LinkState {
     }
 }
 
-async fn link_task(cfg: RosLinkConfig, stats: Arc<RosStats>, mut gestures: mpsc::Receiver<GestureCommand>, mut state: mpsc::Receiver<String>, inputs: mpsc::Sender<RosInput>) {
+async fn link_task(
+    cfg: RosLinkConfig,
+    stats: Arc<RosStats>,
+    mut gestures: mpsc::Receiver<GestureCommand>,
+    mut state: mpsc::Receiver<String>,
+    inputs: mpsc::Sender<RosInput>,
+) {
     let url = cfg.url.clone();
     let mut s = LinkState { cfg, stats: stats.clone(), latest: None, pending: VecDeque::new(), seq: 0, closing: false };
     let mut backoff = MIN_BACKOFF;
@@ -418,11 +473,12 @@ async fn link_task(cfg: RosLinkConfig, stats: Arc<RosStats>, mut gestures: mpsc:
     let mut down_since = Instant::now();
     stats.down_since_unix_ms.store(unix_ms_now(), Ordering::Relaxed);
     loop {
-        let connected = match tokio::time::timeout(CONNECT_TIMEOUT, tokio_tungstenite::connect_async(url.as_str())).await {
-            Ok(Ok((ws, _))) => Ok(ws),
-            Ok(Err(e)) => Err(e.to_string()),
-            Err(_) => Err("connect timed out".to_string()),
-        };
+        let connected =
+            match tokio::time::timeout(CONNECT_TIMEOUT, tokio_tungstenite::connect_async(url.as_str())).await {
+                Ok(Ok((ws, _))) => Ok(ws),
+                Ok(Err(e)) => Err(e.to_string()),
+                Err(_) => Err("connect timed out".to_string()),
+            };
         match connected {
             Ok(mut ws) => {
                 backoff = MIN_BACKOFF;
@@ -485,14 +541,25 @@ mod tests {
     use super::*;
     use v2x::geo::LocalFrame;
 
-
     /// With rosbridge unreachable a gesture is counted as not delivered, never as delivered,
     /// and the link keeps trying (the rig in tests/ros/ checks the same against real rosbridge).
     #[tokio::test(flavor = "current_thread")]
     async fn unreachable_rosbridge_counts_undelivered() {
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(); // closed after drop
         let stats = Arc::new(RosStats::default());
-        let cfg = RosLinkConfig { url: format!("ws://127.0.0.1:{port}"), gesture_topic: Some("/g".into()), state_topic: None, state_every: Duration::from_secs(1), inputs: InputDecoder { pose: None, pose_frame: "map".into(), anchor: LocalFrame::new(52.267, 10.521), x_heading_deg: 90.0, merge: None } };
+        let cfg = RosLinkConfig {
+            url: format!("ws://127.0.0.1:{port}"),
+            gesture_topic: Some("/g".into()),
+            state_topic: None,
+            state_every: Duration::from_secs(1),
+            inputs: InputDecoder {
+                pose: None,
+                pose_frame: "map".into(),
+                anchor: LocalFrame::new(52.267, 10.521),
+                x_heading_deg: 90.0,
+                merge: None,
+            },
+        };
         let link = RosLink::spawn(cfg, stats.clone());
         tokio::time::sleep(Duration::from_millis(50)).await;
         link.send_gesture(&GestureCommand { command: "STOP", reason: "car".into(), t_unix_ms: 1 });

@@ -5,7 +5,10 @@ use std::path::Path;
 use v2x::framing::{frame_into, Framing, GnSource, MessageKind};
 use v2x::{GeoPosition, TimestampIts};
 
-pub type Running = (tokio::sync::watch::Sender<bool>, tokio::task::JoinHandle<anyhow::Result<std::sync::Arc<moderator::telemetry::ModeratorStats>>>);
+pub type Running = (
+    tokio::sync::watch::Sender<bool>,
+    tokio::task::JoinHandle<anyhow::Result<std::sync::Arc<moderator::telemetry::ModeratorStats>>>,
+);
 
 /// Writes `config` to `dir/robot.toml` and runs the moderator on it (stop with the sender).
 pub fn start(dir: &Path, config: &str) -> Running {
@@ -21,5 +24,13 @@ pub fn car_cam_gn(out: &mut Vec<u8>) {
     let mut car = v2x::cam::sample_cam();
     car.station_id = 77;
     let src = GnSource::new(77, 5, GeoPosition::new(52.26707, 10.519));
-    frame_into(out, Framing::Gn, MessageKind::Cam, &v2x::cam::encode_cam(&car).unwrap(), &src, TimestampIts::from_system_time(std::time::SystemTime::now())).unwrap();
+    frame_into(
+        out,
+        Framing::Gn,
+        MessageKind::Cam,
+        &v2x::cam::encode_cam(&car).unwrap(),
+        &src,
+        TimestampIts::from_system_time(std::time::SystemTime::now()),
+    )
+    .unwrap();
 }

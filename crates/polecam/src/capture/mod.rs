@@ -25,8 +25,8 @@ pub use opencv_source::{ImageDirSource, OpenCvSource};
 use serde::Deserialize;
 
 use crate::queue::DropOldestQueue;
-use crate::validation::{quoted, Problems};
 use crate::types::{CaptureTime, Frame};
+use crate::validation::{quoted, Problems};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, tag = "kind", rename_all = "lowercase")]
@@ -87,17 +87,32 @@ impl SourceConfig {
         match self {
             SourceConfig::File { path, .. } => {
                 let f = resolve(path);
-                problems.require(f.is_file(), format!("{key}.path"), quoted(path), format!("no video file at {}", f.display()));
+                problems.require(
+                    f.is_file(),
+                    format!("{key}.path"),
+                    quoted(path),
+                    format!("no video file at {}", f.display()),
+                );
             }
             SourceConfig::Images { dir, fps, .. } => {
                 problems.require(resolve(dir).is_dir(), format!("{key}.dir"), quoted(dir), "not a directory");
                 problems.require(*fps > 0.0, format!("{key}.fps"), fps, "must be positive");
             }
             SourceConfig::V4l2 { fourcc, .. } => {
-                problems.require(fourcc.len() == 4, format!("{key}.fourcc"), quoted(fourcc), "a FOURCC has exactly 4 characters");
+                problems.require(
+                    fourcc.len() == 4,
+                    format!("{key}.fourcc"),
+                    quoted(fourcc),
+                    "a FOURCC has exactly 4 characters",
+                );
             }
             SourceConfig::Gstreamer { pipeline } => {
-                problems.require(pipeline.contains("appsink"), format!("{key}.pipeline"), quoted(pipeline), "an OpenCV GStreamer pipeline must end in appsink");
+                problems.require(
+                    pipeline.contains("appsink"),
+                    format!("{key}.pipeline"),
+                    quoted(pipeline),
+                    "an OpenCV GStreamer pipeline must end in appsink",
+                );
             }
             #[cfg(feature = "realsense")]
             SourceConfig::Realsense { .. } => {}
@@ -223,7 +238,10 @@ pub fn spawn_capture(
                     let captured = match t {
                         FrameTime::Live => {
                             let now = CaptureTime::now();
-                            CaptureTime { stream_us: now.mono.saturating_duration_since(start.mono).as_micros() as i64, ..now }
+                            CaptureTime {
+                                stream_us: now.mono.saturating_duration_since(start.mono).as_micros() as i64,
+                                ..now
+                            }
                         }
                         FrameTime::Media(d) => {
                             last_media = d;
@@ -294,7 +312,14 @@ pub fn spawn_capture(
     })
 }
 
-fn retry(name: &str, source: &mut dyn FrameSource, stats: &CaptureStats, backoff: &mut Duration, max: Duration, stop: &AtomicBool) {
+fn retry(
+    name: &str,
+    source: &mut dyn FrameSource,
+    stats: &CaptureStats,
+    backoff: &mut Duration,
+    max: Duration,
+    stop: &AtomicBool,
+) {
     let until = Instant::now() + *backoff;
     while Instant::now() < until && !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));
@@ -308,11 +333,16 @@ fn retry(name: &str, source: &mut dyn FrameSource, stats: &CaptureStats, backoff
 }
 
 /// Opens the configured source of a camera.
-pub fn open_source(cfg: &SourceConfig, resolve: impl Fn(&str) -> PathBuf) -> Result<Box<dyn FrameSource>, CaptureError> {
+pub fn open_source(
+    cfg: &SourceConfig,
+    resolve: impl Fn(&str) -> PathBuf,
+) -> Result<Box<dyn FrameSource>, CaptureError> {
     use SourceConfig as S;
     Ok(match cfg {
         S::File { path, .. } => Box::new(OpenCvSource::file(&resolve(path))?),
-        S::V4l2 { device, width, height, fps, fourcc } => Box::new(OpenCvSource::v4l2(device, *width, *height, *fps, fourcc)?),
+        S::V4l2 { device, width, height, fps, fourcc } => {
+            Box::new(OpenCvSource::v4l2(device, *width, *height, *fps, fourcc)?)
+        }
         S::Gstreamer { pipeline } => Box::new(OpenCvSource::gstreamer(pipeline)?),
         S::Images { dir, fps, .. } => Box::new(ImageDirSource::open(&resolve(dir), *fps)?),
         #[cfg(feature = "realsense")]
@@ -384,7 +414,13 @@ mod fault_tests {
         let h = spawn_capture(
             "test".into(),
             Box::new(Flaky { down: down.clone() }),
-            CaptureOptions { realtime: false, looping: false, max_frames: None, lossless: false, max_backoff: Duration::from_secs(1) },
+            CaptureOptions {
+                realtime: false,
+                looping: false,
+                max_frames: None,
+                lossless: false,
+                max_backoff: Duration::from_secs(1),
+            },
             queue.clone(),
             FramePool::new(4),
             stop.clone(),
@@ -430,7 +466,13 @@ mod image_folder_tests {
         let h = spawn_capture(
             "imgs".into(),
             Box::new(src),
-            CaptureOptions { realtime: false, looping: false, max_frames: None, lossless: true, max_backoff: Duration::from_secs(1) },
+            CaptureOptions {
+                realtime: false,
+                looping: false,
+                max_frames: None,
+                lossless: true,
+                max_backoff: Duration::from_secs(1),
+            },
             queue.clone(),
             FramePool::new(4),
             Arc::new(AtomicBool::new(false)),
@@ -441,7 +483,8 @@ mod image_folder_tests {
         assert_eq!(stats.frames_read.load(Ordering::Relaxed), 3);
         assert_eq!(stats.read_errors.load(Ordering::Relaxed), 1);
         // Timestamps follow the folder order at 10 fps, the bad image keeping its slot.
-        let t: Vec<u64> = std::iter::from_fn(|| queue.pop_timeout(Duration::from_millis(10)).ok()).map(|f| f.index).collect();
+        let t: Vec<u64> =
+            std::iter::from_fn(|| queue.pop_timeout(Duration::from_millis(10)).ok()).map(|f| f.index).collect();
         assert_eq!(t, vec![0, 1, 2]);
     }
 }

@@ -37,7 +37,8 @@ impl OpenCvSource {
     }
 
     pub fn v4l2(device: &str, width: u32, height: u32, fps: f64, fourcc: &str) -> Result<Self, CaptureError> {
-        let mut s = Self::unopened(Kind::V4l2 { device: device.to_owned(), width, height, fps, fourcc: fourcc.to_owned() });
+        let mut s =
+            Self::unopened(Kind::V4l2 { device: device.to_owned(), width, height, fps, fourcc: fourcc.to_owned() });
         s.reopen()?;
         Ok(s)
     }
@@ -66,12 +67,16 @@ impl FrameSource for OpenCvSource {
         if !self.cap.is_opened().unwrap_or(false) {
             return Err(CaptureError::Read { source_name: name, why: "not open".into() });
         }
-        let ok = self.cap.read(mat).map_err(|e| CaptureError::Read { source_name: name.clone(), why: e.to_string() })?;
+        let ok =
+            self.cap.read(mat).map_err(|e| CaptureError::Read { source_name: name.clone(), why: e.to_string() })?;
         if !ok || mat.empty() {
             return Ok(None);
         }
         if mat.typ() != cv_core::CV_8UC3 {
-            return Err(CaptureError::Read { source_name: name, why: format!("frame type {} is not 8-bit BGR", mat.typ()) });
+            return Err(CaptureError::Read {
+                source_name: name,
+                why: format!("frame type {} is not 8-bit BGR", mat.typ()),
+            });
         }
         self.read_in_file += 1;
         match &self.kind {
@@ -183,8 +188,10 @@ impl FrameSource for ImageDirSource {
     }
 
     fn reopen(&mut self) -> Result<(), CaptureError> {
-        let rd = std::fs::read_dir(&self.dir)
-            .map_err(|e| CaptureError::Open { source_name: format!("image folder {}", self.dir.display()), why: e.to_string() })?;
+        let rd = std::fs::read_dir(&self.dir).map_err(|e| CaptureError::Open {
+            source_name: format!("image folder {}", self.dir.display()),
+            why: e.to_string(),
+        })?;
         let mut files: Vec<PathBuf> = rd
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| {
@@ -195,7 +202,10 @@ impl FrameSource for ImageDirSource {
             .collect();
         files.sort();
         if files.is_empty() {
-            return Err(CaptureError::Open { source_name: format!("image folder {}", self.dir.display()), why: "holds no png/jpg/bmp images".into() });
+            return Err(CaptureError::Open {
+                source_name: format!("image folder {}", self.dir.display()),
+                why: "holds no png/jpg/bmp images".into(),
+            });
         }
         self.files = files;
         self.next = 0;

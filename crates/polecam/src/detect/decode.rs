@@ -37,7 +37,15 @@ impl Decoder {
             }
             keep[c as usize] = true;
         }
-        Self { confidence, nms_iou, keep, candidates: Vec::with_capacity(512), far: Vec::with_capacity(512), order: Vec::with_capacity(512), suppressed: Vec::with_capacity(512) }
+        Self {
+            confidence,
+            nms_iou,
+            keep,
+            candidates: Vec::with_capacity(512),
+            far: Vec::with_capacity(512),
+            order: Vec::with_capacity(512),
+            suppressed: Vec::with_capacity(512),
+        }
     }
 
     fn keeps(&self, class: usize) -> bool {
@@ -46,15 +54,29 @@ impl Decoder {
 
     /// Decodes `output` of `shape` and writes the kept detections (frame pixels, sorted by
     /// confidence, highest first) into `out`, which is cleared first.
-    pub fn decode(&mut self, output: &[f32], shape: &[i64], letterbox: &Letterbox, out: &mut Vec<Detection>) -> Result<(), DecodeError> {
+    pub fn decode(
+        &mut self,
+        output: &[f32],
+        shape: &[i64],
+        letterbox: &Letterbox,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DecodeError> {
         self.decode_layout(output, shape, &InputLayout::single(*letterbox), out)
     }
 
     /// [`Self::decode`] for an input of the near field and any far tiles.
-    pub fn decode_layout(&mut self, output: &[f32], shape: &[i64], layout: &InputLayout, out: &mut Vec<Detection>) -> Result<(), DecodeError> {
+    pub fn decode_layout(
+        &mut self,
+        output: &[f32],
+        shape: &[i64],
+        layout: &InputLayout,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DecodeError> {
         out.clear();
         let (rows, n) = match shape {
-            [1, rows, n] if *rows > 4 && *n > 0 && (*rows * *n) as usize == output.len() => (*rows as usize, *n as usize),
+            [1, rows, n] if *rows > 4 && *n > 0 && (*rows * *n) as usize == output.len() => {
+                (*rows as usize, *n as usize)
+            }
             _ => return Err(DecodeError::Shape(shape.to_vec())),
         };
         let nc = rows - 4;
@@ -156,7 +178,11 @@ mod tests {
         let n = 3;
         let mut out = vec![0f32; 6 * n];
         let set = |o: &mut Vec<f32>, row: usize, j: usize, v: f32| o[row * n + j] = v;
-        for (j, (cx, cy, w, h, s0, s1)) in [(10.0, 10.0, 4.0, 4.0, 0.9, 0.1), (30.0, 30.0, 8.0, 8.0, 0.2, 0.6), (50.0, 50.0, 2.0, 2.0, 0.1, 0.2)].into_iter().enumerate() {
+        for (j, (cx, cy, w, h, s0, s1)) in
+            [(10.0, 10.0, 4.0, 4.0, 0.9, 0.1), (30.0, 30.0, 8.0, 8.0, 0.2, 0.6), (50.0, 50.0, 2.0, 2.0, 0.1, 0.2)]
+                .into_iter()
+                .enumerate()
+        {
             for (r, v) in [cx, cy, w, h, s0, s1].into_iter().enumerate() {
                 set(&mut out, r, j, v);
             }
@@ -187,7 +213,11 @@ mod tests {
         // 0: near box of a car at frame (72..88, 20..28) → input (36..44, 10..14), score 0.9.
         // 1: far box of the same car: frame (72..88, 20..28) → input (8..24, 36..44), score 0.6.
         // 2: far box touching the tile's left edge: dropped.
-        for (j, (cx, cy, w, h, sc)) in [(40.0, 12.0, 8.0, 4.0, 0.9), (16.0, 40.0, 16.0, 8.0, 0.6), (3.0, 40.0, 6.0, 6.0, 0.8)].into_iter().enumerate() {
+        for (j, (cx, cy, w, h, sc)) in
+            [(40.0, 12.0, 8.0, 4.0, 0.9), (16.0, 40.0, 16.0, 8.0, 0.6), (3.0, 40.0, 6.0, 6.0, 0.8)]
+                .into_iter()
+                .enumerate()
+        {
             for (r, v) in [cx, cy, w, h, sc].into_iter().enumerate() {
                 out[r * n + j] = v;
             }

@@ -131,25 +131,67 @@ impl RuntimeConfig {
 impl ModelConfig {
     /// Checks `[model]` (the model file's existence is checked where paths are resolved).
     pub fn validate(&self, problems: &mut Problems) {
-        problems.require((0.0..=1.0).contains(&self.confidence), "model.confidence", self.confidence, "must be within 0..1");
-        problems.require((0.0..=1.0).contains(&self.mask_confidence), "model.mask_confidence", self.mask_confidence, "must be within 0..1");
+        problems.require(
+            (0.0..=1.0).contains(&self.confidence),
+            "model.confidence",
+            self.confidence,
+            "must be within 0..1",
+        );
+        problems.require(
+            (0.0..=1.0).contains(&self.mask_confidence),
+            "model.mask_confidence",
+            self.mask_confidence,
+            "must be within 0..1",
+        );
         problems.require((0.0..=1.0).contains(&self.nms_iou), "model.nms_iou", self.nms_iou, "must be within 0..1");
-        for (k, v) in [("model.max_input_width", self.max_input_width), ("model.max_input_height", self.max_input_height)] {
+        for (k, v) in
+            [("model.max_input_width", self.max_input_width), ("model.max_input_height", self.max_input_height)]
+        {
             problems.require(v >= 32 && v % 32 == 0, k, v, "must be a positive multiple of 32 (the model stride)");
         }
         for (i, c) in self.classes.iter().enumerate() {
-            problems.require(class_id_by_name(c).is_some(), format!("model.classes[{i}]"), quoted(c), "not a COCO class name");
+            problems.require(
+                class_id_by_name(c).is_some(),
+                format!("model.classes[{i}]"),
+                quoted(c),
+                "not a COCO class name",
+            );
         }
         for (i, ep) in self.execution_providers.iter().enumerate() {
-            problems.require(["tensorrt", "cuda", "cpu"].contains(&ep.as_str()), format!("model.execution_providers[{i}]"), quoted(ep), "must be tensorrt, cuda or cpu");
+            problems.require(
+                ["tensorrt", "cuda", "cpu"].contains(&ep.as_str()),
+                format!("model.execution_providers[{i}]"),
+                quoted(ep),
+                "must be tensorrt, cuda or cpu",
+            );
         }
         problems.require(self.intra_threads > 0, "model.intra_threads", self.intra_threads, "must be at least 1");
         if let Some(t) = &self.tensorrt_int8_calibration_table {
-            problems.require(self.tensorrt_int8, "model.tensorrt_int8_calibration_table", quoted(t), "is read only with model.tensorrt_int8 = true");
-            problems.require(std::path::Path::new(t).is_file(), "model.tensorrt_int8_calibration_table", quoted(t), "no such file (polecam model quantize writes OUT.calibration.flatbuffers)");
+            problems.require(
+                self.tensorrt_int8,
+                "model.tensorrt_int8_calibration_table",
+                quoted(t),
+                "is read only with model.tensorrt_int8 = true",
+            );
+            problems.require(
+                std::path::Path::new(t).is_file(),
+                "model.tensorrt_int8_calibration_table",
+                quoted(t),
+                "no such file (polecam model quantize writes OUT.calibration.flatbuffers)",
+            );
         }
-        problems.require(self.far_field_budget_px >= crate::roi::STRIDE * crate::roi::STRIDE, "model.far_field_budget_px", self.far_field_budget_px, "must hold at least one 32x32 tile");
-        problems.require(self.far_field_min_object_px > 0.0, "model.far_field_min_object_px", self.far_field_min_object_px, "must be positive");
+        problems.require(
+            self.far_field_budget_px >= crate::roi::STRIDE * crate::roi::STRIDE,
+            "model.far_field_budget_px",
+            self.far_field_budget_px,
+            "must hold at least one 32x32 tile",
+        );
+        problems.require(
+            self.far_field_min_object_px > 0.0,
+            "model.far_field_min_object_px",
+            self.far_field_min_object_px,
+            "must be positive",
+        );
     }
 
     /// The near field's model input for an ROI of `roi_w × roi_h` (`fixed`: the model's static
@@ -191,7 +233,8 @@ static ENVIRONMENT: OnceLock<Result<(PathBuf, ort::environment::Environment), St
 
 /// Loads the ONNX Runtime shared library once per process (config path, else ORT_DYLIB_PATH).
 pub fn init_runtime(configured: Option<&Path>) -> Result<&'static ort::environment::Environment, DetectError> {
-    let path = match configured.map(Path::to_path_buf).or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from)) {
+    let path = match configured.map(Path::to_path_buf).or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from))
+    {
         Some(p) => p,
         None => return Err(DetectError::NoLibrary),
     };
@@ -268,11 +311,17 @@ impl Detector {
                     if cfg.tensorrt_int8 {
                         trt = trt.with_int8(true);
                         if let Some(table) = &cfg.tensorrt_int8_calibration_table {
-                            trt = trt.with_int8_calibration_table_name(table).with_int8_use_native_calibration_table(false);
+                            trt = trt
+                                .with_int8_calibration_table_name(table)
+                                .with_int8_use_native_calibration_table(false);
                         }
                     }
                     if let Some(dir) = &cfg.tensorrt_engine_cache {
-                        trt = trt.with_engine_cache(true).with_engine_cache_path(dir).with_timing_cache(true).with_timing_cache_path(dir);
+                        trt = trt
+                            .with_engine_cache(true)
+                            .with_engine_cache_path(dir)
+                            .with_timing_cache(true)
+                            .with_timing_cache_path(dir);
                     }
                     (ep::TensorRT::is_available(), trt.build().error_on_failure())
                 }
@@ -313,11 +362,16 @@ impl Detector {
         let fixed_input = match input.dtype() {
             ValueType::Tensor { shape, .. } if shape.len() == 4 => {
                 if shape[1] != 3 {
-                    return Err(merr(format!("input '{input_name}' has shape {:?}; expected [1, 3, H, W]", &shape[..])));
+                    return Err(merr(format!(
+                        "input '{input_name}' has shape {:?}; expected [1, 3, H, W]",
+                        &shape[..]
+                    )));
                 }
                 (shape[2] > 0 && shape[3] > 0).then(|| (shape[3] as u32, shape[2] as u32))
             }
-            other => return Err(merr(format!("input '{input_name}' is {other:?}; expected a float tensor [1, 3, H, W]"))),
+            other => {
+                return Err(merr(format!("input '{input_name}' is {other:?}; expected a float tensor [1, 3, H, W]")))
+            }
         };
         let meta_imgsz = session.metadata().ok().and_then(|m| m.custom("imgsz")).and_then(|s| parse_imgsz(&s));
         let num_classes = session.outputs().first().and_then(|o| match o.dtype() {
@@ -337,7 +391,12 @@ impl Detector {
     }
 
     /// Runs the model on an NCHW input and hands the raw output and its shape to `f`.
-    pub fn infer<R>(&mut self, input: &[f32], shape: [usize; 4], f: impl FnOnce(&[f32], &[i64]) -> R) -> Result<R, DetectError> {
+    pub fn infer<R>(
+        &mut self,
+        input: &[f32],
+        shape: [usize; 4],
+        f: impl FnOnce(&[f32], &[i64]) -> R,
+    ) -> Result<R, DetectError> {
         let tensor = TensorRef::from_array_view((shape, input)).map_err(|e| DetectError::Run(e.to_string()))?;
         let outputs = self
             .session
@@ -352,7 +411,8 @@ impl Detector {
 
 /// Ultralytics writes `imgsz` as "[640, 640]" (H, W).
 fn parse_imgsz(s: &str) -> Option<(u32, u32)> {
-    let nums: Vec<u32> = s.trim_matches(|c| c == '[' || c == ']').split(',').filter_map(|t| t.trim().parse().ok()).collect();
+    let nums: Vec<u32> =
+        s.trim_matches(|c| c == '[' || c == ']').split(',').filter_map(|t| t.trim().parse().ok()).collect();
     match nums[..] {
         [h, w] => Some((w, h)),
         [s] => Some((s, s)),

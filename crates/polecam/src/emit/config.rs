@@ -110,7 +110,12 @@ impl PoleConfig {
     pub fn validate(&self, problems: &mut Problems) {
         problems.require(self.lat_deg.abs() <= 90.0, "pole.lat_deg", self.lat_deg, "must be within -90..90");
         problems.require(self.lon_deg.abs() <= 180.0, "pole.lon_deg", self.lon_deg, "must be within -180..180");
-        problems.require(self.position_confidence_m >= 0.0, "pole.position_confidence_m", self.position_confidence_m, "must not be negative");
+        problems.require(
+            self.position_confidence_m >= 0.0,
+            "pole.position_confidence_m",
+            self.position_confidence_m,
+            "must not be negative",
+        );
     }
 
     /// The surveyed pole position as the CPM's reference position.
@@ -129,9 +134,24 @@ impl PoleConfig {
 impl CpmConfig {
     pub fn validate(&self, problems: &mut Problems) {
         // TS 103 324 V2.1.1 clause 6.1.2: the generation interval lies between 100 ms and 1 s.
-        problems.require((1.0..=10.0).contains(&self.rate_hz), "cpm.rate_hz", self.rate_hz, "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)");
-        problems.require(self.align_window_ms <= 900, "cpm.align_window_ms", self.align_window_ms, "must be within 0..900 (it is capped at the period − 100 ms anyway)");
-        problems.require(self.max_message_bytes >= 200, "cpm.max_message_bytes", self.max_message_bytes, "must be at least 200");
+        problems.require(
+            (1.0..=10.0).contains(&self.rate_hz),
+            "cpm.rate_hz",
+            self.rate_hz,
+            "must be within 1..10 Hz (TS 103 324 V2.1.1 §6.1.2: a CPM every 100 ms to 1 s)",
+        );
+        problems.require(
+            self.align_window_ms <= 900,
+            "cpm.align_window_ms",
+            self.align_window_ms,
+            "must be within 0..900 (it is capped at the period − 100 ms anyway)",
+        );
+        problems.require(
+            self.max_message_bytes >= 200,
+            "cpm.max_message_bytes",
+            self.max_message_bytes,
+            "must be at least 200",
+        );
         problems.require(self.confirm_track_ms <= self.max_object_age_ms.max(1_000), "cpm.confirm_track_ms", self.confirm_track_ms, "must not exceed 1000 ms (or cpm.max_object_age_ms): a slow or far road user would be held back longer than the robot's stale limit");
     }
 }
@@ -175,7 +195,11 @@ impl CameraGeometry {
     /// has fewer than two points (no ground in view): the caller keeps the nominal sector.
     pub fn with_footprint(mut self, footprint: &[(f64, f64)]) -> Option<Self> {
         let (oe, on) = self.origin_offset_m;
-        let mut angles: Vec<f64> = footprint.iter().map(|&(e, n)| (n + on).atan2(e + oe).to_degrees().rem_euclid(360.0)).filter(|a| a.is_finite()).collect();
+        let mut angles: Vec<f64> = footprint
+            .iter()
+            .map(|&(e, n)| (n + on).atan2(e + oe).to_degrees().rem_euclid(360.0))
+            .filter(|a| a.is_finite())
+            .collect();
         if angles.len() < 2 {
             return None;
         }
@@ -200,12 +224,22 @@ impl CameraGeometry {
     pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
         let s = &self.sensor;
         let a = y_m.atan2(x_m).to_degrees().rem_euclid(360.0);
-        x_m.hypot(y_m) <= s.range_m && (a - s.opening_start_deg).rem_euclid(360.0) <= (s.opening_end_deg - s.opening_start_deg).rem_euclid(360.0)
+        x_m.hypot(y_m) <= s.range_m
+            && (a - s.opening_start_deg).rem_euclid(360.0)
+                <= (s.opening_end_deg - s.opening_start_deg).rem_euclid(360.0)
     }
 
     /// The camera's perception region: a sector around its road direction, as wide as the
     /// part of the horizontal field of view the ROI covers, as deep as the calibrated range.
-    pub fn new(sensor_id: u8, heading_deg: f64, hfov_deg: f64, roi_x: u32, roi_w: u32, frame_w: u32, range_m: f64) -> Self {
+    pub fn new(
+        sensor_id: u8,
+        heading_deg: f64,
+        hfov_deg: f64,
+        roi_x: u32,
+        roi_w: u32,
+        frame_w: u32,
+        range_m: f64,
+    ) -> Self {
         // Pixel column → bearing offset: linear in the column (adequate for the sector bounds).
         let left = (roi_x as f64 / frame_w as f64 - 0.5) * hfov_deg;
         let right = ((roi_x + roi_w) as f64 / frame_w as f64 - 0.5) * hfov_deg;
@@ -259,7 +293,8 @@ impl EmitConfig {
             max_object_age: Duration::from_millis(cpm.max_object_age_ms),
             coast_after: Duration::from_millis(cpm.coast_after_ms),
             // ≤ period − 100 ms, so that two CPMs are never closer than T_GenCpmMin = 100 ms.
-            align_window: Duration::from_millis(cpm.align_window_ms).min(Duration::from_secs_f64(1.0 / cpm.rate_hz).saturating_sub(Duration::from_millis(100))),
+            align_window: Duration::from_millis(cpm.align_window_ms)
+                .min(Duration::from_secs_f64(1.0 / cpm.rate_hz).saturating_sub(Duration::from_millis(100))),
             max_message_bytes: cpm.max_message_bytes,
             encoding: cpm.encoding,
             include_stationary: cpm.include_stationary,

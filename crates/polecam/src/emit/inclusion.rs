@@ -47,15 +47,23 @@ impl InclusionState {
     /// Keeps in `objects` those the rule includes in a CPM with reference time `reference`,
     /// and remembers them as sent; forgets ids no longer reported. Returns how many were
     /// left out.
-    pub fn apply(&mut self, rule: ObjectInclusion, reference: TimestampIts, objects: &mut Vec<PerceivedObjectReport>) -> usize {
+    pub fn apply(
+        &mut self,
+        rule: ObjectInclusion,
+        reference: TimestampIts,
+        objects: &mut Vec<PerceivedObjectReport>,
+    ) -> usize {
         if rule == ObjectInclusion::All {
             return 0;
         }
         let before = objects.len();
         objects.retain(|o| due(self.last.get(&o.object_id), o, reference.0));
-        self.last.retain(|id, s| objects.iter().any(|o| o.object_id == *id) || reference.0.saturating_sub(s.at_ms) < 10 * T_GEN_CPM_MAX_MS);
+        self.last.retain(|id, s| {
+            objects.iter().any(|o| o.object_id == *id) || reference.0.saturating_sub(s.at_ms) < 10 * T_GEN_CPM_MAX_MS
+        });
         for o in objects.iter() {
-            self.last.insert(o.object_id, Sent { at_ms: reference.0, x_m: o.x_m, y_m: o.y_m, velocity: o.velocity_mps });
+            self.last
+                .insert(o.object_id, Sent { at_ms: reference.0, x_m: o.x_m, y_m: o.y_m, velocity: o.velocity_mps });
         }
         before - objects.len()
     }
@@ -79,7 +87,10 @@ fn due(last: Option<&Sent>, o: &PerceivedObjectReport, now_ms: u64) -> bool {
             let turn_deg = (vy.atan2(vx) - py.atan2(px)).to_degrees().rem_euclid(360.0);
             let turn_deg = turn_deg.min(360.0 - turn_deg);
             // A direction is only defined while moving; below 0.5 m/s the speed rule decides.
-            speed_change > MIN_GROUND_SPEED_CHANGE_MPS || (vx.hypot(vy) > MIN_GROUND_SPEED_CHANGE_MPS && px.hypot(py) > MIN_GROUND_SPEED_CHANGE_MPS && turn_deg > MIN_HEADING_CHANGE_DEG)
+            speed_change > MIN_GROUND_SPEED_CHANGE_MPS
+                || (vx.hypot(vy) > MIN_GROUND_SPEED_CHANGE_MPS
+                    && px.hypot(py) > MIN_GROUND_SPEED_CHANGE_MPS
+                    && turn_deg > MIN_HEADING_CHANGE_DEG)
         }
         // A speed appeared or vanished: the receiver's picture changed.
         (a, b) => a.is_some() != b.is_some(),

@@ -14,10 +14,10 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
+use serde::Deserialize;
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
 use v2x::framing::MessageKind;
 use v2x::link::ObuSender;
-use serde::Deserialize;
 use v2x::{GeoPosition, TimestampIts};
 
 use crate::telemetry::samples::Samples;
@@ -56,13 +56,20 @@ pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Res
         None => None,
     };
     // The GN position vector says how well the pole's position is known: its survey (PAI).
-    let source = v2x::framing::GnSource::new(cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, cfg.pole).with_position_accuracy_m(cfg.pole.semi_major_m);
-    let mut sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap).await.map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
+    let source = v2x::framing::GnSource::new(cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, cfg.pole)
+        .with_position_accuracy_m(cfg.pole.semi_major_m);
+    let mut sender = ObuSender::open(&target, endpoint.framing, source, Arc::new(Default::default()), pcap)
+        .await
+        .map_err(|e| anyhow::anyhow!("OBU {target}: {e}"))?;
     if let Some(id) = endpoint.signer {
         sender.sign_with(id).map_err(|e| anyhow::anyhow!("security: {e}"))?;
         tracing::info!("signing CPMs (TS 103 097, ECDSA P-256)");
     }
-    tracing::info!("sending CPMs at {} Hz to {target} ({:?} framing)", 1.0 / cfg.period.as_secs_f64(), endpoint.framing);
+    tracing::info!(
+        "sending CPMs at {} Hz to {target} ({:?} framing)",
+        1.0 / cfg.period.as_secs_f64(),
+        endpoint.framing
+    );
     Ok(Some(sender))
 }
 
@@ -172,7 +179,13 @@ pub struct Scratch {
 
 impl Scratch {
     pub fn new() -> Self {
-        Self { objects: Vec::with_capacity(64), horizons_ms: Vec::with_capacity(64), json: Vec::with_capacity(4_096), last_reference: None, inclusion: Default::default() }
+        Self {
+            objects: Vec::with_capacity(64),
+            horizons_ms: Vec::with_capacity(64),
+            json: Vec::with_capacity(4_096),
+            last_reference: None,
+            inclusion: Default::default(),
+        }
     }
 }
 
@@ -191,9 +204,17 @@ pub type CycleObserver = Box<dyn FnMut(Instant, SystemTime, &BuiltCycle) + Send>
 
 /// Snapshot at `now`, build, encode (segmenting). A function of the table, `now` and the
 /// scratch state alone — no clock is read — so that `polecam replay` rebuilds the same bytes.
-pub fn build_cycle(cfg: &EmitConfig, table: &ObjectTable, now: Instant, now_utc: SystemTime, stats: &Mutex<EmitStats>, scratch: &mut Scratch) -> BuiltCycle {
+pub fn build_cycle(
+    cfg: &EmitConfig,
+    table: &ObjectTable,
+    now: Instant,
+    now_utc: SystemTime,
+    stats: &Mutex<EmitStats>,
+    scratch: &mut Scratch,
+) -> BuiltCycle {
     let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, .. } = scratch;
-    let (newest, landing) = table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    let (newest, landing) =
+        table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     // No frame landed yet: the cycle's own time is the reference — the one it was given, never
     // a clock read here (a replay passes the recorded one).
     let newest = newest.or(Some(CaptureTime { mono: now, utc: now_utc, stream_us: 0 }));
@@ -275,10 +296,18 @@ pub async fn run_cycle(
         .filter(|o| cpm.objects.iter().any(|r| r.object_id == o.track_id))
         .map(|o| sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3)
         .collect();
-    if let (Some(oldest), Some(newest)) = (included.iter().cloned().reduce(f64::max), included.iter().cloned().reduce(f64::min)) {
+    if let (Some(oldest), Some(newest)) =
+        (included.iter().cloned().reduce(f64::max), included.iter().cloned().reduce(f64::min))
+    {
         st.recent_oldest_age_ms.push(oldest);
         st.recent_newest_age_ms.push(newest);
-        tracing::debug!(objects = cpm.objects.len(), segments = segments.len(), oldest_age_ms = oldest, newest_age_ms = newest, "CPM sent");
+        tracing::debug!(
+            objects = cpm.objects.len(),
+            segments = segments.len(),
+            oldest_age_ms = oldest,
+            newest_age_ms = newest,
+            "CPM sent"
+        );
     }
     for a in included {
         st.recent_object_age_ms.push(a);
@@ -291,7 +320,9 @@ pub async fn run_cycle(
                 st.recent_prediction_horizon_ms.push(h);
                 st.objects_coasted += 1;
             }
-            None => st.recent_measurement_age_ms.push(sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3),
+            None => st
+                .recent_measurement_age_ms
+                .push(sent_at.saturating_duration_since(o.captured.mono).as_secs_f64() * 1e3),
         }
     }
     drop(st);
@@ -404,7 +435,10 @@ mod tests {
             if aligned {
                 assert!(p90 < 25.0, "aligned: newest object {p90:.1} ms old at send (p90)");
             } else {
-                assert!(p90 > 30.0, "clock-only: newest object {p90:.1} ms old at send (p90) — the test would not tell");
+                assert!(
+                    p90 > 30.0,
+                    "clock-only: newest object {p90:.1} ms old at send (p90) — the test would not tell"
+                );
             }
         }
     }
@@ -448,7 +482,10 @@ mod tests {
         let r = object_report(&o, &cam(1, 90.0), &young).unwrap();
         let (vx, vy) = r.velocity_mps.unwrap();
         assert!((vx + 14.0).abs() < 1e-9 && vy.abs() < 1e-9);
-        assert_eq!((r.velocity_confidence_mps, r.velocity_direction_confidence_deg), (1.96 * 5.0, v2x::cpm::LANE_HEADING_CONFIDENCE_DEG));
+        assert_eq!(
+            (r.velocity_confidence_mps, r.velocity_direction_confidence_deg),
+            (1.96 * 5.0, v2x::cpm::LANE_HEADING_CONFIDENCE_DEG)
+        );
         // Without a direction but 0.5 s old (a far, slow or parked car): sent, velocity unknown.
         o.travel = None;
         o.captured = CaptureTime::after(&born, Duration::from_millis(500));
@@ -463,10 +500,18 @@ mod tests {
         let reference = CaptureTime { mono: now, utc: SystemTime::now(), stream_us: 0 };
         // Captured 120 ms earlier on the monotonic clock, but NTP stepped UTC back by an hour
         // in between: the object's UTC stamp reads an hour *later* than it was.
-        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc + Duration::from_secs(3600), stream_us: 0 };
+        let object = CaptureTime {
+            mono: now - Duration::from_millis(120),
+            utc: reference.utc + Duration::from_secs(3600),
+            stream_us: 0,
+        };
         assert_eq!(measurement_delta_ms(&object, &reference), -120);
         // Without a step, the UTC stamps decide (to the millisecond).
-        let object = CaptureTime { mono: now - Duration::from_millis(120), utc: reference.utc - Duration::from_millis(120), stream_us: 0 };
+        let object = CaptureTime {
+            mono: now - Duration::from_millis(120),
+            utc: reference.utc - Duration::from_millis(120),
+            stream_us: 0,
+        };
         assert!((-121..=-119).contains(&measurement_delta_ms(&object, &reference)));
         // Durations (speed, ages) come from the monotonic clock alone.
         assert!((reference.seconds_since(&object) - 0.12).abs() < 1e-9);
@@ -494,7 +539,8 @@ mod tests {
     fn the_sector_is_the_footprint_seen_from_the_pole() {
         // A road running East from 10 m to 115 m (within the 120 m range), ±6 m across:
         // bearings about −31°..+31°.
-        let footprint: Vec<(f64, f64)> = (0..=21).flat_map(|i| [-6.0, 0.0, 6.0].map(|y| (10.0 + 5.0 * i as f64, y))).collect();
+        let footprint: Vec<(f64, f64)> =
+            (0..=21).flat_map(|i| [-6.0, 0.0, 6.0].map(|y| (10.0 + 5.0 * i as f64, y))).collect();
         let g = cam(1, 90.0).with_footprint(&footprint).unwrap();
         for &(x, y) in &footprint {
             assert!(g.contains(x, y), "({x}, {y}) outside {:?}", g.sensor);
@@ -524,7 +570,11 @@ mod tests {
         assert_eq!(reference_capture(&cfg, &objects, Some(now)).mono, now.mono);
         let fresh = now.earlier(Duration::from_millis(60));
         let objects = vec![obj(1, 1, 40.0, Some(-10.0), fresh)];
-        assert_eq!(reference_capture(&cfg, &objects, Some(now)).mono, fresh.mono, "within coast_after: the object's own frame");
+        assert_eq!(
+            reference_capture(&cfg, &objects, Some(now)).mono,
+            fresh.mono,
+            "within coast_after: the object's own frame"
+        );
         // No frame since the last CPM: the next would repeat its reference time, and is not sent.
         let table = ObjectTable::new();
         let stats = Mutex::new(EmitStats::default());
@@ -532,11 +582,24 @@ mod tests {
         let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
         let frame = CaptureTime::now();
         table.update_frame(frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
-        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "the first CPM goes out");
-        assert!(rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "no frame since: no second CPM with the same reference time");
-        let later = CaptureTime { mono: frame.mono + Duration::from_millis(70), utc: frame.utc + Duration::from_millis(70), stream_us: 0 };
+        assert!(
+            !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
+            "the first CPM goes out"
+        );
+        assert!(
+            rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
+            "no frame since: no second CPM with the same reference time"
+        );
+        let later = CaptureTime {
+            mono: frame.mono + Duration::from_millis(70),
+            utc: frame.utc + Duration::from_millis(70),
+            stream_us: 0,
+        };
         table.update_frame(later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
-        assert!(!rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(), "a new frame: a new CPM");
+        assert!(
+            !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
+            "a new frame: a new CPM"
+        );
         assert_eq!(stats.lock().unwrap().repeats_withheld, 1);
     }
 
@@ -548,7 +611,12 @@ mod tests {
         let cfg = emit_cfg(vec![cam(1, 90.0)]);
         let now = CaptureTime::now();
         let (lost, fresh) = (now.earlier(Duration::from_millis(300)), now.earlier(Duration::from_millis(80)));
-        let mut objects = vec![obj(1, 1, 40.0, Some(-10.0), lost), obj(2, 1, 30.0, Some(5.0), fresh), obj(3, 1, 60.0, None, lost), obj(4, 1, 20.0, Some(1.0), now)];
+        let mut objects = vec![
+            obj(1, 1, 40.0, Some(-10.0), lost),
+            obj(2, 1, 30.0, Some(5.0), fresh),
+            obj(3, 1, 60.0, None, lost),
+            obj(4, 1, 20.0, Some(1.0), now),
+        ];
         let before = objects[0].clone();
         let reference = reference_capture(&cfg, &objects, None);
         assert_eq!(reference.mono, now.mono);
@@ -558,7 +626,11 @@ mod tests {
         assert_eq!(h[0].0, 1);
         assert!((h[0].1 - 300.0).abs() < 1.0);
         let o = &objects[0];
-        assert!((o.distance_m - (40.0 - 3.0)).abs() < 0.02, "moved 10 m/s x 0.3 s towards the camera: {}", o.distance_m);
+        assert!(
+            (o.distance_m - (40.0 - 3.0)).abs() < 0.02,
+            "moved 10 m/s x 0.3 s towards the camera: {}",
+            o.distance_m
+        );
         assert!((o.east_m - (before.east_m - 3.0)).abs() < 0.02);
         // sd: sqrt(0.5² + (0.5·0.3)² + (½·3·0.09)²) = sqrt(0.25 + 0.0225 + 0.018225)
         assert!((o.distance_sd_m - (0.25f64 + 0.0225 + 0.018225).sqrt()).abs() < 1e-3, "{}", o.distance_sd_m);

@@ -66,12 +66,24 @@ impl ObjectTable {
 
     /// Copies objects observed within `max_age` of `now` into `out` (cleared first), ordered
     /// by track id, and drops entries older than `purge_after`.
-    pub fn snapshot(&self, now: Instant, max_age: Duration, purge_after: Duration, out: &mut Vec<RoadObject>) -> Option<CaptureTime> {
+    pub fn snapshot(
+        &self,
+        now: Instant,
+        max_age: Duration,
+        purge_after: Duration,
+        out: &mut Vec<RoadObject>,
+    ) -> Option<CaptureTime> {
         self.snapshot_counted(now, max_age, purge_after, out).0
     }
 
     /// [`Self::snapshot`], and the number of the last landing it holds.
-    pub fn snapshot_counted(&self, now: Instant, max_age: Duration, purge_after: Duration, out: &mut Vec<RoadObject>) -> (Option<CaptureTime>, u64) {
+    pub fn snapshot_counted(
+        &self,
+        now: Instant,
+        max_age: Duration,
+        purge_after: Duration,
+        out: &mut Vec<RoadObject>,
+    ) -> (Option<CaptureTime>, u64) {
         out.clear();
         let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
         g.objects.retain(|_, o| o.captured.age(now) <= purge_after);
@@ -106,7 +118,11 @@ mod tests {
     #[test]
     fn keeps_freshest_and_filters_old() {
         let t = ObjectTable::new();
-        let old = CaptureTime { mono: Instant::now() - Duration::from_millis(900), utc: std::time::SystemTime::now(), stream_us: 0 };
+        let old = CaptureTime {
+            mono: Instant::now() - Duration::from_millis(900),
+            utc: std::time::SystemTime::now(),
+            stream_us: 0,
+        };
         let new = CaptureTime::now();
         t.update_frame(old, &[object(1, old), object(2, old)]);
         t.update_frame(new, &[object(2, new)]);

@@ -29,7 +29,11 @@ pub fn measurement_delta_ms(object: &CaptureTime, reference: &CaptureTime) -> i6
 }
 
 /// One perceived object for a CPM whose reference capture is `reference`.
-pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &CaptureTime) -> Option<PerceivedObjectReport> {
+pub fn object_report(
+    o: &RoadObject,
+    camera: &CameraGeometry,
+    reference: &CaptureTime,
+) -> Option<PerceivedObjectReport> {
     let class = ObjectClassKind::from_coco(o.class_id)?;
     let (de, dn) = o.direction;
     // The velocity goes out polar: the speed with its confidence, and the direction of travel
@@ -67,7 +71,13 @@ pub fn object_report(o: &RoadObject, camera: &CameraGeometry, reference: &Captur
             width_confidence_m: v2x::cpm::Z95 * o.dimensions.width_sd_m,
         }),
         // The vehicle's heading is its direction of travel along the lane: known once it moves.
-        heading_deg: o.moving.then(|| if o.approaching { v2x::units::cartesian_from_vector(-de, -dn) } else { v2x::units::cartesian_from_vector(de, dn) }),
+        heading_deg: o.moving.then(|| {
+            if o.approaching {
+                v2x::units::cartesian_from_vector(-de, -dn)
+            } else {
+                v2x::units::cartesian_from_vector(de, dn)
+            }
+        }),
     })
 }
 
@@ -76,7 +86,10 @@ pub(super) fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
         || o.speed_mps.is_some()
         || o.distance_m > cfg.confirm_within_m
         || o.tracked_s >= cfg.confirm_track.as_secs_f64();
-    o.reportable && confirmed && (cfg.include_stationary || o.moving || o.speed_mps.is_none()) && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
+    o.reportable
+        && confirmed
+        && (cfg.include_stationary || o.moving || o.speed_mps.is_none())
+        && cfg.cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id)
 }
 
 /// The CPM's reference time: the capture time of the newest frame among the objects included
@@ -87,7 +100,8 @@ pub(super) fn included(cfg: &EmitConfig, o: &RoadObject) -> bool {
 /// the same objects (TS 103 324 V2.1.1 §6.1: a CPM describes the perception at its reference
 /// time, and a copy would claim a new observation that never happened).
 pub fn reference_capture(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> CaptureTime {
-    let newest_object = objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono));
+    let newest_object =
+        objects.iter().filter(|o| included(cfg, o)).map(|o| o.captured).max_by(|a, b| a.mono.cmp(&b.mono));
     match (newest_object, newest_frame) {
         (Some(o), Some(f)) if f.mono.saturating_duration_since(o.mono) > cfg.coast_after => f,
         (Some(o), _) => o,
@@ -108,7 +122,12 @@ pub const COAST_ACCEL_MPS2: f64 = 3.0;
 /// that long, it is withheld from the CPM until it is seen again (mostly a detection that
 /// flickered; it stays in the table). `horizons_ms` gets (track id, h) of each coasted
 /// object; returns how many were withheld.
-pub fn coast_to_reference(cfg: &EmitConfig, objects: &mut [RoadObject], reference: CaptureTime, horizons_ms: &mut Vec<(u16, f64)>) -> usize {
+pub fn coast_to_reference(
+    cfg: &EmitConfig,
+    objects: &mut [RoadObject],
+    reference: CaptureTime,
+    horizons_ms: &mut Vec<(u16, f64)>,
+) -> usize {
     horizons_ms.clear();
     let mut withheld = 0;
     for o in objects.iter_mut().filter(|o| included(cfg, o)) {

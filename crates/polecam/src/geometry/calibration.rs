@@ -155,27 +155,36 @@ pub struct Calibration {
 
 impl Calibration {
     pub fn load(path: &Path) -> Result<Self, CalibrationError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Read { path: path.to_owned(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| CalibrationError::Read { path: path.to_owned(), source })?;
         Self::from_toml(&text, path)
     }
 
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, CalibrationError> {
-        let file: CalibrationFile =
-            toml::from_str(text).map_err(|e| CalibrationError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        let file: CalibrationFile = toml::from_str(text)
+            .map_err(|e| CalibrationError::Parse { path: path.to_owned(), message: e.to_string() })?;
         Self::from_file(file, path)
     }
 
     pub fn from_file(file: CalibrationFile, path: &Path) -> Result<Self, CalibrationError> {
         let bad = |key: &str, why: String| CalibrationError::Invalid { path: path.to_owned(), key: key.into(), why };
         if file.format_version != FORMAT_VERSION {
-            return Err(bad("format_version", format!("{} is not supported (expected {FORMAT_VERSION})", file.format_version)));
+            return Err(bad(
+                "format_version",
+                format!("{} is not supported (expected {FORMAT_VERSION})", file.format_version),
+            ));
         }
         if file.image_width == 0 || file.image_height == 0 {
             return Err(bad("image_width/image_height", "must be positive".into()));
         }
         let pts: Vec<(f64, f64)> = file.reference_line.points.iter().map(|p| (p[0], p[1])).collect();
         for (i, p) in pts.iter().enumerate() {
-            if !(p.0.is_finite() && p.1.is_finite()) || p.0 < 0.0 || p.1 < 0.0 || p.0 > file.image_width as f64 || p.1 > file.image_height as f64 {
+            if !(p.0.is_finite() && p.1.is_finite())
+                || p.0 < 0.0
+                || p.1 < 0.0
+                || p.0 > file.image_width as f64
+                || p.1 > file.image_height as f64
+            {
                 return Err(bad(
                     &format!("reference_line.points[{i}]"),
                     format!("({}, {}) lies outside the {}x{} image", p.0, p.1, file.image_width, file.image_height),
@@ -189,7 +198,10 @@ impl Calibration {
             .with_basis(d.basis);
         // Distance must grow with s over the calibrated range.
         if !distance.is_increasing() {
-            return Err(bad("distance.coefficients", format!("d(s) is not increasing over [{}, {}]", d.s_min, d.s_max)));
+            return Err(bad(
+                "distance.coefficients",
+                format!("d(s) is not increasing over [{}, {}]", d.s_min, d.s_max),
+            ));
         }
         let road = match &file.road {
             Some(r) => {
@@ -198,7 +210,10 @@ impl Calibration {
                     return Err(bad("road.centre_line_m", "has a non-finite coordinate".into()));
                 }
                 if r.origin_deg[0].abs() > 90.0 || r.origin_deg[1].abs() > 180.0 {
-                    return Err(bad("road.origin_deg", format!("{:?} is not a WGS84 position in degrees", r.origin_deg)));
+                    return Err(bad(
+                        "road.origin_deg",
+                        format!("{:?} is not a WGS84 position in degrees", r.origin_deg),
+                    ));
                 }
                 Some(RoadLine::new(&pts).map_err(|e| bad("road.centre_line_m", e))?)
             }
@@ -207,13 +222,19 @@ impl Calibration {
         let homography = match &file.ground {
             Some(g) => {
                 if road.is_none() {
-                    return Err(bad("ground", "needs the [road] section (the lane centre the distance is measured along)".into()));
+                    return Err(bad(
+                        "ground",
+                        "needs the [road] section (the lane centre the distance is measured along)".into(),
+                    ));
                 }
                 if g.homography.iter().flatten().any(|x| !x.is_finite()) || !(g.w_sign == 1.0 || g.w_sign == -1.0) {
                     return Err(bad("ground.homography", "must be finite with w_sign = 1 or -1".into()));
                 }
                 if !(g.along_min_m < g.along_max_m) {
-                    return Err(bad("ground.along_min_m", format!("{} is not below along_max_m {}", g.along_min_m, g.along_max_m)));
+                    return Err(bad(
+                        "ground.along_min_m",
+                        format!("{} is not below along_max_m {}", g.along_min_m, g.along_max_m),
+                    ));
                 }
                 Some(Homography { h: g.homography, w_sign: g.w_sign })
             }
@@ -331,13 +352,20 @@ s_max = 250.0
 
     #[test]
     fn errors_name_the_key() {
-        let e = Calibration::from_toml(&GOOD.replace("order = 2", "order = 3"), Path::new("x.toml")).unwrap_err().to_string();
+        let e = Calibration::from_toml(&GOOD.replace("order = 2", "order = 3"), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.toml") && e.contains("distance") && e.contains("above 2"), "{e}");
-        let e = Calibration::from_toml(&GOOD.replace("[320.0, 100.0]", "[320.0, 900.0]"), Path::new("x.toml")).unwrap_err().to_string();
+        let e = Calibration::from_toml(&GOOD.replace("[320.0, 100.0]", "[320.0, 900.0]"), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("reference_line.points[1]"), "{e}");
-        let e = Calibration::from_toml(&GOOD.replace("0.05, 0.001", "-0.5, 0.001"), Path::new("x.toml")).unwrap_err().to_string();
+        let e = Calibration::from_toml(&GOOD.replace("0.05, 0.001", "-0.5, 0.001"), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not increasing"), "{e}");
-        let e = Calibration::from_toml(&GOOD.replace("camera =", "kamera ="), Path::new("x.toml")).unwrap_err().to_string();
+        let e =
+            Calibration::from_toml(&GOOD.replace("camera =", "kamera ="), Path::new("x.toml")).unwrap_err().to_string();
         assert!(e.contains("kamera"), "{e}");
     }
 }

@@ -193,7 +193,8 @@ impl RoadKalman {
             speed_sd_mps: converged.then(|| p[(1, 1)].max(0.0).sqrt()),
             travel: {
                 let sd = p[(1, 1)].max(0.0).sqrt();
-                (self.updates >= 3 && x[1].abs() > crate::types::Z95 * sd).then_some(Travel { speed_mps: x[1], speed_sd_mps: sd })
+                (self.updates >= 3 && x[1].abs() > crate::types::Z95 * sd)
+                    .then_some(Travel { speed_mps: x[1], speed_sd_mps: sd })
             },
         }
     }
@@ -264,7 +265,14 @@ pub enum TrackEstimator {
 }
 
 impl TrackEstimator {
-    pub fn start(kind: SpeedEstimatorKind, min_interval_us: i64, t_us: i64, z_m: f64, sd_m: f64, s: &KalmanSettings) -> Self {
+    pub fn start(
+        kind: SpeedEstimatorKind,
+        min_interval_us: i64,
+        t_us: i64,
+        z_m: f64,
+        sd_m: f64,
+        s: &KalmanSettings,
+    ) -> Self {
         match kind {
             SpeedEstimatorKind::ThreePoint => {
                 let mut speed = SpeedEstimator::new(min_interval_us);
@@ -290,9 +298,13 @@ impl TrackEstimator {
     /// estimator has only its last observation).
     pub fn estimate_at(&self, t_us: i64, s: &KalmanSettings) -> Estimate {
         match self {
-            Self::ThreePoint { speed, last } => {
-                Estimate { distance_m: last.0, distance_sd_m: last.1, speed_mps: speed.speed(), speed_sd_mps: None, travel: None }
-            }
+            Self::ThreePoint { speed, last } => Estimate {
+                distance_m: last.0,
+                distance_sd_m: last.1,
+                speed_mps: speed.speed(),
+                speed_sd_mps: None,
+                travel: None,
+            },
             Self::Kalman(k) => k.estimate_at(t_us, s),
         }
     }
@@ -406,7 +418,7 @@ mod tests {
         }
         let v = s.speed().unwrap();
         assert!((v - (-11.0)).abs() < 1e-9, "{v}"); // ½(-10 + -12)
-        // A repeated timestamp is ignored rather than dividing by zero.
+                                                    // A repeated timestamp is ignored rather than dividing by zero.
         assert_eq!(s.observe(200_000, 47.0), Some(v));
         assert!(s.observe(300_000, 46.8).is_some());
     }

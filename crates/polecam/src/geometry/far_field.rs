@@ -127,7 +127,9 @@ pub fn plan(ground: &GroundModel, lateral_m: (f64, f64), req: &FarFieldRequest) 
     // The near field's limit: the first distance (1 m steps) where its input sees a car's
     // height below the detector's limit anywhere across the band.
     let from_m = (1..=req.to_m.floor() as i64).map(|d| d as f64).find(|&d| {
-        [lateral_m.0, centre, lateral_m.1].iter().any(|&lat| view.px_per_m(d, lat).is_some_and(|ppm| req.near_gain * VEHICLE_MIN_SIDE_M * ppm < req.min_object_px))
+        [lateral_m.0, centre, lateral_m.1].iter().any(|&lat| {
+            view.px_per_m(d, lat).is_some_and(|ppm| req.near_gain * VEHICLE_MIN_SIDE_M * ppm < req.min_object_px)
+        })
     })?;
     if from_m >= req.to_m {
         return None;
@@ -173,7 +175,14 @@ pub fn plan(ground: &GroundModel, lateral_m: (f64, f64), req: &FarFieldRequest) 
 
 /// The far field of a calibrated camera whose near field is letterboxed as `near`: the road
 /// band of its calibration ([`Calibration::road_band_m`]) out to `to_m`.
-pub fn for_camera(calibration: &Calibration, ground: &GroundModel, near: &Letterbox, to_m: f64, budget_px: u32, min_object_px: f64) -> Option<FarFieldPlan> {
+pub fn for_camera(
+    calibration: &Calibration,
+    ground: &GroundModel,
+    near: &Letterbox,
+    to_m: f64,
+    budget_px: u32,
+    min_object_px: f64,
+) -> Option<FarFieldPlan> {
     let req = FarFieldRequest {
         frame_w: calibration.image_width,
         frame_h: calibration.image_height,
@@ -203,7 +212,16 @@ mod tests {
     }
 
     fn request() -> FarFieldRequest {
-        FarFieldRequest { frame_w: 1280, frame_h: 720, near_gain: 0.5, near_input_w: 640, near_input_h: 256, to_m: 150.0, budget_px: 640 * 192, min_object_px: 14.0 }
+        FarFieldRequest {
+            frame_w: 1280,
+            frame_h: 720,
+            near_gain: 0.5,
+            near_input_w: 640,
+            near_input_h: 256,
+            to_m: 150.0,
+            budget_px: 640 * 192,
+            min_object_px: 14.0,
+        }
     }
 
     #[test]
@@ -222,12 +240,21 @@ mod tests {
                 let ((e, n), _) = g.road().point_at(d, lat);
                 let (u, v) = (640.0 + 640.0 * e / n, 300.0 + 640.0 * 6.5 / n);
                 let top = v - 4.0 * 640.0 / n;
-                let inside = |t: &Rect, y: f64| u >= t.x as f64 && u < (t.x + t.width) as f64 && y >= t.y as f64 && y < (t.y + t.height) as f64;
-                assert!(p.tiles.iter().any(|t| inside(t, v) && inside(t, top)), "lane {lat} at {d} m: ({u:.0}, {v:.0}) not in {:?}", p.tiles);
+                let inside = |t: &Rect, y: f64| {
+                    u >= t.x as f64 && u < (t.x + t.width) as f64 && y >= t.y as f64 && y < (t.y + t.height) as f64
+                };
+                assert!(
+                    p.tiles.iter().any(|t| inside(t, v) && inside(t, top)),
+                    "lane {lat} at {d} m: ({u:.0}, {v:.0}) not in {:?}",
+                    p.tiles
+                );
             }
         }
         for t in &p.tiles {
-            assert!(t.width % STRIDE == 0 && t.height % STRIDE == 0 && t.x + t.width <= 1280 && t.y + t.height <= 720, "{t:?}");
+            assert!(
+                t.width % STRIDE == 0 && t.height % STRIDE == 0 && t.x + t.width <= 1280 && t.y + t.height <= 720,
+                "{t:?}"
+            );
         }
     }
 

@@ -124,14 +124,44 @@ impl Default for GeometryConfig {
 
 impl GeometryConfig {
     pub fn validate(&self, problems: &mut Problems) {
-        problems.require(self.moving_threshold_mps >= 0.0, "geometry.moving_threshold_mps", self.moving_threshold_mps, "must not be negative");
-        problems.require(self.bottom_edge_noise_px > 0.0, "geometry.bottom_edge_noise_px", self.bottom_edge_noise_px, "must be positive");
+        problems.require(
+            self.moving_threshold_mps >= 0.0,
+            "geometry.moving_threshold_mps",
+            self.moving_threshold_mps,
+            "must not be negative",
+        );
+        problems.require(
+            self.bottom_edge_noise_px > 0.0,
+            "geometry.bottom_edge_noise_px",
+            self.bottom_edge_noise_px,
+            "must be positive",
+        );
         problems.require(self.max_speed_mps > 0.0, "geometry.max_speed_mps", self.max_speed_mps, "must be positive");
         problems.require(self.max_accel_mps2 > 0.0, "geometry.max_accel_mps2", self.max_accel_mps2, "must be positive");
-        problems.require(self.innovation_gate_sigma >= 1.0, "geometry.innovation_gate_sigma", self.innovation_gate_sigma, "must be at least 1");
-        problems.require(self.jerk_noise_mps3 > 0.0, "geometry.jerk_noise_mps3", self.jerk_noise_mps3, "must be positive");
-        problems.require(self.converged_speed_sd_mps > 0.0, "geometry.converged_speed_sd_mps", self.converged_speed_sd_mps, "must be positive");
-        problems.require(self.report_margin_pct >= 0.0, "geometry.report_margin_pct", self.report_margin_pct, "must not be negative");
+        problems.require(
+            self.innovation_gate_sigma >= 1.0,
+            "geometry.innovation_gate_sigma",
+            self.innovation_gate_sigma,
+            "must be at least 1",
+        );
+        problems.require(
+            self.jerk_noise_mps3 > 0.0,
+            "geometry.jerk_noise_mps3",
+            self.jerk_noise_mps3,
+            "must be positive",
+        );
+        problems.require(
+            self.converged_speed_sd_mps > 0.0,
+            "geometry.converged_speed_sd_mps",
+            self.converged_speed_sd_mps,
+            "must be positive",
+        );
+        problems.require(
+            self.report_margin_pct >= 0.0,
+            "geometry.report_margin_pct",
+            self.report_margin_pct,
+            "must not be negative",
+        );
         if let Some(r) = self.max_report_range_m {
             problems.require(r > 0.0, "geometry.max_report_range_m", r, "must be positive");
         }
@@ -275,7 +305,8 @@ impl DistanceModel {
     /// order 2, at the vertex if it lies inside).
     pub fn is_increasing(&self) -> bool {
         let w = &self.coefficients;
-        let slope = |s: f64| w.iter().enumerate().skip(1).map(|(i, c)| i as f64 * c * s.powi(i as i32 - 1)).sum::<f64>();
+        let slope =
+            |s: f64| w.iter().enumerate().skip(1).map(|(i, c)| i as f64 * c * s.powi(i as i32 - 1)).sum::<f64>();
         let mut probes = vec![self.s_min, self.s_max];
         if w.len() == 3 && w[2] != 0.0 {
             let vertex = -w[1] / (2.0 * w[2]);
@@ -335,7 +366,9 @@ mod tests {
     #[test]
     fn inverse_basis_is_exact_for_a_pinhole_road() {
         // d = 968 / (v - 92) with v = 352 - s on a vertical line: 1/d = (260 - s) / 968.
-        let m = DistanceModel::new(vec![260.0 / 968.0, -1.0 / 968.0], 1, 0.0, 234.0).unwrap().with_basis(DistanceBasis::Inverse);
+        let m = DistanceModel::new(vec![260.0 / 968.0, -1.0 / 968.0], 1, 0.0, 234.0)
+            .unwrap()
+            .with_basis(DistanceBasis::Inverse);
         for s in [0.0, 100.0, 200.0, 230.0] {
             let (d, ex) = m.distance(s);
             assert!((d - 968.0 / (260.0 - s)).abs() < 1e-9 && !ex);

@@ -7,7 +7,10 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use super::{motion_flags, Calibration, GeometryConfig, GroundModel, GroundModelChoice, KalmanSettings, SpeedEstimatorKind, TrackEstimator};
+use super::{
+    motion_flags, Calibration, GeometryConfig, GroundModel, GroundModelChoice, KalmanSettings, SpeedEstimatorKind,
+    TrackEstimator,
+};
 use crate::types::{class_dimensions, class_name, CameraId, CaptureTime, RoadObject, TrackState};
 
 /// What the project stage keeps per track between frames.
@@ -53,7 +56,13 @@ pub struct Projector {
 }
 
 impl Projector {
-    pub fn new(camera: CameraId, calibration: Arc<Calibration>, heading_deg: f64, cfg: &GeometryConfig, forget_after_frames: u64) -> Self {
+    pub fn new(
+        camera: CameraId,
+        calibration: Arc<Calibration>,
+        heading_deg: f64,
+        cfg: &GeometryConfig,
+        forget_after_frames: u64,
+    ) -> Self {
         let ground = calibration.ground_model(heading_deg, cfg.ground_model == GroundModelChoice::Line);
         let calibration_rmse_m = calibration.residual_rmse_m(&ground);
         let max_report_range_m = report_range_m(&calibration, cfg);
@@ -235,7 +244,9 @@ pub fn report_range_m(calibration: &Calibration, cfg: &GeometryConfig) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::calibration::{CalibrationFile, DistanceSection, GroundSection, ReferenceLineSection, RoadSection};
+    use crate::geometry::calibration::{
+        CalibrationFile, DistanceSection, GroundSection, ReferenceLineSection, RoadSection,
+    };
     use crate::types::BBox;
 
     /// A camera over a flat road running north along east = 0: north = 4000 / (v − 100),
@@ -247,9 +258,19 @@ mod tests {
             image_width: 640,
             image_height: 360,
             reference_line: ReferenceLineSection { points: vec![[320.0, 360.0], [320.0, 110.0]] },
-            distance: DistanceSection { basis: crate::geometry::DistanceBasis::Inverse, order: 1, coefficients: vec![0.26, -0.001], s_min: 0.0, s_max: 250.0 },
+            distance: DistanceSection {
+                basis: crate::geometry::DistanceBasis::Inverse,
+                order: 1,
+                coefficients: vec![0.26, -0.001],
+                s_min: 0.0,
+                s_max: 250.0,
+            },
             residuals: None,
-            road: Some(RoadSection { origin_deg: [52.0, 10.0], centre_line_m: vec![[0.0, -50.0], [0.0, 500.0]], lane_width_m: Some(3.5) }),
+            road: Some(RoadSection {
+                origin_deg: [52.0, 10.0],
+                centre_line_m: vec![[0.0, -50.0], [0.0, 500.0]],
+                lane_width_m: Some(3.5),
+            }),
             ground: Some(GroundSection {
                 homography: [[8.0, 0.0, -2560.0], [0.0, 0.0, 4000.0], [0.0, 1.0, -100.0]],
                 w_sign: 1.0,
@@ -277,7 +298,15 @@ mod tests {
     }
 
     fn track(id: u16, bbox: BBox, born: CaptureTime) -> TrackState {
-        TrackState { track_id: id, bbox, detection_bbox: bbox, confidence: 0.9, class_id: 2, first_seen: born, matched: true }
+        TrackState {
+            track_id: id,
+            bbox,
+            detection_bbox: bbox,
+            confidence: 0.9,
+            class_id: 2,
+            first_seen: born,
+            matched: true,
+        }
     }
 
     fn projector() -> Projector {
@@ -343,8 +372,22 @@ mod tests {
         let mut p = projector();
         let start = CaptureTime::now();
         let mut out = Vec::new();
-        p.project(0, start, &[track(1, car_at(8.0, 30.0), start), track(2, car_at(-1.5, 30.0), start), track(3, car_at(5.0, 30.0), start)], &mut out);
+        p.project(
+            0,
+            start,
+            &[
+                track(1, car_at(8.0, 30.0), start),
+                track(2, car_at(-1.5, 30.0), start),
+                track(3, car_at(5.0, 30.0), start),
+            ],
+            &mut out,
+        );
         let reportable: Vec<(u16, bool)> = out.iter().map(|o| (o.track_id, o.reportable)).collect();
-        assert_eq!(reportable, vec![(1, false), (2, true), (3, true)], "{:?}", out.iter().map(|o| o.lateral_m).collect::<Vec<_>>());
+        assert_eq!(
+            reportable,
+            vec![(1, false), (2, true), (3, true)],
+            "{:?}",
+            out.iter().map(|o| o.lateral_m).collect::<Vec<_>>()
+        );
     }
 }

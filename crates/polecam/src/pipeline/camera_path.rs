@@ -108,15 +108,26 @@ impl CameraPath {
     /// The path of a configured camera, as the pipeline runs it.
     pub fn for_camera(cfg: &Config, cam: &Camera, ids: Arc<Mutex<IdAllocator>>) -> anyhow::Result<Self> {
         let library = cfg.onnxruntime_library();
-        let path = Self::new(&cam.name, &cfg.model_path(), &cfg.model, library.as_deref(), &cfg.tracker, ids, Some(cam.roi.clone()), InputSizing::Config)
-            .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))?;
+        let path = Self::new(
+            &cam.name,
+            &cfg.model_path(),
+            &cfg.model,
+            library.as_deref(),
+            &cfg.tracker,
+            ids,
+            Some(cam.roi.clone()),
+            InputSizing::Config,
+        )
+        .map_err(|e| anyhow::anyhow!("camera '{}': {e}", cam.name))?;
         let cal = &cam.calibration;
         let far_s = cal.distance.s_max.min(cal.line.length());
         let mut path = path.with_far_field(cam.far_field.clone(), Some(cal.line.point_at(far_s)));
-        let ground = cal.ground_model(cam.heading_deg, cfg.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
+        let ground =
+            cal.ground_model(cam.heading_deg, cfg.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
         path.far_site = Some((cal.clone(), ground, crate::geometry::project::report_range_m(cal, &cfg.geometry)));
         if cfg.privacy == crate::privacy::Privacy::Mask {
-            path.mask_decoder = Some(Decoder::new(cfg.model.mask_confidence, cfg.model.nms_iou, &crate::privacy::MASKED_CLASSES));
+            path.mask_decoder =
+                Some(Decoder::new(cfg.model.mask_confidence, cfg.model.nms_iou, &crate::privacy::MASKED_CLASSES));
         }
         Ok(path)
     }
@@ -150,14 +161,28 @@ impl CameraPath {
             (FarField::Off, _) => Vec::new(),
             (FarField::Rect(r), _) => vec![*r],
             (FarField::Auto, _) if near.gain >= 0.99 => {
-                tracing::info!("camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})", self.name, near.gain);
+                tracing::info!(
+                    "camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})",
+                    self.name,
+                    near.gain
+                );
                 Vec::new()
             }
             (FarField::Auto, end) => {
                 let m = &self.model;
-                let planned = self.far_site.as_ref().filter(|(cal, ..)| (cal.image_width, cal.image_height) == (w, h)).and_then(|(cal, ground, to_m)| {
-                    crate::geometry::far_field::for_camera(cal, ground, near, *to_m, m.far_field_budget_px, m.far_field_min_object_px)
-                });
+                let planned =
+                    self.far_site.as_ref().filter(|(cal, ..)| (cal.image_width, cal.image_height) == (w, h)).and_then(
+                        |(cal, ground, to_m)| {
+                            crate::geometry::far_field::for_camera(
+                                cal,
+                                ground,
+                                near,
+                                *to_m,
+                                m.far_field_budget_px,
+                                m.far_field_min_object_px,
+                            )
+                        },
+                    );
                 match (planned, end) {
                     (Some(p), _) => {
                         tracing::info!(
@@ -229,7 +254,8 @@ impl CameraPath {
             None => (Rect::full(w, h), &[][..]),
         };
         let far = self.far_rects(&Letterbox::new(rect, iw, ih), w, h);
-        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, &far).map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
+        let p = Preprocessor::with_far_field(w, h, rect, polygon, iw, ih, &far)
+            .map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
         match far.is_empty() {
             false => tracing::info!(
                 "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {} at native resolution below it → model input {}x{}",
@@ -268,7 +294,13 @@ impl CameraPath {
         });
         match result {
             Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(PathError::Fatal(format!("camera '{}': model {}: {e}", self.name, self.detector.model_path.display()))),
+            Ok(Err(e)) => {
+                return Err(PathError::Fatal(format!(
+                    "camera '{}': model {}: {e}",
+                    self.name,
+                    self.detector.model_path.display()
+                )))
+            }
             Err(e) => return Err(PathError::Frame(e.to_string())),
         }
         let t_infer = Instant::now();

@@ -29,12 +29,12 @@ use crate::capture::{self, CaptureOptions, CaptureStats, FramePool};
 use crate::config::{Camera, Config};
 use crate::detect::ProviderChoice;
 use crate::emit::{self, EmitStats, ObjectTable, ObuEndpoint};
-use crate::telemetry::health::{self, CameraHandle, Health};
-use crate::telemetry::live::{self, Live, LiveCamera};
 use crate::merge::MergeGate;
 use crate::output::{ObjectsSender, ObjectsWriter};
 use crate::queue::DropOldestQueue;
 use crate::record::{Recorder, RecordingFile, Session};
+use crate::telemetry::health::{self, CameraHandle, Health};
+use crate::telemetry::live::{self, Live, LiveCamera};
 use crate::telemetry::samples::StageTimes;
 use crate::track::IdAllocator;
 use crate::types::CameraId;
@@ -117,9 +117,13 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if let Some(dir) = &opts.annotate {
         std::fs::create_dir_all(dir).with_context(|| format!("--annotate {}", dir.display()))?;
     }
-    let cams: Vec<&Camera> = cfg.cameras.iter().filter(|c| opts.cameras.is_empty() || opts.cameras.contains(&c.name)).collect();
+    let cams: Vec<&Camera> =
+        cfg.cameras.iter().filter(|c| opts.cameras.is_empty() || opts.cameras.contains(&c.name)).collect();
     if cams.is_empty() {
-        return Err(anyhow!("no camera selected (config has {:?})", cfg.cameras.iter().map(|c| &c.name).collect::<Vec<_>>()));
+        return Err(anyhow!(
+            "no camera selected (config has {:?})",
+            cfg.cameras.iter().map(|c| &c.name).collect::<Vec<_>>()
+        ));
     }
     if cfg.privacy == crate::privacy::Privacy::Off {
         tracing::warn!("privacy = \"off\" in {}: live view, annotated frames and recordings show people and number plates unmasked", cfg.source_path.display());
@@ -137,7 +141,11 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         objects_out,
         merge_gate: cfg.merge.as_ref().map(|m| Arc::new(MergeGate::new(m))),
         progress: opts.progress.then(indicatif::MultiProgress::new),
-        live: if cfg.telemetry.listen.is_some() { cams.iter().map(|c| Arc::new(LiveCamera::new(&c.name))).collect() } else { Vec::new() },
+        live: if cfg.telemetry.listen.is_some() {
+            cams.iter().map(|c| Arc::new(LiveCamera::new(&c.name))).collect()
+        } else {
+            Vec::new()
+        },
         order: Arc::new(Mutex::new(())),
         recorder: recorder.clone(),
     };
@@ -159,7 +167,12 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let emit_stats = Arc::new(Mutex::new(EmitStats::default()));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("cpm").enable_all().build()?;
     let signer = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))?;
-    let endpoint = ObuEndpoint { url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()), framing: opts.framing.unwrap_or(cfg.obu.framing), pcap: opts.pcap.clone().or_else(|| cfg.obu.pcap.clone()), signer };
+    let endpoint = ObuEndpoint {
+        url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()),
+        framing: opts.framing.unwrap_or(cfg.obu.framing),
+        pcap: opts.pcap.clone().or_else(|| cfg.obu.pcap.clone()),
+        signer,
+    };
     let sender = rt.block_on(emit::connect_obu(endpoint, &emit_cfg))?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     if let (Some(gate), Some(m)) = (&merge_gate, &cfg.merge) {
@@ -183,7 +196,15 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
             r.cycle(now, at, built, &json);
         }) as emit::CycleObserver
     });
-    let scheduler = rt.spawn(emit::run_scheduler(emit_cfg, table.clone(), sender, mqtt_out, emit_stats.clone(), stop_rx.clone(), observer));
+    let scheduler = rt.spawn(emit::run_scheduler(
+        emit_cfg,
+        table.clone(),
+        sender,
+        mqtt_out,
+        emit_stats.clone(),
+        stop_rx.clone(),
+        observer,
+    ));
     let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
     let mut health = Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale);
     if let Some(b) = &broker {
@@ -194,7 +215,14 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         rt.spawn(record_health(health.clone(), r.clone(), cfg.pole.station_id, stop_rx.clone()));
     }
     if let Some(b) = &broker {
-        rt.spawn(publish_health(health.clone(), b.link.handle(), b.health_topic.clone(), cfg.pole.station_id, Duration::from_secs_f64(cfg.mqtt.health_every_s), stop_rx));
+        rt.spawn(publish_health(
+            health.clone(),
+            b.link.handle(),
+            b.health_topic.clone(),
+            cfg.pole.station_id,
+            Duration::from_secs_f64(cfg.mqtt.health_every_s),
+            stop_rx,
+        ));
     }
     if let Some(addr) = &cfg.telemetry.listen {
         let sensors = cfg.cameras.iter().zip(&emit_sensors).map(|(c, g)| (c.name.clone(), g.clone())).collect();
@@ -219,40 +247,77 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if let Some(r) = recording {
         let stats = r.recorder().stats().clone();
         let path = r.finish()?;
-        tracing::info!("recorded {} ({} messages, {} images, {:.1} MB)", path.display(), stats.jobs.load(Ordering::Relaxed), stats.images.load(Ordering::Relaxed), stats.bytes.load(Ordering::Relaxed) as f64 / 1e6);
+        tracing::info!(
+            "recorded {} ({} messages, {} images, {:.1} MB)",
+            path.display(),
+            stats.jobs.load(Ordering::Relaxed),
+            stats.images.load(Ordering::Relaxed),
+            stats.bytes.load(Ordering::Relaxed) as f64 / 1e6
+        );
     }
     if let Some(e) = worker_error {
         return Err(e);
     }
     let emit = emit_stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    Ok(RunReport { cameras: handles.iter().map(report_of).collect(), emit, mqtt, recording: recording_stats, wall_s: started.elapsed().as_secs_f64() })
+    Ok(RunReport {
+        cameras: handles.iter().map(report_of).collect(),
+        emit,
+        mqtt,
+        recording: recording_stats,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
 }
 
 /// Opens the recording: the session message holds the config as read and each calibration's
 /// hash, so that `polecam replay` rebuilds this pipeline (and refuses a changed calibration).
 fn start_recording(cfg: &Config, path: &Path, framing: v2x::framing::Framing) -> anyhow::Result<RecordingFile> {
     use sha2::Digest;
-    let config_text = std::fs::read_to_string(&cfg.source_path).with_context(|| format!("{}", cfg.source_path.display()))?;
+    let config_text =
+        std::fs::read_to_string(&cfg.source_path).with_context(|| format!("{}", cfg.source_path.display()))?;
     let mut calibration_sha256 = std::collections::BTreeMap::new();
     for c in &cfg.cameras {
-        let bytes = std::fs::read(&c.calibration.path).with_context(|| format!("camera '{}': {}", c.name, c.calibration.path.display()))?;
+        let bytes = std::fs::read(&c.calibration.path)
+            .with_context(|| format!("camera '{}': {}", c.name, c.calibration.path.display()))?;
         let hex: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
         calibration_sha256.insert(c.name.clone(), hex);
     }
     let config_path = std::fs::canonicalize(&cfg.source_path).unwrap_or_else(|_| cfg.source_path.clone());
-    let session = Session { polecam_version: env!("CARGO_PKG_VERSION").into(), config_path, config_text, framing, calibration_sha256, epoch_utc_ns: 0 };
+    let session = Session {
+        polecam_version: env!("CARGO_PKG_VERSION").into(),
+        config_path,
+        config_text,
+        framing,
+        calibration_sha256,
+        epoch_utc_ns: 0,
+    };
     let file = Recorder::create(path, cfg.record.clone(), session)?;
-    tracing::info!("recording to {} (frames at {} Hz per camera, masked: {:?})", path.display(), cfg.record.image_hz, cfg.privacy);
+    tracing::info!(
+        "recording to {} (frames at {} Hz per camera, masked: {:?})",
+        path.display(),
+        cfg.record.image_hz,
+        cfg.privacy
+    );
     Ok(file)
 }
 
 /// The health status into the recording once a second.
-async fn record_health(health: Arc<Health>, recorder: Recorder, station_id: u32, stop: tokio::sync::watch::Receiver<bool>) {
-    every(Duration::from_secs(1), Duration::ZERO, stop, || recorder.health(health.status_json(station_id).to_string())).await;
+async fn record_health(
+    health: Arc<Health>,
+    recorder: Recorder,
+    station_id: u32,
+    stop: tokio::sync::watch::Receiver<bool>,
+) {
+    every(Duration::from_secs(1), Duration::ZERO, stop, || recorder.health(health.status_json(station_id).to_string()))
+        .await;
 }
 
 /// Runs `f` every `period`, the first time after `first_after`, until `stop` turns true.
-async fn every(period: Duration, first_after: Duration, mut stop: tokio::sync::watch::Receiver<bool>, mut f: impl FnMut()) {
+async fn every(
+    period: Duration,
+    first_after: Duration,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+    mut f: impl FnMut(),
+) {
     let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + first_after, period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
@@ -276,7 +341,9 @@ struct Broker {
 /// The retained status a broker keeps when the pole is gone: its last will, or the last
 /// message of an orderly stop.
 fn offline_status(topic: &str, station_id: u32, reason: &str) -> v2x::mqtt::Outgoing {
-    let payload = serde_json::json!({ "station_id": station_id, "status": "offline", "reasons": [reason] }).to_string().into_bytes();
+    let payload = serde_json::json!({ "station_id": station_id, "status": "offline", "reasons": [reason] })
+        .to_string()
+        .into_bytes();
     v2x::mqtt::Outgoing { topic: topic.to_string(), payload, qos: v2x::mqtt::MqttQos::AtLeastOnce, retain: true }
 }
 
@@ -289,16 +356,41 @@ fn connect_broker(cfg: &Config, rt: &tokio::runtime::Runtime) -> anyhow::Result<
     let station = cfg.pole.station_id;
     let health_topic = cfg.mqtt.topics().health(cfg.pole.lat_deg, cfg.pole.lon_deg, station);
     let will = offline_status(&health_topic, station, "connection lost");
-    let options = cfg.mqtt.options(&format!("polecam-{station}"), Some(will), |p| cfg.resolve(p)).map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
-    let birth = v2x::mqtt::Outgoing { topic: health_topic.clone(), payload: serde_json::json!({ "station_id": station, "status": "starting" }).to_string().into_bytes(), qos: v2x::mqtt::MqttQos::AtLeastOnce, retain: true };
+    let options = cfg
+        .mqtt
+        .options(&format!("polecam-{station}"), Some(will), |p| cfg.resolve(p))
+        .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
+    let birth = v2x::mqtt::Outgoing {
+        topic: health_topic.clone(),
+        payload: serde_json::json!({ "station_id": station, "status": "starting" }).to_string().into_bytes(),
+        qos: v2x::mqtt::MqttQos::AtLeastOnce,
+        retain: true,
+    };
     let _guard = rt.enter();
-    let link = v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, Some(birth), Vec::new(), Arc::new(Default::default()));
-    tracing::info!("MQTT: publishing CPMs to {} on {}", link.broker(), cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, station));
+    let link = v2x::mqtt::MqttLink::spawn(
+        options,
+        cfg.mqtt.buffer_messages,
+        Some(birth),
+        Vec::new(),
+        Arc::new(Default::default()),
+    );
+    tracing::info!(
+        "MQTT: publishing CPMs to {} on {}",
+        link.broker(),
+        cfg.mqtt.topics().message(v2x::framing::MessageKind::Cpm, cfg.pole.lat_deg, cfg.pole.lon_deg, station)
+    );
     Ok(Some(Broker { link, health_topic }))
 }
 
 /// Refreshes the retained health status every `every`.
-async fn publish_health(health: Arc<Health>, mqtt: v2x::mqtt::MqttHandle, topic: String, station_id: u32, period: Duration, stop: tokio::sync::watch::Receiver<bool>) {
+async fn publish_health(
+    health: Arc<Health>,
+    mqtt: v2x::mqtt::MqttHandle,
+    topic: String,
+    station_id: u32,
+    period: Duration,
+    stop: tokio::sync::watch::Receiver<bool>,
+) {
     // The first status after one period: the birth message says "starting" until then.
     every(period, period, stop, || {
         let doc = health.status_json(station_id).to_string();
@@ -310,13 +402,18 @@ async fn publish_health(health: Arc<Health>, mqtt: v2x::mqtt::MqttHandle, topic:
 /// Opens a camera's source and starts its capture and inference threads.
 fn start_camera(shared: &Shared, cam: &Camera, opts: &RunOptions) -> anyhow::Result<(CameraHandle, CameraThreads)> {
     let cfg = &shared.cfg;
-    let source = capture::open_source(&cam.source, |p| cfg.resolve(p)).map_err(|e| anyhow!("camera '{}': {e}", cam.name))?;
+    let source =
+        capture::open_source(&cam.source, |p| cfg.resolve(p)).map_err(|e| anyhow!("camera '{}': {e}", cam.name))?;
     let total = source.frame_count();
     let (realtime, looping) = cam.source.pacing();
     let realtime = opts.realtime.unwrap_or(realtime);
     let queue = DropOldestQueue::new(cam.queue_capacity);
     let pool = FramePool::new(cam.queue_capacity + 3);
-    let handle = CameraHandle::new(CameraId { name: Arc::from(cam.name.as_str()), sensor_id: cam.sensor_id }, queue.clone(), Arc::new(CaptureStats::default()));
+    let handle = CameraHandle::new(
+        CameraId { name: Arc::from(cam.name.as_str()), sensor_id: cam.sensor_id },
+        queue.clone(),
+        Arc::new(CaptureStats::default()),
+    );
     // Lossless hand-over only for a recording played as fast as possible: dropping there
     // would only throw work away.
     let capture_opts = CaptureOptions {
@@ -326,11 +423,22 @@ fn start_camera(shared: &Shared, cam: &Camera, opts: &RunOptions) -> anyhow::Res
         lossless: !cam.source.is_live() && !realtime,
         max_backoff: Duration::from_secs(1),
     };
-    let capture = capture::spawn_capture(cam.name.clone(), source, capture_opts, queue, pool.clone(), shared.stop.clone(), handle.capture.clone())?;
+    let capture = capture::spawn_capture(
+        cam.name.clone(),
+        source,
+        capture_opts,
+        queue,
+        pool.clone(),
+        shared.stop.clone(),
+        handle.capture.clone(),
+    )?;
     let bar = shared.progress.as_ref().map(|mp| {
         let total = opts.frames.map_or(total, |f| Some(total.map_or(f, |t| t.min(f))));
         let b = mp.add(total.map_or_else(indicatif::ProgressBar::no_length, indicatif::ProgressBar::new));
-        b.set_style(indicatif::ProgressStyle::with_template("{prefix:>8} {bar:40} {pos}/{len} frames {per_sec}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{prefix:>8} {bar:40} {pos}/{len} frames {per_sec}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
         b.set_prefix(cam.name.clone());
         b
     });

@@ -90,9 +90,12 @@ struct Recording {
 /// encoded image's bytes.
 fn image_message(path: &Path, n: usize, topic: &str, data: &[u8]) -> anyhow::Result<(String, Vec<u8>)> {
     use base64::Engine;
-    let doc: serde_json::Value = serde_json::from_slice(data).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+    let doc: serde_json::Value =
+        serde_json::from_slice(data).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
     let camera = topic.trim_start_matches('/').split('/').next().unwrap_or("").to_string();
-    let bytes = base64::engine::general_purpose::STANDARD.decode(doc["data"].as_str().unwrap_or("")).map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(doc["data"].as_str().unwrap_or(""))
+        .map_err(|e| anyhow!("{}: message {n} on {topic}: {e}", path.display()))?;
     Ok((camera, bytes))
 }
 
@@ -109,7 +112,8 @@ pub fn recorded_images(path: &Path) -> anyhow::Result<Vec<(String, u64, Vec<u8>)
 }
 
 fn read_recording(path: &Path) -> anyhow::Result<Recording> {
-    let (mut session, mut frames, mut cycles, mut cpms, mut images) = (None, Vec::new(), Vec::new(), Vec::new(), HashMap::new());
+    let (mut session, mut frames, mut cycles, mut cpms, mut images) =
+        (None, Vec::new(), Vec::new(), Vec::new(), HashMap::new());
     for (n, (topic, schema, log_ns, data)) in v2x::recording::read_messages(path)?.into_iter().enumerate() {
         let bad = |e: serde_json::Error| anyhow!("{}: message {n} on {topic}: {e}", path.display());
         if topic == topics::SESSION {
@@ -125,7 +129,8 @@ fn read_recording(path: &Path) -> anyhow::Result<Recording> {
             images.insert((camera, log_ns), bytes);
         }
     }
-    let session = session.ok_or_else(|| anyhow!("{}: no {} message: not a polecam recording", path.display(), topics::SESSION))?;
+    let session = session
+        .ok_or_else(|| anyhow!("{}: no {} message: not a polecam recording", path.display(), topics::SESSION))?;
     Ok(Recording { session, frames, cycles, cpms, images })
 }
 
@@ -137,7 +142,9 @@ fn redetect(p: &mut super::CameraPath, bytes: &[u8], f: &FrameDetections, path: 
     if (img.cols() as u32, img.rows() as u32) != (f.width, f.height) {
         return Err(anyhow!("{}: camera '{}' frame {}: the recorded image is {}x{}, the frame was {}x{} (record.image_max_width scaled it): it cannot be detected again", path.display(), f.camera, f.frame, img.cols(), img.rows(), f.width, f.height));
     }
-    let data = crate::capture::frame_bytes(&img).ok_or_else(|| anyhow!("{}: camera '{}' frame {}: not an 8-bit colour image", path.display(), f.camera, f.frame))?;
+    let data = crate::capture::frame_bytes(&img).ok_or_else(|| {
+        anyhow!("{}: camera '{}' frame {}: not an 8-bit colour image", path.display(), f.camera, f.frame)
+    })?;
     p.detect(data, f.width, f.height).map_err(|e| anyhow!("camera '{}' frame {}: {e}", f.camera, f.frame))?;
     Ok(())
 }
@@ -150,7 +157,13 @@ fn compare(replayed: &[Detection], recorded: &[Detection], r: &mut ReplayReport)
     r.detections_replayed += replayed.len();
     let mut taken = vec![false; recorded.len()];
     for d in replayed {
-        let best = recorded.iter().enumerate().filter(|(i, e)| !taken[*i] && e.class_id == d.class_id).map(|(i, e)| (i, d.bbox.iou(&e.bbox))).filter(|(_, iou)| *iou >= 0.5).max_by(|a, b| a.1.total_cmp(&b.1));
+        let best = recorded
+            .iter()
+            .enumerate()
+            .filter(|(i, e)| !taken[*i] && e.class_id == d.class_id)
+            .map(|(i, e)| (i, d.bbox.iou(&e.bbox)))
+            .filter(|(_, iou)| *iou >= 0.5)
+            .max_by(|a, b| a.1.total_cmp(&b.1));
         if let Some((i, _)) = best {
             taken[i] = true;
             r.detections_matched += 1;
@@ -169,10 +182,15 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
     let Recording { session, mut frames, mut cycles, cpms: recorded, images } = read_recording(path)?;
     let cfg = match &opts.config {
         Some(c) => Config::load(c)?,
-        None => Config::from_toml(&session.config_text, &session.config_path).map_err(|e| anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display()))?,
+        None => Config::from_toml(&session.config_text, &session.config_path).map_err(|e| {
+            anyhow!("the config recorded in {} (from {}): {e}", path.display(), session.config_path.display())
+        })?,
     };
     for c in &cfg.cameras {
-        let want = session.calibration_sha256.get(&c.name).ok_or_else(|| anyhow!("camera '{}' is not in the recording {}", c.name, path.display()))?;
+        let want = session
+            .calibration_sha256
+            .get(&c.name)
+            .ok_or_else(|| anyhow!("camera '{}' is not in the recording {}", c.name, path.display()))?;
         let have = sha256_hex(&c.calibration.path)?;
         if &have != want {
             return Err(anyhow!("camera '{}': calibration {} changed since the recording (SHA-256 {have}, recorded {want}): the replay would not be the recording's", c.name, c.calibration.path.display()));
@@ -185,7 +203,11 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
     let mut cameras: HashMap<String, CameraReplay> = HashMap::new();
     for c in &cfg.cameras {
         let id = CameraId { name: Arc::from(c.name.as_str()), sensor_id: c.sensor_id };
-        let detecting = if opts.from_frames { Detecting::Frames(Box::new(super::CameraPath::for_camera(&cfg, c, ids.clone())?)) } else { Detecting::Recorded(Tracker::new(cfg.tracker.clone(), ids.clone())) };
+        let detecting = if opts.from_frames {
+            Detecting::Frames(Box::new(super::CameraPath::for_camera(&cfg, c, ids.clone())?))
+        } else {
+            Detecting::Recorded(Tracker::new(cfg.tracker.clone(), ids.clone()))
+        };
         cameras.insert(
             c.name.clone(),
             CameraReplay {
@@ -204,12 +226,20 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
     // The recording's monotonic origin, here: every duration between two recorded instants is
     // the same number of nanoseconds as it was.
     let epoch = Instant::now() + Duration::from_secs(3600);
-    let at = |ns: i64| if ns >= 0 { epoch + Duration::from_nanos(ns as u64) } else { epoch - Duration::from_nanos(ns.unsigned_abs()) };
+    let at = |ns: i64| {
+        if ns >= 0 {
+            epoch + Duration::from_nanos(ns as u64)
+        } else {
+            epoch - Duration::from_nanos(ns.unsigned_abs())
+        }
+    };
     let mut pcap = match &opts.pcap {
         Some(p) => Some(v2x::pcap::PcapWriter::create(p)?),
         None => None,
     };
-    let source = v2x::framing::GnSource::new(emit_cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, emit_cfg.pole).with_position_accuracy_m(emit_cfg.pole.semi_major_m);
+    let source =
+        v2x::framing::GnSource::new(emit_cfg.station_id, v2x::cam::station_type::ROAD_SIDE_UNIT, emit_cfg.pole)
+            .with_position_accuracy_m(emit_cfg.pole.semi_major_m);
     let mut report = ReplayReport { recorded: recorded.len(), ..Default::default() };
     let mut next = 0;
     for cycle in &cycles {
@@ -217,9 +247,18 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
             let f = &frames[next];
             next += 1;
             let Some(cam) = cameras.get_mut(&f.camera) else {
-                return Err(anyhow!("{}: frame {} of camera '{}', which the config does not have", path.display(), f.frame, f.camera));
+                return Err(anyhow!(
+                    "{}: frame {} of camera '{}', which the config does not have",
+                    path.display(),
+                    f.frame,
+                    f.camera
+                ));
             };
-            let captured = CaptureTime { mono: at(f.mono_ns), utc: SystemTime::UNIX_EPOCH + Duration::from_nanos(f.utc_ns), stream_us: f.stream_us };
+            let captured = CaptureTime {
+                mono: at(f.mono_ns),
+                utc: SystemTime::UNIX_EPOCH + Duration::from_nanos(f.utc_ns),
+                stream_us: f.stream_us,
+            };
             cam.detections.clear();
             cam.detections.extend(f.detections.iter().map(Detection::from));
             let tracks: &[TrackState] = match &mut cam.detecting {

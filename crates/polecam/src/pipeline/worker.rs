@@ -15,13 +15,13 @@ use crate::capture::{self, FramePool};
 use crate::config::{Camera, Config};
 use crate::emit::ObjectTable;
 use crate::geometry::Projector;
-use crate::telemetry::health::CameraHandle;
 use crate::merge::MergeGate;
-use crate::telemetry::live::{LiveCamera, LIVE_MAX_WIDTH};
 use crate::output::{annotate_and_write, draw_overlay, LabelRect, ObjectsSender};
 use crate::privacy::{self, Privacy};
-use crate::record::Recorder;
 use crate::queue::PopError;
+use crate::record::Recorder;
+use crate::telemetry::health::CameraHandle;
+use crate::telemetry::live::{LiveCamera, LIVE_MAX_WIDTH};
 use crate::telemetry::samples::Stage;
 use crate::track::IdAllocator;
 use crate::types::{Frame, RoadObject};
@@ -68,14 +68,31 @@ struct PrivacyBuffers {
 /// Loads the model and runs the camera path until its queue closes or `stop` is set.
 pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> anyhow::Result<()> {
     let path = CameraPath::for_camera(&ctx.cfg, &ctx.camera, ctx.ids.clone())?;
-    tracing::info!("camera '{}': {} ({})", ctx.camera.name, path.providers().summary(), path.detector().model_path.display());
+    tracing::info!(
+        "camera '{}': {} ({})",
+        ctx.camera.name,
+        path.providers().summary(),
+        path.detector().model_path.display()
+    );
     *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
     let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
-    let projector = Projector::new(ctx.handle.id.clone(), ctx.camera.calibration.clone(), ctx.camera.heading_deg, &ctx.cfg.geometry, horizon);
+    let projector = Projector::new(
+        ctx.handle.id.clone(),
+        ctx.camera.calibration.clone(),
+        ctx.camera.heading_deg,
+        &ctx.cfg.geometry,
+        horizon,
+    );
     if let Some(w) = projector.calibration().ground_warning() {
         tracing::warn!("camera '{}': {w}", ctx.camera.name);
     }
-    tracing::info!("camera '{}': {} ground model, {:?} estimator, objects reported up to {:.0} m", ctx.camera.name, projector.ground().name(), ctx.cfg.geometry.speed_estimator, projector.max_report_range_m());
+    tracing::info!(
+        "camera '{}': {} ground model, {:?} estimator, objects reported up to {:.0} m",
+        ctx.camera.name,
+        projector.ground().name(),
+        ctx.cfg.geometry.speed_estimator,
+        projector.max_report_range_m()
+    );
     let mut w = Worker {
         ctx,
         path,
@@ -145,23 +162,36 @@ impl Worker {
         }
         let live = self.ctx.live.as_ref().filter(|l| l.wants_frame(t_end));
         let record_image = self.ctx.recorder.as_ref().filter(|r| {
-            r.config.image_hz > 0.0 && self.last_image_us.is_none_or(|last| (frame.captured.stream_us - last) as f64 >= 1e6 / r.config.image_hz)
+            r.config.image_hz > 0.0
+                && self
+                    .last_image_us
+                    .is_none_or(|last| (frame.captured.stream_us - last) as f64 >= 1e6 / r.config.image_hz)
         });
         // Pixels leave the process below: people and plates are masked first (privacy.rs).
         let t_mask = Instant::now();
-        if (live.is_some() || record_image.is_some() || self.ctx.annotate.is_some()) && self.ctx.cfg.privacy == Privacy::Mask {
+        if (live.is_some() || record_image.is_some() || self.ctx.annotate.is_some())
+            && self.ctx.cfg.privacy == Privacy::Mask
+        {
             let p = &mut self.privacy;
             let r = self.ctx.camera.roi.rect();
             let road = opencv::core::Rect::new(r.x as i32, r.y as i32, r.width as i32, r.height as i32);
             if let Err(e) = privacy::mask(&mut frame.image, self.path.mask_detections(), Some(road), &mut p.rects) {
                 // Never an unmasked image: without the mask this frame's pixels stay in.
-                tracing::warn!("camera '{name}': frame {}: masking failed ({e}); its image is not shown or recorded", frame.index);
+                tracing::warn!(
+                    "camera '{name}': frame {}: masking failed ({e}); its image is not shown or recorded",
+                    frame.index
+                );
                 return Ok(frame.image);
             }
         }
         if let Some(r) = record_image {
             self.last_image_us = Some(frame.captured.stream_us);
-            match self.privacy.encode(&frame.image, r.config.image_max_width, r.config.jpeg_quality, r.config.image_format) {
+            match self.privacy.encode(
+                &frame.image,
+                r.config.image_max_width,
+                r.config.jpeg_quality,
+                r.config.image_format,
+            ) {
                 Ok(jpeg) => r.image(&handle.id.name, frame.captured, jpeg),
                 Err(e) => tracing::warn!("camera '{name}': recorded frame {}: {e}", frame.index),
             }
@@ -169,12 +199,29 @@ impl Worker {
             r.worker_time(t_mask.elapsed());
         }
         if let Some(live) = live {
-            if let Err(e) = self.live_buffers.render(&frame.image, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels, live) {
+            if let Err(e) = self.live_buffers.render(
+                &frame.image,
+                frame.index,
+                &self.ctx.camera.roi,
+                self.projector.calibration(),
+                &self.objects,
+                &mut self.labels,
+                live,
+            ) {
                 tracing::warn!("camera '{name}': live view frame {}: {e}", frame.index);
             }
         }
         if let Some(dir) = &self.ctx.annotate {
-            if let Err(e) = annotate_and_write(&mut frame.image, dir, name, frame.index, &self.ctx.camera.roi, self.projector.calibration(), &self.objects, &mut self.labels) {
+            if let Err(e) = annotate_and_write(
+                &mut frame.image,
+                dir,
+                name,
+                frame.index,
+                &self.ctx.camera.roi,
+                self.projector.calibration(),
+                &self.objects,
+                &mut self.labels,
+            ) {
                 tracing::warn!("camera '{name}': annotate frame {}: {e}", frame.index);
             }
         }
@@ -195,7 +242,13 @@ impl Worker {
 
 impl PrivacyBuffers {
     /// The (masked) frame as the recording keeps it: at most `max_width` wide, JPEG or PNG.
-    fn encode(&mut self, image: &opencv::core::Mat, max_width: u32, quality: i32, format: crate::record::ImageFormat) -> opencv::Result<Vec<u8>> {
+    fn encode(
+        &mut self,
+        image: &opencv::core::Mat,
+        max_width: u32,
+        quality: i32,
+        format: crate::record::ImageFormat,
+    ) -> opencv::Result<Vec<u8>> {
         use opencv::{imgcodecs, imgproc};
         let src = if image.cols() > max_width as i32 {
             let scale = max_width as f64 / image.cols() as f64;
@@ -225,14 +278,30 @@ struct LiveBuffers {
 impl LiveBuffers {
     /// Renders a frame's overlay into the live view (downscaled, JPEG).
     #[allow(clippy::too_many_arguments)]
-    fn render(&mut self, image: &opencv::core::Mat, index: u64, roi: &crate::roi::RoiConfig, calibration: &crate::geometry::Calibration, objects: &[RoadObject], labels: &mut Vec<LabelRect>, live: &LiveCamera) -> opencv::Result<()> {
+    fn render(
+        &mut self,
+        image: &opencv::core::Mat,
+        index: u64,
+        roi: &crate::roi::RoiConfig,
+        calibration: &crate::geometry::Calibration,
+        objects: &[RoadObject],
+        labels: &mut Vec<LabelRect>,
+        live: &LiveCamera,
+    ) -> opencv::Result<()> {
         use opencv::{imgcodecs, imgproc};
         let t0 = Instant::now();
         image.copy_to(&mut self.overlay)?;
         draw_overlay(&mut self.overlay, roi, calibration, objects, labels)?;
         let src = if self.overlay.cols() > LIVE_MAX_WIDTH {
             let scale = LIVE_MAX_WIDTH as f64 / self.overlay.cols() as f64;
-            imgproc::resize(&self.overlay, &mut self.small, opencv::core::Size::new(0, 0), scale, scale, imgproc::INTER_AREA)?;
+            imgproc::resize(
+                &self.overlay,
+                &mut self.small,
+                opencv::core::Size::new(0, 0),
+                scale,
+                scale,
+                imgproc::INTER_AREA,
+            )?;
             &self.small
         } else {
             &self.overlay

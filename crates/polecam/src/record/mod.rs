@@ -99,7 +99,14 @@ fn d_queue_messages() -> usize {
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { path: None, image_hz: d_image_hz(), image_max_width: d_image_max_width(), jpeg_quality: d_jpeg_quality(), image_format: ImageFormat::Jpeg, queue_messages: d_queue_messages() }
+        Self {
+            path: None,
+            image_hz: d_image_hz(),
+            image_max_width: d_image_max_width(),
+            jpeg_quality: d_jpeg_quality(),
+            image_format: ImageFormat::Jpeg,
+            queue_messages: d_queue_messages(),
+        }
     }
 }
 
@@ -185,13 +192,24 @@ pub struct RecordedDetection {
 
 impl From<&Detection> for RecordedDetection {
     fn from(d: &Detection) -> Self {
-        Self { x1: d.bbox.x1, y1: d.bbox.y1, x2: d.bbox.x2, y2: d.bbox.y2, confidence: d.confidence, class_id: d.class_id }
+        Self {
+            x1: d.bbox.x1,
+            y1: d.bbox.y1,
+            x2: d.bbox.x2,
+            y2: d.bbox.y2,
+            confidence: d.confidence,
+            class_id: d.class_id,
+        }
     }
 }
 
 impl From<&RecordedDetection> for Detection {
     fn from(d: &RecordedDetection) -> Self {
-        Detection { bbox: crate::types::BBox { x1: d.x1, y1: d.y1, x2: d.x2, y2: d.y2 }, confidence: d.confidence, class_id: d.class_id }
+        Detection {
+            bbox: crate::types::BBox { x1: d.x1, y1: d.y1, x2: d.x2, y2: d.y2 },
+            confidence: d.confidence,
+            class_id: d.class_id,
+        }
     }
 }
 
@@ -224,8 +242,11 @@ impl Recorder {
     pub fn create(path: &Path, config: RecordConfig, mut session: Session) -> anyhow::Result<RecordingFile> {
         let epoch = Instant::now();
         session.epoch_utc_ns = utc_ns(SystemTime::now());
-        let first: v2x::recording::Job = Box::new(move |sink: &mut McapSink| sink.json(topics::SESSION, "polecam.Session", session.epoch_utc_ns, session.epoch_utc_ns, &session));
-        let thread = RecordingThread::create(path, "polecam", config.queue_messages, first).map_err(|e| anyhow::anyhow!("--record {e}"))?;
+        let first: v2x::recording::Job = Box::new(move |sink: &mut McapSink| {
+            sink.json(topics::SESSION, "polecam.Session", session.epoch_utc_ns, session.epoch_utc_ns, &session)
+        });
+        let thread = RecordingThread::create(path, "polecam", config.queue_messages, first)
+            .map_err(|e| anyhow::anyhow!("--record {e}"))?;
         let recorder = Recorder { handle: thread.handle().clone(), epoch, config };
         Ok(RecordingFile { thread, recorder })
     }
@@ -249,7 +270,16 @@ impl Recorder {
 
     /// One frame: its detections (for replay and the annotations) and its road objects.
     #[allow(clippy::too_many_arguments)]
-    pub fn frame(&self, camera: &str, frame: u64, landing: u64, captured: CaptureTime, size: (u32, u32), detections: &[Detection], objects: &[RoadObject]) {
+    pub fn frame(
+        &self,
+        camera: &str,
+        frame: u64,
+        landing: u64,
+        captured: CaptureTime,
+        size: (u32, u32),
+        detections: &[Detection],
+        objects: &[RoadObject],
+    ) {
         let record = FrameDetections {
             camera: camera.to_string(),
             frame,
@@ -278,7 +308,13 @@ impl Recorder {
         let stats = self.handle.stats.clone();
         self.handle.submit(Box::new(move |sink: &mut McapSink| {
             let data = base64::engine::general_purpose::STANDARD.encode(&jpeg);
-            let n = sink.json(&topics::image(&camera), "foxglove.CompressedImage", t, utc_ns(SystemTime::now()), &serde_json::json!({ "timestamp": stamp(t), "frame_id": &*camera, "data": data, "format": format }))?;
+            let n = sink.json(
+                &topics::image(&camera),
+                "foxglove.CompressedImage",
+                t,
+                utc_ns(SystemTime::now()),
+                &serde_json::json!({ "timestamp": stamp(t), "frame_id": &*camera, "data": data, "format": format }),
+            )?;
             stats.images.fetch_add(1, Ordering::Relaxed);
             Ok(n)
         }));
@@ -286,13 +322,25 @@ impl Recorder {
 
     /// One CPM cycle: its clock, the landing it saw, and what it built (no segments: withheld).
     pub fn cycle(&self, now: Instant, sent: SystemTime, built: &BuiltCycle, json: &[u8]) {
-        let record = CpmCycle { now_mono_ns: self.mono_ns(now), landing: built.landing, segments: built.segments.len(), sent_utc_ns: utc_ns(sent) };
+        let record = CpmCycle {
+            now_mono_ns: self.mono_ns(now),
+            landing: built.landing,
+            segments: built.segments.len(),
+            sent_utc_ns: utc_ns(sent),
+        };
         let (reference_ns, segments, json) = (utc_ns(built.reference.utc), built.segments.clone(), json.to_vec());
         self.handle.submit(Box::new(move |sink: &mut McapSink| {
             let mut n = sink.json(topics::CPM_CYCLE, "polecam.CpmCycle", reference_ns, record.sent_utc_ns, &record)?;
             for s in &segments {
                 // The CPM exactly as sent (UPER, TS 103 324 V2.1.1), its schema the ETSI module's type.
-                n += sink.write(topics::CPM, "etsi.CPM-PDU-Descriptions.CollectivePerceptionMessage", "etsi-uper", reference_ns, record.sent_utc_ns, s)?;
+                n += sink.write(
+                    topics::CPM,
+                    "etsi.CPM-PDU-Descriptions.CollectivePerceptionMessage",
+                    "etsi-uper",
+                    reference_ns,
+                    record.sent_utc_ns,
+                    s,
+                )?;
             }
             if !json.is_empty() {
                 n += sink.write(topics::CPM_JSON, "polecam.Cpm", "json", reference_ns, record.sent_utc_ns, &json)?;
@@ -303,7 +351,9 @@ impl Recorder {
 
     pub fn health(&self, json: String) {
         let t = utc_ns(SystemTime::now());
-        self.handle.submit(Box::new(move |sink: &mut McapSink| sink.write(topics::HEALTH, "polecam.Health", "json", t, t, json.as_bytes())));
+        self.handle.submit(Box::new(move |sink: &mut McapSink| {
+            sink.write(topics::HEALTH, "polecam.Health", "json", t, t, json.as_bytes())
+        }));
     }
 }
 

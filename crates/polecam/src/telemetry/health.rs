@@ -68,7 +68,6 @@ fn d_stale_ms() -> u64 {
     1_000
 }
 
-
 pub struct Health {
     pub cameras: Vec<CameraHandle>,
     pub emit: Arc<Mutex<EmitStats>>,
@@ -97,7 +96,15 @@ pub struct CameraHandle {
 
 impl CameraHandle {
     pub fn new(id: CameraId, queue: Arc<DropOldestQueue<Frame>>, capture: Arc<CaptureStats>) -> Self {
-        Self { id, queue, capture, times: Default::default(), providers: Default::default(), input_size: Default::default(), tracks_alive: Default::default() }
+        Self {
+            id,
+            queue,
+            capture,
+            times: Default::default(),
+            providers: Default::default(),
+            input_size: Default::default(),
+            tracks_alive: Default::default(),
+        }
     }
 
     pub fn name(&self) -> &str {
@@ -136,8 +143,23 @@ pub fn spawn_watchdog(cameras: &[CameraHandle], stop: Arc<AtomicBool>) -> std::i
 }
 
 impl Health {
-    pub fn new(cameras: Vec<CameraHandle>, emit: Arc<Mutex<EmitStats>>, link: Option<Arc<v2x::link::LinkStats>>, table: Arc<ObjectTable>, stale_after: Duration) -> Self {
-        Self { cameras, emit, link, table, stale_after, started: Instant::now(), last_send_errors: Mutex::new((0, Instant::now())), mqtt: None }
+    pub fn new(
+        cameras: Vec<CameraHandle>,
+        emit: Arc<Mutex<EmitStats>>,
+        link: Option<Arc<v2x::link::LinkStats>>,
+        table: Arc<ObjectTable>,
+        stale_after: Duration,
+    ) -> Self {
+        Self {
+            cameras,
+            emit,
+            link,
+            table,
+            stale_after,
+            started: Instant::now(),
+            last_send_errors: Mutex::new((0, Instant::now())),
+            mqtt: None,
+        }
     }
 
     pub fn with_mqtt(mut self, stats: Arc<v2x::mqtt::MqttStats>) -> Self {
@@ -176,7 +198,9 @@ impl Health {
         }
         let now = Instant::now();
         match self.table.newest_capture() {
-            Some(t) if t.age(now) > self.stale_after => reasons.push(format!("no frame for {:.1} s: CPMs carry no objects", t.age(now).as_secs_f64())),
+            Some(t) if t.age(now) > self.stale_after => {
+                reasons.push(format!("no frame for {:.1} s: CPMs carry no objects", t.age(now).as_secs_f64()))
+            }
             None if now.duration_since(self.started) > self.stale_after => reasons.push("no frame yet".into()),
             _ => {}
         }
@@ -187,7 +211,11 @@ impl Health {
                 *last = (errors, now);
             }
             if last.0 > 0 && now.duration_since(last.1) < Duration::from_secs(5) {
-                reasons.push(format!("OBU: {} send errors, the latest {:.1} s ago", last.0, now.duration_since(last.1).as_secs_f64()));
+                reasons.push(format!(
+                    "OBU: {} send errors, the latest {:.1} s ago",
+                    last.0,
+                    now.duration_since(last.1).as_secs_f64()
+                ));
             }
         }
         if let Some(m) = &self.mqtt {
@@ -209,7 +237,9 @@ impl Health {
         let queue_depth: Family<L, Gauge> = Family::default();
         let tracks: Family<L, Gauge> = Family::default();
         let provider: Family<L, Gauge> = Family::default();
-        let stage: Family<L, Histogram> = Family::new_with_constructor(|| Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter()));
+        let stage: Family<L, Histogram> = Family::new_with_constructor(|| {
+            Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter())
+        });
         for c in &self.cameras {
             let l = vec![("camera".to_string(), c.name().to_string())];
             frames.get_or_create(&l).inc_by(c.capture.frames_read.load(Ordering::Relaxed));
@@ -220,14 +250,22 @@ impl Health {
             let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
             processed.get_or_create(&l).inc_by(t.frames);
             for s in Stage::ALL {
-                let h = stage.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("stage".to_string(), s.name().to_string())]);
+                let h = stage.get_or_create(&vec![
+                    ("camera".to_string(), c.name().to_string()),
+                    ("stage".to_string(), s.name().to_string()),
+                ]);
                 for v in t.get(s).values() {
                     h.observe(v);
                 }
             }
             drop(t);
             if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
-                provider.get_or_create(&vec![("camera".to_string(), c.name().to_string()), ("provider".to_string(), p.active.clone())]).set(1);
+                provider
+                    .get_or_create(&vec![
+                        ("camera".to_string(), c.name().to_string()),
+                        ("provider".to_string(), p.active.clone()),
+                    ])
+                    .set(1);
             }
         }
         r.register("frames_read", "Frames read from the camera source", frames);
@@ -268,7 +306,11 @@ impl Health {
             r.register("mqtt_connected", "1 while the broker link is up", connected);
             for (name, help, v) in [
                 ("mqtt_published", "Messages written to the broker", m.published.load(Relaxed)),
-                ("mqtt_dropped", "Messages dropped from the full outgoing buffer while the broker was away", m.dropped.load(Relaxed)),
+                (
+                    "mqtt_dropped",
+                    "Messages dropped from the full outgoing buffer while the broker was away",
+                    m.dropped.load(Relaxed),
+                ),
                 ("mqtt_connects", "Successful broker connects (more than one = reconnects)", m.connects.load(Relaxed)),
                 ("mqtt_connection_errors", "Failed or lost broker connections", m.connection_errors.load(Relaxed)),
             ] {
@@ -294,7 +336,13 @@ mod tests {
         let old = CaptureTime::now().earlier(Duration::from_secs(3));
         let o = RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, 5, 20.0, Some(-10.0), 90.0, old);
         table.update_frame(old, &[o]);
-        let h = Health::new(vec![], Arc::new(Mutex::new(EmitStats::default())), None, table.clone(), Duration::from_secs(1));
+        let h = Health::new(
+            vec![],
+            Arc::new(Mutex::new(EmitStats::default())),
+            None,
+            table.clone(),
+            Duration::from_secs(1),
+        );
         let (ok, reasons) = h.evaluate();
         assert!(!ok && reasons.iter().any(|r| r.contains("no frame for 3.0 s")), "{reasons:?}");
         // The CPM of this cycle carries no stale object.

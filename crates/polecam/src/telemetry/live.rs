@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use serde_json::json;
 
 use crate::emit::CameraGeometry;
-use crate::telemetry::health::Health;
 use crate::output::object_json;
+use crate::telemetry::health::Health;
 use crate::telemetry::samples::Samples;
 
 /// Live frames a second per camera, at most.
@@ -104,7 +104,11 @@ impl Live {
             .map(|o| {
                 let mut j = object_json(o);
                 // East/North from the pole, as in the CPM.
-                let offset = self.sensors.iter().find(|(_, g)| g.sensor_id == o.camera.sensor_id).map_or((0.0, 0.0), |(_, g)| g.origin_offset_m);
+                let offset = self
+                    .sensors
+                    .iter()
+                    .find(|(_, g)| g.sensor_id == o.camera.sensor_id)
+                    .map_or((0.0, 0.0), |(_, g)| g.origin_offset_m);
                 if let Some(m) = j.as_object_mut() {
                     m.insert("age_ms".into(), json!(o.captured.age(now).as_millis() as u64));
                     m.insert("east_m".into(), json!(((o.east_m + offset.0) * 100.0).round() / 100.0));
@@ -155,10 +159,15 @@ impl Live {
 /// constant time, so that the answer's timing does not give the token away byte by byte.
 fn authorised(req: &tiny_http::Request, token: Option<&str>) -> bool {
     let Some(token) = token else { return true };
-    let same = |given: &str| given.len() == token.len() && given.bytes().zip(token.bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0;
+    let same = |given: &str| {
+        given.len() == token.len() && given.bytes().zip(token.bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
+    };
     let query = req.url().split_once('?').map_or("", |(_, q)| q);
     let in_query = query.split('&').any(|kv| kv.strip_prefix("token=").is_some_and(same));
-    let in_header = req.headers().iter().any(|h| h.field.equiv("Authorization") && h.value.as_str().strip_prefix("Bearer ").is_some_and(same));
+    let in_header = req
+        .headers()
+        .iter()
+        .any(|h| h.field.equiv("Authorization") && h.value.as_str().strip_prefix("Bearer ").is_some_and(same));
     in_query || in_header
 }
 
@@ -185,22 +194,40 @@ fn stream(req: tiny_http::Request, cam: Arc<LiveCamera>) {
         let Some((g, jpeg, index)) = cam.next_frame(seen, Duration::from_secs(2)) else { continue };
         seen = g;
         // The frame's index lets a client match the picture to the recording's detections.
-        let part = format!("--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\nX-Frame-Index: {index}\r\n\r\n", jpeg.len());
-        if w.write_all(part.as_bytes()).and_then(|_| w.write_all(&jpeg)).and_then(|_| w.write_all(b"\r\n")).and_then(|_| w.flush()).is_err() {
+        let part = format!(
+            "--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\nX-Frame-Index: {index}\r\n\r\n",
+            jpeg.len()
+        );
+        if w.write_all(part.as_bytes())
+            .and_then(|_| w.write_all(&jpeg))
+            .and_then(|_| w.write_all(b"\r\n"))
+            .and_then(|_| w.flush())
+            .is_err()
+        {
             return;
         }
     }
 }
 
 /// Serves /health, /metrics and (with `live`) the live view on `addr` from a background thread.
-pub fn serve(addr: &str, health: Arc<Health>, live: Option<Arc<Live>>, token: Option<String>) -> anyhow::Result<std::thread::JoinHandle<()>> {
+pub fn serve(
+    addr: &str,
+    health: Arc<Health>,
+    live: Option<Arc<Live>>,
+    token: Option<String>,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let server = tiny_http::Server::http(addr).map_err(|e| anyhow::anyhow!("telemetry.listen {addr}: {e}"))?;
     tracing::info!("health, metrics and the live view on http://{}/live", server.server_addr());
     Ok(std::thread::Builder::new().name("telemetry".into()).spawn(move || {
         for req in server.incoming_requests() {
             let url = req.url().split('?').next().unwrap_or("").to_string();
             if url.starts_with("/live") && !authorised(&req, token.as_deref()) {
-                let _ = req.respond(tiny_http::Response::from_string("the live view needs the token (?token= or Authorization: Bearer)").with_status_code(401));
+                let _ = req.respond(
+                    tiny_http::Response::from_string(
+                        "the live view needs the token (?token= or Authorization: Bearer)",
+                    )
+                    .with_status_code(401),
+                );
                 continue;
             }
             let resp = match (url.as_str(), &live) {
@@ -209,15 +236,22 @@ pub fn serve(addr: &str, health: Arc<Health>, live: Option<Arc<Live>>, token: Op
                     let body = json!({"status": if ok { "ok" } else { "degraded" }, "reasons": reasons}).to_string();
                     tiny_http::Response::from_string(body).with_status_code(if ok { 200 } else { 503 })
                 }
-                ("/metrics", _) => tiny_http::Response::from_string(health.metrics()).with_header(header("Content-Type", crate::telemetry::health::METRICS_CONTENT_TYPE)),
-                ("/live", Some(_)) => tiny_http::Response::from_string(PAGE).with_header(header("Content-Type", "text/html; charset=utf-8")),
-                ("/live/state.json", Some(l)) => tiny_http::Response::from_string(l.state(&health).to_string()).with_header(header("Content-Type", "application/json")),
+                ("/metrics", _) => tiny_http::Response::from_string(health.metrics())
+                    .with_header(header("Content-Type", crate::telemetry::health::METRICS_CONTENT_TYPE)),
+                ("/live", Some(_)) => tiny_http::Response::from_string(PAGE)
+                    .with_header(header("Content-Type", "text/html; charset=utf-8")),
+                ("/live/state.json", Some(l)) => tiny_http::Response::from_string(l.state(&health).to_string())
+                    .with_header(header("Content-Type", "application/json")),
                 (u, Some(l)) if u.starts_with("/live/camera/") && u.ends_with(".mjpg") => {
                     let name = &u["/live/camera/".len()..u.len() - ".mjpg".len()];
                     match l.cameras.iter().find(|c| c.name == name) {
                         Some(cam) if cam.viewers.fetch_add(1, Ordering::Relaxed) < MAX_VIEWERS => {
                             let (cam, count) = (cam.clone(), cam.clone());
-                            if std::thread::Builder::new().name(format!("live-{name}")).spawn(move || stream(req, cam)).is_err() {
+                            if std::thread::Builder::new()
+                                .name(format!("live-{name}"))
+                                .spawn(move || stream(req, cam))
+                                .is_err()
+                            {
                                 count.viewers.fetch_sub(1, Ordering::Relaxed);
                                 tracing::warn!("live view: no thread for another viewer");
                             }

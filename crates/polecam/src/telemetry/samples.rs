@@ -18,7 +18,8 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 6] = [Stage::Capture, Stage::Roi, Stage::Inference, Stage::Decode, Stage::Track, Stage::Project];
+    pub const ALL: [Stage; 6] =
+        [Stage::Capture, Stage::Roi, Stage::Inference, Stage::Decode, Stage::Track, Stage::Project];
     pub fn name(self) -> &'static str {
         match self {
             Stage::Capture => "capture",

@@ -21,7 +21,16 @@ pub struct KalmanBox {
 /// The standard deviations of (cx, cy, a, h, vcx, vcy, va, vh) for a box of height `h`, with
 /// the position and velocity terms scaled by `pos` and `vel` (deep_sort's weights).
 fn stds(h: f64, pos: f64, vel: f64) -> V8 {
-    V8::from_column_slice(&[pos * STD_POSITION * h, pos * STD_POSITION * h, 1e-2, pos * STD_POSITION * h, vel * STD_VELOCITY * h, vel * STD_VELOCITY * h, 1e-5, vel * STD_VELOCITY * h])
+    V8::from_column_slice(&[
+        pos * STD_POSITION * h,
+        pos * STD_POSITION * h,
+        1e-2,
+        pos * STD_POSITION * h,
+        vel * STD_VELOCITY * h,
+        vel * STD_VELOCITY * h,
+        1e-5,
+        vel * STD_VELOCITY * h,
+    ])
 }
 
 impl KalmanBox {

@@ -147,7 +147,12 @@ impl Track {
     fn bbox(&self) -> BBox {
         let [cx, cy, a, h] = self.kf.measurement();
         let w = a * h;
-        BBox { x1: (cx - w / 2.0) as f32, y1: (cy - h / 2.0) as f32, x2: (cx + w / 2.0) as f32, y2: (cy + h / 2.0) as f32 }
+        BBox {
+            x1: (cx - w / 2.0) as f32,
+            y1: (cy - h / 2.0) as f32,
+            x2: (cx + w / 2.0) as f32,
+            y2: (cy + h / 2.0) as f32,
+        }
     }
 }
 
@@ -167,7 +172,14 @@ pub struct Tracker {
 
 impl Tracker {
     pub fn new(cfg: TrackerConfig, ids: Arc<Mutex<IdAllocator>>) -> Self {
-        Self { cfg, ids, tracks: Vec::with_capacity(64), pairs: Vec::with_capacity(256), det_used: Vec::new(), track_used: Vec::new() }
+        Self {
+            cfg,
+            ids,
+            tracks: Vec::with_capacity(64),
+            pairs: Vec::with_capacity(256),
+            det_used: Vec::new(),
+            track_used: Vec::new(),
+        }
     }
 
     /// Number of tracks held (tentative, confirmed and coasting): the soak test watches it.
@@ -254,7 +266,13 @@ impl Tracker {
         }
     }
 
-    fn associate(&mut self, dets: &[Detection], det_ok: impl Fn(&Detection) -> bool, track_ok: impl Fn(&Track) -> bool, min_iou: f32) {
+    fn associate(
+        &mut self,
+        dets: &[Detection],
+        det_ok: impl Fn(&Detection) -> bool,
+        track_ok: impl Fn(&Track) -> bool,
+        min_iou: f32,
+    ) {
         self.pairs.clear();
         for (ti, t) in self.tracks.iter().enumerate() {
             if self.track_used[ti] || !track_ok(t) {

@@ -133,7 +133,12 @@ pub struct ModeratorSection {
 impl Default for CampaignConfig {
     fn default() -> Self {
         Self {
-            scenario: ScenarioSection { duration_s: 20.0, tau_cross_s: 5.0, false_stop_margin_s: 2.0, zod_length_m: 50.0 },
+            scenario: ScenarioSection {
+                duration_s: 20.0,
+                tau_cross_s: 5.0,
+                false_stop_margin_s: 2.0,
+                zod_length_m: 50.0,
+            },
             traffic: TrafficSection {
                 speed_limit_kmh: 80.0,
                 road_users: [1, 6],
@@ -148,7 +153,13 @@ impl Default for CampaignConfig {
                 specific_power_w_per_kg: [15.0, 40.0],
                 cyclist_accel_mps2: 1.0,
             },
-            v2x: V2xSection { penetration: [0.0, 1.0], cam_hz: [1.0, 10.0], loss: [0.0, 0.5], position_confidence_m: 1.0, speed_confidence_mps: 0.2 },
+            v2x: V2xSection {
+                penetration: [0.0, 1.0],
+                cam_hz: [1.0, 10.0],
+                loss: [0.0, 0.5],
+                position_confidence_m: 1.0,
+                speed_confidence_mps: 0.2,
+            },
             pole: PoleSection {
                 position_m: -20.0,
                 camera_range_m: 220.0,
@@ -238,7 +249,11 @@ impl CampaignConfig {
         range("pole.direction_min_speed_mps", [self.pole.direction_min_speed_mps; 2], 0.0, 70.0)?;
         range("pole.confirm_track_s", [self.pole.confirm_track_s; 2], 0.0, 5.0)?;
         range("pole.confirm_within_m", [self.pole.confirm_within_m; 2], 0.0, 1000.0)?;
-        for (k, p) in [("pole.p_occlusion", self.pole.p_occlusion), ("pole.p_id_switch", self.pole.p_id_switch), ("pole.outlier_rate", self.pole.outlier_rate)] {
+        for (k, p) in [
+            ("pole.p_occlusion", self.pole.p_occlusion),
+            ("pole.p_id_switch", self.pole.p_id_switch),
+            ("pole.outlier_rate", self.pole.outlier_rate),
+        ] {
             range(k, [p; 2], 0.0, 1.0)?;
         }
         if !(t.road_users[0] >= 1 && t.road_users[0] <= t.road_users[1] && t.road_users[1] <= 20) {
@@ -248,11 +263,20 @@ impl CampaignConfig {
             return Err(format!("key `merge.requests` = {:?}: needs min <= max <= 10", self.merge.requests));
         }
         range("merge.duration_s", self.merge.duration_s, 0.1, self.scenario.duration_s)?;
-        if !(self.scenario.duration_s > 1.0 && self.scenario.tau_cross_s > 0.0 && self.pole.cpm_hz > 0.0 && self.pole.cpm_hz <= 10.0) {
-            return Err("keys `scenario.duration_s` > 1, `scenario.tau_cross_s` > 0, `pole.cpm_hz` in (0, 10] needed".into());
+        if !(self.scenario.duration_s > 1.0
+            && self.scenario.tau_cross_s > 0.0
+            && self.pole.cpm_hz > 0.0
+            && self.pole.cpm_hz <= 10.0)
+        {
+            return Err(
+                "keys `scenario.duration_s` > 1, `scenario.tau_cross_s` > 0, `pole.cpm_hz` in (0, 10] needed".into()
+            );
         }
         if t.kind_weights.iter().any(|w| !(*w >= 0.0)) || t.kind_weights.iter().sum::<f64>() <= 0.0 {
-            return Err(format!("key `traffic.kind_weights` = {:?}: needs non-negative weights, not all 0", t.kind_weights));
+            return Err(format!(
+                "key `traffic.kind_weights` = {:?}: needs non-negative weights, not all 0",
+                t.kind_weights
+            ));
         }
         Ok(())
     }
@@ -260,7 +284,10 @@ impl CampaignConfig {
     /// The robot's config: the campaign's map plus the `[moderator]` overrides.
     pub fn robot_config(&self) -> anyhow::Result<RobotConfig> {
         let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
-        let (w, e) = (frame.to_wgs84(-SCENE_HALF_LENGTH_M - 100.0, ROAD_NORTH_M), frame.to_wgs84(SCENE_HALF_LENGTH_M + 100.0, ROAD_NORTH_M));
+        let (w, e) = (
+            frame.to_wgs84(-SCENE_HALF_LENGTH_M - 100.0, ROAD_NORTH_M),
+            frame.to_wgs84(SCENE_HALF_LENGTH_M + 100.0, ROAD_NORTH_M),
+        );
         let mut text = format!(
             "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:9\"\nsend = \"udp://127.0.0.1:9\"\n[map]\nrobot = [{}, {}]\nroad = [[{:.9}, {:.9}], [{:.9}, {:.9}]]\nzod_length_m = {}\n[cam]\nenabled = false\n[repeater]\nenabled = false\n",
             ORIGIN.0, ORIGIN.1, w.0, w.1, e.0, e.1, self.scenario.zod_length_m

@@ -37,20 +37,20 @@
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
+use crate::pole::{pole_cpm, SeenObject};
 use anyhow::{anyhow, Context};
 use serde::{Deserialize, Serialize};
 use v2x::cam::{self, Cam};
 use v2x::cpm::{self, CpmEncoding};
-use crate::pole::{pole_cpm, SeenObject};
 use v2x::framing::{Framing, GnSource, MessageKind};
 use v2x::geo::LocalFrame;
 use v2x::{GeoPosition, TimestampIts};
 
-use moderator::config::RobotConfig;
-use moderator::decision::State;
 use crate::harness::VirtualRobot;
 pub use crate::rng::Rng;
 pub use crate::world::{Kind, Motion, RoadUser};
+use moderator::config::RobotConfig;
+use moderator::decision::State;
 
 /// The robot's standby position for every scenario (any site would do).
 const ORIGIN: (f64, f64) = (52.2670, 10.5210);
@@ -104,7 +104,17 @@ mod tests {
         let s = Scenario {
             index: 0,
             seed: 0,
-            users: vec![RoadUser { id: 1, kind: Kind::Car, direction: 1.0, x0_m: -120.0, appears_s: 0.0, speed_mps: 15.0, motion: Motion::Cruise, cam_hz: None, cam_phase_s: 0.0 }],
+            users: vec![RoadUser {
+                id: 1,
+                kind: Kind::Car,
+                direction: 1.0,
+                x0_m: -120.0,
+                appears_s: 0.0,
+                speed_mps: 15.0,
+                motion: Motion::Cruise,
+                cam_hz: None,
+                cam_phase_s: 0.0,
+            }],
             merges: vec![[1.0, 12.0]],
             penetration: 0.0,
             cam_loss: 0.0,

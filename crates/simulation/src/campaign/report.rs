@@ -74,7 +74,12 @@ pub(super) fn share(num: f64, den: f64) -> Option<f64> {
 }
 
 /// Runs scenarios `0..n` of `seed` on `threads` threads.
-pub fn run_all(cfg: &CampaignConfig, n: u64, seed: u64, threads: usize) -> anyhow::Result<Vec<(Scenario, ScenarioResult)>> {
+pub fn run_all(
+    cfg: &CampaignConfig,
+    n: u64,
+    seed: u64,
+    threads: usize,
+) -> anyhow::Result<Vec<(Scenario, ScenarioResult)>> {
     let robot = cfg.robot_config()?;
     let threads = threads.clamp(1, 64) as u64;
     let parts: Vec<anyhow::Result<Vec<(Scenario, ScenarioResult)>>> = std::thread::scope(|sc| {
@@ -105,12 +110,20 @@ pub fn run_all(cfg: &CampaignConfig, n: u64, seed: u64, threads: usize) -> anyho
 }
 
 /// Scores the results; writes the failing scenarios into `out`/failing.
-pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64, out: Option<&Path>) -> anyhow::Result<CampaignReport> {
+pub fn report(
+    results: &[(Scenario, ScenarioResult)],
+    seed: u64,
+    runtime_s: f64,
+    out: Option<&Path>,
+) -> anyhow::Result<CampaignReport> {
     let within = |r: &ScenarioResult| r.beyond.is_empty() && !r.occlusion;
     let occlusion = |r: &ScenarioResult| r.beyond.is_empty() && r.occlusion;
-    let unsafe_within: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && within(r)).collect();
-    let unsafe_occlusion: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && occlusion(r)).collect();
-    let unsafe_beyond: Vec<&(Scenario, ScenarioResult)> = results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty()).collect();
+    let unsafe_within: Vec<&(Scenario, ScenarioResult)> =
+        results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && within(r)).collect();
+    let unsafe_occlusion: Vec<&(Scenario, ScenarioResult)> =
+        results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && occlusion(r)).collect();
+    let unsafe_beyond: Vec<&(Scenario, ScenarioResult)> =
+        results.iter().filter(|(_, r)| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty()).collect();
     let mut failing = Vec::new();
     if let Some(dir) = out {
         let dir = dir.join("failing");
@@ -128,7 +141,8 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
     let margins: Vec<f64> = results.iter().flat_map(|(_, r)| r.warning_margins_s.iter().copied()).collect();
     // (+ 0.0: an empty float sum is −0.0.)
     let sum = |f: fn(&ScenarioResult) -> f64| results.iter().map(|(_, r)| f(r)).sum::<f64>() + 0.0;
-    let sum_within = |f: fn(&ScenarioResult) -> f64| results.iter().filter(|(_, r)| within(r)).map(|(_, r)| f(r)).sum::<f64>() + 0.0;
+    let sum_within =
+        |f: fn(&ScenarioResult) -> f64| results.iter().filter(|(_, r)| within(r)).map(|(_, r)| f(r)).sum::<f64>() + 0.0;
     let false_stop_share = share(sum(|r| r.false_stop_s), sum(|r| r.stop_s));
     let n = results.len();
     let beyond: Vec<&ScenarioResult> = results.iter().map(|(_, r)| r).filter(|r| !r.beyond.is_empty()).collect();
@@ -138,14 +152,22 @@ pub fn report(results: &[(Scenario, ScenarioResult)], seed: u64, runtime_s: f64,
         scenarios: n,
         seed,
         unsafe_pass_scenarios: unsafe_within.len(),
-        unsafe_pass_s: (unsafe_within.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
+        unsafe_pass_s: (unsafe_within.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0
+            + 0.0,
         unsafe_pass_scenarios_beyond: unsafe_beyond.len(),
-        unsafe_pass_s_beyond: (unsafe_beyond.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
+        unsafe_pass_s_beyond: (unsafe_beyond.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round()
+            / 1000.0
+            + 0.0,
         scenarios_occlusion: results.iter().filter(|(_, r)| occlusion(r)).count(),
         unsafe_pass_scenarios_occlusion: unsafe_occlusion.len(),
-        unsafe_pass_s_occlusion: (unsafe_occlusion.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round() / 1000.0 + 0.0,
+        unsafe_pass_s_occlusion: (unsafe_occlusion.iter().map(|(_, r)| r.unsafe_pass_s).sum::<f64>() * 1000.0).round()
+            / 1000.0
+            + 0.0,
         scenarios_beyond: beyond.len(),
-        beyond_all_requests_stopped: beyond.iter().filter(|r| r.request_s > 0.0 && (r.stop_during_request_s - r.request_s).abs() < 1e-6).count(),
+        beyond_all_requests_stopped: beyond
+            .iter()
+            .filter(|r| r.request_s > 0.0 && (r.stop_during_request_s - r.request_s).abs() < 1e-6)
+            .count(),
         min_warning_margin_s: margins.iter().copied().reduce(f64::min),
         p5_warning_margin_s: percentile(margins, 5.0),
         false_stop_share,
@@ -186,15 +208,28 @@ pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<Condit
     for (name, key, edges) in conditions {
         for b in 0..3 {
             let (lo, hi) = (edges[b], edges[b + 1]);
-            let sel: Vec<&ScenarioResult> = results.iter().map(|(_, r)| r).filter(|r| key(r) >= lo && (key(r) < hi || (b == 2 && key(r) <= hi))).collect();
+            let sel: Vec<&ScenarioResult> = results
+                .iter()
+                .map(|(_, r)| r)
+                .filter(|r| key(r) >= lo && (key(r) < hi || (b == 2 && key(r) <= hi)))
+                .collect();
             let sum = |f: fn(&ScenarioResult) -> f64| sel.iter().map(|r| f(r)).sum::<f64>();
             rows.push(ConditionRow {
                 condition: name.into(),
                 bin: format!("[{lo}, {hi}{}", if b == 2 { "]" } else { ")" }),
                 scenarios: sel.len(),
-                unsafe_pass_scenarios: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && !r.occlusion).count(),
-                unsafe_pass_scenarios_occlusion: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && r.occlusion).count(),
-                unsafe_pass_scenarios_beyond: sel.iter().filter(|r| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty()).count(),
+                unsafe_pass_scenarios: sel
+                    .iter()
+                    .filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && !r.occlusion)
+                    .count(),
+                unsafe_pass_scenarios_occlusion: sel
+                    .iter()
+                    .filter(|r| r.unsafe_pass_s > 0.0 && r.beyond.is_empty() && r.occlusion)
+                    .count(),
+                unsafe_pass_scenarios_beyond: sel
+                    .iter()
+                    .filter(|r| r.unsafe_pass_s > 0.0 && !r.beyond.is_empty())
+                    .count(),
                 false_stop_share: share(sum(|r| r.false_stop_s), sum(|r| r.stop_s)),
                 availability: share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s)),
                 min_warning_margin_s: sel.iter().flat_map(|r| r.warning_margins_s.iter().copied()).reduce(f64::min),
@@ -214,7 +249,18 @@ pub fn markdown(r: &CampaignReport) -> String {
     );
     s.push_str("| condition | bin | scenarios | unsafe PASS (within / occlusion / beyond) | false STOP share | availability | min margin (s) |\n|---|---|---|---|---|---|---|\n");
     for c in &r.by_condition {
-        s.push_str(&format!("| {} | {} | {} | {} / {} / {} | {} | {} | {} |\n", c.condition, c.bin, c.scenarios, c.unsafe_pass_scenarios, c.unsafe_pass_scenarios_occlusion, c.unsafe_pass_scenarios_beyond, f(c.false_stop_share), f(c.availability), f(c.min_warning_margin_s)));
+        s.push_str(&format!(
+            "| {} | {} | {} | {} / {} / {} | {} | {} | {} |\n",
+            c.condition,
+            c.bin,
+            c.scenarios,
+            c.unsafe_pass_scenarios,
+            c.unsafe_pass_scenarios_occlusion,
+            c.unsafe_pass_scenarios_beyond,
+            f(c.false_stop_share),
+            f(c.availability),
+            f(c.min_warning_margin_s)
+        ));
     }
     s
 }
@@ -231,22 +277,34 @@ pub fn plot(r: &CampaignReport, path: &Path) -> anyhow::Result<()> {
             let mut b = ChartBuilder::on(panel);
             b.margin(12);
             if labels {
-                b.caption(format!("by {cond}: false STOP share (red), availability (blue)"), ("sans-serif", 14)).x_label_area_size(30).y_label_area_size(40);
+                b.caption(format!("by {cond}: false STOP share (red), availability (blue)"), ("sans-serif", 14))
+                    .x_label_area_size(30)
+                    .y_label_area_size(40);
             }
             let mut chart = b.build_cartesian_2d(0.0..3.0f64, 0.0..1.0f64)?;
             if labels {
                 chart.configure_mesh().disable_x_mesh().x_labels(0).draw()?;
                 for (i, c) in rows.iter().enumerate() {
-                    chart.draw_series(std::iter::once(Text::new(c.bin.clone(), (i as f64 + 0.3, 0.97), ("sans-serif", 13))))?;
+                    chart.draw_series(std::iter::once(Text::new(
+                        c.bin.clone(),
+                        (i as f64 + 0.3, 0.97),
+                        ("sans-serif", 13),
+                    )))?;
                 }
             }
             for (i, c) in rows.iter().enumerate() {
                 let x = i as f64;
                 if let Some(v) = c.false_stop_share {
-                    chart.draw_series(std::iter::once(Rectangle::new([(x + 0.15, 0.0), (x + 0.45, v)], RED.mix(0.7).filled())))?;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(x + 0.15, 0.0), (x + 0.45, v)],
+                        RED.mix(0.7).filled(),
+                    )))?;
                 }
                 if let Some(v) = c.availability {
-                    chart.draw_series(std::iter::once(Rectangle::new([(x + 0.55, 0.0), (x + 0.85, v)], BLUE.mix(0.7).filled())))?;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(x + 0.55, 0.0), (x + 0.85, v)],
+                        BLUE.mix(0.7).filled(),
+                    )))?;
                 }
             }
         }
@@ -260,7 +318,8 @@ pub fn plot(r: &CampaignReport, path: &Path) -> anyhow::Result<()> {
 pub fn read_scenario(path: &Path) -> anyhow::Result<Scenario> {
     let text = std::fs::read_to_string(path).with_context(|| format!("replay {}", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| anyhow!("replay {}: {e}", path.display()))?;
-    serde_json::from_value(v.get("scenario").cloned().unwrap_or(v)).map_err(|e| anyhow!("replay {}: not a campaign scenario: {e}", path.display()))
+    serde_json::from_value(v.get("scenario").cloned().unwrap_or(v))
+        .map_err(|e| anyhow!("replay {}: not a campaign scenario: {e}", path.display()))
 }
 
 /// Re-runs one scenario; writes its moderator log (`replay-SEED-INDEX.jsonl`) and the scenario
@@ -271,7 +330,10 @@ pub fn replay(s: &Scenario, cfg: &CampaignConfig, out: Option<&Path>) -> anyhow:
     let r = run_scenario(s, cfg, &robot, Some(&mut lines))?;
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).with_context(|| format!("--out {}", dir.display()))?;
-        std::fs::write(dir.join(format!("scenario-{}-{}.json", s.seed, s.index)), serde_json::to_string_pretty(&serde_json::json!({"scenario": s, "result": &r}))?)?;
+        std::fs::write(
+            dir.join(format!("scenario-{}-{}.json", s.seed, s.index)),
+            serde_json::to_string_pretty(&serde_json::json!({"scenario": s, "result": &r}))?,
+        )?;
         let p = dir.join(format!("replay-{}-{}.jsonl", s.seed, s.index));
         let mut w = moderator::log::LogWriter::create(&p.display().to_string(), &p)?;
         for l in &lines {

@@ -112,7 +112,12 @@ impl<'a> World<'a> {
         }
     }
 
-    pub(super) fn cam_of(&mut self, u: &RoadUser, t: f64, now_sys: std::time::SystemTime) -> anyhow::Result<Option<(Vec<u8>, GnSource)>> {
+    pub(super) fn cam_of(
+        &mut self,
+        u: &RoadUser,
+        t: f64,
+        now_sys: std::time::SystemTime,
+    ) -> anyhow::Result<Option<(Vec<u8>, GnSource)>> {
         let Some((x, v)) = in_scene(u, t) else { return Ok(None) };
         let cfg = self.cfg;
         let pc = cfg.v2x.position_confidence_m;
@@ -135,7 +140,8 @@ impl<'a> World<'a> {
             speed_mps: Some(speed),
             speed_confidence_mps: Some(cfg.v2x.speed_confidence_mps),
             length_m: None,
-            width_m: None, path_history: None
+            width_m: None,
+            path_history: None,
         };
         Ok(Some((cam::encode_cam(&c)?, GnSource::new(c.station_id, c.station_type, position))))
     }
@@ -163,7 +169,11 @@ impl<'a> World<'a> {
             // Unconverged at first (out of range), the stated confidence after; the direction
             // of travel (polar velocity) once the measured speed is clear of zero.
             let speed_conf = if n > p.reports_without_speed { p.speed_confidence_mps } else { f64::INFINITY };
-            let direction_conf = if velocity.is_some_and(|vm| vm.abs() > p.direction_min_speed_mps) { v2x::cpm::LANE_HEADING_CONFIDENCE_DEG } else { f64::NAN };
+            let direction_conf = if velocity.is_some_and(|vm| vm.abs() > p.direction_min_speed_mps) {
+                v2x::cpm::LANE_HEADING_CONFIDENCE_DEG
+            } else {
+                f64::NAN
+            };
             // Track confirmation: without a direction, a young track near the pole is not sent yet.
             if direction_conf.is_nan() && from_pole <= p.confirm_within_m && t - born < p.confirm_track_s - 1e-9 {
                 continue;
@@ -200,7 +210,12 @@ impl<'a> World<'a> {
 }
 
 /// Runs one scenario; `log` receives the moderator's log lines when given.
-pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut log: Option<&mut Vec<moderator::log::LogLine>>) -> anyhow::Result<ScenarioResult> {
+pub fn run_scenario(
+    s: &Scenario,
+    cfg: &CampaignConfig,
+    robot: &RobotConfig,
+    mut log: Option<&mut Vec<moderator::log::LogLine>>,
+) -> anyhow::Result<ScenarioResult> {
     let mut bot = VirtualRobot::new(robot, Framing::Uper)?;
     let mut w = World::new(s, cfg);
     let zod_half = cfg.scenario.zod_length_m / 2.0;
@@ -211,9 +226,17 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
     let cycle_s = robot.decision.cycle_ms as f64 / 1000.0;
     let horizon = cfg.scenario.tau_cross_s.max(tau_th + cfg.scenario.false_stop_margin_s);
     let intervals: Vec<Vec<[f64; 2]>> = s.users.iter().map(|u| zone_intervals(u, zod_half, d + horizon)).collect();
-    let mut r = ScenarioResult { index: s.index, cpm_latency_s: s.cpm_latency_s, cpm_loss: s.cpm_loss, penetration: s.penetration, road_users: s.users.len(), ..Default::default() };
+    let mut r = ScenarioResult {
+        index: s.index,
+        cpm_latency_s: s.cpm_latency_s,
+        cpm_loss: s.cpm_loss,
+        penetration: s.penetration,
+        road_users: s.users.len(),
+        ..Default::default()
+    };
     let mut next_cpm = 0.0;
-    let mut next_cam: Vec<f64> = s.users.iter().map(|u| u.appears_s + u.cam_phase_s / u.cam_hz.unwrap_or(1.0)).collect();
+    let mut next_cam: Vec<f64> =
+        s.users.iter().map(|u| u.appears_s + u.cam_phase_s / u.cam_hz.unwrap_or(1.0)).collect();
     let (mut next_cycle, mut next_merge) = (cycle_s, 0.0);
     let mut stop_since: Option<f64> = None;
     let mut stop_starts: Vec<[f64; 2]> = Vec::new();
@@ -250,7 +273,8 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
         }
         while w.cpm_queue.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
             let (_, b) = w.cpm_queue.pop_front().expect("checked");
-            let ids: Vec<u16> = cpm::decode_cpm(&b).map(|c| c.objects.iter().map(|o| o.object_id % 1000).collect()).unwrap_or_default();
+            let ids: Vec<u16> =
+                cpm::decode_cpm(&b).map(|c| c.objects.iter().map(|o| o.object_id % 1000).collect()).unwrap_or_default();
             let src = w.pole_src;
             bot.deliver(t, MessageKind::Cpm, &b, &src)?;
             w.informed(ids.into_iter(), t - s.cpm_latency_s);
@@ -298,7 +322,12 @@ pub fn run_scenario(s: &Scenario, cfg: &CampaignConfig, robot: &RobotConfig, mut
 
 /// How long before each true zone entry (while a merge is requested, within the run) the STOP
 /// that covers it began.
-pub(super) fn warning_margins_s(s: &Scenario, intervals: &[Vec<[f64; 2]>], stop_spans: &[[f64; 2]], duration_s: f64) -> Vec<f64> {
+pub(super) fn warning_margins_s(
+    s: &Scenario,
+    intervals: &[Vec<[f64; 2]>],
+    stop_spans: &[[f64; 2]],
+    duration_s: f64,
+) -> Vec<f64> {
     intervals
         .iter()
         .flatten()
@@ -309,7 +338,16 @@ pub(super) fn warning_margins_s(s: &Scenario, intervals: &[Vec<[f64; 2]>], stop_
 }
 
 #[allow(clippy::too_many_arguments)]
-pub(super) fn score_cycle(r: &mut ScenarioResult, s: &Scenario, intervals: &[Vec<[f64; 2]>], t: f64, dt: f64, stop: bool, cfg: &CampaignConfig, tau_th: f64) {
+pub(super) fn score_cycle(
+    r: &mut ScenarioResult,
+    s: &Scenario,
+    intervals: &[Vec<[f64; 2]>],
+    t: f64,
+    dt: f64,
+    stop: bool,
+    cfg: &CampaignConfig,
+    tau_th: f64,
+) {
     if stop {
         r.stop_s += dt;
         if !threat(intervals.iter().flatten(), t, tau_th + cfg.scenario.false_stop_margin_s) {
@@ -336,7 +374,15 @@ pub(super) fn score_cycle(r: &mut ScenarioResult, s: &Scenario, intervals: &[Vec
     }
 }
 
-pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>, intervals: &[Vec<[f64; 2]>], cfg: &CampaignConfig, stale_s: f64, max_age_s: f64) {
+pub(super) fn beyond_reasons(
+    r: &mut ScenarioResult,
+    s: &Scenario,
+    w: &World<'_>,
+    intervals: &[Vec<[f64; 2]>],
+    cfg: &CampaignConfig,
+    stale_s: f64,
+    max_age_s: f64,
+) {
     if w.outliers > 0 {
         r.beyond.push(format!("{} CPM values outside their stated confidence", w.outliers));
     }
@@ -348,9 +394,13 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
     }
     for (i, u) in s.users.iter().enumerate() {
         if w.max_gap_s[i] > max_age_s {
-            r.beyond.push(format!("road user {}: freshest measurement {:.1} s old (object permanence {max_age_s} s)", u.id, w.max_gap_s[i]));
+            r.beyond.push(format!(
+                "road user {}: freshest measurement {:.1} s old (object permanence {max_age_s} s)",
+                u.id, w.max_gap_s[i]
+            ));
         }
-        let in_range = |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+        let in_range =
+            |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
         for (_, iv) in s.occlusions.iter().filter(|(id, _)| *id == u.id) {
             let reported_before = w.first_info[i].is_some_and(|f| f < iv[0]);
             if in_range(iv[0]) && in_scene(u, iv[0] - 0.5).is_some() && reported_before {
@@ -358,10 +408,16 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
             } else if in_range(iv[0]) && !reported_before {
                 // In view, but no report of it had reached the robot (camera misses, CPM
                 // loss) when it was hidden: to the robot it appears only when the episode ends.
-                r.beyond.push(format!("road user {} hidden from the pole from {:.1} s, before any report of it had reached the robot", u.id, iv[0]));
+                r.beyond.push(format!(
+                    "road user {} hidden from the pole from {:.1} s, before any report of it had reached the robot",
+                    u.id, iv[0]
+                ));
             } else if (0..=((iv[1] - iv[0]) / 0.1) as u32).any(|k| in_range(iv[0] + 0.1 * k as f64)) {
                 // It came into range hidden: the pole first sees it when the episode ends.
-                r.beyond.push(format!("road user {} hidden from the pole from {:.1} s, before it had been perceived", u.id, iv[0]));
+                r.beyond.push(format!(
+                    "road user {} hidden from the pole from {:.1} s, before it had been perceived",
+                    u.id, iv[0]
+                ));
             }
         }
         // Perceivable in time: connected, or inside the camera range tau_cross before entering
@@ -369,7 +425,9 @@ pub(super) fn beyond_reasons(r: &mut ScenarioResult, s: &Scenario, w: &World<'_>
         // range physically allows is shorter by it).
         for iv in &intervals[i] {
             let t_seen = iv[0] - cfg.scenario.tau_cross_s - s.cpm_latency_s;
-            let in_range = |t: f64| in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m);
+            let in_range = |t: f64| {
+                in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m)
+            };
             if u.cam_hz.is_none() && t_seen >= u.appears_s && !in_range(t_seen) {
                 r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s (+ the CPM latency) before", u.id, iv[0], cfg.scenario.tau_cross_s));
             }

@@ -78,7 +78,12 @@ impl Scenario {
                 };
                 // Cars and trucks: power-limited at speed (a = P/v above P/a).
                 let power = matches!(kind, Kind::Car | Kind::Truck).then(|| r.range(t.specific_power_w_per_kg));
-                Motion::Accelerate { accel_mps2: accel, top_speed_mps: top.max(speed), from_s: at_s - appears_s, power_w_per_kg: power }
+                Motion::Accelerate {
+                    accel_mps2: accel,
+                    top_speed_mps: top.max(speed),
+                    from_s: at_s - appears_s,
+                    power_w_per_kg: power,
+                }
             } else {
                 Motion::Cruise
             };

@@ -82,7 +82,8 @@ impl GateFigures {
             conflicts_on_pass: runs.iter().map(|r| r.conflicts).sum(),
             collisions: runs.iter().map(|r| r.collisions).sum(),
             wait_mean_s: (!waits.is_empty()).then(|| waits.iter().sum::<f64>() / waits.len() as f64),
-            wait_p95_s: (!waits.is_empty()).then(|| waits[((waits.len() as f64 * 0.95).ceil() as usize).clamp(1, waits.len()) - 1]),
+            wait_p95_s: (!waits.is_empty())
+                .then(|| waits[((waits.len() as f64 * 0.95).ceil() as usize).clamp(1, waits.len()) - 1]),
             side_throughput_veh_h: runs.iter().map(|r| r.merges).sum::<u32>() as f64 / hours.max(1e-9),
             interventions_per_h: runs.iter().map(|r| r.interventions).sum::<u32>() as f64 / hours.max(1e-9),
             stop_share: (request > 0.0).then(|| stop / request),
@@ -139,7 +140,16 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
     for &demand in &o.demands_veh_h {
         for seed in o.first_seed..o.first_seed + o.seeds {
             for gate in [Gate::Robot, Gate::NoRobot, Gate::Signal, Gate::NeverStop] {
-                specs.push(RunSpec { gate, demand_veh_h: demand, side_veh_h: o.side_veh_h, connected_share: o.connected_share, ignore_share: o.ignore_share, seed, duration_s: o.duration_s, log: o.log });
+                specs.push(RunSpec {
+                    gate,
+                    demand_veh_h: demand,
+                    side_veh_h: o.side_veh_h,
+                    connected_share: o.connected_share,
+                    ignore_share: o.ignore_share,
+                    seed,
+                    duration_s: o.duration_s,
+                    log: o.log,
+                });
             }
         }
     }
@@ -151,7 +161,9 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(spec) = specs.get(i) else { break };
                 let dir = run_dir(out, spec);
-                let r = run::run(cfg, &site, spec, &dir).with_context(|| format!("{} at {} veh/h, seed {}", spec.gate.name(), spec.demand_veh_h, spec.seed));
+                let r = run::run(cfg, &site, spec, &dir).with_context(|| {
+                    format!("{} at {} veh/h, seed {}", spec.gate.name(), spec.demand_veh_h, spec.seed)
+                });
                 results.lock().expect("no panics hold it")[i] = Some(r);
             });
         }
@@ -167,17 +179,29 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
             }
         }
     }
-    let pick = |demand: f64, gate: Gate| -> Vec<RunResult> { done.iter().filter(|(s, _)| s.demand_veh_h == demand && s.gate == gate).map(|(_, r)| r.clone()).collect() };
+    let pick = |demand: f64, gate: Gate| -> Vec<RunResult> {
+        done.iter().filter(|(s, _)| s.demand_veh_h == demand && s.gate == gate).map(|(_, r)| r.clone()).collect()
+    };
     let by_demand: Vec<DemandRow> = o
         .demands_veh_h
         .iter()
-        .map(|&d| DemandRow { demand_veh_h: d, robot: GateFigures::of(&pick(d, Gate::Robot)), baseline_no_robot: GateFigures::of(&pick(d, Gate::NoRobot)), baseline_signal: GateFigures::of(&pick(d, Gate::Signal)), never_stop: GateFigures::of(&pick(d, Gate::NeverStop)) })
+        .map(|&d| DemandRow {
+            demand_veh_h: d,
+            robot: GateFigures::of(&pick(d, Gate::Robot)),
+            baseline_no_robot: GateFigures::of(&pick(d, Gate::NoRobot)),
+            baseline_signal: GateFigures::of(&pick(d, Gate::Signal)),
+            never_stop: GateFigures::of(&pick(d, Gate::NeverStop)),
+        })
         .collect();
     let p95 = |r: &RunResult| r.waits_s.iter().copied().fold(0.0, f64::max);
     let worst = done
         .iter()
         .filter(|(s, _)| s.gate == Gate::Robot)
-        .max_by(|a, b| (a.1.conflicts + a.1.collisions).cmp(&(b.1.conflicts + b.1.collisions)).then(p95(&a.1).total_cmp(&p95(&b.1))))
+        .max_by(|a, b| {
+            (a.1.conflicts + a.1.collisions)
+                .cmp(&(b.1.conflicts + b.1.collisions))
+                .then(p95(&a.1).total_cmp(&p95(&b.1)))
+        })
         .map(|(s, _)| s.clone());
     Ok(SumoReport {
         site: site_path.display().to_string(),
@@ -209,10 +233,24 @@ pub fn markdown(r: &SumoReport) -> String {
         r.site, r.tau_th_s, r.zod_length_m, r.options.seeds, r.options.first_seed, r.options.duration_s, r.warm_up_s, r.options.side_veh_h, 100.0 * r.options.ignore_share, 100.0 * r.options.connected_share, r.options.visibility_m
     );
     for d in &r.by_demand {
-        for (name, g) in [("robot", &d.robot), ("no robot", &d.baseline_no_robot), ("fixed signal", &d.baseline_signal), ("always PASS (check)", &d.never_stop)] {
+        for (name, g) in [
+            ("robot", &d.robot),
+            ("no robot", &d.baseline_no_robot),
+            ("fixed signal", &d.baseline_signal),
+            ("always PASS (check)", &d.never_stop),
+        ] {
             s.push_str(&format!(
                 "| {:.0} | {name} | {} | {} | {} | {} / {} | {:.0} | {:.1} | {} | {} |\n",
-                d.demand_veh_h, g.merges, g.conflicts_on_pass, g.collisions, f(g.wait_mean_s), f(g.wait_p95_s), g.side_throughput_veh_h, g.interventions_per_h, f(g.stop_share), f(g.false_stop_share)
+                d.demand_veh_h,
+                g.merges,
+                g.conflicts_on_pass,
+                g.collisions,
+                f(g.wait_mean_s),
+                f(g.wait_p95_s),
+                g.side_throughput_veh_h,
+                g.interventions_per_h,
+                f(g.stop_share),
+                f(g.false_stop_share)
             ));
         }
     }
@@ -234,14 +272,35 @@ pub fn plot(r: &SumoReport, path: &Path) -> anyhow::Result<()> {
         let panels = root.split_evenly((1, 2));
         let max_d = r.by_demand.iter().map(|d| d.demand_veh_h).fold(1.0, f64::max) * 1.05;
         type Pick = fn(&DemandRow) -> &GateFigures;
-        let series: [(&str, RGBColor, Pick); 3] = [("robot", BLUE, |d| &d.robot), ("no robot", RED, |d| &d.baseline_no_robot), ("fixed signal", GREEN, |d| &d.baseline_signal)];
+        let series: [(&str, RGBColor, Pick); 3] = [
+            ("robot", BLUE, |d| &d.robot),
+            ("no robot", RED, |d| &d.baseline_no_robot),
+            ("fixed signal", GREEN, |d| &d.baseline_signal),
+        ];
         for (k, panel) in panels.iter().enumerate() {
-            let value = |g: &GateFigures| if k == 0 { g.wait_mean_s.unwrap_or(0.0) } else { (g.conflicts_on_pass + g.collisions) as f64 };
-            let max_y = r.by_demand.iter().flat_map(|d| series.iter().map(move |(_, _, g)| value(g(d)))).fold(1.0, f64::max) * 1.15;
+            let value = |g: &GateFigures| {
+                if k == 0 {
+                    g.wait_mean_s.unwrap_or(0.0)
+                } else {
+                    (g.conflicts_on_pass + g.collisions) as f64
+                }
+            };
+            let max_y =
+                r.by_demand.iter().flat_map(|d| series.iter().map(move |(_, _, g)| value(g(d)))).fold(1.0, f64::max)
+                    * 1.15;
             let mut b = ChartBuilder::on(panel);
             b.margin(14);
             if labels {
-                b.caption(if k == 0 { "side-road wait (mean, s) vs main-road demand (veh/h/dir)" } else { "conflicts + collisions vs demand" }, ("sans-serif", 16)).x_label_area_size(32).y_label_area_size(44);
+                b.caption(
+                    if k == 0 {
+                        "side-road wait (mean, s) vs main-road demand (veh/h/dir)"
+                    } else {
+                        "conflicts + collisions vs demand"
+                    },
+                    ("sans-serif", 16),
+                )
+                .x_label_area_size(32)
+                .y_label_area_size(44);
             }
             let mut chart = b.build_cartesian_2d(0.0..max_d, 0.0..max_y)?;
             if labels {
@@ -252,7 +311,8 @@ pub fn plot(r: &SumoReport, path: &Path) -> anyhow::Result<()> {
                 chart.draw_series(pts.iter().map(|p| Circle::new(*p, 4, color.filled())))?;
                 let s = chart.draw_series(LineSeries::new(pts, color.stroke_width(2)))?;
                 if labels {
-                    s.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+                    s.label(name)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
                 }
             }
             if labels {

@@ -111,7 +111,8 @@ pub fn build(cfg: &RobotConfig, dir: &Path, visibility_m: f64) -> anyhow::Result
         std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
         Ok(p)
     };
-    let (nod, edg, con) = (write("site.nod.xml", &nodes)?, write("site.edg.xml", &edges)?, write("site.con.xml", &connections)?);
+    let (nod, edg, con) =
+        (write("site.nod.xml", &nodes)?, write("site.edg.xml", &edges)?, write("site.con.xml", &connections)?);
     let net_file = dir.join("site.net.xml");
     let out = sumo_command("netconvert")
         .arg("--node-files")
@@ -120,7 +121,17 @@ pub fn build(cfg: &RobotConfig, dir: &Path, visibility_m: f64) -> anyhow::Result
         .arg(&edg)
         .arg("--connection-files")
         .arg(&con)
-        .args(["--xml-validation", "never", "--offset.disable-normalization", "true", "--no-turnarounds", "true", "--no-warnings", "true", "-o"])
+        .args([
+            "--xml-validation",
+            "never",
+            "--offset.disable-normalization",
+            "true",
+            "--no-turnarounds",
+            "true",
+            "--no-warnings",
+            "true",
+            "-o",
+        ])
         .arg(&net_file)
         .output()
         .context("running netconvert (Debian's `sumo` package; scripts/setup.sh installs it)")?;
@@ -129,9 +140,13 @@ pub fn build(cfg: &RobotConfig, dir: &Path, visibility_m: f64) -> anyhow::Result
     }
     let net = std::fs::read_to_string(&net_file).with_context(|| format!("reading {}", net_file.display()))?;
     let (mut side_links, mut main_links, mut links) = (Vec::new(), Vec::new(), 0);
-    for line in net.lines().filter(|l| l.trim_start().starts_with("<connection ") && attribute(l, "tl") == Some(JUNCTION)) {
+    for line in
+        net.lines().filter(|l| l.trim_start().starts_with("<connection ") && attribute(l, "tl") == Some(JUNCTION))
+    {
         let from = attribute(line, "from").unwrap_or_default();
-        let index: usize = attribute(line, "linkIndex").and_then(|v| v.parse().ok()).with_context(|| format!("{}: a signal connection without linkIndex: {line}", net_file.display()))?;
+        let index: usize = attribute(line, "linkIndex")
+            .and_then(|v| v.parse().ok())
+            .with_context(|| format!("{}: a signal connection without linkIndex: {line}", net_file.display()))?;
         links = links.max(index + 1);
         if from == SIDE_IN {
             side_links.push(index);
@@ -140,7 +155,12 @@ pub fn build(cfg: &RobotConfig, dir: &Path, visibility_m: f64) -> anyhow::Result
         }
     }
     if side_links.is_empty() || main_links.is_empty() {
-        bail!("{}: netconvert gave the junction {} side and {} main signal links", net_file.display(), side_links.len(), main_links.len());
+        bail!(
+            "{}: netconvert gave the junction {} side and {} main signal links",
+            net_file.display(),
+            side_links.len(),
+            main_links.len()
+        );
     }
     Ok(Site {
         gate_along_m: s0,

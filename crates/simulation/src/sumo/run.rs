@@ -133,7 +133,6 @@ impl Truth {
             _ => {}
         }
     }
-
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -178,12 +177,48 @@ fn start_sumo(site: &Site, dir: &Path, spec: &RunSpec, port: u16) -> anyhow::Res
         .arg(&site.net_file)
         .arg("-r")
         .arg(&routes)
-        .args(["--step-length", &STEP_S.to_string(), "--begin", "0", "--end", &(warm_up_s(site) + spec.duration_s).to_string(), "--seed", &spec.seed.to_string()])
+        .args([
+            "--step-length",
+            &STEP_S.to_string(),
+            "--begin",
+            "0",
+            "--end",
+            &(warm_up_s(site) + spec.duration_s).to_string(),
+            "--seed",
+            &spec.seed.to_string(),
+        ])
         .args(["--xml-validation", "never", "--xml-validation.net", "never", "--xml-validation.routes", "never"])
-        .args(["--remote-port", &port.to_string(), "--no-step-log", "true", "--no-warnings", "true", "--time-to-teleport", "-1"])
-        .args(["--collision.action", "warn", "--collision.check-junctions", "true", "--collision-output", &f("collisions.xml")])
+        .args([
+            "--remote-port",
+            &port.to_string(),
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--time-to-teleport",
+            "-1",
+        ])
+        .args([
+            "--collision.action",
+            "warn",
+            "--collision.check-junctions",
+            "true",
+            "--collision-output",
+            &f("collisions.xml"),
+        ])
         .args(["--tripinfo-output", &f("tripinfo.xml"), "--tripinfo-output.write-unfinished", "true"])
-        .args(["--device.ssm.probability", "1", "--device.ssm.measures", "TTC PET", "--device.ssm.thresholds", "3.0 2.0", "--device.ssm.range", "60", "--device.ssm.file", &f("ssm.xml")])
+        .args([
+            "--device.ssm.probability",
+            "1",
+            "--device.ssm.measures",
+            "TTC PET",
+            "--device.ssm.thresholds",
+            "3.0 2.0",
+            "--device.ssm.range",
+            "60",
+            "--device.ssm.file",
+            &f("ssm.xml"),
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -209,7 +244,8 @@ pub fn run(cfg: &RobotConfig, site: &Site, spec: &RunSpec, dir: &Path) -> anyhow
         use std::io::Read;
         let _ = e.read_to_string(&mut err);
     }
-    let (mut result, merged_on_pass) = result.with_context(|| format!("in {} (SUMO said: {})", dir.display(), err.trim()))?;
+    let (mut result, merged_on_pass) =
+        result.with_context(|| format!("in {} (SUMO said: {})", dir.display(), err.trim()))?;
     if !status.success() {
         bail!("sumo exited with {status} in {}: {err}", dir.display());
     }
@@ -268,7 +304,8 @@ impl Loop<'_> {
             let h = v.angle_deg.to_radians();
             let (de, dn) = (h.sin(), h.cos());
             let e_along = self.error((p.error_p95_pct / 100.0 * range).max(p.error_min_p95_m));
-            let (cx, cy) = (v.x_m - de * CAR_LENGTH_M / 2.0 + de * e_along, v.y_m - dn * CAR_LENGTH_M / 2.0 + dn * e_along);
+            let (cx, cy) =
+                (v.x_m - de * CAR_LENGTH_M / 2.0 + de * e_along, v.y_m - dn * CAR_LENGTH_M / 2.0 + dn * e_along);
             let speed = (v.speed_mps + self.error(p.speed_error_p95_mps)).max(0.0);
             objects.push(SeenObject {
                 object_id,
@@ -277,7 +314,11 @@ impl Loop<'_> {
                 position_confidence_m: (p.position_confidence_pct / 100.0 * range).max(p.min_position_confidence_m),
                 velocity_mps: with_speed.then_some((speed * de, speed * dn)),
                 velocity_confidence_mps: p.speed_confidence_mps,
-                velocity_direction_confidence_deg: if speed > 3.0 { v2x::cpm::LANE_HEADING_CONFIDENCE_DEG } else { f64::NAN },
+                velocity_direction_confidence_deg: if speed > 3.0 {
+                    v2x::cpm::LANE_HEADING_CONFIDENCE_DEG
+                } else {
+                    f64::NAN
+                },
                 age_ms: 0,
                 class: ObjectClassKind::PASSENGER_CAR,
                 class_confidence_pct: 80,
@@ -287,7 +328,12 @@ impl Loop<'_> {
         Ok(cpm::encode_cpm(&c, CpmEncoding::Conformant)?)
     }
 
-    fn cam(&self, v: &VehicleState, station_id: u32, now_sys: std::time::SystemTime) -> anyhow::Result<(Vec<u8>, GnSource)> {
+    fn cam(
+        &self,
+        v: &VehicleState,
+        station_id: u32,
+        now_sys: std::time::SystemTime,
+    ) -> anyhow::Result<(Vec<u8>, GnSource)> {
         let (lat, lon) = self.frame.to_wgs84(v.x_m, v.y_m);
         let mut position = GeoPosition::new(lat, lon);
         (position.semi_major_m, position.semi_minor_m) = (1.0, 1.0);
@@ -356,7 +402,13 @@ fn signal_state(site: &Site, gate: Gate, robot_stop: bool, front_ignores: bool, 
 }
 
 /// The loop; returns the run's figures and the side-road vehicles that merged on PASS.
-fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) -> anyhow::Result<(RunResult, HashSet<String>)> {
+fn drive(
+    cfg: &RobotConfig,
+    site: &Site,
+    spec: &RunSpec,
+    port: u16,
+    dir: &Path,
+) -> anyhow::Result<(RunResult, HashSet<String>)> {
     let mut traci = Traci::connect(port, Duration::from_secs(30))?;
     traci.subscribe_vehicles_around(JUNCTION, 2.0 * super::network::MAIN_HALF_LENGTH_M)?;
     let frame = cfg.frame();
@@ -453,7 +505,11 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
             let src = lp.pole_src;
             bot.deliver(t, MessageKind::Cpm, &b, &src)?;
         }
-        front_ignores = vehicles.iter().filter(|v| v.road == SIDE_IN).max_by(|a, b| a.lane_pos_m.total_cmp(&b.lane_pos_m)).is_some_and(|v| ignores(&v.id));
+        front_ignores = vehicles
+            .iter()
+            .filter(|v| v.road == SIDE_IN)
+            .max_by(|a, b| a.lane_pos_m.total_cmp(&b.lane_pos_m))
+            .is_some_and(|v| ignores(&v.id));
         if requesting {
             bot.merge_signal(t);
         }
@@ -489,16 +545,23 @@ fn drive(cfg: &RobotConfig, site: &Site, spec: &RunSpec, port: u16, dir: &Path) 
     }
     // False STOP as the campaign counts it: STOP (while a merge is asked for) with no true
     // road user inside or entering within τ_th + 2 s.
-    r.false_stop_s = cycles.iter().filter(|(t, s, req)| *s && *req && !crate::campaign::threat(&truth.intervals, *t, tau_th + 2.0)).count() as f64 * STEP_S;
+    r.false_stop_s = cycles
+        .iter()
+        .filter(|(t, s, req)| *s && *req && !crate::campaign::threat(&truth.intervals, *t, tau_th + 2.0))
+        .count() as f64
+        * STEP_S;
     Ok((r, merged_on_pass))
 }
 
 /// Reads SUMO's outputs of the run in `dir`: waiting times, collisions, SSM conflicts.
 fn score_outputs(dir: &Path, r: &mut RunResult, gate: Gate, merged_on_pass: &HashSet<String>) -> anyhow::Result<()> {
-    let read = |n: &str| std::fs::read_to_string(dir.join(n)).with_context(|| format!("reading {}", dir.join(n).display()));
+    let read =
+        |n: &str| std::fs::read_to_string(dir.join(n)).with_context(|| format!("reading {}", dir.join(n).display()));
     for line in read("tripinfo.xml")?.lines().filter(|l| l.trim_start().starts_with("<tripinfo ")) {
         if attribute(line, "id").is_some_and(is_side) {
-            let w: f64 = attribute(line, "waitingTime").and_then(|v| v.parse().ok()).with_context(|| format!("tripinfo without waitingTime: {line}"))?;
+            let w: f64 = attribute(line, "waitingTime")
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("tripinfo without waitingTime: {line}"))?;
             r.waits_s.push(w);
         }
     }

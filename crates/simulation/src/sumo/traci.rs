@@ -156,7 +156,15 @@ impl Traci {
             let vars = r.u8()?;
             let objects = r.i32()?;
             for _ in 0..objects {
-                let mut v = VehicleState { id: r.string()?, x_m: 0.0, y_m: 0.0, speed_mps: 0.0, angle_deg: 0.0, road: String::new(), lane_pos_m: 0.0 };
+                let mut v = VehicleState {
+                    id: r.string()?,
+                    x_m: 0.0,
+                    y_m: 0.0,
+                    speed_mps: 0.0,
+                    angle_deg: 0.0,
+                    road: String::new(),
+                    lane_pos_m: 0.0,
+                };
                 for _ in 0..vars {
                     let var = r.u8()?;
                     let status = r.u8()?;
@@ -207,7 +215,8 @@ struct Reply<'a> {
 
 impl Reply<'_> {
     fn take(&mut self, n: usize) -> anyhow::Result<&[u8]> {
-        let s = self.b.get(self.at..self.at + n).ok_or_else(|| anyhow!("TraCI: reply cut short at byte {}", self.at))?;
+        let s =
+            self.b.get(self.at..self.at + n).ok_or_else(|| anyhow!("TraCI: reply cut short at byte {}", self.at))?;
         self.at += n;
         Ok(s)
     }

@@ -13,9 +13,7 @@ use crate::units;
 use crate::V2xError;
 
 fn enc<T: rasn::Encode>(what: &str, v: &T) -> Result<Any, V2xError> {
-    rasn::uper::encode(v)
-        .map(Any::new)
-        .map_err(|e| V2xError::Encode(format!("CPM {what}: {e}")))
+    rasn::uper::encode(v).map(Any::new).map_err(|e| V2xError::Encode(format!("CPM {what}: {e}")))
 }
 
 fn coordinate(m: f64, conf_m: f64) -> cdd::CartesianCoordinateWithConfidence {
@@ -39,7 +37,10 @@ fn dimension(m: f64, conf_m: f64) -> cdd::ObjectDimension {
     // Value 0.1 m, 1..255 (255 = out of range, 256 = unavailable); confidence 0.1 m,
     // 1..30 (31 = out of range, 32 = unavailable).
     let value = if m.is_finite() && m > 0.0 { ((m * 10.0).round() as u16).clamp(1, 255) } else { 256 };
-    cdd::ObjectDimension::new(cdd::ObjectDimensionValue(value), cdd::ObjectDimensionConfidence(units::confidence_to_etsi(conf_m, 0.1, 30, 31, 32) as u8))
+    cdd::ObjectDimension::new(
+        cdd::ObjectDimensionValue(value),
+        cdd::ObjectDimensionConfidence(units::confidence_to_etsi(conf_m, 0.1, 30, 31, 32) as u8),
+    )
 }
 
 fn confidence_level(pct: u8) -> cdd::ConfidenceLevel {
@@ -113,7 +114,9 @@ fn perceived_object_asn(o: &PerceivedObjectReport, field: &str) -> Result<cdd::P
             cdd::EulerAnglesWithConfidence::new(
                 cdd::CartesianAngle::new(
                     cdd::CartesianAngleValue(units::cartesian_angle_to_etsi(h)),
-                    cdd::AngleConfidence(units::confidence_to_etsi(LANE_HEADING_CONFIDENCE_DEG, 0.1, 125, 126, 127) as u8),
+                    cdd::AngleConfidence(
+                        units::confidence_to_etsi(LANE_HEADING_CONFIDENCE_DEG, 0.1, 125, 126, 127) as u8
+                    ),
                 ),
                 None,
                 None,
@@ -143,7 +146,13 @@ fn sensor_information_asn(s: &SensorDescription) -> sic::SensorInformation {
         None,
         None,
     ));
-    sic::SensorInformation::new(cdd::Identifier1B(s.sensor_id), cdd::SensorType(s.sensor_type), Some(shape), Some(confidence_level(s.confidence_pct)), true)
+    sic::SensorInformation::new(
+        cdd::Identifier1B(s.sensor_id),
+        cdd::SensorType(s.sensor_type),
+        Some(shape),
+        Some(confidence_level(s.confidence_pct)),
+        true,
+    )
 }
 
 pub(super) fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xError> {
@@ -173,7 +182,12 @@ pub(super) fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xE
         // No MAPEM reference: the pole's objects are positioned in the CPM's own frame.
         containers.push(pdu::WrappedCpmContainer::new(
             pdu::ORIGINATING_RSU_CONTAINER,
-            enc("originating RSU container", &c_its_parser::standards::cpm_2_1_1::cpm_originating_station_containers::OriginatingRsuContainer::new(None))?,
+            enc(
+                "originating RSU container",
+                &c_its_parser::standards::cpm_2_1_1::cpm_originating_station_containers::OriginatingRsuContainer::new(
+                    None,
+                ),
+            )?,
         ));
     }
     if !cpm.sensors.is_empty() {
@@ -216,10 +230,7 @@ pub(super) fn to_asn(cpm: &Cpm) -> Result<pdu::CollectivePerceptionMessage, V2xE
     }
     Ok(pdu::CollectivePerceptionMessage::new(
         header,
-        pdu::CpmPayload::new(
-            management,
-            pdu::ConstraintWrappedCpmContainers(pdu::WrappedCpmContainers(containers)),
-        ),
+        pdu::CpmPayload::new(management, pdu::ConstraintWrappedCpmContainers(pdu::WrappedCpmContainers(containers))),
     ))
 }
 
@@ -296,11 +307,15 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
                     }
                     ObjectClassKind::Vehicle(t.0)
                 }
-                cdd::ObjectClass::vruSubClass(cdd::VruProfileAndSubprofile::pedestrian(s)) => ObjectClassKind::Pedestrian(s.0),
+                cdd::ObjectClass::vruSubClass(cdd::VruProfileAndSubprofile::pedestrian(s)) => {
+                    ObjectClassKind::Pedestrian(s.0)
+                }
                 cdd::ObjectClass::vruSubClass(cdd::VruProfileAndSubprofile::bicyclistAndLightVruVehicle(s)) => {
                     ObjectClassKind::Bicyclist(s.0)
                 }
-                cdd::ObjectClass::vruSubClass(cdd::VruProfileAndSubprofile::motorcyclist(s)) => ObjectClassKind::Motorcyclist(s.0),
+                cdd::ObjectClass::vruSubClass(cdd::VruProfileAndSubprofile::motorcyclist(s)) => {
+                    ObjectClassKind::Motorcyclist(s.0)
+                }
                 _ => ObjectClassKind::Other,
             };
             (kind, c.confidence.0)
@@ -323,13 +338,21 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
             let s = units::speed_from_etsi(p.velocity_magnitude.speed_value.0).unwrap_or(f64::NAN);
             let direction = units::heading_from_etsi(p.velocity_direction.value.0);
             let (e, n) = direction.map_or((f64::NAN, f64::NAN), |a| (a.to_radians().cos(), a.to_radians().sin()));
-            let velocity = if s == 0.0 { Some((0.0, 0.0)) } else { (s.is_finite() && direction.is_some()).then_some((s * e, s * n)) };
+            let velocity = if s == 0.0 {
+                Some((0.0, 0.0))
+            } else {
+                (s.is_finite() && direction.is_some()).then_some((s * e, s * n))
+            };
             let direction_conf = if direction.is_some() {
                 units::confidence_from_etsi(p.velocity_direction.confidence.0 as u16, 0.1, 126, 127)
             } else {
                 f64::NAN
             };
-            (velocity, units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 126, 127), direction_conf)
+            (
+                velocity,
+                units::confidence_from_etsi(p.velocity_magnitude.speed_confidence.0 as u16, 0.01, 126, 127),
+                direction_conf,
+            )
         }
         _ => (None, f64::NAN, f64::NAN),
     };
@@ -358,6 +381,9 @@ fn object_from_asn(o: &cdd::PerceivedObject, field: &str) -> Result<PerceivedObj
             }),
             _ => None,
         },
-        heading_deg: o.angles.as_ref().and_then(|a| (a.z_angle.value.0 < 3600).then(|| a.z_angle.value.0 as f64 / 10.0)),
+        heading_deg: o
+            .angles
+            .as_ref()
+            .and_then(|a| (a.z_angle.value.0 < 3600).then(|| a.z_angle.value.0 as f64 / 10.0)),
     })
 }

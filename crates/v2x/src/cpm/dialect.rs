@@ -81,9 +81,7 @@ pub(super) fn container_count_ext_bit_offset(
     let first_diff = (0..a.len().min(b.len()) * 8)
         .find(|&i| get_bit(&a, i) != get_bit(&b, i))
         .ok_or_else(|| V2xError::Encode("CPM probe encodings do not differ".into()))?;
-    first_diff
-        .checked_sub(3)
-        .ok_or_else(|| V2xError::Encode("CPM probe: count bit too early".into()))
+    first_diff.checked_sub(3).ok_or_else(|| V2xError::Encode("CPM probe: count bit too early".into()))
 }
 
 fn get_bit(bytes: &[u8], i: usize) -> bool {

@@ -209,8 +209,22 @@ pub fn sample_cpm(n_objects: usize) -> Cpm {
             semi_major_orientation_deg: 0.0,
         },
         sensors: vec![
-            SensorDescription { sensor_id: 1, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 120.0, opening_start_deg: 10.0, opening_end_deg: 50.0, confidence_pct: 90 },
-            SensorDescription { sensor_id: 2, sensor_type: SENSOR_TYPE_MONOVIDEO, range_m: 110.0, opening_start_deg: 190.0, opening_end_deg: 230.0, confidence_pct: 90 },
+            SensorDescription {
+                sensor_id: 1,
+                sensor_type: SENSOR_TYPE_MONOVIDEO,
+                range_m: 120.0,
+                opening_start_deg: 10.0,
+                opening_end_deg: 50.0,
+                confidence_pct: 90,
+            },
+            SensorDescription {
+                sensor_id: 2,
+                sensor_type: SENSOR_TYPE_MONOVIDEO,
+                range_m: 110.0,
+                opening_start_deg: 190.0,
+                opening_end_deg: 230.0,
+                confidence_pct: 90,
+            },
         ],
         objects: (0..n_objects)
             .map(|i| PerceivedObjectReport {
@@ -223,10 +237,22 @@ pub fn sample_cpm(n_objects: usize) -> Cpm {
                 velocity_confidence_mps: 0.5,
                 velocity_direction_confidence_deg: if i % 4 == 1 { f64::NAN } else { 5.0 },
                 age_ms: 200 * i as u32,
-                class: [ObjectClassKind::PASSENGER_CAR, ObjectClassKind::BUS, ObjectClassKind::HEAVY_TRUCK, ObjectClassKind::MOTORCYCLE, ObjectClassKind::PEDESTRIAN, ObjectClassKind::BICYCLIST][i % 6],
+                class: [
+                    ObjectClassKind::PASSENGER_CAR,
+                    ObjectClassKind::BUS,
+                    ObjectClassKind::HEAVY_TRUCK,
+                    ObjectClassKind::MOTORCYCLE,
+                    ObjectClassKind::PEDESTRIAN,
+                    ObjectClassKind::BICYCLIST,
+                ][i % 6],
                 class_confidence_pct: 80,
                 sensor_ids: vec![1 + (i % 2) as u8],
-                dimensions: (i % 2 == 0).then_some(ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 }),
+                dimensions: (i % 2 == 0).then_some(ObjectDimensions {
+                    length_m: 4.5,
+                    width_m: 1.8,
+                    length_confidence_m: 0.8,
+                    width_confidence_m: 0.2,
+                }),
                 heading_deg: (i % 2 == 0).then_some(180.0),
             })
             .collect(),
@@ -259,10 +285,15 @@ mod tests {
                 // Polar on the air: the speed to 0.01 m/s, the direction to 0.1°.
                 (Some((ax, ay)), Some((bx, by))) => {
                     assert!((ax.hypot(ay) - bx.hypot(by)).abs() < 0.006);
-                    let turn = (units::cartesian_from_vector(ax, ay) - units::cartesian_from_vector(bx, by) + 540.0).rem_euclid(360.0) - 180.0;
+                    let turn = (units::cartesian_from_vector(ax, ay) - units::cartesian_from_vector(bx, by) + 540.0)
+                        .rem_euclid(360.0)
+                        - 180.0;
                     assert!(turn.abs() < 0.06, "{turn}");
                     assert_eq!(b.velocity_confidence_mps, 0.5);
-                    assert_eq!(a.velocity_direction_confidence_deg.is_nan(), b.velocity_direction_confidence_deg.is_nan());
+                    assert_eq!(
+                        a.velocity_direction_confidence_deg.is_nan(),
+                        b.velocity_direction_confidence_deg.is_nan()
+                    );
                     if a.velocity_direction_confidence_deg.is_finite() {
                         assert_eq!(b.velocity_direction_confidence_deg, 5.0);
                     }
@@ -282,7 +313,10 @@ mod tests {
         cpm.objects[1].velocity_direction_confidence_deg = 20.0;
         cpm.objects[2].velocity_mps = Some((0.0, 0.0));
         let back = decode_cpm(&encode_cpm(&cpm, CpmEncoding::Conformant).unwrap()).unwrap();
-        assert_eq!((back.objects[1].velocity_confidence_mps, back.objects[1].velocity_direction_confidence_deg), (f64::INFINITY, f64::INFINITY));
+        assert_eq!(
+            (back.objects[1].velocity_confidence_mps, back.objects[1].velocity_direction_confidence_deg),
+            (f64::INFINITY, f64::INFINITY)
+        );
         assert_eq!(back.objects[2].velocity_mps, Some((0.0, 0.0)));
         assert!(back.objects[2].velocity_direction_confidence_deg.is_nan());
     }
@@ -306,7 +340,4 @@ mod tests {
             encode_cpm(&cpm, CpmEncoding::Conformant).unwrap();
         }
     }
-
-
-
 }

@@ -114,7 +114,13 @@ pub fn parse_broker_urls(urls: &str) -> Result<Vec<BrokerUrl>, String> {
     let list: Vec<&str> = urls.split(',').map(str::trim).collect();
     let mut out = Vec::with_capacity(list.len());
     for (i, u) in list.iter().enumerate() {
-        let b = parse_broker_url(u).map_err(|e| if list.len() > 1 { format!("broker {} of {} ({u:?}): {e}", i + 1, list.len()) } else { e })?;
+        let b = parse_broker_url(u).map_err(|e| {
+            if list.len() > 1 {
+                format!("broker {} of {} ({u:?}): {e}", i + 1, list.len())
+            } else {
+                e
+            }
+        })?;
         if out.first().is_some_and(|f: &BrokerUrl| f.tls != b.tls) {
             return Err("mix of mqtt:// and mqtts:// brokers: one cluster, one transport".into());
         }
@@ -134,7 +140,9 @@ pub fn parse_broker_url(url: &str) -> Result<BrokerUrl, String> {
     };
     let rest = rest.trim_end_matches('/');
     let (host, port) = match rest.rsplit_once(':') {
-        Some((h, p)) if !h.ends_with(']') || h.starts_with('[') => (h, p.parse::<u16>().map_err(|_| format!("port {p:?} is not a number 1..65535"))?),
+        Some((h, p)) if !h.ends_with(']') || h.starts_with('[') => {
+            (h, p.parse::<u16>().map_err(|_| format!("port {p:?} is not a number 1..65535"))?)
+        }
         _ => (rest, if tls { 8883 } else { 1883 }),
     };
     let host = host.trim_start_matches('[').trim_end_matches(']');
@@ -158,20 +166,30 @@ impl MqttConfig {
         if let Some(u) = &self.url {
             match parse_broker_urls(u).map(|v| v[0].clone()) {
                 Err(why) => out.push("mqtt.url", format!("{u:?}"), why),
-                Ok(b) if !b.tls && (self.ca_file.is_some() || self.client_cert.is_some()) => {
-                    out.push("mqtt.url", format!("{u:?}"), "ca_file / client_cert are given but the URL is not mqtts://".to_string())
-                }
+                Ok(b) if !b.tls && (self.ca_file.is_some() || self.client_cert.is_some()) => out.push(
+                    "mqtt.url",
+                    format!("{u:?}"),
+                    "ca_file / client_cert are given but the URL is not mqtts://".to_string(),
+                ),
                 Ok(_) => {}
             }
         }
         if self.client_cert.is_some() != self.client_key.is_some() {
-            out.push("mqtt.client_key", format!("{:?}", self.client_key), "client_cert and client_key go together".to_string());
+            out.push(
+                "mqtt.client_key",
+                format!("{:?}", self.client_key),
+                "client_cert and client_key go together".to_string(),
+            );
         }
         if self.password_file.is_some() && self.username.is_none() {
             out.push("mqtt.username", "absent", "a password needs a username (MQTT 3.1.1 §3.1.2.9)");
         }
         if self.topic_prefix.is_empty() || self.topic_prefix.contains(['+', '#']) || self.topic_prefix.ends_with('/') {
-            out.push("mqtt.topic_prefix", format!("{:?}", self.topic_prefix), "must be a topic without wildcards or a trailing '/'".to_string());
+            out.push(
+                "mqtt.topic_prefix",
+                format!("{:?}", self.topic_prefix),
+                "must be a topic without wildcards or a trailing '/'".to_string(),
+            );
         }
         if !(1..=tile::MAX_ZOOM).contains(&self.tile_zoom) {
             out.push("mqtt.tile_zoom", self.tile_zoom.to_string(), format!("must be within 1..{}", tile::MAX_ZOOM));
@@ -200,7 +218,12 @@ impl MqttConfig {
 
     /// The client options for every configured broker: id, credentials, TLS (files read now,
     /// each error naming its key and file) and the last will.
-    pub fn options(&self, default_client_id: &str, will: Option<Outgoing>, resolve: impl Fn(&str) -> PathBuf) -> Result<Brokers, String> {
+    pub fn options(
+        &self,
+        default_client_id: &str,
+        will: Option<Outgoing>,
+        resolve: impl Fn(&str) -> PathBuf,
+    ) -> Result<Brokers, String> {
         let url = self.url.as_deref().ok_or("mqtt.url: no broker configured")?;
         let brokers = parse_broker_urls(url).map_err(|e| format!("mqtt.url {url:?}: {e}"))?;
         let mut out = Vec::with_capacity(brokers.len());
@@ -219,7 +242,13 @@ impl MqttConfig {
         Ok(Brokers(out))
     }
 
-    fn options_for(&self, broker: &BrokerUrl, default_client_id: &str, will: Option<Outgoing>, resolve: &impl Fn(&str) -> PathBuf) -> Result<MqttOptions, String> {
+    fn options_for(
+        &self,
+        broker: &BrokerUrl,
+        default_client_id: &str,
+        will: Option<Outgoing>,
+        resolve: &impl Fn(&str) -> PathBuf,
+    ) -> Result<MqttOptions, String> {
         let id = self.client_id.clone().unwrap_or_else(|| default_client_id.to_string());
         let mut o = MqttOptions::new(id, broker.host.clone(), broker.port);
         o.set_keep_alive(Duration::from_secs(self.keep_alive_s));
@@ -231,7 +260,9 @@ impl MqttConfig {
         };
         if let Some(user) = &self.username {
             let password = match &self.password_file {
-                Some(f) => String::from_utf8_lossy(&read("mqtt.password_file", f)?).lines().next().unwrap_or("").to_string(),
+                Some(f) => {
+                    String::from_utf8_lossy(&read("mqtt.password_file", f)?).lines().next().unwrap_or("").to_string()
+                }
                 None => String::new(),
             };
             o.set_credentials(user.clone(), password);

@@ -90,11 +90,21 @@ impl MqttStats {
     /// Why health should say degraded, if it should: disconnected, or dropping within `window`.
     pub fn degraded_reason(&self, window: Duration) -> Option<String> {
         if !self.is_connected() {
-            let why = self.last_error.lock().unwrap_or_else(|e| e.into_inner()).clone().unwrap_or_else(|| "not connected yet".into());
-            return Some(format!("mqtt: broker unreachable ({why}); {} messages dropped so far", self.dropped.load(Ordering::Relaxed)));
+            let why = self
+                .last_error
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone()
+                .unwrap_or_else(|| "not connected yet".into());
+            return Some(format!(
+                "mqtt: broker unreachable ({why}); {} messages dropped so far",
+                self.dropped.load(Ordering::Relaxed)
+            ));
         }
         let last = *self.last_drop.lock().unwrap_or_else(|e| e.into_inner());
-        last.filter(|t| t.elapsed() < window).map(|_| format!("mqtt: {} messages dropped from the outgoing buffer", self.dropped.load(Ordering::Relaxed)))
+        last.filter(|t| t.elapsed() < window).map(|_| {
+            format!("mqtt: {} messages dropped from the outgoing buffer", self.dropped.load(Ordering::Relaxed))
+        })
     }
 }
 
@@ -282,13 +292,24 @@ impl MqttLink {
     /// Messages the lost connection had taken but not had acknowledged (QoS 1) or not written
     /// go back to the head of the buffer and out through the next connection, except on a
     /// persistent session, whose broker gets them again from rumqttc on session resume.
-    pub fn spawn(brokers: impl Into<Brokers>, buffer_messages: usize, birth: Option<Outgoing>, subscriptions: Vec<(String, QoS)>, stats: Arc<MqttStats>) -> Self {
+    pub fn spawn(
+        brokers: impl Into<Brokers>,
+        buffer_messages: usize,
+        birth: Option<Outgoing>,
+        subscriptions: Vec<(String, QoS)>,
+        stats: Arc<MqttStats>,
+    ) -> Self {
         let brokers: Brokers = brokers.into();
         let broker = brokers.describe();
         let cluster = brokers.0.len() > 1;
         // One connection per node (hot standby), or one that walks the list.
-        let plan: Vec<Brokers> = if brokers.hot_standby() { brokers.0.iter().cloned().map(Brokers::from).collect() } else { vec![brokers] };
-        let outbox = Arc::new(Outbox { queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))), capacity: buffer_messages.max(1), ready: tokio::sync::Notify::new() });
+        let plan: Vec<Brokers> =
+            if brokers.hot_standby() { brokers.0.iter().cloned().map(Brokers::from).collect() } else { vec![brokers] };
+        let outbox = Arc::new(Outbox {
+            queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))),
+            capacity: buffer_messages.max(1),
+            ready: tokio::sync::Notify::new(),
+        });
         let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
         let (closing, closing_rx) = tokio::sync::watch::channel(false);
         let up = Arc::new(tokio::sync::watch::channel(vec![(0u64, false); plan.len()]).0);
@@ -305,11 +326,29 @@ impl MqttLink {
             }
             let subs = Arc::new(Subscriptions::default());
             requests.push(subs.clone());
-            let link = Connection { index: i, nodes, cluster, stats: stats.clone(), incoming: tx.clone(), up: up.clone(), outbox: outbox.clone(), subscriptions: subs };
+            let link = Connection {
+                index: i,
+                nodes,
+                cluster,
+                stats: stats.clone(),
+                incoming: tx.clone(),
+                up: up.clone(),
+                outbox: outbox.clone(),
+                subscriptions: subs,
+            };
             connections.push(tokio::spawn(link.run(eventloop, closing_rx.clone())));
             clients.push(client);
         }
-        let drainer = tokio::spawn(run_drainer(clients.clone(), requests, outbox.clone(), stats.clone(), up.subscribe(), closing_rx, birth, subscriptions));
+        let drainer = tokio::spawn(run_drainer(
+            clients.clone(),
+            requests,
+            outbox.clone(),
+            stats.clone(),
+            up.subscribe(),
+            closing_rx,
+            birth,
+            subscriptions,
+        ));
         Self { outbox, stats, clients, incoming, closing, connections, drainer, broker }
     }
 
@@ -419,7 +458,10 @@ impl Connection {
                 Ok(Event::Incoming(Packet::ConnAck(ack))) => {
                     backoff = BACKOFF_MIN;
                     let n = self.stats.connects.fetch_add(1, Ordering::Relaxed) + 1;
-                    tracing::info!("mqtt: connected to {broker}{}", if n > 1 { format!(" (connect {n})") } else { String::new() });
+                    tracing::info!(
+                        "mqtt: connected to {broker}{}",
+                        if n > 1 { format!(" (connect {n})") } else { String::new() }
+                    );
                     is_up = true;
                     self.set_up(n, ack.session_present);
                 }
@@ -442,7 +484,10 @@ impl Connection {
                     let sub = self.subscriptions.sent.lock().unwrap_or_else(|e| e.into_inner()).remove(&ack.pkid);
                     if ack.return_codes.iter().any(|c| matches!(c, rumqttc::SubscribeReasonCode::Failure)) {
                         if let Some(sub) = sub {
-                            tracing::warn!("mqtt: {broker} refused the subscription {:?}; asking again in {SUBSCRIBE_RETRY:?}", sub.0);
+                            tracing::warn!(
+                                "mqtt: {broker} refused the subscription {:?}; asking again in {SUBSCRIBE_RETRY:?}",
+                                sub.0
+                            );
                             self.subscriptions.refused.lock().unwrap_or_else(|e| e.into_inner()).push(sub);
                             self.subscriptions.any_refused.store(true, Ordering::Relaxed);
                             self.stats.subscriptions_refused.fetch_add(1, Ordering::Relaxed);
@@ -585,7 +630,10 @@ async fn run_drainer(
         if let (Some(b), Some(a)) = (before, active) {
             if a != b {
                 hold_until = Some(tokio::time::Instant::now() + FAILOVER_RETAINED_HOLD);
-                tracing::info!("mqtt: failed over to connection {}; retained messages wait {FAILOVER_RETAINED_HOLD:?}", a + 1);
+                tracing::info!(
+                    "mqtt: failed over to connection {}; retained messages wait {FAILOVER_RETAINED_HOLD:?}",
+                    a + 1
+                );
             }
         }
         if hold_until.is_some_and(|t| t <= tokio::time::Instant::now()) {
@@ -627,7 +675,8 @@ async fn run_drainer(
             }
         }
         if requests[i].any_refused.swap(false, Ordering::Relaxed) {
-            let again: Vec<(String, QoS)> = std::mem::take(&mut *requests[i].refused.lock().unwrap_or_else(|e| e.into_inner()));
+            let again: Vec<(String, QoS)> =
+                std::mem::take(&mut *requests[i].refused.lock().unwrap_or_else(|e| e.into_inner()));
             let (client, requests) = (client.clone(), requests[i].clone());
             tokio::spawn(async move {
                 tokio::time::sleep(SUBSCRIBE_RETRY).await;
@@ -641,7 +690,11 @@ async fn run_drainer(
             Some(m) => {
                 // Never wait inside a send to one connection: when it is lost, the message
                 // goes to the next one instead of sitting in the dead one's channel.
-                if let Err(rumqttc::ClientError::TryRequest(rumqttc::Request::Publish(p)) | rumqttc::ClientError::Request(rumqttc::Request::Publish(p))) = client.try_publish(m.topic, m.qos, m.retain, m.payload) {
+                if let Err(
+                    rumqttc::ClientError::TryRequest(rumqttc::Request::Publish(p))
+                    | rumqttc::ClientError::Request(rumqttc::Request::Publish(p)),
+                ) = client.try_publish(m.topic, m.qos, m.retain, m.payload)
+                {
                     outbox.push_front(vec![Outgoing::from(p)], &stats);
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_millis(5)) => {}
@@ -688,7 +741,12 @@ pub async fn probe(options: MqttOptions, timeout: Duration) -> Result<String, Pr
                 Ok(Event::Incoming(Packet::ConnAck(_))) => return Ok(()),
                 Ok(_) => {}
                 Err(e) => {
-                    let transient = matches!(e, rumqttc::ConnectionError::Io(_) | rumqttc::ConnectionError::NetworkTimeout | rumqttc::ConnectionError::FlushTimeout);
+                    let transient = matches!(
+                        e,
+                        rumqttc::ConnectionError::Io(_)
+                            | rumqttc::ConnectionError::NetworkTimeout
+                            | rumqttc::ConnectionError::FlushTimeout
+                    );
                     return Err(ProbeError { transient, message: e.to_string() });
                 }
             }
@@ -720,11 +778,21 @@ mod tests {
 
     #[test]
     fn broker_urls() {
-        assert_eq!(parse_broker_url("mqtt://127.0.0.1:1883").unwrap(), BrokerUrl { tls: false, host: "127.0.0.1".into(), port: 1883 });
+        assert_eq!(
+            parse_broker_url("mqtt://127.0.0.1:1883").unwrap(),
+            BrokerUrl { tls: false, host: "127.0.0.1".into(), port: 1883 }
+        );
         assert_eq!(parse_broker_url("mqtts://broker.city").unwrap().port, 8883);
         assert_eq!(parse_broker_url("mqtt://[::1]:1884").unwrap().host, "::1");
         // A list is refused with its reason (one broker per URL), not accepted as one odd host.
-        for bad in ["udp://1.2.3.4:5", "mqtt://", "mqtt://host:99999", "mqtt://host:x", "mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884", "mqtt://a b:1883"] {
+        for bad in [
+            "udp://1.2.3.4:5",
+            "mqtt://",
+            "mqtt://host:99999",
+            "mqtt://host:x",
+            "mqtt://127.0.0.1:1883,mqtt://127.0.0.1:1884",
+            "mqtt://a b:1883",
+        ] {
             assert!(parse_broker_url(bad).is_err(), "{bad}");
         }
         // A cluster's nodes, in the order they are tried; the wrong one is named.
@@ -733,7 +801,11 @@ mod tests {
         assert!(parse_broker_urls("mqtt://a,mqtt://b:x").unwrap_err().contains("broker 2 of 2"));
         assert!(parse_broker_urls("mqtt://a,mqtts://b").unwrap_err().contains("mix"));
         let cfg: MqttConfig = toml::from_str("url = [\"mqtt://a\", \"mqtt://b\"]").unwrap();
-        assert_eq!(cfg.url.as_deref(), Some("mqtt://a,mqtt://b"), "a TOML list is the same as --mqtt's comma-separated one");
+        assert_eq!(
+            cfg.url.as_deref(),
+            Some("mqtt://a,mqtt://b"),
+            "a TOML list is the same as --mqtt's comma-separated one"
+        );
     }
 
     #[test]

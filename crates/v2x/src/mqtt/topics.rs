@@ -56,7 +56,12 @@ impl Topics {
 
     /// One wildcard filter per (kind, tile key): everything of that kind sent from inside.
     pub fn area_filters(&self, kinds: &[MessageKind], quadkeys: &[String]) -> Vec<String> {
-        kinds.iter().flat_map(|k| quadkeys.iter().map(move |q| format!("{}/{}/{}/#", self.prefix, kind_level(*k), tile::topic_levels(q)))).collect()
+        kinds
+            .iter()
+            .flat_map(|k| {
+                quadkeys.iter().map(move |q| format!("{}/{}/{}/#", self.prefix, kind_level(*k), tile::topic_levels(q)))
+            })
+            .collect()
     }
 
     /// The kind and sender of a message topic (`<prefix>/<kind>/<tile…>/<station>`); `None`

@@ -143,7 +143,9 @@ impl Certificate {
     /// Whether a chain with `below` certificates under this CA fits its chain-length
     /// constraints (IEEE 1609.2 §5.1.2.4 chain consistency).
     pub(super) fn allows_chain_below(&self, below: u64) -> bool {
-        below >= self.min_chain_length && (self.chain_length_range < 0 || below <= self.min_chain_length.saturating_add(self.chain_length_range as u64))
+        below >= self.min_chain_length
+            && (self.chain_length_range < 0
+                || below <= self.min_chain_length.saturating_add(self.chain_length_range as u64))
     }
 
     /// Checks this certificate's signature by `issuer` (None: self-signed).
@@ -260,7 +262,10 @@ pub(super) fn read_verification_key(r: &mut Reader<'_>) -> Result<VerifyingKey, 
                     t => return unsupported(format!("verification key point form {t} (only compressed)")),
                 };
                 sec1[1..].copy_from_slice(r.take(32, "key x")?);
-                VerifyingKey::from_sec1_bytes(&sec1).map_err(|_| SecurityError { reason: SecurityReject::Malformed, detail: "verification key is not a P-256 point".into() })
+                VerifyingKey::from_sec1_bytes(&sec1).map_err(|_| SecurityError {
+                    reason: SecurityReject::Malformed,
+                    detail: "verification key is not a P-256 point".into(),
+                })
             }
             t => unsupported(format!("verification key algorithm {t} (only NIST P-256)")),
         },
@@ -278,7 +283,10 @@ pub(super) fn read_signature(r: &mut Reader<'_>) -> Result<Signature, SecurityEr
         t => return unsupported(format!("rSig point form {t}")),
     };
     let s = r.array::<32>("sSig")?;
-    Signature::from_scalars(rx, s).map_err(|_| SecurityError { reason: SecurityReject::BadSignature, detail: "r or s is not a valid scalar".into() })
+    Signature::from_scalars(rx, s).map_err(|_| SecurityError {
+        reason: SecurityReject::BadSignature,
+        detail: "r or s is not a valid scalar".into(),
+    })
 }
 
 pub(super) fn write_signature(out: &mut Vec<u8>, sig: &Signature) {
@@ -305,7 +313,11 @@ pub struct CertificateSpec<'a> {
 }
 
 /// Issues a certificate signed by `issuer` (its certificate and key), or self-signed.
-pub fn issue(spec: &CertificateSpec<'_>, issuer: Option<(&Certificate, &SigningKey)>, self_key: Option<&SigningKey>) -> Result<Certificate, String> {
+pub fn issue(
+    spec: &CertificateSpec<'_>,
+    issuer: Option<(&Certificate, &SigningKey)>,
+    self_key: Option<&SigningKey>,
+) -> Result<Certificate, String> {
     let mut tbs = Vec::with_capacity(128);
     let mut p = 0u8;
     if spec.region.is_some() {
@@ -396,7 +408,11 @@ pub fn issue(spec: &CertificateSpec<'_>, issuer: Option<(&Certificate, &SigningK
 pub fn load_key(path: &Path) -> Result<SigningKey, String> {
     let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     if b.len() != 32 {
-        return Err(format!("{}: {} bytes; a P-256 private key file is the raw 32-byte scalar", path.display(), b.len()));
+        return Err(format!(
+            "{}: {} bytes; a P-256 private key file is the raw 32-byte scalar",
+            path.display(),
+            b.len()
+        ));
     }
     SigningKey::from_slice(&b).map_err(|_| format!("{}: not a valid P-256 scalar", path.display()))
 }

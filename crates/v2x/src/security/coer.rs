@@ -21,7 +21,11 @@ impl<'a> Reader<'a> {
                 self.at += n;
                 Ok(s)
             }
-            _ => malformed(format!("{what}: needs {n} bytes at offset {}, {} left", self.at, self.b.len().saturating_sub(self.at))),
+            _ => malformed(format!(
+                "{what}: needs {n} bytes at offset {}, {} left",
+                self.at,
+                self.b.len().saturating_sub(self.at)
+            )),
         }
     }
     pub(super) fn u8(&mut self, what: &str) -> Result<u8, SecurityError> {

@@ -165,10 +165,13 @@ impl SecurityConfig {
         if self.mode != SecurityMode::SignVerify {
             return Ok(None);
         }
-        let (Some(c), Some(k)) = (&self.certificate, &self.key) else { return Err("security.certificate and security.key are required with sign+verify".into()) };
+        let (Some(c), Some(k)) = (&self.certificate, &self.key) else {
+            return Err("security.certificate and security.key are required with sign+verify".into());
+        };
         let id = SigningIdentity::load(&resolve(c), &resolve(k))?;
         if let Some(v) = self.verifier(&resolve)? {
-            v.check_ticket(id.certificate()).map_err(|e| format!("security.certificate {c}: does not chain to security.trust_dir: {e}"))?;
+            v.check_ticket(id.certificate())
+                .map_err(|e| format!("security.certificate {c}: does not chain to security.trust_dir: {e}"))?;
         }
         Ok(Some(id))
     }
@@ -204,7 +207,11 @@ mod tests {
         impl Dir {
             pub fn new() -> Self {
                 static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-                let p = std::env::temp_dir().join(format!("v2x-pki-{}-{}", std::process::id(), N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)));
+                let p = std::env::temp_dir().join(format!(
+                    "v2x-pki-{}-{}",
+                    std::process::id(),
+                    N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+                ));
                 std::fs::create_dir_all(&p).unwrap();
                 Self(p)
             }
@@ -241,14 +248,23 @@ mod tests {
         // The pole may not sign CAMs; a wrong port's PSID is refused.
         let mut cam = Vec::new();
         pole.sign_into(&mut cam, b"cam", PSID_CAM, TimestampIts(now.0 + 400), None);
-        assert_eq!(v.verify(&parse(&cam).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason, SecurityReject::NoPermission);
-        assert_eq!(v.verify(&parse(&second).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason, SecurityReject::NoPermission);
+        assert_eq!(
+            v.verify(&parse(&cam).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason,
+            SecurityReject::NoPermission
+        );
+        assert_eq!(
+            v.verify(&parse(&second).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason,
+            SecurityReject::NoPermission
+        );
         // Every single-byte change of the signed packet is refused (or does not parse).
         for i in 0..first.len() {
             let mut t = first.clone();
             t[i] ^= 0x01;
             match parse(&t) {
-                Ok(Ok(view)) => assert!(Verifier::from_dir(&d.0.join("trust")).unwrap().verify(&view, PSID_CPM, None).is_err(), "byte {i} flipped and accepted"),
+                Ok(Ok(view)) => assert!(
+                    Verifier::from_dir(&d.0.join("trust")).unwrap().verify(&view, PSID_CPM, None).is_err(),
+                    "byte {i} flipped and accepted"
+                ),
                 Ok(Err(_)) => panic!("byte {i} turned it into unsecured data"),
                 Err(_) => {}
             }
@@ -256,7 +272,10 @@ mod tests {
         // After the validity: expired.
         let mut late = Vec::new();
         pole.sign_into(&mut late, b"late", PSID_CPM, TimestampIts(700_000_000_000 + 31 * 86_400_000), None);
-        assert_eq!(v.verify(&parse(&late).unwrap().unwrap(), PSID_CPM, None).unwrap_err().reason, SecurityReject::Expired);
+        assert_eq!(
+            v.verify(&parse(&late).unwrap().unwrap(), PSID_CPM, None).unwrap_err().reason,
+            SecurityReject::Expired
+        );
     }
 
     #[test]
@@ -266,14 +285,20 @@ mod tests {
         let mut foreign = SigningIdentity::load(&other.0.join("robot.cert"), &other.0.join("robot.key")).unwrap();
         let mut b = Vec::new();
         foreign.sign_into(&mut b, b"x", PSID_CAM, TimestampIts(700_000_100_000), None);
-        assert_eq!(v.verify(&parse(&b).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason, SecurityReject::ChainInvalid);
+        assert_eq!(
+            v.verify(&parse(&b).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason,
+            SecurityReject::ChainInvalid
+        );
         let mut robot = SigningIdentity::load(&d.0.join("robot.cert"), &d.0.join("robot.key")).unwrap();
         let mut full = Vec::new();
         robot.sign_into(&mut full, b"x", PSID_CAM, TimestampIts(700_000_100_000), None);
         let mut digest = Vec::new();
         robot.sign_into(&mut digest, b"y", PSID_CAM, TimestampIts(700_000_100_100), None);
         let fresh = Verifier::from_dir(&d.0.join("trust")).unwrap();
-        assert_eq!(fresh.verify(&parse(&digest).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason, SecurityReject::UnknownSigner);
+        assert_eq!(
+            fresh.verify(&parse(&digest).unwrap().unwrap(), PSID_CAM, None).unwrap_err().reason,
+            SecurityReject::UnknownSigner
+        );
         fresh.verify(&parse(&full).unwrap().unwrap(), PSID_CAM, None).unwrap();
         fresh.verify(&parse(&digest).unwrap().unwrap(), PSID_CAM, None).unwrap();
         // A key that is not the certificate's is refused when loading.
@@ -292,7 +317,10 @@ mod tests {
         let mut denm = Vec::new();
         robot.sign_into(&mut denm, b"denm", PSID_DENM, TimestampIts(now.0 + 10), Some((52.268, 10.52)));
         let view = parse(&denm).unwrap().unwrap();
-        assert!(matches!(view.signer, SignerRef::Certificate(_)), "a DENM 10 ms after a full-certificate CAM is still signed by certificate");
+        assert!(
+            matches!(view.signer, SignerRef::Certificate(_)),
+            "a DENM 10 ms after a full-certificate CAM is still signed by certificate"
+        );
         let newcomer = Verifier::from_dir(&d.0.join("trust")).unwrap();
         newcomer.verify(&view, PSID_DENM, None).unwrap();
         // The DENM did not use up the CAM's once-a-second certificate: the next CAM within the
@@ -311,14 +339,32 @@ mod tests {
         // A ticket the root signs directly has one certificate below the root: refused.
         let root_key = SigningKey::from_slice(&[7u8; 32]).unwrap();
         let self_root = issue(
-            &CertificateSpec { name: Some("root"), valid_from: TimestampIts(700_000_000_000), valid_for_hours: 720, region: None, app_permissions: &[], issue_permissions: Some(IssuePermissions::All), min_chain_length: 2, key: root_key.verifying_key() },
+            &CertificateSpec {
+                name: Some("root"),
+                valid_from: TimestampIts(700_000_000_000),
+                valid_for_hours: 720,
+                region: None,
+                app_permissions: &[],
+                issue_permissions: Some(IssuePermissions::All),
+                min_chain_length: 2,
+                key: root_key.verifying_key(),
+            },
             None,
             Some(&root_key),
         )
         .unwrap();
         let key = generate_key().unwrap();
         let ticket = issue(
-            &CertificateSpec { name: None, valid_from: TimestampIts(700_000_000_000), valid_for_hours: 24, region: None, app_permissions: &[PSID_CAM], issue_permissions: None, min_chain_length: 1, key: key.verifying_key() },
+            &CertificateSpec {
+                name: None,
+                valid_from: TimestampIts(700_000_000_000),
+                valid_for_hours: 24,
+                region: None,
+                app_permissions: &[PSID_CAM],
+                issue_permissions: None,
+                min_chain_length: 1,
+                key: key.verifying_key(),
+            },
             Some((&self_root, &root_key)),
             None,
         )
@@ -343,6 +389,9 @@ mod tests {
         v.verify(&parse(&b).unwrap().unwrap(), PSID_DENM, None).unwrap();
         b.clear();
         robot.sign_into(&mut b, b"far", PSID_DENM, TimestampIts(700_000_100_100), Some((52.4, 10.52)));
-        assert_eq!(v.verify(&parse(&b).unwrap().unwrap(), PSID_DENM, None).unwrap_err().reason, SecurityReject::OutsideRegion);
+        assert_eq!(
+            v.verify(&parse(&b).unwrap().unwrap(), PSID_DENM, None).unwrap_err().reason,
+            SecurityReject::OutsideRegion
+        );
     }
 }

@@ -4,12 +4,26 @@ use super::*;
 
 /// Writes a site's test PKI: root → AA → authorization tickets for the pole (CPM, DENM) and
 /// the robot (CAM, DENM), valid from `from` for `days`. Returns the files written.
-pub fn init_test_pki(dir: &Path, from: TimestampIts, days: u16, region: Option<CircularRegion>) -> Result<Vec<PathBuf>, String> {
+pub fn init_test_pki(
+    dir: &Path,
+    from: TimestampIts,
+    days: u16,
+    region: Option<CircularRegion>,
+) -> Result<Vec<PathBuf>, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let hours = days.saturating_mul(24);
     let root_key = generate_key()?;
     let root = issue(
-        &CertificateSpec { name: Some("polecam test root"), valid_from: from, valid_for_hours: hours, region: None, app_permissions: &[], issue_permissions: Some(IssuePermissions::All), min_chain_length: 2, key: root_key.verifying_key() },
+        &CertificateSpec {
+            name: Some("polecam test root"),
+            valid_from: from,
+            valid_for_hours: hours,
+            region: None,
+            app_permissions: &[],
+            issue_permissions: Some(IssuePermissions::All),
+            min_chain_length: 2,
+            key: root_key.verifying_key(),
+        },
         None,
         Some(&root_key),
     )?;
@@ -41,7 +55,16 @@ pub fn init_test_pki(dir: &Path, from: TimestampIts, days: u16, region: Option<C
     for (who, psids) in [("pole", &[PSID_CPM, PSID_DENM][..]), ("robot", &[PSID_CAM, PSID_DENM][..])] {
         let key = generate_key()?;
         let at = issue(
-            &CertificateSpec { name: None, valid_from: from, valid_for_hours: hours, region, app_permissions: psids, issue_permissions: None, min_chain_length: 1, key: key.verifying_key() },
+            &CertificateSpec {
+                name: None,
+                valid_from: from,
+                valid_for_hours: hours,
+                region,
+                app_permissions: psids,
+                issue_permissions: None,
+                min_chain_length: 1,
+                key: key.verifying_key(),
+            },
             Some((&aa, &aa_key)),
             None,
         )?;

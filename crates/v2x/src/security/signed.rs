@@ -111,7 +111,8 @@ impl SigningIdentity {
     }
 
     pub fn load(certificate: &Path, key: &Path) -> Result<Self, String> {
-        Self::new(Certificate::load(certificate)?, load_key(key)?).map_err(|e| format!("{} / {}: {e}", certificate.display(), key.display()))
+        Self::new(Certificate::load(certificate)?, load_key(key)?)
+            .map_err(|e| format!("{} / {}: {e}", certificate.display(), key.display()))
     }
 
     pub fn certificate(&self) -> &Certificate {
@@ -128,7 +129,14 @@ impl SigningIdentity {
     /// certificate (§7.1.2: a receiver that never heard us must still verify a warning); a
     /// CAM or CPM carries it once a second and after a newcomer was heard (§7.1.1), else its
     /// digest. A DENM's certificate does not reset the once-a-second timer of the others.
-    pub fn sign_into(&mut self, out: &mut Vec<u8>, payload: &[u8], psid: u64, now: TimestampIts, location: Option<(f64, f64)>) {
+    pub fn sign_into(
+        &mut self,
+        out: &mut Vec<u8>,
+        payload: &[u8],
+        psid: u64,
+        now: TimestampIts,
+        location: Option<(f64, f64)>,
+    ) {
         let full = if psid == PSID_DENM {
             true
         } else {

@@ -33,7 +33,10 @@ impl Verifier {
         }
         let v = Self::from_certificates(certs.iter().map(|(_, c)| c.clone()).collect());
         if v.cas.is_empty() {
-            return Err(format!("trust_dir {}: no root or authority certificate (*.cert with issue permissions) verifies", dir.display()));
+            return Err(format!(
+                "trust_dir {}: no root or authority certificate (*.cert with issue permissions) verifies",
+                dir.display()
+            ));
         }
         Ok(v)
     }
@@ -69,9 +72,17 @@ impl Verifier {
 
     /// Verifies a signed packet whose BTP port says `psid`; `location` is the GN source
     /// position when the header carries none.
-    pub fn verify(&self, v: &SignedView<'_>, expected_psid: u64, location: Option<(f64, f64)>) -> Result<(), SecurityError> {
+    pub fn verify(
+        &self,
+        v: &SignedView<'_>,
+        expected_psid: u64,
+        location: Option<(f64, f64)>,
+    ) -> Result<(), SecurityError> {
         if v.psid != expected_psid {
-            return err(SecurityReject::NoPermission, format!("headerInfo.psid {} but the BTP port is for ITS-AID {expected_psid}", v.psid));
+            return err(
+                SecurityReject::NoPermission,
+                format!("headerInfo.psid {} but the BTP port is for ITS-AID {expected_psid}", v.psid),
+            );
         }
         let ticket = match &v.signer {
             SignerRef::Certificate(bytes) => {
@@ -98,21 +109,33 @@ impl Verifier {
                 Some(c) => c,
                 None => {
                     self.newcomers.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    return err(SecurityReject::UnknownSigner, format!("signer digest {} not seen in full yet", hex(d)));
+                    return err(
+                        SecurityReject::UnknownSigner,
+                        format!("signer digest {} not seen in full yet", hex(d)),
+                    );
                 }
             },
         };
         if !ticket.app_permissions.contains(&v.psid) {
-            return err(SecurityReject::NoPermission, format!("the signer's certificate does not permit ITS-AID {}", v.psid));
+            return err(
+                SecurityReject::NoPermission,
+                format!("the signer's certificate does not permit ITS-AID {}", v.psid),
+            );
         }
         let Some(t) = v.generation_time else { return malformed("headerInfo.generationTime is absent") };
         if !ticket.valid_at(t) {
-            return err(SecurityReject::Expired, format!("generated at {} s outside the certificate's validity", t.0 / 1000));
+            return err(
+                SecurityReject::Expired,
+                format!("generated at {} s outside the certificate's validity", t.0 / 1000),
+            );
         }
         if let (Some(region), Some((lat, lon))) = (ticket.region, v.generation_location.or(location)) {
             let d = crate::geo::geodesic_distance_m(region.lat_deg, region.lon_deg, lat, lon);
             if !(d <= region.radius_m) {
-                return err(SecurityReject::OutsideRegion, format!("generated {d:.0} m from the region's centre, radius {} m", region.radius_m));
+                return err(
+                    SecurityReject::OutsideRegion,
+                    format!("generated {d:.0} m from the region's centre, radius {} m", region.radius_m),
+                );
             }
         }
         if ticket.key.verify(&signing_input(v.tbs, Some(&ticket.bytes)), &v.signature).is_err() {
@@ -144,7 +167,12 @@ impl Verifier {
             if !ca.allows_chain_below(below) {
                 return err(
                     SecurityReject::ChainInvalid,
-                    format!("{} has {below} certificate(s) below it but minChainLength {} / chainLengthRange {}", ca.name.as_deref().unwrap_or("a CA"), ca.min_chain_length, ca.chain_length_range),
+                    format!(
+                        "{} has {below} certificate(s) below it but minChainLength {} / chainLengthRange {}",
+                        ca.name.as_deref().unwrap_or("a CA"),
+                        ca.min_chain_length,
+                        ca.chain_length_range
+                    ),
                 );
             }
             match ca.issuer.and_then(|d| self.cas.get(&d)) {
