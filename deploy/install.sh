@@ -2,7 +2,7 @@
 # Lays out polecam / moderator on a Debian-like system:
 #   binaries -> $ROOT/usr/local/bin, units -> $ROOT/etc/systemd/system,
 #   configs/calibrations -> $ROOT/etc/polecam and $ROOT/etc/moderator (existing files kept),
-#   udev rule -> $ROOT/etc/udev/rules.d.
+#   udev rule -> $ROOT/etc/udev/rules.d, README + docs/ + the reference config -> $ROOT/usr/local/share/doc/NAME.
 # Usage: deploy/install.sh [--root DIR] [--no-users] polecam|moderator|both
 # With --root, nothing outside DIR is touched (used by the tests); without it, run as root,
 # then: systemctl daemon-reload && systemctl enable --now polecam.
@@ -28,6 +28,11 @@ install_one() {
   install -d -m 0755 "$ROOT$cfgdir"
   [ -e "$ROOT$cfgdir/$name.env" ] || install -m 0644 "$here/$name.env" "$ROOT$cfgdir/$name.env"
   [ -e "$ROOT$cfgdir/$(basename "$cfgsrc")" ] || install -m 0644 "$cfgsrc" "$ROOT$cfgdir/$(basename "$cfgsrc")"
+  # The pages the unit's Documentation= line and its log messages name.
+  install -D -m 0644 "$repo/README.md" "$ROOT/usr/local/share/doc/$name/README.md"
+  install -d -m 0755 "$ROOT/usr/local/share/doc/$name/docs"
+  install -m 0644 "$repo"/docs/*.md "$ROOT/usr/local/share/doc/$name/docs/"
+  install -m 0644 "$repo/configs/reference-$( [ "$name" = polecam ] && echo polecam || echo robot ).toml" "$ROOT/usr/local/share/doc/$name/"
   if [ "$USERS" = 1 ] && ! id "$name" >/dev/null 2>&1; then useradd --system --no-create-home --shell /usr/sbin/nologin "$name"; fi
 }
 if [ "$WHAT" = polecam ] || [ "$WHAT" = both ]; then

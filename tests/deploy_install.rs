@@ -30,6 +30,13 @@ fn install_into_a_temporary_root_and_verify_the_units() {
     ] {
         assert!(r.join(f).is_file(), "{f} not installed");
     }
+    // Each unit's Documentation= page is installed (it names a page in docs/ that exists).
+    let documented = |unit: &str| {
+        let text = std::fs::read_to_string(r.join(format!("etc/systemd/system/{unit}.service"))).unwrap();
+        let url = text.lines().find_map(|l| l.strip_prefix("Documentation=file:///")).expect("a Documentation= line");
+        assert!(r.join(url).is_file(), "{unit}.service documents {url}, which is not installed");
+    };
+    documented("polecam");
     let mut units = vec!["polecam"];
     if what == "both" {
         for f in ["usr/local/bin/moderator", "etc/systemd/system/moderator.service", "etc/moderator/robot.toml"] {
@@ -37,6 +44,7 @@ fn install_into_a_temporary_root_and_verify_the_units() {
         }
         let robot = std::fs::read_to_string(r.join("etc/moderator/robot.toml")).unwrap();
         assert!(robot.contains("/var/lib/moderator/moderator.jsonl"), "site log path not set");
+        documented("moderator");
         units.push("moderator");
     }
     // A second run keeps the site's edited configs.

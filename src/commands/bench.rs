@@ -14,7 +14,7 @@ use polecam::config::Config;
 use polecam::detect::Detector;
 use polecam::pipeline::{self, RunOptions, RunReport};
 use polecam::roi::{input_size_for_roi, Preprocessor, Rect};
-use polecam::telemetry::samples::{percentile, Samples, Stage, StageTimes};
+use polecam::samples::{percentile, Samples, Stage, StageTimes};
 
 pub struct BenchOptions {
     /// Frames per stream in the throughput runs.

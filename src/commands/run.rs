@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use polecam::config::{Config, Overrides};
 use polecam::pipeline::{self, RunOptions};
-use polecam::telemetry::samples::Stage;
+use polecam::samples::Stage;
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -22,6 +22,7 @@ pub mod log;
 pub mod merge;
 pub mod moderation;
 pub mod pose;
+pub mod projection;
 pub mod record;
 pub mod repeater;
 pub mod ros;

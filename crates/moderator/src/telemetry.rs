@@ -16,6 +16,7 @@ use v2x::link::LinkStats;
 use crate::decision::State;
 use crate::log::{LogLine, RxEvent};
 use crate::ros::RosStats;
+use v2x::sync::Locked;
 
 /// Counters for health, metrics and the end-of-run summary.
 #[derive(Debug, Default)]
@@ -77,15 +78,15 @@ const TIMELINE_S: f64 = 60.0;
 
 impl LiveBoard {
     pub fn set_incidents(&self, handle: v2x::recording::IncidentHandle) {
-        *self.incidents.lock().unwrap_or_else(|e| e.into_inner()) = Some(handle);
+        *self.incidents.locked() = Some(handle);
     }
 
     fn incidents(&self) -> Option<v2x::recording::IncidentHandle> {
-        self.incidents.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.incidents.locked().clone()
     }
 
     pub fn update(&self, l: &LogLine) {
-        let mut b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let mut b = self.inner.locked();
         let count = |k: &str| {
             l.rx.iter()
                 .filter(|e| {
@@ -111,7 +112,7 @@ impl LiveBoard {
     }
 
     fn state(&self) -> serde_json::Value {
-        let b = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let b = self.inner.locked();
         let span = match (b.received.front(), b.received.back()) {
             (Some(a), Some(z)) if z.0 > a.0 => z.0 - a.0,
             _ => 1.0,

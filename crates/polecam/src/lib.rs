@@ -13,6 +13,7 @@
 
 pub mod assets;
 pub mod queue;
+pub mod samples;
 pub mod types;
 pub mod validation;
 

@@ -13,6 +13,7 @@ use v2x::merge::MergeSignal;
 use crate::roi::{point_in_polygon, RoiConfig};
 use crate::types::{class_id_by_name, RoadObject};
 use crate::validation::{quoted, Problems};
+use v2x::sync::Locked;
 
 /// `[merge]`: when polecam runs on the robot's head camera, a vehicle or cyclist inside the
 /// gate ROI is a local road user about to merge; the moderator gets `{"merge": true}`
@@ -97,13 +98,13 @@ impl MergeGate {
     /// Called with each frame's objects of the gate camera.
     pub fn observe(&self, objects: &[RoadObject]) {
         if let Some(o) = objects.iter().find(|o| self.inside(o)) {
-            *self.last_seen.lock().unwrap_or_else(|e| e.into_inner()) = Some((o.captured.mono, o.track_id));
+            *self.last_seen.locked() = Some((o.captured.mono, o.track_id));
         }
     }
 
     /// The track seen in the gate within `within` of `now`, if any.
     pub fn present(&self, now: Instant, within: Duration) -> Option<u16> {
-        let g = self.last_seen.lock().unwrap_or_else(|e| e.into_inner());
+        let g = self.last_seen.locked();
         g.filter(|(t, _)| now.saturating_duration_since(*t) <= within).map(|(_, id)| id)
     }
 }

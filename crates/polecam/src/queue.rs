@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
+use v2x::sync::Locked;
 
 struct State<T> {
     items: VecDeque<T>,
@@ -35,7 +36,7 @@ impl<T> DropOldestQueue<T> {
 
     /// Pushes an item; when full, the oldest item is removed and returned (and counted).
     pub fn push(&self, item: T) -> Option<T> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let mut s = self.state.locked();
         let evicted = if s.items.len() >= self.capacity {
             self.dropped.fetch_add(1, Ordering::Relaxed);
             s.items.pop_front()
@@ -53,7 +54,7 @@ impl<T> DropOldestQueue<T> {
     /// played as fast as possible, where dropping would only throw work away). Gives up and
     /// returns the item when the queue is closed.
     pub fn push_wait(&self, item: T) -> Result<(), T> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let mut s = self.state.locked();
         while s.items.len() >= self.capacity && !s.closed {
             s = self.space.wait(s).unwrap_or_else(|e| e.into_inner());
         }
@@ -69,7 +70,7 @@ impl<T> DropOldestQueue<T> {
 
     /// Waits for an item: `Closed` once the queue is closed and empty, `Timeout` after `timeout`.
     pub fn pop_timeout(&self, timeout: Duration) -> Result<T, PopError> {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let mut s = self.state.locked();
         loop {
             if let Some(item) = s.items.pop_front() {
                 drop(s);
@@ -89,7 +90,7 @@ impl<T> DropOldestQueue<T> {
 
     /// No more items will be pushed; consumers drain what is left and then see `Closed`.
     pub fn close(&self) {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).closed = true;
+        self.state.locked().closed = true;
         self.ready.notify_all();
         self.space.notify_all();
     }
@@ -103,7 +104,7 @@ impl<T> DropOldestQueue<T> {
     }
 
     pub fn len(&self) -> usize {
-        self.state.lock().unwrap_or_else(|e| e.into_inner()).items.len()
+        self.state.locked().items.len()
     }
 
     pub fn is_empty(&self) -> bool {

@@ -33,6 +33,7 @@ mod position;
 pub mod problems;
 pub mod recording;
 pub mod security;
+pub mod sync;
 pub mod tile;
 pub mod units;
 

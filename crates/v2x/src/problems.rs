@@ -6,6 +6,9 @@
 
 use std::path::PathBuf;
 
+mod keys;
+pub use keys::keys_missing_from;
+
 /// One problem with one config key.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Problem {

@@ -8,6 +8,7 @@
 //! Files are written uncompressed (JPEG frames are compressed already, and the Python `mcap`
 //! reader then needs no codec package).
 
+use crate::sync::Locked;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -422,7 +423,7 @@ impl IncidentStats {
     fn written(&self, path: &Path) {
         let name = path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
         let bytes = std::fs::metadata(path).map_or(0, |m| m.len());
-        let mut i = self.index.lock().unwrap_or_else(|e| e.into_inner());
+        let mut i = self.index.locked();
         i.push_back((name, bytes));
         while i.len() > INDEX_LEN {
             i.pop_front();
@@ -431,18 +432,13 @@ impl IncidentStats {
 
     fn removed(&self, path: &Path) {
         let name = path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
-        self.index.lock().unwrap_or_else(|e| e.into_inner()).retain(|(n, _)| *n != name);
+        self.index.locked().retain(|(n, _)| *n != name);
     }
 
     /// For a live view: counters and the index.
     pub fn json(&self) -> serde_json::Value {
-        let index: Vec<serde_json::Value> = self
-            .index
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .map(|(n, b)| serde_json::json!({ "file": n, "bytes": b }))
-            .collect();
+        let index: Vec<serde_json::Value> =
+            self.index.locked().iter().map(|(n, b)| serde_json::json!({ "file": n, "bytes": b })).collect();
         serde_json::json!({
             "triggers": self.triggers.load(Ordering::Relaxed), "files": self.files.load(Ordering::Relaxed),
             "deleted": self.deleted.load(Ordering::Relaxed), "dropped": self.dropped.load(Ordering::Relaxed), "index": index,

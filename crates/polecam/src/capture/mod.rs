@@ -219,7 +219,11 @@ pub fn spawn_capture(
     stop: Arc<AtomicBool>,
     stats: Arc<CaptureStats>,
 ) -> std::io::Result<JoinHandle<()>> {
+    // The thread's log lines carry the camera's name through its span (`camera{name=left}:`),
+    // a child of the unit's.
+    let span = tracing::info_span!("camera", name = %name);
     std::thread::Builder::new().name(format!("capture-{name}")).spawn(move || {
+        let _span = span.entered();
         let start = CaptureTime::now();
         // Offset added to media time after each loop of a file.
         let mut loop_offset = Duration::ZERO;
@@ -273,7 +277,7 @@ pub fn spawn_capture(
                     if opts.looping && !source.is_live() {
                         loop_offset += last_media + Duration::from_secs_f64(1.0 / fps.unwrap_or(25.0));
                         if let Err(e) = source.reopen() {
-                            tracing::error!("{e}; capture of camera '{name}' stops");
+                            tracing::error!("{e}; capture stops");
                             break;
                         }
                         continue;
@@ -284,13 +288,13 @@ pub fn spawn_capture(
                         retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
                         continue;
                     }
-                    tracing::info!("camera '{name}': end of {} after {index} frames", source.describe());
+                    tracing::info!("end of {} after {index} frames", source.describe());
                     break;
                 }
                 Err(e) => {
                     pool.give_back(mat);
                     stats.read_errors.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!("camera '{name}': {e}");
+                    tracing::warn!("{e}");
                     if source.is_live() {
                         stats.failing.store(true, Ordering::Relaxed);
                         retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
@@ -299,7 +303,7 @@ pub fn spawn_capture(
                         // give up on one that keeps failing.
                         consecutive_errors += 1;
                         if consecutive_errors > 10 {
-                            tracing::error!("camera '{name}': {} keeps failing; capture stops", source.describe());
+                            tracing::error!("{} keeps failing; capture stops", source.describe());
                             break;
                         }
                         continue;
@@ -326,8 +330,8 @@ fn retry(
     }
     stats.reopen_attempts.fetch_add(1, Ordering::Relaxed);
     match source.reopen() {
-        Ok(()) => tracing::info!("camera '{name}': {} reopened", source.describe()),
-        Err(e) => tracing::debug!("camera '{name}': {e}"),
+        Ok(()) => tracing::info!("{} reopened", source.describe()),
+        Err(e) => tracing::debug!("{e}"),
     }
     *backoff = (*backoff * 2).min(max);
 }

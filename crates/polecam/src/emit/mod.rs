@@ -20,7 +20,7 @@ use v2x::framing::MessageKind;
 use v2x::link::ObuSender;
 use v2x::{GeoPosition, TimestampIts};
 
-use crate::telemetry::samples::Samples;
+use crate::samples::Samples;
 use crate::types::{CaptureTime, RoadObject};
 use crate::validation::{quoted, Problems};
 
@@ -34,6 +34,7 @@ mod objects;
 
 pub use config::*;
 pub use objects::*;
+use v2x::sync::Locked;
 
 /// Where the CPMs go: `[obu]` with the command line's overrides applied.
 pub struct ObuEndpoint {
@@ -225,7 +226,7 @@ pub fn build_cycle(
     // One CPM per reference time: with no frame since the last one there is nothing new to
     // say, and the receiver's own staleness rules (the moderator's fail-safe) take over.
     if last_reference.is_some_and(|last| cpm.reference_time.0 <= last.0) {
-        let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+        let mut st = stats.locked();
         st.cycles += 1;
         st.repeats_withheld += 1;
         return BuiltCycle { cpm, segments: Vec::new(), reference, landing };
@@ -234,7 +235,7 @@ pub fn build_cycle(
     let left_out = inclusion.apply(cfg.object_inclusion, cpm.reference_time, &mut cpm.objects);
     cpm.total_objects = cpm.objects.len() as u8;
     let segments = cpm::encode_cpm_segmented(&cpm, cfg.max_message_bytes, cfg.encoding);
-    let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+    let mut st = stats.locked();
     st.cycles += 1;
     st.objects_withheld += withheld as u64;
     st.objects_not_due += left_out as u64;
@@ -286,7 +287,7 @@ pub async fn run_cycle(
         }
     }
     let sent_at = Instant::now();
-    let mut st = stats.lock().unwrap_or_else(|e| e.into_inner());
+    let mut st = stats.locked();
     st.cpms_sent += segments.len() as u64 - failures;
     st.send_failures += failures;
     st.objects_sent += cpm.objects.len() as u64;

@@ -7,6 +7,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use crate::types::{CaptureTime, RoadObject};
+use v2x::sync::Locked;
 
 #[derive(Default)]
 pub struct ObjectTable {
@@ -34,7 +35,7 @@ impl ObjectTable {
     /// Records this frame's objects of one camera and remembers the frame's capture time.
     /// Returns the landing's number.
     pub fn update_frame(&self, captured: CaptureTime, objects: &[RoadObject]) -> u64 {
-        let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let mut g = self.inner.locked();
         for o in objects {
             match g.objects.get_mut(&o.track_id) {
                 Some(slot) => slot.clone_from(o),
@@ -56,7 +57,7 @@ impl ObjectTable {
 
     /// When the latest frame's objects landed.
     pub fn last_landing(&self) -> Option<Instant> {
-        self.inner.lock().unwrap_or_else(|e| e.into_inner()).last_landing
+        self.inner.locked().last_landing
     }
 
     /// Wakes on the next landing (see [`tokio::sync::Notify::notified`]).
@@ -85,7 +86,7 @@ impl ObjectTable {
         out: &mut Vec<RoadObject>,
     ) -> (Option<CaptureTime>, u64) {
         out.clear();
-        let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        let mut g = self.inner.locked();
         g.objects.retain(|_, o| o.captured.age(now) <= purge_after);
         out.extend(g.objects.values().filter(|o| o.captured.age(now) <= max_age).cloned());
         out.sort_by_key(|o| o.track_id);
@@ -93,7 +94,7 @@ impl ObjectTable {
     }
 
     pub fn len(&self) -> usize {
-        self.inner.lock().unwrap_or_else(|e| e.into_inner()).objects.len()
+        self.inner.locked().objects.len()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -102,7 +103,7 @@ impl ObjectTable {
 
     /// Capture time of the newest frame written, for staleness checks.
     pub fn newest_capture(&self) -> Option<CaptureTime> {
-        self.inner.lock().unwrap_or_else(|e| e.into_inner()).newest_capture
+        self.inner.locked().newest_capture
     }
 }
 

@@ -161,11 +161,7 @@ impl CameraPath {
             (FarField::Off, _) => Vec::new(),
             (FarField::Rect(r), _) => vec![*r],
             (FarField::Auto, _) if near.gain >= 0.99 => {
-                tracing::info!(
-                    "camera '{}': far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})",
-                    self.name,
-                    near.gain
-                );
+                tracing::info!("far_field = \"auto\" is off: the near field is not downscaled (gain {:.2})", near.gain);
                 Vec::new()
             }
             (FarField::Auto, end) => {
@@ -186,8 +182,8 @@ impl CameraPath {
                 match (planned, end) {
                     (Some(p), _) => {
                         tracing::info!(
-                            "camera '{}': far field for the road {:.1}..{:.1} m across, {:.0}..{:.0} m along: {} tile(s), {} input px (budget {})",
-                            self.name, p.lateral_m.0, p.lateral_m.1, p.from_m, p.to_m, p.tiles.len(), p.cost_px, m.far_field_budget_px
+                            "far field for the road {:.1}..{:.1} m across, {:.0}..{:.0} m along: {} tile(s), {} input px (budget {})",
+                            p.lateral_m.0, p.lateral_m.1, p.from_m, p.to_m, p.tiles.len(), p.cost_px, m.far_field_budget_px
                         );
                         p.tiles
                     }
@@ -258,12 +254,12 @@ impl CameraPath {
             .map_err(|e| PathError::Fatal(format!("camera '{}': camera[].roi / far_field: {e}", self.name)))?;
         match far.is_empty() {
             false => tracing::info!(
-                "camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {} at native resolution below it → model input {}x{}",
-                self.name, rect.width, rect.height, rect.x, rect.y,
+                "{w}x{h} frames, ROI {}x{}+{}+{} → {iw}x{ih}, far field {} at native resolution below it → model input {}x{}",
+                rect.width, rect.height, rect.x, rect.y,
                 far.iter().map(|f| format!("{}x{}+{}+{}", f.width, f.height, f.x, f.y)).collect::<Vec<_>>().join(", "),
                 p.layout.width, p.layout.height
             ),
-            true => tracing::info!("camera '{}': {w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", self.name, rect.width, rect.height, rect.x, rect.y),
+            true => tracing::info!("{w}x{h} frames, ROI {}x{}+{}+{} → model input {iw}x{ih}", rect.width, rect.height, rect.x, rect.y),
         }
         self.pre = Some((w, h, p));
         Ok(())

@@ -33,11 +33,12 @@ use crate::merge::MergeGate;
 use crate::output::{ObjectsSender, ObjectsWriter};
 use crate::queue::DropOldestQueue;
 use crate::record::{Recorder, RecordingFile, Session};
+use crate::samples::StageTimes;
 use crate::telemetry::health::{self, CameraHandle, Health};
 use crate::telemetry::live::{self, Live, LiveCamera};
-use crate::telemetry::samples::StageTimes;
 use crate::track::IdAllocator;
 use crate::types::CameraId;
+use v2x::sync::Locked;
 use worker::WorkerContext;
 
 /// What `polecam run` was asked on the command line, on top of the config.
@@ -108,6 +109,8 @@ struct Shared {
 
 /// Runs the pipeline until the sources end (or `frames` per camera), emitting CPMs meanwhile.
 pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
+    // Every log line of this unit, its camera threads' too, carries the unit's span.
+    let _unit = tracing::info_span!("polecam", station_id = cfg.pole.station_id).entered();
     let started = Instant::now();
     let cfg = Arc::new(cfg);
     let (writer, objects_out) = match opts.objects_out.as_deref().map(ObjectsWriter::spawn).transpose()? {
@@ -258,7 +261,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if let Some(e) = worker_error {
         return Err(e);
     }
-    let emit = emit_stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let emit = emit_stats.locked().clone();
     Ok(RunReport {
         cameras: handles.iter().map(report_of).collect(),
         emit,
@@ -457,7 +460,9 @@ fn start_camera(shared: &Shared, cam: &Camera, opts: &RunOptions) -> anyhow::Res
         order: shared.order.clone(),
         recorder: shared.recorder.clone(),
     };
+    let span = tracing::info_span!("camera", name = %cam.name);
     let worker = std::thread::Builder::new().name(format!("infer-{}", cam.name)).spawn(move || {
+        let _span = span.entered();
         let r = worker::run(ctx, bar.as_ref());
         if let Some(b) = bar {
             b.finish();
@@ -482,15 +487,15 @@ fn join_cameras(threads: Vec<CameraThreads>, stop: &AtomicBool) -> Option<anyhow
 }
 
 fn report_of(h: &CameraHandle) -> CameraReport {
-    let times = h.times.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let times = h.times.locked().clone();
     CameraReport {
         name: h.name().to_string(),
         frames_read: h.capture.frames_read.load(Ordering::Relaxed),
         frames_processed: times.frames,
         frames_dropped: h.queue.dropped(),
         times,
-        providers: h.providers.lock().unwrap_or_else(|e| e.into_inner()).clone(),
-        input_size: *h.input_size.lock().unwrap_or_else(|e| e.into_inner()),
+        providers: h.providers.locked().clone(),
+        input_size: *h.input_size.locked(),
         tracks_alive_at_end: h.tracks_alive.load(Ordering::Relaxed),
     }
 }

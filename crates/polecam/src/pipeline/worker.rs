@@ -20,11 +20,12 @@ use crate::output::{annotate_and_write, draw_overlay, LabelRect, ObjectsSender};
 use crate::privacy::{self, Privacy};
 use crate::queue::PopError;
 use crate::record::Recorder;
+use crate::samples::Stage;
 use crate::telemetry::health::CameraHandle;
 use crate::telemetry::live::{LiveCamera, LIVE_MAX_WIDTH};
-use crate::telemetry::samples::Stage;
 use crate::track::IdAllocator;
 use crate::types::{Frame, RoadObject};
+use v2x::sync::Locked;
 
 /// Everything a camera worker is handed when it starts.
 pub(super) struct WorkerContext {
@@ -68,13 +69,8 @@ struct PrivacyBuffers {
 /// Loads the model and runs the camera path until its queue closes or `stop` is set.
 pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> anyhow::Result<()> {
     let path = CameraPath::for_camera(&ctx.cfg, &ctx.camera, ctx.ids.clone())?;
-    tracing::info!(
-        "camera '{}': {} ({})",
-        ctx.camera.name,
-        path.providers().summary(),
-        path.detector().model_path.display()
-    );
-    *ctx.handle.providers.lock().unwrap_or_else(|e| e.into_inner()) = Some(path.providers().clone());
+    tracing::info!("{} ({})", path.providers().summary(), path.detector().model_path.display());
+    *ctx.handle.providers.locked() = Some(path.providers().clone());
     let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
     let projector = Projector::new(
         ctx.handle.id.clone(),
@@ -84,11 +80,10 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         horizon,
     );
     if let Some(w) = projector.calibration().ground_warning() {
-        tracing::warn!("camera '{}': {w}", ctx.camera.name);
+        tracing::warn!("{w}");
     }
     tracing::info!(
-        "camera '{}': {} ground model, {:?} estimator, objects reported up to {:.0} m",
-        ctx.camera.name,
+        "{} ground model, {:?} estimator, objects reported up to {:.0} m",
         projector.ground().name(),
         ctx.cfg.geometry.speed_estimator,
         projector.max_report_range_m()
@@ -126,22 +121,22 @@ impl Worker {
         let name = &self.ctx.camera.name;
         let (w, h) = (frame.image.cols() as u32, frame.image.rows() as u32);
         let Some(bytes) = capture::frame_bytes(&frame.image) else {
-            tracing::warn!("camera '{name}': frame {} is not continuous 8-bit BGR; skipped", frame.index);
+            tracing::warn!("frame {} is not continuous 8-bit BGR; skipped", frame.index);
             return Ok(frame.image);
         };
         let mut times = match self.path.detect(bytes, w, h) {
             Ok(t) => t,
             Err(PathError::Frame(e)) => {
-                tracing::warn!("camera '{name}': frame {}: {e}", frame.index);
+                tracing::warn!("frame {}: {e}", frame.index);
                 return Ok(frame.image);
             }
             Err(PathError::Fatal(e)) => return Err(anyhow!(e)),
         };
         let handle = &self.ctx.handle;
-        *handle.input_size.lock().unwrap_or_else(|e| e.into_inner()) = self.path.input_size();
+        *handle.input_size.locked() = self.path.input_size();
         let t_project;
         {
-            let _turn = self.ctx.order.lock().unwrap_or_else(|e| e.into_inner());
+            let _turn = self.ctx.order.locked();
             times.track_ms = self.path.track(frame.captured);
             t_project = Instant::now();
             self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
@@ -177,10 +172,7 @@ impl Worker {
             let road = opencv::core::Rect::new(r.x as i32, r.y as i32, r.width as i32, r.height as i32);
             if let Err(e) = privacy::mask(&mut frame.image, self.path.mask_detections(), Some(road), &mut p.rects) {
                 // Never an unmasked image: without the mask this frame's pixels stay in.
-                tracing::warn!(
-                    "camera '{name}': frame {}: masking failed ({e}); its image is not shown or recorded",
-                    frame.index
-                );
+                tracing::warn!("frame {}: masking failed ({e}); its image is not shown or recorded", frame.index);
                 return Ok(frame.image);
             }
         }
@@ -193,7 +185,7 @@ impl Worker {
                 r.config.image_format,
             ) {
                 Ok(jpeg) => r.image(&handle.id.name, frame.captured, jpeg),
-                Err(e) => tracing::warn!("camera '{name}': recorded frame {}: {e}", frame.index),
+                Err(e) => tracing::warn!("recorded frame {}: {e}", frame.index),
             }
             // The mask is the recording's cost where nothing else wanted pixels of this frame.
             r.worker_time(t_mask.elapsed());
@@ -208,7 +200,7 @@ impl Worker {
                 &mut self.labels,
                 live,
             ) {
-                tracing::warn!("camera '{name}': live view frame {}: {e}", frame.index);
+                tracing::warn!("live view frame {}: {e}", frame.index);
             }
         }
         if let Some(dir) = &self.ctx.annotate {
@@ -222,11 +214,11 @@ impl Worker {
                 &self.objects,
                 &mut self.labels,
             ) {
-                tracing::warn!("camera '{name}': annotate frame {}: {e}", frame.index);
+                tracing::warn!("annotate frame {}: {e}", frame.index);
             }
         }
         let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
-        let mut st = handle.times.lock().unwrap_or_else(|e| e.into_inner());
+        let mut st = handle.times.locked();
         st.frames += 1;
         st.first_start.get_or_insert(t_start);
         st.last_end = Some(t_end);

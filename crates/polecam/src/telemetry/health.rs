@@ -21,8 +21,9 @@ use crate::capture::CaptureStats;
 use crate::detect::ProviderChoice;
 use crate::emit::{EmitStats, ObjectTable};
 use crate::queue::DropOldestQueue;
-use crate::telemetry::samples::{Stage, StageTimes};
+use crate::samples::{Stage, StageTimes};
 use crate::types::{CameraId, Frame};
+use v2x::sync::Locked;
 
 /// What `/metrics` answers with: the OpenMetrics text that `prometheus-client` encodes (it
 /// ends in `# EOF`, which the Prometheus 0.0.4 text format does not have).
@@ -119,7 +120,7 @@ impl CameraHandle {
 
 /// A poisoned lock still holds the last counters; health reads them anyway.
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
+    m.locked()
 }
 
 /// systemd: a keep-alive only while frames keep flowing (or every source has ended), so that a
@@ -170,7 +171,7 @@ impl Health {
     /// The status document of `/health` and of the retained MQTT health topic.
     pub fn status_json(&self, station_id: u32) -> serde_json::Value {
         let (ok, reasons) = self.evaluate();
-        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner());
+        let e = self.emit.locked();
         serde_json::json!({
             "station_id": station_id,
             "status": if ok { "ok" } else { "degraded" },
@@ -190,7 +191,7 @@ impl Health {
             } else if c.capture.ended.load(Ordering::Relaxed) {
                 reasons.push(format!("camera '{}': source ended", c.name()));
             }
-            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            if let Some(p) = c.providers.locked().as_ref() {
                 if p.fell_back() {
                     reasons.push(format!("camera '{}': fell back to {}", c.name(), p.summary()));
                 }
@@ -206,7 +207,7 @@ impl Health {
         }
         if let Some(l) = &self.link {
             let errors = l.send_errors.load(Ordering::Relaxed);
-            let mut last = self.last_send_errors.lock().unwrap_or_else(|e| e.into_inner());
+            let mut last = self.last_send_errors.locked();
             if errors > last.0 {
                 *last = (errors, now);
             }
@@ -247,7 +248,7 @@ impl Health {
             read_errors.get_or_create(&l).inc_by(c.capture.read_errors.load(Ordering::Relaxed));
             queue_depth.get_or_create(&l).set(c.queue.len() as i64);
             tracks.get_or_create(&l).set(c.tracks_alive.load(Ordering::Relaxed) as i64);
-            let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
+            let t = c.times.locked();
             processed.get_or_create(&l).inc_by(t.frames);
             for s in Stage::ALL {
                 let h = stage.get_or_create(&vec![
@@ -259,7 +260,7 @@ impl Health {
                 }
             }
             drop(t);
-            if let Some(p) = c.providers.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            if let Some(p) = c.providers.locked().as_ref() {
                 provider
                     .get_or_create(&vec![
                         ("camera".to_string(), c.name().to_string()),
@@ -276,7 +277,7 @@ impl Health {
         r.register("tracks_alive", "Tracks held by the tracker", tracks);
         r.register("execution_provider", "Active ONNX Runtime execution provider (1 = active)", provider);
         r.register("stage_latency_ms", "Per-stage latency of recent frames, milliseconds", stage);
-        let e = self.emit.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let e = self.emit.locked().clone();
         let cpms: Counter = Counter::default();
         cpms.inc_by(e.cpms_sent);
         r.register("cpms_sent", "CPMs sent to the OBU", cpms);

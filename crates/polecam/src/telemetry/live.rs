@@ -18,8 +18,9 @@ use serde_json::json;
 
 use crate::emit::CameraGeometry;
 use crate::output::object_json;
+use crate::samples::Samples;
 use crate::telemetry::health::Health;
-use crate::telemetry::samples::Samples;
+use v2x::sync::Locked;
 
 /// Live frames a second per camera, at most.
 pub const LIVE_FPS: f64 = 5.0;
@@ -60,7 +61,7 @@ impl LiveCamera {
         if self.viewers.load(Ordering::Relaxed) == 0 {
             return false;
         }
-        let mut last = self.last_rendered.lock().unwrap_or_else(|e| e.into_inner());
+        let mut last = self.last_rendered.locked();
         if last.is_some_and(|t| now.saturating_duration_since(t) < Duration::from_secs_f64(1.0 / LIVE_FPS)) {
             return false;
         }
@@ -71,15 +72,15 @@ impl LiveCamera {
     /// Hands a new JPEG of camera frame `frame_index` to every viewer; `render_ms` is what
     /// making it cost.
     pub fn publish(&self, jpeg: Vec<u8>, frame_index: u64, render_ms: f64) {
-        self.render_ms.lock().unwrap_or_else(|e| e.into_inner()).push(render_ms);
-        let mut f = self.frame.lock().unwrap_or_else(|e| e.into_inner());
+        self.render_ms.locked().push(render_ms);
+        let mut f = self.frame.locked();
         *f = (f.0 + 1, Arc::new(jpeg), frame_index);
         self.fresh.notify_all();
     }
 
     /// The newest frame after generation `seen`, waiting up to `timeout`.
     fn next_frame(&self, seen: u64, timeout: Duration) -> Option<(u64, Arc<Vec<u8>>, u64)> {
-        let f = self.frame.lock().unwrap_or_else(|e| e.into_inner());
+        let f = self.frame.locked();
         let (f, _) = self.fresh.wait_timeout_while(f, timeout, |f| f.0 <= seen).unwrap_or_else(|e| e.into_inner());
         (f.0 > seen).then(|| (f.0, f.1.clone(), f.2))
     }
@@ -121,9 +122,9 @@ impl Live {
             .cameras
             .iter()
             .map(|c| {
-                let t = c.times.lock().unwrap_or_else(|e| e.into_inner());
+                let t = c.times.locked();
                 let live = self.cameras.iter().find(|l| l.name == c.name());
-                let render = live.map(|l| l.render_ms.lock().unwrap_or_else(|e| e.into_inner()).clone());
+                let render = live.map(|l| l.render_ms.locked().clone());
                 json!({
                     "viewers": live.map_or(0, |l| l.viewers.load(Ordering::Relaxed)),
                     "live_frames": render.as_ref().map_or(0, |r| r.count()),
@@ -138,7 +139,7 @@ impl Live {
                 })
             })
             .collect();
-        let e = health.emit.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let e = health.emit.locked().clone();
         let sensors: Vec<serde_json::Value> = self
             .sensors
             .iter()

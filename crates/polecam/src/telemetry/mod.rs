@@ -1,9 +1,7 @@
-//! What the running pole tells its operators, in one folder: the per-stage latency samples
-//! ([`samples`], the crate's one ring buffer, written by the stages), the health of the camera
-//! paths with `/health`, `/metrics` and the systemd watchdog ([`health`]), and the telemetry
-//! server with the live view ([`live`]). The three stand on different floors of the house
-//! (ARCHITECTURE.md): the stages write samples, health reads the stages, the server reads both.
+//! What the running pole tells its operators: the health of the camera paths with `/health`,
+//! `/metrics` and the systemd watchdog ([`health`]), and the telemetry server with the live view
+//! ([`live`]). The per-stage latency samples the stages write are [`crate::samples`], a floor
+//! below the stages (ARCHITECTURE.md): health reads the stages, the server reads health.
 
 pub mod health;
 pub mod live;
-pub mod samples;

@@ -17,6 +17,7 @@ use serde::Deserialize;
 use crate::types::{BBox, CaptureTime, Detection, TrackState};
 use crate::validation::Problems;
 use kalman::KalmanBox;
+use v2x::sync::Locked;
 
 /// `[tracker]`.
 #[derive(Debug, Clone, Deserialize)]
@@ -223,7 +224,7 @@ impl Tracker {
             let dead = if t.id.is_none() { t.lost_frames > 0 } else { t.lost_frames > max_lost };
             if dead {
                 if let Some(id) = t.id {
-                    ids.lock().unwrap_or_else(|e| e.into_inner()).release(id);
+                    ids.locked().release(id);
                 }
             }
             !dead
@@ -250,7 +251,7 @@ impl Tracker {
         }
         for t in &mut self.tracks {
             if t.id.is_none() && t.hits >= min_hits {
-                t.id = self.ids.lock().unwrap_or_else(|e| e.into_inner()).allocate();
+                t.id = self.ids.locked().allocate();
             }
             if let (Some(id), true) = (t.id, t.matched_now) {
                 out.push(TrackState {
@@ -311,7 +312,7 @@ impl Tracker {
 
 impl Drop for Tracker {
     fn drop(&mut self) {
-        let mut ids = self.ids.lock().unwrap_or_else(|e| e.into_inner());
+        let mut ids = self.ids.locked();
         for t in &self.tracks {
             if let Some(id) = t.id {
                 ids.release(id);

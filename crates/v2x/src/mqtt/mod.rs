@@ -38,6 +38,7 @@ use crate::tile;
 mod config;
 mod topics;
 
+use crate::sync::Locked;
 pub use config::*;
 pub use topics::*;
 
@@ -90,18 +91,13 @@ impl MqttStats {
     /// Why health should say degraded, if it should: disconnected, or dropping within `window`.
     pub fn degraded_reason(&self, window: Duration) -> Option<String> {
         if !self.is_connected() {
-            let why = self
-                .last_error
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .clone()
-                .unwrap_or_else(|| "not connected yet".into());
+            let why = self.last_error.locked().clone().unwrap_or_else(|| "not connected yet".into());
             return Some(format!(
                 "mqtt: broker unreachable ({why}); {} messages dropped so far",
                 self.dropped.load(Ordering::Relaxed)
             ));
         }
-        let last = *self.last_drop.lock().unwrap_or_else(|e| e.into_inner());
+        let last = *self.last_drop.locked();
         last.filter(|t| t.elapsed() < window).map(|_| {
             format!("mqtt: {} messages dropped from the outgoing buffer", self.dropped.load(Ordering::Relaxed))
         })
@@ -117,11 +113,11 @@ struct Outbox {
 
 impl Outbox {
     fn push(&self, m: Outgoing, stats: &MqttStats) {
-        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        let mut q = self.queue.locked();
         if q.len() >= self.capacity {
             q.pop_front();
             stats.dropped.fetch_add(1, Ordering::Relaxed);
-            *stats.last_drop.lock().unwrap_or_else(|e| e.into_inner()) = Some(Instant::now());
+            *stats.last_drop.locked() = Some(Instant::now());
         }
         q.push_back(m);
         drop(q);
@@ -135,12 +131,12 @@ impl Outbox {
     /// Puts messages back at the head, in their order (taken from a lost connection). They are
     /// the oldest: when the buffer is full, it is they that are dropped (and counted).
     fn push_front(&self, ms: Vec<Outgoing>, stats: &MqttStats) {
-        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        let mut q = self.queue.locked();
         let room = self.capacity.saturating_sub(q.len());
         let skip = ms.len().saturating_sub(room);
         if skip > 0 {
             stats.dropped.fetch_add(skip as u64, Ordering::Relaxed);
-            *stats.last_drop.lock().unwrap_or_else(|e| e.into_inner()) = Some(Instant::now());
+            *stats.last_drop.locked() = Some(Instant::now());
         }
         for m in ms.into_iter().skip(skip).rev() {
             q.push_front(m);
@@ -150,11 +146,11 @@ impl Outbox {
     }
 
     fn pop(&self) -> Option<Outgoing> {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front()
+        self.queue.locked().pop_front()
     }
 
     fn is_empty(&self) -> bool {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).is_empty()
+        self.queue.locked().is_empty()
     }
 }
 
@@ -475,20 +471,20 @@ impl Connection {
                     self.stats.acknowledged.fetch_add(1, Ordering::Relaxed);
                 }
                 Ok(Event::Outgoing(rumqttc::Outgoing::Subscribe(pkid))) => {
-                    let asked = self.subscriptions.asked.lock().unwrap_or_else(|e| e.into_inner()).pop_front();
+                    let asked = self.subscriptions.asked.locked().pop_front();
                     if let Some(sub) = asked {
-                        self.subscriptions.sent.lock().unwrap_or_else(|e| e.into_inner()).insert(pkid, sub);
+                        self.subscriptions.sent.locked().insert(pkid, sub);
                     }
                 }
                 Ok(Event::Incoming(Packet::SubAck(ack))) => {
-                    let sub = self.subscriptions.sent.lock().unwrap_or_else(|e| e.into_inner()).remove(&ack.pkid);
+                    let sub = self.subscriptions.sent.locked().remove(&ack.pkid);
                     if ack.return_codes.iter().any(|c| matches!(c, rumqttc::SubscribeReasonCode::Failure)) {
                         if let Some(sub) = sub {
                             tracing::warn!(
                                 "mqtt: {broker} refused the subscription {:?}; asking again in {SUBSCRIBE_RETRY:?}",
                                 sub.0
                             );
-                            self.subscriptions.refused.lock().unwrap_or_else(|e| e.into_inner()).push(sub);
+                            self.subscriptions.refused.locked().push(sub);
                             self.subscriptions.any_refused.store(true, Ordering::Relaxed);
                             self.stats.subscriptions_refused.fetch_add(1, Ordering::Relaxed);
                             // The drainer asks again; it may be idle (a unit that only listens).
@@ -509,9 +505,9 @@ impl Connection {
                 Err(e) => {
                     let was = std::mem::replace(&mut is_up, false);
                     self.set_up(0, false);
-                    self.subscriptions.asked.lock().unwrap_or_else(|e| e.into_inner()).clear();
-                    self.subscriptions.sent.lock().unwrap_or_else(|e| e.into_inner()).clear();
-                    self.subscriptions.refused.lock().unwrap_or_else(|e| e.into_inner()).clear();
+                    self.subscriptions.asked.locked().clear();
+                    self.subscriptions.sent.locked().clear();
+                    self.subscriptions.refused.locked().clear();
                     self.stats.connection_errors.fetch_add(1, Ordering::Relaxed);
                     let text = e.to_string();
                     if was {
@@ -519,7 +515,7 @@ impl Connection {
                     } else {
                         tracing::debug!("mqtt: {broker}: {text}; retrying in {backoff:?}");
                     }
-                    *self.stats.last_error.lock().unwrap_or_else(|e| e.into_inner()) = Some(text);
+                    *self.stats.last_error.locked() = Some(text);
                     // A clean session starts empty (rumqttc clears what it kept when the
                     // CONNACK says no session is present): what this connection had taken,
                     // unacknowledged QoS 1 or not yet written, goes back to the buffer's head
@@ -575,7 +571,7 @@ fn choose(up: &[(u64, bool)], current: Option<usize>) -> Option<usize> {
 
 fn subscribe(client: &AsyncClient, requests: &Subscriptions, filter: &str, qos: QoS) {
     // Recorded before it is handed over: the connection task sees it go out in this order.
-    let mut a = requests.asked.lock().unwrap_or_else(|e| e.into_inner());
+    let mut a = requests.asked.locked();
     a.push_back((filter.to_string(), qos));
     if let Err(e) = client.try_subscribe(filter, qos) {
         a.pop_back();
@@ -675,8 +671,7 @@ async fn run_drainer(
             }
         }
         if requests[i].any_refused.swap(false, Ordering::Relaxed) {
-            let again: Vec<(String, QoS)> =
-                std::mem::take(&mut *requests[i].refused.lock().unwrap_or_else(|e| e.into_inner()));
+            let again: Vec<(String, QoS)> = std::mem::take(&mut *requests[i].refused.locked());
             let (client, requests) = (client.clone(), requests[i].clone());
             tokio::spawn(async move {
                 tokio::time::sleep(SUBSCRIBE_RETRY).await;
