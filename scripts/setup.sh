@@ -40,4 +40,9 @@ fi
   "onnxruntime>=1.20,<2" "numpy>=1.24" "pillow>=9" "asn1tools==0.169.0" "cryptography>=41" "paho-mqtt>=2,<3" "mcap>=1.1,<2" "onnx>=1.16,<2"
 
 command -v cargo >/dev/null || { echo "cargo is not installed (https://rustup.rs)" >&2; exit 1; }
+# scripts/test.sh checks the format and runs clippy: rustup's default profile has both.
+for tool in fmt clippy; do
+  cargo "$tool" --version >/dev/null 2>&1 || rustup component add "$( [ "$tool" = fmt ] && echo rustfmt || echo clippy )" \
+    || { echo "cargo $tool is missing and rustup could not add it" >&2; exit 1; }
+done
 echo "setup done; ONNX Runtime: $(bash scripts/ort-path.sh)"

@@ -38,6 +38,9 @@ struct TrackRow {
 }
 
 /// The recorded tracks as 5 Hz snapshots: the latest state of each track in each 200 ms.
+/// One line of a plot: its name, its points and its colour.
+type Series<'a> = (&'a str, Vec<(f64, f64)>, plotters::style::RGBColor);
+
 fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
     let rows: Vec<TrackRow> =
         text.lines().filter(|l| !l.trim().is_empty()).map(|l| serde_json::from_str(l).expect("tracks.jsonl")).collect();
@@ -515,10 +518,7 @@ fn plot(results: &[serde_json::Value], path: &str) {
     root.fill(&WHITE).unwrap();
     let (l, r) = root.split_horizontally(500);
     let xmax = results.iter().filter_map(|r| r["poles"].as_f64()).fold(10.0, f64::max) * 1.5;
-    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
-                title: &str,
-                y: &str,
-                series: &[(&str, Vec<(f64, f64)>, RGBColor)]| {
+    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str, y: &str, series: &[Series]| {
         let ymax = series.iter().flat_map(|s| s.1.iter().map(|p| p.1)).fold(1.0, f64::max) * 1.2;
         let mut c = ChartBuilder::on(area)
             .caption(title, ("sans-serif", 18))

@@ -77,14 +77,12 @@ fn time_inference(
     Ok(t.elapsed().as_secs_f64() * 1e3 / n as f64)
 }
 
+/// Model inputs of several frames (NCHW f32 each) and their common shape.
+type Inputs = (Vec<Vec<f32>>, [usize; 4]);
+
 /// Reads up to `n` frames of a camera and prepares both the ROI-shaped input and the full
 /// frame letterboxed to a square of `square` pixels.
-fn prepared_inputs(
-    cfg: &Config,
-    cam: usize,
-    n: usize,
-    fixed: Option<(u32, u32)>,
-) -> anyhow::Result<(Vec<Vec<f32>>, [usize; 4], Vec<Vec<f32>>, [usize; 4])> {
+fn prepared_inputs(cfg: &Config, cam: usize, n: usize, fixed: Option<(u32, u32)>) -> anyhow::Result<(Inputs, Inputs)> {
     let c = &cfg.cameras[cam];
     let mut src = capture::open_source(&c.source, |p| cfg.resolve(p))?;
     let mut mat = opencv::core::Mat::default();
@@ -117,7 +115,7 @@ fn prepared_inputs(
         full_inputs.push(full.input().to_vec());
     }
     let (roi, full) = pres.ok_or_else(|| anyhow!("camera '{}': no frames", c.name))?;
-    Ok((roi_inputs, roi.input_shape(), full_inputs, full.input_shape()))
+    Ok(((roi_inputs, roi.input_shape()), (full_inputs, full.input_shape())))
 }
 
 fn run_streams(
@@ -173,7 +171,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
 
     // 2. Ceiling: the same session on the same prepared inputs, and the full-frame letterbox.
     let mut detector = Detector::load(&cfg.model_path(), &cfg.model, cfg.onnxruntime_library().as_deref())?;
-    let (roi_in, roi_shape, full_in, full_shape) =
+    let ((roi_in, roi_shape), (full_in, full_shape)) =
         prepared_inputs(cfg, 0, opts.inference_frames, detector.fixed_input)?;
     let roi_ms = time_inference(&mut detector, &roi_in, roi_shape, 2)?;
     let full_ms = time_inference(&mut detector, &full_in, full_shape, 2)?;

@@ -41,8 +41,11 @@ impl TrackingSettings {
     }
 }
 
+/// Each confirmed track's (video time s, u, v) in time order, by track id.
+pub type TrackPoints = HashMap<u16, Vec<(f64, f64, f64)>>;
+
 /// id → (video time s, u, v) of each confirmed track, in time order.
-pub fn track_video(video: &Path, s: &TrackingSettings) -> anyhow::Result<HashMap<u16, Vec<(f64, f64, f64)>>> {
+pub fn track_video(video: &Path, s: &TrackingSettings) -> anyhow::Result<TrackPoints> {
     let mut path = CameraPath::new(
         "calibration",
         &s.model_path,

@@ -170,7 +170,18 @@ fn pair_automatically(
     let settings = auto::TrackingSettings::from_site(site.as_ref(), a.model.clone());
     let tracks = auto::track_video(v, &settings)?;
     let rl = ReferenceLine::new(line).map_err(|e| anyhow!("--line: {e}"))?;
-    let pairing = pairing::auto_pair(&tracks, points, &rl, a.origin, a.track, a.clock_offset, a.max_clock_offset, 5)?;
+    let pairing = pairing::auto_pair(
+        &tracks,
+        points,
+        &rl,
+        a.origin,
+        pairing::PairingSearch {
+            only_track: a.track,
+            offset: a.clock_offset,
+            max_offset_s: a.max_clock_offset,
+            min_pairs: 5,
+        },
+    )?;
     eprintln!(
         "automatic pairing: track {} with clock offset {:+.2} s, {} pairs (fit RMSE {:.2} m)",
         pairing.track_id,

@@ -2,10 +2,9 @@
 //! offset between video and GPS, found by searching offsets (coarse, then fine) for the pairing
 //! whose first-order distance model fits best.
 
-use std::collections::HashMap;
-
 use v2x::geo::geodesic_distance_m;
 
+use crate::auto::TrackPoints;
 use crate::fit;
 use crate::gps::GpsPoint;
 use crate::wizard::CalibrateError;
@@ -69,16 +68,24 @@ fn pick_pairing(scores: &[(u16, f64, usize, f64)]) -> Option<(u16, f64, usize, f
     scores.iter().filter(|s| s.2 as f64 >= 0.8 * top as f64).min_by(|a, b| a.3.total_cmp(&b.3)).copied()
 }
 
+/// How [`auto_pair`] searches: one track or all, a given clock offset or a search widened by
+/// `max_offset_s`, and the fewest pairs a fit may take.
+#[derive(Debug, Clone, Copy)]
+pub struct PairingSearch {
+    pub only_track: Option<u16>,
+    pub offset: Option<f64>,
+    pub max_offset_s: f64,
+    pub min_pairs: usize,
+}
+
 pub fn auto_pair(
-    tracks: &HashMap<u16, Vec<(f64, f64, f64)>>,
+    tracks: &TrackPoints,
     gps: &[GpsPoint],
     line: &ReferenceLine,
     origin: (f64, f64),
-    only_track: Option<u16>,
-    offset: Option<f64>,
-    max_offset_s: f64,
-    min_pairs: usize,
+    search: PairingSearch,
 ) -> Result<AutoPairing, CalibrateError> {
+    let PairingSearch { only_track, offset, max_offset_s, min_pairs } = search;
     let t_first = gps.iter().filter_map(|p| p.t_s).fold(f64::INFINITY, f64::min);
     if !t_first.is_finite() {
         return Err(CalibrateError::Input("automatic mode needs timestamps in the GPS log".into()));
@@ -154,6 +161,7 @@ pub fn auto_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::HashMap;
     use v2x::geo::geodesic_destination;
 
     #[test]
@@ -201,12 +209,28 @@ mod tests {
                 }
             })
             .collect();
-        let p = auto_pair(&tracks, &gps, &line, origin, None, None, 2.0, 5).unwrap();
+        let p = auto_pair(
+            &tracks,
+            &gps,
+            &line,
+            origin,
+            PairingSearch { only_track: None, offset: None, max_offset_s: 2.0, min_pairs: 5 },
+        )
+        .unwrap();
         assert_eq!(p.track_id, 7);
         assert!((p.offset_s - true_offset).abs() < 0.11, "offset {} range {:?}", p.offset_s, p.offset_range_s);
         assert!(p.points.len() >= 7);
         // A given offset far off leaves too few pairs: refused with the reason.
-        let e = auto_pair(&tracks, &gps, &line, origin, Some(7), Some(-30.0), 5.0, 5).err().unwrap().to_string();
+        let e = auto_pair(
+            &tracks,
+            &gps,
+            &line,
+            origin,
+            PairingSearch { only_track: Some(7), offset: Some(-30.0), max_offset_s: 5.0, min_pairs: 5 },
+        )
+        .err()
+        .unwrap()
+        .to_string();
         assert!(e.contains("no track pairs"), "{e}");
     }
 }

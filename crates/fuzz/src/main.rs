@@ -228,7 +228,7 @@ fn targets(repo: &Path) -> Vec<(&'static str, Vec<Vec<u8>>, Target)> {
     let message = move |kind: MessageKind| -> Target {
         Box::new(move |b: &[u8]| match v2x::guard::quietly(|| decode_message(kind, b)) {
             Ok(r) => r.is_ok(),
-            Err(()) => panic!("{kind:?} decoder panicked"),
+            Err(v2x::guard::Panicked) => panic!("{kind:?} decoder panicked"),
         })
     };
     let repo_cfg = repo.join("configs/demo.toml");

@@ -60,14 +60,12 @@ pub struct RobotConfig {
 
 /// `[record]`: the robot's recording (`moderator replay FILE` re-runs it).
 #[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RecordSection {
     /// The MCAP file; absent = no recording.
-    #[serde(default)]
     pub path: Option<String>,
     /// The incident recorder: the last seconds kept in memory, written to `dir` on a STOP or a
     /// received DENM, within a disk budget.
-    #[serde(default)]
     pub incidents: Option<v2x::recording::IncidentConfig>,
 }
 
@@ -93,261 +91,175 @@ pub struct MapSection {
     pub road: Vec<[f64; 2]>,
     /// Zone of Danger: along the road × across it, centred on the robot's projection.
     /// Default 50 m × 50 m (seed paper: an 80 km/h vehicle's reaction plus braking distance).
-    #[serde(default = "d_zod")]
+    #[serde(default = "default_zod_side_m")]
     pub zod_length_m: f64,
-    #[serde(default = "d_zod")]
+    #[serde(default = "default_zod_side_m")]
     pub zod_width_m: f64,
 }
-fn d_zod() -> f64 {
+fn default_zod_side_m() -> f64 {
     50.0
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct DecisionSection {
     /// τ_th: the time the robot needs to reach the lane centre and raise the STOP sign.
-    #[serde(default = "d_tau")]
     pub tau_th_s: f64,
-    #[serde(default = "d_hold")]
     pub hold_down_s: f64,
     /// No CPM for longer than this while a merge is signalled = fail-safe STOP.
-    #[serde(default = "d_stale")]
     pub stale_after_s: f64,
-    #[serde(default = "d_cycle")]
     pub cycle_ms: u64,
-}
-fn d_tau() -> f64 {
-    5.0
-}
-fn d_hold() -> f64 {
-    0.5
-}
-fn d_stale() -> f64 {
-    1.0
-}
-fn d_cycle() -> u64 {
-    100
 }
 impl Default for DecisionSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { tau_th_s: 5.0, hold_down_s: 0.5, stale_after_s: 1.0, cycle_ms: 100 }
     }
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FusionSection {
     /// ε: minimum distance in (x, v·speed_scale) between a camera object and every V2X object.
-    #[serde(default = "d_eps")]
     pub epsilon: f64,
     /// Metres per m/s when mixing position and speed differences.
-    #[serde(default = "d_one")]
     pub speed_scale_s: f64,
     /// Objects measured longer ago than this are forgotten; messages older than this on
     /// arrival are refused (counted).
-    #[serde(default = "d_age")]
     pub max_age_s: f64,
     /// Messages measured later than the receive time by more than this are refused (clock
     /// error; counted).
-    #[serde(default = "d_future")]
     pub max_future_s: f64,
     /// Worst-case ZoD timing, kept physical: the site's speed limit and the factor on it that
     /// the fastest (speeding) vehicle reaches — the speed cap of the worst case, and the speed
     /// assumed for an object whose speed is unknown.
-    #[serde(default = "d_speed_limit")]
     pub speed_limit_kmh: f64,
-    #[serde(default = "d_speed_factor")]
     pub speed_limit_factor: f64,
     /// The fastest pedestrian or cyclist (m/s): e-bikes included.
-    #[serde(default = "d_max_speed_vru")]
     pub max_speed_vru_mps: f64,
     /// The acceleration a vehicle moving towards the zone may add, up to the cap (m/s²).
-    #[serde(default = "d_max_accel")]
     pub max_accel_mps2: f64,
     /// The same for pedestrians and cyclists (CPM class / CAM station type).
-    #[serde(default = "d_max_accel_vru")]
     pub max_accel_vru_mps2: f64,
     /// The power per mass a four-wheeled vehicle uses at most (W/kg): at speed v its
     /// acceleration is at most this / v. Drivers do not floor a car at speed: observed maximum
     /// accelerations fall with speed (Bokare & Maurya, Transp. Res. Procedia 25, 2017); 40 W/kg
     /// keeps the full `max_accel_mps2` up to 13 m/s and allows 2 m/s² at 20 m/s. `inf` = no
     /// power bound (a site with sports-car traffic; TOML writes it `inf`).
-    #[serde(default = "d_max_power")]
     pub max_specific_power_w_per_kg: f64,
     /// The hardest any road user brakes (m/s²): one leaving the zone counts as gone only once
     /// it would have left even braking this hard. 10 m/s² ≈ 1 g, the friction limit on dry
     /// asphalt.
-    #[serde(default = "d_max_decel")]
     pub max_decel_mps2: f64,
     /// Object permanence: an object no longer reported is kept as a hypothesis this long at
     /// most while it may still reach the zone (s).
-    #[serde(default = "d_permanence")]
     pub permanence_s: f64,
     /// The robot's own track of each pole object: the white-noise jerk's standard deviation
     /// of its constant-acceleration model (m/s³).
-    #[serde(default = "d_track_jerk")]
     pub track_jerk_sd_mps3: f64,
 }
-fn d_max_accel_vru() -> f64 {
-    1.0
-}
-fn d_future() -> f64 {
-    0.25
-}
-fn d_speed_limit() -> f64 {
-    50.0
-}
-fn d_speed_factor() -> f64 {
-    1.5
-}
-fn d_max_speed_vru() -> f64 {
-    12.0
-}
-fn d_permanence() -> f64 {
-    6.0
-}
-fn d_track_jerk() -> f64 {
-    1.0
-}
-fn d_max_accel() -> f64 {
-    3.0
-}
-fn d_max_power() -> f64 {
-    40.0
-}
-fn d_max_decel() -> f64 {
-    10.0
-}
 
-fn d_eps() -> f64 {
-    5.0
-}
-fn d_one() -> f64 {
-    1.0
-}
-fn d_age() -> f64 {
-    1.5
-}
 impl Default for FusionSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self {
+            epsilon: 5.0,
+            speed_scale_s: 1.0,
+            max_age_s: 1.5,
+            max_future_s: 0.25,
+            speed_limit_kmh: 50.0,
+            speed_limit_factor: 1.5,
+            max_speed_vru_mps: 12.0,
+            max_accel_mps2: 3.0,
+            max_accel_vru_mps2: 1.0,
+            max_specific_power_w_per_kg: 40.0,
+            max_decel_mps2: 10.0,
+            permanence_s: 6.0,
+            track_jerk_sd_mps3: 1.0,
+        }
     }
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct MergeSection {
     /// UDP/JSON merge signal input, `udp://HOST:PORT` (datagrams `{"merge": true}`).
-    #[serde(default)]
     pub listen: Option<String>,
     /// Or a replay file: JSON lines `{"t_s": 3.0, "merge": true}` relative to start.
-    #[serde(default)]
     pub replay: Option<String>,
     /// A merge signal lasts this long after its last `true` datagram.
-    #[serde(default = "d_hold")]
     pub hold_s: f64,
 }
 impl Default for MergeSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { listen: Default::default(), replay: Default::default(), hold_s: 0.5 }
     }
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GestureSection {
     /// `log`, `udp://HOST:PORT` or `ws://HOST:PORT/TOPIC` (rosbridge v2).
-    #[serde(default = "d_log")]
     pub sink: String,
-}
-fn d_log() -> String {
-    "log".into()
 }
 impl Default for GestureSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { sink: "log".into() }
     }
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RepeaterSection {
-    #[serde(default = "d_true")]
     pub enabled: bool,
-    #[serde(default = "d_min_interval")]
     pub min_interval_ms: u64,
-    #[serde(default = "d_hops")]
     pub hop_limit: u8,
     /// A DENM without a GeoBroadcast area is repeated only while its event is this close.
-    #[serde(default = "d_relevance")]
     pub relevance_m: f64,
     /// A GeoBroadcast is repeated while the robot is inside its area or this close to it.
-    #[serde(default = "d_near_area")]
     pub near_area_m: f64,
-}
-fn d_relevance() -> f64 {
-    2_000.0
-}
-fn d_near_area() -> f64 {
-    200.0
-}
-fn d_true() -> bool {
-    true
-}
-fn d_min_interval() -> u64 {
-    100
-}
-fn d_hops() -> u8 {
-    1
 }
 impl Default for RepeaterSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { enabled: true, min_interval_ms: 100, hop_limit: 1, relevance_m: 2_000.0, near_area_m: 200.0 }
     }
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct CamSection {
-    #[serde(default = "d_true")]
     pub enabled: bool,
 }
 impl Default for CamSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { enabled: true }
     }
 }
 
 #[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LogSection {
     /// JSON lines, one per cycle; `-` = stdout; absent = no log file.
-    #[serde(default)]
     pub path: Option<String>,
 }
 
 /// `[pose]`: the robot's localisation as UDP/JSON datagrams (see `pose.rs`).
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct PoseSection {
     /// `udp://HOST:PORT`; absent = the standby point `map.robot` is where the robot is.
-    #[serde(default)]
     pub listen: Option<String>,
     /// A pose older than this is not used (the standby point is, and health says so).
-    #[serde(default = "d_stale")]
     pub stale_after_s: f64,
 }
 impl Default for PoseSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self { listen: Default::default(), stale_after_s: 1.0 }
     }
 }
 
 #[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TelemetrySection {
     /// Health and Prometheus metrics, e.g. "127.0.0.1:9101"; absent = none.
-    #[serde(default)]
     pub listen: Option<String>,
 }
 

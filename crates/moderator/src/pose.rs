@@ -18,24 +18,16 @@ use v2x::cam::PathPoint;
 use v2x::geo::LocalFrame;
 
 /// One pose datagram.
-#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize, Default)]
+#[serde(deny_unknown_fields, default)]
 pub struct PoseSignal {
-    #[serde(default)]
     pub lat: Option<f64>,
-    #[serde(default)]
     pub lon: Option<f64>,
-    #[serde(default)]
     pub east_m: Option<f64>,
-    #[serde(default)]
     pub north_m: Option<f64>,
-    #[serde(default)]
     pub heading_deg: Option<f64>,
-    #[serde(default)]
     pub speed_mps: Option<f64>,
-    #[serde(default)]
     pub heading_confidence_deg: Option<f64>,
-    #[serde(default)]
     pub speed_confidence_mps: Option<f64>,
 }
 

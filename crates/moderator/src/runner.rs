@@ -320,7 +320,7 @@ fn on_broker_message(
     let parsed = io.mqtt.as_ref().and_then(|b| b.topics.parse(topic));
     let decoded = parsed.ok_or_else(|| "not a message topic".to_string()).and_then(|(kind, _)| {
         v2x::guard::quietly(|| v2x::message::decode_message(kind, payload))
-            .map_err(|()| "decoder panicked".to_string())?
+            .map_err(|_| "decoder panicked".to_string())?
             .map_err(|e| e.to_string())
     });
     match decoded {

@@ -12,14 +12,10 @@
 //! inside the sender's confidence ([`ThreatModel`]).
 
 use std::collections::HashMap;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use v2x::cam::Cam;
-use v2x::cpm::Cpm;
-use v2x::TimestampIts;
 
-use crate::geo::{LocalFrame, RoadLine};
 pub use crate::projection::{Freshness, ObjectKey, Projector, Refused, RoadState};
 use crate::track::{RoadTrack, TrackParams};
 use crate::zone::least_distance_m;
@@ -359,8 +355,13 @@ fn copy_distance(c: &RoadState, o: &RoadState, p: &FusionParams) -> Option<f64> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geo::{LocalFrame, RoadLine};
     use crate::projection::{direction_along, stated_or_unbounded};
+    use std::time::SystemTime;
+    use v2x::cam::Cam;
+    use v2x::cpm::Cpm;
     use v2x::GeoPosition;
+    use v2x::TimestampIts;
 
     fn state(key: ObjectKey, x: f64, v: f64) -> RoadState {
         RoadState {

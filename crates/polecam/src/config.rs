@@ -105,7 +105,7 @@ pub struct CameraConfig {
     /// Direction along the road the camera looks, degrees clockwise from North.
     pub heading_deg: f64,
     /// Horizontal field of view of the colour stream (D455 colour: 90°).
-    #[serde(default = "d_hfov")]
+    #[serde(default = "default_hfov_deg")]
     pub hfov_deg: f64,
     pub calibration: String,
     pub source: SourceConfig,
@@ -115,13 +115,13 @@ pub struct CameraConfig {
     #[serde(default)]
     pub far_field: FarField,
     /// Frames waiting between capture and inference; the oldest is dropped when full.
-    #[serde(default = "d_queue")]
+    #[serde(default = "default_queue_capacity")]
     pub queue_capacity: usize,
 }
-fn d_hfov() -> f64 {
+fn default_hfov_deg() -> f64 {
     90.0
 }
-fn d_queue() -> usize {
+fn default_queue_capacity() -> usize {
     1
 }
 
@@ -555,8 +555,7 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         let cam = &c.emit_config().cameras[0];
         let (e, n) = cam.origin_offset_m;
         assert!(
-            (cam.sensor.range_m - crate::geometry::project::report_range_m(&cal, &c.geometry) - e.hypot(n)).abs()
-                < 1e-6
+            (cam.sensor.range_m - crate::geometry::project::report_range_m(cal, &c.geometry) - e.hypot(n)).abs() < 1e-6
         );
     }
 

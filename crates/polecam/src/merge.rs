@@ -24,15 +24,15 @@ pub struct MergeOutputConfig {
     pub camera: String,
     pub gate: RoiConfig,
     pub url: String,
-    #[serde(default = "d_merge_rate")]
+    #[serde(default = "default_rate_hz")]
     pub rate_hz: f64,
-    #[serde(default = "d_merge_classes")]
+    #[serde(default = "default_classes")]
     pub classes: Vec<String>,
 }
-fn d_merge_rate() -> f64 {
+fn default_rate_hz() -> f64 {
     10.0
 }
-fn d_merge_classes() -> Vec<String> {
+fn default_classes() -> Vec<String> {
     ["bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
 }
 

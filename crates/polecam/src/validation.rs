@@ -3,8 +3,3 @@
 //! sees every problem of a file in one go (`polecam check`), each naming the key and the value.
 
 pub use v2x::problems::{quoted, Problem, Problems};
-
-/// `#[serde(default = "crate::validation::default_true")]`.
-pub fn default_true() -> bool {
-    true
-}

@@ -106,7 +106,7 @@ impl VirtualRobot {
         source: &GnSource,
     ) -> bool {
         let (_, now_sys) = self.clock(t_s);
-        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
+        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.take_next() });
         frame_to_area_into(
             &mut self.buf,
             self.framing,

@@ -42,7 +42,7 @@ pub struct Scenario {
     pub zod_length_m: f64,
     #[serde(default = "d50")]
     pub zod_width_m: f64,
-    #[serde(default = "d_tau")]
+    #[serde(default = "default_tau_th_s")]
     pub tau_th_s: f64,
     pub car: CarSection,
     pub pole: PoleSection,
@@ -53,7 +53,7 @@ pub struct Scenario {
 fn d50() -> f64 {
     50.0
 }
-fn d_tau() -> f64 {
+fn default_tau_th_s() -> f64 {
     5.0
 }
 

@@ -162,7 +162,7 @@ impl PacketSocket {
                 Ok(r) => r?,
                 Err(_would_block) => continue,
             };
-            if pkttype == libc::PACKET_OUTGOING as u8 || n < ETHERNET_HEADER_LEN {
+            if pkttype == libc::PACKET_OUTGOING || n < ETHERNET_HEADER_LEN {
                 continue;
             }
             let mut src = [0u8; 6];

@@ -230,7 +230,8 @@ pub struct Gbc<'a> {
 pub struct GnSequence(u16);
 
 impl GnSequence {
-    pub fn next(&mut self) -> u16 {
+    /// The sequence number of the next packet (this one), then one more.
+    pub fn take_next(&mut self) -> u16 {
         let n = self.0;
         self.0 = self.0.wrapping_add(1);
         n
@@ -695,7 +696,11 @@ mod tests {
             assert_eq!(buf[12 + 20] & 0x80, 0, "PAI clear when the accuracy is unknown or beyond 40 m");
         }
         let mut seq = GnSequence::default();
-        assert_eq!([seq.next(), seq.next(), seq.next()], [0, 1, 2], "one counter, incremented per packet");
+        assert_eq!(
+            [seq.take_next(), seq.take_next(), seq.take_next()],
+            [0, 1, 2],
+            "one counter, incremented per packet"
+        );
     }
 
     #[test]

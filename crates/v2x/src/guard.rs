@@ -28,13 +28,23 @@ fn install_hook() {
     });
 }
 
-/// Runs `f`; a panic inside becomes `Err(())`, silently. Nested calls are fine.
-pub fn quietly<T>(f: impl FnOnce() -> T) -> Result<T, ()> {
+/// A decoder panicked inside [`quietly`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Panicked;
+
+impl std::fmt::Display for Panicked {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("panicked")
+    }
+}
+
+/// Runs `f`; a panic inside becomes `Err(Panicked)`, silently. Nested calls are fine.
+pub fn quietly<T>(f: impl FnOnce() -> T) -> Result<T, Panicked> {
     install_hook();
     let was = QUIET.with(|q| q.replace(true));
     let r = catch_unwind(AssertUnwindSafe(f));
     QUIET.with(|q| q.set(was));
-    r.map_err(|_| ())
+    r.map_err(|_| Panicked)
 }
 
 #[cfg(test)]
@@ -44,7 +54,7 @@ mod tests {
     #[test]
     fn a_panic_becomes_an_error_and_the_flag_is_restored() {
         assert_eq!(quietly(|| 3), Ok(3));
-        assert_eq!(quietly(|| -> u8 { panic!("boom") }), Err(()));
+        assert_eq!(quietly(|| -> u8 { panic!("boom") }), Err(Panicked));
         assert!(!QUIET.with(Cell::get));
     }
 }

@@ -283,7 +283,7 @@ impl ObuSender {
         area: Option<&GeoArea>,
     ) -> bool {
         let now = TimestampIts::from_system_time(at);
-        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.next() });
+        let gbc = area.map(|area| Gbc { area, sequence_number: self.gbc_sequence.take_next() });
         if let Err(e) = frame_to_area_into(&mut self.buf, self.framing, kind, message, &self.source, now, gbc) {
             self.count_error(&format!("framing: {e}"));
             return false;

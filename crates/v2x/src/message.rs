@@ -176,7 +176,7 @@ pub fn decode_datagram(datagram: &[u8]) -> Result<Received<'_>, Rejected> {
     }
     let payload = u.message;
     let message = crate::guard::quietly(|| decode_message(kind, payload))
-        .map_err(|()| rejected(RejectKind::DecoderPanic, format!("{kind:?} decoder panicked")))??;
+        .map_err(|_| rejected(RejectKind::DecoderPanic, format!("{kind:?} decoder panicked")))??;
     let security = if u.secured.is_some() { SecurityStatus::Unverified } else { SecurityStatus::Unsecured };
     Ok(Received { framing: u.framing, gn: u.gn, payload, message, signed: u.secured, security })
 }

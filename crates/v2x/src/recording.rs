@@ -334,35 +334,35 @@ pub struct IncidentConfig {
     /// Where incident files go (`incident-<UTC>-<reason>.mcap`, `…-after.mcap`).
     pub dir: String,
     /// Seconds kept in memory before a trigger, and recorded after it.
-    #[serde(default = "d_before")]
+    #[serde(default = "default_before_s")]
     pub before_s: f64,
-    #[serde(default = "d_after")]
+    #[serde(default = "default_after_s")]
     pub after_s: f64,
     /// The ring's bound in memory (bytes); the oldest messages go first.
-    #[serde(default = "d_ring")]
+    #[serde(default = "default_ring_bytes")]
     pub ring_bytes: u64,
     /// The incident files' bound on disk (bytes, all files together): the oldest are deleted
     /// first, and a file being written stops early rather than pass it.
-    #[serde(default = "d_budget")]
+    #[serde(default = "default_disk_budget_bytes")]
     pub disk_budget_bytes: u64,
     /// Files older than this are deleted (hours).
-    #[serde(default = "d_age")]
+    #[serde(default = "default_max_age_h")]
     pub max_age_h: f64,
 }
 
-fn d_before() -> f64 {
+fn default_before_s() -> f64 {
     30.0
 }
-fn d_after() -> f64 {
+fn default_after_s() -> f64 {
     10.0
 }
-fn d_ring() -> u64 {
+fn default_ring_bytes() -> u64 {
     64 << 20
 }
-fn d_budget() -> u64 {
+fn default_disk_budget_bytes() -> u64 {
     1 << 30
 }
-fn d_age() -> f64 {
+fn default_max_age_h() -> f64 {
     72.0
 }
 

@@ -87,59 +87,42 @@ impl MergeType {
 
 /// `[ros]`: the rosbridge connection and the topics (see the module documentation).
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RosSection {
     /// `ws://HOST:PORT` of rosbridge_websocket; absent = no ROS link (unless `gesture.sink`
     /// names one as `ws://HOST:PORT/TOPIC`).
-    #[serde(default)]
     pub url: Option<String>,
     /// Where gestures go when `gesture.sink = "ros"`.
-    #[serde(default = "d_gesture_topic")]
     pub gesture_topic: String,
     /// The moderator's state (the log line L(t) as JSON in `std_msgs/String`); absent = off.
-    #[serde(default)]
     pub state_topic: Option<String>,
-    #[serde(default = "d_state_rate")]
     pub state_rate_hz: f64,
-    #[serde(default)]
     pub pose_topic: Option<String>,
-    #[serde(default = "d_pose_type")]
     pub pose_type: PoseType,
     /// The frame `PoseStamped`/`Odometry` positions must be in (their `header.frame_id`).
-    #[serde(default = "d_frame")]
     pub pose_frame: String,
     /// WGS84 [lat, lon] of that frame's origin; absent = `map.robot` (the standby point).
-    #[serde(default)]
     pub map_anchor: Option<[f64; 2]>,
     /// Compass heading of the frame's x axis (90 = East: REP 103 ENU).
-    #[serde(default = "d_x_heading")]
     pub map_x_heading_deg: f64,
-    #[serde(default)]
     pub merge_topic: Option<String>,
-    #[serde(default = "d_merge_type")]
     pub merge_type: MergeType,
-}
-fn d_gesture_topic() -> String {
-    "/moderator/gesture".into()
-}
-fn d_state_rate() -> f64 {
-    2.0
-}
-fn d_pose_type() -> PoseType {
-    PoseType::PoseStamped
-}
-fn d_frame() -> String {
-    "map".into()
-}
-fn d_x_heading() -> f64 {
-    90.0
-}
-fn d_merge_type() -> MergeType {
-    MergeType::Bool
 }
 impl Default for RosSection {
     fn default() -> Self {
-        toml::from_str("").expect("defaults")
+        Self {
+            url: Default::default(),
+            gesture_topic: "/moderator/gesture".into(),
+            state_topic: Default::default(),
+            state_rate_hz: 2.0,
+            pose_topic: Default::default(),
+            pose_type: PoseType::PoseStamped,
+            pose_frame: "map".into(),
+            map_anchor: Default::default(),
+            map_x_heading_deg: 90.0,
+            merge_topic: Default::default(),
+            merge_type: MergeType::Bool,
+        }
     }
 }
 

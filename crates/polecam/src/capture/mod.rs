@@ -34,20 +34,20 @@ pub enum SourceConfig {
     File {
         path: String,
         /// Play at the file's own frame rate (live-like); false = as fast as possible.
-        #[serde(default = "crate::validation::default_true")]
+        #[serde(default = "default_file_realtime")]
         realtime: bool,
         #[serde(default, rename = "loop")]
         looping: bool,
     },
     V4l2 {
         device: String,
-        #[serde(default = "d_w")]
+        #[serde(default = "default_width")]
         width: u32,
-        #[serde(default = "d_h")]
+        #[serde(default = "default_height")]
         height: u32,
-        #[serde(default = "d_fps")]
+        #[serde(default = "default_fps")]
         fps: f64,
-        #[serde(default = "d_fourcc")]
+        #[serde(default = "default_fourcc")]
         fourcc: String,
     },
     Gstreamer {
@@ -55,7 +55,7 @@ pub enum SourceConfig {
     },
     Images {
         dir: String,
-        #[serde(default = "d_images_fps")]
+        #[serde(default = "default_images_fps")]
         fps: f64,
         #[serde(default)]
         realtime: bool,
@@ -65,19 +65,22 @@ pub enum SourceConfig {
         serial: String,
     },
 }
-fn d_w() -> u32 {
+fn default_width() -> u32 {
     1280
 }
-fn d_h() -> u32 {
+fn default_height() -> u32 {
     720
 }
-fn d_fps() -> f64 {
+fn default_file_realtime() -> bool {
+    true
+}
+fn default_fps() -> f64 {
     30.0
 }
-fn d_fourcc() -> String {
+fn default_fourcc() -> String {
     "YUYV".into()
 }
-fn d_images_fps() -> f64 {
+fn default_images_fps() -> f64 {
     10.0
 }
 
@@ -285,7 +288,7 @@ pub fn spawn_capture(
                     if source.is_live() {
                         // A live stream that ends has failed: retry like a read error.
                         stats.failing.store(true, Ordering::Relaxed);
-                        retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                        retry(source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
                         continue;
                     }
                     tracing::info!("end of {} after {index} frames", source.describe());
@@ -297,7 +300,7 @@ pub fn spawn_capture(
                     tracing::warn!("{e}");
                     if source.is_live() {
                         stats.failing.store(true, Ordering::Relaxed);
-                        retry(&name, source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
+                        retry(source.as_mut(), &stats, &mut backoff, opts.max_backoff, &stop);
                     } else {
                         // A recording: skip the bad frame (reopening would start it over), but
                         // give up on one that keeps failing.
@@ -316,14 +319,7 @@ pub fn spawn_capture(
     })
 }
 
-fn retry(
-    name: &str,
-    source: &mut dyn FrameSource,
-    stats: &CaptureStats,
-    backoff: &mut Duration,
-    max: Duration,
-    stop: &AtomicBool,
-) {
+fn retry(source: &mut dyn FrameSource, stats: &CaptureStats, backoff: &mut Duration, max: Duration, stop: &AtomicBool) {
     let until = Instant::now() + *backoff;
     while Instant::now() < until && !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));

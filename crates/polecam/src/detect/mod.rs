@@ -23,104 +23,68 @@ use crate::validation::{quoted, Problems};
 // ---- config: `[runtime]` and `[model]` ----
 
 #[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RuntimeConfig {
     /// Path of `libonnxruntime.so.*`; else `ORT_DYLIB_PATH`.
-    #[serde(default)]
     pub onnxruntime_library: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    #[serde(default = "default_model_path")]
     pub path: String,
     /// Largest input width/height for models with dynamic H/W; the ROI is scaled to fit, never
     /// up, and rounded up to the model stride.
-    #[serde(default = "default_max_input")]
     pub max_input_width: u32,
-    #[serde(default = "default_max_input")]
     pub max_input_height: u32,
     /// Feed an ROI-shaped input (false: letterbox the ROI into a square max_input_width²).
-    #[serde(default = "crate::validation::default_true")]
     pub roi_shaped_input: bool,
-    #[serde(default = "default_confidence")]
     pub confidence: f32,
     /// The privacy mask's own threshold (persons and vehicles; its own NMS, so the tracker's
     /// detections do not change): a person too faint to track must still be masked.
-    #[serde(default = "default_mask_confidence")]
     pub mask_confidence: f32,
-    #[serde(default = "default_iou")]
     pub nms_iou: f32,
-    #[serde(default = "default_classes")]
     pub classes: Vec<String>,
     /// In order of preference: "tensorrt", "cuda", "cpu".
-    #[serde(default = "default_providers")]
     pub execution_providers: Vec<String>,
-    #[serde(default)]
     pub tensorrt_engine_cache: Option<String>,
-    #[serde(default = "crate::validation::default_true")]
     pub tensorrt_fp16: bool,
     /// TensorRT INT8 (the Jetson): a QDQ model from `polecam model quantize` carries its own
     /// scales; an FP32 model needs `tensorrt_int8_calibration_table`.
-    #[serde(default)]
     pub tensorrt_int8: bool,
     /// The calibration table `polecam model quantize` writes beside the INT8 model
     /// (`OUT.calibration.flatbuffers`, ONNX Runtime's format), for TensorRT's INT8 build of the
     /// FP32 source model. TensorRT refuses a table for a model that has Q/DQ nodes.
-    #[serde(default)]
     pub tensorrt_int8_calibration_table: Option<String>,
-    #[serde(default = "default_one")]
     pub intra_threads: usize,
     /// `far_field = "auto"`: the model-input pixels the far tiles may add to the near field's
     /// (their inference budget; default 640 × 160, 62 % of a 640 × 256 near field).
-    #[serde(default = "default_far_budget")]
     pub far_field_budget_px: u32,
     /// `far_field = "auto"`: the near field loses a vehicle whose smallest side (a car's
     /// height) spans fewer model-input pixels than this; the far tiles start there.
-    #[serde(default = "default_far_min_px")]
     pub far_field_min_object_px: f64,
-}
-
-fn default_far_budget() -> u32 {
-    640 * 160
-}
-/// YOLOv8n's recall at 40–80 m falls to 0.32 at gain 0.5 (bench/RESULTS.md 2026-12-17, roi-640),
-/// where a car's 1.5 m height spans 8–16 input pixels.
-fn default_far_min_px() -> f64 {
-    14.0
-}
-
-fn default_model_path() -> String {
-    format!("{}/models/yolov8n-coco-fp32-dynamic.onnx", assets::ASSETS_VAR)
-}
-fn default_max_input() -> u32 {
-    640
-}
-fn default_confidence() -> f32 {
-    0.25
-}
-/// Chosen by bench/privacy/miss_rate.py (bench/RESULTS.md): people missed 0.33 at 0.10, 0.18
-/// at 0.05; the cost is more false masks, never a missed track.
-fn default_mask_confidence() -> f32 {
-    0.05
-}
-fn default_iou() -> f32 {
-    0.45
-}
-fn default_classes() -> Vec<String> {
-    ["person", "bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
-}
-fn default_providers() -> Vec<String> {
-    vec!["tensorrt".into(), "cuda".into(), "cpu".into()]
-}
-fn default_one() -> usize {
-    1
 }
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        toml::from_str("").expect("model defaults")
+        Self {
+            path: format!("{}/models/yolov8n-coco-fp32-dynamic.onnx", assets::ASSETS_VAR),
+            max_input_width: 640,
+            max_input_height: 640,
+            roi_shaped_input: true,
+            confidence: 0.25,
+            mask_confidence: 0.05,
+            nms_iou: 0.45,
+            classes: ["person", "bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect(),
+            execution_providers: vec!["tensorrt".into(), "cuda".into(), "cpu".into()],
+            tensorrt_engine_cache: Default::default(),
+            tensorrt_fp16: true,
+            tensorrt_int8: Default::default(),
+            tensorrt_int8_calibration_table: Default::default(),
+            intra_threads: 1,
+            far_field_budget_px: 640 * 160,
+            far_field_min_object_px: 14.0,
+        }
     }
 }
 

@@ -13,96 +13,73 @@ pub struct PoleConfig {
     #[serde(default)]
     pub altitude_m: Option<f64>,
     /// 95 % horizontal position confidence of the surveyed pole position.
-    #[serde(default = "d_pos_conf")]
+    #[serde(default = "default_position_confidence_m")]
     pub position_confidence_m: f64,
     pub station_id: u32,
 }
-pub(super) fn d_pos_conf() -> f64 {
+pub(super) fn default_position_confidence_m() -> f64 {
     0.5
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct CpmConfig {
-    #[serde(default = "d_rate")]
     pub rate_hz: f64,
     /// Objects whose last observation is older than this are left out of the CPM.
-    #[serde(default = "d_max_age")]
     pub max_object_age_ms: u64,
     /// A track not observed for longer than this before the CPM's reference time (missed
     /// detections, brief occlusion) is *coasted*: sent with its state predicted to the
     /// reference time and its confidences grown accordingly, until `max_object_age_ms`.
-    #[serde(default = "d_coast_after")]
     pub coast_after_ms: u64,
     /// Frame-aligned generation: a CPM that is due (every 1/rate_hz on the clock) goes out as
     /// soon as the next frame's objects land, at most this long after it is due. 0 = on the
     /// clock alone. Capped at the period − 100 ms, so that two CPMs are never closer than the
     /// 100 ms of TS 103 324 V2.1.1 §6.1.2; the average rate stays rate_hz.
-    #[serde(default = "d_align_window")]
     pub align_window_ms: u64,
     /// Split a cycle's objects over several CPMs above this size (ITS-G5 MTU minus GN/BTP).
-    #[serde(default = "d_max_bytes")]
     pub max_message_bytes: usize,
-    #[serde(default)]
     pub encoding: v2x::cpm::CpmEncoding,
     /// Only moving objects (|v| > threshold) and objects without a speed yet are sent when
     /// false; parked cars are kept out of the CPM.
-    #[serde(default = "crate::validation::default_true")]
     pub include_stationary: bool,
     /// Track confirmation: a new track goes into CPMs once the pole knows which way it moves
     /// (the polar velocity's direction) or its speed, or once it is this old. A track of one
     /// or two detections — mostly the tracker losing a car at the image's edge for a frame —
     /// is not sent: to the robot a report without a direction is a road user of unknown
     /// speed that may head for the zone. 0 = every track from its first detection.
-    #[serde(default = "d_confirm_track")]
     pub confirm_track_ms: u64,
     /// ... for tracks this close to their camera (m): where a car driving away enters the
     /// view at the image's near edge. A track born farther out is sent at once — it is most
     /// likely a car approaching from afar, and its first report is warning time.
-    #[serde(default = "d_confirm_within")]
     pub confirm_within_m: f64,
     /// `"all"` (every object in every CPM) or `"etsi"` (TS 103 324 §6.1.2.3's inclusion rules:
     /// new, moved 4 m, 0.5 m/s, 4°, 1 s; VRUs 500 ms). See bench/RESULTS.md for the choice.
-    #[serde(default)]
     pub object_inclusion: super::inclusion::ObjectInclusion,
-}
-pub(super) fn d_rate() -> f64 {
-    5.0
-}
-pub(super) fn d_max_age() -> u64 {
-    500
-}
-pub(super) fn d_coast_after() -> u64 {
-    100
-}
-pub(super) fn d_confirm_track() -> u64 {
-    500
-}
-pub(super) fn d_confirm_within() -> f64 {
-    40.0
-}
-pub(super) fn d_align_window() -> u64 {
-    100
-}
-pub(super) fn d_max_bytes() -> usize {
-    1_100
 }
 impl Default for CpmConfig {
     fn default() -> Self {
-        toml::from_str("").expect("cpm defaults")
+        Self {
+            rate_hz: 5.0,
+            max_object_age_ms: 500,
+            coast_after_ms: 100,
+            align_window_ms: 100,
+            max_message_bytes: 1_100,
+            encoding: Default::default(),
+            include_stationary: true,
+            confirm_track_ms: 500,
+            confirm_within_m: 40.0,
+            object_inclusion: Default::default(),
+        }
     }
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ObuConfig {
     /// `udp://HOST:PORT` of the OBU, or `eth://IFACE` for GN in raw Ethernet frames (needs
     /// `framing = "gn"` and CAP_NET_RAW); no CPMs are sent when absent.
-    #[serde(default)]
     pub url: Option<String>,
-    #[serde(default)]
     pub framing: v2x::framing::Framing,
-    #[serde(default)]
     pub pcap: Option<String>,
 }
 

@@ -38,74 +38,38 @@ use v2x::geo::{Polyline, PolylineError};
 
 /// `[geometry]`.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GeometryConfig {
     /// |v| above this is "moving" (seed paper: 3 m/s).
-    #[serde(default = "d_moving")]
     pub moving_threshold_mps: f64,
     /// Minimum time between the observations the three-point speed uses. 0 = consecutive
     /// frames, the seed paper's rule exactly.
-    #[serde(default)]
     pub speed_sample_interval_ms: u64,
     /// `kalman` (default) or `three-point` (the seed paper's estimator).
-    #[serde(default)]
     pub speed_estimator: SpeedEstimatorKind,
     /// `plane` (the calibration's homography where it has one, default) or `line` (the seed
     /// paper's 1-D model along the reference line, even where a homography exists).
-    #[serde(default)]
     pub ground_model: GroundModelChoice,
     /// Standard deviation of the box's bottom edge (px): with the ground model's slope at the
     /// box it makes the distance measurement's noise.
-    #[serde(default = "d_edge_noise")]
     pub bottom_edge_noise_px: f64,
     /// Speed gate (m/s): no estimate beyond it is accepted or sent.
-    #[serde(default = "d_max_speed")]
     pub max_speed_mps: f64,
     /// Acceleration gate (m/s²).
-    #[serde(default = "d_max_accel")]
     pub max_accel_mps2: f64,
     /// Innovation gate (standard deviations).
-    #[serde(default = "d_gate")]
     pub innovation_gate_sigma: f64,
     /// White jerk of the constant-acceleration model (square root of its spectral density,
     /// m/s³·√s): how fast the filter lets a vehicle start or stop braking. 2 from
     /// bench/accuracy (3 gave the same speed error but parked demo cars read 1.05 m/s at p95).
-    #[serde(default = "d_jerk_noise")]
     pub jerk_noise_mps3: f64,
     /// A speed is reported (`speed_mps` not null) once its standard deviation is at most this.
-    #[serde(default = "d_converged")]
     pub converged_speed_sd_mps: f64,
     /// Objects farther than this from the calibration origin are tracked but not reported (not sent, not in
     /// the CPM's sensor range). Default: the calibrated range plus `report_margin_pct`.
-    #[serde(default)]
     pub max_report_range_m: Option<f64>,
     /// Margin beyond the calibrated range within which objects are still reported (percent).
-    #[serde(default = "d_margin")]
     pub report_margin_pct: f64,
-}
-fn d_moving() -> f64 {
-    3.0
-}
-fn d_edge_noise() -> f64 {
-    1.5
-}
-fn d_max_speed() -> f64 {
-    70.0
-}
-fn d_max_accel() -> f64 {
-    8.0
-}
-fn d_gate() -> f64 {
-    3.5
-}
-fn d_jerk_noise() -> f64 {
-    2.0
-}
-fn d_converged() -> f64 {
-    2.5
-}
-fn d_margin() -> f64 {
-    10.0
 }
 
 /// `geometry.ground_model`.
@@ -118,7 +82,20 @@ pub enum GroundModelChoice {
 }
 impl Default for GeometryConfig {
     fn default() -> Self {
-        toml::from_str("").expect("geometry defaults")
+        Self {
+            moving_threshold_mps: 3.0,
+            speed_sample_interval_ms: Default::default(),
+            speed_estimator: Default::default(),
+            ground_model: Default::default(),
+            bottom_edge_noise_px: 1.5,
+            max_speed_mps: 70.0,
+            max_accel_mps2: 8.0,
+            innovation_gate_sigma: 3.5,
+            jerk_noise_mps3: 2.0,
+            converged_speed_sd_mps: 2.5,
+            max_report_range_m: Default::default(),
+            report_margin_pct: 10.0,
+        }
     }
 }
 
@@ -357,7 +334,7 @@ mod tests {
     fn polynomial_distance_orders_and_errors() {
         let lin = DistanceModel::new(vec![5.0, 0.2], 1, 0.0, 100.0).unwrap();
         assert_eq!(lin.distance(50.0), (15.0, false));
-        assert_eq!(lin.distance(-1.0).1, true);
+        assert!(lin.distance(-1.0).1);
         assert_eq!(DistanceModel::new(vec![1.0; 4], 3, 0.0, 1.0), Err(GeometryError::OrderTooHigh(3)));
         assert!(matches!(DistanceModel::new(vec![1.0], 2, 0.0, 1.0), Err(GeometryError::CoefficientCount { .. })));
         assert_eq!(DistanceModel::new(vec![1.0, 2.0], 1, 5.0, 5.0), Err(GeometryError::BadRange(5.0, 5.0)));

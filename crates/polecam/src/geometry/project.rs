@@ -217,7 +217,7 @@ impl Projector {
             });
         }
         // Forget estimators of tracks that cannot come back.
-        if frame % 64 == 0 {
+        if frame.is_multiple_of(64) {
             let horizon = self.forget_after_frames;
             self.estimators.retain(|_, t| frame.saturating_sub(t.last_frame) <= horizon);
         }

@@ -34,34 +34,25 @@ use crate::validation::Problems;
 
 /// `[record]`: where and how `polecam run` records (also `--record FILE.mcap`).
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RecordConfig {
     /// The MCAP file to write (`--record` overrides); none = no recording.
-    #[serde(default)]
     pub path: Option<String>,
     /// Camera frames recorded per second and camera (0 = none; detections, objects and CPMs
     /// are recorded for every frame and cycle whatever this is).
-    #[serde(default = "d_image_hz")]
     pub image_hz: f64,
     /// Recorded frames wider than this are scaled down (pixels).
-    #[serde(default = "d_image_max_width")]
     pub image_max_width: u32,
     /// JPEG quality of the recorded frames (1..100).
-    #[serde(default = "d_jpeg_quality")]
     pub jpeg_quality: i32,
     /// `"jpeg"` (the default) or `"png"`: lossless, so that `polecam replay --from frames`
     /// re-detects exactly what the pole detected (with `privacy = "off"`: a masked frame is
     /// not the frame the detector saw).
-    #[serde(default)]
     pub image_format: ImageFormat,
     /// Messages waiting for the writer thread; the oldest is dropped when full.
-    #[serde(default = "d_queue_messages")]
     pub queue_messages: usize,
 }
 
-fn d_image_hz() -> f64 {
-    2.0
-}
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ImageFormat {
@@ -87,25 +78,15 @@ impl ImageFormat {
     }
 }
 
-fn d_image_max_width() -> u32 {
-    640
-}
-fn d_jpeg_quality() -> i32 {
-    80
-}
-fn d_queue_messages() -> usize {
-    4096
-}
-
 impl Default for RecordConfig {
     fn default() -> Self {
         Self {
-            path: None,
-            image_hz: d_image_hz(),
-            image_max_width: d_image_max_width(),
-            jpeg_quality: d_jpeg_quality(),
-            image_format: ImageFormat::Jpeg,
-            queue_messages: d_queue_messages(),
+            path: Default::default(),
+            image_hz: 2.0,
+            image_max_width: 640,
+            jpeg_quality: 80,
+            image_format: Default::default(),
+            queue_messages: 4096,
         }
     }
 }

@@ -30,20 +30,23 @@ use v2x::sync::Locked;
 pub const METRICS_CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
 
 /// `[telemetry]`: health and Prometheus metrics over HTTP on a local address.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct TelemetryConfig {
     /// e.g. "127.0.0.1:9100"; absent = no endpoint.
-    #[serde(default)]
     pub listen: Option<String>,
     /// No frame for longer than this = health degraded (ms).
-    #[serde(default = "d_stale_ms")]
     pub stale_after_ms: u64,
     /// The live view shows camera images: bound beyond this machine it answers only requests
     /// that carry this token (`?token=` or `Authorization: Bearer`); `/health` and `/metrics`
     /// (no pixels) stay open for monitoring.
-    #[serde(default)]
     pub token: Option<String>,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        Self { listen: Default::default(), stale_after_ms: 1_000, token: Default::default() }
+    }
 }
 
 impl TelemetryConfig {
@@ -64,9 +67,6 @@ impl TelemetryConfig {
             );
         }
     }
-}
-fn d_stale_ms() -> u64 {
-    1_000
 }
 
 pub struct Health {
@@ -239,7 +239,7 @@ impl Health {
         let tracks: Family<L, Gauge> = Family::default();
         let provider: Family<L, Gauge> = Family::default();
         let stage: Family<L, Histogram> = Family::new_with_constructor(|| {
-            Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0].into_iter())
+            Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0])
         });
         for c in &self.cameras {
             let l = vec![("camera".to_string(), c.name().to_string())];
@@ -284,7 +284,7 @@ impl Health {
         let cpm_fail: Counter = Counter::default();
         cpm_fail.inc_by(e.send_failures);
         r.register("cpm_send_failures", "CPMs whose send failed", cpm_fail);
-        let age = Histogram::new([10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 500.0, 1000.0].into_iter());
+        let age = Histogram::new([10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 500.0, 1000.0]);
         for v in e.recent_object_age_ms.values() {
             age.observe(v);
         }

@@ -21,42 +21,22 @@ use v2x::sync::Locked;
 
 /// `[tracker]`.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TrackerConfig {
     /// Detections at or above this score open and extend tracks (ByteTrack first stage).
-    #[serde(default = "d_high")]
     pub high_threshold: f32,
     /// Detections between low and high only extend existing tracks (second stage).
-    #[serde(default = "d_low")]
     pub low_threshold: f32,
     /// Minimum IoU between a predicted track box and a detection to associate them.
-    #[serde(default = "d_match_iou")]
     pub match_iou: f32,
     /// Matches needed before a track is reported (birth).
-    #[serde(default = "d_min_hits")]
     pub min_hits: u32,
     /// Frames a track may coast without a detection before it dies.
-    #[serde(default = "d_max_lost")]
     pub max_lost_frames: u32,
-}
-fn d_high() -> f32 {
-    0.45
-}
-fn d_low() -> f32 {
-    0.1
-}
-fn d_match_iou() -> f32 {
-    0.2
-}
-fn d_min_hits() -> u32 {
-    3
-}
-fn d_max_lost() -> u32 {
-    30
 }
 impl Default for TrackerConfig {
     fn default() -> Self {
-        toml::from_str("").expect("tracker defaults")
+        Self { high_threshold: 0.45, low_threshold: 0.1, match_iou: 0.2, min_hits: 3, max_lost_frames: 30 }
     }
 }
 

@@ -5,77 +5,58 @@ use super::*;
 
 /// `[mqtt]`, the same section on both units.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct MqttConfig {
     /// `mqtt://HOST[:PORT]` (1883) or `mqtts://HOST[:PORT]` (8883); absent = no broker. Several
     /// (a list, or comma-separated as `--mqtt` takes them): the nodes of one cluster, tried in
     /// order, the next one when the current one is lost.
-    #[serde(default, deserialize_with = "one_or_many_urls")]
+    #[serde(deserialize_with = "one_or_many_urls")]
     pub url: Option<String>,
     /// Default: `<unit>-<station id>` (a broker drops an older session with the same id).
-    #[serde(default)]
     pub client_id: Option<String>,
-    #[serde(default)]
     pub username: Option<String>,
     /// A file holding the password (kept out of the config; the first line is used).
-    #[serde(default)]
     pub password_file: Option<String>,
     /// PEM CA certificate(s) the broker's certificate must chain to (mqtts://).
-    #[serde(default)]
     pub ca_file: Option<String>,
     /// PEM client certificate and its PKCS#8/SEC1/RSA key, for brokers that require them.
-    #[serde(default)]
     pub client_cert: Option<String>,
-    #[serde(default)]
     pub client_key: Option<String>,
-    #[serde(default = "d_prefix")]
     pub topic_prefix: String,
-    #[serde(default = "d_zoom")]
     pub tile_zoom: u8,
     /// Messages kept while the broker is away; the oldest is dropped when full.
-    #[serde(default = "d_buffer")]
     pub buffer_messages: usize,
-    #[serde(default = "d_keep_alive")]
     pub keep_alive_s: u64,
     /// polecam: also publish every CPM as JSON on `<prefix>/json/cpm/…`.
-    #[serde(default)]
     pub json: bool,
     /// polecam: how often the retained health status is refreshed.
-    #[serde(default = "d_health_every")]
     pub health_every_s: f64,
     /// moderator: how far beyond the approach distance the subscribed tiles reach (a pole
     /// reports objects up to its cameras' range away from itself, ≈ 120 m).
-    #[serde(default = "d_margin")]
     pub margin_m: f64,
     /// moderator: how often the retained state topic is refreshed.
-    #[serde(default = "d_state_every")]
     pub state_every_s: f64,
-}
-pub(super) fn d_prefix() -> String {
-    "its/v1".into()
-}
-pub(super) fn d_zoom() -> u8 {
-    tile::DEFAULT_ZOOM
-}
-pub(super) fn d_buffer() -> usize {
-    1_024
-}
-pub(super) fn d_keep_alive() -> u64 {
-    5
-}
-pub(super) fn d_health_every() -> f64 {
-    5.0
-}
-pub(super) fn d_margin() -> f64 {
-    150.0
-}
-pub(super) fn d_state_every() -> f64 {
-    1.0
 }
 
 impl Default for MqttConfig {
     fn default() -> Self {
-        toml::from_str("").expect("mqtt defaults")
+        Self {
+            url: Default::default(),
+            client_id: Default::default(),
+            username: Default::default(),
+            password_file: Default::default(),
+            ca_file: Default::default(),
+            client_cert: Default::default(),
+            client_key: Default::default(),
+            topic_prefix: "its/v1".into(),
+            tile_zoom: tile::DEFAULT_ZOOM,
+            buffer_messages: 1_024,
+            keep_alive_s: 5,
+            json: Default::default(),
+            health_every_s: 5.0,
+            margin_m: 150.0,
+            state_every_s: 1.0,
+        }
     }
 }
 

@@ -162,7 +162,9 @@ impl<'de, 'r, 'a, I: Iterator<Item = (&'a String, &'a Value)>> de::MapAccess<'de
     }
     fn next_value_seed<S: de::DeserializeSeed<'de>>(&mut self, seed: S) -> Result<S::Value, Self::Error> {
         let (k, v) = self.pending.take().ok_or_else(|| self.of.err("a value without its key"))?;
+        // The innermost key names the error; the tables around it do not again.
         seed.deserialize(self.of.at(v, k))
+            .map_err(|e| if e.0.starts_with("key `") { e } else { self.of.at(v, k).err(e) })
     }
 }
 
