@@ -48,7 +48,13 @@ fn dets(frame: usize) -> Vec<Detection> {
         .map(|i| {
             let x = (i % 10) as f32 * 120.0 + frame as f32 * 2.0;
             let y = (i / 10) as f32 * 130.0 + 20.0;
-            Detection { bbox: BBox { x1: x, y1: y, x2: x + 60.0, y2: y + 45.0 }, confidence: 0.8, class_id: 2 }
+            Detection {
+                bbox: BBox { x1: x, y1: y, x2: x + 60.0, y2: y + 45.0 },
+                confidence: 0.8,
+                class_id: 2,
+                class: Some(v2x::road_class::RoadClass::Car),
+                label: "car",
+            }
         })
         .collect()
 }
@@ -64,7 +70,8 @@ fn bench(c: &mut Criterion) {
 
     let out = head_output();
     let lb = Letterbox::new(Rect::full(640, 640), 640, 640);
-    let mut decoder = Decoder::new(0.25, 0.45, &[0, 1, 2, 3, 5, 7]);
+    let mut decoder =
+        Decoder::new(0.25, 0.45, &polecam::detect::Labels::coco(), Some(&v2x::road_class::RoadClass::ALL));
     let mut kept = Vec::new();
     c.bench_function("decode_nms_1x84x8400", |b| {
         b.iter(|| decoder.decode(black_box(&out), &[1, 84, 8400], &lb, &mut kept).unwrap())
@@ -107,6 +114,8 @@ fn bench(c: &mut Criterion) {
             detection_bbox: *b,
             confidence: 0.8,
             class_id: 2,
+            class: Some(v2x::road_class::RoadClass::Car),
+            label: "car",
             first_seen: start,
             matched: true,
         })

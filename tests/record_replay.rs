@@ -196,4 +196,53 @@ fn replay_from_lossless_frames_detects_exactly_again() {
     assert!(again[0] >= 38 && again[0] == again[1], "every frame detected again, each exactly: {said}");
     let cpms = n("CPMs rebuilt; ");
     assert!(cpms[0] > 0 && cpms[0] == cpms[1], "every CPM byte-identical: {said}");
+
+    // The same model with a site's own label table — every class renamed, two of the road
+    // users by names the built-in vocabulary does not know, mapped by [model.road_classes] —
+    // detects the same and sends the same CPMs, byte for byte.
+    let renamed: Vec<String> = (0..80)
+        .map(|i| {
+            let label = match i {
+                0 => "human".to_string(),
+                1 => "push bike".into(),
+                2 => "automobile".into(),
+                3 => "motorbike".into(),
+                5 => "coach".into(),
+                7 => "lorry".into(),
+                i => format!("thing-{i}"),
+            };
+            format!("{i} = \"{label}\"")
+        })
+        .collect();
+    let site = d.join("renamed.toml");
+    std::fs::write(
+        &site,
+        format!(
+            "{}\n[model.labels]\n{}\n[model.road_classes]\nhuman = \"pedestrian\"\n\"push bike\" = \"bicycle\"\n",
+            std::fs::read_to_string(&config).unwrap(),
+            renamed.join("\n")
+        ),
+    )
+    .unwrap();
+    let replay = common::polecam()
+        .arg("replay")
+        .arg(d.join("png.mcap"))
+        .args(["--from", "frames", "--config"])
+        .arg(&site)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&replay.stderr).to_string();
+    assert!(replay.status.success(), "{said}");
+    let renamed_cpms = n_of(&said, "CPMs rebuilt; ");
+    assert_eq!(renamed_cpms, cpms, "the renamed labels send other CPMs: {said}");
+}
+
+fn n_of(said: &str, pat: &str) -> Vec<u64> {
+    let at = said.find(pat).unwrap_or_else(|| panic!("no '{pat}' in {said}"));
+    said[at..]
+        .split(|c: char| !c.is_ascii_digit())
+        .filter(|t| !t.is_empty())
+        .take(3)
+        .map(|t| t.parse().unwrap())
+        .collect()
 }

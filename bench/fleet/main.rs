@@ -48,6 +48,8 @@ fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
     for r in &rows {
         by_cycle.entry(r.t_ms / 200).or_default().insert((r.sensor, r.id), r);
     }
+    // The demo's objects are COCO-labelled (the shared model).
+    let coco = polecam::detect::Labels::coco();
     by_cycle
         .values()
         .map(|objs| {
@@ -64,7 +66,7 @@ fn snapshots(text: &str) -> Vec<Vec<PerceivedObjectReport>> {
                         velocity_confidence_mps: 0.8,
                         velocity_direction_confidence_deg: 5.0,
                         age_ms: 500,
-                        class: ObjectClassKind::from_coco(r.class_id)?,
+                        class: ObjectClassKind::of(coco.road_class(r.class_id)?),
                         class_confidence_pct: (r.conf * 100.0).round().clamp(1.0, 100.0) as u8,
                         sensor_ids: vec![r.sensor],
                         dimensions: Some(cpm::ObjectDimensions {

@@ -94,6 +94,37 @@ pub fn findings(path: &Path) -> Vec<Finding> {
                 ),
             ));
             out.push(f("execution provider", d.providers.summary()));
+            // What the model's classes become: a site's own labels reach the CPM only as road
+            // classes, and the privacy mask needs people and plated vehicles among them.
+            match polecam::detect::Labels::for_model(&cfg.model, d.metadata_names.as_deref()) {
+                Ok(l) => {
+                    let mapped = l.ids_of(&v2x::road_class::RoadClass::ALL);
+                    let kept = l.ids_of(&cfg.model.road_class_filter());
+                    out.push(ok(
+                        "labels",
+                        format!(
+                            "{} labels from {}; {} name road users, {} tracked: {}",
+                            l.len(),
+                            l.source,
+                            mapped.len(),
+                            kept.len(),
+                            kept.iter().map(|(i, c)| format!("{} → {c}", l.name(*i))).collect::<Vec<_>>().join(", ")
+                        ),
+                    ));
+                    if cfg.privacy == polecam::privacy::Privacy::Mask {
+                        for gap in l.privacy_gaps() {
+                            out.push(warn("privacy", format!("{gap} ([model.labels] / [model.road_classes])")));
+                        }
+                    }
+                    if d.num_classes.is_some_and(|n| n != l.len()) {
+                        out.push(bad(
+                            "labels",
+                            format!("the model has {} classes, its labels {}", d.num_classes.unwrap_or(0), l.len()),
+                        ));
+                    }
+                }
+                Err(e) => out.push(bad("labels", e)),
+            }
         }
         Err(e) => out.push(bad("model / runtime", e.to_string())),
     }

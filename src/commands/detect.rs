@@ -10,7 +10,6 @@ use polecam::detect::ModelConfig;
 use polecam::pipeline::{CameraPath, InputSizing};
 use polecam::roi::RoiConfig;
 use polecam::track::{IdAllocator, TrackerConfig};
-use polecam::types::class_name;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -94,7 +93,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .iter()
             .map(|d| {
                 serde_json::json!({
-                    "class": class_name(d.class_id),
+                    "class": d.label,
                     "class_id": d.class_id,
                     "confidence": (d.confidence as f64 * 1e4).round() / 1e4,
                     "bbox": d.bbox.as_array().map(|v| (v as f64 * 10.0).round() / 10.0),
@@ -107,15 +106,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         println!("{} ({}x{} → input {iw}x{ih}, {})", a.image.display(), w, h, path.providers().summary());
         for d in dets {
             let b = d.bbox;
-            println!(
-                "{:>14} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]",
-                class_name(d.class_id),
-                d.confidence,
-                b.x1,
-                b.y1,
-                b.x2,
-                b.y2
-            );
+            println!("{:>14} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]", d.label, d.confidence, b.x1, b.y1, b.x2, b.y2);
         }
     }
     Ok(())

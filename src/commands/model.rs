@@ -20,7 +20,7 @@ use polecam::config::Config;
 use polecam::detect::ModelConfig;
 use polecam::pipeline::{CameraPath, InputSizing};
 use polecam::track::{IdAllocator, TrackerConfig};
-use polecam::types::{class_name, Detection};
+use polecam::types::Detection;
 
 /// The quantizer, embedded so that an installed binary carries it (run with [`polecam::assets::python`]).
 const QUANTIZE_PY: &str = include_str!("../../models/quantize.py");
@@ -564,16 +564,14 @@ fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             all.candidate += c.len();
             all.matched += matched.iter().filter(|&&m| m).count();
             for (d, m) in r.iter().zip(&matched) {
-                for (map, key) in
-                    [(&mut by_class, class_name(d.class_id).to_string()), (&mut by_size, size_class(d).to_string())]
-                {
+                for (map, key) in [(&mut by_class, d.label.to_string()), (&mut by_size, size_class(d).to_string())] {
                     let e = map.entry(key).or_default();
                     e.reference += 1;
                     e.matched += *m as usize;
                 }
             }
             for d in c {
-                by_class.entry(class_name(d.class_id).to_string()).or_default().candidate += 1;
+                by_class.entry(d.label.to_string()).or_default().candidate += 1;
                 by_size.entry(size_class(d).to_string()).or_default().candidate += 1;
             }
         }

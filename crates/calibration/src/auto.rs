@@ -1,8 +1,10 @@
 //! Automatic mode, step one: run the camera path (detector and tracker) over the calibration
 //! video and keep every track's bottom-centre over video time, for pairing with the GPS log.
 
+use polecam::detect::labels::road_class_named;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use v2x::road_class::RoadClass;
 
 use anyhow::anyhow;
 use opencv::prelude::*;
@@ -15,7 +17,8 @@ use polecam::track::{IdAllocator, TrackerConfig};
 use polecam::types::CaptureTime;
 
 /// The test vehicle is a vehicle: pairing never considers other classes.
-const VEHICLE_CLASSES: [&str; 5] = ["bicycle", "car", "motorcycle", "bus", "truck"];
+const VEHICLE_CLASSES: [RoadClass; 6] =
+    [RoadClass::Bicycle, RoadClass::Car, RoadClass::Van, RoadClass::Motorcycle, RoadClass::Bus, RoadClass::Truck];
 
 /// The detector and tracker settings for the calibration drive-by.
 pub struct TrackingSettings {
@@ -31,7 +34,7 @@ impl TrackingSettings {
     pub fn from_site(site: Option<&Config>, model: Option<PathBuf>) -> Self {
         let mut m = site.map_or_else(ModelConfig::default, |c| c.model.clone());
         m.execution_providers = vec!["cpu".into()];
-        m.classes.retain(|c| VEHICLE_CLASSES.contains(&c.as_str()));
+        m.classes.retain(|c| road_class_named(c).is_some_and(|r| VEHICLE_CLASSES.contains(&r)));
         Self {
             model_path: model.or_else(|| site.map(Config::model_path)).unwrap_or_else(polecam::assets::default_model),
             model: m,

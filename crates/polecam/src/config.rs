@@ -356,10 +356,6 @@ impl<C> Sections<C> {
     pub fn onnxruntime_library(&self) -> Option<PathBuf> {
         self.runtime.onnxruntime_library.as_ref().map(|p| self.resolve(p))
     }
-
-    pub fn class_filter(&self) -> Vec<u32> {
-        self.model.class_filter()
-    }
 }
 
 impl ConfigFile {
@@ -478,7 +474,10 @@ roi = { x = 0, y = 100, width = 640, height = 252 }
         let c = parse(&base()).unwrap();
         assert_eq!(c.cpm.rate_hz, 5.0);
         assert_eq!(c.model.execution_providers, vec!["tensorrt", "cuda", "cpu"]);
-        assert_eq!(c.class_filter(), vec![0, 1, 2, 3, 5, 7]);
+        // With COCO's labels the default road classes are the six ids the CPM always carried.
+        let coco = crate::detect::Labels::coco();
+        let ids: Vec<u32> = coco.ids_of(&c.model.road_class_filter()).into_iter().map(|(i, _)| i).collect();
+        assert_eq!(ids, vec![0, 1, 2, 3, 5, 7]);
         assert!(c.model_path().is_file());
         assert_eq!(c.obu.framing, v2x::framing::Framing::BtpB);
     }

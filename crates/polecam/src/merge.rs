@@ -10,9 +10,11 @@ use std::time::{Duration, Instant, SystemTime};
 use serde::Deserialize;
 use v2x::merge::MergeSignal;
 
+use crate::detect::labels::road_class_named;
 use crate::roi::{point_in_polygon, RoiConfig};
-use crate::types::{class_id_by_name, RoadObject};
+use crate::types::RoadObject;
 use crate::validation::{quoted, Problems};
+use v2x::road_class::RoadClass;
 use v2x::sync::Locked;
 
 /// `[merge]`: when polecam runs on the robot's head camera, a vehicle or cyclist inside the
@@ -33,7 +35,7 @@ fn default_rate_hz() -> f64 {
     10.0
 }
 fn default_classes() -> Vec<String> {
-    ["bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
+    ["bicycle", "car", "van", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect()
 }
 
 impl MergeOutputConfig {
@@ -56,10 +58,10 @@ impl MergeOutputConfig {
         );
         for (i, c) in self.classes.iter().enumerate() {
             problems.require(
-                class_id_by_name(c).is_some(),
+                road_class_named(c).is_some(),
                 format!("merge.classes[{i}]"),
                 quoted(c),
-                "not a COCO class name",
+                "not a road class (pedestrian, bicycle, motorcycle, car, van, bus, truck)",
             );
         }
         self.gate.validate("merge.gate", problems);
@@ -69,7 +71,7 @@ impl MergeOutputConfig {
 pub struct MergeGate {
     pub camera: String,
     gate: RoiConfig,
-    classes: Vec<u32>,
+    classes: Vec<RoadClass>,
     last_seen: Mutex<Option<(Instant, u16)>>,
 }
 
@@ -78,7 +80,7 @@ impl MergeGate {
         Self {
             camera: cfg.camera.clone(),
             gate: cfg.gate.clone(),
-            classes: cfg.classes.iter().filter_map(|c| class_id_by_name(c)).collect(),
+            classes: cfg.classes.iter().filter_map(|c| road_class_named(c)).collect(),
             last_seen: Mutex::new(None),
         }
     }
@@ -87,7 +89,7 @@ impl MergeGate {
     pub fn inside(&self, o: &RoadObject) -> bool {
         let (u, v) = o.bbox.bottom_centre();
         let g = &self.gate;
-        self.classes.contains(&o.class_id)
+        o.class.is_some_and(|c| self.classes.contains(&c))
             && u >= g.x as f32
             && u <= (g.x + g.width) as f32
             && v >= g.y as f32

@@ -27,6 +27,7 @@ pub fn object_json(o: &RoadObject) -> serde_json::Value {
         "track_id": o.track_id,
         "class": o.class_name,
         "class_id": o.class_id,
+        "road_class": o.class,
         "confidence": r(o.confidence as f64, 4),
         "bbox": [r(o.bbox.x1 as f64, 1), r(o.bbox.y1 as f64, 1), r(o.bbox.x2 as f64, 1), r(o.bbox.y2 as f64, 1)],
         "s": r(o.s, 2),

@@ -15,6 +15,7 @@
 use opencv::core::{Mat, Rect};
 use opencv::prelude::*;
 use serde::Deserialize;
+use v2x::road_class::RoadClass;
 
 use crate::types::Detection;
 
@@ -33,11 +34,10 @@ pub enum Privacy {
 /// 40 px high becomes two or three blocks, a plate 30 px wide two.
 pub const BLOCK_PX: i32 = 16;
 
-/// COCO ids: person, and the vehicles whose plates are masked (car, motorcycle, bus, truck).
-const PERSON: u32 = 0;
-const PLATED: [u32; 4] = [2, 3, 5, 7];
-/// The classes the mask's own decode keeps.
-pub const MASKED_CLASSES: [u32; 5] = [PERSON, 2, 3, 5, 7];
+/// The classes the mask's own decode keeps: people, and the vehicles whose plates are masked
+/// ([`RoadClass::has_plate`]).
+pub const MASKED_CLASSES: [RoadClass; 6] =
+    [RoadClass::Pedestrian, RoadClass::Motorcycle, RoadClass::Car, RoadClass::Van, RoadClass::Bus, RoadClass::Truck];
 
 /// The regions [`mask`] pixelates for these detections, widened to whole blocks of the grid
 /// and clipped to a `w`×`h` frame.
@@ -46,10 +46,10 @@ pub fn regions(detections: &[Detection], w: i32, h: i32, out: &mut Vec<Rect>) {
     for d in detections {
         let (x1, y1, x2, y2) = (d.bbox.x1 as f64, d.bbox.y1 as f64, d.bbox.x2 as f64, d.bbox.y2 as f64);
         let (bw, bh) = (x2 - x1, y2 - y1);
-        let r = if d.class_id == PERSON {
+        let r = if d.class == Some(RoadClass::Pedestrian) {
             // The whole person and a margin: a box drawn tight cuts the head's edge.
             (x1 - 0.1 * bw, y1 - 0.1 * bh, x2 + 0.1 * bw, y2 + 0.05 * bh)
-        } else if PLATED.contains(&d.class_id) {
+        } else if d.class.is_some_and(RoadClass::has_plate) {
             (x1, y1 + 0.5 * bh, x2, y2 + 0.05 * bh)
         } else {
             continue;
@@ -110,7 +110,13 @@ mod tests {
     use opencv::core::{Scalar, CV_8UC3};
 
     fn det(class_id: u32, x1: f32, y1: f32, x2: f32, y2: f32) -> Detection {
-        Detection { bbox: BBox { x1, y1, x2, y2 }, confidence: 0.9, class_id }
+        // COCO's person and car, and its traffic light (no road user).
+        let (class, label) = match class_id {
+            0 => (Some(RoadClass::Pedestrian), "person"),
+            2 => (Some(RoadClass::Car), "car"),
+            _ => (None, "traffic light"),
+        };
+        Detection { bbox: BBox { x1, y1, x2, y2 }, confidence: 0.9, class_id, class, label }
     }
 
     /// A checkerboard of 1-pixel squares inside a person's box is flattened to block means;

@@ -7,6 +7,7 @@
 use std::time::{Duration, Instant, SystemTime};
 
 use opencv::core as cv_core;
+use v2x::road_class::RoadClass;
 
 /// Which camera of the pole, by its configured name and its CPM sensor id.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -113,7 +114,11 @@ impl BBox {
 pub struct Detection {
     pub bbox: BBox,
     pub confidence: f32,
+    /// The model's class index, and what it is: its label and the road user it names
+    /// (`None`: not a road user, e.g. COCO's "dog"; see `detect::labels`).
     pub class_id: u32,
+    pub class: Option<RoadClass>,
+    pub label: &'static str,
 }
 
 /// A confirmed track's state after this frame's update.
@@ -127,7 +132,10 @@ pub struct TrackState {
     /// (the filtered box would bring the image filter's lag and correlation into it).
     pub detection_bbox: BBox,
     pub confidence: f32,
+    /// The class the track's detections voted for (model index, road class, label).
     pub class_id: u32,
+    pub class: Option<RoadClass>,
+    pub label: &'static str,
     /// When the track was born (first detection), for the CPM objectAge.
     pub first_seen: CaptureTime,
     /// Whether this frame had a detection for the track (false while coasting).
@@ -151,6 +159,8 @@ pub struct RoadObject {
     pub camera: CameraId,
     pub track_id: u16,
     pub class_id: u32,
+    pub class: Option<RoadClass>,
+    /// The model's label of the class (the JSON line's `class`).
     pub class_name: &'static str,
     pub confidence: f32,
     pub bbox: BBox,
@@ -218,6 +228,7 @@ impl RoadObject {
             camera,
             track_id,
             class_id: 2,
+            class: Some(RoadClass::Car),
             class_name: "car",
             confidence: 0.8,
             bbox: BBox::default(),
@@ -238,7 +249,7 @@ impl RoadObject {
             lateral_m: 0.0,
             lane: None,
             direction,
-            dimensions: class_dimensions(2),
+            dimensions: class_dimensions(Some(RoadClass::Car)),
             frame: 0,
             captured,
             first_seen: captured,
@@ -267,112 +278,23 @@ pub struct ClassDimensions {
     pub width_sd_m: f64,
 }
 
-/// Typical dimensions per COCO class: EU passenger cars 3.6–5.2 m × 1.6–2.0 m (a 4.5 m mean),
-/// city buses 12 m; COCO's "truck" spans pickups and vans (5–6 m) to rigid lorries (7–12 m),
-/// hence 6.5 m with a wide spread; motorcycles 2.1 m, bicycles 1.8 m, people 0.5 m.
-pub fn class_dimensions(class_id: u32) -> ClassDimensions {
-    let (length_m, width_m, length_sd_m, width_sd_m) = match class_id {
-        0 => (0.5, 0.5, 0.2, 0.2),
-        1 => (1.8, 0.6, 0.2, 0.1),
-        2 => (4.5, 1.8, 0.4, 0.1),
-        3 => (2.1, 0.8, 0.2, 0.1),
-        5 => (12.0, 2.55, 1.0, 0.05),
-        7 => (6.5, 2.2, 2.0, 0.3),
-        _ => (4.5, 1.8, 1.0, 0.3),
+/// Typical dimensions per road class: EU passenger cars 3.6–5.2 m × 1.6–2.0 m (a 4.5 m mean),
+/// vans 5–6 m × 2.0 m (N1: Sprinter, Transit), city buses 12 m; a detector's "truck" (COCO's)
+/// spans pickups and vans (5–6 m) to rigid lorries (7–12 m), hence 6.5 m with a wide spread;
+/// motorcycles 2.1 m, bicycles 1.8 m, people 0.5 m; a road user of no known class gets a car's
+/// size with wide spreads.
+pub fn class_dimensions(class: Option<RoadClass>) -> ClassDimensions {
+    let (length_m, width_m, length_sd_m, width_sd_m) = match class {
+        Some(RoadClass::Pedestrian) => (0.5, 0.5, 0.2, 0.2),
+        Some(RoadClass::Bicycle) => (1.8, 0.6, 0.2, 0.1),
+        Some(RoadClass::Car) => (4.5, 1.8, 0.4, 0.1),
+        Some(RoadClass::Motorcycle) => (2.1, 0.8, 0.2, 0.1),
+        Some(RoadClass::Van) => (5.5, 2.0, 0.6, 0.1),
+        Some(RoadClass::Bus) => (12.0, 2.55, 1.0, 0.05),
+        Some(RoadClass::Truck) => (6.5, 2.2, 2.0, 0.3),
+        None => (4.5, 1.8, 1.0, 0.3),
     };
     ClassDimensions { length_m, width_m, length_sd_m, width_sd_m }
-}
-
-/// COCO class names, index = class id (the Ultralytics export order).
-pub const COCO_NAMES: [&str; 80] = [
-    "person",
-    "bicycle",
-    "car",
-    "motorcycle",
-    "airplane",
-    "bus",
-    "train",
-    "truck",
-    "boat",
-    "traffic light",
-    "fire hydrant",
-    "stop sign",
-    "parking meter",
-    "bench",
-    "bird",
-    "cat",
-    "dog",
-    "horse",
-    "sheep",
-    "cow",
-    "elephant",
-    "bear",
-    "zebra",
-    "giraffe",
-    "backpack",
-    "umbrella",
-    "handbag",
-    "tie",
-    "suitcase",
-    "frisbee",
-    "skis",
-    "snowboard",
-    "sports ball",
-    "kite",
-    "baseball bat",
-    "baseball glove",
-    "skateboard",
-    "surfboard",
-    "tennis racket",
-    "bottle",
-    "wine glass",
-    "cup",
-    "fork",
-    "knife",
-    "spoon",
-    "bowl",
-    "banana",
-    "apple",
-    "sandwich",
-    "orange",
-    "broccoli",
-    "carrot",
-    "hot dog",
-    "pizza",
-    "donut",
-    "cake",
-    "chair",
-    "couch",
-    "potted plant",
-    "bed",
-    "dining table",
-    "toilet",
-    "tv",
-    "laptop",
-    "mouse",
-    "remote",
-    "keyboard",
-    "cell phone",
-    "microwave",
-    "oven",
-    "toaster",
-    "sink",
-    "refrigerator",
-    "book",
-    "clock",
-    "vase",
-    "scissors",
-    "teddy bear",
-    "hair drier",
-    "toothbrush",
-];
-
-pub fn class_name(class_id: u32) -> &'static str {
-    COCO_NAMES.get(class_id as usize).copied().unwrap_or("unknown")
-}
-
-pub fn class_id_by_name(name: &str) -> Option<u32> {
-    COCO_NAMES.iter().position(|&n| n == name).map(|i| i as u32)
 }
 
 #[cfg(test)]

@@ -32,6 +32,7 @@ pub mod pcap;
 mod position;
 pub mod problems;
 pub mod recording;
+pub mod road_class;
 pub mod security;
 pub mod sync;
 pub mod tile;

@@ -7,6 +7,9 @@
 //! sees those vehicles whole), and the others win the NMS against near-field boxes of the same
 //! vehicle (the far crop has the better view: native pixels instead of downscaled ones).
 
+use v2x::road_class::RoadClass;
+
+use super::Labels;
 use crate::roi::{InputLayout, Letterbox};
 use crate::types::{BBox, Detection};
 
@@ -16,11 +19,21 @@ pub enum DecodeError {
     Shape(Vec<i64>),
 }
 
+/// One class of the model as the decoder sees it.
+#[derive(Debug, Clone, Copy)]
+struct Class {
+    keep: bool,
+    road: Option<RoadClass>,
+    label: &'static str,
+}
+
 pub struct Decoder {
     pub confidence: f32,
     pub nms_iou: f32,
-    /// Class ids to keep; empty = all.
-    keep: Vec<bool>,
+    /// By class index: kept or not, and what it is.
+    classes: Vec<Class>,
+    /// Classes past the label table (a model with more outputs than labels) are kept.
+    keep_unlabelled: bool,
     candidates: Vec<Detection>,
     /// Per candidate: from the far-field tile (preferred in the NMS).
     far: Vec<bool>,
@@ -29,18 +42,24 @@ pub struct Decoder {
 }
 
 impl Decoder {
-    pub fn new(confidence: f32, nms_iou: f32, classes: &[u32]) -> Self {
-        let mut keep = vec![classes.is_empty(); 80];
-        for &c in classes {
-            if (c as usize) >= keep.len() {
-                keep.resize(c as usize + 1, false);
-            }
-            keep[c as usize] = true;
-        }
+    /// A decoder that keeps the classes whose road class is one of `keep` (`None`: every
+    /// class, as the tools that show what a model sees).
+    pub fn new(confidence: f32, nms_iou: f32, labels: &Labels, keep: Option<&[RoadClass]>) -> Self {
+        let classes = (0..labels.len() as u32)
+            .map(|i| {
+                let road = labels.road_class(i);
+                let keep = match keep {
+                    None => true,
+                    Some(k) => road.is_some_and(|c| k.contains(&c)),
+                };
+                Class { keep, road, label: labels.name(i) }
+            })
+            .collect();
         Self {
             confidence,
             nms_iou,
-            keep,
+            classes,
+            keep_unlabelled: keep.is_none(),
             candidates: Vec::with_capacity(512),
             far: Vec::with_capacity(512),
             order: Vec::with_capacity(512),
@@ -48,8 +67,8 @@ impl Decoder {
         }
     }
 
-    fn keeps(&self, class: usize) -> bool {
-        self.keep.get(class).copied().unwrap_or(self.keep.iter().all(|&k| k))
+    fn class(&self, class: usize) -> Class {
+        self.classes.get(class).copied().unwrap_or(Class { keep: self.keep_unlabelled, road: None, label: "unknown" })
     }
 
     /// Decodes `output` of `shape` and writes the kept detections (frame pixels, sorted by
@@ -91,7 +110,8 @@ impl Decoder {
                 }
             }
             // Ultralytics keeps the best class per anchor (non-multi-label NMS).
-            if best.1 <= self.confidence || !self.keeps(best.0) {
+            let class = self.class(best.0);
+            if best.1 <= self.confidence || !class.keep {
                 continue;
             }
             let (cx, cy, w, h) = (output[j], output[n + j], output[2 * n + j], output[3 * n + j]);
@@ -106,7 +126,13 @@ impl Decoder {
             if bbox.area() <= 0.0 {
                 continue;
             }
-            self.candidates.push(Detection { bbox, confidence: best.1, class_id: best.0 as u32 });
+            self.candidates.push(Detection {
+                bbox,
+                confidence: best.1,
+                class_id: best.0 as u32,
+                class: class.road,
+                label: class.label,
+            });
             self.far.push(far);
         }
         self.nms(out);
@@ -142,7 +168,7 @@ impl Decoder {
 
 /// NMS on a plain list (for tests and tools).
 pub fn nms(dets: &[Detection], iou: f32) -> Vec<Detection> {
-    let mut d = Decoder::new(0.0, iou, &[]);
+    let mut d = Decoder::new(0.0, iou, &Labels::coco(), None);
     d.candidates.extend_from_slice(dets);
     let mut out = Vec::new();
     d.nms(&mut out);
@@ -159,13 +185,18 @@ mod tests {
     use super::*;
     use crate::roi::{Letterbox, Rect};
 
+    fn det(bbox: BBox, confidence: f32, class_id: u32) -> Detection {
+        let l = Labels::coco();
+        Detection { bbox, confidence, class_id, class: l.road_class(class_id), label: l.name(class_id) }
+    }
+
     #[test]
     fn nms_is_class_aware() {
         let dets = [
-            Detection { bbox: bbox(0.0, 0.0, 10.0, 10.0), confidence: 0.9, class_id: 2 },
-            Detection { bbox: bbox(1.0, 0.0, 11.0, 10.0), confidence: 0.8, class_id: 2 }, // suppressed
-            Detection { bbox: bbox(1.0, 0.0, 11.0, 10.0), confidence: 0.7, class_id: 7 }, // other class: kept
-            Detection { bbox: bbox(50.0, 50.0, 60.0, 60.0), confidence: 0.6, class_id: 2 },
+            det(bbox(0.0, 0.0, 10.0, 10.0), 0.9, 2),
+            det(bbox(1.0, 0.0, 11.0, 10.0), 0.8, 2), // suppressed
+            det(bbox(1.0, 0.0, 11.0, 10.0), 0.7, 7), // other class: kept
+            det(bbox(50.0, 50.0, 60.0, 60.0), 0.6, 2),
         ];
         let kept = nms(&dets, 0.45);
         let conf: Vec<f32> = kept.iter().map(|d| d.confidence).collect();
@@ -188,13 +219,13 @@ mod tests {
             }
         }
         let lb = Letterbox::new(Rect::full(64, 64), 64, 64);
-        let mut d = Decoder::new(0.25, 0.45, &[]);
+        let mut d = Decoder::new(0.25, 0.45, &Labels::coco(), None);
         let mut dets = Vec::new();
         d.decode(&out, &[1, 6, 3], &lb, &mut dets).unwrap();
         assert_eq!(dets.len(), 2);
         assert_eq!((dets[0].class_id, dets[0].bbox), (0, bbox(8.0, 8.0, 12.0, 12.0)));
-        assert_eq!(dets[1].class_id, 1);
-        let mut only1 = Decoder::new(0.25, 0.45, &[1]);
+        assert_eq!((dets[1].class_id, dets[1].class, dets[1].label), (1, Some(RoadClass::Bicycle), "bicycle"));
+        let mut only1 = Decoder::new(0.25, 0.45, &Labels::coco(), Some(&[RoadClass::Bicycle]));
         only1.decode(&out, &[1, 6, 3], &lb, &mut dets).unwrap();
         assert_eq!(dets.len(), 1);
         assert!(d.decode(&out, &[1, 6, 4], &lb, &mut dets).is_err());
@@ -222,7 +253,7 @@ mod tests {
                 out[r * n + j] = v;
             }
         }
-        let mut d = Decoder::new(0.25, 0.45, &[]);
+        let mut d = Decoder::new(0.25, 0.45, &Labels::coco(), None);
         let mut dets = Vec::new();
         d.decode_layout(&out, &[1, 5, 3], &layout, &mut dets).unwrap();
         assert_eq!(dets.len(), 1, "{dets:?}");

@@ -4,6 +4,7 @@
 //! health output.
 
 pub mod decode;
+pub mod labels;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -13,12 +14,13 @@ use ort::session::Session;
 use ort::value::{TensorRef, ValueType};
 
 pub use decode::Decoder;
+pub use labels::Labels;
 
 use serde::Deserialize;
 
 use crate::assets;
-use crate::types::class_id_by_name;
 use crate::validation::{quoted, Problems};
+use v2x::road_class::RoadClass;
 
 // ---- config: `[runtime]` and `[model]` ----
 
@@ -33,6 +35,16 @@ pub struct RuntimeConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
     pub path: String,
+    /// The layout of the model's output, which the decoder reads: `"ultralytics"` (YOLOv8,
+    /// YOLO11, YOLOv12: `[1, 4 + classes, anchors]`, boxes then class scores, no objectness,
+    /// NMS ours). Another layout is another variant here and another decoder beside it.
+    pub head: Head,
+    /// The model's class labels by class index (`0 = "person"`); absent: the `names` the
+    /// model's metadata holds (every Ultralytics export writes them), else COCO's 80.
+    pub labels: Option<std::collections::BTreeMap<String, String>>,
+    /// Which road class a label is (`"auto-rickshaw" = "motorcycle"`), for labels the built-in
+    /// vocabulary does not know or where a site decides otherwise; see `detect::labels`.
+    pub road_classes: std::collections::BTreeMap<String, String>,
     /// Largest input width/height for models with dynamic H/W; the ROI is scaled to fit, never
     /// up, and rounded up to the model stride.
     pub max_input_width: u32,
@@ -44,6 +56,8 @@ pub struct ModelConfig {
     /// detections do not change): a person too faint to track must still be masked.
     pub mask_confidence: f32,
     pub nms_iou: f32,
+    /// The road classes tracked and reported (a label of the vocabulary, e.g. `"person"`,
+    /// names its road class too).
     pub classes: Vec<String>,
     /// In order of preference: "tensorrt", "cuda", "cpu".
     pub execution_providers: Vec<String>,
@@ -68,6 +82,9 @@ pub struct ModelConfig {
 impl Default for ModelConfig {
     fn default() -> Self {
         Self {
+            head: Head::Ultralytics,
+            labels: None,
+            road_classes: Default::default(),
             path: format!("{}/models/yolov8n-coco-fp32-dynamic.onnx", assets::ASSETS_VAR),
             max_input_width: 640,
             max_input_height: 640,
@@ -75,7 +92,7 @@ impl Default for ModelConfig {
             confidence: 0.25,
             mask_confidence: 0.05,
             nms_iou: 0.45,
-            classes: ["person", "bicycle", "car", "motorcycle", "bus", "truck"].iter().map(|s| s.to_string()).collect(),
+            classes: RoadClass::ALL.iter().map(|c| c.name().to_string()).collect(),
             execution_providers: vec!["tensorrt".into(), "cuda".into(), "cpu".into()],
             tensorrt_engine_cache: Default::default(),
             tensorrt_fp16: true,
@@ -115,11 +132,24 @@ impl ModelConfig {
         }
         for (i, c) in self.classes.iter().enumerate() {
             problems.require(
-                class_id_by_name(c).is_some(),
+                labels::road_class_named(c).is_some(),
                 format!("model.classes[{i}]"),
                 quoted(c),
-                "not a COCO class name",
+                format!("not a road class (one of {})", road_class_list()),
             );
+        }
+        for (label, c) in &self.road_classes {
+            problems.require(
+                RoadClass::from_name(c).is_some(),
+                format!("model.road_classes.\"{label}\""),
+                quoted(c),
+                format!("not a road class (one of {})", road_class_list()),
+            );
+        }
+        if let Some(table) = &self.labels {
+            if let Err(why) = Labels::for_model(self, None) {
+                problems.push("model.labels", format!("{} labels", table.len()), why);
+            }
         }
         for (i, ep) in self.execution_providers.iter().enumerate() {
             problems.require(
@@ -168,10 +198,23 @@ impl ModelConfig {
         }
     }
 
-    /// The COCO class ids of `classes`.
-    pub fn class_filter(&self) -> Vec<u32> {
-        self.classes.iter().filter_map(|c| class_id_by_name(c)).collect()
+    /// The road classes of `classes`.
+    pub fn road_class_filter(&self) -> Vec<RoadClass> {
+        self.classes.iter().filter_map(|c| labels::road_class_named(c)).collect()
     }
+}
+
+/// The output layouts the decoder reads (`[model] head`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Head {
+    /// `[1, 4 + classes, anchors]`: cx, cy, w, h in input pixels, then sigmoid class scores.
+    #[default]
+    Ultralytics,
+}
+
+fn road_class_list() -> String {
+    RoadClass::ALL.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -253,6 +296,8 @@ pub struct Detector {
     pub providers: ProviderChoice,
     pub model_path: PathBuf,
     pub num_classes: Option<usize>,
+    /// The model's own labels (Ultralytics' `names` metadata), as written.
+    pub metadata_names: Option<String>,
     output_shape: Vec<i64>,
 }
 
@@ -337,7 +382,14 @@ impl Detector {
                 return Err(merr(format!("input '{input_name}' is {other:?}; expected a float tensor [1, 3, H, W]")))
             }
         };
-        let meta_imgsz = session.metadata().ok().and_then(|m| m.custom("imgsz")).and_then(|s| parse_imgsz(&s));
+        let meta = |key: &str| session.metadata().ok().and_then(|m| m.custom(key));
+        let meta_imgsz = meta("imgsz").and_then(|s| parse_imgsz(&s));
+        let metadata_names = meta("names");
+        // An end-to-end export (NMS inside the graph, `[1, 300, 6]`) is not the layout
+        // `head = "ultralytics"` reads.
+        if meta("end2end").is_some_and(|v| v.eq_ignore_ascii_case("true")) {
+            return Err(merr("an end-to-end (NMS-free) export; model.head = \"ultralytics\" reads the [1, 4 + classes, anchors] head: export with end2end=False".into()));
+        }
         let num_classes = session.outputs().first().and_then(|o| match o.dtype() {
             ValueType::Tensor { shape, .. } if shape.len() == 3 && shape[1] > 4 => Some(shape[1] as usize - 4),
             _ => None,
@@ -350,6 +402,7 @@ impl Detector {
             providers,
             model_path: model_path.to_owned(),
             num_classes,
+            metadata_names,
             output_shape: Vec::with_capacity(3),
         })
     }

@@ -34,7 +34,7 @@ pub fn object_report(
     camera: &CameraGeometry,
     reference: &CaptureTime,
 ) -> Option<PerceivedObjectReport> {
-    let class = ObjectClassKind::from_coco(o.class_id)?;
+    let class = ObjectClassKind::of(o.class?);
     let (de, dn) = o.direction;
     // The velocity goes out polar: the speed with its confidence, and the direction of travel
     // along the lane with its own — stated as soon as the estimator knows which way the track

@@ -11,7 +11,7 @@ use super::{
     motion_flags, Calibration, GeometryConfig, GroundModel, GroundModelChoice, KalmanSettings, SpeedEstimatorKind,
     TrackEstimator,
 };
-use crate::types::{class_dimensions, class_name, CameraId, CaptureTime, RoadObject, TrackState};
+use crate::types::{class_dimensions, CameraId, CaptureTime, RoadObject, TrackState};
 
 /// What the project stage keeps per track between frames.
 struct TrackGeometry {
@@ -176,7 +176,7 @@ impl Projector {
             track.last_frame = frame;
             let estimator = &track.estimator;
             let est = estimator.estimate_at(t_us, &self.settings);
-            let dimensions = class_dimensions(st.class_id);
+            let dimensions = class_dimensions(st.class);
             let half = dimensions.length_m / 2.0;
             let distance_m = est.distance_m + half;
             let distance_sd_m = est.distance_sd_m.hypot(dimensions.length_sd_m / 2.0);
@@ -186,7 +186,8 @@ impl Projector {
                 camera: self.camera.clone(),
                 track_id: st.track_id,
                 class_id: st.class_id,
-                class_name: class_name(st.class_id),
+                class: st.class,
+                class_name: st.label,
                 confidence: st.confidence,
                 bbox: st.bbox,
                 s: self.calibration.line.project(u, v),
@@ -304,6 +305,8 @@ mod tests {
             detection_bbox: bbox,
             confidence: 0.9,
             class_id: 2,
+            class: Some(v2x::road_class::RoadClass::Car),
+            label: "car",
             first_seen: born,
             matched: true,
         }

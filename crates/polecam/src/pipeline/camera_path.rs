@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use crate::config::{Camera, Config};
-use crate::detect::{Decoder, DetectError, Detector, ModelConfig, ProviderChoice};
+use crate::detect::{Decoder, DetectError, Detector, Labels, ModelConfig, ProviderChoice};
 use crate::roi::{auto_far_field, FarField, Letterbox, Preprocessor, Rect, RoiConfig, STRIDE};
 use crate::track::{IdAllocator, Tracker, TrackerConfig};
 use crate::types::{CaptureTime, Detection, TrackState};
@@ -45,6 +45,8 @@ pub enum PathError {
 pub struct CameraPath {
     name: String,
     detector: Detector,
+    /// The model's labels and their road classes (`[model.labels]`, else its metadata).
+    labels: Labels,
     decoder: Decoder,
     tracker: Tracker,
     /// None = the whole frame.
@@ -86,9 +88,19 @@ impl CameraPath {
         sizing: InputSizing,
     ) -> Result<Self, DetectError> {
         let detector = Detector::load(model_path, model, library)?;
+        let merr = |why: String| DetectError::Model { path: model_path.to_owned(), why };
+        let labels = Labels::for_model(model, detector.metadata_names.as_deref()).map_err(merr)?;
+        if let Some(n) = detector.num_classes.filter(|&n| n != labels.len()) {
+            return Err(merr(format!(
+                "the model has {n} classes and its labels ({}) {}: give [model.labels] one label per class",
+                labels.source,
+                labels.len()
+            )));
+        }
         Ok(Self {
             name: name.to_string(),
-            decoder: Decoder::new(model.confidence, model.nms_iou, &model.class_filter()),
+            decoder: Decoder::new(model.confidence, model.nms_iou, &labels, Some(&model.road_class_filter())),
+            labels,
             detector,
             tracker: Tracker::new(tracker.clone(), ids),
             roi,
@@ -126,8 +138,12 @@ impl CameraPath {
             cal.ground_model(cam.heading_deg, cfg.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
         path.far_site = Some((cal.clone(), ground, crate::geometry::project::report_range_m(cal, &cfg.geometry)));
         if cfg.privacy == crate::privacy::Privacy::Mask {
-            path.mask_decoder =
-                Some(Decoder::new(cfg.model.mask_confidence, cfg.model.nms_iou, &crate::privacy::MASKED_CLASSES));
+            path.mask_decoder = Some(Decoder::new(
+                cfg.model.mask_confidence,
+                cfg.model.nms_iou,
+                &path.labels,
+                Some(&crate::privacy::MASKED_CLASSES),
+            ));
         }
         Ok(path)
     }
@@ -197,6 +213,11 @@ impl CameraPath {
                 }
             }
         }
+    }
+
+    /// The model's labels and the road classes they map to.
+    pub fn labels(&self) -> &Labels {
+        &self.labels
     }
 
     pub fn detector(&self) -> &Detector {

@@ -219,6 +219,8 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
             },
         );
     }
+    // What a recording older than its labels does not say: the config's labels, else COCO's.
+    let labels = crate::detect::Labels::for_model(&cfg.model, None).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let emit_cfg = cfg.emit_config();
     let table = ObjectTable::new();
     let stats = Mutex::new(EmitStats::default());
@@ -260,7 +262,7 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
                 stream_us: f.stream_us,
             };
             cam.detections.clear();
-            cam.detections.extend(f.detections.iter().map(Detection::from));
+            cam.detections.extend(f.detections.iter().map(|d| d.detection(&labels)));
             let tracks: &[TrackState] = match &mut cam.detecting {
                 Detecting::Recorded(tracker) => {
                     tracker.update(&cam.detections, captured, &mut cam.tracks);

@@ -70,6 +70,12 @@ struct PrivacyBuffers {
 pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> anyhow::Result<()> {
     let path = CameraPath::for_camera(&ctx.cfg, &ctx.camera, ctx.ids.clone())?;
     tracing::info!("{} ({})", path.providers().summary(), path.detector().model_path.display());
+    tracing::info!("labels from {}: {} classes", path.labels().source, path.labels().len());
+    if ctx.cfg.privacy == crate::privacy::Privacy::Mask {
+        for gap in path.labels().privacy_gaps() {
+            tracing::warn!("privacy: {gap} ([model.labels] / [model.road_classes])");
+        }
+    }
     *ctx.handle.providers.locked() = Some(path.providers().clone());
     let horizon = ctx.cfg.tracker.max_lost_frames as u64 + 2;
     let projector = Projector::new(

@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
+use v2x::road_class::RoadClass;
 
 use base64::Engine;
 use serde::{Deserialize, Serialize};
@@ -161,7 +162,7 @@ pub struct FrameDetections {
     pub detections: Vec<RecordedDetection>,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RecordedDetection {
     pub x1: f32,
     pub y1: f32,
@@ -169,6 +170,12 @@ pub struct RecordedDetection {
     pub y2: f32,
     pub confidence: f32,
     pub class_id: u32,
+    /// The model's label and its road class as the detector mapped them (a recording made
+    /// before they were recorded has neither: replay maps `class_id` with the config's labels).
+    #[serde(default)]
+    pub label: Option<std::borrow::Cow<'static, str>>,
+    #[serde(default)]
+    pub road_class: Option<RoadClass>,
 }
 
 impl From<&Detection> for RecordedDetection {
@@ -180,16 +187,25 @@ impl From<&Detection> for RecordedDetection {
             y2: d.bbox.y2,
             confidence: d.confidence,
             class_id: d.class_id,
+            label: Some(std::borrow::Cow::Borrowed(d.label)),
+            road_class: d.class,
         }
     }
 }
 
-impl From<&RecordedDetection> for Detection {
-    fn from(d: &RecordedDetection) -> Self {
+impl RecordedDetection {
+    /// The detection again; `labels` name what the recording does not (an older one).
+    pub fn detection(&self, labels: &crate::detect::Labels) -> Detection {
+        let (class, label) = match &self.label {
+            Some(l) => (self.road_class, crate::detect::labels::intern(l)),
+            None => (labels.road_class(self.class_id), labels.name(self.class_id)),
+        };
         Detection {
-            bbox: crate::types::BBox { x1: d.x1, y1: d.y1, x2: d.x2, y2: d.y2 },
-            confidence: d.confidence,
-            class_id: d.class_id,
+            bbox: crate::types::BBox { x1: self.x1, y1: self.y1, x2: self.x2, y2: self.y2 },
+            confidence: self.confidence,
+            class_id: self.class_id,
+            class,
+            label,
         }
     }
 }
@@ -370,7 +386,7 @@ fn annotations(r: &FrameDetections) -> serde_json::Value {
         .map(|d| {
             serde_json::json!({
                 "timestamp": ts, "position": {"x": d.x1, "y": d.y1 - 2.0},
-                "text": format!("{} {:.2}", crate::types::class_name(d.class_id), d.confidence),
+                "text": format!("{} {:.2}", d.label.as_deref().unwrap_or("?"), d.confidence),
                 "font_size": 12.0, "text_color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "background_color": {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.6},
             })
         })

@@ -11,6 +11,7 @@ pub mod kalman;
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
+use v2x::road_class::RoadClass;
 
 use serde::Deserialize;
 
@@ -104,7 +105,8 @@ struct Track {
     detection: BBox,
     kf: KalmanBox,
     class_scores: [f32; 8],
-    class_ids: [u32; 8],
+    /// The class of each vote slot: model index, road class, label.
+    classes: [(u32, Option<RoadClass>, &'static str); 8],
     confidence: f32,
     hits: u32,
     lost_frames: u32,
@@ -113,17 +115,18 @@ struct Track {
 }
 
 impl Track {
-    fn vote(&mut self, class_id: u32, score: f32) {
-        if let Some(i) = self.class_ids.iter().position(|&c| c == class_id) {
-            self.class_scores[i] += score;
+    fn vote(&mut self, d: &Detection) {
+        if let Some(i) = self.classes.iter().position(|c| c.0 == d.class_id) {
+            self.class_scores[i] += d.confidence;
         } else if let Some(i) = self.class_scores.iter().position(|&s| s == 0.0) {
-            self.class_ids[i] = class_id;
-            self.class_scores[i] = score;
+            self.classes[i] = (d.class_id, d.class, d.label);
+            self.class_scores[i] = d.confidence;
         }
     }
-    fn class_id(&self) -> u32 {
+    /// The class with the most confidence over the track's detections.
+    fn class(&self) -> (u32, Option<RoadClass>, &'static str) {
         let i = (0..8).max_by(|&a, &b| self.class_scores[a].total_cmp(&self.class_scores[b])).unwrap_or(0);
-        self.class_ids[i]
+        self.classes[i]
     }
     fn bbox(&self) -> BBox {
         let [cx, cy, a, h] = self.kf.measurement();
@@ -218,7 +221,7 @@ impl Tracker {
                 id: None,
                 kf: KalmanBox::new(to_xyah(&d.bbox)),
                 class_scores: [0.0; 8],
-                class_ids: [u32::MAX; 8],
+                classes: [(u32::MAX, None, ""); 8],
                 confidence: d.confidence,
                 hits: 1,
                 lost_frames: 0,
@@ -226,7 +229,7 @@ impl Tracker {
                 matched_now: true,
                 detection: d.bbox,
             };
-            t.vote(d.class_id, d.confidence);
+            t.vote(d);
             self.tracks.push(t);
         }
         for t in &mut self.tracks {
@@ -239,7 +242,9 @@ impl Tracker {
                     bbox: t.bbox(),
                     detection_bbox: t.detection,
                     confidence: t.confidence,
-                    class_id: t.class_id(),
+                    class_id: t.class().0,
+                    class: t.class().1,
+                    label: t.class().2,
                     first_seen: t.first_seen,
                     matched: true,
                 });
@@ -280,7 +285,7 @@ impl Tracker {
             let d = &dets[di];
             let t = &mut self.tracks[ti];
             t.kf.update(to_xyah(&d.bbox));
-            t.vote(d.class_id, d.confidence);
+            t.vote(d);
             t.confidence = d.confidence;
             t.hits += 1;
             t.lost_frames = 0;
@@ -306,7 +311,13 @@ mod tests {
     use super::*;
 
     fn det(x: f32, y: f32, conf: f32) -> Detection {
-        Detection { bbox: BBox { x1: x, y1: y, x2: x + 40.0, y2: y + 30.0 }, confidence: conf, class_id: 2 }
+        Detection {
+            bbox: BBox { x1: x, y1: y, x2: x + 40.0, y2: y + 30.0 },
+            confidence: conf,
+            class_id: 2,
+            class: Some(RoadClass::Car),
+            label: "car",
+        }
     }
 
     fn cfg() -> TrackerConfig {

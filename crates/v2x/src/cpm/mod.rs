@@ -12,6 +12,7 @@
 //! the container count without the extension bit. [`CpmEncoding::Asn1cCompat`] writes that form on
 //! request, and [`decode_cpm_tolerant`] accepts it on receive.
 
+use crate::road_class::RoadClass;
 use c_its_parser::standards::cpm_2_1_1::cpm_pdu_descriptions as pdu;
 use serde::Serialize;
 
@@ -78,18 +79,38 @@ impl ObjectClassKind {
     pub const BICYCLIST: Self = Self::Bicyclist(1);
     pub const MOTORCYCLE: Self = Self::Motorcyclist(2);
 
-    /// Maps a COCO class id (as the detector reports it) to the CPM object class, or `None` for a
-    /// class the CPM has no place for. Motorcycles are VRUs in release 2 (`vehicleSubClass`
-    /// excludes TrafficParticipantType motorcycle(4)), so they go to `vruSubClass.motorcyclist`.
-    pub fn from_coco(class_id: u32) -> Option<Self> {
-        match class_id {
-            0 => Some(Self::PEDESTRIAN),
-            1 => Some(Self::BICYCLIST),
-            2 => Some(Self::PASSENGER_CAR),
-            3 => Some(Self::MOTORCYCLE),
-            5 => Some(Self::BUS),
-            7 => Some(Self::HEAVY_TRUCK),
-            _ => None,
+    pub const LIGHT_TRUCK: Self = Self::Vehicle(7);
+
+    /// The CPM object class of a road user. Motorcycles are VRUs in release 2
+    /// (`vehicleSubClass` excludes TrafficParticipantType motorcycle(4)), so they go to
+    /// `vruSubClass.motorcyclist`; a van is a lightTruck(7), a truck a heavyTruck(8).
+    pub fn of(class: RoadClass) -> Self {
+        match class {
+            RoadClass::Pedestrian => Self::PEDESTRIAN,
+            RoadClass::Bicycle => Self::BICYCLIST,
+            RoadClass::Motorcycle => Self::MOTORCYCLE,
+            RoadClass::Car => Self::PASSENGER_CAR,
+            RoadClass::Van => Self::LIGHT_TRUCK,
+            RoadClass::Bus => Self::BUS,
+            RoadClass::Truck => Self::HEAVY_TRUCK,
+        }
+    }
+
+    /// The road user a received class names, where it names one of [`RoadClass`]: the inverse
+    /// of [`Self::of`], and a sender's other vehicle sub-classes read as their nearest kind
+    /// (special vehicles as cars, trailers and trams as trucks); an unknown(0) vehicle names
+    /// none.
+    pub fn road_class(&self) -> Option<RoadClass> {
+        match *self {
+            Self::Pedestrian(_) => Some(RoadClass::Pedestrian),
+            Self::Bicyclist(_) => Some(RoadClass::Bicycle),
+            Self::Motorcyclist(_) => Some(RoadClass::Motorcycle),
+            Self::Vehicle(6) => Some(RoadClass::Bus),
+            Self::Vehicle(7) => Some(RoadClass::Van),
+            Self::Vehicle(8 | 9 | 11) => Some(RoadClass::Truck),
+            Self::Vehicle(0) => None,
+            Self::Vehicle(_) => Some(RoadClass::Car),
+            Self::Other => None,
         }
     }
 }
@@ -265,6 +286,16 @@ pub fn sample_cpm(n_objects: usize) -> Cpm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_road_class_has_its_cdd_class_and_back() {
+        for c in RoadClass::ALL {
+            assert_eq!(ObjectClassKind::of(c).road_class(), Some(c), "{c}");
+        }
+        assert_eq!(ObjectClassKind::of(RoadClass::Van), ObjectClassKind::Vehicle(7));
+        assert_eq!(ObjectClassKind::of(RoadClass::Truck), ObjectClassKind::Vehicle(8));
+        assert_eq!(ObjectClassKind::Vehicle(0).road_class(), None);
+    }
     use crate::units;
 
     #[test]
