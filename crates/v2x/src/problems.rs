@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 mod keys;
-pub use keys::keys_missing_from;
+pub use keys::{keys_missing_from, with_optional_keys};
 
 /// One problem with one config key.
 #[derive(Debug, Clone, PartialEq, Eq)]

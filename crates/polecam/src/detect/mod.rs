@@ -57,7 +57,7 @@ pub struct ModelConfig {
     pub mask_confidence: f32,
     pub nms_iou: f32,
     /// The road classes tracked and reported (a label of the vocabulary, e.g. `"person"`,
-    /// names its road class too).
+    /// names its road class too); empty = every class the model has, road user or not.
     pub classes: Vec<String>,
     /// In order of preference: "tensorrt", "cuda", "cpu".
     pub execution_providers: Vec<String>,

@@ -99,7 +99,13 @@ impl CameraPath {
         }
         Ok(Self {
             name: name.to_string(),
-            decoder: Decoder::new(model.confidence, model.nms_iou, &labels, Some(&model.road_class_filter())),
+            // An empty `classes` keeps every class the model has (`polecam detect`).
+            decoder: Decoder::new(
+                model.confidence,
+                model.nms_iou,
+                &labels,
+                Some(&model.road_class_filter()[..]).filter(|_| !model.classes.is_empty()),
+            ),
             labels,
             detector,
             tracker: Tracker::new(tracker.clone(), ids),

@@ -14,6 +14,36 @@ use std::cell::RefCell;
 use serde::de::{self, DeserializeOwned, IntoDeserializer, Visitor};
 use toml::Value;
 
+/// A reference config with its optional keys uncommented: the lines `# key = value` and
+/// `# [table]` lose their `# `. Prose comments never take that form, and `##` lines (another
+/// form of the key above, e.g. a second source kind) stay comments. The convention of
+/// `configs/reference-*.toml`.
+pub fn with_optional_keys(text: &str) -> String {
+    text.lines()
+        .map(|l| match l.strip_prefix("# ").or_else(|| l.strip_prefix('#')) {
+            Some(rest) if !l.starts_with("##") && is_key_line(rest) => rest,
+            _ => l,
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// `key = value` (a bare key of letters, digits, `_`, `-` and dots, or a quoted one) or a
+/// table header.
+fn is_key_line(s: &str) -> bool {
+    let s = s.trim_end();
+    if s.starts_with('[') {
+        let name = s.trim_matches(|c| c == '[' || c == ']');
+        return s.ends_with(']')
+            && !name.is_empty()
+            && name.chars().all(|c| c.is_ascii_alphanumeric() || "_.\"- ".contains(c));
+    }
+    let Some((k, v)) = s.split_once(" = ") else { return false };
+    let bare = !k.is_empty() && k.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c));
+    let quoted = k.len() > 2 && k.starts_with('"') && k.ends_with('"') && !k[1..k.len() - 1].contains('"');
+    !v.is_empty() && (bare || quoted)
+}
+
 /// The keys (`camera[0].hfov_deg`, `decision.tau_th_s`) that `T` declares and `text` does not
 /// write, sorted. An error when `text` is not TOML or not a `T` (an unknown key where `T`
 /// refuses them, a wrong type).
@@ -257,6 +287,18 @@ mod tests {
         );
         // An absent section names itself, not its keys; a unit variant has none.
         assert_eq!(keys_missing_from::<Site>("station_id = 1\nsource = \"test\"").unwrap(), ["camera", "decision"]);
+    }
+
+    #[test]
+    fn only_key_and_table_lines_are_uncommented() {
+        assert!(is_key_line("rate_hz = 5.0") && is_key_line("[mqtt]") && is_key_line("[[camera]]"));
+        assert!(is_key_line("\"push bike\" = \"bicycle\"") && is_key_line("0 = \"person\""));
+        assert!(!is_key_line("The pole's position (WGS84), surveyed: required.") && !is_key_line("see [the docs]"));
+        assert!(!is_key_line("With far_field = \"auto\": the budget"));
+        assert_eq!(
+            with_optional_keys("# a = 1\n## b = 2\n# A sentence.\n#[t]\nc = 3"),
+            "a = 1\n## b = 2\n# A sentence.\n[t]\nc = 3"
+        );
     }
 
     #[test]
