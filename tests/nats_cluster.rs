@@ -15,10 +15,11 @@ mod nats;
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use v2x::mqtt::{MqttConfig, MqttLink, MqttQos};
+use v2x::broker::{BrokerLink, Qos};
+use v2x::mqtt::MqttConfig;
 
 /// How long a failover may take (the bound). The pole holds its connection to B from
-/// the start (a hot standby, see `MqttLink::spawn`): it never waits for a CONNECT, which NATS
+/// the start (a hot standby, see `v2x::mqtt::spawn`): it never waits for a CONNECT, which NATS
 /// 2.9 takes on no node while JetStream re-elects the session streams the killed node led
 /// (4-9 s per round; the sequential failover this replaced measured 0.6-17.9 s over eleven
 /// runs). Without the failover there would be no CPM at all after the kill: A never comes
@@ -38,7 +39,7 @@ async fn until(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
 }
 
 /// Takes whatever the robot's link has received into `got`, for `d`.
-async fn drain(robot: &mut MqttLink, got: &mut BTreeSet<String>, d: Duration) {
+async fn drain(robot: &mut BrokerLink, got: &mut BTreeSet<String>, d: Duration) {
     let deadline = tokio::time::Instant::now() + d;
     while let Ok(Some((_, payload))) = tokio::time::timeout_at(deadline, robot.recv()).await {
         got.insert(String::from_utf8_lossy(&payload).into_owned());
@@ -63,11 +64,11 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     let topic = "its/v1/test/denm";
     let robot_cfg = link_config(&c, "moderator-cluster-test");
     let spawn_robot = || {
-        MqttLink::spawn(
+        v2x::mqtt::spawn(
             robot_cfg.options("x", None, |p: &str| std::path::PathBuf::from(p)).unwrap().persistent(),
             64,
             None,
-            vec![(topic.to_string(), MqttQos::AtLeastOnce)],
+            vec![(topic.to_string(), Qos::AtLeastOnce)],
             Default::default(),
         )
     };
@@ -106,8 +107,8 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
 
     // DENMs at QoS 1 through the product's link, listing A then B, every 200 ms. A DENM
     // originator keeps a session too: a QoS 1 message not yet acknowledged when its node died is
-    // sent again on the node it reaches (MQTT 3.1.1 §4.4 — rumqttc drops it on a new session).
-    let publisher = MqttLink::spawn(
+    // sent again on the node it reaches (MQTT 3.1.1 §4.4 — the MQTT client drops it on a new session).
+    let publisher = v2x::mqtt::spawn(
         link_config(&format!("{a},{b}"), "rsu-denm-test")
             .options("x", None, |p: &str| std::path::PathBuf::from(p))
             .unwrap()
@@ -122,7 +123,7 @@ async fn a_pole_fails_over_to_another_node_and_no_qos1_denm_is_lost() {
     let mut n = 0;
     let mut publish = |sent: &mut BTreeSet<String>| {
         let p = format!("denm-{n:03}");
-        publisher.publish(topic, p.as_bytes(), MqttQos::AtLeastOnce, false);
+        publisher.publish(topic, p.as_bytes(), Qos::AtLeastOnce, false);
         sent.insert(p);
         n += 1;
     };

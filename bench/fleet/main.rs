@@ -14,11 +14,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
+use v2x::broker::{BrokerStats, Qos};
 use v2x::cpm::{self, Cpm, CpmEncoding, ObjectClassKind, PerceivedObjectReport, SensorDescription};
 use v2x::denm::{self, ActionId, Denm, DenmVersion};
 use v2x::framing::MessageKind;
 use v2x::message::V2xMessage;
-use v2x::mqtt::{MqttConfig, MqttLink, MqttQos, MqttStats};
+use v2x::mqtt::MqttConfig;
 use v2x::{GeoPosition, TimestampIts};
 
 #[derive(serde::Deserialize)]
@@ -233,19 +234,19 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
     for s in 0..m {
         let mine: Vec<String> =
             regions.iter().enumerate().filter(|(i, _)| i % m == s).map(|(_, q)| q.clone()).collect();
-        let mut subscriptions: Vec<(String, MqttQos)> =
-            topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, MqttQos::AtMostOnce)).collect();
+        let mut subscriptions: Vec<(String, Qos)> =
+            topics.area_filters(&[MessageKind::Cpm], &mine).into_iter().map(|f| (f, Qos::AtMostOnce)).collect();
         subscriptions
-            .extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, MqttQos::AtLeastOnce)));
+            .extend(topics.area_filters(&[MessageKind::Denm], &mine).into_iter().map(|f| (f, Qos::AtLeastOnce)));
         let mut opts = cfg_for(s + 1).options(&format!("fleet-sub-{s}"), None, |p: &str| p.into()).unwrap();
         if a.persistent_subscribers {
             opts = opts.persistent();
         }
         let _g = rt.enter();
-        let stats = Arc::new(MqttStats::default());
+        let stats = Arc::new(BrokerStats::default());
         sub_stats.push(stats.clone());
         filters.push(subscriptions.len() as u64);
-        let mut link = MqttLink::spawn(opts, 64, None, subscriptions, stats);
+        let mut link = v2x::mqtt::spawn(opts, 64, None, subscriptions, stats);
         let (seen, measuring, delivered, topics) = (seen.clone(), measuring.clone(), delivered.clone(), topics.clone());
         subs.push(rt.spawn(async move {
             while let Some((topic, payload)) = link.recv().await {
@@ -275,17 +276,17 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
         }));
     }
     // Poles: one connection each.
-    let links: Vec<MqttLink> = poles
+    let links: Vec<v2x::broker::BrokerLink> = poles
         .iter()
         .enumerate()
         .map(|(k, (id, _, _))| {
             let _g = rt.enter();
-            MqttLink::spawn(
+            v2x::mqtt::spawn(
                 cfg_for(k).options(&format!("pole-{id}"), None, |p: &str| p.into()).unwrap(),
                 64,
                 None,
                 Vec::new(),
-                Arc::new(MqttStats::default()),
+                Arc::new(BrokerStats::default()),
             )
         })
         .collect();
@@ -357,7 +358,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
                     originating_rsu: true,
                 };
                 if let Ok(bytes) = cpm::encode_cpm(&c, CpmEncoding::Conformant) {
-                    handle.publish(&cpm_topic, &bytes, MqttQos::AtMostOnce, false);
+                    handle.publish(&cpm_topic, &bytes, Qos::AtMostOnce, false);
                     cpms_published.fetch_add(1, Ordering::Relaxed);
                 }
                 if cycle % 5 == 0 {
@@ -378,7 +379,7 @@ fn run_fleet(a: &Args, n: usize, snaps: Arc<Vec<Vec<PerceivedObjectReport>>>) ->
                     };
                     if let Ok(bytes) = denm::encode_denm(&d) {
                         denms_sent.lock().unwrap().insert((id, seq));
-                        handle.publish(&denm_topic, &bytes, MqttQos::AtLeastOnce, false);
+                        handle.publish(&denm_topic, &bytes, Qos::AtLeastOnce, false);
                     }
                 }
                 cycle += 1;

@@ -54,13 +54,13 @@ pub fn subscription_tiles(cfg: &RobotConfig) -> Result<Vec<String>, String> {
 }
 
 /// The subscriptions: (filter, QoS) per kind and tile.
-pub fn subscriptions(cfg: &RobotConfig) -> Result<Vec<(String, v2x::mqtt::MqttQos)>, String> {
+pub fn subscriptions(cfg: &RobotConfig) -> Result<Vec<(String, v2x::broker::Qos)>, String> {
     let tiles = subscription_tiles(cfg)?;
     let topics = cfg.mqtt.topics();
     let mut out = Vec::new();
     for kind in [MessageKind::Cpm, MessageKind::Cam, MessageKind::Denm] {
         for f in topics.area_filters(&[kind], &tiles) {
-            out.push((f, v2x::mqtt::kind_qos(kind)));
+            out.push((f, v2x::broker::kind_qos(kind)));
         }
     }
     Ok(out)
@@ -162,7 +162,7 @@ mod tests {
         assert_eq!(subs.len(), 3 * tiles.len());
         assert!(subs
             .iter()
-            .any(|(f, q)| f.starts_with("its/v1/denm/") && f.ends_with("/#") && *q == v2x::mqtt::MqttQos::AtLeastOnce));
+            .any(|(f, q)| f.starts_with("its/v1/denm/") && f.ends_with("/#") && *q == v2x::broker::Qos::AtLeastOnce));
         cfg.mqtt.tile_zoom = 23;
         assert!(subscription_tiles(&cfg).unwrap_err().contains("coarser zoom"));
     }

@@ -43,12 +43,12 @@ struct Io {
 
 /// The moderator's broker link and what it publishes.
 struct BrokerIo {
-    link: v2x::mqtt::MqttLink,
+    link: v2x::broker::BrokerLink,
     /// With a cluster's nodes: the QoS 0 inputs (CPMs, CAMs) on a clean-session hot standby of
     /// their own, so that they go on within a second of a node's death; `link` keeps the
     /// persistent session for the DENMs and the robot's own messages.
-    live: Option<v2x::mqtt::MqttLink>,
-    topics: v2x::mqtt::Topics,
+    live: Option<v2x::broker::BrokerLink>,
+    topics: v2x::broker::Topics,
     state_topic: String,
     gesture_topic: String,
     state_every: Duration,
@@ -77,7 +77,7 @@ impl BrokerIo {
             (2.0 * crate::broker::area_half_side_m(cfg)).round(),
             subscriptions.iter().map(|s| &s.0).collect::<Vec<_>>()
         );
-        let link_stats = Arc::new(v2x::mqtt::MqttStats::default());
+        let link_stats = Arc::new(v2x::broker::BrokerStats::default());
         let _ = stats.mqtt.set(link_stats.clone());
         // One persistent session per id is connected at a time, so a persistent link fails over
         // by reconnecting, and a NATS cluster takes no CONNECT while JetStream re-elects (4-9 s
@@ -86,27 +86,24 @@ impl BrokerIo {
         // ones had CPMs again within 0.22 s but lost 616 of 1,620 DENMs in one run (a clean
         // session's QoS 1 subscription has nothing to resume). The robot needs both: each on
         // its own session.
-        let (link, live) = if options.0.len() > 1 {
+        let (link, live) = if options.nodes() > 1 {
             let (reliable, fast): (Vec<_>, Vec<_>) =
-                subscriptions.into_iter().partition(|s| s.1 != v2x::mqtt::MqttQos::AtMostOnce);
-            let mut live_options = cfg
+                subscriptions.into_iter().partition(|s| s.1 != v2x::broker::Qos::AtMostOnce);
+            let live_options = cfg
                 .mqtt
                 .options(&format!("moderator-{}", cfg.station_id), None, |p| cfg.resolve(p))
-                .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
-            for o in &mut live_options.0 {
-                let id = format!("{}-live", o.client_id());
-                o.set_client_id(id);
-            }
-            let live = v2x::mqtt::MqttLink::spawn(
+                .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?
+                .with_client_id_suffix("-live");
+            let live = v2x::mqtt::spawn(
                 live_options,
                 cfg.mqtt.buffer_messages,
                 None,
                 fast,
-                Arc::new(v2x::mqtt::MqttStats::default()),
+                Arc::new(v2x::broker::BrokerStats::default()),
             );
-            (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, reliable, link_stats), Some(live))
+            (v2x::mqtt::spawn(options, cfg.mqtt.buffer_messages, None, reliable, link_stats), Some(live))
         } else {
-            (v2x::mqtt::MqttLink::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats), None)
+            (v2x::mqtt::spawn(options, cfg.mqtt.buffer_messages, None, subscriptions, link_stats), None)
         };
         Ok(Some(Self {
             live,
@@ -228,14 +225,14 @@ impl Io {
         if let Some(m) = self.mqtt.as_mut() {
             if let Some(cmd) = &c.gesture {
                 if let Ok(json) = serde_json::to_vec(cmd) {
-                    m.link.publish(&m.gesture_topic, &json, v2x::mqtt::MqttQos::AtLeastOnce, false);
+                    m.link.publish(&m.gesture_topic, &json, v2x::broker::Qos::AtLeastOnce, false);
                 }
             }
             let now = Instant::now();
             if m.last_state.is_none_or(|t| now.saturating_duration_since(t) >= m.state_every) {
                 m.last_state = Some(now);
                 if let Ok(json) = serde_json::to_vec(&c.line) {
-                    m.link.publish(&m.state_topic, &json, v2x::mqtt::MqttQos::AtMostOnce, true);
+                    m.link.publish(&m.state_topic, &json, v2x::broker::Qos::AtMostOnce, true);
                 }
             }
         }
@@ -264,7 +261,7 @@ async fn recv_optional(socket: &Option<UdpSocket>, buf: &mut [u8]) -> std::io::R
 }
 
 /// Waits for the next message from the broker, or for ever without one.
-async fn recv_mqtt(mqtt: &mut Option<BrokerIo>) -> Option<v2x::mqtt::Incoming> {
+async fn recv_mqtt(mqtt: &mut Option<BrokerIo>) -> Option<v2x::broker::Incoming> {
     match mqtt {
         Some(BrokerIo { link, live: Some(live), .. }) => tokio::select! {
             m = link.recv() => m,

@@ -45,7 +45,7 @@ pub struct ModeratorStats {
     /// The ROS link's counters (all zero without one).
     pub ros: Arc<RosStats>,
     /// The broker link's counters, once `[mqtt]` opened one.
-    pub mqtt: std::sync::OnceLock<Arc<v2x::mqtt::MqttStats>>,
+    pub mqtt: std::sync::OnceLock<Arc<v2x::broker::BrokerStats>>,
     /// Messages that arrived by both paths and were used once (counted on the later path).
     pub duplicates_obu: AtomicU64,
     pub duplicates_mqtt: AtomicU64,

@@ -226,8 +226,8 @@ pub struct SimOptions {
 /// own sender's topic), with the runtime it runs on.
 struct SimBroker {
     rt: tokio::runtime::Runtime,
-    link: Option<v2x::mqtt::MqttLink>,
-    topics: v2x::mqtt::Topics,
+    link: Option<v2x::broker::BrokerLink>,
+    topics: v2x::broker::Topics,
 }
 
 impl SimBroker {
@@ -239,7 +239,7 @@ impl SimBroker {
             .map_err(|e| anyhow!("simulate --mqtt: {e}"))?;
         let link = {
             let _g = rt.enter();
-            v2x::mqtt::MqttLink::spawn(options, 4_096, None, Vec::new(), Arc::new(Default::default()))
+            v2x::mqtt::spawn(options, 4_096, None, Vec::new(), Arc::new(Default::default()))
         };
         let deadline = std::time::Instant::now() + Duration::from_secs(5);
         while !link.stats().is_connected() {
@@ -256,7 +256,7 @@ impl SimBroker {
             l.publish(
                 &self.topics.message(kind, src.position.lat_deg, src.position.lon_deg, src.station_id),
                 bytes,
-                v2x::mqtt::kind_qos(kind),
+                v2x::broker::kind_qos(kind),
                 false,
             );
         }

@@ -54,11 +54,11 @@ fn the_seed_run_over_mqtt_alone_gives_the_live_moderator_the_simulated_decisions
     let observer = rt.block_on(async {
         let c = v2x::mqtt::MqttConfig { url: Some(broker.url()), ..Default::default() };
         let o = c.options("observer", None, |p: &str| p.into()).unwrap();
-        v2x::mqtt::MqttLink::spawn(
+        v2x::mqtt::spawn(
             o,
             16,
             None,
-            vec![("its/v1/moderator/#".into(), v2x::mqtt::MqttQos::AtLeastOnce)],
+            vec![("its/v1/moderator/#".into(), v2x::broker::Qos::AtLeastOnce)],
             std::sync::Arc::new(Default::default()),
         )
     });
@@ -157,7 +157,7 @@ fn a_cpm_heard_by_the_obu_and_the_broker_is_used_once() {
     let pole = GeoPosition::new(52.2671, 10.5210);
     let publisher = rt.block_on(async {
         let c = v2x::mqtt::MqttConfig { url: Some(broker.url()), ..Default::default() };
-        v2x::mqtt::MqttLink::spawn(
+        v2x::mqtt::spawn(
             c.options("pole", None, |p: &str| p.into()).unwrap(),
             16,
             None,
@@ -186,9 +186,9 @@ fn a_cpm_heard_by_the_obu_and_the_broker_is_used_once() {
         // Radio first for even i, broker first for odd i.
         if i % 2 == 0 {
             tx.send_to(&framed, ("127.0.0.1", obu_in)).unwrap();
-            publisher.publish(&topic, &bytes, v2x::mqtt::MqttQos::AtMostOnce, false);
+            publisher.publish(&topic, &bytes, v2x::broker::Qos::AtMostOnce, false);
         } else {
-            publisher.publish(&topic, &bytes, v2x::mqtt::MqttQos::AtMostOnce, false);
+            publisher.publish(&topic, &bytes, v2x::broker::Qos::AtMostOnce, false);
             std::thread::sleep(Duration::from_millis(30));
             tx.send_to(&framed, ("127.0.0.1", obu_in)).unwrap();
         }

@@ -17,6 +17,7 @@
 //! the UPER decoders run under [`guard::quietly`] as a last line of defence that counts a panic
 //! as a rejection without printing a backtrace.
 
+pub mod broker;
 pub mod cam;
 pub mod cpm;
 pub mod denm;

@@ -78,14 +78,14 @@ pub async fn connect_obu(endpoint: ObuEndpoint, cfg: &EmitConfig) -> anyhow::Res
 /// publishing handle into the link's drop-oldest buffer.
 #[derive(Clone)]
 pub struct MqttOut {
-    pub handle: v2x::mqtt::MqttHandle,
+    pub handle: v2x::broker::BrokerHandle,
     pub cpm_topic: String,
     /// `[mqtt] json = true`: the CPM as JSON for dashboards, once per cycle.
     pub json_topic: Option<String>,
 }
 
 impl MqttOut {
-    pub fn new(handle: v2x::mqtt::MqttHandle, mqtt: &v2x::mqtt::MqttConfig, cfg: &EmitConfig) -> Self {
+    pub fn new(handle: v2x::broker::BrokerHandle, mqtt: &v2x::mqtt::MqttConfig, cfg: &EmitConfig) -> Self {
         let t = mqtt.topics();
         let (lat, lon) = (cfg.pole.lat_deg, cfg.pole.lon_deg);
         Self {
@@ -97,7 +97,7 @@ impl MqttOut {
 
     /// Every segment's UPER bytes (exactly what the OBU gets), QoS 0.
     fn publish(&self, segments: &[Vec<u8>], cpm: &Cpm, json: &mut Vec<u8>) {
-        let qos = v2x::mqtt::kind_qos(MessageKind::Cpm);
+        let qos = v2x::broker::kind_qos(MessageKind::Cpm);
         for seg in segments {
             self.handle.publish(&self.cpm_topic, seg, qos, false);
         }

@@ -68,7 +68,7 @@ pub struct RunReport {
     pub cameras: Vec<CameraReport>,
     pub emit: EmitStats,
     /// The broker link's counters, when `[mqtt]` named a broker.
-    pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
+    pub mqtt: Option<Arc<v2x::broker::BrokerStats>>,
     /// The recording's counters, when recording.
     pub recording: Option<Arc<v2x::recording::RecordStats>>,
     pub wall_s: f64,
@@ -337,17 +337,17 @@ async fn every(
 
 /// The pole's broker link and its retained health topic.
 struct Broker {
-    link: v2x::mqtt::MqttLink,
+    link: v2x::broker::BrokerLink,
     health_topic: String,
 }
 
 /// The retained status a broker keeps when the pole is gone: its last will, or the last
 /// message of an orderly stop.
-fn offline_status(topic: &str, station_id: u32, reason: &str) -> v2x::mqtt::Outgoing {
+fn offline_status(topic: &str, station_id: u32, reason: &str) -> v2x::broker::Outgoing {
     let payload = serde_json::json!({ "station_id": station_id, "status": "offline", "reasons": [reason] })
         .to_string()
         .into_bytes();
-    v2x::mqtt::Outgoing { topic: topic.to_string(), payload, qos: v2x::mqtt::MqttQos::AtLeastOnce, retain: true }
+    v2x::broker::Outgoing { topic: topic.to_string(), payload, qos: v2x::broker::Qos::AtLeastOnce, retain: true }
 }
 
 /// Opens the broker link of `[mqtt]` (none without a URL). Connecting happens in the
@@ -363,20 +363,15 @@ fn connect_broker(cfg: &Config, rt: &tokio::runtime::Runtime) -> anyhow::Result<
         .mqtt
         .options(&format!("polecam-{station}"), Some(will), |p| cfg.resolve(p))
         .map_err(|e| anyhow!("{}: {e}", cfg.source_path.display()))?;
-    let birth = v2x::mqtt::Outgoing {
+    let birth = v2x::broker::Outgoing {
         topic: health_topic.clone(),
         payload: serde_json::json!({ "station_id": station, "status": "starting" }).to_string().into_bytes(),
-        qos: v2x::mqtt::MqttQos::AtLeastOnce,
+        qos: v2x::broker::Qos::AtLeastOnce,
         retain: true,
     };
     let _guard = rt.enter();
-    let link = v2x::mqtt::MqttLink::spawn(
-        options,
-        cfg.mqtt.buffer_messages,
-        Some(birth),
-        Vec::new(),
-        Arc::new(Default::default()),
-    );
+    let link =
+        v2x::mqtt::spawn(options, cfg.mqtt.buffer_messages, Some(birth), Vec::new(), Arc::new(Default::default()));
     tracing::info!(
         "MQTT: publishing CPMs to {} on {}",
         link.broker(),
@@ -388,7 +383,7 @@ fn connect_broker(cfg: &Config, rt: &tokio::runtime::Runtime) -> anyhow::Result<
 /// Refreshes the retained health status every `every`.
 async fn publish_health(
     health: Arc<Health>,
-    mqtt: v2x::mqtt::MqttHandle,
+    mqtt: v2x::broker::BrokerHandle,
     topic: String,
     station_id: u32,
     period: Duration,
@@ -397,7 +392,7 @@ async fn publish_health(
     // The first status after one period: the birth message says "starting" until then.
     every(period, period, stop, || {
         let doc = health.status_json(station_id).to_string();
-        mqtt.publish(&topic, doc.as_bytes(), v2x::mqtt::MqttQos::AtLeastOnce, true);
+        mqtt.publish(&topic, doc.as_bytes(), v2x::broker::Qos::AtLeastOnce, true);
     })
     .await;
 }

@@ -79,7 +79,7 @@ pub struct Health {
     pub started: Instant,
     last_send_errors: Mutex<(u64, Instant)>,
     /// The broker link, when `[mqtt]` names one.
-    pub mqtt: Option<Arc<v2x::mqtt::MqttStats>>,
+    pub mqtt: Option<Arc<v2x::broker::BrokerStats>>,
 }
 
 /// Live state of one camera path: written by its capture and inference threads, read by
@@ -163,7 +163,7 @@ impl Health {
         }
     }
 
-    pub fn with_mqtt(mut self, stats: Arc<v2x::mqtt::MqttStats>) -> Self {
+    pub fn with_mqtt(mut self, stats: Arc<v2x::broker::BrokerStats>) -> Self {
         self.mqtt = Some(stats);
         self
     }

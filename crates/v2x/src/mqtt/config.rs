@@ -261,7 +261,7 @@ impl MqttConfig {
             o.set_transport(Transport::tls_with_config(TlsConfiguration::Simple { ca, alpn: None, client_auth }));
         }
         if let Some(w) = will {
-            o.set_last_will(LastWill::new(w.topic, w.payload, w.qos, w.retain));
+            o.set_last_will(LastWill::new(w.topic, w.payload, qos_of(w.qos), w.retain));
         }
         Ok(o)
     }

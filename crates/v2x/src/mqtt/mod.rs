@@ -1,192 +1,78 @@
-//! The broker link both units share: ETSI messages over MQTT 3.1.1 (`rumqttc` on tokio) on
-//! geographic topics, for backends, dashboards and cellular V2X, beside the ITS-G5 OBU.
-//!
-//! Topics (`prefix` = `its/v1` unless configured; `<tile>` = the quadkey of the sender's
-//! position at the configured zoom as one level per digit, see [`crate::tile`]):
-//!
-//! | topic | payload | QoS | retained |
-//! |---|---|---|---|
-//! | `<prefix>/cpm/<tile>/<station id>` | the CPM's UPER bytes, exactly as sent to the OBU | 0 | no |
-//! | `<prefix>/cam/<tile>/<station id>` | CAM, UPER | 0 | no |
-//! | `<prefix>/denm/<tile>/<station id>` | DENM, UPER | 1 | no |
-//! | `<prefix>/json/<kind>/<tile>/<station id>` | the same message as JSON (dashboards) | 0 | no |
-//! | `<prefix>/health/<tile>/<station id>` | `{"status": "ok"\|"degraded"\|"offline", …}` | 1 | yes (last will: offline) |
-//! | `<prefix>/moderator/<station id>/state` | the moderator's log line L(t) | 0 | yes |
-//! | `<prefix>/moderator/<station id>/gesture` | STOP / PASS commands | 1 | no |
-//!
-//! A subscriber takes an area with one wildcard per tile: `its/v1/cpm/1/2/0/2/#`.
+//! The MQTT 3.1.1 backend of the broker seam ([`crate::broker`]: the topics, the outbox, the
+//! stats and the link the units hold): `rumqttc` on tokio, TLS through rustls, `[mqtt]`.
+//! Nothing outside this folder names `rumqttc`.
 //!
 //! While the broker is away, outgoing messages wait in a bounded buffer that drops its oldest
-//! message when full (each drop counted in [`MqttStats`]); the link reconnects with exponential
+//! message when full (each drop counted in [`BrokerStats`]); the link reconnects with exponential
 //! back-off (0.2 s doubling to 5 s) and re-subscribes after every connect. Given a cluster's
 //! nodes, a clean-session unit holds a connection to each and fails over without a reconnect
-//! (a hot standby); a persistent-session unit walks the list (see [`MqttLink::spawn`]).
+//! (a hot standby); a persistent-session unit walks the list (see [`spawn`]).
 
 use std::collections::VecDeque;
+use std::future::Future;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rumqttc::{AsyncClient, Event, EventLoop, LastWill, MqttOptions, Packet, QoS, TlsConfiguration, Transport};
 use serde::Deserialize;
 
-use crate::framing::MessageKind;
+use crate::broker::{choose, Backend, BrokerLink, BrokerStats, Incoming, Outbox, Outgoing, ProbeError, Qos, Topics};
 use crate::problems::Problems;
+use crate::sync::Locked;
 use crate::tile;
 
 mod config;
-mod topics;
 
-use crate::sync::Locked;
 pub use config::*;
-pub use topics::*;
 
-/// One message for the broker.
-#[derive(Debug, Clone)]
-pub struct Outgoing {
-    pub topic: String,
-    pub payload: Vec<u8>,
-    pub qos: QoS,
-    pub retain: bool,
-}
-
-/// A publish rumqttc gives back (a lost connection's, or one its full channel refused).
-impl From<rumqttc::Publish> for Outgoing {
-    fn from(p: rumqttc::Publish) -> Self {
-        Self { topic: p.topic, payload: p.payload.to_vec(), qos: p.qos, retain: p.retain }
+/// rumqttc's level of one of ours.
+fn qos_of(q: Qos) -> QoS {
+    match q {
+        Qos::AtMostOnce => QoS::AtMostOnce,
+        Qos::AtLeastOnce => QoS::AtLeastOnce,
     }
 }
 
-/// What the link has done, for health and metrics.
-#[derive(Debug, Default)]
-pub struct MqttStats {
-    pub connected: AtomicBool,
-    /// Successful connects (CONNACK accepted); more than one = reconnects.
-    pub connects: AtomicU64,
-    pub connection_errors: AtomicU64,
-    /// Messages written to the broker's socket.
-    pub published: AtomicU64,
-    /// QoS 1 messages the broker acknowledged.
-    pub acknowledged: AtomicU64,
-    /// Messages dropped from the full outgoing buffer (oldest first).
-    pub dropped: AtomicU64,
-    pub received: AtomicU64,
-    /// SUBACKs received: a subscription applies from its SUBACK on (MQTT 3.1.1 §3.8.4), and a
-    /// NATS node sends it only once the JetStream consumer of a QoS 1 subscription stands.
-    pub subscribed: AtomicU64,
-    /// Subscriptions the broker refused (SUBACK 0x80), each asked for again.
-    pub subscriptions_refused: AtomicU64,
-    /// Received messages dropped because the consumer was behind.
-    pub received_dropped: AtomicU64,
-    pub last_error: Mutex<Option<String>>,
-    pub last_drop: Mutex<Option<Instant>>,
+/// A publish rumqttc gives back (a lost connection's, or one its full channel refused). The
+/// units never publish at exactly-once.
+fn outgoing_of(p: rumqttc::Publish) -> Outgoing {
+    let qos = if p.qos == QoS::AtMostOnce { Qos::AtMostOnce } else { Qos::AtLeastOnce };
+    Outgoing { topic: p.topic, payload: p.payload.to_vec(), qos, retain: p.retain }
 }
 
-impl MqttStats {
-    pub fn is_connected(&self) -> bool {
-        self.connected.load(Ordering::Relaxed)
-    }
-
-    /// Why health should say degraded, if it should: disconnected, or dropping within `window`.
-    pub fn degraded_reason(&self, window: Duration) -> Option<String> {
-        if !self.is_connected() {
-            let why = self.last_error.locked().clone().unwrap_or_else(|| "not connected yet".into());
-            return Some(format!(
-                "mqtt: broker unreachable ({why}); {} messages dropped so far",
-                self.dropped.load(Ordering::Relaxed)
-            ));
-        }
-        let last = *self.last_drop.locked();
-        last.filter(|t| t.elapsed() < window).map(|_| {
-            format!("mqtt: {} messages dropped from the outgoing buffer", self.dropped.load(Ordering::Relaxed))
-        })
-    }
-}
-
-/// The bounded drop-oldest buffer between the units and the broker.
-struct Outbox {
-    queue: Mutex<VecDeque<Outgoing>>,
-    capacity: usize,
-    ready: tokio::sync::Notify,
-}
-
-impl Outbox {
-    fn push(&self, m: Outgoing, stats: &MqttStats) {
-        let mut q = self.queue.locked();
-        if q.len() >= self.capacity {
-            q.pop_front();
-            stats.dropped.fetch_add(1, Ordering::Relaxed);
-            *stats.last_drop.locked() = Some(Instant::now());
-        }
-        q.push_back(m);
-        drop(q);
-        self.ready.notify_one();
-    }
-
-    fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool, stats: &MqttStats) {
-        self.push(Outgoing { topic: topic.to_string(), payload: payload.to_vec(), qos, retain }, stats);
-    }
-
-    /// Puts messages back at the head, in their order (taken from a lost connection). They are
-    /// the oldest: when the buffer is full, it is they that are dropped (and counted).
-    fn push_front(&self, ms: Vec<Outgoing>, stats: &MqttStats) {
-        let mut q = self.queue.locked();
-        let room = self.capacity.saturating_sub(q.len());
-        let skip = ms.len().saturating_sub(room);
-        if skip > 0 {
-            stats.dropped.fetch_add(skip as u64, Ordering::Relaxed);
-            *stats.last_drop.locked() = Some(Instant::now());
-        }
-        for m in ms.into_iter().skip(skip).rev() {
-            q.push_front(m);
-        }
-        drop(q);
-        self.ready.notify_one();
-    }
-
-    fn pop(&self) -> Option<Outgoing> {
-        self.queue.locked().pop_front()
-    }
-
-    fn is_empty(&self) -> bool {
-        self.queue.locked().is_empty()
-    }
-}
-
-/// Publishes into a link's buffer from anywhere; cheap to clone.
-#[derive(Clone)]
-pub struct MqttHandle {
+/// What runs behind the [`BrokerLink`] [`spawn`] returns: one client and task per
+/// connection, and the drainer that hands the outbox to the publishing one.
+struct Running {
+    stats: Arc<BrokerStats>,
     outbox: Arc<Outbox>,
-    stats: Arc<MqttStats>,
-}
-
-impl MqttHandle {
-    /// As [`MqttLink::publish`].
-    pub fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool) {
-        self.outbox.publish(topic, payload, qos, retain, &self.stats);
-    }
-
-    pub fn stats(&self) -> &Arc<MqttStats> {
-        &self.stats
-    }
-}
-
-/// A received message: its topic and payload.
-pub type Incoming = (String, Vec<u8>);
-
-/// A running broker link: [`publish`](Self::publish) never blocks; received messages of the
-/// subscriptions come out of [`recv`](Self::recv).
-pub struct MqttLink {
-    outbox: Arc<Outbox>,
-    stats: Arc<MqttStats>,
     /// One client per connection: one, or one per node of a hot-standby list.
     clients: Vec<AsyncClient>,
-    incoming: tokio::sync::mpsc::Receiver<Incoming>,
     closing: tokio::sync::watch::Sender<bool>,
     connections: Vec<tokio::task::JoinHandle<()>>,
     drainer: tokio::task::JoinHandle<()>,
-    broker: String,
+}
+
+impl Backend for Running {
+    fn shutdown(self: Box<Self>) -> Pin<Box<dyn Future<Output = ()> + Send>> {
+        Box::pin(async move {
+            let _ = self.closing.send(true);
+            self.outbox.ready.notify_one();
+            let _ = tokio::time::timeout(Duration::from_millis(500), self.drainer).await;
+            if self.stats.is_connected() {
+                for c in &self.clients {
+                    let _ = tokio::time::timeout(Duration::from_millis(500), c.disconnect()).await;
+                }
+            }
+            for mut connection in self.connections {
+                if tokio::time::timeout(Duration::from_secs(1), &mut connection).await.is_err() {
+                    connection.abort();
+                }
+            }
+        })
+    }
 }
 
 /// TCP_NODELAY: a CPM is one small write; with Nagle it waits for the ACK of the previous
@@ -200,7 +86,7 @@ fn no_delay(eventloop: &mut EventLoop) {
 /// The client options of each broker of a unit, in the order they are tried (one cluster's
 /// nodes; one entry for a single broker).
 #[derive(Debug, Clone)]
-pub struct Brokers(pub Vec<MqttOptions>);
+pub struct Brokers(Vec<MqttOptions>);
 
 impl From<MqttOptions> for Brokers {
     fn from(o: MqttOptions) -> Self {
@@ -222,11 +108,25 @@ impl Brokers {
         self
     }
 
-    pub fn first(&self) -> &MqttOptions {
+    /// How many brokers (a cluster's nodes) the list names.
+    pub fn nodes(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Every broker's client id with `suffix` appended: a second session of the same unit.
+    pub fn with_client_id_suffix(mut self, suffix: &str) -> Self {
+        for o in &mut self.0 {
+            let id = format!("{}{suffix}", o.client_id());
+            o.set_client_id(id);
+        }
+        self
+    }
+
+    fn first(&self) -> &MqttOptions {
         &self.0[0]
     }
 
-    /// Whether the link keeps a connection to every node at once (see [`MqttLink::spawn`]).
+    /// Whether the link keeps a connection to every node at once (see [`spawn`]).
     pub fn hot_standby(&self) -> bool {
         self.0.len() > 1 && self.0[0].clean_session()
     }
@@ -269,132 +169,80 @@ const FAILOVER_RETAINED_HOLD: Duration = Duration::from_secs(10);
 /// Retained messages held at most meanwhile (the oldest dropped, counted).
 const FAILOVER_HELD_MAX: usize = 64;
 
-impl MqttLink {
-    /// Starts the link (inside a tokio runtime). `birth` is published on every connect (a
-    /// retained "online" status); `subscriptions` are (re-)subscribed on every connect.
-    ///
-    /// With several brokers (one cluster's nodes):
-    /// - **clean session** (the pole): a *hot standby*. The link holds a connection to every
-    ///   listed node and publishes on one of them, the first that came up, until it is lost;
-    ///   then on the next one up, at once. A failover never waits for a CONNECT: NATS 2.9 takes
-    ///   none on any node while JetStream re-elects the session streams the dead node led (4-9 s,
-    ///   measured), while a connection made before the loss carries QoS 0 publishes through
-    ///   core NATS routes without a pause (measured: first CPM on node C 0.0 s after node A's
-    ///   SIGKILL). Birth and subscriptions go to the publishing connection only. List the nodes
-    ///   a unit should hold open (its own and one failover), not the whole cluster.
-    /// - **persistent session** (the moderator): one connection at a time, since a session id is
-    ///   connected once; a lost or refused connection moves on to the next node in the list.
-    ///
-    /// Messages the lost connection had taken but not had acknowledged (QoS 1) or not written
-    /// go back to the head of the buffer and out through the next connection, except on a
-    /// persistent session, whose broker gets them again from rumqttc on session resume.
-    pub fn spawn(
-        brokers: impl Into<Brokers>,
-        buffer_messages: usize,
-        birth: Option<Outgoing>,
-        subscriptions: Vec<(String, QoS)>,
-        stats: Arc<MqttStats>,
-    ) -> Self {
-        let brokers: Brokers = brokers.into();
-        let broker = brokers.describe();
-        let cluster = brokers.0.len() > 1;
-        // One connection per node (hot standby), or one that walks the list.
-        let plan: Vec<Brokers> =
-            if brokers.hot_standby() { brokers.0.iter().cloned().map(Brokers::from).collect() } else { vec![brokers] };
-        let outbox = Arc::new(Outbox {
-            queue: Mutex::new(VecDeque::with_capacity(buffer_messages.min(4_096))),
-            capacity: buffer_messages.max(1),
-            ready: tokio::sync::Notify::new(),
-        });
-        let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
-        let (closing, closing_rx) = tokio::sync::watch::channel(false);
-        let up = Arc::new(tokio::sync::watch::channel(vec![(0u64, false); plan.len()]).0);
-        let mut clients = Vec::with_capacity(plan.len());
-        let mut connections = Vec::with_capacity(plan.len());
-        let mut requests = Vec::with_capacity(plan.len());
-        for (i, nodes) in plan.into_iter().enumerate() {
-            let (client, mut eventloop) = AsyncClient::new(nodes.first().clone(), CLIENT_CHANNEL);
-            no_delay(&mut eventloop);
-            if cluster {
-                let mut n = eventloop.network_options();
-                n.set_connection_timeout(CLUSTER_CONNECT_TIMEOUT_S);
-                eventloop.set_network_options(n);
-            }
-            let subs = Arc::new(Subscriptions::default());
-            requests.push(subs.clone());
-            let link = Connection {
-                index: i,
-                nodes,
-                cluster,
-                stats: stats.clone(),
-                incoming: tx.clone(),
-                up: up.clone(),
-                outbox: outbox.clone(),
-                subscriptions: subs,
-            };
-            connections.push(tokio::spawn(link.run(eventloop, closing_rx.clone())));
-            clients.push(client);
+/// Starts an MQTT link (inside a tokio runtime). `birth` is published on every connect (a
+/// retained "online" status); `subscriptions` are (re-)subscribed on every connect.
+///
+/// With several brokers (one cluster's nodes):
+/// - **clean session** (the pole): a *hot standby*. The link holds a connection to every
+///   listed node and publishes on one of them, the first that came up, until it is lost;
+///   then on the next one up, at once. A failover never waits for a CONNECT: NATS 2.9 takes
+///   none on any node while JetStream re-elects the session streams the dead node led (4-9 s,
+///   measured), while a connection made before the loss carries QoS 0 publishes through
+///   core NATS routes without a pause (measured: first CPM on node C 0.0 s after node A's
+///   SIGKILL). Birth and subscriptions go to the publishing connection only. List the nodes
+///   a unit should hold open (its own and one failover), not the whole cluster.
+/// - **persistent session** (the moderator): one connection at a time, since a session id is
+///   connected once; a lost or refused connection moves on to the next node in the list.
+///
+/// Messages the lost connection had taken but not had acknowledged (QoS 1) or not written
+/// go back to the head of the buffer and out through the next connection, except on a
+/// persistent session, whose broker gets them again from rumqttc on session resume.
+pub fn spawn(
+    brokers: impl Into<Brokers>,
+    buffer_messages: usize,
+    birth: Option<Outgoing>,
+    subscriptions: Vec<(String, Qos)>,
+    stats: Arc<BrokerStats>,
+) -> BrokerLink {
+    let brokers: Brokers = brokers.into();
+    let broker = brokers.describe();
+    let cluster = brokers.0.len() > 1;
+    // One connection per node (hot standby), or one that walks the list.
+    let plan: Vec<Brokers> =
+        if brokers.hot_standby() { brokers.0.iter().cloned().map(Brokers::from).collect() } else { vec![brokers] };
+    let _ = stats.backend.set("mqtt");
+    let outbox = Arc::new(Outbox::new(buffer_messages));
+    let (tx, incoming) = tokio::sync::mpsc::channel(INCOMING_QUEUE);
+    let (closing, closing_rx) = tokio::sync::watch::channel(false);
+    let up = Arc::new(tokio::sync::watch::channel(vec![(0u64, false); plan.len()]).0);
+    let mut clients = Vec::with_capacity(plan.len());
+    let mut connections = Vec::with_capacity(plan.len());
+    let mut requests = Vec::with_capacity(plan.len());
+    for (i, nodes) in plan.into_iter().enumerate() {
+        let (client, mut eventloop) = AsyncClient::new(nodes.first().clone(), CLIENT_CHANNEL);
+        no_delay(&mut eventloop);
+        if cluster {
+            let mut n = eventloop.network_options();
+            n.set_connection_timeout(CLUSTER_CONNECT_TIMEOUT_S);
+            eventloop.set_network_options(n);
         }
-        let drainer = tokio::spawn(run_drainer(
-            clients.clone(),
-            requests,
-            outbox.clone(),
-            stats.clone(),
-            up.subscribe(),
-            closing_rx,
-            birth,
-            subscriptions,
-        ));
-        Self { outbox, stats, clients, incoming, closing, connections, drainer, broker }
+        let subs = Arc::new(Subscriptions::default());
+        requests.push(subs.clone());
+        let link = Connection {
+            index: i,
+            nodes,
+            cluster,
+            stats: stats.clone(),
+            incoming: tx.clone(),
+            up: up.clone(),
+            outbox: outbox.clone(),
+            subscriptions: subs,
+        };
+        connections.push(tokio::spawn(link.run(eventloop, closing_rx.clone())));
+        clients.push(client);
     }
-
-    pub fn stats(&self) -> &Arc<MqttStats> {
-        &self.stats
-    }
-
-    pub fn broker(&self) -> &str {
-        &self.broker
-    }
-
-    /// Queues a message (drops the oldest queued one when the buffer is full).
-    pub fn publish(&self, topic: &str, payload: &[u8], qos: QoS, retain: bool) {
-        self.outbox.publish(topic, payload, qos, retain, &self.stats);
-    }
-
-    /// A publishing end for another task (the link itself stays with whoever closes it).
-    pub fn handle(&self) -> MqttHandle {
-        MqttHandle { outbox: self.outbox.clone(), stats: self.stats.clone() }
-    }
-
-    /// The next message of a subscription (waits; `None` once the link is closed).
-    pub async fn recv(&mut self) -> Option<Incoming> {
-        self.incoming.recv().await
-    }
-
-    /// Sends what is queued (up to `timeout`), then `last` (e.g. a retained "offline"
-    /// status, since a clean DISCONNECT suppresses the will), then disconnects.
-    pub async fn close(self, last: Option<Outgoing>, timeout: Duration) {
-        let deadline = Instant::now() + timeout;
-        if let Some(m) = last {
-            self.outbox.push(m, &self.stats);
-        }
-        while !self.outbox.is_empty() && self.stats.is_connected() && Instant::now() < deadline {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        let _ = self.closing.send(true);
-        self.outbox.ready.notify_one();
-        let _ = tokio::time::timeout(Duration::from_millis(500), self.drainer).await;
-        if self.stats.is_connected() {
-            for c in &self.clients {
-                let _ = tokio::time::timeout(Duration::from_millis(500), c.disconnect()).await;
-            }
-        }
-        for mut connection in self.connections {
-            if tokio::time::timeout(Duration::from_secs(1), &mut connection).await.is_err() {
-                connection.abort();
-            }
-        }
-    }
+    let drainer = tokio::spawn(run_drainer(
+        clients.clone(),
+        requests,
+        outbox.clone(),
+        stats.clone(),
+        up.subscribe(),
+        closing_rx,
+        birth,
+        subscriptions,
+    ));
+    let backend = Running { stats: stats.clone(), outbox: outbox.clone(), clients, closing, connections, drainer };
+    BrokerLink::new(outbox, stats, incoming, broker, Box::new(backend))
 }
 
 /// One connection's task: polls its event loop, reports up/down, reconnects with back-off.
@@ -405,7 +253,7 @@ struct Connection {
     nodes: Brokers,
     /// Part of a cluster link (shorter back-off).
     cluster: bool,
-    stats: Arc<MqttStats>,
+    stats: Arc<BrokerStats>,
     incoming: tokio::sync::mpsc::Sender<Incoming>,
     up: Arc<Up>,
     outbox: Arc<Outbox>,
@@ -419,9 +267,9 @@ struct Connection {
 #[derive(Default)]
 struct Subscriptions {
     /// Handed to the client, not yet seen going out (in order).
-    asked: Mutex<VecDeque<(String, QoS)>>,
-    sent: Mutex<std::collections::HashMap<u16, (String, QoS)>>,
-    refused: Mutex<Vec<(String, QoS)>>,
+    asked: Mutex<VecDeque<(String, Qos)>>,
+    sent: Mutex<std::collections::HashMap<u16, (String, Qos)>>,
+    refused: Mutex<Vec<(String, Qos)>>,
     any_refused: AtomicBool,
 }
 
@@ -525,7 +373,7 @@ impl Connection {
                             .pending
                             .drain(..)
                             .filter_map(|r| match r {
-                                rumqttc::Request::Publish(p) => Some(Outgoing::from(p)),
+                                rumqttc::Request::Publish(p) => Some(outgoing_of(p)),
                                 _ => None,
                             })
                             .collect();
@@ -563,17 +411,11 @@ impl Connection {
     }
 }
 
-/// The connection the link publishes on: the current one while it is up, else the first one
-/// up (no switching back while a connection works: its subscriptions are there).
-fn choose(up: &[(u64, bool)], current: Option<usize>) -> Option<usize> {
-    current.filter(|&i| up[i].0 > 0).or_else(|| up.iter().position(|&(e, _)| e > 0))
-}
-
-fn subscribe(client: &AsyncClient, requests: &Subscriptions, filter: &str, qos: QoS) {
+fn subscribe(client: &AsyncClient, requests: &Subscriptions, filter: &str, qos: Qos) {
     // Recorded before it is handed over: the connection task sees it go out in this order.
     let mut a = requests.asked.locked();
     a.push_back((filter.to_string(), qos));
-    if let Err(e) = client.try_subscribe(filter, qos) {
+    if let Err(e) = client.try_subscribe(filter, qos_of(qos)) {
         a.pop_back();
         tracing::warn!("mqtt: subscribe {filter}: {e}");
     }
@@ -588,11 +430,11 @@ async fn run_drainer(
     clients: Vec<AsyncClient>,
     requests: Vec<Arc<Subscriptions>>,
     outbox: Arc<Outbox>,
-    stats: Arc<MqttStats>,
+    stats: Arc<BrokerStats>,
     mut up: tokio::sync::watch::Receiver<Vec<(u64, bool)>>,
     closing: tokio::sync::watch::Receiver<bool>,
     birth: Option<Outgoing>,
-    subscriptions: Vec<(String, QoS)>,
+    subscriptions: Vec<(String, Qos)>,
 ) {
     let mut active: Option<usize> = None;
     let mut born: Option<(usize, u64)> = None;
@@ -612,7 +454,7 @@ async fn run_drainer(
             // is leaving, and a clean DISCONNECT suppresses its will.
             if let Some(c) = active.map(|i| &clients[i]) {
                 for m in held.drain(..) {
-                    let _ = c.try_publish(m.topic, m.qos, m.retain, m.payload);
+                    let _ = c.try_publish(m.topic, qos_of(m.qos), m.retain, m.payload);
                 }
             }
             break;
@@ -661,7 +503,7 @@ async fn run_drainer(
                 if holding && b.retain {
                     hold(&mut held, b.clone());
                 } else {
-                    let _ = client.try_publish(b.topic.clone(), b.qos, b.retain, b.payload.clone());
+                    let _ = client.try_publish(b.topic.clone(), qos_of(b.qos), b.retain, b.payload.clone());
                 }
             }
             if first || !session_present {
@@ -671,7 +513,7 @@ async fn run_drainer(
             }
         }
         if requests[i].any_refused.swap(false, Ordering::Relaxed) {
-            let again: Vec<(String, QoS)> = std::mem::take(&mut *requests[i].refused.locked());
+            let again: Vec<(String, Qos)> = std::mem::take(&mut *requests[i].refused.locked());
             let (client, requests) = (client.clone(), requests[i].clone());
             tokio::spawn(async move {
                 tokio::time::sleep(SUBSCRIBE_RETRY).await;
@@ -688,9 +530,9 @@ async fn run_drainer(
                 if let Err(
                     rumqttc::ClientError::TryRequest(rumqttc::Request::Publish(p))
                     | rumqttc::ClientError::Request(rumqttc::Request::Publish(p)),
-                ) = client.try_publish(m.topic, m.qos, m.retain, m.payload)
+                ) = client.try_publish(m.topic, qos_of(m.qos), m.retain, m.payload)
                 {
-                    outbox.push_front(vec![Outgoing::from(p)], &stats);
+                    outbox.push_front(vec![outgoing_of(p)], &stats);
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_millis(5)) => {}
                         _ = up.changed() => {}
@@ -705,22 +547,6 @@ async fn run_drainer(
                 }
             }
         }
-    }
-}
-
-/// Why a probe failed, and whether retrying can help.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ProbeError {
-    /// The broker is not there (refused, unreachable, timed out): the unit starts anyway and
-    /// keeps trying. Otherwise the broker answered and said no (TLS, credentials, protocol):
-    /// a configuration fault.
-    pub transient: bool,
-    pub message: String,
-}
-
-impl std::fmt::Display for ProbeError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.message)
     }
 }
 
@@ -765,8 +591,6 @@ pub async fn probe_all(brokers: &Brokers, timeout: Duration) -> Result<String, P
     Ok(ok.join(", "))
 }
 
-pub use rumqttc::QoS as MqttQos;
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -804,20 +628,6 @@ mod tests {
     }
 
     #[test]
-    fn topics_carry_kind_tile_and_station_and_parse_back() {
-        let t = MqttConfig::default().topics();
-        let topic = t.message(MessageKind::Cpm, 52.2689, 10.5268, 7);
-        let q = tile::quadkey(52.2689, 10.5268, 16);
-        assert_eq!(topic, format!("its/v1/cpm/{}/7", tile::topic_levels(&q)));
-        assert_eq!(t.parse(&topic), Some((MessageKind::Cpm, 7)));
-        assert_eq!(t.parse(&t.json(MessageKind::Cpm, 52.2689, 10.5268, 7)), None);
-        assert_eq!(t.parse(&t.health(52.2689, 10.5268, 7)), None);
-        assert_eq!(t.parse("its/v1/cpm/1/2/x/7"), None);
-        let f = t.area_filters(&[MessageKind::Denm], &[q[..14].to_string()]);
-        assert_eq!(f, vec![format!("its/v1/denm/{}/#", tile::topic_levels(&q[..14]))]);
-    }
-
-    #[test]
     fn config_problems_name_their_keys() {
         let c: MqttConfig = toml::from_str("url = \"mqtt://h\"\nca_file = \"ca.pem\"\nclient_cert = \"c.pem\"\ntile_zoom = 30\nkeep_alive_s = 1\ntopic_prefix = \"its/#\"").unwrap();
         let mut p = Problems::default();
@@ -829,34 +639,5 @@ mod tests {
         let mut none = Problems::default();
         MqttConfig::default().validate(&mut none);
         assert!(none.is_empty());
-    }
-
-    #[test]
-    fn the_full_outbox_drops_its_oldest_and_counts() {
-        let stats = MqttStats::default();
-        let o = Outbox { queue: Mutex::new(VecDeque::new()), capacity: 3, ready: tokio::sync::Notify::new() };
-        for i in 0..5u8 {
-            o.push(Outgoing { topic: "t".into(), payload: vec![i], qos: QoS::AtMostOnce, retain: false }, &stats);
-        }
-        assert_eq!(stats.dropped.load(Ordering::Relaxed), 2);
-        let left: Vec<u8> = std::iter::from_fn(|| o.pop()).map(|m| m.payload[0]).collect();
-        assert_eq!(left, vec![2, 3, 4]);
-        // What a lost connection gives back goes first, in its order; being the oldest, it is
-        // what a full buffer drops.
-        let m = |i: u8| Outgoing { topic: "t".into(), payload: vec![i], qos: QoS::AtLeastOnce, retain: false };
-        o.push(m(9), &stats);
-        o.push_front(vec![m(5), m(6), m(7)], &stats);
-        assert_eq!(stats.dropped.load(Ordering::Relaxed), 3);
-        let left: Vec<u8> = std::iter::from_fn(|| o.pop()).map(|m| m.payload[0]).collect();
-        assert_eq!(left, vec![6, 7, 9]);
-    }
-
-    #[test]
-    fn the_link_publishes_on_the_connection_it_has_until_that_one_is_lost() {
-        assert_eq!(choose(&[(0, false), (0, false)], None), None);
-        assert_eq!(choose(&[(0, false), (3, false)], None), Some(1));
-        // Node 1 comes back: no switching back while connection 2 works (its subscriptions).
-        assert_eq!(choose(&[(4, false), (3, false)], Some(1)), Some(1));
-        assert_eq!(choose(&[(4, false), (0, false)], Some(1)), Some(0));
     }
 }

@@ -21,10 +21,10 @@ pub fn kind_level(kind: MessageKind) -> &'static str {
 
 /// The QoS of a message kind: DENMs (warnings) are delivered at least once, the periodic
 /// CAM/CPM at most once (the next one follows within 100 ms–1 s anyway).
-pub fn kind_qos(kind: MessageKind) -> QoS {
+pub fn kind_qos(kind: MessageKind) -> Qos {
     match kind {
-        MessageKind::Denm => QoS::AtLeastOnce,
-        MessageKind::Cam | MessageKind::Cpm => QoS::AtMostOnce,
+        MessageKind::Denm => Qos::AtLeastOnce,
+        MessageKind::Cam | MessageKind::Cpm => Qos::AtMostOnce,
     }
 }
 
