@@ -130,6 +130,9 @@ fn the_readme_fits_on_a_few_screens_and_links_every_page_of_docs() {
     assert!(lines <= 250, "README.md has {lines} lines: new material goes into its docs/ page");
     for page in std::fs::read_dir(repo().join("docs")).unwrap() {
         let name = page.unwrap().file_name().to_string_lossy().into_owned();
+        if !name.ends_with(".md") {
+            continue; // docs/img/: the pages' pictures
+        }
         assert!(readme.contains(&format!("](docs/{name}")), "README.md does not link docs/{name}");
     }
     // The two commands of the brief.
