@@ -183,18 +183,9 @@ fn replay_from_lossless_frames_detects_exactly_again() {
     let replay = common::polecam().arg("replay").arg(d.join("png.mcap")).args(["--from", "frames"]).output().unwrap();
     let said = String::from_utf8_lossy(&replay.stderr).to_string();
     assert!(replay.status.success(), "{said}");
-    let n = |pat: &str| -> Vec<u64> {
-        let at = said.find(pat).unwrap_or_else(|| panic!("no '{pat}' in {said}"));
-        said[at..]
-            .split(|c: char| !c.is_ascii_digit())
-            .filter(|t| !t.is_empty())
-            .take(3)
-            .map(|t| t.parse().unwrap())
-            .collect()
-    };
-    let again = n("detector again on ");
+    let again = n_of(&said, "detector again on ");
     assert!(again[0] >= 38 && again[0] == again[1], "every frame detected again, each exactly: {said}");
-    let cpms = n("CPMs rebuilt; ");
+    let cpms = n_of(&said, "CPMs rebuilt; ");
     assert!(cpms[0] > 0 && cpms[0] == cpms[1], "every CPM byte-identical: {said}");
 
     // The same model with a site's own label table — every class renamed, two of the road
@@ -237,6 +228,7 @@ fn replay_from_lossless_frames_detects_exactly_again() {
     assert_eq!(renamed_cpms, cpms, "the renamed labels send other CPMs: {said}");
 }
 
+/// The first three numbers after `pat` in what `polecam replay` said.
 fn n_of(said: &str, pat: &str) -> Vec<u64> {
     let at = said.find(pat).unwrap_or_else(|| panic!("no '{pat}' in {said}"));
     said[at..]
