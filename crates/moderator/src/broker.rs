@@ -32,9 +32,10 @@ pub const MAX_TILES: usize = 256;
 /// of the same content would matter.
 pub const DEDUP_WINDOW: Duration = Duration::from_millis(500);
 
-/// Half the side of the square the robot subscribes to, metres.
+/// Half the side of the square the robot subscribes to, metres: what reaches the zone within
+/// the longest horizon a request can have here.
 pub fn area_half_side_m(cfg: &RobotConfig) -> f64 {
-    cfg.map.zod_length_m / 2.0 + cfg.decision.tau_th_s * APPROACH_SPEED_MPS + cfg.mqtt.margin_m
+    cfg.map.zod_length_m / 2.0 + cfg.longest_horizon_s() * APPROACH_SPEED_MPS + cfg.mqtt.margin_m
 }
 
 /// The quadkeys that cover the robot's area.
@@ -150,7 +151,8 @@ mod tests {
         let mut cfg = RobotConfig::load(&path).unwrap();
         cfg.mqtt.url = Some("mqtt://127.0.0.1:1883".into());
         let tiles = subscription_tiles(&cfg).unwrap();
-        assert!(!tiles.is_empty() && tiles.len() <= 9, "{tiles:?}");
+        // The longest horizon (a pedestrian crossing from standby, 11.3 s) at 130 km/h: ~430 m.
+        assert!(!tiles.is_empty() && tiles.len() <= 16, "{tiles:?}");
         // The robot's own tile is inside one of them, and so is a point 300 m east of it.
         let (lat, lon) = (cfg.map.robot[0], cfg.map.robot[1]);
         let (la, lo) = v2x::geo::LocalFrame::new(lat, lon).to_wgs84(300.0, 0.0);

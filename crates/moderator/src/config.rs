@@ -12,7 +12,7 @@ use crate::geo::{LocalFrame, RoadLine};
 use crate::gesture::SinkSpec;
 use crate::ros::{InputDecoder, RosLinkConfig, RosSection};
 use crate::track::TrackParams;
-use crate::world::{Freshness, FusionParams, ThreatModel};
+use crate::world::{ClassBounds, Freshness, FusionParams, ThreatClass, ThreatModel};
 
 pub use v2x::problems::ConfigError;
 use v2x::problems::{quoted, Problems};
@@ -25,8 +25,14 @@ pub struct RobotConfig {
     pub map: MapSection,
     #[serde(default)]
     pub decision: DecisionSection,
+    /// The site's manoeuvres: their clearing times and the driving side ([`crate::manoeuvre`]).
+    #[serde(default)]
+    pub manoeuvre: crate::manoeuvre::ManoeuvreSection,
     #[serde(default)]
     pub fusion: FusionSection,
+    /// What each class of road user can physically do towards the zone (the threat model).
+    #[serde(default)]
+    pub envelope: EnvelopeSection,
     #[serde(default)]
     pub merge: MergeSection,
     #[serde(default)]
@@ -95,6 +101,22 @@ pub struct MapSection {
     pub zod_length_m: f64,
     #[serde(default = "default_zod_side_m")]
     pub zod_width_m: f64,
+    /// The site's poles, as far as `moderator check` and the start log need them: where each
+    /// stands and how far its two cameras (one each way along the road) state they perceive.
+    /// The running robot uses what their CPMs state, not this.
+    #[serde(default)]
+    pub poles: Vec<PoleSpec>,
+}
+
+/// `[[map.poles]]`: one pole of the site.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoleSpec {
+    /// [lat, lon] (WGS84 degrees).
+    pub position: [f64; 2],
+    /// The range its CPMs state (polecam: the calibrated range plus `report_margin_pct`, or
+    /// `max_report_range_m`), m.
+    pub range_m: f64,
 }
 fn default_zod_side_m() -> f64 {
     50.0
@@ -103,8 +125,16 @@ fn default_zod_side_m() -> f64 {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DecisionSection {
-    /// τ_th: the time the robot needs to reach the lane centre and raise the STOP sign.
-    pub tau_th_s: f64,
+    /// The robot's walk from its standby point (`map.robot`) to its blocking position at the
+    /// lane's edge by the gate (s). It sets out when a merge is signalled; the horizon of a
+    /// request carries what is left of it. (The seed paper's τ_th, 5 s, was this walk and the
+    /// gesture together, for every request.)
+    pub standby_to_block_s: f64,
+    /// Raising the STOP sign once in place (s): part of every horizon.
+    pub gesture_s: f64,
+    /// How long the robot stays in its blocking position after the last merge before it walks
+    /// back to standby (s).
+    pub stay_in_place_s: f64,
     pub hold_down_s: f64,
     /// No CPM for longer than this while a merge is signalled = fail-safe STOP.
     pub stale_after_s: f64,
@@ -112,7 +142,14 @@ pub struct DecisionSection {
 }
 impl Default for DecisionSection {
     fn default() -> Self {
-        Self { tau_th_s: 5.0, hold_down_s: 0.5, stale_after_s: 1.0, cycle_ms: 100 }
+        Self {
+            standby_to_block_s: 3.0,
+            gesture_s: 0.5,
+            stay_in_place_s: 30.0,
+            hold_down_s: 0.5,
+            stale_after_s: 1.0,
+            cycle_ms: 100,
+        }
     }
 }
 
@@ -134,18 +171,6 @@ pub struct FusionSection {
     /// assumed for an object whose speed is unknown.
     pub speed_limit_kmh: f64,
     pub speed_limit_factor: f64,
-    /// The fastest pedestrian or cyclist (m/s): e-bikes included.
-    pub max_speed_vru_mps: f64,
-    /// The acceleration a vehicle moving towards the zone may add, up to the cap (m/s²).
-    pub max_accel_mps2: f64,
-    /// The same for pedestrians and cyclists (CPM class / CAM station type).
-    pub max_accel_vru_mps2: f64,
-    /// The power per mass a four-wheeled vehicle uses at most (W/kg): at speed v its
-    /// acceleration is at most this / v. Drivers do not floor a car at speed: observed maximum
-    /// accelerations fall with speed (Bokare & Maurya, Transp. Res. Procedia 25, 2017); 40 W/kg
-    /// keeps the full `max_accel_mps2` up to 13 m/s and allows 2 m/s² at 20 m/s. `inf` = no
-    /// power bound (a site with sports-car traffic; TOML writes it `inf`).
-    pub max_specific_power_w_per_kg: f64,
     /// The hardest any road user brakes (m/s²): one leaving the zone counts as gone only once
     /// it would have left even braking this hard. 10 m/s² ≈ 1 g, the friction limit on dry
     /// asphalt.
@@ -156,6 +181,10 @@ pub struct FusionSection {
     /// The robot's own track of each pole object: the white-noise jerk's standard deviation
     /// of its constant-acceleration model (m/s³).
     pub track_jerk_sd_mps3: f64,
+    /// Each approach is open at the far edge of what the poles' CPMs state they perceive
+    /// (TS 103 324 sensor information): a road user may be just beyond it at the cap. Off
+    /// only to replicate the seed paper's robot, which took no object for no road user.
+    pub open_ends: bool,
 }
 
 impl Default for FusionSection {
@@ -167,13 +196,134 @@ impl Default for FusionSection {
             max_future_s: 0.25,
             speed_limit_kmh: 50.0,
             speed_limit_factor: 1.5,
-            max_speed_vru_mps: 12.0,
-            max_accel_mps2: 3.0,
-            max_accel_vru_mps2: 1.0,
-            max_specific_power_w_per_kg: 40.0,
             max_decel_mps2: 10.0,
             permanence_s: 6.0,
             track_jerk_sd_mps3: 1.0,
+            open_ends: true,
+        }
+    }
+}
+
+/// `[envelope.<class>]`: one class's bounds, each key replacing the built-in value
+/// ([`EnvelopeSection::builtin`]).
+#[derive(Debug, Clone, Copy, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClassBoundsSection {
+    pub max_accel_mps2: Option<f64>,
+    pub max_specific_power_w_per_kg: Option<f64>,
+    pub max_jerk_mps3: Option<f64>,
+    pub max_speed_mps: Option<f64>,
+}
+
+/// `[envelope]`: the threat model's bounds per class of road user. An object of unknown class
+/// is granted the widest of them all (every bound at its largest).
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvelopeSection {
+    pub pedestrian: ClassBoundsSection,
+    pub bicycle: ClassBoundsSection,
+    pub motorcycle: ClassBoundsSection,
+    pub car: ClassBoundsSection,
+    pub van: ClassBoundsSection,
+    pub heavy_vehicle: ClassBoundsSection,
+}
+
+impl EnvelopeSection {
+    /// The built-in bounds and where they come from. `inf` = no such bound.
+    ///
+    /// - Jerk, every motor vehicle: 12 m/s³ ≈ 1.2 g/s, the rate at which UN R157's reference
+    ///   driver (ALKS, Annex 3) builds up braking — a driver's foot on a pedal changes the
+    ///   acceleration no faster; the naturalistic data show large positive (throttle) jerks to
+    ///   be rarer than negative ones (Feng et al., "Can vehicle longitudinal jerk be used to
+    ///   identify aggressive drivers?", Accid. Anal. Prev. 104, 2017), so the braking figure
+    ///   bounds the throttle too. From a known acceleration the bound is reached no sooner.
+    /// - Car: 3 m/s², the top of the maximum accelerations observed from low speed, and
+    ///   40 W/kg, which keeps them to 13 m/s and falls as P/v beyond: observed maximum
+    ///   accelerations fall with speed (Bokare & Maurya, "Acceleration-deceleration behaviour
+    ///   of various vehicle types", Transp. Res. Procedia 25, 2017).
+    /// - Van: a car's envelope (no separate source; a van is not quicker than a car).
+    /// - Bus or truck: 1.5 m/s² and 20 W/kg (an empty 12 t city bus with 220 kW has 18 W/kg,
+    ///   a 40 t truck with 330 kW 8 W/kg; the same study observes heavy vehicles' maximum
+    ///   accelerations well below cars'), and 27.8 m/s: the speed limiter every bus and truck
+    ///   in the EU carries (Directive 92/6/EEC as amended by 2002/85/EC: 90 km/h for trucks,
+    ///   100 km/h for buses).
+    /// - Motorcycle: 4 m/s² at every speed (a motorcycle's power-to-weight is several times a
+    ///   car's, so no power bound), a margin over a car's; a sports bike can do more, and the
+    ///   beyond-envelope campaign measures what that costs.
+    /// - Pedestrian and bicycle: 1 m/s² up to 12 m/s (e-bikes), as the robot has always
+    ///   assumed for vulnerable road users; no jerk bound.
+    pub fn builtin(c: ThreatClass) -> ClassBounds {
+        let inf = f64::INFINITY;
+        let motor = |a: f64, p: f64, top: f64| ClassBounds {
+            max_accel_mps2: a,
+            max_specific_power_w_per_kg: p,
+            max_jerk_mps3: 12.0,
+            max_speed_mps: top,
+        };
+        match c {
+            ThreatClass::Car | ThreatClass::Van => motor(3.0, 40.0, inf),
+            ThreatClass::HeavyVehicle => motor(1.5, 20.0, 100.0 / 3.6),
+            ThreatClass::Motorcycle => motor(4.0, inf, inf),
+            ThreatClass::Pedestrian | ThreatClass::Bicycle => ClassBounds {
+                max_accel_mps2: 1.0,
+                max_specific_power_w_per_kg: inf,
+                max_jerk_mps3: inf,
+                max_speed_mps: 12.0,
+            },
+            ThreatClass::Unknown => {
+                ClassBounds::widest(&ThreatClass::ALL[..6].iter().map(|&c| Self::builtin(c)).collect::<Vec<_>>())
+            }
+        }
+    }
+
+    fn section(&self, c: ThreatClass) -> Option<&ClassBoundsSection> {
+        Some(match c {
+            ThreatClass::Pedestrian => &self.pedestrian,
+            ThreatClass::Bicycle => &self.bicycle,
+            ThreatClass::Motorcycle => &self.motorcycle,
+            ThreatClass::Car => &self.car,
+            ThreatClass::Van => &self.van,
+            ThreatClass::HeavyVehicle => &self.heavy_vehicle,
+            ThreatClass::Unknown => return None,
+        })
+    }
+
+    /// Every class's effective bounds, in [`ThreatClass`] order; unknown = the widest.
+    pub fn classes(&self) -> [ClassBounds; 7] {
+        let mut out = [ClassBounds::STILL; 7];
+        for (i, c) in ThreatClass::ALL.iter().enumerate().take(6) {
+            let b = Self::builtin(*c);
+            let o = self.section(*c).copied().unwrap_or_default();
+            out[i] = ClassBounds {
+                max_accel_mps2: o.max_accel_mps2.unwrap_or(b.max_accel_mps2),
+                max_specific_power_w_per_kg: o.max_specific_power_w_per_kg.unwrap_or(b.max_specific_power_w_per_kg),
+                max_jerk_mps3: o.max_jerk_mps3.unwrap_or(b.max_jerk_mps3),
+                max_speed_mps: o.max_speed_mps.unwrap_or(b.max_speed_mps),
+            };
+        }
+        out[6] = ClassBounds::widest(&out[..6]);
+        out
+    }
+
+    fn validate(&self, out: &mut Problems) {
+        for c in &ThreatClass::ALL[..6] {
+            let Some(o) = self.section(*c) else { continue };
+            for (k, v) in [
+                ("max_accel_mps2", o.max_accel_mps2),
+                ("max_specific_power_w_per_kg", o.max_specific_power_w_per_kg),
+                ("max_jerk_mps3", o.max_jerk_mps3),
+                ("max_speed_mps", o.max_speed_mps),
+            ] {
+                if let Some(v) = v {
+                    let ok = if k == "max_accel_mps2" { v >= 0.0 && v.is_finite() } else { v > 0.0 };
+                    out.require(
+                        ok,
+                        &format!("envelope.{}.{k}", c.name()),
+                        v,
+                        "must be positive (inf = no bound; an acceleration may be 0)",
+                    );
+                }
+            }
         }
     }
 }
@@ -300,12 +450,18 @@ impl MapSection {
         }
         check_positive(out, "map.zod_length_m", self.zod_length_m);
         check_positive(out, "map.zod_width_m", self.zod_width_m);
+        for (i, p) in self.poles.iter().enumerate() {
+            check_lat_lon(out, &format!("map.poles[{i}].position"), p.position);
+            check_positive(out, &format!("map.poles[{i}].range_m"), p.range_m);
+        }
     }
 }
 
 impl DecisionSection {
     fn validate(&self, out: &mut Problems) {
-        check_positive(out, "decision.tau_th_s", self.tau_th_s);
+        check_not_negative(out, "decision.standby_to_block_s", self.standby_to_block_s);
+        check_not_negative(out, "decision.gesture_s", self.gesture_s);
+        check_not_negative(out, "decision.stay_in_place_s", self.stay_in_place_s);
         check_positive(out, "decision.stale_after_s", self.stale_after_s);
         check_not_negative(out, "decision.hold_down_s", self.hold_down_s);
         out.require(
@@ -321,27 +477,14 @@ impl FusionSection {
     fn validate(&self, out: &mut Problems) {
         check_positive(out, "fusion.max_age_s", self.max_age_s);
         check_not_negative(out, "fusion.epsilon", self.epsilon);
-        for (k, v) in [
-            ("fusion.max_future_s", self.max_future_s),
-            ("fusion.max_accel_mps2", self.max_accel_mps2),
-            ("fusion.max_accel_vru_mps2", self.max_accel_vru_mps2),
-        ] {
-            check_not_negative(out, k, v);
-        }
+        check_not_negative(out, "fusion.max_future_s", self.max_future_s);
         for (k, v) in [
             ("fusion.speed_limit_kmh", self.speed_limit_kmh),
-            ("fusion.max_speed_vru_mps", self.max_speed_vru_mps),
             ("fusion.track_jerk_sd_mps3", self.track_jerk_sd_mps3),
             ("fusion.max_decel_mps2", self.max_decel_mps2),
         ] {
             check_positive(out, k, v);
         }
-        out.require(
-            self.max_specific_power_w_per_kg > 0.0,
-            "fusion.max_specific_power_w_per_kg",
-            self.max_specific_power_w_per_kg,
-            "must be positive (inf = no power bound)",
-        );
         out.require(
             self.speed_limit_factor >= 1.0 && self.speed_limit_factor.is_finite(),
             "fusion.speed_limit_factor",
@@ -407,7 +550,9 @@ impl RobotConfig {
         self.obu.validate(out);
         self.map.validate(out);
         self.decision.validate(out);
+        self.manoeuvre.validate(out);
         self.fusion.validate(out);
+        self.envelope.validate(out);
         self.merge.validate(out, |r| self.resolve(r));
         self.gesture.validate(out);
         self.pose.validate(out);
@@ -511,21 +656,19 @@ impl RobotConfig {
         FusionParams {
             max_age: Duration::from_secs_f64(f.max_age_s),
             permanence: Duration::from_secs_f64(f.permanence_s.max(f.max_age_s)),
+            open_ends: f.open_ends,
             epsilon: f.epsilon,
             speed_scale_s: f.speed_scale_s,
             threat: ThreatModel {
                 unknown_speed_mps: cap,
                 max_speed_mps: cap,
-                max_speed_vru_mps: f.max_speed_vru_mps,
-                max_accel_mps2: f.max_accel_mps2,
-                max_accel_vru_mps2: f.max_accel_vru_mps2,
-                max_specific_power_w_per_kg: f.max_specific_power_w_per_kg,
+                classes: self.envelope.classes(),
                 max_decel_mps2: f.max_decel_mps2,
             },
             // The prior of a track without a bounded speed spans the cap.
             track: TrackParams {
                 jerk_sd_mps3: f.track_jerk_sd_mps3,
-                initial_accel_sd_mps2: f.max_accel_mps2 / 2.0,
+                initial_accel_sd_mps2: self.envelope.classes()[ThreatClass::Unknown as usize].max_accel_mps2 / 2.0,
                 initial_speed_sd_mps: cap,
             },
         }
@@ -539,9 +682,89 @@ impl RobotConfig {
         }
     }
 
+    /// The site's manoeuvres, with the near lane's direction from where the robot stands.
+    pub fn manoeuvres(&self) -> Result<crate::manoeuvre::Manoeuvres, String> {
+        let lateral = self.road()?.project(0.0, 0.0).lateral_m;
+        Ok(crate::manoeuvre::Manoeuvres::new(self.manoeuvre.clone(), lateral))
+    }
+
+    pub fn placement(&self) -> crate::manoeuvre::PlacementParams {
+        let d = &self.decision;
+        crate::manoeuvre::PlacementParams {
+            standby_to_block_s: d.standby_to_block_s,
+            gesture_s: d.gesture_s,
+            stay_in_place_s: d.stay_in_place_s,
+        }
+    }
+
+    /// The longest horizon a request can have here: the most demanding manoeuvre from standby
+    /// (what the broker's tiles and `moderator check`'s ranges are sized for).
+    pub fn longest_horizon_s(&self) -> f64 {
+        let clearing =
+            crate::manoeuvre::Manoeuvre::ALL.iter().map(|&m| self.manoeuvre.clearing_s(m)).fold(0.0, f64::max);
+        clearing + self.decision.standby_to_block_s + self.decision.gesture_s
+    }
+
+    /// Per approach to the zone (+1: before it, traffic along the road line's direction; −1
+    /// after it): the range beyond the zone's edge that the horizon and the envelope need
+    /// perceived — the cap × the longest horizon (in place) of a manoeuvre that crosses that
+    /// direction — and that horizon.
+    pub fn approach_needs(&self) -> Result<[(i8, f64, f64); 2], String> {
+        let m = self.manoeuvres()?;
+        let cap = self.fusion.max_speed_mps();
+        let need = |dir: f64| {
+            let h = crate::manoeuvre::Manoeuvre::ALL
+                .iter()
+                .map(|&k| m.area(Some(k)))
+                .chain(std::iter::once(m.area(None)))
+                .filter(|a| a.directions.includes(Some(dir)))
+                .map(|a| a.clearing_s + self.decision.gesture_s)
+                .fold(0.0, f64::max);
+            (h * cap, h)
+        };
+        let (b, a) = (need(1.0), need(-1.0));
+        Ok([(1, b.0, b.1), (-1, a.0, a.1)])
+    }
+
+    /// What the `[[map.poles]]` state they perceive on each approach (None: no poles listed).
+    pub fn stated_coverage(&self) -> Result<Option<[crate::world::ApproachCoverage; 2]>, String> {
+        if self.map.poles.is_empty() {
+            return Ok(None);
+        }
+        let road = self.road()?;
+        let frame = self.frame();
+        let on = road.project(0.0, 0.0);
+        let zod = crate::world::ZoneOfDanger::around(on.along_m, self.map.zod_length_m);
+        let projector = crate::projection::Projector { frame, road: road.clone() };
+        let mut world = crate::world::World::default();
+        let now = std::time::Instant::now();
+        let mut stretches = Vec::new();
+        for (i, p) in self.map.poles.iter().enumerate() {
+            let (e, n) = frame.to_local(p.position[0], p.position[1]);
+            let s = road.project(e, n).along_m;
+            let (d_e, d_n) = {
+                let (e0, n0) = road.point_at(s - 1.0);
+                let (e1, n1) = road.point_at(s + 1.0);
+                (e1 - e0, n1 - n0)
+            };
+            let cpm = v2x::cpm::Cpm {
+                station_id: i as u32,
+                reference_time: v2x::TimestampIts::from_unix_ms(0),
+                reference_position: v2x::GeoPosition::new(p.position[0], p.position[1]),
+                sensors: crate::projection::Projector::along_road_sensors(p.range_m, d_n.atan2(d_e).to_degrees()),
+                objects: Vec::new(),
+                total_objects: 0,
+                segment: None,
+                originating_rsu: true,
+            };
+            projector.coverage(&cpm, &mut stretches);
+            world.update_coverage(i as u32, now, &stretches);
+        }
+        Ok(Some(world.approach_coverage(now, &self.fusion_params(), &zod)))
+    }
+
     pub fn decision_config(&self) -> DecisionConfig {
         DecisionConfig {
-            tau_th: Duration::from_secs_f64(self.decision.tau_th_s),
             hold_down: Duration::from_secs_f64(self.decision.hold_down_s),
             stale_after: Duration::from_secs_f64(self.decision.stale_after_s),
         }
@@ -565,7 +788,7 @@ road = [[52.2672, 10.5180], [52.2672, 10.5240]]
     #[test]
     fn defaults_follow_the_seed_paper() {
         let c = RobotConfig::from_toml(MINIMAL, Path::new("robot.toml")).unwrap();
-        assert_eq!((c.map.zod_length_m, c.map.zod_width_m, c.decision.tau_th_s), (50.0, 50.0, 5.0));
+        assert_eq!((c.map.zod_length_m, c.map.zod_width_m, c.decision.standby_to_block_s), (50.0, 50.0, 3.0));
         let road = c.road().unwrap();
         let on = road.project(0.0, 0.0);
         assert!((on.lateral_m + 22.2).abs() < 0.5, "robot ~22 m south of the road: {}", on.lateral_m);
@@ -582,7 +805,8 @@ road = [[52.2672, 10.5180], [52.2672, 10.5240]]
             ),
             (MINIMAL.replace("robot = [52.2670, 10.5210]", "robot = [95.0, 10.5210]"), "map.robot"),
             (format!("{MINIMAL}[gesture]\nsink = \"mqtt://x\"\n"), "gesture.sink"),
-            (format!("{MINIMAL}[decision]\ntau_th_s = -1.0\n"), "decision.tau_th_s"),
+            (format!("{MINIMAL}[decision]\ngesture_s = -1.0\n"), "decision.gesture_s"),
+            (format!("{MINIMAL}[manoeuvre]\nleft_turn_s = 0.0\n"), "manoeuvre.left_turn_s"),
         ] {
             let e = RobotConfig::from_toml(&text, Path::new("robot.toml")).unwrap_err().to_string();
             assert!(e.contains(key) && e.contains("robot.toml"), "{key}: {e}");

@@ -27,6 +27,16 @@ impl RoadLine {
         self.0.point_at(s)
     }
 
+    /// The local point at arc length s, beyond the line's ends on its straight extension (as
+    /// [`RoadLine::project`] counts along-road positions there).
+    pub fn point_at_extended(&self, s: f64) -> (f64, f64) {
+        let len = self.length();
+        let end = s.clamp(0.0, len);
+        let (e, n) = self.0.point_at(end);
+        let (de, dn) = self.0.direction_at(end);
+        (e + de * (s - end), n + dn * (s - end))
+    }
+
     /// Heading (degrees clockwise from North) of the line at arc length s.
     pub fn heading_at(&self, s: f64) -> f64 {
         let (e, n) = self.0.direction_at(s);

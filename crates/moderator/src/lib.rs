@@ -1,5 +1,6 @@
 //! The robot at the side-road gate: it fuses the pole's CPMs with the CAMs of connected cars
-//! (V2X first), predicts which vehicle enters the Zone of Danger within τ_th, and raises a
+//! (V2X first), predicts which vehicle enters the Zone of Danger within the merge's horizon (its
+//! manoeuvre's clearing time plus the robot's own reach, [`manoeuvre`]), and raises a
 //! STOP gesture while a local road user tries to merge. It also repeats DENMs and sends its
 //! own CAMs. Runs on the robot's own computer: no OpenCV, no ONNX Runtime.
 //!
@@ -19,6 +20,7 @@ pub mod decision;
 pub mod geo;
 pub mod gesture;
 pub mod log;
+pub mod manoeuvre;
 pub mod merge;
 pub mod moderation;
 pub mod pose;

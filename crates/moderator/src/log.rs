@@ -35,6 +35,9 @@ pub struct LogLine {
     /// pose feed configured).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose_fallback: Option<String>,
+    /// The horizon of this cycle's merge request and what it is made of (absent = no request).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<crate::manoeuvre::Horizon>,
 }
 
 /// The path a received message came by.
@@ -188,6 +191,7 @@ mod tests {
                 t_exit_s: None,
                 inside: true,
                 hypothesis: false,
+                conflict_direction: None,
             }],
             rx: vec![
                 RxEvent::Cpm { station: 1, t_rx_ms: 4, via: Via::Obu, ref_ms: 3, objects: 1, refused: 0 },
@@ -213,6 +217,7 @@ mod tests {
             ],
             tx: vec![TxEvent::Cam { t_ms: 5, gdt: 9 }, TxEvent::Denm { t_ms: 5, bytes: 60 }],
             pose_fallback: None,
+            horizon: None,
         };
         let text = serde_json::to_string(&line).unwrap();
         // The unlimited ZoD width is written as null and read back as ±∞.

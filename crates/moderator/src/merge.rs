@@ -5,12 +5,14 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
-use v2x::merge::MergeSignal;
+use v2x::merge::{Manoeuvre, MergeSignal};
 
 /// The merge signal: true while a `true` arrived within `hold`, or while the replay says so.
 #[derive(Debug, Clone)]
 pub struct MergeState {
     last_true: Option<Instant>,
+    /// The manoeuvre the last `true` stated (None = not stated: the most demanding).
+    manoeuvre: Option<Manoeuvre>,
     hold: Duration,
     replay: Vec<(f64, bool)>,
     replay_next: usize,
@@ -19,12 +21,23 @@ pub struct MergeState {
 
 impl MergeState {
     pub fn new(hold: Duration, replay: Vec<(f64, bool)>) -> Self {
-        Self { last_true: None, hold, replay, replay_next: 0, replay_value: false }
+        Self { last_true: None, manoeuvre: None, hold, replay, replay_next: 0, replay_value: false }
     }
 
     /// A received signal: `true` (re)starts the hold, `false` ends it at once.
     pub fn on_signal(&mut self, signal: &MergeSignal, now: Instant) {
         self.last_true = signal.merge.then_some(now);
+        if signal.merge {
+            self.manoeuvre = signal.manoeuvre;
+        }
+    }
+
+    /// The manoeuvre of the merge signalled (None = unknown; a replay states none).
+    pub fn manoeuvre(&self) -> Option<Manoeuvre> {
+        if self.replay_value {
+            return None;
+        }
+        self.manoeuvre
     }
 
     /// Whether a merge is signalled at `now`, `since_start_s` into the run (for the replay).

@@ -16,9 +16,10 @@ use v2x::{GeoPosition, TimestampIts};
 
 use crate::beacon::{CamTrigger, Kinematics};
 use crate::config::RobotConfig;
-use crate::decision::{Decision, DecisionMachine, Outcome, State};
+use crate::decision::{Decision, DecisionMachine, Outcome, Request, State};
 use crate::gesture::GestureCommand;
 use crate::log::{LogLine, RxEvent, TxEvent, Via};
+use crate::manoeuvre::{Horizon, Manoeuvres, Placement};
 use crate::merge::MergeState;
 use crate::pose::{PoseSignal, PoseState};
 use crate::repeater::{DenmRepeater, RepeaterConfig};
@@ -58,6 +59,8 @@ pub struct Moderation {
     repeater: Option<DenmRepeater>,
     beacon: Option<CamTrigger>,
     merge: MergeState,
+    manoeuvres: Manoeuvres,
+    placement: Placement,
     pose: PoseState,
     path: Vec<v2x::cam::PathPoint>,
     fusion: FusionParams,
@@ -65,6 +68,7 @@ pub struct Moderation {
     start: Instant,
     stats: Arc<ModeratorStats>,
     cpm_states: Vec<RoadState>,
+    coverage: Vec<[f64; 2]>,
     fused: Vec<FusedObject>,
     cycle: Cycle,
 }
@@ -107,6 +111,8 @@ impl Moderation {
             repeater,
             beacon: cfg.cam.enabled.then(CamTrigger::default),
             merge,
+            manoeuvres: cfg.manoeuvres().map_err(|e| anyhow::anyhow!("map.road: {e}"))?,
+            placement: Placement::new(cfg.placement()),
             pose: PoseState::new(
                 frame,
                 Duration::from_secs_f64(cfg.pose.stale_after_s),
@@ -118,6 +124,7 @@ impl Moderation {
             start,
             stats,
             cpm_states: Vec::with_capacity(64),
+            coverage: Vec::with_capacity(8),
             fused: Vec::with_capacity(64),
             cycle: Cycle {
                 line: LogLine {
@@ -133,6 +140,7 @@ impl Moderation {
                     rx: Vec::with_capacity(64),
                     tx: Vec::with_capacity(16),
                     pose_fallback: None,
+                    horizon: None,
                 },
                 outcome,
                 gesture: None,
@@ -144,6 +152,10 @@ impl Moderation {
 
     pub fn zod(&self) -> &ZoneOfDanger {
         &self.zod
+    }
+
+    pub fn manoeuvres(&self) -> &Manoeuvres {
+        &self.manoeuvres
     }
 
     /// A V2X message that arrived at `now` (`now_sys` on the wall clock).
@@ -172,7 +184,11 @@ impl Moderation {
                 self.count_refused(too_old, future);
                 // The CPM itself counts as fresh perception only if its reference time does.
                 match self.freshness.measured_at(cpm.reference_time.to_system_time(), now, now_sys) {
-                    Ok(measured) => self.world.update_from_cpm(&self.cpm_states, measured, &self.fusion),
+                    Ok(measured) => {
+                        self.world.update_from_cpm(&self.cpm_states, measured, &self.fusion);
+                        self.projector.coverage(cpm, &mut self.coverage);
+                        self.world.update_coverage(cpm.station_id, measured, &self.coverage);
+                    }
                     Err(r) => self.count_refused(usize::from(r == Refused::TooOld), usize::from(r == Refused::Future)),
                 }
                 RxEvent::Cpm {
@@ -257,7 +273,18 @@ impl Moderation {
             r.set_robot_position(pose.lat_deg, pose.lon_deg);
         }
         self.stats.pose_fallback.store(u64::from(pose_fallback.is_some()), Ordering::Relaxed);
-        let outcome = self.machine.step(now, &self.fused, merging, self.world.last_cpm);
+        // The request's horizon: its manoeuvre's clearing time, what is left of the robot's
+        // walk to its blocking position, and the gesture.
+        let reach_s = self.placement.reach_s(now, merging);
+        let area = self.manoeuvres.area(self.merge.manoeuvre());
+        let horizon = merging.then_some(Horizon {
+            manoeuvre: area.manoeuvre,
+            clearing_s: area.clearing_s,
+            reach_s,
+            gesture_s: self.placement.gesture_s(),
+        });
+        let request = horizon.map(|h| Request { horizon_s: h.total_s(), directions: area.directions });
+        let outcome = self.machine.step(now, &self.fused, request, self.world.last_cpm);
         self.count(&outcome, merging, now);
         let c = &mut self.cycle;
         c.gesture = GestureCommand::from_decision(outcome.decision, &outcome.reason, t_ms);
@@ -282,6 +309,7 @@ impl Moderation {
         let l = &mut c.line;
         (l.t_ms, l.t_s, l.state, l.decision, l.merge, l.cpm_age_s) =
             (t_ms, (since_s * 1000.0).round() / 1000.0, outcome.state, outcome.decision, merging, cpm_age_s);
+        l.horizon = horizon;
         l.reason.clone_from(&outcome.reason);
         l.objects.clone_from(&self.fused);
         c.outcome = outcome;

@@ -13,7 +13,7 @@ use v2x::cpm::Cpm;
 use v2x::TimestampIts;
 
 use crate::geo::{LocalFrame, RoadLine};
-use crate::zone::{Mobility, STOPPED_MPS};
+use crate::zone::{ThreatClass, STOPPED_MPS};
 
 /// Where an object's state came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -23,6 +23,10 @@ pub enum ObjectKey {
     V2x { station_id: u32 },
     /// A pole camera track, by the pole's station id and the CPM objectId.
     Camera { pole: u32, object_id: u16 },
+    /// The far edge of what the poles perceive on one approach to the zone (`direction`: +1
+    /// = traffic along the road line's direction, coming from before the zone): a road user
+    /// may be just beyond it at the envelope's speed ([`crate::world::World::fuse`]).
+    OpenEnd { direction: i8 },
 }
 
 /// One object on the road line, at its measurement instant.
@@ -42,7 +46,10 @@ pub struct RoadState {
     /// the whole cone on one side of the road's perpendicular — whatever the speed's
     /// confidence; `None` = not stated.
     pub direction_of_travel: Option<f64>,
-    pub mobility: Mobility,
+    pub class: ThreatClass,
+    /// Its acceleration along the road and that value's 95 % half-width (the robot's own
+    /// track of a pole object; None = not known: the envelope's bound from now on).
+    pub accel: Option<(f64, f64)>,
     /// The measurement instant on the receiver's monotonic clock.
     #[serde(skip)]
     pub measured: Instant,
@@ -127,7 +134,8 @@ impl Projector {
             // A CAM's heading is the vehicle's, not its velocity's direction: its speed
             // confidence is what bounds it.
             direction_of_travel: None,
-            mobility: Mobility::of_station_type(cam.station_type),
+            class: ThreatClass::of_station_type(cam.station_type),
+            accel: None,
             measured,
             measured_unix_ms: v2x::units::unix_ms(measured_sys),
         }))
@@ -137,6 +145,67 @@ impl Projector {
     /// (x East, y North) offset, velocity (vx, vy) projected on the line direction, measured at
     /// referenceTime + measurementDeltaTime. Objects measured too long ago or in the future are
     /// left out and counted in the result (too old, future).
+    /// What a pole with two cameras along the road states, one each way: a sector `range_m`
+    /// deep and 90° wide around the road's direction `road_deg` (CDD CartesianAngle,
+    /// counter-clockwise from East) and against it — polecam's per-camera sector. What
+    /// `moderator check` assumes of a `[[map.poles]]` entry, and what the simulated poles send.
+    pub fn along_road_sensors(range_m: f64, road_deg: f64) -> Vec<v2x::cpm::SensorDescription> {
+        [(1u8, road_deg), (2u8, road_deg + 180.0)]
+            .into_iter()
+            .map(|(id, c)| v2x::cpm::SensorDescription {
+                sensor_id: id,
+                sensor_type: v2x::cpm::SENSOR_TYPE_MONOVIDEO,
+                range_m,
+                opening_start_deg: (c - 45.0).rem_euclid(360.0),
+                opening_end_deg: (c + 45.0).rem_euclid(360.0),
+                confidence_pct: 90,
+            })
+            .collect()
+    }
+
+    /// The stretches of the road line (along-road intervals, m) that a CPM's sensors state
+    /// they perceive (TS 103 324 SensorInformation: each sensor's perception region, here the
+    /// radial shape polecam sends — a sector from the reference position, CDD CartesianAngle
+    /// counter-clockwise from East), sampled every metre along the road line (on its straight
+    /// extension beyond the mapped ends). Empty when
+    /// the CPM carries no sensor information.
+    pub fn coverage(&self, cpm: &Cpm, out: &mut Vec<[f64; 2]>) {
+        out.clear();
+        if cpm.sensors.is_empty() {
+            return;
+        }
+        let (pe, pn) = self.frame.to_local(cpm.reference_position.lat_deg, cpm.reference_position.lon_deg);
+        let reach = cpm.sensors.iter().map(|s| s.range_m).fold(0.0, f64::max);
+        let pole_s = self.road.project(pe, pn).along_m;
+        let (lo, hi) = (pole_s - reach - 1.0, pole_s + reach + 1.0);
+        let seen = |s: f64| {
+            let (e, n) = self.road.point_at_extended(s);
+            let (x, y) = (e - pe, n - pn);
+            let a = y.atan2(x).to_degrees().rem_euclid(360.0);
+            cpm.sensors.iter().any(|d| {
+                x.hypot(y) <= d.range_m
+                    && (a - d.opening_start_deg).rem_euclid(360.0)
+                        <= (d.opening_end_deg - d.opening_start_deg).rem_euclid(360.0)
+            })
+        };
+        let mut open: Option<f64> = None;
+        let mut s = lo;
+        while s <= hi {
+            match (seen(s), open) {
+                (true, None) => open = Some(s),
+                (false, Some(a)) => {
+                    out.push([a, s - 1.0]);
+                    open = None;
+                }
+                _ => {}
+            }
+            s += 1.0;
+        }
+        if let Some(a) = open {
+            out.push([a, s - 1.0]);
+        }
+    }
+
     pub fn cpm(
         &self,
         cpm: &Cpm,
@@ -173,7 +242,8 @@ impl Projector {
                 direction_of_travel: o
                     .velocity_mps
                     .and_then(|v| direction_along(v, o.velocity_direction_confidence_deg, on.direction)),
-                mobility: Mobility::of_cpm_class(&o.class),
+                class: ThreatClass::of_cpm_class(&o.class),
+                accel: None,
                 measured,
                 measured_unix_ms,
             });

@@ -370,11 +370,11 @@ pub async fn run(
     }
     let zod = moderation.zod();
     tracing::info!(
-        "moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, τ_th {} s",
+        "moderator: listening on {}, ZoD [{:.1}, {:.1}] m along the road, horizons {}",
         io.receiver.local_url()?,
         zod.start_m,
         zod.end_m,
-        cfg.decision.tau_th_s
+        crate::manoeuvre::describe(&cfg.manoeuvre, &cfg.placement())
     );
 
     // systemd: ready; keep-alives from the decision loop itself (a hung loop gets restarted).

@@ -175,6 +175,12 @@ impl RoadTrack {
         Z95 * self.p[(0, 0)].sqrt()
     }
 
+    /// The acceleration and its 95 % half-width once three positions have been fused (two
+    /// give a speed, the third its change), or `None` before.
+    pub fn accel(&self) -> Option<(f64, f64)> {
+        (self.updates > 2).then(|| (self.x[2], Z95 * self.p[(2, 2)].sqrt()))
+    }
+
     /// The speed and its 95 % half-width, or `None` while nothing bounds it: one report
     /// without a bounded speed (the prior is no measurement).
     pub fn speed(&self) -> Option<(f64, f64)> {

@@ -19,7 +19,9 @@ use serde::{Deserialize, Serialize};
 pub use crate::projection::{Freshness, ObjectKey, Projector, Refused, RoadState};
 use crate::track::{RoadTrack, TrackParams};
 use crate::zone::least_distance_m;
-pub use crate::zone::{Mobility, ThreatModel, ZodTiming, ZoneOfDanger, KNOWN_SPEED_CONF_MPS, STOPPED_MPS};
+pub use crate::zone::{
+    ClassBounds, ThreatClass, ThreatModel, ZodTiming, ZoneOfDanger, KNOWN_SPEED_CONF_MPS, STOPPED_MPS,
+};
 
 /// Whether the object moves away from the zone and is beyond it in that direction: the sender
 /// stated its direction of travel ([`RoadState::direction_of_travel`]), its whole position
@@ -32,6 +34,38 @@ fn stated_receding(s: &RoadState, zod: &ZoneOfDanger) -> bool {
     let beyond = if dir > 0.0 { s.x_m - s.x_conf_m > zod.end_m } else { s.x_m + s.x_conf_m < zod.start_m };
     let contradicted = s.v_mps.is_some_and(|v| dir * v + s.v_conf_mps < 0.0);
     beyond && !contradicted
+}
+
+/// Below this slowest speed a road user's direction of travel says nothing about its lane: a
+/// car braking to a stop, or stopped, may be tracked at a small speed either way (campaign
+/// seed 1, index 1507: a car stopped in the +x lane inside the zone, tracked at −2.7 m/s with
+/// an interval that excluded zero, was ignored by a right turn). The pole states a direction
+/// only above a similar speed (its `direction_min_speed_mps`, 3 m/s).
+pub const LANE_FROM_DIRECTION_MIN_MPS: f64 = 3.0;
+
+/// The direction of travel in which a road user would be in the zone (+1 along the road
+/// line's direction, −1 against it; `None` = it may be either): one whose position interval
+/// lies wholly before the zone can only enter it moving +1, one beyond it moving −1; one that
+/// overlaps it is in the lane of the direction its sender stated, or of its speed when even
+/// the slowest speed of its interval is clearly moving ([`LANE_FROM_DIRECTION_MIN_MPS`]), else
+/// either. A manoeuvre that crosses one direction only ([`crate::manoeuvre`]) ignores the
+/// other's traffic.
+fn conflict_direction(s: &RoadState, zod: &ZoneOfDanger) -> Option<f64> {
+    if s.x_m + s.x_conf_m < zod.start_m {
+        return Some(1.0);
+    }
+    if s.x_m - s.x_conf_m > zod.end_m {
+        return Some(-1.0);
+    }
+    if let Some(dir) = s.direction_of_travel {
+        // Stated, and the robot's own track agrees that it moves that way clearly.
+        let agrees = s.v_mps.is_some_and(|v| dir * v - s.v_conf_mps >= LANE_FROM_DIRECTION_MIN_MPS);
+        if agrees {
+            return Some(dir);
+        }
+    }
+    let v = s.v_mps?;
+    (v.abs() - s.v_conf_mps >= LANE_FROM_DIRECTION_MIN_MPS).then(|| v.signum())
 }
 
 /// A fused object with its ZoD timing, as the log line carries it.
@@ -51,6 +85,10 @@ pub struct FusedObject {
     /// again, has passed the zone, or `fusion.permanence_s` ran out.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub hypothesis: bool,
+    /// The direction of travel in which it would be in the zone (None = either): a request
+    /// whose manoeuvre crosses only the other direction's traffic ignores it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conflict_direction: Option<f64>,
 }
 
 /// The latest state of every object, keyed by source identity (kept across cycles).
@@ -66,6 +104,23 @@ pub struct World {
     /// [`World::fuse`]'s working lists, kept across cycles so that a cycle allocates nothing
     /// once they have grown to the road's traffic.
     scratch: FuseScratch,
+    /// Per pole: the stretches of the road its sensors state they perceive, from its latest
+    /// CPM that carried sensor information, and that CPM's measurement instant.
+    coverage: HashMap<u32, (Instant, Vec<[f64; 2]>)>,
+}
+
+/// How long a pole's stated perception region holds after the CPM that stated it: the object
+/// age limit plus TS 103 324's period of the sensor information container (it is included at
+/// least once a second).
+pub const COVERAGE_HOLD_EXTRA: Duration = Duration::from_secs(1);
+
+/// What the poles perceive on each approach to the zone, as the robot uses it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ApproachCoverage {
+    /// +1: the approach before the zone (traffic along the road line's direction), −1 after.
+    pub direction: i8,
+    /// The far edge of what is perceived, counted from the zone's edge (m): 0 = nothing.
+    pub perceived_m: f64,
 }
 
 #[derive(Default)]
@@ -87,6 +142,10 @@ pub struct FusionParams {
     pub max_age: Duration,
     /// How long an object no longer reported is kept as a hypothesis (object permanence).
     pub permanence: Duration,
+    /// Treat each approach as open at the far edge of what the poles state they perceive
+    /// (a road user may be just beyond it at the envelope's speed). Off only for the seed
+    /// paper's replication, whose robot did not.
+    pub open_ends: bool,
     pub epsilon: f64,
     pub speed_scale_s: f64,
     pub threat: ThreatModel,
@@ -151,9 +210,49 @@ impl World {
             x_conf_m: track.x_conf_m(),
             v_mps: speed.map(|s| s.0),
             v_conf_mps: speed.map_or(f64::INFINITY, |s| s.1),
+            accel: track.accel(),
             ..s.clone()
         };
         self.objects.insert(s.key, filtered);
+    }
+
+    /// A pole's CPM stated these perceived stretches (an empty list: it stated none, and its
+    /// last statement holds until it ages out).
+    pub fn update_coverage(&mut self, pole: u32, measured: Instant, stretches: &[[f64; 2]]) {
+        if stretches.is_empty() {
+            return;
+        }
+        let e = self.coverage.entry(pole).or_insert_with(|| (measured, Vec::new()));
+        if measured >= e.0 || e.1.is_empty() {
+            e.0 = measured;
+            e.1.clear();
+            e.1.extend_from_slice(stretches);
+        }
+    }
+
+    /// How far the fresh perception regions reach on each approach, from the zone's edges:
+    /// the farthest perceived point on that side (the stretches between it and the zone are
+    /// fed only through what is perceived: the robot's tracks and hypotheses cover them).
+    pub fn approach_coverage(&self, now: Instant, p: &FusionParams, zod: &ZoneOfDanger) -> [ApproachCoverage; 2] {
+        let hold = p.max_age + COVERAGE_HOLD_EXTRA;
+        let (mut before, mut after) = (zod.start_m, zod.end_m);
+        for (measured, stretches) in self.coverage.values() {
+            if now.saturating_duration_since(*measured) > hold {
+                continue;
+            }
+            for iv in stretches {
+                if iv[0] < zod.start_m {
+                    before = before.min(iv[0]);
+                }
+                if iv[1] > zod.end_m {
+                    after = after.max(iv[1]);
+                }
+            }
+        }
+        [
+            ApproachCoverage { direction: 1, perceived_m: zod.start_m - before },
+            ApproachCoverage { direction: -1, perceived_m: after - zod.end_m },
+        ]
     }
 
     pub fn len(&self) -> usize {
@@ -265,7 +364,7 @@ impl World {
                 // at the hardest: receding now (the seed paper's rule), not inside.
                 ZodTiming { t_enter_s: None, t_exit_s: None }
             } else if on_this_road {
-                let w = zod.worst_case_timing(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, s.mobility, &p.threat);
+                let w = zod.worst_case_timing(s.x_m, s.x_conf_m, s.v_mps, s.v_conf_mps, s.accel, s.class, &p.threat);
                 ZodTiming {
                     t_enter_s: w.t_enter_s.map(|t| (t - dt).max(0.0)),
                     t_exit_s: zod.timing(x, s.v_mps.unwrap_or(0.0)).t_exit_s.filter(|_| s.v_mps.is_some()),
@@ -281,6 +380,7 @@ impl World {
                 t_exit_s: t.t_exit_s,
                 inside: on_this_road && zod.contains(x),
                 hypothesis: age > p.max_age,
+                conflict_direction: conflict_direction(s, zod),
             });
         };
         for k in v2x {
@@ -315,6 +415,30 @@ impl World {
         for (ci, k) in cameras.iter().enumerate() {
             if !sc.copy[ci] {
                 push(&objects[k], out);
+            }
+        }
+        if p.open_ends {
+            // Each approach is open at the far edge of what is perceived: a road user may be
+            // just beyond it, at the fastest the envelope allows (the cap: it cannot be
+            // faster, and is not assumed slower).
+            for a in self.approach_coverage(now, p, zod) {
+                let dir = f64::from(a.direction);
+                let cap = if p.threat.max_speed_mps.is_finite() {
+                    p.threat.max_speed_mps
+                } else {
+                    p.threat.unknown_speed_mps
+                };
+                let x = if dir > 0.0 { zod.start_m - a.perceived_m } else { zod.end_m + a.perceived_m };
+                out.push(FusedObject {
+                    key: ObjectKey::OpenEnd { direction: a.direction },
+                    x_m: x,
+                    v_mps: Some(dir * cap),
+                    t_enter_s: Some(if cap > 0.0 { a.perceived_m / cap } else { f64::INFINITY }),
+                    t_exit_s: None,
+                    inside: false,
+                    hypothesis: true,
+                    conflict_direction: Some(dir),
+                });
             }
         }
     }
@@ -372,7 +496,8 @@ mod tests {
             x_conf_m: 0.0,
             v_conf_mps: 0.0,
             direction_of_travel: None,
-            mobility: Mobility::Vehicle,
+            class: ThreatClass::Car,
+            accel: None,
             measured: Instant::now(),
             measured_unix_ms: 0,
         }
@@ -380,6 +505,7 @@ mod tests {
 
     fn params(max_age_s: u64) -> FusionParams {
         FusionParams {
+            open_ends: false,
             max_age: Duration::from_secs(max_age_s),
             permanence: Duration::from_secs(max_age_s),
             epsilon: 5.0,
@@ -410,49 +536,47 @@ mod tests {
 
     #[test]
     fn worst_case_timing_inside_the_confidence() {
-        const V: Mobility = Mobility::Vehicle;
+        const V: ThreatClass = ThreatClass::Car;
         let z = ZoneOfDanger::around(0.0, 50.0);
         let cv = ThreatModel::CONSTANT_VELOCITY;
         // No confidence, no acceleration: the constant-velocity answer.
-        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &cv).t_enter_s, Some(5.0));
+        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, None, V, &cv).t_enter_s, Some(5.0));
         // 5 m nearer and 2 m/s faster: 45 m at 12 m/s.
         assert!(
-            (z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs() < 1e-9
+            (z.worst_case_timing(-75.0, 5.0, Some(10.0), 2.0, None, V, &cv).t_enter_s.unwrap() - 45.0 / 12.0).abs()
+                < 1e-9
         );
         // With 2 m/s² on top: 50 = 10 t + t² → t = 3.66 s.
-        let accel = ThreatModel {
-            unknown_speed_mps: 30.0,
-            max_speed_mps: f64::INFINITY,
-            max_speed_vru_mps: f64::INFINITY,
-            max_accel_mps2: 2.0,
-            max_accel_vru_mps2: 0.0,
-            max_specific_power_w_per_kg: f64::INFINITY,
-            max_decel_mps2: 9.0,
-        };
-        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &accel).t_enter_s.unwrap();
+        let accel = ThreatModel { unknown_speed_mps: 30.0, max_decel_mps2: 9.0, ..ThreatModel::CONSTANT_VELOCITY }
+            .with(V, ClassBounds::accel(2.0));
+        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, None, V, &accel).t_enter_s.unwrap();
         assert!((10.0 * t + t * t - 50.0).abs() < 1e-9, "{t}");
         // A cyclist at the same place and speed cannot add a car's acceleration.
-        assert_eq!(z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, Mobility::Vru, &accel).t_enter_s, Some(5.0));
+        assert_eq!(
+            z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, None, ThreatClass::Bicycle, &accel).t_enter_s,
+            Some(5.0)
+        );
         // Unknown speed: within reach from either side at the assumed 30 m/s.
-        assert_eq!(z.worst_case_timing(85.0, 0.0, None, 0.0, V, &accel).t_enter_s, Some(2.0));
-        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, V, &accel).t_enter_s, Some(2.0));
-        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, V, &cv).t_enter_s, None);
+        assert_eq!(z.worst_case_timing(85.0, 0.0, None, 0.0, None, V, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, None, V, &accel).t_enter_s, Some(2.0));
+        assert_eq!(z.worst_case_timing(-85.0, 0.0, None, 0.0, None, V, &cv).t_enter_s, None);
         // An interval that reaches into the zone counts as inside.
-        assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, V, &cv).t_enter_s, Some(0.0));
+        assert_eq!(z.worst_case_timing(-27.0, 3.0, Some(-5.0), 0.0, None, V, &cv).t_enter_s, Some(0.0));
         // Receding stays out.
-        assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, V, &accel).t_enter_s, None);
+        assert_eq!(z.worst_case_timing(-40.0, 1.0, Some(-5.0), 1.0, None, V, &accel).t_enter_s, None);
         // Physical: capped at 12 m/s, 2 m/s² gets 10 → 12 m/s in 1 s (11 m), then 39 m at 12 m/s.
         let capped = ThreatModel { max_speed_mps: 12.0, ..accel };
-        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, V, &capped).t_enter_s.unwrap();
+        let t = z.worst_case_timing(-75.0, 0.0, Some(10.0), 0.0, None, V, &capped).t_enter_s.unwrap();
         assert!((t - (1.0 + 39.0 / 12.0)).abs() < 1e-9, "{t}");
         // An unbounded speed confidence is the cap, not infinity; a measured speeder keeps its speed.
         assert!(
-            (z.worst_case_timing(-75.0, 0.0, Some(10.0), f64::INFINITY, V, &capped).t_enter_s.unwrap() - 50.0 / 12.0)
+            (z.worst_case_timing(-75.0, 0.0, Some(10.0), f64::INFINITY, None, V, &capped).t_enter_s.unwrap()
+                - 50.0 / 12.0)
                 .abs()
                 < 1e-9
         );
         assert!(
-            (z.worst_case_timing(-75.0, 0.0, Some(20.0), 1.0, V, &capped).t_enter_s.unwrap() - 50.0 / 20.0).abs()
+            (z.worst_case_timing(-75.0, 0.0, Some(20.0), 1.0, None, V, &capped).t_enter_s.unwrap() - 50.0 / 20.0).abs()
                 < 1e-9
         );
     }
@@ -635,7 +759,8 @@ mod tests {
             x_conf_m: 8.0,
             v_conf_mps: f64::INFINITY,
             direction_of_travel: None,
-            mobility: Mobility::Vehicle,
+            class: ThreatClass::Car,
+            accel: None,
             measured: at,
             measured_unix_ms: 0,
         };
@@ -686,12 +811,8 @@ mod tests {
         let p = FusionParams {
             max_age: Duration::from_millis(500),
             permanence: Duration::from_secs(6),
-            threat: ThreatModel {
-                unknown_speed_mps: 30.0,
-                max_speed_mps: 30.0,
-                max_accel_mps2: 3.0,
-                ..ThreatModel::CONSTANT_VELOCITY
-            },
+            threat: ThreatModel { unknown_speed_mps: 30.0, max_speed_mps: 30.0, ..ThreatModel::CONSTANT_VELOCITY }
+                .with(ThreatClass::Car, ClassBounds::accel(3.0)),
             ..params(1)
         };
         let zod = ZoneOfDanger::around(0.0, 50.0);

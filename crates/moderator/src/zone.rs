@@ -4,33 +4,63 @@
 //! this module times each one against the zone.
 
 use serde::{Deserialize, Deserializer, Serialize};
+use v2x::road_class::RoadClass;
 
-/// How hard a road user can speed up: four-wheeled vehicles (cars, vans, buses, trucks),
-/// powered two-wheelers and objects of unknown class, or pedestrians and cyclists
-/// (vulnerable road users on their own power).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+/// What a road user is, as far as how fast it can reach the zone goes: the road classes of
+/// [`v2x::road_class::RoadClass`] the threat model tells apart, and `Unknown` (the fastest of
+/// them at every point: a sender that did not say may have sent anything).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
-pub enum Mobility {
-    /// A four-wheeled vehicle: its acceleration is bounded by its class's largest and, at
-    /// speed, by its power ([`ThreatModel::max_specific_power_w_per_kg`]).
-    Vehicle,
-    /// A motorcycle or moped, or a vehicle of unknown class: the class's acceleration at
-    /// every speed (a motorcycle's power-to-weight is several times a car's, so no power
-    /// bound is assumed).
+pub enum ThreatClass {
+    Pedestrian,
+    Bicycle,
+    Motorcycle,
+    Car,
+    Van,
+    /// Buses and trucks.
+    HeavyVehicle,
     #[default]
-    PoweredTwoWheeler,
-    Vru,
+    Unknown,
 }
 
-impl Mobility {
-    /// From a CPM object class (a motorcyclist is a VRU in the CDD but accelerates like a
-    /// vehicle; an unknown class may be the fastest).
-    pub fn of_cpm_class(c: &v2x::cpm::ObjectClassKind) -> Self {
-        match c {
-            v2x::cpm::ObjectClassKind::Pedestrian(_) | v2x::cpm::ObjectClassKind::Bicyclist(_) => Mobility::Vru,
-            v2x::cpm::ObjectClassKind::Vehicle(_) => Mobility::Vehicle,
-            _ => Mobility::PoweredTwoWheeler,
+impl ThreatClass {
+    pub const ALL: [ThreatClass; 7] = [
+        ThreatClass::Pedestrian,
+        ThreatClass::Bicycle,
+        ThreatClass::Motorcycle,
+        ThreatClass::Car,
+        ThreatClass::Van,
+        ThreatClass::HeavyVehicle,
+        ThreatClass::Unknown,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ThreatClass::Pedestrian => "pedestrian",
+            ThreatClass::Bicycle => "bicycle",
+            ThreatClass::Motorcycle => "motorcycle",
+            ThreatClass::Car => "car",
+            ThreatClass::Van => "van",
+            ThreatClass::HeavyVehicle => "heavy_vehicle",
+            ThreatClass::Unknown => "unknown",
         }
+    }
+
+    pub fn of_road_class(c: Option<RoadClass>) -> Self {
+        match c {
+            Some(RoadClass::Pedestrian) => ThreatClass::Pedestrian,
+            Some(RoadClass::Bicycle) => ThreatClass::Bicycle,
+            Some(RoadClass::Motorcycle) => ThreatClass::Motorcycle,
+            Some(RoadClass::Car) => ThreatClass::Car,
+            Some(RoadClass::Van) => ThreatClass::Van,
+            Some(RoadClass::Bus | RoadClass::Truck) => ThreatClass::HeavyVehicle,
+            None => ThreatClass::Unknown,
+        }
+    }
+
+    /// From a CPM object class (a class the CDD cannot map to a road class is unknown).
+    pub fn of_cpm_class(c: &v2x::cpm::ObjectClassKind) -> Self {
+        Self::of_road_class(c.road_class())
     }
 
     /// From a CAM's StationType (CDD: 0 unknown, 1 pedestrian, 2 cyclist, 3 moped, 4 motorcycle,
@@ -38,35 +68,87 @@ impl Mobility {
     /// tram, 15 road-side unit).
     pub fn of_station_type(t: u8) -> Self {
         match t {
-            1 | 2 => Mobility::Vru,
-            5..=11 => Mobility::Vehicle,
-            _ => Mobility::PoweredTwoWheeler,
+            1 => ThreatClass::Pedestrian,
+            2 => ThreatClass::Bicycle,
+            3 | 4 => ThreatClass::Motorcycle,
+            5 | 10 => ThreatClass::Car,
+            7 => ThreatClass::Van,
+            6 | 8 | 9 | 11 => ThreatClass::HeavyVehicle,
+            _ => ThreatClass::Unknown,
         }
+    }
+
+    fn index(self) -> usize {
+        self as usize
     }
 }
 
-/// What the worst case inside a sender's confidence may do (ZoD timing), kept physical: a
-/// road user speeds up at most at its class's acceleration — for a four-wheeled vehicle no
-/// more than its power allows at the speed it has reached, a = P/(m v) (the power-limited
-/// regime of longitudinal vehicle dynamics; Gillespie, *Fundamentals of Vehicle Dynamics*,
-/// ch. 2) — and only until the fastest speed the site allows it (the speed limit × a margin
-/// for speeders, or the class's own maximum); one already measured faster keeps its measured
-/// speed (it is evidence, the cap is not).
+/// One class's physical envelope towards the zone.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassBounds {
+    /// The largest acceleration it adds (m/s²).
+    pub max_accel_mps2: f64,
+    /// The largest power per mass it puts on the road (W/kg = m²/s³): above P/a its
+    /// acceleration is at most P/v. Infinite = no power bound.
+    pub max_specific_power_w_per_kg: f64,
+    /// How fast its acceleration can rise (m/s³): from its current acceleration it reaches
+    /// the bound no sooner than this allows. Infinite = at once.
+    pub max_jerk_mps3: f64,
+    /// Its own top speed (m/s), below the site's cap where the class cannot reach it
+    /// (infinite = the cap).
+    pub max_speed_mps: f64,
+}
+
+impl ClassBounds {
+    /// Constant acceleration `a` up to the cap: no power or jerk bound.
+    pub const fn accel(a: f64) -> ClassBounds {
+        ClassBounds { max_accel_mps2: a, ..ClassBounds::STILL }
+    }
+
+    pub const STILL: ClassBounds = ClassBounds {
+        max_accel_mps2: 0.0,
+        max_specific_power_w_per_kg: f64::INFINITY,
+        max_jerk_mps3: f64::INFINITY,
+        max_speed_mps: f64::INFINITY,
+    };
+
+    /// The envelope that holds every one of `all`: the largest acceleration, power, jerk and
+    /// speed of any (what an object of unknown class is granted).
+    pub fn widest(all: &[ClassBounds]) -> ClassBounds {
+        all.iter().fold(
+            ClassBounds {
+                max_accel_mps2: 0.0,
+                max_specific_power_w_per_kg: 0.0,
+                max_jerk_mps3: 0.0,
+                max_speed_mps: 0.0,
+            },
+            |w, b| ClassBounds {
+                max_accel_mps2: w.max_accel_mps2.max(b.max_accel_mps2),
+                max_specific_power_w_per_kg: w.max_specific_power_w_per_kg.max(b.max_specific_power_w_per_kg),
+                max_jerk_mps3: w.max_jerk_mps3.max(b.max_jerk_mps3),
+                max_speed_mps: w.max_speed_mps.max(b.max_speed_mps),
+            },
+        )
+    }
+}
+
+/// What the worst case inside a sender's confidence may do (ZoD timing), kept physical and
+/// class by class: a road user speeds up at most at its class's acceleration — no more than
+/// its power allows at the speed it has reached, a = P/(m v) (the power-limited regime of
+/// longitudinal vehicle dynamics; Gillespie, *Fundamentals of Vehicle Dynamics*, ch. 2) — its
+/// acceleration rises from what it is now no faster than the class's jerk, and it goes only
+/// up to the fastest speed the site allows (the cap) or its class's own top; one already
+/// measured faster keeps its measured speed (it is evidence, the cap is not).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThreatModel {
     /// The speed assumed towards the zone for an object whose speed is unknown (m/s); the
     /// vehicle cap in a configured robot.
     pub unknown_speed_mps: f64,
-    /// The fastest a vehicle may go, and a pedestrian or cyclist (m/s).
+    /// The site's speed cap (m/s): the fastest anything goes unless measured faster.
     pub max_speed_mps: f64,
-    pub max_speed_vru_mps: f64,
-    /// The largest acceleration a vehicle moving towards the zone may add (m/s²).
-    pub max_accel_mps2: f64,
-    /// The same for pedestrians and cyclists.
-    pub max_accel_vru_mps2: f64,
-    /// The largest power per mass a four-wheeled vehicle puts on the road (W/kg = m²/s³): above
-    /// P/a its acceleration is at most P/v. Infinite = no power bound.
-    pub max_specific_power_w_per_kg: f64,
+    /// Per [`ThreatClass`], in its order (`Unknown` last).
+    pub classes: [ClassBounds; 7],
     /// The hardest any road user can brake (m/s²): how slowly one leaving the zone may leave.
     pub max_decel_mps2: f64,
 }
@@ -76,39 +158,112 @@ impl ThreatModel {
     pub const CONSTANT_VELOCITY: ThreatModel = ThreatModel {
         unknown_speed_mps: 0.0,
         max_speed_mps: f64::INFINITY,
-        max_speed_vru_mps: f64::INFINITY,
-        max_accel_mps2: 0.0,
-        max_accel_vru_mps2: 0.0,
-        max_specific_power_w_per_kg: f64::INFINITY,
+        classes: [ClassBounds::STILL; 7],
         max_decel_mps2: f64::INFINITY,
     };
 
-    fn max_accel(&self, m: Mobility) -> f64 {
-        match m {
-            Mobility::Vehicle | Mobility::PoweredTwoWheeler => self.max_accel_mps2,
-            Mobility::Vru => self.max_accel_vru_mps2,
+    /// This model with class `c`'s bounds replaced.
+    pub fn with(mut self, c: ThreatClass, b: ClassBounds) -> Self {
+        self.classes[c.index()] = b;
+        self
+    }
+
+    pub fn bounds(&self, c: ThreatClass) -> &ClassBounds {
+        &self.classes[c.index()]
+    }
+
+    fn max_speed(&self, c: ThreatClass) -> f64 {
+        self.bounds(c).max_speed_mps.min(self.max_speed_mps)
+    }
+
+    /// The envelope's acceleration bound at speed `v` for class bounds `b`.
+    fn accel_limit(b: &ClassBounds, v: f64) -> f64 {
+        let a = b.max_accel_mps2.max(0.0);
+        let p = b.max_specific_power_w_per_kg.max(0.0);
+        if p.is_finite() && v > 0.0 {
+            a.min(p / v)
+        } else {
+            a
         }
     }
 
-    fn max_speed(&self, m: Mobility) -> f64 {
-        match m {
-            Mobility::Vehicle | Mobility::PoweredTwoWheeler => self.max_speed_mps,
-            Mobility::Vru => self.max_speed_vru_mps.min(self.max_speed_mps),
-        }
+    /// The earliest time to cover `gap_m` starting at `u_mps` towards the zone, with the
+    /// acceleration at full bound from now on (nothing known of the current one).
+    pub fn earliest_time_s(&self, gap_m: f64, u_mps: f64, c: ThreatClass) -> f64 {
+        self.earliest_time_from_s(gap_m, u_mps, None, c)
     }
 
-    fn max_power(&self, m: Mobility) -> f64 {
-        match m {
-            Mobility::Vehicle => self.max_specific_power_w_per_kg,
-            Mobility::PoweredTwoWheeler | Mobility::Vru => f64::INFINITY,
+    /// The earliest time to cover `gap_m` starting at `u_mps` towards the zone: if `accel_hi`
+    /// (the top of the 95 % interval of its current acceleration towards the zone) is known,
+    /// its acceleration rises from there at the class's jerk until it meets the bound; then
+    /// full acceleration a₀ up to v₁ = P/a₀, the power limit (a = P/v) up to the cap, the
+    /// cap (a road user already above it keeps its speed). An acceleration measured above the
+    /// class's bound is evidence: it stands in for the bound.
+    pub fn earliest_time_from_s(&self, gap_m: f64, u_mps: f64, accel_hi: Option<f64>, c: ThreatClass) -> f64 {
+        let mut b = *self.bounds(c);
+        let cap = self.max_speed(c);
+        if gap_m <= 0.0 {
+            return 0.0;
         }
+        let (mut t, mut v, mut gap) = (0.0, u_mps.max(0.0), gap_m);
+        if let Some(a_hi) = accel_hi.filter(|a| a.is_finite()) {
+            b.max_accel_mps2 = b.max_accel_mps2.max(a_hi);
+            let j = b.max_jerk_mps3;
+            let mut a = a_hi.min(Self::accel_limit(&b, v));
+            // The jerk phase, stepped: the acceleration rises at j until it meets the
+            // envelope (at most (a₀ − a)/j, a second or so). Within a step the jerk is
+            // constant, x(s) = v s + a s²/2 + j s³/6, solved by bisection where it covers the
+            // gap; a road user braking to a stop stands (it does not reverse) and may start
+            // again from zero acceleration.
+            const DT: f64 = 0.02;
+            let mut steps = 0;
+            while j.is_finite() && a < Self::accel_limit(&b, v) - 1e-9 && v < cap && steps < 5000 {
+                steps += 1;
+                let mut dt = DT.min((Self::accel_limit(&b, v) - a) / j).max(1e-4);
+                let speed = |s: f64| v + a * s + 0.5 * j * s * s;
+                let dist = |s: f64| v * s + 0.5 * a * s * s + j * s * s * s / 6.0;
+                let stops = a < 0.0 && speed(dt.min(-a / j)) < 0.0;
+                if stops {
+                    // The first root of the speed.
+                    let (mut lo, mut hi) = (0.0, dt.min(-a / j));
+                    for _ in 0..40 {
+                        let mid = 0.5 * (lo + hi);
+                        if speed(mid) > 0.0 {
+                            lo = mid
+                        } else {
+                            hi = mid
+                        }
+                    }
+                    dt = hi;
+                }
+                let d = dist(dt).max(0.0);
+                if d >= gap {
+                    let (mut lo, mut hi) = (0.0, dt);
+                    for _ in 0..40 {
+                        let mid = 0.5 * (lo + hi);
+                        if dist(mid) >= gap {
+                            hi = mid
+                        } else {
+                            lo = mid
+                        }
+                    }
+                    return t + hi;
+                }
+                let v_next = if stops { 0.0 } else { speed(dt) };
+                if v_next >= cap {
+                    // At the cap inside the step: the rest at the cap (from the step's start,
+                    // an earlier arrival than the truth: on the safe side).
+                    return t + gap / cap;
+                }
+                (t, v, gap, a) = (t + dt, v_next, gap - d, if stops { 0.0 } else { a + j * dt });
+            }
+        }
+        t + self.envelope_time_s(gap, v, &b, cap)
     }
 
-    /// The earliest time to cover `gap_m` starting at `u_mps` towards the zone: full
-    /// acceleration a₀ up to v₁ = P/a₀, then the power limit (a = P/v) up to the cap, then the
-    /// cap (a road user already above it keeps its speed).
-    pub fn earliest_time_s(&self, gap_m: f64, u_mps: f64, m: Mobility) -> f64 {
-        let (a, cap, power) = (self.max_accel(m).max(0.0), self.max_speed(m), self.max_power(m).max(0.0));
+    /// From speed `v`, covering `gap` with the acceleration at the envelope's bound.
+    fn envelope_time_s(&self, gap_m: f64, u_mps: f64, b: &ClassBounds, cap: f64) -> f64 {
+        let (a, power) = (b.max_accel_mps2.max(0.0), b.max_specific_power_w_per_kg.max(0.0));
         if gap_m <= 0.0 {
             return 0.0;
         }
@@ -266,8 +421,9 @@ impl ZoneOfDanger {
     }
 
     /// Entry and exit under the worst case inside the confidences: the nearest position of the
-    /// 95 % interval, the fastest speed towards the zone, and `m.max_accel_mps2` on top while
-    /// the object moves towards it. An object of unknown speed anywhere within reach may enter
+    /// 95 % interval, the fastest speed towards the zone, and the class's envelope on top while
+    /// the object moves towards it — from the top of its current acceleration's interval when
+    /// `accel` (along the road, with its 95 % half-width) is known, at the class's jerk. An object of unknown speed anywhere within reach may enter
     /// at `m.unknown_speed_mps` from either side; a stopped or receding one stays out (as in
     /// the constant-velocity rule). Exit times are the nominal constant-velocity ones.
     pub fn worst_case_timing(
@@ -276,7 +432,8 @@ impl ZoneOfDanger {
         x_conf: f64,
         v: Option<f64>,
         v_conf: f64,
-        mobility: Mobility,
+        accel: Option<(f64, f64)>,
+        class: ThreatClass,
         m: &ThreatModel,
     ) -> ZodTiming {
         let nominal = v.map_or(ZodTiming { t_enter_s: None, t_exit_s: None }, |v| self.timing(x, v));
@@ -286,7 +443,7 @@ impl ZoneOfDanger {
         let below = x < self.start_m;
         let gap = if below { self.start_m - (x + x_conf) } else { (x - x_conf) - self.end_m };
         let Some(v) = v else {
-            let unknown = m.unknown_speed_mps.min(m.max_speed(mobility));
+            let unknown = m.unknown_speed_mps.min(m.max_speed(class));
             let t = (unknown > 0.0).then(|| gap / unknown);
             return ZodTiming { t_enter_s: t, t_exit_s: None };
         };
@@ -300,8 +457,9 @@ impl ZoneOfDanger {
         }
         // The fastest speed inside the confidence, but no faster than the cap allows — unless
         // the measured speed itself is faster (an unbounded confidence is the cap).
-        let u = (towards + v_conf).min(m.max_speed(mobility)).max(towards);
-        ZodTiming { t_enter_s: Some(m.earliest_time_s(gap, u, mobility)), t_exit_s: nominal.t_exit_s }
+        let u = (towards + v_conf).min(m.max_speed(class)).max(towards);
+        let accel_hi = accel.filter(|(_, c)| c.is_finite()).map(|(a, c)| if below { a } else { -a } + c.max(0.0));
+        ZodTiming { t_enter_s: Some(m.earliest_time_from_s(gap, u, accel_hi, class)), t_exit_s: nominal.t_exit_s }
     }
 }
 
@@ -331,17 +489,74 @@ mod tests {
 
     #[test]
     fn the_power_bound_slows_only_fast_vehicles() {
-        let m = ThreatModel { max_accel_mps2: 3.0, max_specific_power_w_per_kg: 40.0, max_speed_mps: 33.0, ..M };
-        let free = ThreatModel { max_specific_power_w_per_kg: f64::INFINITY, ..m };
+        let car = ClassBounds {
+            max_accel_mps2: 3.0,
+            max_specific_power_w_per_kg: 40.0,
+            max_jerk_mps3: f64::INFINITY,
+            max_speed_mps: f64::INFINITY,
+        };
+        let moto = ClassBounds { max_specific_power_w_per_kg: f64::INFINITY, ..car };
+        let mut m = ThreatModel { max_speed_mps: 33.0, ..M };
+        m.classes[ThreatClass::Car.index()] = car;
+        m.classes[ThreatClass::Motorcycle.index()] = moto;
+        let mut free = m;
+        free.classes[ThreatClass::Car.index()] = moto;
         // Below P/a = 13.3 m/s for the whole gap: the same as constant 3 m/s².
-        let t = m.earliest_time_s(20.0, 5.0, Mobility::Vehicle);
-        assert!((t - free.earliest_time_s(20.0, 5.0, Mobility::Vehicle)).abs() < 1e-12);
+        let t = m.earliest_time_s(20.0, 5.0, ThreatClass::Car);
+        assert!((t - free.earliest_time_s(20.0, 5.0, ThreatClass::Car)).abs() < 1e-12);
         // From 20 m/s over 100 m: at most 2 m/s² and falling, so later than at 3 m/s² and
         // earlier than at constant speed.
         let (p, f) =
-            (m.earliest_time_s(100.0, 20.0, Mobility::Vehicle), free.earliest_time_s(100.0, 20.0, Mobility::Vehicle));
+            (m.earliest_time_s(100.0, 20.0, ThreatClass::Car), free.earliest_time_s(100.0, 20.0, ThreatClass::Car));
         assert!(f < p && p < 5.0, "{f} {p}");
         // A motorcycle keeps the full acceleration.
-        assert_eq!(m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler), f);
+        assert_eq!(m.earliest_time_s(100.0, 20.0, ThreatClass::Motorcycle), f);
+    }
+
+    /// The envelope integrated by brute force (1 µs... 0.1 ms steps), independently of the
+    /// phases `earliest_time_from_s` solves: a(t) = min(a(0) + j t, a₀, P/v), v ≤ cap, a road
+    /// user that brakes to a stop stands and starts again from zero acceleration.
+    fn integrate(gap: f64, u: f64, a_start: f64, b: &ClassBounds, cap: f64) -> f64 {
+        let (mut t, mut x, mut v, mut a) = (0.0, 0.0, u, a_start);
+        let dt = 1e-4;
+        while x < gap {
+            let lim = b.max_accel_mps2.min(b.max_specific_power_w_per_kg / v.max(1e-9));
+            a = (a + b.max_jerk_mps3 * dt).min(lim);
+            let v_next = (v + a * dt).clamp(0.0, cap);
+            if v_next == 0.0 {
+                a = a.max(0.0);
+            }
+            x += 0.5 * (v + v_next) * dt;
+            (v, t) = (v_next, t + dt);
+        }
+        t
+    }
+
+    #[test]
+    fn a_car_on_the_jerk_limited_envelope_arrives_when_earliest_time_says() {
+        let car = ClassBounds {
+            max_accel_mps2: 3.0,
+            max_specific_power_w_per_kg: 40.0,
+            max_jerk_mps3: 10.0,
+            max_speed_mps: f64::INFINITY,
+        };
+        let mut m = ThreatModel { max_speed_mps: 25.0, ..M };
+        m.classes[ThreatClass::Car.index()] = car;
+        for (gap, u, a0) in
+            [(60.0, 5.0, 0.0), (60.0, 5.0, -4.0), (150.0, 15.0, 1.0), (8.0, 2.0, -6.0), (200.0, 24.0, 0.0)]
+        {
+            let t = m.earliest_time_from_s(gap, u, Some(a0), ThreatClass::Car);
+            let truth = integrate(gap, u, a0, &car, 25.0);
+            assert!((t - truth).abs() < 0.01, "gap {gap} from {u} m/s at {a0} m/s²: {t} vs {truth}");
+            // Never later than the bound from now on (jerk only ever delays), and later when
+            // the car starts below the bound.
+            assert!(t >= m.earliest_time_s(gap, u, ThreatClass::Car) - 1e-9);
+        }
+        // A car braking at 4 m/s² needs 0.7 s to be back at full throttle: 60 m from 5 m/s take
+        // visibly longer than with the bound from now on.
+        assert!(
+            m.earliest_time_from_s(60.0, 5.0, Some(-4.0), ThreatClass::Car)
+                > m.earliest_time_s(60.0, 5.0, ThreatClass::Car) + 0.3
+        );
     }
 }

@@ -44,7 +44,9 @@ async fn stale_cpms_during_a_merge_stop_the_traffic() {
             station_id: 1001,
             reference_time: TimestampIts::from_system_time(std::time::SystemTime::now()),
             reference_position: GeoPosition::new(52.2671, 10.5210),
-            sensors: vec![],
+            // Its cameras state 400 m each way along the (east–west) road: the road is known
+            // empty, not merely unseen.
+            sensors: moderator::projection::Projector::along_road_sensors(400.0, 0.0),
             objects: vec![],
             total_objects: 0,
             segment: None,

@@ -72,7 +72,19 @@ pub struct MergeGate {
     pub camera: String,
     gate: RoiConfig,
     classes: Vec<RoadClass>,
-    last_seen: Mutex<Option<(Instant, u16)>>,
+    last_seen: Mutex<Option<(Instant, u16, Option<RoadClass>)>>,
+}
+
+/// What the gate camera can tell of the manoeuvre from the road user's class: a pedestrian
+/// or a cyclist crosses; a vehicle's turn it cannot see (no indicator is read), so that stays
+/// unknown — the robot then takes the most demanding one.
+pub fn manoeuvre_of(class: Option<RoadClass>) -> Option<v2x::merge::Manoeuvre> {
+    use v2x::merge::Manoeuvre;
+    match class? {
+        RoadClass::Pedestrian => Some(Manoeuvre::PedestrianCrossing),
+        RoadClass::Bicycle => Some(Manoeuvre::CyclistCrossing),
+        _ => None,
+    }
 }
 
 impl MergeGate {
@@ -100,14 +112,14 @@ impl MergeGate {
     /// Called with each frame's objects of the gate camera.
     pub fn observe(&self, objects: &[RoadObject]) {
         if let Some(o) = objects.iter().find(|o| self.inside(o)) {
-            *self.last_seen.locked() = Some((o.captured.mono, o.track_id));
+            *self.last_seen.locked() = Some((o.captured.mono, o.track_id, o.class));
         }
     }
 
-    /// The track seen in the gate within `within` of `now`, if any.
-    pub fn present(&self, now: Instant, within: Duration) -> Option<u16> {
+    /// The track seen in the gate within `within` of `now`, if any, and its class.
+    pub fn present(&self, now: Instant, within: Duration) -> Option<(u16, Option<RoadClass>)> {
         let g = self.last_seen.locked();
-        g.filter(|(t, _)| now.saturating_duration_since(*t) <= within).map(|(_, id)| id)
+        g.filter(|(t, _, _)| now.saturating_duration_since(*t) <= within).map(|(_, id, c)| (id, c))
     }
 }
 
@@ -135,9 +147,10 @@ pub async fn run_sender(
             _ = stop.changed() => if *stop.borrow() { break },
         }
         // A detection counts for two periods, so one missed frame does not drop the signal.
-        if let Some(track) = gate.present(Instant::now(), period * 2) {
+        if let Some((track, class)) = gate.present(Instant::now(), period * 2) {
             let signal = MergeSignal {
                 merge: true,
+                manoeuvre: manoeuvre_of(class),
                 camera: Some(gate.camera.clone()),
                 track_id: Some(track),
                 t_unix_ms: Some(v2x::units::unix_ms(SystemTime::now())),

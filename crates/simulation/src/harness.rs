@@ -81,8 +81,13 @@ impl VirtualRobot {
 
     /// A `{"merge": true}` datagram arriving at `t_s`.
     pub fn merge_signal(&mut self, t_s: f64) {
+        self.merge_signal_for(t_s, None);
+    }
+
+    /// A `{"merge": true, "manoeuvre": …}` datagram arriving at `t_s` (None: not stated).
+    pub fn merge_signal_for(&mut self, t_s: f64, manoeuvre: Option<v2x::merge::Manoeuvre>) {
         let (now, _) = self.clock(t_s);
-        self.moderation.on_merge_signal(&MergeSignal::bare(true), now);
+        self.moderation.on_merge_signal(&MergeSignal { manoeuvre, ..MergeSignal::bare(true) }, now);
     }
 
     /// One decision cycle at `t_s`; call [`Self::end_cycle`] when done with it.

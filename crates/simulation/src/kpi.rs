@@ -338,10 +338,12 @@ mod tests {
                     t_exit_s: None,
                     inside,
                     hypothesis: false,
+                    conflict_direction: None,
                 }],
                 rx,
                 tx,
                 pose_fallback: None,
+                horizon: None,
             };
             text.push_str(&format!("{}\n", serde_json::to_string(&line).unwrap()));
         }

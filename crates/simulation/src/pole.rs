@@ -5,7 +5,7 @@
 
 use std::time::SystemTime;
 
-use v2x::cpm::{Cpm, ObjectClassKind, ObjectDimensions, PerceivedObjectReport};
+use v2x::cpm::{Cpm, ObjectClassKind, ObjectDimensions, PerceivedObjectReport, SensorDescription};
 use v2x::units::TimestampIts;
 use v2x::GeoPosition;
 
@@ -31,8 +31,27 @@ pub struct SeenObject {
 const CAR: ObjectDimensions =
     ObjectDimensions { length_m: 4.5, width_m: 1.8, length_confidence_m: 0.8, width_confidence_m: 0.2 };
 
-/// The CPM of a pole at `position` about `objects`, measured at `now`.
-pub fn pole_cpm(station_id: u32, position: GeoPosition, now: SystemTime, objects: &[SeenObject]) -> Cpm {
+/// The perception regions of a pole whose two cameras look along a road running East–West:
+/// a sector each way, `range_m` deep and 90° wide (the real pole's per-camera sector,
+/// `polecam::emit::CameraGeometry`), as TS 103 324's SensorInformation states them.
+pub fn pole_sensors(range_m: f64) -> Vec<SensorDescription> {
+    pole_sensors_along(range_m, 0.0)
+}
+
+/// The same for a road whose direction is `road_deg` (CDD CartesianAngle: counter-clockwise
+/// from East): one camera along it, one against it (the robot's own definition).
+pub fn pole_sensors_along(range_m: f64, road_deg: f64) -> Vec<SensorDescription> {
+    moderator::projection::Projector::along_road_sensors(range_m, road_deg)
+}
+
+/// The CPM of a pole at `position` about `objects`, measured at `now`, stating `sensors`.
+pub fn pole_cpm(
+    station_id: u32,
+    position: GeoPosition,
+    now: SystemTime,
+    objects: &[SeenObject],
+    sensors: &[SensorDescription],
+) -> Cpm {
     let objects: Vec<PerceivedObjectReport> = objects
         .iter()
         .map(|o| PerceivedObjectReport {
@@ -56,7 +75,7 @@ pub fn pole_cpm(station_id: u32, position: GeoPosition, now: SystemTime, objects
         station_id,
         reference_time: TimestampIts::from_system_time(now),
         reference_position: position,
-        sensors: vec![],
+        sensors: sensors.to_vec(),
         total_objects: objects.len() as u8,
         objects,
         segment: None,

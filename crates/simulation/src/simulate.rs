@@ -42,6 +42,9 @@ pub struct Scenario {
     pub zod_length_m: f64,
     #[serde(default = "d50")]
     pub zod_width_m: f64,
+    /// The seed paper's single horizon (τ_th): given to the robot as the clearing time of every
+    /// manoeuvre, with no walk and no gesture on top, so that the replication decides as the
+    /// paper's robot did.
     #[serde(default = "default_tau_th_s")]
     pub tau_th_s: f64,
     pub car: CarSection,
@@ -185,13 +188,13 @@ fn robot_config(s: &Scenario, frame: &LocalFrame, work_dir: &Path) -> anyhow::Re
     let road_ll: Vec<String> = s.road.iter().map(|p| to_ll(*p)).map(|(a, b)| format!("[{a:.9}, {b:.9}]")).collect();
     let robot_cfg = format!(
         "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:9\"\nsend = \"udp://127.0.0.1:9\"\nframing = \"gn\"\n\
-         [map]\nrobot = [{:.9}, {:.9}]\nroad = [{}]\nzod_length_m = {}\nzod_width_m = {}\n[decision]\ntau_th_s = {}\n",
+         [map]\nrobot = [{:.9}, {:.9}]\nroad = [{}]\nzod_length_m = {}\nzod_width_m = {}\n[decision]\nstandby_to_block_s = 0.0\ngesture_s = 0.0\n[manoeuvre]\nright_turn_s = {h}\nleft_turn_s = {h}\ncrossing_s = {h}\npedestrian_crossing_s = {h}\ncyclist_crossing_s = {h}\n[fusion]\nopen_ends = false\n",
         s.origin[0],
         s.origin[1],
         road_ll.join(", "),
         s.zod_length_m,
         s.zod_width_m,
-        s.tau_th_s,
+        h = s.tau_th_s,
     );
     let cfg_path = work_dir.join("robot.toml");
     std::fs::write(&cfg_path, &robot_cfg).with_context(|| format!("simulate --out {}", work_dir.display()))?;
@@ -602,7 +605,7 @@ fn pole_cpm(s: &Scenario, frame: &LocalFrame, car: (f64, f64), v: f64, heading_d
         });
     }
     let (lat, lon) = frame.to_wgs84(pole.0, pole.1);
-    crate::pole::pole_cpm(s.pole.station_id, GeoPosition::new(lat, lon), now, &objects)
+    crate::pole::pole_cpm(s.pole.station_id, GeoPosition::new(lat, lon), now, &objects, &[])
 }
 
 fn write_log(lines: &[moderator::log::LogLine], path: &Path) -> anyhow::Result<()> {

@@ -107,6 +107,18 @@ impl RoadUser {
     }
 }
 
+impl RoadUser {
+    /// True acceleration along its direction of travel at `t` (m/s²; a central difference of
+    /// the true speed over 1 ms, so every motion has it the same way).
+    pub fn accel(&self, t: f64) -> Option<f64> {
+        let h = 1e-3;
+        let (_, v1) = self.state(t + h)?;
+        let v0 = self.state((t - h).max(self.appears_s)).map_or(v1, |(_, v)| v);
+        let dt = t + h - (t - h).max(self.appears_s);
+        Some((v1.abs() - v0.abs()) / dt.max(1e-9))
+    }
+}
+
 /// Distance and speed `t` seconds after a road user at `v0` began to accelerate: constant
 /// `a` while a·v ≤ P, then constant power P (m v dv/dt = P m: v² = v₁² + 2P t, distance
 /// (v³ − v₁³)/3P), capped at `top`.
@@ -229,16 +241,16 @@ mod tests {
         // robot inverts it (time to cover a gap). A car driving exactly the robot's envelope
         // (3 m/s², 40 W/kg, capped at 33 m/s) must not reach any gap before the robot says it
         // can, and must reach it no later either (the bound is tight, not just safe).
-        use moderator::zone::{Mobility, ThreatModel};
-        let m = ThreatModel {
-            unknown_speed_mps: 33.0,
-            max_speed_mps: 33.0,
-            max_speed_vru_mps: 12.0,
+        use moderator::zone::{ThreatClass, ThreatModel};
+        let car = moderator::zone::ClassBounds {
             max_accel_mps2: 3.0,
-            max_accel_vru_mps2: 1.0,
             max_specific_power_w_per_kg: 40.0,
-            max_decel_mps2: 10.0,
+            max_jerk_mps3: f64::INFINITY,
+            max_speed_mps: f64::INFINITY,
         };
+        let m = ThreatModel { unknown_speed_mps: 33.0, max_speed_mps: 33.0, ..ThreatModel::CONSTANT_VELOCITY }
+            .with(ThreatClass::Car, car)
+            .with(ThreatClass::Motorcycle, moderator::zone::ClassBounds::accel(3.0));
         for v0 in [0.0, 5.0, 13.0, 20.0, 32.0] {
             let u = RoadUser {
                 id: 1,
@@ -257,7 +269,7 @@ mod tests {
                 cam_phase_s: 0.0,
             };
             for gap in [1.0, 10.0, 40.0, 120.0, 300.0] {
-                let t_robot = m.earliest_time_s(gap, v0, Mobility::Vehicle);
+                let t_robot = m.earliest_time_s(gap, v0, ThreatClass::Car);
                 let (x, _) = u.state(t_robot).unwrap();
                 assert!(
                     (x - gap).abs() < 1e-6 * gap.max(1.0),
@@ -267,8 +279,7 @@ mod tests {
         }
         // A motorcycle (no power bound) gets there sooner than a car from 20 m/s.
         assert!(
-            m.earliest_time_s(100.0, 20.0, Mobility::PoweredTwoWheeler)
-                < m.earliest_time_s(100.0, 20.0, Mobility::Vehicle)
+            m.earliest_time_s(100.0, 20.0, ThreatClass::Motorcycle) < m.earliest_time_s(100.0, 20.0, ThreatClass::Car)
         );
     }
 }

@@ -27,8 +27,18 @@ struct Site {
 
 impl Site {
     fn new(fusion: &str) -> Self {
+        Self::with(fusion, "")
+    }
+
+    /// `car_envelope`: `[envelope.car]` keys. The robot is in place (no walk) and every
+    /// request is a left turn (5.2 s + the 0.5 s gesture: both directions).
+    fn with(fusion: &str, car_envelope: &str) -> Self {
         let mut cfg = CampaignConfig::default();
         cfg.moderator.fusion = Some(toml::from_str(fusion).unwrap());
+        cfg.moderator.decision = Some(toml::from_str("standby_to_block_s = 0.0").unwrap());
+        let mut envelope = toml::Table::new();
+        envelope.insert("car".into(), toml::Value::Table(toml::from_str(car_envelope).unwrap()));
+        cfg.moderator.envelope = Some(envelope);
         let robot = cfg.robot_config().unwrap();
         let frame = LocalFrame::new(ORIGIN.0, ORIGIN.1);
         let (lat, lon) = frame.to_wgs84(POLE_EAST_M, POLE_NORTH_M);
@@ -60,7 +70,14 @@ impl Site {
             .collect();
         let (_, now_sys) = self.bot.clock(t);
         let bytes = cpm::encode_cpm(
-            &pole_cpm(self.pole.station_id, self.pole.position, now_sys, &objects),
+            // The pole states it perceives 400 m each way: no approach is open nearer.
+            &pole_cpm(
+                self.pole.station_id,
+                self.pole.position,
+                now_sys,
+                &objects,
+                &simulation::pole::pole_sensors(400.0),
+            ),
             CpmEncoding::Conformant,
         )
         .unwrap();
@@ -82,7 +99,7 @@ impl Site {
 
     /// Merge requested, one cycle at `t`: whether the robot shows STOP.
     fn stop_at(&mut self, t: f64) -> bool {
-        self.bot.merge_signal(t);
+        self.bot.merge_signal_for(t, Some(v2x::merge::Manoeuvre::LeftTurn));
         let stop = self.bot.cycle(t).outcome.state == State::Danger;
         self.bot.end_cycle();
         stop
@@ -106,19 +123,21 @@ fn a_speed_confidence_beyond_the_cdd_is_unbounded() {
         class: ObjectClassKind::PASSENGER_CAR,
         class_confidence_pct: 80,
     };
-    let bytes =
-        cpm::encode_cpm(&pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen]), CpmEncoding::Conformant)
-            .unwrap();
+    let bytes = cpm::encode_cpm(
+        &pole_cpm(1, GeoPosition::new(ORIGIN.0, ORIGIN.1), now_sys, &[seen], &[]),
+        CpmEncoding::Conformant,
+    )
+    .unwrap();
     assert_eq!(cpm::decode_cpm(&bytes).unwrap().objects[0].velocity_confidence_mps, f64::INFINITY);
     // ... and the robot acts on it: a car 60 m before the zone stated at 5 m/s. Without
     // acceleration in the worst case, 5 m/s + 1.26 m/s (the code's lower bound) would enter in
     // 9.6 s (PASS); unbounded, the speed is unknown until the robot's own track bounds it, and
     // the cap (50 km/h × 1.5 = 20.8 m/s) enters in 2.9 s: STOP.
-    let mut site = Site::new("max_accel_mps2 = 0.0");
+    let mut site = Site::with("", "max_accel_mps2 = 0.0");
     site.cpm(0.0, Some((-85.0, Some(5.0), 1.5)));
     assert!(site.stop_at(0.2), "a first report with an unbounded speed interval must be a threat at 60 m");
     // The same report with a bounded interval (1.2 m/s) is PASS: it is the code, not the car.
-    let mut site = Site::new("max_accel_mps2 = 0.0");
+    let mut site = Site::with("", "max_accel_mps2 = 0.0");
     site.cpm(0.0, Some((-85.0, Some(5.0), 1.2)));
     assert!(!site.stop_at(0.2), "5 ± 1.2 m/s at 60 m enters after 9.6 s: no threat");
 }

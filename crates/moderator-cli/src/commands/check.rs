@@ -17,6 +17,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     check(&a.config)
 }
 
+fn fmt_bound(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.1}")
+    } else {
+        "inf".into()
+    }
+}
+
+/// An approach by the compass direction its traffic comes from: the traffic of direction +1
+/// (along the road line) comes from before the zone.
+fn approach_name(dir: i8, line_direction: (f64, f64)) -> String {
+    let (e, n) = line_direction;
+    // Where that traffic comes from: against its direction of travel.
+    let (fe, fn_) = if dir > 0 { (-e, -n) } else { (e, n) };
+    let bearing = fe.atan2(fn_).to_degrees().rem_euclid(360.0);
+    let names = ["north", "north-east", "east", "south-east", "south", "south-west", "west", "north-west"];
+    let compass = names[((bearing + 22.5) / 45.0) as usize % 8];
+    format!("from the {compass} ({} the zone along the road line)", if dir > 0 { "before" } else { "after" })
+}
+
 fn check(config: &std::path::Path) -> anyhow::Result<()> {
     let cfg = match RobotConfig::load(config) {
         Ok(c) => c,
@@ -51,6 +71,42 @@ fn check(config: &std::path::Path) -> anyhow::Result<()> {
         cfg.map.zod_width_m,
         cfg.gesture.sink
     );
+    println!("horizons: {}", moderator::manoeuvre::describe(&cfg.manoeuvre, &cfg.placement()));
+    let cap = cfg.fusion.max_speed_mps();
+    println!(
+        "envelope: speed cap {:.1} m/s ({} km/h x {}; also the speed of an object of unknown speed and of a road user beyond what the poles perceive); per class, the most acceleration (m/s2), power per mass (W/kg), jerk (m/s3) and own top speed (m/s):",
+        cap, cfg.fusion.speed_limit_kmh, cfg.fusion.speed_limit_factor
+    );
+    let classes = cfg.envelope.classes();
+    for (c, b) in moderator::zone::ThreatClass::ALL.iter().zip(classes.iter()) {
+        println!(
+            "  {:<14} accel {:>4.1}  power {:>5}  jerk {:>5}  top {:>5}",
+            c.name(),
+            b.max_accel_mps2,
+            fmt_bound(b.max_specific_power_w_per_kg),
+            fmt_bound(b.max_jerk_mps3),
+            fmt_bound(b.max_speed_mps.min(cap))
+        );
+    }
+    let needs = cfg.approach_needs().map_err(|e| anyhow!(e))?;
+    let stated = cfg.stated_coverage().map_err(|e| anyhow!(e))?;
+    for (i, (dir, need_m, horizon_s)) in needs.iter().enumerate() {
+        let name = approach_name(*dir, on.direction);
+        match &stated {
+            Some(c) if c[i].perceived_m + 1e-6 < *need_m => println!(
+                "WARN approach {name}: the poles state {:.0} m beyond the zone, the horizon and the envelope need {:.0} m ({:.1} s at {:.1} m/s): every merge that crosses this direction sees STOP",
+                c[i].perceived_m, need_m, horizon_s, cap
+            ),
+            Some(c) => println!(
+                "approach {name}: the poles state {:.0} m beyond the zone; the horizon and the envelope need {:.0} m ({:.1} s at {:.1} m/s)",
+                c[i].perceived_m, need_m, horizon_s, cap
+            ),
+            None => println!(
+                "approach {name}: the horizon and the envelope need {:.0} m perceived beyond the zone ({:.1} s at {:.1} m/s); no [[map.poles]] listed to compare (the running robot uses what their CPMs state)",
+                need_m, horizon_s, cap
+            ),
+        }
+    }
     if let Some(url) = &cfg.mqtt.url {
         let subs = moderator::broker::subscriptions(&cfg).map_err(|e| anyhow!("{}: {e}", config.display()))?;
         let options = cfg

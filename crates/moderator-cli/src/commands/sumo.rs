@@ -43,9 +43,9 @@ pub struct Args {
     /// Write every robot run's decision log (moderator.jsonl) into its folder.
     #[arg(long)]
     log: bool,
-    /// What-if for the site: run with this decision.tau_th_s instead of the site's.
+    /// What-if for the site: run with this decision.standby_to_block_s instead of the site's.
     #[arg(long)]
-    tau_th_s: Option<f64>,
+    standby_to_block_s: Option<f64>,
     /// What-if for the site: run with this map.zod_length_m instead of the site's.
     #[arg(long)]
     zod_length_m: Option<f64>,
@@ -66,16 +66,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         json,
         threads,
         log,
-        tau_th_s,
+        standby_to_block_s,
         zod_length_m,
     } = a;
     let mut cfg = moderator::config::RobotConfig::load(&site)?;
-    for (flag, v, key) in
-        [("tau-th-s", tau_th_s, &mut cfg.decision.tau_th_s), ("zod-length-m", zod_length_m, &mut cfg.map.zod_length_m)]
-    {
+    for (flag, v, key) in [
+        ("standby-to-block-s", standby_to_block_s, &mut cfg.decision.standby_to_block_s),
+        ("zod-length-m", zod_length_m, &mut cfg.map.zod_length_m),
+    ] {
         if let Some(v) = v {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(anyhow!("--{flag} {v}: must be positive"));
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(anyhow!("--{flag} {v}: must not be negative"));
             }
             *key = v;
         }
@@ -122,7 +123,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             out.join("worst.json"),
             serde_json::to_string_pretty(&serde_json::json!({
                 "run": w, "files": simulation::sumo::run_dir(&out, w),
-                "replay": format!("moderator sumo --site {} --demand {} --first-seed {} --seeds 1 --duration-s {} --side-veh-h {} --connected {} --ignore-share {} --visibility-m {} --tau-th-s {} --zod-length-m {} --log", site.display(), w.demand_veh_h, w.seed, w.duration_s, w.side_veh_h, w.connected_share, w.ignore_share, visibility_m, r.tau_th_s, r.zod_length_m),
+                "replay": format!("moderator sumo --site {} --demand {} --first-seed {} --seeds 1 --duration-s {} --side-veh-h {} --connected {} --ignore-share {} --visibility-m {} --standby-to-block-s {} --zod-length-m {} --log", site.display(), w.demand_veh_h, w.seed, w.duration_s, w.side_veh_h, w.connected_share, w.ignore_share, visibility_m, cfg.decision.standby_to_block_s, r.zod_length_m),
             }))?,
         )?;
     }

@@ -22,10 +22,9 @@ pub struct CampaignConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ScenarioSection {
     pub duration_s: f64,
-    /// How long a merging road user needs to cross: the horizon of an unsafe PASS (seed paper
-    /// τ_th).
-    pub tau_cross_s: f64,
-    /// STOP counts as false when no true user enters within τ_th + this.
+    /// STOP counts as false when no true road user in the request's directions enters within
+    /// its manoeuvre's clearing time + this. (Unsafe PASS: one enters within the clearing
+    /// time; the clearing times are the robot's `[manoeuvre]` table, the one definition.)
     pub false_stop_margin_s: f64,
     pub zod_length_m: f64,
 }
@@ -53,6 +52,17 @@ pub struct TrafficSection {
     pub specific_power_w_per_kg: [f64; 2],
     /// The most a cyclist accelerates.
     pub cyclist_accel_mps2: f64,
+    /// Trucks and buses drive and accelerate as heavy vehicles do: their own speed range (the
+    /// EU speed limiter's 90 km/h = 25 m/s at the top), acceleration and power per mass.
+    pub truck_speed_mps: [f64; 2],
+    pub truck_accel_mps2: [f64; 2],
+    pub truck_specific_power_w_per_kg: [f64; 2],
+    /// A motorcycle's acceleration when it accelerates (no power limit).
+    pub motorcycle_accel_mps2: [f64; 2],
+    /// The chance that a car or motorcycle is a speeder, cruising at a speed from
+    /// `speeder_speed_mps` instead (the beyond-envelope campaign: up to 1.7 × the limit).
+    pub p_speeder: f64,
+    pub speeder_speed_mps: [f64; 2],
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -62,8 +72,13 @@ pub struct V2xSection {
     pub penetration: [f64; 2],
     pub cam_hz: [f64; 2],
     pub loss: [f64; 2],
+    /// The stated 95 % confidences of a CAM's position and speed. The true error is Gaussian
+    /// with σ = confidence / 1.96 (so 5 % of the values lie outside what the car states: such
+    /// a scenario is beyond its stated confidence), and `error_tail_rate` of them come from a
+    /// 3× wider Gaussian (a heavy tail).
     pub position_confidence_m: f64,
     pub speed_confidence_mps: f64,
+    pub error_tail_rate: f64,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -121,6 +136,12 @@ pub struct PoleSection {
 pub struct MergeSection {
     pub requests: [u32; 2],
     pub duration_s: [f64; 2],
+    /// Relative frequencies of the manoeuvres: right turn, left turn, crossing, pedestrian
+    /// crossing, cyclist crossing.
+    pub manoeuvre_weights: [f64; 5],
+    /// The chance that a request states its manoeuvre (else the robot takes the most
+    /// demanding one: the gate camera cannot see a driver's indicator).
+    pub p_stated: f64,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, Serialize)]
@@ -128,17 +149,14 @@ pub struct MergeSection {
 pub struct ModeratorSection {
     pub decision: Option<toml::Table>,
     pub fusion: Option<toml::Table>,
+    pub manoeuvre: Option<toml::Table>,
+    pub envelope: Option<toml::Table>,
 }
 
 impl Default for CampaignConfig {
     fn default() -> Self {
         Self {
-            scenario: ScenarioSection {
-                duration_s: 20.0,
-                tau_cross_s: 5.0,
-                false_stop_margin_s: 2.0,
-                zod_length_m: 50.0,
-            },
+            scenario: ScenarioSection { duration_s: 20.0, false_stop_margin_s: 2.0, zod_length_m: 50.0 },
             traffic: TrafficSection {
                 speed_limit_kmh: 80.0,
                 road_users: [1, 6],
@@ -152,6 +170,12 @@ impl Default for CampaignConfig {
                 accel_mps2: [0.5, 3.0],
                 specific_power_w_per_kg: [15.0, 40.0],
                 cyclist_accel_mps2: 1.0,
+                truck_speed_mps: [2.0, 25.0],
+                truck_accel_mps2: [0.3, 1.2],
+                truck_specific_power_w_per_kg: [5.0, 15.0],
+                motorcycle_accel_mps2: [0.5, 3.0],
+                p_speeder: 0.0,
+                speeder_speed_mps: [30.0, 37.8],
             },
             v2x: V2xSection {
                 penetration: [0.0, 1.0],
@@ -159,6 +183,7 @@ impl Default for CampaignConfig {
                 loss: [0.0, 0.5],
                 position_confidence_m: 1.0,
                 speed_confidence_mps: 0.2,
+                error_tail_rate: 0.0,
             },
             pole: PoleSection {
                 position_m: -20.0,
@@ -183,7 +208,12 @@ impl Default for CampaignConfig {
                 confirm_within_m: 40.0,
                 p_silent: 0.1,
             },
-            merge: MergeSection { requests: [1, 3], duration_s: [2.0, 8.0] },
+            merge: MergeSection {
+                requests: [1, 3],
+                duration_s: [2.0, 8.0],
+                manoeuvre_weights: [0.45, 0.45, 0.0, 0.05, 0.05],
+                p_stated: 0.8,
+            },
             moderator: ModeratorSection::default(),
         }
     }
@@ -239,6 +269,22 @@ impl CampaignConfig {
         range("traffic.start_time_s", t.start_time_s, 0.0, self.scenario.duration_s)?;
         range("traffic.accel_mps2", t.accel_mps2, 0.0, 10.0)?;
         range("traffic.specific_power_w_per_kg", t.specific_power_w_per_kg, 1.0, 1000.0)?;
+        range("traffic.truck_speed_mps", t.truck_speed_mps, 0.5, 70.0)?;
+        range("traffic.truck_accel_mps2", t.truck_accel_mps2, 0.0, 10.0)?;
+        range("traffic.truck_specific_power_w_per_kg", t.truck_specific_power_w_per_kg, 1.0, 1000.0)?;
+        range("traffic.motorcycle_accel_mps2", t.motorcycle_accel_mps2, 0.0, 15.0)?;
+        range("traffic.speeder_speed_mps", t.speeder_speed_mps, 0.5, 100.0)?;
+        range("traffic.p_speeder", [t.p_speeder; 2], 0.0, 1.0)?;
+        range("v2x.error_tail_rate", [self.v2x.error_tail_rate; 2], 0.0, 1.0)?;
+        range("merge.p_stated", [self.merge.p_stated; 2], 0.0, 1.0)?;
+        if self.merge.manoeuvre_weights.iter().any(|w| !(*w >= 0.0))
+            || self.merge.manoeuvre_weights.iter().sum::<f64>() <= 0.0
+        {
+            return Err(format!(
+                "key `merge.manoeuvre_weights` = {:?}: needs non-negative weights, not all 0",
+                self.merge.manoeuvre_weights
+            ));
+        }
         range("v2x.penetration", self.v2x.penetration, 0.0, 1.0)?;
         range("v2x.cam_hz", self.v2x.cam_hz, 0.1, 10.0)?;
         range("v2x.loss", self.v2x.loss, 0.0, 0.99)?;
@@ -263,14 +309,8 @@ impl CampaignConfig {
             return Err(format!("key `merge.requests` = {:?}: needs min <= max <= 10", self.merge.requests));
         }
         range("merge.duration_s", self.merge.duration_s, 0.1, self.scenario.duration_s)?;
-        if !(self.scenario.duration_s > 1.0
-            && self.scenario.tau_cross_s > 0.0
-            && self.pole.cpm_hz > 0.0
-            && self.pole.cpm_hz <= 10.0)
-        {
-            return Err(
-                "keys `scenario.duration_s` > 1, `scenario.tau_cross_s` > 0, `pole.cpm_hz` in (0, 10] needed".into()
-            );
+        if !(self.scenario.duration_s > 1.0 && self.pole.cpm_hz > 0.0 && self.pole.cpm_hz <= 10.0) {
+            return Err("keys `scenario.duration_s` > 1, `pole.cpm_hz` in (0, 10] needed".into());
         }
         if t.kind_weights.iter().any(|w| !(*w >= 0.0)) || t.kind_weights.iter().sum::<f64>() <= 0.0 {
             return Err(format!(
@@ -295,10 +335,20 @@ impl CampaignConfig {
         let mut fusion = toml::Table::new();
         fusion.insert("speed_limit_kmh".into(), self.traffic.speed_limit_kmh.into());
         fusion.extend(self.moderator.fusion.clone().unwrap_or_default());
-        for (name, table) in [("decision", self.moderator.decision.as_ref()), ("fusion", Some(&fusion))] {
+        for (name, table) in [
+            ("decision", self.moderator.decision.as_ref()),
+            ("fusion", Some(&fusion)),
+            ("manoeuvre", self.moderator.manoeuvre.as_ref()),
+        ] {
             if let Some(t) = table {
                 text.push_str(&format!("[{name}]\n{}\n", toml::to_string(t)?));
             }
+        }
+        if let Some(e) = &self.moderator.envelope {
+            // [envelope.<class>] tables: TOML writes the nested ones itself.
+            let mut outer = toml::Table::new();
+            outer.insert("envelope".into(), toml::Value::Table(e.clone()));
+            text.push_str(&format!("{}\n", toml::to_string(&outer)?));
         }
         Ok(RobotConfig::from_toml(&text, Path::new("campaign [moderator]"))?)
     }

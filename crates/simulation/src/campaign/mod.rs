@@ -50,7 +50,9 @@ use crate::harness::VirtualRobot;
 pub use crate::rng::Rng;
 pub use crate::world::{Kind, Motion, RoadUser};
 use moderator::config::RobotConfig;
-use moderator::decision::State;
+use moderator::decision::{Request, State};
+use moderator::manoeuvre::{ConflictArea, Manoeuvre};
+use moderator::zone::{ThreatClass, ThreatModel, ZoneOfDanger, STOPPED_MPS};
 
 /// The robot's standby position for every scenario (any site would do).
 const ORIGIN: (f64, f64) = (52.2670, 10.5210);
@@ -96,11 +98,13 @@ mod tests {
 
     #[test]
     fn a_blind_robot_is_caught_passing() {
-        // The scorer must be able to fail: a robot that never hears the pole and has τ_th 0
-        // lets a connected-less car through while a merge is requested.
+        // The scorer must be able to fail: a robot that never hears the pole (every CPM lost),
+        // has no stale limit and takes what no pole perceives for a free road lets a
+        // connected-less car through while a merge is requested.
         let mut cfg = CampaignConfig::default();
         cfg.pole.outlier_rate = 0.0;
-        cfg.moderator.decision = Some(toml::from_str("tau_th_s = 0.01\nstale_after_s = 100.0").unwrap());
+        cfg.moderator.decision = Some(toml::from_str("stale_after_s = 100.0").unwrap());
+        cfg.moderator.fusion = Some(toml::from_str("open_ends = false").unwrap());
         let s = Scenario {
             index: 0,
             seed: 0,
@@ -116,9 +120,10 @@ mod tests {
                 cam_phase_s: 0.0,
             }],
             merges: vec![[1.0, 12.0]],
+            manoeuvres: vec![MergeKind { manoeuvre: Manoeuvre::LeftTurn, stated: true }],
             penetration: 0.0,
             cam_loss: 0.0,
-            cpm_loss: 0.0,
+            cpm_loss: 1.0,
             cpm_latency_s: 0.1,
             camera_miss: 0.0,
             pole_silent_at_s: None,
@@ -129,7 +134,8 @@ mod tests {
         let robot = cfg.robot_config().unwrap();
         let r = run_scenario(&s, &cfg, &robot, None).unwrap();
         assert!(r.unsafe_pass_s > 1.0, "{r:?}");
-        // With the real τ_th the same scenario is safe.
+        // The real robot hearing the pole: the same scenario is safe.
+        let s = Scenario { cpm_loss: 0.0, ..s };
         let cfg = CampaignConfig { moderator: Default::default(), ..cfg };
         let r = run_scenario(&s, &cfg, &cfg.robot_config().unwrap(), None).unwrap();
         assert_eq!(r.unsafe_pass_s, 0.0, "{r:?}");

@@ -15,7 +15,23 @@ pub struct ConditionRow {
     pub unsafe_pass_scenarios_occlusion: usize,
     pub false_stop_share: Option<f64>,
     pub availability: Option<f64>,
+    /// The oracle's availability on the same scenarios (the product's threat model on the
+    /// true states), and the robot's over it.
+    pub availability_oracle: Option<f64>,
+    pub availability_ratio: Option<f64>,
     pub min_warning_margin_s: Option<f64>,
+}
+
+/// Unsafe PASS per million merge requests (decision cycles with a merge signalled), over the
+/// scenarios with one excursion kind beyond the robot's envelope.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExcursionRow {
+    pub excursion: String,
+    pub scenarios: usize,
+    pub requests: u64,
+    pub unsafe_requests: u64,
+    pub unsafe_pass_per_million_requests: Option<f64>,
+    pub unsafe_pass_scenarios: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -43,6 +59,17 @@ pub struct CampaignReport {
     pub false_stop_share_within: Option<f64>,
     pub availability: Option<f64>,
     pub availability_within: Option<f64>,
+    /// The oracle: the product's own threat model, zone and horizons on the true states (no
+    /// latency, no loss, no error) — what the robot's envelope and horizons allow at best.
+    pub availability_oracle: Option<f64>,
+    /// availability / availability_oracle.
+    pub availability_ratio: Option<f64>,
+    /// Merge requests (decision cycles with a merge signalled) and unsafe PASS per million
+    /// of them, over every scenario.
+    pub requests: u64,
+    pub unsafe_pass_per_million_requests: Option<f64>,
+    /// The same per excursion kind beyond the robot's envelope (`none`: scenarios with none).
+    pub by_excursion: Vec<ExcursionRow>,
     pub runtime_s: f64,
     pub targets: Targets,
     pub by_condition: Vec<ConditionRow>,
@@ -54,7 +81,8 @@ pub struct CampaignReport {
 pub struct Targets {
     pub zero_unsafe_pass_within_confidence: bool,
     pub zero_unsafe_pass_in_occlusion: bool,
-    pub availability_at_least_70pct: bool,
+    pub availability_at_least_85pct_of_the_oracle: bool,
+    pub oracle_availability_at_least_85pct: bool,
     pub false_stop_share_at_most_10pct: bool,
     pub runtime_per_10000_s: f64,
     pub runtime_10000_within_60s: bool,
@@ -147,6 +175,9 @@ pub fn report(
     let n = results.len();
     let beyond: Vec<&ScenarioResult> = results.iter().map(|(_, r)| r).filter(|r| !r.beyond.is_empty()).collect();
     let availability = share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s));
+    let availability_oracle = share(sum(|r| r.oracle_pass_on_safe_request_s), sum(|r| r.safe_request_s));
+    let requests: u64 = results.iter().map(|(_, r)| r.request_cycles).sum();
+    let unsafe_requests: u64 = results.iter().map(|(_, r)| r.unsafe_cycles).sum();
     let runtime_per_10000_s = if n > 0 { runtime_s * 10_000.0 / n as f64 } else { 0.0 };
     Ok(CampaignReport {
         scenarios: n,
@@ -174,11 +205,19 @@ pub fn report(
         false_stop_share_within: share(sum_within(|r| r.false_stop_s), sum_within(|r| r.stop_s)),
         availability,
         availability_within: share(sum_within(|r| r.pass_on_safe_request_s), sum_within(|r| r.safe_request_s)),
+        availability_oracle,
+        availability_ratio: availability.zip(availability_oracle).and_then(|(a, o)| share(a, o)),
+        requests,
+        unsafe_pass_per_million_requests: per_million(unsafe_requests, requests),
+        by_excursion: by_excursion(results),
         runtime_s: (runtime_s * 1000.0).round() / 1000.0,
         targets: Targets {
             zero_unsafe_pass_within_confidence: unsafe_within.is_empty(),
             zero_unsafe_pass_in_occlusion: unsafe_occlusion.is_empty(),
-            availability_at_least_70pct: availability.is_some_and(|a| a >= 0.70),
+            availability_at_least_85pct_of_the_oracle: availability
+                .zip(availability_oracle)
+                .is_some_and(|(a, o)| a >= 0.85 * o),
+            oracle_availability_at_least_85pct: availability_oracle.is_some_and(|o| o >= 0.85),
             false_stop_share_at_most_10pct: false_stop_share.is_none_or(|s| s <= 0.10),
             runtime_per_10000_s: (runtime_per_10000_s * 10.0).round() / 10.0,
             runtime_10000_within_60s: runtime_per_10000_s <= 60.0,
@@ -186,6 +225,39 @@ pub fn report(
         by_condition: by_condition(results),
         failing,
     })
+}
+
+fn per_million(n: u64, of: u64) -> Option<f64> {
+    (of > 0).then(|| (n as f64 / of as f64 * 1e6 * 10.0).round() / 10.0)
+}
+
+/// Unsafe PASS per million requests per excursion kind (a scenario counts for each kind it
+/// has), and `none` for the scenarios with none.
+pub(super) fn by_excursion(results: &[(Scenario, ScenarioResult)]) -> Vec<ExcursionRow> {
+    let mut kinds: Vec<String> = results.iter().flat_map(|(_, r)| r.excursions.iter().cloned()).collect();
+    kinds.sort();
+    kinds.dedup();
+    kinds.insert(0, "none".into());
+    kinds
+        .into_iter()
+        .map(|k| {
+            let sel: Vec<&ScenarioResult> = results
+                .iter()
+                .map(|(_, r)| r)
+                .filter(|r| if k == "none" { r.excursions.is_empty() } else { r.excursions.contains(&k) })
+                .collect();
+            let requests = sel.iter().map(|r| r.request_cycles).sum();
+            let unsafe_requests = sel.iter().map(|r| r.unsafe_cycles).sum();
+            ExcursionRow {
+                excursion: k,
+                scenarios: sel.len(),
+                requests,
+                unsafe_requests,
+                unsafe_pass_per_million_requests: per_million(unsafe_requests, requests),
+                unsafe_pass_scenarios: sel.iter().filter(|r| r.unsafe_pass_s > 0.0).count(),
+            }
+        })
+        .collect()
 }
 
 /// The same figures by traffic density (road users), CPM latency, CPM loss and V2X penetration bins.
@@ -232,6 +304,8 @@ pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<Condit
                     .count(),
                 false_stop_share: share(sum(|r| r.false_stop_s), sum(|r| r.stop_s)),
                 availability: share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.safe_request_s)),
+                availability_oracle: share(sum(|r| r.oracle_pass_on_safe_request_s), sum(|r| r.safe_request_s)),
+                availability_ratio: share(sum(|r| r.pass_on_safe_request_s), sum(|r| r.oracle_pass_on_safe_request_s)),
                 min_warning_margin_s: sel.iter().flat_map(|r| r.warning_margins_s.iter().copied()).reduce(f64::min),
             });
         }
@@ -243,14 +317,26 @@ pub(super) fn by_condition(results: &[(Scenario, ScenarioResult)]) -> Vec<Condit
 pub fn markdown(r: &CampaignReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
     let mut s = format!(
-        "| figure | value |\n|---|---|\n| scenarios | {} (seed {}) |\n| unsafe PASS, within stated confidence | {} scenarios, {:.2} s |\n| unsafe PASS, occlusion of a perceived road user | {} of {} scenarios, {:.2} s |\n| scenarios beyond confidence / stale limit | {} ({} of them STOPped through every merge request) |\n| unsafe PASS, beyond | {} scenarios, {:.2} s |\n| warning margin min / p5 | {} / {} s |\n| false STOP share, all / within confidence | {} / {} |\n| availability, all / within confidence | {} / {} |\n| runtime | {:.1} s ({:.1} s per 10,000) |\n\n",
+        "| figure | value |\n|---|---|\n| scenarios | {} (seed {}) |\n| unsafe PASS, within stated confidence | {} scenarios, {:.2} s |\n| unsafe PASS, occlusion of a perceived road user | {} of {} scenarios, {:.2} s |\n| scenarios beyond confidence / stale limit | {} ({} of them STOPped through every merge request) |\n| unsafe PASS, beyond | {} scenarios, {:.2} s |\n| warning margin min / p5 | {} / {} s |\n| false STOP share, all / within confidence | {} / {} |\n| availability, all / within confidence | {} / {} |\n| availability of the oracle / robot over oracle | {} / {} |\n| unsafe PASS per 10⁶ merge requests | {} of {} requests |\n| runtime | {:.1} s ({:.1} s per 10,000) |\n\n",
         r.scenarios, r.seed, r.unsafe_pass_scenarios, r.unsafe_pass_s, r.unsafe_pass_scenarios_occlusion, r.scenarios_occlusion, r.unsafe_pass_s_occlusion, r.scenarios_beyond, r.beyond_all_requests_stopped, r.unsafe_pass_scenarios_beyond, r.unsafe_pass_s_beyond,
-        f(r.min_warning_margin_s), f(r.p5_warning_margin_s), f(r.false_stop_share), f(r.false_stop_share_within), f(r.availability), f(r.availability_within), r.runtime_s, r.targets.runtime_per_10000_s
+        f(r.min_warning_margin_s), f(r.p5_warning_margin_s), f(r.false_stop_share), f(r.false_stop_share_within), f(r.availability), f(r.availability_within), f(r.availability_oracle), f(r.availability_ratio), f(r.unsafe_pass_per_million_requests), r.requests, r.runtime_s, r.targets.runtime_per_10000_s
     );
-    s.push_str("| condition | bin | scenarios | unsafe PASS (within / occlusion / beyond) | false STOP share | availability | min margin (s) |\n|---|---|---|---|---|---|---|\n");
+    s.push_str("| excursion beyond the envelope | scenarios | requests | unsafe PASS per 10⁶ requests | scenarios with an unsafe PASS |\n|---|---|---|---|---|\n");
+    for e in &r.by_excursion {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} |\n",
+            e.excursion,
+            e.scenarios,
+            e.requests,
+            f(e.unsafe_pass_per_million_requests),
+            e.unsafe_pass_scenarios
+        ));
+    }
+    s.push('\n');
+    s.push_str("| condition | bin | scenarios | unsafe PASS (within / occlusion / beyond) | false STOP share | availability | oracle's | min margin (s) |\n|---|---|---|---|---|---|---|---|\n");
     for c in &r.by_condition {
         s.push_str(&format!(
-            "| {} | {} | {} | {} / {} / {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} / {} / {} | {} | {} | {} | {} |\n",
             c.condition,
             c.bin,
             c.scenarios,
@@ -259,6 +345,7 @@ pub fn markdown(r: &CampaignReport) -> String {
             c.unsafe_pass_scenarios_beyond,
             f(c.false_stop_share),
             f(c.availability),
+            f(c.availability_oracle),
             f(c.min_warning_margin_s)
         ));
     }

@@ -29,6 +29,20 @@ pub struct ScenarioResult {
     /// Traffic density: road users in the scenario.
     #[serde(default)]
     pub road_users: usize,
+    /// Decision cycles with a merge signalled (merge requests, as the beyond-envelope figure
+    /// counts them), and those of them with an unsafe PASS.
+    #[serde(default)]
+    pub request_cycles: u64,
+    #[serde(default)]
+    pub unsafe_cycles: u64,
+    /// What the oracle (the product's threat model and zone on the true states: no latency,
+    /// no loss, no error) showed as PASS of the truly safe request time.
+    #[serde(default)]
+    pub oracle_pass_on_safe_request_s: f64,
+    /// Where the scenario's traffic or messages leave the robot's envelope (the
+    /// beyond-envelope campaign's `by_excursion`).
+    #[serde(default)]
+    pub excursions: Vec<String>,
 }
 
 /// A user's zone intervals [enter, leave] (s), from the truth sampled at the step.
@@ -61,6 +75,46 @@ pub(crate) fn threat<'a>(intervals: impl IntoIterator<Item = &'a [f64; 2]>, t: f
     intervals.into_iter().any(|iv| iv[0] <= t + horizon && iv[1] > t + 1e-9)
 }
 
+/// [`threat`] for one manoeuvre: only the road users whose direction of travel its path
+/// crosses, within its clearing time (+ `extra_s`).
+fn area_threat(s: &Scenario, intervals: &[Vec<[f64; 2]>], area: &ConflictArea, t: f64, extra_s: f64) -> bool {
+    s.users
+        .iter()
+        .zip(intervals)
+        .filter(|(u, _)| area.directions.includes(Some(u.direction)))
+        .any(|(_, iv)| threat(iv, t, area.clearing_s + extra_s))
+}
+
+/// What the threat model knows a class by.
+pub(super) fn threat_class(k: Kind) -> ThreatClass {
+    match k {
+        Kind::Car => ThreatClass::Car,
+        Kind::Truck => ThreatClass::HeavyVehicle,
+        Kind::Motorcycle => ThreatClass::Motorcycle,
+        Kind::Cyclist => ThreatClass::Bicycle,
+    }
+}
+
+/// The oracle: the product's own zone and threat model on the true states (no latency, no
+/// loss, no error; the true acceleration as the current one) — PASS when no road user in the
+/// request's directions may enter within its horizon. What no perception can beat with the
+/// robot's envelope and horizons.
+fn oracle_pass(s: &Scenario, zod: &ZoneOfDanger, m: &ThreatModel, req: &Request, t: f64) -> bool {
+    !s.users.iter().any(|u| {
+        let Some((x, v)) = in_scene(u, t) else { return false };
+        let a = u.accel(t).map(|a| (a * v.signum(), 0.0));
+        let w = zod.worst_case_timing(x, 0.0, Some(v), 0.0, a, threat_class(u.kind), m);
+        let dir = if zod.contains(x) {
+            Some(v.signum()).filter(|_| v.abs() > STOPPED_MPS)
+        } else if x < zod.start_m {
+            Some(1.0)
+        } else {
+            Some(-1.0)
+        };
+        req.directions.includes(dir) && w.t_enter_s.is_some_and(|te| te <= req.horizon_s)
+    })
+}
+
 pub(super) struct World<'a> {
     s: &'a Scenario,
     cfg: &'a CampaignConfig,
@@ -77,6 +131,10 @@ pub(super) struct World<'a> {
     first_info: Vec<Option<f64>>,
     max_gap_s: Vec<f64>,
     outliers: u32,
+    /// CAM values drawn outside their stated confidence, and those of them from the heavy tail.
+    cam_outliers: u32,
+    cam_tail: u32,
+    sensors: Vec<v2x::cpm::SensorDescription>,
 }
 
 impl<'a> World<'a> {
@@ -97,6 +155,9 @@ impl<'a> World<'a> {
             first_info: vec![None; n],
             max_gap_s: vec![0.0; n],
             outliers: 0,
+            cam_outliers: 0,
+            cam_tail: 0,
+            sensors: crate::pole::pole_sensors(cfg.pole.camera_range_m),
         }
     }
 
@@ -112,6 +173,19 @@ impl<'a> World<'a> {
         }
     }
 
+    /// A CAM value's error: Gaussian with σ = the stated 95 % confidence / 1.96, or — at the
+    /// tail rate — 3× wider; one outside the stated confidence is counted (beyond it).
+    fn cam_error(&mut self, conf95: f64) -> f64 {
+        let sd = conf95 / 1.96;
+        let tail = self.noise.chance(self.cfg.v2x.error_tail_rate);
+        let e = if tail { 3.0 } else { 1.0 } * sd * self.noise.normal();
+        if e.abs() > conf95 {
+            self.cam_outliers += 1;
+            self.cam_tail += u32::from(tail);
+        }
+        e
+    }
+
     pub(super) fn cam_of(
         &mut self,
         u: &RoadUser,
@@ -121,8 +195,9 @@ impl<'a> World<'a> {
         let Some((x, v)) = in_scene(u, t) else { return Ok(None) };
         let cfg = self.cfg;
         let pc = cfg.v2x.position_confidence_m;
-        let (lat, lon) = self.frame.to_wgs84(x + 0.999 * pc * self.noise.signed(), ROAD_NORTH_M);
-        let speed = (v.abs() + 0.999 * cfg.v2x.speed_confidence_mps * self.noise.signed()).max(0.0);
+        let (ex, es) = (self.cam_error(pc), self.cam_error(cfg.v2x.speed_confidence_mps));
+        let (lat, lon) = self.frame.to_wgs84(x + ex, ROAD_NORTH_M);
+        let speed = (v.abs() + es).max(0.0);
         let mut position = GeoPosition::new(lat, lon);
         (position.semi_major_m, position.semi_minor_m) = (pc, pc);
         let c = Cam {
@@ -191,7 +266,7 @@ impl<'a> World<'a> {
                 class_confidence_pct: 80,
             });
         }
-        let c = pole_cpm(self.pole_src.station_id, self.pole_src.position, now_sys, &objects);
+        let c = pole_cpm(self.pole_src.station_id, self.pole_src.position, now_sys, &objects, &self.sensors);
         Ok(cpm::encode_cpm(&c, CpmEncoding::Conformant)?)
     }
 
@@ -209,6 +284,38 @@ impl<'a> World<'a> {
     }
 }
 
+/// What the scenario's traffic does beyond the robot's envelope (named as `by_excursion`
+/// reports them); the messages' excursions are added when the run has drawn them.
+fn traffic_excursions(s: &Scenario, m: &ThreatModel) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    let mut add = |k: &str| {
+        if !out.iter().any(|o| o == k) {
+            out.push(k.to_string())
+        }
+    };
+    for u in &s.users {
+        let b = m.bounds(threat_class(u.kind));
+        let cap = m.max_speed_mps.min(b.max_speed_mps);
+        let mut top = u.speed_mps;
+        if let Motion::Accelerate { accel_mps2, top_speed_mps, power_w_per_kg, .. } = u.motion {
+            top = top.max(top_speed_mps.min(SCENE_HALF_LENGTH_M));
+            if accel_mps2 > b.max_accel_mps2 + 1e-9 {
+                add(&format!("{}_accel_beyond_bound", threat_class(u.kind).name()));
+            }
+            if power_w_per_kg.is_some_and(|p| p > b.max_specific_power_w_per_kg + 1e-9) {
+                add(&format!("{}_power_beyond_bound", threat_class(u.kind).name()));
+            }
+            // The truth switches its acceleration on at once: an infinite jerk.
+            add("acceleration_onset");
+        }
+        if u.speed_mps > cap + 1e-9 {
+            add("speeder_beyond_cap");
+        }
+        let _ = top;
+    }
+    out
+}
+
 /// Runs one scenario; `log` receives the moderator's log lines when given.
 pub fn run_scenario(
     s: &Scenario,
@@ -219,12 +326,14 @@ pub fn run_scenario(
     let mut bot = VirtualRobot::new(robot, Framing::Uper)?;
     let mut w = World::new(s, cfg);
     let zod_half = cfg.scenario.zod_length_m / 2.0;
+    let zod = ZoneOfDanger::around(0.0, cfg.scenario.zod_length_m);
     let d = cfg.scenario.duration_s;
-    let tau_th = robot.decision.tau_th_s;
+    let manoeuvres = robot.manoeuvres().map_err(|e| anyhow!("campaign map: {e}"))?;
+    let threat_model = robot.fusion_params().threat;
     let stale_s = robot.decision.stale_after_s;
     let max_age = robot.fusion.permanence_s;
     let cycle_s = robot.decision.cycle_ms as f64 / 1000.0;
-    let horizon = cfg.scenario.tau_cross_s.max(tau_th + cfg.scenario.false_stop_margin_s);
+    let horizon = robot.longest_horizon_s() + cfg.scenario.false_stop_margin_s;
     let intervals: Vec<Vec<[f64; 2]>> = s.users.iter().map(|u| zone_intervals(u, zod_half, d + horizon)).collect();
     let mut r = ScenarioResult {
         index: s.index,
@@ -232,6 +341,7 @@ pub fn run_scenario(
         cpm_loss: s.cpm_loss,
         penetration: s.penetration,
         road_users: s.users.len(),
+        excursions: traffic_excursions(s, &threat_model),
         ..Default::default()
     };
     let mut next_cpm = 0.0;
@@ -240,6 +350,8 @@ pub fn run_scenario(
     let (mut next_cycle, mut next_merge) = (cycle_s, 0.0);
     let mut stop_since: Option<f64> = None;
     let mut stop_starts: Vec<[f64; 2]> = Vec::new();
+    // The last request's true conflict area: what a STOP is judged against once it lapsed.
+    let mut last_area = manoeuvres.area(None);
     let steps = (d / STEP_S).round() as u64;
     for step in 0..=steps {
         let t = step as f64 * STEP_S;
@@ -283,25 +395,39 @@ pub fn run_scenario(
         // reached the robot (what the robot must know about).
         for (i, u) in s.users.iter().enumerate() {
             if let Some((x, _)) = in_scene(u, t) {
-                if x.abs() <= zod_half + 30.0 * cfg.scenario.tau_cross_s {
+                if x.abs() <= zod_half + 30.0 * robot.longest_horizon_s() {
                     let since = w.last_info[i].map_or(t - u.appears_s.max(0.0), |l| t - l);
                     w.max_gap_s[i] = w.max_gap_s[i].max(since);
                 }
             }
         }
-        if s.merge_active(t).is_some() && t + 1e-9 >= next_merge {
-            next_merge = t + 0.1;
-            bot.merge_signal(t);
+        let request = s.request_at(t);
+        if let Some((_, kind)) = request {
+            if t + 1e-9 >= next_merge {
+                next_merge = t + 0.1;
+                bot.merge_signal_for(t, kind.filter(|k| k.stated).map(|k| k.manoeuvre));
+            }
         }
         if t + 1e-9 >= next_cycle {
             next_cycle += cycle_s;
             let c = bot.cycle(t);
             let stop = c.outcome.state == State::Danger;
+            // The oracle is asked what the robot was: the same horizon (the stated manoeuvre,
+            // or the most demanding, and where the robot stands) in the same directions.
+            let oracle = c.line.horizon.map(|h| {
+                let area = manoeuvres.area(h.manoeuvre);
+                oracle_pass(s, &zod, &threat_model, &Request { horizon_s: h.total_s(), directions: area.directions }, t)
+            });
             if let Some(l) = log.as_deref_mut() {
                 l.push(c.line.clone());
             }
             bot.end_cycle();
-            score_cycle(&mut r, s, &intervals, t, cycle_s, stop, cfg, tau_th);
+            // Scored against what the road user truly does (its manoeuvre's area).
+            let area = request.map(|(start, k)| (start, manoeuvres.area(k.map(|k| k.manoeuvre))));
+            if let Some((_, a)) = area {
+                last_area = a;
+            }
+            score_cycle(&mut r, s, &intervals, t, cycle_s, stop, oracle, cfg, area, &last_area);
             match (stop, stop_since) {
                 (true, None) => stop_since = Some(t),
                 (false, Some(a)) => {
@@ -316,7 +442,7 @@ pub fn run_scenario(
         stop_starts.push([a, f64::INFINITY]);
     }
     r.warning_margins_s = warning_margins_s(s, &intervals, &stop_starts, d);
-    beyond_reasons(&mut r, s, &w, &intervals, cfg, stale_s, max_age);
+    beyond_reasons(&mut r, s, &w, &intervals, cfg, robot, stale_s, max_age);
     Ok(r)
 }
 
@@ -337,6 +463,8 @@ pub(super) fn warning_margins_s(
         .collect()
 }
 
+/// One decision cycle scored. `request`: the merge request active now (its start and true
+/// conflict area); `last_area`: the last request's (what a STOP after it is judged against).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn score_cycle(
     r: &mut ScenarioResult,
@@ -345,46 +473,70 @@ pub(super) fn score_cycle(
     t: f64,
     dt: f64,
     stop: bool,
+    oracle_pass: Option<bool>,
     cfg: &CampaignConfig,
-    tau_th: f64,
+    request: Option<(f64, ConflictArea)>,
+    last_area: &ConflictArea,
 ) {
     if stop {
         r.stop_s += dt;
-        if !threat(intervals.iter().flatten(), t, tau_th + cfg.scenario.false_stop_margin_s) {
+        if !area_threat(s, intervals, last_area, t, cfg.scenario.false_stop_margin_s) {
             r.false_stop_s += dt;
         }
     }
     // A request counts from the robot's first decision cycle on it.
-    let Some(start) = s.merge_active(t) else { return };
+    let Some((start, area)) = request else { return };
     if t < start + dt - 1e-9 {
         return;
     }
     r.request_s += dt;
-    let danger = threat(intervals.iter().flatten(), t, cfg.scenario.tau_cross_s);
+    r.request_cycles += 1;
+    let danger = area_threat(s, intervals, &area, t, 0.0);
     if stop {
         r.stop_during_request_s += dt;
     } else if danger {
         r.unsafe_pass_s += dt;
+        r.unsafe_cycles += 1;
     }
     if !danger {
         r.safe_request_s += dt;
         if !stop {
             r.pass_on_safe_request_s += dt;
         }
+        if oracle_pass == Some(true) {
+            r.oracle_pass_on_safe_request_s += dt;
+        }
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(super) fn beyond_reasons(
     r: &mut ScenarioResult,
     s: &Scenario,
     w: &World<'_>,
     intervals: &[Vec<[f64; 2]>],
     cfg: &CampaignConfig,
+    robot: &RobotConfig,
     stale_s: f64,
     max_age_s: f64,
 ) {
+    let tau_cross_s = robot.longest_horizon_s();
     if w.outliers > 0 {
         r.beyond.push(format!("{} CPM values outside their stated confidence", w.outliers));
+        r.excursions.push("pole_outlier".into());
+    }
+    if w.cam_outliers > 0 {
+        r.beyond.push(format!("{} CAM values outside their stated confidence", w.cam_outliers));
+        r.excursions.push("cam_error_beyond_confidence".into());
+    }
+    if w.cam_tail > 0 {
+        r.excursions.push("cam_heavy_tail".into());
+    }
+    // Traffic beyond the envelope is beyond what the robot states it holds, as a value beyond
+    // its confidence is (the infinite jerk of the truth's acceleration onset excepted: the
+    // default traffic has it, and the robot must hold it).
+    for e in r.excursions.clone().iter().filter(|e| e.ends_with("_beyond_bound") || e.ends_with("_beyond_cap")) {
+        r.beyond.push(format!("traffic beyond the robot's envelope: {e}"));
     }
     if s.cpm_latency_s > stale_s {
         r.beyond.push(format!("CPM latency {:.2} s beyond the stale limit {stale_s} s", s.cpm_latency_s));
@@ -420,16 +572,16 @@ pub(super) fn beyond_reasons(
                 ));
             }
         }
-        // Perceivable in time: connected, or inside the camera range tau_cross before entering
-        // plus the CPM latency (what the robot knows is that old: the warning the camera's
-        // range physically allows is shorter by it).
+        // Perceivable in time: connected, or inside the camera range the longest horizon before
+        // entering plus the CPM latency (what the robot knows is that old: the warning the
+        // camera's range physically allows is shorter by it).
         for iv in &intervals[i] {
-            let t_seen = iv[0] - cfg.scenario.tau_cross_s - s.cpm_latency_s;
+            let t_seen = iv[0] - tau_cross_s - s.cpm_latency_s;
             let in_range = |t: f64| {
                 in_scene(u, t).is_some_and(|(x, _)| (x - cfg.pole.position_m).abs() <= cfg.pole.camera_range_m)
             };
             if u.cam_hz.is_none() && t_seen >= u.appears_s && !in_range(t_seen) {
-                r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {} s (+ the CPM latency) before", u.id, iv[0], cfg.scenario.tau_cross_s));
+                r.beyond.push(format!("road user {} entered the zone at {:.1} s, out of every sensor's reach {:.1} s (+ the CPM latency) before", u.id, iv[0], tau_cross_s));
             }
         }
     }

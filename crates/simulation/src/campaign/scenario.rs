@@ -11,6 +11,11 @@ pub struct Scenario {
     pub users: Vec<RoadUser>,
     /// Merge requests [start, end] (s).
     pub merges: Vec<[f64; 2]>,
+    /// Per merge request: the manoeuvre the road user makes, and whether the request states it
+    /// to the robot (else the robot takes the most demanding). Absent (older files): unstated,
+    /// and scored as the most demanding.
+    #[serde(default)]
+    pub manoeuvres: Vec<MergeKind>,
     pub penetration: f64,
     pub cam_loss: f64,
     pub cpm_loss: f64,
@@ -25,6 +30,13 @@ pub struct Scenario {
     /// When the pole's tracker gives a road user a new object id: (user id, t s).
     #[serde(default)]
     pub id_switches: Vec<(u16, f64)>,
+}
+
+/// What one merge request is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MergeKind {
+    pub manoeuvre: Manoeuvre,
+    pub stated: bool,
 }
 
 impl Scenario {
@@ -49,7 +61,12 @@ impl Scenario {
             } else {
                 Kind::Cyclist
             };
-            let speed = r.range(if kind == Kind::Cyclist { t.cyclist_speed_mps } else { t.speed_mps });
+            let speed = match kind {
+                Kind::Cyclist => r.range(t.cyclist_speed_mps),
+                Kind::Truck => r.range(t.truck_speed_mps),
+                _ if r.chance(t.p_speeder) => r.range(t.speeder_speed_mps),
+                _ => r.range(t.speed_mps),
+            };
             let direction = if r.chance(0.5) { 1.0 } else { -1.0 };
             // Where and when it is seen to be: `distance` from the robot at `at_s`. It has been
             // driving since it entered the scene at its far end (possibly before t = 0), so no
@@ -71,13 +88,21 @@ impl Scenario {
             } else if r.chance(t.p_accelerate) {
                 // Cruises to `distance`, then accelerates (from the moment it is seen); a
                 // cyclist within its own abilities.
-                let (accel, top) = if kind == Kind::Cyclist {
-                    (r.range([t.accel_mps2[0].min(t.cyclist_accel_mps2), t.cyclist_accel_mps2]), t.cyclist_speed_mps[1])
-                } else {
-                    (r.range(t.accel_mps2), t.speed_mps[1])
+                let (accel, top) = match kind {
+                    Kind::Cyclist => (
+                        r.range([t.accel_mps2[0].min(t.cyclist_accel_mps2), t.cyclist_accel_mps2]),
+                        t.cyclist_speed_mps[1],
+                    ),
+                    Kind::Truck => (r.range(t.truck_accel_mps2), t.truck_speed_mps[1]),
+                    Kind::Motorcycle => (r.range(t.motorcycle_accel_mps2), t.speed_mps[1]),
+                    Kind::Car => (r.range(t.accel_mps2), t.speed_mps[1]),
                 };
                 // Cars and trucks: power-limited at speed (a = P/v above P/a).
-                let power = matches!(kind, Kind::Car | Kind::Truck).then(|| r.range(t.specific_power_w_per_kg));
+                let power = match kind {
+                    Kind::Car => Some(r.range(t.specific_power_w_per_kg)),
+                    Kind::Truck => Some(r.range(t.truck_specific_power_w_per_kg)),
+                    _ => None,
+                };
                 Motion::Accelerate {
                     accel_mps2: accel,
                     top_speed_mps: top.max(speed),
@@ -108,6 +133,22 @@ impl Scenario {
             merges.push([start, (start + len).min(d)]);
         }
         merges.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        let manoeuvres = merges
+            .iter()
+            .map(|_| {
+                let w = cfg.merge.manoeuvre_weights;
+                let mut pick = r.unit() * w.iter().sum::<f64>();
+                let mut m = Manoeuvre::ALL[4];
+                for (k, wk) in w.iter().enumerate() {
+                    if pick < *wk {
+                        m = Manoeuvre::ALL[k];
+                        break;
+                    }
+                    pick -= wk;
+                }
+                MergeKind { manoeuvre: m, stated: r.chance(cfg.merge.p_stated) }
+            })
+            .collect();
         let mut occlusions = Vec::new();
         let mut id_switches = Vec::new();
         for u in &users {
@@ -127,6 +168,7 @@ impl Scenario {
             seed,
             users,
             merges,
+            manoeuvres,
             penetration,
             cam_loss: r.range(cfg.v2x.loss),
             cpm_loss: r.range(cfg.pole.loss),
@@ -153,5 +195,12 @@ impl Scenario {
 
     pub(super) fn merge_active(&self, t: f64) -> Option<f64> {
         self.merges.iter().find(|m| m[0] <= t && t <= m[1]).map(|m| m[0])
+    }
+
+    /// The merge request active at `t`: its start and what it is (None for an older file's
+    /// request: unstated, scored as the most demanding).
+    pub(super) fn request_at(&self, t: f64) -> Option<(f64, Option<MergeKind>)> {
+        let i = self.merges.iter().position(|m| m[0] <= t && t <= m[1])?;
+        Some((self.merges[i][0], self.manoeuvres.get(i).copied()))
     }
 }

@@ -15,7 +15,9 @@
 //! Measured per demand level: SUMO's surrogate-safety device (SSM: TTC, PET) on every merge
 //! (for the robot, every merge it let through on PASS), SUMO's collision detection, SUMO's
 //! waiting time of every side-road vehicle, throughput, interventions and STOP share while a
-//! merge was asked for, and the campaign's false STOP share against SUMO's trajectories.
+//! merge was asked for, and the campaign's false STOP share against SUMO's trajectories. A
+//! fifth run per seed is the clairvoyant gate ([`Gate::Clairvoyant`]): the merging user's wait
+//! no perception can beat, the figure the robot's wait is judged against.
 
 pub mod network;
 pub mod run;
@@ -64,6 +66,8 @@ pub struct GateFigures {
     pub wait_mean_s: Option<f64>,
     pub wait_p95_s: Option<f64>,
     pub side_throughput_veh_h: f64,
+    /// The side road's throughput over its demand (the route file's mean rate).
+    pub side_demand_served: Option<f64>,
     pub interventions_per_h: f64,
     pub stop_share: Option<f64>,
     pub false_stop_share: Option<f64>,
@@ -85,6 +89,8 @@ impl GateFigures {
             wait_p95_s: (!waits.is_empty())
                 .then(|| waits[((waits.len() as f64 * 0.95).ceil() as usize).clamp(1, waits.len()) - 1]),
             side_throughput_veh_h: runs.iter().map(|r| r.merges).sum::<u32>() as f64 / hours.max(1e-9),
+            side_demand_served: (sum(|r| r.side_demand) > 0.0)
+                .then(|| runs.iter().map(|r| r.merges).sum::<u32>() as f64 / sum(|r| r.side_demand)),
             interventions_per_h: runs.iter().map(|r| r.interventions).sum::<u32>() as f64 / hours.max(1e-9),
             stop_share: (request > 0.0).then(|| stop / request),
             false_stop_share: (stop > 0.0).then(|| false_stop / stop),
@@ -107,6 +113,8 @@ pub struct DemandRow {
     pub robot: GateFigures,
     pub baseline_no_robot: GateFigures,
     pub baseline_signal: GateFigures,
+    /// The clairvoyant gate ([`Gate::Clairvoyant`]): the wait no perception can beat.
+    pub baseline_clairvoyant: GateFigures,
     /// A gate that always shows PASS (the measurement's own check, not a baseline).
     pub never_stop: GateFigures,
 }
@@ -116,8 +124,9 @@ pub struct SumoReport {
     pub site: String,
     #[serde(flatten)]
     pub options: SumoOptions,
-    /// The robot's τ_th and zone length in these runs (the site's, or a what-if's).
-    pub tau_th_s: f64,
+    /// The robot's horizons (each manoeuvre's, in place and from standby) and zone length in
+    /// these runs (the site's, or a what-if's).
+    pub horizons: String,
     pub zod_length_m: f64,
     /// Main-road traffic ran this long before the side road's and the measurement began.
     pub warm_up_s: f64,
@@ -139,7 +148,7 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
     let mut specs = Vec::new();
     for &demand in &o.demands_veh_h {
         for seed in o.first_seed..o.first_seed + o.seeds {
-            for gate in [Gate::Robot, Gate::NoRobot, Gate::Signal, Gate::NeverStop] {
+            for gate in [Gate::Robot, Gate::NoRobot, Gate::Signal, Gate::NeverStop, Gate::Clairvoyant] {
                 specs.push(RunSpec {
                     gate,
                     demand_veh_h: demand,
@@ -190,6 +199,7 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
             robot: GateFigures::of(&pick(d, Gate::Robot)),
             baseline_no_robot: GateFigures::of(&pick(d, Gate::NoRobot)),
             baseline_signal: GateFigures::of(&pick(d, Gate::Signal)),
+            baseline_clairvoyant: GateFigures::of(&pick(d, Gate::Clairvoyant)),
             never_stop: GateFigures::of(&pick(d, Gate::NeverStop)),
         })
         .collect();
@@ -206,7 +216,7 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
     Ok(SumoReport {
         site: site_path.display().to_string(),
         options: o.clone(),
-        tau_th_s: cfg.decision.tau_th_s,
+        horizons: moderator::manoeuvre::describe(&cfg.manoeuvre, &cfg.placement()),
         zod_length_m: cfg.map.zod_length_m,
         warm_up_s: run::warm_up_s(&site),
         conflicts_on_pass: by_demand.iter().map(|r| r.robot.conflicts_on_pass).sum(),
@@ -229,18 +239,19 @@ pub fn run_dir(out: &Path, s: &RunSpec) -> PathBuf {
 pub fn markdown(r: &SumoReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
     let mut s = format!(
-        "Site `{}` (τ_th {} s, zone {} m): {} seed(s) from {} × {:.0} s per demand level after {:.0} s of warm-up, side road {:.0} veh/h ({:.0} % ignore the robot), {:.0} % connected, wall visibility {:.1} m.\n\n| main road (veh/h per direction) | gate | merges | conflicts (TTC < 1.5 s or PET < 1 s) | collisions | wait mean / p95 (s) | side throughput (veh/h) | interventions / h | STOP share of requests | false STOP share |\n|---|---|---|---|---|---|---|---|---|---|\n",
-        r.site, r.tau_th_s, r.zod_length_m, r.options.seeds, r.options.first_seed, r.options.duration_s, r.warm_up_s, r.options.side_veh_h, 100.0 * r.options.ignore_share, 100.0 * r.options.connected_share, r.options.visibility_m
+        "Site `{}` (horizons: {}; zone {} m): {} seed(s) from {} × {:.0} s per demand level after {:.0} s of warm-up, side road {:.0} veh/h ({:.0} % ignore the robot), {:.0} % connected, wall visibility {:.1} m.\n\n| main road (veh/h per direction) | gate | merges | conflicts (TTC < 1.5 s or PET < 1 s) | collisions | wait mean / p95 (s) | side throughput (veh/h) | served | interventions / h | STOP share of requests | false STOP share |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        r.site, r.horizons, r.zod_length_m, r.options.seeds, r.options.first_seed, r.options.duration_s, r.warm_up_s, r.options.side_veh_h, 100.0 * r.options.ignore_share, 100.0 * r.options.connected_share, r.options.visibility_m
     );
     for d in &r.by_demand {
         for (name, g) in [
             ("robot", &d.robot),
             ("no robot", &d.baseline_no_robot),
             ("fixed signal", &d.baseline_signal),
+            ("clairvoyant gate", &d.baseline_clairvoyant),
             ("always PASS (check)", &d.never_stop),
         ] {
             s.push_str(&format!(
-                "| {:.0} | {name} | {} | {} | {} | {} / {} | {:.0} | {:.1} | {} | {} |\n",
+                "| {:.0} | {name} | {} | {} | {} | {} / {} | {:.0} | {} | {:.1} | {} | {} |\n",
                 d.demand_veh_h,
                 g.merges,
                 g.conflicts_on_pass,
@@ -248,6 +259,7 @@ pub fn markdown(r: &SumoReport) -> String {
                 f(g.wait_mean_s),
                 f(g.wait_p95_s),
                 g.side_throughput_veh_h,
+                f(g.side_demand_served),
                 g.interventions_per_h,
                 f(g.stop_share),
                 f(g.false_stop_share)
@@ -272,10 +284,11 @@ pub fn plot(r: &SumoReport, path: &Path) -> anyhow::Result<()> {
         let panels = root.split_evenly((1, 2));
         let max_d = r.by_demand.iter().map(|d| d.demand_veh_h).fold(1.0, f64::max) * 1.05;
         type Pick = fn(&DemandRow) -> &GateFigures;
-        let series: [(&str, RGBColor, Pick); 3] = [
+        let series: [(&str, RGBColor, Pick); 4] = [
             ("robot", BLUE, |d| &d.robot),
             ("no robot", RED, |d| &d.baseline_no_robot),
             ("fixed signal", GREEN, |d| &d.baseline_signal),
+            ("clairvoyant gate", BLACK, |d| &d.baseline_clairvoyant),
         ];
         for (k, panel) in panels.iter().enumerate() {
             let value = |g: &GateFigures| {

@@ -37,6 +37,8 @@ pub fn warm_up_s(site: &Site) -> f64 {
 const REQUEST_ZONE_M: f64 = 15.0;
 /// Passenger car length in the route file's vehicle type (m).
 const CAR_LENGTH_M: f64 = 4.5;
+/// The route file's vehicle type's acceleration (m/s²): no SUMO car speeds up harder.
+const CAR_ACCEL_MPS2: f64 = 2.6;
 /// The pole: this far up the road from the gate, 6 m off the road on the robot's side.
 const POLE_ALONG_M: f64 = -20.0;
 const POLE_STATION: u32 = 1001;
@@ -64,6 +66,12 @@ pub enum Gate {
     /// beat but the proof that the measurement sees what an unsafe gate does (conflicts,
     /// collisions), as the chain bench reports a robot that never stops.
     NeverStop,
+    /// The clairvoyant gate: it knows every main-road vehicle's true state and what SUMO lets
+    /// it do (its own top speed on its lane, the type's acceleration), and shows PASS exactly
+    /// when none can enter the manoeuvre's conflict area (the zone, in the directions the
+    /// manoeuvre crosses) within the manoeuvre's clearing time: no walk, no gesture, no
+    /// latency. The wait no perception or prediction can beat with that gap.
+    Clairvoyant,
 }
 
 impl Gate {
@@ -73,6 +81,7 @@ impl Gate {
             Gate::NoRobot => "baseline_no_robot",
             Gate::Signal => "baseline_signal",
             Gate::NeverStop => "never_stop",
+            Gate::Clairvoyant => "baseline_clairvoyant",
         }
     }
 }
@@ -111,6 +120,8 @@ pub struct RunResult {
     pub interventions: u32,
     pub false_stop_s: f64,
     pub duration_s: f64,
+    /// Side-road vehicles the route file asks for in the measured time (its mean).
+    pub side_demand: f64,
 }
 
 /// The main road's truth for scoring: each vehicle's zone intervals [enter, leave) (s).
@@ -147,7 +158,7 @@ fn write_routes(path: &Path, spec: &RunSpec, warm_up_s: f64) -> anyhow::Result<(
     let p = |veh_h: f64| (veh_h / 3600.0).min(1.0);
     let text = format!(
         r#"<routes>
-  <vType id="car" vClass="passenger" length="{CAR_LENGTH_M}" accel="2.6" decel="4.5" emergencyDecel="9.0" sigma="0.5" speedFactor="normc(1,0.1,0.7,1.3)"/>
+  <vType id="car" vClass="passenger" length="{CAR_LENGTH_M}" accel="{CAR_ACCEL_MPS2}" decel="4.5" emergencyDecel="9.0" sigma="0.5" speedFactor="normc(1,0.1,0.7,1.3)"/>
   <route id="fw" edges="main_fw_in main_fw_out"/>
   <route id="bw" edges="main_bw_in main_bw_out"/>
   <route id="side_fw" edges="{SIDE_IN} main_fw_out"/>
@@ -250,6 +261,7 @@ pub fn run(cfg: &RobotConfig, site: &Site, spec: &RunSpec, dir: &Path) -> anyhow
         bail!("sumo exited with {status} in {}: {err}", dir.display());
     }
     score_outputs(dir, &mut result, spec.gate, &merged_on_pass)?;
+    result.side_demand = spec.side_veh_h * spec.duration_s / 3600.0;
     Ok(result)
 }
 
@@ -264,6 +276,7 @@ struct Loop<'a> {
     reports: HashMap<String, u32>,
     object_ids: HashMap<String, u16>,
     cpm_queue: std::collections::VecDeque<(f64, Vec<u8>)>,
+    sensors: Vec<v2x::cpm::SensorDescription>,
 }
 
 impl Loop<'_> {
@@ -324,7 +337,7 @@ impl Loop<'_> {
                 class_confidence_pct: 80,
             });
         }
-        let c = pole_cpm(self.pole_src.station_id, self.pole_src.position, now_sys, &objects);
+        let c = pole_cpm(self.pole_src.station_id, self.pole_src.position, now_sys, &objects, &self.sensors);
         Ok(cpm::encode_cpm(&c, CpmEncoding::Conformant)?)
     }
 
@@ -371,6 +384,7 @@ fn signal_state(site: &Site, gate: Gate, robot_stop: bool, front_ignores: bool, 
     let (main, side) = match gate {
         Gate::Robot if front_ignores => ('G', 'g'),
         Gate::Robot => ('G', if robot_stop { 'r' } else { 'G' }),
+        Gate::Clairvoyant => ('G', if robot_stop { 'r' } else { 'G' }),
         Gate::NoRobot => ('G', 'g'),
         Gate::NeverStop => ('G', 'G'),
         Gate::Signal => {
@@ -421,6 +435,12 @@ fn drive(
         (e - je / d * 6.0, n - jn / d * 6.0)
     };
     let (plat, plon) = frame.to_wgs84(pe, pn);
+    // The road's direction at the pole, counter-clockwise from East.
+    let road_deg = {
+        let (e0, n0) = road.point_at(gate_s + POLE_ALONG_M - 1.0);
+        let (e1, n1) = road.point_at(gate_s + POLE_ALONG_M + 1.0);
+        (n1 - n0).atan2(e1 - e0).to_degrees()
+    };
     let mut lp = Loop {
         site,
         frame,
@@ -432,6 +452,7 @@ fn drive(
         reports: HashMap::new(),
         object_ids: HashMap::new(),
         cpm_queue: Default::default(),
+        sensors: crate::pole::pole_sensors_along(CampaignConfig::default().pole.camera_range_m, road_deg),
     };
     let mut bot = VirtualRobot::new(cfg, Framing::Uper)?;
     let mut log = match (spec.log && spec.gate == Gate::Robot).then(|| dir.join("moderator.jsonl")) {
@@ -440,9 +461,22 @@ fn drive(
     };
     let zod_half = cfg.map.zod_length_m / 2.0;
     let (zod_a, zod_b) = (gate_s - zod_half, gate_s + zod_half);
-    let tau_th = cfg.decision.tau_th_s;
+    let manoeuvres = cfg.manoeuvres().map_err(|e| anyhow::anyhow!("{e}"))?;
+    // A side-road route joins the main road in one direction: into the near lane (its
+    // traffic's direction) it is the turn that crosses nothing else.
+    let manoeuvre_of = |id: &str| {
+        let joins = if id.starts_with("sidefw") { 1.0 } else { -1.0 };
+        let into_near = joins == manoeuvres.near_lane_direction();
+        use moderator::manoeuvre::{DrivingSide, Manoeuvre};
+        match (manoeuvres.section().driving_side, into_near) {
+            (DrivingSide::Right, true) | (DrivingSide::Left, false) => Manoeuvre::RightTurn,
+            _ => Manoeuvre::LeftTurn,
+        }
+    };
+    let mut last_area = manoeuvres.area(None);
     let mut truth = Truth::default();
-    let mut cycles: Vec<(f64, bool, bool)> = Vec::new();
+    let mut truth_fw = Truth::default();
+    let mut cycles: Vec<(f64, bool, bool, moderator::manoeuvre::ConflictArea)> = Vec::new();
     let mut r = RunResult { duration_s: spec.duration_s, ..Default::default() };
     let mut on_side: HashSet<String> = HashSet::new();
     let mut merged_on_pass: HashSet<String> = HashSet::new();
@@ -463,11 +497,15 @@ fn drive(
         for v in vehicles.iter().filter(|v| !is_side(&v.id)) {
             let (s, vs) = lp.along(v);
             let rear = s - vs.signum() * CAR_LENGTH_M;
-            truth.observe(&v.id, s.max(rear) >= zod_a && s.min(rear) <= zod_b, t);
+            let inside = s.max(rear) >= zod_a && s.min(rear) <= zod_b;
+            // Each direction's traffic apart: a manoeuvre crosses one or both.
+            if v.id.starts_with("fw") { &mut truth_fw } else { &mut truth }.observe(&v.id, inside, t);
         }
         let present: HashSet<&str> = vehicles.iter().map(|v| v.id.as_str()).collect();
-        for id in truth.open.keys().filter(|id| !present.contains(id.as_str())).cloned().collect::<Vec<_>>() {
-            truth.observe(&id, false, t);
+        for tr in [&mut truth, &mut truth_fw] {
+            for id in tr.open.keys().filter(|id| !present.contains(id.as_str())).cloned().collect::<Vec<_>>() {
+                tr.observe(&id, false, t);
+            }
         }
         // Side road: a vehicle that left the side road merged, on the gesture shown then.
         let mut requesting = false;
@@ -505,25 +543,31 @@ fn drive(
             let src = lp.pole_src;
             bot.deliver(t, MessageKind::Cpm, &b, &src)?;
         }
-        front_ignores = vehicles
-            .iter()
-            .filter(|v| v.road == SIDE_IN)
-            .max_by(|a, b| a.lane_pos_m.total_cmp(&b.lane_pos_m))
-            .is_some_and(|v| ignores(&v.id));
+        let head = vehicles.iter().filter(|v| v.road == SIDE_IN).max_by(|a, b| a.lane_pos_m.total_cmp(&b.lane_pos_m));
+        front_ignores = head.is_some_and(|v| ignores(&v.id));
+        // The head vehicle's manoeuvre: the robot is told it (the driver indicates, the
+        // robot's camera or ROS reads it).
+        let head_manoeuvre = head.map(|v| manoeuvre_of(&v.id));
         if requesting {
-            bot.merge_signal(t);
+            bot.merge_signal_for(t, head_manoeuvre);
+            last_area = manoeuvres.area(head_manoeuvre);
         }
         let c = bot.cycle(t);
         // PASS is the robot SAFE on a merge it was asked about; anything else (STOP, or no
         // gesture because nobody has asked yet) holds the side road at the line: a driver
         // behind the wall goes only on the robot's word.
         stop = !(c.line.merge && c.outcome.state == State::Safe);
+        if spec.gate == Gate::Clairvoyant {
+            stop = !(requesting
+                && head_manoeuvre
+                    .is_some_and(|m| clairvoyant_pass(&lp, &vehicles, &manoeuvres.area(Some(m)), zod_a, zod_b)));
+        }
         if let Some(w) = log.as_mut() {
             w.write(&c.line).context("writing the robot's log")?;
         }
         bot.end_cycle();
         let shown_stop = match spec.gate {
-            Gate::Robot => stop,
+            Gate::Robot | Gate::Clairvoyant => stop,
             Gate::NoRobot | Gate::NeverStop => false,
             Gate::Signal => state.chars().nth(site.side_links[0]) != Some('G'),
         };
@@ -537,20 +581,66 @@ fn drive(
             }
         }
         stop_before = shown_stop && requesting;
-        cycles.push((t, shown_stop, requesting));
+        cycles.push((t, shown_stop, requesting, last_area));
     }
     traci.close()?;
-    for id in truth.open.keys().cloned().collect::<Vec<_>>() {
-        truth.observe(&id, false, f64::INFINITY);
+    for tr in [&mut truth, &mut truth_fw] {
+        for id in tr.open.keys().cloned().collect::<Vec<_>>() {
+            tr.observe(&id, false, f64::INFINITY);
+        }
     }
     // False STOP as the campaign counts it: STOP (while a merge is asked for) with no true
-    // road user inside or entering within τ_th + 2 s.
+    // road user in the manoeuvre's directions inside or entering within its clearing time
+    // + 2 s.
     r.false_stop_s = cycles
         .iter()
-        .filter(|(t, s, req)| *s && *req && !crate::campaign::threat(&truth.intervals, *t, tau_th + 2.0))
+        .filter(|(t, s, req, area)| {
+            let within = |tr: &Truth| crate::campaign::threat(&tr.intervals, *t, area.clearing_s + 2.0);
+            let danger =
+                (area.directions.increasing && within(&truth_fw)) || (area.directions.decreasing && within(&truth));
+            *s && *req && !danger
+        })
         .count() as f64
         * STEP_S;
     Ok((r, merged_on_pass))
+}
+
+/// The clairvoyant gate's PASS: no main-road vehicle in the area's directions is inside the
+/// zone [zod_a, zod_b] (its body) or can reach it within the clearing time, speeding up at
+/// the vehicle type's acceleration up to its own top speed on its lane — which SUMO's
+/// vehicles never exceed, so it is the earliest they can come.
+fn clairvoyant_pass(
+    lp: &Loop<'_>,
+    vehicles: &[VehicleState],
+    area: &moderator::manoeuvre::ConflictArea,
+    zod_a: f64,
+    zod_b: f64,
+) -> bool {
+    !vehicles.iter().filter(|v| !is_side(&v.id) && v.road != SIDE_IN).any(|v| {
+        let (s, vs) = lp.along(v);
+        let dir = if v.id.starts_with("fw") { 1.0 } else { -1.0 };
+        if !area.directions.includes(Some(dir)) {
+            return false;
+        }
+        let rear = s - dir * CAR_LENGTH_M;
+        if s.max(rear) >= zod_a && s.min(rear) <= zod_b {
+            return true;
+        }
+        // The front's distance to the zone's near edge; negative = past it, leaving.
+        let gap = if dir > 0.0 { zod_a - s } else { s - zod_b };
+        if gap < 0.0 {
+            return false;
+        }
+        let (v0, top) = (vs.abs(), v.allowed_speed_mps.max(vs.abs()));
+        let t_top = (top - v0) / CAR_ACCEL_MPS2;
+        let d_top = v0 * t_top + 0.5 * CAR_ACCEL_MPS2 * t_top * t_top;
+        let t = if gap <= d_top {
+            (-v0 + (v0 * v0 + 2.0 * CAR_ACCEL_MPS2 * gap).sqrt()) / CAR_ACCEL_MPS2
+        } else {
+            t_top + (gap - d_top) / top.max(1e-9)
+        };
+        t <= area.clearing_s
+    })
 }
 
 /// Reads SUMO's outputs of the run in `dir`: waiting times, collisions, SSM conflicts.

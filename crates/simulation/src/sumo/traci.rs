@@ -25,12 +25,15 @@ const VAR_POSITION: u8 = 0x42;
 const VAR_ANGLE: u8 = 0x43;
 const VAR_ROAD_ID: u8 = 0x50;
 const VAR_LANEPOSITION: u8 = 0x56;
+/// The speed the vehicle wants on its lane: the lane's limit × its speed factor (SUMO's
+/// `vehicle.getAllowedSpeed`).
+const VAR_ALLOWED_SPEED: u8 = 0xb7;
 const TL_RED_YELLOW_GREEN_STATE: u8 = 0x20;
 const TYPE_POSITION2D: u8 = 0x01;
 const TYPE_DOUBLE: u8 = 0x0B;
 const TYPE_STRING: u8 = 0x0C;
 /// What the loop reads of every vehicle each step.
-const VARS: [u8; 5] = [VAR_POSITION, VAR_SPEED, VAR_ANGLE, VAR_ROAD_ID, VAR_LANEPOSITION];
+const VARS: [u8; 6] = [VAR_POSITION, VAR_SPEED, VAR_ANGLE, VAR_ROAD_ID, VAR_LANEPOSITION, VAR_ALLOWED_SPEED];
 const RTYPE_OK: u8 = 0x00;
 
 /// What the loop reads of one vehicle each step.
@@ -44,6 +47,8 @@ pub struct VehicleState {
     pub angle_deg: f64,
     pub road: String,
     pub lane_pos_m: f64,
+    /// The fastest it will go here: its lane's limit × its own speed factor.
+    pub allowed_speed_mps: f64,
 }
 
 pub struct Traci {
@@ -164,6 +169,7 @@ impl Traci {
                     angle_deg: 0.0,
                     road: String::new(),
                     lane_pos_m: 0.0,
+                    allowed_speed_mps: f64::INFINITY,
                 };
                 for _ in 0..vars {
                     let var = r.u8()?;
@@ -181,6 +187,7 @@ impl Traci {
                             match var {
                                 VAR_SPEED => v.speed_mps = x,
                                 VAR_ANGLE => v.angle_deg = x,
+                                VAR_ALLOWED_SPEED => v.allowed_speed_mps = x,
                                 _ => v.lane_pos_m = x,
                             }
                         }
