@@ -136,7 +136,9 @@ fn moderator_live_page_follows_a_merge_signal_and_the_fail_safe() {
                     station_id: 1001,
                     reference_time: v2x::TimestampIts::from_system_time(std::time::SystemTime::now()),
                     reference_position: src.position,
-                    sensors: vec![],
+                    // The pole states it perceives 400 m each way along the (east-west) road:
+                    // the empty road is known to be empty.
+                    sensors: moderator::projection::Projector::along_road_sensors(400.0, 0.0),
                     objects: vec![],
                     total_objects: 0,
                     segment: None,

@@ -73,7 +73,13 @@ accuracy = _accuracy_bench()
 REPO = drive_by.REPO
 POLECAM = os.path.join(REPO, "target", "release", "polecam")
 MODERATOR = os.path.join(REPO, "target", "release", "moderator")
+# The scoring horizon and the oracle's worst case come from the robot itself
+# (`moderator check --envelope-json`, read once the robot's config is written): the chain's
+# merge requests state no manoeuvre, so the robot takes the most demanding one, and so does the
+# scoring (unsafe = a vehicle enters within its clearing time after a PASS) and the oracle (the
+# robot's own horizon in place, its car envelope and cap). These are the values until then.
 TAU_S = 5.0
+ORACLE_HORIZON_S = 5.0
 FALSE_STOP_MARGIN_S = 2.0
 # The zone, along the road (north), behind the camera that looks north; 50 m long.
 ZONE_CENTRE_M = -60.0
@@ -172,6 +178,7 @@ def run_scene(i, a, sprites, rng):
             os.remove(p)
     robot_cfg = os.path.join(d, "chain.robot.toml")
     open(robot_cfg, "w").write(robot_toml(meta, obu_port, merge_port, log_path))
+    load_envelope(robot_cfg)
     pole_cfg = os.path.join(d, "chain.pole.toml")
     # The accuracy bench's config, played in real time with the product's one-frame queue
     # (drop-oldest: a late frame is worth less than the next one).
@@ -267,11 +274,29 @@ def zone_intervals(veh, until_s):
     return out
 
 
-# The oracle's worst case: the moderator's defaults (configs/robot.toml [fusion]:
-# max_accel_mps2, max_specific_power_w_per_kg, speed_limit_factor), re-derived here.
+# The oracle's worst case: the robot's effective car envelope (read by load_envelope).
 ORACLE_ACCEL_MPS2 = 3.0
 ORACLE_POWER_W_PER_KG = 40.0
 ORACLE_CAP_MPS = SPEED_LIMIT_KMH / 3.6 * 1.5
+
+
+def load_envelope(robot_cfg):
+    """The robot's effective envelope and horizons, from the robot itself."""
+    global TAU_S, ORACLE_HORIZON_S, FALSE_STOP_MARGIN_S, ORACLE_ACCEL_MPS2, ORACLE_POWER_W_PER_KG, ORACLE_CAP_MPS
+    out = subprocess.run([MODERATOR, "check", "--config", robot_cfg, "--envelope-json"], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"moderator check --envelope-json {robot_cfg}: {out.stderr.strip()}")
+    e = json.loads(out.stdout.strip().splitlines()[-1])
+    unknown = e["manoeuvres"]["unknown"]
+    car = e["classes"]["car"]
+    inf = lambda v: math.inf if v == "inf" else float(v)
+    TAU_S = unknown["clearing_s"]
+    ORACLE_HORIZON_S = unknown["horizon_in_place_s"]
+    FALSE_STOP_MARGIN_S = e["false_stop_margin_s"]
+    ORACLE_ACCEL_MPS2 = car["max_accel_mps2"]
+    ORACLE_POWER_W_PER_KG = inf(car["max_specific_power_w_per_kg"])
+    ORACLE_CAP_MPS = min(e["speed_cap_mps"], inf(car["max_speed_mps"]))
+    return e
 
 
 def earliest_entry_s(gap_m, v_mps):
@@ -302,9 +327,9 @@ def oracle_stop(vehicles, t):
         near, far = y - veh["length"] / 2, y + veh["length"] / 2
         if near <= hi and far >= lo:
             return True
-        if v < 0 and near > hi and earliest_entry_s(near - hi, -v) <= TAU_S:
+        if v < 0 and near > hi and earliest_entry_s(near - hi, -v) <= ORACLE_HORIZON_S:
             return True
-        if v > 0 and far < lo and earliest_entry_s(lo - far, v) <= TAU_S:
+        if v > 0 and far < lo and earliest_entry_s(lo - far, v) <= ORACLE_HORIZON_S:
             return True
     return False
 

@@ -181,6 +181,13 @@ pub struct FusionSection {
     /// The robot's own track of each pole object: the white-noise jerk's standard deviation
     /// of its constant-acceleration model (m/s³).
     pub track_jerk_sd_mps3: f64,
+    /// Where the speed cap learned from the site's measured speeds is kept across restarts
+    /// (JSON; relative to this file); absent = not learned, the limit × factor throughout.
+    pub speed_cap_state: Option<String>,
+    /// The percentile of a lane's measured speeds that becomes its cap, once it has seen
+    /// `cap_min_samples` speeds (one per road user and second); never below the limit.
+    pub cap_percentile: f64,
+    pub cap_min_samples: u64,
     /// Each approach is open at the far edge of what the poles' CPMs state they perceive
     /// (TS 103 324 sensor information): a road user may be just beyond it at the cap. Off
     /// only to replicate the seed paper's robot, which took no object for no road user.
@@ -199,6 +206,9 @@ impl Default for FusionSection {
             max_decel_mps2: 10.0,
             permanence_s: 6.0,
             track_jerk_sd_mps3: 1.0,
+            speed_cap_state: None,
+            cap_percentile: 99.9,
+            cap_min_samples: 2000,
             open_ends: true,
         }
     }
@@ -318,7 +328,7 @@ impl EnvelopeSection {
                     let ok = if k == "max_accel_mps2" { v >= 0.0 && v.is_finite() } else { v > 0.0 };
                     out.require(
                         ok,
-                        &format!("envelope.{}.{k}", c.name()),
+                        format!("envelope.{}.{k}", c.name()),
                         v,
                         "must be positive (inf = no bound; an acceleration may be 0)",
                     );
@@ -492,6 +502,12 @@ impl FusionSection {
             "must be at least 1 (the cap is never below the limit)",
         );
         out.require(
+            self.cap_percentile > 50.0 && self.cap_percentile <= 100.0,
+            "fusion.cap_percentile",
+            self.cap_percentile,
+            "must be within (50, 100]",
+        );
+        out.require(
             self.permanence_s >= self.max_age_s,
             "fusion.permanence_s",
             self.permanence_s,
@@ -499,7 +515,16 @@ impl FusionSection {
         );
     }
 
-    /// The fastest vehicle the worst case allows (m/s).
+    pub fn speed_cap_params(&self) -> crate::speed_cap::SpeedCapParams {
+        crate::speed_cap::SpeedCapParams {
+            limit_mps: self.speed_limit_kmh / 3.6,
+            default_cap_mps: self.max_speed_mps(),
+            percentile: self.cap_percentile,
+            min_samples: self.cap_min_samples,
+        }
+    }
+
+    /// The fastest vehicle the worst case allows until the site has learned its own (m/s).
     pub fn max_speed_mps(&self) -> f64 {
         self.speed_limit_kmh / 3.6 * self.speed_limit_factor
     }
@@ -663,6 +688,7 @@ impl RobotConfig {
                 unknown_speed_mps: cap,
                 max_speed_mps: cap,
                 classes: self.envelope.classes(),
+                lane_cap_mps: None,
                 max_decel_mps2: f.max_decel_mps2,
             },
             // The prior of a track without a bounded speed spans the cap.

@@ -105,9 +105,12 @@ impl DecisionMachine {
         // Without a request (before the first, or after one lapsed) a STOP is judged for the
         // last request, and with none ever, for every direction at once.
         let req = self.last_request.unwrap_or(Request { horizon_s: 0.0, directions: Directions::BOTH });
+        // An approach open beyond what the poles perceive is a threat to a merge asked for
+        // now; once no one asks, it holds no STOP (the next request meets it again at once).
+        let counts = |o: &FusedObject| merge || !matches!(o.key, crate::world::ObjectKey::OpenEnd { .. });
         let threat = objects
             .iter()
-            .filter(|o| req.threatened_by(o))
+            .filter(|o| counts(o) && req.threatened_by(o))
             .min_by(|a, b| a.t_enter_s.unwrap_or(f64::MAX).total_cmp(&b.t_enter_s.unwrap_or(f64::MAX)));
         let stale_for = last_cpm.map(|t| now.saturating_duration_since(t));
         let stale = stale_for.is_none_or(|d| d > self.cfg.stale_after);
@@ -345,16 +348,41 @@ mod tests {
         let t0 = Instant::now();
         // A right turn joining the +x lane with a 4.8 s horizon: a −x car 3.5 s away is no
         // threat to it, a +x car 4.5 s away is; the same +x car is none for a 4 s horizon.
-        let right = Some(Request { horizon_s: 4.8, directions: Directions::only(1.0) });
+        let right_turn = Request { horizon_s: 4.8, directions: Directions::only(1.0) };
+        let right = Some(right_turn);
         let mut m = DecisionMachine::new(cfg());
         assert_eq!(m.step(t0, &[obj(60.0, -10.0)], right, Some(t0)).state, State::Safe);
         assert_eq!(m.step(t0, &[obj(-70.0, 10.0)], right, Some(t0)).decision, Decision::Stop);
         let mut m = DecisionMachine::new(cfg());
-        let short = Some(Request { horizon_s: 4.0, ..right.unwrap() });
+        let short = Some(Request { horizon_s: 4.0, ..right_turn });
         assert_eq!(m.step(t0, &[obj(-70.0, 10.0)], short, Some(t0)).state, State::Safe);
         // Unknown direction (stopped, or an unbounded speed): it counts for every request.
         let mut unknown = obj(-40.0, 10.0);
         unknown.conflict_direction = None;
         assert_eq!(m.step(t0, &[unknown], short, Some(t0)).decision, Decision::Stop);
+    }
+
+    #[test]
+    fn an_open_approach_holds_stop_only_while_a_merge_is_asked_for() {
+        let t0 = Instant::now();
+        let open = FusedObject {
+            key: ObjectKey::OpenEnd { direction: 1 },
+            x_m: -40.0,
+            v_mps: Some(20.0),
+            t_enter_s: Some(0.75),
+            t_exit_s: None,
+            inside: false,
+            hypothesis: true,
+            conflict_direction: Some(1.0),
+        };
+        let mut m = DecisionMachine::new(cfg());
+        let o = m.step(t0, std::slice::from_ref(&open), REQ, Some(t0));
+        assert_eq!(o.decision, Decision::Stop);
+        assert!(o.reason.contains("perceived only to x -40 m"), "{}", o.reason);
+        // The request lapses: the open approach alone releases after the hold-down.
+        let t = t0 + Duration::from_millis(100);
+        assert_eq!(m.step(t, std::slice::from_ref(&open), None, Some(t)).state, State::Danger);
+        let t = t0 + Duration::from_millis(700);
+        assert_eq!(m.step(t, std::slice::from_ref(&open), None, Some(t)).decision, Decision::Pass);
     }
 }

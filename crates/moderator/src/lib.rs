@@ -29,6 +29,7 @@ pub mod record;
 pub mod repeater;
 pub mod ros;
 pub mod runner;
+pub mod speed_cap;
 pub mod telemetry;
 pub mod track;
 pub mod world;

@@ -73,7 +73,7 @@ impl ManoeuvreSection {
             let v = self.clearing_s(m);
             out.require(
                 v > 0.0 && v <= 60.0,
-                &format!("manoeuvre.{}_s", m.name()),
+                format!("manoeuvre.{}_s", m.name()),
                 v,
                 "must be a clearing time in (0, 60] s",
             );

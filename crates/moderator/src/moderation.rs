@@ -23,6 +23,7 @@ use crate::manoeuvre::{Horizon, Manoeuvres, Placement};
 use crate::merge::MergeState;
 use crate::pose::{PoseSignal, PoseState};
 use crate::repeater::{DenmRepeater, RepeaterConfig};
+use crate::speed_cap::{CapSource, SpeedCap, SpeedCapState};
 use crate::telemetry::ModeratorStats;
 use crate::world::{Freshness, FusedObject, FusionParams, Projector, Refused, RoadState, World, ZoneOfDanger};
 
@@ -61,6 +62,10 @@ pub struct Moderation {
     merge: MergeState,
     manoeuvres: Manoeuvres,
     placement: Placement,
+    speed_cap: SpeedCap,
+    /// When the speed cap last sampled the road (once a second).
+    speed_cap_sampled: Option<Instant>,
+    speed_cap_sources: [CapSource; 2],
     pose: PoseState,
     path: Vec<v2x::cam::PathPoint>,
     fusion: FusionParams,
@@ -99,6 +104,9 @@ impl Moderation {
             })
         });
         stats.cpm_age_ms.store(u64::MAX, Ordering::Relaxed);
+        for a in stats.approach_needed_m.iter() {
+            a.store(u64::MAX, Ordering::Relaxed);
+        }
         let outcome = Outcome { state: State::Safe, decision: Decision::Hold, reason: String::new() };
         Ok(Self {
             station_id: cfg.station_id,
@@ -113,6 +121,9 @@ impl Moderation {
             merge,
             manoeuvres: cfg.manoeuvres().map_err(|e| anyhow::anyhow!("map.road: {e}"))?,
             placement: Placement::new(cfg.placement()),
+            speed_cap: SpeedCap::new(cfg.fusion.speed_cap_params(), SpeedCapState::default()),
+            speed_cap_sampled: None,
+            speed_cap_sources: [CapSource::Default; 2],
             pose: PoseState::new(
                 frame,
                 Duration::from_secs_f64(cfg.pose.stale_after_s),
@@ -156,6 +167,40 @@ impl Moderation {
 
     pub fn manoeuvres(&self) -> &Manoeuvres {
         &self.manoeuvres
+    }
+
+    /// What the site's speed cap has learned (the runner persists it).
+    pub fn speed_cap_state(&self) -> &SpeedCapState {
+        self.speed_cap.state()
+    }
+
+    /// Starts from what an earlier run learned (the runner loads it from
+    /// `fusion.speed_cap_state`).
+    pub fn load_speed_cap(&mut self, state: SpeedCapState) {
+        self.speed_cap.merge(&state);
+        self.apply_speed_cap();
+    }
+
+    /// The lanes' caps into the threat model; the log says when a lane's cap changes source.
+    fn apply_speed_cap(&mut self) {
+        let (a, b) = (self.speed_cap.cap(1.0), self.speed_cap.cap(-1.0));
+        for (i, (cap, src)) in [a, b].into_iter().enumerate() {
+            if src != self.speed_cap_sources[i] {
+                let dir = if i == 0 { 1.0 } else { -1.0 };
+                let lane = if i == 0 { "along" } else { "against" };
+                let n = self.speed_cap.samples(dir);
+                match src {
+                    CapSource::Measured => tracing::info!(
+                        "speed cap of the lane {lane} the road line: {cap:.1} m/s, learned from {n} measured speeds (never below the limit)"
+                    ),
+                    CapSource::Default => tracing::info!(
+                        "speed cap of the lane {lane} the road line: {cap:.1} m/s, the limit x factor ({n} measured speeds, too few to learn from)"
+                    ),
+                }
+                self.speed_cap_sources[i] = src;
+            }
+        }
+        self.fusion.threat.lane_cap_mps = Some([a.0, b.0]);
     }
 
     /// A V2X message that arrived at `now` (`now_sys` on the wall clock).
@@ -265,6 +310,13 @@ impl Moderation {
         let t_ms = unix_ms(now_sys);
         let since_s = now.saturating_duration_since(self.start).as_secs_f64();
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
+        // The site's speeds, one per road user and second, teach the cap.
+        if self.speed_cap_sampled.is_none_or(|t| now.saturating_duration_since(t) >= Duration::from_secs(1)) {
+            self.speed_cap_sampled = Some(now);
+            let cap = &mut self.speed_cap;
+            self.world.measured_speeds(now, self.fusion.max_age, |dir, v| cap.observe(dir, v));
+            self.apply_speed_cap();
+        }
         self.world.fuse(now, &self.fusion, &self.zod, &mut self.fused);
         let merging = self.merge.active(now, since_s);
         let (pose, pose_fallback) = self.pose.current(now);
@@ -285,6 +337,7 @@ impl Moderation {
         });
         let request = horizon.map(|h| Request { horizon_s: h.total_s(), directions: area.directions });
         let outcome = self.machine.step(now, &self.fused, request, self.world.last_cpm);
+        self.count_coverage(now);
         self.count(&outcome, merging, now);
         let c = &mut self.cycle;
         c.gesture = GestureCommand::from_decision(outcome.decision, &outcome.reason, t_ms);
@@ -319,6 +372,25 @@ impl Moderation {
     /// Forgets what the last cycle received (call after its log line is written).
     pub fn end_cycle(&mut self) {
         self.cycle.line.rx.clear();
+    }
+
+    /// What the poles perceive on each approach against what the longest horizon in place of a
+    /// manoeuvre crossing it needs at the lane's cap (health says when it is too little).
+    fn count_coverage(&self, now: Instant) {
+        let have = self.world.approach_coverage(now, &self.fusion, &self.zod);
+        for (i, dir) in [1.0, -1.0].into_iter().enumerate() {
+            let horizon = v2x::merge::Manoeuvre::ALL
+                .iter()
+                .map(|&m| self.manoeuvres.area(Some(m)))
+                .filter(|a| a.directions.includes(Some(dir)))
+                .map(|a| a.clearing_s + self.placement.gesture_s())
+                .fold(0.0, f64::max);
+            let lane = self.fusion.threat.for_direction(dir);
+            let need =
+                horizon * if lane.max_speed_mps.is_finite() { lane.max_speed_mps } else { lane.unknown_speed_mps };
+            self.stats.approach_perceived_m[i].store(have[i].perceived_m.max(0.0) as u64, Ordering::Relaxed);
+            self.stats.approach_needed_m[i].store(need.ceil() as u64, Ordering::Relaxed);
+        }
     }
 
     fn count_refused(&self, too_old: usize, future: usize) {

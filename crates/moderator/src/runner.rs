@@ -360,6 +360,24 @@ pub async fn run(
     let merge = MergeState::new(Duration::from_secs_f64(cfg.merge.hold_s), replay);
     let start = Instant::now();
     let mut moderation = Moderation::new(&cfg, merge, start, stats.clone())?;
+    // What the site has learned of its speeds: a bad file is named and learning starts afresh
+    // (the limit x factor meanwhile), the robot runs either way.
+    let speed_cap_path = cfg.fusion.speed_cap_state.as_ref().map(|p| cfg.resolve(p));
+    if let Some(p) = &speed_cap_path {
+        match crate::speed_cap::SpeedCap::load(p) {
+            Ok(state) => moderation.load_speed_cap(state),
+            Err(e) => tracing::warn!("fusion.speed_cap_state: {e:#}; learning afresh"),
+        }
+    }
+    let save_speed_cap = |m: &Moderation| {
+        if let Some(p) = &speed_cap_path {
+            let cap = crate::speed_cap::SpeedCap::new(cfg.fusion.speed_cap_params(), m.speed_cap_state().clone());
+            if let Err(e) = cap.save(p) {
+                tracing::warn!("fusion.speed_cap_state: {e:#}");
+            }
+        }
+    };
+    let mut speed_cap_saved = Instant::now();
     let (recording, recorder) = match RobotRecorder::open(&cfg, start)? {
         Some((f, r)) => (Some(f), Some(r)),
         None => (None, None),
@@ -376,6 +394,19 @@ pub async fn run(
         zod.end_m,
         crate::manoeuvre::describe(&cfg.manoeuvre, &cfg.placement())
     );
+
+    // A site whose poles, as [[map.poles]] lists them, see too little is told so at start.
+    if let (Ok(needs), Ok(Some(stated))) = (cfg.approach_needs(), cfg.stated_coverage()) {
+        for ((dir, need_m, horizon_s), have) in needs.iter().zip(stated.iter()) {
+            if have.perceived_m + 1e-6 < *need_m {
+                tracing::warn!(
+                    "the approach {} the zone: [[map.poles]] state {:.0} m beyond it, the horizon ({horizon_s:.1} s) and the envelope need {need_m:.0} m; every merge that crosses it will see STOP",
+                    if *dir > 0 { "before" } else { "after" },
+                    have.perceived_m
+                );
+            }
+        }
+    }
 
     // systemd: ready; keep-alives from the decision loop itself (a hung loop gets restarted).
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
@@ -451,9 +482,14 @@ pub async fn run(
                 }
                 io.carry_out(cycle, now_sys).await;
                 moderation.end_cycle();
+                if now.saturating_duration_since(speed_cap_saved) >= Duration::from_secs(60) {
+                    speed_cap_saved = now;
+                    save_speed_cap(&moderation);
+                }
             }
         }
     }
+    save_speed_cap(&moderation);
     if let Some(ros) = io.ros.take() {
         ros.close(Duration::from_secs(2)).await;
     }

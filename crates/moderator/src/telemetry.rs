@@ -42,6 +42,11 @@ pub struct ModeratorStats {
     pub rx_outside_area: AtomicU64,
     /// 1 while a configured pose feed is stale and CAMs carry the standby point.
     pub pose_fallback: AtomicU64,
+    /// Per approach (0: before the zone, 1: after it): how far the poles' CPMs state they
+    /// perceive beyond the zone, and how far the horizon and the envelope need (m; updated
+    /// every cycle, u64::MAX before the first).
+    pub approach_perceived_m: [AtomicU64; 2],
+    pub approach_needed_m: [AtomicU64; 2],
     /// The ROS link's counters (all zero without one).
     pub ros: Arc<RosStats>,
     /// The broker link's counters, once `[mqtt]` opened one.
@@ -146,6 +151,14 @@ fn health(stats: &ModeratorStats, stale_after: Duration) -> (bool, serde_json::V
     }
     if l(&stats.pose_fallback) == 1 {
         reasons.push("robot pose: no fresh pose, CAMs carry the standby point".to_string());
+    }
+    for (i, side) in ["before", "after"].iter().enumerate() {
+        let (have, need) = (l(&stats.approach_perceived_m[i]), l(&stats.approach_needed_m[i]));
+        if need != u64::MAX && have < need {
+            reasons.push(format!(
+                "the poles perceive {have} m beyond the zone on the approach {side} it; the horizon and the envelope need {need} m: merges that cross it see STOP"
+            ));
+        }
     }
     if l(&stats.gesture_errors) > 0 {
         reasons.push(format!("{} gesture commands failed", l(&stats.gesture_errors)));

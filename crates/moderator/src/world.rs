@@ -255,6 +255,20 @@ impl World {
         ]
     }
 
+    /// Every object measured within `max_age` whose speed is known to within
+    /// [`KNOWN_SPEED_CONF_MPS`] and is moving: (its direction, its speed). What the site's
+    /// speed cap is learned from.
+    pub fn measured_speeds(&self, now: Instant, max_age: Duration, mut f: impl FnMut(f64, f64)) {
+        for s in self.objects.values() {
+            if now.saturating_duration_since(s.measured) > max_age || s.v_conf_mps > KNOWN_SPEED_CONF_MPS {
+                continue;
+            }
+            if let Some(v) = s.v_mps.filter(|v| v.abs() > STOPPED_MPS) {
+                f(v.signum(), v.abs());
+            }
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.objects.len()
     }
@@ -423,11 +437,8 @@ impl World {
             // faster, and is not assumed slower).
             for a in self.approach_coverage(now, p, zod) {
                 let dir = f64::from(a.direction);
-                let cap = if p.threat.max_speed_mps.is_finite() {
-                    p.threat.max_speed_mps
-                } else {
-                    p.threat.unknown_speed_mps
-                };
+                let lane = p.threat.for_direction(dir);
+                let cap = if lane.max_speed_mps.is_finite() { lane.max_speed_mps } else { lane.unknown_speed_mps };
                 let x = if dir > 0.0 { zod.start_m - a.perceived_m } else { zod.end_m + a.perceived_m };
                 out.push(FusedObject {
                     key: ObjectKey::OpenEnd { direction: a.direction },

@@ -149,6 +149,10 @@ pub struct ThreatModel {
     pub max_speed_mps: f64,
     /// Per [`ThreatClass`], in its order (`Unknown` last).
     pub classes: [ClassBounds; 7],
+    /// The cap per lane, learned from the site's measured speeds ([`crate::speed_cap`]; index
+    /// 0: traffic along the road line, 1: against it), replacing `max_speed_mps` and
+    /// `unknown_speed_mps` for a road user approaching in that direction. None = not learned.
+    pub lane_cap_mps: Option<[f64; 2]>,
     /// The hardest any road user can brake (m/s²): how slowly one leaving the zone may leave.
     pub max_decel_mps2: f64,
 }
@@ -159,8 +163,21 @@ impl ThreatModel {
         unknown_speed_mps: 0.0,
         max_speed_mps: f64::INFINITY,
         classes: [ClassBounds::STILL; 7],
+        lane_cap_mps: None,
         max_decel_mps2: f64::INFINITY,
     };
+
+    /// The model for a road user approaching in `direction` (+1 along the road line): the
+    /// lane's learned cap, where there is one.
+    pub fn for_direction(&self, direction: f64) -> ThreatModel {
+        match self.lane_cap_mps {
+            Some(c) => {
+                let cap = c[usize::from(direction < 0.0)];
+                ThreatModel { max_speed_mps: cap, unknown_speed_mps: cap, ..*self }
+            }
+            None => *self,
+        }
+    }
 
     /// This model with class `c`'s bounds replaced.
     pub fn with(mut self, c: ThreatClass, b: ClassBounds) -> Self {
@@ -426,6 +443,7 @@ impl ZoneOfDanger {
     /// `accel` (along the road, with its 95 % half-width) is known, at the class's jerk. An object of unknown speed anywhere within reach may enter
     /// at `m.unknown_speed_mps` from either side; a stopped or receding one stays out (as in
     /// the constant-velocity rule). Exit times are the nominal constant-velocity ones.
+    #[allow(clippy::too_many_arguments)] // one road user's measured state, each value with its bound
     pub fn worst_case_timing(
         &self,
         x: f64,
@@ -441,6 +459,8 @@ impl ZoneOfDanger {
             return ZodTiming { t_enter_s: Some(0.0), t_exit_s: nominal.t_exit_s.filter(|_| self.contains(x)) };
         }
         let below = x < self.start_m;
+        let lane = m.for_direction(if below { 1.0 } else { -1.0 });
+        let m = &lane;
         let gap = if below { self.start_m - (x + x_conf) } else { (x - x_conf) - self.end_m };
         let Some(v) = v else {
             let unknown = m.unknown_speed_mps.min(m.max_speed(class));

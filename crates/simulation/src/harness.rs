@@ -68,6 +68,11 @@ impl VirtualRobot {
         &self.moderation
     }
 
+    /// Starts the robot from what a site has learned of its speeds (`fusion.speed_cap_state`).
+    pub fn load_speed_cap(&mut self, state: moderator::speed_cap::SpeedCapState) {
+        self.moderation.load_speed_cap(state);
+    }
+
     /// A message (UPER bytes) from `source` arriving at `t_s`: framed, decoded, delivered.
     pub fn deliver(&mut self, t_s: f64, kind: MessageKind, uper: &[u8], source: &GnSource) -> anyhow::Result<()> {
         let (now, now_sys) = self.clock(t_s);

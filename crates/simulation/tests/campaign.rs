@@ -1,6 +1,6 @@
 //! The safety campaign as CI runs it: 500 randomized scenarios in virtual time through the
-//! real decision cycle and codec; none of those within their stated confidence may see an
-//! unsafe PASS. (The 10,000-scenario run and its figures: bench/RESULTS.md.)
+//! real decision cycle and codec; none of those within their stated confidence, and none of
+//! those whose only excursion is an occlusion of a perceived road user, may see an unsafe PASS. (The 10,000-scenario run and its figures: bench/RESULTS.md.)
 
 use std::path::Path;
 
@@ -15,8 +15,11 @@ fn five_hundred_scenarios_without_an_unsafe_pass_within_confidence() {
     let r = campaign::report(&results, 1, 0.0, Some(dir.path())).unwrap();
     assert_eq!(r.scenarios, 500);
     assert_eq!(r.unsafe_pass_scenarios, 0, "unsafe PASS within confidence: {:?}", r.failing);
+    assert_eq!(r.unsafe_pass_scenarios_occlusion, 0, "unsafe PASS in occlusion: {:?}", r.failing);
+    // CAM errors are Gaussian inside their stated 95 % (5 % of the values outside put a
+    // connected scenario beyond confidence), so about one scenario in eighteen is within.
     assert!(
-        r.scenarios - r.scenarios_beyond >= 50,
+        r.scenarios - r.scenarios_beyond >= 20,
         "too few scenarios within confidence to mean anything: {}",
         r.scenarios - r.scenarios_beyond
     );
@@ -36,6 +39,9 @@ fn five_hundred_scenarios_without_an_unsafe_pass_within_confidence() {
         "p5_warning_margin_s",
         "false_stop_share",
         "availability",
+        "availability_oracle",
+        "unsafe_pass_per_million_requests",
+        "by_excursion",
         "runtime_s",
         "by_condition",
     ] {

@@ -11,10 +11,73 @@ use moderator::config::RobotConfig;
 pub struct Args {
     #[arg(long)]
     config: PathBuf,
+    /// Print only the robot's effective envelope and horizons as one JSON object (what an
+    /// independent oracle, bench/chain/run.py, reads instead of copying constants).
+    #[arg(long)]
+    envelope_json: bool,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if a.envelope_json {
+        return envelope_json(&a.config);
+    }
     check(&a.config)
+}
+
+/// The effective envelope: the cap, every class's bounds, every manoeuvre's clearing time,
+/// directions and horizon (in place and from standby), the decision's timing.
+fn envelope_json(config: &std::path::Path) -> anyhow::Result<()> {
+    let cfg = RobotConfig::load(config)?;
+    let m = cfg.manoeuvres().map_err(|e| anyhow!(e))?;
+    let fin = |v: f64| if v.is_finite() { serde_json::json!(v) } else { serde_json::json!("inf") };
+    let classes: serde_json::Map<String, serde_json::Value> = moderator::zone::ThreatClass::ALL
+        .iter()
+        .zip(cfg.envelope.classes().iter())
+        .map(|(c, b)| {
+            (
+                c.name().to_string(),
+                serde_json::json!({
+                    "max_accel_mps2": b.max_accel_mps2,
+                    "max_specific_power_w_per_kg": fin(b.max_specific_power_w_per_kg),
+                    "max_jerk_mps3": fin(b.max_jerk_mps3),
+                    "max_speed_mps": fin(b.max_speed_mps),
+                }),
+            )
+        })
+        .collect();
+    let d = &cfg.decision;
+    let manoeuvre = |a: moderator::manoeuvre::ConflictArea| {
+        let directions: Vec<i8> = [a.directions.increasing.then_some(1), a.directions.decreasing.then_some(-1)]
+            .into_iter()
+            .flatten()
+            .collect();
+        serde_json::json!({
+            "clearing_s": a.clearing_s,
+            "directions": directions,
+            "horizon_in_place_s": a.clearing_s + d.gesture_s,
+            "horizon_from_standby_s": a.clearing_s + d.gesture_s + d.standby_to_block_s,
+        })
+    };
+    let mut manoeuvres: serde_json::Map<String, serde_json::Value> = moderator::manoeuvre::Manoeuvre::ALL
+        .iter()
+        .map(|&k| (k.name().to_string(), manoeuvre(m.area(Some(k)))))
+        .collect();
+    manoeuvres.insert("unknown".into(), manoeuvre(m.area(None)));
+    println!(
+        "{}",
+        serde_json::json!({
+            "speed_cap_mps": cfg.fusion.max_speed_mps(),
+            "max_decel_mps2": cfg.fusion.max_decel_mps2,
+            "classes": classes,
+            "manoeuvres": manoeuvres,
+            "near_lane_direction": m.near_lane_direction(),
+            "standby_to_block_s": d.standby_to_block_s,
+            "gesture_s": d.gesture_s,
+            "stay_in_place_s": d.stay_in_place_s,
+            "false_stop_margin_s": 2.0,
+        })
+    );
+    Ok(())
 }
 
 fn fmt_bound(v: f64) -> String {

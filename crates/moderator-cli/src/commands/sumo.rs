@@ -46,6 +46,13 @@ pub struct Args {
     /// What-if for the site: run with this decision.standby_to_block_s instead of the site's.
     #[arg(long)]
     standby_to_block_s: Option<f64>,
+    /// Start every robot from this learned speed cap (a site's `fusion.speed_cap_state`, or a
+    /// file `--learn-speed-cap` wrote).
+    #[arg(long)]
+    speed_cap_state: Option<PathBuf>,
+    /// Write what the robot runs learned of the site's speeds (merged) to this file.
+    #[arg(long)]
+    learn_speed_cap: Option<PathBuf>,
     /// What-if for the site: run with this map.zod_length_m instead of the site's.
     #[arg(long)]
     zod_length_m: Option<f64>,
@@ -68,6 +75,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         log,
         standby_to_block_s,
         zod_length_m,
+        speed_cap_state,
+        learn_speed_cap,
     } = a;
     let mut cfg = moderator::config::RobotConfig::load(&site)?;
     for (flag, v, key) in [
@@ -113,9 +122,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         visibility_m,
         threads,
         log,
+        speed_cap_state: speed_cap_state.as_ref().map(|p| p.display().to_string()),
+        speed_cap: match &speed_cap_state {
+            Some(p) => Some(moderator::speed_cap::SpeedCap::load(p)?),
+            None => None,
+        },
     };
     let r = simulation::sumo::run_site(&cfg, &site, &o, &out)?;
     std::fs::write(out.join("sumo.json"), serde_json::to_string_pretty(&r)?)?;
+    if let Some(p) = &learn_speed_cap {
+        moderator::speed_cap::SpeedCap::new(cfg.fusion.speed_cap_params(), r.learned_speed_cap.clone()).save(p)?;
+    }
     std::fs::write(out.join("REPORT.md"), simulation::sumo::markdown(&r))?;
     simulation::sumo::plot(&r, &out.join("sumo.png"))?;
     if let Some(w) = &r.worst {

@@ -98,9 +98,9 @@ mod tests {
 
     #[test]
     fn a_blind_robot_is_caught_passing() {
-        // The scorer must be able to fail: a robot that never hears the pole (every CPM lost),
-        // has no stale limit and takes what no pole perceives for a free road lets a
-        // connected-less car through while a merge is requested.
+        // The scorer must be able to fail: a robot whose pole sees nothing (every object
+        // missed, the CPMs still coming) and that takes what no pole perceives for a free road
+        // lets a connected-less car through while a merge is requested.
         let mut cfg = CampaignConfig::default();
         cfg.pole.outlier_rate = 0.0;
         cfg.moderator.decision = Some(toml::from_str("stale_after_s = 100.0").unwrap());
@@ -123,9 +123,9 @@ mod tests {
             manoeuvres: vec![MergeKind { manoeuvre: Manoeuvre::LeftTurn, stated: true }],
             penetration: 0.0,
             cam_loss: 0.0,
-            cpm_loss: 1.0,
+            cpm_loss: 0.0,
             cpm_latency_s: 0.1,
-            camera_miss: 0.0,
+            camera_miss: 1.0,
             pole_silent_at_s: None,
             noise_seed: 3,
             occlusions: vec![],
@@ -134,8 +134,8 @@ mod tests {
         let robot = cfg.robot_config().unwrap();
         let r = run_scenario(&s, &cfg, &robot, None).unwrap();
         assert!(r.unsafe_pass_s > 1.0, "{r:?}");
-        // The real robot hearing the pole: the same scenario is safe.
-        let s = Scenario { cpm_loss: 0.0, ..s };
+        // The real robot with a pole that sees: the same scenario is safe.
+        let s = Scenario { camera_miss: 0.0, ..s };
         let cfg = CampaignConfig { moderator: Default::default(), ..cfg };
         let r = run_scenario(&s, &cfg, &cfg.robot_config().unwrap(), None).unwrap();
         assert_eq!(r.unsafe_pass_s, 0.0, "{r:?}");

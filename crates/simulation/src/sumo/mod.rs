@@ -51,6 +51,11 @@ pub struct SumoOptions {
     /// Write each robot run's decision log.
     #[serde(skip)]
     pub log: bool,
+    /// The site's learned speeds the robot starts from (`--speed-cap-state`): where it came
+    /// from, and its content.
+    pub speed_cap_state: Option<String>,
+    #[serde(skip)]
+    pub speed_cap: Option<moderator::speed_cap::SpeedCapState>,
 }
 
 /// One gate's figures at one demand level, over all seeds.
@@ -66,7 +71,8 @@ pub struct GateFigures {
     pub wait_mean_s: Option<f64>,
     pub wait_p95_s: Option<f64>,
     pub side_throughput_veh_h: f64,
-    /// The side road's throughput over its demand (the route file's mean rate).
+    /// The side road's demand served: merges over the side-road vehicles that entered it
+    /// (those still queued at the end count as not served).
     pub side_demand_served: Option<f64>,
     pub interventions_per_h: f64,
     pub stop_share: Option<f64>,
@@ -89,8 +95,8 @@ impl GateFigures {
             wait_p95_s: (!waits.is_empty())
                 .then(|| waits[((waits.len() as f64 * 0.95).ceil() as usize).clamp(1, waits.len()) - 1]),
             side_throughput_veh_h: runs.iter().map(|r| r.merges).sum::<u32>() as f64 / hours.max(1e-9),
-            side_demand_served: (sum(|r| r.side_demand) > 0.0)
-                .then(|| runs.iter().map(|r| r.merges).sum::<u32>() as f64 / sum(|r| r.side_demand)),
+            side_demand_served: (sum(|r| r.side_departed as f64) > 0.0)
+                .then(|| runs.iter().map(|r| r.merges).sum::<u32>() as f64 / sum(|r| r.side_departed as f64)),
             interventions_per_h: runs.iter().map(|r| r.interventions).sum::<u32>() as f64 / hours.max(1e-9),
             stop_share: (request > 0.0).then(|| stop / request),
             false_stop_share: (stop > 0.0).then(|| false_stop / stop),
@@ -139,6 +145,9 @@ pub struct SumoReport {
     /// Runs SUMO did not finish, with why (their figures are left out, the others kept).
     pub failed_runs: Vec<FailedRun>,
     pub runtime_s: f64,
+    /// What every robot run learned of the site's speeds, merged (`--learn-speed-cap` writes it).
+    #[serde(skip)]
+    pub learned_speed_cap: moderator::speed_cap::SpeedCapState,
 }
 
 /// Runs every demand level × seed × gate for the site `cfg` (read from `site`) in `out`.
@@ -158,6 +167,7 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
                     seed,
                     duration_s: o.duration_s,
                     log: o.log,
+                    speed_cap: o.speed_cap.clone(),
                 });
             }
         }
@@ -213,7 +223,14 @@ pub fn run_site(cfg: &RobotConfig, site_path: &Path, o: &SumoOptions, out: &Path
                 .then(p95(&a.1).total_cmp(&p95(&b.1)))
         })
         .map(|(s, _)| s.clone());
+    let mut learned = moderator::speed_cap::SpeedCap::new(cfg.fusion.speed_cap_params(), Default::default());
+    for (_, r) in &done {
+        if let Some(s) = &r.speed_cap {
+            learned.merge(s);
+        }
+    }
     Ok(SumoReport {
+        learned_speed_cap: learned.state().clone(),
         site: site_path.display().to_string(),
         options: o.clone(),
         horizons: moderator::manoeuvre::describe(&cfg.manoeuvre, &cfg.placement()),

@@ -103,6 +103,9 @@ pub struct RunSpec {
     /// run's folder.
     #[serde(skip)]
     pub log: bool,
+    /// What the site has learned of its speeds, loaded into the robot at the start.
+    #[serde(skip)]
+    pub speed_cap: Option<moderator::speed_cap::SpeedCapState>,
 }
 
 /// What one run gave.
@@ -122,6 +125,11 @@ pub struct RunResult {
     pub duration_s: f64,
     /// Side-road vehicles the route file asks for in the measured time (its mean).
     pub side_demand: f64,
+    /// Side-road vehicles that entered the side road (the demand that reached the gate).
+    pub side_departed: u32,
+    /// What the robot learned of the site's speeds in this run (the robot's run only).
+    #[serde(skip)]
+    pub speed_cap: Option<moderator::speed_cap::SpeedCapState>,
 }
 
 /// The main road's truth for scoring: each vehicle's zone intervals [enter, leave) (s).
@@ -455,6 +463,9 @@ fn drive(
         sensors: crate::pole::pole_sensors_along(CampaignConfig::default().pole.camera_range_m, road_deg),
     };
     let mut bot = VirtualRobot::new(cfg, Framing::Uper)?;
+    if let Some(state) = &spec.speed_cap {
+        bot.load_speed_cap(state.clone());
+    }
     let mut log = match (spec.log && spec.gate == Gate::Robot).then(|| dir.join("moderator.jsonl")) {
         Some(p) => Some(moderator::log::LogWriter::create(&p.display().to_string(), &p)?),
         None => None,
@@ -479,6 +490,7 @@ fn drive(
     let mut cycles: Vec<(f64, bool, bool, moderator::manoeuvre::ConflictArea)> = Vec::new();
     let mut r = RunResult { duration_s: spec.duration_s, ..Default::default() };
     let mut on_side: HashSet<String> = HashSet::new();
+    let mut merged_ids: HashSet<String> = HashSet::new();
     let mut merged_on_pass: HashSet<String> = HashSet::new();
     let mut vehicles = Vec::new();
     let mut stop = false;
@@ -511,9 +523,12 @@ fn drive(
         let mut requesting = false;
         for v in vehicles.iter().filter(|v| is_side(&v.id)) {
             if v.road == SIDE_IN {
-                on_side.insert(v.id.clone());
+                if on_side.insert(v.id.clone()) && !merged_ids.contains(&v.id) {
+                    r.side_departed += 1;
+                }
                 requesting |= v.lane_pos_m >= SIDE_LENGTH_M - REQUEST_ZONE_M - 1.0;
             } else if on_side.remove(&v.id) {
+                merged_ids.insert(v.id.clone());
                 r.merges += 1;
                 if spec.gate == Gate::Robot && !stop && !ignores(&v.id) {
                     merged_on_pass.insert(v.id.clone());
@@ -584,6 +599,9 @@ fn drive(
         cycles.push((t, shown_stop, requesting, last_area));
     }
     traci.close()?;
+    if spec.gate == Gate::Robot {
+        r.speed_cap = Some(bot.moderation().speed_cap_state().clone());
+    }
     for tr in [&mut truth, &mut truth_fw] {
         for id in tr.open.keys().cloned().collect::<Vec<_>>() {
             tr.observe(&id, false, f64::INFINITY);
