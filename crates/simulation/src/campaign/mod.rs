@@ -142,4 +142,51 @@ mod tests {
         assert!(r.beyond.is_empty(), "{:?}", r.beyond);
         assert_eq!(r.warning_margins_s.len(), 1);
     }
+
+    #[test]
+    fn a_request_behind_another_counts_from_when_it_reaches_the_head() {
+        // Scenario 6288 of seed 1: a right turn PASSed (the car comes in the far lane), and a
+        // left turn that waited behind it. The robot is asked about one road user at a time:
+        // the left turn is news to it when the right turn has gone, and is judged from then.
+        let cfg = CampaignConfig::default();
+        let s = Scenario {
+            index: 0,
+            seed: 0,
+            users: vec![RoadUser {
+                id: 1,
+                kind: Kind::Car,
+                direction: -1.0,
+                x0_m: 400.0,
+                appears_s: -25.0,
+                speed_mps: 10.0,
+                motion: Motion::Cruise,
+                cam_hz: None,
+                cam_phase_s: 0.0,
+            }],
+            merges: vec![[1.0, 8.03], [3.0, 12.0]],
+            manoeuvres: vec![
+                MergeKind { manoeuvre: Manoeuvre::RightTurn, stated: true },
+                MergeKind { manoeuvre: Manoeuvre::LeftTurn, stated: true },
+            ],
+            penetration: 0.0,
+            cam_loss: 0.0,
+            cpm_loss: 0.0,
+            cpm_latency_s: 0.1,
+            camera_miss: 0.0,
+            pole_silent_at_s: None,
+            noise_seed: 3,
+            occlusions: vec![],
+            id_switches: vec![],
+        };
+        assert_eq!(s.request_at(2.0).map(|(i, start, _)| (i, start)), Some((0, 1.0)));
+        assert_eq!(s.request_at(9.0).map(|(i, start, _)| (i, start)), Some((1, 8.03)));
+        let robot = cfg.robot_config().unwrap();
+        let mut log = Vec::new();
+        let r = run_scenario(&s, &cfg, &robot, Some(&mut log)).unwrap();
+        assert_eq!(r.unsafe_pass_s, 0.0, "{r:?}");
+        // The right turn was let through (the car is in the far lane), the left turn was not.
+        let state_at = |t: f64| log.iter().find(|l| (l.t_s - t).abs() < 0.05).map(|l| l.state);
+        assert_eq!(state_at(5.0), Some(moderator::decision::State::Safe), "{r:?}");
+        assert_eq!(state_at(8.3), Some(moderator::decision::State::Danger), "{r:?}");
+    }
 }

@@ -348,6 +348,7 @@ pub fn run_scenario(
     let mut next_cam: Vec<f64> =
         s.users.iter().map(|u| u.appears_s + u.cam_phase_s / u.cam_hz.unwrap_or(1.0)).collect();
     let (mut next_cycle, mut next_merge) = (cycle_s, 0.0);
+    let mut head: Option<usize> = None;
     let mut stop_since: Option<f64> = None;
     let mut stop_starts: Vec<[f64; 2]> = Vec::new();
     // The last request's true conflict area: what a STOP is judged against once it lapsed.
@@ -402,8 +403,10 @@ pub fn run_scenario(
             }
         }
         let request = s.request_at(t);
-        if let Some((_, kind)) = request {
-            if t + 1e-9 >= next_merge {
+        if let Some((i, _, kind)) = request {
+            // A new road user at the head asks at once (its manoeuvre is news to the robot).
+            if head != Some(i) || t + 1e-9 >= next_merge {
+                head = Some(i);
                 next_merge = t + 0.1;
                 bot.merge_signal_for(t, kind.filter(|k| k.stated).map(|k| k.manoeuvre));
             }
@@ -423,7 +426,7 @@ pub fn run_scenario(
             }
             bot.end_cycle();
             // Scored against what the road user truly does (its manoeuvre's area).
-            let area = request.map(|(start, k)| (start, manoeuvres.area(k.map(|k| k.manoeuvre))));
+            let area = request.map(|(_, start, k)| (start, manoeuvres.area(k.map(|k| k.manoeuvre))));
             if let Some((_, a)) = area {
                 last_area = a;
             }

@@ -197,10 +197,17 @@ impl Scenario {
         self.merges.iter().find(|m| m[0] <= t && t <= m[1]).map(|m| m[0])
     }
 
-    /// The merge request active at `t`: its start and what it is (None for an older file's
-    /// request: unstated, scored as the most demanding).
-    pub(super) fn request_at(&self, t: f64) -> Option<(f64, Option<MergeKind>)> {
+    /// The merge request at the head of the side road at `t` (the first active one: the robot
+    /// is asked about one road user at a time): its index, when it became the head (its start,
+    /// or the end of the request before it that overlapped it), and what it is (None for an
+    /// older file's request: unstated, scored as the most demanding).
+    pub(super) fn request_at(&self, t: f64) -> Option<(usize, f64, Option<MergeKind>)> {
         let i = self.merges.iter().position(|m| m[0] <= t && t <= m[1])?;
-        Some((self.merges[i][0], self.manoeuvres.get(i).copied()))
+        let start = self.merges[..i]
+            .iter()
+            .filter(|m| m[0] <= self.merges[i][1] && m[1] >= self.merges[i][0])
+            .map(|m| m[1])
+            .fold(self.merges[i][0], f64::max);
+        Some((i, start, self.manoeuvres.get(i).copied()))
     }
 }
