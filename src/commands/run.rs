@@ -55,6 +55,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         realtime: a.fast.then_some(false),
         cameras: a.cameras,
         progress,
+        stop_on_signals: true,
         ..Default::default()
     };
     let report = pipeline::run(cfg, opts)?;
@@ -89,5 +90,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             m.connection_errors.load(Relaxed)
         );
     }
+    eprintln!("stopped: {}", report.stopped_by);
     Ok(())
 }

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::{Duration, SystemTime};
+use std::time::{Duration, Instant, SystemTime};
 
 /// ns since the Unix epoch (MCAP's log and publish times).
 pub fn utc_ns(t: SystemTime) -> u64 {
@@ -135,6 +135,13 @@ impl McapSink {
         r
     }
 
+    /// Closes the open chunk and hands what is written to the OS: a file cut after this
+    /// (SIGKILL; a power loss once the kernel has written it back) reads to here.
+    pub fn close_chunk(&mut self) -> anyhow::Result<()> {
+        self.w.flush()?;
+        Ok(())
+    }
+
     pub fn finish(mut self) -> anyhow::Result<()> {
         self.w.finish()?;
         Ok(())
@@ -156,6 +163,27 @@ pub struct RecordStats {
     /// Named counters a producer keeps (e.g. images).
     pub images: AtomicU64,
 }
+
+impl RecordStats {
+    /// Counts a write's bytes, or its error (the first one logged); true when it succeeded.
+    fn count(&self, written: anyhow::Result<usize>, path: &Path) -> bool {
+        match written {
+            Ok(n) => {
+                self.bytes.fetch_add(n as u64, Ordering::Relaxed);
+                true
+            }
+            Err(e) => {
+                if self.write_errors.fetch_add(1, Ordering::Relaxed) == 0 {
+                    tracing::warn!("recording {}: {e}", path.display());
+                }
+                false
+            }
+        }
+    }
+}
+
+/// How often the writer closes its open chunk at the latest (see [`RecordingThread::create`]).
+pub const CHUNK_EVERY: Duration = Duration::from_secs(2);
 
 /// A job for the writer thread: writes what it holds, returns the bytes written.
 pub type Job = Box<dyn FnOnce(&mut McapSink) -> anyhow::Result<usize> + Send>;
@@ -226,18 +254,28 @@ impl RecordingThread {
         let handle = RecordingHandle { tx, rx: rx.clone(), stats: stats.clone() };
         let shown = path.to_owned();
         let thread = std::thread::Builder::new().name("record".into()).spawn(move || {
-            // Ends at the close (or when every handle is gone).
-            for job in rx.iter() {
-                let Some(job) = job else { break };
-                match job(&mut sink) {
-                    Ok(n) => {
+            // Ends at the close (or when every handle is gone). The open chunk is closed at
+            // least every CHUNK_EVERY, so that a file cut by SIGKILL or a power loss reads up to
+            // its last complete chunk (MCAP's chunks are the unit a reader recovers).
+            let mut chunk_since: Option<Instant> = None;
+            loop {
+                let wait = chunk_since.map_or(CHUNK_EVERY, |t| CHUNK_EVERY.saturating_sub(t.elapsed()));
+                let job = match rx.recv_timeout(wait) {
+                    Ok(Some(job)) => Some(job),
+                    Ok(None) | Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+                    Err(crossbeam_channel::RecvTimeoutError::Timeout) => None,
+                };
+                let written = job.map(|job| {
+                    chunk_since.get_or_insert_with(Instant::now);
+                    job(&mut sink)
+                });
+                if chunk_since.is_some_and(|t| t.elapsed() >= CHUNK_EVERY) {
+                    chunk_since = None;
+                    stats.count(sink.close_chunk().map(|()| 0), &shown);
+                }
+                if let Some(w) = written {
+                    if stats.count(w, &shown) {
                         stats.jobs.fetch_add(1, Ordering::Relaxed);
-                        stats.bytes.fetch_add(n as u64, Ordering::Relaxed);
-                    }
-                    Err(e) => {
-                        if stats.write_errors.fetch_add(1, Ordering::Relaxed) == 0 {
-                            tracing::warn!("recording {}: {e}", shown.display());
-                        }
                     }
                 }
             }

@@ -333,7 +333,7 @@ pub async fn run_cycle(
     built.segments
 }
 
-/// Runs cycles until `stop` turns true. A CPM is due every period on the clock and goes out —
+/// Runs cycles until `stop` turns true, and one last one then. A CPM is due every period on the clock and goes out —
 /// frame-aligned — as soon as a frame's objects land after that, or when the alignment window
 /// has passed without one (a stalled camera never stops the CPMs). So the mean rate is
 /// rate_hz and consecutive CPMs are at least period − window (≥ 100 ms) apart. A frame that
@@ -379,6 +379,8 @@ pub async fn run_scheduler(
             due = started + cfg.period;
         }
     }
+    // An orderly stop sends what the table holds now: the last picture the pole had.
+    run_cycle(&cfg, &table, sender.as_mut(), mqtt.as_ref(), &stats, &mut scratch, observer.as_mut()).await;
 }
 
 #[cfg(test)]

@@ -61,6 +61,8 @@ pub struct RunOptions {
     pub looping: Option<bool>,
     /// Receives the live camera handles and the object table once the pipeline runs.
     pub observe: Option<crossbeam_channel::Sender<(Vec<CameraHandle>, Arc<ObjectTable>)>>,
+    /// SIGTERM and SIGINT stop the run in order (`polecam run`; see [`stop_on_signals`]).
+    pub stop_on_signals: bool,
 }
 
 /// A finished run.
@@ -71,6 +73,8 @@ pub struct RunReport {
     pub mqtt: Option<Arc<v2x::broker::BrokerStats>>,
     /// The recording's counters, when recording.
     pub recording: Option<Arc<v2x::recording::RecordStats>>,
+    /// Why the run ended: "the sources ended", or the signal that stopped it.
+    pub stopped_by: String,
     pub wall_s: f64,
 }
 
@@ -83,6 +87,8 @@ pub struct CameraReport {
     pub providers: Option<ProviderChoice>,
     pub input_size: Option<(u32, u32)>,
     pub tracks_alive_at_end: usize,
+    /// Frames that were waiting in the queue when the run was stopped, dropped unprocessed.
+    pub frames_dropped_at_stop: u64,
 }
 
 /// The threads of one camera: capture, and inference through to the object table.
@@ -131,6 +137,14 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     if cfg.privacy == crate::privacy::Privacy::Off {
         tracing::warn!("privacy = \"off\" in {}: live view, annotated frames and recordings show people and number plates unmasked", cfg.source_path.display());
     }
+    // The runtime (CPM emission, the broker, the signals) comes first: a SIGTERM while the
+    // models load is an orderly stop too.
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("cpm").enable_all().build()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let stopped_by = Arc::new(Mutex::new(None));
+    if opts.stop_on_signals {
+        stop_on_signals(&rt, stop.clone(), stopped_by.clone())?;
+    }
     let recording = match &cfg.record.path {
         Some(p) => Some(start_recording(&cfg, Path::new(p), opts.framing.unwrap_or(cfg.obu.framing))?),
         None => None,
@@ -140,7 +154,7 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         cfg: cfg.clone(),
         table: Arc::new(ObjectTable::new()),
         ids: IdAllocator::shared(),
-        stop: Arc::new(AtomicBool::new(false)),
+        stop: stop.clone(),
         objects_out,
         merge_gate: cfg.merge.as_ref().map(|m| Arc::new(MergeGate::new(m))),
         progress: opts.progress.then(indicatif::MultiProgress::new),
@@ -168,7 +182,6 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     let emit_cfg = cfg.emit_config();
     let emit_sensors = emit_cfg.cameras.clone();
     let emit_stats = Arc::new(Mutex::new(EmitStats::default()));
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("cpm").enable_all().build()?;
     let signer = cfg.security.signer(|p| cfg.resolve(p)).map_err(|e| anyhow!("security: {e}"))?;
     let endpoint = ObuEndpoint {
         url: opts.obu_url.clone().or_else(|| cfg.obu.url.clone()),
@@ -235,6 +248,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
     health::spawn_watchdog(&handles, stop.clone())?;
 
     let worker_error = join_cameras(threads, &stop);
+    let stopped_by = stopped_by.locked().map_or_else(|| "the sources ended".to_string(), |s: &str| s.to_string());
+    // The scheduler's last cycle and the last health go out on this (see `every`).
     let _ = stop_tx.send(true);
     let _ = rt.block_on(scheduler);
     let mqtt = broker.as_ref().map(|b| b.link.stats().clone());
@@ -262,13 +277,58 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         return Err(e);
     }
     let emit = emit_stats.locked().clone();
-    Ok(RunReport {
+    let report = RunReport {
         cameras: handles.iter().map(report_of).collect(),
         emit,
         mqtt,
         recording: recording_stats,
+        stopped_by,
         wall_s: started.elapsed().as_secs_f64(),
-    })
+    };
+    let at_stop: u64 = report.cameras.iter().map(|c| c.frames_dropped_at_stop).sum();
+    tracing::info!(
+        "stopped: {} after {:.1} s ({} CPM cycles; {at_stop} queued frames dropped at the stop)",
+        report.stopped_by,
+        report.wall_s,
+        report.emit.cycles
+    );
+    Ok(report)
+}
+
+/// SIGTERM (systemd's stop, a reboot) and SIGINT (Ctrl-C) stop the run in order: the capture
+/// stops, the frames still queued are dropped (counted), the scheduler's last CPM cycle and the
+/// last health go out, the broker gets the retained "stopped" status, the recording is finished
+/// with its summary, and `polecam run` exits 0 after logging why. A second signal ends the
+/// process at once (exit 128 + signal number, the shell's convention), for a stop that hangs.
+fn stop_on_signals(
+    rt: &tokio::runtime::Runtime,
+    stop: Arc<AtomicBool>,
+    stopped_by: Arc<Mutex<Option<&'static str>>>,
+) -> anyhow::Result<()> {
+    use tokio::signal::unix::{signal, SignalKind};
+    // Registered here, before the cameras start, not inside the task: from now on a signal
+    // no longer has its default action (ending the process).
+    let _in_rt = rt.enter();
+    let mut term = signal(SignalKind::terminate()).context("SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("SIGINT handler")?;
+    rt.spawn(async move {
+        let first = tokio::select! {
+            _ = term.recv() => "SIGTERM",
+            _ = int.recv() => "SIGINT",
+        };
+        tracing::warn!("{first}: stopping in order (a second signal stops at once)");
+        // systemd shows "deactivating" from here, not a hung service.
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+        *stopped_by.locked() = Some(first);
+        stop.store(true, Ordering::Relaxed);
+        let (second, code) = tokio::select! {
+            _ = term.recv() => ("SIGTERM", 128 + 15),
+            _ = int.recv() => ("SIGINT", 128 + 2),
+        };
+        tracing::error!("{second} again: stopping at once, without finishing the recording");
+        std::process::exit(code);
+    });
+    Ok(())
 }
 
 /// Opens the recording: the session message holds the config as read and each calibration's
@@ -314,7 +374,8 @@ async fn record_health(
         .await;
 }
 
-/// Runs `f` every `period`, the first time after `first_after`, until `stop` turns true.
+/// Runs `f` every `period`, the first time after `first_after`, and once more when `stop`
+/// turns true.
 async fn every(
     period: Duration,
     first_after: Duration,
@@ -328,10 +389,11 @@ async fn every(
             _ = ticker.tick() => {}
             _ = stop.changed() => {}
         }
+        f();
         if *stop.borrow() {
+            // The last one goes out at the stop: what the pole knew when it stopped.
             break;
         }
-        f();
     }
 }
 
@@ -492,5 +554,6 @@ fn report_of(h: &CameraHandle) -> CameraReport {
         providers: h.providers.locked().clone(),
         input_size: *h.input_size.locked(),
         tracks_alive_at_end: h.tracks_alive.load(Ordering::Relaxed),
+        frames_dropped_at_stop: h.frames_dropped_at_stop.load(Ordering::Relaxed),
     }
 }

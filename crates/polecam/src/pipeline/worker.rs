@@ -106,6 +106,12 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
     };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
+            // Stopped: what is still queued is dropped (counted), not processed after the stop.
+            Ok(f) if w.ctx.stop.load(Ordering::Relaxed) => {
+                w.ctx.handle.frames_dropped_at_stop.fetch_add(1, Ordering::Relaxed);
+                w.ctx.pool.give_back(f.image);
+                continue;
+            }
             Ok(f) => f,
             Err(PopError::Timeout) if w.ctx.stop.load(Ordering::Relaxed) => break,
             Err(PopError::Timeout) => continue,

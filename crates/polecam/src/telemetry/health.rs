@@ -93,6 +93,8 @@ pub struct CameraHandle {
     pub providers: Arc<Mutex<Option<ProviderChoice>>>,
     pub input_size: Arc<Mutex<Option<(u32, u32)>>>,
     pub tracks_alive: Arc<AtomicUsize>,
+    /// Frames still queued when the run was stopped, dropped unprocessed.
+    pub frames_dropped_at_stop: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl CameraHandle {
@@ -105,6 +107,7 @@ impl CameraHandle {
             providers: Default::default(),
             input_size: Default::default(),
             tracks_alive: Default::default(),
+            frames_dropped_at_stop: Default::default(),
         }
     }
 
