@@ -1,6 +1,7 @@
 //! Micro-benchmarks of the per-frame stages (criterion): ROI crop + resize + normalise of a
 //! 1280x720 frame, decode + NMS of one [1, 84, 8400] output, tracker update with 50 objects,
-//! projection + distance + speed for 50 objects. `cargo bench --bench pipeline_stages`.
+//! projection + distance + speed for 50 objects, the camera's image self-diagnosis of a
+//! 1280x720 frame. `cargo bench --bench pipeline_stages`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use polecam::detect::Decoder;
@@ -132,6 +133,20 @@ fn bench(c: &mut Criterion) {
             let at = CaptureTime::after(&start, std::time::Duration::from_micros(frame * 40_000));
             projector.project(frame, at, black_box(&tracks), &mut objects);
             black_box(&objects);
+        })
+    });
+    // The camera's self-diagnosis (frozen, dark or covered, blinded), run on every processed
+    // frame: two alternating frames so that the frozen test does its whole comparison.
+    let mut diagnosis = polecam::capture::diagnosis::ImageDiagnosis::new();
+    let (one, other): (Vec<u8>, Vec<u8>) =
+        (frame_1280x720(), frame_1280x720().iter().map(|p| p.wrapping_add(1)).collect());
+    let mut k = 0i64;
+    c.bench_function("image_diagnosis_1280x720", |b| {
+        b.iter(|| {
+            k += 1;
+            let f: &[u8] = if k % 2 == 0 { &one } else { &other };
+            let at = CaptureTime::after(&start, std::time::Duration::from_micros(k as u64 * 33_333));
+            black_box(diagnosis.observe(black_box(f), 1280, 720, at));
         })
     });
 }

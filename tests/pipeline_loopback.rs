@@ -104,11 +104,24 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
     let mut coasted = 0;
     let mut matched = 0;
     let mut cases = Vec::new();
+    let mut both_stated = 0;
     for r in &got {
         let d = decode_datagram(&r.bytes).unwrap_or_else(|e| panic!("CPM does not decode: {e}"));
         let V2xMessage::Cpm { cpm, .. } = d.message else { panic!("not a CPM") };
         assert_eq!(cpm.station_id, 1001);
-        assert_eq!(cpm.sensors.len(), 2);
+        // A camera states its sensor only while it delivers frames it can see in (issue 43):
+        // never one whose objects are absent from the CPM's sensors.
+        assert!(cpm.sensors.len() <= 2);
+        if cpm.sensors.len() == 2 {
+            both_stated += 1;
+        }
+        for o in &cpm.objects {
+            assert!(
+                o.sensor_ids.iter().all(|s| cpm.sensors.iter().any(|d| d.sensor_id == *s)),
+                "object {} of an unstated sensor",
+                o.object_id
+            );
+        }
         let mut expect_objects = Vec::new();
         for o in &cpm.objects {
             let t_ms =
@@ -263,6 +276,8 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
             "expect": {"station_id": 1001, "objects": expect_objects, "tolerance": 1, "rsu": true}}));
     }
     assert!(matched > 20, "only {matched} CPM objects matched");
+    // The demo's footage never faults: both cameras are stated except at the start and the end.
+    assert!(both_stated as f64 >= 0.8 * got.len() as f64, "both sensors stated in {both_stated} of {} CPMs", got.len());
     println!("{matched} CPM objects matched, {coasted} of them coasting");
     let n = cases.len();
     let report = common::crosscheck(&Value::Array(cases));

@@ -8,6 +8,7 @@
 //! sources are stamped with their own timeline (start + presentation time), so speeds stay
 //! right when a file is played faster than real time.
 
+pub mod diagnosis;
 mod opencv_source;
 
 use std::path::PathBuf;

@@ -176,6 +176,8 @@ pub struct Scratch {
     pub last_reference: Option<TimestampIts>,
     /// What each object looked like when last sent (for `object_inclusion = "etsi"`).
     pub inclusion: inclusion::InclusionState,
+    /// The sensors that perceive in this cycle ([`ObjectTable::perceiving`]).
+    pub perceiving: Vec<u8>,
 }
 
 impl Scratch {
@@ -183,6 +185,7 @@ impl Scratch {
         Self {
             objects: Vec::with_capacity(64),
             horizons_ms: Vec::with_capacity(64),
+            perceiving: Vec::with_capacity(8),
             json: Vec::with_capacity(4_096),
             last_reference: None,
             inclusion: Default::default(),
@@ -213,16 +216,19 @@ pub fn build_cycle(
     stats: &Mutex<EmitStats>,
     scratch: &mut Scratch,
 ) -> BuiltCycle {
-    let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, .. } = scratch;
+    let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, perceiving, .. } = scratch;
     let (newest, landing) =
         table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
+    // A camera whose newest frame is older than an object may be, or could not see, claims
+    // nothing: within one CPM period of its fault being known.
+    table.perceiving(now, cfg.max_object_age, perceiving);
     // No frame landed yet: the cycle's own time is the reference — the one it was given, never
     // a clock read here (a replay passes the recorded one).
     let newest = newest.or(Some(CaptureTime { mono: now, utc: now_utc, stream_us: 0 }));
     let reference = reference_capture(cfg, scratch, newest);
     let withheld = coast_to_reference(cfg, scratch, reference, horizons_ms);
     let t0 = Instant::now();
-    let mut cpm = build_cpm(cfg, scratch, newest);
+    let mut cpm = build_cpm(cfg, scratch, newest, perceiving);
     // One CPM per reference time: with no frame since the last one there is nothing new to
     // say, and the receiver's own staleness rules (the moderator's fail-safe) take over.
     if last_reference.is_some_and(|last| cpm.reference_time.0 <= last.0) {
@@ -423,7 +429,7 @@ mod tests {
             let frames = std::thread::spawn(move || {
                 for _ in 0..29 {
                     let now = CaptureTime::now();
-                    t.update_frame(now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
+                    t.update_frame(1, true, now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
                     std::thread::sleep(Duration::from_millis(70));
                 }
             });
@@ -525,7 +531,7 @@ mod tests {
         let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 0.0)]);
         let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None);
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None, &[1, 2]);
         assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
         let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
         assert!((-81..=-79).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
@@ -556,7 +562,7 @@ mod tests {
         let now = CaptureTime::now();
         let mut off = obj(2, 1, 30.0, Some(-5.0), now);
         (off.east_m, off.north_m) = (30.0, 25.0);
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None);
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None, &[1, 2]);
         assert_eq!(c.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![1]);
     }
 
@@ -584,7 +590,7 @@ mod tests {
         let mut scratch = Scratch::new();
         let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
         let frame = CaptureTime::now();
-        table.update_frame(frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
+        table.update_frame(1, true, frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
         assert!(
             !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
             "the first CPM goes out"
@@ -598,7 +604,7 @@ mod tests {
             utc: frame.utc + Duration::from_millis(70),
             stream_us: 0,
         };
-        table.update_frame(later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
+        table.update_frame(1, true, later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
         assert!(
             !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
             "a new frame: a new CPM"
@@ -641,12 +647,14 @@ mod tests {
         assert_eq!(o.captured.mono, now.mono);
         assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
         assert!(!objects[2].reportable, "no speed: nothing to predict with, withheld");
-        assert!(build_cpm(&cfg, &objects, None).objects.iter().all(|r| r.object_id != 3));
+        assert!(build_cpm(&cfg, &objects, None, &[1, 2]).objects.iter().all(|r| r.object_id != 3));
         // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
         let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
         coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());
-        assert!(!leaving[0].reportable && build_cpm(&cfg, &leaving, None).objects.iter().all(|r| r.object_id != 5));
-        let c = build_cpm(&cfg, &objects, None);
+        assert!(
+            !leaving[0].reportable && build_cpm(&cfg, &leaving, None, &[1, 2]).objects.iter().all(|r| r.object_id != 5)
+        );
+        let c = build_cpm(&cfg, &objects, None, &[1, 2]);
         let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();
         assert_eq!(r.measurement_delta_ms, 0);
         assert!(r.position_confidence_m > crate::types::Z95 * 0.5);

@@ -25,6 +25,16 @@ struct Inner {
     last_landing: Option<Instant>,
     /// Frames landed so far: each landing's number (1, 2, …) orders the two cameras' writes.
     landings: u64,
+    /// Per sensor: its newest frame's capture and whether that frame could see
+    /// ([`crate::capture::diagnosis`]). What a CPM claims to perceive comes from here.
+    sensors: Vec<SensorState>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SensorState {
+    sensor_id: u8,
+    newest: Instant,
+    seeing: bool,
 }
 
 impl ObjectTable {
@@ -32,10 +42,16 @@ impl ObjectTable {
         Self::default()
     }
 
-    /// Records this frame's objects of one camera and remembers the frame's capture time.
-    /// Returns the landing's number.
-    pub fn update_frame(&self, captured: CaptureTime, objects: &[RoadObject]) -> u64 {
+    /// Records this frame's objects of the camera with `sensor_id` and remembers the frame's
+    /// capture time and whether the camera could see in it (`seeing`). Returns the landing's
+    /// number.
+    pub fn update_frame(&self, sensor_id: u8, seeing: bool, captured: CaptureTime, objects: &[RoadObject]) -> u64 {
         let mut g = self.inner.locked();
+        let state = SensorState { sensor_id, newest: captured.mono, seeing };
+        match g.sensors.iter_mut().find(|s| s.sensor_id == sensor_id) {
+            Some(s) => *s = state,
+            None => g.sensors.push(state),
+        }
         for o in objects {
             match g.objects.get_mut(&o.track_id) {
                 Some(slot) => slot.clone_from(o),
@@ -93,6 +109,21 @@ impl ObjectTable {
         (g.newest_capture, g.landings)
     }
 
+    /// The sensors that perceive at `now` into `out` (cleared first, by id): their newest frame
+    /// is at most `max_age` old and could see. A camera that stalled, ended or cannot see
+    /// (frozen, covered, blinded) is not among them, and its region is not claimed.
+    pub fn perceiving(&self, now: Instant, max_age: Duration, out: &mut Vec<u8>) {
+        out.clear();
+        let g = self.inner.locked();
+        out.extend(
+            g.sensors
+                .iter()
+                .filter(|s| s.seeing && now.saturating_duration_since(s.newest) <= max_age)
+                .map(|s| s.sensor_id),
+        );
+        out.sort_unstable();
+    }
+
     pub fn len(&self) -> usize {
         self.inner.locked().objects.len()
     }
@@ -125,8 +156,8 @@ mod tests {
             stream_us: 0,
         };
         let new = CaptureTime::now();
-        t.update_frame(old, &[object(1, old), object(2, old)]);
-        t.update_frame(new, &[object(2, new)]);
+        t.update_frame(1, true, old, &[object(1, old), object(2, old)]);
+        t.update_frame(1, true, new, &[object(2, new)]);
         let mut out = Vec::new();
         let newest = t.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(5), &mut out);
         assert_eq!(out.iter().map(|o| o.track_id).collect::<Vec<_>>(), vec![2]);

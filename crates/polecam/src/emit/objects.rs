@@ -164,8 +164,18 @@ pub fn coast_to_reference(
 }
 
 /// Builds the CPM of one cycle, with the reference time of [`reference_capture`].
-pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<CaptureTime>) -> Cpm {
-    let included: Vec<&RoadObject> = objects.iter().filter(|o| included(cfg, o)).collect();
+/// Only the sensors in `perceiving` are stated, and only their objects sent: a camera that
+/// cannot see claims no region, so that a receiver reads "not seen" there rather than "nothing
+/// there" (TS 103 324 §6.1.3.4: the sensor information container describes what the sensor
+/// perceives; a CPM may state fewer sensors than the station has).
+pub fn build_cpm(
+    cfg: &EmitConfig,
+    objects: &[RoadObject],
+    newest_frame: Option<CaptureTime>,
+    perceiving: &[u8],
+) -> Cpm {
+    let included: Vec<&RoadObject> =
+        objects.iter().filter(|o| included(cfg, o) && perceiving.contains(&o.camera.sensor_id)).collect();
     let reference = reference_capture(cfg, objects, newest_frame);
     let reports: Vec<PerceivedObjectReport> = included
         .iter()
@@ -181,7 +191,7 @@ pub fn build_cpm(cfg: &EmitConfig, objects: &[RoadObject], newest_frame: Option<
         station_id: cfg.station_id,
         reference_time: TimestampIts::from_system_time(reference.utc),
         reference_position: cfg.pole,
-        sensors: cfg.cameras.iter().map(|c| c.sensor.clone()).collect(),
+        sensors: cfg.cameras.iter().filter(|c| perceiving.contains(&c.sensor_id)).map(|c| c.sensor.clone()).collect(),
         total_objects: reports.len() as u8,
         objects: reports,
         segment: None,

@@ -74,6 +74,7 @@ struct CameraReplay {
     tracks: Vec<TrackState>,
     objects: Vec<RoadObject>,
     detections: Vec<Detection>,
+    sensor_id: u8,
 }
 
 /// What a recording holds for replay.
@@ -216,6 +217,7 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
                 tracks: Vec::with_capacity(64),
                 objects: Vec::with_capacity(64),
                 detections: Vec::with_capacity(128),
+                sensor_id: c.sensor_id,
             },
         );
     }
@@ -281,7 +283,7 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
                 }
             };
             cam.projector.project(f.frame, captured, tracks, &mut cam.objects);
-            table.update_frame(captured, &cam.objects);
+            table.update_frame(cam.sensor_id, f.image_fault.is_none(), captured, &cam.objects);
             report.frames += 1;
         }
         let sent = SystemTime::UNIX_EPOCH + Duration::from_nanos(cycle.sent_utc_ns);

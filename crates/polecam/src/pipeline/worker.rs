@@ -11,6 +11,7 @@ use anyhow::anyhow;
 use opencv::prelude::*;
 
 use super::camera_path::{CameraPath, PathError};
+use crate::capture::diagnosis::ImageDiagnosis;
 use crate::capture::{self, FramePool};
 use crate::config::{Camera, Config};
 use crate::emit::ObjectTable;
@@ -56,6 +57,8 @@ struct Worker {
     privacy: PrivacyBuffers,
     /// Stream time of the last frame recorded as an image.
     last_image_us: Option<i64>,
+    /// Whether this camera can see (frozen, covered, blinded), frame by frame.
+    diagnosis: ImageDiagnosis,
 }
 
 /// What masking and the recorded image reuse frame after frame.
@@ -103,6 +106,7 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         live_buffers: LiveBuffers::default(),
         privacy: PrivacyBuffers::default(),
         last_image_us: None,
+        diagnosis: ImageDiagnosis::new(),
     };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
@@ -136,6 +140,22 @@ impl Worker {
             tracing::warn!("frame {} is not continuous 8-bit BGR; skipped", frame.index);
             return Ok(frame.image);
         };
+        let (image_fault, changed) = self.diagnosis.observe(bytes, w, h, frame.captured);
+        if changed {
+            self.ctx.handle.set_image_fault(image_fault);
+            match image_fault {
+                Some(f) => tracing::warn!(
+                    "camera '{name}': {} at frame {} ({:?}): its region is withdrawn from the CPMs",
+                    f.name(),
+                    frame.index,
+                    self.diagnosis.last
+                ),
+                None => tracing::info!(
+                    "camera '{name}': sees again at frame {}: its region is back in the CPMs",
+                    frame.index
+                ),
+            }
+        }
         let mut times = match self.path.detect(bytes, w, h) {
             Ok(t) => t,
             Err(PathError::Frame(e)) => {
@@ -152,10 +172,20 @@ impl Worker {
             times.track_ms = self.path.track(frame.captured);
             t_project = Instant::now();
             self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
-            let landing = self.ctx.table.update_frame(frame.captured, &self.objects);
+            let sensor_id = self.ctx.camera.sensor_id;
+            let landing = self.ctx.table.update_frame(sensor_id, image_fault.is_none(), frame.captured, &self.objects);
             if let Some(r) = &self.ctx.recorder {
                 let t = Instant::now();
-                r.frame(name, frame.index, landing, frame.captured, (w, h), self.path.detections(), &self.objects);
+                r.frame(
+                    name,
+                    frame.index,
+                    landing,
+                    frame.captured,
+                    (w, h),
+                    self.path.detections(),
+                    &self.objects,
+                    image_fault,
+                );
                 r.worker_time(t.elapsed());
             }
         }

@@ -160,6 +160,10 @@ pub struct FrameDetections {
     pub width: u32,
     pub height: u32,
     pub detections: Vec<RecordedDetection>,
+    /// The camera's image fault standing at this frame ([`crate::capture::diagnosis`]): its
+    /// region is not claimed in the CPMs meanwhile, and replay does the same.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_fault: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -276,6 +280,7 @@ impl Recorder {
         size: (u32, u32),
         detections: &[Detection],
         objects: &[RoadObject],
+        image_fault: Option<crate::capture::diagnosis::ImageFault>,
     ) {
         let record = FrameDetections {
             camera: camera.to_string(),
@@ -287,6 +292,7 @@ impl Recorder {
             width: size.0,
             height: size.1,
             detections: detections.iter().map(RecordedDetection::from).collect(),
+            image_fault: image_fault.map(|f| f.name().to_string()),
         };
         let objects = objects.to_vec();
         self.handle.submit(Box::new(move |sink: &mut McapSink| {

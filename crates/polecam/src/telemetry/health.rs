@@ -17,6 +17,7 @@ use prometheus_client::registry::Registry;
 
 use serde::Deserialize;
 
+use crate::capture::diagnosis::ImageFault;
 use crate::capture::CaptureStats;
 use crate::detect::ProviderChoice;
 use crate::emit::{EmitStats, ObjectTable};
@@ -95,6 +96,9 @@ pub struct CameraHandle {
     pub tracks_alive: Arc<AtomicUsize>,
     /// Frames still queued when the run was stopped, dropped unprocessed.
     pub frames_dropped_at_stop: Arc<std::sync::atomic::AtomicU64>,
+    /// The camera's image fault standing now (`capture::diagnosis`), and how many were raised.
+    image_fault: Arc<Mutex<Option<ImageFault>>>,
+    pub image_faults_raised: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl CameraHandle {
@@ -108,7 +112,20 @@ impl CameraHandle {
             input_size: Default::default(),
             tracks_alive: Default::default(),
             frames_dropped_at_stop: Default::default(),
+            image_fault: Default::default(),
+            image_faults_raised: Default::default(),
         }
+    }
+
+    pub fn set_image_fault(&self, fault: Option<ImageFault>) {
+        if fault.is_some() {
+            self.image_faults_raised.fetch_add(1, Ordering::Relaxed);
+        }
+        *self.image_fault.locked() = fault;
+    }
+
+    pub fn image_fault(&self) -> Option<ImageFault> {
+        *self.image_fault.locked()
     }
 
     pub fn name(&self) -> &str {
@@ -194,6 +211,9 @@ impl Health {
             } else if c.capture.ended.load(Ordering::Relaxed) {
                 reasons.push(format!("camera '{}': source ended", c.name()));
             }
+            if let Some(f) = c.image_fault() {
+                reasons.push(format!("camera '{}': {}: its region is not claimed in the CPMs", c.name(), f.name()));
+            }
             if let Some(p) = c.providers.locked().as_ref() {
                 if p.fell_back() {
                     reasons.push(format!("camera '{}': fell back to {}", c.name(), p.summary()));
@@ -241,6 +261,8 @@ impl Health {
         let queue_depth: Family<L, Gauge> = Family::default();
         let tracks: Family<L, Gauge> = Family::default();
         let provider: Family<L, Gauge> = Family::default();
+        let image_fault: Family<L, Gauge> = Family::default();
+        let image_faults: Family<L, Counter> = Family::default();
         let stage: Family<L, Histogram> = Family::new_with_constructor(|| {
             Histogram::new([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0])
         });
@@ -251,6 +273,15 @@ impl Health {
             read_errors.get_or_create(&l).inc_by(c.capture.read_errors.load(Ordering::Relaxed));
             queue_depth.get_or_create(&l).set(c.queue.len() as i64);
             tracks.get_or_create(&l).set(c.tracks_alive.load(Ordering::Relaxed) as i64);
+            image_faults.get_or_create(&l).inc_by(c.image_faults_raised.load(Ordering::Relaxed));
+            for f in [ImageFault::Frozen, ImageFault::DarkOrCovered, ImageFault::Blinded] {
+                image_fault
+                    .get_or_create(&vec![
+                        ("camera".to_string(), c.name().to_string()),
+                        ("fault".to_string(), f.name().replace(' ', "_")),
+                    ])
+                    .set(i64::from(c.image_fault() == Some(f)));
+            }
             let t = c.times.locked();
             processed.get_or_create(&l).inc_by(t.frames);
             for s in Stage::ALL {
@@ -279,6 +310,12 @@ impl Health {
         r.register("queue_depth", "Frames waiting between capture and inference", queue_depth);
         r.register("tracks_alive", "Tracks held by the tracker", tracks);
         r.register("execution_provider", "Active ONNX Runtime execution provider (1 = active)", provider);
+        r.register(
+            "camera_image_fault",
+            "1 while the camera cannot see for this reason (its region is not claimed)",
+            image_fault,
+        );
+        r.register("camera_image_faults", "Image faults raised (frozen, dark or covered, blinded)", image_faults);
         r.register("stage_latency_ms", "Per-stage latency of recent frames, milliseconds", stage);
         let e = self.emit.locked().clone();
         let cpms: Counter = Counter::default();
@@ -339,7 +376,7 @@ mod tests {
         let table = Arc::new(ObjectTable::new());
         let old = CaptureTime::now().earlier(Duration::from_secs(3));
         let o = RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, 5, 20.0, Some(-10.0), 90.0, old);
-        table.update_frame(old, &[o]);
+        table.update_frame(1, true, old, &[o]);
         let h = Health::new(
             vec![],
             Arc::new(Mutex::new(EmitStats::default())),

@@ -136,6 +136,7 @@ impl Live {
                     "queue_depth": c.queue.len(),
                     "fps": t.fps().map(|f| (f * 10.0).round() / 10.0),
                     "tracks": c.tracks_alive.load(Ordering::Relaxed),
+                    "image_fault": c.image_fault().map(|f| f.name()),
                 })
             })
             .collect();

@@ -1,0 +1,311 @@
+//! A camera that cannot see, noticed from its own frames (issue 43): a stream frozen on one
+//! frame (a USB hub that re-delivers its last buffer), a lens covered or a night too dark for
+//! the detector, and a camera blinded by the sun. "No objects" from such a camera is not an
+//! empty road: the pipeline withdraws the camera's sensor region from the CPM while a fault
+//! stands (TS 103 324 §6.1.3.4: a sensor information container states what the sensor
+//! perceives), and health, `/metrics`, the live view and the log name it.
+//!
+//! Cost: one pass over a sparse grid of the frame (at most [`GRID`] pixels, luma only), the
+//! previous grid kept in a buffer allocated once; no OpenCV call. A moved or blurred camera
+//! (against the calibration's reference frame) is not judged here yet.
+//!
+//! Thresholds, and why:
+//! - *frozen*: every sampled pixel identical to the previous frame's (in an image that is
+//!   neither dark nor saturated, which repeat themselves when clipped). A live sensor's noise
+//!   makes that impossible, and no two consecutive frames of the shared footage are identical
+//!   (`ffmpeg -f framemd5` over all 2,675 frames; the smallest mean difference of the grid
+//!   between consecutive frames is 0.04 grey levels, on roadside-along-road-2: a threshold
+//!   above zero would raise on real footage);
+//! - *dark or covered*: mean luma under 16 (of 255) with a spread under 8 — a cap, a hand, a
+//!   black frame; a dim but structured night scene keeps its spread;
+//! - *blinded*: over 60 % of the samples saturated (≥ 250): the sun in the lens or a white-out.
+//!
+//! A condition raises its fault once it has held for [`RAISE_AFTER_US`] of the stream's own
+//! time (0.3 s: within the 0.5 s in which a car at 20 m/s moves 10 m), and the fault clears
+//! once the frames have been good for as long.
+
+use crate::types::CaptureTime;
+
+/// The most pixels sampled per frame.
+pub const GRID: usize = 80 * 45;
+/// How long (stream time) a condition must hold before it is a fault, and a fault must be gone
+/// before it clears.
+pub const RAISE_AFTER_US: i64 = 300_000;
+const DARK_MEAN: f64 = 16.0;
+const DARK_SPREAD: f64 = 8.0;
+const SATURATED: u8 = 250;
+const BLINDED_SHARE: f64 = 0.6;
+
+/// What is wrong with a camera's image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageFault {
+    Frozen,
+    DarkOrCovered,
+    Blinded,
+}
+
+impl ImageFault {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Frozen => "frozen",
+            Self::DarkOrCovered => "dark or covered",
+            Self::Blinded => "blinded",
+        }
+    }
+}
+
+/// One frame's measures on the grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageMeasures {
+    pub mean_luma: f64,
+    pub spread_luma: f64,
+    pub saturated_share: f64,
+    /// Mean absolute difference to the previous frame's grid (None for the first frame).
+    pub mean_change: Option<f64>,
+}
+
+impl ImageMeasures {
+    fn condition(&self) -> Option<ImageFault> {
+        // A clipped image (black or white) repeats itself without being frozen: it is judged
+        // by its content first.
+        if self.mean_luma < DARK_MEAN && self.spread_luma < DARK_SPREAD {
+            Some(ImageFault::DarkOrCovered)
+        } else if self.saturated_share > BLINDED_SHARE {
+            Some(ImageFault::Blinded)
+        } else if self.mean_change == Some(0.0) {
+            Some(ImageFault::Frozen)
+        } else {
+            None
+        }
+    }
+}
+
+/// The image diagnosis of one camera, fed every frame its worker processes.
+#[derive(Debug, Default)]
+pub struct ImageDiagnosis {
+    previous: Vec<u8>,
+    grid: Vec<u8>,
+    /// The condition seen and since when (stream µs).
+    condition: Option<(ImageFault, i64)>,
+    /// Good frames since (stream µs), while a fault stands.
+    good_since: Option<i64>,
+    fault: Option<ImageFault>,
+    pub last: Option<ImageMeasures>,
+}
+
+impl ImageDiagnosis {
+    pub fn new() -> Self {
+        Self { previous: Vec::with_capacity(GRID), grid: Vec::with_capacity(GRID), ..Default::default() }
+    }
+
+    /// The fault standing now, if any.
+    pub fn fault(&self) -> Option<ImageFault> {
+        self.fault
+    }
+
+    /// Measures one BGR frame (`bytes`, `w`×`h`, continuous) and returns the fault standing
+    /// after it, and whether that changed with this frame.
+    pub fn observe(&mut self, bytes: &[u8], w: u32, h: u32, captured: CaptureTime) -> (Option<ImageFault>, bool) {
+        let m = self.measure(bytes, w as usize, h as usize);
+        self.last = Some(m);
+        let t = captured.stream_us;
+        let before = self.fault;
+        match m.condition() {
+            Some(c) => {
+                self.good_since = None;
+                let since = match self.condition {
+                    Some((held, since)) if held == c => since,
+                    _ => t,
+                };
+                self.condition = Some((c, since));
+                if t - since >= RAISE_AFTER_US {
+                    self.fault = Some(c);
+                }
+            }
+            None => {
+                self.condition = None;
+                if self.fault.is_some() {
+                    let since = *self.good_since.get_or_insert(t);
+                    if t - since >= RAISE_AFTER_US {
+                        self.fault = None;
+                        self.good_since = None;
+                    }
+                }
+            }
+        }
+        (self.fault, self.fault != before)
+    }
+
+    fn measure(&mut self, bytes: &[u8], w: usize, h: usize) -> ImageMeasures {
+        std::mem::swap(&mut self.previous, &mut self.grid);
+        self.grid.clear();
+        if w == 0 || h == 0 || bytes.len() < w * h * 3 {
+            return ImageMeasures { mean_luma: 0.0, spread_luma: 0.0, saturated_share: 0.0, mean_change: None };
+        }
+        // A grid of at most 80 × 45 points, centred in its cells.
+        let (nx, ny) = (w.min(80), h.min(45));
+        let (mut sum, mut sum2, mut saturated) = (0u64, 0u64, 0usize);
+        for j in 0..ny {
+            let y = (2 * j + 1) * h / (2 * ny);
+            for i in 0..nx {
+                let x = (2 * i + 1) * w / (2 * nx);
+                let p = (y * w + x) * 3;
+                // BT.601 luma from BGR, in integers.
+                let (b, g, r) = (bytes[p] as u32, bytes[p + 1] as u32, bytes[p + 2] as u32);
+                let l = ((29 * b + 150 * g + 77 * r + 128) >> 8) as u8;
+                self.grid.push(l);
+                sum += l as u64;
+                sum2 += (l as u64) * (l as u64);
+                saturated += usize::from(l >= SATURATED);
+            }
+        }
+        let n = self.grid.len() as f64;
+        let mean = sum as f64 / n;
+        let spread = (sum2 as f64 / n - mean * mean).max(0.0).sqrt();
+        let mean_change = (self.previous.len() == self.grid.len()).then(|| {
+            let d: u64 = self.previous.iter().zip(&self.grid).map(|(&a, &b)| a.abs_diff(b) as u64).sum();
+            d as f64 / n
+        });
+        ImageMeasures { mean_luma: mean, spread_luma: spread, saturated_share: saturated as f64 / n, mean_change }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Instant, SystemTime};
+
+    fn at(us: i64) -> CaptureTime {
+        CaptureTime { mono: Instant::now(), utc: SystemTime::now(), stream_us: us }
+    }
+
+    /// A textured frame that changes with `k`.
+    fn frame(w: usize, h: usize, k: usize) -> Vec<u8> {
+        (0..w * h * 3).map(|i| ((i / 3 * 7 + (i / 3 / w) * 13 + k * 5) % 200 + 20) as u8).collect()
+    }
+
+    #[test]
+    fn a_frozen_stream_raises_within_the_raise_time_and_clears_after_it() {
+        let (w, h) = (320, 180);
+        let mut d = ImageDiagnosis::new();
+        let period = 33_333;
+        for k in 0..30 {
+            assert_eq!(d.observe(&frame(w, h, k), w as u32, h as u32, at(k as i64 * period)).0, None);
+        }
+        let still = frame(w, h, 29);
+        let mut raised_at = None;
+        for k in 30..60 {
+            if d.observe(&still, w as u32, h as u32, at(k as i64 * period)).0 == Some(ImageFault::Frozen) {
+                raised_at.get_or_insert(k);
+            }
+        }
+        let raised_after_s = (raised_at.expect("never raised") - 29) as f64 * period as f64 / 1e6;
+        assert!((0.3..=0.4).contains(&raised_after_s), "raised {raised_after_s} s after the last change");
+        let mut cleared_at = None;
+        for k in 60..90 {
+            if d.observe(&frame(w, h, k), w as u32, h as u32, at(k as i64 * period)).0.is_none() {
+                cleared_at.get_or_insert(k);
+            }
+        }
+        let cleared_after_s = (cleared_at.expect("never cleared") - 60) as f64 * period as f64 / 1e6;
+        assert!((0.3..=0.4).contains(&cleared_after_s), "cleared {cleared_after_s} s after the stream moved");
+    }
+
+    #[test]
+    fn black_and_white_out_frames_are_faults_and_a_dim_textured_scene_is_not() {
+        let (w, h) = (160, 90);
+        let mut d = ImageDiagnosis::new();
+        let run = |d: &mut ImageDiagnosis, f: &dyn Fn(usize) -> Vec<u8>| {
+            let mut last = None;
+            for k in 0..20 {
+                last = d.observe(&f(k), w as u32, h as u32, at(k as i64 * 40_000)).0;
+            }
+            last
+        };
+        // Black with a little sensor noise (so not frozen).
+        let black = |k: usize| (0..w * h * 3).map(|i| ((i * 31 + k * 17) % 5) as u8).collect::<Vec<u8>>();
+        assert_eq!(run(&mut d, &black), Some(ImageFault::DarkOrCovered));
+        let mut d = ImageDiagnosis::new();
+        let white = |k: usize| (0..w * h * 3).map(|i| 251 + ((i + k) % 4) as u8).collect::<Vec<u8>>();
+        assert_eq!(run(&mut d, &white), Some(ImageFault::Blinded), "{:?}", d.last);
+        // Night: mean ~12 but with structure (lights, markings): spread well above 8.
+        let mut d = ImageDiagnosis::new();
+        let night =
+            |k: usize| (0..w * h * 3).map(|i| if (i / 3) % 37 < 3 { 120 } else { ((i + k) % 4) as u8 }).collect();
+        assert_eq!(run(&mut d, &night), None);
+    }
+
+    /// Every frame of every shared video, unaltered: no fault from start to end. Then faults
+    /// injected into the same real frames — a frame repeated, the image blacked out with the
+    /// sensor's noise, saturated — are raised within 0.5 s of stream time and cleared within
+    /// 0.5 s of the stream coming back.
+    #[test]
+    fn no_fault_on_the_shared_footage_and_injected_faults_within_half_a_second() {
+        use opencv::prelude::*;
+        let dir = crate::assets::default_footage_dir();
+        let mut videos: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "mp4"))
+            .collect();
+        videos.sort();
+        assert!(!videos.is_empty(), "no video in {}", dir.display());
+        for v in &videos {
+            let mut cap =
+                opencv::videoio::VideoCapture::from_file(v.to_str().unwrap(), opencv::videoio::CAP_ANY).unwrap();
+            let fps = cap.get(opencv::videoio::CAP_PROP_FPS).unwrap();
+            let period_us = (1e6 / fps).round() as i64;
+            let mut frames: Vec<Vec<u8>> = Vec::new();
+            let (mut w, mut h) = (0, 0);
+            let mut m = opencv::core::Mat::default();
+            while cap.read(&mut m).unwrap() && !m.empty() {
+                (w, h) = (m.cols() as u32, m.rows() as u32);
+                frames.push(crate::capture::frame_bytes(&m).unwrap().to_vec());
+            }
+            let mut d = ImageDiagnosis::new();
+            let (mut min_change, mut min_spread, mut min_mean) = (f64::MAX, f64::MAX, f64::MAX);
+            for (k, f) in frames.iter().enumerate() {
+                let (fault, _) = d.observe(f, w, h, at(k as i64 * period_us));
+                assert_eq!(fault, None, "{}: frame {k}: {:?}", v.display(), d.last);
+                let l = d.last.unwrap();
+                min_change = min_change.min(l.mean_change.unwrap_or(f64::MAX));
+                min_spread = min_spread.min(l.spread_luma);
+                min_mean = min_mean.min(l.mean_luma);
+            }
+            eprintln!(
+                "{}: {} frames, no fault; smallest change {min_change:.2}, spread {min_spread:.1}, mean {min_mean:.1}",
+                v.file_name().unwrap().to_string_lossy(),
+                frames.len()
+            );
+            // Faults injected at frame 60 for 1.5 s, then the real stream again.
+            let len = (1_500_000 / period_us) as usize;
+            let black = |f: &Vec<u8>, k: usize| {
+                f.iter().enumerate().map(|(i, &p)| (p / 40 + ((i + k) % 3) as u8) / 2).collect()
+            };
+            let white = |f: &Vec<u8>, _k: usize| f.iter().map(|&p| p.saturating_add(200)).collect();
+            let still = |_f: &Vec<u8>, _k: usize| frames[60].clone();
+            type Alter<'a> = &'a dyn Fn(&Vec<u8>, usize) -> Vec<u8>;
+            let faults: [(ImageFault, Alter); 3] =
+                [(ImageFault::Frozen, &still), (ImageFault::DarkOrCovered, &black), (ImageFault::Blinded, &white)];
+            for (want, alter) in faults {
+                let mut d = ImageDiagnosis::new();
+                let (mut raised, mut cleared) = (None, None);
+                for (k, f) in frames.iter().enumerate().take(60 + 2 * len) {
+                    let altered = (60..60 + len).contains(&k);
+                    let img = if altered { alter(f, k) } else { f.clone() };
+                    let (fault, _) = d.observe(&img, w, h, at(k as i64 * period_us));
+                    if altered && fault == Some(want) {
+                        raised.get_or_insert(k);
+                    }
+                    if k >= 60 + len && raised.is_some() && fault.is_none() {
+                        cleared.get_or_insert(k);
+                    }
+                }
+                let s = |k: Option<usize>, from: usize| k.map(|k| (k - from) as f64 * period_us as f64 / 1e6);
+                let (r, c) = (s(raised, 60), s(cleared, 60 + len));
+                assert!(r.is_some_and(|r| r <= 0.5), "{}: {want:?} raised after {r:?} s", v.display());
+                assert!(c.is_some_and(|c| c <= 0.5), "{}: {want:?} cleared after {c:?} s", v.display());
+            }
+        }
+    }
+}
