@@ -35,6 +35,26 @@ pub fn findings(path: &Path) -> Vec<Finding> {
         Err(e) => return e.problems().into_iter().map(|p| bad("config", format!("{}: {p}", path.display()))).collect(),
     };
     let mut out = vec![ok("config", format!("{} parses and validates", path.display()))];
+    // Every CPM time is UTC: a clock the kernel does not call synchronised is said here, and
+    // degrades health at run time where the site requires sync.
+    match polecam::telemetry::health::HostClock::read() {
+        Some(c) if c.synchronised => {
+            out.push(ok("clock", format!("synchronised (kernel: maximum error {:.0} ms)", c.max_error_ms)))
+        }
+        Some(c) => out.push(warn(
+            "clock",
+            format!(
+                "NOT synchronised (kernel: maximum error {:.0} ms): CPM times are UTC; run NTP, chrony or PTP{}",
+                c.max_error_ms,
+                if cfg.telemetry.clock_sync == polecam::telemetry::health::ClockSync::Required {
+                    " (telemetry.clock_sync = \"required\": health will be degraded)"
+                } else {
+                    ""
+                }
+            ),
+        )),
+        None => out.push(warn("clock", "the kernel's synchronisation state cannot be read")),
+    }
     for c in &cfg.cameras {
         let what = format!("camera '{}'", c.name);
         let cal = &c.calibration;

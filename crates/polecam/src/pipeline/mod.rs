@@ -222,7 +222,8 @@ pub fn run(cfg: Config, opts: RunOptions) -> anyhow::Result<RunReport> {
         observer,
     ));
     let stale = Duration::from_millis(cfg.telemetry.stale_after_ms);
-    let mut health = Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale);
+    let mut health = Health::new(handles.clone(), emit_stats.clone(), link_stats, table.clone(), stale)
+        .with_clock_sync(cfg.telemetry.clock_sync);
     if let Some(b) = &broker {
         health = health.with_mqtt(b.link.stats().clone());
     }

@@ -42,11 +42,54 @@ pub struct TelemetryConfig {
     /// that carry this token (`?token=` or `Authorization: Bearer`); `/health` and `/metrics`
     /// (no pixels) stay open for monitoring.
     pub token: Option<String>,
+    /// `"required"` (configs/site-example.toml, what a pole runs with): a host clock that the
+    /// kernel does not call synchronised degrades health, since every CPM time is UTC;
+    /// `"reported"` (the default, for benches and demo machines, which often run without
+    /// NTP): `/health` and `/metrics` state it and nothing degrades.
+    pub clock_sync: ClockSync,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockSync {
+    Required,
+    #[default]
+    Reported,
 }
 
 impl Default for TelemetryConfig {
     fn default() -> Self {
-        Self { listen: Default::default(), stale_after_ms: 1_000, token: Default::default() }
+        Self {
+            listen: Default::default(),
+            stale_after_ms: 1_000,
+            token: Default::default(),
+            clock_sync: ClockSync::default(),
+        }
+    }
+}
+
+/// The host clock as the kernel sees it (adjtimex(2) with no modes: read-only, no privilege):
+/// whether NTP/chrony/PTP keep it synchronised (not `TIME_ERROR`, `STA_UNSYNC` clear) and the
+/// kernel's maximum error estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HostClock {
+    pub synchronised: bool,
+    pub max_error_ms: f64,
+}
+
+impl HostClock {
+    pub fn read() -> Option<Self> {
+        // SAFETY: adjtimex only writes into the zeroed struct it is given; modes = 0 asks for
+        // the state and changes nothing.
+        let mut t: libc::timex = unsafe { std::mem::zeroed() };
+        let state = unsafe { libc::adjtimex(&mut t) };
+        if state < 0 {
+            return None;
+        }
+        Some(Self {
+            synchronised: state != libc::TIME_ERROR && t.status & libc::STA_UNSYNC == 0,
+            max_error_ms: t.maxerror as f64 / 1e3,
+        })
     }
 }
 
@@ -77,6 +120,7 @@ pub struct Health {
     pub table: Arc<ObjectTable>,
     /// No frame for longer than this = the object table is stale.
     pub stale_after: Duration,
+    pub clock_sync: ClockSync,
     pub started: Instant,
     last_send_errors: Mutex<(u64, Instant)>,
     /// The broker link, when `[mqtt]` names one.
@@ -177,10 +221,18 @@ impl Health {
             link,
             table,
             stale_after,
+            clock_sync: ClockSync::Reported,
             started: Instant::now(),
             last_send_errors: Mutex::new((0, Instant::now())),
             mqtt: None,
         }
+    }
+
+    /// What an unsynchronised host clock does to health (`[telemetry] clock_sync`; a bare
+    /// `Health` only reports it).
+    pub fn with_clock_sync(mut self, c: ClockSync) -> Self {
+        self.clock_sync = c;
+        self
     }
 
     pub fn with_mqtt(mut self, stats: Arc<v2x::broker::BrokerStats>) -> Self {
@@ -197,6 +249,7 @@ impl Health {
             "status": if ok { "ok" } else { "degraded" },
             "reasons": reasons,
             "cpms_sent": e.cpms_sent,
+            "clock": HostClock::read().map(|c| serde_json::json!({"synchronised": c.synchronised, "max_error_ms": c.max_error_ms})),
             "uptime_s": (self.started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
             "t_utc": v2x::units::rfc3339_millis(std::time::SystemTime::now()),
         })
@@ -245,6 +298,16 @@ impl Health {
         if let Some(m) = &self.mqtt {
             if let Some(why) = m.degraded_reason(Duration::from_secs(30)) {
                 reasons.push(why);
+            }
+        }
+        if self.clock_sync == ClockSync::Required {
+            match HostClock::read() {
+                Some(c) if !c.synchronised => reasons.push(format!(
+                    "host clock not synchronised (kernel: maximum error {:.0} ms): every CPM time is UTC",
+                    c.max_error_ms
+                )),
+                None => reasons.push("host clock: the kernel's synchronisation state cannot be read".into()),
+                _ => {}
             }
         }
         (reasons.is_empty(), reasons)
@@ -332,6 +395,14 @@ impl Health {
         let objects: Gauge = Gauge::default();
         objects.set(self.table.len() as i64);
         r.register("object_table_entries", "Entries in the object table", objects);
+        if let Some(c) = HostClock::read() {
+            let synced: Gauge = Gauge::default();
+            synced.set(i64::from(c.synchronised));
+            r.register("clock_synchronised", "1 while the kernel calls the host clock synchronised", synced);
+            let max_error: Gauge = Gauge::default();
+            max_error.set(c.max_error_ms.round() as i64);
+            r.register("clock_max_error_ms", "The kernel's maximum error estimate of the host clock, ms", max_error);
+        }
         if let Some(l) = &self.link {
             let send_errors: Counter = Counter::default();
             send_errors.inc_by(l.send_errors.load(Ordering::Relaxed));
@@ -368,6 +439,25 @@ impl Health {
 
 #[cfg(test)]
 mod tests {
+
+    /// The kernel answers without privilege, and a required sync degrades health exactly when
+    /// the kernel says the clock is not synchronised (this machine's state, whichever it is).
+    #[test]
+    fn the_host_clock_state_is_read_and_a_required_sync_follows_it() {
+        let c = HostClock::read().expect("adjtimex");
+        assert!(c.max_error_ms >= 0.0);
+        let table = Arc::new(ObjectTable::new());
+        let h = |sync| {
+            Health::new(Vec::new(), Default::default(), None, table.clone(), Duration::from_secs(3600))
+                .with_clock_sync(sync)
+                .evaluate()
+                .1
+        };
+        let says = |r: &Vec<String>| r.iter().any(|r| r.contains("host clock not synchronised"));
+        assert_eq!(says(&h(ClockSync::Required)), !c.synchronised, "{c:?}");
+        assert!(!says(&h(ClockSync::Reported)));
+    }
+
     use super::*;
     use crate::types::{CaptureTime, RoadObject};
 
