@@ -116,3 +116,142 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
         cpms.len()
     );
 }
+
+/// Seconds since midnight UTC of a log line's RFC 3339 stamp (`…THH:MM:SS.ffffffZ`).
+fn log_second_of_day(line: &str) -> Option<f64> {
+    let t = line.find('T')?;
+    let hms = line.get(t + 1..t + 16)?;
+    let n = |a: usize, b: usize| hms.get(a..b)?.parse::<f64>().ok();
+    Some((n(0, 2)? * 60.0 + n(3, 5)?) * 60.0 + n(6, 15)?)
+}
+
+fn second_of_day(t: std::time::SystemTime) -> f64 {
+    t.duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64().rem_euclid(86_400.0)
+}
+
+/// The robot's side of it: a live moderator takes the pole's CPMs while a merge is signalled
+/// throughout, on an otherwise empty road (both cameras film a textured grey noise field in
+/// which the detector finds nothing; ffmpeg freezes the left one for 2 s at 5 s and blacks it
+/// out for 2 s at 10 s). The robot shows SAFE while both cameras see, STOP while the left one
+/// cannot — the approach it covered is then not perceived, so open — and SAFE again after.
+/// The site's road is slow (4 km/h: a cap of 1.7 m/s) so that the demo cameras' short
+/// reporting ranges (44 m and 95 m) cover the horizon; the zone lies 20 m east of the pole, in
+/// the left camera's view.
+#[test]
+fn the_robot_stops_while_a_camera_cannot_see_and_passes_again_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let noise = |size: &str, out: &std::path::Path, faults: bool| {
+        let filter = if faults {
+            "[0:v]split[a][b];[a][b]freezeframes=first=120:last=167:replace=120,\
+             drawbox=x=0:y=0:w=iw:h=ih:color=black:t=fill:enable='between(n,240,287)'"
+        } else {
+            "[0:v]null"
+        };
+        let (w, h): (u32, u32) = {
+            let (a, b) = size.split_once('x').unwrap();
+            (a.parse().unwrap(), b.parse().unwrap())
+        };
+        let st = Command::new("ffmpeg")
+            .args(["-loglevel", "error", "-y", "-f", "lavfi", "-i"])
+            .arg(format!(
+                "color=c=gray:s={}x{}:r=24:d=16,noise=alls=16:allf=t+u,scale={w}:{h}:flags=bilinear",
+                w / 2,
+                h / 2
+            ))
+            .args(["-filter_complex", filter, "-c:v", "ffv1"])
+            .arg(out)
+            .status()
+            .expect("ffmpeg must be installed (apt-get install ffmpeg)");
+        assert!(st.success());
+    };
+    noise("640x352", &d.join("left.mkv"), true);
+    noise("640x360", &d.join("right.mkv"), false);
+    let pole_cfg = d.join("pole.toml");
+    let text = common::demo_config_text()
+        .replacen("${assets}/data/videos/roadside-along-road-1.mp4", d.join("left.mkv").to_str().unwrap(), 1)
+        .replacen("${assets}/data/videos/elevated-along-road-1.mp4", d.join("right.mkv").to_str().unwrap(), 1);
+    std::fs::write(&pole_cfg, text).unwrap();
+
+    let port = || std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let (obu_in, merge, http) = (UdpSocket::bind("127.0.0.1:0").unwrap(), port(), port());
+    let obu_port = obu_in.local_addr().unwrap().port();
+    drop(obu_in);
+    let robot_cfg = d.join("robot.toml");
+    std::fs::write(
+        &robot_cfg,
+        format!(
+            "station_id = 4242\n[obu]\nlisten = \"udp://127.0.0.1:{obu_port}\"\nsend = \"udp://127.0.0.1:9\"\n\
+             [map]\nrobot = [52.2670, 10.52129]\nroad = [[52.26707, 10.51880], [52.26707, 10.52390]]\nzod_length_m = 10.0\n\
+             [fusion]\nspeed_limit_kmh = 4.0\n\
+             [merge]\nlisten = \"udp://127.0.0.1:{merge}\"\n[telemetry]\nlisten = \"127.0.0.1:{http}\"\n"
+        ),
+    )
+    .unwrap();
+    let cfg = moderator::config::RobotConfig::load(&robot_cfg).unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let task = rt.spawn(moderator::runner::run(cfg, stop_rx));
+    let state_url = format!("http://127.0.0.1:{http}/live/state.json");
+    let t0 = Instant::now();
+    while ureq::get(&state_url).call().is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the moderator's telemetry never came up");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut pole = common::polecam()
+        .args(["run", "--obu", &format!("udp://127.0.0.1:{obu_port}")])
+        .arg("--config")
+        .arg(&pole_cfg)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(d.join("pole.txt")).unwrap())
+        .spawn()
+        .unwrap();
+    // A merge signalled throughout; the robot's state sampled every 100 ms: (second of day UTC,
+    // SAFE, reason).
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut samples: Vec<(f64, bool, String)> = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(90) && pole.try_wait().unwrap().is_none() {
+        let _ = tx.send_to(br#"{"merge": true}"#, ("127.0.0.1", merge));
+        if let Ok(r) = ureq::get(&state_url).call() {
+            let s: serde_json::Value = r.into_json().unwrap();
+            let now = &s["now"];
+            if now["merge"] == true {
+                samples.push((
+                    second_of_day(std::time::SystemTime::now()),
+                    now["state"] == "SAFE",
+                    now["reason"].as_str().unwrap_or("").to_string(),
+                ));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = pole.wait();
+    let _ = stop_tx.send(true);
+    let _ = rt.block_on(task);
+    let log = std::fs::read_to_string(d.join("pole.txt")).unwrap();
+    let at =
+        |said: &str| -> Vec<f64> { log.lines().filter(|l| l.contains(said)).filter_map(log_second_of_day).collect() };
+    let (raised, cleared) = (
+        [at("camera 'left': frozen at frame"), at("camera 'left': dark or covered at frame")].concat(),
+        at("camera 'left': sees again"),
+    );
+    assert_eq!((raised.len(), cleared.len()), (2, 2), "the pole's log:\n{log}");
+    let shown = |from: f64, to: f64| -> Vec<&(f64, bool, String)> {
+        samples.iter().filter(|s| s.0 >= from && s.0 <= to).collect()
+    };
+    // SAFE while both cameras see (before the first fault).
+    assert!(shown(0.0, raised[0]).iter().any(|s| s.1), "never SAFE before the fault: {samples:?}");
+    for k in 0..2 {
+        // STOP from one CPM period (0.2 s) and the link after the fault is known, until it
+        // clears: the approach the camera covered is open meanwhile.
+        let during = shown(raised[k] + 0.5, cleared[k]);
+        assert!(!during.is_empty() && during.iter().all(|s| !s.1), "fault {k}: {during:?}");
+        assert!(during.iter().any(|s| s.2.contains("perceived only")), "fault {k}: {during:?}");
+        // SAFE again once it sees (the decision's hold-down lets 2 s pass first).
+        let next = if k == 0 { raised[1] } else { cleared[1] + 6.0 };
+        assert!(shown(cleared[k], next).iter().any(|s| s.1), "fault {k}: never SAFE after it cleared: {samples:?}");
+    }
+}
