@@ -149,6 +149,29 @@ fn bench(c: &mut Criterion) {
             black_box(diagnosis.observe(black_box(f), 1280, 720, at));
         })
     });
+    // The moved-camera check (phase correlation against the reference), which runs every
+    // 250 ms of stream time: each call here is one whole comparison.
+    let image = {
+        use opencv::prelude::*;
+        let mut m = opencv::core::Mat::new_rows_cols_with_default(
+            720,
+            1280,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(0.0),
+        )
+        .unwrap();
+        m.data_bytes_mut().unwrap().copy_from_slice(&one);
+        m
+    };
+    let mut alignment = polecam::capture::diagnosis::Alignment::new(80.0);
+    let mut j = 0u64;
+    c.bench_function("image_alignment_1280x720", |b| {
+        b.iter(|| {
+            j += 1;
+            let at = CaptureTime::after(&start, std::time::Duration::from_micros(j * 250_000));
+            black_box(alignment.observe(black_box(&image), at).unwrap());
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -6,8 +6,20 @@
 //! perceives), and health, `/metrics`, the live view and the log name it.
 //!
 //! Cost: one pass over a sparse grid of the frame (at most [`GRID`] pixels, luma only), the
-//! previous grid kept in a buffer allocated once; no OpenCV call. A moved or blurred camera
-//! (against the calibration's reference frame) is not judged here yet.
+//! previous grid kept in a buffer allocated once; and every [`ALIGN_EVERY_US`] of stream time
+//! one phase correlation of a 320-pixel-wide grey copy against the reference ([`Alignment`]).
+//! Blur is not judged here yet.
+//!
+//! *Moved*: the frame against a reference frame of the same camera, by phase correlation (the
+//! translation that best maps one onto the other; the static background dominates it, moving
+//! traffic does not), converted to degrees with the camera's field of view. A turn beyond
+//! [`MOVED_TOLERANCE_DEG`] makes every position of that camera wrong by metres at range (1° at
+//! 6.5 m up moves a point at 80 m to 66 or 102 m), so its region is withdrawn; wind sway within
+//! the tolerance is no fault. The correlation runs on the gradient magnitude (edges carry the
+//! alignment; a change of light does not), and only a turn measured consistently for
+//! [`MOVED_RAISE_AFTER_US`] counts: a bus filling the view makes the measure jump by degrees
+//! from one comparison to the next. The reference is the first good frame of the run (none is
+//! stored with the calibration yet: a camera turned while the pole was off is not noticed).
 //!
 //! Thresholds, and why:
 //! - *frozen*: every sampled pixel identical to the previous frame's (in an image that is
@@ -36,21 +48,143 @@ const DARK_SPREAD: f64 = 8.0;
 const SATURATED: u8 = 250;
 const BLINDED_SHARE: f64 = 0.6;
 
+/// How often (stream time) the frame is compared with the reference.
+pub const ALIGN_EVERY_US: i64 = 250_000;
+/// A turn of the camera beyond this (pan or tilt) is a fault.
+pub const MOVED_TOLERANCE_DEG: f64 = 0.5;
+/// How long a turn must be seen before it is a fault, and gone before it clears.
+pub const MOVED_RAISE_AFTER_US: i64 = 1_000_000;
+/// The measures of one turn agree within this (a vehicle passing does not).
+const MOVED_CONSISTENT_DEG: f64 = 0.5;
+/// Below this peak of the phase correlation the comparison says nothing (a scene too changed
+/// to compare: it neither raises nor clears).
+const MIN_RESPONSE: f64 = 0.05;
+const ALIGN_WIDTH: i32 = 320;
+
 /// What is wrong with a camera's image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ImageFault {
     Frozen,
     DarkOrCovered,
     Blinded,
+    Moved,
 }
 
 impl ImageFault {
+    pub const ALL: [ImageFault; 4] = [Self::Frozen, Self::DarkOrCovered, Self::Blinded, Self::Moved];
+
     pub fn name(self) -> &'static str {
         match self {
             Self::Frozen => "frozen",
             Self::DarkOrCovered => "dark or covered",
             Self::Blinded => "blinded",
+            Self::Moved => "moved",
         }
+    }
+}
+
+/// The camera's turn against its reference frame, by phase correlation.
+#[derive(Debug)]
+pub struct Alignment {
+    hfov_deg: f64,
+    reference: opencv::core::Mat,
+    window: opencv::core::Mat,
+    grey: opencv::core::Mat,
+    small: opencv::core::Mat,
+    gx: opencv::core::Mat,
+    gy: opencv::core::Mat,
+    current: opencv::core::Mat,
+    next_check_us: Option<i64>,
+    /// Moved (or aligned, while moved) since (stream µs), and the turn then: a real turn stays
+    /// where it is, while a vehicle filling the view makes the correlation jump about.
+    since: Option<(i64, f64, f64)>,
+    moved: bool,
+    /// The latest measure: (pan, tilt) in degrees and the correlation's peak.
+    pub last: Option<(f64, f64, f64)>,
+}
+
+impl Alignment {
+    pub fn new(hfov_deg: f64) -> Self {
+        use opencv::core::Mat;
+        Self {
+            hfov_deg,
+            reference: Mat::default(),
+            window: Mat::default(),
+            grey: Mat::default(),
+            small: Mat::default(),
+            gx: Mat::default(),
+            gy: Mat::default(),
+            current: Mat::default(),
+            next_check_us: None,
+            since: None,
+            moved: false,
+            last: None,
+        }
+    }
+
+    pub fn moved(&self) -> bool {
+        self.moved
+    }
+
+    /// Compares a BGR frame with the reference every [`ALIGN_EVERY_US`]; the first frame given
+    /// (one that can see) becomes the reference. Returns whether the camera counts as moved.
+    pub fn observe(&mut self, image: &opencv::core::Mat, captured: CaptureTime) -> opencv::Result<bool> {
+        use opencv::core::{Mat, Size, CV_64F};
+        use opencv::imgproc;
+        use opencv::prelude::*;
+        let t = captured.stream_us;
+        if self.next_check_us.is_some_and(|n| t < n) {
+            return Ok(self.moved);
+        }
+        self.next_check_us = Some(t + ALIGN_EVERY_US);
+        let (w, h) = (image.cols(), image.rows());
+        if w <= 0 || h <= 0 {
+            return Ok(self.moved);
+        }
+        let small_h = ((ALIGN_WIDTH as f64 * h as f64 / w as f64).round() as i32).max(2);
+        imgproc::cvt_color_def(image, &mut self.grey, imgproc::COLOR_BGR2GRAY)?;
+        imgproc::resize(&self.grey, &mut self.small, Size::new(ALIGN_WIDTH, small_h), 0.0, 0.0, imgproc::INTER_AREA)?;
+        // The gradient's magnitude, not the grey values: edges (kerbs, markings, buildings)
+        // carry the alignment, and a change of light does not.
+        imgproc::sobel_def(&self.small, &mut self.gx, CV_64F, 1, 0)?;
+        imgproc::sobel_def(&self.small, &mut self.gy, CV_64F, 0, 1)?;
+        opencv::core::magnitude(&self.gx, &self.gy, &mut self.current)?;
+        if self.reference.empty() {
+            self.current.copy_to(&mut self.reference)?;
+            imgproc::create_hanning_window(&mut self.window, Size::new(ALIGN_WIDTH, small_h), CV_64F)?;
+            return Ok(false);
+        }
+        if self.small.size()? != self.reference.size()? {
+            // Another resolution than the reference's: not comparable; a new reference.
+            self.reference = Mat::default();
+            return Ok(self.moved);
+        }
+        let mut response = 0.0;
+        let shift = imgproc::phase_correlate(&self.reference, &self.current, &self.window, Some(&mut response))?;
+        // Pixels of the small copy → degrees: the horizontal field of view over its width, the
+        // vertical one (from the horizontal and the aspect) over its height.
+        let px_deg = self.hfov_deg / ALIGN_WIDTH as f64;
+        let vfov_deg =
+            2.0 * ((self.hfov_deg.to_radians() / 2.0).tan() * small_h as f64 / ALIGN_WIDTH as f64).atan().to_degrees();
+        let (pan, tilt) = (shift.x * px_deg, shift.y * vfov_deg / small_h as f64);
+        self.last = Some((pan, tilt, response));
+        if response < MIN_RESPONSE {
+            return Ok(self.moved);
+        }
+        let turned = pan.hypot(tilt) > MOVED_TOLERANCE_DEG;
+        if turned != self.moved {
+            let (since, p0, t0) = *self.since.get_or_insert((t, pan, tilt));
+            if turned && (pan - p0).hypot(tilt - t0) > MOVED_CONSISTENT_DEG {
+                // Another turn than a moment ago: not a camera that moved; start again here.
+                self.since = Some((t, pan, tilt));
+            } else if t - since >= MOVED_RAISE_AFTER_US {
+                self.moved = turned;
+                self.since = None;
+            }
+        } else {
+            self.since = None;
+        }
+        Ok(self.moved)
     }
 }
 
@@ -91,6 +225,8 @@ pub struct ImageDiagnosis {
     good_since: Option<i64>,
     fault: Option<ImageFault>,
     pub last: Option<ImageMeasures>,
+    /// The turn against the reference frame, when the camera's field of view is known.
+    pub alignment: Option<Alignment>,
 }
 
 impl ImageDiagnosis {
@@ -98,9 +234,38 @@ impl ImageDiagnosis {
         Self { previous: Vec::with_capacity(GRID), grid: Vec::with_capacity(GRID), ..Default::default() }
     }
 
-    /// The fault standing now, if any.
+    /// With the moved-camera check, for a camera of this horizontal field of view.
+    pub fn with_alignment(mut self, hfov_deg: f64) -> Self {
+        self.alignment = Some(Alignment::new(hfov_deg));
+        self
+    }
+
+    /// The fault standing now, if any: the image's own first, then a turn.
     pub fn fault(&self) -> Option<ImageFault> {
-        self.fault
+        self.fault.or(self.alignment.as_ref().filter(|a| a.moved()).map(|_| ImageFault::Moved))
+    }
+
+    /// Every check on one BGR frame: [`Self::observe`] on its pixels, then (while the image
+    /// itself is sound) the turn against the reference. Returns the fault standing after it,
+    /// and whether that changed with this frame.
+    pub fn observe_image(
+        &mut self,
+        image: &opencv::core::Mat,
+        captured: CaptureTime,
+    ) -> opencv::Result<(Option<ImageFault>, bool)> {
+        use opencv::prelude::*;
+        let before = self.fault();
+        let Some(bytes) = crate::capture::frame_bytes(image) else {
+            return Ok((before, false));
+        };
+        self.observe(bytes, image.cols() as u32, image.rows() as u32, captured);
+        if self.fault.is_none() && self.condition.is_none() {
+            if let Some(a) = &mut self.alignment {
+                a.observe(image, captured)?;
+            }
+        }
+        let now = self.fault();
+        Ok((now, now != before))
     }
 
     /// Measures one BGR frame (`bytes`, `w`×`h`, continuous) and returns the fault standing
@@ -305,6 +470,97 @@ mod tests {
                 let (r, c) = (s(raised, 60), s(cleared, 60 + len));
                 assert!(r.is_some_and(|r| r <= 0.5), "{}: {want:?} raised after {r:?} s", v.display());
                 assert!(c.is_some_and(|c| c <= 0.5), "{}: {want:?} cleared after {c:?} s", v.display());
+            }
+        }
+    }
+
+    /// A turned camera, on the shared footage: every frame of each video unaltered raises
+    /// nothing (the reference is its first frame); the same frames shifted as a pan or a tilt
+    /// of 1°, 2° and 5° for 3 s (warpAffine, the border replicated) raise "moved" within 2 s
+    /// and clear it within 2 s of the shift ending.
+    #[test]
+    fn a_turned_camera_is_moved_within_two_seconds_and_the_footage_never_is() {
+        use opencv::core::{Mat, Scalar, Size, BORDER_REPLICATE, CV_64F};
+        use opencv::prelude::*;
+        let dir = crate::assets::default_footage_dir();
+        // The demo's fields of view for its two videos (configs/demo.toml); the third is taken
+        // as the wider one.
+        let videos = [
+            ("elevated-along-road-1.mp4", 22.5),
+            ("roadside-along-road-1.mp4", 80.0),
+            ("roadside-along-road-2.mp4", 80.0),
+        ];
+        let read = |name: &str, each: &mut dyn FnMut(usize, &Mat, i64)| {
+            let path = dir.join(name);
+            let mut cap =
+                opencv::videoio::VideoCapture::from_file(path.to_str().unwrap(), opencv::videoio::CAP_ANY).unwrap();
+            let period_us = (1e6 / cap.get(opencv::videoio::CAP_PROP_FPS).unwrap()).round() as i64;
+            let mut m = Mat::default();
+            let mut k = 0;
+            while cap.read(&mut m).unwrap() && !m.empty() {
+                each(k, &m, period_us);
+                k += 1;
+            }
+        };
+        for (name, hfov) in videos {
+            let mut d = ImageDiagnosis::new().with_alignment(hfov);
+            let mut worst: f64 = 0.0;
+            read(name, &mut |k, m, p| {
+                let (fault, _) = d.observe_image(m, at(k as i64 * p)).unwrap();
+                assert_eq!(fault, None, "{name}: frame {k}: {:?} {:?}", d.last, d.alignment.as_ref().unwrap().last);
+                if let Some((pan, tilt, r)) = d.alignment.as_ref().unwrap().last {
+                    if r >= MIN_RESPONSE {
+                        worst = worst.max(pan.hypot(tilt));
+                    }
+                }
+            });
+            eprintln!("{name}: no fault; the largest measured turn {worst:.3}° (tolerance {MOVED_TOLERANCE_DEG}°)");
+            for (axis, deg) in [("pan", 1.0), ("pan", 2.0), ("pan", 5.0), ("tilt", 1.0), ("tilt", 2.0), ("tilt", 5.0)] {
+                let mut d = ImageDiagnosis::new().with_alignment(hfov);
+                let (mut raised, mut cleared) = (None, None);
+                let mut shifted = Mat::default();
+                read(name, &mut |k, m, p| {
+                    let (start, len) = ((2_000_000 / p) as usize, (3_000_000 / p) as usize);
+                    if k >= start + 2 * len + (3_000_000 / p) as usize {
+                        return;
+                    }
+                    let (w, h) = (m.cols() as f64, m.rows() as f64);
+                    let vfov = 2.0 * ((hfov.to_radians() / 2.0).tan() * h / w).atan().to_degrees();
+                    let (dx, dy) = if axis == "pan" { (deg / hfov * w, 0.0) } else { (0.0, deg / vfov * h) };
+                    let img = if (start..start + len).contains(&k) {
+                        let t = Mat::from_slice_2d(&[[1.0, 0.0, dx], [0.0, 1.0, dy]]).unwrap();
+                        let mut t64 = Mat::default();
+                        t.convert_to(&mut t64, CV_64F, 1.0, 0.0).unwrap();
+                        opencv::imgproc::warp_affine(
+                            m,
+                            &mut shifted,
+                            &t64,
+                            Size::new(m.cols(), m.rows()),
+                            opencv::imgproc::INTER_LINEAR,
+                            BORDER_REPLICATE,
+                            Scalar::default(),
+                        )
+                        .unwrap();
+                        &shifted
+                    } else {
+                        m
+                    };
+                    let (fault, _) = d.observe_image(img, at(k as i64 * p)).unwrap();
+                    let s = |k: usize, from: usize| (k - from) as f64 * p as f64 / 1e6;
+                    if (start..start + len).contains(&k) && fault == Some(ImageFault::Moved) && raised.is_none() {
+                        raised = Some(s(k, start));
+                    }
+                    if k >= start + len && raised.is_some() && fault.is_none() && cleared.is_none() {
+                        cleared = Some(s(k, start + len));
+                    }
+                });
+                assert!(raised.is_some_and(|r| r <= 2.0), "{name}: {axis} {deg}°: raised after {raised:?} s");
+                assert!(cleared.is_some_and(|c| c <= 2.0), "{name}: {axis} {deg}°: cleared after {cleared:?} s");
+                eprintln!(
+                    "{name}: {axis} {deg}°: raised after {:.2} s, cleared after {:.2} s",
+                    raised.unwrap(),
+                    cleared.unwrap()
+                );
             }
         }
     }

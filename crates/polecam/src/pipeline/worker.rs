@@ -97,6 +97,7 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         ctx.cfg.geometry.speed_estimator,
         projector.max_report_range_m()
     );
+    let ctx_hfov_deg = ctx.camera.hfov_deg;
     let mut w = Worker {
         ctx,
         path,
@@ -106,7 +107,7 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         live_buffers: LiveBuffers::default(),
         privacy: PrivacyBuffers::default(),
         last_image_us: None,
-        diagnosis: ImageDiagnosis::new(),
+        diagnosis: ImageDiagnosis::new().with_alignment(ctx_hfov_deg),
     };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
@@ -140,15 +141,22 @@ impl Worker {
             tracing::warn!("frame {} is not continuous 8-bit BGR; skipped", frame.index);
             return Ok(frame.image);
         };
-        let (image_fault, changed) = self.diagnosis.observe(bytes, w, h, frame.captured);
+        let (image_fault, changed) = match self.diagnosis.observe_image(&frame.image, frame.captured) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!("frame {}: the image diagnosis failed: {e}", frame.index);
+                (self.diagnosis.fault(), false)
+            }
+        };
         if changed {
             self.ctx.handle.set_image_fault(image_fault);
             match image_fault {
                 Some(f) => tracing::warn!(
-                    "camera '{name}': {} at frame {} ({:?}): its region is withdrawn from the CPMs",
+                    "camera '{name}': {} at frame {} ({:?}; turn against the reference: {:?}): its region is withdrawn from the CPMs",
                     f.name(),
                     frame.index,
-                    self.diagnosis.last
+                    self.diagnosis.last,
+                    self.diagnosis.alignment.as_ref().and_then(|a| a.last)
                 ),
                 None => tracing::info!(
                     "camera '{name}': sees again at frame {}: its region is back in the CPMs",

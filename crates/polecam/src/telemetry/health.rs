@@ -337,7 +337,7 @@ impl Health {
             queue_depth.get_or_create(&l).set(c.queue.len() as i64);
             tracks.get_or_create(&l).set(c.tracks_alive.load(Ordering::Relaxed) as i64);
             image_faults.get_or_create(&l).inc_by(c.image_faults_raised.load(Ordering::Relaxed));
-            for f in [ImageFault::Frozen, ImageFault::DarkOrCovered, ImageFault::Blinded] {
+            for f in ImageFault::ALL {
                 image_fault
                     .get_or_create(&vec![
                         ("camera".to_string(), c.name().to_string()),
@@ -378,7 +378,11 @@ impl Health {
             "1 while the camera cannot see for this reason (its region is not claimed)",
             image_fault,
         );
-        r.register("camera_image_faults", "Image faults raised (frozen, dark or covered, blinded)", image_faults);
+        r.register(
+            "camera_image_faults",
+            "Image faults raised (frozen, dark or covered, blinded, moved)",
+            image_faults,
+        );
         r.register("stage_latency_ms", "Per-stage latency of recent frames, milliseconds", stage);
         let e = self.emit.locked().clone();
         let cpms: Counter = Counter::default();
