@@ -138,7 +138,15 @@ pub struct EmitStats {
     pub objects_not_due: u64,
     pub encode_ms: Samples,
     pub last_cycle_objects: usize,
+    /// Steps of the host's UTC clock against the monotonic one seen between two cycles (NTP
+    /// stepping it): how many, and the latest (when, on the monotonic clock, and by how much).
+    pub clock_steps: u64,
+    pub last_clock_step: Option<(Instant, f64)>,
 }
+
+/// A change of UTC − monotonic between two cycles beyond this is a step of the wall clock (a
+/// slew of NTP moves it by at most 0.5 ms per second).
+pub const CLOCK_STEP_S: f64 = 0.05;
 
 /// How many recent samples the emit statistics keep.
 const RECENT: usize = 4_096;
@@ -162,6 +170,8 @@ impl Default for EmitStats {
             objects_not_due: 0,
             encode_ms: Samples::new(RECENT),
             last_cycle_objects: 0,
+            clock_steps: 0,
+            last_clock_step: None,
         }
     }
 }
@@ -178,6 +188,8 @@ pub struct Scratch {
     pub inclusion: inclusion::InclusionState,
     /// The sensors that perceive in this cycle ([`ObjectTable::perceiving`]).
     pub perceiving: Vec<u8>,
+    /// The previous cycle's two clocks, to see the wall clock step between cycles.
+    pub last_clocks: Option<(Instant, SystemTime)>,
 }
 
 impl Scratch {
@@ -186,6 +198,7 @@ impl Scratch {
             objects: Vec::with_capacity(64),
             horizons_ms: Vec::with_capacity(64),
             perceiving: Vec::with_capacity(8),
+            last_clocks: None,
             json: Vec::with_capacity(4_096),
             last_reference: None,
             inclusion: Default::default(),
@@ -216,7 +229,22 @@ pub fn build_cycle(
     stats: &Mutex<EmitStats>,
     scratch: &mut Scratch,
 ) -> BuiltCycle {
-    let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, perceiving, .. } = scratch;
+    let Scratch { objects: scratch, horizons_ms, last_reference, inclusion, perceiving, last_clocks, .. } = scratch;
+    // Every CPM time is UTC: a step of the wall clock between two cycles is told (health, the
+    // log), here where both clocks are given (a test or a replay passes its own).
+    if let Some((mono, utc)) = last_clocks.replace((now, now_utc)) {
+        let wall_s = match now_utc.duration_since(utc) {
+            Ok(d) => d.as_secs_f64(),
+            Err(e) => -e.duration().as_secs_f64(),
+        };
+        let step_s = wall_s - now.saturating_duration_since(mono).as_secs_f64();
+        if step_s.abs() > CLOCK_STEP_S {
+            tracing::warn!("the host's UTC clock stepped by {step_s:+.3} s between two CPM cycles: CPM times are UTC");
+            let mut st = stats.locked();
+            st.clock_steps += 1;
+            st.last_clock_step = Some((now, step_s));
+        }
+    }
     let (newest, landing) =
         table.snapshot_counted(now, cfg.max_object_age, cfg.max_object_age.max(Duration::from_secs(10)), scratch);
     // A camera whose newest frame is older than an object may be, or could not see, claims
@@ -501,6 +529,27 @@ mod tests {
         o.tracked_s = 0.5;
         assert!(objects::included(&cfg, &o));
         assert_eq!(object_report(&o, &cam(1, 90.0), &o.captured).unwrap().velocity_mps, None);
+    }
+
+    #[test]
+    fn a_wall_clock_step_between_cycles_is_counted_with_its_size() {
+        // The pole's clock, injected: cycles 200 ms apart on the monotonic clock, UTC stepped
+        // forward by 1 s between the second and the third.
+        let cfg = emit_cfg(vec![cam(1, 90.0)]);
+        let table = ObjectTable::new();
+        let stats = Mutex::new(EmitStats::default());
+        let mut scratch = Scratch::new();
+        let (m0, u0) = (Instant::now(), SystemTime::now());
+        for (k, step) in [(0u64, 0.0), (1, 0.0), (2, 1.0), (3, 1.0)] {
+            let now = m0 + Duration::from_millis(200 * k);
+            let utc = u0 + Duration::from_millis(200 * k) + Duration::from_secs_f64(step);
+            build_cycle(&cfg, &table, now, utc, &stats, &mut scratch);
+        }
+        let st = stats.locked();
+        assert_eq!(st.clock_steps, 1);
+        let (at, by) = st.last_clock_step.unwrap();
+        assert_eq!(at, m0 + Duration::from_millis(400));
+        assert!((by - 1.0).abs() < 1e-6, "{by}");
     }
 
     #[test]

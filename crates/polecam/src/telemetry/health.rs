@@ -68,6 +68,10 @@ impl Default for TelemetryConfig {
     }
 }
 
+/// How long a step of the wall clock keeps health degraded (the step itself is over at once;
+/// `clock_steps_total` and the log keep it).
+pub const CLOCK_STEP_SHOWN_FOR: Duration = Duration::from_secs(2);
+
 /// The host clock as the kernel sees it (adjtimex(2) with no modes: read-only, no privilege):
 /// whether NTP/chrony/PTP keep it synchronised (not `TIME_ERROR`, `STA_UNSYNC` clear) and the
 /// kernel's maximum error estimate.
@@ -300,6 +304,15 @@ impl Health {
                 reasons.push(why);
             }
         }
+        if let Some((at, by)) = self.emit.locked().last_clock_step {
+            let ago = now.saturating_duration_since(at);
+            if ago < CLOCK_STEP_SHOWN_FOR {
+                reasons.push(format!(
+                    "host clock stepped by {by:+.2} s {:.1} s ago: CPM times are UTC",
+                    ago.as_secs_f64()
+                ));
+            }
+        }
         if self.clock_sync == ClockSync::Required {
             match HostClock::read() {
                 Some(c) if !c.synchronised => reasons.push(format!(
@@ -396,6 +409,9 @@ impl Health {
             age.observe(v);
         }
         r.register("cpm_object_age_ms", "Capture-to-send age of objects in recent CPMs, milliseconds", age);
+        let steps: Counter = Counter::default();
+        steps.inc_by(e.clock_steps);
+        r.register("clock_steps", "Steps of the host's UTC clock seen between two CPM cycles", steps);
         let objects: Gauge = Gauge::default();
         objects.set(self.table.len() as i64);
         r.register("object_table_entries", "Entries in the object table", objects);
