@@ -298,7 +298,7 @@ pub async fn run_cycle(
     scratch: &mut Scratch,
     observer: Option<&mut CycleObserver>,
 ) -> Vec<Vec<u8>> {
-    let (now, at) = (Instant::now(), SystemTime::now());
+    let (now, at) = clocks_together();
     let built = build_cycle(cfg, table, now, at, stats, scratch);
     if built.segments.is_empty() {
         if let Some(f) = observer {
@@ -365,6 +365,19 @@ pub async fn run_cycle(
         f(now, at, &built);
     }
     built.segments
+}
+
+/// The monotonic and the UTC clock read as one instant: a read pair that a preemption split by
+/// more than 2 ms is read again (the step check compares their difference cycle to cycle).
+fn clocks_together() -> (Instant, SystemTime) {
+    let mut pair = (Instant::now(), SystemTime::now());
+    for _ in 0..3 {
+        if pair.0.elapsed() < Duration::from_millis(2) {
+            break;
+        }
+        pair = (Instant::now(), SystemTime::now());
+    }
+    pair
 }
 
 /// Runs cycles until `stop` turns true, and one last one then. A CPM is due every period on the clock and goes out —
