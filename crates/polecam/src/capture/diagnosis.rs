@@ -505,7 +505,13 @@ mod tests {
         for (name, hfov) in videos {
             let mut d = ImageDiagnosis::new().with_alignment(hfov);
             let mut worst: f64 = 0.0;
+            // The first 11 s are kept for the turned runs below (decoded once).
+            let (mut kept, mut period_us) = (Vec::new(), 0);
             read(name, &mut |k, m, p| {
+                period_us = p;
+                if (k as i64) * p < 11_000_000 {
+                    kept.push(m.try_clone().unwrap());
+                }
                 let (fault, _) = d.observe_image(m, at(k as i64 * p)).unwrap();
                 assert_eq!(fault, None, "{name}: frame {k}: {:?} {:?}", d.last, d.alignment.as_ref().unwrap().last);
                 if let Some((pan, tilt, r)) = d.alignment.as_ref().unwrap().last {
@@ -519,11 +525,9 @@ mod tests {
                 let mut d = ImageDiagnosis::new().with_alignment(hfov);
                 let (mut raised, mut cleared) = (None, None);
                 let mut shifted = Mat::default();
-                read(name, &mut |k, m, p| {
+                let p = period_us;
+                for (k, m) in kept.iter().enumerate() {
                     let (start, len) = ((2_000_000 / p) as usize, (3_000_000 / p) as usize);
-                    if k >= start + 2 * len + (3_000_000 / p) as usize {
-                        return;
-                    }
                     let (w, h) = (m.cols() as f64, m.rows() as f64);
                     let vfov = 2.0 * ((hfov.to_radians() / 2.0).tan() * h / w).atan().to_degrees();
                     let (dx, dy) = if axis == "pan" { (deg / hfov * w, 0.0) } else { (0.0, deg / vfov * h) };
@@ -553,7 +557,7 @@ mod tests {
                     if k >= start + len && raised.is_some() && fault.is_none() && cleared.is_none() {
                         cleared = Some(s(k, start + len));
                     }
-                });
+                }
                 assert!(raised.is_some_and(|r| r <= 2.0), "{name}: {axis} {deg}°: raised after {raised:?} s");
                 assert!(cleared.is_some_and(|c| c <= 2.0), "{name}: {axis} {deg}°: cleared after {cleared:?} s");
                 eprintln!(
