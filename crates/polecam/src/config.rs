@@ -117,6 +117,11 @@ pub struct CameraConfig {
     /// Frames waiting between capture and inference; the oldest is dropped when full.
     #[serde(default = "default_queue_capacity")]
     pub queue_capacity: usize,
+    /// The moved-camera check (`capture::diagnosis::Alignment`), off by default: on the
+    /// elevated demo footage looped at real time it raised a false "moved" while buses filled
+    /// the view (bench/RESULTS.md, 2026-12-23 (3)).
+    #[serde(default)]
+    pub check_moved: bool,
 }
 fn default_hfov_deg() -> f64 {
     90.0

@@ -57,7 +57,7 @@ struct Worker {
     privacy: PrivacyBuffers,
     /// Stream time of the last frame recorded as an image.
     last_image_us: Option<i64>,
-    /// Whether this camera can see (frozen, covered, blinded), frame by frame.
+    /// Whether this camera can see (frozen, covered, blinded; moved where asked), frame by frame.
     diagnosis: ImageDiagnosis,
 }
 
@@ -97,7 +97,10 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         ctx.cfg.geometry.speed_estimator,
         projector.max_report_range_m()
     );
-    let ctx_hfov_deg = ctx.camera.hfov_deg;
+    let mut diagnosis = ImageDiagnosis::new();
+    if ctx.camera.check_moved {
+        diagnosis = diagnosis.with_alignment(ctx.camera.hfov_deg);
+    }
     let mut w = Worker {
         ctx,
         path,
@@ -107,7 +110,7 @@ pub(super) fn run(ctx: WorkerContext, bar: Option<&indicatif::ProgressBar>) -> a
         live_buffers: LiveBuffers::default(),
         privacy: PrivacyBuffers::default(),
         last_image_us: None,
-        diagnosis: ImageDiagnosis::new().with_alignment(ctx_hfov_deg),
+        diagnosis,
     };
     loop {
         let frame = match w.ctx.handle.queue.pop_timeout(Duration::from_millis(100)) {
