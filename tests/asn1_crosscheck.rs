@@ -42,10 +42,14 @@ pub fn cpm_expectation(c: &Cpm) -> serde_json::Value {
             "age": o.age_ms.min(1500),
             // Polar (CDD VelocityPolarWithZ): speed in 0.01 m/s, direction in 0.1° counter-
             // clockwise from East, and their confidences (126 = out of range, 127 = unavailable).
-            "v": o.velocity_mps.map(|(vx, vy)| [(vx.hypot(vy) * 100.0).round() as i64, ((vy.atan2(vx).to_degrees().rem_euclid(360.0) * 10.0).round() as i64) % 3600]),
-            "v_conf": o.velocity_mps.map(|_| [
+            // A speed that rounds to 0 is a standstill: no direction (3601).
+            "v": o.velocity_mps.map(|(vx, vy)| {
+                let speed = (vx.hypot(vy) * 100.0).round() as i64;
+                [speed, if speed == 0 { 3601 } else { ((vy.atan2(vx).to_degrees().rem_euclid(360.0) * 10.0).round() as i64) % 3600 }]
+            }),
+            "v_conf": o.velocity_mps.map(|(vx, vy)| [
                 if o.velocity_confidence_mps.is_nan() { 127 } else if o.velocity_confidence_mps > 1.25 { 126 } else { (o.velocity_confidence_mps * 100.0 - 1e-9).ceil() as i64 },
-                if o.velocity_direction_confidence_deg.is_nan() { 127 } else if o.velocity_direction_confidence_deg > 12.5 { 126 } else { (o.velocity_direction_confidence_deg * 10.0 - 1e-9).ceil() as i64 },
+                if o.velocity_direction_confidence_deg.is_nan() || (vx.hypot(vy) * 100.0).round() == 0.0 { 127 } else if o.velocity_direction_confidence_deg > 12.5 { 126 } else { (o.velocity_direction_confidence_deg * 10.0 - 1e-9).ceil() as i64 },
             ]),
             "class": class_json(o.class),
             "class_conf": o.class_confidence_pct,

@@ -239,7 +239,9 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 let speed = ((1.96 * sd * 100.0 - 1e-7).ceil() as i64).clamp(1, 126);
                 // The direction: the lane's, ±5° (50 × 0.1°), once the travel is known; else
                 // unavailable (127).
-                [speed, if line["travel_speed_mps"].is_null() { 127 } else { 50 }]
+                // A standstill states no direction (127); below 0.01 m/s not compared.
+                let moving = v.map_or(true, |v| v.abs() >= 0.01);
+                json!([speed, moving.then_some(if line["travel_speed_mps"].is_null() { 127 } else { 50 })])
             });
             let dims = [
                 (line["length_m"].as_f64().unwrap() * 10.0).round() as i64,
@@ -249,7 +251,9 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 "id": line["track_id"], "x": cm(east), "y": cm(north),
                 // Polar: |v| in 0.01 m/s, the direction of travel as a CartesianAngle (0.1°
                 // counter-clockwise from East): the road's heading, reversed when approaching.
-                "v": v.map(|v| [cm(v.abs()), (((90.0 - line["road_heading_deg"].as_f64().unwrap() - if v < 0.0 { 180.0 } else { 0.0 }).rem_euclid(360.0) * 10.0).round() as i64) % 3600]),
+                // Below 0.01 m/s the record's millimetres cannot tell a standstill (no
+                // direction) from a crawl, nor its sign (-0.000): the direction is not compared.
+                "v": v.map(|v| json!([cm(v.abs()), (v.abs() >= 0.01).then(|| (((90.0 - line["road_heading_deg"].as_f64().unwrap() - if v < 0.0 { 180.0 } else { 0.0 }).rem_euclid(360.0) * 10.0).round() as i64) % 3600)])),
                 "class": class, "dims": dims,
                 "pos_conf": pos_conf,
             });

@@ -59,11 +59,12 @@ def eq(what, got, want):
 
 
 def near(what, got, want, tol):
-    """Integers (or lists of them) equal to within `tol` units."""
+    """Integers (or lists of them) equal to within `tol` units; a list element the sender left
+    `None` is not compared (a value its rounded record cannot pin down)."""
     if want is SKIP:
         return
     g, w = (got, want) if isinstance(want, list) else ([got], [want])
-    if len(g) != len(w) or any(abs(a - b) > tol for a, b in zip(g, w)):
+    if len(g) != len(w) or any(b is not None and abs(a - b) > tol for a, b in zip(g, w)):
         raise Mismatch(f"{what}: decoded {got!r}, sent {want!r} (tolerance {tol})")
 
 

@@ -78,9 +78,13 @@ fn perceived_object_asn(o: &PerceivedObjectReport, field: &str) -> Result<cdd::P
         // Polar (CDD V2.2.1 VelocityPolarWithZ): the magnitude with SpeedConfidence (0.01 m/s,
         // 1..125; 126 = out of range, more than 1.25 m/s; 127 = unavailable) and the direction
         // with its own AngleConfidence (0.1°, 1..125; 126 = more than 12.5°; 127 = unavailable).
-        // A standstill has no direction: it is sent unavailable (3601).
+        // A standstill has no direction: it is sent unavailable (3601) — and a standstill is
+        // what a speed that rounds to 0 at the SpeedValue's 0.01 m/s is (a receiver reads
+        // speedValue 0 as at rest whatever the direction says); the angle of a sub-centimetre
+        // vector is only the sign of the filter's noise.
         let speed = vx.hypot(vy);
-        let direction = if speed > 0.0 { units::cartesian_from_vector(vx, vy) } else { f64::NAN };
+        let direction =
+            if units::speed_to_etsi(speed) > 0 { units::cartesian_from_vector(vx, vy) } else { f64::NAN };
         let direction_conf = if direction.is_finite() { o.velocity_direction_confidence_deg } else { f64::NAN };
         cdd::Velocity3dWithConfidence::polarVelocity(cdd::VelocityPolarWithZ::new(
             cdd::Speed::new(

@@ -353,6 +353,22 @@ mod tests {
     }
 
     #[test]
+    fn a_speed_below_the_speed_value_unit_goes_out_as_a_standstill() {
+        // 4 mm/s is speedValue 0: its direction is the sign of the filter's noise (seen in CI:
+        // a stopped car sent "0.00 m/s heading East" while its record said West), so none.
+        let mut cpm = sample_cpm(2);
+        cpm.objects[0].velocity_mps = Some((-0.004, 0.0));
+        cpm.objects[1].velocity_mps = Some((-0.006, 0.0));
+        cpm.objects[1].velocity_direction_confidence_deg = 5.0;
+        let back = decode_cpm(&encode_cpm(&cpm, CpmEncoding::Conformant).unwrap()).unwrap();
+        assert_eq!(back.objects[0].velocity_mps, Some((0.0, 0.0)));
+        assert!(back.objects[0].velocity_direction_confidence_deg.is_nan());
+        let (vx, vy) = back.objects[1].velocity_mps.unwrap();
+        assert!((vx + 0.01).abs() < 1e-9 && vy.abs() < 1e-9, "{vx} {vy}");
+        assert!(back.objects[1].velocity_direction_confidence_deg.is_finite());
+    }
+
+    #[test]
     fn empty_road_still_encodes_one_container() {
         let mut cpm = sample_cpm(0);
         cpm.sensors.clear();
