@@ -3,7 +3,9 @@
 //! stream on one frame for 2 s (4–6 s) and blacked it out for 2 s (8–10 s). Through the real
 //! pipeline at real time, the pole's CPMs — decoded from the OBU socket — stop stating that
 //! camera's sensor, and carry none of its objects, while each fault stands, and state it again
-//! once the camera sees; the log names each fault and its end.
+//! once the camera sees; the log names each fault and its end. A flat grey cap over the left
+//! half of the lens for 3 s (11–14 s) narrows the sensor's sector instead, to the side the
+//! camera still sees, and the full sector comes back after it.
 
 mod common;
 
@@ -18,17 +20,19 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let video = d.join("faults.mkv");
-    // 24 fps: frames 96..143 repeat frame 96 exactly, frames 192..239 are black. FFV1 is
-    // lossless, so a repeated frame decodes to the same pixels, as a frozen USB stream gives.
+    // 24 fps: frames 96..143 repeat frame 96 exactly, frames 192..239 are black, the left
+    // half of frames 264..335 is flat grey. FFV1 is lossless, so a repeated frame decodes to
+    // the same pixels, as a frozen USB stream gives.
     let st = Command::new("ffmpeg")
         .args(["-loglevel", "error", "-y", "-i"])
         .arg(common::assets().join("data/videos/roadside-along-road-1.mp4"))
         .args([
             "-filter_complex",
             "[0:v]split[a][b];[a][b]freezeframes=first=96:last=143:replace=96,\
-             drawbox=x=0:y=0:w=iw:h=ih:color=black:t=fill:enable='between(n,192,239)'",
+             drawbox=x=0:y=0:w=iw:h=ih:color=black:t=fill:enable='between(n,192,239)',\
+             drawbox=x=0:y=0:w=iw/2:h=ih:color=gray:t=fill:enable='between(n,264,335)'",
             "-frames:v",
-            "288",
+            "372",
             "-c:v",
             "ffv1",
         ])
@@ -64,6 +68,8 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
         .unwrap();
     // (arrival, sensor 1 stated, objects of sensor 1)
     let mut cpms: Vec<(Instant, bool, usize)> = Vec::new();
+    // Sensor 1's opening (degrees), CPM by CPM, where stated.
+    let mut openings: Vec<f64> = Vec::new();
     let mut buf = [0u8; 4096];
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(120) {
@@ -72,6 +78,9 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
                 let m = decode_datagram(&buf[..n]).unwrap_or_else(|e| panic!("CPM does not decode: {e}"));
                 let V2xMessage::Cpm { cpm, .. } = m.message else { panic!("not a CPM") };
                 let stated = cpm.sensors.iter().any(|s| s.sensor_id == 1);
+                if let Some(s) = cpm.sensors.iter().find(|s| s.sensor_id == 1) {
+                    openings.push((s.opening_end_deg - s.opening_start_deg).rem_euclid(360.0));
+                }
                 let objects = cpm.objects.iter().filter(|o| o.sensor_ids.contains(&1)).count();
                 cpms.push((Instant::now(), stated, objects));
             }
@@ -82,7 +91,12 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
     let status = child.wait().unwrap();
     let log = std::fs::read_to_string(d.join("stderr.txt")).unwrap();
     assert!(status.success(), "{log}");
-    for said in ["camera 'left': frozen at frame", "camera 'left': dark or covered at frame", "sees again"] {
+    for said in [
+        "camera 'left': frozen at frame",
+        "camera 'left': dark or covered at frame",
+        "camera 'left': partly covered at frame",
+        "sees again",
+    ] {
         assert!(log.contains(said), "the log does not say {said:?}:\n{log}");
     }
     // No CPM states a sensor that carries none of its objects, or objects of a sensor it does
@@ -110,6 +124,16 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
     for s in &spans {
         assert!((1.2..=2.9).contains(s), "withdrawn spans (s): {spans:?}");
     }
+    // The half cover: a run of CPMs with a sector well under the full one, and the full one
+    // after it (the half cover shows 7/16 of the width less half a column's margin).
+    let full = openings.iter().cloned().fold(0.0, f64::max);
+    let narrow: Vec<usize> = (0..openings.len()).filter(|&i| openings[i] < 0.75 * full).collect();
+    eprintln!("sensor 1's opening: full {full:.1}°, narrowed in {} CPMs to {:?}°", narrow.len(), narrow.iter().map(|&i| openings[i].round()).collect::<Vec<_>>());
+    assert!(narrow.len() >= 5, "the half cover never narrowed the sector: {openings:?}\n{log}");
+    assert!(
+        openings[narrow[narrow.len() - 1] + 1..].iter().any(|&o| o > 0.99 * full),
+        "the full sector did not come back: {openings:?}"
+    );
     let stated_share = cpms[first..].iter().filter(|c| c.1).count() as f64 / cpms[first..].len() as f64;
     eprintln!(
         "{} CPMs, sensor stated in {stated_share:.2} of them after its first frame; withdrawn spans {spans:?} s",

@@ -188,7 +188,7 @@ impl Config {
                 geometry.sensor.range_m = range_m + offset.0.hypot(offset.1);
             }
             let footprint = self.ground_footprint(c, range_m);
-            let geometry = match geometry.clone().with_footprint(&footprint) {
+            let geometry = match geometry.clone().with_column_footprint(footprint) {
                 Some(g) => g,
                 None => {
                     tracing::warn!("camera '{}': its ROI sees no ground within {range_m:.0} m; the CPM's sector comes from hfov_deg", c.name);
@@ -259,7 +259,8 @@ impl Config {
     /// ground model at the pixels the detector looks at — the ROI's columns from the frame's
     /// top to the ROI's bottom (the far-field tiles sit above the ROI's near rows), widened to
     /// the far field's columns — within the reporting range.
-    fn ground_footprint(&self, c: &Camera, range_m: f64) -> Vec<(f64, f64)> {
+    /// Each point carries its column as a share of the frame's width (for a partial cover).
+    fn ground_footprint(&self, c: &Camera, range_m: f64) -> Vec<(f64, f64, f64)> {
         let cal = &c.calibration;
         let ground =
             cal.ground_model(c.heading_deg, self.geometry.ground_model == crate::geometry::GroundModelChoice::Line);
@@ -288,7 +289,7 @@ impl Config {
                 let (u, v) = (u0 + (u1 - u0) * i as f64 / cols as f64, v1 * j as f64 / rows as f64);
                 if let Some(p) = ground.locate(u, v) {
                     if p.east_m.is_finite() && p.north_m.is_finite() && p.east_m.hypot(p.north_m) <= range_m {
-                        out.push((p.east_m, p.north_m));
+                        out.push((u / cal.image_width.max(1) as f64, p.east_m, p.north_m));
                     }
                 }
             }

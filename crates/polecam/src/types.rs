@@ -153,6 +153,23 @@ pub struct Travel {
     pub speed_sd_mps: f64,
 }
 
+/// The part of a camera's view that still sees, across its frame's width (0 = the left edge,
+/// 1 = the right): all of it unless the image diagnosis found part of the lens covered
+/// ([`crate::capture::diagnosis`]). The CPM's sector for that camera shrinks to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeenSpan {
+    pub from: f64,
+    pub to: f64,
+}
+
+impl SeenSpan {
+    pub const FULL: SeenSpan = SeenSpan { from: 0.0, to: 1.0 };
+
+    pub fn is_full(&self) -> bool {
+        self.from <= 0.0 && self.to >= 1.0
+    }
+}
+
 /// A track turned into a position and speed on the road.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RoadObject {

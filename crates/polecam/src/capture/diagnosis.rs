@@ -8,7 +8,6 @@
 //! Cost: one pass over a sparse grid of the frame (at most [`GRID`] pixels, luma only), the
 //! previous grid kept in a buffer allocated once; and every [`ALIGN_EVERY_US`] of stream time
 //! one phase correlation of a 320-pixel-wide grey copy against the reference ([`Alignment`]).
-//! Blur is not judged here yet.
 //!
 //! *Moved*: the frame against a reference frame of the same camera, by phase correlation (the
 //! translation that best maps one onto the other; the static background dominates it, moving
@@ -32,11 +31,28 @@
 //!   black frame; a dim but structured night scene keeps its spread;
 //! - *blinded*: over 60 % of the samples saturated (≥ 250): the sun in the lens or a white-out.
 //!
+//! - *blurred* and *partly covered* are judged in [`CELL_COLUMNS`] × [`CELL_ROWS`] cells of the
+//!   same grid, each against its own running reference (an average over the last minute of
+//!   stream time of that cell's good frames; the first second of the run builds it): the
+//!   *sharpness* of a cell is its mean absolute luma difference between the neighbours of each
+//!   grid point (a one-pixel central difference, which a defocus or a film of water removes
+//!   first), its *contrast* the spread of its grid points. Blurred: the median of the cells'
+//!   sharpness ratios under [`BLUR_RATIO`] for [`BLUR_RAISE_AFTER_US`] (unaltered shared
+//!   footage stays ≥ 0.92 over any second; a Gaussian blur of σ = 1.5 px at 640 wide brings it
+//!   to 0.40–0.51). A cell is covered when its contrast is under [`COVER_CONTRAST_RATIO`] of
+//!   its reference and under [`COVER_CONTRAST_ABS`] grey levels (a cap or tape close to the
+//!   lens is flat but for the sensor's noise: 0.02–0.14 of the reference; a sky cell is flat
+//!   by nature and its reference says so); a column with [`COVER_CELLS_PER_COLUMN`] covered
+//!   cells for [`COVER_RAISE_AFTER_US`] is lost. The camera then claims only the widest run of
+//!   columns it still sees, less half a column at each covered side ([`SeenSpan`]); with no
+//!   column left it is covered. Blur is judged only on the cells not covered, so a half cover
+//!   is not a blur.
+//!
 //! A condition raises its fault once it has held for [`RAISE_AFTER_US`] of the stream's own
-//! time (0.3 s: within the 0.5 s in which a car at 20 m/s moves 10 m), and the fault clears
-//! once the frames have been good for as long.
+//! time (0.3 s: within the 0.5 s in which a car at 20 m/s moves 10 m; blur and partial cover
+//! take longer, see above), and the fault clears once the frames have been good for as long.
 
-use crate::types::CaptureTime;
+use crate::types::{CaptureTime, SeenSpan};
 
 /// The most pixels sampled per frame.
 pub const GRID: usize = 80 * 45;
@@ -47,6 +63,29 @@ const DARK_MEAN: f64 = 16.0;
 const DARK_SPREAD: f64 = 8.0;
 const SATURATED: u8 = 250;
 const BLINDED_SHARE: f64 = 0.6;
+
+/// The cells blur and partial cover are judged in.
+pub const CELL_COLUMNS: usize = 8;
+pub const CELL_ROWS: usize = 5;
+const CELLS: usize = CELL_COLUMNS * CELL_ROWS;
+/// Blurred below this median ratio of the cells' sharpness to their references.
+pub const BLUR_RATIO: f64 = 0.6;
+/// How long a blur must hold before it is a fault (and be gone before it clears).
+pub const BLUR_RAISE_AFTER_US: i64 = 1_000_000;
+/// A cell is covered under this share of its reference contrast …
+pub const COVER_CONTRAST_RATIO: f64 = 0.35;
+/// … and under this spread (grey levels) of its grid points.
+pub const COVER_CONTRAST_ABS: f64 = 3.0;
+/// A column is covered with this many of its [`CELL_ROWS`] cells covered.
+pub const COVER_CELLS_PER_COLUMN: usize = 2;
+/// How long a column must be covered before it is lost, and seen again before it is back.
+pub const COVER_RAISE_AFTER_US: i64 = 1_500_000;
+pub const COVER_CLEAR_AFTER_US: i64 = 1_000_000;
+/// The cells' references average over about this much stream time.
+const REFERENCE_TAU_US: f64 = 60e6;
+/// The first good frames of this much stream time build the references; nothing is judged on
+/// the cells before.
+const REFERENCE_WARM_UP_US: i64 = 1_000_000;
 
 /// How often (stream time) the frame is compared with the reference.
 pub const ALIGN_EVERY_US: i64 = 250_000;
@@ -67,18 +106,37 @@ pub enum ImageFault {
     Frozen,
     DarkOrCovered,
     Blinded,
+    Blurred,
     Moved,
+    /// Part of the view covered: the camera still sees, and claims, the rest.
+    PartlyCovered,
 }
 
 impl ImageFault {
-    pub const ALL: [ImageFault; 4] = [Self::Frozen, Self::DarkOrCovered, Self::Blinded, Self::Moved];
+    pub const ALL: [ImageFault; 6] =
+        [Self::Frozen, Self::DarkOrCovered, Self::Blinded, Self::Blurred, Self::Moved, Self::PartlyCovered];
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Frozen => "frozen",
             Self::DarkOrCovered => "dark or covered",
             Self::Blinded => "blinded",
+            Self::Blurred => "blurred",
             Self::Moved => "moved",
+            Self::PartlyCovered => "partly covered",
+        }
+    }
+
+    /// Whether the camera sees nothing of its region with this fault (all but a partial cover).
+    pub fn blinds(self) -> bool {
+        self != Self::PartlyCovered
+    }
+
+    /// How long its condition must hold before it is raised, and be gone before it clears.
+    fn hold_us(self) -> i64 {
+        match self {
+            Self::Blurred => BLUR_RAISE_AFTER_US,
+            _ => RAISE_AFTER_US,
         }
     }
 }
@@ -196,21 +254,179 @@ pub struct ImageMeasures {
     pub saturated_share: f64,
     /// Mean absolute difference to the previous frame's grid (None for the first frame).
     pub mean_change: Option<f64>,
+    /// The median over the cells not covered of their sharpness against their references
+    /// (None while the references warm up).
+    pub sharpness_ratio: Option<f64>,
+    /// The columns (bit 0 = the leftmost) with [`COVER_CELLS_PER_COLUMN`] covered cells in
+    /// this frame.
+    pub covered_columns: u8,
 }
 
 impl ImageMeasures {
     fn condition(&self) -> Option<ImageFault> {
         // A clipped image (black or white) repeats itself without being frozen: it is judged
         // by its content first.
+        // Dark; saturated; or every column covered at once (a cap of any colour over the
+        // whole lens — a white-out is flat too, and says more as "blinded").
         if self.mean_luma < DARK_MEAN && self.spread_luma < DARK_SPREAD {
             Some(ImageFault::DarkOrCovered)
         } else if self.saturated_share > BLINDED_SHARE {
             Some(ImageFault::Blinded)
+        } else if self.covered_columns == (1u16 << CELL_COLUMNS).wrapping_sub(1) as u8 {
+            Some(ImageFault::DarkOrCovered)
         } else if self.mean_change == Some(0.0) {
             Some(ImageFault::Frozen)
+        } else if self.sharpness_ratio.is_some_and(|r| r < BLUR_RATIO) {
+            Some(ImageFault::Blurred)
         } else {
             None
         }
+    }
+}
+
+/// Each cell's measures and references, and the columns' cover state.
+#[derive(Debug)]
+struct Cells {
+    sharpness: [f64; CELLS],
+    contrast: [f64; CELLS],
+    reference_sharpness: [f64; CELLS],
+    reference_contrast: [f64; CELLS],
+    /// Stream time of the first good frame in the references, and of the latest.
+    warm_since_us: Option<i64>,
+    warm_frames: u32,
+    last_us: Option<i64>,
+    /// Per column: lost (covered long enough), and since when its state has been changing.
+    column_lost: [bool; CELL_COLUMNS],
+    column_since_us: [Option<i64>; CELL_COLUMNS],
+}
+
+impl Default for Cells {
+    fn default() -> Self {
+        Self {
+            sharpness: [0.0; CELLS],
+            contrast: [0.0; CELLS],
+            reference_sharpness: [0.0; CELLS],
+            reference_contrast: [0.0; CELLS],
+            warm_since_us: None,
+            warm_frames: 0,
+            last_us: None,
+            column_lost: [false; CELL_COLUMNS],
+            column_since_us: [None; CELL_COLUMNS],
+        }
+    }
+}
+
+impl Cells {
+    fn warm(&self, t: i64) -> bool {
+        self.warm_since_us.is_some_and(|s| t - s >= REFERENCE_WARM_UP_US)
+    }
+
+    fn covered(&self, c: usize) -> bool {
+        self.contrast[c] < COVER_CONTRAST_ABS && self.contrast[c] < COVER_CONTRAST_RATIO * self.reference_contrast[c]
+    }
+
+    /// This frame's covered columns and the median sharpness ratio of the cells not covered.
+    fn judge(&self, t: i64) -> (u8, Option<f64>) {
+        if !self.warm(t) {
+            return (0, None);
+        }
+        let mut covered = 0u8;
+        let mut ratios = [0.0f64; CELLS];
+        let mut n = 0;
+        for col in 0..CELL_COLUMNS {
+            let mut k = 0;
+            for row in 0..CELL_ROWS {
+                let c = row * CELL_COLUMNS + col;
+                if self.covered(c) {
+                    k += 1;
+                } else {
+                    // A floor of half a grey level: a cell flat by nature says nothing of focus.
+                    ratios[n] = self.sharpness[c] / self.reference_sharpness[c].max(0.5);
+                    n += 1;
+                }
+            }
+            if k >= COVER_CELLS_PER_COLUMN {
+                covered |= 1 << col;
+            }
+        }
+        let ratio = (n > 0).then(|| {
+            let r = &mut ratios[..n];
+            r.sort_by(f64::total_cmp);
+            if n % 2 == 1 { r[n / 2] } else { 0.5 * (r[n / 2 - 1] + r[n / 2]) }
+        });
+        (covered, ratio)
+    }
+
+    /// Moves the references towards this frame's good cells (`sound`: no whole-image
+    /// condition; covered cells and a blurred frame are left out).
+    fn learn(&mut self, t: i64, sound: bool) {
+        let dt = self.last_us.map_or(0, |l| (t - l).max(0));
+        self.last_us = Some(t);
+        if !sound {
+            return;
+        }
+        if !self.warm(t) {
+            // The first second: the plain mean of its frames.
+            self.warm_since_us.get_or_insert(t);
+            self.warm_frames += 1;
+            let a = 1.0 / self.warm_frames as f64;
+            for c in 0..CELLS {
+                self.reference_sharpness[c] += a * (self.sharpness[c] - self.reference_sharpness[c]);
+                self.reference_contrast[c] += a * (self.contrast[c] - self.reference_contrast[c]);
+            }
+            return;
+        }
+        let a = (dt as f64 / REFERENCE_TAU_US).min(1.0);
+        for c in 0..CELLS {
+            if !self.covered(c) {
+                self.reference_sharpness[c] += a * (self.sharpness[c] - self.reference_sharpness[c]);
+                self.reference_contrast[c] += a * (self.contrast[c] - self.reference_contrast[c]);
+            }
+        }
+    }
+
+    /// Steps each column's lost state with this frame's covered columns.
+    fn step_columns(&mut self, t: i64, covered: u8) {
+        for col in 0..CELL_COLUMNS {
+            let now = covered & (1 << col) != 0;
+            if now == self.column_lost[col] {
+                self.column_since_us[col] = None;
+                continue;
+            }
+            let since = *self.column_since_us[col].get_or_insert(t);
+            let hold = if now { COVER_RAISE_AFTER_US } else { COVER_CLEAR_AFTER_US };
+            if t - since >= hold {
+                self.column_lost[col] = now;
+                self.column_since_us[col] = None;
+            }
+        }
+    }
+
+    /// The widest run of columns not lost, less half a column at each side next to a lost one
+    /// (the cover's edge lies somewhere in its column); `None` when no column is left.
+    fn seen(&self) -> Option<SeenSpan> {
+        let (mut best, mut run) = ((0, 0), (0, 0));
+        for col in 0..CELL_COLUMNS {
+            if self.column_lost[col] {
+                run = (col + 1, col + 1);
+            } else {
+                run.1 = col + 1;
+                if run.1 - run.0 > best.1 - best.0 {
+                    best = run;
+                }
+            }
+        }
+        if best.1 == best.0 {
+            return None;
+        }
+        let half = 0.5 / CELL_COLUMNS as f64;
+        let from = best.0 as f64 / CELL_COLUMNS as f64 + if best.0 > 0 { half } else { 0.0 };
+        let to = best.1 as f64 / CELL_COLUMNS as f64 - if best.1 < CELL_COLUMNS { half } else { 0.0 };
+        Some(SeenSpan { from, to })
+    }
+
+    fn any_lost(&self) -> bool {
+        self.column_lost.iter().any(|&l| l)
     }
 }
 
@@ -224,6 +440,7 @@ pub struct ImageDiagnosis {
     /// Good frames since (stream µs), while a fault stands.
     good_since: Option<i64>,
     fault: Option<ImageFault>,
+    cells: Cells,
     pub last: Option<ImageMeasures>,
     /// The turn against the reference frame, when the camera's field of view is known.
     pub alignment: Option<Alignment>,
@@ -240,9 +457,23 @@ impl ImageDiagnosis {
         self
     }
 
-    /// The fault standing now, if any: the image's own first, then a turn.
+    /// The fault standing now, if any: the whole image's first, then a cover of every column,
+    /// a turn, and a partial cover.
     pub fn fault(&self) -> Option<ImageFault> {
-        self.fault.or(self.alignment.as_ref().filter(|a| a.moved()).map(|_| ImageFault::Moved))
+        self.fault
+            .or_else(|| self.cells.seen().is_none().then_some(ImageFault::DarkOrCovered))
+            .or(self.alignment.as_ref().filter(|a| a.moved()).map(|_| ImageFault::Moved))
+            .or_else(|| self.cells.any_lost().then_some(ImageFault::PartlyCovered))
+    }
+
+    /// What the camera still sees of its width: all of it, part of it (a partial cover), or
+    /// nothing (any other fault).
+    pub fn seen(&self) -> Option<SeenSpan> {
+        match self.fault() {
+            None => Some(SeenSpan::FULL),
+            Some(ImageFault::PartlyCovered) => self.cells.seen(),
+            Some(_) => None,
+        }
     }
 
     /// Every check on one BGR frame: [`Self::observe`] on its pixels, then (while the image
@@ -259,6 +490,7 @@ impl ImageDiagnosis {
             return Ok((before, false));
         };
         self.observe(bytes, image.cols() as u32, image.rows() as u32, captured);
+        // A partial cover does not stop it: the cover is flat, and the edges left carry it.
         if self.fault.is_none() && self.condition.is_none() {
             if let Some(a) = &mut self.alignment {
                 a.observe(image, captured)?;
@@ -271,11 +503,13 @@ impl ImageDiagnosis {
     /// Measures one BGR frame (`bytes`, `w`×`h`, continuous) and returns the fault standing
     /// after it, and whether that changed with this frame.
     pub fn observe(&mut self, bytes: &[u8], w: u32, h: u32, captured: CaptureTime) -> (Option<ImageFault>, bool) {
-        let m = self.measure(bytes, w as usize, h as usize);
-        self.last = Some(m);
         let t = captured.stream_us;
-        let before = self.fault;
-        match m.condition() {
+        let before = self.fault();
+        let mut m = self.measure(bytes, w as usize, h as usize);
+        (m.covered_columns, m.sharpness_ratio) = self.cells.judge(t);
+        self.last = Some(m);
+        let condition = m.condition();
+        match condition {
             Some(c) => {
                 self.good_since = None;
                 let since = match self.condition {
@@ -283,46 +517,82 @@ impl ImageDiagnosis {
                     _ => t,
                 };
                 self.condition = Some((c, since));
-                if t - since >= RAISE_AFTER_US {
+                if t - since >= c.hold_us() {
                     self.fault = Some(c);
                 }
             }
             None => {
                 self.condition = None;
-                if self.fault.is_some() {
+                if let Some(f) = self.fault {
                     let since = *self.good_since.get_or_insert(t);
-                    if t - since >= RAISE_AFTER_US {
+                    if t - since >= f.hold_us() {
                         self.fault = None;
                         self.good_since = None;
                     }
                 }
             }
         }
-        (self.fault, self.fault != before)
+        // Columns are judged while the whole image is sound; the references learn only then.
+        let sound = condition.is_none() && self.fault.is_none();
+        if sound {
+            self.cells.step_columns(t, m.covered_columns);
+        }
+        self.cells.learn(t, sound);
+        let now = self.fault();
+        (now, now != before)
     }
 
     fn measure(&mut self, bytes: &[u8], w: usize, h: usize) -> ImageMeasures {
         std::mem::swap(&mut self.previous, &mut self.grid);
         self.grid.clear();
-        if w == 0 || h == 0 || bytes.len() < w * h * 3 {
-            return ImageMeasures { mean_luma: 0.0, spread_luma: 0.0, saturated_share: 0.0, mean_change: None };
+        let empty = ImageMeasures {
+            mean_luma: 0.0,
+            spread_luma: 0.0,
+            saturated_share: 0.0,
+            mean_change: None,
+            sharpness_ratio: None,
+            covered_columns: 0,
+        };
+        if w < 3 || h < 3 || bytes.len() < w * h * 3 {
+            return empty;
         }
-        // A grid of at most 80 × 45 points, centred in its cells.
+        // BT.601 luma from BGR, in integers.
+        let luma = |x: usize, y: usize| {
+            let p = (y * w + x) * 3;
+            let (b, g, r) = (bytes[p] as u32, bytes[p + 1] as u32, bytes[p + 2] as u32);
+            ((29 * b + 150 * g + 77 * r + 128) >> 8) as i32
+        };
+        // A grid of at most 80 × 45 points, centred in its cells; the cells of the blur and
+        // cover checks gather whole columns and rows of it.
         let (nx, ny) = (w.min(80), h.min(45));
         let (mut sum, mut sum2, mut saturated) = (0u64, 0u64, 0usize);
+        let mut cell_sum = [0.0f64; CELLS];
+        let mut cell_sum2 = [0.0f64; CELLS];
+        let mut cell_sharp = [0.0f64; CELLS];
+        let mut cell_n = [0u32; CELLS];
         for j in 0..ny {
-            let y = (2 * j + 1) * h / (2 * ny);
+            let y = ((2 * j + 1) * h / (2 * ny)).clamp(1, h - 2);
+            let row = j * CELL_ROWS / ny;
             for i in 0..nx {
-                let x = (2 * i + 1) * w / (2 * nx);
-                let p = (y * w + x) * 3;
-                // BT.601 luma from BGR, in integers.
-                let (b, g, r) = (bytes[p] as u32, bytes[p + 1] as u32, bytes[p + 2] as u32);
-                let l = ((29 * b + 150 * g + 77 * r + 128) >> 8) as u8;
-                self.grid.push(l);
+                let x = ((2 * i + 1) * w / (2 * nx)).clamp(1, w - 2);
+                let l = luma(x, y);
+                self.grid.push(l as u8);
                 sum += l as u64;
                 sum2 += (l as u64) * (l as u64);
-                saturated += usize::from(l >= SATURATED);
+                saturated += usize::from(l >= SATURATED as i32);
+                let c = row * CELL_COLUMNS + i * CELL_COLUMNS / nx;
+                let sharp = (luma(x + 1, y) - luma(x - 1, y)).abs() + (luma(x, y + 1) - luma(x, y - 1)).abs();
+                cell_sum[c] += l as f64;
+                cell_sum2[c] += (l * l) as f64;
+                cell_sharp[c] += sharp as f64;
+                cell_n[c] += 1;
             }
+        }
+        for c in 0..CELLS {
+            let n = cell_n[c].max(1) as f64;
+            let mean = cell_sum[c] / n;
+            self.cells.sharpness[c] = cell_sharp[c] / n;
+            self.cells.contrast[c] = (cell_sum2[c] / n - mean * mean).max(0.0).sqrt();
         }
         let n = self.grid.len() as f64;
         let mean = sum as f64 / n;
@@ -331,7 +601,7 @@ impl ImageDiagnosis {
             let d: u64 = self.previous.iter().zip(&self.grid).map(|(&a, &b)| a.abs_diff(b) as u64).sum();
             d as f64 / n
         });
-        ImageMeasures { mean_luma: mean, spread_luma: spread, saturated_share: saturated as f64 / n, mean_change }
+        ImageMeasures { mean_luma: mean, spread_luma: spread, saturated_share: saturated as f64 / n, mean_change, ..empty }
     }
 }
 
@@ -470,6 +740,90 @@ mod tests {
                 let (r, c) = (s(raised, 60), s(cleared, 60 + len));
                 assert!(r.is_some_and(|r| r <= 0.5), "{}: {want:?} raised after {r:?} s", v.display());
                 assert!(c.is_some_and(|c| c <= 0.5), "{}: {want:?} cleared after {c:?} s", v.display());
+            }
+        }
+    }
+
+    /// Blur and covers, on the shared footage: the first 2 s as they are, then for 3 s a
+    /// Gaussian blur (σ = 1.5 px at 640 wide, scaled with the width), a flat grey cap over the
+    /// left half (the sensor's ±2 levels of noise), a black one over the right half, or a grey
+    /// cap over the whole lens; then the real frames again. Each is raised within 2 s (the
+    /// whole cap within 0.5 s) and cleared within 2 s, and a half cover leaves the camera the
+    /// other half, less half a column.
+    #[test]
+    fn blur_and_covers_are_raised_and_cleared_within_two_seconds_and_a_half_cover_shrinks_the_view() {
+        use opencv::core::{Mat, Rect, Scalar, Size, BORDER_DEFAULT};
+        use opencv::prelude::*;
+        let dir = crate::assets::default_footage_dir();
+        for name in ["elevated-along-road-1.mp4", "roadside-along-road-1.mp4", "roadside-along-road-2.mp4"] {
+            let path = dir.join(name);
+            let mut cap =
+                opencv::videoio::VideoCapture::from_file(path.to_str().unwrap(), opencv::videoio::CAP_ANY).unwrap();
+            let p = (1e6 / cap.get(opencv::videoio::CAP_PROP_FPS).unwrap()).round() as i64;
+            let mut frames = Vec::new();
+            let mut m = Mat::default();
+            while cap.read(&mut m).unwrap() && !m.empty() && (frames.len() as i64) * p < 7_500_000 {
+                frames.push(m.try_clone().unwrap());
+            }
+            let (start, len) = ((2_000_000 / p) as usize, (3_000_000 / p) as usize);
+            assert!(frames.len() > start + len + (2_000_000 / p) as usize, "{name}: too short");
+            let cap_over = |m: &Mat, k: usize, x0: f64, x1: f64, level: u8| {
+                let mut out = m.try_clone().unwrap();
+                let (w, h) = (m.cols(), m.rows());
+                let (a, b) = ((x0 * w as f64) as i32, (x1 * w as f64) as i32);
+                let bytes = out.data_bytes_mut().unwrap();
+                for y in 0..h {
+                    for x in a..b {
+                        let i = ((y * w + x) * 3) as usize;
+                        let noise = ((x as usize * 7 + y as usize * 13 + k * 5) % 5) as u8;
+                        let v = level.saturating_add(noise).saturating_sub(2);
+                        bytes[i..i + 3].copy_from_slice(&[v, v, v]);
+                    }
+                }
+                out
+            };
+            let blur = |m: &Mat, _k: usize| {
+                let sigma = 1.5 * m.cols() as f64 / 640.0;
+                let mut out = Mat::default();
+                opencv::imgproc::gaussian_blur(m, &mut out, Size::new(0, 0), sigma, sigma, BORDER_DEFAULT).unwrap();
+                out
+            };
+            let _ = (Rect::default(), Scalar::default());
+            type Alter<'a> = &'a dyn Fn(&Mat, usize) -> Mat;
+            let grey_left = |m: &Mat, k: usize| cap_over(m, k, 0.0, 0.5, 128);
+            let black_right = |m: &Mat, k: usize| cap_over(m, k, 0.5, 1.0, 2);
+            let grey_all = |m: &Mat, k: usize| cap_over(m, k, 0.0, 1.0, 128);
+            let cases: [(&str, Alter, ImageFault, f64, Option<(f64, f64)>); 4] = [
+                ("blur", &blur, ImageFault::Blurred, 2.0, None),
+                ("grey cap over the left half", &grey_left, ImageFault::PartlyCovered, 2.0, Some((0.5625, 1.0))),
+                ("black cap over the right half", &black_right, ImageFault::PartlyCovered, 2.0, Some((0.0, 0.4375))),
+                ("grey cap over the whole lens", &grey_all, ImageFault::DarkOrCovered, 0.5, None),
+            ];
+            for (what, alter, want, within_s, span) in cases {
+                let mut d = ImageDiagnosis::new();
+                let (mut raised, mut cleared, mut seen) = (None, None, None);
+                for (k, m) in frames.iter().enumerate() {
+                    let altered = (start..start + len).contains(&k);
+                    let img = if altered { alter(m, k) } else { m.try_clone().unwrap() };
+                    let (fault, _) = d.observe_image(&img, at(k as i64 * p)).unwrap();
+                    let s = |k: usize, from: usize| (k - from) as f64 * p as f64 / 1e6;
+                    if !altered && k < start {
+                        assert_eq!(fault, None, "{name}: {what}: frame {k} before: {:?}", d.last);
+                    }
+                    if altered && fault == Some(want) && raised.is_none() {
+                        raised = Some(s(k, start));
+                    }
+                    if altered && fault == Some(want) {
+                        seen = d.seen().map(|v| (v.from, v.to));
+                    }
+                    if k >= start + len && raised.is_some() && fault.is_none() && cleared.is_none() {
+                        cleared = Some(s(k, start + len));
+                    }
+                }
+                eprintln!("{name}: {what}: raised after {raised:?} s, cleared after {cleared:?} s, sees {seen:?}");
+                assert!(raised.is_some_and(|r| r <= within_s), "{name}: {what}: raised after {raised:?} s");
+                assert!(cleared.is_some_and(|c| c <= 2.0), "{name}: {what}: cleared after {cleared:?} s");
+                assert_eq!(seen, span, "{name}: {what}: the view it claims");
             }
         }
     }

@@ -1,6 +1,7 @@
 //! Emit's config sections — `[pole]`, `[cpm]`, `[obu]` — each with its checks, and what the
 //! scheduler is configured with: the pole, the CPM rules and each camera's sensor geometry.
 
+use crate::types::SeenSpan;
 use super::*;
 
 // ---- config: `[pole]`, `[cpm]`, `[obu]` ----
@@ -156,6 +157,10 @@ pub struct CameraGeometry {
     pub sensor: SensorDescription,
     /// The camera's calibration origin, East/North metres from the pole (0 when they coincide).
     pub origin_offset_m: (f64, f64),
+    /// The ground points the sector was measured from ([`Self::with_footprint`]), each with
+    /// its image column as a share of the frame's width: a partial cover narrows the sector to
+    /// the points of the columns still seen ([`Self::narrowed`]). Empty for a nominal sector.
+    pub footprint: std::sync::Arc<Vec<(f64, f64, f64)>>,
 }
 
 /// Margin added on each side of a sector measured from the ground footprint (degrees): the
@@ -170,11 +175,44 @@ impl CameraGeometry {
     /// model, so a sector from the same model holds them; one from the nominal field of view
     /// did not (21 of 1,180 demo objects lay up to 9° outside it). `None` when the footprint
     /// has fewer than two points (no ground in view): the caller keeps the nominal sector.
-    pub fn with_footprint(mut self, footprint: &[(f64, f64)]) -> Option<Self> {
+    pub fn with_footprint(self, footprint: &[(f64, f64)]) -> Option<Self> {
+        self.with_column_footprint(footprint.iter().map(|&(e, n)| (0.5, e, n)).collect())
+    }
+
+    /// [`Self::with_footprint`] from points that carry their image column (share of the
+    /// frame's width, then East and North), kept for [`Self::narrowed`].
+    pub fn with_column_footprint(mut self, footprint: Vec<(f64, f64, f64)>) -> Option<Self> {
+        self = self.sector_of(footprint.iter().map(|&(_, e, n)| (e, n)))?;
+        self.footprint = std::sync::Arc::new(footprint);
+        Some(self)
+    }
+
+    /// This camera when it sees only `span` of its width (a partial cover): the sector of the
+    /// footprint's points in those columns — exact for the ground model that places the
+    /// objects — or, for a nominal sector, that share of its opening. `None` when nothing of
+    /// the ground is left.
+    pub fn narrowed(&self, span: SeenSpan) -> Option<Self> {
+        if span.is_full() {
+            return Some(self.clone());
+        }
+        if self.footprint.is_empty() {
+            let s = &self.sensor;
+            let width = (s.opening_end_deg - s.opening_start_deg).rem_euclid(360.0);
+            let mut g = self.clone();
+            // Counter-clockwise from the image's right edge (start) to its left edge (end).
+            g.sensor.opening_start_deg = (s.opening_end_deg - span.to * width).rem_euclid(360.0);
+            g.sensor.opening_end_deg = (s.opening_end_deg - span.from * width).rem_euclid(360.0);
+            return Some(g);
+        }
+        self.clone().sector_of(
+            self.footprint.iter().filter(|&&(u, _, _)| u >= span.from && u <= span.to).map(|&(_, e, n)| (e, n)),
+        )
+    }
+
+    fn sector_of(mut self, footprint: impl Iterator<Item = (f64, f64)>) -> Option<Self> {
         let (oe, on) = self.origin_offset_m;
         let mut angles: Vec<f64> = footprint
-            .iter()
-            .map(|&(e, n)| (n + on).atan2(e + oe).to_degrees().rem_euclid(360.0))
+            .map(|(e, n)| (n + on).atan2(e + oe).to_degrees().rem_euclid(360.0))
             .filter(|a| a.is_finite())
             .collect();
         if angles.len() < 2 {
@@ -235,6 +273,7 @@ impl CameraGeometry {
                 confidence_pct: 90,
             },
             origin_offset_m: (0.0, 0.0),
+            footprint: Default::default(),
         }
     }
 }

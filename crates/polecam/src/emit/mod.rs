@@ -187,7 +187,7 @@ pub struct Scratch {
     /// What each object looked like when last sent (for `object_inclusion = "etsi"`).
     pub inclusion: inclusion::InclusionState,
     /// The sensors that perceive in this cycle ([`ObjectTable::perceiving`]).
-    pub perceiving: Vec<u8>,
+    pub perceiving: Vec<(u8, crate::types::SeenSpan)>,
     /// The previous cycle's two clocks, to see the wall clock step between cycles.
     pub last_clocks: Option<(Instant, SystemTime)>,
 }
@@ -433,7 +433,7 @@ pub async fn run_scheduler(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::types::CameraId;
+    use crate::types::{CameraId, SeenSpan};
 
     fn cam(sensor_id: u8, heading: f64) -> CameraGeometry {
         CameraGeometry::new(sensor_id, heading, 90.0, 0, 640, 640, 120.0)
@@ -470,7 +470,7 @@ mod tests {
             let frames = std::thread::spawn(move || {
                 for _ in 0..29 {
                     let now = CaptureTime::now();
-                    t.update_frame(1, true, now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
+                    t.update_frame(1, Some(SeenSpan::FULL), now, &[obj(1, 1, 20.0, Some(-10.0), now)]);
                     std::thread::sleep(Duration::from_millis(70));
                 }
             });
@@ -593,7 +593,7 @@ mod tests {
         let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 0.0)]);
         let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None, &[1, 2]);
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
         assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
         let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
         assert!((-81..=-79).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
@@ -624,8 +624,39 @@ mod tests {
         let now = CaptureTime::now();
         let mut off = obj(2, 1, 30.0, Some(-5.0), now);
         (off.east_m, off.north_m) = (30.0, 25.0);
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None, &[1, 2]);
+        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
         assert_eq!(c.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![1]);
+    }
+
+    /// A camera whose left half is covered claims the sector of the ground its right half
+    /// sees, and its objects in the covered half (none detected there, but a coasting one) are
+    /// not sent; with nothing of the ground left it claims nothing.
+    #[test]
+    fn a_partly_covered_camera_claims_the_sector_of_the_columns_it_still_sees() {
+        // Looking East along a road 12 m wide: the image's left edge is the North side.
+        let footprint: Vec<(f64, f64, f64)> = (0..=21)
+            .flat_map(|i| [-6.0, -3.0, 0.0, 3.0, 6.0].map(|y| (0.5 - y / 12.0, 10.0 + 5.0 * i as f64, y)))
+            .collect();
+        let g = cam(1, 90.0).with_column_footprint(footprint).unwrap();
+        let right = g.narrowed(SeenSpan { from: 0.5625, to: 1.0 }).unwrap();
+        assert!(right.contains(30.0, -4.0) && !right.contains(30.0, 3.0), "{:?}", right.sensor);
+        let full_width = (g.sensor.opening_end_deg - g.sensor.opening_start_deg).rem_euclid(360.0);
+        let width = (right.sensor.opening_end_deg - right.sensor.opening_start_deg).rem_euclid(360.0);
+        assert!(width < 0.6 * full_width, "{width}° of {full_width}°");
+        assert!(g.narrowed(SeenSpan { from: 0.02, to: 0.03 }).is_none(), "no ground in those columns");
+        let cfg = emit_cfg(vec![g]);
+        let now = CaptureTime::now();
+        let mut north = obj(1, 1, 30.0, Some(-5.0), now);
+        (north.east_m, north.north_m) = (30.0, 3.0);
+        let mut south = obj(2, 1, 30.0, Some(-5.0), now);
+        (south.east_m, south.north_m) = (30.0, -4.0);
+        let c = build_cpm(&cfg, &[north, south], None, &[(1, SeenSpan { from: 0.5625, to: 1.0 })]);
+        assert_eq!(c.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![2]);
+        assert_eq!(c.sensors.len(), 1);
+        assert_eq!(
+            (c.sensors[0].opening_start_deg, c.sensors[0].opening_end_deg),
+            (right.sensor.opening_start_deg, right.sensor.opening_end_deg)
+        );
     }
 
     /// Every included object hidden for 300 ms while the camera kept delivering frames: the
@@ -652,7 +683,7 @@ mod tests {
         let mut scratch = Scratch::new();
         let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
         let frame = CaptureTime::now();
-        table.update_frame(1, true, frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
+        table.update_frame(1, Some(SeenSpan::FULL), frame, &[obj(1, 1, 40.0, Some(-10.0), frame)]);
         assert!(
             !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
             "the first CPM goes out"
@@ -666,7 +697,7 @@ mod tests {
             utc: frame.utc + Duration::from_millis(70),
             stream_us: 0,
         };
-        table.update_frame(1, true, later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
+        table.update_frame(1, Some(SeenSpan::FULL), later, &[obj(1, 1, 39.3, Some(-10.0), later)]);
         assert!(
             !rt.block_on(run_cycle(&cfg, &table, None, None, &stats, &mut scratch, None)).is_empty(),
             "a new frame: a new CPM"
@@ -709,14 +740,14 @@ mod tests {
         assert_eq!(o.captured.mono, now.mono);
         assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
         assert!(!objects[2].reportable, "no speed: nothing to predict with, withheld");
-        assert!(build_cpm(&cfg, &objects, None, &[1, 2]).objects.iter().all(|r| r.object_id != 3));
+        assert!(build_cpm(&cfg, &objects, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]).objects.iter().all(|r| r.object_id != 3));
         // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
         let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
         coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());
         assert!(
-            !leaving[0].reportable && build_cpm(&cfg, &leaving, None, &[1, 2]).objects.iter().all(|r| r.object_id != 5)
+            !leaving[0].reportable && build_cpm(&cfg, &leaving, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]).objects.iter().all(|r| r.object_id != 5)
         );
-        let c = build_cpm(&cfg, &objects, None, &[1, 2]);
+        let c = build_cpm(&cfg, &objects, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
         let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();
         assert_eq!(r.measurement_delta_ms, 0);
         assert!(r.position_confidence_m > crate::types::Z95 * 0.5);

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use crate::types::{CaptureTime, RoadObject};
+use crate::types::{CaptureTime, RoadObject, SeenSpan};
 use v2x::sync::Locked;
 
 #[derive(Default)]
@@ -25,7 +25,7 @@ struct Inner {
     last_landing: Option<Instant>,
     /// Frames landed so far: each landing's number (1, 2, …) orders the two cameras' writes.
     landings: u64,
-    /// Per sensor: its newest frame's capture and whether that frame could see
+    /// Per sensor: its newest frame's capture and what of its view that frame could see
     /// ([`crate::capture::diagnosis`]). What a CPM claims to perceive comes from here.
     sensors: Vec<SensorState>,
 }
@@ -34,7 +34,7 @@ struct Inner {
 struct SensorState {
     sensor_id: u8,
     newest: Instant,
-    seeing: bool,
+    seen: Option<SeenSpan>,
 }
 
 impl ObjectTable {
@@ -43,11 +43,17 @@ impl ObjectTable {
     }
 
     /// Records this frame's objects of the camera with `sensor_id` and remembers the frame's
-    /// capture time and whether the camera could see in it (`seeing`). Returns the landing's
-    /// number.
-    pub fn update_frame(&self, sensor_id: u8, seeing: bool, captured: CaptureTime, objects: &[RoadObject]) -> u64 {
+    /// capture time and what of its view the camera could see in it (`seen`: `None` =
+    /// nothing). Returns the landing's number.
+    pub fn update_frame(
+        &self,
+        sensor_id: u8,
+        seen: Option<SeenSpan>,
+        captured: CaptureTime,
+        objects: &[RoadObject],
+    ) -> u64 {
         let mut g = self.inner.locked();
-        let state = SensorState { sensor_id, newest: captured.mono, seeing };
+        let state = SensorState { sensor_id, newest: captured.mono, seen };
         match g.sensors.iter_mut().find(|s| s.sensor_id == sensor_id) {
             Some(s) => *s = state,
             None => g.sensors.push(state),
@@ -109,19 +115,20 @@ impl ObjectTable {
         (g.newest_capture, g.landings)
     }
 
-    /// The sensors that perceive at `now` into `out` (cleared first, by id): their newest frame
-    /// is at most `max_age` old and could see. A camera that stalled, ended or cannot see
-    /// (frozen, covered, blinded) is not among them, and its region is not claimed.
-    pub fn perceiving(&self, now: Instant, max_age: Duration, out: &mut Vec<u8>) {
+    /// The sensors that perceive at `now` into `out` (cleared first, by id), with what of
+    /// their view they see: their newest frame is at most `max_age` old and could see. A
+    /// camera that stalled, ended or cannot see (frozen, covered, blinded) is not among them,
+    /// and its region is not claimed.
+    pub fn perceiving(&self, now: Instant, max_age: Duration, out: &mut Vec<(u8, SeenSpan)>) {
         out.clear();
         let g = self.inner.locked();
         out.extend(
             g.sensors
                 .iter()
-                .filter(|s| s.seeing && now.saturating_duration_since(s.newest) <= max_age)
-                .map(|s| s.sensor_id),
+                .filter(|s| now.saturating_duration_since(s.newest) <= max_age)
+                .filter_map(|s| Some((s.sensor_id, s.seen?))),
         );
-        out.sort_unstable();
+        out.sort_unstable_by_key(|&(id, _)| id);
     }
 
     pub fn len(&self) -> usize {
@@ -156,8 +163,8 @@ mod tests {
             stream_us: 0,
         };
         let new = CaptureTime::now();
-        t.update_frame(1, true, old, &[object(1, old), object(2, old)]);
-        t.update_frame(1, true, new, &[object(2, new)]);
+        t.update_frame(1, Some(SeenSpan::FULL), old, &[object(1, old), object(2, old)]);
+        t.update_frame(1, Some(SeenSpan::FULL), new, &[object(2, new)]);
         let mut out = Vec::new();
         let newest = t.snapshot(Instant::now(), Duration::from_millis(500), Duration::from_secs(5), &mut out);
         assert_eq!(out.iter().map(|o| o.track_id).collect::<Vec<_>>(), vec![2]);

@@ -167,20 +167,28 @@ pub fn coast_to_reference(
 /// Only the sensors in `perceiving` are stated, and only their objects sent: a camera that
 /// cannot see claims no region, so that a receiver reads "not seen" there rather than "nothing
 /// there" (TS 103 324 §6.1.3.4: the sensor information container describes what the sensor
-/// perceives; a CPM may state fewer sensors than the station has).
+/// perceives; a CPM may state fewer sensors than the station has). A camera partly covered
+/// claims the sector of what it still sees ([`CameraGeometry::narrowed`]).
 pub fn build_cpm(
     cfg: &EmitConfig,
     objects: &[RoadObject],
     newest_frame: Option<CaptureTime>,
-    perceiving: &[u8],
+    perceiving: &[(u8, crate::types::SeenSpan)],
 ) -> Cpm {
-    let included: Vec<&RoadObject> =
-        objects.iter().filter(|o| included(cfg, o) && perceiving.contains(&o.camera.sensor_id)).collect();
+    let cameras: Vec<CameraGeometry> = cfg
+        .cameras
+        .iter()
+        .filter_map(|c| perceiving.iter().find(|&&(id, _)| id == c.sensor_id).and_then(|&(_, span)| c.narrowed(span)))
+        .collect();
+    let included: Vec<&RoadObject> = objects
+        .iter()
+        .filter(|o| included(cfg, o) && cameras.iter().any(|c| c.sensor_id == o.camera.sensor_id))
+        .collect();
     let reference = reference_capture(cfg, objects, newest_frame);
     let reports: Vec<PerceivedObjectReport> = included
         .iter()
         .filter_map(|o| {
-            let cam = cfg.cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
+            let cam = cameras.iter().find(|c| c.sensor_id == o.camera.sensor_id)?;
             // Never an object outside the region its sensor declares, measured or coasted: a
             // receiver reads the sector as where this sensor can see (TS 103 324 §7.6.3).
             object_report(o, cam, &reference).filter(|r| cam.contains(r.x_m, r.y_m))
@@ -191,7 +199,7 @@ pub fn build_cpm(
         station_id: cfg.station_id,
         reference_time: TimestampIts::from_system_time(reference.utc),
         reference_position: cfg.pole,
-        sensors: cfg.cameras.iter().filter(|c| perceiving.contains(&c.sensor_id)).map(|c| c.sensor.clone()).collect(),
+        sensors: cameras.into_iter().map(|c| c.sensor).collect(),
         total_objects: reports.len() as u8,
         objects: reports,
         segment: None,

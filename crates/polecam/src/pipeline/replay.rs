@@ -283,7 +283,7 @@ pub fn replay(path: &Path, opts: &ReplayOptions) -> anyhow::Result<ReplayReport>
                 }
             };
             cam.projector.project(f.frame, captured, tracks, &mut cam.objects);
-            table.update_frame(cam.sensor_id, f.image_fault.is_none(), captured, &cam.objects);
+            table.update_frame(cam.sensor_id, f.seen(), captured, &cam.objects);
             report.frames += 1;
         }
         let sent = SystemTime::UNIX_EPOCH + Duration::from_nanos(cycle.sent_utc_ns);

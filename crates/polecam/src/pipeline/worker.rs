@@ -154,6 +154,17 @@ impl Worker {
         if changed {
             self.ctx.handle.set_image_fault(image_fault);
             match image_fault {
+                Some(f) if !f.blinds() => {
+                    let seen = self.diagnosis.seen();
+                    tracing::warn!(
+                        "camera '{name}': {} at frame {} ({:?}): the CPMs claim only the {:.0} % of its width it still sees ({:?})",
+                        f.name(),
+                        frame.index,
+                        self.diagnosis.last,
+                        seen.map_or(0.0, |s| (s.to - s.from) * 100.0),
+                        seen
+                    )
+                }
                 Some(f) => tracing::warn!(
                     "camera '{name}': {} at frame {} ({:?}; turn against the reference: {:?}): its region is withdrawn from the CPMs",
                     f.name(),
@@ -184,7 +195,7 @@ impl Worker {
             t_project = Instant::now();
             self.projector.project(frame.index, frame.captured, self.path.tracks(), &mut self.objects);
             let sensor_id = self.ctx.camera.sensor_id;
-            let landing = self.ctx.table.update_frame(sensor_id, image_fault.is_none(), frame.captured, &self.objects);
+            let landing = self.ctx.table.update_frame(sensor_id, self.diagnosis.seen(), frame.captured, &self.objects);
             if let Some(r) = &self.ctx.recorder {
                 let t = Instant::now();
                 r.frame(
@@ -196,6 +207,7 @@ impl Worker {
                     self.path.detections(),
                     &self.objects,
                     image_fault,
+                    self.diagnosis.seen(),
                 );
                 r.worker_time(t.elapsed());
             }

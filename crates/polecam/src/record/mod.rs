@@ -164,6 +164,20 @@ pub struct FrameDetections {
     /// region is not claimed in the CPMs meanwhile, and replay does the same.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image_fault: Option<String>,
+    /// While partly covered: the share of the frame's width still seen, [from, to].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seen_span: Option<[f64; 2]>,
+}
+
+impl FrameDetections {
+    /// What the camera saw of its view at this frame, as the pipeline judged it.
+    pub fn seen(&self) -> Option<crate::types::SeenSpan> {
+        match (&self.image_fault, self.seen_span) {
+            (None, _) => Some(crate::types::SeenSpan::FULL),
+            (Some(_), Some([from, to])) => Some(crate::types::SeenSpan { from, to }),
+            (Some(_), None) => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -281,6 +295,7 @@ impl Recorder {
         detections: &[Detection],
         objects: &[RoadObject],
         image_fault: Option<crate::capture::diagnosis::ImageFault>,
+        seen: Option<crate::types::SeenSpan>,
     ) {
         let record = FrameDetections {
             camera: camera.to_string(),
@@ -293,6 +308,7 @@ impl Recorder {
             height: size.1,
             detections: detections.iter().map(RecordedDetection::from).collect(),
             image_fault: image_fault.map(|f| f.name().to_string()),
+            seen_span: seen.filter(|s| !s.is_full() && image_fault.is_some()).map(|s| [s.from, s.to]),
         };
         let objects = objects.to_vec();
         self.handle.submit(Box::new(move |sink: &mut McapSink| {

@@ -268,8 +268,16 @@ impl Health {
             } else if c.capture.ended.load(Ordering::Relaxed) {
                 reasons.push(format!("camera '{}': source ended", c.name()));
             }
-            if let Some(f) = c.image_fault() {
-                reasons.push(format!("camera '{}': {}: its region is not claimed in the CPMs", c.name(), f.name()));
+            match c.image_fault() {
+                Some(f) if !f.blinds() => reasons.push(format!(
+                    "camera '{}': {}: the CPMs claim only the part of its region it still sees",
+                    c.name(),
+                    f.name()
+                )),
+                Some(f) => {
+                    reasons.push(format!("camera '{}': {}: its region is not claimed in the CPMs", c.name(), f.name()))
+                }
+                None => {}
             }
             if let Some(p) = c.providers.locked().as_ref() {
                 if p.fell_back() {
@@ -486,7 +494,7 @@ mod tests {
         let table = Arc::new(ObjectTable::new());
         let old = CaptureTime::now().earlier(Duration::from_secs(3));
         let o = RoadObject::on_ray(CameraId { name: "left".into(), sensor_id: 1 }, 5, 20.0, Some(-10.0), 90.0, old);
-        table.update_frame(1, true, old, &[o]);
+        table.update_frame(1, Some(crate::types::SeenSpan::FULL), old, &[o]);
         let h = Health::new(
             vec![],
             Arc::new(Mutex::new(EmitStats::default())),
