@@ -55,6 +55,24 @@ fn stage_json(times: &[&StageTimes]) -> serde_json::Value {
     serde_json::Value::Object(m)
 }
 
+/// What the self-diagnosis costs beside the frame's own work, measured in the same run: its
+/// mean time per frame (the moved check's comparison every 250 ms included) against the mean
+/// of the frame's processing stages (ROI to projection, the diagnosis included).
+fn diagnosis_cost(times: &StageTimes) -> serde_json::Value {
+    let mean = |s: Stage| times.get(s).mean().unwrap_or(0.0);
+    let work: f64 = [Stage::Roi, Stage::Inference, Stage::Decode, Stage::Track, Stage::Project, Stage::Diagnosis]
+        .into_iter()
+        .map(mean)
+        .sum();
+    let d = mean(Stage::Diagnosis);
+    json!({
+        "mean_ms": round3(d),
+        "p99_ms": times.get(Stage::Diagnosis).percentile(99.0).map(round3),
+        "frame_mean_ms": round3(work),
+        "share_of_frame": (work > 0.0).then(|| (d / work * 1e4).round() / 1e4),
+    })
+}
+
 /// Times the detector alone over prepared inputs; returns mean ms per run.
 fn time_inference(
     detector: &mut Detector,
@@ -221,6 +239,7 @@ pub fn run(cfg: &Config, opts: &BenchOptions) -> anyhow::Result<serde_json::Valu
         "efficiency": round3(fps_one / inference_only_fps),
         "roi_saving": round3(roi_saving),
         "stage_ms": stage_json(&[&one.cameras[0].times]),
+        "diagnosis": diagnosis_cost(&one.cameras[0].times),
         "stage_ms_all_streams": stage_json(&times_all),
         "cpm_object_age_ms": age,
         "cpm_encode_ms": encode,

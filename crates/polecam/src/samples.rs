@@ -15,11 +15,13 @@ pub enum Stage {
     Decode,
     Track,
     Project,
+    /// The camera's image self-diagnosis ([`crate::capture::diagnosis`]).
+    Diagnosis,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 6] =
-        [Stage::Capture, Stage::Roi, Stage::Inference, Stage::Decode, Stage::Track, Stage::Project];
+    pub const ALL: [Stage; 7] =
+        [Stage::Capture, Stage::Roi, Stage::Inference, Stage::Decode, Stage::Track, Stage::Project, Stage::Diagnosis];
     pub fn name(self) -> &'static str {
         match self {
             Stage::Capture => "capture",
@@ -28,6 +30,7 @@ impl Stage {
             Stage::Decode => "decode",
             Stage::Track => "track",
             Stage::Project => "project",
+            Stage::Diagnosis => "diagnosis",
         }
     }
 }
@@ -103,7 +106,7 @@ pub fn percentile(values: impl Iterator<Item = f64>, p: f64) -> Option<f64> {
 /// Stage latencies of one camera path.
 #[derive(Debug, Clone, Default)]
 pub struct StageTimes {
-    pub stages: [Samples; 6],
+    pub stages: [Samples; 7],
     pub frames: u64,
     /// When the first frame's processing started and the last one's ended: the span over
     /// which the path's frame rate is measured (model loading excluded).

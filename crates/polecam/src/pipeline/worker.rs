@@ -144,7 +144,10 @@ impl Worker {
             tracing::warn!("frame {} is not continuous 8-bit BGR; skipped", frame.index);
             return Ok(frame.image);
         };
-        let (image_fault, changed) = match self.diagnosis.observe_image(&frame.image, frame.captured) {
+        let t_diagnosis = Instant::now();
+        let diagnosis = self.diagnosis.observe_image(&frame.image, frame.captured);
+        let diagnosis_ms = t_diagnosis.elapsed().as_secs_f64() * 1e3;
+        let (image_fault, changed) = match diagnosis {
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("frame {}: the image diagnosis failed: {e}", frame.index);
@@ -293,6 +296,7 @@ impl Worker {
         st.record(Stage::Decode, times.decode_ms);
         st.record(Stage::Track, times.track_ms);
         st.record(Stage::Project, ms(t_project, t_end));
+        st.record(Stage::Diagnosis, diagnosis_ms);
         Ok(frame.image)
     }
 }
