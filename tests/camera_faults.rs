@@ -128,7 +128,11 @@ fn a_frozen_then_blacked_out_camera_withdraws_its_region_and_gets_it_back() {
     // after it (the half cover shows 7/16 of the width less half a column's margin).
     let full = openings.iter().cloned().fold(0.0, f64::max);
     let narrow: Vec<usize> = (0..openings.len()).filter(|&i| openings[i] < 0.75 * full).collect();
-    eprintln!("sensor 1's opening: full {full:.1}°, narrowed in {} CPMs to {:?}°", narrow.len(), narrow.iter().map(|&i| openings[i].round()).collect::<Vec<_>>());
+    eprintln!(
+        "sensor 1's opening: full {full:.1}°, narrowed in {} CPMs to {:?}°",
+        narrow.len(),
+        narrow.iter().map(|&i| openings[i].round()).collect::<Vec<_>>()
+    );
     assert!(narrow.len() >= 5, "the half cover never narrowed the sector: {openings:?}\n{log}");
     assert!(
         openings[narrow[narrow.len() - 1] + 1..].iter().any(|&o| o > 0.99 * full),

@@ -240,7 +240,7 @@ fn demo_run_sends_5hz_cpms_matching_the_reported_objects() {
                 // The direction: the lane's, ±5° (50 × 0.1°), once the travel is known; else
                 // unavailable (127).
                 // A standstill states no direction (127); below 0.01 m/s not compared.
-                let moving = v.map_or(true, |v| v.abs() >= 0.01);
+                let moving = v.is_none_or(|v| v.abs() >= 0.01);
                 json!([speed, moving.then_some(if line["travel_speed_mps"].is_null() { 127 } else { 50 })])
             });
             let dims = [

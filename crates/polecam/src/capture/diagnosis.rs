@@ -352,7 +352,11 @@ impl Cells {
         let ratio = (n > 0).then(|| {
             let r = &mut ratios[..n];
             r.sort_by(f64::total_cmp);
-            if n % 2 == 1 { r[n / 2] } else { 0.5 * (r[n / 2 - 1] + r[n / 2]) }
+            if n % 2 == 1 {
+                r[n / 2]
+            } else {
+                0.5 * (r[n / 2 - 1] + r[n / 2])
+            }
         });
         (covered, ratio)
     }
@@ -601,7 +605,13 @@ impl ImageDiagnosis {
             let d: u64 = self.previous.iter().zip(&self.grid).map(|(&a, &b)| a.abs_diff(b) as u64).sum();
             d as f64 / n
         });
-        ImageMeasures { mean_luma: mean, spread_luma: spread, saturated_share: saturated as f64 / n, mean_change, ..empty }
+        ImageMeasures {
+            mean_luma: mean,
+            spread_luma: spread,
+            saturated_share: saturated as f64 / n,
+            mean_change,
+            ..empty
+        }
     }
 }
 
@@ -752,7 +762,7 @@ mod tests {
     /// other half, less half a column.
     #[test]
     fn blur_and_covers_are_raised_and_cleared_within_two_seconds_and_a_half_cover_shrinks_the_view() {
-        use opencv::core::{Mat, Rect, Scalar, Size, BORDER_DEFAULT};
+        use opencv::core::{Mat, Size, BORDER_DEFAULT};
         use opencv::prelude::*;
         let dir = crate::assets::default_footage_dir();
         for name in ["elevated-along-road-1.mp4", "roadside-along-road-1.mp4", "roadside-along-road-2.mp4"] {
@@ -788,12 +798,13 @@ mod tests {
                 opencv::imgproc::gaussian_blur(m, &mut out, Size::new(0, 0), sigma, sigma, BORDER_DEFAULT).unwrap();
                 out
             };
-            let _ = (Rect::default(), Scalar::default());
             type Alter<'a> = &'a dyn Fn(&Mat, usize) -> Mat;
             let grey_left = |m: &Mat, k: usize| cap_over(m, k, 0.0, 0.5, 128);
             let black_right = |m: &Mat, k: usize| cap_over(m, k, 0.5, 1.0, 2);
             let grey_all = |m: &Mat, k: usize| cap_over(m, k, 0.0, 1.0, 128);
-            let cases: [(&str, Alter, ImageFault, f64, Option<(f64, f64)>); 4] = [
+            // (what, the alteration, the fault, raised within (s), the view then claimed)
+            type Case<'a> = (&'a str, Alter<'a>, ImageFault, f64, Option<(f64, f64)>);
+            let cases: [Case; 4] = [
                 ("blur", &blur, ImageFault::Blurred, 2.0, None),
                 ("grey cap over the left half", &grey_left, ImageFault::PartlyCovered, 2.0, Some((0.5625, 1.0))),
                 ("black cap over the right half", &black_right, ImageFault::PartlyCovered, 2.0, Some((0.0, 0.4375))),

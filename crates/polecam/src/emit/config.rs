@@ -1,8 +1,8 @@
 //! Emit's config sections — `[pole]`, `[cpm]`, `[obu]` — each with its checks, and what the
 //! scheduler is configured with: the pole, the CPM rules and each camera's sensor geometry.
 
-use crate::types::SeenSpan;
 use super::*;
+use crate::types::SeenSpan;
 
 // ---- config: `[pole]`, `[cpm]`, `[obu]` ----
 

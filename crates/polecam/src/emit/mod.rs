@@ -593,7 +593,12 @@ mod tests {
         let cfg = emit_cfg(vec![cam(1, 90.0), cam(2, 0.0)]);
         let old = CaptureTime::now().earlier(Duration::from_millis(80));
         let new = CaptureTime::now();
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)], None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
+        let c = build_cpm(
+            &cfg,
+            &[obj(1, 1, 30.0, Some(-12.0), old), obj(2, 2, 50.0, Some(8.0), new)],
+            None,
+            &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)],
+        );
         assert_eq!(c.reference_time, TimestampIts::from_system_time(new.utc));
         let o1 = c.objects.iter().find(|o| o.object_id == 1).unwrap();
         assert!((-81..=-79).contains(&o1.measurement_delta_ms), "{}", o1.measurement_delta_ms);
@@ -624,7 +629,12 @@ mod tests {
         let now = CaptureTime::now();
         let mut off = obj(2, 1, 30.0, Some(-5.0), now);
         (off.east_m, off.north_m) = (30.0, 25.0);
-        let c = build_cpm(&cfg, &[obj(1, 1, 30.0, Some(-5.0), now), off], None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
+        let c = build_cpm(
+            &cfg,
+            &[obj(1, 1, 30.0, Some(-5.0), now), off],
+            None,
+            &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)],
+        );
         assert_eq!(c.objects.iter().map(|o| o.object_id).collect::<Vec<_>>(), vec![1]);
     }
 
@@ -740,12 +750,19 @@ mod tests {
         assert_eq!(o.captured.mono, now.mono);
         assert_eq!(objects[1].captured.mono, fresh.mono, "80 ms is not coasting");
         assert!(!objects[2].reportable, "no speed: nothing to predict with, withheld");
-        assert!(build_cpm(&cfg, &objects, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]).objects.iter().all(|r| r.object_id != 3));
+        assert!(build_cpm(&cfg, &objects, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)])
+            .objects
+            .iter()
+            .all(|r| r.object_id != 3));
         // Receding at 10 m/s from 119 m for 0.3 s: beyond the sensor's 120 m, so not sent.
         let mut leaving = vec![obj(5, 1, 119.0, Some(10.0), lost), obj(4, 1, 20.0, Some(1.0), now)];
         coast_to_reference(&cfg, &mut leaving, reference, &mut Vec::new());
         assert!(
-            !leaving[0].reportable && build_cpm(&cfg, &leaving, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]).objects.iter().all(|r| r.object_id != 5)
+            !leaving[0].reportable
+                && build_cpm(&cfg, &leaving, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)])
+                    .objects
+                    .iter()
+                    .all(|r| r.object_id != 5)
         );
         let c = build_cpm(&cfg, &objects, None, &[(1, SeenSpan::FULL), (2, SeenSpan::FULL)]);
         let r = c.objects.iter().find(|r| r.object_id == 1).unwrap();

@@ -83,8 +83,7 @@ fn perceived_object_asn(o: &PerceivedObjectReport, field: &str) -> Result<cdd::P
         // speedValue 0 as at rest whatever the direction says); the angle of a sub-centimetre
         // vector is only the sign of the filter's noise.
         let speed = vx.hypot(vy);
-        let direction =
-            if units::speed_to_etsi(speed) > 0 { units::cartesian_from_vector(vx, vy) } else { f64::NAN };
+        let direction = if units::speed_to_etsi(speed) > 0 { units::cartesian_from_vector(vx, vy) } else { f64::NAN };
         let direction_conf = if direction.is_finite() { o.velocity_direction_confidence_deg } else { f64::NAN };
         cdd::Velocity3dWithConfidence::polarVelocity(cdd::VelocityPolarWithZ::new(
             cdd::Speed::new(
