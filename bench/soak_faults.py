@@ -15,9 +15,11 @@ The schedule repeats every 60 s (its cycle). The left camera's footage is cut by
   cap over the left half, 40-44 s the image panned by 2 degrees;
 and the link faults alternate, one per cycle, at 50-54 s: the OBU unreachable (the relay's port
 closed; the robot still hears the broker) in even cycles, the broker killed (SIGKILL) and
-restarted in odd ones. Not injected here: the camera unplugged (a file source that vanishes is
-not reopened until its loop ends), the clock stepped (no unprivileged way into the running
-pole's clock yet); both are in docs/limits.md.
+restarted in odd ones. At 5 s of each cycle the pole's wall clock steps by 1 s (forward in even
+cycles, back in odd ones), through libfaketime (Debian's faketime package, LD_PRELOAD, its
+offset file re-read every second; the monotonic clock untouched): no privilege, and nothing of
+the pole's own code. Not injected: the camera unplugged (a file source that vanishes is not
+reopened until its loop ends; docs/limits.md).
 
     bash bench/soak.sh --minutes 60 [--out DIR] [--json]
 """
@@ -46,6 +48,8 @@ IMAGE_FAULTS = [
     ("pan 2 deg", "moved", 40.0, 44.0),
 ]
 LINK_AT_S, LINK_FOR_S = 50.0, 4.0
+CLOCK_STEP_AT_S = 5.0
+LIBFAKETIME = Path("/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1")
 # The issue's bounds (s) for detection and recovery, plus the 0.25 s the poller may lag.
 BOUND_S = {"frozen": 0.75, "black": 0.75, "half cover": 2.25, "pan 2 deg": 2.25}
 BLINDING = {"frozen", "black", "pan 2 deg"}
@@ -221,10 +225,18 @@ def main():
     robot = subprocess.Popen([str(moderator), "run", "--config", str(robot_cfg)], env=env,
                              stdout=subprocess.DEVNULL, stderr=open(d / "robot.txt", "wb"))
     recording = d / "soak.mcap"
+    pole_env = dict(env)
+    clock_file = d / "faketime-offset"
+    if LIBFAKETIME.exists():
+        clock_file.write_text("+0\n")
+        pole_env.update(LD_PRELOAD=str(LIBFAKETIME), FAKETIME_TIMESTAMP_FILE=str(clock_file),
+                        FAKETIME_CACHE_DURATION="1", FAKETIME_DONT_FAKE_MONOTONIC="1")
+    else:
+        say(f"{LIBFAKETIME}: missing (apt-get install faketime): no clock steps")
     pole = subprocess.Popen(
         [str(polecam), "run", "--config", str(pole_cfg), "--obu", f"udp://127.0.0.1:{ports['relay']}",
          "--record", str(recording)],
-        env=env, stdout=subprocess.DEVNULL, stderr=open(d / "pole.txt", "wb"))
+        env=pole_env, stdout=subprocess.DEVNULL, stderr=open(d / "pole.txt", "wb"))
     pole_url, robot_url = f"http://127.0.0.1:{ports['pole_http']}", f"http://127.0.0.1:{ports['robot_http']}"
 
     # The loop's origin: the monotonic time of the left camera's first frame, from frames_read
@@ -245,6 +257,8 @@ def main():
         sys.exit(f"the pole never started reading; see {d / 'pole.txt'}")
     run_until = time.monotonic() + a.minutes * 60.0
     link_events = []  # (kind, start, end)
+    clock_steps = []  # (when the offset file was written, the step in s)
+    stepped_cycles = set()
     link_state = None
     next_usage = 0.0
     cycle_links = {}
@@ -261,6 +275,7 @@ def main():
                 sample[gauge] = metric(text, "polecam_camera_image_fault", camera="left", fault=gauge)
             sample["mqtt"] = metric(text, "polecam_mqtt_connected")
             sample["udp_errors"] = metric(text, "polecam_udp_send_errors_total")
+            sample["clock_steps"] = metric(text, "polecam_clock_steps_total")
         except OSError:
             sample["pole_down"] = True
         try:
@@ -274,6 +289,10 @@ def main():
         if origin_estimates:
             origin = statistics.median(origin_estimates)
             k, into = divmod(now - origin, CYCLE_S)
+            if LIBFAKETIME.exists() and into >= CLOCK_STEP_AT_S and int(k) not in stepped_cycles:
+                stepped_cycles.add(int(k))
+                clock_file.write_text("+1\n" if int(k) % 2 == 0 else "+0\n")
+                clock_steps.append((now, 1.0 if int(k) % 2 == 0 else -1.0))
             want = "obu" if int(k) % 2 == 0 else "broker"
             inside = LINK_AT_S <= into < LINK_AT_S + LINK_FOR_S
             if inside and link_state is None and cycle_links.get(int(k)) is None:
@@ -323,6 +342,16 @@ def main():
     read = subprocess.run([sys.executable, str(REPO / "tests/record/read_cut.py"), "--mcap", str(recording), "--finished"],
                           capture_output=True, text=True)
     report = judge(samples, statistics.median(origin_estimates), link_events, relay.arrivals, usage)
+    # A clock step: seen once the pole's step counter moves (libfaketime re-reads its offset
+    # file once a second, so up to 1 s of this is the injector's own latency).
+    steps = []
+    for t, by in clock_steps:
+        before = next((s["clock_steps"] for s in reversed(samples) if s["t"] < t and s.get("clock_steps") is not None), None)
+        seen = next((s["t"] for s in samples if s["t"] >= t and before is not None and (s.get("clock_steps") or 0) > before), None)
+        steps.append({"step_s": by, "detect_s": None if seen is None else round(seen - t, 2)})
+    report["faults"]["clock step"] = steps
+    report["image_faults_raised"] = raised_in_log(d / "pole.txt")
+    report["false_alarms"] = false_alarms(report)
     report.update({
         "minutes": a.minutes,
         "pole_ran_to_the_end": pole_alive,
@@ -333,10 +362,36 @@ def main():
     })
     if a.out:
         (d / "samples.json").write_text(json.dumps({"samples": samples, "usage": usage, "origin": statistics.median(origin_estimates),
-                                                    "link_events": link_events, "arrivals": relay.arrivals}))
+                                                    "link_events": link_events, "arrivals": relay.arrivals,
+                                                    "clock_steps": clock_steps}))
         (d / "report.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report) if a.json else json.dumps(report, indent=1))
     return 0
+
+
+def raised_in_log(log: Path):
+    """Per camera and fault, how often the pole's log says it was raised (one WARN each)."""
+    out = {}
+    for line in log.read_text(errors="replace").splitlines():
+        if " WARN " not in line or "camera '" not in line or " at frame " not in line:
+            continue
+        cam = line.split("camera '", 1)[1].split("'", 1)[0]
+        fault = line.split("camera '", 1)[1].split("': ", 1)[1].split(" at frame ", 1)[0]
+        out.setdefault(cam, {}).setdefault(fault, 0)
+        out[cam][fault] += 1
+    return out
+
+
+def false_alarms(report):
+    """Faults raised beyond those injected: any on the right camera (its footage is unaltered),
+    and on the left any beyond one per injected occurrence."""
+    injected = {"frozen": "frozen", "black": "dark or covered", "half cover": "partly covered", "pan 2 deg": "moved"}
+    want = {injected[k]: report["injected"][k] for k in injected}
+    raised = report["image_faults_raised"]
+    extra = sum(raised.get("right", {}).values())
+    for fault, n in raised.get("left", {}).items():
+        extra += max(0, n - want.get(fault, 0))
+    return extra
 
 
 def judge(samples, origin, link_events, arrivals, usage):
@@ -392,8 +447,11 @@ def judge(samples, origin, link_events, arrivals, usage):
     quiet = [s for s in samples if s["t"] >= first and not any(w0 <= s["t"] <= w1 for w0, w1 in windows)]
     rss = [u["pole_rss_mib"] for u in usage if u["pole_rss_mib"]]
     q = max(1, len(rss) // 4)
+    # Every occurrence that began before the end (the last may be cut short, and not judged).
+    injected = {name: sum(1 for k in range(10_000) if origin + k * CYCLE_S + a < end) for name, _, a, _ in IMAGE_FAULTS}
     return {
         "faults": out,
+        "injected": injected,
         "cpms_at_the_obu": len(arrivals),
         "cpm_cycles_missed_outside_link_faults": missed,
         "robot_stop_share_outside_fault_windows": round(sum(s.get("robot") not in ("SAFE", None) for s in quiet) / len(quiet), 3) if quiet else None,

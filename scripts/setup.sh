@@ -12,6 +12,8 @@ APT_PACKAGES="libopencv-dev clang libclang-dev ffmpeg python3-venv pkg-config li
 # free port; Debian's package also starts one on 1883 where systemd runs, for the demo), and
 # NATS for the three-node cluster test (tests/nats_cluster.rs starts its own nodes).
 BROKER_PACKAGES="mosquitto nats-server"
+# libfaketime: the soak under faults steps the running pole's wall clock with it (no privilege).
+TEST_PACKAGES="faketime"
 # ROS 1 (ros_comm 1.15) for the robot-side rig (tests/ros/rosbridge.sh), without recommends.
 ROS_PACKAGES="ros-core python3-rospy python3-std-msgs python3-geometry-msgs python3-nav-msgs python3-sensor-msgs python3-tornado python3-bson python3-twisted python3-autobahn python3-pil libnav-msgs-dev libsensor-msgs-dev"
 apt_install() { # [--no-install-recommends] packages...
@@ -32,6 +34,7 @@ apt_install() { # [--no-install-recommends] packages...
 apt_install $APT_PACKAGES
 apt_install --no-install-recommends $ROS_PACKAGES
 apt_install --no-install-recommends $BROKER_PACKAGES
+apt_install --no-install-recommends $TEST_PACKAGES
 
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv

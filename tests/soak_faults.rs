@@ -1,7 +1,8 @@
 //! The soak under faults, the 2-minute case of CI (issue 43; `bash bench/soak.sh --minutes 60`
 //! is the long one): the pole, a live robot and mosquitto at real time, the left camera's
 //! footage carrying a frozen stream, a black frame run, a half cover and a 2° pan every
-//! minute, the OBU unreachable in the first minute and the broker killed in the second
+//! minute, the wall clock stepped by 1 s each minute (libfaketime), the OBU unreachable in the
+//! first minute and the broker killed in the second
 //! (bench/soak_faults.py, which judges from the units' public outputs only). Each fault is
 //! detected and recovered without a restart, the robot does not show SAFE while the camera
 //! that watches its zone cannot see, no CPM cycle is missed outside the link faults, and the
@@ -51,6 +52,16 @@ fn two_minutes_of_faults_each_detected_and_recovered_with_the_robot_stopped_whil
         assert!(d.is_some_and(|d| d <= 1.0), "{link}: detected after {d:?} s");
         assert!(c.is_some_and(|c| c <= 5.0), "{link}: recovered after {c:?} s");
     }
+    // A 1 s step of the wall clock each minute (libfaketime re-reads its offset once a
+    // second): seen within the issue's 2 s after it takes effect.
+    let steps = r["faults"]["clock step"].as_array().unwrap();
+    assert_eq!(steps.len(), 2, "{steps:?}");
+    for s in steps {
+        let d = s["detect_s"].as_f64();
+        assert!(d.is_some_and(|d| d <= 3.0), "a clock step seen after {d:?} s");
+    }
+    // No fault beyond those injected, on either camera (the right one's footage is unaltered).
+    assert_eq!(r["false_alarms"], 0, "raised: {}", r["image_faults_raised"]);
     assert_eq!(r["cpm_cycles_missed_outside_link_faults"], 0);
     assert_eq!(r["pole_ran_to_the_end"], true);
     assert_eq!(r["pole_exit"], 0);
