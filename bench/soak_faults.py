@@ -239,9 +239,11 @@ def main():
         env=pole_env, stdout=subprocess.DEVNULL, stderr=open(d / "pole.txt", "wb"))
     pole_url, robot_url = f"http://127.0.0.1:{ports['pole_http']}", f"http://127.0.0.1:{ports['robot_http']}"
 
-    # The loop's origin: the monotonic time of the left camera's first frame, from frames_read
-    # (at real time, frame k is read at origin + k / 24 s), the median over the first seconds.
-    origin_estimates, samples, usage = [], [], []
+    # The schedule follows the left camera's media clock, its frames read / 24 (the looped file
+    # plays a little late at each loop: about 0.04 s a minute here, which a fixed origin turned
+    # into 2.3 s of apparent latency over an hour).
+    samples, usage = [], []
+    media_s = None
     merge_tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t_start = time.monotonic()
     deadline = t_start + 120.0
@@ -269,8 +271,8 @@ def main():
         try:
             text = get(f"{pole_url}/metrics")
             read = metric(text, "polecam_frames_read_total", camera="left")
-            if read and len(origin_estimates) < 40:
-                origin_estimates.append(now - read / FPS)
+            if read is not None:
+                media_s = sample["media_s"] = read / FPS
             for _, gauge, _, _ in IMAGE_FAULTS:
                 sample[gauge] = metric(text, "polecam_camera_image_fault", camera="left", fault=gauge)
             sample["mqtt"] = metric(text, "polecam_mqtt_connected")
@@ -286,9 +288,8 @@ def main():
             sample["robot"] = None
         samples.append(sample)
         # The link faults, on the loop's clock.
-        if origin_estimates:
-            origin = statistics.median(origin_estimates)
-            k, into = divmod(now - origin, CYCLE_S)
+        if media_s is not None:
+            k, into = divmod(media_s, CYCLE_S)
             if LIBFAKETIME.exists() and into >= CLOCK_STEP_AT_S and int(k) not in stepped_cycles:
                 stepped_cycles.add(int(k))
                 clock_file.write_text("+1\n" if int(k) % 2 == 0 else "+0\n")
@@ -341,7 +342,7 @@ def main():
     relay.stop = True
     read = subprocess.run([sys.executable, str(REPO / "tests/record/read_cut.py"), "--mcap", str(recording), "--finished"],
                           capture_output=True, text=True)
-    report = judge(samples, statistics.median(origin_estimates), link_events, relay.arrivals, usage)
+    report = judge(samples, link_events, relay.arrivals, usage)
     # A clock step: seen once the pole's step counter moves (libfaketime re-reads its offset
     # file once a second, so up to 1 s of this is the injector's own latency).
     steps = []
@@ -361,7 +362,7 @@ def main():
         "usage_samples": usage if a.out else len(usage),
     })
     if a.out:
-        (d / "samples.json").write_text(json.dumps({"samples": samples, "usage": usage, "origin": statistics.median(origin_estimates),
+        (d / "samples.json").write_text(json.dumps({"samples": samples, "usage": usage,
                                                     "link_events": link_events, "arrivals": relay.arrivals,
                                                     "clock_steps": clock_steps}))
         (d / "report.json").write_text(json.dumps(report, indent=1))
@@ -394,7 +395,23 @@ def false_alarms(report):
     return extra
 
 
-def judge(samples, origin, link_events, arrivals, usage):
+def at_media(samples, m):
+    """The monotonic time at which the left camera's media clock reached `m` s (interpolated
+    between polls); None if it never did."""
+    prev = None
+    for s in samples:
+        if "media_s" not in s:
+            continue
+        if s["media_s"] >= m:
+            if prev is None or s["media_s"] == prev["media_s"]:
+                return s["t"]
+            f = (m - prev["media_s"]) / (s["media_s"] - prev["media_s"])
+            return prev["t"] + f * (s["t"] - prev["t"])
+        prev = s
+    return None
+
+
+def judge(samples, link_events, arrivals, usage):
     """Per fault occurrence: detection and recovery (s), what the robot showed meanwhile."""
     end = samples[-1]["t"]
     out = {}
@@ -402,8 +419,8 @@ def judge(samples, origin, link_events, arrivals, usage):
     for name, gauge, a, b in IMAGE_FAULTS:
         occ = []
         k = 0
-        while origin + k * CYCLE_S + b + 3.0 < end:
-            s0, s1 = origin + k * CYCLE_S + a, origin + k * CYCLE_S + b
+        while (after := at_media(samples, k * CYCLE_S + b + 3.0)) is not None and after < end:
+            s0, s1 = at_media(samples, k * CYCLE_S + a), at_media(samples, k * CYCLE_S + b)
             windows.append((s0, s1 + 3.0))
             raised = next((s["t"] for s in samples if s0 <= s["t"] <= s1 + 3.0 and s.get(gauge) == 1), None)
             cleared = next((s["t"] for s in samples if s["t"] >= s1 and (raised or 0) <= s["t"] and s.get(gauge) == 0), None)
@@ -448,7 +465,9 @@ def judge(samples, origin, link_events, arrivals, usage):
     rss = [u["pole_rss_mib"] for u in usage if u["pole_rss_mib"]]
     q = max(1, len(rss) // 4)
     # Every occurrence that began before the end (the last may be cut short, and not judged).
-    injected = {name: sum(1 for k in range(10_000) if origin + k * CYCLE_S + a < end) for name, _, a, _ in IMAGE_FAULTS}
+    reached = max((s["media_s"] for s in samples if "media_s" in s), default=0.0)
+    injected = {name: sum(1 for k in range(int(reached // CYCLE_S) + 1) if k * CYCLE_S + a <= reached)
+                for name, _, a, _ in IMAGE_FAULTS}
     return {
         "faults": out,
         "injected": injected,
