@@ -175,8 +175,10 @@ impl CameraGeometry {
     /// model, so a sector from the same model holds them; one from the nominal field of view
     /// did not (21 of 1,180 demo objects lay up to 9° outside it). `None` when the footprint
     /// has fewer than two points (no ground in view): the caller keeps the nominal sector.
+    /// Points without their image columns: the sector is kept, the footprint is not (a partial
+    /// cover then narrows the sector by its share of the opening, [`Self::narrowed`]).
     pub fn with_footprint(self, footprint: &[(f64, f64)]) -> Option<Self> {
-        self.with_column_footprint(footprint.iter().map(|&(e, n)| (0.5, e, n)).collect())
+        self.sector_of(footprint.iter().copied())
     }
 
     /// [`Self::with_footprint`] from points that carry their image column (share of the
